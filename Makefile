@@ -1,0 +1,30 @@
+# Fresh-machine entry points. `make demo` sets up and runs the main job, `make test` sets up and
+# runs the test suite. torch 2.13.0 is installed first: it is the CPU build on this machine's disk,
+# and any other torch request would pull a multi-GB CUDA build (see README).
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+export MUJOCO_GL ?= egl
+
+.PHONY: setup demo test bench clean
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml
+	python3 -m venv $(VENV)
+	$(PY) -m pip install --upgrade --quiet pip
+	$(PY) -m pip install --quiet torch==2.13.0
+	$(PY) -m pip install --quiet -e ".[all,dev]"
+	touch $(STAMP)
+
+demo: setup
+	$(PY) -m seqgrasp_env.demo
+
+test: setup
+	$(PY) -m pytest -q -n 2 tests
+
+bench: setup
+	$(PY) benchmarks/env_speed.py
+
+clean:
+	rm -rf $(VENV) *.egg-info
