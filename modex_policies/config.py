@@ -1,0 +1,276 @@
+"""Configuration of the MoDex diffusion policy and its behaviour-cloning trainer.
+
+One dataclass per component (STYLE.md 4): :class:`ModexConfig` (network, diffusion schedule,
+chunking, ablations) and :class:`TrainConfig` (optimiser, EMA, schedule, logging). Defaults are
+the paper-size values; :data:`PROFILES` holds named instances (``paper``, ``cpu``, ``test``).
+
+Where each default comes from (see ``/work/shared/reference/anchors.md``):
+
+* DP3 (``3D-Diffusion-Policy/config/dp3.yaml``, ``pointnet_extractor.py``): T_o = 2, T_p = 16,
+  T_a = 8, 512 points, point MLP 3-64-128-256 + LayerNorm, projection 64, state MLP (64, 64),
+  U-Net down_dims (512, 1024, 2048), kernel 5, 8 groups, step embedding 128, 100 training
+  steps, 10 DDIM steps, squaredcos_cap_v2, clip_sample, AdamW 1e-4 / (0.95, 0.999) / 1e-6,
+  cosine schedule with 500 warm-up steps, batch 128, EMA power 0.75.
+* Paper Eq. (behavior_cloning_objective): the network predicts the noise (epsilon), not the
+  sample as DP3 does.
+* Diffusion Policy (``ema_model.py``): EMA inv_gamma 1, max decay 0.9999.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+from seqgrasp_env.episodes import ACTION_DIM
+from seqgrasp_env.opposition import HISTORY_DIM, OS_DIM
+
+#: Proprioception size: 7 arm joints + 16 hand joints (DESIGN.md observation table).
+QPOS_DIM = 23
+
+
+@dataclass
+class ModexConfig:
+    """MoDex / MoDex-BC policy: DP3 encoder + OS-augmented conditional 1D U-Net.
+
+    Attributes:
+        n_obs_steps: T_o, observation steps fed to the policy (DP3: 2).
+        horizon: T_p, predicted action steps per chunk (DP3: 16).
+        n_action_steps: T_a, actions executed before re-planning (DP3: 8).
+        n_points: M, points per cloud the policy is trained on (DP3: 512). The encoder max-pools,
+            so other M still run; this is recorded for reference.
+        action_dim: D_a, 22 = hand position (3) + axis-angle (3) + 16 hand joints.
+        qpos_dim: 23 = 7 arm + 16 hand joint angles.
+        os_dim: 4, the opposition-space vector f_i.
+        history_dim: 8, the grasp history h_{i-1} (sentinel -1 for empty slots).
+        pointnet_hidden: per-point MLP widths (DP3: 64, 128, 256).
+        pointnet_out: point feature size after max-pool + projection (DP3: 64).
+        context_hidden: hidden widths of the qpos/history MLP (DP3 state MLP: 64).
+        context_out: context feature size (DP3 state MLP: 64).
+        down_dims: U-Net channel widths per level (DP3: 512, 1024, 2048).
+        kernel_size: U-Net temporal kernel (DP3: 5).
+        n_groups: GroupNorm groups (DP3: 8).
+        step_embed_dim: sinusoidal diffusion-step embedding size (DP3: 128).
+        num_train_timesteps: K, DDPM training steps (DP3: 100).
+        num_inference_steps: DDIM steps at inference (DP3: 10).
+        beta_schedule: only ``squaredcos_cap_v2`` (DP3, Diffusion Policy).
+        clip_sample: clip the predicted clean chunk to [-clip_sample_range, +clip_sample_range]
+            at every DDIM step (DP3, Diffusion Policy: True; actions are normalised to [-1, 1]).
+        clip_sample_range: see ``clip_sample`` (1.0).
+        ddim_eta: DDIM stochasticity; 0 is the deterministic DDIM of DP3 inference. DPPO
+            fine-tuning samples with eta > 0 or a floored std (see ``scheduler.py``).
+        use_os_conditioning: False is the paper's "w/o OS" ablation (Table 2): no f_i in the
+            noisy chunk.
+        use_history: False is the "w/o grasp history" ablation (Table 2): no h_{i-1} in the
+            context encoder.
+    """
+
+    n_obs_steps: int = 2
+    horizon: int = 16
+    n_action_steps: int = 8
+    n_points: int = 512
+    action_dim: int = ACTION_DIM
+    qpos_dim: int = QPOS_DIM
+    os_dim: int = OS_DIM
+    history_dim: int = HISTORY_DIM
+    pointnet_hidden: tuple[int, ...] = (64, 128, 256)
+    pointnet_out: int = 64
+    context_hidden: tuple[int, ...] = (64,)
+    context_out: int = 64
+    down_dims: tuple[int, ...] = (512, 1024, 2048)
+    kernel_size: int = 5
+    n_groups: int = 8
+    step_embed_dim: int = 128
+    num_train_timesteps: int = 100
+    num_inference_steps: int = 10
+    beta_schedule: str = "squaredcos_cap_v2"
+    clip_sample: bool = True
+    clip_sample_range: float = 1.0
+    ddim_eta: float = 0.0
+    use_os_conditioning: bool = True
+    use_history: bool = True
+
+    def __post_init__(self) -> None:
+        # JSON round trips turn tuples into lists; keep the declared tuple types.
+        for name in ("pointnet_hidden", "context_hidden", "down_dims"):
+            setattr(self, name, tuple(int(v) for v in getattr(self, name)))
+        self._validate()
+
+    def _validate(self) -> None:
+        positive = ("n_obs_steps", "horizon", "n_action_steps", "n_points", "action_dim",
+                    "qpos_dim", "os_dim", "history_dim", "pointnet_out", "context_out",
+                    "kernel_size", "n_groups", "step_embed_dim", "num_train_timesteps",
+                    "num_inference_steps")
+        for name in positive:
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"ModexConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.n_action_steps > self.horizon:
+            raise ValueError(
+                f"ModexConfig.n_action_steps (T_a = {self.n_action_steps}) must be <= horizon "
+                f"(T_p = {self.horizon}): only actions of the predicted chunk can be executed"
+            )
+        if not self.down_dims:
+            raise ValueError("ModexConfig.down_dims must name at least one U-Net level")
+        factor = 2 ** (len(self.down_dims) - 1)
+        if self.horizon % factor:
+            raise ValueError(
+                f"ModexConfig.horizon = {self.horizon} cannot be down-sampled by the U-Net: "
+                f"{len(self.down_dims)} levels halve it {len(self.down_dims) - 1} times, so it "
+                f"must be a multiple of {factor} (e.g. {factor * max(1, round(self.horizon / factor))})"
+            )
+        bad_groups = [d for d in self.down_dims if d % self.n_groups]
+        if bad_groups:
+            raise ValueError(
+                f"ModexConfig.down_dims {self.down_dims}: every width must be divisible by "
+                f"n_groups = {self.n_groups} (GroupNorm); offending {bad_groups}"
+            )
+        if self.kernel_size % 2 == 0:
+            raise ValueError(f"ModexConfig.kernel_size must be odd (same padding), got {self.kernel_size}")
+        if self.step_embed_dim % 2 or self.step_embed_dim < 4:
+            raise ValueError(
+                f"ModexConfig.step_embed_dim must be even and >= 4 (sin/cos halves), "
+                f"got {self.step_embed_dim}"
+            )
+        if self.num_inference_steps > self.num_train_timesteps:
+            raise ValueError(
+                f"ModexConfig.num_inference_steps ({self.num_inference_steps}) must be <= "
+                f"num_train_timesteps ({self.num_train_timesteps})"
+            )
+        if self.num_train_timesteps % self.num_inference_steps:
+            raise ValueError(
+                f"ModexConfig.num_train_timesteps ({self.num_train_timesteps}) must be a multiple "
+                f"of num_inference_steps ({self.num_inference_steps}) for evenly spaced DDIM steps"
+            )
+        if self.beta_schedule != "squaredcos_cap_v2":
+            raise ValueError(
+                f"ModexConfig.beta_schedule {self.beta_schedule!r} is not supported; "
+                "only 'squaredcos_cap_v2' (DP3 / Diffusion Policy)"
+            )
+        if not 0.0 <= self.ddim_eta <= 1.0:
+            raise ValueError(f"ModexConfig.ddim_eta must be in [0, 1], got {self.ddim_eta}")
+        if self.clip_sample_range <= 0:
+            raise ValueError(f"ModexConfig.clip_sample_range must be > 0, got {self.clip_sample_range}")
+
+    @property
+    def unet_input_dim(self) -> int:
+        """Channels of the (OS-augmented) noisy chunk: D_a (+ 4 with OS conditioning)."""
+        return self.action_dim + (self.os_dim if self.use_os_conditioning else 0)
+
+    @property
+    def obs_feature_dim(self) -> int:
+        """Per-observation-step feature: point feature + context feature (DP3: 64 + 64)."""
+        return self.pointnet_out + self.context_out
+
+    @property
+    def global_cond_dim(self) -> int:
+        """Global condition of the U-Net without the step embedding: T_o * feature."""
+        return self.n_obs_steps * self.obs_feature_dim
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "ModexConfig":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown ModexConfig fields {unknown}")
+        return cls(**data)
+
+    def replace(self, **changes: Any) -> "ModexConfig":
+        return dataclasses.replace(self, **changes)
+
+
+@dataclass
+class TrainConfig:
+    """Behaviour-cloning pre-training (DP3 / Diffusion Policy training loop).
+
+    Attributes:
+        steps: optimiser steps.
+        batch_size: samples per step (DP3: 128).
+        lr: AdamW learning rate (DP3: 1e-4).
+        betas: AdamW betas (DP3: 0.95, 0.999).
+        weight_decay: AdamW weight decay (DP3: 1e-6).
+        warmup_steps: linear warm-up before the cosine decay (DP3: 500).
+        ema_power: EMA warm-up power (DP3 / Diffusion Policy: 0.75).
+        ema_inv_gamma: EMA inv_gamma (Diffusion Policy: 1.0).
+        ema_max_decay: EMA maximum decay (Diffusion Policy: 0.9999).
+        use_ema: evaluate and export the EMA weights (DP3: True).
+        grad_clip: max gradient norm, 0 to disable (DP3 does not clip; kept off by default).
+        seed: seeds model init, data order and diffusion noise.
+        checkpoint_every: steps between resumable checkpoints.
+        log_every: steps between CSV log rows.
+        num_threads: torch intra-op threads (the machine is shared: 1-2).
+    """
+
+    steps: int = 3000
+    batch_size: int = 128
+    lr: float = 1e-4
+    betas: tuple[float, float] = (0.95, 0.999)
+    weight_decay: float = 1e-6
+    warmup_steps: int = 500
+    ema_power: float = 0.75
+    ema_inv_gamma: float = 1.0
+    ema_max_decay: float = 0.9999
+    use_ema: bool = True
+    grad_clip: float = 0.0
+    seed: int = 0
+    checkpoint_every: int = 500
+    log_every: int = 50
+    num_threads: int = 2
+
+    def __post_init__(self) -> None:
+        self.betas = tuple(float(b) for b in self.betas)
+        for name in ("steps", "batch_size", "checkpoint_every", "log_every", "num_threads"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.warmup_steps < 0:
+            raise ValueError(f"TrainConfig.warmup_steps must be >= 0, got {self.warmup_steps}")
+        if self.lr <= 0:
+            raise ValueError(f"TrainConfig.lr must be > 0, got {self.lr}")
+        if len(self.betas) != 2 or not all(0.0 <= b < 1.0 for b in self.betas):
+            raise ValueError(f"TrainConfig.betas must be two values in [0, 1), got {self.betas}")
+        if not 0.0 < self.ema_max_decay < 1.0:
+            raise ValueError(f"TrainConfig.ema_max_decay must be in (0, 1), got {self.ema_max_decay}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class Profile:
+    """A named pair of configs, selected with ``--profile``."""
+
+    policy: ModexConfig
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+
+#: Named profiles. ``paper`` keeps DP3's values; ``cpu`` trains thousands of steps in well under
+#: an hour on 2 cores and samples a chunk in <= 15 ms at batch 1 (numbers in
+#: docs/modex_policies.md); ``test`` is for unit tests only.
+PROFILES: dict[str, Profile] = {
+    "paper": Profile(ModexConfig(), TrainConfig()),
+    "cpu": Profile(
+        ModexConfig(down_dims=(64, 128, 256), step_embed_dim=64),
+        TrainConfig(batch_size=64, steps=3000, warmup_steps=200, checkpoint_every=250),
+    ),
+    "test": Profile(
+        ModexConfig(n_points=64, pointnet_hidden=(16, 32), pointnet_out=16, context_hidden=(16,),
+                    context_out=16, down_dims=(16, 32), n_groups=4, step_embed_dim=16,
+                    kernel_size=3),
+        TrainConfig(batch_size=16, steps=50, warmup_steps=5, checkpoint_every=25, log_every=5,
+                    num_threads=1),
+    ),
+}
+
+
+def get_profile(name: str) -> Profile:
+    if name not in PROFILES:
+        raise ValueError(f"unknown profile {name!r}; valid: {sorted(PROFILES)}")
+    # Copies, so a caller that edits its configs cannot change the registered profile.
+    return copy.deepcopy(PROFILES[name])

@@ -1,0 +1,184 @@
+"""The one policy interface of the zoo (MoDex, MoDex-BC and the baselines).
+
+Modelled on Diffusion Policy's ``BaseLowdimPolicy`` and LeRobot's ``PreTrainedPolicy``
+(STYLE.md 5): a rollout hands the policy the environment's raw observation dict and gets one
+action per environment step; chunking, observation history and normalisation are the policy's
+business.
+
+Observation dict (DESIGN.md, float32): ``opposition`` (4,), ``history`` (8,), ``qpos`` (23,),
+``point_cloud`` (M, 3). Action: (22,) float32, physical units (hand position 3, axis-angle 3,
+16 hand joint targets).
+
+Shape glossary:
+    B   batch of training samples or of chunk predictions
+    N   number of (vectorised) environments
+    To  observation steps fed to the policy (n_obs_steps)
+    Tp  predicted action steps (horizon)
+    Ta  executed action steps per prediction (n_action_steps)
+    Da  action dimension (22)
+    M   points per cloud
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import torch
+
+from seqgrasp_env.episodes import ACTION_DIM, OBS_KEYS
+
+#: Observation keys, in DESIGN.md order (re-exported so baselines need one import).
+OBS = OBS_KEYS
+#: Keys of a training batch (``seqgrasp_env.episodes.StepWindows.batch``).
+BATCH_OBS, BATCH_ACTION = "obs", "action"
+
+ObsDict = Mapping[str, Any]
+
+
+class Policy(ABC):
+    """Interface every policy of the zoo implements.
+
+    Single-environment use: ``reset()`` at the start of an episode, then ``act(obs)`` each step.
+    Vectorised use: ``act_batch(obs_batch)`` with arrays of leading size N, and
+    ``reset(env_ids=[...])`` for the environments that started a new episode.
+    """
+
+    @abstractmethod
+    def reset(self, env_ids: Sequence[int] | np.ndarray | None = None) -> None:
+        """Forget per-episode state: of every env (``None``) or of the envs listed."""
+
+    @abstractmethod
+    def act_batch(self, obs_batch: ObsDict) -> np.ndarray:
+        """One env step for N envs: obs arrays (N, ...) -> actions (N, Da) float32."""
+
+    def act(self, obs: ObsDict) -> np.ndarray:
+        """One env step for a single env: obs arrays without batch dim -> action (Da,) float32."""
+        batched = {k: np.asarray(obs[k], dtype=np.float32)[None] for k in OBS}
+        return self.act_batch(batched)[0]
+
+    @abstractmethod
+    def predict_chunk(self, obs_batch: ObsDict) -> np.ndarray:
+        """Action chunk from an observation history: obs (B, To, ...) -> (B, Tp, Da) float32.
+
+        Policies that do not chunk return Tp = 1.
+        """
+
+    @abstractmethod
+    def compute_loss(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, dict[str, float]]:
+        """Training loss on ``{"obs": {key: (B, To, ...)}, "action": (B, Tp, Da)}``.
+
+        Returns:
+            (scalar loss with gradient, metrics as plain floats).
+        """
+
+
+def validate_obs_batch(obs_batch: ObsDict, batch_dims: int) -> dict[str, np.ndarray]:
+    """Check keys, shapes and values of an observation batch; return float32 numpy arrays.
+
+    Args:
+        obs_batch: key -> array with ``batch_dims`` leading dims (1: (N,), 2: (B, To)).
+        batch_dims: how many leading dims precede the per-observation shape.
+    Raises:
+        ValueError: missing key, inconsistent leading sizes, wrong trailing shape, NaN/inf.
+    """
+    missing = [k for k in OBS if k not in obs_batch]
+    if missing:
+        raise ValueError(f"observation lacks keys {missing}; expected {list(OBS)}")
+    trailing = {"opposition": 1, "history": 1, "qpos": 1, "point_cloud": 2}
+    out, lead = {}, None
+    for k in OBS:
+        v = obs_batch[k]
+        arr = v.detach().cpu().numpy() if isinstance(v, torch.Tensor) else np.asarray(v)
+        arr = arr.astype(np.float32, copy=False)
+        if arr.ndim != batch_dims + trailing[k]:
+            raise ValueError(
+                f"observation {k!r} must have {batch_dims} batch dim(s) + {trailing[k]} feature "
+                f"dim(s), got shape {arr.shape}"
+            )
+        if lead is None:
+            lead = arr.shape[:batch_dims]
+        elif arr.shape[:batch_dims] != lead:
+            raise ValueError(f"observation {k!r} has leading shape {arr.shape[:batch_dims]}, "
+                             f"other keys {lead}")
+        if not np.isfinite(arr).all():
+            raise ValueError(f"observation {k!r} contains NaN or inf")
+        out[k] = arr
+    return out
+
+
+class ChunkedPolicy(Policy):
+    """Implements ``act``/``act_batch``/``reset`` for action-chunking policies.
+
+    Per environment it keeps the last To observations (at an episode start the first
+    observation is repeated, matching the padding of ``StepWindows``) and a queue of Ta actions.
+    When an env's queue is empty the policy predicts a chunk from its history and queues the
+    chunk's first Ta actions: the chunk starts at the current step (``StepWindows`` pairs
+    observations ``t-To+1..t`` with actions ``t..t+Tp-1``). Envs re-plan independently; the
+    ones that need a chunk at the same step share one batched ``predict_chunk`` call.
+
+    Args:
+        n_obs_steps: To.
+        n_action_steps: Ta.
+    """
+
+    def __init__(self, n_obs_steps: int, n_action_steps: int):
+        self.n_obs_steps = n_obs_steps
+        self.n_action_steps = n_action_steps
+        self._obs_history: dict[str, np.ndarray] | None = None  # key -> (N, To, ...)
+        self._queue: np.ndarray | None = None  # (N, Ta, Da)
+        self._queue_pos: np.ndarray | None = None  # (N,) next queue index; Ta = empty
+        self._fresh: np.ndarray | None = None  # (N,) bool, no observation since reset
+
+    @property
+    def num_envs(self) -> int | None:
+        return None if self._queue is None else self._queue.shape[0]
+
+    def reset(self, env_ids: Sequence[int] | np.ndarray | None = None) -> None:
+        if env_ids is None or self._queue is None:
+            self._obs_history = self._queue = self._queue_pos = self._fresh = None
+            return
+        ids = np.asarray(env_ids, dtype=np.int64).reshape(-1)
+        if ids.size and (ids.min() < 0 or ids.max() >= self.num_envs):
+            raise ValueError(f"env_ids {ids.tolist()} out of range for {self.num_envs} envs")
+        self._queue_pos[ids] = self.n_action_steps
+        self._fresh[ids] = True
+
+    def _init_state(self, obs: dict[str, np.ndarray]) -> None:
+        n = obs["qpos"].shape[0]
+        self._obs_history = {k: np.repeat(v[:, None], self.n_obs_steps, axis=1) for k, v in obs.items()}
+        self._queue = np.zeros((n, self.n_action_steps, ACTION_DIM), dtype=np.float32)
+        self._queue_pos = np.full(n, self.n_action_steps, dtype=np.int64)
+        self._fresh = np.ones(n, dtype=bool)
+
+    def _push_obs(self, obs: dict[str, np.ndarray]) -> None:
+        fresh = self._fresh
+        for k, v in obs.items():
+            hist = self._obs_history[k]
+            if hist.shape[2:] != v.shape[1:]:
+                raise ValueError(f"observation {k!r} changed shape from {hist.shape[2:]} to "
+                                 f"{v.shape[1:]} within an episode; call reset()")
+            hist[~fresh] = np.roll(hist[~fresh], -1, axis=1)
+            hist[~fresh, -1] = v[~fresh]
+            hist[fresh] = v[fresh][:, None]
+        self._fresh[:] = False
+
+    def act_batch(self, obs_batch: ObsDict) -> np.ndarray:
+        obs = validate_obs_batch(obs_batch, batch_dims=1)
+        n = obs["qpos"].shape[0]
+        if self._queue is None:
+            self._init_state(obs)
+        elif n != self.num_envs:
+            raise ValueError(f"act_batch got {n} envs but the policy tracks {self.num_envs}; "
+                             "call reset() before changing the number of envs")
+        self._push_obs(obs)
+        need = np.flatnonzero(self._queue_pos >= self.n_action_steps)
+        if need.size:
+            chunk = self.predict_chunk({k: v[need] for k, v in self._obs_history.items()})
+            self._queue[need] = chunk[:, : self.n_action_steps]
+            self._queue_pos[need] = 0
+        action = self._queue[np.arange(n), self._queue_pos].copy()
+        self._queue_pos += 1
+        return action

@@ -1,0 +1,235 @@
+"""MoDex-BC: DP3-style point-cloud diffusion policy conditioned on the OS and the grasp history.
+
+Policy layer (STYLE.md 6): holds the networks, the normalisers and the diffusion schedule,
+implements the zoo interface (:mod:`modex_policies.interface`) and exposes the denoising chain
+that DPPO fine-tuning (a later issue) consumes.
+
+Conditioning (paper Sec. "MoDex"):
+
+* f_i is concatenated to every action of the noisy chunk at every denoising step (the
+  OS-augmented chunk, (B, Tp, Da + 4)); the U-Net predicts noise for the Da action channels only.
+* point feature (DP3 encoder) and context feature (qpos, h_{i-1}) of each of the To observation
+  steps are concatenated into the global condition, which FiLM-modulates every U-Net block
+  together with the diffusion-step embedding.
+
+All diffusion happens in the normalised action space ([-1, 1] per dimension).
+
+Shape glossary:
+    B   batch
+    To  observation steps (n_obs_steps)
+    Tp  predicted action steps (horizon)
+    Ta  executed action steps (n_action_steps)
+    Da  action dimension (22)
+    Do  per-step observation feature (pointnet_out + context_out)
+    M   points per cloud
+    K   training diffusion steps
+    S   DDIM inference steps
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from modex_policies.config import ModexConfig
+from modex_policies.interface import BATCH_ACTION, BATCH_OBS, ChunkedPolicy, validate_obs_batch
+from modex_policies.networks import ConditionalUnet1D, ContextEncoder, PointNetEncoder
+from modex_policies.normalizer import MinMaxNormalizer
+from modex_policies.scheduler import DiffusionSchedule, StepGaussian, sample_from_step
+from seqgrasp_env.episodes import Episode
+
+
+@dataclass
+class DenoisingChain:
+    """A full DDIM chain, in normalised action space (what DPPO needs for log-probabilities).
+
+    Attributes:
+        chunks: (B, S + 1, Tp, Da); ``chunks[:, 0]`` is the initial noise, ``chunks[:, -1]``
+            the clean chunk.
+        means: (B, S, Tp, Da), mean of the Gaussian of step s (from ``chunks[:, s]``).
+        stds: (S,), std of step s as sampled (after any ``min_std`` floor).
+        timesteps: (S,) int64, diffusion timestep of each step.
+    """
+
+    chunks: torch.Tensor
+    means: torch.Tensor
+    stds: torch.Tensor
+    timesteps: torch.Tensor
+
+
+@dataclass
+class Condition:
+    """What the U-Net is conditioned on for one batch of observations.
+
+    Attributes:
+        global_cond: (B, To * Do).
+        opposition: (B, 4) f_i, or None without OS conditioning.
+    """
+
+    global_cond: torch.Tensor
+    opposition: torch.Tensor | None
+
+
+class ModexPolicy(nn.Module, ChunkedPolicy):
+    """MoDex-BC policy (and the actor that MoDex's DPPO fine-tunes).
+
+    Args:
+        config: network, schedule, chunking and ablation switches.
+    """
+
+    def __init__(self, config: ModexConfig):
+        nn.Module.__init__(self)
+        ChunkedPolicy.__init__(self, config.n_obs_steps, config.n_action_steps)
+        self.config = config
+        self.point_encoder = PointNetEncoder(config.pointnet_hidden, config.pointnet_out)
+        self.context_encoder = ContextEncoder(
+            config.qpos_dim, config.history_dim if config.use_history else 0,
+            config.context_hidden, config.context_out)
+        self.unet = ConditionalUnet1D(
+            input_dim=config.unet_input_dim, output_dim=config.action_dim,
+            global_cond_dim=config.global_cond_dim, step_embed_dim=config.step_embed_dim,
+            down_dims=config.down_dims, kernel_size=config.kernel_size, n_groups=config.n_groups)
+        self.action_normalizer = MinMaxNormalizer(config.action_dim)
+        self.qpos_normalizer = MinMaxNormalizer(config.qpos_dim)
+        self.schedule = DiffusionSchedule(config.num_train_timesteps, config.num_inference_steps,
+                                          config.clip_sample, config.clip_sample_range)
+
+    # ---- data ------------------------------------------------------------------------------
+
+    def fit_normalizer(self, episodes: Iterable[Episode]) -> None:
+        """Fit the action and qpos min/max on a dataset."""
+        episodes = list(episodes)
+        self.action_normalizer.fit(np.concatenate([e.actions for e in episodes]))
+        self.qpos_normalizer.fit(np.concatenate([e.observations["qpos"] for e in episodes]))
+
+    def _obs_tensors(self, obs_batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
+        """Validate (B, To', ...) observations, keep the last To steps, as float32 tensors."""
+        obs = validate_obs_batch(obs_batch, batch_dims=2)
+        to = obs["qpos"].shape[1]
+        if to < self.n_obs_steps:
+            raise ValueError(f"observation history has {to} steps, the policy needs "
+                             f"n_obs_steps = {self.n_obs_steps}")
+        return {k: torch.from_numpy(np.ascontiguousarray(v[:, to - self.n_obs_steps:]))
+                for k, v in obs.items()}
+
+    def _check_fitted(self) -> None:
+        if not (bool(self.action_normalizer.fitted) and bool(self.qpos_normalizer.fitted)):
+            raise RuntimeError("the policy's normaliser is not fitted: call fit_normalizer(episodes) "
+                               "or load a trained checkpoint")
+
+    # ---- conditioning -------------------------------------------------------------------------
+
+    def encode_condition(self, obs: dict[str, torch.Tensor]) -> Condition:
+        """Observation tensors (B, To, ...) -> U-Net condition."""
+        b, to = obs["qpos"].shape[:2]
+        points = obs["point_cloud"].flatten(0, 1)  # (B*To, M, 3), metres, world frame
+        point_feat = self.point_encoder(points)
+        qpos = self.qpos_normalizer.normalize(obs["qpos"]).flatten(0, 1)
+        history = obs["history"].flatten(0, 1) if self.config.use_history else None
+        context = self.context_encoder(qpos, history)
+        global_cond = torch.cat([point_feat, context], dim=-1).reshape(b, to * self.config.obs_feature_dim)
+        # f_i is constant within a stage; take the newest step.
+        opposition = obs["opposition"][:, -1] if self.config.use_os_conditioning else None
+        return Condition(global_cond, opposition)
+
+    def augment_chunk(self, chunk: torch.Tensor, opposition: torch.Tensor | None) -> torch.Tensor:
+        """OS-augmented chunk: (B, Tp, Da) -> (B, Tp, Da + 4), f_i appended to every action."""
+        if opposition is None:
+            return chunk
+        return torch.cat([chunk, opposition[:, None].expand(-1, chunk.shape[1], -1)], dim=-1)
+
+    # ---- training --------------------------------------------------------------------------------
+
+    def compute_loss(self, batch: Mapping[str, Any],
+                     generator: torch.Generator | None = None) -> tuple[torch.Tensor, dict[str, float]]:
+        """DDPM epsilon-prediction loss, paper Eq. (behavior_cloning_objective).
+
+        Args:
+            batch: ``{"obs": {key: (B, To, ...)}, "action": (B, Tp, Da)}`` in physical units.
+            generator: source of the diffusion timesteps and noise (the trainer passes one
+                seeded by (seed, step) so a resumed run draws the same noise).
+        """
+        self._check_fitted()
+        obs = self._obs_tensors(batch[BATCH_OBS])
+        action = torch.as_tensor(np.asarray(batch[BATCH_ACTION], dtype=np.float32))
+        if action.ndim != 3 or action.shape[1:] != (self.config.horizon, self.config.action_dim):
+            raise ValueError(f"batch action must be (B, {self.config.horizon}, "
+                             f"{self.config.action_dim}), got {tuple(action.shape)}")
+        x0 = self.action_normalizer.normalize(action)
+        cond = self.encode_condition(obs)
+        b = x0.shape[0]
+        t = torch.randint(0, self.config.num_train_timesteps, (b,), generator=generator)
+        noise = torch.randn(x0.shape, generator=generator)
+        x_t = self.schedule.add_noise(x0, noise, t)
+        eps = self.unet(self.augment_chunk(x_t, cond.opposition), t, cond.global_cond)
+        loss = F.mse_loss(eps, noise)
+        return loss, {"loss": float(loss.detach())}
+
+    # ---- sampling ---------------------------------------------------------------------------------
+
+    def step_gaussian(self, cond: Condition, x_t: torch.Tensor, t: int, eta: float | None = None,
+                      films=None) -> StepGaussian:
+        """The Gaussian of one DDIM step from timestep ``t`` (differentiable; DPPO re-evaluates it).
+
+        Args:
+            cond: from :meth:`encode_condition`.
+            x_t: (B, Tp, Da) noisy chunk, normalised.
+            t: diffusion timestep (an element of ``self.schedule.timesteps``).
+            eta: DDIM eta (default ``config.ddim_eta``).
+            films: pre-computed FiLM parameters for ``t`` (a speed-up used by the sampler).
+        """
+        eta = self.config.ddim_eta if eta is None else eta
+        x_in = self.augment_chunk(x_t, cond.opposition)
+        if films is None:
+            eps = self.unet(x_in, torch.full((x_t.shape[0],), t, dtype=torch.int64), cond.global_cond)
+        else:
+            eps = self.unet.denoise(x_in, films)
+        return self.schedule.ddim_step_gaussian(x_t, eps, t, eta)
+
+    def sample_chain(self, cond: Condition, generator: torch.Generator | None = None,
+                     eta: float | None = None, min_std: float = 0.0,
+                     noise_clip: float | None = None, record: bool = True) -> DenoisingChain | torch.Tensor:
+        """Run the DDIM chain from Gaussian noise.
+
+        Args:
+            cond: from :meth:`encode_condition`, batch B.
+            generator: noise source (initial chunk and per-step noise).
+            eta: DDIM eta (default ``config.ddim_eta``; 0 = deterministic after the first draw).
+            min_std: floor on each step's std while sampling (DPPO ``min_sampling_denoising_std``).
+            noise_clip: clamp of the per-step standard-normal noise (DPPO: 3).
+            record: return the whole :class:`DenoisingChain`; False returns only the clean
+                normalised chunk (B, Tp, Da) and saves the bookkeeping.
+        """
+        b = cond.global_cond.shape[0]
+        shape = (b, self.config.horizon, self.config.action_dim)
+        x = torch.randn(shape, generator=generator, dtype=cond.global_cond.dtype)
+        timesteps = self.schedule.timesteps
+        # The condition does not change along the chain: compute every step's FiLM at once.
+        films = self.unet.film_parameters(timesteps, cond.global_cond)
+        chunks, means, stds = [x], [], []
+        for s, t in enumerate(timesteps.tolist()):
+            step = self.step_gaussian(cond, x, t, eta, films=films[s])
+            x = sample_from_step(step, generator, min_std=min_std, noise_clip=noise_clip)
+            if record:
+                chunks.append(x)
+                means.append(step.mean)
+                stds.append(torch.clamp(step.std, min=min_std))
+        if not record:
+            return x
+        return DenoisingChain(torch.stack(chunks, 1), torch.stack(means, 1), torch.stack(stds),
+                              timesteps.clone())
+
+    @torch.inference_mode()
+    def predict_chunk(self, obs_batch: Mapping[str, Any],
+                      generator: torch.Generator | None = None) -> np.ndarray:
+        """(B, To, ...) raw observations -> (B, Tp, Da) float32 actions in physical units."""
+        self._check_fitted()
+        cond = self.encode_condition(self._obs_tensors(obs_batch))
+        x0 = self.sample_chain(cond, generator=generator, record=False)
+        return self.action_normalizer.unnormalize(x0).numpy().astype(np.float32, copy=False)
