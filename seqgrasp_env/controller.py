@@ -1,0 +1,129 @@
+"""Operational-space controller (OSC) for the Panda: hand-base pose target -> joint torques.
+
+The law of robosuite's ``OSC_POSE`` (Khatib 1987), evaluated at every physics step:
+
+    F      = Lambda (kp * e - kd * J qdot),           kd = 2 * zeta * sqrt(kp), zeta = 1
+    tau    = J^T F + N^T M (kp_null (q_rest - q) - kd_null qdot) + c(q, qdot)
+
+with the 6x7 Jacobian ``J`` of the hand-base site, the arm block ``M`` of the joint-space
+inertia (it includes the hand carried by the arm), the task-space inertia
+``Lambda = (J M^-1 J^T)^-1``, the dynamically consistent null-space projector
+``N = I - J^+ J`` with ``J^+ = M^-1 J^T Lambda``, and the bias forces ``c`` (gravity and
+Coriolis) from ``mjData.qfrc_bias``: the gravity compensation. Defaults (kp 150, damping
+ratio 1) are robosuite's ``osc_pose.json`` (anchors.md); torques are clipped to Franka's limits.
+
+The controller runs between ``mj_step1`` and ``mj_step2`` so that every quantity belongs to
+the current state (no one-step lag).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+
+@dataclass(frozen=True)
+class OSCConfig:
+    """OSC gains. Defaults: robosuite OSC_POSE (kp 150, damping ratio 1)."""
+
+    kp_pos: float = 150.0
+    kp_ori: float = 150.0
+    damping_ratio: float = 1.0
+    kp_null: float = 10.0  #: null-space posture stiffness (robosuite's nullspace default)
+    #: Largest pose error the controller acts on per evaluation (m, rad). Larger target jumps
+    #: are approached at this error, which keeps torques bounded for far-away targets.
+    max_pos_error: float = 0.15
+    max_ori_error: float = 0.8
+
+    def __post_init__(self) -> None:
+        for name in ("kp_pos", "kp_ori", "damping_ratio", "max_pos_error", "max_ori_error"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"OSCConfig.{name} must be > 0, got {getattr(self, name)}")
+        if self.kp_null < 0:
+            raise ValueError(f"OSCConfig.kp_null must be >= 0, got {self.kp_null}")
+
+
+class OperationalSpaceController:
+    """Computes arm torques for a hand-base pose target.
+
+    Args:
+        model, data: the MuJoCo model and data.
+        site: id of the controlled site (hand base).
+        arm_dof: (7,) dof indices of the arm joints; arm_qpos: their qpos indices.
+        torque_limit: (7,) symmetric torque limits.
+        rest_posture: (7,) null-space posture target.
+    """
+
+    def __init__(self, model, data, site: int, arm_dof, arm_qpos, torque_limit, rest_posture,
+                 config: OSCConfig = OSCConfig()):
+        self.model, self.data, self.site = model, data, site
+        self.arm_dof = np.asarray(arm_dof)
+        self.arm_qpos = np.asarray(arm_qpos)
+        self.torque_limit = np.asarray(torque_limit, dtype=np.float64)
+        self.rest_posture = np.asarray(rest_posture, dtype=np.float64)
+        self.config = config
+        self.kp = np.array([config.kp_pos] * 3 + [config.kp_ori] * 3)
+        self.kd = 2.0 * config.damping_ratio * np.sqrt(self.kp)
+        self.kd_null = 2.0 * np.sqrt(config.kp_null)
+        nv = model.nv
+        self._jac = np.zeros((6, nv))
+        self._mfull = np.zeros((nv, nv))
+        self._quat = np.zeros(4)
+        self._err_ori = np.zeros(3)
+        self._arm_block = np.ix_(self.arm_dof, self.arm_dof)
+        # Contiguous arm dofs allow slicing instead of fancy indexing (cheaper per step).
+        lo = int(self.arm_dof[0])
+        self._contiguous = bool(np.array_equal(self.arm_dof, np.arange(lo, lo + len(self.arm_dof))))
+        self._sl = slice(lo, lo + len(self.arm_dof))
+        self.target_pos = np.zeros(3)
+        self.target_quat = np.array([1.0, 0.0, 0.0, 0.0])
+
+    def set_target(self, pos: np.ndarray, quat: np.ndarray) -> None:
+        self.target_pos = np.asarray(pos, dtype=np.float64).copy()
+        self.target_quat = np.asarray(quat, dtype=np.float64).copy()
+
+    def pose_error(self) -> np.ndarray:
+        """(6,) [position error, rotation-vector error] of the site, world frame."""
+        d = self.data
+        e = np.empty(6)
+        e[:3] = self.target_pos - d.site_xpos[self.site]
+        mujoco.mju_mat2Quat(self._quat, d.site_xmat[self.site])
+        mujoco.mju_subQuat(self._err_ori, self.target_quat, self._quat)  # site frame
+        e[3:] = d.site_xmat[self.site].reshape(3, 3) @ self._err_ori
+        return e
+
+    def compute_torque(self) -> np.ndarray:
+        """(7,) arm torques for the current state (call after ``mj_step1``)."""
+        m, d, cfg = self.model, self.data, self.config
+        mujoco.mj_jacSite(m, d, self._jac[:3], self._jac[3:], self.site)
+        mujoco.mj_fullM(m, d, self._mfull)
+        if self._contiguous:
+            jac = self._jac[:, self._sl]
+            mass = self._mfull[self._sl, self._sl]
+            qvel = d.qvel[self._sl]
+            bias = d.qfrc_bias[self._sl]
+        else:
+            jac = self._jac[:, self.arm_dof]
+            mass = self._mfull[self._arm_block]
+            qvel = d.qvel[self.arm_dof]
+            bias = d.qfrc_bias[self.arm_dof]
+        err = self.pose_error()
+        pn, on = np.linalg.norm(err[:3]), np.linalg.norm(err[3:])
+        if pn > cfg.max_pos_error:
+            err[:3] *= cfg.max_pos_error / pn
+        if on > cfg.max_ori_error:
+            err[3:] *= cfg.max_ori_error / on
+        mass_inv = np.linalg.inv(mass)
+        jm = jac @ mass_inv  # (6, 7)
+        lam = np.linalg.inv(jm @ jac.T)  # (6, 6) task-space inertia
+        force = lam @ (self.kp * err - self.kd * (jac @ qvel))
+        tau = jac.T @ force
+        if cfg.kp_null > 0:
+            q = d.qpos[self.arm_qpos]
+            tau_null = mass @ (cfg.kp_null * (self.rest_posture - q) - self.kd_null * qvel)
+            # N^T tau_null with J^+ = M^-1 J^T Lambda  =>  N^T = I - J^T Lambda J M^-1.
+            tau += tau_null - jac.T @ (lam @ (jm @ tau_null))
+        tau += bias
+        return np.clip(tau, -self.torque_limit, self.torque_limit)

@@ -1,0 +1,1 @@
+"""Procedural MuJoCo models (``mujoco.MjSpec``): Allegro hand, Franka Panda, table scene."""

@@ -1,0 +1,171 @@
+"""The SeqGrasp scene: table, Panda + adapter + Allegro hand, depth cameras, object slots.
+
+World frame: the robot base (Panda link0) sits at the origin on the table top (z = 0), +x
+points away from the robot over the table. Objects rest at the nominal spot ``NOMINAL_SPOT``.
+
+Object slots. The model holds ``MAX_STAGES`` free bodies ``slot0..slot2``; slot ``i`` carries
+the object of stage ``i + 1``. Each slot body has one geom per catalogue object; at reset the
+task activates the chosen object's geom (collision bits, visible group, mass, inertia) and
+deactivates the rest (``seqgrasp_env.physics.Physics.configure_slot``). One compiled model then
+serves every object combination: resets need no recompilation and the state vector has a fixed
+layout. Unused slots float far away under gravity compensation with collisions off.
+
+Contact settings (DESIGN.md "Physics facts", the settings that held every single-OS grasp):
+elliptic friction cones, impratio 10, condim 4, friction 1.0 / 0.01 / 1e-4 on hand and objects,
+objects with contact priority 1 (their friction and condim govern hand-object contacts),
+implicitfast integrator, Newton solver, 0.002 s step.
+
+Collision bits (contype / conaffinity): table 1, objects 2, hand 4, arm 8. The hand collides
+with the table, the objects and itself; the arm with the table and the objects; the arm and the
+hand do not collide with each other (the adapter joins them).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from seqgrasp_env.models.allegro import AllegroConfig, add_allegro
+from seqgrasp_env.models.panda import add_panda
+from seqgrasp_env.objects import CATALOGUE
+from seqgrasp_env.opposition import MAX_STAGES
+
+TABLE_BIT, OBJECT_BIT, HAND_BIT, ARM_BIT = 1, 2, 4, 8
+#: Geom groups: 1 robot/table collision (visible), 2 active objects, 5 hidden (inactive).
+ROBOT_GROUP, OBJECT_GROUP, HIDDEN_GROUP = 1, 2, 5
+
+NOMINAL_SPOT = np.array([0.60, 0.0])  #: (x, y) of the nominal object placement on the table
+TABLE_TOP_Z = 0.0
+PARK_POS = np.array([0.0, -2.0, 1.0])  #: where unused slots float, spaced 0.3 m along x
+#: Adapter between the Panda flange and the Allegro palm (a 20 mm plate; no source gives the
+#: real adapter's length, robot_facts.md 3). The palm frame sits this far along flange z from
+#: the flange, plus the palm's own depth (its wrist face is at palm z = -0.095).
+ADAPTER_LENGTH = 0.02
+#: Back-of-palm mount: the adapter meets the palm's dorsal face (palm x = -0.0297) at the middle
+#: of the palm (palm z = -0.0475), and the palmar normal (palm +x) points along flange +z, so the
+#: palm faces the table when the flange points down, Panda's natural top-down posture.
+#: Rotation (palm axes in the flange frame): palm x -> flange z, palm y -> -flange y,
+#: palm z (fingers) -> flange x. Why not palm z along flange z (robot_facts.md 3's suggestion):
+#: with the fingers along the flange axis, a palm-down pose needs the flange horizontal, and a
+#: scan of the Panda's joint ranges found no such pose with the hand below 0.3 m near the table
+#: centre (joint 6 hits its 3.75 rad limit), so top-down grasps at table height are unreachable.
+PALM_IN_FLANGE_ROT = np.array([[0.0, 0.0, 1.0], [0.0, -1.0, 0.0], [1.0, 0.0, 0.0]])
+_DORSAL_MOUNT_POINT = np.array([-0.0297, 0.0, -0.0475])  # in the palm frame
+PALM_IN_FLANGE_POS = np.array([0.0, 0.0, ADAPTER_LENGTH]) - PALM_IN_FLANGE_ROT @ _DORSAL_MOUNT_POINT
+PALM_IN_FLANGE_QUAT = np.array([0.0, 0.7071067811865476, 0.0, 0.7071067811865476])  # of the ROT
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """Scene layout and solver settings."""
+
+    timestep: float = 0.002  #: DESIGN.md "Timing"
+    iterations: int = 50  #: Newton iterations (feasibility study: 100 and 20 both held)
+    ls_iterations: int = 20
+    impratio: float = 10.0
+    table_half_extents: tuple[float, float, float] = (0.75, 0.6, 0.025)
+    table_friction: tuple[float, float, float] = (1.0, 0.01, 1e-4)
+    #: Fixed depth cameras: name -> (position, look-at point). The first is the default one.
+    cameras: tuple[tuple[str, tuple[float, float, float], tuple[float, float, float]], ...] = (
+        ("depth_front", (1.10, -0.35, 0.55), (0.60, 0.0, 0.12)),
+        ("depth_side", (0.55, 0.75, 0.55), (0.60, 0.0, 0.12)),
+    )
+    camera_fovy: float = 40.0  #: degrees
+    render_width: int = 480
+    render_height: int = 360
+    hand: AllegroConfig = AllegroConfig()
+
+
+def look_at_quat(pos, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """Quaternion of a MuJoCo camera at ``pos`` looking at ``target`` (camera looks along -z)."""
+    forward = np.asarray(target, float) - np.asarray(pos, float)
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, up)
+    right /= np.linalg.norm(right)
+    cam_up = np.cross(right, forward)
+    mat = np.column_stack([right, cam_up, -forward])
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, mat.reshape(-1))
+    return quat
+
+
+def slot_geom_name(slot: int, object_name: str) -> str:
+    return f"slot{slot}_{object_name}"
+
+
+def _add_slots(spec: mujoco.MjSpec) -> None:
+    for slot in range(MAX_STAGES):
+        body = spec.worldbody.add_body(name=f"slot{slot}", pos=list(PARK_POS + [0.3 * slot, 0, 0]))
+        body.add_freejoint(name=f"slot{slot}_free")
+        body.gravcomp = 1.0  # parked; the task sets 0 when the slot holds an object in play
+        first = CATALOGUE[0]
+        body.explicitinertial = True
+        body.mass = first.mass
+        body.inertia = list(first.inertia())
+        for obj in CATALOGUE:
+            gtype = {"sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
+                     "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER,
+                     "box": mujoco.mjtGeom.mjGEOM_BOX}[obj.kind]
+            size = list(obj.size) + [0.0] * (3 - len(obj.size))
+            body.add_geom(
+                name=slot_geom_name(slot, obj.name), type=gtype, size=size,
+                friction=list(obj.friction), condim=4, priority=1, contype=0, conaffinity=0,
+                group=HIDDEN_GROUP, rgba=list(obj.rgba), mass=0.0,
+            )
+
+
+def build_scene_spec(cfg: SceneConfig = SceneConfig()) -> mujoco.MjSpec:
+    """Build the full scene as an ``MjSpec`` (compile with ``.compile()``)."""
+    spec = mujoco.MjSpec()
+    spec.modelname = "seqgrasp"
+    spec.compiler.degree = False  # MjSpec reads angles in degrees unless told otherwise
+    opt = spec.option
+    opt.timestep = cfg.timestep
+    opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    opt.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    opt.impratio = cfg.impratio
+    opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
+    opt.iterations = cfg.iterations
+    opt.ls_iterations = cfg.ls_iterations
+    spec.visual.global_.offwidth = max(cfg.render_width, 640)
+    spec.visual.global_.offheight = max(cfg.render_height, 480)
+    spec.visual.quality.shadowsize = 0  # shadows off: they cost ~8x on a CPU renderer
+
+    world = spec.worldbody
+    world.add_light(name="key", pos=[0.5, -0.5, 1.5], dir=[0, 0.3, -1], castshadow=False,
+                    diffuse=[0.7, 0.7, 0.7])
+    world.add_light(name="fill", pos=[1.2, 0.6, 1.0], dir=[-1, -0.5, -0.6], castshadow=False,
+                    diffuse=[0.4, 0.4, 0.4])
+    hx, hy, hz = cfg.table_half_extents
+    world.add_geom(
+        name="table", type=mujoco.mjtGeom.mjGEOM_BOX, size=[hx, hy, hz],
+        pos=[0.45, 0.0, TABLE_TOP_Z - hz], friction=list(cfg.table_friction), condim=4,
+        contype=TABLE_BIT, conaffinity=0, group=ROBOT_GROUP, rgba=[0.62, 0.55, 0.45, 1],
+    )
+    world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[3, 3, 0.1],
+                   pos=[0, 0, -0.75], contype=0, conaffinity=0, group=0,
+                   rgba=[0.3, 0.3, 0.33, 1])
+
+    link7 = add_panda(world, spec, contype=ARM_BIT, conaffinity=TABLE_BIT | OBJECT_BIT)
+    adapter = link7.add_body(name="adapter", pos=[0, 0, 0.107])
+    adapter.add_geom(
+        name="adapter_collision", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        size=[0.035, ADAPTER_LENGTH / 2, 0], pos=[0, 0, ADAPTER_LENGTH / 2],
+        contype=ARM_BIT, conaffinity=TABLE_BIT | OBJECT_BIT, group=ROBOT_GROUP,
+        rgba=[0.3, 0.3, 0.3, 1], mass=0.0,
+    )
+    adapter.explicitinertial = True
+    adapter.mass = 0.1
+    adapter.inertia = [4e-5, 4e-5, 6e-5]
+    add_allegro(adapter, spec, cfg.hand, pos=tuple(PALM_IN_FLANGE_POS),
+                quat=tuple(PALM_IN_FLANGE_QUAT))
+
+    for name, pos, target in cfg.cameras:
+        world.add_camera(name=name, pos=list(pos), quat=list(look_at_quat(pos, target)),
+                         fovy=cfg.camera_fovy)
+    world.add_camera(name="overview", pos=[1.35, -0.85, 0.75],
+                     quat=list(look_at_quat((1.35, -0.85, 0.75), (0.5, 0.0, 0.15))), fovy=45)
+    _add_slots(spec)
+    return spec

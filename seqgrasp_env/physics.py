@@ -1,0 +1,242 @@
+"""MuJoCo plumbing: the compiled scene with named index arrays and vectorised contact queries.
+
+Everything that knows MuJoCo ids lives here; the task (``task.py``) talks to the simulation only
+through this class. No task logic (reward, success) is in this file.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from seqgrasp_env.models import allegro, panda
+from seqgrasp_env.models.scene import (
+    HIDDEN_GROUP, OBJECT_BIT, OBJECT_GROUP, PARK_POS, SceneConfig, build_scene_spec,
+    slot_geom_name, TABLE_BIT, HAND_BIT, TABLE_TOP_Z,
+)
+from seqgrasp_env.objects import CATALOGUE, OBJECT_NAMES, ObjectSpec, get_object
+from seqgrasp_env.opposition import FINGERS, MAX_STAGES
+
+#: Home posture: hand base (palm origin) at (0.50, 0, 0.30), palm facing the table, fingers
+#: along +x. Found with ``kinematics.solve_ik`` (see tests/test_models.py, which re-checks it).
+ARM_HOME = np.array([0.0, -0.171062, 0.0, -2.492887, 0.0, 2.321825, 0.0])
+#: Open hand: fingers straight, thumb at the low end of its rotation range.
+HAND_HOME = np.zeros(16)
+HAND_HOME[12] = 0.3
+
+#: Hand parts used by contact queries: the four fingers (by OS name) and the palm.
+HAND_PARTS: tuple[str, ...] = (*FINGERS, "palm")
+_PREFIX_TO_PART = {"ff": "index", "mf": "middle", "rf": "ring", "th": "thumb"}
+
+
+@dataclass
+class ContactSummary:
+    """Who touches what, from one ``mjData.contact`` snapshot.
+
+    Attributes:
+        hand_part: (S, 5) bool, slot s touches hand part p (order HAND_PARTS), own contacts only.
+        table: (S,) bool, slot s touches the table.
+        other_object: (S,) bool, slot s touches another object.
+        hand_table: bool, any hand geom touches the table.
+        arm_contact: bool, any arm/adapter geom touches the table or an object.
+    """
+
+    hand_part: np.ndarray
+    table: np.ndarray
+    other_object: np.ndarray
+    hand_table: bool
+    arm_contact: bool
+
+
+class Physics:
+    """The compiled SeqGrasp model plus named accessors.
+
+    Index attributes (numpy int arrays) address ``data.qpos`` / ``data.qvel`` / ``data.ctrl``:
+    ``arm_qpos``, ``arm_dof``, ``hand_qpos``, ``hand_dof``, ``arm_act``, ``hand_act``,
+    ``slot_qpos[s]`` (7 entries: pos + quat), ``slot_dof[s]`` (6).
+    """
+
+    def __init__(self, scene_config: SceneConfig = SceneConfig()):
+        self.scene_config = scene_config
+        self.model = build_scene_spec(scene_config).compile()
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        jid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)  # noqa: E731
+        aid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n)  # noqa: E731
+        arm_j = [jid(n) for n in panda.JOINT_NAMES]
+        hand_j = [jid(n) for n in allegro.JOINT_NAMES]
+        self.arm_qpos = m.jnt_qposadr[arm_j].copy()
+        self.arm_dof = m.jnt_dofadr[arm_j].copy()
+        self.hand_qpos = m.jnt_qposadr[hand_j].copy()
+        self.hand_dof = m.jnt_dofadr[hand_j].copy()
+        self.arm_act = np.array([aid(f"motor{k}") for k in range(1, 8)])
+        self.hand_act = np.array([aid(f"{n[:2]}a{n[-1]}") for n in allegro.JOINT_NAMES])
+        self._robot_qpos_ids = np.concatenate([self.arm_qpos, self.hand_qpos])
+        self.hand_ctrl_range = m.actuator_ctrlrange[self.hand_act].copy()
+        self.arm_torque_limit = m.actuator_ctrlrange[self.arm_act, 1].copy()
+
+        self.hand_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "hand_base")
+        self.palm_centre_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "palm_centre")
+        self.tip_sites = np.array([
+            mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"{p}_tip_centre")
+            for p in ("th", "ff", "mf", "rf")  # FINGERS order: thumb, index, middle, ring
+        ])
+        self.table_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "table")
+
+        # Geom -> hand part index (0..3 fingers in FINGERS order, 4 palm), -1 otherwise.
+        self.geom_hand_part = np.full(m.ngeom, -1, dtype=np.int64)
+        self.geom_is_arm = np.zeros(m.ngeom, dtype=bool)
+        for g in range(m.ngeom):
+            name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
+            if name == "palm_collision":
+                self.geom_hand_part[g] = 4
+            elif name[:3] in ("ff_", "mf_", "rf_", "th_"):
+                self.geom_hand_part[g] = FINGERS.index(_PREFIX_TO_PART[name[:2]])
+            elif name.startswith("link") or name.startswith("adapter"):
+                self.geom_is_arm[g] = True
+        self.hand_geoms = np.flatnonzero(self.geom_hand_part >= 0)
+
+        # Slots: bodies, free-joint addresses, per-object geom ids.
+        self.slot_body = np.array([
+            mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"slot{s}") for s in range(MAX_STAGES)
+        ])
+        slot_j = [jid(f"slot{s}_free") for s in range(MAX_STAGES)]
+        self.slot_qpos = np.array([np.arange(m.jnt_qposadr[j], m.jnt_qposadr[j] + 7) for j in slot_j])
+        self.slot_dof = np.array([np.arange(m.jnt_dofadr[j], m.jnt_dofadr[j] + 6) for j in slot_j])
+        self.slot_geoms = {
+            (s, o.name): mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, slot_geom_name(s, o.name))
+            for s in range(MAX_STAGES) for o in CATALOGUE
+        }
+        # Geom -> slot index, -1 for non-object geoms.
+        self.geom_slot = np.full(m.ngeom, -1, dtype=np.int64)
+        for (s, _), g in self.slot_geoms.items():
+            self.geom_slot[g] = s
+        self.slot_objects: list[str | None] = [None] * MAX_STAGES
+        self.active_slot_geom = np.full(MAX_STAGES, -1, dtype=np.int64)
+
+    # ------------------------------------------------------------------ object slots
+    def configure_slots(self, objects: list[str | None]) -> None:
+        """Put catalogue objects into the slots (``None`` parks a slot) and update the model.
+
+        Changes geom collision bits, groups, the body mass and inertia, then calls
+        ``mj_setConst`` so that derived quantities (subtree masses, inverse weights) follow.
+        Slot poses are not touched: set them with :meth:`set_slot_pose` afterwards.
+        """
+        if len(objects) != MAX_STAGES:
+            raise ValueError(f"expected {MAX_STAGES} slot entries, got {objects}")
+        m = self.model
+        for s, name in enumerate(objects):
+            spec: ObjectSpec | None = get_object(name) if name is not None else None
+            for o in OBJECT_NAMES:
+                g = self.slot_geoms[(s, o)]
+                on = spec is not None and o == spec.name
+                m.geom_contype[g] = OBJECT_BIT if on else 0
+                m.geom_conaffinity[g] = 0xF if on else 0
+                m.geom_group[g] = OBJECT_GROUP if on else HIDDEN_GROUP
+            b = self.slot_body[s]
+            if spec is None:
+                m.body_gravcomp[b] = 1.0
+                self.active_slot_geom[s] = -1
+            else:
+                m.body_gravcomp[b] = 0.0
+                m.body_mass[b] = spec.mass
+                m.body_inertia[b] = spec.inertia()
+                self.active_slot_geom[s] = self.slot_geoms[(s, spec.name)]
+            self.slot_objects[s] = name
+        mujoco.mj_setConst(m, self.data)
+
+    def park_slot(self, s: int) -> None:
+        self.set_slot_pose(s, PARK_POS + [0.3 * s, 0, 0], np.array([1.0, 0, 0, 0]))
+
+    def set_slot_pose(self, s: int, pos, quat) -> None:
+        self.data.qpos[self.slot_qpos[s]] = np.concatenate([pos, quat])
+        self.data.qvel[self.slot_dof[s]] = 0.0
+
+    def slot_pos(self, s: int) -> np.ndarray:
+        return self.data.xpos[self.slot_body[s]].copy()
+
+    def slot_quat(self, s: int) -> np.ndarray:
+        return self.data.xquat[self.slot_body[s]].copy()
+
+    def slot_linvel(self, s: int) -> np.ndarray:
+        return self.data.qvel[self.slot_dof[s][:3]].copy()
+
+    # ------------------------------------------------------------------ robot
+    def set_robot(self, arm_q: np.ndarray, hand_q: np.ndarray) -> None:
+        self.data.qpos[self.arm_qpos] = arm_q
+        self.data.qpos[self.hand_qpos] = hand_q
+        self.data.qvel[self.arm_dof] = 0.0
+        self.data.qvel[self.hand_dof] = 0.0
+
+    def robot_qpos(self) -> np.ndarray:
+        """(23,) arm joints then hand joints."""
+        return self.data.qpos[self.robot_qpos_ids].copy()
+
+    @property
+    def robot_qpos_ids(self) -> np.ndarray:
+        return self._robot_qpos_ids
+
+    def hand_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """Hand base (palm frame origin) position and rotation matrix (3, 3) in the world."""
+        return self.data.site_xpos[self.hand_site].copy(), self.data.site_xmat[self.hand_site].reshape(3, 3).copy()
+
+    def fingertips(self) -> np.ndarray:
+        """(4, 3) fingertip sphere centres in FINGERS order (thumb, index, middle, ring)."""
+        return self.data.site_xpos[self.tip_sites].copy()
+
+    def palm_centre(self) -> np.ndarray:
+        return self.data.site_xpos[self.palm_centre_site].copy()
+
+    # ------------------------------------------------------------------ contacts
+    def contacts(self) -> ContactSummary:
+        """Vectorised summary of the current contacts (no Python loop over contacts)."""
+        d = self.data
+        n = d.ncon
+        hand_part = np.zeros((MAX_STAGES, len(HAND_PARTS)), dtype=bool)
+        table = np.zeros(MAX_STAGES, dtype=bool)
+        other = np.zeros(MAX_STAGES, dtype=bool)
+        if n == 0:
+            return ContactSummary(hand_part, table, other, False, False)
+        geom = d.contact.geom[:n]
+        g1, g2 = geom[:, 0], geom[:, 1]
+        s1, s2 = self.geom_slot[g1], self.geom_slot[g2]
+        p1, p2 = self.geom_hand_part[g1], self.geom_hand_part[g2]
+        for sa, pb in ((s1, p2), (s2, p1)):
+            mask = (sa >= 0) & (pb >= 0)
+            hand_part[sa[mask], pb[mask]] = True
+        for sa, gb in ((s1, g2), (s2, g1)):
+            mask = (sa >= 0) & (gb == self.table_geom)
+            table[sa[mask]] = True
+        both = (s1 >= 0) & (s2 >= 0)
+        other[s1[both]] = True
+        other[s2[both]] = True
+        hand_table = bool(np.any(((p1 >= 0) & (g2 == self.table_geom))
+                                 | ((p2 >= 0) & (g1 == self.table_geom))))
+        arm = bool(np.any(self.geom_is_arm[g1] | self.geom_is_arm[g2]))
+        return ContactSummary(hand_part, table, other, hand_table, arm)
+
+    def hand_table_clearance(self) -> float:
+        """Lowest point of the hand's collision geoms above the table top (m), from AABBs.
+
+        Uses the geoms' bounding boxes (``geom_aabb`` rotated to the world), a cheap, slightly
+        conservative stand-in for the exact distance that needs no collision query.
+        """
+        d, m = self.data, self.model
+        g = self.hand_geoms
+        centre = d.geom_xpos[g] + np.einsum("nij,nj->ni", d.geom_xmat[g].reshape(-1, 3, 3),
+                                            m.geom_aabb[g, :3])
+        # Vertical half-extent of each rotated box: |R[2, :]| . half-sizes.
+        ext = np.einsum("nj,nj->n", np.abs(d.geom_xmat[g].reshape(-1, 3, 3)[:, 2, :]),
+                        m.geom_aabb[g, 3:])
+        return float(np.min(centre[:, 2] - ext) - TABLE_TOP_Z)
+
+    def is_unstable(self) -> bool:
+        """True if the state holds NaN/inf or MuJoCo raised a bad-state warning."""
+        d = self.data
+        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+            return True
+        bad = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL,
+               mujoco.mjtWarning.mjWARN_BADQPOS)
+        return any(d.warning[int(w)].number > 0 for w in bad)

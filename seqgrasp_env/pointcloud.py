@@ -1,0 +1,144 @@
+"""Partial object point clouds from simulated depth cameras, by ray casting.
+
+``mujoco.mj_multiRay`` needs no OpenGL, so this runs on any CPU machine. The camera is a pinhole
+of ``width x height`` pixels; a ray is cast only for pixels whose line of sight can meet an
+object, i.e. inside the image of an object's bounding sphere. Rays outside those boxes cannot hit
+an object, so the result equals that of casting every pixel and keeping object hits (a
+segmented depth image), at a fraction of the cost. Hits on the robot occlude (when
+``occlusion``), hits on anything but an object are dropped. The cloud is then down-sampled to
+exactly ``n_points`` by seeded random sampling (with replacement only when too few points).
+
+Shape glossary: M points per cloud, R rays.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from seqgrasp_env.models.scene import OBJECT_GROUP, ROBOT_GROUP
+
+
+@dataclass(frozen=True)
+class PointCloudConfig:
+    """Depth-camera settings.
+
+    Attributes:
+        n_points: M, points per observation (DESIGN.md: 512; DP3 uses 512).
+        cameras: names of the fixed cameras to fuse (the scene defines depth_front, depth_side).
+        width, height: virtual sensor resolution in pixels.
+        occlusion: robot geoms block rays (a real camera sees the hand in front of objects).
+        noise_std: Gaussian noise added to every point (m); 0 = off.
+        max_depth: rays longer than this are ignored (m).
+    """
+
+    n_points: int = 512
+    cameras: tuple[str, ...] = ("depth_front",)
+    width: int = 240
+    height: int = 180
+    occlusion: bool = True
+    noise_std: float = 0.0
+    max_depth: float = 3.0
+
+    def __post_init__(self) -> None:
+        if self.n_points < 1:
+            raise ValueError(f"PointCloudConfig.n_points must be >= 1, got {self.n_points}")
+        if self.width < 8 or self.height < 8:
+            raise ValueError(f"camera resolution too small: {self.width}x{self.height}")
+        if self.noise_std < 0:
+            raise ValueError(f"noise_std must be >= 0, got {self.noise_std}")
+        if not self.cameras:
+            raise ValueError("PointCloudConfig.cameras needs at least one camera")
+
+
+class DepthCamera:
+    """One fixed camera of the model, casting rays toward objects."""
+
+    def __init__(self, model: mujoco.MjModel, name: str, width: int, height: int,
+                 occlusion: bool, max_depth: float):
+        self.cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, name)
+        if self.cam_id < 0:
+            raise ValueError(f"unknown camera {name!r}")
+        self.width, self.height = width, height
+        self.focal = 0.5 * height / np.tan(0.5 * np.deg2rad(model.cam_fovy[self.cam_id]))
+        self.max_depth = max_depth
+        groups = np.zeros(6, dtype=np.uint8)
+        groups[OBJECT_GROUP] = 1
+        if occlusion:
+            groups[ROBOT_GROUP] = 1
+        self.geomgroup = groups
+        # Pixel-centre coordinates in the image plane (x right, y up), for ray directions.
+        self._u = np.arange(width) + 0.5 - 0.5 * width
+        self._v = 0.5 * height - (np.arange(height) + 0.5)
+
+    def roi_mask(self, centres: np.ndarray, radii: np.ndarray, pos, rot) -> np.ndarray:
+        """(H, W) bool: pixels that may see one of the spheres (centres (K, 3), radii (K,))."""
+        mask = np.zeros((self.height, self.width), dtype=bool)
+        local = (centres - pos) @ rot  # camera frame, camera looks along -z
+        for (x, y, z), r in zip(local, radii):
+            depth = -z
+            if depth <= r:  # behind or around the camera: skip (never happens in this scene)
+                continue
+            u, v = self.focal * x / depth, self.focal * y / depth
+            rp = self.focal * r / np.sqrt(depth * depth - r * r) + 1.0
+            c0 = int(np.clip(np.floor(u - rp + 0.5 * self.width), 0, self.width))
+            c1 = int(np.clip(np.ceil(u + rp + 0.5 * self.width), 0, self.width))
+            r0 = int(np.clip(np.floor(0.5 * self.height - v - rp), 0, self.height))
+            r1 = int(np.clip(np.ceil(0.5 * self.height - v + rp), 0, self.height))
+            mask[r0:r1, c0:c1] = True
+        return mask
+
+    def cast(self, model, data, centres, radii, object_geoms: np.ndarray) -> np.ndarray:
+        """World points (R_hit, 3) where rays hit one of ``object_geoms``."""
+        pos = data.cam_xpos[self.cam_id].copy()
+        rot = data.cam_xmat[self.cam_id].reshape(3, 3)
+        mask = self.roi_mask(centres, radii, pos, rot)
+        rows, cols = np.nonzero(mask)
+        n = rows.size
+        if n == 0:
+            return np.zeros((0, 3))
+        dirs_cam = np.stack([self._u[cols], self._v[rows], -np.full(n, self.focal)], axis=1)
+        dirs_cam /= np.linalg.norm(dirs_cam, axis=1, keepdims=True)
+        dirs = dirs_cam @ rot.T
+        geomid = np.empty(n, dtype=np.int32)
+        dist = np.empty(n, dtype=np.float64)
+        mujoco.mj_multiRay(model, data, pos, dirs.reshape(-1), self.geomgroup, 1, -1, geomid,
+                           dist, None, n, self.max_depth)
+        hit = np.isin(geomid, object_geoms) & (dist >= 0)
+        return pos + dirs[hit] * dist[hit, None]
+
+
+class PointCloudSensor:
+    """Fuses the configured cameras and returns exactly M object points."""
+
+    def __init__(self, model: mujoco.MjModel, config: PointCloudConfig = PointCloudConfig()):
+        self.config = config
+        self.cameras = [DepthCamera(model, c, config.width, config.height, config.occlusion,
+                                    config.max_depth) for c in config.cameras]
+        self.last_raw_count = 0
+
+    def raw_points(self, model, data, object_geoms: np.ndarray, centres: np.ndarray,
+                   radii: np.ndarray) -> np.ndarray:
+        """All object hits of all cameras, (R_hit, 3)."""
+        clouds = [cam.cast(model, data, centres, radii, object_geoms) for cam in self.cameras]
+        return np.concatenate(clouds, axis=0)
+
+    def observe(self, model, data, object_geoms, centres, radii,
+                rng: np.random.Generator) -> tuple[np.ndarray, int]:
+        """Returns ((M, 3) float32 cloud, number of raw hits). Zeros if nothing is visible."""
+        m = self.config.n_points
+        pts = self.raw_points(model, data, np.asarray(object_geoms), centres, radii)
+        n = pts.shape[0]
+        self.last_raw_count = n
+        if n == 0:
+            return np.zeros((m, 3), dtype=np.float32), 0
+        if n >= m:
+            idx = rng.choice(n, size=m, replace=False)
+        else:
+            idx = np.concatenate([np.arange(n), rng.integers(0, n, size=m - n)])
+        cloud = pts[idx]
+        if self.config.noise_std > 0:
+            cloud = cloud + rng.normal(0.0, self.config.noise_std, size=cloud.shape)
+        return cloud.astype(np.float32), n

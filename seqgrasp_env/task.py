@@ -1,0 +1,258 @@
+"""Task logic of SeqGrasp: stage set-up, observation, hold/success predicates, reward.
+
+The task reads and writes the simulation only through :class:`seqgrasp_env.physics.Physics`;
+the Gymnasium class (``env.py``) wires spaces, the step order and rendering around it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from seqgrasp_env import rewards as R
+from seqgrasp_env.kinematics import axis_angle_to_quat, mat_to_quat, quat_to_axis_angle
+from seqgrasp_env.models.scene import NOMINAL_SPOT, TABLE_TOP_Z
+from seqgrasp_env.objects import get_object
+from seqgrasp_env.opposition import (
+    FINGER_JOINTS, FINGERS, MAX_STAGES, history_vector, idle_fingers, os_fingers, os_vector,
+)
+from seqgrasp_env.physics import ARM_HOME, HAND_HOME, HAND_PARTS, Physics
+from seqgrasp_env.pointcloud import PointCloudSensor
+from seqgrasp_env.state import StageState
+
+#: Orientation of the hand base for top-down grasps: palm normal (palm +x) to world -z,
+#: fingers (palm +z) along world +x (DESIGN.md "Physics facts"). Axis-angle (0, pi/2, 0).
+TOP_DOWN_QUAT = np.array([np.sqrt(0.5), 0.0, np.sqrt(0.5), 0.0])
+
+
+@dataclass(frozen=True)
+class PlacementConfig:
+    """Target placement: uniform +-xy_range around NOMINAL_SPOT, yaw +-yaw_range (DESIGN.md)."""
+
+    xy_range: float = 0.10
+    yaw_range: float = np.deg2rad(45.0)
+    #: Minimum gap (m) between the new target and the hand / held objects at placement.
+    clearance: float = 0.02
+    max_tries: int = 100
+
+
+#: Hand-base position at ARM_HOME (checked by tests/test_models.py).
+HOME_HAND_POS = np.array([0.50, 0.0, 0.30])
+
+
+def home_action() -> np.ndarray:
+    """The action that holds the home posture (hand base pose of ARM_HOME, open hand)."""
+    return np.concatenate([HOME_HAND_POS, quat_to_axis_angle(TOP_DOWN_QUAT), HAND_HOME])
+
+
+@dataclass
+class Episode:
+    """Per-stage bookkeeping (reset by :meth:`SeqGraspTask.reset`)."""
+
+    stage: int = 1
+    os: str = "f1"
+    history: list[str] = field(default_factory=list)
+    objects: list[str] = field(default_factory=list)  # slot order; last = target
+    target_rest_z: float = 0.0
+    idle_joints: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    idle_q0: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    held_rel0: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    os_contact_made: bool = False
+    start_action: np.ndarray = field(default_factory=lambda: np.zeros(22))
+
+    @property
+    def target_slot(self) -> int:
+        return self.stage - 1
+
+    @property
+    def held_slots(self) -> list[int]:
+        return list(range(self.stage - 1))
+
+
+class SeqGraspTask:
+    """Sets up stages, observes, and scores them."""
+
+    def __init__(self, physics: Physics, reward_config: R.RewardConfig,
+                 sensor: PointCloudSensor | None, placement: PlacementConfig = PlacementConfig()):
+        self.physics = physics
+        self.reward_config = reward_config
+        self.sensor = sensor
+        self.placement = placement
+        self.ep = Episode()
+        self._active_parts: list[int] = []
+        self._off_os_fingers: list[int] = []
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, rng: np.random.Generator, stage: int, os: str, target: str,
+              init_state: StageState | None) -> np.ndarray:
+        """Build the stage; returns the initial action (the controller's starting target)."""
+        p = self.physics
+        history = list(init_state.history) if init_state is not None else []
+        held = list(init_state.objects) if init_state is not None else []
+        objects = held + [target]
+        p.configure_slots(objects + [None] * (MAX_STAGES - len(objects)))
+        mujoco.mj_resetData(p.model, p.data)
+        for s in range(len(objects), MAX_STAGES):
+            p.park_slot(s)
+        if init_state is None:
+            p.set_robot(ARM_HOME, HAND_HOME)
+            action = home_action()
+        else:
+            p.data.qpos[p.robot_qpos_ids] = init_state.robot_qpos
+            p.data.qvel[np.concatenate([p.arm_dof, p.hand_dof])] = init_state.robot_qvel
+            for s in range(len(held)):
+                p.data.qpos[p.slot_qpos[s]] = init_state.object_qpos[s]
+                p.data.qvel[p.slot_dof[s]] = init_state.object_qvel[s]
+            action = init_state.action.copy()
+        rest_z = self._place_target(rng, len(objects) - 1, get_object(target))
+        mujoco.mj_forward(p.model, p.data)
+
+        ep = Episode(stage=stage, os=os, history=history, objects=objects, target_rest_z=rest_z,
+                     start_action=action.copy())
+        idle = idle_fingers(os, history)
+        ep.idle_joints = np.array(sorted(j for f in idle for j in FINGER_JOINTS[f]), dtype=np.int64)
+        ep.idle_q0 = p.data.qpos[p.hand_qpos[ep.idle_joints]].copy()
+        ep.held_rel0 = self._held_relative_positions(ep.held_slots)
+        self.ep = ep
+        fingers = os_fingers(os)
+        self._active_parts = [FINGERS.index(f) for f in fingers]
+        if os == "f4":  # ring against the palm: the palm is an active part
+            self._active_parts.append(HAND_PARTS.index("palm"))
+        self._off_os_fingers = [FINGERS.index(f) for f in FINGERS if f not in fingers]
+        return action
+
+    def _place_target(self, rng: np.random.Generator, slot: int, obj) -> float:
+        """Sample the target pose on the table, clear of the hand and held objects."""
+        p, cfg = self.physics, self.placement
+        z = TABLE_TOP_Z + obj.half_height
+        for _ in range(cfg.max_tries):
+            xy = NOMINAL_SPOT + rng.uniform(-cfg.xy_range, cfg.xy_range, size=2)
+            yaw = rng.uniform(-cfg.yaw_range, cfg.yaw_range)
+            quat = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+            p.set_slot_pose(slot, [xy[0], xy[1], z], quat)
+            if slot == 0 or self._placement_clear(slot, np.array([xy[0], xy[1], z]), obj):
+                return z
+        raise RuntimeError(
+            f"could not place {obj.name} clear of the hand and held objects in "
+            f"{cfg.max_tries} tries; the start state holds the hand too low"
+        )
+
+    def _placement_clear(self, slot: int, centre: np.ndarray, obj) -> bool:
+        p = self.physics
+        mujoco.mj_kinematics(p.model, p.data)
+        r = obj.bounding_radius + self.placement.clearance
+        hand_pts = np.vstack([p.fingertips(), p.palm_centre()[None], p.hand_pose()[0][None]])
+        if np.min(np.linalg.norm(hand_pts - centre, axis=1)) < r + 0.015:
+            return False
+        for s in range(slot):
+            other = get_object(p.slot_objects[s])
+            if np.linalg.norm(p.data.qpos[p.slot_qpos[s][:3]] - centre) < r + other.bounding_radius:
+                return False
+        return True
+
+    def _held_relative_positions(self, slots: list[int]) -> np.ndarray:
+        """Positions of the given slots in the hand-base frame, (K, 3)."""
+        pos, rot = self.physics.hand_pose()
+        return np.array([rot.T @ (self.physics.slot_pos(s) - pos) for s in slots]).reshape(-1, 3)
+
+    # ------------------------------------------------------------------ observation
+    def observe(self, rng: np.random.Generator, with_point_cloud: bool) -> tuple[dict, int]:
+        """The observation dict (DESIGN.md table) and the raw number of cloud hits."""
+        p, ep = self.physics, self.ep
+        n_pts = self.sensor.config.n_points if self.sensor is not None else 0
+        if with_point_cloud and self.sensor is not None:
+            slots = list(range(ep.stage))
+            geoms = p.active_slot_geom[slots]
+            centres = np.array([p.slot_pos(s) for s in slots])
+            radii = np.array([get_object(p.slot_objects[s]).bounding_radius + 0.005 for s in slots])
+            cloud, raw = self.sensor.observe(p.model, p.data, geoms, centres, radii, rng)
+        else:
+            cloud, raw = np.zeros((n_pts, 3), dtype=np.float32), 0
+        obs = {
+            "opposition": os_vector(ep.os),
+            "history": history_vector(ep.history),
+            "qpos": p.robot_qpos().astype(np.float32),
+            "point_cloud": cloud,
+        }
+        return obs, raw
+
+    # ------------------------------------------------------------------ evaluation
+    def evaluate(self) -> dict:
+        """Hold flags, success and every reward term for the current state."""
+        p, ep, cfg = self.physics, self.ep, self.reward_config
+        c = p.contacts()
+        t = ep.target_slot
+        held_slots = ep.held_slots
+        held = np.array([c.hand_part[s].any() and not c.table[s] for s in held_slots], dtype=bool)
+        target_in_hand = bool(c.hand_part[t].any() and not c.table[t])
+        dz = float(p.slot_pos(t)[2] - ep.target_rest_z)
+        lift = R.lift_score(dz, cfg.lift_height)
+        lifted = dz >= cfg.lift_height
+        success = bool(lifted and target_in_hand and held.all())
+
+        target = get_object(p.slot_objects[t])
+        centre = p.slot_pos(t)
+        part_pos = np.vstack([p.fingertips(), p.palm_centre()[None]])[self._active_parts]
+        part_dist = np.linalg.norm(part_pos - centre, axis=1) - target.half_width
+        part_contact = c.hand_part[t, self._active_parts]
+        if part_contact.any():
+            ep.os_contact_made = True
+        off_os_contact = bool(c.hand_part[t, self._off_os_fingers].any())
+        rel = self._held_relative_positions(held_slots)
+        drift = np.linalg.norm(rel - ep.held_rel0, axis=1) if held_slots else np.zeros(0)
+        idle_q = p.data.qpos[p.hand_qpos[ep.idle_joints]]
+        clearance = p.hand_table_clearance()
+
+        raw = {
+            "succ": R.reward_succ(cfg.r_succ),
+            "ina": R.reward_ina(idle_q, ep.idle_q0),
+            "grasp": R.reward_grasp(part_dist, part_contact, lift, cfg.reach_scale, cfg.w_reach,
+                                    cfg.w_contact, cfg.w_lift),
+            "maintain": R.reward_maintain(bool(part_contact.any()), held, drift, cfg.w_maintain,
+                                          cfg.maintain_scale),
+            "avoid": R.reward_avoid(c.hand_table, clearance, off_os_contact,
+                                    ep.os_contact_made and not part_contact.any(),
+                                    cfg.w_table, cfg.w_near, cfg.near_distance, cfg.w_off_os),
+        }
+        terms = {k: (v if cfg.enabled(k) else 0.0) for k, v in raw.items()}
+        reward = R.combine(terms, success, cfg)
+        return {
+            "reward": reward,
+            "terms": terms,
+            "is_success": success,
+            "held": held,
+            "target_held": target_in_hand,
+            "target_dz": dz,
+            "lift_score": lift,
+            "drift": drift,
+            "hand_table_contact": c.hand_table,
+            "os_contact": bool(part_contact.any()),
+        }
+
+    # ------------------------------------------------------------------ export
+    def stage_state(self, action: np.ndarray) -> StageState:
+        """The current state as the start state of the next stage (target becomes held)."""
+        p, ep = self.physics, self.ep
+        slots = list(range(ep.stage))
+        dofs = np.concatenate([p.arm_dof, p.hand_dof])
+        return StageState(
+            history=ep.history + [ep.os], objects=list(ep.objects),
+            robot_qpos=p.robot_qpos(), robot_qvel=p.data.qvel[dofs].copy(),
+            object_qpos=np.array([p.data.qpos[p.slot_qpos[s]] for s in slots]),
+            object_qvel=np.array([p.data.qvel[p.slot_dof[s]] for s in slots]),
+            action=np.asarray(action, dtype=np.float64).copy(),
+        )
+
+
+def action_to_targets(action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Split a (22,) action into (position (3,), quaternion (4,), hand joint targets (16,))."""
+    return action[:3], axis_angle_to_quat(action[3:6]), action[6:]
+
+
+def current_hand_action(physics: Physics) -> np.ndarray:
+    """The action that would hold the robot where it is now."""
+    pos, rot = physics.hand_pose()
+    return np.concatenate([pos, quat_to_axis_angle(mat_to_quat(rot)),
+                           physics.data.qpos[physics.hand_qpos]])
