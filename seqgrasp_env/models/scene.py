@@ -102,6 +102,8 @@ def _add_slots(spec: mujoco.MjSpec) -> None:
         body.gravcomp = 1.0  # parked; the task sets 0 when the slot holds an object in play
         first = CATALOGUE[0]
         body.explicitinertial = True
+        body.ipos = [0.0, 0.0, 0.0]  # must be explicit: left unset it compiles to the body pos
+        body.iquat = [1.0, 0.0, 0.0, 0.0]
         body.mass = first.mass
         body.inertia = list(first.inertia())
         for obj in CATALOGUE:
@@ -157,6 +159,7 @@ def build_scene_spec(cfg: SceneConfig = SceneConfig()) -> mujoco.MjSpec:
         rgba=[0.3, 0.3, 0.3, 1], mass=0.0,
     )
     adapter.explicitinertial = True
+    adapter.ipos = [0.0, 0.0, ADAPTER_LENGTH / 2]
     adapter.mass = 0.1
     adapter.inertia = [4e-5, 4e-5, 6e-5]
     add_allegro(adapter, spec, cfg.hand, pos=tuple(PALM_IN_FLANGE_POS),

@@ -1,0 +1,122 @@
+"""Pose(b, f_k): heuristic grasp poses from the object's dimensions and the hand's geometry.
+
+Paper Sec. "Dataset Curation": a top-down approach for the finger-finger OSes f1, f2, f3 and a
+side approach for the ring-palm OS f4. Starting points for every number are the feasibility
+study in DESIGN.md ("Physics facts"); the tuning is recorded next to each constant.
+
+Frames: the hand base is the palm frame origin. In the top-down orientation the palm normal
+(palm +x) points to world -z and the fingers (palm +z) along world +x, turned by a yaw about
+world z that aligns the grasp with a box face. A palm-frame point p lands at
+``hand_pos + R @ p`` in the world.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from seqgrasp_env.expert.hand_fk import fingertips_in_palm
+from seqgrasp_env.models.allegro import JOINT_RANGES
+from seqgrasp_env.objects import ObjectSpec
+from seqgrasp_env.opposition import FINGER_JOINTS, busy_fingers
+from seqgrasp_env.kinematics import mat_to_quat
+
+TIP_RADIUS = 0.012  #: Allegro fingertip sphere radius (robot_facts.md 1.4)
+#: Palm-frame rotation of the top-down approach (columns: palm x, y, z in the world).
+R_TOP = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+
+
+def rot_z(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _set_finger(q: np.ndarray, finger: str, values) -> None:
+    q[list(FINGER_JOINTS[finger])] = values
+
+
+@dataclass
+class GraspPlan:
+    """What the executor needs for one grasp.
+
+    Attributes:
+        os: the OS name.
+        hand_pos: (3,) hand-base position at the grasp; hand_quat: (4,) its orientation.
+        approach: (3,) unit vector along which the hand comes in (world), ending at hand_pos.
+        approach_distance: length (m) of the straight approach.
+        open_q: (16,) hand targets during approach; close_q: (16,) targets at closure.
+    """
+
+    os: str
+    hand_pos: np.ndarray
+    hand_quat: np.ndarray
+    approach: np.ndarray
+    approach_distance: float
+    open_q: np.ndarray
+    close_q: np.ndarray
+
+
+def _box_yaw(obj: ObjectSpec, obj_yaw: float) -> float:
+    """Hand yaw that aligns the grasp with a box face (within +-45 deg); 0 for round objects."""
+    if obj.kind != "box":
+        return 0.0
+    return float((obj_yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4)
+
+
+# ---------------------------------------------------------------- f1: thumb-index pinch
+#: Interpolation endpoints of the pinch (DESIGN.md: closed index ~(0, 0.7-0.9, 0.6, 0.6-0.7),
+#: thumb ~(0.9-1.0, 0.6-0.7, 0.55-0.6, 0.6-0.7)).
+F1_INDEX_OPEN, F1_INDEX_CLOSED = np.array([0.0, 0.2, 0.1, 0.1]), np.array([0.0, 1.0, 0.75, 0.8])
+F1_THUMB_OPEN, F1_THUMB_CLOSED = np.array([0.95, 0.3, 0.1, 0.1]), np.array([1.0, 0.8, 0.7, 0.8])
+F1_SQUEEZE = 0.012  #: extra tip closure (m) past contact, turned into servo force
+
+
+def _f1_q(s: float, base_q: np.ndarray) -> np.ndarray:
+    q = base_q.copy()
+    _set_finger(q, "index", F1_INDEX_OPEN + s * (F1_INDEX_CLOSED - F1_INDEX_OPEN))
+    _set_finger(q, "thumb", F1_THUMB_OPEN + s * (F1_THUMB_CLOSED - F1_THUMB_OPEN))
+    return np.clip(q, JOINT_RANGES[:, 0], JOINT_RANGES[:, 1])
+
+
+def _pinch_gap(q: np.ndarray, a: int, b: int) -> tuple[float, np.ndarray]:
+    tips = fingertips_in_palm(q)
+    return float(np.linalg.norm(tips[a] - tips[b])), 0.5 * (tips[a] + tips[b])
+
+
+def _solve_closure(qfun, base_q, width: float, a: int, b: int, s_max: float = 1.6):
+    """Find s where the tip gap equals ``width`` + 2 tip radii; returns (s_contact, midpoint)."""
+    target = width + 2 * TIP_RADIUS
+    grid = np.linspace(0.0, s_max, 81)
+    gaps = np.array([_pinch_gap(qfun(s, base_q), a, b)[0] for s in grid])
+    below = np.flatnonzero(gaps <= target)
+    s_c = grid[below[0]] if below.size else grid[-1]
+    return float(s_c), _pinch_gap(qfun(s_c, base_q), a, b)[1]
+
+
+def plan_f1(obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np.ndarray) -> GraspPlan:
+    rot = rot_z(_box_yaw(obj, yaw)) @ R_TOP
+    # The pinch axis runs along the hand's fingers, i.e. the box's x extent after alignment.
+    width = 2 * (obj.size[0] if obj.kind == "box" else obj.half_width)
+    s_c, mid = _solve_closure(_f1_q, base_q, width, 0, 1)
+    # Squeeze: close further until the gap shrinks by F1_SQUEEZE.
+    s_g, _ = _solve_closure(_f1_q, base_q, max(width - F1_SQUEEZE, 0.0), 0, 1)
+    hand_pos = pos - rot @ mid
+    return GraspPlan("f1", hand_pos, mat_to_quat(rot), np.array([0.0, 0.0, -1.0]), 0.10,
+                     _f1_q(0.0, base_q), _f1_q(s_g, base_q))
+
+
+def plan_grasp(os: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, start_q: np.ndarray,
+               history: list[str]) -> GraspPlan:
+    """Pose(b, f_k): the grasp plan of OS ``os`` for object ``obj`` resting at ``pos``/``yaw``.
+
+    Fingers that hold earlier objects (``history``) keep their joint targets from ``start_q``.
+    """
+    planners = {"f1": plan_f1}
+    if os not in planners:
+        raise ValueError(f"no grasp heuristic for OS {os!r} yet; available: {sorted(planners)}")
+    plan = planners[os](obj, np.asarray(pos, float), yaw, np.asarray(start_q, float).copy())
+    for f in busy_fingers(history):
+        for q in (plan.open_q, plan.close_q):
+            _set_finger(q, f, start_q[list(FINGER_JOINTS[f])])
+    return plan

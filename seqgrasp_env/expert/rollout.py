@@ -1,0 +1,48 @@
+"""Run the expert in a SeqGrasp env: plan from the privileged object pose, then execute."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from seqgrasp_env.expert.executor import ExecutorConfig, scripted_actions
+from seqgrasp_env.expert.poses import GraspPlan, plan_grasp
+from seqgrasp_env.objects import get_object
+
+
+def _yaw(quat: np.ndarray) -> float:
+    w, x, y, z = quat
+    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
+def plan_for_env(env) -> tuple[GraspPlan, np.ndarray]:
+    """Plan the current stage's grasp of a freshly reset env; returns (plan, start action)."""
+    base = env.unwrapped
+    task, p = base.task, base.physics
+    ep = task.ep
+    obj = get_object(ep.objects[-1])
+    pos, quat = p.slot_pos(ep.target_slot), p.slot_quat(ep.target_slot)
+    start = ep.start_action.copy()
+    plan = plan_grasp(ep.os, obj, pos, _yaw(quat), start[6:], ep.history)
+    return plan, start
+
+
+def run_expert_episode(env, seed: int | None = None, options: dict | None = None,
+                       cfg: ExecutorConfig = ExecutorConfig(), record: bool = False) -> dict:
+    """Reset, plan, execute. Returns success, final info and (optionally) the trajectory."""
+    obs, info = env.reset(seed=seed, options=options)
+    plan, start = plan_for_env(env)
+    actions = scripted_actions(plan, start, cfg)
+    traj = {"observations": [obs], "actions": [], "rewards": [], "infos": [info]}
+    truncated = False
+    for a in actions:
+        obs, r, terminated, truncated, info = env.step(a.astype(np.float32))
+        if record:
+            traj["observations"].append(obs)
+            traj["actions"].append(a.astype(np.float32))
+            traj["rewards"].append(r)
+            traj["infos"].append(info)
+        if terminated or truncated:
+            break
+    return {"success": bool(info["is_success"]), "info": info, "plan": plan,
+            "trajectory": traj if record else None, "steps": len(actions),
+            "truncated": truncated}
