@@ -211,14 +211,20 @@ class SeqGraspEnv(gym.Env):
         self.controller.set_target(pos, quat)
         self.physics.data.ctrl[self.physics.hand_act] = hand
 
-    def _simulate(self) -> None:
+    def _simulate(self) -> bool:
+        """Run ``frame_skip`` physics steps; False as soon as the state blows up."""
         p, ctrl = self.physics, self.controller
         m, d = p.model, p.data
         act = p.arm_act
         for _ in range(self.frame_skip):
             mujoco.mj_step1(m, d)
-            d.ctrl[act] = ctrl.compute_torque()
+            try:
+                d.ctrl[act] = ctrl.compute_torque()
+            except np.linalg.LinAlgError:  # singular inertia: the state is already garbage
+                return False
             mujoco.mj_step2(m, d)
+        # MuJoCo resets a diverged state itself and counts a warning: checked once per step.
+        return not p.is_unstable()
 
     def _info(self, ev: dict, raw_points: int, clipped: int, unstable: bool) -> dict:
         ep = self.task.ep
@@ -265,9 +271,8 @@ class SeqGraspEnv(gym.Env):
         a = np.clip(a, low, high)
         self._action = a
         self._apply_targets(a)
-        self._simulate()
+        unstable = not self._simulate()
         self._elapsed += 1
-        unstable = self.physics.is_unstable()
         if unstable:
             obs = self._safe_observation()
             ev = dict(self._last_eval, reward=0.0, is_success=False,
