@@ -94,7 +94,8 @@ def _solve_closure(qfun, base_q, width: float, a: int, b: int, s_max: float = 1.
     return float(s_c), _pinch_gap(qfun(s_c, base_q), a, b)[1]
 
 
-def plan_f1(obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np.ndarray) -> GraspPlan:
+def plan_f1(obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np.ndarray,
+            busy: set[str] = frozenset()) -> GraspPlan:
     rot = rot_z(_box_yaw(obj, yaw)) @ R_TOP
     # The pinch axis runs along the hand's fingers, i.e. the box's x extent after alignment.
     width = 2 * (obj.size[0] if obj.kind == "box" else obj.half_width)
@@ -106,17 +107,115 @@ def plan_f1(obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np.ndarray) ->
                      _f1_q(0.0, base_q), _f1_q(s_g, base_q))
 
 
+# ---------------------------------------------------------------- f2 / f3: two-finger clamp
+#: Fingers straight down (j1 = pi/2, j2 = j3 = 0): only then does j0 act as a scissor whose
+#: axis runs along the finger (DESIGN.md "Physics facts").
+CLAMP_J1 = 1.57
+#: Gap between the parallel finger boxes at j0 = 0 (measured with mj_geomDistance on the hand
+#: model: 1.67 cm between the boxes, 2.1 cm between the narrower tip capsules).
+CLAMP_GAP_BOX, CLAMP_GAP_TIP = 0.0167, 0.021
+CLAMP_TIP_DEPTH = 0.100  #: palm-x depth below which the tip capsules do the clamping
+CLAMP_HAND_Z = 0.140  #: palm height: the tip capsules' lowest point 0.133 m below the palm
+CLAMP_OPEN_MARGIN = 0.22  #: j0 opening (rad) past the contact angle during the approach
+CLAMP_SQUEEZE = 0.10  #: j0 closure (rad) past the contact angle (DESIGN.md: ~0.1)
+CLAMP_MAX_DEPTH = 0.120  #: deepest contact used for the contact angle (m)
+#: (upper finger, lower finger) in palm y: the upper opens with +j0, the lower with -j0.
+CLAMP_FINGERS = {"f2": ("index", "middle"), "f3": ("middle", "ring")}
+
+
+def _clamp_q(base_q: np.ndarray, fingers: tuple[str, str], j0: tuple[float, float]) -> np.ndarray:
+    q = base_q.copy()
+    for f, a in zip(fingers, j0):
+        _set_finger(q, f, [a, CLAMP_J1, 0.0, 0.0])
+    return np.clip(q, JOINT_RANGES[:, 0], JOINT_RANGES[:, 1])
+
+
+def _clamp_centre(fingers: tuple[str, str]) -> np.ndarray:
+    """Palm-frame (y, z) midway between the two straight-down fingers at j0 = 0."""
+    q = _clamp_q(np.zeros(16), fingers, (0.0, 0.0))
+    tips = fingertips_in_palm(q)
+    idx = [("thumb", "index", "middle", "ring").index(f) for f in fingers]
+    return 0.5 * (tips[idx[0]] + tips[idx[1]])
+
+
+def plan_clamp(os: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np.ndarray,
+               busy: set[str] = frozenset()) -> GraspPlan:
+    fingers = CLAMP_FINGERS[os]
+    rot = rot_z(_box_yaw(obj, yaw)) @ R_TOP
+    # The fingers clamp along palm y = the box's y extent after alignment.
+    w = obj.size[1] if obj.kind == "box" else obj.half_width
+    centre = _clamp_centre(fingers)
+    hand_z = max(CLAMP_HAND_Z, 2 * obj.half_height + 0.03)
+    depth = hand_z - obj.half_height  # palm-x depth of the object centre
+    d_c = min(depth, CLAMP_MAX_DEPTH)
+    gap = CLAMP_GAP_TIP if d_c > CLAMP_TIP_DEPTH else CLAMP_GAP_BOX
+    theta_c = float(np.arcsin(np.clip((2 * w - gap) / (2 * d_c), -1.0, 1.0)))
+    open_a = theta_c + CLAMP_OPEN_MARGIN
+    close_a = theta_c - CLAMP_SQUEEZE
+    open_q = _clamp_q(base_q, fingers, (open_a, -open_a))
+    close_q = _clamp_q(base_q, fingers, (close_a, -close_a))
+    p_obj = np.array([depth, centre[1], centre[2]])
+    hand_pos = pos - rot @ p_obj
+    return GraspPlan(os, hand_pos, mat_to_quat(rot), np.array([0.0, 0.0, -1.0]), 0.10,
+                     open_q, close_q)
+
+
+def plan_f2(obj, pos, yaw, base_q, busy=frozenset()) -> GraspPlan:
+    return plan_clamp("f2", obj, pos, yaw, base_q, busy)
+
+
+def plan_f3(obj, pos, yaw, base_q, busy=frozenset()) -> GraspPlan:
+    return plan_clamp("f3", obj, pos, yaw, base_q, busy)
+
+
+# ---------------------------------------------------------------- f4: ring hooks into the palm
+#: Side orientation: palm +x (normal) -> world +y, palm +y (index side) -> world +z, palm +z
+#: (fingers) -> world +x: the top-down pose rolled 90 deg about the finger axis, so the ring is
+#: the lowest finger. Yawed about world z to align with a box face. IK (kinematics.solve_ik)
+#: reaches the table area for palm yaws 20-120 deg; palm-normal +y is 90 deg.
+R_SIDE = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+F4_HAND_Z = 0.07  #: palm height (DESIGN.md: lower and the ring tip hits the table)
+F4_RING_OPEN = np.array([0.0, -0.1, 0.0, 0.0])
+F4_RING_CLOSED = np.array([0.0, 1.4, 1.4, 1.2])
+F4_CLEAR = np.array([0.0, -0.19, 0.0, 0.0])  #: index/middle bent back out of the way
+F4_THUMB_PARK = np.array([0.263, 0.0, 0.0, 0.0])
+F4_PALM_FACE = 0.0111  #: palm-x of the palmar face
+F4_STANDOFF = 0.004  #: gap between object and palm face at the end of the approach
+F4_Z = -0.005  #: palm-z (along the fingers) of the object centre, relative to -w
+F4_APPROACH = 0.08
+
+
+def plan_f4(obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np.ndarray,
+            busy: set[str] = frozenset()) -> GraspPlan:
+    rot = rot_z(_box_yaw(obj, yaw)) @ R_SIDE
+    w = obj.size[1] if obj.kind == "box" else obj.half_width
+    p_obj = np.array([F4_PALM_FACE + w + F4_STANDOFF, obj.half_height - F4_HAND_Z, F4_Z - w])
+    hand_pos = pos - rot @ p_obj
+    open_q = base_q.copy()
+    for f in ("index", "middle"):
+        if f not in busy:
+            _set_finger(open_q, f, F4_CLEAR)
+    if "thumb" not in busy:
+        _set_finger(open_q, "thumb", F4_THUMB_PARK)
+    close_q = open_q.copy()
+    _set_finger(open_q, "ring", F4_RING_OPEN)
+    _set_finger(close_q, "ring", F4_RING_CLOSED)
+    return GraspPlan("f4", hand_pos, mat_to_quat(rot), rot[:, 0].copy(), F4_APPROACH,
+                     open_q, close_q)
+
+
 def plan_grasp(os: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, start_q: np.ndarray,
                history: list[str]) -> GraspPlan:
     """Pose(b, f_k): the grasp plan of OS ``os`` for object ``obj`` resting at ``pos``/``yaw``.
 
     Fingers that hold earlier objects (``history``) keep their joint targets from ``start_q``.
     """
-    planners = {"f1": plan_f1}
+    planners = {"f1": plan_f1, "f2": plan_f2, "f3": plan_f3, "f4": plan_f4}
     if os not in planners:
         raise ValueError(f"no grasp heuristic for OS {os!r} yet; available: {sorted(planners)}")
-    plan = planners[os](obj, np.asarray(pos, float), yaw, np.asarray(start_q, float).copy())
-    for f in busy_fingers(history):
+    busy = busy_fingers(history)
+    plan = planners[os](obj, np.asarray(pos, float), yaw, np.asarray(start_q, float).copy(), busy)
+    for f in busy:
         for q in (plan.open_q, plan.close_q):
             _set_finger(q, f, start_q[list(FINGER_JOINTS[f])])
     return plan
