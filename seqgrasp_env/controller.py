@@ -36,11 +36,16 @@ class OSCConfig:
     #: are approached at this error, which keeps torques bounded for far-away targets.
     max_pos_error: float = 0.15
     max_ori_error: float = 0.8
+    #: Physics steps per OSC evaluation; the torque is held in between. 1 = at the simulation
+    #: rate, as robosuite. Larger values trade fidelity for speed (benchmarks/env_speed.py).
+    update_every: int = 1
 
     def __post_init__(self) -> None:
         for name in ("kp_pos", "kp_ori", "damping_ratio", "max_pos_error", "max_ori_error"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"OSCConfig.{name} must be > 0, got {getattr(self, name)}")
+        if self.update_every < 1:
+            raise ValueError(f"OSCConfig.update_every must be >= 1, got {self.update_every}")
         if self.kp_null < 0:
             raise ValueError(f"OSCConfig.kp_null must be >= 0, got {self.kp_null}")
 

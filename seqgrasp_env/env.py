@@ -137,6 +137,9 @@ class SeqGraspEnv(gym.Env):
             p.model, p.data, p.hand_site, p.arm_dof, p.arm_qpos, p.arm_torque_limit, ARM_HOME,
             osc_config or OSCConfig(),
         )
+        if frame_skip % self.controller.config.update_every:
+            raise ValueError(f"frame_skip {frame_skip} is not a multiple of "
+                             f"OSCConfig.update_every {self.controller.config.update_every}")
         self.dt = p.model.opt.timestep * frame_skip
 
         m = pc_cfg.n_points
@@ -216,13 +219,16 @@ class SeqGraspEnv(gym.Env):
         p, ctrl = self.physics, self.controller
         m, d = p.model, p.data
         act = p.arm_act
-        for _ in range(self.frame_skip):
+        hold = ctrl.config.update_every - 1
+        for _ in range(self.frame_skip // ctrl.config.update_every):
             mujoco.mj_step1(m, d)
             try:
                 d.ctrl[act] = ctrl.compute_torque()
             except np.linalg.LinAlgError:  # singular inertia: the state is already garbage
                 return False
             mujoco.mj_step2(m, d)
+            if hold:
+                mujoco.mj_step(m, d, hold)  # torque held (zero-order hold), stepped in C
         # MuJoCo resets a diverged state itself and counts a warning: checked once per step.
         return not p.is_unstable()
 
