@@ -256,13 +256,15 @@ class Profile:
 PROFILES: dict[str, Profile] = {
     "paper": Profile(ModexConfig(), TrainConfig()),
     "cpu": Profile(
-        ModexConfig(down_dims=(64, 128, 256), step_embed_dim=64),
+        # Two U-Net levels of (64, 128): learns like (64, 128, 256) on this data but samples a
+        # chunk in ~13 ms at batch 1 on 2 cores (three levels: ~28 ms). Measured numbers in
+        # docs/modex_policies.md.
+        ModexConfig(down_dims=(64, 128), step_embed_dim=64),
         TrainConfig(batch_size=64, steps=3000, warmup_steps=200, checkpoint_every=250),
     ),
     "test": Profile(
         ModexConfig(n_points=64, pointnet_hidden=(16, 32), pointnet_out=16, context_hidden=(16,),
-                    context_out=16, down_dims=(16, 32), n_groups=4, step_embed_dim=16,
-                    kernel_size=3),
+                    context_out=16, down_dims=(32, 64), step_embed_dim=32),
         TrainConfig(batch_size=16, steps=50, warmup_steps=5, checkpoint_every=25, log_every=5,
                     num_threads=1),
     ),

@@ -56,7 +56,7 @@ class Policy(ABC):
 
     def act(self, obs: ObsDict) -> np.ndarray:
         """One env step for a single env: obs arrays without batch dim -> action (Da,) float32."""
-        batched = {k: np.asarray(obs[k], dtype=np.float32)[None] for k in OBS}
+        batched = {k: np.asarray(v, dtype=np.float32)[None] for k, v in obs.items()}
         return self.act_batch(batched)[0]
 
     @abstractmethod

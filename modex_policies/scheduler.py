@@ -5,8 +5,8 @@ denoising step k, the Gaussian ``N(mean_k, std_k^2 I)`` the step samples from, t
 log-probabilities of the chain. ``diffusers.DDIMScheduler.step`` returns only the sample, so the
 mean and std would have to be rebuilt from its private state anyway. The maths below follows
 ``DDIMScheduler`` (``timestep_spacing="leading"``, ``set_alpha_to_one=True``, epsilon
-prediction, ``clip_sample``, with epsilon re-derived from the clipped x0); a test checks it
-against ``diffusers`` step by step.
+prediction, ``clip_sample``, ``use_clipped_model_output=False``); a test checks it against
+``diffusers`` step by step.
 
 Shape glossary:
     B   batch
@@ -113,9 +113,9 @@ class DiffusionSchedule:
         a_prev = self.alpha_prod_prev(t)
         pred_x0 = (x_t - math.sqrt(1 - a_t) * eps) / math.sqrt(a_t)
         if self.clip_sample:
+            # Only x0 is clipped; the noise direction keeps the network's epsilon, as diffusers
+            # does with its default use_clipped_model_output=False (what DP3 runs).
             pred_x0 = pred_x0.clamp(-self.clip_sample_range, self.clip_sample_range)
-            # diffusers re-derives epsilon from the clipped x0 so both stay consistent.
-            eps = (x_t - math.sqrt(a_t) * pred_x0) / math.sqrt(1 - a_t)
         std = self.step_std(t, eta)
         direction = math.sqrt(max(1 - a_prev - std**2, 0.0)) * eps
         mean = math.sqrt(a_prev) * pred_x0 + direction
