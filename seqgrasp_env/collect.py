@@ -1,0 +1,200 @@
+"""Algorithm 1: collect expert demonstrations stage by stage, resumably, over worker processes.
+
+    python -m seqgrasp_env.collect --stage 1 --trials 10 --workers 2 --seed 0 --out data/demos
+    python -m seqgrasp_env.collect --stage 2 --trials 10 --workers 2 --seed 0 --out data/demos
+
+For stage i, every (object b, OS k, trial n) is one job with a fixed id and seed. Stage 1 starts
+from the home pose; stage i > 1 resumes from the final state of a successful stage i-1 episode
+(picked by the job seed among those whose history does not hold k; jobs with no such state are
+skipped, as Algorithm 1 skips k in h_{i-1}). Every finished job writes one file
+``<out>/stage<i>/<job>.npz`` atomically (temporary file + rename), successful or not, so a run
+killed with SIGKILL and restarted loses no completed episode and repeats none: done jobs are
+skipped. A summary table (stage x OS x object kind success rate) is printed and saved as
+``<out>/stage<i>/summary.csv``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import tempfile
+from collections import defaultdict
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+from seqgrasp_env.objects import CATALOGUE, OBJECT_NAMES, get_object
+from seqgrasp_env.opposition import OPPOSITION_SPACES
+from seqgrasp_env.state import StageState
+
+EPISODE_FORMAT = 1
+
+
+def job_id(stage: int, obj: str, os_: str, trial: int) -> str:
+    return f"s{stage}_{obj}_{os_}_{trial:04d}"
+
+
+def job_seed(seed: int, stage: int, index: int) -> int:
+    return int(np.random.SeedSequence([seed, stage, index]).generate_state(1)[0])
+
+
+def atomic_savez(path: Path, **arrays) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez_compressed(fh, **arrays)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def _stack(obs_list: list[dict], key: str) -> np.ndarray:
+    return np.stack([o[key] for o in obs_list]).astype(np.float32)
+
+
+def run_job(args: tuple) -> tuple[str, bool]:
+    """Worker: run one expert episode and write its file. Returns (job id, success)."""
+    out_dir, stage, obj, os_, trial, seed, init = args
+    import gymnasium as gym
+
+    import seqgrasp_env  # noqa: F401
+    from seqgrasp_env.expert import run_expert_episode
+
+    env = _worker_env()
+    options = {"stage": stage, "opposition": os_, "object": obj}
+    if init is not None:
+        options["init_state"] = StageState.from_dict(init)
+    res = run_expert_episode(env, seed=seed, options=options, record=True)
+    traj = res["trajectory"]
+    final = env.unwrapped.stage_state() if res["success"] else None
+    infos = traj["infos"]
+    terms = {f"reward_{t}": np.array([i[f"reward_{t}"] for i in infos[1:]], np.float32)
+             for t in ("succ", "ina", "grasp", "maintain", "avoid")}
+    arrays = dict(
+        format=np.array(EPISODE_FORMAT), stage=np.array(stage), object=np.array(obj),
+        opposition=np.array(os_), history=np.array("->".join(res["info"]["history"])),
+        seed=np.array(seed), success=np.array(res["success"]),
+        obs_opposition=_stack(traj["observations"], "opposition"),
+        obs_history=_stack(traj["observations"], "history"),
+        obs_qpos=_stack(traj["observations"], "qpos"),
+        obs_point_cloud=_stack(traj["observations"], "point_cloud"),
+        actions=np.array(traj["actions"], np.float32),
+        rewards=np.array(traj["rewards"], np.float32), **terms,
+    )
+    if final is not None:
+        for k, v in final.to_dict().items():
+            arrays[f"final_{k}"] = np.array(v if k not in ("history", "objects") else list(v))
+    name = job_id(stage, obj, os_, trial)
+    atomic_savez(Path(out_dir) / f"stage{stage}" / f"{name}.npz", **arrays)
+    return name, bool(res["success"])
+
+
+_ENV = None
+
+
+def _worker_env():
+    global _ENV
+    if _ENV is None:
+        import gymnasium as gym
+
+        _ENV = gym.make("SeqGrasp-v0")
+    return _ENV
+
+
+def final_states(stage_dir: Path) -> list[StageState]:
+    """Final states of the successful episodes stored in a stage folder."""
+    states = []
+    for f in sorted(stage_dir.glob("*.npz")):
+        with np.load(f, allow_pickle=False) as d:
+            if not bool(d["success"]):
+                continue
+            states.append(StageState.from_dict({
+                "version": int(d["final_version"]), "history": list(d["final_history"]),
+                "objects": list(d["final_objects"]), "robot_qpos": d["final_robot_qpos"],
+                "robot_qvel": d["final_robot_qvel"], "object_qpos": d["final_object_qpos"],
+                "object_qvel": d["final_object_qvel"], "action": d["final_action"],
+            }))
+    return states
+
+
+def plan_jobs(stage: int, trials: int, seed: int, out: Path) -> list[tuple]:
+    """All jobs of Algorithm 1 for this stage, minus those already on disk."""
+    starts: list[StageState] = []
+    if stage > 1:
+        starts = final_states(out / f"stage{stage - 1}")
+        if not starts:
+            raise SystemExit(f"no successful stage-{stage - 1} episodes in {out}; collect them first")
+    done = {p.stem for p in (out / f"stage{stage}").glob("*.npz")}
+    jobs, index = [], 0
+    for obj in OBJECT_NAMES:
+        for os_ in OPPOSITION_SPACES:
+            for n in range(trials):
+                index += 1
+                s = job_seed(seed, stage, index)
+                init = None
+                if stage > 1:
+                    pool = [st for st in starts if os_ not in st.history]
+                    if not pool:
+                        continue  # Algorithm 1: f_k in h_{i-1} -> skip
+                    init = pool[s % len(pool)].to_dict()
+                if job_id(stage, obj, os_, n) in done:
+                    continue
+                jobs.append((str(out), stage, obj, os_, n, s, init))
+    return jobs
+
+
+def summarise(stage_dir: Path) -> list[dict]:
+    """Success rate per (OS, object kind) of all episodes in a stage folder."""
+    counts: dict[tuple[str, str], list[int]] = defaultdict(lambda: [0, 0])
+    for f in stage_dir.glob("*.npz"):
+        with np.load(f, allow_pickle=False) as d:
+            kind = get_object(str(d["object"])).kind
+            c = counts[(str(d["opposition"]), kind)]
+            c[0] += int(bool(d["success"]))
+            c[1] += 1
+    rows = [{"os": os_, "kind": kind, "success": s, "trials": n, "rate": s / n}
+            for (os_, kind), (s, n) in sorted(counts.items())]
+    return rows
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description="Collect expert demonstrations (Algorithm 1).")
+    parser.add_argument("--stage", type=int, required=True, choices=[1, 2, 3])
+    parser.add_argument("--trials", type=int, default=10, help="N trials per (object, OS)")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default="data/demos")
+    args = parser.parse_args(argv)
+    from tqdm import tqdm
+
+    out = Path(args.out)
+    (out / f"stage{args.stage}").mkdir(parents=True, exist_ok=True)
+    jobs = plan_jobs(args.stage, args.trials, args.seed, out)
+    print(f"stage {args.stage}: {len(jobs)} jobs to run")
+    if jobs:
+        if args.workers > 1:
+            with get_context("spawn").Pool(args.workers) as pool:
+                for _ in tqdm(pool.imap_unordered(run_job, jobs), total=len(jobs)):
+                    pass
+        else:
+            for job in tqdm(jobs):
+                run_job(job)
+    rows = summarise(out / f"stage{args.stage}")
+    with open(out / f"stage{args.stage}" / "summary.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=["os", "kind", "success", "trials", "rate"])
+        w.writeheader()
+        w.writerows(rows)
+    print(f"{'OS':<5}{'kind':<10}{'success':>8}{'trials':>8}{'rate':>8}")
+    for r in rows:
+        print(f"{r['os']:<5}{r['kind']:<10}{r['success']:>8}{r['trials']:>8}{r['rate']:>8.2f}")
+    total = sum(r["success"] for r in rows)
+    print(f"stage {args.stage}: {total} successful of {sum(r['trials'] for r in rows)}")
+
+
+if __name__ == "__main__":
+    main()

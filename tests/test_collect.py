@@ -1,0 +1,68 @@
+"""Collection (Algorithm 1): files per job, resume without loss or duplicates, loader."""
+
+import numpy as np
+import pytest
+
+from seqgrasp_env import collect
+from seqgrasp_env.dataset import load_episode_file, load_episodes
+from seqgrasp_env.episodes import StepWindows
+
+
+def _jobs(tmp_path, stage=1):
+    return [j for j in collect.plan_jobs(stage, 1, 0, tmp_path)
+            if j[2] in ("sphere_m", "box_s") and j[3] in ("f1", "f2")]
+
+
+def test_collect_resume_and_load(tmp_path):
+    (tmp_path / "stage1").mkdir()
+    jobs = _jobs(tmp_path)
+    assert len(jobs) == 4
+    # an interrupted run: two jobs finished, one left a stray temporary file behind
+    for job in jobs[:2]:
+        collect.run_job(job)
+    (tmp_path / "stage1" / "junk.tmp").write_bytes(b"partial")
+    remaining = _jobs(tmp_path)
+    assert [j[2:5] for j in remaining] == [j[2:5] for j in jobs[2:]]  # nothing lost or repeated
+    for job in remaining:
+        collect.run_job(job)
+    assert _jobs(tmp_path) == []
+    episodes = load_episodes(tmp_path / "stage1", successful_only=False)
+    assert len(episodes) == 4
+    ep = episodes[0]
+    assert ep.observations["point_cloud"].shape[1:] == (512, 3)
+    assert ep.actions.shape == (ep.length, 22) and ep.metadata["stage"] == 1
+    windows = StepWindows(episodes, n_obs_steps=2, horizon=16)
+    assert len(windows) == sum(e.length for e in episodes)
+    # stage 2 plans from the stage-1 successes and skips OSes already in their history
+    (tmp_path / "stage2").mkdir()
+    for job in collect.plan_jobs(2, 1, 0, tmp_path):
+        assert job[3] not in job[6]["history"]
+
+
+def test_recorded_actions_replay_to_the_same_state(tmp_path):
+    import gymnasium as gym
+
+    (tmp_path / "stage1").mkdir()
+    job = _jobs(tmp_path)[0]
+    name, _ = collect.run_job(job)
+    ep = load_episode_file(tmp_path / "stage1" / f"{name}.npz")
+    env = gym.make("SeqGrasp-v0")
+    obs, _ = env.reset(seed=int(ep.metadata["seed"]),
+                       options={"opposition": job[3], "object": job[2]})
+    np.testing.assert_array_equal(obs["qpos"], ep.observations["qpos"][0])
+    for a in ep.actions:
+        obs, *_ = env.step(a)
+    np.testing.assert_allclose(obs["qpos"], ep.observations["qpos"][-1], atol=1e-5)
+
+
+def test_bad_episode_files_raise(tmp_path):
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="corrupt or truncated"):
+        load_episode_file(bad)
+    foreign = tmp_path / "foreign.npz"
+    np.savez(foreign, x=np.zeros(2))
+    with pytest.raises(ValueError, match="not a SeqGrasp episode file"):
+        load_episode_file(foreign)
+    with pytest.raises(ValueError, match="does not exist"):
+        load_episodes(tmp_path / "nothing")
