@@ -75,7 +75,8 @@ def scripted_actions(plan: GraspPlan, start_action: np.ndarray,
     pre_pos = plan.hand_pos - plan.approach * plan.approach_distance
     pre = _action(pre_pos, plan.hand_quat, plan.open_q)
     at = _action(plan.hand_pos, plan.hand_quat, plan.open_q)
-    closed = _action(plan.hand_pos, plan.hand_quat, plan.close_q)
+    close_pos = plan.hand_pos if plan.close_pos is None else plan.close_pos
+    closed = _action(close_pos, plan.hand_quat, plan.close_q)
     lifted = closed.copy()
     lifted[2] += cfg.lift_height
     acts: list[np.ndarray] = []

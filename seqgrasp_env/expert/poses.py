@@ -46,6 +46,8 @@ class GraspPlan:
         approach: (3,) unit vector along which the hand comes in (world), ending at hand_pos.
         approach_distance: length (m) of the straight approach.
         open_q: (16,) hand targets during approach; close_q: (16,) targets at closure.
+        close_pos: (3,) hand-base position reached at the end of the closure (the hand moves
+            there while the fingers close); ``None`` keeps ``hand_pos``.
     """
 
     os: str
@@ -55,6 +57,7 @@ class GraspPlan:
     approach_distance: float
     open_q: np.ndarray
     close_q: np.ndarray
+    close_pos: np.ndarray | None = None
 
 
 def _box_yaw(obj: ObjectSpec, obj_yaw: float) -> float:
@@ -174,7 +177,14 @@ def plan_f3(obj, pos, yaw, base_q, busy=frozenset()) -> GraspPlan:
 #: the lowest finger. Yawed about world z to align with a box face. IK (kinematics.solve_ik)
 #: reaches the table area for palm yaws 20-120 deg; palm-normal +y is 90 deg.
 R_SIDE = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-F4_HAND_Z = 0.07  #: palm height (DESIGN.md: lower and the ring tip hits the table)
+#: Palm height during the approach: the straight ring splays 5 deg, its tip capsule's lowest
+#: point is 0.067 m below the palm origin (DESIGN.md: ~7 cm, lower and it hits the table).
+F4_HAND_Z = 0.071
+#: Palm-y (world height below the palm) of the curled ring's plane: the hand sinks while the
+#: ring curls so that the ring closes at the object's centre height (a sphere hooked above
+#: its equator rolls out of the hook when the hand later turns top-down).
+F4_RING_PLANE = 0.044
+F4_CLOSE_Z = (0.062, 0.09)  #: bounds of the palm height at closure
 F4_RING_OPEN = np.array([0.0, -0.1, 0.0, 0.0])
 F4_RING_CLOSED = np.array([0.0, 1.4, 1.4, 1.2])
 F4_CLEAR = np.array([0.0, -0.19, 0.0, 0.0])  #: index/middle bent back out of the way
@@ -189,8 +199,12 @@ def plan_f4(obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np.ndarray,
             busy: set[str] = frozenset()) -> GraspPlan:
     rot = rot_z(_box_yaw(obj, yaw)) @ R_SIDE
     w = obj.size[1] if obj.kind == "box" else obj.half_width
-    p_obj = np.array([F4_PALM_FACE + w + F4_STANDOFF, obj.half_height - F4_HAND_Z, F4_Z - w])
+    z_close = float(np.clip(obj.half_height + F4_RING_PLANE, *F4_CLOSE_Z))
+    z_app = max(z_close, F4_HAND_Z)
+    p_obj = np.array([F4_PALM_FACE + w + F4_STANDOFF, obj.half_height - z_app, F4_Z - w])
     hand_pos = pos - rot @ p_obj
+    close_pos = hand_pos.copy()
+    close_pos[2] = z_close
     open_q = base_q.copy()
     for f in ("index", "middle"):
         if f not in busy:
@@ -201,7 +215,7 @@ def plan_f4(obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np.ndarray,
     _set_finger(open_q, "ring", F4_RING_OPEN)
     _set_finger(close_q, "ring", F4_RING_CLOSED)
     return GraspPlan("f4", hand_pos, mat_to_quat(rot), rot[:, 0].copy(), F4_APPROACH,
-                     open_q, close_q)
+                     open_q, close_q, close_pos)
 
 
 def plan_grasp(os: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, start_q: np.ndarray,
