@@ -60,25 +60,25 @@ def _stack(obs_list: list[dict], key: str) -> np.ndarray:
 def run_job(args: tuple) -> tuple[str, bool]:
     """Worker: run one expert episode and write its file. Returns (job id, success)."""
     out_dir, stage, obj, os_, trial, seed, init = args
-    import gymnasium as gym
-
-    import seqgrasp_env  # noqa: F401
-    from seqgrasp_env.expert import run_expert_episode
-
     env = _worker_env()
     options = {"stage": stage, "opposition": os_, "object": obj}
     if init is not None:
         options["init_state"] = StageState.from_dict(init)
-    res = run_expert_episode(env, seed=seed, options=options, record=True)
-    traj = res["trajectory"]
-    final = env.unwrapped.stage_state() if res["success"] else None
+    traj = record_expert_episode(env, seed, options)
+    success = bool(traj["infos"][-1]["is_success"])
+    final = env.unwrapped.stage_state() if success else None
     infos = traj["infos"]
     terms = {f"reward_{t}": np.array([i[f"reward_{t}"] for i in infos[1:]], np.float32)
              for t in ("succ", "ina", "grasp", "maintain", "avoid")}
+    held = np.zeros((len(infos), 2), dtype=bool)
+    for k, i in enumerate(infos):
+        held[k, : len(i["held"])] = i["held"]
     arrays = dict(
         format=np.array(EPISODE_FORMAT), stage=np.array(stage), object=np.array(obj),
-        opposition=np.array(os_), history=np.array("->".join(res["info"]["history"])),
-        seed=np.array(seed), success=np.array(res["success"]),
+        opposition=np.array(os_), history=np.array("->".join(infos[-1]["history"])),
+        seed=np.array(seed), success=np.array(success),
+        mj_state=np.array(traj["states"]), is_success=np.array([i["is_success"] for i in infos]),
+        held=held,
         obs_opposition=_stack(traj["observations"], "opposition"),
         obs_history=_stack(traj["observations"], "history"),
         obs_qpos=_stack(traj["observations"], "qpos"),
@@ -89,9 +89,45 @@ def run_job(args: tuple) -> tuple[str, bool]:
     if final is not None:
         for k, v in final.to_dict().items():
             arrays[f"final_{k}"] = np.array(v if k not in ("history", "objects") else list(v))
+    if init is not None:
+        for k, v in init.items():
+            arrays[f"init_{k}"] = np.array(v if k not in ("history", "objects") else list(v))
     name = job_id(stage, obj, os_, trial)
     atomic_savez(Path(out_dir) / f"stage{stage}" / f"{name}.npz", **arrays)
-    return name, bool(res["success"])
+    return name, success
+
+
+def record_expert_episode(env, seed: int, options: dict) -> dict:
+    """Run the expert and keep observations, actions, rewards, infos and, per step, the full
+    MuJoCo integration state (``mj_getState(mjSTATE_INTEGRATION)``) that restores the step."""
+    import mujoco
+
+    from seqgrasp_env.expert import plan_for_env, scripted_actions
+
+    base = env.unwrapped
+    m = base.physics.model
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    buf = np.zeros(mujoco.mj_stateSize(m, spec))
+
+    def state() -> np.ndarray:
+        mujoco.mj_getState(m, base.physics.data, buf, spec)
+        return buf.copy()
+
+    obs, info = env.reset(seed=seed, options=options)
+    plan, start = plan_for_env(env)
+    traj = {"observations": [obs], "actions": [], "rewards": [], "infos": [info],
+            "states": [state()]}
+    for a in scripted_actions(plan, start):
+        a = a.astype(np.float32)
+        obs, r, terminated, truncated, info = env.step(a)
+        traj["observations"].append(obs)
+        traj["actions"].append(a)
+        traj["rewards"].append(r)
+        traj["infos"].append(info)
+        traj["states"].append(state())
+        if terminated or truncated:
+            break
+    return traj
 
 
 _ENV = None

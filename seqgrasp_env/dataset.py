@@ -4,9 +4,11 @@ The collector (``python -m seqgrasp_env.collect``) stores one ``.npz`` per episo
 ``<root>/stage<i>/``. Per file: ``format`` (1), ``stage``, ``object``, ``opposition``,
 ``history`` ("f4->f2"), ``seed``, ``success``; per step ``obs_opposition`` (T+1, 4),
 ``obs_history`` (T+1, 8), ``obs_qpos`` (T+1, 23), ``obs_point_cloud`` (T+1, M, 3),
-``actions`` (T, 22), ``rewards`` (T,), ``reward_<term>`` (T,); for successes ``final_*``, the
-:class:`~seqgrasp_env.state.StageState` that starts the next stage. The Minari export named in
-issue 3 is not written yet (README "Dataset").
+``actions`` (T, 22), ``rewards`` (T,), ``reward_<term>`` (T,), ``mj_state`` (T+1, S) the MuJoCo
+integration state of every step, ``is_success``/``held`` per step; ``init_*`` the start state of
+stages > 1 and, for successes, ``final_*``: the :class:`~seqgrasp_env.state.StageState` that
+starts the next stage. ``export_minari`` turns a stage folder into the Minari dataset
+``seqgrasp/expert-stage<i>-v0`` (HDF5); ``load_minari_episodes`` reads it back.
 """
 
 from __future__ import annotations
@@ -61,3 +63,166 @@ def load_episodes(root: str | Path, stages=(1, 2, 3), successful_only: bool = Tr
     if not episodes:
         raise ValueError(f"no {'successful ' if successful_only else ''}episodes under {root}")
     return episodes
+
+
+# ---------------------------------------------------------------------------------- Minari
+#: Sidecar written next to every exported Minari dataset: names this format and its version,
+#: so that a foreign or outdated dataset is refused with a clear message.
+SIDECAR = "seqgrasp_format.json"
+MINARI_FORMAT = 1
+
+
+def minari_dataset_id(stage: int) -> str:
+    return f"seqgrasp/expert-stage{stage}-v0"
+
+
+def _episode_buffer(path: Path, index: int):
+    """One episode file -> a Minari ``EpisodeBuffer`` (observations, actions, infos, options)."""
+    from minari.data_collector import EpisodeBuffer
+
+    with np.load(path, allow_pickle=False) as d:
+        data = {k: d[k] for k in d.files}
+    t = data["actions"].shape[0]
+    infos = {k: np.concatenate([[0.0], data[k]]).astype(np.float32)
+             for k in data if k.startswith("reward_")}  # reset has no reward: 0
+    infos.update(mj_state=data["mj_state"], is_success=data["is_success"], held=data["held"])
+    options = {"stage": int(data["stage"]), "opposition": str(data["opposition"]),
+               "object": str(data["object"]), "history": str(data["history"]),
+               "success": bool(data["success"]), "source_file": path.name}
+    init = {k[5:]: data[k] for k in data if k.startswith("init_")}
+    if init:
+        options["init_state"] = init
+    return EpisodeBuffer(
+        id=index, seed=int(data["seed"]), options=options,
+        observations={k[4:]: data[k] for k in data if k.startswith("obs_")},
+        actions=data["actions"], rewards=list(data["rewards"].astype(float)),
+        terminations=[False] * t, truncations=[False] * (t - 1) + [True], infos=infos,
+    )
+
+
+def export_minari(root: str | Path, stage: int, minari_root: str | Path,
+                  successful_only: bool = True) -> Path:
+    """Write the stage's episodes as the Minari dataset ``seqgrasp/expert-stage<i>-v0``.
+
+    The dataset is built in a temporary folder and moved into ``minari_root`` with one rename,
+    so an interrupted export never leaves a half-written dataset behind.
+    """
+    import json
+    import os
+    import shutil
+    import tempfile
+
+    import minari
+
+    files = sorted((Path(root) / f"stage{stage}").glob("*.npz"))
+    buffers = []
+    for f in files:
+        with np.load(f, allow_pickle=False) as d:
+            if successful_only and not bool(d["success"]):
+                continue
+        buffers.append(_episode_buffer(f, len(buffers)))
+    if not buffers:
+        raise ValueError(f"no episodes to export under {Path(root) / f'stage{stage}'}")
+    minari_root = Path(minari_root).resolve()
+    minari_root.mkdir(parents=True, exist_ok=True)
+    dataset_id = minari_dataset_id(stage)
+    final = minari_root / dataset_id
+    tmp_root = Path(tempfile.mkdtemp(dir=minari_root, prefix=".export-"))
+    old = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(tmp_root)
+    try:
+        import seqgrasp_env  # noqa: F401  (registers the env for the dataset's env spec)
+
+        minari.create_dataset_from_buffers(
+            dataset_id, buffers, env="SeqGrasp-v0", algorithm_name="SeqGrasp expert (Algorithm 1)",
+            data_format="hdf5", description=f"SeqGrasp-v0 stage {stage} expert demonstrations, "
+            f"format {MINARI_FORMAT}; infos hold reward terms and mj_state (mjSTATE_INTEGRATION).",
+        )
+        built = tmp_root / dataset_id
+        (built / SIDECAR).write_text(json.dumps(
+            {"format": "seqgrasp-expert", "version": MINARI_FORMAT, "stage": stage,
+             "episodes": len(buffers)}))
+        if final.exists():
+            shutil.rmtree(final)
+        final.parent.mkdir(parents=True, exist_ok=True)
+        (minari_root / "seqgrasp").mkdir(exist_ok=True)
+        ns = tmp_root / "seqgrasp" / "namespace_metadata.json"
+        if ns.exists() and not (minari_root / "seqgrasp" / "namespace_metadata.json").exists():
+            shutil.copy(ns, minari_root / "seqgrasp" / "namespace_metadata.json")
+        os.replace(built, final)
+    finally:
+        shutil.rmtree(tmp_root, ignore_errors=True)
+        if old is None:
+            os.environ.pop("MINARI_DATASETS_PATH", None)
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = old
+    return final
+
+
+def open_minari(stage: int, minari_root: str | Path):
+    """Open an exported dataset; foreign, outdated or truncated datasets raise ValueError."""
+    import json
+    import os
+
+    import minari
+
+    folder = Path(minari_root).resolve() / minari_dataset_id(stage)
+    if not folder.exists():
+        raise ValueError(f"Minari dataset {folder} does not exist; export it with "
+                         f"`python -m seqgrasp_env.dataset export --stage {stage}`")
+    sidecar = folder / SIDECAR
+    if not sidecar.exists():
+        raise ValueError(f"{folder} is not a SeqGrasp dataset (no {SIDECAR})")
+    meta = json.loads(sidecar.read_text())
+    if meta.get("format") != "seqgrasp-expert" or meta.get("version") != MINARI_FORMAT:
+        raise ValueError(f"{folder}: dataset format {meta}, this package reads "
+                         f"seqgrasp-expert version {MINARI_FORMAT}")
+    os.environ["MINARI_DATASETS_PATH"] = str(Path(minari_root).resolve())
+    try:
+        ds = minari.load_dataset(minari_dataset_id(stage))
+        if ds.total_episodes != meta["episodes"]:
+            raise ValueError(f"{folder} holds {ds.total_episodes} episodes, "
+                             f"its sidecar says {meta['episodes']}: truncated")
+    except ValueError:
+        raise
+    except Exception as exc:  # h5py / minari errors on damaged files
+        raise ValueError(f"Minari dataset {folder} cannot be read: {exc}") from None
+    return ds
+
+
+def load_minari_episodes(stage: int, minari_root: str | Path) -> list[Episode]:
+    """The exported stage dataset as :class:`Episode` objects."""
+    ds = open_minari(stage, minari_root)
+    meta = list(ds.storage.get_episode_metadata(range(ds.total_episodes)))
+    episodes = []
+    for ep, md in zip(ds.iterate_episodes(), meta):
+        opts = md.get("options", {})
+        hist = [h for h in str(opts.get("history", "")).split("->") if h]
+        episodes.append(Episode(
+            observations={k: np.asarray(v) for k, v in ep.observations.items()},
+            actions=np.asarray(ep.actions, np.float32), rewards=np.asarray(ep.rewards, np.float32),
+            metadata={"object": opts.get("object"), "stage": int(opts.get("stage", stage)),
+                      "os_sequence": hist + [opts.get("opposition")], "seed": md.get("seed"),
+                      "success": bool(opts.get("success", True))},
+            infos={k: np.asarray(v) for k, v in ep.infos.items()},
+        ))
+    return episodes
+
+
+def main(argv=None) -> None:
+    import argparse
+
+    parser = argparse.ArgumentParser(description="SeqGrasp dataset tools.")
+    sub = parser.add_subparsers(dest="cmd", required=True)
+    ex = sub.add_parser("export", help="write collected episodes as Minari datasets")
+    ex.add_argument("--root", default="data/demos")
+    ex.add_argument("--stage", type=int, nargs="+", default=[1, 2, 3])
+    ex.add_argument("--minari-root", default="data/minari")
+    args = parser.parse_args(argv)
+    for stage in args.stage:
+        path = export_minari(args.root, stage, args.minari_root)
+        print(f"stage {stage}: wrote {path}")
+
+
+if __name__ == "__main__":
+    main()

@@ -66,3 +66,42 @@ def test_bad_episode_files_raise(tmp_path):
         load_episode_file(foreign)
     with pytest.raises(ValueError, match="does not exist"):
         load_episodes(tmp_path / "nothing")
+
+
+def test_minari_round_trip_replay_and_errors(tmp_path):
+    import gymnasium as gym
+    import mujoco
+
+    from seqgrasp_env.dataset import export_minari, load_minari_episodes, open_minari, SIDECAR
+
+    (tmp_path / "stage1").mkdir()
+    jobs = _jobs(tmp_path)[:2]
+    for job in jobs:
+        collect.run_job(job)
+    folder = export_minari(tmp_path, 1, tmp_path / "minari")
+    ds = open_minari(1, tmp_path / "minari")
+    assert ds.total_episodes == 2
+    assert ds.recover_environment().spec.id == "SeqGrasp-v0"
+    episodes = load_minari_episodes(1, tmp_path / "minari")
+    ep = episodes[0]
+    assert ep.observations["point_cloud"].shape == (ep.length + 1, 512, 3)
+    assert ep.infos["mj_state"].shape[0] == ep.length + 1
+    # replay the stored actions from the stored reset: the same final state
+    env = gym.make("SeqGrasp-v0")
+    env.reset(seed=int(ep.metadata["seed"]),
+              options={"opposition": ep.metadata["os_sequence"][-1], "object": ep.metadata["object"]})
+    for a in ep.actions:
+        obs, *_ = env.step(a)
+    np.testing.assert_allclose(obs["qpos"], ep.observations["qpos"][-1], atol=1e-5)
+    # a stored MuJoCo state restores its step exactly
+    m, d = env.unwrapped.physics.model, env.unwrapped.physics.data
+    mujoco.mj_setState(m, d, ep.infos["mj_state"][10], mujoco.mjtState.mjSTATE_INTEGRATION)
+    mujoco.mj_forward(m, d)
+    np.testing.assert_allclose(env.unwrapped.physics.robot_qpos(), ep.observations["qpos"][10],
+                               atol=1e-6)
+    # foreign and truncated datasets are refused with the folder named
+    (folder / SIDECAR).unlink()
+    with pytest.raises(ValueError, match="not a SeqGrasp dataset"):
+        open_minari(1, tmp_path / "minari")
+    with pytest.raises(ValueError, match="does not exist"):
+        open_minari(2, tmp_path / "minari")
