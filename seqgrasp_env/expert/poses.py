@@ -97,9 +97,26 @@ def _solve_closure(qfun, base_q, width: float, a: int, b: int, s_max: float = 1.
     return float(s_c), _pinch_gap(qfun(s_c, base_q), a, b)[1]
 
 
+def rot_palm_z(angle: float) -> np.ndarray:
+    """Palm-frame rotation about palm +z (the finger direction): a roll of the hand."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+#: Roll (rad, about the finger axis) of the top-down pose while the ring holds an f4 object:
+#: tilts the palm so that the hooked object leans toward the palm centre instead of rolling
+#: off the ring's outer edge.
+F4_HELD_ROLL = 0.3
+
+
+def _top_rot(obj: ObjectSpec, yaw: float, busy: set[str]) -> np.ndarray:
+    roll = F4_HELD_ROLL if "ring" in busy else 0.0
+    return rot_z(_box_yaw(obj, yaw)) @ R_TOP @ rot_palm_z(roll)
+
+
 def plan_f1(obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np.ndarray,
             busy: set[str] = frozenset()) -> GraspPlan:
-    rot = rot_z(_box_yaw(obj, yaw)) @ R_TOP
+    rot = _top_rot(obj, yaw, busy)
     # The pinch axis runs along the hand's fingers, i.e. the box's x extent after alignment.
     width = 2 * (obj.size[0] if obj.kind == "box" else obj.half_width)
     s_c, mid = _solve_closure(_f1_q, base_q, width, 0, 1)
@@ -120,6 +137,7 @@ CLAMP_GAP_BOX, CLAMP_GAP_TIP = 0.0167, 0.021
 CLAMP_TIP_DEPTH = 0.100  #: palm-x depth below which the tip capsules do the clamping
 CLAMP_HAND_Z = 0.140  #: palm height: the tip capsules' lowest point 0.133 m below the palm
 CLAMP_OPEN_MARGIN = 0.22  #: j0 opening (rad) past the contact angle during the approach
+CLAMP_TIGHT_MARGIN = 0.03  #: opening of a finger that must stay close to its held neighbour
 CLAMP_SQUEEZE = 0.10  #: j0 closure (rad) past the contact angle (DESIGN.md: ~0.1)
 CLAMP_MAX_DEPTH = 0.120  #: deepest contact used for the contact angle (m)
 #: (upper finger, lower finger) in palm y: the upper opens with +j0, the lower with -j0.
@@ -153,9 +171,14 @@ def plan_clamp(os: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np
     d_c = min(depth, CLAMP_MAX_DEPTH)
     gap = CLAMP_GAP_TIP if d_c > CLAMP_TIP_DEPTH else CLAMP_GAP_BOX
     theta_c = float(np.arcsin(np.clip((2 * w - gap) / (2 * d_c), -1.0, 1.0)))
-    open_a = theta_c + CLAMP_OPEN_MARGIN
+    open_up = open_lo = theta_c + CLAMP_OPEN_MARGIN
+    if os == "f2" and "ring" in busy:
+        # The ring holds an f4 object right beside the middle finger: the middle comes down
+        # just outside the contact angle and the index alone sweeps the wider opening.
+        open_lo = theta_c + CLAMP_TIGHT_MARGIN
+        open_up = theta_c + 2 * CLAMP_OPEN_MARGIN - CLAMP_TIGHT_MARGIN
     close_a = theta_c - CLAMP_SQUEEZE
-    open_q = _clamp_q(base_q, fingers, (open_a, -open_a))
+    open_q = _clamp_q(base_q, fingers, (open_up, -open_lo))
     close_q = _clamp_q(base_q, fingers, (close_a, -close_a))
     p_obj = np.array([depth, centre[1], centre[2]])
     hand_pos = pos - rot @ p_obj
