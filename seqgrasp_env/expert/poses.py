@@ -110,7 +110,8 @@ F4_HELD_ROLL = 0.3
 
 
 def _top_rot(obj: ObjectSpec, yaw: float, busy: set[str]) -> np.ndarray:
-    roll = F4_HELD_ROLL if "ring" in busy else 0.0
+    # Ring busy without the middle: the ring hooks an f4 object (f3 would hold the middle too).
+    roll = F4_HELD_ROLL if "ring" in busy and "middle" not in busy else 0.0
     return rot_z(_box_yaw(obj, yaw)) @ R_TOP @ rot_palm_z(roll)
 
 
