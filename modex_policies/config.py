@@ -56,6 +56,9 @@ class ModexConfig:
         num_train_timesteps: K, DDPM training steps (DP3: 100).
         num_inference_steps: DDIM steps at inference (DP3: 10).
         beta_schedule: only ``squaredcos_cap_v2`` (DP3, Diffusion Policy).
+        prediction_type: what the network predicts: ``epsilon`` (the paper's Eq.
+            behavior_cloning_objective, Diffusion Policy, DPPO) or ``sample`` (the clean chunk,
+            DP3's default; converges faster on tiny data).
         clip_sample: clip the predicted clean chunk to [-clip_sample_range, +clip_sample_range]
             at every DDIM step (DP3, Diffusion Policy: True; actions are normalised to [-1, 1]).
         clip_sample_range: see ``clip_sample`` (1.0).
@@ -86,6 +89,7 @@ class ModexConfig:
     num_train_timesteps: int = 100
     num_inference_steps: int = 10
     beta_schedule: str = "squaredcos_cap_v2"
+    prediction_type: str = "epsilon"
     clip_sample: bool = True
     clip_sample_range: float = 1.0
     ddim_eta: float = 0.0
@@ -148,6 +152,9 @@ class ModexConfig:
                 f"ModexConfig.beta_schedule {self.beta_schedule!r} is not supported; "
                 "only 'squaredcos_cap_v2' (DP3 / Diffusion Policy)"
             )
+        if self.prediction_type not in ("epsilon", "sample"):
+            raise ValueError(f"ModexConfig.prediction_type must be 'epsilon' or 'sample', "
+                             f"got {self.prediction_type!r}")
         if not 0.0 <= self.ddim_eta <= 1.0:
             raise ValueError(f"ModexConfig.ddim_eta must be in [0, 1], got {self.ddim_eta}")
         if self.clip_sample_range <= 0:

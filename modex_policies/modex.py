@@ -148,7 +148,8 @@ class ModexPolicy(nn.Module, ChunkedPolicy):
 
     def compute_loss(self, batch: Mapping[str, Any],
                      generator: torch.Generator | None = None) -> tuple[torch.Tensor, dict[str, float]]:
-        """DDPM epsilon-prediction loss, paper Eq. (behavior_cloning_objective).
+        """DDPM loss, paper Eq. (behavior_cloning_objective): MSE to the injected noise
+        (``prediction_type="epsilon"``, the default) or to the clean chunk (``"sample"``, DP3).
 
         Args:
             batch: ``{"obs": {key: (B, To, ...)}, "action": (B, Tp, Da)}`` in physical units.
@@ -167,8 +168,9 @@ class ModexPolicy(nn.Module, ChunkedPolicy):
         t = torch.randint(0, self.config.num_train_timesteps, (b,), generator=generator)
         noise = torch.randn(x0.shape, generator=generator)
         x_t = self.schedule.add_noise(x0, noise, t)
-        eps = self.unet(self.augment_chunk(x_t, cond.opposition), t, cond.global_cond)
-        loss = F.mse_loss(eps, noise)
+        pred = self.unet(self.augment_chunk(x_t, cond.opposition), t, cond.global_cond)
+        target = noise if self.config.prediction_type == "epsilon" else x0
+        loss = F.mse_loss(pred, target)
         return loss, {"loss": float(loss.detach())}
 
     # ---- sampling ---------------------------------------------------------------------------------
@@ -187,10 +189,10 @@ class ModexPolicy(nn.Module, ChunkedPolicy):
         eta = self.config.ddim_eta if eta is None else eta
         x_in = self.augment_chunk(x_t, cond.opposition)
         if films is None:
-            eps = self.unet(x_in, torch.full((x_t.shape[0],), t, dtype=torch.int64), cond.global_cond)
+            out = self.unet(x_in, torch.full((x_t.shape[0],), t, dtype=torch.int64), cond.global_cond)
         else:
-            eps = self.unet.denoise(x_in, films)
-        return self.schedule.ddim_step_gaussian(x_t, eps, t, eta)
+            out = self.unet.denoise(x_in, films)
+        return self.schedule.ddim_step_gaussian(x_t, out, t, eta, self.config.prediction_type)
 
     def sample_chain(self, cond: Condition, generator: torch.Generator | None = None,
                      eta: float | None = None, min_std: float = 0.0,

@@ -99,19 +99,28 @@ class DiffusionSchedule:
         variance = (1 - a_prev) / (1 - a_t) * (1 - a_t / a_prev)
         return eta * math.sqrt(max(variance, 0.0))
 
-    def ddim_step_gaussian(self, x_t: torch.Tensor, eps: torch.Tensor, t: int,
-                           eta: float = 0.0) -> StepGaussian:
-        """The Gaussian of one DDIM step from timestep ``t`` given the predicted noise.
+    def ddim_step_gaussian(self, x_t: torch.Tensor, model_output: torch.Tensor, t: int,
+                           eta: float = 0.0, prediction_type: str = "epsilon") -> StepGaussian:
+        """The Gaussian of one DDIM step from timestep ``t`` given the network's output.
 
         Args:
             x_t: (B, Tp, Da) current noisy chunk.
-            eps: (B, Tp, Da) predicted noise epsilon_theta(x_t, o, t).
+            model_output: (B, Tp, Da) predicted noise epsilon_theta(x_t, o, t), or the
+                predicted clean chunk if ``prediction_type == "sample"``.
             t: timestep (one of :attr:`timesteps`).
             eta: DDIM stochasticity (0 = deterministic, 1 = DDPM-like variance).
+            prediction_type: ``epsilon`` or ``sample``.
         """
         a_t = float(self.alphas_cumprod[t])
         a_prev = self.alpha_prod_prev(t)
-        pred_x0 = (x_t - math.sqrt(1 - a_t) * eps) / math.sqrt(a_t)
+        if prediction_type == "epsilon":
+            eps = model_output
+            pred_x0 = (x_t - math.sqrt(1 - a_t) * eps) / math.sqrt(a_t)
+        elif prediction_type == "sample":
+            pred_x0 = model_output
+            eps = (x_t - math.sqrt(a_t) * pred_x0) / math.sqrt(1 - a_t)
+        else:
+            raise ValueError(f"unknown prediction_type {prediction_type!r}")
         if self.clip_sample:
             # Only x0 is clipped; the noise direction keeps the network's epsilon, as diffusers
             # does with its default use_clipped_model_output=False (what DP3 runs).

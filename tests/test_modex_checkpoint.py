@@ -1,0 +1,82 @@
+"""Policy checkpoints: round trip, and clear errors for missing, foreign, truncated files."""
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import save_file
+
+from modex_policies.checkpoint import (CheckpointError, load_policy, load_train_state, save_policy,
+                                       save_train_state)
+from modex_policies.config import get_profile
+from modex_policies.modex import ModexPolicy
+from seqgrasp_env.episodes import StepWindows, synthetic_episodes
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def trained():
+    episodes = synthetic_episodes(n_episodes=2, length=10, n_points=16)
+    torch.manual_seed(0)
+    policy = ModexPolicy(get_profile("test").policy.replace(use_history=False))
+    policy.fit_normalizer(episodes)
+    return policy.eval(), StepWindows(episodes, 2, 16).batch(np.arange(3))["obs"]
+
+
+def test_round_trip_keeps_config_weights_and_normaliser(trained, tmp_path):
+    policy, obs = trained
+    path = tmp_path / "p.safetensors"
+    save_policy(policy, path)
+    loaded = load_policy(path)
+    assert loaded.config == policy.config and not loaded.config.use_history
+    for (k, a), (_, b) in zip(policy.state_dict().items(), loaded.state_dict().items()):
+        assert torch.equal(a, b), k
+    g = lambda: torch.Generator().manual_seed(1)  # noqa: E731
+    np.testing.assert_array_equal(loaded.predict_chunk(obs, g()), policy.predict_chunk(obs, g()))
+    assert not list(tmp_path.glob("*.tmp"))  # atomic write leaves no temporary file
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(FileNotFoundError, match="nope.safetensors does not exist"):
+        load_policy(tmp_path / "nope.safetensors")
+
+
+def test_truncated_file_is_named(trained, tmp_path):
+    path = tmp_path / "p.safetensors"
+    save_policy(trained[0], path)
+    data = path.read_bytes()
+    for cut in (len(data) - 100, 40, 5):
+        path.write_bytes(data[:cut])
+        with pytest.raises(CheckpointError, match=r"p\.safetensors.*(truncated|too short)"):
+            load_policy(path)
+
+
+def test_foreign_files_are_rejected(trained, tmp_path):
+    other = tmp_path / "other.safetensors"
+    save_file({"w": torch.zeros(2)}, other, metadata={"format": "pt"})
+    with pytest.raises(CheckpointError, match="not a MoDex policy checkpoint"):
+        load_policy(other)
+    pt = tmp_path / "state.pt"
+    torch.save({"a": torch.zeros(1)}, pt)
+    with pytest.raises(CheckpointError, match="torch.save"):
+        load_policy(pt)
+    junk = tmp_path / "junk.safetensors"
+    junk.write_bytes(b"\x10\x00\x00\x00\x00\x00\x00\x00not json at all!")
+    with pytest.raises(CheckpointError, match="unreadable header"):
+        load_policy(junk)
+
+
+def test_train_state_errors(trained, tmp_path):
+    path = tmp_path / "train_state.pt"
+    save_train_state({"step": 3, "w": torch.ones(4)}, path)
+    assert load_train_state(path)["step"] == 3
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match="train_state.pt is not a readable training state"):
+        load_train_state(path)
+    torch.save({"step": 1}, path)
+    with pytest.raises(CheckpointError, match="not a MoDex training state"):
+        load_train_state(path)
+    save_policy(trained[0], tmp_path / "p.safetensors")
+    with pytest.raises(CheckpointError, match="p.safetensors is not a readable training state"):
+        load_train_state(tmp_path / "p.safetensors")
