@@ -1,0 +1,108 @@
+"""EvalRunner: the paper's protocol against a small fake SeqGrasp-like env."""
+
+import functools
+
+import gymnasium
+import numpy as np
+import pytest
+from gymnasium import spaces
+
+from modex_policies.evaluate import (EvalConfig, EvalRunner, episode_seed, markdown_table,
+                                     summary_rows, trial_specs, write_report)
+from modex_policies.interface import ChunkedPolicy
+from seqgrasp_env.opposition import history_vector, os_vector
+
+
+class FakeSeqGraspEnv(gymnasium.Env):
+    """3-step episodes; success iff the policy's mean first action coordinate is > 0 and the
+    seed is even; stage 3 has no start state for f4 (raises ValueError like the real env)."""
+
+    def __init__(self, stage=1, horizon=3):
+        self.stage, self.horizon = stage, horizon
+        self.observation_space = spaces.Dict({
+            "opposition": spaces.Box(-1, 1, (4,)), "history": spaces.Box(-1, 1, (8,)),
+            "qpos": spaces.Box(-5, 5, (23,)), "point_cloud": spaces.Box(-5, 5, (8, 3))})
+        self.action_space = spaces.Box(-5, 5, (22,))
+
+    def _obs(self):
+        return {"opposition": os_vector(self.os), "history": history_vector([]),
+                "qpos": np.full(23, self.t, np.float32), "point_cloud": np.zeros((8, 3), np.float32)}
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        if options["stage"] != self.stage:
+            raise AssertionError("runner must pass the env's stage")
+        if self.stage == 3 and options["opposition"] == "f4":
+            raise ValueError("no banked stage-3 start state is compatible with f4")
+        self.os, self.t, self.seed, self.sum = options["opposition"], 0, seed, 0.0
+        return self._obs(), {}
+
+    def step(self, action):
+        self.t += 1
+        self.sum += float(action[0])
+        success = self.sum > 0 and self.seed % 2 == 0
+        return self._obs(), 0.0, False, self.t >= self.horizon, {"is_success": success}
+
+
+def make_fake_env(stage):
+    return FakeSeqGraspEnv(stage=stage)
+
+
+class SignPolicy(ChunkedPolicy):
+    """Acts +1 for f1/f2 and -1 otherwise."""
+
+    def __init__(self):
+        super().__init__(n_obs_steps=2, n_action_steps=2)
+
+    def predict_chunk(self, obs_batch):
+        sign = np.where(obs_batch["opposition"][:, -1, 1] > 0, 1.0, -1.0)  # index: f1, f2
+        return np.broadcast_to(sign[:, None, None], (len(sign), 4, 22)).astype(np.float32).copy()
+
+    def compute_loss(self, batch):
+        raise NotImplementedError
+
+
+def test_protocol_seeds_are_fixed_distinct_and_disjoint_from_training():
+    cfg = EvalConfig()
+    specs = trial_specs(cfg)
+    assert len(specs) == 3 * 3 * 4 * 20  # seeds x stages x OSes x trials: 240 per seed
+    seeds = [s.env_seed for s in specs]
+    assert len(set(seeds)) == len(seeds) and min(seeds) >= 100_000
+    assert episode_seed(100_000, 1, 2, 3, 4) == trial_specs(cfg)[0].env_seed + 10_000 + 1_000 + 304
+    with pytest.raises(ValueError, match="stages"):
+        EvalConfig(stages=(4,))
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_runner_reports_per_stage_success_and_invalid_trials(tmp_path, workers):
+    cfg = EvalConfig(trials_per_os=4, seeds=(0, 1), workers=workers, show_progress=False)
+    runner = EvalRunner(cfg, env_factory=make_fake_env)
+    metrics = runner.run(SignPolicy)
+    # f1, f2 succeed on even seeds (half the trials), f3/f4 never: 25% at stages 1 and 2.
+    assert metrics["eval/stage1/success_rate"] == pytest.approx(0.25)
+    assert metrics["eval/stage1/f1/success_rate"] == pytest.approx(0.5)
+    assert metrics["eval/stage1/f4/success_rate"] == 0.0
+    assert metrics["eval/stage1/n_episodes"] == 2 * 4 * 4
+    # Stage 3: f4 trials are invalid and left out: 4 of 12 valid trials per seed succeed.
+    assert metrics["eval/stage3/n_invalid"] == 2 * 4
+    assert metrics["eval/stage3/success_rate"] == pytest.approx(1 / 3)
+    assert metrics["eval/stage3/success_rate_std"] == pytest.approx(0.0)
+    assert metrics["eval/average/success_rate"] == pytest.approx((0.25 + 0.25 + 1 / 3) / 3)
+    write_report(tmp_path, runner.results, metrics, cfg, method="Sign")
+    md = (tmp_path / "summary.md").read_text()
+    assert "| stage 1 | 25.00 +- 0.00 | 32 | 0 |" in md and "| stage 3 | 33.33" in md
+    assert (tmp_path / "episodes.csv").read_text().count("\n") == 1 + 2 * 3 * 4 * 4
+
+
+def test_results_do_not_depend_on_worker_assignment():
+    cfg = EvalConfig(stages=(1,), trials_per_os=2, seeds=(0,), workers=1, show_progress=False)
+    a = EvalRunner(cfg, env_factory=make_fake_env)
+    a.run(SignPolicy)
+    b = EvalRunner(cfg, env_factory=make_fake_env)
+    b.run(functools.partial(SignPolicy))
+    assert a.results == b.results
+    rows = summary_rows({"eval/stage1/success_rate": 0.5, "eval/stage1/success_rate_std": 0.1,
+                         "eval/stage1/n_episodes": 8, "eval/stage1/n_invalid": 0,
+                         "eval/average/success_rate": 0.5, "eval/average/success_rate_std": 0.1},
+                        cfg)
+    assert "| stage 1 | 50.00 +- 10.00 | 8 | 0 |" in markdown_table(rows, "x", 1)
