@@ -6,7 +6,9 @@ The package ships a small bank (``seqgrasp_env/assets/init_states.npz``) so that
     python -m seqgrasp_env.bank --per-os 12 --seed 0 --out seqgrasp_env/assets/init_states.npz
 
 which runs the expert (stage 1 over every OS and object, then stage 2 from those successes)
-and keeps the final states of successful episodes. File format (``.npz``, no pickles):
+and keeps the final states of successful episodes, or from a collected dataset with
+
+    python -m seqgrasp_env.bank --from-dataset data/demos --per-history 25 File format (``.npz``, no pickles):
 ``version`` (), ``stage`` (N,) the stage each state starts, ``history``/``objects`` (N, 2)
 unicode with "" padding, ``robot_qpos``/``robot_qvel`` (N, 23), ``object_qpos`` (N, 2, 7),
 ``object_qvel`` (N, 2, 6), ``action`` (N, 22); see :mod:`seqgrasp_env.state`.
@@ -165,13 +167,41 @@ def generate_from_expert(per_os: int, seed: int, stages=(2, 3), progress: bool =
     return InitStateBank([s for st in stages for s in found.get(st, [])])
 
 
+def from_dataset(root: str | os.PathLike, per_history: int, seed: int) -> InitStateBank:
+    """Final states of successful stage-1/2 episodes of a collection folder (Algorithm 1's
+    output), at most ``per_history`` per OS history, drawn with ``seed``."""
+    from seqgrasp_env.collect import final_states
+
+    rng = np.random.default_rng(seed)
+    chosen: list[StageState] = []
+    for stage in (1, 2):
+        groups: dict[tuple, list[StageState]] = {}
+        for st in final_states(Path(root) / f"stage{stage}"):
+            groups.setdefault(tuple(st.history), []).append(st)
+        for key in sorted(groups):
+            states = groups[key]
+            idx = rng.permutation(len(states))[:per_history]
+            chosen += [states[i] for i in sorted(idx)]
+    if not chosen:
+        raise ValueError(f"no successful stage-1/2 episodes under {root}")
+    return InitStateBank(chosen, source=str(root))
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description="Build the stage-2/3 init-state bank.")
     parser.add_argument("--per-os", type=int, default=12, help="expert episodes per OS per stage")
+    parser.add_argument("--from-dataset", default=None,
+                        help="collection folder (data/demos): take final states from it instead "
+                             "of running the expert")
+    parser.add_argument("--per-history", type=int, default=25,
+                        help="with --from-dataset: states kept per OS history")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default=str(default_bank_path()))
     args = parser.parse_args(argv)
-    bank = generate_from_expert(args.per_os, args.seed)
+    if args.from_dataset:
+        bank = from_dataset(args.from_dataset, args.per_history, args.seed)
+    else:
+        bank = generate_from_expert(args.per_os, args.seed)
     bank.save(args.out)
     for stage in (2, 3):
         hist = {}

@@ -105,3 +105,41 @@ def test_minari_round_trip_replay_and_errors(tmp_path):
         open_minari(1, tmp_path / "minari")
     with pytest.raises(ValueError, match="does not exist"):
         open_minari(2, tmp_path / "minari")
+
+
+def test_collector_survives_sigkill(tmp_path):
+    """Kill the CLI mid-run with SIGKILL, start it again: every job exactly once."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    cmd = [sys.executable, "-m", "seqgrasp_env.collect", "--stage", "1", "--trials", "1",
+           "--workers", "1", "--out", str(tmp_path)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    stage = tmp_path / "stage1"
+    deadline = time.time() + 60
+    while time.time() < deadline and len(list(stage.glob("*.npz"))) < 3:
+        time.sleep(0.1)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done_before = {p.name for p in stage.glob("*.npz")}
+    assert 3 <= len(done_before) < 60, "the kill must land mid-collection"
+    for f in done_before:  # every file on disk is complete and readable
+        load_episode_file(stage / f)
+    remaining = collect.plan_jobs(1, 1, 0, tmp_path)
+    assert len(remaining) == 60 - len(done_before)
+    assert not {collect.job_id(1, j[2], j[3], j[4]) + ".npz" for j in remaining} & done_before
+
+
+def test_bank_from_dataset(tmp_path):
+    from seqgrasp_env.bank import InitStateBank, from_dataset
+
+    (tmp_path / "stage1").mkdir()
+    for job in _jobs(tmp_path):
+        collect.run_job(job)
+    bank = from_dataset(tmp_path, per_history=1, seed=0)
+    assert sorted(tuple(s.history) for s in bank.states) == [("f1",), ("f2",)]
+    bank.save(tmp_path / "bank.npz")
+    assert len(InitStateBank.load(tmp_path / "bank.npz")) == 2
