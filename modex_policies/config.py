@@ -266,7 +266,9 @@ PROFILES: dict[str, Profile] = {
         # Two U-Net levels of (64, 128): learns like (64, 128, 256) on this data but samples a
         # chunk in ~13 ms at batch 1 on 2 cores (three levels: ~28 ms). Measured numbers in
         # docs/modex_policies.md.
-        ModexConfig(down_dims=(64, 128), step_embed_dim=64),
+        # The per-point MLP drops DP3's 256 layer (64-128 then projection to 64): with 512
+        # points x T_o = 2 x batch 64 the 128-256 layer alone made a training step ~3x slower.
+        ModexConfig(down_dims=(64, 128), step_embed_dim=64, pointnet_hidden=(64, 128)),
         TrainConfig(batch_size=64, steps=3000, warmup_steps=200, checkpoint_every=250),
     ),
     "test": Profile(

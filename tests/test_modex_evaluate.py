@@ -106,3 +106,27 @@ def test_results_do_not_depend_on_worker_assignment():
                          "eval/average/success_rate": 0.5, "eval/average/success_rate_std": 0.1},
                         cfg)
     assert "| stage 1 | 50.00 +- 10.00 | 8 | 0 |" in markdown_table(rows, "x", 1)
+
+
+def test_smoke_evaluation_on_the_real_env(tmp_path):
+    """CLI run on SeqGrasp-v0 with a randomly initialised policy (~2 s): the wiring, not skill."""
+    import torch
+
+    from modex_policies.checkpoint import save_policy
+    from modex_policies.config import get_profile
+    from modex_policies.evaluate import main
+    from modex_policies.modex import ModexPolicy
+    from seqgrasp_env.episodes import synthetic_episodes
+
+    torch.manual_seed(0)
+    policy = ModexPolicy(get_profile("test").policy)
+    policy.fit_normalizer(synthetic_episodes(n_episodes=2, length=4, n_points=8))
+    save_policy(policy, tmp_path / "random.safetensors")
+    assert main(["--checkpoint", str(tmp_path / "random.safetensors"), "--out", str(tmp_path / "eval"),
+                 "--seeds", "0", "--trials", "1", "--horizon", "4", "--workers", "1",
+                 "--no-progress"]) == 0
+    rows = (tmp_path / "eval" / "episodes.csv").read_text().splitlines()
+    assert len(rows) == 1 + 3 * 4
+    summary = (tmp_path / "eval" / "summary.md").read_text()
+    assert "| stage 3 |" in summary and "| average |" in summary
+    assert main(["--checkpoint", str(tmp_path / "none.safetensors"), "--out", str(tmp_path)]) == 2

@@ -23,6 +23,7 @@ import math
 from collections.abc import Sequence
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 #: FiLM parameters of one residual block: (scale, bias), each (S*B, C, 1).
@@ -51,6 +52,13 @@ class Conv1dBlock(nn.Sequential):
         super().__init__(nn.Conv1d(c_in, c_out, kernel_size, padding=kernel_size // 2),
                          nn.GroupNorm(n_groups, c_out), nn.Mish())
 
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        # Same maths as the Sequential, without three nested module calls: at batch 1 on a
+        # CPU the per-call overhead is a noticeable share of a sampling step.
+        conv, norm, _ = self
+        h = F.conv1d(x, conv.weight, conv.bias, padding=conv.padding)
+        return F.mish(F.group_norm(h, norm.num_groups, norm.weight, norm.bias, norm.eps))
+
 
 class ConditionalResidualBlock1D(nn.Module):
     """Two conv blocks, FiLM after the first, 1x1 residual projection where widths differ."""
@@ -70,7 +78,7 @@ class ConditionalResidualBlock1D(nn.Module):
 
     def forward(self, x: torch.Tensor, film: Film) -> torch.Tensor:
         scale, bias = film
-        h = self.block1(x) * scale + bias
+        h = torch.addcmul(bias, self.block1(x), scale)  # FiLM: scale * h + bias
         return self.block2(h) + self.residual(x)
 
 
