@@ -160,39 +160,88 @@ def _clamp_centre(fingers: tuple[str, str]) -> np.ndarray:
     return 0.5 * (tips[idx[0]] + tips[idx[1]])
 
 
+#: Centre-to-centre spacing of neighbouring straight-down fingers (FK of the hand model) and the
+#: half-thickness of a finger's box link / tip capsule (spacing minus the gaps above, halved).
+CLAMP_SPACING = 0.0449
+CLAMP_HALF_BOX, CLAMP_HALF_TIP = 0.0141, 0.012
+#: Clearance (m) between a new object and a busy (fixed) clamp finger during the approach; the
+#: free finger then pushes the object onto the fixed one.
+CLAMP_FIXED_CLEAR = 0.003
+#: Margin (m) between the lowest point of an object already in hand and the table top at the
+#: grasp height of a later top-down stage.
+HELD_CLEARANCE = 0.002
+
+
+def _finger_y0(finger: str) -> float:
+    return {"index": CLAMP_SPACING, "middle": 0.0, "ring": -CLAMP_SPACING}[finger]
+
+
 def plan_clamp(os: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np.ndarray,
-               busy: set[str] = frozenset()) -> GraspPlan:
+               busy: set[str] = frozenset(), hand_q: np.ndarray | None = None,
+               held_drop: float = 0.0) -> GraspPlan:
+    """Two-finger clamp; a clamp finger that holds an earlier object stays where it is.
+
+    ``hand_q`` are the measured hand joint angles (the busy finger rests at its contact angle,
+    not at its target); ``held_drop`` is how far (m) below the palm objects already in hand
+    reach, so the hand stays high enough that they clear the table.
+    """
     fingers = CLAMP_FINGERS[os]
+    hand_q = base_q if hand_q is None else hand_q
     rot = rot_z(_box_yaw(obj, yaw)) @ R_TOP
     # The fingers clamp along palm y = the box's y extent after alignment.
     w = obj.size[1] if obj.kind == "box" else obj.half_width
     centre = _clamp_centre(fingers)
-    hand_z = max(CLAMP_HAND_Z, 2 * obj.half_height + 0.03)
+    hand_z = max(CLAMP_HAND_Z, 2 * obj.half_height + 0.03, held_drop + HELD_CLEARANCE)
     depth = hand_z - obj.half_height  # palm-x depth of the object centre
     d_c = min(depth, CLAMP_MAX_DEPTH)
     gap = CLAMP_GAP_TIP if d_c > CLAMP_TIP_DEPTH else CLAMP_GAP_BOX
-    theta_c = float(np.arcsin(np.clip((2 * w - gap) / (2 * d_c), -1.0, 1.0)))
-    open_up = open_lo = theta_c + CLAMP_OPEN_MARGIN
-    if os == "f2" and "ring" in busy:
-        # The ring holds an f4 object right beside the middle finger: the middle comes down
-        # just outside the contact angle and the index alone sweeps the wider opening.
-        open_lo = theta_c + CLAMP_TIGHT_MARGIN
-        open_up = theta_c + 2 * CLAMP_OPEN_MARGIN - CLAMP_TIGHT_MARGIN
-    close_a = theta_c - CLAMP_SQUEEZE
-    open_q = _clamp_q(base_q, fingers, (open_up, -open_lo))
-    close_q = _clamp_q(base_q, fingers, (close_a, -close_a))
-    p_obj = np.array([depth, centre[1], centre[2]])
+    half = CLAMP_HALF_TIP if d_c > CLAMP_TIP_DEPTH else CLAMP_HALF_BOX
+    up, lo = fingers
+    y_obj = centre[1]
+    fixed = [f for f in fingers if f in busy]
+    if len(fixed) == 2:
+        raise ValueError(f"{os}: both clamp fingers hold earlier objects")
+    if fixed:
+        # One-sided clamp: the object comes down beside the fixed finger (at its measured
+        # angle) and the free finger alone sweeps it onto the fixed one.
+        f = fixed[0]
+        th = float(hand_q[FINGER_JOINTS[f][0]])
+        side = d_c * np.sin(th) + _finger_y0(f)
+        if f == up:
+            y_obj = side - half - w - CLAMP_FIXED_CLEAR
+            s_c = (y_obj - w - half - _finger_y0(lo) + CLAMP_FIXED_CLEAR) / d_c
+            th_c = float(np.arcsin(np.clip(s_c, -1.0, 1.0)))
+            open_q = _clamp_q(base_q, (lo,), (th_c - 2 * CLAMP_OPEN_MARGIN,))
+            close_q = _clamp_q(base_q, (lo,), (th_c + 2 * CLAMP_SQUEEZE,))
+        else:
+            y_obj = side + half + w + CLAMP_FIXED_CLEAR
+            s_c = (y_obj + w + half - _finger_y0(up) - CLAMP_FIXED_CLEAR) / d_c
+            th_c = float(np.arcsin(np.clip(s_c, -1.0, 1.0)))
+            open_q = _clamp_q(base_q, (up,), (th_c + 2 * CLAMP_OPEN_MARGIN,))
+            close_q = _clamp_q(base_q, (up,), (th_c - 2 * CLAMP_SQUEEZE,))
+    else:
+        theta_c = float(np.arcsin(np.clip((2 * w - gap) / (2 * d_c), -1.0, 1.0)))
+        open_up = open_lo = theta_c + CLAMP_OPEN_MARGIN
+        if os == "f2" and "ring" in busy:
+            # The ring holds an f4 object right beside the middle finger: the middle comes
+            # down just outside the contact angle and the index alone sweeps the wider opening.
+            open_lo = theta_c + CLAMP_TIGHT_MARGIN
+            open_up = theta_c + 2 * CLAMP_OPEN_MARGIN - CLAMP_TIGHT_MARGIN
+        close_a = theta_c - CLAMP_SQUEEZE
+        open_q = _clamp_q(base_q, fingers, (open_up, -open_lo))
+        close_q = _clamp_q(base_q, fingers, (close_a, -close_a))
+    p_obj = np.array([depth, y_obj, centre[2]])
     hand_pos = pos - rot @ p_obj
     return GraspPlan(os, hand_pos, mat_to_quat(rot), np.array([0.0, 0.0, -1.0]), 0.10,
                      open_q, close_q)
 
 
-def plan_f2(obj, pos, yaw, base_q, busy=frozenset()) -> GraspPlan:
-    return plan_clamp("f2", obj, pos, yaw, base_q, busy)
+def plan_f2(obj, pos, yaw, base_q, busy=frozenset(), **kw) -> GraspPlan:
+    return plan_clamp("f2", obj, pos, yaw, base_q, busy, **kw)
 
 
-def plan_f3(obj, pos, yaw, base_q, busy=frozenset()) -> GraspPlan:
-    return plan_clamp("f3", obj, pos, yaw, base_q, busy)
+def plan_f3(obj, pos, yaw, base_q, busy=frozenset(), **kw) -> GraspPlan:
+    return plan_clamp("f3", obj, pos, yaw, base_q, busy, **kw)
 
 
 # ---------------------------------------------------------------- f4: ring hooks into the palm
@@ -243,16 +292,24 @@ def plan_f4(obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np.ndarray,
 
 
 def plan_grasp(os: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, start_q: np.ndarray,
-               history: list[str]) -> GraspPlan:
+               history: list[str], hand_q: np.ndarray | None = None,
+               held_drop: float = 0.0) -> GraspPlan:
     """Pose(b, f_k): the grasp plan of OS ``os`` for object ``obj`` resting at ``pos``/``yaw``.
 
     Fingers that hold earlier objects (``history``) keep their joint targets from ``start_q``.
+    ``hand_q`` (measured hand joint angles) and ``held_drop`` (how far below the palm the held
+    objects reach, m) let the top-down planners work around the fingers and objects in hand.
     """
     planners = {"f1": plan_f1, "f2": plan_f2, "f3": plan_f3, "f4": plan_f4}
     if os not in planners:
         raise ValueError(f"no grasp heuristic for OS {os!r} yet; available: {sorted(planners)}")
     busy = busy_fingers(history)
-    plan = planners[os](obj, np.asarray(pos, float), yaw, np.asarray(start_q, float).copy(), busy)
+    kw = {}
+    if os in ("f2", "f3"):
+        kw = {"hand_q": None if hand_q is None else np.asarray(hand_q, float),
+              "held_drop": held_drop}
+    plan = planners[os](obj, np.asarray(pos, float), yaw, np.asarray(start_q, float).copy(), busy,
+                        **kw)
     for f in busy:
         for q in (plan.open_q, plan.close_q):
             _set_finger(q, f, start_q[list(FINGER_JOINTS[f])])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 
 from seqgrasp_env.expert.executor import ExecutorConfig, scripted_actions
@@ -14,6 +15,29 @@ def _yaw(quat: np.ndarray) -> float:
     return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
 
 
+def _lowest_z(obj, pos: np.ndarray, quat: np.ndarray) -> float:
+    """World height of the lowest point of an object at pose (pos, quat)."""
+    if obj.kind == "sphere":
+        return float(pos[2] - obj.size[0])
+    rot = np.zeros(9)
+    mujoco.mju_quat2Mat(rot, np.asarray(quat, dtype=np.float64))
+    rz = rot.reshape(3, 3)[2]  # world z of the object's local axes
+    if obj.kind == "cylinder":
+        r, h = obj.size
+        return float(pos[2] - abs(rz[2]) * h - r * np.sqrt(max(1.0 - rz[2] ** 2, 0.0)))
+    return float(pos[2] - np.abs(rz) @ np.asarray(obj.size))
+
+
+def _held_drop(p, slots: list[int]) -> float:
+    """How far (m) below the hand base the objects already in hand reach (0 with none)."""
+    if not slots:
+        return 0.0
+    hand_z = p.hand_pose()[0][2]
+    lowest = min(_lowest_z(get_object(p.slot_objects[s]), p.slot_pos(s), p.slot_quat(s))
+                 for s in slots)
+    return float(max(hand_z - lowest, 0.0))
+
+
 def plan_for_env(env) -> tuple[GraspPlan, np.ndarray]:
     """Plan the current stage's grasp of a freshly reset env; returns (plan, start action)."""
     base = env.unwrapped
@@ -22,7 +46,9 @@ def plan_for_env(env) -> tuple[GraspPlan, np.ndarray]:
     obj = get_object(ep.objects[-1])
     pos, quat = p.slot_pos(ep.target_slot), p.slot_quat(ep.target_slot)
     start = ep.start_action.copy()
-    plan = plan_grasp(ep.os, obj, pos, _yaw(quat), start[6:], ep.history)
+    hand_q = p.data.qpos[p.hand_qpos].copy()
+    plan = plan_grasp(ep.os, obj, pos, _yaw(quat), start[6:], ep.history, hand_q=hand_q,
+                      held_drop=_held_drop(p, ep.held_slots))
     return plan, start
 
 
