@@ -115,9 +115,55 @@ def _top_rot(obj: ObjectSpec, yaw: float, busy: set[str]) -> np.ndarray:
     return rot_z(_box_yaw(obj, yaw)) @ R_TOP @ rot_palm_z(roll)
 
 
+#: Index j1 (rad) above which a busy index counts as a straight-down clamp finger.
+F1_STRAIGHT_INDEX_J1 = 1.3
+F1_INDEX_AXIS_Z = 0.0149  #: palm-z of a straight-down index (hand FK)
+F1_INDEX_HALF = 0.012  #: half-thickness of the index tip capsule
+
+
+def _thumb_tip(s: float, base_q: np.ndarray) -> np.ndarray:
+    return fingertips_in_palm(_f1_q(s, base_q))[0]
+
+
+def _plan_f1_fixed_index(obj: ObjectSpec, pos: np.ndarray, rot: np.ndarray,
+                         base_q: np.ndarray, hand_q: np.ndarray, held_drop: float) -> GraspPlan:
+    """Thumb pinches the object against a straight-down index that holds an f2 object.
+
+    The index's inner (-y) side is taken by the f2 object, so the object sits at the index's
+    outer/wrist corner and the thumb, sweeping from palm (+y, -z) toward the index, presses it
+    onto the index's capsule. The hand stays high enough that the f2 object clears the table.
+    """
+    w = obj.size[0] if obj.kind == "box" else obj.half_width
+    hand_z = max(CLAMP_HAND_Z, held_drop + HELD_CLEARANCE)
+    depth = hand_z - obj.half_height
+    d_c = min(depth, CLAMP_MAX_DEPTH)
+    axis = np.array([_finger_y0("index") + d_c * np.sin(hand_q[0]), F1_INDEX_AXIS_Z])
+    grid = np.linspace(0.0, 1.6, 81)
+    yz = np.array([_thumb_tip(g, base_q)[1:] for g in grid])
+    dist = np.linalg.norm(yz - axis, axis=1)
+
+    def s_at(width: float) -> float:
+        below = np.flatnonzero(dist <= width + TIP_RADIUS + F1_INDEX_HALF)
+        return float(grid[below[0]] if below.size else grid[-1])
+
+    s_c = s_at(2 * w)
+    s_g = s_at(max(2 * w - F1_SQUEEZE, 0.0))
+    k = int(np.argmin(np.abs(grid - s_c)))
+    u = (yz[k] - axis) / max(dist[k], 1e-9)
+    c_yz = axis + u * (w + F1_INDEX_HALF)
+    p_obj = np.array([depth, c_yz[0], c_yz[1]])
+    hand_pos = pos - rot @ p_obj
+    return GraspPlan("f1", hand_pos, mat_to_quat(rot), np.array([0.0, 0.0, -1.0]), 0.10,
+                     _f1_q(0.0, base_q), _f1_q(s_g, base_q))
+
+
 def plan_f1(obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np.ndarray,
-            busy: set[str] = frozenset()) -> GraspPlan:
+            busy: set[str] = frozenset(), hand_q: np.ndarray | None = None,
+            held_drop: float = 0.0) -> GraspPlan:
     rot = _top_rot(obj, yaw, busy)
+    hand_q = base_q if hand_q is None else hand_q
+    if "index" in busy and hand_q[1] > F1_STRAIGHT_INDEX_J1:
+        return _plan_f1_fixed_index(obj, pos, rot, base_q, hand_q, held_drop)
     # The pinch axis runs along the hand's fingers, i.e. the box's x extent after alignment.
     width = 2 * (obj.size[0] if obj.kind == "box" else obj.half_width)
     s_c, mid = _solve_closure(_f1_q, base_q, width, 0, 1)
@@ -305,7 +351,7 @@ def plan_grasp(os: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, start_q: n
         raise ValueError(f"no grasp heuristic for OS {os!r} yet; available: {sorted(planners)}")
     busy = busy_fingers(history)
     kw = {}
-    if os in ("f2", "f3"):
+    if os in ("f1", "f2", "f3"):
         kw = {"hand_q": None if hand_q is None else np.asarray(hand_q, float),
               "held_drop": held_drop}
     plan = planners[os](obj, np.asarray(pos, float), yaw, np.asarray(start_q, float).copy(), busy,
