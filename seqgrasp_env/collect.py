@@ -36,8 +36,14 @@ def job_id(stage: int, obj: str, os_: str, trial: int) -> str:
     return f"s{stage}_{obj}_{os_}_{trial:04d}"
 
 
+#: Collection seeds start here, above the evaluation seeds of ``modex_policies.evaluate``
+#: (100000 + ...), so no evaluation start is ever a training start.
+SEED_OFFSET = 1 << 20
+
+
 def job_seed(seed: int, stage: int, index: int) -> int:
-    return int(np.random.SeedSequence([seed, stage, index]).generate_state(1)[0])
+    raw = int(np.random.SeedSequence([seed, stage, index]).generate_state(1)[0])
+    return SEED_OFFSET + raw % ((1 << 31) - SEED_OFFSET)
 
 
 def atomic_savez(path: Path, **arrays) -> None:
