@@ -119,6 +119,8 @@ def _top_rot(obj: ObjectSpec, yaw: float, busy: set[str]) -> np.ndarray:
 F1_STRAIGHT_INDEX_J1 = 1.3
 F1_INDEX_AXIS_Z = 0.0149  #: palm-z of a straight-down index (hand FK)
 F1_INDEX_HALF = 0.012  #: half-thickness of the index tip capsule
+F1_FIXED_MAX_DEPTH = 0.105  #: deepest object centre (palm-x) the thumb/index pinch reaches
+F1_FIXED_MIN_HAND_Z = 0.136  #: the straight index tip (0.131 below the palm) clears the table
 
 
 def _thumb_tip(s: float, base_q: np.ndarray) -> np.ndarray:
@@ -135,6 +137,9 @@ def _plan_f1_fixed_index(obj: ObjectSpec, pos: np.ndarray, rot: np.ndarray,
     """
     w = obj.size[0] if obj.kind == "box" else obj.half_width
     hand_z = max(CLAMP_HAND_Z, held_drop + HELD_CLEARANCE)
+    # The index tip and the thumb must reach the object's middle: if the held objects hang
+    # lower than that, they are let down onto the table (they slide up in the grip a little).
+    hand_z = max(min(hand_z, obj.half_height + F1_FIXED_MAX_DEPTH), F1_FIXED_MIN_HAND_Z)
     depth = hand_z - obj.half_height
     d_c = min(depth, CLAMP_MAX_DEPTH)
     axis = np.array([_finger_y0("index") + d_c * np.sin(hand_q[0]), F1_INDEX_AXIS_Z])
@@ -244,7 +249,8 @@ def plan_clamp(os: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np
     half = CLAMP_HALF_TIP if d_c > CLAMP_TIP_DEPTH else CLAMP_HALF_BOX
     up, lo = fingers
     y_obj = centre[1]
-    fixed = [f for f in fingers if f in busy]
+    # A busy finger curled for another OS (f1's index) keeps the symmetric plan.
+    fixed = [f for f in fingers if f in busy and hand_q[FINGER_JOINTS[f][1]] > F1_STRAIGHT_INDEX_J1]
     if len(fixed) == 2:
         raise ValueError(f"{os}: both clamp fingers hold earlier objects")
     if fixed:
