@@ -204,9 +204,59 @@ def summarise(stage_dir: Path) -> list[dict]:
     return rows
 
 
+def sequence_table(stage_dir: Path) -> list[dict]:
+    """Success per full OS sequence (history -> OS) of a stage folder."""
+    counts: dict[str, list[int]] = defaultdict(lambda: [0, 0])
+    for f in stage_dir.glob("*.npz"):
+        with np.load(f, allow_pickle=False) as d:
+            hist = str(d["history"]) if "init_history" in d.files else ""
+            seq = "->".join([h for h in hist.split("->") if h] + [str(d["opposition"])])
+            c = counts[seq]
+            c[0] += int(bool(d["success"]))
+            c[1] += 1
+    return [{"sequence": k, "success": s, "trials": n, "rate": s / n}
+            for k, (s, n) in sorted(counts.items())]
+
+
+def write_report(out: Path) -> str:
+    """Markdown tables of every collected stage: OS x object kind, and per OS sequence."""
+    lines = ["# Expert success (Algorithm 1)", ""]
+    for stage in (1, 2, 3):
+        folder = out / f"stage{stage}"
+        if not folder.exists() or not any(folder.glob("*.npz")):
+            continue
+        rows = summarise(folder)
+        kinds = sorted({r["kind"] for r in rows})
+        lines += [f"## Stage {stage}", "", "| OS | " + " | ".join(kinds) + " | all |",
+                  "|---|" + "---|" * (len(kinds) + 1)]
+        for os_ in OPPOSITION_SPACES:
+            cells, tot = [], [0, 0]
+            for k in kinds:
+                r = next((r for r in rows if r["os"] == os_ and r["kind"] == k), None)
+                cells.append(f"{r['success']}/{r['trials']}" if r else "-")
+                if r:
+                    tot[0] += r["success"]
+                    tot[1] += r["trials"]
+            all_cell = f"{tot[0]}/{tot[1]} ({100 * tot[0] / tot[1]:.0f} %)" if tot[1] else "-"
+            lines.append(f"| {os_} | " + " | ".join(cells) + f" | {all_cell} |")
+        total = sum(r["success"] for r in rows)
+        lines += ["", f"successful trajectories: {total} of {sum(r['trials'] for r in rows)}", ""]
+        if stage > 1:
+            lines += ["| sequence | success | trials | rate |", "|---|---|---|---|"]
+            for r in sequence_table(folder):
+                lines.append(f"| {r['sequence']} | {r['success']} | {r['trials']} | "
+                             f"{100 * r['rate']:.0f} % |")
+            lines.append("")
+    text = "\n".join(lines)
+    (out / "summary.md").write_text(text)
+    return text
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description="Collect expert demonstrations (Algorithm 1).")
-    parser.add_argument("--stage", type=int, required=True, choices=[1, 2, 3])
+    parser.add_argument("--stage", type=int, choices=[1, 2, 3])
+    parser.add_argument("--report", action="store_true",
+                        help="only print and save the success tables of <out> (summary.md)")
     parser.add_argument("--trials", type=int, default=10, help="N trials per (object, OS)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
@@ -215,6 +265,11 @@ def main(argv=None) -> None:
     from tqdm import tqdm
 
     out = Path(args.out)
+    if args.report:
+        print(write_report(out))
+        return
+    if args.stage is None:
+        parser.error("--stage is required (or --report)")
     (out / f"stage{args.stage}").mkdir(parents=True, exist_ok=True)
     jobs = plan_jobs(args.stage, args.trials, args.seed, out)
     print(f"stage {args.stage}: {len(jobs)} jobs to run")
@@ -236,6 +291,7 @@ def main(argv=None) -> None:
         print(f"{r['os']:<5}{r['kind']:<10}{r['success']:>8}{r['trials']:>8}{r['rate']:>8.2f}")
     total = sum(r["success"] for r in rows)
     print(f"stage {args.stage}: {total} successful of {sum(r['trials'] for r in rows)}")
+    write_report(out)
 
 
 if __name__ == "__main__":
