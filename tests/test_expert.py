@@ -45,3 +45,19 @@ def test_reused_os_is_refused(env):
     state = env.unwrapped.stage_state()
     with pytest.raises(ValueError):
         env.reset(seed=2, options={"init_state": state, "opposition": "f1"})
+
+
+def test_stage3_f2_f1_f3(env):
+    """f2 clamp, thumb pinch against the busy straight index, one-sided f3 clamp on the middle."""
+    state = None
+    for k, (os_name, obj) in enumerate([("f2", "sphere_s"), ("f1", "cylinder_m"),
+                                        ("f3", "box_l")]):
+        opts = {"opposition": os_name, "object": obj}
+        if state is not None:
+            opts["init_state"] = state
+        r = run_expert_episode(env, seed=k, options=opts)
+        assert r["success"], (os_name, r["info"])
+        if k < 2:
+            state = env.unwrapped.stage_state()
+    assert r["info"]["held"].all()
+    assert r["info"]["history"] == ["f2", "f1"]
