@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from seqgrasp_env.objects import CATALOGUE, OBJECT_NAMES, get_object
-from seqgrasp_env.opposition import OPPOSITION_SPACES
+from seqgrasp_env.opposition import MAX_STAGES, OPPOSITION_SPACES
 from seqgrasp_env.state import StageState
 
 EPISODE_FORMAT = 1
@@ -72,7 +72,8 @@ def run_job(args: tuple) -> tuple[str, bool]:
         options["init_state"] = StageState.from_dict(init)
     traj = record_expert_episode(env, seed, options)
     success = bool(traj["infos"][-1]["is_success"])
-    final = env.unwrapped.stage_state() if success else None
+    # The end of a successful stage i < 3 starts stage i + 1; stage 3 has no successor.
+    final = env.unwrapped.stage_state() if success and stage < MAX_STAGES else None
     infos = traj["infos"]
     terms = {f"reward_{t}": np.array([i[f"reward_{t}"] for i in infos[1:]], np.float32)
              for t in ("succ", "ina", "grasp", "maintain", "avoid")}
