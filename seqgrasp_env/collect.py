@@ -84,13 +84,13 @@ def run_job(args: tuple) -> tuple[str, bool]:
         format=np.array(EPISODE_FORMAT), stage=np.array(stage), object=np.array(obj),
         opposition=np.array(os_), history=np.array("->".join(infos[-1]["history"])),
         seed=np.array(seed), success=np.array(success),
-        mj_state=np.array(traj["states"]), is_success=np.array([i["is_success"] for i in infos]),
+        planner_error=np.array(traj["planner_error"]), mj_state=np.array(traj["states"]), is_success=np.array([i["is_success"] for i in infos]),
         held=held,
         obs_opposition=_stack(traj["observations"], "opposition"),
         obs_history=_stack(traj["observations"], "history"),
         obs_qpos=_stack(traj["observations"], "qpos"),
         obs_point_cloud=_stack(traj["observations"], "point_cloud"),
-        actions=np.array(traj["actions"], np.float32),
+        actions=np.array(traj["actions"], np.float32).reshape(-1, 22),
         rewards=np.array(traj["rewards"], np.float32), **terms,
     )
     if final is not None:
@@ -121,9 +121,13 @@ def record_expert_episode(env, seed: int, options: dict) -> dict:
         return buf.copy()
 
     obs, info = env.reset(seed=seed, options=options)
-    plan, start = plan_for_env(env)
     traj = {"observations": [obs], "actions": [], "rewards": [], "infos": [info],
-            "states": [state()]}
+            "states": [state()], "planner_error": ""}
+    try:
+        plan, start = plan_for_env(env)
+    except ValueError as exc:  # no grasp exists, e.g. both clamp fingers already busy
+        traj["planner_error"] = str(exc)
+        return traj
     for a in scripted_actions(plan, start):
         a = a.astype(np.float32)
         obs, r, terminated, truncated, info = env.step(a)
