@@ -309,6 +309,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--num-threads", type=int)
     p.add_argument("--no-os-conditioning", action="store_true", help="ablation: no f_i in the chunk")
     p.add_argument("--no-history", action="store_true", help="ablation: no grasp-history context")
+    p.add_argument("--prediction-type", choices=["epsilon", "sample"],
+                   help="what the network predicts (profile default if omitted)")
     p.add_argument("--no-progress", action="store_true")
     return p
 
@@ -317,6 +319,8 @@ def configs_from_args(args: argparse.Namespace) -> tuple[ModexConfig, TrainConfi
     profile = get_profile(args.profile)
     policy = dataclasses.replace(profile.policy, use_os_conditioning=not args.no_os_conditioning,
                                  use_history=not args.no_history)
+    if getattr(args, "prediction_type", None):
+        policy = dataclasses.replace(policy, prediction_type=args.prediction_type)
     overrides = {"steps": args.steps, "batch_size": args.batch_size, "seed": args.seed,
                  "checkpoint_every": args.checkpoint_every, "log_every": args.log_every,
                  "num_threads": args.num_threads}
