@@ -18,13 +18,12 @@ from __future__ import annotations
 
 import argparse
 import os
-import tempfile
-import zipfile
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
+from seqgrasp_env.npzio import atomic_savez, load_checked
 from seqgrasp_env.opposition import MAX_STAGES
 from seqgrasp_env.state import STATE_VERSION, StageState
 
@@ -84,17 +83,7 @@ class InitStateBank:
             object_qpos=oq, object_qvel=ov,
             action=np.array([s.action for s in self.states]).reshape(n, 22),
         )
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as fh:  # a file object: numpy adds no ".npz" suffix
-                np.savez_compressed(fh, **arrays)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.remove(tmp)
+        atomic_savez(path, **arrays)
 
     @classmethod
     def load(cls, path: str | os.PathLike | None = None) -> "InitStateBank":
@@ -105,17 +94,7 @@ class InitStateBank:
                 f"init-state bank {path} does not exist; generate it with "
                 "`python -m seqgrasp_env.bank --out <path>` or pass options={'init_state': ...}"
             )
-        try:
-            with np.load(path, allow_pickle=False) as f:
-                data = {k: f[k] for k in f.files}
-        except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
-            raise ValueError(f"init-state bank {path} is corrupt or truncated: {exc}") from None
-        missing = [k for k in _KEYS if k not in data]
-        if missing:
-            raise ValueError(f"{path} is not an init-state bank (missing {missing})")
-        if int(data["version"]) != BANK_VERSION:
-            raise ValueError(f"{path}: bank version {int(data['version'])}, "
-                             f"this package reads version {BANK_VERSION}")
+        data = load_checked(path, "init-state bank", _KEYS, "version", BANK_VERSION)
         states = []
         for i in range(len(data["stage"])):
             k = int(data["stage"][i]) - 1

@@ -17,15 +17,14 @@ from __future__ import annotations
 
 import argparse
 import csv
-import os
-import tempfile
 from collections import defaultdict
 from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
 
-from seqgrasp_env.objects import CATALOGUE, OBJECT_NAMES, get_object
+from seqgrasp_env.npzio import atomic_savez
+from seqgrasp_env.objects import OBJECT_NAMES, get_object
 from seqgrasp_env.opposition import MAX_STAGES, OPPOSITION_SPACES
 from seqgrasp_env.state import StageState
 
@@ -44,19 +43,6 @@ SEED_OFFSET = 1 << 20
 def job_seed(seed: int, stage: int, index: int) -> int:
     raw = int(np.random.SeedSequence([seed, stage, index]).generate_state(1)[0])
     return SEED_OFFSET + raw % ((1 << 31) - SEED_OFFSET)
-
-
-def atomic_savez(path: Path, **arrays) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
 
 
 def _stack(obs_list: list[dict], key: str) -> np.ndarray:

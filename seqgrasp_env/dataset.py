@@ -13,13 +13,13 @@ starts the next stage. ``export_minari`` turns a stage folder into the Minari da
 
 from __future__ import annotations
 
-import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from seqgrasp_env.collect import EPISODE_FORMAT
 from seqgrasp_env.episodes import Episode
+from seqgrasp_env.npzio import load_checked
 
 _REQUIRED = ("format", "stage", "object", "opposition", "success", "obs_opposition",
              "obs_history", "obs_qpos", "obs_point_cloud", "actions", "rewards")
@@ -28,17 +28,7 @@ _REQUIRED = ("format", "stage", "object", "opposition", "success", "obs_oppositi
 def load_episode_file(path: str | Path) -> Episode:
     """One episode file; corrupt, truncated or foreign files raise ValueError naming the file."""
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as d:
-            data = {k: d[k] for k in d.files}
-    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
-        raise ValueError(f"episode file {path} is corrupt or truncated: {exc}") from None
-    missing = [k for k in _REQUIRED if k not in data]
-    if missing:
-        raise ValueError(f"{path} is not a SeqGrasp episode file (missing {missing})")
-    if int(data["format"]) != EPISODE_FORMAT:
-        raise ValueError(f"{path}: episode format {int(data['format'])}, this package reads "
-                         f"{EPISODE_FORMAT}")
+    data = load_checked(path, "SeqGrasp episode file", _REQUIRED, "format", EPISODE_FORMAT)
     obs = {k: data[f"obs_{k}"] for k in ("opposition", "history", "qpos", "point_cloud")}
     hist = str(data.get("history", np.array(""))).split("->")
     meta = {"object": str(data["object"]), "stage": int(data["stage"]),

@@ -14,7 +14,7 @@ import numpy as np
 from seqgrasp_env.models import allegro, panda
 from seqgrasp_env.models.scene import (
     HIDDEN_GROUP, OBJECT_BIT, OBJECT_GROUP, PARK_POS, SceneConfig, build_scene_spec,
-    slot_geom_name, TABLE_BIT, HAND_BIT, TABLE_TOP_Z,
+    slot_geom_name, TABLE_TOP_Z,
 )
 from seqgrasp_env.objects import CATALOGUE, OBJECT_NAMES, ObjectSpec, get_object
 from seqgrasp_env.opposition import FINGERS, MAX_STAGES

@@ -1,7 +1,6 @@
 """SeqGrasp-v0 conformance: API checks, determinism, bad input, rendering, a real grasp."""
 
 import gymnasium as gym
-import mujoco
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
