@@ -39,7 +39,8 @@ def load_checked(path: str | os.PathLike, kind: str, required, version_key: str,
         raise ValueError(f"{kind} {path} is corrupt or truncated: {exc}") from None
     missing = [k for k in required if k not in data]
     if missing:
-        raise ValueError(f"{path} is not a {kind} (missing {missing})")
+        article = "an" if kind[0].lower() in "aeiou" else "a"
+        raise ValueError(f"{path} is not {article} {kind} (missing {missing})")
     if int(data[version_key]) != version:
         raise ValueError(f"{path}: {kind} version {int(data[version_key])}, this package reads "
                          f"version {version}")
