@@ -1,6 +1,6 @@
 """The main job on the default configuration: the expert through a 3-object sequence.
 
-    python -m seqgrasp_env.demo [--seed 0] [--sequence f4 f2 f1] [--objects ...] [--out sequence.mp4]
+    python -m seqgrasp_env.demo [--seed 0] [--sequence f2 f1 f3] [--objects ...] [--out sequence.mp4]
 
 Stage 1 from the home pose, then stages 2 and 3 from the end state of the stage before, each
 grasp with its own opposition space. Prints one outcome line per stage and writes a video of
@@ -42,9 +42,9 @@ def write_video(frames: list[np.ndarray], out: Path, fps: int) -> Path:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--sequence", nargs="+", default=["f4", "f2", "f1"],
-                        help="OS of each stage (DESIGN.md: f4->f2->f1 held best)")
-    parser.add_argument("--objects", nargs="+", default=["cylinder_m", "sphere_m", "box_s"])
+    parser.add_argument("--sequence", nargs="+", default=["f2", "f1", "f3"],
+                        help="OS of each stage (f2->f1->f3 is the expert's most reliable triple)")
+    parser.add_argument("--objects", nargs="+", default=["sphere_s", "cylinder_m", "box_l"])
     parser.add_argument("--out", default="sequence.mp4")
     parser.add_argument("--no-video", action="store_true")
     args = parser.parse_args(argv)
@@ -58,7 +58,7 @@ def main(argv=None) -> int:
         options = {"stage": i, "opposition": os_, "object": obj}
         if state is not None:
             options["init_state"] = state
-        env.reset(seed=args.seed + i, options=options)
+        env.reset(seed=args.seed + i - 1, options=options)
         plan, start = plan_for_env(env)
         info = {}
         for k, a in enumerate(scripted_actions(plan, start)):
@@ -73,7 +73,8 @@ def main(argv=None) -> int:
         if not ok:
             all_ok = False
             break
-        state = env.unwrapped.stage_state()
+        if i < len(args.sequence):
+            state = env.unwrapped.stage_state()
     if frames:
         where = write_video(frames, Path(args.out), fps=10)
         print(f"wrote {where}")

@@ -235,6 +235,8 @@ class SeqGraspTask:
     def stage_state(self, action: np.ndarray) -> StageState:
         """The current state as the start state of the next stage (target becomes held)."""
         p, ep = self.physics, self.ep
+        if ep.stage >= MAX_STAGES:
+            raise ValueError(f"stage {ep.stage} is the last stage: no next stage to start")
         slots = list(range(ep.stage))
         dofs = np.concatenate([p.arm_dof, p.hand_dof])
         return StageState(
