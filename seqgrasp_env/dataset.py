@@ -79,7 +79,9 @@ def _episode_buffer(path: Path, index: int):
     options = {"stage": int(data["stage"]), "opposition": str(data["opposition"]),
                "object": str(data["object"]), "history": str(data["history"]),
                "success": bool(data["success"]), "source_file": path.name}
-    init = {k[5:]: data[k] for k in data if k.startswith("init_")}
+    # h5py stores no numpy unicode arrays: string fields go in as Python lists of str.
+    init = {k[5:]: ([str(x) for x in data[k]] if data[k].dtype.kind == "U" else data[k])
+            for k in data if k.startswith("init_")}
     if init:
         options["init_state"] = init
     return EpisodeBuffer(

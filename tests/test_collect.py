@@ -143,3 +143,19 @@ def test_bank_from_dataset(tmp_path):
     assert sorted(tuple(s.history) for s in bank.states) == [("f1",), ("f2",)]
     bank.save(tmp_path / "bank.npz")
     assert len(InitStateBank.load(tmp_path / "bank.npz")) == 2
+
+
+def test_minari_export_of_a_later_stage_keeps_its_start_state(tmp_path):
+    from seqgrasp_env.dataset import export_minari, open_minari
+
+    (tmp_path / "stage1").mkdir()
+    collect.run_job(_jobs(tmp_path)[0])  # sphere_m with f1
+    (tmp_path / "stage2").mkdir()
+    job = next(j for j in collect.plan_jobs(2, 1, 0, tmp_path) if j[3] == "f3")
+    collect.run_job(job)
+    export_minari(tmp_path, 2, tmp_path / "minari", successful_only=False)
+    ds = open_minari(2, tmp_path / "minari")
+    meta = next(iter(ds.storage.get_episode_metadata([0])))
+    init = meta["options"]["init_state"]
+    assert [str(h) for h in init["history"]] == ["f1"]
+    assert np.asarray(init["robot_qpos"]).shape == (23,)
