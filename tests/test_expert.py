@@ -1,6 +1,7 @@
 """The expert (Algorithm 1) grasps with every OS at stage 1 and chains a stage-2 grasp."""
 
 import gymnasium as gym
+import numpy as np
 import pytest
 
 import seqgrasp_env  # noqa: F401  (registers SeqGrasp-v0)
@@ -61,3 +62,16 @@ def test_stage3_f2_f1_f3(env):
             state = env.unwrapped.stage_state()
     assert r["info"]["held"].all()
     assert r["info"]["history"] == ["f2", "f1"]
+
+
+def test_hold_predicate_and_acceptance_match_env_success(env):
+    from seqgrasp_env.expert import hold, trial_succeeded
+
+    r = run_expert_episode(env, seed=1, options={"opposition": "f1", "object": "box_m"},
+                           record=True)
+    infos = r["trajectory"]["infos"]
+    assert hold(infos) and trial_succeeded(infos) == r["success"] is True
+    dropped = [dict(infos[-1], held=np.array([True, False]))]
+    assert not hold(dropped) and not trial_succeeded(dropped)
+    low = [dict(infos[-1], target_dz=0.05)]
+    assert not trial_succeeded(low)

@@ -72,3 +72,17 @@ def run_expert_episode(env, seed: int | None = None, options: dict | None = None
     return {"success": bool(info["is_success"]), "info": info, "plan": plan,
             "trajectory": traj if record else None, "steps": len(actions),
             "truncated": truncated}
+
+
+def hold(infos: list[dict]) -> bool:
+    """Hold(tau, h_{i-1}) of Algorithm 1: every earlier object is still held at the end of the
+    trajectory (own contact with the hand, not on the table; ``info["held"]`` from the env)."""
+    if not infos:
+        raise ValueError("Hold needs a non-empty trajectory of env infos")
+    return bool(np.all(infos[-1]["held"]))
+
+
+def trial_succeeded(infos: list[dict], lift_height: float = 0.10) -> bool:
+    """Algorithm 1's acceptance test: Delta z_b(tau) > 10 cm and Hold(tau, h_{i-1})."""
+    last = infos[-1]
+    return bool(last["target_dz"] >= lift_height and last["target_held"] and hold(infos))
