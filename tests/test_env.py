@@ -29,7 +29,7 @@ def test_gymnasium_check_env(env):
 
 
 def test_sb3_check_env():
-    sb3 = pytest.importorskip("stable_baselines3.common.env_checker")
+    from stable_baselines3.common import env_checker as sb3
     sb3.check_env(gym.make("SeqGrasp-v0").unwrapped, warn=True)
 
 
