@@ -69,7 +69,9 @@ class SeqGraspEnv(gym.Env):
     Episode end: never terminated by the task (the paper re-evaluates success at every step);
     truncated after ``horizon`` steps, or at once with ``info["sim_unstable"] = True`` if the
     physics blows up. ``info["is_success"]``: target >= 10 cm above its resting height and in
-    contact with the hand, and every earlier object still held (``info["held"]``).
+    contact with the hand, and every earlier object still held (``info["held"]``), the paper's
+    definition. ``info["os_respected"]``: every part of the commanded OS touches the target and
+    no other finger does (not part of success; it tells whether the grasp used f_i).
 
     Args:
         stage: default stage for ``reset`` (1..3).
@@ -238,6 +240,7 @@ class SeqGraspEnv(gym.Env):
             "is_success": ev["is_success"],
             "held": ev["held"].copy(),
             "target_held": ev["target_held"],
+            "os_respected": ev["os_respected"],
             "target_dz": ev["target_dz"],
             "lift_score": ev["lift_score"],
             "stage": ep.stage,

@@ -229,6 +229,8 @@ class SeqGraspTask:
             "drift": drift,
             "hand_table_contact": c.hand_table,
             "os_contact": bool(part_contact.any()),
+            # The grasp uses the commanded OS: every OS part touches the target, no other finger.
+            "os_respected": bool(part_contact.all() and not off_os_contact),
         }
 
     # ------------------------------------------------------------------ export

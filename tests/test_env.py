@@ -189,3 +189,19 @@ def test_stage2_from_a_stage1_end_state_starts_with_the_object_held(env):
     for _ in range(10):  # holding still keeps the grip
         _, _, _, _, info = env.step(start)
     assert info["held"].tolist() == [True]
+
+
+def test_os_respected_flags_a_grasp_with_the_wrong_fingers(env):
+    """is_success follows the paper (lifted + held); os_respected tells whether f_i was used."""
+    from seqgrasp_env.expert import scripted_actions
+    from seqgrasp_env.expert.rollout import plan_for_env
+
+    res = run_expert_episode(env, seed=1, options={"opposition": "f1", "object": "box_m"})
+    assert res["info"]["is_success"] and res["info"]["os_respected"]
+    # Command f3 (middle + ring) but pinch with thumb + index: lifted, yet not the OS asked for.
+    env.reset(seed=1, options={"opposition": "f1", "object": "box_m"})
+    plan, start = plan_for_env(env)
+    env.reset(seed=1, options={"opposition": "f3", "object": "box_m"})
+    for a in scripted_actions(plan, start):
+        _, _, _, _, info = env.step(a.astype(np.float32))
+    assert info["is_success"] and not info["os_respected"]
