@@ -148,14 +148,15 @@ def run_trial(policy, env, spec: TrialSpec) -> dict[str, Any]:
         obs, info = env.reset(seed=spec.env_seed,
                               options={"stage": spec.stage, "opposition": spec.opposition})
     except ValueError as e:
-        return {**row, "valid": False, "success": False, "steps": 0, "error": str(e)}
+        return {**row, "valid": False, "success": False, "os_respected": False, "steps": 0,
+                "error": str(e)}
     steps, done = 0, False
     while not done:
         obs, _, terminated, truncated, info = env.step(policy.act(obs))
         steps += 1
         done = terminated or truncated
-    return {**row, "valid": True, "success": bool(info.get("is_success", False)), "steps": steps,
-            "error": ""}
+    return {**row, "valid": True, "success": bool(info.get("is_success", False)),
+            "os_respected": bool(info.get("os_respected", False)), "steps": steps, "error": ""}
 
 
 # ---- workers ------------------------------------------------------------------------------
@@ -207,6 +208,10 @@ def summarize(results: Sequence[dict[str, Any]], cfg: EvalConfig) -> dict[str, f
             valid = [r for r in rows if r["opposition"] == os and r["valid"]]
             metrics[f"eval/stage{stage}/{os}/success_rate"] = (
                 float(np.mean([r["success"] for r in valid])) if valid else float("nan"))
+        valid = [r for r in rows if r["valid"]]
+        # Final-step grasp uses exactly the commanded OS fingers (env info "os_respected").
+        metrics[f"eval/stage{stage}/os_respected_rate"] = (
+            float(np.mean([r.get("os_respected", False) for r in valid])) if valid else float("nan"))
         metrics[f"eval/stage{stage}/n_episodes"] = float(sum(r["valid"] for r in rows))
         metrics[f"eval/stage{stage}/n_invalid"] = float(sum(not r["valid"] for r in rows))
     averages = [float(np.mean(v)) for v in per_seed_avg.values()]
