@@ -19,20 +19,18 @@ import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 
 import seqgrasp_env  # noqa: E402,F401
-from seqgrasp_env.expert import plan_for_env, scripted_actions  # noqa: E402
+from seqgrasp_env.expert import run_expert_episode  # noqa: E402
 
 
 def write_video(frames: list[np.ndarray], out: Path, fps: int) -> Path:
-    try:
-        import imageio.v2 as imageio
+    import imageio.v2 as imageio
 
+    try:
         imageio.mimsave(out, frames, fps=fps, macro_block_size=1)
         return out
     except Exception as exc:  # no ffmpeg encoder: fall back to PNG frames
         folder = out.with_suffix("").parent / "sequence_frames"
         folder.mkdir(exist_ok=True)
-        import imageio.v2 as imageio
-
         for i, f in enumerate(frames):
             imageio.imwrite(folder / f"{i:04d}.png", f)
         print(f"video encoder unavailable ({exc}); wrote PNG frames to {folder}")
@@ -53,25 +51,23 @@ def main(argv=None) -> int:
 
     env = gym.make("SeqGrasp-v0", render_mode=None if args.no_video else "rgb_array",
                    width=480, height=360)
-    frames, state, all_ok = [], None, True
+    frames, state = [], None
+
+    def film(k, *_):
+        if not args.no_video and k % 2 == 0:
+            frames.append(env.render())
+
     for i, (os_, obj) in enumerate(zip(args.sequence, args.objects), start=1):
         options = {"stage": i, "opposition": os_, "object": obj}
         if state is not None:
             options["init_state"] = state
-        env.reset(seed=args.seed + i - 1, options=options)
-        plan, start = plan_for_env(env)
-        info = {}
-        for k, a in enumerate(scripted_actions(plan, start)):
-            _, _, _, _, info = env.step(a.astype(np.float32))
-            if not args.no_video and k % 2 == 0:
-                frames.append(env.render())
-        ok = bool(info["is_success"])
+        res = run_expert_episode(env, seed=args.seed + i - 1, options=options, on_step=film)
+        info, ok = res["info"], res["success"]
         held = ", ".join(f"{o}:{'held' if h else 'DROPPED'}"
                          for o, h in zip(info["held_objects"], info["held"])) or "none"
         print(f"stage {i}: OS {os_} object {obj:<12} success={ok}  lift={info['target_dz']:.3f} m"
               f"  earlier objects: {held}")
-        if not ok:
-            all_ok = False
+        if not ok:  # the outcome line reports it; the job itself ran
             break
         if i < len(args.sequence):
             state = env.unwrapped.stage_state()
@@ -79,7 +75,6 @@ def main(argv=None) -> int:
         where = write_video(frames, Path(args.out), fps=10)
         print(f"wrote {where}")
     env.close()
-    del all_ok  # the outcome lines above report failures; the job itself ran
     return 0
 
 

@@ -52,23 +52,41 @@ def plan_for_env(env) -> tuple[GraspPlan, np.ndarray]:
     return plan, start
 
 
+def execute(env, actions: list[np.ndarray], on_step=None) -> tuple[dict, bool]:
+    """Step ``env`` through ``actions`` (stopping at the episode's end); returns (last info,
+    truncated). ``on_step(k, action, obs, reward, info)`` runs after step k, e.g. to record."""
+    info, truncated = {}, False
+    for k, a in enumerate(actions):
+        a = a.astype(np.float32)
+        obs, r, terminated, truncated, info = env.step(a)
+        if on_step is not None:
+            on_step(k, a, obs, r, info)
+        if terminated or truncated:
+            break
+    return info, truncated
+
+
 def run_expert_episode(env, seed: int | None = None, options: dict | None = None,
-                       cfg: ExecutorConfig = ExecutorConfig(), record: bool = False) -> dict:
-    """Reset, plan, execute. Returns success, final info and (optionally) the trajectory."""
+                       cfg: ExecutorConfig = ExecutorConfig(), record: bool = False,
+                       on_step=None) -> dict:
+    """Reset, plan, execute. Returns success, final info and (optionally) the trajectory.
+
+    ``on_step`` is passed to :func:`execute` (called after every step)."""
     obs, info = env.reset(seed=seed, options=options)
     plan, start = plan_for_env(env)
     actions = scripted_actions(plan, start, cfg)
     traj = {"observations": [obs], "actions": [], "rewards": [], "infos": [info]}
-    truncated = False
-    for a in actions:
-        obs, r, terminated, truncated, info = env.step(a.astype(np.float32))
+
+    def step_hook(k, a, obs, r, info):
         if record:
             traj["observations"].append(obs)
-            traj["actions"].append(a.astype(np.float32))
+            traj["actions"].append(a)
             traj["rewards"].append(r)
             traj["infos"].append(info)
-        if terminated or truncated:
-            break
+        if on_step is not None:
+            on_step(k, a, obs, r, info)
+
+    info, truncated = execute(env, actions, step_hook)
     return {"success": bool(info["is_success"]), "info": info, "plan": plan,
             "trajectory": traj if record else None, "steps": len(actions),
             "truncated": truncated}
