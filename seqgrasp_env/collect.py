@@ -26,6 +26,7 @@ import numpy as np
 from seqgrasp_env.npzio import atomic_savez
 from seqgrasp_env.objects import OBJECT_NAMES, get_object
 from seqgrasp_env.opposition import MAX_STAGES, OPPOSITION_SPACES
+from seqgrasp_env.rewards import TERMS
 from seqgrasp_env.state import StageState
 
 EPISODE_FORMAT = 1
@@ -62,16 +63,16 @@ def run_job(args: tuple) -> tuple[str, bool]:
     final = env.unwrapped.stage_state() if success and stage < MAX_STAGES else None
     infos = traj["infos"]
     terms = {f"reward_{t}": np.array([i[f"reward_{t}"] for i in infos[1:]], np.float32)
-             for t in ("succ", "ina", "grasp", "maintain", "avoid")}
-    held = np.zeros((len(infos), 2), dtype=bool)
+             for t in TERMS}
+    held = np.zeros((len(infos), MAX_STAGES - 1), dtype=bool)
     for k, i in enumerate(infos):
         held[k, : len(i["held"])] = i["held"]
     arrays = dict(
         format=np.array(EPISODE_FORMAT), stage=np.array(stage), object=np.array(obj),
         opposition=np.array(os_), history=np.array("->".join(infos[-1]["history"])),
         seed=np.array(seed), success=np.array(success),
-        planner_error=np.array(traj["planner_error"]), mj_state=np.array(traj["states"]), is_success=np.array([i["is_success"] for i in infos]),
-        held=held,
+        planner_error=np.array(traj["planner_error"]), mj_state=np.array(traj["states"]),
+        is_success=np.array([i["is_success"] for i in infos]), held=held,
         obs_opposition=_stack(traj["observations"], "opposition"),
         obs_history=_stack(traj["observations"], "history"),
         obs_qpos=_stack(traj["observations"], "qpos"),
@@ -80,14 +81,24 @@ def run_job(args: tuple) -> tuple[str, bool]:
         rewards=np.array(traj["rewards"], np.float32), **terms,
     )
     if final is not None:
-        for k, v in final.to_dict().items():
-            arrays[f"final_{k}"] = np.array(v if k not in ("history", "objects") else list(v))
+        arrays.update(state_arrays("final_", final.to_dict()))
     if init is not None:
-        for k, v in init.items():
-            arrays[f"init_{k}"] = np.array(v if k not in ("history", "objects") else list(v))
+        arrays.update(state_arrays("init_", init))
     name = job_id(stage, obj, os_, trial)
     atomic_savez(Path(out_dir) / f"stage{stage}" / f"{name}.npz", **arrays)
     return name, success
+
+
+def state_arrays(prefix: str, state: dict) -> dict[str, np.ndarray]:
+    """A :meth:`StageState.to_dict` as prefixed ``.npz`` arrays (strings as unicode arrays)."""
+    return {f"{prefix}{k}": np.array(list(v) if k in ("history", "objects") else v)
+            for k, v in state.items()}
+
+
+def read_state(data: dict, prefix: str) -> StageState:
+    """Inverse of :func:`state_arrays` on a loaded ``.npz`` dict."""
+    return StageState.from_dict({k[len(prefix):]: (list(v) if v.dtype.kind == "U" else v)
+                                 for k, v in data.items() if k.startswith(prefix)})
 
 
 def record_expert_episode(env, seed: int, options: dict) -> dict:
@@ -95,7 +106,7 @@ def record_expert_episode(env, seed: int, options: dict) -> dict:
     MuJoCo integration state (``mj_getState(mjSTATE_INTEGRATION)``) that restores the step."""
     import mujoco
 
-    from seqgrasp_env.expert import plan_for_env, scripted_actions
+    from seqgrasp_env.expert import execute, plan_for_env, scripted_actions
 
     base = env.unwrapped
     m = base.physics.model
@@ -114,16 +125,15 @@ def record_expert_episode(env, seed: int, options: dict) -> dict:
     except ValueError as exc:  # no grasp exists, e.g. both clamp fingers already busy
         traj["planner_error"] = str(exc)
         return traj
-    for a in scripted_actions(plan, start):
-        a = a.astype(np.float32)
-        obs, r, terminated, truncated, info = env.step(a)
+
+    def keep(k, a, obs, r, info):
         traj["observations"].append(obs)
         traj["actions"].append(a)
         traj["rewards"].append(r)
         traj["infos"].append(info)
         traj["states"].append(state())
-        if terminated or truncated:
-            break
+
+    execute(env, scripted_actions(plan, start), keep)
     return traj
 
 
@@ -146,12 +156,8 @@ def final_states(stage_dir: Path) -> list[StageState]:
         with np.load(f, allow_pickle=False) as d:
             if not bool(d["success"]):
                 continue
-            states.append(StageState.from_dict({
-                "version": int(d["final_version"]), "history": list(d["final_history"]),
-                "objects": list(d["final_objects"]), "robot_qpos": d["final_robot_qpos"],
-                "robot_qvel": d["final_robot_qvel"], "object_qpos": d["final_object_qpos"],
-                "object_qvel": d["final_object_qvel"], "action": d["final_action"],
-            }))
+            states.append(read_state({k: d[k] for k in d.files if k.startswith("final_")},
+                                     "final_"))
     return states
 
 
@@ -181,42 +187,51 @@ def plan_jobs(stage: int, trials: int, seed: int, out: Path) -> list[tuple]:
     return jobs
 
 
-def summarise(stage_dir: Path) -> list[dict]:
-    """Success rate per (OS, object kind) of all episodes in a stage folder."""
-    counts: dict[tuple[str, str], list[int]] = defaultdict(lambda: [0, 0])
-    for f in stage_dir.glob("*.npz"):
-        with np.load(f, allow_pickle=False) as d:
-            kind = get_object(str(d["object"])).kind
-            c = counts[(str(d["opposition"]), kind)]
-            c[0] += int(bool(d["success"]))
-            c[1] += 1
-    rows = [{"os": os_, "kind": kind, "success": s, "trials": n, "rate": s / n}
-            for (os_, kind), (s, n) in sorted(counts.items())]
-    return rows
-
-
-def sequence_table(stage_dir: Path) -> list[dict]:
-    """Success per full OS sequence (history -> OS) of a stage folder."""
-    counts: dict[str, list[int]] = defaultdict(lambda: [0, 0])
+def trial_records(stage_dir: Path) -> list[dict]:
+    """One pass over a stage folder: OS, object kind, OS sequence and success of each trial."""
+    records = []
     for f in stage_dir.glob("*.npz"):
         with np.load(f, allow_pickle=False) as d:
             hist = str(d["history"]) if "init_history" in d.files else ""
-            seq = "->".join([h for h in hist.split("->") if h] + [str(d["opposition"])])
-            c = counts[seq]
-            c[0] += int(bool(d["success"]))
-            c[1] += 1
-    return [{"sequence": k, "success": s, "trials": n, "rate": s / n}
-            for k, (s, n) in sorted(counts.items())]
+            os_ = str(d["opposition"])
+            records.append({"os": os_, "kind": get_object(str(d["object"])).kind,
+                            "sequence": "->".join([h for h in hist.split("->") if h] + [os_]),
+                            "success": bool(d["success"])})
+    return records
 
 
-def write_report(out: Path) -> str:
-    """Markdown tables of every collected stage: OS x object kind, and per OS sequence."""
+def _rates(records: list[dict], *keys: str) -> list[dict]:
+    """Success counts and rate grouped by ``keys``, sorted by them."""
+    counts: dict[tuple, list[int]] = defaultdict(lambda: [0, 0])
+    for r in records:
+        c = counts[tuple(r[k] for k in keys)]
+        c[0] += int(r["success"])
+        c[1] += 1
+    return [{**dict(zip(keys, group)), "success": s, "trials": n, "rate": s / n}
+            for group, (s, n) in sorted(counts.items())]
+
+
+def summarise(records: list[dict]) -> list[dict]:
+    """Success rate per (OS, object kind) of a stage's :func:`trial_records`."""
+    return _rates(records, "os", "kind")
+
+
+def sequence_table(records: list[dict]) -> list[dict]:
+    """Success per full OS sequence (history -> OS) of a stage's :func:`trial_records`."""
+    return _rates(records, "sequence")
+
+
+def write_report(out: Path) -> tuple[str, dict[int, list[dict]]]:
+    """Markdown tables of every collected stage (OS x object kind, and per OS sequence), saved
+    as ``<out>/summary.md``. Returns the text and each stage's :func:`trial_records`."""
     lines = ["# Expert success (Algorithm 1)", ""]
+    all_records: dict[int, list[dict]] = {}
     for stage in (1, 2, 3):
-        folder = out / f"stage{stage}"
-        if not folder.exists() or not any(folder.glob("*.npz")):
+        records = trial_records(out / f"stage{stage}")
+        if not records:
             continue
-        rows = summarise(folder)
+        all_records[stage] = records
+        rows = summarise(records)
         kinds = sorted({r["kind"] for r in rows})
         lines += [f"## Stage {stage}", "", "| OS | " + " | ".join(kinds) + " | all |",
                   "|---|" + "---|" * (len(kinds) + 1)]
@@ -234,13 +249,13 @@ def write_report(out: Path) -> str:
         lines += ["", f"successful trajectories: {total} of {sum(r['trials'] for r in rows)}", ""]
         if stage > 1:
             lines += ["| sequence | success | trials | rate |", "|---|---|---|---|"]
-            for r in sequence_table(folder):
+            for r in sequence_table(records):
                 lines.append(f"| {r['sequence']} | {r['success']} | {r['trials']} | "
                              f"{100 * r['rate']:.0f} % |")
             lines.append("")
     text = "\n".join(lines)
     (out / "summary.md").write_text(text)
-    return text
+    return text, all_records
 
 
 def main(argv=None) -> None:
@@ -257,7 +272,7 @@ def main(argv=None) -> None:
 
     out = Path(args.out)
     if args.report:
-        print(write_report(out))
+        print(write_report(out)[0])
         return
     if args.stage is None:
         parser.error("--stage is required (or --report)")
@@ -272,7 +287,8 @@ def main(argv=None) -> None:
         else:
             for job in tqdm(jobs):
                 run_job(job)
-    rows = summarise(out / f"stage{args.stage}")
+    _, records = write_report(out)
+    rows = summarise(records.get(args.stage, []))
     with open(out / f"stage{args.stage}" / "summary.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=["os", "kind", "success", "trials", "rate"])
         w.writeheader()
@@ -282,7 +298,6 @@ def main(argv=None) -> None:
         print(f"{r['os']:<5}{r['kind']:<10}{r['success']:>8}{r['trials']:>8}{r['rate']:>8.2f}")
     total = sum(r["success"] for r in rows)
     print(f"stage {args.stage}: {total} successful of {sum(r['trials'] for r in rows)}")
-    write_report(out)
 
 
 if __name__ == "__main__":

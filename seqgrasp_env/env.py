@@ -295,17 +295,11 @@ class SeqGraspEnv(gym.Env):
         return obs, float(ev["reward"]), False, truncated, self._info(ev, raw, clipped, False)
 
     def _safe_observation(self) -> dict:
-        """An in-space observation after a blow-up (NaNs replaced by zeros)."""
-        ep = self.task.ep
-        from seqgrasp_env.opposition import history_vector, os_vector
-
-        q = np.nan_to_num(self.physics.robot_qpos(), nan=0.0, posinf=0.0, neginf=0.0)
-        return {
-            "opposition": os_vector(ep.os),
-            "history": history_vector(ep.history),
-            "qpos": np.clip(q, -2 * np.pi, 2 * np.pi).astype(np.float32),
-            "point_cloud": np.zeros(self.observation_space["point_cloud"].shape, np.float32),
-        }
+        """An in-space observation after a blow-up: no cloud, NaN joints replaced by zeros."""
+        obs, _ = self.task.observe(self.np_random, with_point_cloud=False)
+        q = np.nan_to_num(obs["qpos"], nan=0.0, posinf=0.0, neginf=0.0)
+        obs["qpos"] = np.clip(q, -2 * np.pi, 2 * np.pi).astype(np.float32)
+        return obs
 
     def stage_state(self) -> StageState:
         """Export the current state as the start of the next stage (after a success)."""
