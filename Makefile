@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: setup
-	$(PY) -m seqgrasp_env.demo
+	$(PY) -m seqgrasp_env.expert.demo
 
 test: setup
 	$(PY) -m pytest -q -n 2 tests

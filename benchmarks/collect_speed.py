@@ -16,7 +16,7 @@ import time
 from multiprocessing import get_context
 from pathlib import Path
 
-from seqgrasp_env import collect
+from seqgrasp_env.data import collect
 
 PAPER_SUCCESSES = {1: 564, 2: 592, 3: 525}
 

@@ -18,9 +18,9 @@ import time
 import numpy as np
 import torch
 
-from modex_policies.config import get_profile
-from modex_policies.modex import ModexPolicy
-from seqgrasp_env.episodes import StepWindows, synthetic_episodes
+from modex_policies.modex.config import get_profile
+from modex_policies.modex.policy import ModexPolicy
+from seqgrasp_env.data.episodes import StepWindows, synthetic_episodes
 
 
 def time_call(fn, repeats: int, warmup: int = 3) -> float:

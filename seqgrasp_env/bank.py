@@ -149,7 +149,7 @@ def generate_from_expert(per_os: int, seed: int, stages=(2, 3), progress: bool =
 def from_dataset(root: str | os.PathLike, per_history: int, seed: int) -> InitStateBank:
     """Final states of successful stage-1/2 episodes of a collection folder (Algorithm 1's
     output), at most ``per_history`` per OS history, drawn with ``seed``."""
-    from seqgrasp_env.collect import final_states
+    from seqgrasp_env.data.collect import final_states
 
     rng = np.random.default_rng(seed)
     chosen: list[StageState] = []

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from seqgrasp_env import collect
-from seqgrasp_env.dataset import load_episode_file, load_episodes
-from seqgrasp_env.episodes import StepWindows
+from seqgrasp_env.data import collect
+from seqgrasp_env.data.dataset import load_episode_file, load_episodes
+from seqgrasp_env.data.episodes import StepWindows
 
 
 def _jobs(tmp_path, stage=1):
@@ -72,7 +72,7 @@ def test_minari_round_trip_replay_and_errors(tmp_path):
     import gymnasium as gym
     import mujoco
 
-    from seqgrasp_env.dataset import export_minari, load_minari_episodes, open_minari, SIDECAR
+    from seqgrasp_env.data.dataset import export_minari, load_minari_episodes, open_minari, SIDECAR
 
     (tmp_path / "stage1").mkdir()
     jobs = _jobs(tmp_path)[:2]
@@ -115,7 +115,7 @@ def test_collector_survives_sigkill(tmp_path):
     import sys
     import time
 
-    cmd = [sys.executable, "-m", "seqgrasp_env.collect", "--stage", "1", "--trials", "1",
+    cmd = [sys.executable, "-m", "seqgrasp_env.data.collect", "--stage", "1", "--trials", "1",
            "--workers", "1", "--out", str(tmp_path)]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     stage = tmp_path / "stage1"
@@ -146,7 +146,7 @@ def test_bank_from_dataset(tmp_path):
 
 
 def test_minari_export_of_a_later_stage_keeps_its_start_state(tmp_path):
-    from seqgrasp_env.dataset import export_minari, open_minari
+    from seqgrasp_env.data.dataset import export_minari, open_minari
 
     (tmp_path / "stage1").mkdir()
     collect.run_job(_jobs(tmp_path)[0])  # sphere_m with f1

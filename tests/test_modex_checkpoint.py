@@ -5,11 +5,11 @@ import pytest
 import torch
 from safetensors.torch import save_file
 
-from modex_policies.checkpoint import (CheckpointError, load_policy, load_train_state, save_policy,
+from modex_policies.core.checkpoint import (CheckpointError, load_policy, load_train_state, save_policy,
                                        save_train_state)
-from modex_policies.config import get_profile
-from modex_policies.modex import ModexPolicy
-from seqgrasp_env.episodes import StepWindows, synthetic_episodes
+from modex_policies.modex.config import get_profile
+from modex_policies.modex.policy import ModexPolicy
+from seqgrasp_env.data.episodes import StepWindows, synthetic_episodes
 
 torch.set_num_threads(1)
 

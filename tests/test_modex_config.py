@@ -4,7 +4,7 @@ import dataclasses
 
 import pytest
 
-from modex_policies.config import PROFILES, ModexConfig, TrainConfig, get_profile
+from modex_policies.modex.config import PROFILES, ModexConfig, TrainConfig, get_profile
 
 
 def test_paper_defaults_follow_dp3_and_the_paper():

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
-from modex_policies.evaluate import (EvalConfig, EvalRunner, episode_seed, markdown_table,
+from modex_policies.core.evaluate import (EvalConfig, EvalRunner, episode_seed, markdown_table,
                                      summary_rows, trial_specs, write_report)
-from modex_policies.interface import ChunkedPolicy
+from modex_policies.core.interface import ChunkedPolicy
 from seqgrasp_env.opposition import history_vector, os_vector
 
 
@@ -112,11 +112,11 @@ def test_smoke_evaluation_on_the_real_env(tmp_path):
     """CLI run on SeqGrasp-v0 with a randomly initialised policy (~2 s): the wiring, not skill."""
     import torch
 
-    from modex_policies.checkpoint import save_policy
-    from modex_policies.config import get_profile
-    from modex_policies.evaluate import main
-    from modex_policies.modex import ModexPolicy
-    from seqgrasp_env.episodes import synthetic_episodes
+    from modex_policies.core.checkpoint import save_policy
+    from modex_policies.modex.config import get_profile
+    from modex_policies.core.evaluate import main
+    from modex_policies.modex.policy import ModexPolicy
+    from seqgrasp_env.data.episodes import synthetic_episodes
 
     torch.manual_seed(0)
     policy = ModexPolicy(get_profile("test").policy)

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 import torch
 
-from modex_policies.config import get_profile
-from modex_policies.interface import ChunkedPolicy, Policy
-from modex_policies.modex import ModexPolicy
-from seqgrasp_env.episodes import OBS_KEYS, StepWindows, synthetic_episodes
+from modex_policies.modex.config import get_profile
+from modex_policies.core.interface import ChunkedPolicy, Policy
+from modex_policies.modex.policy import ModexPolicy
+from seqgrasp_env.data.episodes import OBS_KEYS, StepWindows, synthetic_episodes
 from seqgrasp_env.opposition import history_vector, os_vector
 
 torch.set_num_threads(1)

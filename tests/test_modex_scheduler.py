@@ -5,10 +5,10 @@ import pytest
 import torch
 from diffusers import DDIMScheduler
 
-from modex_policies.config import get_profile
-from modex_policies.modex import ModexPolicy
-from modex_policies.scheduler import DiffusionSchedule, gaussian_log_prob, sample_from_step
-from seqgrasp_env.episodes import StepWindows, synthetic_episodes
+from modex_policies.modex.config import get_profile
+from modex_policies.modex.policy import ModexPolicy
+from modex_policies.modex.scheduler import DiffusionSchedule, gaussian_log_prob, sample_from_step
+from seqgrasp_env.data.episodes import StepWindows, synthetic_episodes
 
 torch.set_num_threads(1)
 

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 import torch
 
-from modex_policies.checkpoint import load_policy, load_train_state
-from modex_policies.config import get_profile
-from modex_policies.train import (Trainer, batch_indices, load_training_episodes, main,
+from modex_policies.core.checkpoint import load_policy, load_train_state
+from modex_policies.modex.config import get_profile
+from modex_policies.modex.train import (Trainer, batch_indices, load_training_episodes, main,
                                   warmup_cosine)
-from seqgrasp_env.episodes import StepWindows, synthetic_episodes
+from seqgrasp_env.data.episodes import StepWindows, synthetic_episodes
 
 torch.set_num_threads(1)
 ROOT = Path(__file__).resolve().parents[1]
@@ -115,7 +115,7 @@ def test_resume_after_sigkill_equals_an_uninterrupted_run(tmp_path):
     args = ["--profile", "test", "--synthetic", "--steps", "80", "--batch-size", "8",
             "--checkpoint-every", "10", "--log-every", "10", "--num-threads", "1", "--no-progress"]
     killed = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, "-m", "modex_policies.train", *args, "--out", str(killed)],
+    proc = subprocess.Popen([sys.executable, "-m", "modex_policies.modex.train", *args, "--out", str(killed)],
                             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.time() + 60
     while not (killed / "train_state.pt").exists() and time.time() < deadline and proc.poll() is None:
@@ -134,11 +134,11 @@ def test_dataset_source_errors(tmp_path, capsys):
     with pytest.raises(ValueError, match="exactly one"):
         load_training_episodes(None, False)
     try:
-        import seqgrasp_env.dataset  # noqa: F401
+        import seqgrasp_env.data.dataset  # noqa: F401
     except ImportError:
         with pytest.raises(RuntimeError, match="load_episodes"):
             load_training_episodes("some/dataset", False)
         assert main(["--profile", "test", "--out", str(tmp_path), "--dataset", "x/ds-v0"]) == 2
-        assert "seqgrasp_env.dataset" in capsys.readouterr().err
+        assert "seqgrasp_env.data.dataset" in capsys.readouterr().err
     else:  # the loader exists: the --dataset path is exercised by the env side's tests
-        assert callable(seqgrasp_env.dataset.load_episodes)
+        assert callable(seqgrasp_env.data.dataset.load_episodes)

@@ -12,7 +12,7 @@ CKPT = Path(__file__).resolve().parents[1] / "checkpoints" / "modex_bc_cpu.safet
 
 
 def test_shipped_policy_acts_in_the_env():
-    from modex_policies.checkpoint import load_policy
+    from modex_policies.core.checkpoint import load_policy
 
     policy = load_policy(CKPT)
     env = gym.make("SeqGrasp-v0")

@@ -1,6 +1,6 @@
-"""Load collected demonstrations as :class:`seqgrasp_env.episodes.Episode` lists.
+"""Load collected demonstrations as :class:`seqgrasp_env.data.episodes.Episode` lists.
 
-The collector (``python -m seqgrasp_env.collect``) stores one ``.npz`` per episode under
+The collector (``python -m seqgrasp_env.data.collect``) stores one ``.npz`` per episode under
 ``<root>/stage<i>/``. Per file: ``format`` (1), ``stage``, ``object``, ``opposition``,
 ``history`` ("f4->f2"), ``seed``, ``success``; per step ``obs_opposition`` (T+1, 4),
 ``obs_history`` (T+1, 8), ``obs_qpos`` (T+1, 23), ``obs_point_cloud`` (T+1, M, 3),
@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from seqgrasp_env.collect import EPISODE_FORMAT
-from seqgrasp_env.episodes import Episode
+from seqgrasp_env.data.collect import EPISODE_FORMAT
+from seqgrasp_env.data.episodes import Episode
 from seqgrasp_env.npzio import load_checked
 
 _REQUIRED = ("format", "stage", "object", "opposition", "success", "obs_opposition",
@@ -44,7 +44,7 @@ def load_episodes(root: str | Path, stages=(1, 2, 3), successful_only: bool = Tr
     root = Path(root)
     if not root.exists():
         raise ValueError(f"dataset folder {root} does not exist; collect it with "
-                         "`python -m seqgrasp_env.collect --stage 1 --out {root}`")
+                         "`python -m seqgrasp_env.data.collect --stage 1 --out {root}`")
     files = sorted(root.glob("*.npz")) if root.name.startswith("stage") else sorted(
         f for s in stages for f in (root / f"stage{s}").glob("*.npz"))
     episodes = [load_episode_file(f) for f in files]
@@ -161,7 +161,7 @@ def open_minari(stage: int, minari_root: str | Path):
     folder = Path(minari_root).resolve() / minari_dataset_id(stage)
     if not folder.exists():
         raise ValueError(f"Minari dataset {folder} does not exist; export it with "
-                         f"`python -m seqgrasp_env.dataset export --stage {stage}`")
+                         f"`python -m seqgrasp_env.data.dataset export --stage {stage}`")
     sidecar = folder / SIDECAR
     if not sidecar.exists():
         raise ValueError(f"{folder} is not a SeqGrasp dataset (no {SIDECAR})")

@@ -26,7 +26,7 @@ import torch
 from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
-from modex_policies.config import ModexConfig
+from modex_policies.modex.config import ModexConfig
 
 POLICY_FORMAT = "modex_policy"
 POLICY_FORMAT_VERSION = "1"
@@ -82,7 +82,7 @@ def read_safetensors_metadata(data: bytes, path: Path) -> dict[str, str]:
     if data[:2] == b"PK" and zipfile.is_zipfile(path):
         raise CheckpointError(
             f"{path} is a torch.save (zip) file, not a policy checkpoint (.safetensors); a "
-            "training state is read with modex_policies.checkpoint.load_train_state")
+            "training state is read with modex_policies.core.checkpoint.load_train_state")
     if len(data) < 8:
         raise CheckpointError(f"{path} is {len(data)} bytes long: too short for a safetensors "
                               "header (truncated or not a checkpoint)")
@@ -114,7 +114,7 @@ def load_policy(path: str | os.PathLike, map_location: str = "cpu"):
         CheckpointError: not a MoDex policy checkpoint, truncated or corrupt (message names the
             file and the problem).
     """
-    from modex_policies.modex import ModexPolicy
+    from modex_policies.modex.policy import ModexPolicy
 
     path = Path(path)
     data = _read_existing(path, "policy checkpoint")

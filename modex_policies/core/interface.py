@@ -28,11 +28,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from seqgrasp_env.episodes import ACTION_DIM, OBS_KEYS
+from seqgrasp_env.data.episodes import ACTION_DIM, OBS_KEYS
 
 #: Observation keys, in DESIGN.md order (re-exported so baselines need one import).
 OBS = OBS_KEYS
-#: Keys of a training batch (``seqgrasp_env.episodes.StepWindows.batch``).
+#: Keys of a training batch (``seqgrasp_env.data.episodes.StepWindows.batch``).
 BATCH_OBS, BATCH_ACTION = "obs", "action"
 
 ObsDict = Mapping[str, Any]

@@ -1,7 +1,7 @@
 """MoDex-BC: DP3-style point-cloud diffusion policy conditioned on the OS and the grasp history.
 
 Policy layer (STYLE.md 6): holds the networks, the normalisers and the diffusion schedule,
-implements the zoo interface (:mod:`modex_policies.interface`) and exposes the denoising chain
+implements the zoo interface (:mod:`modex_policies.core.interface`) and exposes the denoising chain
 that DPPO fine-tuning (a later issue) consumes.
 
 Conditioning (paper Sec. "MoDex"):
@@ -37,12 +37,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from modex_policies.config import ModexConfig
-from modex_policies.interface import BATCH_ACTION, BATCH_OBS, ChunkedPolicy, validate_obs_batch
-from modex_policies.networks import ConditionalUnet1D, ContextEncoder, PointNetEncoder
-from modex_policies.normalizer import MinMaxNormalizer
-from modex_policies.scheduler import DiffusionSchedule, StepGaussian, sample_from_step
-from seqgrasp_env.episodes import Episode
+from modex_policies.modex.config import ModexConfig
+from modex_policies.core.interface import BATCH_ACTION, BATCH_OBS, ChunkedPolicy, validate_obs_batch
+from modex_policies.modex.networks import ConditionalUnet1D, ContextEncoder, PointNetEncoder
+from modex_policies.core.normalizer import MinMaxNormalizer
+from modex_policies.modex.scheduler import DiffusionSchedule, StepGaussian, sample_from_step
+from seqgrasp_env.data.episodes import Episode
 
 
 @dataclass

@@ -24,7 +24,7 @@ import json
 from dataclasses import dataclass, field
 from typing import Any
 
-from seqgrasp_env.episodes import ACTION_DIM
+from seqgrasp_env.data.episodes import ACTION_DIM
 from seqgrasp_env.opposition import HISTORY_DIM, OS_DIM
 
 #: Proprioception size: 7 arm joints + 16 hand joints (DESIGN.md observation table).

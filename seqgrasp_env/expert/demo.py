@@ -1,6 +1,6 @@
 """The main job on the default configuration: the expert through a 3-object sequence.
 
-    python -m seqgrasp_env.demo [--seed 0] [--sequence f2 f1 f3] [--objects ...] [--out sequence.mp4]
+    python -m seqgrasp_env.expert.demo [--seed 0] [--sequence f2 f1 f3] [--objects ...] [--out sequence.mp4]
 
 Stage 1 from the home pose, then stages 2 and 3 from the end state of the stage before, each
 grasp with its own opposition space. Prints one outcome line per stage and writes a video of

@@ -1,6 +1,6 @@
 """In-memory demonstration episodes and the step-window sampler that policies train on.
 
-This is the contract between the dataset (Minari files, see ``seqgrasp_env.dataset``) and the
+This is the contract between the dataset (Minari files, see ``seqgrasp_env.data.dataset``) and the
 policy zoo: the loader returns a list of :class:`Episode`, and :class:`StepWindows` cuts them
 into training samples the way Diffusion Policy's ``SequenceSampler`` does (observation history
 padded at the episode start by repeating the first observation, action chunk padded at the end

@@ -1,7 +1,7 @@
 """Algorithm 1: collect expert demonstrations stage by stage, resumably, over worker processes.
 
-    python -m seqgrasp_env.collect --stage 1 --trials 10 --workers 2 --seed 0 --out data/demos
-    python -m seqgrasp_env.collect --stage 2 --trials 10 --workers 2 --seed 0 --out data/demos
+    python -m seqgrasp_env.data.collect --stage 1 --trials 10 --workers 2 --seed 0 --out data/demos
+    python -m seqgrasp_env.data.collect --stage 2 --trials 10 --workers 2 --seed 0 --out data/demos
 
 For stage i, every (object b, OS k, trial n) is one job with a fixed id and seed. Stage 1 starts
 from the home pose; stage i > 1 resumes from the final state of a successful stage i-1 episode
@@ -36,7 +36,7 @@ def job_id(stage: int, obj: str, os_: str, trial: int) -> str:
     return f"s{stage}_{obj}_{os_}_{trial:04d}"
 
 
-#: Collection seeds start here, above the evaluation seeds of ``modex_policies.evaluate``
+#: Collection seeds start here, above the evaluation seeds of ``modex_policies.core.evaluate``
 #: (100000 + ...), so no evaluation start is ever a training start.
 SEED_OFFSET = 1 << 20
 
