@@ -48,7 +48,7 @@ def main() -> None:
         for f in (out / "stage1").glob("*.npz"):
             f.unlink()
         t_pool = _run(jobs, args.workers)
-        rates1 = collect.summarise(collect.trial_records(out / "stage1"))
+        rates1 = collect.summarize(collect.trial_records(out / "stage1"))
     s1 = sum(r["success"] for r in rates1) / max(sum(r["trials"] for r in rates1), 1)
     rates = args.success_rates or [s1, *_measured_rates()]
     per_worker = len(jobs) / t_single

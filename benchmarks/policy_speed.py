@@ -12,7 +12,6 @@ calls once every T_a steps).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
 
 import numpy as np

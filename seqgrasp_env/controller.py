@@ -10,7 +10,7 @@ inertia (it includes the hand carried by the arm), the task-space inertia
 ``Lambda = (J M^-1 J^T)^-1``, the dynamically consistent null-space projector
 ``N = I - J^+ J`` with ``J^+ = M^-1 J^T Lambda``, and the bias forces ``c`` (gravity and
 Coriolis) from ``mjData.qfrc_bias``: the gravity compensation. Defaults (kp 150, damping
-ratio 1) are robosuite's ``osc_pose.json`` (anchors.md); torques are clipped to Franka's limits.
+ratio 1) are robosuite's ``controllers/config/default/parts/osc_pose.json``; torques are clipped to Franka's limits.
 
 The controller runs between ``mj_step1`` and ``mj_step2`` so that every quantity belongs to
 the current state (no one-step lag).
@@ -22,6 +22,8 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+
+from seqgrasp_env.kinematics import orientation_error
 
 
 @dataclass(frozen=True)
@@ -94,9 +96,9 @@ class OperationalSpaceController:
         d = self.data
         e = np.empty(6)
         e[:3] = self.target_pos - d.site_xpos[self.site]
-        mujoco.mju_mat2Quat(self._quat, d.site_xmat[self.site])
-        mujoco.mju_subQuat(self._err_ori, self.target_quat, self._quat)  # site frame
-        e[3:] = d.site_xmat[self.site].reshape(3, 3) @ self._err_ori
+        xmat = d.site_xmat[self.site]
+        mujoco.mju_mat2Quat(self._quat, xmat)
+        e[3:] = orientation_error(self.target_quat, self._quat, xmat, out=self._err_ori)
         return e
 
     def compute_torque(self) -> np.ndarray:

@@ -11,25 +11,20 @@ from typing import Any
 import gymnasium as gym
 import mujoco
 import numpy as np
-from gymnasium import spaces
 
 from seqgrasp_env.controller import OperationalSpaceController, OSCConfig
-from seqgrasp_env.models.allegro import JOINT_RANGES as HAND_RANGES
 from seqgrasp_env.models.scene import SceneConfig
 from seqgrasp_env.objects import OBJECT_NAMES, get_object
-from seqgrasp_env.opposition import (
-    HISTORY_DIM, MAX_STAGES, OPPOSITION_SPACES, OS_DIM, os_name, validate_new_os,
-)
+from seqgrasp_env.opposition import OPPOSITION_SPACES, os_name, validate_new_os
 from seqgrasp_env.physics import ARM_HOME, Physics
 from seqgrasp_env.pointcloud import PointCloudConfig, PointCloudSensor
 from seqgrasp_env.rewards import TERMS, RewardConfig
+from seqgrasp_env.spaces import (  # noqa: F401  (POSITION_LOW/HIGH: re-exported)
+    ACTION_DIM, MAX_STAGES, POSITION_HIGH, POSITION_LOW, QPOS_LIMIT, action_space,
+    observation_space,
+)
 from seqgrasp_env.state import StageState
 from seqgrasp_env.task import PlacementConfig, SeqGraspTask, action_to_targets
-
-#: Bounds of the hand-base position target (world frame, m): the reachable workspace above
-#: the table around the nominal object spot.
-POSITION_LOW = np.array([0.25, -0.40, 0.0])
-POSITION_HIGH = np.array([0.85, 0.40, 0.60])
 
 
 class SeqGraspEnv(gym.Env):
@@ -81,7 +76,7 @@ class SeqGraspEnv(gym.Env):
         point_cloud: compute the cloud (``False`` fills zeros; for speed studies).
         n_points: M.
         reward_config, osc_config, scene_config, point_cloud_config, placement_config:
-            component configs (defaults: the paper's / DESIGN.md values).
+            component configs (defaults: the paper's values, docs/design.md).
         init_state_bank: path of an init-state bank ``.npz``; ``None`` uses the bundled one.
         render_mode: ``"rgb_array"`` or ``"depth_array"``.
         width, height, camera: rendering settings.
@@ -144,18 +139,9 @@ class SeqGraspEnv(gym.Env):
                              f"OSCConfig.update_every {self.controller.config.update_every}")
         self.dt = p.model.opt.timestep * frame_skip
 
-        m = pc_cfg.n_points
-        self.observation_space = spaces.Dict({
-            "opposition": spaces.Box(0.0, 1.0, (OS_DIM,), np.float32),
-            "history": spaces.Box(-1.0, 1.0, (HISTORY_DIM,), np.float32),
-            "qpos": spaces.Box(-2 * np.pi, 2 * np.pi, (23,), np.float32),
-            "point_cloud": spaces.Box(-5.0, 5.0, (m, 3), np.float32),
-        })
-        low = np.concatenate([POSITION_LOW, -np.pi * np.ones(3), HAND_RANGES[:, 0]])
-        high = np.concatenate([POSITION_HIGH, np.pi * np.ones(3), HAND_RANGES[:, 1]])
-        self.action_space = spaces.Box(low.astype(np.float32), high.astype(np.float32),
-                                       dtype=np.float32)
-        self._action = np.zeros(22)
+        self.observation_space = observation_space(pc_cfg.n_points)
+        self.action_space = action_space()
+        self._action = np.zeros(ACTION_DIM)
         self._elapsed = 0
         self._clipped_total = 0
         self._renderer = None
@@ -186,21 +172,21 @@ class SeqGraspEnv(gym.Env):
         self._check_stage(stage)
         if init_state is not None and init_state.stage != stage:
             raise ValueError(f"init_state starts stage {init_state.stage}, but stage={stage}")
-        os = options.get("opposition", self.default_os)
-        os = None if os is None else os_name(os)
+        opposition = options.get("opposition", self.default_os)
+        opposition = None if opposition is None else os_name(opposition)
         obj = options.get("object", self.default_object)
         obj = get_object(obj).name if obj is not None else None
         rng = self.np_random
         if stage > 1 and init_state is None:
-            init_state = self._init_state_bank().sample(stage, rng, exclude_os=os)
+            init_state = self._init_state_bank().sample(stage, rng, exclude_os=opposition)
         history = init_state.history if init_state is not None else []
-        if os is None:
+        if opposition is None:
             free = [k for k in OPPOSITION_SPACES if k not in history]
-            os = free[int(rng.integers(len(free)))]
-        validate_new_os(os, history)
+            opposition = free[int(rng.integers(len(free)))]
+        validate_new_os(opposition, history)
         if obj is None:
             obj = OBJECT_NAMES[int(rng.integers(len(OBJECT_NAMES)))]
-        return stage, os, obj, init_state
+        return stage, opposition, obj, init_state
 
     def _validate_action(self, action) -> np.ndarray:
         a = np.asarray(action, dtype=np.float64)
@@ -244,7 +230,7 @@ class SeqGraspEnv(gym.Env):
             "target_dz": ev["target_dz"],
             "lift_score": ev["lift_score"],
             "stage": ep.stage,
-            "opposition": ep.os,
+            "opposition": ep.opposition,
             "history": list(ep.history),
             "object": ep.objects[-1],
             "held_objects": list(ep.objects[:-1]),
@@ -260,8 +246,8 @@ class SeqGraspEnv(gym.Env):
     # ------------------------------------------------------------------ API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        stage, os, obj, init_state = self._resolve_reset(dict(options or {}))
-        self._action = self.task.reset(self.np_random, stage, os, obj, init_state)
+        stage, opposition, obj, init_state = self._resolve_reset(dict(options or {}))
+        self._action = self.task.reset(self.np_random, stage, opposition, obj, init_state)
         self._apply_targets(self._action)
         self._elapsed = 0
         self._clipped_total = 0
@@ -298,7 +284,7 @@ class SeqGraspEnv(gym.Env):
         """An in-space observation after a blow-up: no cloud, NaN joints replaced by zeros."""
         obs, _ = self.task.observe(self.np_random, with_point_cloud=False)
         q = np.nan_to_num(obs["qpos"], nan=0.0, posinf=0.0, neginf=0.0)
-        obs["qpos"] = np.clip(q, -2 * np.pi, 2 * np.pi).astype(np.float32)
+        obs["qpos"] = np.clip(q, -QPOS_LIMIT, QPOS_LIMIT).astype(np.float32)
         return obs
 
     def stage_state(self) -> StageState:

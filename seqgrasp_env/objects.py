@@ -1,6 +1,6 @@
 """The object catalogue: the single source of the 15 graspable objects.
 
-Sizes follow the feasibility study (DESIGN.md "Physics facts"): every OS held spheres of
+Sizes follow the feasibility study (docs/design.md "Feasibility study"): every OS held spheres of
 radius 2-3 cm, cylinders of radius 2-3.5 cm and boxes of half-width 1.5-3 cm, and f2/f3 let a
 sphere of r 1.25 cm slip through the 1.75 cm finger gap. So all 15 objects have a graspable
 half-width of 2-3 cm, which gives every OS objects it can hold; heights and masses vary.

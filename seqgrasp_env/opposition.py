@@ -1,9 +1,9 @@
 """Opposition spaces (OS) and the grasp-history vector.
 
 The single table that maps OS names to indicator vectors and to the Allegro joints they use
-(DESIGN.md "Opposition spaces"). Vector order is ``[thumb, index, middle, ring]``; the Allegro
+(docs/design.md "Opposition spaces"). Vector order is ``[thumb, index, middle, ring]``; the Allegro
 joint order inside the 16 hand joints is the official one: index 0-3, middle 4-7, ring 8-11,
-thumb 12-15 (robot_facts.md 1.1).
+thumb 12-15 (MuJoCo Menagerie wonik_allegro/right_hand.xml).
 """
 
 from __future__ import annotations
@@ -11,6 +11,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+
+from seqgrasp_env.spaces import HISTORY_DIM, MAX_STAGES, OS_DIM, SENTINEL
 
 #: Finger names in OS-vector order.
 FINGERS: tuple[str, ...] = ("thumb", "index", "middle", "ring")
@@ -23,7 +25,7 @@ FINGER_JOINTS: dict[str, tuple[int, ...]] = {
     "thumb": (12, 13, 14, 15),
 }
 
-#: The four opposition spaces of the paper (DESIGN.md table).
+#: The four opposition spaces of the paper (docs/design.md "Opposition spaces").
 OPPOSITION_SPACES: dict[str, tuple[int, int, int, int]] = {
     "f1": (1, 1, 0, 0),  # thumb against index (pinch), top-down
     "f2": (0, 1, 1, 0),  # index against middle (clamped between the fingers), top-down
@@ -31,41 +33,33 @@ OPPOSITION_SPACES: dict[str, tuple[int, int, int, int]] = {
     "f4": (0, 0, 0, 1),  # ring against the palm (ring curls the object into the palm), side
 }
 
-#: Approach direction of each OS (paper Sec. "Dataset Curation").
-APPROACH: dict[str, str] = {"f1": "top", "f2": "top", "f3": "top", "f4": "side"}
-
-#: Maximum number of objects in one sequence (paper Sec. "Problem Formulation": I <= 3).
-MAX_STAGES = 3
-OS_DIM = 4
-HISTORY_DIM = (MAX_STAGES - 1) * OS_DIM
-SENTINEL = -1.0
-
 
 def os_names() -> list[str]:
     return list(OPPOSITION_SPACES)
 
 
-def os_vector(os: str | Sequence[float] | np.ndarray) -> np.ndarray:
+def os_vector(opposition: str | Sequence[float] | np.ndarray) -> np.ndarray:
     """Return the (4,) float32 indicator vector of an OS given by name or by vector.
 
     Raises:
         ValueError: unknown name, or a vector that is not one of the four OSes.
     """
-    if isinstance(os, str):
-        if os not in OPPOSITION_SPACES:
-            raise ValueError(f"unknown opposition space {os!r}; valid: {os_names()}")
-        return np.asarray(OPPOSITION_SPACES[os], dtype=np.float32)
-    return os_vector(os_name(os))
+    if isinstance(opposition, str):
+        if opposition not in OPPOSITION_SPACES:
+            raise ValueError(f"unknown opposition space {opposition!r}; valid: {os_names()}")
+        return np.asarray(OPPOSITION_SPACES[opposition], dtype=np.float32)
+    return os_vector(os_name(opposition))
 
 
-def os_name(os: str | Sequence[float] | np.ndarray) -> str:
+def os_name(opposition: str | Sequence[float] | np.ndarray) -> str:
     """Return the name (``'f1'``..``'f4'``) of an OS given by name or by (4,) vector."""
-    if isinstance(os, str):
-        os_vector(os)  # validates
-        return os
-    vec = np.asarray(os, dtype=np.float64).reshape(-1)
+    if isinstance(opposition, str):
+        os_vector(opposition)  # validates
+        return opposition
+    vec = np.asarray(opposition, dtype=np.float64).reshape(-1)
     if vec.shape != (OS_DIM,):
-        raise ValueError(f"an opposition vector has shape (4,), got {np.asarray(os).shape}")
+        raise ValueError(f"an opposition vector has shape ({OS_DIM},), "
+                         f"got {np.asarray(opposition).shape}")
     for name, ref in OPPOSITION_SPACES.items():
         if np.array_equal(vec, np.asarray(ref, dtype=np.float64)):
             return name
@@ -78,7 +72,7 @@ def os_name(os: str | Sequence[float] | np.ndarray) -> str:
 def history_vector(history: Sequence[str]) -> np.ndarray:
     """Encode the earlier grasps as h_{i-1}: (8,) float32, empty slots = [-1,-1,-1,-1].
 
-    Stage 1: eight -1; stage 2: [f_a, -1 x4]; stage 3: [f_a, f_b] (DESIGN.md "Grasp history").
+    Stage 1: eight -1; stage 2: [f_a, -1 x4]; stage 3: [f_a, f_b] (docs/design.md "Grasp history").
     """
     history = list(history)
     if len(history) > MAX_STAGES - 1:
@@ -91,29 +85,10 @@ def history_vector(history: Sequence[str]) -> np.ndarray:
     return h
 
 
-def decode_history(h: np.ndarray) -> list[str]:
-    """Inverse of :func:`history_vector`."""
-    h = np.asarray(h, dtype=np.float32).reshape(-1)
-    if h.shape != (HISTORY_DIM,):
-        raise ValueError(f"a history vector has shape ({HISTORY_DIM},), got {h.shape}")
-    names = []
-    for slot in range(MAX_STAGES - 1):
-        chunk = h[slot * OS_DIM : (slot + 1) * OS_DIM]
-        if np.all(chunk == SENTINEL):
-            continue
-        names.append(os_name(chunk))
-    return names
-
-
-def os_fingers(os: str) -> list[str]:
+def os_fingers(opposition: str) -> list[str]:
     """Fingers (names) that take part in an OS."""
-    vec = os_vector(os)
+    vec = os_vector(opposition)
     return [f for f, on in zip(FINGERS, vec) if on > 0]
-
-
-def os_joint_indices(os: str) -> list[int]:
-    """Hand-joint indices (0..15) moved by the fingers of an OS."""
-    return sorted(j for f in os_fingers(os) for j in FINGER_JOINTS[f])
 
 
 def busy_fingers(history: Sequence[str]) -> set[str]:
@@ -121,18 +96,18 @@ def busy_fingers(history: Sequence[str]) -> set[str]:
     return {f for name in history for f in os_fingers(name)}
 
 
-def idle_fingers(os: str, history: Sequence[str]) -> list[str]:
+def idle_fingers(opposition: str, history: Sequence[str]) -> list[str]:
     """Fingers neither in the current OS nor in the grasp history (penalised by r_ina)."""
-    used = set(os_fingers(os)) | busy_fingers(history)
+    used = set(os_fingers(opposition)) | busy_fingers(history)
     return [f for f in FINGERS if f not in used]
 
 
-def validate_new_os(os: str, history: Sequence[str]) -> None:
-    """Raise ValueError if ``os`` was already used in this sequence."""
-    os_vector(os)
-    if os in history:
+def validate_new_os(opposition: str, history: Sequence[str]) -> None:
+    """Raise ValueError if ``opposition`` was already used in this sequence."""
+    os_vector(opposition)
+    if opposition in history:
         remaining = [k for k in OPPOSITION_SPACES if k not in history]
         raise ValueError(
-            f"opposition space {os!r} is already in the grasp history {list(history)}; "
+            f"opposition space {opposition!r} is already in the grasp history {list(history)}; "
             f"an OS may not be reused in one sequence; valid now: {remaining}"
         )

@@ -17,13 +17,14 @@ from seqgrasp_env.models.scene import (
     slot_geom_name, TABLE_TOP_Z,
 )
 from seqgrasp_env.objects import CATALOGUE, OBJECT_NAMES, ObjectSpec, get_object
-from seqgrasp_env.opposition import FINGERS, MAX_STAGES
+from seqgrasp_env.opposition import FINGERS
+from seqgrasp_env.spaces import ARM_DOF, HAND_DOF, MAX_STAGES
 
 #: Home posture: hand base (palm origin) at (0.50, 0, 0.30), palm facing the table, fingers
-#: along +x. Found with ``kinematics.solve_ik`` (see tests/test_models.py, which re-checks it).
+#: along +x. Found with damped-least-squares IK (tests/test_models.py re-checks the pose).
 ARM_HOME = np.array([0.0, -0.171062, 0.0, -2.492887, 0.0, 2.321825, 0.0])
 #: Open hand: fingers straight, thumb at the low end of its rotation range.
-HAND_HOME = np.zeros(16)
+HAND_HOME = np.zeros(HAND_DOF)
 HAND_HOME[12] = 0.3
 
 #: Hand parts used by contact queries: the four fingers (by OS name) and the palm.
@@ -38,16 +39,12 @@ class ContactSummary:
     Attributes:
         hand_part: (S, 5) bool, slot s touches hand part p (order HAND_PARTS), own contacts only.
         table: (S,) bool, slot s touches the table.
-        other_object: (S,) bool, slot s touches another object.
         hand_table: bool, any hand geom touches the table.
-        arm_contact: bool, any arm/adapter geom touches the table or an object.
     """
 
     hand_part: np.ndarray
     table: np.ndarray
-    other_object: np.ndarray
     hand_table: bool
-    arm_contact: bool
 
 
 class Physics:
@@ -59,7 +56,6 @@ class Physics:
     """
 
     def __init__(self, scene_config: SceneConfig = SceneConfig()):
-        self.scene_config = scene_config
         self.model = build_scene_spec(scene_config).compile()
         self.data = mujoco.MjData(self.model)
         m = self.model
@@ -71,10 +67,9 @@ class Physics:
         self.arm_dof = m.jnt_dofadr[arm_j].copy()
         self.hand_qpos = m.jnt_qposadr[hand_j].copy()
         self.hand_dof = m.jnt_dofadr[hand_j].copy()
-        self.arm_act = np.array([aid(f"motor{k}") for k in range(1, 8)])
+        self.arm_act = np.array([aid(f"motor{k}") for k in range(1, ARM_DOF + 1)])
         self.hand_act = np.array([aid(f"{n[:2]}a{n[-1]}") for n in allegro.JOINT_NAMES])
         self._robot_qpos_ids = np.concatenate([self.arm_qpos, self.hand_qpos])
-        self.hand_ctrl_range = m.actuator_ctrlrange[self.hand_act].copy()
         self.arm_torque_limit = m.actuator_ctrlrange[self.arm_act, 1].copy()
 
         self.hand_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "hand_base")
@@ -87,15 +82,12 @@ class Physics:
 
         # Geom -> hand part index (0..3 fingers in FINGERS order, 4 palm), -1 otherwise.
         self.geom_hand_part = np.full(m.ngeom, -1, dtype=np.int64)
-        self.geom_is_arm = np.zeros(m.ngeom, dtype=bool)
         for g in range(m.ngeom):
             name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
             if name == "palm_collision":
                 self.geom_hand_part[g] = 4
             elif name[:3] in ("ff_", "mf_", "rf_", "th_"):
                 self.geom_hand_part[g] = FINGERS.index(_PREFIX_TO_PART[name[:2]])
-            elif name.startswith("link") or name.startswith("adapter"):
-                self.geom_is_arm[g] = True
         self.hand_geoms = np.flatnonzero(self.geom_hand_part >= 0)
 
         # Slots: bodies, free-joint addresses, per-object geom ids.
@@ -160,9 +152,6 @@ class Physics:
     def slot_quat(self, s: int) -> np.ndarray:
         return self.data.xquat[self.slot_body[s]].copy()
 
-    def slot_linvel(self, s: int) -> np.ndarray:
-        return self.data.qvel[self.slot_dof[s][:3]].copy()
-
     # ------------------------------------------------------------------ robot
     def set_robot(self, arm_q: np.ndarray, hand_q: np.ndarray) -> None:
         self.data.qpos[self.arm_qpos] = arm_q
@@ -196,9 +185,8 @@ class Physics:
         n = d.ncon
         hand_part = np.zeros((MAX_STAGES, len(HAND_PARTS)), dtype=bool)
         table = np.zeros(MAX_STAGES, dtype=bool)
-        other = np.zeros(MAX_STAGES, dtype=bool)
         if n == 0:
-            return ContactSummary(hand_part, table, other, False, False)
+            return ContactSummary(hand_part, table, False)
         geom = d.contact.geom[:n]
         g1, g2 = geom[:, 0], geom[:, 1]
         s1, s2 = self.geom_slot[g1], self.geom_slot[g2]
@@ -209,13 +197,9 @@ class Physics:
         for sa, gb in ((s1, g2), (s2, g1)):
             mask = (sa >= 0) & (gb == self.table_geom)
             table[sa[mask]] = True
-        both = (s1 >= 0) & (s2 >= 0)
-        other[s1[both]] = True
-        other[s2[both]] = True
         hand_table = bool(np.any(((p1 >= 0) & (g2 == self.table_geom))
                                  | ((p2 >= 0) & (g1 == self.table_geom))))
-        arm = bool(np.any(self.geom_is_arm[g1] | self.geom_is_arm[g2]))
-        return ContactSummary(hand_part, table, other, hand_table, arm)
+        return ContactSummary(hand_part, table, hand_table)
 
     def hand_table_clearance(self) -> float:
         """Lowest point of the hand's collision geoms above the table top (m), from AABBs.

@@ -26,7 +26,7 @@ class PointCloudConfig:
     """Depth-camera settings.
 
     Attributes:
-        n_points: M, points per observation (DESIGN.md: 512; DP3 uses 512).
+        n_points: M, points per observation (docs/design.md "Observation": 512; DP3 uses 512).
         cameras: names of the fixed cameras to fuse (the scene defines depth_front, depth_side).
         width, height: virtual sensor resolution in pixels.
         occlusion: robot geoms block rays (a real camera sees the hand in front of objects).
@@ -117,7 +117,6 @@ class PointCloudSensor:
         self.config = config
         self.cameras = [DepthCamera(model, c, config.width, config.height, config.occlusion,
                                     config.max_depth) for c in config.cameras]
-        self.last_raw_count = 0
 
     def raw_points(self, model, data, object_geoms: np.ndarray, centres: np.ndarray,
                    radii: np.ndarray) -> np.ndarray:
@@ -131,7 +130,6 @@ class PointCloudSensor:
         m = self.config.n_points
         pts = self.raw_points(model, data, np.asarray(object_geoms), centres, radii)
         n = pts.shape[0]
-        self.last_raw_count = n
         if n == 0:
             return np.zeros((m, 3), dtype=np.float32), 0
         if n >= m:

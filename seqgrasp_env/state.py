@@ -27,7 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from seqgrasp_env.objects import get_object
-from seqgrasp_env.opposition import MAX_STAGES, os_vector
+from seqgrasp_env.opposition import os_vector
+from seqgrasp_env.spaces import ACTION_DIM, MAX_STAGES, QPOS_DIM
 
 STATE_VERSION = 1
 
@@ -57,8 +58,8 @@ class StageState:
             raise ValueError(f"an OS may not be reused in one sequence: {self.history}")
         for name in self.objects:
             get_object(name)
-        shapes = {"robot_qpos": (23,), "robot_qvel": (23,), "object_qpos": (k, 7),
-                  "object_qvel": (k, 6), "action": (22,)}
+        shapes = {"robot_qpos": (QPOS_DIM,), "robot_qvel": (QPOS_DIM,), "object_qpos": (k, 7),
+                  "object_qvel": (k, 6), "action": (ACTION_DIM,)}
         for key, shape in shapes.items():
             arr = np.asarray(getattr(self, key), dtype=np.float64)
             if arr.shape != shape:
@@ -92,3 +93,10 @@ class StageState:
                    object_qpos=np.reshape(d["object_qpos"], (-1, 7)),
                    object_qvel=np.reshape(d["object_qvel"], (-1, 6)), action=d["action"],
                    version=int(d["version"]))
+
+
+def starts_for_os(states: list[StageState], opposition: str) -> list[StageState]:
+    """The start states from which ``opposition`` may be grasped next: those whose history
+    does not already use it (an OS is used once per sequence; Algorithm 1 skips f_k in h_{i-1}).
+    """
+    return [s for s in states if opposition not in s.history]

@@ -12,24 +12,25 @@ import mujoco
 import numpy as np
 
 from seqgrasp_env import rewards as R
-from seqgrasp_env.kinematics import axis_angle_to_quat, mat_to_quat, quat_to_axis_angle
+from seqgrasp_env.kinematics import axis_angle_to_quat, quat_to_axis_angle
 from seqgrasp_env.models.scene import NOMINAL_SPOT, TABLE_TOP_Z
 from seqgrasp_env.objects import get_object
 from seqgrasp_env.opposition import (
-    FINGER_JOINTS, FINGERS, MAX_STAGES, history_vector, idle_fingers, os_fingers, os_vector,
+    FINGER_JOINTS, FINGERS, history_vector, idle_fingers, os_fingers, os_vector,
 )
 from seqgrasp_env.physics import ARM_HOME, HAND_HOME, HAND_PARTS, Physics
 from seqgrasp_env.pointcloud import PointCloudSensor
+from seqgrasp_env.spaces import ACTION_DIM, MAX_STAGES
 from seqgrasp_env.state import StageState
 
 #: Orientation of the hand base for top-down grasps: palm normal (palm +x) to world -z,
-#: fingers (palm +z) along world +x (DESIGN.md "Physics facts"). Axis-angle (0, pi/2, 0).
+#: fingers (palm +z) along world +x (docs/design.md "Feasibility study"). Axis-angle (0, pi/2, 0).
 TOP_DOWN_QUAT = np.array([np.sqrt(0.5), 0.0, np.sqrt(0.5), 0.0])
 
 
 @dataclass(frozen=True)
 class PlacementConfig:
-    """Target placement: uniform +-xy_range around NOMINAL_SPOT, yaw +-yaw_range (DESIGN.md)."""
+    """Target placement: uniform +-xy_range around NOMINAL_SPOT, yaw +-yaw_range (docs/design.md "Stages")."""
 
     xy_range: float = 0.10
     yaw_range: float = np.deg2rad(45.0)
@@ -48,11 +49,11 @@ def home_action() -> np.ndarray:
 
 
 @dataclass
-class Episode:
+class StageProgress:
     """Per-stage bookkeeping (reset by :meth:`SeqGraspTask.reset`)."""
 
     stage: int = 1
-    os: str = "f1"
+    opposition: str = "f1"
     history: list[str] = field(default_factory=list)
     objects: list[str] = field(default_factory=list)  # slot order; last = target
     target_rest_z: float = 0.0
@@ -60,7 +61,7 @@ class Episode:
     idle_q0: np.ndarray = field(default_factory=lambda: np.zeros(0))
     held_rel0: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     os_contact_made: bool = False
-    start_action: np.ndarray = field(default_factory=lambda: np.zeros(22))
+    start_action: np.ndarray = field(default_factory=lambda: np.zeros(ACTION_DIM))
 
     @property
     def target_slot(self) -> int:
@@ -80,12 +81,12 @@ class SeqGraspTask:
         self.reward_config = reward_config
         self.sensor = sensor
         self.placement = placement
-        self.ep = Episode()
+        self.ep = StageProgress()
         self._active_parts: list[int] = []
         self._off_os_fingers: list[int] = []
 
     # ------------------------------------------------------------------ reset
-    def reset(self, rng: np.random.Generator, stage: int, os: str, target: str,
+    def reset(self, rng: np.random.Generator, stage: int, opposition: str, target: str,
               init_state: StageState | None) -> np.ndarray:
         """Build the stage; returns the initial action (the controller's starting target)."""
         p = self.physics
@@ -109,16 +110,16 @@ class SeqGraspTask:
         rest_z = self._place_target(rng, len(objects) - 1, get_object(target))
         mujoco.mj_forward(p.model, p.data)
 
-        ep = Episode(stage=stage, os=os, history=history, objects=objects, target_rest_z=rest_z,
-                     start_action=action.copy())
-        idle = idle_fingers(os, history)
+        ep = StageProgress(stage=stage, opposition=opposition, history=history, objects=objects,
+                           target_rest_z=rest_z, start_action=action.copy())
+        idle = idle_fingers(opposition, history)
         ep.idle_joints = np.array(sorted(j for f in idle for j in FINGER_JOINTS[f]), dtype=np.int64)
         ep.idle_q0 = p.data.qpos[p.hand_qpos[ep.idle_joints]].copy()
         ep.held_rel0 = self._held_relative_positions(ep.held_slots)
         self.ep = ep
-        fingers = os_fingers(os)
+        fingers = os_fingers(opposition)
         self._active_parts = [FINGERS.index(f) for f in fingers]
-        if os == "f4":  # ring against the palm: the palm is an active part
+        if opposition == "f4":  # ring against the palm: the palm is an active part
             self._active_parts.append(HAND_PARTS.index("palm"))
         self._off_os_fingers = [FINGERS.index(f) for f in FINGERS if f not in fingers]
         return action
@@ -159,7 +160,7 @@ class SeqGraspTask:
 
     # ------------------------------------------------------------------ observation
     def observe(self, rng: np.random.Generator, with_point_cloud: bool) -> tuple[dict, int]:
-        """The observation dict (DESIGN.md table) and the raw number of cloud hits."""
+        """The observation dict (docs/design.md "Observation") and the raw number of cloud hits."""
         p, ep = self.physics, self.ep
         n_pts = self.sensor.config.n_points if self.sensor is not None else 0
         if with_point_cloud and self.sensor is not None:
@@ -171,7 +172,7 @@ class SeqGraspTask:
         else:
             cloud, raw = np.zeros((n_pts, 3), dtype=np.float32), 0
         obs = {
-            "opposition": os_vector(ep.os),
+            "opposition": os_vector(ep.opposition),
             "history": history_vector(ep.history),
             "qpos": p.robot_qpos().astype(np.float32),
             "point_cloud": cloud,
@@ -226,9 +227,6 @@ class SeqGraspTask:
             "target_held": target_in_hand,
             "target_dz": dz,
             "lift_score": lift,
-            "drift": drift,
-            "hand_table_contact": c.hand_table,
-            "os_contact": bool(part_contact.any()),
             # The grasp uses the commanded OS: every OS part touches the target, no other finger.
             "os_respected": bool(part_contact.all() and not off_os_contact),
         }
@@ -242,7 +240,7 @@ class SeqGraspTask:
         slots = list(range(ep.stage))
         dofs = np.concatenate([p.arm_dof, p.hand_dof])
         return StageState(
-            history=ep.history + [ep.os], objects=list(ep.objects),
+            history=ep.history + [ep.opposition], objects=list(ep.objects),
             robot_qpos=p.robot_qpos(), robot_qvel=p.data.qvel[dofs].copy(),
             object_qpos=np.array([p.data.qpos[p.slot_qpos[s]] for s in slots]),
             object_qvel=np.array([p.data.qvel[p.slot_dof[s]] for s in slots]),
@@ -253,10 +251,3 @@ class SeqGraspTask:
 def action_to_targets(action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Split a (22,) action into (position (3,), quaternion (4,), hand joint targets (16,))."""
     return action[:3], axis_angle_to_quat(action[3:6]), action[6:]
-
-
-def current_hand_action(physics: Physics) -> np.ndarray:
-    """The action that would hold the robot where it is now."""
-    pos, rot = physics.hand_pose()
-    return np.concatenate([pos, quat_to_axis_angle(mat_to_quat(rot)),
-                           physics.data.qpos[physics.hand_qpos]])

@@ -56,3 +56,37 @@ def test_sampling_reports_what_is_missing():
     bank = InitStateBank([], source="empty")
     with pytest.raises(ValueError, match="no stage-2 state"):
         bank.sample(2, np.random.default_rng(0))
+
+
+def test_runtime_bank_imports_no_builder_code():
+    import subprocess
+    import sys
+
+    code = ("import sys, seqgrasp_env.bank; "
+            "bad = [m for m in sys.modules if m.startswith(('seqgrasp_env.data', "
+            "'seqgrasp_env.expert', 'seqgrasp_env.env'))]; assert not bad, bad")
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_builder_requires_out_and_refuses_the_packaged_bank(tmp_path, capsys, monkeypatch):
+    import os
+
+    from seqgrasp_env.data import bank_builder
+
+    with pytest.raises(SystemExit) as exit_:
+        bank_builder.main(["--from-dataset", str(tmp_path)])
+    assert exit_.value.code == 2 and "--out" in capsys.readouterr().err
+    before = default_bank_path().read_bytes()
+    monkeypatch.chdir(tmp_path)  # the same file by a relative path is refused too
+    for out in (default_bank_path(), os.path.relpath(default_bank_path(), tmp_path)):
+        with pytest.raises(SystemExit) as exit_:
+            bank_builder.main(["--from-dataset", str(tmp_path), "--out", str(out)])
+        err = capsys.readouterr().err
+        assert exit_.value.code == 2
+        assert "packaged init-state bank" in err and "--overwrite-packaged" in err
+    assert default_bank_path().read_bytes() == before
+    # with the flag it gets past the check (and fails on the empty dataset instead)
+    with pytest.raises(ValueError, match="no successful stage-1/2 episodes"):
+        bank_builder.main(["--from-dataset", str(tmp_path), "--out", str(default_bank_path()),
+                           "--overwrite-packaged"])
+    assert default_bank_path().read_bytes() == before

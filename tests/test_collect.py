@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from seqgrasp_env.data import collect
-from seqgrasp_env.data.dataset import load_episode_file, load_episodes
+from seqgrasp_env.data.dataset import load_dataset, load_episode_file, load_episodes
+from seqgrasp_env.data.episode_files import format_sequence, parse_sequence
 from seqgrasp_env.data.episodes import StepWindows
 
 
@@ -64,8 +65,17 @@ def test_bad_episode_files_raise(tmp_path):
     np.savez(foreign, x=np.zeros(2))
     with pytest.raises(ValueError, match="not a SeqGrasp episode file"):
         load_episode_file(foreign)
-    with pytest.raises(ValueError, match="does not exist"):
+    with pytest.raises(ValueError, match="does not exist") as err:
         load_episodes(tmp_path / "nothing")
+    assert "{root}" not in str(err.value) and str(tmp_path / "nothing") in str(err.value)
+    with pytest.raises(ValueError, match="cannot load dataset .*not a dataset id"):
+        load_dataset(tmp_path / "nothing")
+
+
+@pytest.mark.parametrize("seq", [[], ["f1"], ["f4", "f2"], ["f1", "f3", "f2"]])
+def test_sequence_format_round_trip(seq):
+    assert parse_sequence(format_sequence(seq)) == seq
+    assert format_sequence(seq) == "->".join(seq)
 
 
 def test_minari_round_trip_replay_and_errors(tmp_path):
@@ -107,6 +117,38 @@ def test_minari_round_trip_replay_and_errors(tmp_path):
         open_minari(2, tmp_path / "minari")
 
 
+def test_load_dataset_by_folder_and_id(tmp_path, monkeypatch):
+    """load_dataset: (a) a collection folder, (b) a stage id, (c) seqgrasp/expert-v0, (d) a root."""
+    from seqgrasp_env.data.dataset import export_minari
+
+    (tmp_path / "stage1").mkdir()
+    collect.run_job(_jobs(tmp_path)[0])  # sphere_m with f1
+    (tmp_path / "stage2").mkdir()
+    collect.run_job(next(j for j in collect.plan_jobs(2, 1, 0, tmp_path) if j[3] == "f3"))
+    folder = load_dataset(tmp_path, successful_only=False)  # (a)
+    assert sorted(e.metadata["stage"] for e in folder) == [1, 2]
+    assert [e.metadata["stage"] for e in load_dataset(tmp_path, stages=(1,))] == [1]
+    root = tmp_path / "minari"
+    for stage in (1, 2):
+        export_minari(tmp_path, stage, root, successful_only=False)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
+    one = load_dataset("seqgrasp/expert-stage2-v0", successful_only=False)  # (b)
+    assert len(one) == 1 and one[0].metadata["os_sequence"] == ["f1", "f3"]
+    both = load_dataset("seqgrasp/expert-v0", stages=(1, 2), successful_only=False)  # (c)
+    assert [e.metadata["stage"] for e in both] == [1, 2]
+    for a, b in zip(sorted(folder, key=lambda e: e.metadata["stage"]), both):
+        np.testing.assert_array_equal(a.actions, b.actions)
+        assert a.metadata["os_sequence"] == b.metadata["os_sequence"]
+    with pytest.raises(ValueError, match="expert-stage3-v0 does not exist"):
+        load_dataset("seqgrasp/expert-v0")  # all three stages, stage 3 was never exported
+    assert len(load_dataset(root, successful_only=False)) == 2  # (d) the root folder
+    assert len(load_dataset(root / "seqgrasp" / "expert-stage1-v0", successful_only=False)) == 1
+    monkeypatch.delenv("MINARI_DATASETS_PATH")
+    monkeypatch.chdir(tmp_path)  # the default root: data/minari, absent here
+    with pytest.raises(ValueError, match="data/minari"):
+        load_dataset("seqgrasp/expert-stage1-v0")
+
+
 def test_collector_survives_sigkill(tmp_path):
     """Kill the CLI mid-run with SIGKILL, start it again: every job exactly once."""
     import os
@@ -134,7 +176,8 @@ def test_collector_survives_sigkill(tmp_path):
 
 
 def test_bank_from_dataset(tmp_path):
-    from seqgrasp_env.bank import InitStateBank, from_dataset
+    from seqgrasp_env.bank import InitStateBank
+    from seqgrasp_env.data.bank_builder import from_dataset
 
     (tmp_path / "stage1").mkdir()
     for job in _jobs(tmp_path):

@@ -71,3 +71,21 @@ def test_without_gravity_compensation_the_arm_would_sag():
     for _ in range(250):
         mujoco.mj_step(p.model, p.data)
     assert np.linalg.norm(p.hand_pose()[0] - pos0) > 0.01
+
+
+def test_pose_error_is_kinematics_orientation_error():
+    """One orientation error: the controller's equals kinematics.orientation_error bit for bit
+    when given the site matrix, and the quaternion-only path agrees to rounding."""
+    p, ctrl = _setup()
+    pos0, rot0 = p.hand_pose()
+    turn = axis_angle_to_quat(np.array([0.2, -0.3, 0.4]))
+    target = np.zeros(4)
+    mujoco.mju_mulQuat(target, turn, mat_to_quat(rot0))
+    ctrl.set_target(pos0 + 0.01, target)
+    _run(p, ctrl, 0.05)  # somewhere off the target
+    e = ctrl.pose_error()
+    xmat = p.data.site_xmat[p.hand_site]
+    quat = mat_to_quat(xmat)
+    assert np.linalg.norm(e[3:]) > 0.1
+    np.testing.assert_array_equal(e[3:], orientation_error(target, quat, xmat))
+    np.testing.assert_allclose(e[3:], orientation_error(target, quat), rtol=0, atol=1e-12)

@@ -47,6 +47,19 @@ def test_spaces_match_design():
     assert e.unwrapped.dt == pytest.approx(0.05)
 
 
+def test_spaces_module_agrees_with_models_and_env():
+    from seqgrasp_env import spaces as S
+    from seqgrasp_env.models import allegro, panda
+
+    assert S.ARM_DOF == len(panda.JOINT_NAMES) and S.HAND_DOF == len(allegro.JOINT_NAMES)
+    assert S.QPOS_DIM == 23 and S.ACTION_DIM == 22 and S.HISTORY_DIM == 8
+    e = gym.make("SeqGrasp-v0", n_points=64).unwrapped
+    assert e.observation_space == S.observation_space(64)
+    assert e.action_space == S.action_space()
+    assert set(e.observation_space.spaces) == set(S.OBS_KEYS)
+    assert e.physics.robot_qpos().shape == (S.QPOS_DIM,)
+
+
 def test_same_seed_is_bit_identical(env):
     a, qa = _rollout(env, seed=7)
     b, qb = _rollout(env, seed=7)

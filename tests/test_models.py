@@ -1,4 +1,4 @@
-"""Procedural robot models against the reference forward kinematics (shared/reference)."""
+"""Procedural robot models against the reference forward kinematics (tests/data, see its README)."""
 
 import json
 from pathlib import Path
@@ -12,13 +12,13 @@ from seqgrasp_env.models.scene import build_scene_spec
 from seqgrasp_env.physics import ARM_HOME, HAND_HOME, Physics
 from seqgrasp_env.task import HOME_HAND_POS, TOP_DOWN_QUAT
 
-REF = Path(__file__).resolve().parents[2] / "shared" / "reference"
+REF = Path(__file__).parent / "data"
 
 
 def _load(name):
     path = REF / name
     if not path.exists():
-        pytest.fail(f"reference file {path} is missing (expected beside the repository)")
+        pytest.fail(f"reference file {path} is missing (it ships in tests/data)")
     return json.loads(path.read_text())
 
 

@@ -54,7 +54,7 @@ def test_truncated_file_is_named(trained, tmp_path):
 def test_foreign_files_are_rejected(trained, tmp_path):
     other = tmp_path / "other.safetensors"
     save_file({"w": torch.zeros(2)}, other, metadata={"format": "pt"})
-    with pytest.raises(CheckpointError, match="not a MoDex policy checkpoint"):
+    with pytest.raises(CheckpointError, match="not a SeqGrasp policy checkpoint"):
         load_policy(other)
     pt = tmp_path / "state.pt"
     torch.save({"a": torch.zeros(1)}, pt)

@@ -15,8 +15,9 @@ import torch
 
 from modex_policies.core.checkpoint import load_policy, load_train_state
 from modex_policies.modex.config import get_profile
-from modex_policies.modex.train import (Trainer, batch_indices, load_training_episodes, main,
-                                  warmup_cosine)
+from modex_policies.core.training import BCTrainer as Trainer
+from modex_policies.core.training import batch_indices, warmup_cosine
+from modex_policies.modex.train import load_training_episodes, main
 from seqgrasp_env.data.episodes import StepWindows, synthetic_episodes
 
 torch.set_num_threads(1)
@@ -115,7 +116,7 @@ def test_resume_after_sigkill_equals_an_uninterrupted_run(tmp_path):
     args = ["--profile", "test", "--synthetic", "--steps", "80", "--batch-size", "8",
             "--checkpoint-every", "10", "--log-every", "10", "--num-threads", "1", "--no-progress"]
     killed = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, "-m", "modex_policies.modex.train", *args, "--out", str(killed)],
+    proc = subprocess.Popen([sys.executable, "-m", "modex_policies.train", *args, "--out", str(killed)],
                             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.time() + 60
     while not (killed / "train_state.pt").exists() and time.time() < deadline and proc.poll() is None:
@@ -133,12 +134,7 @@ def test_resume_after_sigkill_equals_an_uninterrupted_run(tmp_path):
 def test_dataset_source_errors(tmp_path, capsys):
     with pytest.raises(ValueError, match="exactly one"):
         load_training_episodes(None, False)
-    try:
-        import seqgrasp_env.data.dataset  # noqa: F401
-    except ImportError:
-        with pytest.raises(RuntimeError, match="load_episodes"):
-            load_training_episodes("some/dataset", False)
-        assert main(["--profile", "test", "--out", str(tmp_path), "--dataset", "x/ds-v0"]) == 2
-        assert "seqgrasp_env.data.dataset" in capsys.readouterr().err
-    else:  # the loader exists: the --dataset path is exercised by the env side's tests
-        assert callable(seqgrasp_env.data.dataset.load_episodes)
+    missing = str(tmp_path / "no_such_dataset")
+    assert main(["--profile", "test", "--out", str(tmp_path / "run"), "--dataset", missing]) == 2
+    err = capsys.readouterr().err
+    assert "error:" in err and "no_such_dataset" in err

@@ -4,7 +4,6 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
-import pytest
 
 import torch  # noqa: E402
 

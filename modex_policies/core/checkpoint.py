@@ -1,9 +1,14 @@
-"""Policy checkpoints (safetensors) and resumable training states (torch, weights_only).
+"""Policy checkpoints (safetensors) and resumable training states (torch, weights_only),
+for every method of the zoo.
 
 Policy checkpoint (``*.safetensors``): one file with every tensor of ``state_dict`` (networks
 and normaliser buffers) and, in the safetensors metadata, ``format = "modex_policy"``,
-``format_version``, ``policy_class`` and ``config`` (the :class:`ModexConfig` as JSON). Loading
-never executes code from the file.
+``format_version``, ``method`` (the registry name, :mod:`modex_policies.core.registry`),
+``policy_class`` and ``config`` (the policy's config as JSON). :func:`load_policy` picks the
+class from the registry entry the metadata names, so it loads any registered method; files
+written before ``method`` existed name only ``policy_class`` and load as the first method
+registered for that class (``ModexPolicy`` -> MoDex-BC). Loading never executes code from the
+file and imports only classes that a registered method declares.
 
 Training state (``train_state.pt``): a ``torch.save`` dict of tensors and plain Python values
 (model, EMA, optimiser, LR scheduler, RNG states, step), read back with ``weights_only=True``.
@@ -17,7 +22,6 @@ from __future__ import annotations
 import json
 import os
 import struct
-import tempfile
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -26,7 +30,8 @@ import torch
 from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
-from modex_policies.modex.config import ModexConfig
+from modex_policies.core.registry import Method, get_method, methods_for_class
+from seqgrasp_env.npzio import atomic_write_bytes
 
 POLICY_FORMAT = "modex_policy"
 POLICY_FORMAT_VERSION = "1"
@@ -36,24 +41,6 @@ TRAIN_STATE_VERSION = 1
 
 class CheckpointError(ValueError):
     """A checkpoint file exists but cannot be used (wrong kind, corrupt, truncated)."""
-
-
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file and ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600; checkpoints are shared read-only
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def _read_existing(path: Path, what: str) -> bytes:
@@ -67,14 +54,38 @@ def _read_existing(path: Path, what: str) -> bytes:
 # ---- policy checkpoints ---------------------------------------------------------------------
 
 
-def save_policy(policy: torch.nn.Module, path: str | os.PathLike,
+def save_policy(policy: torch.nn.Module, path: str | os.PathLike, method: str | None = None,
                 extra_metadata: dict[str, str] | None = None) -> None:
-    """Save a :class:`~modex_policies.modex.ModexPolicy` (config + weights + normaliser)."""
+    """Save a checkpointable policy (config + weights + normaliser) of a registered method.
+
+    Args:
+        policy: an ``nn.Module`` with ``config.to_json()`` whose class a registered method names.
+        method: registry name; default the first method registered for the policy's class.
+        extra_metadata: more string metadata (e.g. ``train_step``).
+    """
+    spec = _method_for(type(policy).__name__, method, where=f"saving {type(policy).__name__}")
     tensors = {k: v.detach().cpu().contiguous() for k, v in policy.state_dict().items()}
     metadata = {"format": POLICY_FORMAT, "format_version": POLICY_FORMAT_VERSION,
-                "policy_class": type(policy).__name__, "config": policy.config.to_json()}
+                "method": spec.name, "policy_class": type(policy).__name__,
+                "config": policy.config.to_json()}
     metadata.update(extra_metadata or {})
     atomic_write_bytes(path, st_save(tensors, metadata=metadata))
+
+
+def _method_for(class_name: str, method: str | None, where: str) -> Method:
+    """The registry entry for a policy class (and an optional method name naming it)."""
+    if method is not None:
+        spec = get_method(method)
+        if spec.class_name != class_name:
+            raise CheckpointError(f"{where}: method {method!r} is implemented by "
+                                  f"{spec.class_name}, not {class_name}")
+        return spec
+    candidates = methods_for_class(class_name)
+    if not candidates:
+        raise CheckpointError(f"{where}: no registered method is implemented by a class named "
+                              f"{class_name!r}; register it with "
+                              "modex_policies.core.registry.register_method")
+    return candidates[0]
 
 
 def read_safetensors_metadata(data: bytes, path: Path) -> dict[str, str]:
@@ -106,41 +117,74 @@ def read_safetensors_metadata(data: bytes, path: Path) -> dict[str, str]:
     return header.get("__metadata__") or {}
 
 
-def load_policy(path: str | os.PathLike, map_location: str = "cpu"):
-    """Load a policy saved by :func:`save_policy`.
-
-    Raises:
-        FileNotFoundError: no such file.
-        CheckpointError: not a MoDex policy checkpoint, truncated or corrupt (message names the
-            file and the problem).
-    """
-    from modex_policies.modex.policy import ModexPolicy
-
+def checkpoint_metadata(path: str | os.PathLike) -> dict[str, str]:
+    """The metadata of a policy checkpoint (format checked), without building the policy."""
     path = Path(path)
-    data = _read_existing(path, "policy checkpoint")
-    meta = read_safetensors_metadata(data, path)
+    meta = read_safetensors_metadata(_read_existing(path, "policy checkpoint"), path)
+    _check_format(meta, path)
+    return meta
+
+
+def _check_format(meta: dict[str, str], path: Path) -> None:
     if meta.get("format") != POLICY_FORMAT:
         raise CheckpointError(
-            f"{path} is a safetensors file but not a MoDex policy checkpoint "
+            f"{path} is a safetensors file but not a SeqGrasp policy checkpoint "
             f"(metadata format = {meta.get('format')!r}, expected {POLICY_FORMAT!r})")
     if meta.get("format_version") != POLICY_FORMAT_VERSION:
         raise CheckpointError(f"{path} has policy checkpoint version {meta.get('format_version')!r}; "
                               f"this code reads version {POLICY_FORMAT_VERSION!r}")
-    if meta.get("policy_class") != ModexPolicy.__name__:
-        raise CheckpointError(f"{path} holds a {meta.get('policy_class')!r}, not a ModexPolicy")
+
+
+def checkpoint_method(path: str | os.PathLike) -> Method:
+    """The registered method a policy checkpoint belongs to."""
+    path = Path(path)
+    meta = checkpoint_metadata(path)
     try:
-        config = ModexConfig.from_dict(json.loads(meta["config"]))
+        return _method_for(meta.get("policy_class", ""), meta.get("method"), where=str(path))
+    except ValueError as e:  # unknown method name
+        raise CheckpointError(f"{path}: {e}") from None
+
+
+def load_policy(path: str | os.PathLike, map_location: str = "cpu", method: str | None = None):
+    """Load a policy saved by :func:`save_policy`, of whichever registered method it holds.
+
+    Args:
+        path: the ``.safetensors`` file.
+        map_location: torch device.
+        method: if given, the registry name the checkpoint must belong to (a MoDex loader asked
+            for a BC-RNN file fails clearly instead of building the wrong network).
+
+    Raises:
+        FileNotFoundError: no such file.
+        CheckpointError: not a policy checkpoint, another method than ``method``, truncated or
+            corrupt (the message names the file and the problem).
+    """
+    path = Path(path)
+    data = _read_existing(path, "policy checkpoint")
+    meta = read_safetensors_metadata(data, path)
+    _check_format(meta, path)
+    try:
+        spec = _method_for(meta.get("policy_class", ""), meta.get("method"), where=str(path))
+    except ValueError as e:
+        raise CheckpointError(f"{path}: {e}") from None
+    if method is not None and get_method(method).class_name != spec.class_name:
+        raise CheckpointError(f"{path} holds a {spec.title} policy ({spec.class_name}), "
+                              f"not a {get_method(method).title} one")
+    cls = spec.load_class()
+    try:
+        config = cls.config_class.from_dict(json.loads(meta["config"]))
     except (KeyError, json.JSONDecodeError, TypeError, ValueError) as e:
         raise CheckpointError(f"{path} has an invalid policy config in its metadata: {e}") from None
     try:
         tensors = st_load(data)
     except Exception as e:  # safetensors raises its own error type for corrupt payloads
         raise CheckpointError(f"{path} has corrupt tensor data: {e}") from None
-    policy = ModexPolicy(config)
+    policy = cls(config)
     try:
         policy.load_state_dict(tensors, strict=True)
     except RuntimeError as e:
         raise CheckpointError(f"{path} does not match its config's network: {e}") from None
+    policy.method = spec.name
     return policy.to(map_location).eval()
 
 

@@ -16,7 +16,8 @@ invalid and left out of the rates (its count is reported).
 
 Usage::
 
-    python -m modex_policies.evaluate --checkpoint runs/bc/policy.safetensors --out runs/bc/eval
+    python -m modex_policies.evaluate --checkpoint checkpoints/modex_bc_cpu.safetensors --out runs/eval
+    python -m modex_policies.evaluate --checkpoint ... --out ... --backend vector --num-envs 2
 
 Outputs in ``--out``: ``episodes.csv`` (one row per trial), ``summary.csv`` and ``summary.md``
 (per-stage success %, mean and std over seeds), ``metrics.json``.
@@ -37,13 +38,17 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import gymnasium
 import numpy as np
+from gymnasium.vector.utils import create_empty_array
 from tqdm import tqdm
 
 from seqgrasp_env.opposition import os_names
 
 PolicyFactory = Callable[[], Any]  # () -> modex_policies.core.interface.Policy
 EnvFactory = Callable[[int], Any]  # stage -> gymnasium.Env
+#: Where trials run: worker processes, or batched on gymnasium.vector envs.
+BACKENDS = ("pool", "vector")
 
 
 @dataclass
@@ -58,8 +63,14 @@ class EvalConfig:
         trials_per_os: trials per OS per stage per seed (paper: 20).
         seeds: evaluation seeds (paper: 3).
         start_seed: first env seed (Diffusion Policy's test seeds start at 100000).
-        workers: worker processes; <= 1 runs in this process.
-        torch_threads: torch threads per worker.
+        workers: worker processes of the ``pool`` backend; <= 1 runs in this process.
+        backend: ``"pool"`` (default: one trial at a time per worker process, ``policy.act``;
+            per-trial RNG seeding makes results independent of the worker count) or
+            ``"vector"`` (``num_envs`` envs in a ``gymnasium.vector.AsyncVectorEnv``, one
+            batched ``policy.act_batch`` per step; the policy RNG is seeded once per stage, so
+            outcomes are reproducible for a given ``num_envs`` but not equal to ``pool``'s).
+        num_envs: envs of the ``vector`` backend (one per core is a good start).
+        torch_threads: torch threads per worker (pool) or of this process (vector).
         env_kwargs: extra ``gymnasium.make`` keyword arguments.
         show_progress: tqdm bar.
     """
@@ -72,6 +83,8 @@ class EvalConfig:
     seeds: tuple[int, ...] = (0, 1, 2)
     start_seed: int = 100_000
     workers: int = 2
+    backend: str = "pool"
+    num_envs: int = 2
     torch_threads: int = 1
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     show_progress: bool = True
@@ -89,6 +102,10 @@ class EvalConfig:
             raise ValueError(f"EvalConfig.trials_per_os must be in 1..100, got {self.trials_per_os}")
         if not self.seeds or any(s < 0 for s in self.seeds):
             raise ValueError(f"EvalConfig.seeds must be non-negative and non-empty, got {self.seeds}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"EvalConfig.backend must be one of {BACKENDS}, got {self.backend!r}")
+        if self.num_envs < 1:
+            raise ValueError(f"EvalConfig.num_envs must be >= 1, got {self.num_envs}")
         if self.horizon is not None and self.horizon < 1:
             raise ValueError(f"EvalConfig.horizon must be >= 1, got {self.horizon}")
 
@@ -109,9 +126,9 @@ class TrialSpec:
 
 def trial_specs(cfg: EvalConfig) -> list[TrialSpec]:
     """Every trial of the protocol, in a fixed order."""
-    return [TrialSpec(seed, stage, os, trial,
-                      episode_seed(cfg.start_seed, seed, stage, os_names().index(os), trial))
-            for seed in cfg.seeds for stage in cfg.stages for os in cfg.oppositions
+    return [TrialSpec(seed, stage, os_, trial,
+                      episode_seed(cfg.start_seed, seed, stage, os_names().index(os_), trial))
+            for seed in cfg.seeds for stage in cfg.stages for os_ in cfg.oppositions
             for trial in range(cfg.trials_per_os)]
 
 
@@ -143,20 +160,34 @@ def run_trial(policy, env, spec: TrialSpec) -> dict[str, Any]:
     """Roll out one stage episode; success = ``info["is_success"]`` at the final step."""
     seed_everything(spec.env_seed)
     policy.reset()
-    row = asdict(spec)
     try:
-        obs, info = env.reset(seed=spec.env_seed,
-                              options={"stage": spec.stage, "opposition": spec.opposition})
+        obs, info = env.reset(seed=spec.env_seed, options=trial_options(spec))
     except ValueError as e:
-        return {**row, "valid": False, "success": False, "os_respected": False, "steps": 0,
-                "error": str(e)}
+        return invalid_row(spec, e)
     steps, done = 0, False
     while not done:
         obs, _, terminated, truncated, info = env.step(policy.act(obs))
         steps += 1
         done = terminated or truncated
-    return {**row, "valid": True, "success": bool(info.get("is_success", False)),
-            "os_respected": bool(info.get("os_respected", False)), "steps": steps, "error": ""}
+    return outcome_row(spec, info, steps)
+
+
+def trial_options(spec: TrialSpec) -> dict[str, Any]:
+    """The env's ``reset`` options of a trial."""
+    return {"stage": spec.stage, "opposition": spec.opposition}
+
+
+def outcome_row(spec: TrialSpec, final_info: dict[str, Any], steps: int) -> dict[str, Any]:
+    """One ``episodes.csv`` row: success is ``info["is_success"]`` at the trial's final step."""
+    return {**asdict(spec), "valid": True, "success": bool(final_info.get("is_success", False)),
+            "os_respected": bool(final_info.get("os_respected", False)), "steps": steps,
+            "error": ""}
+
+
+def invalid_row(spec: TrialSpec, error: Exception | str) -> dict[str, Any]:
+    """A trial whose env refused its reset options (e.g. no compatible start state)."""
+    return {**asdict(spec), "valid": False, "success": False, "os_respected": False, "steps": 0,
+            "error": str(error)}
 
 
 # ---- workers ------------------------------------------------------------------------------
@@ -204,9 +235,9 @@ def summarize(results: Sequence[dict[str, Any]], cfg: EvalConfig) -> dict[str, f
             metrics[f"eval/stage{stage}/seed{seed}/success_rate"] = rate
         metrics[f"eval/stage{stage}/success_rate"] = float(np.mean(rates))
         metrics[f"eval/stage{stage}/success_rate_std"] = float(np.std(rates))
-        for os in cfg.oppositions:
-            valid = [r for r in rows if r["opposition"] == os and r["valid"]]
-            metrics[f"eval/stage{stage}/{os}/success_rate"] = (
+        for os_ in cfg.oppositions:
+            valid = [r for r in rows if r["opposition"] == os_ and r["valid"]]
+            metrics[f"eval/stage{stage}/{os_}/success_rate"] = (
                 float(np.mean([r["success"] for r in valid])) if valid else float("nan"))
         valid = [r for r in rows if r["valid"]]
         # Final-step grasp uses exactly the commanded OS fingers (env info "os_respected").
@@ -283,6 +314,19 @@ class EvalRunner:
         """
         specs = trial_specs(self.config)
         bar = tqdm(total=len(specs), desc="eval", unit="ep", disable=not self.config.show_progress)
+        try:
+            if self.config.backend == "vector":
+                results = run_vector_trials(policy_factory, self.env_factory, specs,
+                                            self.config.num_envs, self.config.torch_threads,
+                                            on_trial=lambda row: bar.update(1))
+            else:
+                results = self._run_pool(policy_factory, specs, bar)
+        finally:
+            bar.close()
+        self.results = sorted(results, key=lambda r: r["env_seed"])
+        return summarize(self.results, self.config)
+
+    def _run_pool(self, policy_factory: PolicyFactory, specs: list[TrialSpec], bar) -> list[dict]:
         results = []
         if self.config.workers <= 1:
             _init_worker(policy_factory, self.env_factory, self.config.torch_threads)
@@ -292,26 +336,171 @@ class EvalRunner:
                     bar.update(1)
             finally:
                 _close_worker_envs()
-        else:
-            with ProcessPoolExecutor(self.config.workers, mp_context=mp.get_context("spawn"),
-                                     initializer=_init_worker,
-                                     initargs=(policy_factory, self.env_factory,
-                                               self.config.torch_threads)) as pool:
-                futures = [pool.submit(_worker_trial, spec) for spec in specs]
-                for fut in as_completed(futures):
-                    results.append(fut.result())
-                    bar.update(1)
-        bar.close()
-        self.results = sorted(results, key=lambda r: r["env_seed"])
-        return summarize(self.results, self.config)
+            return results
+        with ProcessPoolExecutor(self.config.workers, mp_context=mp.get_context("spawn"),
+                                 initializer=_init_worker,
+                                 initargs=(policy_factory, self.env_factory,
+                                           self.config.torch_threads)) as pool:
+            futures = [pool.submit(_worker_trial, spec) for spec in specs]
+            for fut in as_completed(futures):
+                results.append(fut.result())
+                bar.update(1)
+        return results
+
+
+# ---- vector backend -----------------------------------------------------------------------
+
+
+class TrialSlot(gymnasium.Wrapper):
+    """One env of a vector rollout: a slot that runs one trial after another.
+
+    ``reset`` takes its options from ``trial_options`` (set per env with
+    ``VectorEnv.set_attr``, since a vector reset passes one options dict to every env); a reset
+    the env refuses with ``ValueError`` is reported in ``info["trial_error"]`` instead of
+    killing the worker; after its episode ends the slot stands still (``step`` returns the last
+    observation, reward 0, truncated) until it is reset, so a lock-step vector env can go on
+    with the other slots.
+    """
+
+    def __init__(self, env: gymnasium.Env):
+        super().__init__(env)
+        self.trial_options: dict[str, Any] | None = None
+        self._done = True
+        self._last_obs = None
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        try:
+            obs, info = self.env.reset(seed=seed, options=options or self.trial_options)
+        except ValueError as e:
+            self._done = True
+            if self._last_obs is None:
+                self._last_obs = create_empty_array(self.observation_space, n=None, fn=np.zeros)
+            return self._last_obs, {"trial_error": str(e)}
+        self._done, self._last_obs = False, obs
+        return obs, info
+
+    def step(self, action):
+        if self._done:
+            return self._last_obs, 0.0, False, True, {"idle": True}
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._done, self._last_obs = terminated or truncated, obs
+        return obs, reward, terminated, truncated, info
+
+
+def _slot_env(env_factory: EnvFactory, stage: int) -> TrialSlot:
+    return TrialSlot(env_factory(stage))
+
+
+def make_trial_vector_env(env_factory: EnvFactory, stage: int, num_envs: int):
+    """``num_envs`` :class:`TrialSlot` envs of ``stage`` in one ``gymnasium.vector`` env
+    (async, one process per env, with autoreset off: the runner resets slots itself)."""
+    fns = [functools.partial(_slot_env, env_factory, stage)] * num_envs
+    mode = gymnasium.vector.AutoresetMode.DISABLED
+    if num_envs == 1:
+        return gymnasium.vector.SyncVectorEnv(fns, autoreset_mode=mode)
+    return gymnasium.vector.AsyncVectorEnv(fns, context="spawn", autoreset_mode=mode)
+
+
+def _info_at(infos: dict[str, Any], key: str, i: int, default: Any = None) -> Any:
+    """Env ``i``'s value of ``key`` in a vector env's merged info dict (``_key`` is the mask)."""
+    if key in infos and infos.get(f"_{key}", np.ones(i + 1, bool))[i]:
+        return infos[key][i]
+    return default
+
+
+def run_vector_trials(policy_factory: PolicyFactory, env_factory: EnvFactory,
+                      specs: Sequence[TrialSpec], num_envs: int, torch_threads: int = 1,
+                      on_trial: Callable[[dict], None] | None = None) -> list[dict[str, Any]]:
+    """Run ``specs`` on ``gymnasium.vector`` envs, ``num_envs`` trials at a time per stage.
+
+    Every slot runs one trial after another; all slots step together through one
+    ``policy.act_batch`` call, and a slot whose trial ended is reset to the next trial (its
+    policy state too, ``policy.reset(env_ids=[i])``). Rows as :func:`run_trial`'s.
+    """
+    import torch
+
+    torch.set_num_threads(torch_threads)
+    policy = policy_factory()
+    rows: list[dict[str, Any]] = []
+
+    def record(row: dict[str, Any]) -> None:
+        rows.append(row)
+        if on_trial is not None:
+            on_trial(row)
+
+    for stage in sorted({s.stage for s in specs}):
+        group = [s for s in specs if s.stage == stage]
+        n = min(num_envs, len(group))
+        envs = make_trial_vector_env(env_factory, stage, n)
+        try:
+            seed_everything(group[0].env_seed)
+            policy.reset()
+            _run_stage_group(envs, policy, group, record)
+        finally:
+            envs.close()
+    return rows
+
+
+def _run_stage_group(envs, policy, group: list[TrialSpec], record) -> None:
+    n = envs.num_envs
+    pending = list(reversed(group))  # pop() takes them in protocol order
+    current: list[TrialSpec | None] = [None] * n
+    steps = np.zeros(n, dtype=np.int64)
+    obs = None
+
+    def start(slots: np.ndarray):
+        """Reset the given slots to their next trials (again where a reset was refused)."""
+        nonlocal obs
+        todo = [int(i) for i in slots]
+        while todo and pending:
+            todo = todo[: len(pending)]
+            for i in todo:
+                current[i] = pending.pop()
+            mask = np.zeros(n, dtype=bool)
+            mask[todo] = True
+            envs.set_attr("trial_options", [trial_options(current[i]) if current[i] else None
+                                            for i in range(n)])
+            seeds = [current[i].env_seed if mask[i] else None for i in range(n)]
+            obs, infos = envs.reset(seed=seeds, options={"reset_mask": mask})
+            refused = []
+            for i in todo:
+                error = _info_at(infos, "trial_error", i)
+                if error is not None:
+                    record(invalid_row(current[i], error))
+                    current[i] = None
+                    refused.append(i)
+            started = [i for i in todo if i not in refused]
+            if started:
+                policy.reset(env_ids=started)
+                steps[started] = 0
+            todo = refused
+
+    start(np.arange(n))
+    while any(c is not None for c in current):
+        actions = policy.act_batch(obs)
+        obs, _, terminated, truncated, infos = envs.step(actions)
+        ended = []
+        for i, spec in enumerate(current):
+            if spec is None:
+                continue
+            steps[i] += 1
+            if terminated[i] or truncated[i]:
+                final = {k: _info_at(infos, k, i, False) for k in ("is_success", "os_respected")}
+                record(outcome_row(spec, final, int(steps[i])))
+                current[i] = None
+                ended.append(i)
+        if ended and pending:
+            start(np.array(ended))
 
 
 # ---- CLI ----------------------------------------------------------------------------------
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m modex_policies.evaluate",
-                                description="Per-stage success of a MoDex policy on SeqGrasp-v0")
+    p = argparse.ArgumentParser(
+        prog="python -m modex_policies.evaluate",
+        description="Per-stage success of a policy checkpoint of any registered method on "
+                    "SeqGrasp-v0 (the paper's protocol)")
     p.add_argument("--checkpoint", type=Path, required=True, help="policy .safetensors")
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
@@ -319,27 +508,34 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--oppositions", nargs="+", default=os_names())
     p.add_argument("--trials", type=int, default=20, help="trials per OS per stage per seed")
     p.add_argument("--horizon", type=int, default=None)
+    p.add_argument("--backend", choices=BACKENDS, default="pool",
+                   help="pool: trials spread over --workers processes (bit-reproducible for any "
+                        "worker count); vector: --num-envs envs in a gymnasium AsyncVectorEnv")
     p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--method", default="MoDex-BC", help="name in the Markdown table")
+    p.add_argument("--num-envs", type=int, default=2)
+    p.add_argument("--method", default=None,
+                   help="name in the Markdown table (default: the checkpoint's method)")
     p.add_argument("--no-progress", action="store_true")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    from modex_policies.core.checkpoint import load_policy
+    from modex_policies.core.checkpoint import checkpoint_method, load_policy
 
     args = build_parser().parse_args(argv)
     try:
         cfg = EvalConfig(horizon=args.horizon, stages=args.stages, oppositions=args.oppositions,
                          trials_per_os=args.trials, seeds=args.seeds, workers=args.workers,
+                         backend=args.backend, num_envs=args.num_envs,
                          show_progress=not args.no_progress)
         load_policy(args.checkpoint)  # fail fast, with the checkpoint's own error message
+        title = args.method or checkpoint_method(args.checkpoint).title
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     runner = EvalRunner(cfg)
     metrics = runner.run(functools.partial(load_policy, args.checkpoint))
-    write_report(args.out, runner.results, metrics, cfg, method=args.method)
+    write_report(args.out, runner.results, metrics, cfg, method=title)
     print((args.out / "summary.md").read_text(), end="")
     return 0
 

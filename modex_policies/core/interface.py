@@ -1,11 +1,11 @@
 """The one policy interface of the zoo (MoDex, MoDex-BC and the baselines).
 
 Modelled on Diffusion Policy's ``BaseLowdimPolicy`` and LeRobot's ``PreTrainedPolicy``
-(STYLE.md 5): a rollout hands the policy the environment's raw observation dict and gets one
+(docs/design.md "Policies"): a rollout hands the policy the environment's raw observation dict and gets one
 action per environment step; chunking, observation history and normalisation are the policy's
 business.
 
-Observation dict (DESIGN.md, float32): ``opposition`` (4,), ``history`` (8,), ``qpos`` (23,),
+Observation dict (docs/design.md "Observation", float32): ``opposition`` (4,), ``history`` (8,), ``qpos`` (23,),
 ``point_cloud`` (M, 3). Action: (22,) float32, physical units (hand position 3, axis-angle 3,
 16 hand joint targets).
 
@@ -23,14 +23,15 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 
-from seqgrasp_env.data.episodes import ACTION_DIM, OBS_KEYS
+from seqgrasp_env.spaces import ACTION_DIM, OBS_KEYS
 
-#: Observation keys, in DESIGN.md order (re-exported so baselines need one import).
+#: Observation keys, in the order of docs/design.md "Observation" (re-exported so baselines need one import).
 OBS = OBS_KEYS
 #: Keys of a training batch (``seqgrasp_env.data.episodes.StepWindows.batch``).
 BATCH_OBS, BATCH_ACTION = "obs", "action"
@@ -39,11 +40,12 @@ ObsDict = Mapping[str, Any]
 
 
 class Policy(ABC):
-    """Interface every policy of the zoo implements.
+    """The interface every method of the zoo implements (MoDex, the baselines, a user's agent).
 
     Single-environment use: ``reset()`` at the start of an episode, then ``act(obs)`` each step.
     Vectorised use: ``act_batch(obs_batch)`` with arrays of leading size N, and
-    ``reset(env_ids=[...])`` for the environments that started a new episode.
+    ``reset(env_ids=[...])`` for the environments that started a new episode. Observations are
+    the env's raw dicts; normalisation, history and chunking are the method's business.
     """
 
     @abstractmethod
@@ -59,20 +61,23 @@ class Policy(ABC):
         batched = {k: np.asarray(v, dtype=np.float32)[None] for k, v in obs.items()}
         return self.act_batch(batched)[0]
 
-    @abstractmethod
-    def predict_chunk(self, obs_batch: ObsDict) -> np.ndarray:
-        """Action chunk from an observation history: obs (B, To, ...) -> (B, Tp, Da) float32.
 
-        Policies that do not chunk return Tp = 1.
-        """
+@dataclass
+class ChunkRecord:
+    """What a chunking policy sampled at one env step, for RL fine-tuning (``record=True``).
 
-    @abstractmethod
-    def compute_loss(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, dict[str, float]]:
-        """Training loss on ``{"obs": {key: (B, To, ...)}, "action": (B, Tp, Da)}``.
+    Attributes:
+        env_ids: (n,) the envs that sampled a new chunk at this step.
+        obs: key -> (n, To, ...) the observation history each chunk was conditioned on.
+        chunk: (n, Tp, Da) the sampled chunks in physical units; the first Ta are executed.
+        chain: the method's record of how the chunks were sampled (MoDex: the DDIM chain,
+            :class:`modex_policies.modex.policy.DenoisingChain`), rows aligned with ``env_ids``.
+    """
 
-        Returns:
-            (scalar loss with gradient, metrics as plain floats).
-        """
+    env_ids: np.ndarray
+    obs: dict[str, np.ndarray]
+    chunk: np.ndarray
+    chain: Any
 
 
 def validate_obs_batch(obs_batch: ObsDict, batch_dims: int) -> dict[str, np.ndarray]:
@@ -125,6 +130,9 @@ class ChunkedPolicy(Policy):
     """
 
     def __init__(self, n_obs_steps: int, n_action_steps: int):
+        if n_obs_steps < 1 or n_action_steps < 1:
+            raise ValueError(f"n_obs_steps and n_action_steps must be >= 1, got {n_obs_steps}, "
+                             f"{n_action_steps}")
         self.n_obs_steps = n_obs_steps
         self.n_action_steps = n_action_steps
         self._obs_history: dict[str, np.ndarray] | None = None  # key -> (N, To, ...)
@@ -165,7 +173,20 @@ class ChunkedPolicy(Policy):
             hist[fresh] = v[fresh][:, None]
         self._fresh[:] = False
 
-    def act_batch(self, obs_batch: ObsDict) -> np.ndarray:
+    @abstractmethod
+    def predict_chunk(self, obs_batch: ObsDict, *, record: bool = False):
+        """Action chunks from observation histories: obs (B, To, ...) -> (B, Tp, Da) float32.
+
+        With ``record=True`` returns ``(chunks, chain)``, ``chain`` being whatever the method
+        needs to re-evaluate how the chunks were sampled (see :class:`ChunkRecord`).
+        """
+
+    def act_batch(self, obs_batch: ObsDict, record: bool = False):
+        """One env step for N envs: obs (N, ...) -> actions (N, Da) float32.
+
+        With ``record=True`` returns ``(actions, ChunkRecord | None)``: the chunks sampled at
+        this step (``None`` when every env still had queued actions).
+        """
         obs = validate_obs_batch(obs_batch, batch_dims=1)
         n = obs["qpos"].shape[0]
         if self._queue is None:
@@ -175,10 +196,16 @@ class ChunkedPolicy(Policy):
                              "call reset() before changing the number of envs")
         self._push_obs(obs)
         need = np.flatnonzero(self._queue_pos >= self.n_action_steps)
+        rec = None
         if need.size:
-            chunk = self.predict_chunk({k: v[need] for k, v in self._obs_history.items()})
+            hist = {k: v[need] for k, v in self._obs_history.items()}
+            if record:
+                chunk, chain = self.predict_chunk(hist, record=True)
+                rec = ChunkRecord(need, {k: v.copy() for k, v in hist.items()}, chunk, chain)
+            else:
+                chunk = self.predict_chunk(hist)
             self._queue[need] = chunk[:, : self.n_action_steps]
             self._queue_pos[need] = 0
         action = self._queue[np.arange(n), self._queue_pos].copy()
         self._queue_pos += 1
-        return action
+        return (action, rec) if record else action

@@ -1,12 +1,13 @@
 """Configuration of the MoDex diffusion policy and its behaviour-cloning trainer.
 
-One dataclass per component (STYLE.md 4): :class:`ModexConfig` (network, diffusion schedule,
-chunking, ablations) and :class:`TrainConfig` (optimiser, EMA, schedule, logging). Defaults are
+One dataclass per component (as LeRobot's ``configuration_diffusion.py``): :class:`ModexConfig` (network, diffusion schedule,
+chunking, ablations); :class:`TrainConfig` (optimiser, EMA, schedule, logging) is the
+method-neutral one of :mod:`modex_policies.core.train_config`, re-exported here. Defaults are
 the paper-size values; :data:`PROFILES` holds named instances (``paper``, ``cpu``, ``test``).
 
-Where each default comes from (see ``/work/shared/reference/anchors.md``):
+Where each default comes from (table in docs/design.md "Policies"):
 
-* DP3 (``3D-Diffusion-Policy/config/dp3.yaml``, ``pointnet_extractor.py``): T_o = 2, T_p = 16,
+* DP3 (YanjieZe/3D-Diffusion-Policy, ``config/dp3.yaml``, ``pointnet_extractor.py``): T_o = 2, T_p = 16,
   T_a = 8, 512 points, point MLP 3-64-128-256 + LayerNorm, projection 64, state MLP (64, 64),
   U-Net down_dims (512, 1024, 2048), kernel 5, 8 groups, step embedding 128, 100 training
   steps, 10 DDIM steps, squaredcos_cap_v2, clip_sample, AdamW 1e-4 / (0.95, 0.999) / 1e-6,
@@ -24,11 +25,8 @@ import json
 from dataclasses import dataclass, field
 from typing import Any
 
-from seqgrasp_env.data.episodes import ACTION_DIM
-from seqgrasp_env.opposition import HISTORY_DIM, OS_DIM
-
-#: Proprioception size: 7 arm joints + 16 hand joints (DESIGN.md observation table).
-QPOS_DIM = 23
+from modex_policies.core.train_config import TrainConfig
+from seqgrasp_env.spaces import ACTION_DIM, HISTORY_DIM, OS_DIM, QPOS_DIM
 
 
 @dataclass
@@ -191,62 +189,6 @@ class ModexConfig:
 
     def replace(self, **changes: Any) -> "ModexConfig":
         return dataclasses.replace(self, **changes)
-
-
-@dataclass
-class TrainConfig:
-    """Behaviour-cloning pre-training (DP3 / Diffusion Policy training loop).
-
-    Attributes:
-        steps: optimiser steps.
-        batch_size: samples per step (DP3: 128).
-        lr: AdamW learning rate (DP3: 1e-4).
-        betas: AdamW betas (DP3: 0.95, 0.999).
-        weight_decay: AdamW weight decay (DP3: 1e-6).
-        warmup_steps: linear warm-up before the cosine decay (DP3: 500).
-        ema_power: EMA warm-up power (DP3 / Diffusion Policy: 0.75).
-        ema_inv_gamma: EMA inv_gamma (Diffusion Policy: 1.0).
-        ema_max_decay: EMA maximum decay (Diffusion Policy: 0.9999).
-        use_ema: evaluate and export the EMA weights (DP3: True).
-        grad_clip: max gradient norm, 0 to disable (DP3 does not clip; kept off by default).
-        seed: seeds model init, data order and diffusion noise.
-        checkpoint_every: steps between resumable checkpoints.
-        log_every: steps between CSV log rows.
-        num_threads: torch intra-op threads (the machine is shared: 1-2).
-    """
-
-    steps: int = 3000
-    batch_size: int = 128
-    lr: float = 1e-4
-    betas: tuple[float, float] = (0.95, 0.999)
-    weight_decay: float = 1e-6
-    warmup_steps: int = 500
-    ema_power: float = 0.75
-    ema_inv_gamma: float = 1.0
-    ema_max_decay: float = 0.9999
-    use_ema: bool = True
-    grad_clip: float = 0.0
-    seed: int = 0
-    checkpoint_every: int = 500
-    log_every: int = 50
-    num_threads: int = 2
-
-    def __post_init__(self) -> None:
-        self.betas = tuple(float(b) for b in self.betas)
-        for name in ("steps", "batch_size", "checkpoint_every", "log_every", "num_threads"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
-        if self.warmup_steps < 0:
-            raise ValueError(f"TrainConfig.warmup_steps must be >= 0, got {self.warmup_steps}")
-        if self.lr <= 0:
-            raise ValueError(f"TrainConfig.lr must be > 0, got {self.lr}")
-        if len(self.betas) != 2 or not all(0.0 <= b < 1.0 for b in self.betas):
-            raise ValueError(f"TrainConfig.betas must be two values in [0, 1), got {self.betas}")
-        if not 0.0 < self.ema_max_decay < 1.0:
-            raise ValueError(f"TrainConfig.ema_max_decay must be in (0, 1), got {self.ema_max_decay}")
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
 
 
 @dataclass(frozen=True)

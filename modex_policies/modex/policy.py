@@ -1,6 +1,7 @@
 """MoDex-BC: DP3-style point-cloud diffusion policy conditioned on the OS and the grasp history.
 
-Policy layer (STYLE.md 6): holds the networks, the normalisers and the diffusion schedule,
+Policy layer (network -> policy -> trainer, as LeRobot's ``DiffusionModel`` /
+``DiffusionPolicy``): holds the networks, the normalisers and the diffusion schedule,
 implements the zoo interface (:mod:`modex_policies.core.interface`) and exposes the denoising chain
 that DPPO fine-tuning (a later issue) consumes.
 
@@ -37,12 +38,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from modex_policies.modex.config import ModexConfig
 from modex_policies.core.interface import BATCH_ACTION, BATCH_OBS, ChunkedPolicy, validate_obs_batch
-from modex_policies.modex.networks import ConditionalUnet1D, ContextEncoder, PointNetEncoder
 from modex_policies.core.normalizer import MinMaxNormalizer
+from modex_policies.modex.config import ModexConfig
+from modex_policies.modex.networks import ConditionalUnet1D, ContextEncoder, PointNetEncoder
 from modex_policies.modex.scheduler import DiffusionSchedule, StepGaussian, sample_from_step
-from seqgrasp_env.data.episodes import Episode
+from seqgrasp_env.data.episodes import Episode, StepWindows
 
 
 @dataclass
@@ -83,6 +84,9 @@ class ModexPolicy(nn.Module, ChunkedPolicy):
         config: network, schedule, chunking and ablation switches.
     """
 
+    #: How :func:`modex_policies.core.checkpoint.load_policy` rebuilds the config.
+    config_class = ModexConfig
+
     def __init__(self, config: ModexConfig):
         nn.Module.__init__(self)
         ChunkedPolicy.__init__(self, config.n_obs_steps, config.n_action_steps)
@@ -107,6 +111,16 @@ class ModexPolicy(nn.Module, ChunkedPolicy):
         episodes = list(episodes)
         self.action_normalizer.fit(np.concatenate([e.actions for e in episodes]))
         self.qpos_normalizer.fit(np.concatenate([e.observations["qpos"] for e in episodes]))
+
+    @classmethod
+    def config_for_episodes(cls, config: ModexConfig, episodes: list[Episode]) -> ModexConfig:
+        """``config`` with ``n_points`` set to the clouds' M in the data (the trainer calls it)."""
+        n_points = episodes[0].observations["point_cloud"].shape[1]
+        return config if n_points == config.n_points else config.replace(n_points=n_points)
+
+    def training_windows(self, episodes: list[Episode]) -> StepWindows:
+        """The BC samples of this policy: To observations paired with a Tp-action chunk."""
+        return StepWindows(episodes, self.config.n_obs_steps, self.config.horizon)
 
     def _obs_tensors(self, obs_batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
         """Validate (B, To', ...) observations, keep the last To steps, as float32 tensors."""
@@ -227,11 +241,19 @@ class ModexPolicy(nn.Module, ChunkedPolicy):
         return DenoisingChain(torch.stack(chunks, 1), torch.stack(means, 1), torch.stack(stds),
                               timesteps.clone())
 
-    @torch.inference_mode()
-    def predict_chunk(self, obs_batch: Mapping[str, Any],
-                      generator: torch.Generator | None = None) -> np.ndarray:
-        """(B, To, ...) raw observations -> (B, Tp, Da) float32 actions in physical units."""
+    def predict_chunk(self, obs_batch: Mapping[str, Any], generator: torch.Generator | None = None,
+                      *, record: bool = False):
+        """(B, To, ...) raw observations -> (B, Tp, Da) float32 actions in physical units.
+
+        ``record=True`` also returns the :class:`DenoisingChain` that produced them (normalised
+        space, the tensors DPPO re-evaluates log-probabilities on); the random draws are the same
+        either way, so recording does not change the actions.
+        """
         self._check_fitted()
-        cond = self.encode_condition(self._obs_tensors(obs_batch))
-        x0 = self.sample_chain(cond, generator=generator, record=False)
-        return self.action_normalizer.unnormalize(x0).numpy().astype(np.float32, copy=False)
+        # inference_mode is the fast path; a recorded chain must stay usable in autograd later.
+        with torch.no_grad() if record else torch.inference_mode():
+            cond = self.encode_condition(self._obs_tensors(obs_batch))
+            out = self.sample_chain(cond, generator=generator, record=record)
+            x0 = out.chunks[:, -1] if record else out
+            chunk = self.action_normalizer.unnormalize(x0).numpy().astype(np.float32, copy=False)
+        return (chunk, out) if record else chunk

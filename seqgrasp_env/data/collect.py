@@ -10,7 +10,8 @@ skipped, as Algorithm 1 skips k in h_{i-1}). Every finished job writes one file
 ``<out>/stage<i>/<job>.npz`` atomically (temporary file + rename), successful or not, so a run
 killed with SIGKILL and restarted loses no completed episode and repeats none: done jobs are
 skipped. A summary table (stage x OS x object kind success rate) is printed and saved as
-``<out>/stage<i>/summary.csv``.
+``<out>/stage<i>/summary.csv``. The file format is :mod:`seqgrasp_env.data.episode_files`;
+:func:`collect_stage` runs one stage from Python (the bank builder uses it).
 """
 
 from __future__ import annotations
@@ -23,13 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
-from seqgrasp_env.npzio import atomic_savez
+from seqgrasp_env.data import episode_files as ef
 from seqgrasp_env.objects import OBJECT_NAMES, get_object
 from seqgrasp_env.opposition import MAX_STAGES, OPPOSITION_SPACES
-from seqgrasp_env.rewards import TERMS
-from seqgrasp_env.state import StageState
-
-EPISODE_FORMAT = 1
+from seqgrasp_env.state import StageState, starts_for_os
 
 
 def job_id(stage: int, obj: str, os_: str, trial: int) -> str:
@@ -46,10 +44,6 @@ def job_seed(seed: int, stage: int, index: int) -> int:
     return SEED_OFFSET + raw % ((1 << 31) - SEED_OFFSET)
 
 
-def _stack(obs_list: list[dict], key: str) -> np.ndarray:
-    return np.stack([o[key] for o in obs_list]).astype(np.float32)
-
-
 def run_job(args: tuple) -> tuple[str, bool]:
     """Worker: run one expert episode and write its file. Returns (job id, success)."""
     out_dir, stage, obj, os_, trial, seed, init = args
@@ -61,44 +55,10 @@ def run_job(args: tuple) -> tuple[str, bool]:
     success = bool(traj["infos"][-1]["is_success"])
     # The end of a successful stage i < 3 starts stage i + 1; stage 3 has no successor.
     final = env.unwrapped.stage_state() if success and stage < MAX_STAGES else None
-    infos = traj["infos"]
-    terms = {f"reward_{t}": np.array([i[f"reward_{t}"] for i in infos[1:]], np.float32)
-             for t in TERMS}
-    held = np.zeros((len(infos), MAX_STAGES - 1), dtype=bool)
-    for k, i in enumerate(infos):
-        held[k, : len(i["held"])] = i["held"]
-    arrays = dict(
-        format=np.array(EPISODE_FORMAT), stage=np.array(stage), object=np.array(obj),
-        opposition=np.array(os_), history=np.array("->".join(infos[-1]["history"])),
-        seed=np.array(seed), success=np.array(success),
-        planner_error=np.array(traj["planner_error"]), mj_state=np.array(traj["states"]),
-        is_success=np.array([i["is_success"] for i in infos]), held=held,
-        obs_opposition=_stack(traj["observations"], "opposition"),
-        obs_history=_stack(traj["observations"], "history"),
-        obs_qpos=_stack(traj["observations"], "qpos"),
-        obs_point_cloud=_stack(traj["observations"], "point_cloud"),
-        actions=np.array(traj["actions"], np.float32).reshape(-1, 22),
-        rewards=np.array(traj["rewards"], np.float32), **terms,
-    )
-    if final is not None:
-        arrays.update(state_arrays("final_", final.to_dict()))
-    if init is not None:
-        arrays.update(state_arrays("init_", init))
     name = job_id(stage, obj, os_, trial)
-    atomic_savez(Path(out_dir) / f"stage{stage}" / f"{name}.npz", **arrays)
+    ef.write_episode(out_dir, stage, name,
+                     ef.episode_arrays(stage, obj, os_, seed, traj, final=final, init=init))
     return name, success
-
-
-def state_arrays(prefix: str, state: dict) -> dict[str, np.ndarray]:
-    """A :meth:`StageState.to_dict` as prefixed ``.npz`` arrays (strings as unicode arrays)."""
-    return {f"{prefix}{k}": np.array(list(v) if k in ("history", "objects") else v)
-            for k, v in state.items()}
-
-
-def read_state(data: dict, prefix: str) -> StageState:
-    """Inverse of :func:`state_arrays` on a loaded ``.npz`` dict."""
-    return StageState.from_dict({k[len(prefix):]: (list(v) if v.dtype.kind == "U" else v)
-                                 for k, v in data.items() if k.startswith(prefix)})
 
 
 def record_expert_episode(env, seed: int, options: dict) -> dict:
@@ -149,26 +109,14 @@ def _worker_env():
     return _ENV
 
 
-def final_states(stage_dir: Path) -> list[StageState]:
-    """Final states of the successful episodes stored in a stage folder."""
-    states = []
-    for f in sorted(stage_dir.glob("*.npz")):
-        with np.load(f, allow_pickle=False) as d:
-            if not bool(d["success"]):
-                continue
-            states.append(read_state({k: d[k] for k in d.files if k.startswith("final_")},
-                                     "final_"))
-    return states
-
-
 def plan_jobs(stage: int, trials: int, seed: int, out: Path) -> list[tuple]:
     """All jobs of Algorithm 1 for this stage, minus those already on disk."""
     starts: list[StageState] = []
     if stage > 1:
-        starts = final_states(out / f"stage{stage - 1}")
+        starts = ef.final_states(ef.stage_dir(out, stage - 1))
         if not starts:
             raise SystemExit(f"no successful stage-{stage - 1} episodes in {out}; collect them first")
-    done = {p.stem for p in (out / f"stage{stage}").glob("*.npz")}
+    done = ef.done_names(out, stage)
     jobs, index = [], 0
     for obj in OBJECT_NAMES:
         for os_ in OPPOSITION_SPACES:
@@ -177,7 +125,7 @@ def plan_jobs(stage: int, trials: int, seed: int, out: Path) -> list[tuple]:
                 s = job_seed(seed, stage, index)
                 init = None
                 if stage > 1:
-                    pool = [st for st in starts if os_ not in st.history]
+                    pool = starts_for_os(starts, os_)
                     if not pool:
                         continue  # Algorithm 1: f_k in h_{i-1} -> skip
                     init = pool[s % len(pool)].to_dict()
@@ -190,13 +138,11 @@ def plan_jobs(stage: int, trials: int, seed: int, out: Path) -> list[tuple]:
 def trial_records(stage_dir: Path) -> list[dict]:
     """One pass over a stage folder: OS, object kind, OS sequence and success of each trial."""
     records = []
-    for f in stage_dir.glob("*.npz"):
-        with np.load(f, allow_pickle=False) as d:
-            hist = str(d["history"]) if "init_history" in d.files else ""
-            os_ = str(d["opposition"])
-            records.append({"os": os_, "kind": get_object(str(d["object"])).kind,
-                            "sequence": "->".join([h for h in hist.split("->") if h] + [os_]),
-                            "success": bool(d["success"])})
+    for f in ef.list_files(stage_dir):
+        d = ef.read_header(f)
+        records.append({"os": str(d["opposition"]), "kind": get_object(str(d["object"])).kind,
+                        "sequence": ef.format_sequence(ef.episode_sequence(d)),
+                        "success": bool(d["success"])})
     return records
 
 
@@ -211,7 +157,7 @@ def _rates(records: list[dict], *keys: str) -> list[dict]:
             for group, (s, n) in sorted(counts.items())]
 
 
-def summarise(records: list[dict]) -> list[dict]:
+def summarize(records: list[dict]) -> list[dict]:
     """Success rate per (OS, object kind) of a stage's :func:`trial_records`."""
     return _rates(records, "os", "kind")
 
@@ -227,11 +173,11 @@ def write_report(out: Path) -> tuple[str, dict[int, list[dict]]]:
     lines = ["# Expert success (Algorithm 1)", ""]
     all_records: dict[int, list[dict]] = {}
     for stage in (1, 2, 3):
-        records = trial_records(out / f"stage{stage}")
+        records = trial_records(ef.stage_dir(out, stage))
         if not records:
             continue
         all_records[stage] = records
-        rows = summarise(records)
+        rows = summarize(records)
         kinds = sorted({r["kind"] for r in rows})
         lines += [f"## Stage {stage}", "", "| OS | " + " | ".join(kinds) + " | all |",
                   "|---|" + "---|" * (len(kinds) + 1)]
@@ -258,6 +204,36 @@ def write_report(out: Path) -> tuple[str, dict[int, list[dict]]]:
     return text, all_records
 
 
+def collect_stage(out: str | Path, stage: int, trials: int, seed: int, workers: int = 2,
+                  progress: bool = True) -> list[dict]:
+    """Run (or resume) Algorithm 1's stage ``stage`` into the collection folder ``out``, then
+    write ``<out>/summary.md`` and ``<out>/stage<i>/summary.csv``. Returns the stage's
+    :func:`summarize` rows. ``progress``: print the job count and a progress bar."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    ef.stage_dir(out, stage).mkdir(parents=True, exist_ok=True)
+    jobs = plan_jobs(stage, trials, seed, out)
+    if progress:
+        print(f"stage {stage}: {len(jobs)} jobs to run")
+    if jobs:
+        if workers > 1:
+            with get_context("spawn").Pool(workers) as pool:
+                for _ in tqdm(pool.imap_unordered(run_job, jobs), total=len(jobs),
+                              disable=not progress):
+                    pass
+        else:
+            for job in tqdm(jobs, disable=not progress):
+                run_job(job)
+    _, records = write_report(out)
+    rows = summarize(records.get(stage, []))
+    with open(ef.stage_dir(out, stage) / "summary.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=["os", "kind", "success", "trials", "rate"])
+        w.writeheader()
+        w.writerows(rows)
+    return rows
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description="Collect expert demonstrations (Algorithm 1).")
     parser.add_argument("--stage", type=int, choices=[1, 2, 3])
@@ -268,31 +244,13 @@ def main(argv=None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default="data/demos")
     args = parser.parse_args(argv)
-    from tqdm import tqdm
-
     out = Path(args.out)
     if args.report:
         print(write_report(out)[0])
         return
     if args.stage is None:
         parser.error("--stage is required (or --report)")
-    (out / f"stage{args.stage}").mkdir(parents=True, exist_ok=True)
-    jobs = plan_jobs(args.stage, args.trials, args.seed, out)
-    print(f"stage {args.stage}: {len(jobs)} jobs to run")
-    if jobs:
-        if args.workers > 1:
-            with get_context("spawn").Pool(args.workers) as pool:
-                for _ in tqdm(pool.imap_unordered(run_job, jobs), total=len(jobs)):
-                    pass
-        else:
-            for job in tqdm(jobs):
-                run_job(job)
-    _, records = write_report(out)
-    rows = summarise(records.get(args.stage, []))
-    with open(out / f"stage{args.stage}" / "summary.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=["os", "kind", "success", "trials", "rate"])
-        w.writeheader()
-        w.writerows(rows)
+    rows = collect_stage(out, args.stage, args.trials, args.seed, args.workers)
     print(f"{'OS':<5}{'kind':<10}{'success':>8}{'trials':>8}{'rate':>8}")
     for r in rows:
         print(f"{r['os']:<5}{r['kind']:<10}{r['success']:>8}{r['trials']:>8}{r['rate']:>8.2f}")

@@ -1,38 +1,29 @@
 """Load collected demonstrations as :class:`seqgrasp_env.data.episodes.Episode` lists.
 
 The collector (``python -m seqgrasp_env.data.collect``) stores one ``.npz`` per episode under
-``<root>/stage<i>/``. Per file: ``format`` (1), ``stage``, ``object``, ``opposition``,
-``history`` ("f4->f2"), ``seed``, ``success``; per step ``obs_opposition`` (T+1, 4),
-``obs_history`` (T+1, 8), ``obs_qpos`` (T+1, 23), ``obs_point_cloud`` (T+1, M, 3),
-``actions`` (T, 22), ``rewards`` (T,), ``reward_<term>`` (T,), ``mj_state`` (T+1, S) the MuJoCo
-integration state of every step, ``is_success``/``held`` per step; ``init_*`` the start state of
-stages > 1 and, for successes, ``final_*``: the :class:`~seqgrasp_env.state.StageState` that
-starts the next stage. ``export_minari`` turns a stage folder into the Minari dataset
-``seqgrasp/expert-stage<i>-v0`` (HDF5); ``load_minari_episodes`` reads it back.
+``<root>/stage<i>/`` (format: :mod:`seqgrasp_env.data.episode_files`). ``export_minari`` turns
+a stage folder into the Minari dataset ``seqgrasp/expert-stage<i>-v0`` (HDF5);
+``load_minari_episodes`` reads it back. :func:`load_dataset` takes any of these by path or id.
 """
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 
-from seqgrasp_env.data.collect import EPISODE_FORMAT
+from seqgrasp_env.data import episode_files as ef
 from seqgrasp_env.data.episodes import Episode
-from seqgrasp_env.npzio import load_checked
-
-_REQUIRED = ("format", "stage", "object", "opposition", "success", "obs_opposition",
-             "obs_history", "obs_qpos", "obs_point_cloud", "actions", "rewards")
 
 
 def load_episode_file(path: str | Path) -> Episode:
     """One episode file; corrupt, truncated or foreign files raise ValueError naming the file."""
     path = Path(path)
-    data = load_checked(path, "SeqGrasp episode file", _REQUIRED, "format", EPISODE_FORMAT)
+    data = ef.read_episode(path)
     obs = {k: data[f"obs_{k}"] for k in ("opposition", "history", "qpos", "point_cloud")}
-    hist = str(data.get("history", np.array(""))).split("->")
     meta = {"object": str(data["object"]), "stage": int(data["stage"]),
-            "os_sequence": [h for h in hist if h] + [str(data["opposition"])],
+            "os_sequence": ef.episode_sequence(data),
             "seed": int(data["seed"]), "success": bool(data["success"]), "file": str(path)}
     infos = {k: v for k, v in data.items() if k.startswith("reward_")}
     return Episode(observations=obs, actions=data["actions"], rewards=data["rewards"],
@@ -44,9 +35,9 @@ def load_episodes(root: str | Path, stages=(1, 2, 3), successful_only: bool = Tr
     root = Path(root)
     if not root.exists():
         raise ValueError(f"dataset folder {root} does not exist; collect it with "
-                         "`python -m seqgrasp_env.data.collect --stage 1 --out {root}`")
-    files = sorted(root.glob("*.npz")) if root.name.startswith("stage") else sorted(
-        f for s in stages for f in (root / f"stage{s}").glob("*.npz"))
+                         f"`python -m seqgrasp_env.data.collect --stage 1 --out {root}`")
+    files = ef.list_files(root) if root.name.startswith("stage") else sorted(
+        f for s in stages for f in ef.stage_files(root, s))
     episodes = [load_episode_file(f) for f in files]
     if successful_only:
         episodes = [e for e in episodes if e.metadata["success"]]
@@ -70,8 +61,7 @@ def _episode_buffer(path: Path, index: int):
     """One episode file -> a Minari ``EpisodeBuffer`` (observations, actions, infos, options)."""
     from minari.data_collector import EpisodeBuffer
 
-    with np.load(path, allow_pickle=False) as d:
-        data = {k: d[k] for k in d.files}
+    data = ef.read_episode(path)
     t = data["actions"].shape[0]
     infos = {k: np.concatenate([[0.0], data[k]]).astype(np.float32)
              for k in data if k.startswith("reward_")}  # reset has no reward: 0
@@ -80,8 +70,7 @@ def _episode_buffer(path: Path, index: int):
                "object": str(data["object"]), "history": str(data["history"]),
                "success": bool(data["success"]), "source_file": path.name}
     # h5py stores no numpy unicode arrays: string fields go in as Python lists of str.
-    init = {k[5:]: ([str(x) for x in data[k]] if data[k].dtype.kind == "U" else data[k])
-            for k in data if k.startswith("init_")}
+    init = ef.state_dict(data, "init_")
     if init:
         options["init_state"] = init
     return EpisodeBuffer(
@@ -100,21 +89,18 @@ def export_minari(root: str | Path, stage: int, minari_root: str | Path,
     so an interrupted export never leaves a half-written dataset behind.
     """
     import json
-    import os
     import shutil
     import tempfile
 
     import minari
 
-    files = sorted((Path(root) / f"stage{stage}").glob("*.npz"))
     buffers = []
-    for f in files:
-        with np.load(f, allow_pickle=False) as d:
-            if successful_only and not bool(d["success"]):
-                continue
+    for f in ef.stage_files(root, stage):
+        if successful_only and not bool(ef.read_header(f)["success"]):
+            continue
         buffers.append(_episode_buffer(f, len(buffers)))
     if not buffers:
-        raise ValueError(f"no episodes to export under {Path(root) / f'stage{stage}'}")
+        raise ValueError(f"no episodes to export under {ef.stage_dir(root, stage)}")
     minari_root = Path(minari_root).resolve()
     minari_root.mkdir(parents=True, exist_ok=True)
     dataset_id = minari_dataset_id(stage)
@@ -154,7 +140,6 @@ def export_minari(root: str | Path, stage: int, minari_root: str | Path,
 def open_minari(stage: int, minari_root: str | Path):
     """Open an exported dataset; foreign, outdated or truncated datasets raise ValueError."""
     import json
-    import os
 
     import minari
 
@@ -169,6 +154,7 @@ def open_minari(stage: int, minari_root: str | Path):
     if meta.get("format") != "seqgrasp-expert" or meta.get("version") != MINARI_FORMAT:
         raise ValueError(f"{folder}: dataset format {meta}, this package reads "
                          f"seqgrasp-expert version {MINARI_FORMAT}")
+    old = os.environ.get("MINARI_DATASETS_PATH")
     os.environ["MINARI_DATASETS_PATH"] = str(Path(minari_root).resolve())
     try:
         ds = minari.load_dataset(minari_dataset_id(stage))
@@ -179,6 +165,11 @@ def open_minari(stage: int, minari_root: str | Path):
         raise
     except Exception as exc:  # h5py / minari errors on damaged files
         raise ValueError(f"Minari dataset {folder} cannot be read: {exc}") from None
+    finally:  # the dataset keeps its own path: leave the caller's environment as it was
+        if old is None:
+            os.environ.pop("MINARI_DATASETS_PATH", None)
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = old
     return ds
 
 
@@ -189,7 +180,7 @@ def load_minari_episodes(stage: int, minari_root: str | Path) -> list[Episode]:
     episodes = []
     for ep, md in zip(ds.iterate_episodes(), meta):
         opts = md.get("options", {})
-        hist = [h for h in str(opts.get("history", "")).split("->") if h]
+        hist = ef.parse_sequence(opts.get("history", ""))
         episodes.append(Episode(
             observations={k: np.asarray(v) for k, v in ep.observations.items()},
             actions=np.asarray(ep.actions, np.float32), rewards=np.asarray(ep.rewards, np.float32),
@@ -198,6 +189,75 @@ def load_minari_episodes(stage: int, minari_root: str | Path) -> list[Episode]:
                       "success": bool(opts.get("success", True))},
             infos={k: np.asarray(v) for k, v in ep.infos.items()},
         ))
+    return episodes
+
+
+# ------------------------------------------------------------------------- by path or id
+#: The id naming all three stage datasets together.
+ALL_STAGES_ID = "seqgrasp/expert-v0"
+
+
+def default_minari_root() -> Path:
+    """Where dataset ids are looked up: ``$MINARI_DATASETS_PATH``, else ``data/minari``."""
+    return Path(os.environ.get("MINARI_DATASETS_PATH") or "data/minari")
+
+
+def _is_collection(path: Path) -> bool:
+    if path.name.startswith("stage") and ef.list_files(path):
+        return True
+    return any(ef.stage_dir(path, s).is_dir() for s in (1, 2, 3))
+
+
+def _minari_stages(root: Path) -> list[int]:
+    """Stages exported under a Minari root folder."""
+    return [s for s in (1, 2, 3) if (root / minari_dataset_id(s)).is_dir()]
+
+
+def load_dataset(source: str | Path, stages=(1, 2, 3),
+                 successful_only: bool = True) -> list[Episode]:
+    """Episodes of ``stages`` from any form of the expert dataset:
+
+    - a collection folder of :mod:`seqgrasp_env.data.collect` (or one of its stage folders);
+    - a dataset id ``seqgrasp/expert-stage<i>-v0`` (that stage; ``stages`` is not applied) or
+      ``seqgrasp/expert-v0`` (every stage of ``stages``, each of which must exist), looked up
+      under :func:`default_minari_root`;
+    - a Minari root folder (``<root>/seqgrasp/expert-stage<i>-v0``): the stages of ``stages``
+      exported there; or one exported dataset folder.
+
+    Nothing matching raises ValueError naming what was tried.
+    """
+    text = str(source)
+    stage_ids = {minari_dataset_id(s): s for s in (1, 2, 3)}
+    if text in stage_ids or text == ALL_STAGES_ID:
+        root = default_minari_root()
+        wanted = [stage_ids[text]] if text in stage_ids else list(stages)
+        episodes = [e for s in wanted for e in load_minari_episodes(s, root)]
+    else:
+        path = Path(source)
+        if path.is_dir() and _is_collection(path):
+            return load_episodes(path, stages=stages, successful_only=successful_only)
+        if path.is_dir() and (path / SIDECAR).is_file():  # one dataset folder
+            import json
+
+            stage = int(json.loads((path / SIDECAR).read_text())["stage"])
+            episodes = load_minari_episodes(stage, path.parent.parent)
+        elif path.is_dir() and _minari_stages(path):
+            found = [s for s in _minari_stages(path) if s in stages]
+            if not found:
+                raise ValueError(f"Minari root {path} holds stages {_minari_stages(path)}, "
+                                 f"none of the requested {list(stages)}")
+            episodes = [e for s in found for e in load_minari_episodes(s, path)]
+        else:
+            raise ValueError(
+                f"cannot load dataset {text!r}: it is not a collection folder "
+                f"({path}/stage<i>/*.npz, {'exists' if path.exists() else 'does not exist'}), "
+                f"not a Minari root ({path}/seqgrasp/expert-stage<i>-v0) or dataset folder, "
+                f"and not a dataset id (known: {ALL_STAGES_ID}, {', '.join(stage_ids)}; looked "
+                f"up under {default_minari_root()}, set by $MINARI_DATASETS_PATH)")
+    if successful_only:
+        episodes = [e for e in episodes if e.metadata["success"]]
+    if not episodes:
+        raise ValueError(f"no {'successful ' if successful_only else ''}episodes in {text}")
     return episodes
 
 

@@ -20,9 +20,7 @@ from typing import Any
 
 import numpy as np
 
-#: Observation keys, in the order of DESIGN.md's observation table.
-OBS_KEYS: tuple[str, ...] = ("opposition", "history", "qpos", "point_cloud")
-ACTION_DIM = 22
+from seqgrasp_env.spaces import ACTION_DIM, OBS_KEYS
 
 
 @dataclass
@@ -126,11 +124,11 @@ def synthetic_episodes(
     rng = np.random.default_rng(seed)
     episodes = []
     for n in range(n_episodes):
-        os = os_names()[n % 4]
+        os_ = os_names()[n % 4]
         centre = np.array([0.55, 0.0, 0.03]) + rng.uniform(-0.1, 0.1, 3) * [1, 1, 0]
         s = np.linspace(0.0, 1.0, length + 1)[:, None]
         hand = (1 - s) * np.array([0.45, 0.0, 0.30]) + s * (centre + [-0.08, 0.0, 0.05])
-        fingers = np.outer(s[:, 0], os_vector(os).repeat(4))
+        fingers = np.outer(s[:, 0], os_vector(os_).repeat(4))
         qpos = np.concatenate([np.tile(np.linspace(-0.5, 0.5, 7), (length + 1, 1)) + 0.1 * s,
                                fingers], axis=1).astype(np.float32)
         cloud = centre + 0.02 * rng.standard_normal((length + 1, n_points, 3))
@@ -138,7 +136,7 @@ def synthetic_episodes(
             [hand[1:], np.tile([0.0, np.pi / 2, 0.0], (length, 1)), fingers[1:]], axis=1
         )
         obs = {
-            "opposition": np.tile(os_vector(os), (length + 1, 1)),
+            "opposition": np.tile(os_vector(os_), (length + 1, 1)),
             "history": np.tile(history_vector([]), (length + 1, 1)),
             "qpos": qpos,
             "point_cloud": cloud.astype(np.float32),
@@ -148,7 +146,7 @@ def synthetic_episodes(
                 observations={k: v.astype(np.float32) for k, v in obs.items()},
                 actions=actions.astype(np.float32),
                 rewards=np.zeros(length, np.float32),
-                metadata={"object": "synthetic", "os_sequence": [os], "stage": 1, "seed": n,
+                metadata={"object": "synthetic", "os_sequence": [os_], "stage": 1, "seed": n,
                           "success": True},
             )
         )

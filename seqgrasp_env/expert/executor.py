@@ -22,7 +22,7 @@ from seqgrasp_env.kinematics import axis_angle_to_quat, quat_to_axis_angle
 class ExecutorConfig:
     """Phase durations in control steps (20 Hz) and the lift height.
 
-    The sum (default 115 steps, 5.75 s) must fit the env's horizon (default 150).
+    The sum (default 110 steps, 5.5 s) must fit the env's horizon (default 150).
     """
 
     pregrasp_steps: int = 25

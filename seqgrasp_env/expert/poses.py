@@ -2,7 +2,7 @@
 
 Paper Sec. "Dataset Curation": a top-down approach for the finger-finger OSes f1, f2, f3 and a
 side approach for the ring-palm OS f4. Starting points for every number are the feasibility
-study in DESIGN.md ("Physics facts"); the tuning is recorded next to each constant.
+study (docs/design.md "Feasibility study"); the tuning is recorded next to each constant.
 
 Frames: the hand base is the palm frame origin. In the top-down orientation the palm normal
 (palm +x) points to world -z and the fingers (palm +z) along world +x, turned by a yaw about
@@ -21,14 +21,17 @@ from seqgrasp_env.models.allegro import JOINT_RANGES
 from seqgrasp_env.objects import ObjectSpec
 from seqgrasp_env.opposition import FINGER_JOINTS, busy_fingers
 from seqgrasp_env.kinematics import mat_to_quat
+from seqgrasp_env.spaces import HAND_DOF
 
-TIP_RADIUS = 0.012  #: Allegro fingertip sphere radius (robot_facts.md 1.4)
+TIP_RADIUS = 0.012  #: Allegro fingertip radius (Menagerie right_hand.xml tip capsules)
 #: Palm-frame rotation of the top-down approach (columns: palm x, y, z in the world).
 R_TOP = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
 
 
-def rot_z(yaw: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
+def rot_z(angle: float) -> np.ndarray:
+    """Rotation by ``angle`` about the z axis of the frame it multiplies: on the left of a palm
+    rotation, a yaw about world z; on the right, a roll about palm +z (the finger direction)."""
+    c, s = np.cos(angle), np.sin(angle)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
@@ -41,7 +44,7 @@ class GraspPlan:
     """What the executor needs for one grasp.
 
     Attributes:
-        os: the OS name.
+        opposition: the OS name.
         hand_pos: (3,) hand-base position at the grasp; hand_quat: (4,) its orientation.
         approach: (3,) unit vector along which the hand comes in (world), ending at hand_pos.
         approach_distance: length (m) of the straight approach.
@@ -50,7 +53,7 @@ class GraspPlan:
             there while the fingers close); ``None`` keeps ``hand_pos``.
     """
 
-    os: str
+    opposition: str
     hand_pos: np.ndarray
     hand_quat: np.ndarray
     approach: np.ndarray
@@ -68,7 +71,7 @@ def _box_yaw(obj: ObjectSpec, obj_yaw: float) -> float:
 
 
 # ---------------------------------------------------------------- f1: thumb-index pinch
-#: Interpolation endpoints of the pinch (DESIGN.md: closed index ~(0, 0.7-0.9, 0.6, 0.6-0.7),
+#: Interpolation endpoints of the pinch (feasibility study: closed index ~(0, 0.7-0.9, 0.6, 0.6-0.7),
 #: thumb ~(0.9-1.0, 0.6-0.7, 0.55-0.6, 0.6-0.7)).
 F1_INDEX_OPEN, F1_INDEX_CLOSED = np.array([0.0, 0.2, 0.1, 0.1]), np.array([0.0, 1.0, 0.75, 0.8])
 F1_THUMB_OPEN, F1_THUMB_CLOSED = np.array([0.95, 0.3, 0.1, 0.1]), np.array([1.0, 0.8, 0.7, 0.8])
@@ -97,12 +100,6 @@ def _solve_closure(qfun, base_q, width: float, a: int, b: int, s_max: float = 1.
     return float(s_c), _pinch_gap(qfun(s_c, base_q), a, b)[1]
 
 
-def rot_palm_z(angle: float) -> np.ndarray:
-    """Palm-frame rotation about palm +z (the finger direction): a roll of the hand."""
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 #: Roll (rad, about the finger axis) of the top-down pose while the ring holds an f4 object:
 #: tilts the palm so that the hooked object leans toward the palm centre instead of rolling
 #: off the ring's outer edge.
@@ -112,7 +109,7 @@ F4_HELD_ROLL = 0.3
 def _top_rot(obj: ObjectSpec, yaw: float, busy: set[str]) -> np.ndarray:
     # Ring busy without the middle: the ring hooks an f4 object (f3 would hold the middle too).
     roll = F4_HELD_ROLL if "ring" in busy and "middle" not in busy else 0.0
-    return rot_z(_box_yaw(obj, yaw)) @ R_TOP @ rot_palm_z(roll)
+    return rot_z(_box_yaw(obj, yaw)) @ R_TOP @ rot_z(roll)
 
 
 #: Index j1 (rad) above which a busy index counts as a straight-down clamp finger.
@@ -181,7 +178,7 @@ def plan_f1(obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np.ndarray,
 
 # ---------------------------------------------------------------- f2 / f3: two-finger clamp
 #: Fingers straight down (j1 = pi/2, j2 = j3 = 0): only then does j0 act as a scissor whose
-#: axis runs along the finger (DESIGN.md "Physics facts").
+#: axis runs along the finger (docs/design.md "Feasibility study").
 CLAMP_J1 = 1.57
 #: Gap between the parallel finger boxes at j0 = 0 (measured with mj_geomDistance on the hand
 #: model: 1.67 cm between the boxes, 2.1 cm between the narrower tip capsules).
@@ -190,7 +187,7 @@ CLAMP_TIP_DEPTH = 0.100  #: palm-x depth below which the tip capsules do the cla
 CLAMP_HAND_Z = 0.140  #: palm height: the tip capsules' lowest point 0.133 m below the palm
 CLAMP_OPEN_MARGIN = 0.22  #: j0 opening (rad) past the contact angle during the approach
 CLAMP_TIGHT_MARGIN = 0.03  #: opening of a finger that must stay close to its held neighbour
-CLAMP_SQUEEZE = 0.10  #: j0 closure (rad) past the contact angle (DESIGN.md: ~0.1)
+CLAMP_SQUEEZE = 0.10  #: j0 closure (rad) past the contact angle (feasibility study: ~0.1)
 CLAMP_MAX_DEPTH = 0.120  #: deepest contact used for the contact angle (m)
 #: (upper finger, lower finger) in palm y: the upper opens with +j0, the lower with -j0.
 CLAMP_FINGERS = {"f2": ("index", "middle"), "f3": ("middle", "ring")}
@@ -205,7 +202,7 @@ def _clamp_q(base_q: np.ndarray, fingers: tuple[str, str], j0: tuple[float, floa
 
 def _clamp_centre(fingers: tuple[str, str]) -> np.ndarray:
     """Palm-frame (y, z) midway between the two straight-down fingers at j0 = 0."""
-    q = _clamp_q(np.zeros(16), fingers, (0.0, 0.0))
+    q = _clamp_q(np.zeros(HAND_DOF), fingers, (0.0, 0.0))
     tips = fingertips_in_palm(q)
     idx = [("thumb", "index", "middle", "ring").index(f) for f in fingers]
     return 0.5 * (tips[idx[0]] + tips[idx[1]])
@@ -227,7 +224,7 @@ def _finger_y0(finger: str) -> float:
     return {"index": CLAMP_SPACING, "middle": 0.0, "ring": -CLAMP_SPACING}[finger]
 
 
-def plan_clamp(os: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np.ndarray,
+def plan_clamp(opposition: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np.ndarray,
                busy: set[str] = frozenset(), hand_q: np.ndarray | None = None,
                held_drop: float = 0.0) -> GraspPlan:
     """Two-finger clamp; a clamp finger that holds an earlier object stays where it is.
@@ -236,7 +233,7 @@ def plan_clamp(os: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np
     not at its target); ``held_drop`` is how far (m) below the palm objects already in hand
     reach, so the hand stays high enough that they clear the table.
     """
-    fingers = CLAMP_FINGERS[os]
+    fingers = CLAMP_FINGERS[opposition]
     hand_q = base_q if hand_q is None else hand_q
     rot = rot_z(_box_yaw(obj, yaw)) @ R_TOP
     # The fingers clamp along palm y = the box's y extent after alignment.
@@ -252,7 +249,7 @@ def plan_clamp(os: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np
     # A busy finger curled for another OS (f1's index) keeps the symmetric plan.
     fixed = [f for f in fingers if f in busy and hand_q[FINGER_JOINTS[f][1]] > F1_STRAIGHT_INDEX_J1]
     if len(fixed) == 2:
-        raise ValueError(f"{os}: both clamp fingers hold earlier objects")
+        raise ValueError(f"{opposition}: both clamp fingers hold earlier objects")
     if fixed:
         # One-sided clamp: the object comes down beside the fixed finger (at its measured
         # angle) and the free finger alone sweeps it onto the fixed one.
@@ -274,7 +271,7 @@ def plan_clamp(os: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np
     else:
         theta_c = float(np.arcsin(np.clip((2 * w - gap) / (2 * d_c), -1.0, 1.0)))
         open_up = open_lo = theta_c + CLAMP_OPEN_MARGIN
-        if os == "f2" and "ring" in busy:
+        if opposition == "f2" and "ring" in busy:
             # The ring holds an f4 object right beside the middle finger: the middle comes
             # down just outside the contact angle and the index alone sweeps the wider opening.
             open_lo = theta_c + CLAMP_TIGHT_MARGIN
@@ -284,7 +281,7 @@ def plan_clamp(os: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np
         close_q = _clamp_q(base_q, fingers, (close_a, -close_a))
     p_obj = np.array([depth, y_obj, centre[2]])
     hand_pos = pos - rot @ p_obj
-    return GraspPlan(os, hand_pos, mat_to_quat(rot), np.array([0.0, 0.0, -1.0]), 0.10,
+    return GraspPlan(opposition, hand_pos, mat_to_quat(rot), np.array([0.0, 0.0, -1.0]), 0.10,
                      open_q, close_q)
 
 
@@ -299,11 +296,11 @@ def plan_f3(obj, pos, yaw, base_q, busy=frozenset(), **kw) -> GraspPlan:
 # ---------------------------------------------------------------- f4: ring hooks into the palm
 #: Side orientation: palm +x (normal) -> world +y, palm +y (index side) -> world +z, palm +z
 #: (fingers) -> world +x: the top-down pose rolled 90 deg about the finger axis, so the ring is
-#: the lowest finger. Yawed about world z to align with a box face. IK (kinematics.solve_ik)
+#: the lowest finger. Yawed about world z to align with a box face. Damped-least-squares IK
 #: reaches the table area for palm yaws 20-120 deg; palm-normal +y is 90 deg.
 R_SIDE = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 #: Palm height during the approach: the straight ring splays 5 deg, its tip capsule's lowest
-#: point is 0.067 m below the palm origin (DESIGN.md: ~7 cm, lower and it hits the table).
+#: point is 0.067 m below the palm origin (feasibility study: ~7 cm, lower and it hits the table).
 F4_HAND_Z = 0.071
 #: Palm-y (world height below the palm) of the curled ring's plane: the hand sinks while the
 #: ring curls so that the ring closes at the object's centre height (a sphere hooked above
@@ -343,25 +340,26 @@ def plan_f4(obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np.ndarray,
                      open_q, close_q, close_pos)
 
 
-def plan_grasp(os: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, start_q: np.ndarray,
+def plan_grasp(opposition: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, start_q: np.ndarray,
                history: list[str], hand_q: np.ndarray | None = None,
                held_drop: float = 0.0) -> GraspPlan:
-    """Pose(b, f_k): the grasp plan of OS ``os`` for object ``obj`` resting at ``pos``/``yaw``.
+    """Pose(b, f_k): the grasp plan of OS ``opposition`` for ``obj`` resting at ``pos``/``yaw``.
 
     Fingers that hold earlier objects (``history``) keep their joint targets from ``start_q``.
     ``hand_q`` (measured hand joint angles) and ``held_drop`` (how far below the palm the held
     objects reach, m) let the top-down planners work around the fingers and objects in hand.
     """
     planners = {"f1": plan_f1, "f2": plan_f2, "f3": plan_f3, "f4": plan_f4}
-    if os not in planners:
-        raise ValueError(f"no grasp heuristic for OS {os!r} yet; available: {sorted(planners)}")
+    if opposition not in planners:
+        raise ValueError(f"no grasp heuristic for OS {opposition!r} yet; "
+                         f"available: {sorted(planners)}")
     busy = busy_fingers(history)
     kw = {}
-    if os in ("f1", "f2", "f3"):
+    if opposition in ("f1", "f2", "f3"):
         kw = {"hand_q": None if hand_q is None else np.asarray(hand_q, float),
               "held_drop": held_drop}
-    plan = planners[os](obj, np.asarray(pos, float), yaw, np.asarray(start_q, float).copy(), busy,
-                        **kw)
+    plan = planners[opposition](obj, np.asarray(pos, float), yaw,
+                                np.asarray(start_q, float).copy(), busy, **kw)
     for f in busy:
         for q in (plan.open_q, plan.close_q):
             _set_finger(q, f, start_q[list(FINGER_JOINTS[f])])

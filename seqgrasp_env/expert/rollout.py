@@ -47,7 +47,7 @@ def plan_for_env(env) -> tuple[GraspPlan, np.ndarray]:
     pos, quat = p.slot_pos(ep.target_slot), p.slot_quat(ep.target_slot)
     start = ep.start_action.copy()
     hand_q = p.data.qpos[p.hand_qpos].copy()
-    plan = plan_grasp(ep.os, obj, pos, _yaw(quat), start[6:], ep.history, hand_q=hand_q,
+    plan = plan_grasp(ep.opposition, obj, pos, _yaw(quat), start[6:], ep.history, hand_q=hand_q,
                       held_drop=_held_drop(p, ep.held_slots))
     return plan, start
 

@@ -1,11 +1,10 @@
 """Wonik Allegro right hand (16 DoF) built procedurally with ``mujoco.MjSpec``.
 
-Every number comes from ``shared/reference/robot_facts.md`` section 1 (Menagerie
-``wonik_allegro/right_hand.xml``, equal to the v4 xacro for kinematics): body poses (1.2), joint
-axes and ranges (1.3), collision primitives (1.5), masses (1.6, the diagonal of each inertia; the
-off-diagonal terms are below 3 % of it). Servo gains are *not* Menagerie's kp 1 / damping 0.1,
+Every number comes from MuJoCo Menagerie's ``wonik_allegro/right_hand.xml`` (equal to Wonik's
+``allegro_hand_ros_v4`` xacro for kinematics): body poses, joint axes and ranges, collision
+primitives, masses (the diagonal of each inertia; the off-diagonal terms are below 3 % of it). Servo gains are *not* Menagerie's kp 1 / damping 0.1,
 which drop 0.2 kg objects in f2/f3 grasps; we use kp 5, damping 0.3, armature 0.002, which held
-every single-OS grasp in the feasibility study (DESIGN.md "Physics facts").
+every single-OS grasp in the feasibility study (docs/design.md "Feasibility study").
 
 Palm frame: +z from the palm toward the fingers, +y toward the index finger, +x the palmar side
 (flexion curls the fingers toward +x).
@@ -23,7 +22,7 @@ JOINT_NAMES: tuple[str, ...] = tuple(
     f"{f}j{k}" for f in ("ff", "mf", "rf", "th") for k in range(4)
 )
 
-#: Joint ranges (robot_facts.md 1.3), same order as JOINT_NAMES.
+#: Joint ranges (MuJoCo Menagerie wonik_allegro/right_hand.xml), same order as JOINT_NAMES.
 _FINGER_RANGES = ((-0.47, 0.47), (-0.196, 1.61), (-0.174, 1.709), (-0.227, 1.618))
 _THUMB_RANGES = ((0.263, 1.396), (-0.105, 1.163), (-0.189, 1.644), (-0.162, 1.719))
 JOINT_RANGES = np.array(_FINGER_RANGES * 3 + _THUMB_RANGES, dtype=np.float64)
@@ -32,13 +31,14 @@ JOINT_RANGES = np.array(_FINGER_RANGES * 3 + _THUMB_RANGES, dtype=np.float64)
 FINGER_PREFIX = {"ff": "index", "mf": "middle", "rf": "ring", "th": "thumb"}
 
 #: Distance from the distal frame origin (joint 3) to the fingertip sphere centre
-#: along distal z (robot_facts.md 1.4): the "fingertip centre" the FK reference uses.
+#: along distal z (origin of Menagerie's fingertip mesh, the v4 xacro's fingertip sphere):
+#: the "fingertip centre" the FK reference uses.
 TIP_OFFSET = {"ff": 0.0267, "mf": 0.0267, "rf": 0.0267, "th": 0.0423}
 
 
 @dataclass(frozen=True)
 class AllegroConfig:
-    """Actuation and contact parameters of the hand (defaults: DESIGN.md feasibility study)."""
+    """Actuation and contact parameters of the hand (defaults: docs/design.md "Feasibility study")."""
 
     kp: float = 5.0  #: position-servo stiffness, N m / rad
     damping: float = 0.3  #: joint damping, N m s / rad
@@ -55,7 +55,7 @@ def _quat(w, x, y, z) -> list[float]:
     return [w, x, y, z]
 
 
-# Kinematic tree (robot_facts.md 1.2): name -> (parent, pos, quat).
+# Kinematic tree (Menagerie right_hand.xml): name -> (parent, pos, quat).
 _FINGER_BASES = {
     "ff": ((0.0, 0.0435, -0.001542), _quat(0.9990482, -0.0436194, 0, 0)),
     "mf": ((0.0, 0.0, 0.0007), _quat(1, 0, 0, 0)),
@@ -71,11 +71,11 @@ _THUMB_CHAIN = (
     ("distal", (0, 0, 0.0514)),
 )
 
-# Joint axes in each joint's body frame (robot_facts.md 1.3).
+# Joint axes in each joint's body frame (Menagerie right_hand.xml).
 _FINGER_AXES = ((0, 0, 1), (0, 1, 0), (0, 1, 0), (0, 1, 0))
 _THUMB_AXES = ((-1, 0, 0), (0, 0, 1), (0, 1, 0), (0, 1, 0))
 
-# Collision boxes: link -> (half-size, pos) (robot_facts.md 1.5).
+# Collision boxes: link -> (half-size, pos) (Menagerie right_hand.xml).
 _FINGER_BOXES = {
     "base": ((0.0098, 0.01375, 0.0082), (0, 0, 0.0082)),
     "proximal": ((0.0098, 0.01375, 0.027), (0, 0, 0.027)),
@@ -91,7 +91,8 @@ _THUMB_BOXES = {
 # Fingertip capsules: (radius, half-length, centre z in distal frame).
 _TIP_CAPSULE = {"finger": (0.012, 0.010, 0.019), "thumb": (0.012, 0.008, 0.035)}
 
-# Inertials: link -> (mass, COM, diagonal inertia) (robot_facts.md 1.6).
+# Inertials: link -> (mass, COM, diagonal inertia) (Menagerie right_hand.xml, as MuJoCo 4.0.1
+# computes them from its meshes at density 800, legacy inertia mode).
 _FINGER_INERTIA = {
     "base": (0.007232, (-0.00078, -0.00001, 0.00828), (7.477e-7, 3.550e-7, 7.065e-7)),
     "proximal": (0.027276, (0, -0.00009, 0.02700), (1.186e-5, 1.128e-5, 2.266e-6)),
@@ -174,7 +175,7 @@ def add_allegro(
         )
         tip.add_site(name=f"{f}_tip_centre", pos=[0, 0, TIP_OFFSET[f]], size=[0.004], group=4)
 
-    # Explicit excludes of Menagerie (robot_facts.md 1.5); parent-child pairs are filtered anyway.
+    # Explicit excludes of Menagerie's right_hand.xml; parent-child pairs are filtered anyway.
     for other in ("ff_base", "mf_base", "rf_base", "th_base", "th_proximal"):
         spec.add_exclude(bodyname1="palm", bodyname2=other)
 

@@ -1,11 +1,12 @@
 """Franka Emika Panda arm (7 DoF, no gripper) built procedurally with ``mujoco.MjSpec``.
 
-Kinematics, joint limits, joint dynamics and inertials are those of Menagerie's
-``panda_nohand.xml`` (robot_facts.md 2.1-2.4). The joints are driven by torque motors with
-Franka's torque limits (+-87 N m on joints 1-4, +-12 N m on 5-7); the operational-space
+Kinematics, joint limits, joint dynamics and inertials are those of MuJoCo Menagerie's
+``franka_emika_panda/panda_nohand.xml``. The joints are driven by torque motors with
+Franka's torque limits (+-87 N m on joints 1-4, +-12 N m on 5-7, Franka's control-parameter
+docs, equal to Menagerie's forcerange); the operational-space
 controller (``seqgrasp_env.controller``) supplies the torques, gravity compensation included.
 Collision geometry: Menagerie has meshes only, so each link gets capsules sized from the
-published mesh extents (robot_facts.md 2.5); they collide with the table and the objects only.
+extents of Menagerie's collision meshes; they collide with the table and the objects only.
 """
 
 from __future__ import annotations
@@ -19,10 +20,10 @@ JOINT_RANGES = np.array(
      (-2.8973, 2.8973), (-0.0175, 3.7525), (-2.8973, 2.8973)]
 )
 TORQUE_LIMITS = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
-FLANGE_OFFSET = 0.107  #: link7 origin -> flange along link7 z (robot_facts.md 2.1, 2.6)
+FLANGE_OFFSET = 0.107  #: link7 origin -> flange along link7 z (Menagerie; Franka's DH flange d)
 
 _S = 0.7071068
-# body -> (pos, quat) relative to the parent (robot_facts.md 2.1).
+# body -> (pos, quat) relative to the parent (Menagerie panda_nohand.xml).
 _CHAIN = (
     ("link1", (0, 0, 0.333), (1, 0, 0, 0)),
     ("link2", (0, 0, 0), (_S, -_S, 0, 0)),
@@ -32,7 +33,8 @@ _CHAIN = (
     ("link6", (0, 0, 0), (_S, _S, 0, 0)),
     ("link7", (0.088, 0, 0), (_S, _S, 0, 0)),
 )
-# body -> (mass, COM, (Ixx, Iyy, Izz, Ixy, Ixz, Iyz)) (robot_facts.md 2.4).
+# body -> (mass, COM, (Ixx, Iyy, Izz, Ixy, Ixz, Iyz)) (Franka's inertial data, as in Menagerie
+# panda_nohand.xml).
 _INERTIA = {
     "link0": (0.629769, (-0.041018, -0.00014, 0.049974),
               (0.00315, 0.00388, 0.004285, 8.2904e-7, 0.00015, 8.2299e-6)),
@@ -51,7 +53,7 @@ _INERTIA = {
     "link7": (0.735522, (0.010517, -0.004252, 0.061597),
               (0.012516, 0.010027, 0.004815, -0.000428, -0.001196, -0.000741)),
 }
-# Collision capsules (fromto, radius) per link, covering the mesh extents of robot_facts.md 2.5.
+# Collision capsules (fromto, radius) per link, covering Menagerie's collision-mesh extents.
 _CAPSULES = {
     "link0": (((-0.08, 0, 0.05), (0.0, 0, 0.09)), 0.09),
     "link1": (((0, 0, -0.137), (0, 0, 0.0)), 0.055),

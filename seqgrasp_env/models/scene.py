@@ -10,7 +10,7 @@ deactivates the rest (``seqgrasp_env.physics.Physics.configure_slot``). One comp
 serves every object combination: resets need no recompilation and the state vector has a fixed
 layout. Unused slots float far away under gravity compensation with collisions off.
 
-Contact settings (DESIGN.md "Physics facts", the settings that held every single-OS grasp):
+Contact settings (docs/design.md "Feasibility study", the settings that held every single-OS grasp):
 elliptic friction cones, impratio 10, condim 4, friction 1.0 / 0.01 / 1e-4 on hand and objects,
 objects with contact priority 1 (their friction and condim govern hand-object contacts),
 implicitfast integrator, Newton solver, 0.002 s step.
@@ -30,7 +30,7 @@ import numpy as np
 from seqgrasp_env.models.allegro import AllegroConfig, add_allegro
 from seqgrasp_env.models.panda import add_panda
 from seqgrasp_env.objects import CATALOGUE
-from seqgrasp_env.opposition import MAX_STAGES
+from seqgrasp_env.spaces import MAX_STAGES
 
 TABLE_BIT, OBJECT_BIT, HAND_BIT, ARM_BIT = 1, 2, 4, 8
 #: Geom groups: 1 robot/table collision (visible), 2 active objects, 5 hidden (inactive).
@@ -40,14 +40,15 @@ NOMINAL_SPOT = np.array([0.60, 0.0])  #: (x, y) of the nominal object placement 
 TABLE_TOP_Z = 0.0
 PARK_POS = np.array([0.0, -2.0, 1.0])  #: where unused slots float, spaced 0.3 m along x
 #: Adapter between the Panda flange and the Allegro palm (a 20 mm plate; no source gives the
-#: real adapter's length, robot_facts.md 3). The palm frame sits this far along flange z from
+#: real adapter's length; docs/design.md "Robots"). The palm frame sits this far along flange z from
 #: the flange, plus the palm's own depth (its wrist face is at palm z = -0.095).
 ADAPTER_LENGTH = 0.02
 #: Back-of-palm mount: the adapter meets the palm's dorsal face (palm x = -0.0297) at the middle
 #: of the palm (palm z = -0.0475), and the palmar normal (palm +x) points along flange +z, so the
 #: palm faces the table when the flange points down, Panda's natural top-down posture.
 #: Rotation (palm axes in the flange frame): palm x -> flange z, palm y -> -flange y,
-#: palm z (fingers) -> flange x. Why not palm z along flange z (robot_facts.md 3's suggestion):
+#: palm z (fingers) -> flange x. Why not palm z along flange z (the plain mount at Menagerie's
+#: attachment_site):
 #: with the fingers along the flange axis, a palm-down pose needs the flange horizontal, and a
 #: scan of the Panda's joint ranges found no such pose with the hand below 0.3 m near the table
 #: centre (joint 6 hits its 3.75 rad limit), so top-down grasps at table height are unreachable.
@@ -61,7 +62,7 @@ PALM_IN_FLANGE_QUAT = np.array([0.0, 0.7071067811865476, 0.0, 0.7071067811865476
 class SceneConfig:
     """Scene layout and solver settings."""
 
-    timestep: float = 0.002  #: DESIGN.md "Timing"
+    timestep: float = 0.002  #: docs/design.md "Timing"
     iterations: int = 50  #: Newton iterations (feasibility study: 100 and 20 both held)
     ls_iterations: int = 20
     impratio: float = 10.0

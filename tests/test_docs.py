@@ -1,0 +1,89 @@
+"""Every ```python block of README.md and docs/*.md runs as written.
+
+Each block is executed on its own, in a fresh namespace, with the repository root as the working
+directory and ``MUJOCO_GL=egl``, so documentation snippets stay self-contained and runnable.
+Tracebacks point at the Markdown file and line of the failing statement.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DOC_FILES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+
+_FENCE = re.compile(r"^(\s*)(`{3,}|~{3,})\s*([\w+-]*)")
+
+
+def python_blocks(path: Path) -> list[tuple[int, str]]:
+    """The ```python blocks of a Markdown file as (first code line, 1-based; source)."""
+    blocks, lines = [], path.read_text(encoding="utf-8").splitlines()
+    i = 0
+    while i < len(lines):
+        m = _FENCE.match(lines[i])
+        if not m:
+            i += 1
+            continue
+        indent, fence, lang = m.group(1), m.group(2), m.group(3).lower()
+        start, body = i + 1, []
+        i += 1
+        while i < len(lines) and not lines[i].strip().startswith(fence):
+            line = lines[i]
+            body.append(line[len(indent):] if line.startswith(indent) else line)
+            i += 1
+        i += 1  # closing fence
+        if lang in ("python", "py", "python3"):
+            blocks.append((start + 1, "\n".join(body) + "\n"))
+    return blocks
+
+
+def _cases():
+    for path in DOC_FILES:
+        for index, (line, source) in enumerate(python_blocks(path)):
+            rel = path.relative_to(ROOT).as_posix()
+            yield pytest.param(rel, line, source, id=f"{rel}-block{index}-line{line}")
+
+
+CASES = list(_cases())
+
+
+def test_docs_have_python_blocks():
+    files = {c.values[0] for c in CASES}
+    assert "README.md" in files, "the README's quick-start snippet was not found"
+
+
+def test_fence_parser(tmp_path):
+    import textwrap
+
+    md = textwrap.dedent("""\
+        text
+        ```python
+        a = 1
+        ```
+        ```bash
+        echo no
+        ```
+          ```python
+          b = 2
+          ```
+        """)
+    path = tmp_path / "probe.md"
+    path.write_text(md)
+    assert python_blocks(path) == [(3, "a = 1\n"), (9, "b = 2\n")]
+
+
+@pytest.mark.parametrize(("doc", "line", "source"), CASES)
+def test_doc_snippet_runs(doc, line, source, monkeypatch):
+    monkeypatch.chdir(ROOT)
+    monkeypatch.setenv("MUJOCO_GL", "egl")
+    # Pad so that line numbers in a traceback are those of the Markdown file.
+    code = compile("\n" * (line - 1) + source, str(ROOT / doc), "exec")
+    namespace = {"__name__": "__doc_snippet__"}
+    exec(code, namespace)  # noqa: S102 - the repository's own documentation
+    for value in namespace.values():  # close environments the snippet opened
+        close = getattr(value, "close", None)
+        if callable(close) and type(value).__module__.startswith(("gymnasium", "seqgrasp_env")):
+            close()
