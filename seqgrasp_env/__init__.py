@@ -5,15 +5,31 @@
     env = gym.make("SeqGrasp-v0", stage=1)
 """
 
-from gymnasium.envs.registration import register, registry
+import ctypes.util
+import os
+import sys
 
-from seqgrasp_env.opposition import OPPOSITION_SPACES, history_vector, os_vector  # noqa: F401
-from seqgrasp_env.objects import CATALOGUE, OBJECT_NAMES  # noqa: F401
+
+def _default_gl_backend() -> None:
+    """Without a display, pick an offscreen OpenGL backend for MuJoCo's renderer (EGL, else
+    OSMesa), as Gymnasium's MuJoCo envs advise; an explicit MUJOCO_GL always wins. MuJoCo reads
+    the variable when it is first imported, so this runs before anything imports mujoco."""
+    if "MUJOCO_GL" in os.environ or not sys.platform.startswith("linux"):
+        return
+    if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
+        return
+    if ctypes.util.find_library("EGL"):
+        os.environ["MUJOCO_GL"] = "egl"
+    elif ctypes.util.find_library("OSMesa"):
+        os.environ["MUJOCO_GL"] = "osmesa"
+
+
+_default_gl_backend()
+
+from seqgrasp_env.objects import CATALOGUE, OBJECT_NAMES  # noqa: E402,F401
+from seqgrasp_env.opposition import OPPOSITION_SPACES, history_vector, os_vector  # noqa: E402,F401
+from seqgrasp_env.registration import register_envs  # noqa: E402
 
 __version__ = "0.1.0"
 
-if "SeqGrasp-v0" not in registry:
-    # A string entry point keeps the registration importable without building the model, and
-    # lets Minari's recover_environment() find the env again.
-    register(id="SeqGrasp-v0", entry_point="seqgrasp_env.env:SeqGraspEnv",
-             max_episode_steps=None)
+register_envs()

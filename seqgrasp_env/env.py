@@ -6,6 +6,8 @@ The physics lives in ``physics.py``, the task (set-up, observation, success, rew
 
 from __future__ import annotations
 
+import os
+import sys
 from typing import Any
 
 import gymnasium as gym
@@ -18,7 +20,8 @@ from seqgrasp_env.objects import OBJECT_NAMES, get_object
 from seqgrasp_env.opposition import OPPOSITION_SPACES, os_name, validate_new_os
 from seqgrasp_env.physics import ARM_HOME, Physics
 from seqgrasp_env.pointcloud import PointCloudConfig, PointCloudSensor
-from seqgrasp_env.rewards import TERMS, RewardConfig
+from seqgrasp_env.registration import DEFAULT_HORIZON
+from seqgrasp_env.rewards import PARTS, TERMS, RewardConfig
 from seqgrasp_env.spaces import (  # noqa: F401  (POSITION_LOW/HIGH: re-exported)
     ACTION_DIM, MAX_STAGES, POSITION_HIGH, POSITION_LOW, QPOS_LIMIT, action_space,
     observation_space,
@@ -59,11 +62,15 @@ class SeqGraspEnv(gym.Env):
     NaN/inf or a wrong shape raise ``ValueError``. Control runs at 20 Hz (``frame_skip`` = 25
     physics steps of 0.002 s); the OSC runs at every physics step.
 
-    Reward: the paper's r_base (``seqgrasp_env.rewards``); each term in ``info["reward_<term>"]``.
+    Reward: the paper's r_base (``seqgrasp_env.rewards``). ``info["reward_<part>"]`` is what each
+    term contributed this step (0 for the branch not taken, penalties negative) plus
+    ``reward_clip``, what the clip to [r_min, r_max] removed: they add up to the reward.
+    ``info["reward_raw_<term>"]`` holds each term's own (unweighted, unclipped) value.
 
-    Episode end: never terminated by the task (the paper re-evaluates success at every step);
-    truncated after ``horizon`` steps, or at once with ``info["sim_unstable"] = True`` if the
-    physics blows up. ``info["is_success"]``: target >= 10 cm above its resting height and in
+    Episode end: never terminated by the task (the paper re-evaluates success at every step).
+    The stage horizon is ``gym.make``'s ``max_episode_steps`` (registered: 150 steps = 7.5 s),
+    applied by Gymnasium's ``TimeLimit`` as in Gymnasium's MuJoCo envs; the env itself only
+    truncates, at once and with ``info["sim_unstable"] = True``, when the physics blows up. ``info["is_success"]``: target >= 10 cm above its resting height and in
     contact with the hand, and every earlier object still held (``info["held"]``), the paper's
     definition. ``info["os_respected"]``: every part of the commanded OS touches the target and
     no other finger does (not part of success; it tells whether the grasp used f_i).
@@ -72,24 +79,29 @@ class SeqGraspEnv(gym.Env):
         stage: default stage for ``reset`` (1..3).
         opposition: default OS name or vector; ``None`` draws one not in the history.
         object_name: default target object; ``None`` draws one from the catalogue.
-        horizon: steps per stage before truncation.
+        horizon: not an argument of the env: the horizon is ``max_episode_steps`` of
+            ``gym.make`` (passing ``horizon`` raises ``ValueError`` saying so).
         point_cloud: compute the cloud (``False`` fills zeros; for speed studies).
         n_points: M.
         reward_config, osc_config, scene_config, point_cloud_config, placement_config:
             component configs (defaults: the paper's values, docs/design.md).
         init_state_bank: path of an init-state bank ``.npz``; ``None`` uses the bundled one.
-        render_mode: ``"rgb_array"`` or ``"depth_array"``.
+        render_mode: ``"rgb_array"``, ``"depth_array"`` (offscreen; without a display
+            ``import seqgrasp_env`` selects EGL or OSMesa when ``MUJOCO_GL`` is unset) or
+            ``"human"`` (MuJoCo's passive viewer; needs a display).
         width, height, camera: rendering settings.
     """
 
-    metadata = {"render_modes": ["rgb_array", "depth_array"], "render_fps": 20}
+    metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 20}
+    #: Steps of one stage episode, registered as ``max_episode_steps`` of ``SeqGrasp-v0``.
+    DEFAULT_HORIZON = DEFAULT_HORIZON
 
     def __init__(
         self,
         stage: int = 1,
         opposition: str | np.ndarray | None = None,
         object_name: str | None = None,
-        horizon: int = 150,
+        horizon: int | None = None,
         point_cloud: bool = True,
         n_points: int = 512,
         frame_skip: int = 25,
@@ -106,16 +118,24 @@ class SeqGraspEnv(gym.Env):
     ):
         super().__init__()
         self._check_stage(stage)
-        if horizon < 1:
-            raise ValueError(f"horizon must be >= 1, got {horizon}")
+        if horizon is not None:
+            raise ValueError(
+                f"horizon={horizon}: the stage horizon of SeqGrasp-v0 is gym.make's "
+                f"max_episode_steps (default {self.DEFAULT_HORIZON}), e.g. "
+                f"gym.make('SeqGrasp-v0', max_episode_steps={horizon}); a SeqGraspEnv built "
+                "directly has no time limit (wrap it in gymnasium.wrappers.TimeLimit)")
         if frame_skip < 1:
             raise ValueError(f"frame_skip must be >= 1, got {frame_skip}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode {render_mode!r} not in {self.metadata['render_modes']}")
+        if render_mode == "human" and not display_available():
+            raise RuntimeError(
+                "render_mode='human' opens MuJoCo's viewer, which needs a display, and none is "
+                "available (DISPLAY/WAYLAND_DISPLAY unset); use render_mode='rgb_array' to get "
+                "frames offscreen")
         self.default_stage = stage
         self.default_os = None if opposition is None else os_name(opposition)
         self.default_object = None if object_name is None else get_object(object_name).name
-        self.horizon = horizon
         self.frame_skip = frame_skip
         self.use_point_cloud = point_cloud
         self.render_mode = render_mode
@@ -142,10 +162,20 @@ class SeqGraspEnv(gym.Env):
         self.observation_space = observation_space(pc_cfg.n_points)
         self.action_space = action_space()
         self._action = np.zeros(ACTION_DIM)
-        self._elapsed = 0
         self._clipped_total = 0
         self._renderer = None
+        self._viewer = None
         self._last_eval: dict | None = None
+
+    @property
+    def model(self) -> mujoco.MjModel:
+        """The MuJoCo model (as ``MujocoEnv.model``); also ``physics.model``."""
+        return self.physics.model
+
+    @property
+    def data(self) -> mujoco.MjData:
+        """The MuJoCo data (as ``MujocoEnv.data``); also ``physics.data``."""
+        return self.physics.data
 
     # ------------------------------------------------------------------ helpers
     @staticmethod
@@ -160,7 +190,13 @@ class SeqGraspEnv(gym.Env):
             self._bank = InitStateBank.load(self.init_state_bank_path)
         return self._bank
 
-    def _resolve_reset(self, options: dict[str, Any]) -> tuple[int, str, str, StageState | None]:
+    def _parse_reset_options(self, options: dict[str, Any]) -> dict[str, Any]:
+        """Check the reset options without touching any state (a bad option leaves the env as
+        it was: the previous episode can go on, the next good reset works).
+
+        Returns the fixed choices: ``stage``, ``opposition`` (name or None), ``object`` (name
+        or None), ``init_state`` (StageState or None).
+        """
         known = {"stage", "opposition", "object", "init_state"}
         unknown = set(options) - known
         if unknown:
@@ -174,8 +210,15 @@ class SeqGraspEnv(gym.Env):
             raise ValueError(f"init_state starts stage {init_state.stage}, but stage={stage}")
         opposition = options.get("opposition", self.default_os)
         opposition = None if opposition is None else os_name(opposition)
+        if opposition is not None and init_state is not None:
+            validate_new_os(opposition, init_state.history)
         obj = options.get("object", self.default_object)
         obj = get_object(obj).name if obj is not None else None
+        return {"stage": stage, "opposition": opposition, "object": obj, "init_state": init_state}
+
+    def _draw_episode(self, choice: dict[str, Any]) -> tuple[int, str, str, StageState | None]:
+        """Fill in what the options left open, from the (already seeded) ``np_random``."""
+        stage, opposition, init_state = choice["stage"], choice["opposition"], choice["init_state"]
         rng = self.np_random
         if stage > 1 and init_state is None:
             init_state = self._init_state_bank().sample(stage, rng, exclude_os=opposition)
@@ -184,6 +227,7 @@ class SeqGraspEnv(gym.Env):
             free = [k for k in OPPOSITION_SPACES if k not in history]
             opposition = free[int(rng.integers(len(free)))]
         validate_new_os(opposition, history)
+        obj = choice["object"]
         if obj is None:
             obj = OBJECT_NAMES[int(rng.integers(len(OBJECT_NAMES)))]
         return stage, opposition, obj, init_state
@@ -239,17 +283,20 @@ class SeqGraspEnv(gym.Env):
             "sim_unstable": unstable,
             "point_cloud_raw_points": raw_points,
         }
+        for part, value in ev["contributions"].items():
+            info[f"reward_{part}"] = value
         for term in TERMS:
-            info[f"reward_{term}"] = ev["terms"][term]
+            info[f"reward_raw_{term}"] = ev["terms"][term]
         return info
 
     # ------------------------------------------------------------------ API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        choice = self._parse_reset_options(dict(options or {}))
         super().reset(seed=seed)
-        stage, opposition, obj, init_state = self._resolve_reset(dict(options or {}))
+        stage, opposition, obj, init_state = self._draw_episode(choice)
+        self._last_eval = None  # from here on the previous episode is gone
         self._action = self.task.reset(self.np_random, stage, opposition, obj, init_state)
         self._apply_targets(self._action)
-        self._elapsed = 0
         self._clipped_total = 0
         obs, raw = self.task.observe(self.np_random, self.use_point_cloud)
         ev = self.task.evaluate()
@@ -267,18 +314,16 @@ class SeqGraspEnv(gym.Env):
         self._action = a
         self._apply_targets(a)
         unstable = not self._simulate()
-        self._elapsed += 1
         if unstable:
             obs = self._safe_observation()
             ev = dict(self._last_eval, reward=0.0, is_success=False,
-                      terms={t: 0.0 for t in TERMS})
+                      terms=dict.fromkeys(TERMS, 0.0), contributions=dict.fromkeys(PARTS, 0.0))
             info = self._info(ev, 0, clipped, True)
             return obs, 0.0, False, True, info
         obs, raw = self.task.observe(self.np_random, self.use_point_cloud)
         ev = self.task.evaluate()
         self._last_eval = ev
-        truncated = self._elapsed >= self.horizon
-        return obs, float(ev["reward"]), False, truncated, self._info(ev, raw, clipped, False)
+        return obs, float(ev["reward"]), False, False, self._info(ev, raw, clipped, False)
 
     def _safe_observation(self) -> dict:
         """An in-space observation after a blow-up: no cloud, NaN joints replaced by zeros."""
@@ -288,18 +333,33 @@ class SeqGraspEnv(gym.Env):
         return obs
 
     def stage_state(self) -> StageState:
-        """Export the current state as the start of the next stage (after a success)."""
+        """Export the current state as the start of the next stage.
+
+        Raises:
+            ValueError: the stage is not solved at this step (the target is not lifted and held
+                with every earlier object still held): the state would list an object as held
+                that the hand does not hold; or this is the last stage.
+        """
+        if self._last_eval is None:
+            raise ValueError("stage_state() needs a running episode: call reset() and solve the stage")
+        if not self._last_eval["is_success"]:
+            ev, ep = self._last_eval, self.task.ep
+            held = dict(zip(ep.objects[:-1], ev["held"].tolist()))
+            raise ValueError(
+                f"stage {ep.stage} is not solved at this step (target {ep.objects[-1]} lifted "
+                f"{ev['target_dz']:.3f} m of {self.reward_config.lift_height} m, in hand: "
+                f"{ev['target_held']}, earlier objects held: {held or 'none'}): its state cannot "
+                "start the next stage")
         return self.task.stage_state(self._action)
 
     def render(self):
         if self.render_mode is None:
             gym.logger.warn("render() called without render_mode; pass render_mode='rgb_array'")
             return None
+        if self.render_mode == "human":
+            return self._render_human()
         if self._renderer is None:
-            self._renderer = mujoco.Renderer(self.physics.model, self.height, self.width)
-            flags = self._renderer.scene.flags
-            flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0  # shadows cost ~8x on a CPU renderer
-            flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+            self._renderer = _offscreen_renderer(self.physics.model, self.height, self.width)
         r = self._renderer
         if self.render_mode == "depth_array":
             r.enable_depth_rendering()
@@ -308,7 +368,43 @@ class SeqGraspEnv(gym.Env):
         r.update_scene(self.physics.data, camera=self.camera)
         return r.render().copy()
 
+    def _render_human(self) -> None:
+        if self._viewer is None:
+            import mujoco.viewer
+
+            self._viewer = mujoco.viewer.launch_passive(self.physics.model, self.physics.data)
+        self._viewer.sync()
+        return None
+
     def close(self):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None
+
+
+def display_available() -> bool:
+    """Whether a window can be opened (an X11 or Wayland display on Linux; assumed elsewhere)."""
+    if not sys.platform.startswith("linux"):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def _offscreen_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Renderer:
+    """A ``mujoco.Renderer`` with shadows and reflections off (they cost ~8x on a CPU renderer),
+    or a clear error when no OpenGL context can be made (no display, MUJOCO_GL not set before
+    mujoco was imported)."""
+    try:
+        renderer = mujoco.Renderer(model, height, width)
+    except Exception as e:  # GLFW/EGL/OSMesa raise their own error types
+        raise RuntimeError(
+            f"offscreen rendering failed ({type(e).__name__}: {e}); MUJOCO_GL is "
+            f"{os.environ.get('MUJOCO_GL')!r}. Without a display set MUJOCO_GL=egl (or osmesa) "
+            "before mujoco is first imported; `import seqgrasp_env` does this itself when it "
+            "is imported first") from e
+    flags = renderer.scene.flags
+    flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+    flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+    return renderer

@@ -44,9 +44,11 @@ def atomic_savez(path: str | os.PathLike, **arrays) -> None:
 
 
 def load_checked(path: str | os.PathLike, kind: str, required, version_key: str,
-                 version: int, keep: Callable[[str], bool] | None = None) -> dict[str, np.ndarray]:
+                 version: int | tuple[int, ...],
+                 keep: Callable[[str], bool] | None = None) -> dict[str, np.ndarray]:
     """Read ``path`` into a dict; ValueError naming the file if it is corrupt, truncated,
-    lacks ``required`` keys (a foreign file) or has another ``version_key`` value.
+    lacks ``required`` keys (a foreign file) or has a ``version_key`` value that is not
+    ``version`` (one, or a tuple of the versions the caller reads).
 
     ``keep(name)`` selects the arrays to decompress (``version_key`` is always read); the
     ``required`` check still covers every name in the file, so a header-only read of a large
@@ -63,7 +65,8 @@ def load_checked(path: str | os.PathLike, kind: str, required, version_key: str,
     if missing:
         article = "an" if kind[0].lower() in "aeiou" else "a"
         raise ValueError(f"{path} is not {article} {kind} (missing {missing})")
-    if int(data[version_key]) != version:
+    versions = version if isinstance(version, tuple) else (version,)
+    if int(data[version_key]) not in versions:
         raise ValueError(f"{path}: {kind} version {int(data[version_key])}, this package reads "
-                         f"version {version}")
+                         f"version {' or '.join(map(str, versions))}")
     return data

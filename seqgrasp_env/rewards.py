@@ -5,8 +5,11 @@
 
 The paper fixes the structure and intent of each term but no numbers; the weights below are
 this project's choices (README "Reward"). Each term is a pure function of plain arrays, is
-tested on its own (tests/test_rewards.py), is reported as ``info["reward_<term>"]`` and can be
-switched off through :class:`RewardConfig` (Table 2's ablations drop r_grasp / r_maintain).
+tested on its own (tests/test_rewards.py) and can be switched off through :class:`RewardConfig`
+(Table 2's ablations drop r_grasp / r_maintain). The env reports each term's value as
+``info["reward_raw_<term>"]`` and what it contributed to this step's reward as
+``info["reward_<term>"]`` (:func:`contributions`, plus ``reward_clip``): those add up to the
+reward.
 """
 
 from __future__ import annotations
@@ -16,6 +19,10 @@ from dataclasses import dataclass
 import numpy as np
 
 TERMS: tuple[str, ...] = ("succ", "ina", "grasp", "maintain", "avoid")
+#: What the reward is made of at a step: each term's signed contribution, plus ``clip``, what
+#: the clip to [r_min, r_max] removed. ``info["reward_<part>"]`` reports them; they sum to the
+#: reward.
+PARTS: tuple[str, ...] = TERMS + ("clip",)
 
 
 @dataclass(frozen=True)
@@ -155,3 +162,19 @@ def combine(terms: dict[str, float], solved: bool, cfg: RewardConfig) -> float:
     if solved:
         return terms["succ"] - cfg.lambda_ina * terms["ina"]
     return float(np.clip(terms["grasp"] + terms["maintain"] - terms["avoid"], cfg.r_min, cfg.r_max))
+
+
+def contributions(terms: dict[str, float], solved: bool, cfg: RewardConfig) -> dict[str, float]:
+    """What each part of :data:`PARTS` adds to :func:`combine`'s reward: the branch that is not
+    taken contributes 0, penalties enter with their sign and weight, and ``clip`` is the
+    clipped reward minus the unclipped sum. The values add up to the reward (to rounding)."""
+    out = dict.fromkeys(PARTS, 0.0)
+    if solved:
+        out["succ"] = float(terms["succ"])
+        out["ina"] = -cfg.lambda_ina * float(terms["ina"])
+        return out
+    out["grasp"], out["maintain"] = float(terms["grasp"]), float(terms["maintain"])
+    out["avoid"] = -float(terms["avoid"])
+    unclipped = out["grasp"] + out["maintain"] + out["avoid"]
+    out["clip"] = combine(terms, False, cfg) - unclipped
+    return out

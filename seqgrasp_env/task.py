@@ -222,6 +222,7 @@ class SeqGraspTask:
         return {
             "reward": reward,
             "terms": terms,
+            "contributions": R.contributions(terms, success, cfg),
             "is_success": success,
             "held": held,
             "target_held": target_in_hand,

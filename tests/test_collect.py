@@ -91,7 +91,9 @@ def test_minari_round_trip_replay_and_errors(tmp_path):
     folder = export_minari(tmp_path, 1, tmp_path / "minari")
     ds = open_minari(1, tmp_path / "minari")
     assert ds.total_episodes == 2
-    assert ds.recover_environment().spec.id == "SeqGrasp-v0"
+    recovered = ds.recover_environment()
+    # the horizon the collector ran with (the registered max_episode_steps) comes back too
+    assert recovered.spec.id == "SeqGrasp-v0" and recovered.spec.max_episode_steps == 150
     episodes = load_minari_episodes(1, tmp_path / "minari")
     ep = episodes[0]
     assert ep.observations["point_cloud"].shape == (ep.length + 1, 512, 3)

@@ -128,7 +128,7 @@ def test_reward_equals_combination_of_terms(env):
     start = env.unwrapped.task.ep.start_action.astype(np.float32)
     for k in range(10):
         obs, r, _, _, info = env.step(start)
-        terms = {t: info[f"reward_{t}"] for t in R.TERMS}
+        terms = {t: info[f"reward_raw_{t}"] for t in R.TERMS}
         assert r == pytest.approx(R.combine(terms, info["is_success"], cfg))
 
 
@@ -136,6 +136,7 @@ def test_reward_terms_can_be_switched_off():
     e = gym.make("SeqGrasp-v0", reward_config=R.RewardConfig.without("grasp", "succ"))
     _, info = e.reset(seed=0)
     assert info["reward_grasp"] == 0.0 and info["reward_succ"] == 0.0
+    assert info["reward_raw_grasp"] == 0.0 and info["reward_raw_succ"] == 0.0
 
 
 def test_point_cloud_is_object_points_only_and_seeded(env):

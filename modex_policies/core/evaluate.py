@@ -57,7 +57,8 @@ class EvalConfig:
 
     Attributes:
         env_id: registered Gymnasium id.
-        horizon: steps per stage episode; None = the env's default.
+        horizon: steps per stage episode (``gym.make``'s ``max_episode_steps``); None = the
+            registered one (150).
         stages: grasp stages to evaluate (paper: 1, 2, 3).
         oppositions: OSes to evaluate (paper: all four).
         trials_per_os: trials per OS per stage per seed (paper: 20).
@@ -134,15 +135,13 @@ def trial_specs(cfg: EvalConfig) -> list[TrialSpec]:
 
 def make_seqgrasp_env(stage: int, env_id: str = "SeqGrasp-v0", horizon: int | None = None,
                       **env_kwargs: Any):
-    """The default env factory: ``gymnasium.make(env_id, stage=..., horizon=...)``."""
+    """The default env factory: ``gymnasium.make(env_id, stage=..., max_episode_steps=horizon)``
+    (``None`` keeps the registered horizon)."""
     import gymnasium
 
     import seqgrasp_env  # noqa: F401  (registers SeqGrasp-v0)
 
-    kwargs = dict(env_kwargs, stage=stage)
-    if horizon is not None:
-        kwargs["horizon"] = horizon
-    return gymnasium.make(env_id, **kwargs)
+    return gymnasium.make(env_id, stage=stage, max_episode_steps=horizon, **env_kwargs)
 
 
 # ---- one trial ----------------------------------------------------------------------------

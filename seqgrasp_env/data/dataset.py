@@ -50,7 +50,10 @@ def load_episodes(root: str | Path, stages=(1, 2, 3), successful_only: bool = Tr
 #: Sidecar written next to every exported Minari dataset: names this format and its version,
 #: so that a foreign or outdated dataset is refused with a clear message.
 SIDECAR = "seqgrasp_format.json"
-MINARI_FORMAT = 1
+#: 2: infos hold reward contributions ``reward_<part>`` and ``reward_raw_<term>`` (1: raw terms
+#: as ``reward_<term>``, still read; :func:`episode_files.upgrade_reward_keys`).
+MINARI_FORMAT = 2
+MINARI_READ_FORMATS = (1, 2)
 
 
 def minari_dataset_id(stage: int) -> str:
@@ -114,7 +117,8 @@ def export_minari(root: str | Path, stage: int, minari_root: str | Path,
         minari.create_dataset_from_buffers(
             dataset_id, buffers, env="SeqGrasp-v0", algorithm_name="SeqGrasp expert (Algorithm 1)",
             data_format="hdf5", description=f"SeqGrasp-v0 stage {stage} expert demonstrations, "
-            f"format {MINARI_FORMAT}; infos hold reward terms and mj_state (mjSTATE_INTEGRATION).",
+            f"format {MINARI_FORMAT}; infos hold the reward parts (reward_<part> sum to the reward), "
+            "the raw terms (reward_raw_<term>) and mj_state (mjSTATE_INTEGRATION).",
         )
         built = tmp_root / dataset_id
         (built / SIDECAR).write_text(json.dumps(
@@ -151,9 +155,9 @@ def open_minari(stage: int, minari_root: str | Path):
     if not sidecar.exists():
         raise ValueError(f"{folder} is not a SeqGrasp dataset (no {SIDECAR})")
     meta = json.loads(sidecar.read_text())
-    if meta.get("format") != "seqgrasp-expert" or meta.get("version") != MINARI_FORMAT:
+    if meta.get("format") != "seqgrasp-expert" or meta.get("version") not in MINARI_READ_FORMATS:
         raise ValueError(f"{folder}: dataset format {meta}, this package reads "
-                         f"seqgrasp-expert version {MINARI_FORMAT}")
+                         f"seqgrasp-expert version {' or '.join(map(str, MINARI_READ_FORMATS))}")
     old = os.environ.get("MINARI_DATASETS_PATH")
     os.environ["MINARI_DATASETS_PATH"] = str(Path(minari_root).resolve())
     try:
@@ -175,7 +179,11 @@ def open_minari(stage: int, minari_root: str | Path):
 
 def load_minari_episodes(stage: int, minari_root: str | Path) -> list[Episode]:
     """The exported stage dataset as :class:`Episode` objects."""
+    import json
+
     ds = open_minari(stage, minari_root)
+    sidecar = Path(minari_root).resolve() / minari_dataset_id(stage) / SIDECAR
+    version = int(json.loads(sidecar.read_text())["version"])
     meta = list(ds.storage.get_episode_metadata(range(ds.total_episodes)))
     episodes = []
     for ep, md in zip(ds.iterate_episodes(), meta):
@@ -187,7 +195,8 @@ def load_minari_episodes(stage: int, minari_root: str | Path) -> list[Episode]:
             metadata={"object": opts.get("object"), "stage": int(opts.get("stage", stage)),
                       "os_sequence": hist + [opts.get("opposition")], "seed": md.get("seed"),
                       "success": bool(opts.get("success", True))},
-            infos={k: np.asarray(v) for k, v in ep.infos.items()},
+            infos=ef.upgrade_reward_keys({k: np.asarray(v) for k, v in ep.infos.items()},
+                                         version),
         ))
     return episodes
 

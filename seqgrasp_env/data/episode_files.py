@@ -3,11 +3,11 @@
 A collection folder ``<root>`` holds one folder per stage, ``<root>/stage<i>/``, and in it one
 file ``<job id>.npz`` per finished job (successful or not), written atomically (temporary file +
 rename, :func:`seqgrasp_env.npzio.atomic_savez`) so a killed run never leaves half a file.
-Format version 1 (``EPISODE_FORMAT``), compressed ``.npz``, no pickles:
+Format version 2 (``EPISODE_FORMAT``), compressed ``.npz``, no pickles:
 
 | key                 | shape / dtype     | meaning                                             |
 |---------------------|-------------------|-----------------------------------------------------|
-| format              | () int            | 1                                                   |
+| format              | () int            | 2                                                   |
 | stage               | () int            | the stage of the episode                            |
 | object              | () str            | catalogue name of the object grasped                |
 | opposition          | () str            | the OS of this grasp                                |
@@ -24,12 +24,17 @@ Format version 1 (``EPISODE_FORMAT``), compressed ``.npz``, no pickles:
 | obs_point_cloud     | (T+1, M, 3) f32   |                                                     |
 | actions             | (T, 22) float32   |                                                     |
 | rewards             | (T,) float32      |                                                     |
-| reward_<term>       | (T,) float32      | each term of ``seqgrasp_env.rewards.TERMS``         |
+| reward_<part>       | (T,) float32      | what each part of ``rewards.PARTS`` added to reward |
+| reward_raw_<term>   | (T,) float32      | each term's own value (``rewards.TERMS``)           |
 | init_<field>        | see state.py      | stage > 1: the start state (:func:`state_arrays`)   |
 | final_<field>       | see state.py      | successes of stages < 3: the next stage's start     |
 
 ``init_*``/``final_*`` are a :meth:`StageState.to_dict` with a prefix (``history``/``objects``
 as unicode arrays). This module is the only reader and writer of these files.
+
+Version 1 (collected before the env reported reward contributions) stored each term's own value
+as ``reward_<term>`` and no ``reward_clip``; :func:`read_episode` still reads it and renames
+those arrays ``reward_raw_<term>``, so every reader sees version 2's keys.
 """
 
 from __future__ import annotations
@@ -41,10 +46,13 @@ import numpy as np
 
 from seqgrasp_env.npzio import atomic_savez, load_checked
 from seqgrasp_env.opposition import MAX_STAGES
-from seqgrasp_env.rewards import TERMS
+from seqgrasp_env.rewards import PARTS, TERMS
 from seqgrasp_env.state import StageState
 
-EPISODE_FORMAT = 1
+EPISODE_FORMAT = 2
+#: Versions this module reads (see the module docstring for version 1).
+READ_FORMATS = (1, 2)
+_V1_REWARD_KEYS = frozenset(f"reward_{t}" for t in TERMS)
 KIND = "SeqGrasp episode file"
 #: Keys every episode file holds (a file lacking one is refused as foreign).
 REQUIRED_KEYS = ("format", "stage", "object", "opposition", "success", "obs_opposition",
@@ -133,8 +141,8 @@ def episode_arrays(stage: int, obj: str, opposition: str, seed: int, traj: dict,
     ``seqgrasp_env.data.collect.record_expert_episode``)."""
     infos = traj["infos"]
     success = bool(infos[-1]["is_success"])
-    terms = {f"reward_{t}": np.array([i[f"reward_{t}"] for i in infos[1:]], np.float32)
-             for t in TERMS}
+    keys = [f"reward_{p}" for p in PARTS] + [f"reward_raw_{t}" for t in TERMS]
+    terms = {k: np.array([i[k] for i in infos[1:]], np.float32) for k in keys}
     held = np.zeros((len(infos), MAX_STAGES - 1), dtype=bool)
     for k, i in enumerate(infos):
         held[k, : len(i["held"])] = i["held"]
@@ -169,14 +177,24 @@ def write_episode(root: str | Path, stage: int, name: str, arrays: dict) -> Path
 def read_episode(path: str | Path) -> dict[str, np.ndarray]:
     """Every array of one episode file. Corrupt, truncated, foreign (missing
     :data:`REQUIRED_KEYS`) or other-version files raise ValueError naming the file."""
-    return load_checked(path, KIND, REQUIRED_KEYS, "format", EPISODE_FORMAT)
+    data = load_checked(path, KIND, REQUIRED_KEYS, "format", READ_FORMATS)
+    return upgrade_reward_keys(data, int(data["format"]))
+
+
+def upgrade_reward_keys(data: dict, version: int) -> dict:
+    """Version-1 data (episode files, Minari infos) stored the raw term values as
+    ``reward_<term>``: rename them ``reward_raw_<term>``; version 2 passes unchanged."""
+    if version != 1:
+        return data
+    return {(f"reward_raw_{k[len('reward_'):]}" if k in _V1_REWARD_KEYS else k): v
+            for k, v in data.items()}
 
 
 def read_header(path: str | Path) -> dict[str, np.ndarray]:
     """The per-episode fields of a file (object, OS, history, seed, success, ``init_*``,
     ``final_*``, ...), without decompressing the per-step arrays; same checks and messages as
     :func:`read_episode` (a damaged per-step array is only found by a full read)."""
-    return load_checked(path, KIND, REQUIRED_KEYS, "format", EPISODE_FORMAT,
+    return load_checked(path, KIND, REQUIRED_KEYS, "format", READ_FORMATS,
                         keep=lambda k: k not in _STEP_KEYS and not k.startswith(_STEP_PREFIXES))
 
 

@@ -1,0 +1,67 @@
+"""How ``SeqGrasp-v0`` is made by ``gymnasium.make``: the entry point and its env checker.
+
+Gymnasium's ``PassiveEnvChecker`` marks its first ``reset`` as checked before the env runs it,
+so when that first reset raises (a bad option, e.g. an OS that is already in the grasp history)
+the checker keeps no reset data and every later ``step`` fails with ``TypeError: cannot unpack
+non-iterable NoneType`` (gymnasium 1.4, ``wrappers/common.py``). SeqGrasp's reset raises on bad
+options by design, so the registration disables Gymnasium's default checker and the entry point
+applies :class:`ResetSafeEnvChecker` instead: the same checks, with a first reset that only
+counts once it succeeded. ``gym.make("SeqGrasp-v0")`` thus stays checked and stays usable
+after a refused reset.
+
+The horizon is ``max_episode_steps`` (:data:`SeqGraspEnv.DEFAULT_HORIZON` = 150), applied by
+Gymnasium's ``TimeLimit``; ``gym.make(..., max_episode_steps=H)`` changes it, and
+``env.spec.max_episode_steps`` reports it.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import gymnasium
+from gymnasium.envs.registration import EnvSpec, register, registry
+
+ENV_ID = "SeqGrasp-v0"
+#: Steps of one stage episode (7.5 s at 20 Hz): the registered ``max_episode_steps``.
+DEFAULT_HORIZON = 150
+
+
+class ResetSafeEnvChecker(gymnasium.wrappers.PassiveEnvChecker):
+    """Gymnasium's passive env checker, except that a first ``reset`` that raises is not
+    counted as the checked one."""
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        first = not self.checked_reset
+        try:
+            return super().reset(seed=seed, options=options)
+        except Exception:
+            if first:
+                self.checked_reset = False
+            raise
+
+    @property
+    def spec(self) -> EnvSpec | None:
+        # The checker comes from the entry point; the spec must not ask make() for a second one.
+        env_spec = self.env.spec
+        if env_spec is None:
+            return None
+        env_spec = copy.deepcopy(env_spec)
+        env_spec.disable_env_checker = True
+        return env_spec
+
+
+def make_env(**kwargs: Any) -> gymnasium.Env:
+    """Entry point of ``SeqGrasp-v0``: a :class:`SeqGraspEnv` inside :class:`ResetSafeEnvChecker`."""
+    from seqgrasp_env.env import SeqGraspEnv
+
+    return ResetSafeEnvChecker(SeqGraspEnv(**kwargs))
+
+
+def register_envs() -> None:
+    """Register ``SeqGrasp-v0`` (idempotent). A string entry point keeps the registration free
+    of MuJoCo imports and lets Minari's ``recover_environment()`` find the env again."""
+    if ENV_ID in registry:
+        return
+    register(id=ENV_ID, entry_point="seqgrasp_env.registration:make_env",
+             max_episode_steps=DEFAULT_HORIZON, disable_env_checker=True)
