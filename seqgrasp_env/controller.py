@@ -14,6 +14,13 @@ ratio 1) are robosuite's ``controllers/config/default/parts/osc_pose.json``; tor
 
 The controller runs between ``mj_step1`` and ``mj_step2`` so that every quantity belongs to
 the current state (no one-step lag).
+
+:class:`PluginOSC` is the same law compiled into the model as the MuJoCo actuator plugin
+``seqgrasp.osc`` (``seqgrasp_env/native/osc_plugin.c``, ``SceneConfig(arm_actuation=
+"osc_plugin")``): MuJoCo evaluates it inside ``mj_fwdActuation`` on the same state, so a
+control step is one ``mujoco.mj_step(m, d, nstep)`` with no Python per physics step; the class
+only writes the target into the arm actuators' ``ctrl``. ``benchmarks/osc_equivalence.py``
+compares the two.
 """
 
 from __future__ import annotations
@@ -134,3 +141,73 @@ class OperationalSpaceController:
             tau += tau_null - jac.T @ (lam @ (jm @ tau_null))
         tau += bias
         return np.clip(tau, -self.torque_limit, self.torque_limit)
+
+
+class PluginOSC:
+    """Target interface of the OSC compiled into the model (``SceneConfig.arm_actuation =
+    "osc_plugin"``, the ``seqgrasp.osc`` actuator plugin of ``seqgrasp_env/native``).
+
+    The law is :class:`OperationalSpaceController`'s, evaluated by MuJoCo inside
+    ``mj_fwdActuation`` at every physics step, so a control step is one
+    ``mujoco.mj_step(model, data, nstep)``. The gains, clipping, rest posture and controlled
+    site live in the plugin instance's config attributes (:attr:`config` reads them back);
+    the target lives in the 7 arm actuators' ``ctrl``: position (3) then quaternion (4, w x y z).
+
+    Args:
+        model, data: a model built with ``arm_actuation="osc_plugin"`` and its data.
+        arm_act: (7,) ids of the arm actuators (all referencing one ``seqgrasp.osc`` instance).
+        site: id of the controlled site, for :meth:`pose_error` (default: the plugin's site).
+    """
+
+    def __init__(self, model, data, arm_act, site: int | None = None):
+        from seqgrasp_env.native import plugin_config
+
+        arm_act = np.sort(np.asarray(arm_act))
+        inst = model.actuator_plugin[arm_act]
+        if len(arm_act) != 7 or np.any(inst < 0) or np.any(inst != inst[0]):
+            raise ValueError("PluginOSC needs the 7 arm actuators of one seqgrasp.osc instance; "
+                             "build the scene with SceneConfig(arm_actuation='osc_plugin')")
+        self.model, self.data, self.arm_act = model, data, arm_act
+        self.instance = int(inst[0])
+        attrs = plugin_config(model, self.instance)
+        self.site = site if site is not None else mujoco.mj_name2id(
+            model, mujoco.mjtObj.mjOBJ_SITE, attrs["site"])
+        self.config = OSCConfig(
+            kp_pos=float(attrs["kp_pos"]), kp_ori=float(attrs["kp_ori"]),
+            damping_ratio=float(attrs["damping_ratio"]), kp_null=float(attrs["kp_null"]),
+            max_pos_error=float(attrs["max_pos_error"]),
+            max_ori_error=float(attrs["max_ori_error"]))
+        self.rest_posture = np.array(attrs["rest"].split(), dtype=np.float64)
+        self.ctrl_ids = model.actuator_ctrladr[arm_act].copy()
+        self._pos_ids, self._quat_ids = self.ctrl_ids[:3], self.ctrl_ids[3:]
+        self._gear = model.actuator_gear[arm_act, 0].copy()
+        self._quat = np.zeros(4)
+        self._err_ori = np.zeros(3)
+
+    def set_target(self, pos: np.ndarray, quat: np.ndarray) -> None:
+        """Write the hand-base target (world position, unit quaternion w x y z) to ctrl."""
+        self.data.ctrl[self._pos_ids] = pos
+        self.data.ctrl[self._quat_ids] = quat
+
+    @property
+    def target_pos(self) -> np.ndarray:
+        return self.data.ctrl[self._pos_ids].copy()
+
+    @property
+    def target_quat(self) -> np.ndarray:
+        return self.data.ctrl[self._quat_ids].copy()
+
+    def pose_error(self) -> np.ndarray:
+        """(6,) [position error, rotation-vector error] of the site, world frame (unclipped)."""
+        d = self.data
+        e = np.empty(6)
+        e[:3] = self.target_pos - d.site_xpos[self.site]
+        xmat = d.site_xmat[self.site]
+        mujoco.mju_mat2Quat(self._quat, xmat)
+        e[3:] = orientation_error(self.target_quat, self._quat, xmat, out=self._err_ori)
+        return e
+
+    def torque(self) -> np.ndarray:
+        """(7,) joint torques of the last evaluation (``mj_forward``, or the start of the last
+        ``mj_step``), clipped to the limits."""
+        return self.data.actuator_force[self.model.actuator_outadr[self.arm_act]] * self._gear

@@ -22,7 +22,7 @@ from seqgrasp_env.spaces import ARM_DOF, HAND_DOF, MAX_STAGES
 
 #: Home posture: hand base (palm origin) at (0.50, 0, 0.30), palm facing the table, fingers
 #: along +x. Found with damped-least-squares IK (tests/test_models.py re-checks the pose).
-ARM_HOME = np.array([0.0, -0.171062, 0.0, -2.492887, 0.0, 2.321825, 0.0])
+ARM_HOME = np.array(panda.HOME_QPOS)  # (0, -0.171062, 0, -2.492887, 0, 2.321825, 0)
 #: Open hand: fingers straight, thumb at the low end of its rotation range.
 HAND_HOME = np.zeros(HAND_DOF)
 HAND_HOME[12] = 0.3
@@ -71,6 +71,11 @@ class Physics:
         self.hand_act = np.array([aid(f"{n[:2]}a{n[-1]}") for n in allegro.JOINT_NAMES])
         self._robot_qpos_ids = np.concatenate([self.arm_qpos, self.hand_qpos])
         self.arm_torque_limit = m.actuator_ctrlrange[self.arm_act, 1].copy()
+        #: "motor" (ctrl = torques from the Python controller) or "osc_plugin" (ctrl = the
+        #: hand-base target of the seqgrasp.osc actuator plugin), SceneConfig.arm_actuation.
+        self.arm_actuation = scene_config.arm_actuation
+        if self.arm_actuation == "osc_plugin":  # ctrl is a pose target: limits in forcerange
+            self.arm_torque_limit = m.actuator_forcerange[self.arm_act, 1].copy()
 
         self.hand_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "hand_base")
         self.palm_centre_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "palm_centre")
@@ -107,6 +112,15 @@ class Physics:
             self.geom_slot[g] = s
         self.slot_objects: list[str | None] = [None] * MAX_STAGES
         self.active_slot_geom = np.full(MAX_STAGES, -1, dtype=np.int64)
+        # One code per geom for the contact pass: slot s -> s, hand part p -> S + p, the table
+        # -> S + P, anything else -> S + P + 1 (a sink row/column nobody reads).
+        n_parts = len(HAND_PARTS)
+        self._code_table = MAX_STAGES + n_parts
+        self.geom_code = np.full(m.ngeom, self._code_table + 1, dtype=np.int64)
+        self.geom_code[self.geom_slot >= 0] = self.geom_slot[self.geom_slot >= 0]
+        self.geom_code[self.hand_geoms] = MAX_STAGES + self.geom_hand_part[self.hand_geoms]
+        self.geom_code[self.table_geom] = self._code_table
+        self._touch = np.zeros((self._code_table + 2,) * 2, dtype=bool)
 
     # ------------------------------------------------------------------ object slots
     def configure_slots(self, objects: list[str | None]) -> None:
@@ -180,26 +194,18 @@ class Physics:
 
     # ------------------------------------------------------------------ contacts
     def contacts(self) -> ContactSummary:
-        """Vectorised summary of the current contacts (no Python loop over contacts)."""
-        d = self.data
-        n = d.ncon
-        hand_part = np.zeros((MAX_STAGES, len(HAND_PARTS)), dtype=bool)
-        table = np.zeros(MAX_STAGES, dtype=bool)
-        if n == 0:
-            return ContactSummary(hand_part, table, False)
-        geom = d.contact.geom[:n]
-        g1, g2 = geom[:, 0], geom[:, 1]
-        s1, s2 = self.geom_slot[g1], self.geom_slot[g2]
-        p1, p2 = self.geom_hand_part[g1], self.geom_hand_part[g2]
-        for sa, pb in ((s1, p2), (s2, p1)):
-            mask = (sa >= 0) & (pb >= 0)
-            hand_part[sa[mask], pb[mask]] = True
-        for sa, gb in ((s1, g2), (s2, g1)):
-            mask = (sa >= 0) & (gb == self.table_geom)
-            table[sa[mask]] = True
-        hand_table = bool(np.any(((p1 >= 0) & (g2 == self.table_geom))
-                                 | ((p2 >= 0) & (g1 == self.table_geom))))
-        return ContactSummary(hand_part, table, hand_table)
+        """Vectorised summary of the current contacts: one lookup of both geoms' codes and one
+        scatter into a (code x code) touch matrix, no Python loop over contacts."""
+        n = self.data.ncon
+        touch = self._touch
+        touch[:] = False
+        if n:
+            codes = self.geom_code[self.data.contact.geom[:n]]
+            touch[codes[:, 0], codes[:, 1]] = True
+            touch |= touch.T
+        s, t = MAX_STAGES, self._code_table
+        return ContactSummary(touch[:s, s:t].copy(), touch[:s, t].copy(),
+                              bool(touch[s:t, t].any()))
 
     def hand_table_clearance(self) -> float:
         """Lowest point of the hand's collision geoms above the table top (m), from AABBs.
@@ -209,12 +215,12 @@ class Physics:
         """
         d, m = self.data, self.model
         g = self.hand_geoms
-        centre = d.geom_xpos[g] + np.einsum("nij,nj->ni", d.geom_xmat[g].reshape(-1, 3, 3),
-                                            m.geom_aabb[g, :3])
+        z_axis = d.geom_xmat[g, 6:9]  # world z row of each geom's rotation (row-major 3x3)
+        aabb = m.geom_aabb[g]
+        centre_z = d.geom_xpos[g, 2] + (z_axis * aabb[:, :3]).sum(axis=1)
         # Vertical half-extent of each rotated box: |R[2, :]| . half-sizes.
-        ext = np.einsum("nj,nj->n", np.abs(d.geom_xmat[g].reshape(-1, 3, 3)[:, 2, :]),
-                        m.geom_aabb[g, 3:])
-        return float(np.min(centre[:, 2] - ext) - TABLE_TOP_Z)
+        ext = (np.abs(z_axis) * aabb[:, 3:]).sum(axis=1)
+        return float(np.min(centre_z - ext) - TABLE_TOP_Z)
 
     def is_unstable(self) -> bool:
         """True if the state holds NaN/inf or MuJoCo raised a bad-state warning."""

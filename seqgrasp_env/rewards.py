@@ -84,9 +84,15 @@ class RewardConfig:
         return cls(**{f"use_{t}": False for t in terms}, **kwargs)
 
 
+def _clip(x: float, lo: float, hi: float) -> float:
+    """``np.clip`` for one float (the terms run at every env step; numpy's scalar overhead is
+    most of their cost). NaN stays NaN, as with ``np.clip``."""
+    return min(max(float(x), lo), hi)
+
+
 def lift_score(dz: float, lift_height: float = 0.10) -> float:
     """Normalised lift h in [0, 1]: target rise over its resting height / lift_height."""
-    return float(np.clip(dz / lift_height, 0.0, 1.0))
+    return _clip(dz / lift_height, 0.0, 1.0)
 
 
 def reward_succ(r_succ: float) -> float:
@@ -102,7 +108,7 @@ def reward_ina(idle_q: np.ndarray, idle_q0: np.ndarray) -> float:
     idle_q, idle_q0 = np.asarray(idle_q, float), np.asarray(idle_q0, float)
     if idle_q.size == 0:
         return 0.0
-    return float(np.mean(np.abs(idle_q - idle_q0)))
+    return float(np.abs(idle_q - idle_q0).sum()) / idle_q.size
 
 
 def reward_grasp(part_dist: np.ndarray, part_contact: np.ndarray, lift: float,
@@ -117,9 +123,10 @@ def reward_grasp(part_dist: np.ndarray, part_contact: np.ndarray, lift: float,
     """
     part_dist = np.maximum(np.asarray(part_dist, float), 0.0)
     part_contact = np.asarray(part_contact, bool)
-    reach = float(np.mean(1.0 - np.tanh(part_dist / reach_scale)))
-    contact = float(np.mean(part_contact))
-    lifted = lift if part_contact.any() else 0.0
+    reach = float((1.0 - np.tanh(part_dist / reach_scale)).sum()) / part_dist.size
+    n_contact = int(np.count_nonzero(part_contact))
+    contact = n_contact / part_contact.size
+    lifted = lift if n_contact else 0.0
     return w_reach * reach + w_contact * contact + w_lift * lifted
 
 
@@ -137,7 +144,7 @@ def reward_maintain(target_contact: bool, held: np.ndarray, drift: np.ndarray,
     held, drift = np.asarray(held, bool), np.asarray(drift, float)
     if held.size == 0 or not target_contact:
         return 0.0
-    return float(w_maintain * held.mean() * np.exp(-np.max(drift) / scale))
+    return float(w_maintain * (np.count_nonzero(held) / held.size) * np.exp(-drift.max() / scale))
 
 
 def reward_avoid(hand_table: bool, clearance: float, off_os_contact: bool,
@@ -152,7 +159,7 @@ def reward_avoid(hand_table: bool, clearance: float, off_os_contact: bool,
         off_os_contact: a finger not in f_i touches the target now.
         os_contact_made: an OS part has touched the target earlier in this stage.
     """
-    near = float(np.clip((near_distance - clearance) / near_distance, 0.0, 1.0))
+    near = _clip((near_distance - clearance) / near_distance, 0.0, 1.0)
     off = bool(off_os_contact) and not bool(os_contact_made)
     return w_table * float(bool(hand_table)) + w_near * near + w_off_os * float(off)
 
@@ -161,7 +168,7 @@ def combine(terms: dict[str, float], solved: bool, cfg: RewardConfig) -> float:
     """r_base from the (already switched) term values and the success condition."""
     if solved:
         return terms["succ"] - cfg.lambda_ina * terms["ina"]
-    return float(np.clip(terms["grasp"] + terms["maintain"] - terms["avoid"], cfg.r_min, cfg.r_max))
+    return _clip(terms["grasp"] + terms["maintain"] - terms["avoid"], cfg.r_min, cfg.r_max)
 
 
 def contributions(terms: dict[str, float], solved: bool, cfg: RewardConfig) -> dict[str, float]:

@@ -122,7 +122,23 @@ class SeqGraspTask:
         if opposition == "f4":  # ring against the palm: the palm is an active part
             self._active_parts.append(HAND_PARTS.index("palm"))
         self._off_os_fingers = [FINGERS.index(f) for f in FINGERS if f not in fingers]
+        self._cache_stage_indices()
         return action
+
+    def _cache_stage_indices(self) -> None:
+        """Index arrays and constants that stay fixed within a stage, so that :meth:`evaluate`
+        is a handful of array reads (it runs at every env step)."""
+        p, ep, cfg = self.physics, self.ep, self.reward_config
+        part_sites = np.append(p.tip_sites, p.palm_centre_site)  # HAND_PARTS order
+        self._active_sites = part_sites[self._active_parts]
+        self._active_parts_arr = np.asarray(self._active_parts, dtype=np.int64)
+        self._off_os_arr = np.asarray(self._off_os_fingers, dtype=np.int64)
+        self._held_slot_arr = np.asarray(ep.held_slots, dtype=np.int64)
+        self._held_bodies = p.slot_body[self._held_slot_arr]
+        self._target_body = int(p.slot_body[ep.target_slot])
+        self._target_half_width = get_object(ep.objects[-1]).half_width
+        self._idle_qpos = p.hand_qpos[ep.idle_joints]
+        self._enabled = {k: cfg.enabled(k) for k in R.TERMS}
 
     def _place_target(self, rng: np.random.Generator, slot: int, obj) -> float:
         """Sample the target pose on the table, clear of the hand and held objects."""
@@ -153,10 +169,12 @@ class SeqGraspTask:
                 return False
         return True
 
-    def _held_relative_positions(self, slots: list[int]) -> np.ndarray:
+    def _held_relative_positions(self, slots) -> np.ndarray:
         """Positions of the given slots in the hand-base frame, (K, 3)."""
-        pos, rot = self.physics.hand_pose()
-        return np.array([rot.T @ (self.physics.slot_pos(s) - pos) for s in slots]).reshape(-1, 3)
+        p = self.physics
+        d = p.data
+        rot = d.site_xmat[p.hand_site].reshape(3, 3)
+        return (d.xpos[p.slot_body[np.asarray(slots, dtype=np.int64)]] - d.site_xpos[p.hand_site]) @ rot
 
     # ------------------------------------------------------------------ observation
     def observe(self, rng: np.random.Generator, with_point_cloud: bool) -> tuple[dict, int]:
@@ -183,44 +201,45 @@ class SeqGraspTask:
     def evaluate(self) -> dict:
         """Hold flags, success and every reward term for the current state."""
         p, ep, cfg = self.physics, self.ep, self.reward_config
+        d = p.data
         c = p.contacts()
         t = ep.target_slot
-        held_slots = ep.held_slots
-        held = np.array([c.hand_part[s].any() and not c.table[s] for s in held_slots], dtype=bool)
+        held_slots = self._held_slot_arr
+        held = c.hand_part[held_slots].any(axis=1) & ~c.table[held_slots]
         target_in_hand = bool(c.hand_part[t].any() and not c.table[t])
-        dz = float(p.slot_pos(t)[2] - ep.target_rest_z)
+        centre = d.xpos[self._target_body]
+        dz = float(centre[2] - ep.target_rest_z)
         lift = R.lift_score(dz, cfg.lift_height)
-        lifted = dz >= cfg.lift_height
-        success = bool(lifted and target_in_hand and held.all())
+        success = bool(dz >= cfg.lift_height and target_in_hand and held.all())
 
-        target = get_object(p.slot_objects[t])
-        centre = p.slot_pos(t)
-        part_pos = np.vstack([p.fingertips(), p.palm_centre()[None]])[self._active_parts]
-        part_dist = np.linalg.norm(part_pos - centre, axis=1) - target.half_width
-        part_contact = c.hand_part[t, self._active_parts]
-        if part_contact.any():
+        part_dist = np.linalg.norm(d.site_xpos[self._active_sites] - centre, axis=1) \
+            - self._target_half_width
+        part_contact = c.hand_part[t, self._active_parts_arr]
+        touching = bool(part_contact.any())
+        if touching:
             ep.os_contact_made = True
-        off_os_contact = bool(c.hand_part[t, self._off_os_fingers].any())
-        rel = self._held_relative_positions(held_slots)
-        drift = np.linalg.norm(rel - ep.held_rel0, axis=1) if held_slots else np.zeros(0)
-        idle_q = p.data.qpos[p.hand_qpos[ep.idle_joints]]
-        clearance = p.hand_table_clearance()
+        off_os_contact = bool(c.hand_part[t, self._off_os_arr].any())
+        if held_slots.size:
+            rel = (d.xpos[self._held_bodies] - d.site_xpos[p.hand_site]) \
+                @ d.site_xmat[p.hand_site].reshape(3, 3)
+            drift = np.linalg.norm(rel - ep.held_rel0, axis=1)
+        else:
+            drift = np.zeros(0)
 
         raw = {
             "succ": R.reward_succ(cfg.r_succ),
-            "ina": R.reward_ina(idle_q, ep.idle_q0),
+            "ina": R.reward_ina(d.qpos[self._idle_qpos], ep.idle_q0),
             "grasp": R.reward_grasp(part_dist, part_contact, lift, cfg.reach_scale, cfg.w_reach,
                                     cfg.w_contact, cfg.w_lift),
-            "maintain": R.reward_maintain(bool(part_contact.any()), held, drift, cfg.w_maintain,
+            "maintain": R.reward_maintain(touching, held, drift, cfg.w_maintain,
                                           cfg.maintain_scale),
-            "avoid": R.reward_avoid(c.hand_table, clearance, off_os_contact,
-                                    ep.os_contact_made and not part_contact.any(),
+            "avoid": R.reward_avoid(c.hand_table, p.hand_table_clearance(), off_os_contact,
+                                    ep.os_contact_made and not touching,
                                     cfg.w_table, cfg.w_near, cfg.near_distance, cfg.w_off_os),
         }
-        terms = {k: (v if cfg.enabled(k) else 0.0) for k, v in raw.items()}
-        reward = R.combine(terms, success, cfg)
+        terms = {k: (v if self._enabled[k] else 0.0) for k, v in raw.items()}
         return {
-            "reward": reward,
+            "reward": R.combine(terms, success, cfg),
             "terms": terms,
             "contributions": R.contributions(terms, success, cfg),
             "is_success": success,

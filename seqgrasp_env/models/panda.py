@@ -5,6 +5,11 @@ Kinematics, joint limits, joint dynamics and inertials are those of MuJoCo Menag
 Franka's torque limits (+-87 N m on joints 1-4, +-12 N m on 5-7, Franka's control-parameter
 docs, equal to Menagerie's forcerange); the operational-space
 controller (``seqgrasp_env.controller``) supplies the torques, gravity compensation included.
+Two actuations (``add_panda(actuation=...)``): ``"motor"``, torque motors whose ``ctrl`` the
+Python controller writes at every physics step, and ``"osc_plugin"``, the same law compiled
+into the MuJoCo actuator plugin ``seqgrasp.osc`` (``seqgrasp_env/native``): the 7 actuators'
+``ctrl`` then carry the hand-base target (position 3, quaternion w x y z 4) and MuJoCo
+evaluates the controller inside its own step.
 Collision geometry: Menagerie has meshes only, so each link gets capsules sized from the
 extents of Menagerie's collision meshes; they collide with the table and the objects only.
 """
@@ -14,12 +19,19 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from seqgrasp_env.controller import OSCConfig
+
 JOINT_NAMES: tuple[str, ...] = tuple(f"joint{k}" for k in range(1, 8))
 JOINT_RANGES = np.array(
     [(-2.8973, 2.8973), (-1.7628, 1.7628), (-2.8973, 2.8973), (-3.0718, -0.0698),
      (-2.8973, 2.8973), (-0.0175, 3.7525), (-2.8973, 2.8973)]
 )
 TORQUE_LIMITS = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
+#: Home posture (``seqgrasp_env.physics.ARM_HOME``, documented there); also the OSC's
+#: null-space rest posture.
+HOME_QPOS = (0.0, -0.171062, 0.0, -2.492887, 0.0, 2.321825, 0.0)
+#: Arm actuation modes of :func:`add_panda`.
+ARM_ACTUATIONS = ("motor", "osc_plugin")
 FLANGE_OFFSET = 0.107  #: link7 origin -> flange along link7 z (Menagerie; Franka's DH flange d)
 
 _S = 0.7071068
@@ -68,14 +80,19 @@ _CAPSULES = {
 
 def add_panda(
     parent: mujoco.MjsBody, spec: mujoco.MjSpec, *, contype: int = 8, conaffinity: int = 1 | 2,
-    rgba=(0.95, 0.95, 0.95, 1.0),
+    rgba=(0.95, 0.95, 0.95, 1.0), actuation: str = "motor", osc_site: str | None = None,
+    osc_rest=None, osc_config: OSCConfig | None = None,
 ) -> mujoco.MjsBody:
     """Add the arm under ``parent`` (base frame = parent frame). Returns link7.
 
-    Creates joints ``joint1..7`` (armature 0.1, damping 1 as Menagerie), motors ``motor1..7``
-    with ctrlrange = Franka's torque limits, and the site ``flange`` (link7 + 0.107 m along z,
-    no rotation: Franka's link8 / the DH flange).
+    Creates joints ``joint1..7`` (armature 0.1, damping 1 as Menagerie), actuators
+    ``motor1..7`` and the site ``flange`` (link7 + 0.107 m along z, no rotation: Franka's
+    link8 / the DH flange). ``actuation="motor"``: torque motors with ctrlrange = Franka's
+    torque limits. ``actuation="osc_plugin"``: see :func:`add_osc_plugin_actuators`
+    (``osc_site``, ``osc_rest`` and ``osc_config`` are its arguments).
     """
+    if actuation not in ARM_ACTUATIONS:
+        raise ValueError(f"actuation must be one of {ARM_ACTUATIONS}, got {actuation!r}")
     body = parent.add_body(name="link0")
     bodies = [("link0", body)]
     for name, pos, quat in _CHAIN:
@@ -103,6 +120,11 @@ def add_panda(
     # Menagerie excludes link0-link1 contacts (2025-07-02); our arm has no self-collision anyway.
     link7 = bodies[-1][1]
     link7.add_site(name="flange", pos=[0, 0, FLANGE_OFFSET], size=[0.005], group=4)
+    if actuation == "osc_plugin":
+        if osc_site is None or osc_rest is None:
+            raise ValueError("actuation='osc_plugin' needs osc_site and osc_rest")
+        add_osc_plugin_actuators(spec, osc_site, osc_rest, osc_config or OSCConfig())
+        return link7
     for k, limit in enumerate(TORQUE_LIMITS, start=1):
         act = spec.add_actuator(name=f"motor{k}", target=f"joint{k}",
                                 trntype=mujoco.mjtTrn.mjTRN_JOINT)
@@ -110,6 +132,53 @@ def add_panda(
         act.ctrllimited = True
         act.ctrlrange = [-limit, limit]
     return link7
+
+
+def osc_plugin_config(site: str, rest, config: OSCConfig = OSCConfig()) -> dict[str, str]:
+    """The ``seqgrasp.osc`` instance attributes for a controlled site, posture and gains."""
+    rest = np.asarray(rest, dtype=np.float64).reshape(-1)
+    if rest.shape != (len(JOINT_NAMES),):
+        raise ValueError(f"rest posture needs {len(JOINT_NAMES)} values, got {rest.shape}")
+    if config.update_every != 1:
+        raise ValueError("the osc_plugin actuation evaluates the OSC at every physics step; "
+                         f"OSCConfig.update_every must be 1, got {config.update_every}")
+    num = repr  # shortest string that round-trips the float64 exactly
+    return {
+        "site": site,
+        "kp_pos": num(float(config.kp_pos)), "kp_ori": num(float(config.kp_ori)),
+        "damping_ratio": num(float(config.damping_ratio)),
+        "kp_null": num(float(config.kp_null)),
+        "max_pos_error": num(float(config.max_pos_error)),
+        "max_ori_error": num(float(config.max_ori_error)),
+        "rest": " ".join(num(float(v)) for v in rest),
+        "torque_limit": " ".join(num(float(v)) for v in TORQUE_LIMITS),
+    }
+
+
+def add_osc_plugin_actuators(spec: mujoco.MjSpec, site: str, rest,
+                             config: OSCConfig = OSCConfig()) -> mujoco.MjsPlugin:
+    """Drive ``joint1..7`` with one ``seqgrasp.osc`` plugin instance (``osc_arm``).
+
+    Loads (building it on first use) the plugin library, adds the instance with the
+    gains, clipping and rest posture as config attributes, and the actuators ``motor1..7``
+    (joint transmission, gear 1) that reference it: their ``ctrl`` carry the target of
+    ``site`` (position 3, quaternion 4), not torques, so they are not ctrl-limited; their
+    forcerange is Franka's torque limits (the plugin clips to them too).
+    """
+    from seqgrasp_env.native import OSC_PLUGIN_NAME, load_osc_plugin
+
+    load_osc_plugin()
+    spec.activate_plugin(OSC_PLUGIN_NAME)
+    plugin = spec.add_plugin(name="osc_arm", plugin_name=OSC_PLUGIN_NAME, active=True)
+    plugin.config = osc_plugin_config(site, rest, config)
+    for k, limit in enumerate(TORQUE_LIMITS, start=1):
+        act = spec.add_actuator(name=f"motor{k}", target=f"joint{k}",
+                                trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        act.plugin = plugin
+        act.ctrllimited = False
+        act.forcelimited = True
+        act.forcerange = [-limit, limit]
+    return plugin
 
 
 def build_arm_only() -> mujoco.MjSpec:

@@ -27,8 +27,9 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from seqgrasp_env.controller import OSCConfig
 from seqgrasp_env.models.allegro import AllegroConfig, add_allegro
-from seqgrasp_env.models.panda import add_panda
+from seqgrasp_env.models.panda import ARM_ACTUATIONS, HOME_QPOS, add_panda
 from seqgrasp_env.objects import CATALOGUE
 from seqgrasp_env.spaces import MAX_STAGES
 
@@ -77,6 +78,20 @@ class SceneConfig:
     render_width: int = 480
     render_height: int = 360
     hand: AllegroConfig = AllegroConfig()
+    #: How the arm is driven: ``"motor"``, torque motors fed by the Python OSC at every
+    #: physics step (``seqgrasp_env.controller.OperationalSpaceController``), or
+    #: ``"osc_plugin"``, the same law inside MuJoCo's step as the ``seqgrasp.osc`` actuator
+    #: plugin (``seqgrasp_env/native``; the arm's ctrl = hand-base target, see
+    #: ``seqgrasp_env.controller.PluginOSC``), so a control step is one ``mj_step(m, d, n)``.
+    arm_actuation: str = "motor"
+    #: Gains of the in-model OSC (``"osc_plugin"`` only; the motor actuation takes its gains
+    #: from the Python controller). ``update_every`` must be 1.
+    osc: OSCConfig = OSCConfig()
+
+    def __post_init__(self) -> None:
+        if self.arm_actuation not in ARM_ACTUATIONS:
+            raise ValueError(f"SceneConfig.arm_actuation must be one of {ARM_ACTUATIONS}, "
+                             f"got {self.arm_actuation!r}")
 
 
 def look_at_quat(pos, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
@@ -151,7 +166,9 @@ def build_scene_spec(cfg: SceneConfig = SceneConfig()) -> mujoco.MjSpec:
                    pos=[0, 0, -0.75], contype=0, conaffinity=0, group=0,
                    rgba=[0.3, 0.3, 0.33, 1])
 
-    link7 = add_panda(world, spec, contype=ARM_BIT, conaffinity=TABLE_BIT | OBJECT_BIT)
+    link7 = add_panda(world, spec, contype=ARM_BIT, conaffinity=TABLE_BIT | OBJECT_BIT,
+                      actuation=cfg.arm_actuation, osc_site="hand_base", osc_rest=HOME_QPOS,
+                      osc_config=cfg.osc)
     adapter = link7.add_body(name="adapter", pos=[0, 0, 0.107])
     adapter.add_geom(
         name="adapter_collision", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
