@@ -6,6 +6,7 @@ The physics lives in ``physics.py``, the task (set-up, observation, success, rew
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import sys
 from typing import Any
@@ -14,7 +15,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from seqgrasp_env.controller import OperationalSpaceController, OSCConfig
+from seqgrasp_env.controller import OperationalSpaceController, OSCConfig, PluginOSC
 from seqgrasp_env.models.scene import SceneConfig
 from seqgrasp_env.objects import OBJECT_NAMES, get_object
 from seqgrasp_env.opposition import OPPOSITION_SPACES, os_name, validate_new_os
@@ -60,7 +61,9 @@ class SeqGraspEnv(gym.Env):
 
     Out-of-range actions are clipped (``info["action_clipped"]`` counts clipped entries);
     NaN/inf or a wrong shape raise ``ValueError``. Control runs at 20 Hz (``frame_skip`` = 25
-    physics steps of 0.002 s); the OSC runs at every physics step.
+    physics steps of 0.002 s); the OSC runs at every physics step, inside MuJoCo's step (the
+    ``seqgrasp.osc`` actuator plugin; ``SceneConfig(arm_actuation="motor")`` runs the same law
+    in Python instead).
 
     Reward: the paper's r_base (``seqgrasp_env.rewards``). ``info["reward_<part>"]`` is what each
     term contributed this step (0 for the branch not taken, penalties negative) plus
@@ -143,20 +146,26 @@ class SeqGraspEnv(gym.Env):
         self.init_state_bank_path = init_state_bank
         self._bank = None
 
-        self.physics = Physics(scene_config or SceneConfig())
+        scene_config = scene_config or SceneConfig()
+        if osc_config is not None:  # the in-model OSC takes its gains from the scene
+            scene_config = dataclasses.replace(scene_config, osc=osc_config)
+        self.physics = Physics(scene_config)
         pc_cfg = point_cloud_config or PointCloudConfig(n_points=n_points)
         self.sensor = PointCloudSensor(self.physics.model, pc_cfg)
         self.reward_config = reward_config or RewardConfig()
         self.task = SeqGraspTask(self.physics, self.reward_config, self.sensor,
                                  placement_config or PlacementConfig())
         p = self.physics
-        self.controller = OperationalSpaceController(
-            p.model, p.data, p.hand_site, p.arm_dof, p.arm_qpos, p.arm_torque_limit, ARM_HOME,
-            osc_config or OSCConfig(),
-        )
-        if frame_skip % self.controller.config.update_every:
-            raise ValueError(f"frame_skip {frame_skip} is not a multiple of "
-                             f"OSCConfig.update_every {self.controller.config.update_every}")
+        self._in_model_osc = p.arm_actuation == "osc_plugin"
+        if self._in_model_osc:
+            self.controller = PluginOSC(p.model, p.data, p.arm_act, p.hand_site)
+        else:
+            self.controller = OperationalSpaceController(
+                p.model, p.data, p.hand_site, p.arm_dof, p.arm_qpos, p.arm_torque_limit, ARM_HOME,
+                scene_config.osc)
+            if frame_skip % self.controller.config.update_every:
+                raise ValueError(f"frame_skip {frame_skip} is not a multiple of "
+                                 f"OSCConfig.update_every {self.controller.config.update_every}")
         self.dt = p.model.opt.timestep * frame_skip
 
         self.observation_space = observation_space(pc_cfg.n_points)
@@ -247,9 +256,12 @@ class SeqGraspEnv(gym.Env):
         self.physics.data.ctrl[self.physics.hand_act] = hand
 
     def _simulate(self) -> bool:
-        """Run ``frame_skip`` physics steps; False as soon as the state blows up."""
+        """Run ``frame_skip`` physics steps; False if the state blew up."""
         p, ctrl = self.physics, self.controller
         m, d = p.model, p.data
+        if self._in_model_osc:  # the OSC runs inside mj_step: no Python per physics step
+            mujoco.mj_step(m, d, self.frame_skip)
+            return not p.is_unstable()
         act = p.arm_act
         hold = ctrl.config.update_every - 1
         for _ in range(self.frame_skip // ctrl.config.update_every):

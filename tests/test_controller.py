@@ -5,11 +5,12 @@ import numpy as np
 
 from seqgrasp_env.controller import OperationalSpaceController
 from seqgrasp_env.kinematics import axis_angle_to_quat, mat_to_quat, orientation_error
+from seqgrasp_env.models.scene import SceneConfig
 from seqgrasp_env.physics import ARM_HOME, HAND_HOME, Physics
 
 
 def _setup():
-    p = Physics()
+    p = Physics(SceneConfig(arm_actuation="motor"))  # the Python OSC drives torque motors
     p.configure_slots([None, None, None])
     mujoco.mj_resetData(p.model, p.data)
     p.set_robot(ARM_HOME, HAND_HOME)

@@ -1,8 +1,6 @@
 """The OSC as a MuJoCo actuator plugin (seqgrasp.osc): same torques as the Python OSC, same step
 response, holds against gravity; the on-demand build is cached and fails loudly."""
 
-import os
-import shutil
 import subprocess
 
 import mujoco
@@ -15,10 +13,7 @@ from seqgrasp_env.kinematics import axis_angle_to_quat, mat_to_quat
 from seqgrasp_env.models.scene import SceneConfig
 from seqgrasp_env.physics import ARM_HOME, HAND_HOME, Physics
 
-#: The plugin needs a C compiler (present in CI); without one only the error path is tested.
-needs_cc = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None
-                              and "CC" not in os.environ,
-                              reason="no C compiler to build the plugin")
+MOTOR = SceneConfig(arm_actuation="motor")  # the Python-OSC reference model
 
 
 def _home(p: Physics) -> None:
@@ -42,10 +37,9 @@ def _python_osc(p: Physics, osc: OSCConfig = OSCConfig()) -> OperationalSpaceCon
                                       p.arm_torque_limit, ARM_HOME, osc)
 
 
-@needs_cc
-def test_default_is_motor_and_plugin_model_layout():
-    assert SceneConfig().arm_actuation == "motor"
-    assert Physics().model.nplugin == 0
+def test_default_is_the_plugin_and_its_model_layout():
+    assert SceneConfig().arm_actuation == "osc_plugin"
+    assert Physics(MOTOR).model.nplugin == 0
     p, ctrl = _plugin()
     m = p.model
     assert m.nplugin == 1 and np.all(m.actuator_plugin[p.arm_act] == 0)
@@ -55,12 +49,11 @@ def test_default_is_motor_and_plugin_model_layout():
     assert ctrl.site == p.hand_site
     # same state layout as the motor model (states can be moved between the two)
     st = mujoco.mjtState.mjSTATE_INTEGRATION
-    assert mujoco.mj_stateSize(m, st) == mujoco.mj_stateSize(Physics().model, st)
+    assert mujoco.mj_stateSize(m, st) == mujoco.mj_stateSize(Physics(MOTOR).model, st)
     with pytest.raises(ValueError, match="arm_actuation"):
         SceneConfig(arm_actuation="position")
 
 
-@needs_cc
 @pytest.mark.parametrize("osc", [OSCConfig(), OSCConfig(kp_pos=210.5, kp_ori=95.0,
                                                         damping_ratio=0.8, kp_null=4.0,
                                                         max_pos_error=0.05, max_ori_error=0.3)])
@@ -104,10 +97,9 @@ def _run_step(p, substep, ctrl, seconds):
     return np.array(errs)
 
 
-@needs_cc
 def test_step_target_converges_like_the_python_osc():
     pp, plug = _plugin()
-    pm = Physics()
+    pm = Physics(MOTOR)
     _home(pm)
     py = _python_osc(pm)
     pos0, rot0 = pp.hand_pose()
@@ -141,7 +133,6 @@ def test_step_target_converges_like_the_python_osc():
     np.testing.assert_array_equal(pp.data.qpos, d2.qpos)
 
 
-@needs_cc
 def test_hold_at_home_does_not_sag():
     p, plug = _plugin()
     pos0, rot0 = p.hand_pose()
@@ -153,7 +144,6 @@ def test_hold_at_home_does_not_sag():
     assert sag < 1e-3, f"sag {sag * 1e3:.3f} mm"
 
 
-@needs_cc
 def test_bad_plugin_config_fails_at_compile():
     from seqgrasp_env.models.scene import build_scene_spec
 
@@ -164,7 +154,6 @@ def test_bad_plugin_config_fails_at_compile():
 
 
 # ---------------------------------------------------------------------- the on-demand build
-@needs_cc
 def test_build_is_cached(tmp_path, monkeypatch):
     calls = []
     real_run = subprocess.run
@@ -188,7 +177,6 @@ def test_build_is_cached(tmp_path, monkeypatch):
     assert native.load_osc_plugin() == native.load_osc_plugin()
 
 
-@needs_cc
 def test_broken_source_gives_a_clear_error(tmp_path):
     src = tmp_path / "osc_plugin.c"
     src.write_text(native.OSC_SOURCE.read_text().replace("static int osc_nstate(",

@@ -78,12 +78,14 @@ class SceneConfig:
     render_width: int = 480
     render_height: int = 360
     hand: AllegroConfig = AllegroConfig()
-    #: How the arm is driven: ``"motor"``, torque motors fed by the Python OSC at every
-    #: physics step (``seqgrasp_env.controller.OperationalSpaceController``), or
-    #: ``"osc_plugin"``, the same law inside MuJoCo's step as the ``seqgrasp.osc`` actuator
-    #: plugin (``seqgrasp_env/native``; the arm's ctrl = hand-base target, see
-    #: ``seqgrasp_env.controller.PluginOSC``), so a control step is one ``mj_step(m, d, n)``.
-    arm_actuation: str = "motor"
+    #: How the arm is driven: ``"osc_plugin"`` (default), the robosuite OSC_POSE law inside
+    #: MuJoCo's step as the ``seqgrasp.osc`` actuator plugin (``seqgrasp_env/native``; the
+    #: arm's ctrl = hand-base target, see ``seqgrasp_env.controller.PluginOSC``), so a control
+    #: step is one ``mj_step(m, d, n)``; or ``"motor"``, torque motors fed by the same law in
+    #: Python at every physics step (``seqgrasp_env.controller.OperationalSpaceController``):
+    #: the reference the plugin was measured against (README "Controller"), and the way to run
+    #: where no C compiler is available, 2.6x slower.
+    arm_actuation: str = "osc_plugin"
     #: Gains of the in-model OSC (``"osc_plugin"`` only; the motor actuation takes its gains
     #: from the Python controller). ``update_every`` must be 1.
     osc: OSCConfig = OSCConfig()
