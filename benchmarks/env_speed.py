@@ -1,16 +1,28 @@
-"""Env step cost against the raw MuJoCo step cost of the same model, measured in one run.
+"""Env step cost against its two floors, measured in one run from the very same states.
 
-For each setting (point cloud off / on) the script runs expert grasp episodes (so the timing
-includes contact-rich phases) and, at every env step, also times ``frame_skip`` raw
-``mujoco.mj_step`` calls from the very same state on a scratch ``MjData``. It prints env
-steps/s, raw mj_step time and the ratio  env step / (frame_skip x raw mj_step).
+At every env step of the measured episodes the script also replays, on a scratch ``MjData``
+set to the state the step started from:
 
-    python benchmarks/env_speed.py [--episodes 4] [--seed 0]
+* the *physics floor*: ``frame_skip`` raw ``mujoco.mj_step`` calls of the same model (with the
+  in-model OSC plugin this includes the controller, which is part of MuJoCo's step), and
+* the *cloud floor*: the physics floor plus the raw ``mujoco.mj_multiRay`` calls that cast the
+  very rays of the step's point cloud (same cameras, same pixels) on the stepped state.
+
+It prints env steps/s, step ms, both floors and the ratios env / physics floor (cloud off)
+and env / cloud floor (cloud on), per controller (``motor``: the Python OSC at every physics
+step, the old default; ``osc_plugin``: the OSC inside MuJoCo's step), stage (1-3) and policy
+(``expert``: Algorithm 1's scripted grasps, contact-rich; ``random``: uniform actions). The
+env is stepped unwrapped (``gym.make(...).unwrapped``), as a vector env's workers step it;
+Gymnasium's wrappers add a few microseconds. Issue #8's goals: both ratios <= 1.3.
+
+    python benchmarks/env_speed.py                     # both controllers, stages 1-3, ~2 min
+    python benchmarks/env_speed.py --controllers osc_plugin --episodes 3
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import gymnasium as gym
@@ -18,56 +30,117 @@ import mujoco
 import numpy as np
 
 import seqgrasp_env  # noqa: F401
-from seqgrasp_env.controller import OSCConfig
 from seqgrasp_env.expert import plan_for_env, scripted_actions
+from seqgrasp_env.models.scene import SceneConfig
 
 
-def measure(point_cloud: bool, episodes: int, seed: int, update_every: int = 1) -> dict:
+@dataclasses.dataclass
+class Timing:
+    steps: int = 0
+    env_s: float = 0.0
+    physics_s: float = 0.0
+    rays_s: float = 0.0
+    n_rays: int = 0
+
+    def row(self) -> dict:
+        n = max(self.steps, 1)
+        env, phys, rays = self.env_s / n, self.physics_s / n, self.rays_s / n
+        return {"steps": self.steps, "steps_per_s": 1.0 / env, "env_ms": 1e3 * env,
+                "physics_ms": 1e3 * phys, "cloud_floor_ms": 1e3 * (phys + rays),
+                "rays_per_step": self.n_rays / n}
+
+
+def cloud_rays(base) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """The (camera position, directions, geom group) of every camera for the current state:
+    the rays the env's point cloud casts (same region-of-interest pixels)."""
+    p, ep = base.physics, base.task.ep
+    centres, radii = base.task.cloud_targets()
+    return [(*cam.rays(p.data, centres, radii), cam.geomgroup) for cam in base.sensor.cameras]
+
+
+def time_rays(m, d, rays, buffers) -> tuple[float, int]:
+    total, count = 0.0, 0
+    for pos, dirs, group in rays:
+        n = dirs.shape[0]
+        if n == 0:
+            continue
+        if buffers[0].size < n:
+            buffers[0], buffers[1] = np.empty(n, np.int32), np.empty(n)
+        flat = dirs.reshape(-1)
+        t0 = time.perf_counter()
+        mujoco.mj_multiRay(m, d, pos, flat, group, 1, -1, buffers[0][:n], buffers[1][:n],
+                           None, n, 3.0)
+        total += time.perf_counter() - t0
+        count += n
+    return total, count
+
+
+def episode_actions(env, policy: str, rng: np.random.Generator, length: int) -> list[np.ndarray]:
+    if policy == "expert":
+        plan, start = plan_for_env(env)
+        return [a.astype(np.float32) for a in scripted_actions(plan, start)]
+    space = env.action_space
+    return [rng.uniform(space.low, space.high).astype(np.float32) for _ in range(length)]
+
+
+def measure(controller: str, stage: int, policy: str, point_cloud: bool, episodes: int,
+            seed: int) -> dict:
     env = gym.make("SeqGrasp-v0", point_cloud=point_cloud,
-                   osc_config=OSCConfig(update_every=update_every)).unwrapped
+                   scene_config=SceneConfig(arm_actuation=controller)).unwrapped
     m = env.physics.model
     scratch = mujoco.MjData(m)
     spec = mujoco.mjtState.mjSTATE_INTEGRATION
     state = np.zeros(mujoco.mj_stateSize(m, spec))
-    env_time = raw_time = 0.0
-    steps = 0
+    rng = np.random.default_rng(seed)
+    buffers = [np.empty(0, np.int32), np.empty(0)]
+    t = Timing()
+    oses = ["f1", "f2", "f3", "f4"]
     for ep in range(episodes):
-        env.reset(seed=seed + ep, options={"opposition": "f1"})
-        plan, start = plan_for_env(env)
-        for a in scripted_actions(plan, start):
+        env.reset(seed=seed + ep, options={"stage": stage, "opposition": oses[ep % 4]})
+        for a in episode_actions(env, policy, rng, 110):
             d = env.physics.data
             mujoco.mj_getState(m, d, state, spec)
+            t0 = time.perf_counter()
+            env.step(a)
+            t.env_s += time.perf_counter() - t0
             mujoco.mj_setState(m, scratch, state, spec)
+            scratch.ctrl[:] = d.ctrl  # the step's targets (plugin) / last torques (motor)
             t0 = time.perf_counter()
-            for _ in range(env.frame_skip):
-                mujoco.mj_step(m, scratch)
-            raw_time += time.perf_counter() - t0
-            t0 = time.perf_counter()
-            env.step(a.astype(np.float32))
-            env_time += time.perf_counter() - t0
-            steps += 1
-    raw_step = raw_time / (steps * env.frame_skip)
-    env_step = env_time / steps
-    return {"point_cloud": point_cloud, "update_every": update_every, "steps": steps, "env_steps_per_s": 1.0 / env_step,
-            "env_step_ms": env_step * 1e3, "raw_mj_step_us": raw_step * 1e6,
-            "ratio": env_step / (env.frame_skip * raw_step)}
+            mujoco.mj_step(m, scratch, env.frame_skip)
+            t.physics_s += time.perf_counter() - t0
+            if point_cloud:  # the same rays, cast on the stepped state
+                dt, n = time_rays(m, d, cloud_rays(env), buffers)
+                t.rays_s += dt
+                t.n_rays += n
+            t.steps += 1
+    env.close()
+    return t.row()
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--episodes", type=int, default=4)
+    parser.add_argument("--controllers", nargs="+", default=["motor", "osc_plugin"],
+                        choices=["motor", "osc_plugin"])
+    parser.add_argument("--stages", type=int, nargs="+", default=[1, 2, 3])
+    parser.add_argument("--policies", nargs="+", default=["expert", "random"],
+                        choices=["expert", "random"])
+    parser.add_argument("--episodes", type=int, default=2, help="episodes per row")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--update-every", type=int, nargs="+", default=[1, 5, 25],
-                        help="OSC evaluations every N physics steps (1 = simulation rate)")
     args = parser.parse_args()
-    print(f"{'point cloud':<12}{'OSC every':>10}{'steps':>7}{'env steps/s':>13}{'env step ms':>13}"
-          f"{'raw mj_step us':>16}{'ratio':>8}   target")
-    for k in args.update_every:
-        for pc, target in ((False, 1.3), (True, 1.6)):
-            r = measure(pc, args.episodes, args.seed, k)
-            print(f"{'on' if pc else 'off':<12}{k:>10}{r['steps']:>7}{r['env_steps_per_s']:>13.1f}"
-                  f"{r['env_step_ms']:>13.3f}{r['raw_mj_step_us']:>16.1f}{r['ratio']:>8.3f}"
-                  f"   <= {target}")
+    head = (f"{'controller':<11}{'stage':>6}{'policy':>8}{'cloud':>6}{'steps':>7}{'steps/s':>9}"
+            f"{'env ms':>8}{'phys ms':>9}{'cloud fl ms':>12}{'rays':>7}{'ratio':>7}  goal")
+    print(head)
+    for controller in args.controllers:
+        for stage in args.stages:
+            for policy in args.policies:
+                for cloud in (False, True):
+                    r = measure(controller, stage, policy, cloud, args.episodes, args.seed)
+                    floor = r["cloud_floor_ms"] if cloud else r["physics_ms"]
+                    print(f"{controller:<11}{stage:>6}{policy:>8}{'on' if cloud else 'off':>6}"
+                          f"{r['steps']:>7}{r['steps_per_s']:>9.0f}{r['env_ms']:>8.3f}"
+                          f"{r['physics_ms']:>9.3f}{r['cloud_floor_ms'] if cloud else float('nan'):>12.3f}"
+                          f"{r['rays_per_step']:>7.0f}{r['env_ms'] / floor:>7.2f}  <= 1.3",
+                          flush=True)
 
 
 if __name__ == "__main__":

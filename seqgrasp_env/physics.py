@@ -30,6 +30,10 @@ HAND_HOME[12] = 0.3
 #: Hand parts used by contact queries: the four fingers (by OS name) and the palm.
 HAND_PARTS: tuple[str, ...] = (*FINGERS, "palm")
 _PREFIX_TO_PART = {"ff": "index", "mf": "middle", "rf": "ring", "th": "thumb"}
+#: MuJoCo warnings that mean the state diverged (MuJoCo resets it and counts the warning).
+_BAD_STATE_WARNINGS = np.array([int(mujoco.mjtWarning.mjWARN_BADQACC),
+                                int(mujoco.mjtWarning.mjWARN_BADQVEL),
+                                int(mujoco.mjtWarning.mjWARN_BADQPOS)])
 
 
 @dataclass
@@ -225,8 +229,6 @@ class Physics:
     def is_unstable(self) -> bool:
         """True if the state holds NaN/inf or MuJoCo raised a bad-state warning."""
         d = self.data
-        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+        if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
             return True
-        bad = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL,
-               mujoco.mjtWarning.mjWARN_BADQPOS)
-        return any(d.warning[int(w)].number > 0 for w in bad)
+        return bool(d.warning.number[_BAD_STATE_WARNINGS].any())

@@ -13,6 +13,7 @@ Shape glossary: M points per cloud, R rays.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -69,45 +70,64 @@ class DepthCamera:
         if occlusion:
             groups[ROBOT_GROUP] = 1
         self.geomgroup = groups
-        # Pixel-centre coordinates in the image plane (x right, y up), for ray directions.
-        self._u = np.arange(width) + 0.5 - 0.5 * width
-        self._v = 0.5 * height - (np.arange(height) + 0.5)
+        # Unit ray direction of every pixel centre in the camera frame (x right, y up, the
+        # camera looks along -z), (H, W, 3): computed once, a step only rotates the ones cast.
+        u = np.arange(width) + 0.5 - 0.5 * width
+        v = 0.5 * height - (np.arange(height) + 0.5)
+        dirs = np.stack(np.broadcast_arrays(u[None, :], v[:, None], -self.focal), axis=-1)
+        dirs /= np.linalg.norm(dirs, axis=-1, keepdims=True)
+        self._dirs_cam = dirs.reshape(-1, 3)  # (H * W, 3), row-major pixel order
+        self._is_object = np.zeros(model.ngeom + 1, dtype=bool)  # geom id -> hit kept; -1: none
+        self._geomid = np.empty(0, dtype=np.int32)
+        self._dist = np.empty(0, dtype=np.float64)
 
     def roi_mask(self, centres: np.ndarray, radii: np.ndarray, pos, rot) -> np.ndarray:
         """(H, W) bool: pixels that may see one of the spheres (centres (K, 3), radii (K,))."""
         mask = np.zeros((self.height, self.width), dtype=bool)
         local = (centres - pos) @ rot  # camera frame, camera looks along -z
-        for (x, y, z), r in zip(local, radii):
+        w, h, f = self.width, self.height, self.focal
+        for (x, y, z), r in zip(local.tolist(), np.asarray(radii, float).tolist()):
             depth = -z
             if depth <= r:  # behind or around the camera: skip (never happens in this scene)
                 continue
-            u, v = self.focal * x / depth, self.focal * y / depth
-            rp = self.focal * r / np.sqrt(depth * depth - r * r) + 1.0
-            c0 = int(np.clip(np.floor(u - rp + 0.5 * self.width), 0, self.width))
-            c1 = int(np.clip(np.ceil(u + rp + 0.5 * self.width), 0, self.width))
-            r0 = int(np.clip(np.floor(0.5 * self.height - v - rp), 0, self.height))
-            r1 = int(np.clip(np.ceil(0.5 * self.height - v + rp), 0, self.height))
+            u, v = f * x / depth, f * y / depth
+            rp = f * r / math.sqrt(depth * depth - r * r) + 1.0
+            c0 = min(max(math.floor(u - rp + 0.5 * w), 0), w)
+            c1 = min(max(math.ceil(u + rp + 0.5 * w), 0), w)
+            r0 = min(max(math.floor(0.5 * h - v - rp), 0), h)
+            r1 = min(max(math.ceil(0.5 * h - v + rp), 0), h)
             mask[r0:r1, c0:c1] = True
         return mask
 
-    def cast(self, model, data, centres, radii, object_geoms: np.ndarray) -> np.ndarray:
-        """World points (R_hit, 3) where rays hit one of ``object_geoms``."""
+    def rays(self, data, centres, radii) -> tuple[np.ndarray, np.ndarray]:
+        """The rays to cast: camera position (3,) and unit directions (R, 3), world frame, of
+        the pixels that may see one of the spheres (centres (K, 3), radii (K,))."""
         pos = data.cam_xpos[self.cam_id].copy()
         rot = data.cam_xmat[self.cam_id].reshape(3, 3)
         mask = self.roi_mask(centres, radii, pos, rot)
-        rows, cols = np.nonzero(mask)
-        n = rows.size
+        return pos, self._dirs_cam.take(np.flatnonzero(mask), axis=0) @ rot.T
+
+    def cast(self, model, data, centres, radii, object_geoms: np.ndarray) -> np.ndarray:
+        """World points (R_hit, 3) where rays hit one of ``object_geoms``."""
+        pos, dirs = self.rays(data, centres, radii)
+        n = dirs.shape[0]
         if n == 0:
             return np.zeros((0, 3))
-        dirs_cam = np.stack([self._u[cols], self._v[rows], -np.full(n, self.focal)], axis=1)
-        dirs_cam /= np.linalg.norm(dirs_cam, axis=1, keepdims=True)
-        dirs = dirs_cam @ rot.T
-        geomid = np.empty(n, dtype=np.int32)
-        dist = np.empty(n, dtype=np.float64)
+        geomid, dist = self._buffers(n)
         mujoco.mj_multiRay(model, data, pos, dirs.reshape(-1), self.geomgroup, 1, -1, geomid,
                            dist, None, n, self.max_depth)
-        hit = np.isin(geomid, object_geoms) & (dist >= 0)
+        keep = self._is_object
+        keep[object_geoms] = True
+        hit = keep[geomid] & (dist >= 0)  # geomid -1 (no hit) reads the last entry: False
+        keep[object_geoms] = False
         return pos + dirs[hit] * dist[hit, None]
+
+    def _buffers(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Output buffers of ``mj_multiRay`` for n rays (views of buffers kept across calls)."""
+        if self._geomid.size < n:
+            self._geomid = np.empty(n, dtype=np.int32)
+            self._dist = np.empty(n, dtype=np.float64)
+        return self._geomid[:n], self._dist[:n]
 
 
 class PointCloudSensor:

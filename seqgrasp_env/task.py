@@ -139,6 +139,12 @@ class SeqGraspTask:
         self._target_half_width = get_object(ep.objects[-1]).half_width
         self._idle_qpos = p.hand_qpos[ep.idle_joints]
         self._enabled = {k: cfg.enabled(k) for k in R.TERMS}
+        self._os_vec = os_vector(ep.opposition)
+        self._history_vec = history_vector(ep.history)
+        slots = np.arange(ep.stage)
+        self._cloud_geoms = p.active_slot_geom[slots].copy()
+        self._cloud_bodies = p.slot_body[slots]
+        self._cloud_radii = np.array([get_object(o).bounding_radius + 0.005 for o in ep.objects])
 
     def _place_target(self, rng: np.random.Generator, slot: int, obj) -> float:
         """Sample the target pose on the table, clear of the hand and held objects."""
@@ -182,20 +188,23 @@ class SeqGraspTask:
         p, ep = self.physics, self.ep
         n_pts = self.sensor.config.n_points if self.sensor is not None else 0
         if with_point_cloud and self.sensor is not None:
-            slots = list(range(ep.stage))
-            geoms = p.active_slot_geom[slots]
-            centres = np.array([p.slot_pos(s) for s in slots])
-            radii = np.array([get_object(p.slot_objects[s]).bounding_radius + 0.005 for s in slots])
-            cloud, raw = self.sensor.observe(p.model, p.data, geoms, centres, radii, rng)
+            centres, radii = self.cloud_targets()
+            cloud, raw = self.sensor.observe(p.model, p.data, self._cloud_geoms, centres, radii,
+                                             rng)
         else:
             cloud, raw = np.zeros((n_pts, 3), dtype=np.float32), 0
-        obs = {
-            "opposition": os_vector(ep.opposition),
-            "history": history_vector(ep.history),
-            "qpos": p.robot_qpos().astype(np.float32),
+        obs = {  # fresh arrays every step (Gymnasium's checker flags reused observations)
+            "opposition": self._os_vec.copy(),
+            "history": self._history_vec.copy(),
+            "qpos": p.data.qpos[p.robot_qpos_ids].astype(np.float32),
             "point_cloud": cloud,
         }
         return obs, raw
+
+    def cloud_targets(self) -> tuple[np.ndarray, np.ndarray]:
+        """Centres (K, 3) and radii (K,) of the spheres the cameras cast rays at: each object in
+        the scene (target and held ones), bounding radius + 5 mm."""
+        return self.physics.data.xpos[self._cloud_bodies], self._cloud_radii
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self) -> dict:
