@@ -1,12 +1,14 @@
-"""Vector-env throughput: ``gymnasium.vector.AsyncVectorEnv`` with N workers against one env,
-measured in one run, random actions, point cloud on or off.
+"""Vector-env throughput against one env, measured in one run, random actions, point cloud on
+or off: ``gymnasium.vector.AsyncVectorEnv`` (N spawn processes) and the native vector env
+(``gym.make_vec(..., vectorization_mode="vector_entry_point")``: N envs in this process, physics
+on C threads, :mod:`seqgrasp_env.vector`).
 
-    python benchmarks/vector_speed.py                # N = 1 (a single env, no vector) and 2
-    python benchmarks/vector_speed.py --num-envs 2 4 --steps 600
+    python benchmarks/vector_speed.py                              # async N = 2, native N = 2, 8, 32
+    python benchmarks/vector_speed.py --async-envs 2 8 --native-envs 8 --steps 800
 
-The single-env row steps ``gym.make("SeqGrasp-v0")`` in this process; each vector row steps
-N such envs in N spawn processes (autoreset on, the default next-step mode), and counts env
-steps (N per vector step). Issue #8's goal: 2 workers >= 1.8x one env's steps/s on 2 cores.
+The single-env row steps ``gym.make("SeqGrasp-v0")`` in this process; vector rows count env
+steps (N per vector step), autoreset on (next-step mode). Issue #8's goals: async with 2
+workers >= 1.8x one env; native >= 1.5x async at N = 8.
 """
 
 from __future__ import annotations
@@ -58,22 +60,46 @@ def vector_env_rate(point_cloud: bool, stage: int, num_envs: int, steps: int, se
     return rate
 
 
+def native_env_rate(point_cloud: bool, stage: int, num_envs: int, steps: int, seed: int) -> float:
+    envs = gym.make_vec("SeqGrasp-v0", num_envs=num_envs, vectorization_mode="vector_entry_point",
+                        point_cloud=point_cloud, stage=stage)
+    envs.reset(seed=seed)
+    envs.action_space.seed(seed)
+    n_vec = max(1, steps // num_envs)
+    actions = [envs.action_space.sample() for _ in range(n_vec)]
+    envs.step(actions[0])
+    t0 = time.perf_counter()
+    for a in actions:
+        envs.step(a)
+    rate = n_vec * num_envs / (time.perf_counter() - t0)
+    envs.close()
+    return rate
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--num-envs", type=int, nargs="+", default=[2])
+    parser.add_argument("--async-envs", type=int, nargs="+", default=[2, 8])
+    parser.add_argument("--native-envs", type=int, nargs="+", default=[2, 8, 32])
     parser.add_argument("--stages", type=int, nargs="+", default=[1, 3])
     parser.add_argument("--steps", type=int, default=600, help="env steps per measurement")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    print(f"{'cloud':<6}{'stage':>6}{'envs':>6}{'env steps/s':>13}{'x one env':>11}")
+    print(f"{'cloud':<6}{'stage':>6}{'kind':>8}{'envs':>6}{'env steps/s':>13}{'x one env':>11}"
+          f"{'x async N':>11}")
     for cloud in (False, True):
         for stage in args.stages:
+            tag = f"{'on' if cloud else 'off':<6}{stage:>6}"
             one = single_env_rate(cloud, stage, args.steps, args.seed)
-            print(f"{'on' if cloud else 'off':<6}{stage:>6}{1:>6}{one:>13.0f}{1.0:>11.2f}", flush=True)
-            for n in args.num_envs:
-                rate = vector_env_rate(cloud, stage, n, args.steps, args.seed)
-                print(f"{'on' if cloud else 'off':<6}{stage:>6}{n:>6}{rate:>13.0f}{rate / one:>11.2f}",
+            print(f"{tag}{'single':>8}{1:>6}{one:>13.0f}{1.0:>11.2f}", flush=True)
+            asyncs = {}
+            for n in args.async_envs:
+                asyncs[n] = vector_env_rate(cloud, stage, n, args.steps, args.seed)
+                print(f"{tag}{'async':>8}{n:>6}{asyncs[n]:>13.0f}{asyncs[n] / one:>11.2f}",
                       flush=True)
+            for n in args.native_envs:
+                rate = native_env_rate(cloud, stage, n, max(args.steps, 4 * n), args.seed)
+                vs = f"{rate / asyncs[n]:>11.2f}" if n in asyncs else f"{'':>11}"
+                print(f"{tag}{'native':>8}{n:>6}{rate:>13.0f}{rate / one:>11.2f}{vs}", flush=True)
 
 
 if __name__ == "__main__":

@@ -9,6 +9,10 @@ applies :class:`ResetSafeEnvChecker` instead: the same checks, with a first rese
 counts once it succeeded. ``gym.make("SeqGrasp-v0")`` thus stays checked and stays usable
 after a refused reset.
 
+``gym.make_vec("SeqGrasp-v0", num_envs=N, vectorization_mode="vector_entry_point")`` builds
+the native vector env :class:`seqgrasp_env.vector.SeqGraspVectorEnv` (N envs in one process,
+physics on C threads).
+
 The horizon is ``max_episode_steps`` (:data:`SeqGraspEnv.DEFAULT_HORIZON` = 150), applied by
 Gymnasium's ``TimeLimit``; ``gym.make(..., max_episode_steps=H)`` changes it, and
 ``env.spec.max_episode_steps`` reports it.
@@ -64,4 +68,5 @@ def register_envs() -> None:
     if ENV_ID in registry:
         return
     register(id=ENV_ID, entry_point="seqgrasp_env.registration:make_env",
+             vector_entry_point="seqgrasp_env.vector:SeqGraspVectorEnv",
              max_episode_steps=DEFAULT_HORIZON, disable_env_checker=True)

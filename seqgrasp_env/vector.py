@@ -1,0 +1,153 @@
+"""The native vector env of SeqGrasp-v0: N envs in one process, physics on C threads.
+
+``gym.make_vec("SeqGrasp-v0", num_envs=N, vectorization_mode="vector_entry_point")`` builds
+:class:`SeqGraspVectorEnv`. Each env keeps its own ``MjModel``/``MjData`` (a reset configures
+the object slots *in the model*, so envs with different objects cannot share one model) and the
+arm's OSC runs inside MuJoCo's step (the ``seqgrasp.osc`` plugin), so a control step of env i is
+``mj_step(m_i, d_i, 25)`` plus its task bookkeeping. The N steps run on a thread pool: MuJoCo's
+Python bindings release the GIL inside ``mj_step`` and ``mj_multiRay``, so the physics and the
+ray casting of different envs run in parallel on C threads, while the small numpy bookkeeping
+takes turns on the GIL. Every env runs exactly the calls of a single ``SeqGraspEnv`` on its own
+data, so the results equal N single envs stepped with the same seeds and actions (tested).
+
+Why not ``mujoco.rollout``: it returns the states of the rolled-out steps but not the solver's
+warm start or the derived quantities (contacts, site poses) the task reads after a step;
+restoring them would need an extra ``mj_forward`` per env and would not continue bit-identically
+(the warm start of the next step would be lost).
+
+Episodes end like ``gym.make``'s: truncation after ``max_episode_steps`` (the registered 150),
+or at once on a physics blow-up; the next ``step`` resets the env that ended (Gymnasium's
+``AutoresetMode.NEXT_STEP``: that step returns the reset observation, reward 0, no flags).
+``reset(options=...)`` passes the same options to every env; ``options={"reset_mask": mask}``
+resets only the envs of a boolean (N,) mask (the others keep their state).
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
+
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space, concatenate, create_empty_array
+
+from seqgrasp_env.env import SeqGraspEnv
+from seqgrasp_env.registration import DEFAULT_HORIZON
+
+
+class SeqGraspVectorEnv(VectorEnv):
+    """N :class:`SeqGraspEnv` stepped together on a thread pool.
+
+    Args:
+        num_envs: N.
+        max_episode_steps: the stage horizon (``gym.make_vec`` passes the registered 150).
+        num_threads: threads of the pool (default: the CPU count, at most N).
+        **env_kwargs: :class:`SeqGraspEnv` arguments, the same for every env (stage, reward,
+            point cloud, ...).
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+
+    def __init__(self, num_envs: int, max_episode_steps: int | None = DEFAULT_HORIZON,
+                 num_threads: int | None = None, **env_kwargs: Any):
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        if env_kwargs.get("render_mode") is not None:
+            raise ValueError("SeqGraspVectorEnv does not render; use gym.make for render_mode")
+        if max_episode_steps is not None and max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps}")
+        self.num_envs = num_envs
+        self.max_episode_steps = max_episode_steps
+        self.envs = [SeqGraspEnv(**env_kwargs) for _ in range(num_envs)]
+        first = self.envs[0]
+        self.single_observation_space = first.observation_space
+        self.single_action_space = first.action_space
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        threads = min(num_envs, num_threads or os.cpu_count() or 1)
+        self._threads = threads
+        self._pool = ThreadPoolExecutor(threads, thread_name_prefix="seqgrasp-vec")
+        self._elapsed = np.zeros(num_envs, dtype=np.int64)
+        self._autoreset = np.zeros(num_envs, dtype=bool)
+        self._obs = [None] * num_envs
+        self._buffer = create_empty_array(self.single_observation_space, num_envs, fn=np.zeros)
+
+    # ---- Gymnasium API --------------------------------------------------------------------
+
+    def reset(self, *, seed: int | list[int | None] | None = None,
+              options: dict[str, Any] | None = None):
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
+        mask = np.ones(self.num_envs, bool) if mask is None else np.asarray(mask, dtype=bool)
+        if mask.shape != (self.num_envs,):
+            raise ValueError(f"reset_mask must have shape ({self.num_envs},), got {mask.shape}")
+        seeds = self._seeds(seed)
+        ids = np.flatnonzero(mask)
+        results = self._map(lambda i: self.envs[i].reset(seed=seeds[i], options=options or None),
+                            ids)
+        infos: dict[str, Any] = {}
+        for i, (obs, info) in zip(ids, results):
+            self._obs[i] = obs
+            self._elapsed[i] = 0
+            self._autoreset[i] = False
+            infos = self._add_info(infos, info, int(i))
+        return self._batched_obs(), infos
+
+    def step(self, actions):
+        actions = np.asarray(actions)
+        if actions.shape != self.action_space.shape:
+            raise ValueError(f"actions must have shape {self.action_space.shape}, got {actions.shape}")
+        results = self._map(lambda i: self._step_one(i, actions[i]), range(self.num_envs))
+        rewards = np.zeros(self.num_envs)
+        terminated = np.zeros(self.num_envs, dtype=bool)
+        truncated = np.zeros(self.num_envs, dtype=bool)
+        infos: dict[str, Any] = {}
+        for i, (obs, reward, term, trunc, info) in enumerate(results):
+            self._obs[i] = obs
+            rewards[i], terminated[i], truncated[i] = reward, term, trunc
+            infos = self._add_info(infos, info, i)
+        self._autoreset = terminated | truncated
+        return self._batched_obs(), rewards, terminated, truncated, infos
+
+    def close_extras(self, **kwargs: Any) -> None:
+        self._pool.shutdown(wait=True)
+        for env in self.envs:
+            env.close()
+
+    # ---- helpers ------------------------------------------------------------------------------
+
+    def _step_one(self, i: int, action: np.ndarray):
+        """One env's step, or its reset when its episode ended at the previous step."""
+        env = self.envs[i]
+        if self._autoreset[i]:
+            obs, info = env.reset()
+            self._elapsed[i] = 0
+            return obs, 0.0, False, False, info
+        obs, reward, terminated, truncated, info = env.step(action)
+        self._elapsed[i] += 1
+        if self.max_episode_steps is not None and self._elapsed[i] >= self.max_episode_steps:
+            truncated = True
+        return obs, reward, terminated, truncated, info
+
+    def _map(self, fn, ids) -> list:
+        """``[fn(i) for i in ids]``, the ids split into one contiguous chunk per thread (one
+        task per thread rather than per env: less pool overhead, same calls per env)."""
+        ids = list(ids)
+        chunks = [c for c in np.array_split(np.asarray(ids, dtype=np.int64), self._threads) if c.size]
+        parts = self._pool.map(lambda chunk: [fn(int(i)) for i in chunk], chunks)
+        return [r for part in parts for r in part]
+
+    def _seeds(self, seed) -> list[int | None]:
+        if seed is None:
+            return [None] * self.num_envs
+        if isinstance(seed, (int, np.integer)):
+            return [int(seed) + i for i in range(self.num_envs)]  # as Gymnasium's vector envs
+        if len(seed) != self.num_envs:
+            raise ValueError(f"a list of seeds needs {self.num_envs} entries, got {len(seed)}")
+        return list(seed)
+
+    def _batched_obs(self) -> dict[str, np.ndarray]:
+        """The N observations stacked per key (fresh arrays: callers may keep them)."""
+        out = concatenate(self.single_observation_space, self._obs, self._buffer)
+        return {k: v.copy() for k, v in out.items()}

@@ -1,0 +1,66 @@
+"""The native vector env (vector_entry_point): same observations and results as N single envs
+with the same seeds and actions, autoreset in next-step mode, masked resets, bad input."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from seqgrasp_env.vector import SeqGraspVectorEnv
+
+
+def _singles_like(n, **kwargs):
+    return [gym.make("SeqGrasp-v0", **kwargs) for _ in range(n)]
+
+
+@pytest.mark.parametrize("point_cloud", [False, True])
+def test_native_vector_env_equals_n_single_envs(point_cloud):
+    n, horizon = 3, 6
+    vec = gym.make_vec("SeqGrasp-v0", num_envs=n, vectorization_mode="vector_entry_point",
+                       max_episode_steps=horizon, point_cloud=point_cloud, stage=2)
+    assert isinstance(vec.unwrapped, SeqGraspVectorEnv)
+    singles = _singles_like(n, max_episode_steps=horizon, point_cloud=point_cloud, stage=2)
+    obs_v, info_v = vec.reset(seed=11)
+    for i, env in enumerate(singles):
+        obs, info = env.reset(seed=11 + i)  # int seed -> seed + i, as Gymnasium's vector envs
+        assert all(np.array_equal(obs[k], obs_v[k][i]) for k in obs)
+        assert info["object"] == info_v["object"][i]
+    rng = np.random.default_rng(0)
+    done = [False] * n
+    ends = 0
+    for _ in range(2 * horizon + 2):
+        actions = rng.uniform(vec.single_action_space.low, vec.single_action_space.high,
+                              (n, 22)).astype(np.float32)
+        obs_v, rew_v, term_v, trunc_v, info_v = vec.step(actions)
+        for i, env in enumerate(singles):
+            if done[i]:  # next-step autoreset: this step is the reset
+                obs, info = env.reset()
+                rew, term, trunc = 0.0, False, False
+            else:
+                obs, rew, term, trunc, info = env.step(actions[i])
+            done[i] = term or trunc
+            ends += done[i]
+            assert all(np.array_equal(obs[k], obs_v[k][i]) for k in obs)
+            assert (rew, term, trunc) == (rew_v[i], term_v[i], trunc_v[i])
+            assert info["is_success"] == info_v["is_success"][i]
+            assert info["reward_grasp"] == info_v["reward_grasp"][i]
+    assert ends == 2 * n  # every env was truncated twice and reset in the vector env too
+    vec.close()
+
+
+def test_masked_reset_and_bad_input():
+    vec = SeqGraspVectorEnv(num_envs=2, point_cloud=False)
+    obs, _ = vec.reset(seed=[3, 4])
+    before = obs["qpos"][1].copy()
+    vec.step(np.stack([vec.envs[i].task.ep.start_action for i in range(2)]).astype(np.float32))
+    moved = vec._batched_obs()["qpos"][1]
+    obs, info = vec.reset(options={"reset_mask": np.array([True, False])})
+    np.testing.assert_array_equal(obs["qpos"][1], moved)  # env 1 kept its state
+    assert info["_stage"].tolist() == [True, False]
+    assert not np.array_equal(before, moved)
+    with pytest.raises(ValueError, match="actions must have shape"):
+        vec.step(np.zeros((3, 22), np.float32))
+    with pytest.raises(ValueError, match="2 entries"):
+        vec.reset(seed=[1, 2, 3])
+    with pytest.raises(ValueError, match="num_envs"):
+        SeqGraspVectorEnv(num_envs=0)
+    vec.close()
