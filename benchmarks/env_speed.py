@@ -53,7 +53,7 @@ class Timing:
 def cloud_rays(base) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """The (camera position, directions, geom group) of every camera for the current state:
     the rays the env's point cloud casts (same region-of-interest pixels)."""
-    p, ep = base.physics, base.task.ep
+    p = base.physics
     centres, radii = base.task.cloud_targets()
     return [(*cam.rays(p.data, centres, radii), cam.geomgroup) for cam in base.sensor.cameras]
 

@@ -45,7 +45,7 @@ from seqgrasp_env.expert import run_expert_episode  # noqa: E402
 from seqgrasp_env.kinematics import axis_angle_to_quat, mat_to_quat, orientation_error  # noqa: E402
 from seqgrasp_env.models.scene import SceneConfig  # noqa: E402
 from seqgrasp_env.opposition import OPPOSITION_SPACES  # noqa: E402
-from seqgrasp_env.physics import ARM_HOME, HAND_HOME, Physics  # noqa: E402
+from seqgrasp_env.physics import ARM_HOME, Physics  # noqa: E402
 from seqgrasp_env.spaces import action_space  # noqa: E402
 from seqgrasp_env.task import action_to_targets  # noqa: E402
 
@@ -224,17 +224,6 @@ def cases(seeds: int, objects: list[str], bank_cases: int) -> list[tuple[str, in
 
 
 # ------------------------------------------------------------------ step response and hold
-def _home(r: Replay) -> None:
-    p = r.p
-    p.configure_slots([None, None, None])
-    mujoco.mj_resetData(p.model, p.data)
-    p.set_robot(ARM_HOME, HAND_HOME)
-    for s in range(3):
-        p.park_slot(s)
-    p.data.ctrl[p.hand_act] = HAND_HOME
-    mujoco.mj_forward(p.model, p.data)
-
-
 def _substep(r: Replay) -> None:
     p = r.p
     if r.mode == "motor":
@@ -248,7 +237,7 @@ def _substep(r: Replay) -> None:
 def step_response(mode: str, seconds: float = 2.0) -> dict:
     """The test_controller step (9.8 cm, 30 deg about world z) from home: errors per substep."""
     r = Replay(mode)
-    _home(r)
+    r.p.go_home()
     pos0, quat0 = _pose(r.p)
     target_pos = pos0 + np.array([0.06, -0.05, -0.06])
     turn = axis_angle_to_quat(np.deg2rad(30) * np.array([0.0, 0.0, 1.0]))
@@ -276,7 +265,7 @@ def step_response(mode: str, seconds: float = 2.0) -> dict:
 
 def hold_sag(mode: str, seconds: float = 2.0) -> float:
     r = Replay(mode)
-    _home(r)
+    r.p.go_home()
     pos0, quat0 = _pose(r.p)
     r.ctrl.set_target(pos0, quat0)
     sag = 0.0

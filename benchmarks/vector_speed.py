@@ -18,14 +18,11 @@ import functools
 import time
 
 import gymnasium as gym
-import numpy as np
 
 import seqgrasp_env  # noqa: F401
 
 
 def _make(point_cloud: bool, stage: int):
-    import seqgrasp_env  # noqa: F401  (registers the id in the worker)
-
     return gym.make("SeqGrasp-v0", point_cloud=point_cloud, stage=stage)
 
 
@@ -44,36 +41,30 @@ def single_env_rate(point_cloud: bool, stage: int, steps: int, seed: int) -> flo
     return rate
 
 
-def vector_env_rate(point_cloud: bool, stage: int, num_envs: int, steps: int, seed: int) -> float:
-    fns = [functools.partial(_make, point_cloud, stage)] * num_envs
-    envs = gym.vector.AsyncVectorEnv(fns, context="spawn")
+def _rate(envs, steps: int, seed: int) -> float:
+    """Env steps/s of a vector env over ``steps`` env steps of seeded random actions."""
     envs.reset(seed=seed)
     envs.action_space.seed(seed)
-    n_vec = max(1, steps // num_envs)
+    n_vec = max(1, steps // envs.num_envs)
     actions = [envs.action_space.sample() for _ in range(n_vec)]
-    envs.step(actions[0])  # workers warm
+    envs.step(actions[0])  # workers / threads warm
     t0 = time.perf_counter()
     for a in actions:
         envs.step(a)
-    rate = n_vec * num_envs / (time.perf_counter() - t0)
+    rate = n_vec * envs.num_envs / (time.perf_counter() - t0)
     envs.close()
     return rate
+
+
+def vector_env_rate(point_cloud: bool, stage: int, num_envs: int, steps: int, seed: int) -> float:
+    fns = [functools.partial(_make, point_cloud, stage)] * num_envs
+    return _rate(gym.vector.AsyncVectorEnv(fns, context="spawn"), steps, seed)
 
 
 def native_env_rate(point_cloud: bool, stage: int, num_envs: int, steps: int, seed: int) -> float:
     envs = gym.make_vec("SeqGrasp-v0", num_envs=num_envs, vectorization_mode="vector_entry_point",
                         point_cloud=point_cloud, stage=stage)
-    envs.reset(seed=seed)
-    envs.action_space.seed(seed)
-    n_vec = max(1, steps // num_envs)
-    actions = [envs.action_space.sample() for _ in range(n_vec)]
-    envs.step(actions[0])
-    t0 = time.perf_counter()
-    for a in actions:
-        envs.step(a)
-    rate = n_vec * num_envs / (time.perf_counter() - t0)
-    envs.close()
-    return rate
+    return _rate(envs, steps, seed)
 
 
 def main() -> None:

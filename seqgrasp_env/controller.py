@@ -33,6 +33,20 @@ import numpy as np
 from seqgrasp_env.kinematics import orientation_error
 
 
+def site_pose_error(data, site: int, target_pos: np.ndarray, target_quat: np.ndarray,
+                    quat_buf: np.ndarray, err_buf: np.ndarray) -> np.ndarray:
+    """(6,) [position error, rotation-vector error] of ``site`` to the target, world frame.
+
+    ``quat_buf`` (4,) and ``err_buf`` (3,) are caller-owned scratch buffers (no allocation per
+    physics step beyond the result)."""
+    e = np.empty(6)
+    e[:3] = target_pos - data.site_xpos[site]
+    xmat = data.site_xmat[site]
+    mujoco.mju_mat2Quat(quat_buf, xmat)
+    e[3:] = orientation_error(target_quat, quat_buf, xmat, out=err_buf)
+    return e
+
+
 @dataclass(frozen=True)
 class OSCConfig:
     """OSC gains. Defaults: robosuite OSC_POSE (kp 150, damping ratio 1)."""
@@ -100,13 +114,8 @@ class OperationalSpaceController:
 
     def pose_error(self) -> np.ndarray:
         """(6,) [position error, rotation-vector error] of the site, world frame."""
-        d = self.data
-        e = np.empty(6)
-        e[:3] = self.target_pos - d.site_xpos[self.site]
-        xmat = d.site_xmat[self.site]
-        mujoco.mju_mat2Quat(self._quat, xmat)
-        e[3:] = orientation_error(self.target_quat, self._quat, xmat, out=self._err_ori)
-        return e
+        return site_pose_error(self.data, self.site, self.target_pos, self.target_quat,
+                               self._quat, self._err_ori)
 
     def compute_torque(self) -> np.ndarray:
         """(7,) arm torques for the current state (call after ``mj_step1``)."""
@@ -199,13 +208,8 @@ class PluginOSC:
 
     def pose_error(self) -> np.ndarray:
         """(6,) [position error, rotation-vector error] of the site, world frame (unclipped)."""
-        d = self.data
-        e = np.empty(6)
-        e[:3] = self.target_pos - d.site_xpos[self.site]
-        xmat = d.site_xmat[self.site]
-        mujoco.mju_mat2Quat(self._quat, xmat)
-        e[3:] = orientation_error(self.target_quat, self._quat, xmat, out=self._err_ori)
-        return e
+        return site_pose_error(self.data, self.site, self.target_pos, self.target_quat,
+                               self._quat, self._err_ori)
 
     def torque(self) -> np.ndarray:
         """(7,) joint torques of the last evaluation (``mj_forward``, or the start of the last

@@ -126,6 +126,17 @@ class Physics:
         self.geom_code[self.table_geom] = self._code_table
         self._touch = np.zeros((self._code_table + 2,) * 2, dtype=bool)
 
+    def go_home(self) -> None:
+        """Empty scene at the home posture: every slot parked, robot at ARM_HOME / HAND_HOME
+        with the hand servos holding it, kinematics computed (the start of controller tests)."""
+        self.configure_slots([None] * MAX_STAGES)
+        mujoco.mj_resetData(self.model, self.data)
+        self.set_robot(ARM_HOME, HAND_HOME)
+        for s in range(MAX_STAGES):
+            self.park_slot(s)
+        self.data.ctrl[self.hand_act] = HAND_HOME
+        mujoco.mj_forward(self.model, self.data)
+
     # ------------------------------------------------------------------ object slots
     def configure_slots(self, objects: list[str | None]) -> None:
         """Put catalogue objects into the slots (``None`` parks a slot) and update the model.

@@ -185,7 +185,7 @@ class SeqGraspTask:
     # ------------------------------------------------------------------ observation
     def observe(self, rng: np.random.Generator, with_point_cloud: bool) -> tuple[dict, int]:
         """The observation dict (docs/design.md "Observation") and the raw number of cloud hits."""
-        p, ep = self.physics, self.ep
+        p = self.physics
         n_pts = self.sensor.config.n_points if self.sensor is not None else 0
         if with_point_cloud and self.sensor is not None:
             centres, radii = self.cloud_targets()

@@ -6,18 +6,12 @@ import numpy as np
 from seqgrasp_env.controller import OperationalSpaceController
 from seqgrasp_env.kinematics import axis_angle_to_quat, mat_to_quat, orientation_error
 from seqgrasp_env.models.scene import SceneConfig
-from seqgrasp_env.physics import ARM_HOME, HAND_HOME, Physics
+from seqgrasp_env.physics import ARM_HOME, Physics
 
 
 def _setup():
     p = Physics(SceneConfig(arm_actuation="motor"))  # the Python OSC drives torque motors
-    p.configure_slots([None, None, None])
-    mujoco.mj_resetData(p.model, p.data)
-    p.set_robot(ARM_HOME, HAND_HOME)
-    for s in range(3):
-        p.park_slot(s)
-    p.data.ctrl[p.hand_act] = HAND_HOME
-    mujoco.mj_forward(p.model, p.data)
+    p.go_home()
     ctrl = OperationalSpaceController(p.model, p.data, p.hand_site, p.arm_dof, p.arm_qpos,
                                       p.arm_torque_limit, ARM_HOME)
     return p, ctrl

@@ -16,19 +16,9 @@ from seqgrasp_env.physics import ARM_HOME, HAND_HOME, Physics
 MOTOR = SceneConfig(arm_actuation="motor")  # the Python-OSC reference model
 
 
-def _home(p: Physics) -> None:
-    p.configure_slots([None, None, None])
-    mujoco.mj_resetData(p.model, p.data)
-    p.set_robot(ARM_HOME, HAND_HOME)
-    for s in range(3):
-        p.park_slot(s)
-    p.data.ctrl[p.hand_act] = HAND_HOME
-    mujoco.mj_forward(p.model, p.data)
-
-
 def _plugin(osc: OSCConfig = OSCConfig()):
     p = Physics(SceneConfig(arm_actuation="osc_plugin", osc=osc))
-    _home(p)
+    p.go_home()
     return p, PluginOSC(p.model, p.data, p.arm_act)
 
 
@@ -100,7 +90,7 @@ def _run_step(p, substep, ctrl, seconds):
 def test_step_target_converges_like_the_python_osc():
     pp, plug = _plugin()
     pm = Physics(MOTOR)
-    _home(pm)
+    pm.go_home()
     py = _python_osc(pm)
     pos0, rot0 = pp.hand_pose()
     target_pos = pos0 + np.array([0.06, -0.05, -0.06])  # 9.8 cm
