@@ -86,13 +86,13 @@ class SeqGraspVectorEnv(VectorEnv):
         ids = np.flatnonzero(mask)
         results = self._map(lambda i: self.envs[i].reset(seed=seeds[i], options=options or None),
                             ids)
-        infos: dict[str, Any] = {}
+        env_infos: list[dict | None] = [None] * self.num_envs
         for i, (obs, info) in zip(ids, results):
             self._obs[i] = obs
             self._elapsed[i] = 0
             self._autoreset[i] = False
-            infos = self._add_info(infos, info, int(i))
-        return self._batched_obs(), infos
+            env_infos[i] = info
+        return self._batched_obs(), merge_infos(env_infos)
 
     def step(self, actions):
         actions = np.asarray(actions)
@@ -102,13 +102,13 @@ class SeqGraspVectorEnv(VectorEnv):
         rewards = np.zeros(self.num_envs)
         terminated = np.zeros(self.num_envs, dtype=bool)
         truncated = np.zeros(self.num_envs, dtype=bool)
-        infos: dict[str, Any] = {}
+        env_infos = []
         for i, (obs, reward, term, trunc, info) in enumerate(results):
             self._obs[i] = obs
             rewards[i], terminated[i], truncated[i] = reward, term, trunc
-            infos = self._add_info(infos, info, i)
+            env_infos.append(info)
         self._autoreset = terminated | truncated
-        return self._batched_obs(), rewards, terminated, truncated, infos
+        return self._batched_obs(), rewards, terminated, truncated, merge_infos(env_infos)
 
     def close_extras(self, **kwargs: Any) -> None:
         self._pool.shutdown(wait=True)
@@ -151,3 +151,39 @@ class SeqGraspVectorEnv(VectorEnv):
         """The N observations stacked per key (fresh arrays: callers may keep them)."""
         out = concatenate(self.single_observation_space, self._obs, self._buffer)
         return {k: v.copy() for k, v in out.items()}
+
+
+def merge_infos(infos: list[dict | None]) -> dict[str, np.ndarray]:
+    """Per-env info dicts -> Gymnasium's vector info layout, one key at a time: ``info[k]`` an
+    (N,) array (bool / int / float where every present value is one, object otherwise) and
+    ``info["_" + k]`` the (N,) mask of the envs that reported ``k``; equal-shape arrays are
+    stacked to (N, ...). What ``VectorEnv._add_info``
+    builds env by env, at O(keys) rather than O(keys x N) numpy calls (flat dicts only, as
+    SeqGraspEnv's)."""
+    n = len(infos)
+    keys = dict.fromkeys(k for info in infos if info for k in info)
+    out: dict[str, np.ndarray] = {}
+    for k in keys:
+        mask = np.array([info is not None and k in info for info in infos])
+        values = [info[k] for info, m in zip(infos, mask) if m]
+        kinds = {type(v) for v in values}
+        if kinds == {np.ndarray} and len({(v.shape, v.dtype) for v in values}) == 1:
+            arr = np.zeros((n, *values[0].shape), dtype=values[0].dtype)  # as _add_info
+            arr[mask] = np.stack(values)
+            out[k], out[f"_{k}"] = arr, mask
+            continue
+        if kinds <= {bool, np.bool_}:
+            arr = np.zeros(n, dtype=bool)
+        elif kinds <= {int, np.int64, np.int32}:
+            arr = np.zeros(n, dtype=np.int64)
+        elif kinds <= {float, np.float64, np.float32, int}:
+            arr = np.zeros(n, dtype=np.float64)
+        else:
+            arr = np.full(n, None, dtype=object)
+            for i, v in zip(np.flatnonzero(mask), values):
+                arr[i] = v
+            out[k], out[f"_{k}"] = arr, mask
+            continue
+        arr[mask] = values
+        out[k], out[f"_{k}"] = arr, mask
+    return out

@@ -64,3 +64,26 @@ def test_masked_reset_and_bad_input():
     with pytest.raises(ValueError, match="num_envs"):
         SeqGraspVectorEnv(num_envs=0)
     vec.close()
+
+
+def test_merged_infos_have_gymnasiums_vector_layout():
+    from gymnasium.vector import VectorEnv
+
+    from seqgrasp_env.vector import merge_infos
+
+    envs = [gym.make("SeqGrasp-v0", point_cloud=False, stage=2) for _ in range(3)]
+    for i, e in enumerate(envs):
+        e.reset(seed=i)
+    infos = [e.step(e.action_space.sample())[4] for e in envs]
+    infos[1] = dict(infos[1], only_here=1.5)  # a key one env lacks: masked
+    ref, base = {}, VectorEnv.__new__(VectorEnv)
+    base.num_envs = 3
+    for i, info in enumerate(infos):
+        ref = base._add_info(ref, info, i)
+    ours = merge_infos(infos)
+    assert set(ours) == set(ref)
+    for k, expected in ref.items():
+        assert ours[k].dtype == expected.dtype and ours[k].shape == expected.shape, k
+        for x, y in zip(ours[k], expected):
+            assert np.array_equal(x, y) if isinstance(x, np.ndarray) else x == y, k
+    assert ours["_only_here"].tolist() == [False, True, False]
