@@ -87,3 +87,29 @@ def test_doc_snippet_runs(doc, line, source, monkeypatch):
         close = getattr(value, "close", None)
         if callable(close) and type(value).__module__.startswith(("gymnasium", "seqgrasp_env")):
             close()
+
+
+# ---- the documented commands exist and parse their flags ------------------------------------
+
+_COMMAND = re.compile(r"python3? (-m [A-Za-z_][\w.]*|benchmarks/\w+\.py)")
+COMMAND_FILES = [*DOC_FILES, ROOT / "checkpoints" / "README.md", *sorted((ROOT / "scripts").glob("*.sh"))]
+
+
+def documented_commands() -> list[str]:
+    found = {m.group(1) for f in COMMAND_FILES for m in _COMMAND.finditer(f.read_text())}
+    return sorted(found)
+
+
+@pytest.mark.parametrize("command", documented_commands())
+def test_documented_command_answers_help(command):
+    """``python -m X --help`` / ``python benchmarks/X.py --help`` for every command the docs and
+    scripts name: the module exists, imports and parses its command line."""
+    import os
+    import subprocess
+    import sys
+
+    args = command.split() if command.startswith("-m") else [command]
+    proc = subprocess.run([sys.executable, *args, "--help"], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120, env=dict(os.environ, MUJOCO_GL="egl"))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "usage:" in proc.stdout
