@@ -48,16 +48,21 @@ class InitStateBank:
     def for_stage(self, stage: int) -> list[StageState]:
         return [s for s in self.states if s.stage == stage]
 
-    def sample(self, stage: int, rng: np.random.Generator, exclude_os: str | None = None) -> StageState:
-        """A uniformly drawn start state of ``stage`` whose history does not use ``exclude_os``."""
+    def sample(self, stage: int, rng: np.random.Generator, exclude_os: str | None = None,
+               history: tuple[str, ...] | list[str] | None = None) -> StageState:
+        """A uniformly drawn start state of ``stage`` whose history does not use ``exclude_os``
+        and, if given, is exactly ``history`` (the OSes of the earlier grasps, in order)."""
         pool = self.for_stage(stage)
         if exclude_os is not None:
             pool = starts_for_os(pool, exclude_os)
+        if history is not None:
+            pool = [s for s in pool if tuple(s.history) == tuple(history)]
         if not pool:
             have = sorted({tuple(s.history) for s in self.for_stage(stage)})
             raise ValueError(
                 f"the init-state bank {self.source} has no stage-{stage} state"
                 + (f" compatible with OS {exclude_os!r}" if exclude_os else "")
+                + (f" with history {list(history)}" if history is not None else "")
                 + f"; histories available: {have or 'none'}; rebuild it with "
                 "`python -m seqgrasp_env.data.bank_builder` or pass options={'init_state': ...}"
             )

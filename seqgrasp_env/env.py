@@ -206,7 +206,7 @@ class SeqGraspEnv(gym.Env):
         Returns the fixed choices: ``stage``, ``opposition`` (name or None), ``object`` (name
         or None), ``init_state`` (StageState or None).
         """
-        known = {"stage", "opposition", "object", "init_state"}
+        known = {"stage", "opposition", "object", "init_state", "history"}
         unknown = set(options) - known
         if unknown:
             raise ValueError(f"unknown reset options {sorted(unknown)}; valid: {sorted(known)}")
@@ -223,14 +223,29 @@ class SeqGraspEnv(gym.Env):
             validate_new_os(opposition, init_state.history)
         obj = options.get("object", self.default_object)
         obj = get_object(obj).name if obj is not None else None
-        return {"stage": stage, "opposition": opposition, "object": obj, "init_state": init_state}
+        history = options.get("history")
+        if history is not None:
+            history = tuple(os_name(h) for h in history)
+            if init_state is not None:
+                raise ValueError("reset options 'history' and 'init_state' exclude each other: "
+                                 "the init_state brings its own history")
+            if len(history) != stage - 1:
+                raise ValueError(f"history {list(history)} has {len(history)} grasps; stage "
+                                 f"{stage} starts after {stage - 1}")
+            for k, h in enumerate(history):
+                validate_new_os(h, history[:k])
+            if opposition is not None:
+                validate_new_os(opposition, history)
+        return {"stage": stage, "opposition": opposition, "object": obj, "init_state": init_state,
+                "history": history}
 
     def _draw_episode(self, choice: dict[str, Any]) -> tuple[int, str, str, StageState | None]:
         """Fill in what the options left open, from the (already seeded) ``np_random``."""
         stage, opposition, init_state = choice["stage"], choice["opposition"], choice["init_state"]
         rng = self.np_random
         if stage > 1 and init_state is None:
-            init_state = self._init_state_bank().sample(stage, rng, exclude_os=opposition)
+            init_state = self._init_state_bank().sample(stage, rng, exclude_os=opposition,
+                                                        history=choice["history"])
         history = init_state.history if init_state is not None else []
         if opposition is None:
             free = [k for k in OPPOSITION_SPACES if k not in history]

@@ -83,14 +83,16 @@ def test_runner_reports_per_stage_success_and_invalid_trials(tmp_path, workers):
     assert metrics["eval/stage1/f1/success_rate"] == pytest.approx(0.5)
     assert metrics["eval/stage1/f4/success_rate"] == 0.0
     assert metrics["eval/stage1/n_episodes"] == 2 * 4 * 4
-    # Stage 3: f4 trials are invalid and left out: 4 of 12 valid trials per seed succeed.
+    # Stage 3: f4 trials cannot run; they count as failures (the denominator is every trial):
+    # 4 of 16 trials per seed succeed.
     assert metrics["eval/stage3/n_invalid"] == 2 * 4
-    assert metrics["eval/stage3/success_rate"] == pytest.approx(1 / 3)
+    assert metrics["eval/stage3/n_episodes"] == 2 * 4 * 4
+    assert metrics["eval/stage3/success_rate"] == pytest.approx(0.25)
     assert metrics["eval/stage3/success_rate_std"] == pytest.approx(0.0)
-    assert metrics["eval/average/success_rate"] == pytest.approx((0.25 + 0.25 + 1 / 3) / 3)
+    assert metrics["eval/average/success_rate"] == pytest.approx(0.25)
     write_report(tmp_path, runner.results, metrics, cfg, method="Sign")
     md = (tmp_path / "summary.md").read_text()
-    assert "| stage 1 | 25.00 +- 0.00 | 32 | 0 |" in md and "| stage 3 | 33.33" in md
+    assert "| stage 1 | 25.00 +- 0.00 | 32 | 0 |" in md and "| stage 3 | 25.00 +- 0.00 | 32 | 8 |" in md
     assert (tmp_path / "episodes.csv").read_text().count("\n") == 1 + 2 * 3 * 4 * 4
 
 
@@ -130,3 +132,42 @@ def test_smoke_evaluation_on_the_real_env(tmp_path):
     summary = (tmp_path / "eval" / "summary.md").read_text()
     assert "| stage 3 |" in summary and "| average |" in summary
     assert main(["--checkpoint", str(tmp_path / "none.safetensors"), "--out", str(tmp_path)]) == 2
+
+
+def test_feasible_protocol_draws_listed_histories_and_strict_refuses_invalid():
+    from seqgrasp_env.protocol import FEASIBLE_STAGE2, FEASIBLE_STAGE3, feasible_histories
+
+    cfg = EvalConfig(stages=(1, 2, 3), trials_per_os=20, seeds=(0, 1, 2), show_progress=False)
+    specs = trial_specs(cfg)
+    assert cfg.protocol == "feasible"
+    assert all(s.history == "" for s in specs if s.stage == 1)
+    for s in specs:
+        if s.stage > 1:
+            seq = tuple(s.history.split("->")) + (s.opposition,)
+            assert seq in (FEASIBLE_STAGE2 if s.stage == 2 else FEASIBLE_STAGE3), seq
+    # every listed history is drawn for its OS over the protocol's 60 trials per (stage, OS)
+    for stage in (2, 3):
+        for os_ in ("f1", "f2", "f3", "f4"):
+            drawn = {s.history for s in specs if s.stage == stage and s.opposition == os_}
+            assert drawn == {"->".join(h) for h in feasible_histories(stage, os_)}
+    assert len(FEASIBLE_STAGE2) == 10 and len(FEASIBLE_STAGE3) == 10
+    assert all(s.history == "" for s in trial_specs(EvalConfig(protocol="all")))
+    assert trial_specs(cfg) == specs  # a pure function of the config
+    strict = EvalConfig(stages=(3,), trials_per_os=1, seeds=(0,), workers=1, strict=True,
+                        show_progress=False)
+    with pytest.raises(RuntimeError, match="could not run"):
+        EvalRunner(strict, env_factory=make_fake_env).run(SignPolicy)
+    with pytest.raises(ValueError, match="protocol"):
+        EvalConfig(protocol="easy")
+
+
+def test_the_env_starts_from_the_requested_history():
+    env = gymnasium.make("SeqGrasp-v0", point_cloud=False)
+    for stage, history, os_ in ((2, ["f3"], "f2"), (3, ["f2", "f1"], "f3")):
+        _, info = env.reset(seed=1, options={"stage": stage, "opposition": os_,
+                                             "history": history})
+        assert info["history"] == history and info["opposition"] == os_
+    with pytest.raises(ValueError, match="history"):
+        env.reset(seed=1, options={"stage": 3, "opposition": "f3", "history": ["f2"]})
+    with pytest.raises(ValueError, match="already in the grasp history"):
+        env.reset(seed=1, options={"stage": 2, "opposition": "f3", "history": ["f3"]})

@@ -9,10 +9,15 @@ every method: the env seed of a trial is :func:`episode_seed` (seed, stage, OS, 
 collection seeds), and the policy's torch/numpy/python RNGs are seeded with the same number
 before the trial, so a result does not depend on how trials are spread over worker processes.
 
-Stage 2/3 start states come from the env's bank; the runner asks for
-``options={"stage": i, "opposition": os}`` and lets the env pick a compatible start state. If the
-env raises ValueError (OS not available for any banked history), the trial is recorded as
-invalid and left out of the rates (its count is reported).
+Stage 2/3 start states come from the env's bank, in one of two named protocol variants
+(:mod:`seqgrasp_env.protocol`): ``feasible`` (the default, the headline) draws the trial's grasp
+history from the fixed feasible list by the trial's seed and asks the env for a start state with
+exactly that history (``options={"stage": i, "opposition": os, "history": h}``); ``all`` lets
+the env draw any banked start state whose history lacks the OS (``{"stage", "opposition"}``).
+A trial that cannot run (the env refuses the options, e.g. no banked state with that history)
+counts as a failure: the denominator is always every trial of the protocol (80 per stage per
+seed); the refused trials are counted (``n_invalid``) and listed in ``episodes.csv``, and
+``EvalConfig(strict=True)`` (``--strict``, the paper profile) refuses to report with any.
 
 Usage::
 
@@ -44,6 +49,7 @@ from gymnasium.vector.utils import create_empty_array
 from tqdm import tqdm
 
 from seqgrasp_env.opposition import os_names
+from seqgrasp_env.protocol import PROTOCOLS, feasible_histories
 
 PolicyFactory = Callable[[], Any]  # () -> modex_policies.core.interface.Policy
 EnvFactory = Callable[[int], Any]  # stage -> gymnasium.Env
@@ -73,6 +79,8 @@ class EvalConfig:
         num_envs: envs of the ``vector`` backend (one per core is a good start).
         torch_threads: torch threads per worker (pool) or of this process (vector).
         env_kwargs: extra ``gymnasium.make`` keyword arguments.
+        protocol: ``"feasible"`` or ``"all"`` (how stage 2/3 start states are drawn, above).
+        strict: raise instead of reporting when a trial could not run (the paper profile).
         show_progress: tqdm bar.
     """
 
@@ -88,6 +96,8 @@ class EvalConfig:
     num_envs: int = 2
     torch_threads: int = 1
     env_kwargs: dict[str, Any] = field(default_factory=dict)
+    protocol: str = "feasible"
+    strict: bool = False
     show_progress: bool = True
 
     def __post_init__(self) -> None:
@@ -103,6 +113,8 @@ class EvalConfig:
             raise ValueError(f"EvalConfig.trials_per_os must be in 1..100, got {self.trials_per_os}")
         if not self.seeds or any(s < 0 for s in self.seeds):
             raise ValueError(f"EvalConfig.seeds must be non-negative and non-empty, got {self.seeds}")
+        if self.protocol not in PROTOCOLS:
+            raise ValueError(f"EvalConfig.protocol must be one of {PROTOCOLS}, got {self.protocol!r}")
         if self.backend not in BACKENDS:
             raise ValueError(f"EvalConfig.backend must be one of {BACKENDS}, got {self.backend!r}")
         if self.num_envs < 1:
@@ -118,19 +130,39 @@ def episode_seed(start_seed: int, seed: int, stage: int, os_index: int, trial: i
 
 @dataclass(frozen=True)
 class TrialSpec:
+    """One trial: its evaluation seed, stage, OS, index, env seed and (feasible protocol,
+    stages 2/3) the grasp history its start state must have, ``"f2->f1"`` style ("" = any)."""
+
     seed: int
     stage: int
     opposition: str
     trial: int
     env_seed: int
+    history: str = ""
+
+
+def trial_history(protocol: str, stage: int, opposition: str, env_seed: int) -> str:
+    """The start-state history of a trial: drawn uniformly from the feasible list by the
+    trial's env seed (feasible protocol), or "" (stage 1, or the env's choice under ``all``)."""
+    if protocol == "all" or stage == 1:
+        return ""
+    options = feasible_histories(stage, opposition)
+    pick = np.random.default_rng([env_seed, 0x4157]).integers(len(options))
+    return "->".join(options[int(pick)])
 
 
 def trial_specs(cfg: EvalConfig) -> list[TrialSpec]:
     """Every trial of the protocol, in a fixed order."""
-    return [TrialSpec(seed, stage, os_, trial,
-                      episode_seed(cfg.start_seed, seed, stage, os_names().index(os_), trial))
-            for seed in cfg.seeds for stage in cfg.stages for os_ in cfg.oppositions
-            for trial in range(cfg.trials_per_os)]
+    specs = []
+    for seed in cfg.seeds:
+        for stage in cfg.stages:
+            for os_ in cfg.oppositions:
+                for trial in range(cfg.trials_per_os):
+                    env_seed = episode_seed(cfg.start_seed, seed, stage, os_names().index(os_),
+                                            trial)
+                    specs.append(TrialSpec(seed, stage, os_, trial, env_seed,
+                                           trial_history(cfg.protocol, stage, os_, env_seed)))
+    return specs
 
 
 def make_seqgrasp_env(stage: int, env_id: str = "SeqGrasp-v0", horizon: int | None = None,
@@ -173,7 +205,10 @@ def run_trial(policy, env, spec: TrialSpec) -> dict[str, Any]:
 
 def trial_options(spec: TrialSpec) -> dict[str, Any]:
     """The env's ``reset`` options of a trial."""
-    return {"stage": spec.stage, "opposition": spec.opposition}
+    options = {"stage": spec.stage, "opposition": spec.opposition}
+    if spec.history:
+        options["history"] = spec.history.split("->")
+    return options
 
 
 def outcome_row(spec: TrialSpec, final_info: dict[str, Any], steps: int) -> dict[str, Any]:
@@ -227,22 +262,21 @@ def summarize(results: Sequence[dict[str, Any]], cfg: EvalConfig) -> dict[str, f
         rows = [r for r in results if r["stage"] == stage]
         rates = []
         for seed in cfg.seeds:
-            valid = [r for r in rows if r["seed"] == seed and r["valid"]]
-            rate = float(np.mean([r["success"] for r in valid])) if valid else float("nan")
+            trials = [r for r in rows if r["seed"] == seed]  # refused trials count as failures
+            rate = float(np.mean([r["success"] for r in trials])) if trials else float("nan")
             rates.append(rate)
             per_seed_avg[seed].append(rate)
             metrics[f"eval/stage{stage}/seed{seed}/success_rate"] = rate
         metrics[f"eval/stage{stage}/success_rate"] = float(np.mean(rates))
         metrics[f"eval/stage{stage}/success_rate_std"] = float(np.std(rates))
         for os_ in cfg.oppositions:
-            valid = [r for r in rows if r["opposition"] == os_ and r["valid"]]
+            trials = [r for r in rows if r["opposition"] == os_]
             metrics[f"eval/stage{stage}/{os_}/success_rate"] = (
-                float(np.mean([r["success"] for r in valid])) if valid else float("nan"))
-        valid = [r for r in rows if r["valid"]]
+                float(np.mean([r["success"] for r in trials])) if trials else float("nan"))
         # Final-step grasp uses exactly the commanded OS fingers (env info "os_respected").
         metrics[f"eval/stage{stage}/os_respected_rate"] = (
-            float(np.mean([r.get("os_respected", False) for r in valid])) if valid else float("nan"))
-        metrics[f"eval/stage{stage}/n_episodes"] = float(sum(r["valid"] for r in rows))
+            float(np.mean([r.get("os_respected", False) for r in rows])) if rows else float("nan"))
+        metrics[f"eval/stage{stage}/n_episodes"] = float(len(rows))
         metrics[f"eval/stage{stage}/n_invalid"] = float(sum(not r["valid"] for r in rows))
     averages = [float(np.mean(v)) for v in per_seed_avg.values()]
     metrics["eval/average/success_rate"] = float(np.mean(averages))
@@ -323,6 +357,12 @@ class EvalRunner:
         finally:
             bar.close()
         self.results = sorted(results, key=lambda r: r["env_seed"])
+        refused = [r for r in self.results if not r["valid"]]
+        if refused and self.config.strict:
+            listed = "; ".join(f"seed {r['env_seed']} stage {r['stage']} {r['opposition']} "
+                               f"history {r['history'] or '-'}: {r['error']}" for r in refused[:5])
+            raise RuntimeError(f"{len(refused)} of {len(self.results)} trials could not run and "
+                               f"the protocol is strict (e.g. {listed})")
         return summarize(self.results, self.config)
 
     def _run_pool(self, policy_factory: PolicyFactory, specs: list[TrialSpec], bar) -> list[dict]:
@@ -507,6 +547,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--oppositions", nargs="+", default=os_names())
     p.add_argument("--trials", type=int, default=20, help="trials per OS per stage per seed")
     p.add_argument("--horizon", type=int, default=None)
+    p.add_argument("--protocol", choices=PROTOCOLS, default="feasible",
+                   help="stage-2/3 start states: feasible (fixed history list, the headline) or "
+                        "all (any banked state whose history lacks the OS)")
+    p.add_argument("--strict", action="store_true",
+                   help="refuse to report if any trial could not run (the paper profile)")
     p.add_argument("--backend", choices=BACKENDS, default="pool",
                    help="pool: trials spread over --workers processes (bit-reproducible for any "
                         "worker count); vector: --num-envs envs in a gymnasium AsyncVectorEnv")
@@ -526,6 +571,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = EvalConfig(horizon=args.horizon, stages=args.stages, oppositions=args.oppositions,
                          trials_per_os=args.trials, seeds=args.seeds, workers=args.workers,
                          backend=args.backend, num_envs=args.num_envs,
+                         protocol=args.protocol, strict=args.strict,
                          show_progress=not args.no_progress)
         load_policy(args.checkpoint)  # fail fast, with the checkpoint's own error message
         title = args.method or checkpoint_method(args.checkpoint).title
@@ -533,8 +579,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     runner = EvalRunner(cfg)
-    metrics = runner.run(functools.partial(load_policy, args.checkpoint))
-    write_report(args.out, runner.results, metrics, cfg, method=title)
+    try:
+        metrics = runner.run(functools.partial(load_policy, args.checkpoint))
+    except RuntimeError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 3
+    write_report(args.out, runner.results, metrics, cfg, method=f"{title} ({cfg.protocol})")
     print((args.out / "summary.md").read_text(), end="")
     return 0
 
