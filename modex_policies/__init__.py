@@ -20,3 +20,7 @@ register_method(Method("modex-bc", "modex_policies.modex.policy:ModexPolicy", di
                                    "behaviour cloning only"))
 register_method(Method("modex", "modex_policies.modex.policy:ModexPolicy", display_name="MoDex",
                        description="MoDex-BC fine-tuned with DPPO on the paper's reward"))
+register_method(Method("expert", "modex_policies.privileged_expert:PrivilegedExpert",
+                       display_name="Expert (privileged)", needs_checkpoint=False,
+                       description="Algorithm 1's scripted expert reading the simulator: the "
+                                   "ceiling row"))

@@ -185,3 +185,39 @@ def test_a_users_agent_runs_through_the_evaluation_on_the_real_env(backend):
     metrics = runner.run(HoldStill)
     assert len(runner.results) == 4 and all(r["valid"] and r["steps"] == 3 for r in runner.results)
     assert metrics["eval/stage1/success_rate"] == 0.0  # holding still lifts nothing
+
+
+def test_the_privileged_expert_is_a_method_of_the_evaluation(tmp_path, capsys):
+    from modex_policies.core.evaluate import main
+
+    spec = get_method("expert")
+    assert not spec.needs_checkpoint and spec.title == "Expert (privileged)"
+    cfg = EvalConfig(stages=(1,), oppositions=("f1", "f3"), trials_per_os=1, seeds=(0,),
+                     workers=1, show_progress=False)
+    runner = EvalRunner(cfg)
+    metrics = runner.run(spec.load_class())
+    assert metrics["eval/stage1/success_rate"] == 1.0  # the expert lifts these (ceiling row)
+    with pytest.raises(ValueError, match="pool backend only"):
+        EvalRunner(EvalConfig(stages=(1,), oppositions=("f1",), trials_per_os=1, seeds=(0,),
+                              backend="vector", show_progress=False)).run(spec.load_class())
+    assert main(["--method", "modex-bc", "--out", str(tmp_path)]) == 2
+    assert "pass --checkpoint" in capsys.readouterr().err
+    assert main(["--out", str(tmp_path)]) == 2
+    assert "exactly one of --checkpoint" in capsys.readouterr().err
+
+
+def test_a_grasp_the_planner_refuses_holds_still_and_says_why():
+    import gymnasium as gym
+
+    from modex_policies.privileged_expert import PrivilegedExpert
+
+    env = gym.make("SeqGrasp-v0", point_cloud=False)
+    obs, _ = env.reset(seed=0, options={"stage": 3, "opposition": "f3", "history": ["f4", "f2"]})
+    expert = PrivilegedExpert()
+    expert.bind(env)
+    expert.reset()
+    a = expert.act(obs)
+    assert "clamp fingers" in expert.planner_error
+    np.testing.assert_allclose(a, env.unwrapped.task.ep.start_action, rtol=0, atol=1e-6)
+    with pytest.raises(ValueError, match="one env"):
+        expert.act_batch({k: np.stack([v, v]) for k, v in obs.items()})

@@ -190,6 +190,8 @@ def seed_everything(seed: int) -> None:
 def run_trial(policy, env, spec: TrialSpec) -> dict[str, Any]:
     """Roll out one stage episode; success = ``info["is_success"]`` at the final step."""
     seed_everything(spec.env_seed)
+    if getattr(policy, "requires_env", False):  # a privileged method reads the simulator
+        policy.bind(env)
     policy.reset()
     try:
         obs, info = env.reset(seed=spec.env_seed, options=trial_options(spec))
@@ -460,6 +462,9 @@ def run_vector_trials(policy_factory: PolicyFactory, env_factory: EnvFactory,
 
     torch.set_num_threads(torch_threads)
     policy = policy_factory()
+    if getattr(policy, "requires_env", False):
+        raise ValueError(f"{type(policy).__name__} reads its env's simulator and runs on the "
+                         "pool backend only (the vector backend's envs live in other processes)")
     rows: list[dict[str, Any]] = []
 
     def record(row: dict[str, Any]) -> None:
@@ -540,7 +545,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="python -m modex_policies.evaluate",
         description="Per-stage success of a policy checkpoint of any registered method on "
                     "SeqGrasp-v0 (the paper's protocol)")
-    p.add_argument("--checkpoint", type=Path, required=True, help="policy .safetensors")
+    p.add_argument("--checkpoint", type=Path, help="policy .safetensors (its method is read from it)")
+    p.add_argument("--method", default=None,
+                   help="a registered method that needs no checkpoint, e.g. expert (the ceiling)")
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--stages", type=int, nargs="+", default=[1, 2, 3])
@@ -557,14 +564,15 @@ def build_parser() -> argparse.ArgumentParser:
                         "worker count); vector: --num-envs envs in a gymnasium AsyncVectorEnv")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--num-envs", type=int, default=2)
-    p.add_argument("--method", default=None,
-                   help="name in the Markdown table (default: the checkpoint's method)")
+    p.add_argument("--title", default=None,
+                   help="name in the Markdown table (default: the method's display name)")
     p.add_argument("--no-progress", action="store_true")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     from modex_policies.core.checkpoint import checkpoint_method, load_policy
+    from modex_policies.core.registry import get_method
 
     args = build_parser().parse_args(argv)
     try:
@@ -573,17 +581,28 @@ def main(argv: list[str] | None = None) -> int:
                          backend=args.backend, num_envs=args.num_envs,
                          protocol=args.protocol, strict=args.strict,
                          show_progress=not args.no_progress)
-        load_policy(args.checkpoint)  # fail fast, with the checkpoint's own error message
-        title = args.method or checkpoint_method(args.checkpoint).title
+        if (args.checkpoint is None) == (args.method is None):
+            raise ValueError("give exactly one of --checkpoint PATH or --method NAME")
+        if args.checkpoint is not None:
+            load_policy(args.checkpoint)  # fail fast, with the checkpoint's own error message
+            spec = checkpoint_method(args.checkpoint)
+            factory = functools.partial(load_policy, args.checkpoint)
+        else:
+            spec = get_method(args.method)
+            if spec.needs_checkpoint:
+                raise ValueError(f"method {spec.name!r} is loaded from a checkpoint: "
+                                 "pass --checkpoint PATH")
+            factory = spec.load_class()
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     runner = EvalRunner(cfg)
     try:
-        metrics = runner.run(functools.partial(load_policy, args.checkpoint))
+        metrics = runner.run(factory)
     except RuntimeError as e:
         print(f"error: {e}", file=sys.stderr)
         return 3
+    title = args.title or spec.title
     write_report(args.out, runner.results, metrics, cfg, method=f"{title} ({cfg.protocol})")
     print((args.out / "summary.md").read_text(), end="")
     return 0

@@ -37,12 +37,15 @@ class Method:
             and a class attribute ``config_class`` (``from_dict``), built as ``cls(config)``.
         display_name: the name in result tables (e.g. ``"MoDex-BC"``).
         description: one line for ``--help`` listings.
+        needs_checkpoint: whether the method is loaded from a checkpoint (``load_policy``);
+            ``False``: built as ``cls()`` (e.g. the privileged expert).
     """
 
     name: str
     policy_class: str
     display_name: str = ""
     description: str = ""
+    needs_checkpoint: bool = True
 
     def __post_init__(self) -> None:
         if not self.name or self.name != self.name.strip().lower():

@@ -1,0 +1,68 @@
+"""The paper's expert (Algorithm 1) as a method of the zoo: the ceiling row of Table 1.
+
+It is *privileged*: at the first step of a trial it reads the target's pose and size from the
+simulator (``seqgrasp_env.expert.plan_for_env``), plans Pose(b, f_k) and then plays the
+OSC-scripted phases (pre-grasp, approach, closure, lift, hold) as actions of the env's own
+``Box(22)`` space, holding the last one to the end of the episode. No learned method sees that
+state; it is evaluated under exactly the protocol and seeds the policies get.
+
+The evaluation binds the env to the policy before each trial (``requires_env``); it runs on the
+``pool`` backend only (the ``vector`` backend's envs live in other processes). A grasp the
+planner refuses (e.g. both clamp fingers already hold earlier objects) holds the start pose, so
+the trial fails; ``planner_error`` says why.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from modex_policies.core.interface import ObsDict, Policy
+from seqgrasp_env.expert import ExecutorConfig, plan_for_env, scripted_actions
+
+
+class PrivilegedExpert(Policy):
+    """Algorithm 1's expert behind the zoo interface (one env at a time).
+
+    Args:
+        executor: timing of the scripted phases (default: the collector's).
+    """
+
+    #: The evaluation calls ``bind(env)`` before each trial.
+    requires_env = True
+
+    def __init__(self, executor: ExecutorConfig | None = None):
+        self.executor = executor or ExecutorConfig()
+        self._env = None
+        self._actions: list[np.ndarray] | None = None
+        self._k = 0
+        self.planner_error = ""
+
+    def bind(self, env) -> None:
+        """The env whose simulator the expert reads (a ``gym.make``'d SeqGrasp env)."""
+        self._env = env
+
+    def reset(self, env_ids: Sequence[int] | np.ndarray | None = None) -> None:
+        self._actions, self._k, self.planner_error = None, 0, ""
+
+    def act_batch(self, obs_batch: ObsDict) -> np.ndarray:
+        n = len(obs_batch["qpos"])
+        if n != 1:
+            raise ValueError(f"the privileged expert acts in one env (it reads that env's "
+                             f"simulator), got a batch of {n}")
+        if self._env is None:
+            raise RuntimeError("PrivilegedExpert needs the env: call bind(env) before the trial")
+        if self._actions is None:
+            self._actions = self._plan()
+        action = self._actions[min(self._k, len(self._actions) - 1)]
+        self._k += 1
+        return action[None].astype(np.float32)
+
+    def _plan(self) -> list[np.ndarray]:
+        try:
+            plan, start = plan_for_env(self._env)
+        except ValueError as e:  # no grasp exists for this OS and history
+            self.planner_error = str(e)
+            return [self._env.unwrapped.task.ep.start_action.copy()]
+        return scripted_actions(plan, start, self.executor)
