@@ -3,7 +3,7 @@ or off: ``gymnasium.vector.AsyncVectorEnv`` (N spawn processes) and the native v
 (``gym.make_vec(..., vectorization_mode="vector_entry_point")``: N envs in this process, physics
 on C threads, :mod:`seqgrasp_env.vector`).
 
-    python benchmarks/vector_speed.py                              # async N = 2, native N = 2, 8, 32
+    python benchmarks/vector_speed.py                              # async N = 2, 8; native N = 2, 8, 32
     python benchmarks/vector_speed.py --async-envs 2 8 --native-envs 8 --steps 800
 
 The single-env row steps ``gym.make("SeqGrasp-v0")`` in this process; vector rows count env

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from seqgrasp_env.npzio import atomic_savez, load_checked
-from seqgrasp_env.opposition import MAX_STAGES
+from seqgrasp_env.spaces import ACTION_DIM, MAX_STAGES, QPOS_DIM
 from seqgrasp_env.state import STATE_VERSION, StageState, starts_for_os
 
 BANK_VERSION = 1
@@ -83,10 +83,10 @@ class InitStateBank:
         arrays = dict(
             version=np.array(BANK_VERSION), stage=np.array([s.stage for s in self.states]),
             history=hist, objects=objs,
-            robot_qpos=np.array([s.robot_qpos for s in self.states]).reshape(n, 23),
-            robot_qvel=np.array([s.robot_qvel for s in self.states]).reshape(n, 23),
+            robot_qpos=np.array([s.robot_qpos for s in self.states]).reshape(n, QPOS_DIM),
+            robot_qvel=np.array([s.robot_qvel for s in self.states]).reshape(n, QPOS_DIM),
             object_qpos=oq, object_qvel=ov,
-            action=np.array([s.action for s in self.states]).reshape(n, 22),
+            action=np.array([s.action for s in self.states]).reshape(n, ACTION_DIM),
         )
         atomic_savez(path, **arrays)
 

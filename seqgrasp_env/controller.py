@@ -59,8 +59,9 @@ class OSCConfig:
     #: are approached at this error, which keeps torques bounded for far-away targets.
     max_pos_error: float = 0.15
     max_ori_error: float = 0.8
-    #: Physics steps per OSC evaluation; the torque is held in between. 1 = at the simulation
-    #: rate, as robosuite. Larger values trade fidelity for speed (benchmarks/env_speed.py).
+    #: Physics steps per OSC evaluation, torque held in between (the Python ``motor`` actuation
+    #: only; the in-model plugin always runs at the simulation rate and refuses other values).
+    #: 1 = at the simulation rate, as robosuite.
     update_every: int = 1
 
     def __post_init__(self) -> None:
@@ -189,7 +190,7 @@ class PluginOSC:
         self.rest_posture = np.array(attrs["rest"].split(), dtype=np.float64)
         self.ctrl_ids = model.actuator_ctrladr[arm_act].copy()
         self._pos_ids, self._quat_ids = self.ctrl_ids[:3], self.ctrl_ids[3:]
-        self._gear = model.actuator_gear[arm_act, 0].copy()
+        self._gear = model.actuator_gear[model.actuator_outadr[arm_act], 0].copy()  # per output
         self._quat = np.zeros(4)
         self._err_ori = np.zeros(3)
 

@@ -6,6 +6,7 @@ The physics lives in ``physics.py``, the task (set-up, observation, success, rew
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import os
 import sys
@@ -14,6 +15,7 @@ from typing import Any
 import gymnasium as gym
 import mujoco
 import numpy as np
+from gymnasium.utils import seeding
 
 from seqgrasp_env.controller import OperationalSpaceController, OSCConfig, PluginOSC
 from seqgrasp_env.models.scene import SceneConfig
@@ -239,10 +241,10 @@ class SeqGraspEnv(gym.Env):
         return {"stage": stage, "opposition": opposition, "object": obj, "init_state": init_state,
                 "history": history}
 
-    def _draw_episode(self, choice: dict[str, Any]) -> tuple[int, str, str, StageState | None]:
-        """Fill in what the options left open, from the (already seeded) ``np_random``."""
+    def _draw_episode(self, choice: dict[str, Any], rng: np.random.Generator
+                      ) -> tuple[int, str, str, StageState | None]:
+        """Fill in what the options left open, drawing from ``rng``."""
         stage, opposition, init_state = choice["stage"], choice["opposition"], choice["init_state"]
-        rng = self.np_random
         if stage > 1 and init_state is None:
             init_state = self._init_state_bank().sample(stage, rng, exclude_os=opposition,
                                                         history=choice["history"])
@@ -319,8 +321,16 @@ class SeqGraspEnv(gym.Env):
     # ------------------------------------------------------------------ API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         choice = self._parse_reset_options(dict(options or {}))
-        super().reset(seed=seed)
-        stage, opposition, obj, init_state = self._draw_episode(choice)
+        # Draw on a candidate generator (what ``super().reset(seed)`` would install, or a copy
+        # of the current one): a draw the bank refuses leaves the env's RNG untouched too.
+        if seed is not None:
+            rng, rng_seed = seeding.np_random(seed)
+        else:
+            rng, rng_seed = copy.deepcopy(self.np_random), None
+        stage, opposition, obj, init_state = self._draw_episode(choice, rng)
+        self._np_random = rng
+        if rng_seed is not None:
+            self._np_random_seed = rng_seed
         self._last_eval = None  # from here on the previous episode is gone
         self._action = self.task.reset(self.np_random, stage, opposition, obj, init_state)
         self._apply_targets(self._action)

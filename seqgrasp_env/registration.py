@@ -47,12 +47,10 @@ class ResetSafeEnvChecker(gymnasium.wrappers.PassiveEnvChecker):
     @property
     def spec(self) -> EnvSpec | None:
         # The checker comes from the entry point; the spec must not ask make() for a second one.
-        env_spec = self.env.spec
-        if env_spec is None:
-            return None
-        env_spec = copy.deepcopy(env_spec)
-        env_spec.disable_env_checker = True
-        return env_spec
+        if self._cached_spec is None and self.env.spec is not None:
+            self._cached_spec = copy.deepcopy(self.env.spec)
+            self._cached_spec.disable_env_checker = True
+        return self._cached_spec
 
 
 def make_env(**kwargs: Any) -> gymnasium.Env:

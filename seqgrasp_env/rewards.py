@@ -183,5 +183,5 @@ def contributions(terms: dict[str, float], solved: bool, cfg: RewardConfig) -> d
     out["grasp"], out["maintain"] = float(terms["grasp"]), float(terms["maintain"])
     out["avoid"] = -float(terms["avoid"])
     unclipped = out["grasp"] + out["maintain"] + out["avoid"]
-    out["clip"] = combine(terms, False, cfg) - unclipped
+    out["clip"] = _clip(unclipped, cfg.r_min, cfg.r_max) - unclipped
     return out

@@ -229,8 +229,7 @@ class SeqGraspTask:
             ep.os_contact_made = True
         off_os_contact = bool(c.hand_part[t, self._off_os_arr].any())
         if held_slots.size:
-            rel = (d.xpos[self._held_bodies] - d.site_xpos[p.hand_site]) \
-                @ d.site_xmat[p.hand_site].reshape(3, 3)
+            rel = self._held_relative_positions(held_slots)
             drift = np.linalg.norm(rel - ep.held_rel0, axis=1)
         else:
             drift = np.zeros(0)

@@ -84,6 +84,10 @@ class SeqGraspVectorEnv(VectorEnv):
             raise ValueError(f"reset_mask must have shape ({self.num_envs},), got {mask.shape}")
         seeds = self._seeds(seed)
         ids = np.flatnonzero(mask)
+        never = [i for i in range(self.num_envs) if self._obs[i] is None and not mask[i]]
+        if never or not ids.size:
+            raise ValueError("reset_mask must select at least one env, and the first reset every "
+                             f"env (never reset: {never})")
         results = self._map(lambda i: self.envs[i].reset(seed=seeds[i], options=options or None),
                             ids)
         env_infos: list[dict | None] = [None] * self.num_envs
@@ -98,6 +102,13 @@ class SeqGraspVectorEnv(VectorEnv):
         actions = np.asarray(actions)
         if actions.shape != self.action_space.shape:
             raise ValueError(f"actions must have shape {self.action_space.shape}, got {actions.shape}")
+        if any(o is None for o in self._obs):
+            raise RuntimeError("call reset() before step()")
+        # Checked here, before any env steps: an env refusing its action on a worker thread
+        # would leave the others stepped and the batch out of lock-step.
+        bad = np.flatnonzero(~np.isfinite(actions).all(axis=1))
+        if bad.size:
+            raise ValueError(f"actions of envs {bad.tolist()} hold NaN or inf")
         results = self._map(lambda i: self._step_one(i, actions[i]), range(self.num_envs))
         rewards = np.zeros(self.num_envs)
         terminated = np.zeros(self.num_envs, dtype=bool)

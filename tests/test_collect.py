@@ -105,7 +105,9 @@ def test_minari_round_trip_replay_and_errors(tmp_path):
     for a in ep.actions:
         obs, *_ = env.step(a)
     np.testing.assert_allclose(obs["qpos"], ep.observations["qpos"][-1], atol=1e-5)
-    # a stored MuJoCo state restores its step exactly
+    # a stored MuJoCo state restores its step exactly (in an env of the same arm actuation)
+    meta = open_minari(1, tmp_path / "minari").storage.get_episode_metadata([0])
+    assert next(iter(meta))["options"]["arm_actuation"] == env.unwrapped.physics.arm_actuation
     m, d = env.unwrapped.physics.model, env.unwrapped.physics.data
     mujoco.mj_setState(m, d, ep.infos["mj_state"][10], mujoco.mjtState.mjSTATE_INTEGRATION)
     mujoco.mj_forward(m, d)

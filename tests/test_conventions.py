@@ -220,3 +220,20 @@ def test_registered_defaults_are_pinned():
     hand_and_objects = np.concatenate([base.physics.hand_geoms,
                                        np.flatnonzero(base.physics.geom_slot >= 0)])
     assert set(base.model.geom_condim[hand_and_objects].tolist()) == {4}
+
+
+def test_a_refused_draw_leaves_the_rng_as_it_was():
+    from seqgrasp_env.bank import InitStateBank
+
+    env = gym.make("SeqGrasp-v0", point_cloud=False).unwrapped
+    env.reset(seed=5)
+    state = env.np_random.bit_generator.state
+    only_f1 = InitStateBank([s for s in InitStateBank.load().states if s.history == ["f1"]])
+    env._bank = only_f1  # a bank with no start state for f1
+    with pytest.raises(ValueError, match="no stage-2 state"):
+        env.reset(seed=9, options={"stage": 2, "opposition": "f1"})
+    with pytest.raises(ValueError, match="no stage-2 state"):
+        env.reset(options={"stage": 2, "opposition": "f1"})
+    assert env.np_random.bit_generator.state == state
+    env.reset(seed=9, options={"stage": 2, "opposition": "f2"})
+    assert env.np_random_seed == 9

@@ -59,6 +59,15 @@ def test_masked_reset_and_bad_input():
     assert not np.array_equal(before, moved)
     with pytest.raises(ValueError, match="actions must have shape"):
         vec.step(np.zeros((3, 22), np.float32))
+    time0 = [e.physics.data.time for e in vec.envs]
+    nan = np.zeros((2, 22), np.float32)
+    nan[1, 4] = np.nan
+    with pytest.raises(ValueError, match=r"envs \[1\] hold NaN"):
+        vec.step(nan)
+    assert [e.physics.data.time for e in vec.envs] == time0  # no env stepped
+    with pytest.raises(ValueError, match="never reset"):
+        SeqGraspVectorEnv(num_envs=2, point_cloud=False).reset(
+            options={"reset_mask": np.array([True, False])})
     with pytest.raises(ValueError, match="2 entries"):
         vec.reset(seed=[1, 2, 3])
     with pytest.raises(ValueError, match="num_envs"):

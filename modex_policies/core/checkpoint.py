@@ -167,7 +167,7 @@ def load_policy(path: str | os.PathLike, map_location: str = "cpu", method: str 
         spec = _method_for(meta.get("policy_class", ""), meta.get("method"), where=str(path))
     except ValueError as e:
         raise CheckpointError(f"{path}: {e}") from None
-    if method is not None and get_method(method).class_name != spec.class_name:
+    if method is not None and get_method(method).name != spec.name:
         raise CheckpointError(f"{path} holds a {spec.title} policy ({spec.class_name}), "
                               f"not a {get_method(method).title} one")
     cls = spec.load_class()

@@ -571,7 +571,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from modex_policies.core.checkpoint import checkpoint_method, load_policy
+    from modex_policies.core.checkpoint import load_policy
     from modex_policies.core.registry import get_method
 
     args = build_parser().parse_args(argv)
@@ -584,8 +584,8 @@ def main(argv: list[str] | None = None) -> int:
         if (args.checkpoint is None) == (args.method is None):
             raise ValueError("give exactly one of --checkpoint PATH or --method NAME")
         if args.checkpoint is not None:
-            load_policy(args.checkpoint)  # fail fast, with the checkpoint's own error message
-            spec = checkpoint_method(args.checkpoint)
+            # fail fast, with the checkpoint's own error message
+            spec = get_method(load_policy(args.checkpoint).method)
             factory = functools.partial(load_policy, args.checkpoint)
         else:
             spec = get_method(args.method)

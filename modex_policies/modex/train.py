@@ -42,10 +42,7 @@ def load_training_episodes(dataset: str | None, synthetic: bool, seed: int = 0) 
         return synthetic_episodes(n_episodes=8, length=40, n_points=64, seed=seed)
     from seqgrasp_env.data.dataset import load_dataset  # minari/h5py only when needed
 
-    episodes = load_dataset(dataset)
-    if not episodes:
-        raise ValueError(f"dataset {dataset!r} holds no episodes")
-    return episodes
+    return load_dataset(dataset)  # raises ValueError on an empty or unreadable dataset
 
 
 # ---- CLI -----------------------------------------------------------------------------------

@@ -79,7 +79,10 @@ def record_expert_episode(env, seed: int, options: dict) -> dict:
 
     obs, info = env.reset(seed=seed, options=options)
     traj = {"observations": [obs], "actions": [], "rewards": [], "infos": [info],
-            "states": [state()], "planner_error": ""}
+            "states": [state()], "planner_error": "",
+            # what the arm's ctrl in mj_state means (pose target with the in-model OSC, torques
+            # with the Python one): a replay must use the same actuation
+            "arm_actuation": base.physics.arm_actuation}
     try:
         plan, start = plan_for_env(env)
     except ValueError as exc:  # no grasp exists, e.g. both clamp fingers already busy

@@ -71,7 +71,9 @@ def _episode_buffer(path: Path, index: int):
     infos.update(mj_state=data["mj_state"], is_success=data["is_success"], held=data["held"])
     options = {"stage": int(data["stage"]), "opposition": str(data["opposition"]),
                "object": str(data["object"]), "history": str(data["history"]),
-               "success": bool(data["success"]), "source_file": path.name}
+               "success": bool(data["success"]), "source_file": path.name,
+               # version-1 files predate the in-model OSC: their arm ctrl holds motor torques
+               "arm_actuation": str(data.get("arm_actuation", "motor"))}
     # h5py stores no numpy unicode arrays: string fields go in as Python lists of str.
     init = ef.state_dict(data, "init_")
     if init:

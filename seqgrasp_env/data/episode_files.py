@@ -16,6 +16,8 @@ Format version 2 (``EPISODE_FORMAT``), compressed ``.npz``, no pickles:
 | success             | () bool           | the episode's final ``is_success``                  |
 | planner_error       | () str            | why no grasp was planned ("" if one was)            |
 | mj_state            | (T+1, S) float64  | MuJoCo ``mjSTATE_INTEGRATION`` state of every step  |
+| arm_actuation       | () str            | ``SceneConfig.arm_actuation`` of the env (the arm's |
+|                     |                   | ctrl in mj_state: plugin target or motor torques)   |
 | is_success          | (T+1,) bool       | per step                                            |
 | held                | (T+1, 2) bool     | per step, earlier objects still held                |
 | obs_opposition      | (T+1, 4) float32  | observations                                        |
@@ -34,7 +36,7 @@ as unicode arrays). This module is the only reader and writer of these files.
 
 Version 1 (collected before the env reported reward contributions) stored each term's own value
 as ``reward_<term>`` and no ``reward_clip``; :func:`read_episode` still reads it and renames
-those arrays ``reward_raw_<term>``, so every reader sees version 2's keys.
+those arrays ``reward_raw_<term>`` (a version-1 file has no ``reward_<part>`` contributions).
 """
 
 from __future__ import annotations
@@ -45,8 +47,8 @@ from pathlib import Path
 import numpy as np
 
 from seqgrasp_env.npzio import atomic_savez, load_checked
-from seqgrasp_env.opposition import MAX_STAGES
 from seqgrasp_env.rewards import PARTS, TERMS
+from seqgrasp_env.spaces import ACTION_DIM, MAX_STAGES
 from seqgrasp_env.state import StageState
 
 EPISODE_FORMAT = 2
@@ -151,12 +153,13 @@ def episode_arrays(stage: int, obj: str, opposition: str, seed: int, traj: dict,
         opposition=np.array(opposition), history=np.array(format_sequence(infos[-1]["history"])),
         seed=np.array(seed), success=np.array(success),
         planner_error=np.array(traj["planner_error"]), mj_state=np.array(traj["states"]),
+        arm_actuation=np.array(traj["arm_actuation"]),
         is_success=np.array([i["is_success"] for i in infos]), held=held,
         obs_opposition=_stack(traj["observations"], "opposition"),
         obs_history=_stack(traj["observations"], "history"),
         obs_qpos=_stack(traj["observations"], "qpos"),
         obs_point_cloud=_stack(traj["observations"], "point_cloud"),
-        actions=np.array(traj["actions"], np.float32).reshape(-1, 22),
+        actions=np.array(traj["actions"], np.float32).reshape(-1, ACTION_DIM),
         rewards=np.array(traj["rewards"], np.float32), **terms,
     )
     if final is not None:

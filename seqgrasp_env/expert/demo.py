@@ -10,16 +10,13 @@ the whole sequence (``sequence.mp4``; PNG frames in ``sequence_frames/`` if no e
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+import gymnasium as gym
+import numpy as np
 
-import gymnasium as gym  # noqa: E402
-import numpy as np  # noqa: E402
-
-import seqgrasp_env  # noqa: E402,F401
-from seqgrasp_env.expert import run_expert_episode  # noqa: E402
+import seqgrasp_env  # noqa: F401  (registers SeqGrasp-v0; picks EGL/OSMesa without a display)
+from seqgrasp_env.expert import run_expert_episode
 
 
 def write_video(frames: list[np.ndarray], out: Path, fps: int) -> Path:

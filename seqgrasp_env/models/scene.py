@@ -83,11 +83,11 @@ class SceneConfig:
     #: arm's ctrl = hand-base target, see ``seqgrasp_env.controller.PluginOSC``), so a control
     #: step is one ``mj_step(m, d, n)``; or ``"motor"``, torque motors fed by the same law in
     #: Python at every physics step (``seqgrasp_env.controller.OperationalSpaceController``):
-    #: the reference the plugin was measured against (README "Controller"), and the way to run
+    #: the reference the plugin was measured against (README "Model decisions"), and the way to run
     #: where no C compiler is available, 2.6x slower.
     arm_actuation: str = "osc_plugin"
-    #: Gains of the in-model OSC (``"osc_plugin"`` only; the motor actuation takes its gains
-    #: from the Python controller). ``update_every`` must be 1.
+    #: Gains of the OSC, for either actuation (the env passes its ``osc_config`` here; the
+    #: plugin bakes them into the model and needs ``update_every`` = 1).
     osc: OSCConfig = OSCConfig()
 
     def __post_init__(self) -> None:

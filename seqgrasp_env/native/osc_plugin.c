@@ -158,7 +158,7 @@ static int configure(const mjModel* m, int instance, OSC* c, char* err, size_t n
 
   // the actuators of this instance, in id order
   int n = 0;
-  for (int i = 0; i < m->nu; i++) {
+  for (int i = 0; i < m->nactuator; i++) {
     if (m->actuator_plugin[i] != instance) continue;
     if (n == NARM) {
       snprintf(err, nerr, "more than %d actuators reference the instance", NARM);
