@@ -126,14 +126,19 @@ class Physics:
         self.geom_code[self.table_geom] = self._code_table
         self._touch = np.zeros((self._code_table + 2,) * 2, dtype=bool)
 
+    def reset_scene(self, objects: list[str]) -> None:
+        """Fresh data with ``objects`` in the first slots (their poses still to be set) and the
+        remaining slots parked: the start of every stage set-up."""
+        self.configure_slots(list(objects) + [None] * (MAX_STAGES - len(objects)))
+        mujoco.mj_resetData(self.model, self.data)
+        for s in range(len(objects), MAX_STAGES):
+            self.park_slot(s)
+
     def go_home(self) -> None:
         """Empty scene at the home posture: every slot parked, robot at ARM_HOME / HAND_HOME
         with the hand servos holding it, kinematics computed (the start of controller tests)."""
-        self.configure_slots([None] * MAX_STAGES)
-        mujoco.mj_resetData(self.model, self.data)
+        self.reset_scene([])
         self.set_robot(ARM_HOME, HAND_HOME)
-        for s in range(MAX_STAGES):
-            self.park_slot(s)
         self.data.ctrl[self.hand_act] = HAND_HOME
         mujoco.mj_forward(self.model, self.data)
 

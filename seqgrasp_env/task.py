@@ -93,10 +93,7 @@ class SeqGraspTask:
         history = list(init_state.history) if init_state is not None else []
         held = list(init_state.objects) if init_state is not None else []
         objects = held + [target]
-        p.configure_slots(objects + [None] * (MAX_STAGES - len(objects)))
-        mujoco.mj_resetData(p.model, p.data)
-        for s in range(len(objects), MAX_STAGES):
-            p.park_slot(s)
+        p.reset_scene(objects)
         if init_state is None:
             p.set_robot(ARM_HOME, HAND_HOME)
             action = home_action()
