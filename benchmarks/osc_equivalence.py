@@ -40,12 +40,12 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 import seqgrasp_env  # noqa: E402,F401  (registers SeqGrasp-v0)
-from seqgrasp_env.controller import OperationalSpaceController, OSCConfig, PluginOSC  # noqa: E402
+from seqgrasp_env.controller import OSCConfig, make_arm_controller  # noqa: E402
 from seqgrasp_env.expert import run_expert_episode  # noqa: E402
 from seqgrasp_env.kinematics import axis_angle_to_quat, mat_to_quat, orientation_error  # noqa: E402
 from seqgrasp_env.models.scene import SceneConfig  # noqa: E402
 from seqgrasp_env.opposition import OPPOSITION_SPACES  # noqa: E402
-from seqgrasp_env.physics import ARM_HOME, Physics  # noqa: E402
+from seqgrasp_env.physics import Physics  # noqa: E402
 from seqgrasp_env.spaces import action_space  # noqa: E402
 from seqgrasp_env.task import action_to_targets  # noqa: E402
 
@@ -61,11 +61,7 @@ class Replay:
         self.mode = mode
         self.p = Physics(SceneConfig(arm_actuation=mode, osc=osc))
         p = self.p
-        if mode == "motor":
-            self.ctrl = OperationalSpaceController(p.model, p.data, p.hand_site, p.arm_dof,
-                                                   p.arm_qpos, p.arm_torque_limit, ARM_HOME, osc)
-        else:
-            self.ctrl = PluginOSC(p.model, p.data, p.arm_act, p.hand_site)
+        self.ctrl = make_arm_controller(p, osc)  # as SeqGraspEnv builds it
         space = action_space()
         self.low, self.high = space.low, space.high
         self.task = None
@@ -96,20 +92,7 @@ class Replay:
 
     def simulate(self) -> bool:
         """One control step (``SeqGraspEnv._simulate``); False if the state blew up."""
-        p = self.p
-        m, d = p.model, p.data
-        if self.mode == "motor":
-            act, ctrl = p.arm_act, self.ctrl
-            for _ in range(FRAME_SKIP):
-                mujoco.mj_step1(m, d)
-                try:
-                    d.ctrl[act] = ctrl.compute_torque()
-                except np.linalg.LinAlgError:
-                    return False
-                mujoco.mj_step2(m, d)
-        else:
-            mujoco.mj_step(m, d, FRAME_SKIP)
-        return not p.is_unstable()
+        return self.ctrl.step(FRAME_SKIP) and not self.p.is_unstable()
 
 
 def _pose(p: Physics) -> tuple[np.ndarray, np.ndarray]:
@@ -307,7 +290,9 @@ def main() -> None:
         env.reset(seed=seed, options=options)
         b = replay(rb, env, actions, timer)
         env_q = res["trajectory"]["observations"][-1]["qpos"]
-        same = bool(np.array_equal(a["qpos"][ra.p.robot_qpos_ids].astype(np.float32), env_q))
+        # the replay of the env's own actuation must reproduce the env's trajectory exactly
+        own = a if env.unwrapped.physics.arm_actuation == ra.mode else b
+        same = bool(np.array_equal(own["qpos"][ra.p.robot_qpos_ids].astype(np.float32), env_q))
         c = compare(a["poses"], b["poses"])
         rows.append(dict(c, name=name, env=res["success"], a=a["success"], b=b["success"],
                          same=same, stable=b["stable"]))
@@ -316,6 +301,7 @@ def main() -> None:
               f"{c['rms_deg']:>10.2e}{c['max_deg']:>10.2e}  {yn(res['success']):>4} "
               f"{yn(a['success']):>4} {yn(b['success']):>4}  {yn(same)}"
               + ("" if b["stable"] else "  plugin run UNSTABLE"))
+    env_actuation = env.unwrapped.physics.arm_actuation
     env.close()
 
     rms_mm = np.array([r["rms_mm"] for r in rows])
@@ -328,7 +314,8 @@ def main() -> None:
     print(f"expert success: env {sum(r['env'] for r in rows)}/{len(rows)}, Python OSC replay "
           f"{sum(r['a'] for r in rows)}/{len(rows)}, plugin replay "
           f"{sum(r['b'] for r in rows)}/{len(rows)}; success differs in "
-          f"{sum(r['a'] != r['b'] for r in rows)} case(s); Python replay == env trajectory in "
+          f"{sum(r['a'] != r['b'] for r in rows)} case(s); the replay of the env's own actuation "
+          f"({env_actuation}) == env trajectory in "
           f"{sum(r['same'] for r in rows)}/{len(rows)}")
 
     print("\nstep response from home (9.8 cm, 30 deg), time to 90 %, and hold sag over 2 s:")

@@ -83,11 +83,14 @@ class OperationalSpaceController:
         arm_dof: (7,) dof indices of the arm joints; arm_qpos: their qpos indices.
         torque_limit: (7,) symmetric torque limits.
         rest_posture: (7,) null-space posture target.
+        arm_act: (7,) ids of the arm's torque motors, for :meth:`step` (``compute_torque``
+            alone does not need them).
     """
 
     def __init__(self, model, data, site: int, arm_dof, arm_qpos, torque_limit, rest_posture,
-                 config: OSCConfig = OSCConfig()):
+                 config: OSCConfig = OSCConfig(), arm_act=None):
         self.model, self.data, self.site = model, data, site
+        self.arm_act = None if arm_act is None else np.asarray(arm_act)
         self.arm_dof = np.asarray(arm_dof)
         self.arm_qpos = np.asarray(arm_qpos)
         self.torque_limit = np.asarray(torque_limit, dtype=np.float64)
@@ -117,6 +120,25 @@ class OperationalSpaceController:
         """(6,) [position error, rotation-vector error] of the site, world frame."""
         return site_pose_error(self.data, self.site, self.target_pos, self.target_quat,
                                self._quat, self._err_ori)
+
+    def step(self, nstep: int) -> bool:
+        """Advance ``nstep`` physics steps with the law evaluated every ``update_every`` of them
+        (between ``mj_step1`` and ``mj_step2``, the torque held in between); False if the arm
+        inertia became singular (the state is already garbage)."""
+        if self.arm_act is None:
+            raise ValueError("OperationalSpaceController.step needs the arm motors: pass arm_act")
+        m, d, act = self.model, self.data, self.arm_act
+        hold = self.config.update_every - 1
+        for _ in range(nstep // self.config.update_every):
+            mujoco.mj_step1(m, d)
+            try:
+                d.ctrl[act] = self.compute_torque()
+            except np.linalg.LinAlgError:
+                return False
+            mujoco.mj_step2(m, d)
+            if hold:
+                mujoco.mj_step(m, d, hold)  # torque held (zero-order hold), stepped in C
+        return True
 
     def compute_torque(self) -> np.ndarray:
         """(7,) arm torques for the current state (call after ``mj_step1``)."""
@@ -212,7 +234,26 @@ class PluginOSC:
         return site_pose_error(self.data, self.site, self.target_pos, self.target_quat,
                                self._quat, self._err_ori)
 
+    def step(self, nstep: int) -> bool:
+        """Advance ``nstep`` physics steps: one ``mj_step`` call, the law runs inside it."""
+        mujoco.mj_step(self.model, self.data, nstep)
+        return True
+
     def torque(self) -> np.ndarray:
         """(7,) joint torques of the last evaluation (``mj_forward``, or the start of the last
         ``mj_step``), clipped to the limits."""
         return self.data.actuator_force[self.model.actuator_outadr[self.arm_act]] * self._gear
+
+
+def make_arm_controller(physics, osc: OSCConfig) -> OperationalSpaceController | PluginOSC:
+    """The arm controller of a :class:`~seqgrasp_env.physics.Physics`, by its
+    ``arm_actuation``: the in-model :class:`PluginOSC`, or the Python
+    :class:`OperationalSpaceController` driving torque motors with the gains ``osc``. Both give
+    ``set_target(pos, quat)`` and ``step(nstep)`` (a control step)."""
+    from seqgrasp_env.physics import ARM_HOME  # physics -> models -> controller: import late
+
+    p = physics
+    if p.arm_actuation == "osc_plugin":
+        return PluginOSC(p.model, p.data, p.arm_act, p.hand_site)
+    return OperationalSpaceController(p.model, p.data, p.hand_site, p.arm_dof, p.arm_qpos,
+                                      p.arm_torque_limit, ARM_HOME, osc, arm_act=p.arm_act)

@@ -17,11 +17,11 @@ import mujoco
 import numpy as np
 from gymnasium.utils import seeding
 
-from seqgrasp_env.controller import OperationalSpaceController, OSCConfig, PluginOSC
+from seqgrasp_env.controller import OSCConfig, make_arm_controller
 from seqgrasp_env.models.scene import SceneConfig
 from seqgrasp_env.objects import OBJECT_NAMES, get_object
 from seqgrasp_env.opposition import OPPOSITION_SPACES, os_name, validate_new_os
-from seqgrasp_env.physics import ARM_HOME, Physics
+from seqgrasp_env.physics import Physics
 from seqgrasp_env.pointcloud import PointCloudConfig, PointCloudSensor
 from seqgrasp_env.registration import DEFAULT_HORIZON
 from seqgrasp_env.rewards import PARTS, TERMS, RewardConfig
@@ -158,16 +158,10 @@ class SeqGraspEnv(gym.Env):
         self.task = SeqGraspTask(self.physics, self.reward_config, self.sensor,
                                  placement_config or PlacementConfig())
         p = self.physics
-        self._in_model_osc = p.arm_actuation == "osc_plugin"
-        if self._in_model_osc:
-            self.controller = PluginOSC(p.model, p.data, p.arm_act, p.hand_site)
-        else:
-            self.controller = OperationalSpaceController(
-                p.model, p.data, p.hand_site, p.arm_dof, p.arm_qpos, p.arm_torque_limit, ARM_HOME,
-                scene_config.osc)
-            if frame_skip % self.controller.config.update_every:
-                raise ValueError(f"frame_skip {frame_skip} is not a multiple of "
-                                 f"OSCConfig.update_every {self.controller.config.update_every}")
+        self.controller = make_arm_controller(p, scene_config.osc)
+        if frame_skip % self.controller.config.update_every:
+            raise ValueError(f"frame_skip {frame_skip} is not a multiple of "
+                             f"OSCConfig.update_every {self.controller.config.update_every}")
         self.dt = p.model.opt.timestep * frame_skip
 
         self.observation_space = observation_space(pc_cfg.n_points)
@@ -273,25 +267,12 @@ class SeqGraspEnv(gym.Env):
         self.physics.data.ctrl[self.physics.hand_act] = hand
 
     def _simulate(self) -> bool:
-        """Run ``frame_skip`` physics steps; False if the state blew up."""
-        p, ctrl = self.physics, self.controller
-        m, d = p.model, p.data
-        if self._in_model_osc:  # the OSC runs inside mj_step: no Python per physics step
-            mujoco.mj_step(m, d, self.frame_skip)
-            return not p.is_unstable()
-        act = p.arm_act
-        hold = ctrl.config.update_every - 1
-        for _ in range(self.frame_skip // ctrl.config.update_every):
-            mujoco.mj_step1(m, d)
-            try:
-                d.ctrl[act] = ctrl.compute_torque()
-            except np.linalg.LinAlgError:  # singular inertia: the state is already garbage
-                return False
-            mujoco.mj_step2(m, d)
-            if hold:
-                mujoco.mj_step(m, d, hold)  # torque held (zero-order hold), stepped in C
+        """Run ``frame_skip`` physics steps (one ``mj_step`` call with the in-model OSC);
+        False if the state blew up."""
+        if not self.controller.step(self.frame_skip):
+            return False
         # MuJoCo resets a diverged state itself and counts a warning: checked once per step.
-        return not p.is_unstable()
+        return not self.physics.is_unstable()
 
     def _info(self, ev: dict, raw_points: int, clipped: int, unstable: bool) -> dict:
         ep = self.task.ep
