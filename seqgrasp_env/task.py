@@ -82,8 +82,6 @@ class SeqGraspTask:
         self.sensor = sensor
         self.placement = placement
         self.ep = StageProgress()
-        self._active_parts: list[int] = []
-        self._off_os_fingers: list[int] = []
 
     # ------------------------------------------------------------------ reset
     def reset(self, rng: np.random.Generator, stage: int, opposition: str, target: str,
@@ -114,11 +112,6 @@ class SeqGraspTask:
         ep.idle_q0 = p.data.qpos[p.hand_qpos[ep.idle_joints]].copy()
         ep.held_rel0 = self._held_relative_positions(ep.held_slots)
         self.ep = ep
-        fingers = os_fingers(opposition)
-        self._active_parts = [FINGERS.index(f) for f in fingers]
-        if opposition == "f4":  # ring against the palm: the palm is an active part
-            self._active_parts.append(HAND_PARTS.index("palm"))
-        self._off_os_fingers = [FINGERS.index(f) for f in FINGERS if f not in fingers]
         self._cache_stage_indices()
         return action
 
@@ -126,10 +119,15 @@ class SeqGraspTask:
         """Index arrays and constants that stay fixed within a stage, so that :meth:`evaluate`
         is a handful of array reads (it runs at every env step)."""
         p, ep, cfg = self.physics, self.ep, self.reward_config
+        fingers = os_fingers(ep.opposition)
+        active = [FINGERS.index(f) for f in fingers]  # the OS's hand parts (HAND_PARTS indices)
+        if ep.opposition == "f4":  # ring against the palm: the palm is an active part
+            active.append(HAND_PARTS.index("palm"))
+        self._active_parts_arr = np.asarray(active, dtype=np.int64)
+        self._off_os_arr = np.asarray([FINGERS.index(f) for f in FINGERS if f not in fingers],
+                                      dtype=np.int64)
         part_sites = np.append(p.tip_sites, p.palm_centre_site)  # HAND_PARTS order
-        self._active_sites = part_sites[self._active_parts]
-        self._active_parts_arr = np.asarray(self._active_parts, dtype=np.int64)
-        self._off_os_arr = np.asarray(self._off_os_fingers, dtype=np.int64)
+        self._active_sites = part_sites[self._active_parts_arr]
         self._held_slot_arr = np.asarray(ep.held_slots, dtype=np.int64)
         self._held_bodies = p.slot_body[self._held_slot_arr]
         self._target_body = int(p.slot_body[ep.target_slot])
