@@ -10,13 +10,18 @@ import os
 import sys
 
 
+def display_available() -> bool:
+    """Whether a window can be opened (an X11 or Wayland display on Linux; assumed elsewhere)."""
+    if not sys.platform.startswith("linux"):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
 def _default_gl_backend() -> None:
     """Without a display, pick an offscreen OpenGL backend for MuJoCo's renderer (EGL, else
     OSMesa), as Gymnasium's MuJoCo envs advise; an explicit MUJOCO_GL always wins. MuJoCo reads
     the variable when it is first imported, so this runs before anything imports mujoco."""
-    if "MUJOCO_GL" in os.environ or not sys.platform.startswith("linux"):
-        return
-    if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
+    if "MUJOCO_GL" in os.environ or display_available():
         return
     if ctypes.util.find_library("EGL"):
         os.environ["MUJOCO_GL"] = "egl"

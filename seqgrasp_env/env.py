@@ -9,7 +9,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import os
-import sys
 from typing import Any
 
 import gymnasium as gym
@@ -17,6 +16,7 @@ import mujoco
 import numpy as np
 from gymnasium.utils import seeding
 
+from seqgrasp_env import display_available
 from seqgrasp_env.controller import OSCConfig, make_arm_controller
 from seqgrasp_env.models.scene import SceneConfig
 from seqgrasp_env.objects import OBJECT_NAMES, get_object
@@ -200,7 +200,7 @@ class SeqGraspEnv(gym.Env):
         it was: the previous episode can go on, the next good reset works).
 
         Returns the fixed choices: ``stage``, ``opposition`` (name or None), ``object`` (name
-        or None), ``init_state`` (StageState or None).
+        or None), ``init_state`` (StageState or None), ``history`` (tuple of OS names or None).
         """
         known = {"stage", "opposition", "object", "init_state", "history"}
         unknown = set(options) - known
@@ -401,13 +401,6 @@ class SeqGraspEnv(gym.Env):
         if self._viewer is not None:
             self._viewer.close()
             self._viewer = None
-
-
-def display_available() -> bool:
-    """Whether a window can be opened (an X11 or Wayland display on Linux; assumed elsewhere)."""
-    if not sys.platform.startswith("linux"):
-        return True
-    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
 def _offscreen_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Renderer:

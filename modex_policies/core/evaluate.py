@@ -48,6 +48,7 @@ import numpy as np
 from gymnasium.vector.utils import create_empty_array
 from tqdm import tqdm
 
+from seqgrasp_env.data.episode_files import format_sequence, parse_sequence
 from seqgrasp_env.opposition import os_names
 from seqgrasp_env.protocol import PROTOCOLS, feasible_histories
 
@@ -148,7 +149,7 @@ def trial_history(protocol: str, stage: int, opposition: str, env_seed: int) -> 
         return ""
     options = feasible_histories(stage, opposition)
     pick = np.random.default_rng([env_seed, 0x4157]).integers(len(options))
-    return "->".join(options[int(pick)])
+    return format_sequence(options[int(pick)])
 
 
 def trial_specs(cfg: EvalConfig) -> list[TrialSpec]:
@@ -209,7 +210,7 @@ def trial_options(spec: TrialSpec) -> dict[str, Any]:
     """The env's ``reset`` options of a trial."""
     options = {"stage": spec.stage, "opposition": spec.opposition}
     if spec.history:
-        options["history"] = spec.history.split("->")
+        options["history"] = parse_sequence(spec.history)
     return options
 
 
