@@ -35,6 +35,14 @@ def rot_z(angle: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def held_drop(rot: np.ndarray, held_points: np.ndarray | None) -> float:
+    """How far (m) below the hand base the objects in hand reach with the hand at rotation
+    ``rot``; ``held_points`` are their surface points in the palm frame (0 with none)."""
+    if held_points is None or len(held_points) == 0:
+        return 0.0
+    return float(max(-(np.asarray(held_points) @ rot.T)[:, 2].min(), 0.0))
+
+
 def _set_finger(q: np.ndarray, finger: str, values) -> None:
     q[list(FINGER_JOINTS[finger])] = values
 
@@ -125,7 +133,8 @@ def _thumb_tip(s: float, base_q: np.ndarray) -> np.ndarray:
 
 
 def _plan_f1_fixed_index(obj: ObjectSpec, pos: np.ndarray, rot: np.ndarray,
-                         base_q: np.ndarray, hand_q: np.ndarray, held_drop: float) -> GraspPlan:
+                         base_q: np.ndarray, hand_q: np.ndarray,
+                         held_points: np.ndarray | None) -> GraspPlan:
     """Thumb pinches the object against a straight-down index that holds an f2 object.
 
     The index's inner (-y) side is taken by the f2 object, so the object sits at the index's
@@ -133,7 +142,7 @@ def _plan_f1_fixed_index(obj: ObjectSpec, pos: np.ndarray, rot: np.ndarray,
     onto the index's capsule. The hand stays high enough that the f2 object clears the table.
     """
     w = obj.size[0] if obj.kind == "box" else obj.half_width
-    hand_z = max(CLAMP_HAND_Z, held_drop + HELD_CLEARANCE)
+    hand_z = max(CLAMP_HAND_Z, held_drop(rot, held_points) + HELD_CLEARANCE)
     # The index tip and the thumb must reach the object's middle: if the held objects hang
     # lower than that, they are let down onto the table (they slide up in the grip a little).
     hand_z = max(min(hand_z, obj.half_height + F1_FIXED_MAX_DEPTH), F1_FIXED_MIN_HAND_Z)
@@ -161,19 +170,41 @@ def _plan_f1_fixed_index(obj: ObjectSpec, pos: np.ndarray, rot: np.ndarray,
 
 def plan_f1(obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np.ndarray,
             busy: set[str] = frozenset(), hand_q: np.ndarray | None = None,
-            held_drop: float = 0.0) -> GraspPlan:
+            held_points: np.ndarray | None = None) -> GraspPlan:
     rot = _top_rot(obj, yaw, busy)
     hand_q = base_q if hand_q is None else hand_q
     if "index" in busy and hand_q[1] > F1_STRAIGHT_INDEX_J1:
-        return _plan_f1_fixed_index(obj, pos, rot, base_q, hand_q, held_drop)
+        return _plan_f1_fixed_index(obj, pos, rot, base_q, hand_q, held_points)
     # The pinch axis runs along the hand's fingers, i.e. the box's x extent after alignment.
     width = 2 * (obj.size[0] if obj.kind == "box" else obj.half_width)
     s_c, mid = _solve_closure(_f1_q, base_q, width, 0, 1)
     # Squeeze: close further until the gap shrinks by F1_SQUEEZE.
     s_g, _ = _solve_closure(_f1_q, base_q, max(width - F1_SQUEEZE, 0.0), 0, 1)
+    rot = _roll_to_clear(rot, pos, mid, held_points)
     hand_pos = pos - rot @ mid
     return GraspPlan("f1", hand_pos, mat_to_quat(rot), np.array([0.0, 0.0, -1.0]), 0.10,
                      _f1_q(0.0, base_q), _f1_q(s_g, base_q))
+
+
+#: Rolls (rad, about the finger axis; negative = index side down) tried, in order, for a pinch
+#: whose held objects would otherwise reach the table: an f3 object hangs ~4 cm below the
+#: pinch point, and rolling the index side down lowers the pinch relative to it.
+F1_CLEAR_ROLLS = (0.0, -0.15, -0.3, -0.45, -0.6, -0.75)
+
+
+def _roll_to_clear(rot: np.ndarray, pos: np.ndarray, grip: np.ndarray,
+                   held_points: np.ndarray | None) -> np.ndarray:
+    """The first roll of :data:`F1_CLEAR_ROLLS` at which the held objects clear the table with
+    the palm-frame point ``grip`` at the object centre ``pos``; else the roll with most room."""
+    best, best_room = rot, -np.inf
+    for roll in F1_CLEAR_ROLLS:
+        r = rot @ rot_z(roll)
+        room = (pos - r @ grip)[2] - held_drop(r, held_points) - HELD_CLEARANCE
+        if room >= 0.0:
+            return r
+        if room > best_room:
+            best, best_room = r, room
+    return best
 
 
 # ---------------------------------------------------------------- f2 / f3: two-finger clamp
@@ -226,20 +257,21 @@ def _finger_y0(finger: str) -> float:
 
 def plan_clamp(opposition: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np.ndarray,
                busy: set[str] = frozenset(), hand_q: np.ndarray | None = None,
-               held_drop: float = 0.0) -> GraspPlan:
+               held_points: np.ndarray | None = None) -> GraspPlan:
     """Two-finger clamp; a clamp finger that holds an earlier object stays where it is.
 
     ``hand_q`` are the measured hand joint angles (the busy finger rests at its contact angle,
-    not at its target); ``held_drop`` is how far (m) below the palm objects already in hand
-    reach, so the hand stays high enough that they clear the table.
+    not at its target); ``held_points`` are the surface points (palm frame) of the objects
+    already in hand, so the hand stays high enough that they clear the table.
     """
     fingers = CLAMP_FINGERS[opposition]
     hand_q = base_q if hand_q is None else hand_q
-    rot = rot_z(_box_yaw(obj, yaw)) @ R_TOP
+    rot = _top_rot(obj, yaw, busy)
     # The fingers clamp along palm y = the box's y extent after alignment.
     w = obj.size[1] if obj.kind == "box" else obj.half_width
     centre = _clamp_centre(fingers)
-    hand_z = max(CLAMP_HAND_Z, 2 * obj.half_height + 0.03, held_drop + HELD_CLEARANCE)
+    hand_z = max(CLAMP_HAND_Z, 2 * obj.half_height + 0.03,
+                 held_drop(rot, held_points) + HELD_CLEARANCE)
     depth = hand_z - obj.half_height  # palm-x depth of the object centre
     d_c = min(depth, CLAMP_MAX_DEPTH)
     gap = CLAMP_GAP_TIP if d_c > CLAMP_TIP_DEPTH else CLAMP_GAP_BOX
@@ -317,16 +349,26 @@ F4_Z = -0.005  #: palm-z (along the fingers) of the object centre, relative to -
 F4_APPROACH = 0.08
 
 
+#: An object held by the straight-down index/middle (f2) sticks out up to ~15 cm in front of the
+#: palm face, at the target's height: the usual approach along the palm normal from 8 cm away
+#: would sweep it through the target. With a held point further out than this (palm x, m) the
+#: hand comes down from above instead.
+F4_HELD_FRONT = 0.06
+
+
 def plan_f4(obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np.ndarray,
-            busy: set[str] = frozenset()) -> GraspPlan:
-    rot = rot_z(_box_yaw(obj, yaw)) @ R_SIDE
+            busy: set[str] = frozenset(), held_points: np.ndarray | None = None) -> GraspPlan:
     w = obj.size[1] if obj.kind == "box" else obj.half_width
     z_close = float(np.clip(obj.half_height + F4_RING_PLANE, *F4_CLOSE_Z))
     z_app = max(z_close, F4_HAND_Z)
     p_obj = np.array([F4_PALM_FACE + w + F4_STANDOFF, obj.half_height - z_app, F4_Z - w])
+    rot = rot_z(_box_yaw(obj, yaw)) @ R_SIDE
     hand_pos = pos - rot @ p_obj
     close_pos = hand_pos.copy()
     close_pos[2] = z_close
+    approach = rot[:, 0].copy()
+    if held_points is not None and len(held_points) and np.max(held_points[:, 0]) > F4_HELD_FRONT:
+        approach = np.array([0.0, 0.0, -1.0])
     open_q = base_q.copy()
     for f in ("index", "middle"):
         if f not in busy:
@@ -336,18 +378,18 @@ def plan_f4(obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np.ndarray,
     close_q = open_q.copy()
     _set_finger(open_q, "ring", F4_RING_OPEN)
     _set_finger(close_q, "ring", F4_RING_CLOSED)
-    return GraspPlan("f4", hand_pos, mat_to_quat(rot), rot[:, 0].copy(), F4_APPROACH,
+    return GraspPlan("f4", hand_pos, mat_to_quat(rot), approach, F4_APPROACH,
                      open_q, close_q, close_pos)
 
 
 def plan_grasp(opposition: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, start_q: np.ndarray,
                history: list[str], hand_q: np.ndarray | None = None,
-               held_drop: float = 0.0) -> GraspPlan:
+               held_points: np.ndarray | None = None) -> GraspPlan:
     """Pose(b, f_k): the grasp plan of OS ``opposition`` for ``obj`` resting at ``pos``/``yaw``.
 
     Fingers that hold earlier objects (``history``) keep their joint targets from ``start_q``.
-    ``hand_q`` (measured hand joint angles) and ``held_drop`` (how far below the palm the held
-    objects reach, m) let the top-down planners work around the fingers and objects in hand.
+    ``hand_q`` (measured hand joint angles) and ``held_points`` (surface points of the held
+    objects in the palm frame) let the top-down planners work around the fingers and objects in hand.
     """
     planners = {"f1": plan_f1, "f2": plan_f2, "f3": plan_f3, "f4": plan_f4}
     if opposition not in planners:
@@ -357,7 +399,9 @@ def plan_grasp(opposition: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, st
     kw = {}
     if opposition in ("f1", "f2", "f3"):
         kw = {"hand_q": None if hand_q is None else np.asarray(hand_q, float),
-              "held_drop": held_drop}
+              "held_points": held_points}
+    else:
+        kw = {"held_points": held_points}
     plan = planners[opposition](obj, np.asarray(pos, float), yaw,
                                 np.asarray(start_q, float).copy(), busy, **kw)
     for f in busy:

@@ -15,27 +15,38 @@ def _yaw(quat: np.ndarray) -> float:
     return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
 
 
-def _lowest_z(obj, pos: np.ndarray, quat: np.ndarray) -> float:
-    """World height of the lowest point of an object at pose (pos, quat)."""
-    if obj.kind == "sphere":
-        return float(pos[2] - obj.size[0])
-    rot = np.zeros(9)
-    mujoco.mju_quat2Mat(rot, np.asarray(quat, dtype=np.float64))
-    rz = rot.reshape(3, 3)[2]  # world z of the object's local axes
+def _surface_points(obj) -> np.ndarray:
+    """(N, 3) points on the object's surface in its own frame that include its extreme points
+    along every direction the planners tilt the hand by (corners, rims, a sphere's axes and
+    diagonals)."""
+    if obj.kind == "box":
+        return np.array(np.meshgrid(*[(-h, h) for h in obj.size])).reshape(3, -1).T
+    ang = np.linspace(0.0, 2 * np.pi, 24, endpoint=False)
+    ring = np.stack([np.cos(ang), np.sin(ang), np.zeros_like(ang)], axis=1)
     if obj.kind == "cylinder":
         r, h = obj.size
-        return float(pos[2] - abs(rz[2]) * h - r * np.sqrt(max(1.0 - rz[2] ** 2, 0.0)))
-    return float(pos[2] - np.abs(rz) @ np.asarray(obj.size))
+        return np.concatenate([r * ring + [0, 0, h], r * ring - [0, 0, h]])
+    r = obj.size[0]
+    dirs = np.concatenate([ring, np.roll(ring, 1, axis=1), np.roll(ring, 2, axis=1)])
+    return r * dirs
 
 
-def _held_drop(p, slots: list[int]) -> float:
-    """How far (m) below the hand base the objects already in hand reach (0 with none)."""
+def held_points_in_palm(p, slots: list[int]) -> np.ndarray:
+    """(N, 3) surface points of the objects already in hand, in the palm frame (empty with none).
+
+    The fingers that hold them keep their joint targets in later stages, so these points move
+    rigidly with the palm: a planner finds how low they reach for any hand orientation it tries
+    (:func:`seqgrasp_env.expert.poses.held_drop`)."""
     if not slots:
-        return 0.0
-    hand_z = p.hand_pose()[0][2]
-    lowest = min(_lowest_z(get_object(p.slot_objects[s]), p.slot_pos(s), p.slot_quat(s))
-                 for s in slots)
-    return float(max(hand_z - lowest, 0.0))
+        return np.zeros((0, 3))
+    hand_pos, hand_rot = p.hand_pose()
+    pts = []
+    for s in slots:
+        rot = np.zeros(9)
+        mujoco.mju_quat2Mat(rot, np.asarray(p.slot_quat(s), dtype=np.float64))
+        world = p.slot_pos(s) + _surface_points(get_object(p.slot_objects[s])) @ rot.reshape(3, 3).T
+        pts.append((world - hand_pos) @ hand_rot)
+    return np.concatenate(pts)
 
 
 def plan_for_env(env) -> tuple[GraspPlan, np.ndarray]:
@@ -48,7 +59,7 @@ def plan_for_env(env) -> tuple[GraspPlan, np.ndarray]:
     start = ep.start_action.copy()
     hand_q = p.data.qpos[p.hand_qpos].copy()
     plan = plan_grasp(ep.opposition, obj, pos, _yaw(quat), start[6:], ep.history, hand_q=hand_q,
-                      held_drop=_held_drop(p, ep.held_slots))
+                      held_points=held_points_in_palm(p, ep.held_slots))
     return plan, start
 
 
