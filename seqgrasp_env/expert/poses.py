@@ -114,9 +114,9 @@ def _solve_closure(qfun, base_q, width: float, a: int, b: int, s_max: float = 1.
 F4_HELD_ROLL = 0.3
 
 
-def _top_rot(obj: ObjectSpec, yaw: float, busy: set[str]) -> np.ndarray:
-    # Ring busy without the middle: the ring hooks an f4 object (f3 would hold the middle too).
-    roll = F4_HELD_ROLL if "ring" in busy and "middle" not in busy else 0.0
+def _top_rot(obj: ObjectSpec, yaw: float, ring_hook: bool) -> np.ndarray:
+    # Kept for every later top-down grasp: turning back to roll 0 drops the hooked object.
+    roll = F4_HELD_ROLL if ring_hook else 0.0
     return rot_z(_box_yaw(obj, yaw)) @ R_TOP @ rot_z(roll)
 
 
@@ -163,6 +163,8 @@ def _plan_f1_fixed_index(obj: ObjectSpec, pos: np.ndarray, rot: np.ndarray,
     u = (yz[k] - axis) / max(dist[k], 1e-9)
     c_yz = axis + u * (w + F1_INDEX_HALF)
     p_obj = np.array([depth, c_yz[0], c_yz[1]])
+    # Held objects that would still reach the table: roll the index side down first.
+    rot = _roll_to_clear(rot, pos, p_obj, held_points)
     hand_pos = pos - rot @ p_obj
     return GraspPlan("f1", hand_pos, mat_to_quat(rot), np.array([0.0, 0.0, -1.0]), 0.10,
                      _f1_q(0.0, base_q), _f1_q(s_g, base_q))
@@ -170,8 +172,9 @@ def _plan_f1_fixed_index(obj: ObjectSpec, pos: np.ndarray, rot: np.ndarray,
 
 def plan_f1(obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np.ndarray,
             busy: set[str] = frozenset(), hand_q: np.ndarray | None = None,
-            held_points: np.ndarray | None = None) -> GraspPlan:
-    rot = _top_rot(obj, yaw, busy)
+            held_points: np.ndarray | None = None, ring_hook: bool = False) -> GraspPlan:
+    """Thumb-index pinch, top-down; ``ring_hook``: the ring holds an f4 object."""
+    rot = _top_rot(obj, yaw, ring_hook)
     hand_q = base_q if hand_q is None else hand_q
     if "index" in busy and hand_q[1] > F1_STRAIGHT_INDEX_J1:
         return _plan_f1_fixed_index(obj, pos, rot, base_q, hand_q, held_points)
@@ -257,7 +260,7 @@ def _finger_y0(finger: str) -> float:
 
 def plan_clamp(opposition: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np.ndarray,
                busy: set[str] = frozenset(), hand_q: np.ndarray | None = None,
-               held_points: np.ndarray | None = None) -> GraspPlan:
+               held_points: np.ndarray | None = None, ring_hook: bool = False) -> GraspPlan:
     """Two-finger clamp; a clamp finger that holds an earlier object stays where it is.
 
     ``hand_q`` are the measured hand joint angles (the busy finger rests at its contact angle,
@@ -266,7 +269,7 @@ def plan_clamp(opposition: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, ba
     """
     fingers = CLAMP_FINGERS[opposition]
     hand_q = base_q if hand_q is None else hand_q
-    rot = _top_rot(obj, yaw, busy)
+    rot = _top_rot(obj, yaw, ring_hook)
     # The fingers clamp along palm y = the box's y extent after alignment.
     w = obj.size[1] if obj.kind == "box" else obj.half_width
     centre = _clamp_centre(fingers)
@@ -399,7 +402,7 @@ def plan_grasp(opposition: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, st
     kw = {}
     if opposition in ("f1", "f2", "f3"):
         kw = {"hand_q": None if hand_q is None else np.asarray(hand_q, float),
-              "held_points": held_points}
+              "held_points": held_points, "ring_hook": "f4" in history}
     else:
         kw = {"held_points": held_points}
     plan = planners[opposition](obj, np.asarray(pos, float), yaw,
