@@ -35,6 +35,12 @@ def default_bank_path() -> Path:
     return Path(str(resources.files("seqgrasp_env") / "assets" / "init_states.npz"))
 
 
+def default_eval_bank_path() -> Path:
+    """The evaluation bank: start states from the expert's own evaluation collection (seeds
+    from 2**31 on), never from the training data (issue #9); the evaluation protocol uses it."""
+    return Path(str(resources.files("seqgrasp_env") / "assets" / "eval_states.npz"))
+
+
 class InitStateBank:
     """A list of :class:`StageState` with sampling by stage and OS compatibility."""
 

@@ -60,6 +60,7 @@ class Physics:
     """
 
     def __init__(self, scene_config: SceneConfig = SceneConfig()):
+        self.scene_config = scene_config
         self.model = build_scene_spec(scene_config).compile()
         self.data = mujoco.MjData(self.model)
         m = self.model

@@ -1,5 +1,6 @@
 """EvalRunner: the paper's protocol against a small fake SeqGrasp-like env."""
 
+import json
 import functools
 
 import gymnasium
@@ -8,7 +9,8 @@ import pytest
 from gymnasium import spaces
 
 from modex_policies.core.evaluate import (EvalConfig, EvalRunner, episode_seed, markdown_table,
-                                     summary_rows, trial_specs, write_report)
+                                     summary_rows, trial_specs, wilson_interval,
+                                     write_report)
 from modex_policies.core.interface import ChunkedPolicy
 from seqgrasp_env.opposition import history_vector, os_vector
 
@@ -92,7 +94,12 @@ def test_runner_reports_per_stage_success_and_invalid_trials(tmp_path, workers):
     assert metrics["eval/average/success_rate"] == pytest.approx(0.25)
     write_report(tmp_path, runner.results, metrics, cfg, method="Sign")
     md = (tmp_path / "summary.md").read_text()
-    assert "| stage 1 | 25.00 +- 0.00 | 32 | 0 |" in md and "| stage 3 | 25.00 +- 0.00 | 32 | 8 |" in md
+    # 8 of 32 pooled: Wilson 95 % = 13.3-42.1 %
+    assert "| stage 1 | 25.00 +- 0.00 | 13.3-42.1 |" in md and "| 32 | 0 |" in md
+    assert "| stage 3 | 25.00 +- 0.00 | 13.3-42.1 |" in md and "| 32 | 8 |" in md
+    assert "Protocol `feasible`, start states from the evaluation bank" in md
+    prov = json.loads((tmp_path / "provenance.json").read_text())
+    assert prov["bank"] == "evaluation" and len(prov["bank_sha256"]) == 64
     assert (tmp_path / "episodes.csv").read_text().count("\n") == 1 + 2 * 3 * 4 * 4
 
 
@@ -104,10 +111,31 @@ def test_results_do_not_depend_on_worker_assignment():
     b.run(functools.partial(SignPolicy))
     assert a.results == b.results
     rows = summary_rows({"eval/stage1/success_rate": 0.5, "eval/stage1/success_rate_std": 0.1,
+                         "eval/stage1/wilson95_low": 0.2, "eval/stage1/wilson95_high": 0.8,
+                         "eval/stage1/os_respected_rate": 0.25,
                          "eval/stage1/n_episodes": 8, "eval/stage1/n_invalid": 0,
-                         "eval/average/success_rate": 0.5, "eval/average/success_rate_std": 0.1},
+                         "eval/average/success_rate": 0.5, "eval/average/success_rate_std": 0.1,
+                         "eval/average/wilson95_low": 0.2, "eval/average/wilson95_high": 0.8},
                         cfg)
-    assert "| stage 1 | 50.00 +- 10.00 | 8 | 0 |" in markdown_table(rows, "x", 1)
+    assert "| stage 1 | 50.00 +- 10.00 | 20.0-80.0 | 25.0 | 8 | 0 |" in markdown_table(rows, "x", 1)
+
+
+def test_wilson_interval_matches_known_values():
+    assert wilson_interval(0, 10) == pytest.approx((0.0, 0.2775), abs=1e-4)
+    assert wilson_interval(5, 10) == pytest.approx((0.2366, 0.7634), abs=1e-4)
+    assert wilson_interval(80, 80) == pytest.approx((80 / (80 + 1.959964**2), 1.0), abs=1e-6)
+    lo, hi = wilson_interval(0, 0)
+    assert np.isnan(lo) and np.isnan(hi)
+
+
+def test_eval_config_bank_choices(tmp_path):
+    from seqgrasp_env.bank import default_eval_bank_path
+
+    assert EvalConfig().make_kwargs()["init_state_bank"] == str(default_eval_bank_path())
+    assert "init_state_bank" not in EvalConfig(bank="training").make_kwargs()
+    assert EvalConfig(env_kwargs={"init_state_bank": "x.npz"}).make_kwargs()["init_state_bank"] == "x.npz"
+    with pytest.raises(ValueError, match="EvalConfig.bank"):
+        EvalConfig(bank=str(tmp_path / "missing.npz"))
 
 
 def test_smoke_evaluation_on_the_real_env(tmp_path):

@@ -81,6 +81,10 @@ class EvalConfig:
         torch_threads: torch threads per worker (pool) or of this process (vector).
         env_kwargs: extra ``gymnasium.make`` keyword arguments.
         protocol: ``"feasible"`` or ``"all"`` (how stage 2/3 start states are drawn, above).
+        bank: where stage 2/3 start states come from: ``"evaluation"`` (default; the packaged
+            evaluation bank, collected with seeds of its own range, never training data),
+            ``"training"`` (the env's default bank, built from the training dataset) or the
+            path of a bank ``.npz``. An ``init_state_bank`` in ``env_kwargs`` takes precedence.
         strict: raise instead of reporting when a trial could not run (the paper profile).
         show_progress: tqdm bar.
     """
@@ -98,6 +102,7 @@ class EvalConfig:
     torch_threads: int = 1
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     protocol: str = "feasible"
+    bank: str = "evaluation"
     strict: bool = False
     show_progress: bool = True
 
@@ -122,6 +127,19 @@ class EvalConfig:
             raise ValueError(f"EvalConfig.num_envs must be >= 1, got {self.num_envs}")
         if self.horizon is not None and self.horizon < 1:
             raise ValueError(f"EvalConfig.horizon must be >= 1, got {self.horizon}")
+        if self.bank not in ("evaluation", "training") and not Path(self.bank).is_file():
+            raise ValueError(f"EvalConfig.bank must be 'evaluation', 'training' or an existing "
+                             f"bank file, got {self.bank!r}")
+
+    def make_kwargs(self) -> dict[str, Any]:
+        """``gymnasium.make`` keyword arguments of every evaluation env (the bank resolved)."""
+        from seqgrasp_env.bank import default_eval_bank_path
+
+        kwargs = dict(self.env_kwargs)
+        if self.bank != "training":
+            path = default_eval_bank_path() if self.bank == "evaluation" else Path(self.bank)
+            kwargs.setdefault("init_state_bank", str(path))
+        return kwargs
 
 
 def episode_seed(start_seed: int, seed: int, stage: int, os_index: int, trial: int) -> int:
@@ -256,6 +274,20 @@ def _close_worker_envs() -> None:
 # ---- aggregation --------------------------------------------------------------------------
 
 
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """Wilson score interval (default 95 %) of a binomial proportion; (nan, nan) for n = 0.
+
+    Reported beside the seed std: with 80 trials per stage and seed, the std over 3 seeds says
+    how much the seeds disagree, the interval how well the pooled 240 trials pin the rate."""
+    if n == 0:
+        return float("nan"), float("nan")
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return float(max(centre - half, 0.0)), float(min(centre + half, 1.0))
+
+
 def summarize(results: Sequence[dict[str, Any]], cfg: EvalConfig) -> dict[str, float]:
     """Namespaced metrics: ``eval/stage{i}/success_rate`` (mean over seeds), ``..._std``,
     ``eval/stage{i}/{os}/success_rate``, counts, and ``eval/average/...`` over stages."""
@@ -272,6 +304,9 @@ def summarize(results: Sequence[dict[str, Any]], cfg: EvalConfig) -> dict[str, f
             metrics[f"eval/stage{stage}/seed{seed}/success_rate"] = rate
         metrics[f"eval/stage{stage}/success_rate"] = float(np.mean(rates))
         metrics[f"eval/stage{stage}/success_rate_std"] = float(np.std(rates))
+        lo, hi = wilson_interval(int(sum(r["success"] for r in rows)), len(rows))
+        metrics[f"eval/stage{stage}/wilson95_low"] = lo
+        metrics[f"eval/stage{stage}/wilson95_high"] = hi
         for os_ in cfg.oppositions:
             trials = [r for r in rows if r["opposition"] == os_]
             metrics[f"eval/stage{stage}/{os_}/success_rate"] = (
@@ -284,26 +319,36 @@ def summarize(results: Sequence[dict[str, Any]], cfg: EvalConfig) -> dict[str, f
     averages = [float(np.mean(v)) for v in per_seed_avg.values()]
     metrics["eval/average/success_rate"] = float(np.mean(averages))
     metrics["eval/average/success_rate_std"] = float(np.std(averages))
+    staged = [r for r in results if r["stage"] in cfg.stages]
+    lo, hi = wilson_interval(int(sum(r["success"] for r in staged)), len(staged))
+    metrics["eval/average/wilson95_low"], metrics["eval/average/wilson95_high"] = lo, hi
     return metrics
 
 
 def summary_rows(metrics: dict[str, float], cfg: EvalConfig) -> list[dict[str, Any]]:
     rows = [{"stage": f"stage {s}", "success_mean_pct": 100 * metrics[f"eval/stage{s}/success_rate"],
              "success_std_pct": 100 * metrics[f"eval/stage{s}/success_rate_std"],
+             "wilson95_pct": (100 * metrics[f"eval/stage{s}/wilson95_low"],
+                              100 * metrics[f"eval/stage{s}/wilson95_high"]),
+             "os_respected_pct": 100 * metrics[f"eval/stage{s}/os_respected_rate"],
              "n_episodes": int(metrics[f"eval/stage{s}/n_episodes"]),
              "n_invalid": int(metrics[f"eval/stage{s}/n_invalid"])} for s in cfg.stages]
     rows.append({"stage": "average", "success_mean_pct": 100 * metrics["eval/average/success_rate"],
                  "success_std_pct": 100 * metrics["eval/average/success_rate_std"],
+                 "wilson95_pct": (100 * metrics["eval/average/wilson95_low"],
+                                  100 * metrics["eval/average/wilson95_high"]),
+                 "os_respected_pct": float(np.mean([r["os_respected_pct"] for r in rows])),
                  "n_episodes": sum(r["n_episodes"] for r in rows),
                  "n_invalid": sum(r["n_invalid"] for r in rows)})
     return rows
 
 
 def markdown_table(rows: list[dict[str, Any]], method: str, n_seeds: int) -> str:
-    lines = [f"| {method} | success % (mean +- std over {n_seeds} seeds) | episodes | invalid |",
-             "|---|---|---|---|"]
+    lines = [f"| {method} | success % (mean +- std over {n_seeds} seeds) | Wilson 95 % (pooled) "
+             "| OS respected % | episodes | invalid |", "|---|---|---|---|---|---|"]
     lines += [f"| {r['stage']} | {r['success_mean_pct']:.2f} +- {r['success_std_pct']:.2f} | "
-              f"{r['n_episodes']} | {r['n_invalid']} |" for r in rows]
+              f"{r['wilson95_pct'][0]:.1f}-{r['wilson95_pct'][1]:.1f} | "
+              f"{r['os_respected_pct']:.1f} | {r['n_episodes']} | {r['n_invalid']} |" for r in rows]
     return "\n".join(lines) + "\n"
 
 
@@ -320,8 +365,27 @@ def write_report(out_dir: str | Path, results: Sequence[dict[str, Any]], metrics
         writer = csv.DictWriter(f, list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    (out / "summary.md").write_text(markdown_table(rows, method, len(cfg.seeds)))
+    prov = provenance(cfg)
+    (out / "summary.md").write_text(
+        f"Protocol `{cfg.protocol}`, start states from the {prov['bank']} bank "
+        f"(sha256 {prov['bank_sha256'][:12]}), manifest `{prov['manifest']}`.\n\n"
+        + markdown_table(rows, method, len(cfg.seeds)))
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
+    (out / "provenance.json").write_text(json.dumps(prov, indent=2, sort_keys=True) + "\n")
+
+
+def provenance(cfg: EvalConfig) -> dict[str, Any]:
+    """What a result was produced on: the manifest id, the protocol and the start-state bank."""
+    from seqgrasp_env.bank import default_bank_path
+    from seqgrasp_env.data.manifest import manifest_id, sha256_file
+
+    bank = cfg.make_kwargs().get("init_state_bank") or str(default_bank_path())
+    return {"manifest": manifest_id(), "protocol": cfg.protocol,
+            "bank": cfg.bank if cfg.bank in ("evaluation", "training") else "custom",
+            "bank_path": str(bank),
+            "bank_sha256": sha256_file(bank) if Path(bank).exists() else "missing",
+            "seeds": list(cfg.seeds), "trials_per_os": cfg.trials_per_os,
+            "start_seed": cfg.start_seed}
 
 
 # ---- runner -------------------------------------------------------------------------------
@@ -340,7 +404,8 @@ class EvalRunner:
     def __init__(self, config: EvalConfig, env_factory: EnvFactory | None = None):
         self.config = config
         self.env_factory = env_factory or functools.partial(
-            make_seqgrasp_env, env_id=config.env_id, horizon=config.horizon, **config.env_kwargs)
+            make_seqgrasp_env, env_id=config.env_id, horizon=config.horizon,
+            **config.make_kwargs())
         self.results: list[dict[str, Any]] = []
 
     def run(self, policy_factory: PolicyFactory) -> dict[str, float]:
@@ -558,6 +623,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--protocol", choices=PROTOCOLS, default="feasible",
                    help="stage-2/3 start states: feasible (fixed history list, the headline) or "
                         "all (any banked state whose history lacks the OS)")
+    p.add_argument("--bank", default="evaluation",
+                   help="stage 2/3 start states: 'evaluation' (the packaged evaluation bank), "
+                        "'training' (the env's default bank) or a bank .npz path")
     p.add_argument("--strict", action="store_true",
                    help="refuse to report if any trial could not run (the paper profile)")
     p.add_argument("--backend", choices=BACKENDS, default="pool",
@@ -580,7 +648,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = EvalConfig(horizon=args.horizon, stages=args.stages, oppositions=args.oppositions,
                          trials_per_os=args.trials, seeds=args.seeds, workers=args.workers,
                          backend=args.backend, num_envs=args.num_envs,
-                         protocol=args.protocol, strict=args.strict,
+                         protocol=args.protocol, bank=args.bank, strict=args.strict,
                          show_progress=not args.no_progress)
         if (args.checkpoint is None) == (args.method is None):
             raise ValueError("give exactly one of --checkpoint PATH or --method NAME")

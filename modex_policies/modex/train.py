@@ -85,6 +85,16 @@ def configs_from_args(args: argparse.Namespace) -> tuple[ModexConfig, TrainConfi
     return policy, train
 
 
+def write_provenance(out: Path, dataset, seed: int) -> None:
+    """What this run trains on: the manifest id (seqgrasp_env.data.manifest), dataset, seed."""
+    from seqgrasp_env.data.manifest import manifest_id
+    from seqgrasp_env.npzio import atomic_write_bytes
+
+    prov = {"manifest": manifest_id(), "dataset": str(dataset), "seed": seed, "method": "modex-bc"}
+    atomic_write_bytes(Path(out) / "provenance.json",
+                       (json.dumps(prov, indent=2, sort_keys=True) + "\n").encode())
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -100,6 +110,7 @@ def main(argv: list[str] | None = None) -> int:
         train_cfg = dataclasses.replace(train_cfg, steps=int(saved["steps"]))
     trainer = BCTrainer(policy_cfg, train_cfg, episodes, args.out, method="modex-bc",
                         resume=args.resume, show_progress=not args.no_progress)
+    write_provenance(args.out, args.dataset, args.seed)
     if trainer.step >= trainer.cfg.steps:
         print(f"already trained to step {trainer.step} (>= --steps {trainer.cfg.steps})")
         return 0

@@ -10,6 +10,12 @@ or by running the collector first (stages 1 and 2 into ``--work``, resumable), t
     python -m seqgrasp_env.data.bank_builder --from-expert --trials 1 --work data/bank_demos \\
         --per-history 25 --seed 0 --out PATH
 
+The evaluation bank (``seqgrasp_env/assets/eval_states.npz``, what ``modex_policies.evaluate``
+starts stages 2 and 3 from), from expert chains of its own seed range, never from training data:
+
+    python -m seqgrasp_env.data.bank_builder --for-evaluation --trials 40 --per-history 25 \
+        --seed 0 --out seqgrasp_env/assets/eval_states.npz --overwrite-packaged
+
 ``--out`` is required. The packaged bank (``seqgrasp_env/assets/init_states.npz``, what
 ``gym.make("SeqGrasp-v0", stage=2)`` uses) is only overwritten with ``--overwrite-packaged``.
 """
@@ -23,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from seqgrasp_env.bank import InitStateBank, default_bank_path
+from seqgrasp_env.bank import InitStateBank, default_bank_path, default_eval_bank_path
 from seqgrasp_env.data import episode_files as ef
 from seqgrasp_env.state import StageState
 
@@ -57,9 +63,104 @@ def from_expert(work: str | os.PathLike, trials: int, per_history: int, seed: in
     return from_dataset(work, per_history, seed)
 
 
+#: Seeds of the evaluation bank's own collection: from 2**31 on, above every training-collection
+#: seed (``collect.job_seed``: 2**20 .. 2**31 - 1) and the policy evaluation seeds (100000 on),
+#: so no evaluation start state is ever a training start state (issue #9).
+EVAL_BANK_SEED_BASE = 1 << 31
+#: Fewest start states per (history) the evaluation bank accepts (issue #9).
+MIN_PER_HISTORY = 10
+
+
+def eval_bank_seed(seed: int, stage: int, index: int) -> int:
+    raw = int(np.random.SeedSequence([seed, stage, index, 0xE7A1]).generate_state(1)[0])
+    return EVAL_BANK_SEED_BASE + raw % (1 << 30)
+
+
+def _eval_job(args: tuple) -> tuple[tuple, dict | None]:
+    """Worker: one expert episode from ``init`` (None = stage 1); the final state if it succeeded."""
+    from seqgrasp_env.data.collect import _worker_env
+    from seqgrasp_env.expert import run_expert_episode
+    from seqgrasp_env.objects import OBJECT_NAMES
+
+    key, stage, os_, seed, init = args
+    env = _worker_env()
+    rng = np.random.default_rng(seed)
+    options = {"stage": stage, "opposition": os_,
+               "object": OBJECT_NAMES[int(rng.integers(len(OBJECT_NAMES)))]}
+    if init is not None:
+        options["init_state"] = StageState.from_dict(init)
+    try:
+        result = run_expert_episode(env, seed=seed, options=options)
+    except ValueError:  # the planner refuses: no start state from this trial
+        return key, None
+    return key, env.unwrapped.stage_state().to_dict() if result["success"] else None
+
+
+def from_sequences(per_history: int, trials: int, seed: int = 0, workers: int = 2,
+                   progress: bool = True, min_per_history: int = MIN_PER_HISTORY) -> InitStateBank:
+    """The evaluation bank: for every history the feasible protocol draws
+    (:mod:`seqgrasp_env.protocol`), ``trials`` expert chains with seeds of their own range
+    (:data:`EVAL_BANK_SEED_BASE`), keeping at most ``per_history`` successful final states.
+
+    Stage-2 starts: stage-1 grasps with each OS (target object drawn by the seed). Stage-3 starts:
+    for each stage-2 pair (h1, h2) of the feasible list (every ordered pair but the ring twice,
+    which never succeeds; a superset of the feasible stage-3 histories, so the ``all`` protocol
+    draws from every history a stage-2 grasp can end with), an h2 grasp from a kept (h1,) state
+    (drawn by the seed). Raises if a history ends with fewer than ``min_per_history`` states
+    (default 10, issue #9's floor). ``workers <= 1`` runs in this process."""
+    from multiprocessing import get_context
+
+    from tqdm import tqdm
+
+    from seqgrasp_env.opposition import OPPOSITION_SPACES
+    from seqgrasp_env.protocol import FEASIBLE_STAGE2, FEASIBLE_STAGE3
+
+    def run(jobs):  # results in job order, so the bank does not depend on worker timing
+        if workers <= 1:
+            return [_eval_job(j) for j in tqdm(jobs, disable=not progress, desc="eval bank")]
+        with get_context("spawn").Pool(workers) as pool:
+            it = pool.imap(_eval_job, jobs, chunksize=1)
+            return list(tqdm(it, total=len(jobs), disable=not progress, desc="eval bank"))
+
+    def keep(results) -> dict[tuple, list[StageState]]:
+        out: dict[tuple, list[StageState]] = {}
+        for key, final in results:
+            if final is not None and len(out.setdefault(key, [])) < per_history:
+                out[key].append(StageState.from_dict(final))
+        return out
+
+    index = 0
+    jobs = []
+    for os_ in OPPOSITION_SPACES:
+        for _ in range(trials):
+            index += 1
+            jobs.append(((os_,), 1, os_, eval_bank_seed(seed, 1, index), None))
+    stage2 = keep(run(jobs))
+    jobs = []
+    for h1, h2 in FEASIBLE_STAGE2:
+        starts = stage2.get((h1,), [])
+        if not starts:
+            raise RuntimeError(f"no successful stage-1 {h1} grasp for the evaluation bank")
+        for _ in range(trials):
+            index += 1
+            s = eval_bank_seed(seed, 2, index)
+            jobs.append(((h1, h2), 2, h2, s, starts[s % len(starts)].to_dict()))
+    stage3 = keep(run(jobs))
+    short = {k: len(stage3.get(k, [])) for k in sorted({q[:2] for q in FEASIBLE_STAGE3})
+             if len(stage3.get(k, [])) < min_per_history}
+    short.update({(o,): len(stage2.get((o,), [])) for o in OPPOSITION_SPACES
+                  if len(stage2.get((o,), [])) < min_per_history})
+    if short:
+        raise RuntimeError(f"histories with fewer than {min_per_history} evaluation start "
+                           f"states: {short}; raise --trials")
+    states = [st for group in (stage2, stage3) for key in sorted(group) for st in group[key]]
+    return InitStateBank(states, source=f"from_sequences(seed={seed}, trials={trials})")
+
+
 def is_packaged(path: str | os.PathLike) -> bool:
-    """Whether ``path`` is the bank shipped with the package."""
-    return Path(path).resolve() == default_bank_path().resolve()
+    """Whether ``path`` is one of the banks shipped with the package (training or evaluation)."""
+    return Path(path).resolve() in (default_bank_path().resolve(),
+                                    default_eval_bank_path().resolve())
 
 
 def main(argv=None) -> None:
@@ -69,10 +170,14 @@ def main(argv=None) -> None:
                      help="collection folder (data/demos): take the final states from it")
     src.add_argument("--from-expert", action="store_true",
                      help="collect stages 1 and 2 into --work first, then take them from there")
+    src.add_argument("--for-evaluation", action="store_true",
+                     help="the evaluation bank: expert chains for every history of the feasible "
+                          "protocol, seeds from 2**31 on (never a training seed)")
     parser.add_argument("--per-history", type=int, default=25, help="states kept per OS history")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--trials", type=int, default=1,
-                        help="with --from-expert: trials per (object, OS) and stage")
+                        help="with --from-expert: trials per (object, OS) and stage; with "
+                             "--for-evaluation: chains per history")
     parser.add_argument("--workers", type=int, default=2, help="with --from-expert")
     parser.add_argument("--work", default=None,
                         help="with --from-expert: collection folder (kept, resumable); "
@@ -87,6 +192,8 @@ def main(argv=None) -> None:
                      "pass --overwrite-packaged")
     if args.from_dataset:
         bank = from_dataset(args.from_dataset, args.per_history, args.seed)
+    elif args.for_evaluation:
+        bank = from_sequences(args.per_history, args.trials, args.seed, args.workers)
     elif args.work is not None:
         bank = from_expert(args.work, args.trials, args.per_history, args.seed, args.workers)
     else:
