@@ -376,14 +376,17 @@ def write_report(out_dir: str | Path, results: Sequence[dict[str, Any]], metrics
 
 def provenance(cfg: EvalConfig) -> dict[str, Any]:
     """What a result was produced on: the manifest id, the protocol and the start-state bank."""
-    from seqgrasp_env.bank import default_bank_path
+    from seqgrasp_env.bank import default_bank_path, default_eval_bank_path
     from seqgrasp_env.data.manifest import manifest_id, sha256_file
 
-    bank = cfg.make_kwargs().get("init_state_bank") or str(default_bank_path())
+    # Named from the bank the envs really get (env_kwargs may override cfg.bank).
+    bank = Path(cfg.make_kwargs().get("init_state_bank") or default_bank_path())
+    names = {default_eval_bank_path().resolve(): "evaluation",
+             default_bank_path().resolve(): "training"}
     return {"manifest": manifest_id(), "protocol": cfg.protocol,
-            "bank": cfg.bank if cfg.bank in ("evaluation", "training") else "custom",
+            "bank": names.get(bank.resolve(), "custom"),
             "bank_path": str(bank),
-            "bank_sha256": sha256_file(bank) if Path(bank).exists() else "missing",
+            "bank_sha256": sha256_file(bank) if bank.exists() else "missing",
             "seeds": list(cfg.seeds), "trials_per_os": cfg.trials_per_os,
             "start_seed": cfg.start_seed}
 

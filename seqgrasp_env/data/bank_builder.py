@@ -178,18 +178,20 @@ def main(argv=None) -> None:
     parser.add_argument("--trials", type=int, default=1,
                         help="with --from-expert: trials per (object, OS) and stage; with "
                              "--for-evaluation: chains per history")
-    parser.add_argument("--workers", type=int, default=2, help="with --from-expert")
+    parser.add_argument("--workers", type=int, default=2,
+                        help="with --from-expert or --for-evaluation")
     parser.add_argument("--work", default=None,
                         help="with --from-expert: collection folder (kept, resumable); "
                              "default: a temporary folder, deleted afterwards")
     parser.add_argument("--out", required=True, help="bank file to write")
     parser.add_argument("--overwrite-packaged", action="store_true",
-                        help=f"allow --out to be the packaged bank {default_bank_path()}")
+                        help=f"allow --out to be a packaged bank ({default_bank_path()} or "
+                             f"{default_eval_bank_path()})")
     args = parser.parse_args(argv)
     if is_packaged(args.out) and not args.overwrite_packaged:
-        parser.error(f"--out {args.out} is the packaged init-state bank ({default_bank_path()}), "
-                     "which every gym.make('SeqGrasp-v0', stage>1) uses; write elsewhere or "
-                     "pass --overwrite-packaged")
+        parser.error(f"--out {args.out} is a packaged init-state bank (the training bank, which "
+                     "every gym.make('SeqGrasp-v0', stage>1) uses, or the evaluation bank of "
+                     "modex_policies.evaluate); write elsewhere or pass --overwrite-packaged")
     if args.from_dataset:
         bank = from_dataset(args.from_dataset, args.per_history, args.seed)
     elif args.for_evaluation:

@@ -27,4 +27,3 @@ def fingertips_in_palm(hand_q: np.ndarray) -> np.ndarray:
     data.qpos[:] = np.clip(hand_q, JOINT_RANGES[:, 0], JOINT_RANGES[:, 1])
     mujoco.mj_kinematics(model, data)
     return data.site_xpos[sites].copy()
-

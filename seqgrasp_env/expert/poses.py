@@ -399,12 +399,10 @@ def plan_grasp(opposition: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, st
         raise ValueError(f"no grasp heuristic for OS {opposition!r} yet; "
                          f"available: {sorted(planners)}")
     busy = busy_fingers(history)
-    kw = {}
-    if opposition in ("f1", "f2", "f3"):
-        kw = {"hand_q": None if hand_q is None else np.asarray(hand_q, float),
-              "held_points": held_points, "ring_hook": "f4" in history}
-    else:
-        kw = {"held_points": held_points}
+    kw = {"held_points": held_points}
+    if opposition in ("f1", "f2", "f3"):  # the top-down planners
+        kw.update(hand_q=None if hand_q is None else np.asarray(hand_q, float),
+                  ring_hook="f4" in history)
     plan = planners[opposition](obj, np.asarray(pos, float), yaw,
                                 np.asarray(start_q, float).copy(), busy, **kw)
     for f in busy:
