@@ -19,7 +19,9 @@ Episodes end like ``gym.make``'s: truncation after ``max_episode_steps`` (the re
 or at once on a physics blow-up; the next ``step`` resets the env that ended (Gymnasium's
 ``AutoresetMode.NEXT_STEP``: that step returns the reset observation, reward 0, no flags).
 ``reset(options=...)`` passes the same options to every env; ``options={"reset_mask": mask}``
-resets only the envs of a boolean (N,) mask (the others keep their state).
+resets only the envs of a boolean (N,) mask (the others keep their state), and
+``options={"env_options": [dict_0, ..., dict_{N-1}]}`` gives env i its own options on top of
+the shared ones (fine-tuning starts each env at its own stage, OS and history).
 """
 
 from __future__ import annotations
@@ -79,6 +81,7 @@ class SeqGraspVectorEnv(VectorEnv):
               options: dict[str, Any] | None = None):
         options = dict(options or {})
         mask = options.pop("reset_mask", None)
+        per_env = self._per_env_options(options.pop("env_options", None), options)
         mask = np.ones(self.num_envs, bool) if mask is None else np.asarray(mask, dtype=bool)
         if mask.shape != (self.num_envs,):
             raise ValueError(f"reset_mask must have shape ({self.num_envs},), got {mask.shape}")
@@ -88,7 +91,7 @@ class SeqGraspVectorEnv(VectorEnv):
         if never or not ids.size:
             raise ValueError("reset_mask must select at least one env, and the first reset every "
                              f"env (never reset: {never})")
-        results = self._map(lambda i: self.envs[i].reset(seed=seeds[i], options=options or None),
+        results = self._map(lambda i: self.envs[i].reset(seed=seeds[i], options=per_env[i] or None),
                             ids)
         env_infos: list[dict | None] = [None] * self.num_envs
         for i, (obs, info) in zip(ids, results):
@@ -148,6 +151,16 @@ class SeqGraspVectorEnv(VectorEnv):
         chunks = [c for c in np.array_split(np.asarray(ids, dtype=np.int64), self._threads) if c.size]
         parts = self._pool.map(lambda chunk: [fn(int(i)) for i in chunk], chunks)
         return [r for part in parts for r in part]
+
+    def _per_env_options(self, env_options, shared: dict[str, Any]) -> list[dict[str, Any]]:
+        """Each env's reset options: the shared ones updated by its entry of ``env_options``
+        (a list of N dicts or None; RL rollouts start every env at its own stage and OS)."""
+        if env_options is None:
+            return [shared] * self.num_envs
+        if isinstance(env_options, dict) or len(env_options) != self.num_envs:
+            raise ValueError(f"options['env_options'] must be a list of {self.num_envs} dicts "
+                             "(or None entries), one per env")
+        return [{**shared, **(opts or {})} for opts in env_options]
 
     def _seeds(self, seed) -> list[int | None]:
         if seed is None:

@@ -96,3 +96,20 @@ def test_merged_infos_have_gymnasiums_vector_layout():
         for x, y in zip(ours[k], expected):
             assert np.array_equal(x, y) if isinstance(x, np.ndarray) else x == y, k
     assert ours["_only_here"].tolist() == [False, True, False]
+
+
+def test_per_env_reset_options_start_each_env_where_asked():
+    vec = SeqGraspVectorEnv(num_envs=3, point_cloud=False)
+    opts = [{"stage": 1, "opposition": "f4"},
+            {"stage": 2, "opposition": "f1", "history": ["f2"]},
+            None]  # the shared options only
+    obs, info = vec.reset(seed=[5, 6, 7], options={"stage": 3, "env_options": opts})
+    assert info["stage"].tolist() == [1, 2, 3]
+    assert info["opposition"][0] == "f4" and info["opposition"][1] == "f1"
+    assert list(info["history"][1]) == ["f2"] and len(info["history"][2]) == 2
+    single = gym.make("SeqGrasp-v0", point_cloud=False)
+    obs1, _ = single.reset(seed=6, options=opts[1])
+    assert all(np.array_equal(obs1[k], obs[k][1]) for k in obs1)
+    with pytest.raises(ValueError, match="list of 3 dicts"):
+        vec.reset(options={"env_options": opts[:2]})
+    vec.close()

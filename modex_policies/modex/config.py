@@ -66,6 +66,10 @@ class ModexConfig:
             noisy chunk.
         use_history: False is the "w/o grasp history" ablation (Table 2): no h_{i-1} in the
             context encoder.
+        finetuned_steps: K' of a DPPO fine-tune that tuned only the last K' < S DDIM steps:
+            those steps run a second U-Net (``unet_ft``), the first S - K' the pre-trained one
+            (DPPO's ``actor`` / ``actor_ft``). 0 (the default, and a fine-tune of all S steps):
+            one U-Net for every step.
     """
 
     n_obs_steps: int = 2
@@ -93,6 +97,7 @@ class ModexConfig:
     ddim_eta: float = 0.0
     use_os_conditioning: bool = True
     use_history: bool = True
+    finetuned_steps: int = 0
 
     def __post_init__(self) -> None:
         # JSON round trips turn tuples into lists; keep the declared tuple types.
@@ -155,6 +160,10 @@ class ModexConfig:
                              f"got {self.prediction_type!r}")
         if not 0.0 <= self.ddim_eta <= 1.0:
             raise ValueError(f"ModexConfig.ddim_eta must be in [0, 1], got {self.ddim_eta}")
+        if not 0 <= self.finetuned_steps < self.num_inference_steps:
+            raise ValueError(
+                f"ModexConfig.finetuned_steps must be in [0, num_inference_steps = "
+                f"{self.num_inference_steps}) (0: one U-Net for all steps), got {self.finetuned_steps}")
         if self.clip_sample_range <= 0:
             raise ValueError(f"ModexConfig.clip_sample_range must be > 0, got {self.clip_sample_range}")
 

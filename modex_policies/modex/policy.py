@@ -33,6 +33,8 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+import copy
+
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -99,6 +101,8 @@ class ModexPolicy(nn.Module, ChunkedPolicy):
             input_dim=config.unet_input_dim, output_dim=config.action_dim,
             global_cond_dim=config.global_cond_dim, step_embed_dim=config.step_embed_dim,
             down_dims=config.down_dims, kernel_size=config.kernel_size, n_groups=config.n_groups)
+        # DPPO with K' < S: the last K' steps run their own, fine-tuned copy of the U-Net.
+        self.unet_ft = copy.deepcopy(self.unet) if config.finetuned_steps else None
         self.action_normalizer = MinMaxNormalizer(config.action_dim)
         self.qpos_normalizer = MinMaxNormalizer(config.qpos_dim)
         self.schedule = DiffusionSchedule(config.num_train_timesteps, config.num_inference_steps,
@@ -189,6 +193,22 @@ class ModexPolicy(nn.Module, ChunkedPolicy):
 
     # ---- sampling ---------------------------------------------------------------------------------
 
+    def denoiser(self, step_index: int) -> "ConditionalUnet1D":
+        """The U-Net of DDIM step ``step_index`` (0 = the noisiest): ``unet_ft`` for the last
+        ``config.finetuned_steps`` steps of a partial DPPO fine-tune, else ``unet``."""
+        k_ft = self.config.finetuned_steps
+        if k_ft and step_index >= self.config.num_inference_steps - k_ft:
+            return self.unet_ft
+        return self.unet
+
+    def step_index(self, t: int) -> int:
+        """Position of diffusion timestep ``t`` in the DDIM chain (0 = the noisiest)."""
+        hits = (self.schedule.timesteps == int(t)).nonzero()
+        if not hits.numel():
+            raise ValueError(f"timestep {t} is not a DDIM step of this policy "
+                             f"({self.schedule.timesteps.tolist()})")
+        return int(hits[0, 0])
+
     def step_gaussian(self, cond: Condition, x_t: torch.Tensor, t: int, eta: float | None = None,
                       films=None) -> StepGaussian:
         """The Gaussian of one DDIM step from timestep ``t`` (differentiable; DPPO re-evaluates it).
@@ -202,10 +222,11 @@ class ModexPolicy(nn.Module, ChunkedPolicy):
         """
         eta = self.config.ddim_eta if eta is None else eta
         x_in = self.augment_chunk(x_t, cond.opposition)
+        net = self.denoiser(self.step_index(t))
         if films is None:
-            out = self.unet(x_in, torch.full((x_t.shape[0],), t, dtype=torch.int64), cond.global_cond)
+            out = net(x_in, torch.full((x_t.shape[0],), t, dtype=torch.int64), cond.global_cond)
         else:
-            out = self.unet.denoise(x_in, films)
+            out = net.denoise(x_in, films)
         return self.schedule.ddim_step_gaussian(x_t, out, t, eta, self.config.prediction_type)
 
     def sample_chain(self, cond: Condition, generator: torch.Generator | None = None,
@@ -226,8 +247,9 @@ class ModexPolicy(nn.Module, ChunkedPolicy):
         shape = (b, self.config.horizon, self.config.action_dim)
         x = torch.randn(shape, generator=generator, dtype=cond.global_cond.dtype)
         timesteps = self.schedule.timesteps
-        # The condition does not change along the chain: compute every step's FiLM at once.
-        films = self.unet.film_parameters(timesteps, cond.global_cond)
+        # The condition does not change along the chain: compute every step's FiLM at once
+        # (per U-Net: a partial DPPO fine-tune runs two).
+        films = self._chain_films(timesteps, cond.global_cond)
         chunks, means, stds = [x], [], []
         for s, t in enumerate(timesteps.tolist()):
             step = self.step_gaussian(cond, x, t, eta, films=films[s])
@@ -240,6 +262,14 @@ class ModexPolicy(nn.Module, ChunkedPolicy):
             return x
         return DenoisingChain(torch.stack(chunks, 1), torch.stack(means, 1), torch.stack(stds),
                               timesteps.clone())
+
+    def _chain_films(self, timesteps: torch.Tensor, global_cond: torch.Tensor) -> list:
+        films = self.unet.film_parameters(timesteps, global_cond)
+        k_ft = self.config.finetuned_steps
+        if k_ft:
+            s0 = len(timesteps) - k_ft
+            films[s0:] = self.unet_ft.film_parameters(timesteps[s0:], global_cond)
+        return films
 
     def predict_chunk(self, obs_batch: Mapping[str, Any], generator: torch.Generator | None = None,
                       *, record: bool = False):

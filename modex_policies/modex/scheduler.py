@@ -159,3 +159,40 @@ def gaussian_log_prob(x: torch.Tensor, mean: torch.Tensor, std: torch.Tensor | f
     var = std**2
     lp = -0.5 * ((x - mean) ** 2 / var + torch.log(2 * math.pi * var))
     return lp.flatten(1).sum(dim=1)
+
+
+def ddim_step_gaussian_batched(schedule: DiffusionSchedule, x_t: torch.Tensor,
+                               model_output: torch.Tensor, t: torch.Tensor, eta: float,
+                               prediction_type: str = "epsilon") -> tuple[torch.Tensor, torch.Tensor]:
+    """:meth:`DiffusionSchedule.ddim_step_gaussian` with one timestep per sample.
+
+    DPPO's minibatches mix (env step, denoising step) pairs, so every row has its own t. The
+    maths is the scalar version's, on tensors (a test checks the two agree row by row).
+
+    Args:
+        x_t, model_output: (B, Tp, Da).
+        t: (B,) int64 timesteps, each an element of ``schedule.timesteps``.
+    Returns:
+        mean (B, Tp, Da) and std (B,) of ``x_{t-1} ~ N(mean, std^2 I)``.
+    """
+    abar = schedule.alphas_cumprod.to(x_t.device)
+    a_t = abar[t]
+    prev = t - schedule.step_ratio
+    a_prev = torch.where(prev >= 0, abar[prev.clamp(min=0)], torch.ones_like(a_t))
+    view = (-1,) + (1,) * (x_t.ndim - 1)
+    a_t_v, a_prev_v = a_t.view(view), a_prev.view(view)
+    if prediction_type == "epsilon":
+        eps = model_output
+        pred_x0 = (x_t - (1 - a_t_v).sqrt() * eps) / a_t_v.sqrt()
+    elif prediction_type == "sample":
+        pred_x0 = model_output
+        eps = (x_t - a_t_v.sqrt() * pred_x0) / (1 - a_t_v).sqrt()
+    else:
+        raise ValueError(f"unknown prediction_type {prediction_type!r}")
+    if schedule.clip_sample:
+        pred_x0 = pred_x0.clamp(-schedule.clip_sample_range, schedule.clip_sample_range)
+    variance = ((1 - a_prev) / (1 - a_t) * (1 - a_t / a_prev)).clamp(min=0.0)
+    std = eta * variance.sqrt()
+    direction = (1 - a_prev_v - std.view(view) ** 2).clamp(min=0.0).sqrt() * eps
+    mean = a_prev_v.sqrt() * pred_x0 + direction
+    return mean, std

@@ -1,0 +1,272 @@
+"""DPPO pieces: denoising discount and clip schedule indexing, GAE, the batched DDIM Gaussian,
+DPPO's log-probability, the clipped surrogate, the reward scaler, the episode draws, and the
+trainer: ratio 1 before any update, log-probs on the recorded chain, exact resume after
+SIGKILL, a partial (K' < S) fine-tune, bad input."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from modex_policies.core.checkpoint import CheckpointError, load_policy, load_train_state, save_policy
+from modex_policies.core.evaluate import EvalConfig, trial_specs
+from modex_policies.modex.config import get_profile
+from modex_policies.modex.dppo import (FINETUNE_SEED_BASE, DPPOConfig, RunningRewardScaler,
+                                       clip_coefficient, denoising_discount, episode_specs,
+                                       gae_advantages, get_dppo_profile, ppo_policy_loss,
+                                       step_log_prob)
+from modex_policies.modex.finetune import STATE_FILE, DPPOTrainer, main
+from modex_policies.modex.policy import ModexPolicy
+from modex_policies.modex.scheduler import DiffusionSchedule, ddim_step_gaussian_batched
+from seqgrasp_env.data.episodes import synthetic_episodes
+from seqgrasp_env.protocol import feasible_histories
+
+torch.set_num_threads(1)
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def init_ckpt(tmp_path_factory):
+    """A tiny MoDex-BC checkpoint (test profile, 5 DDIM steps, Tp 8, Ta 4)."""
+    torch.manual_seed(0)
+    cfg = get_profile("test").policy.replace(horizon=8, n_action_steps=4, num_inference_steps=5,
+                                             num_train_timesteps=20)
+    policy = ModexPolicy(cfg)
+    policy.fit_normalizer(synthetic_episodes(n_episodes=2, length=10, n_points=16))
+    path = tmp_path_factory.mktemp("init") / "bc.safetensors"
+    save_policy(policy, path, method="modex-bc")
+    return path
+
+
+def tiny_cfg(**changes):
+    return get_dppo_profile("test").replace(**changes)
+
+
+# ---- pure pieces -----------------------------------------------------------------------------
+
+
+def test_denoising_discount_gives_the_clean_step_weight_one():
+    k = torch.arange(4)
+    w = denoising_discount(k, 4, 0.9)
+    assert w[-1] == 1.0  # k = K'-1: the last, clean step
+    assert w[0] == pytest.approx(0.9**3)  # the noisiest fine-tuned step
+    assert torch.all(w[1:] > w[:-1])
+
+
+def test_clip_schedule_rises_from_base_to_final():
+    k = torch.arange(5)
+    c = clip_coefficient(k, 5, base=0.001, final=0.01, rate=3.0)
+    assert c[0] == pytest.approx(0.001) and c[-1] == pytest.approx(0.01)
+    assert torch.all(c[1:] > c[:-1])
+    assert clip_coefficient(torch.zeros(1), 1, 0.001, 0.01, 3.0).item() == pytest.approx(0.01)
+
+
+def test_gae_matches_a_hand_computation_and_stops_at_done():
+    rewards = np.array([[1.0], [0.0], [2.0]])
+    values = np.array([[0.5], [0.2], [0.1]])
+    dones = np.array([[False], [True], [True]])
+    adv, ret = gae_advantages(rewards, values, dones, np.array([9.0]), gamma=0.9, lam=0.8)
+    d2 = 2.0 - 0.1  # done: no bootstrap from next_values = 9
+    d1 = 0.0 - 0.2
+    d0 = 1.0 + 0.9 * 0.2 - 0.5
+    assert adv[2, 0] == pytest.approx(d2)
+    assert adv[1, 0] == pytest.approx(d1)  # episode ended at t=1: nothing from t=2 flows back
+    assert adv[0, 0] == pytest.approx(d0 + 0.9 * 0.8 * d1)
+    np.testing.assert_allclose(ret, adv + values)
+
+
+@pytest.mark.parametrize("prediction_type", ["epsilon", "sample"])
+@pytest.mark.parametrize("eta", [0.0, 1.0])
+def test_batched_ddim_gaussian_equals_the_scalar_step(prediction_type, eta):
+    sched = DiffusionSchedule(100, 10)
+    g = torch.Generator().manual_seed(0)
+    t = sched.timesteps[torch.tensor([0, 3, 9, 5])]
+    x = torch.randn(4, 6, 3, generator=g)
+    out = torch.randn(4, 6, 3, generator=g)
+    mean, std = ddim_step_gaussian_batched(sched, x, out, t, eta, prediction_type)
+    for i in range(4):
+        ref = sched.ddim_step_gaussian(x[i:i + 1], out[i:i + 1], int(t[i]), eta, prediction_type)
+        torch.testing.assert_close(mean[i:i + 1], ref.mean)
+        assert std[i].item() == pytest.approx(float(ref.std), abs=1e-7)
+    assert std[2].item() == 0.0  # the last DDIM step (t = 0) is deterministic
+
+
+def test_step_log_prob_is_the_floored_gaussian_averaged_over_executed_actions():
+    g = torch.Generator().manual_seed(1)
+    mean = torch.randn(3, 8, 2, generator=g)
+    x = mean + 0.05 * torch.randn(3, 8, 2, generator=g)
+    std = torch.tensor([0.0, 0.2, 0.5])
+    lp = step_log_prob(x, mean, std, min_std=0.1, n_exec=4, clamp=(-50.0, 50.0))
+    for i, s in enumerate([0.1, 0.2, 0.5]):  # std 0 floored at 0.1
+        ref = torch.distributions.Normal(mean[i], s).log_prob(x[i])[:4].mean()
+        assert lp[i].item() == pytest.approx(ref.item(), rel=1e-5)
+    far = step_log_prob(mean + 10, mean, std, 0.1, 4, clamp=(-5.0, 2.0))
+    assert torch.all(far == -5.0)  # DPPO's clamp
+
+
+def test_ppo_loss_at_ratio_one_and_its_clipping():
+    adv = torch.tensor([1.0, -2.0, 0.5])
+    lp = torch.tensor([-1.0, -0.5, -2.0])
+    res = ppo_policy_loss(lp, lp, adv, torch.full((3,), 0.01))
+    assert res.loss.item() == pytest.approx(-adv.mean().item())
+    assert res.approx_kl == 0.0 and res.clip_fraction == 0.0
+    new = torch.tensor([0.2], requires_grad=True)  # ratio e^0.2 > 1 + clip with adv > 0
+    ppo_policy_loss(new, torch.zeros(1), torch.ones(1), torch.full((1,), 0.01)).loss.backward()
+    assert new.grad.item() == 0.0  # the clipped branch gives no gradient
+
+
+def test_reward_scaler_resumes_exactly():
+    rng = np.random.default_rng(0)
+    a = RunningRewardScaler(2, 0.99)
+    firsts = np.zeros((2, 5), bool)
+    firsts[:, 0] = True
+    a(rng.normal(size=(2, 5)), firsts)
+    b = RunningRewardScaler(2, 0.99)
+    b.load_state_dict(a.state_dict())
+    r = rng.normal(size=(2, 5))
+    np.testing.assert_array_equal(a(r, firsts), b(r, firsts))
+    assert a.var != 1.0
+
+
+def test_episode_specs_stay_outside_the_evaluation_and_draw_feasible_histories():
+    cfg = DPPOConfig(n_envs=64, seed=3)
+    specs = episode_specs(cfg, iteration=7)
+    assert specs == episode_specs(cfg, iteration=7)  # a pure function of (seed, iteration)
+    assert [s.env_seed for s in specs] != [s.env_seed for s in episode_specs(cfg, 8)]
+    eval_seeds = {s.env_seed for s in trial_specs(EvalConfig(seeds=(0, 1, 2)))}
+    assert all(s.env_seed >= FINETUNE_SEED_BASE for s in specs)
+    assert not eval_seeds & {s.env_seed for s in specs}
+    assert {s.stage for s in specs} == {1, 2, 3}
+    for s in specs:
+        if s.stage == 1:
+            assert s.history is None
+        else:
+            assert s.history in [tuple(h) for h in feasible_histories(s.stage, s.opposition)]
+    assert all(s.history is None for s in episode_specs(cfg.replace(starts="all"), 7))
+
+
+def test_config_refuses_bad_values():
+    with pytest.raises(ValueError, match="unknown reward terms"):
+        DPPOConfig(reward_without=("grip",))
+    with pytest.raises(ValueError, match="starts"):
+        DPPOConfig(starts="some")
+    with pytest.raises(ValueError, match="min_logprob_std"):
+        DPPOConfig(min_logprob_std=0.0)
+
+
+# ---- the trainer -------------------------------------------------------------------------------
+
+
+def test_recorded_chain_logprobs_and_first_update_ratio(init_ckpt, tmp_path):
+    tr = DPPOTrainer(tiny_cfg(), init_ckpt, tmp_path / "run", show_progress=False,
+                     env_kwargs={"point_cloud": False})
+    try:
+        ro = tr.rollout()
+        t_len, n = ro.rewards.shape
+        assert ro.chains.shape[:3] == (t_len, n, tr.cfg.ft_denoising_steps + 1)
+        assert ro.valid.all() and ro.dones[-1].all()  # 12 steps = 3 decisions of 4
+        # The update's log-prob of fine-tuned step k scores chain[k+1] under the Gaussian of
+        # DDIM step s0 + k from chain[k]: recompute that Gaussian the sampler's way.
+        a, k = tr.actor, 1
+        s0 = a.config.num_inference_steps - tr.cfg.ft_denoising_steps
+        dec = torch.arange(n)
+        x_prev = ro.chains[0, :, k]
+        from modex_policies.modex.policy import Condition
+
+        cond = Condition(ro.cond[0], ro.opposition[0])
+        ref = a.step_gaussian(cond, x_prev, int(a.schedule.timesteps[s0 + k]), eta=tr.cfg.ddim_eta)
+        expect = step_log_prob(ro.chains[0, :, k + 1], ref.mean, ref.std.expand(n),
+                               tr.cfg.min_logprob_std, a.config.n_action_steps, tr.cfg.logprob_clamp)
+        with torch.no_grad():
+            got = tr._new_logprob(ro, dec, torch.full((n,), k))
+        torch.testing.assert_close(got, expect)
+        # the sampled chain came from those means with at least the floored std
+        assert torch.all((ro.chains[0, :, k + 1] - ref.mean).abs() <= 3 * max(float(ref.std), 0.1) + 1e-5)
+        upd = tr.update(ro)  # iteration 0: critic warm-up, the policy's ratio is exactly 1
+        assert upd["actor_updated"] == 0 and upd["approx_kl"] == pytest.approx(0.0, abs=1e-7)
+        assert upd["ratio_mean"] == pytest.approx(1.0, abs=1e-6)
+    finally:
+        tr.close()
+
+
+def _same_state(a, b):
+    sa, sb = load_train_state(a / STATE_FILE), load_train_state(b / STATE_FILE)
+    assert sa["iteration"] == sb["iteration"]
+    for name, v in sa["actor_trainable"].items():
+        torch.testing.assert_close(v, sb["actor_trainable"][name], rtol=0, atol=0)
+    for name, v in sa["critic"].items():
+        torch.testing.assert_close(v, sb["critic"][name], rtol=0, atol=0)
+    assert sa["scaler"]["var"] == sb["scaler"]["var"]
+
+
+def test_resume_after_sigkill_equals_an_uninterrupted_run(init_ckpt, tmp_path):
+    args = ["--init", str(init_ckpt), "--profile", "test", "--iterations", "4", "--no-progress"]
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "modex_policies.finetune", *args, "--out", str(killed)],
+                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    while not (killed / STATE_FILE).exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.02)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()
+    killed_at = load_train_state(killed / STATE_FILE)["iteration"]
+    assert 0 < killed_at < 4  # really interrupted mid-run
+    assert main([*args, "--out", str(killed), "--resume"]) == 0
+    assert main([*args, "--out", str(tmp_path / "straight")]) == 0
+    _same_state(tmp_path / "straight", killed)
+    rows = (killed / "log.csv").read_text().strip().splitlines()
+    assert [r.split(",")[0] for r in rows[1:]] == ["0", "1", "2", "3"]  # no duplicated rows
+    policy = load_policy(killed / "policy.safetensors", method="modex")
+    assert policy.method == "modex"
+
+
+def test_partial_finetune_tunes_only_the_last_steps(init_ckpt, tmp_path):
+    cfg = tiny_cfg(ft_denoising_steps=2, iterations=2, n_critic_warmup_itr=0, actor_lr=1e-3)
+    tr = DPPOTrainer(cfg, init_ckpt, tmp_path / "run", show_progress=False,
+                     env_kwargs={"point_cloud": False})
+    try:
+        tr.run()
+    finally:
+        tr.close()
+    base = load_policy(init_ckpt)
+    tuned = load_policy(tmp_path / "run" / "policy.safetensors", method="modex")
+    assert tuned.config.finetuned_steps == 2 and tuned.unet_ft is not None
+    for (n, p), q in zip(base.unet.state_dict().items(), tuned.unet.state_dict().values()):
+        torch.testing.assert_close(p, q, rtol=0, atol=0)  # the first S - K' steps: frozen
+    moved = any(not torch.equal(p, q) for p, q in zip(base.unet.state_dict().values(),
+                                                       tuned.unet_ft.state_dict().values()))
+    assert moved
+    assert [tuned.denoiser(s) is tuned.unet_ft for s in range(5)] == [False, False, False, True, True]
+
+
+def test_bad_input_is_refused_clearly(init_ckpt, tmp_path, capsys):
+    from seqgrasp_env.bank import default_eval_bank_path
+
+    with pytest.raises(ValueError, match="ft_denoising_steps = 9"):
+        DPPOTrainer(tiny_cfg(ft_denoising_steps=9), init_ckpt, tmp_path / "a", show_progress=False)
+    with pytest.raises(ValueError, match="evaluation bank"):
+        DPPOTrainer(tiny_cfg(), init_ckpt, tmp_path / "b", show_progress=False,
+                    env_kwargs={"init_state_bank": default_eval_bank_path()})
+    bogus = tmp_path / "bogus.safetensors"
+    bogus.write_bytes(b"not a checkpoint")
+    assert main(["--init", str(bogus), "--profile", "test", "--out", str(tmp_path / "c")]) == 2
+    assert "bogus.safetensors" in capsys.readouterr().err
+    # resuming with another --init than the run started from
+    assert main(["--init", str(init_ckpt), "--profile", "test", "--iterations", "1",
+                 "--out", str(tmp_path / "d"), "--no-progress"]) == 0
+    other = tmp_path / "other.safetensors"
+    torch.manual_seed(5)
+    p = load_policy(init_ckpt)
+    with torch.no_grad():
+        next(p.unet.parameters()).add_(1.0)
+    save_policy(p, other, method="modex-bc")
+    assert main(["--init", str(other), "--profile", "test", "--iterations", "2",
+                 "--out", str(tmp_path / "d"), "--resume", "--no-progress"]) == 2
+    assert "not the checkpoint this run started from" in capsys.readouterr().err
