@@ -270,3 +270,26 @@ def test_bad_input_is_refused_clearly(init_ckpt, tmp_path, capsys):
     assert main(["--init", str(other), "--profile", "test", "--iterations", "2",
                  "--out", str(tmp_path / "d"), "--resume", "--no-progress"]) == 2
     assert "not the checkpoint this run started from" in capsys.readouterr().err
+
+
+def test_learning_curve_pools_episodes_and_writes_a_png(tmp_path):
+    from modex_policies.modex.curves import plot_learning_curve, pooled_success, read_log
+    from modex_policies.modex.finetune import LOG_FIELDS
+
+    path = tmp_path / "log.csv"
+    rows = [dict.fromkeys(LOG_FIELDS, 0.0) for _ in range(3)]
+    for i, (n1, s1) in enumerate([(2, 0.5), (0, float("nan")), (1, 1.0)]):
+        rows[i].update(iteration=i, env_steps=100 * (i + 1), episodes_stage1=n1, success_stage1=s1,
+                       approx_kl=1e-3, clip_fraction=0.1)
+    import csv
+
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, LOG_FIELDS)
+        w.writeheader()
+        w.writerows(rows)
+    log = read_log(path)
+    # window 3 at the last iteration: (1 + 0 + 1) successes over (2 + 0 + 1) episodes
+    assert pooled_success(log, 1, 3)[-1] == pytest.approx(2 / 3)
+    assert np.isnan(pooled_success(log, 2, 3)).all()  # no stage-2 episodes at all
+    out = plot_learning_curve(path, tmp_path / "curve.png", window=2)
+    assert out.read_bytes()[:4] == b"\x89PNG"

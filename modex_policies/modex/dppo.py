@@ -189,11 +189,14 @@ DPPO_PROFILES: dict[str, DPPOConfig] = {
     # once per decision and reused by the critic), all 10 DDIM steps fine-tuned; ~8.7 s per
     # iteration on 2 idle cores (4.9 s rollout, 3.8 s update), so 500 iterations ~ 75 min.
     # actor_lr 3e-5 sits between DPPO's robomimic/furniture (1e-5) and gym (1e-4) values: this
-    # run takes ~10x fewer actor gradient steps than DPPO's robomimic runs. The sampling floor
-    # 0.05 is inside DPPO's 0.04-0.1: 0.1 of the normalised range is ~2 cm of independent
-    # jitter per step on the hand target.
+    # run takes ~10x fewer actor gradient steps than DPPO's robomimic runs. Sampling floor 0.02,
+    # below DPPO's 0.04-0.1: the floor adds independent noise to every action element of every
+    # step, and on this task it costs grasps. Stage-1 rollout success of the shipped MoDex-BC
+    # (32 episodes each, fine-tuning seeds): deterministic DDIM 72 %, eta 1 without floor 66 %,
+    # eta 1 + floor 0.02 69 %, floor 0.05 (eta 0 or 1) 44 %. Exploration then comes from the
+    # eta = 1 chain's noise at the earlier denoising steps, which the later steps smooth.
     "cpu": DPPOConfig(iterations=500, n_envs=8, finetune_encoder=False, batch_size=512,
-                      update_epochs=5, checkpoint_every=5, actor_lr=3e-5, min_sampling_std=0.05),
+                      update_epochs=5, checkpoint_every=5, actor_lr=3e-5, min_sampling_std=0.02),
     "test": DPPOConfig(iterations=2, n_envs=2, max_episode_steps=12, finetune_encoder=False,
                        ft_denoising_steps=2, batch_size=16, update_epochs=2,
                        n_critic_warmup_itr=1, lr_warmup_iterations=1, critic_hidden=(32, 32),

@@ -1,0 +1,94 @@
+"""Learning curves of a DPPO fine-tuning run (``log.csv`` of :mod:`modex_policies.modex.finetune`).
+
+Usage::
+
+    python -m modex_policies.modex.curves runs/modex_cpu_seed0/log.csv --out docs/modex_learning_curve.png
+
+Each iteration rolls out only a few episodes per stage, so success is pooled over a sliding
+window of iterations (successes / episodes in the window, not a mean of per-iteration rates).
+These are the fine-tuning rollouts (stochastic chain, training-bank starts), not the evaluation
+protocol.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def read_log(path: str | Path) -> dict[str, np.ndarray]:
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"fine-tuning log {path} does not exist")
+    with path.open() as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        raise ValueError(f"fine-tuning log {path} has no rows")
+    return {k: np.array([float(r[k]) if r[k] not in ("", "nan") else np.nan for r in rows])
+            for k in rows[0]}
+
+
+def pooled_success(log: dict[str, np.ndarray], stage: int, window: int) -> np.ndarray:
+    """Success of ``stage`` pooled over the last ``window`` iterations at every iteration."""
+    n = log[f"episodes_stage{stage}"]
+    wins = np.nan_to_num(log[f"success_stage{stage}"]) * n
+    kernel = np.ones(window)
+    num = np.convolve(wins, kernel)[: len(n)]
+    den = np.convolve(n, kernel)[: len(n)]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0, num / den, np.nan)
+
+
+def plot_learning_curve(log_path: str | Path, out: str | Path, window: int = 25,
+                        title: str | None = None) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    log = read_log(log_path)
+    steps = log["env_steps"] / 1e3
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    for stage in (1, 2, 3):
+        axes[0].plot(steps, 100 * pooled_success(log, stage, window), label=f"stage {stage}")
+    axes[0].set(xlabel="env steps (x1000)", ylabel=f"success % (pooled, {window} iterations)",
+                title="rollout success by stage")
+    axes[0].legend()
+    axes[1].plot(steps, np.convolve(log["return_mean"], np.ones(window) / window)[: len(steps)])
+    axes[1].set(xlabel="env steps (x1000)", ylabel="episode return (r_base)",
+                title=f"return ({window}-iteration mean)")
+    axes[2].plot(steps, log["approx_kl"], label="approx KL")
+    axes[2].plot(steps, log["clip_fraction"], label="clip fraction")
+    axes[2].set(xlabel="env steps (x1000)", yscale="log", title="update diagnostics")
+    axes[2].legend()
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m modex_policies.modex.curves", description=__doc__.split("\n\n")[0])
+    p.add_argument("log", type=Path, help="log.csv of a fine-tuning run")
+    p.add_argument("--out", type=Path, required=True, help="PNG to write")
+    p.add_argument("--window", type=int, default=25, help="iterations pooled per point (default 25)")
+    p.add_argument("--title", help="figure title")
+    args = p.parse_args(argv)
+    try:
+        print(plot_learning_curve(args.log, args.out, args.window, args.title))
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
