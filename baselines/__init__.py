@@ -1,0 +1,13 @@
+"""The paper's baselines on the method-neutral core (:mod:`modex_policies.core`).
+
+* ``bc_rnn``: robomimic's BC-RNN (LSTM 2 x 400, sequence 10, GMM head with 5 modes) over the
+  same observations as MoDex (the point cloud through a DP3 encoder trained jointly).
+
+Importing this package registers the baselines' methods (it imports no torch).
+"""
+
+from modex_policies.core.registry import Method, register_method
+
+register_method(Method("bc-rnn", "baselines.bc_rnn.policy:BCRNNPolicy", display_name="BC-RNN",
+                       description="robomimic BC-RNN (LSTM + GMM) on the point cloud, qpos, OS and "
+                                   "history"))

@@ -24,6 +24,8 @@ class TrainConfig:
         betas: AdamW betas (DP3: 0.95, 0.999).
         weight_decay: AdamW weight decay (DP3: 1e-6).
         warmup_steps: linear warm-up before the cosine decay (DP3: 500).
+        lr_schedule: ``cosine`` (warm-up then cosine decay, DP3) or ``constant`` (warm-up then
+            a constant LR, robomimic's default: no decay epochs).
         ema_power: EMA warm-up power (DP3 / Diffusion Policy: 0.75).
         ema_inv_gamma: EMA inv_gamma (Diffusion Policy: 1.0).
         ema_max_decay: EMA maximum decay (Diffusion Policy: 0.9999).
@@ -41,6 +43,7 @@ class TrainConfig:
     betas: tuple[float, float] = (0.95, 0.999)
     weight_decay: float = 1e-6
     warmup_steps: int = 500
+    lr_schedule: str = "cosine"
     ema_power: float = 0.75
     ema_inv_gamma: float = 1.0
     ema_max_decay: float = 0.9999
@@ -58,6 +61,8 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
         if self.warmup_steps < 0:
             raise ValueError(f"TrainConfig.warmup_steps must be >= 0, got {self.warmup_steps}")
+        if self.lr_schedule not in ("cosine", "constant"):
+            raise ValueError(f"TrainConfig.lr_schedule must be 'cosine' or 'constant', got {self.lr_schedule!r}")
         if self.lr <= 0:
             raise ValueError(f"TrainConfig.lr must be > 0, got {self.lr}")
         if len(self.betas) != 2 or not all(0.0 <= b < 1.0 for b in self.betas):

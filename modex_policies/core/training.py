@@ -71,11 +71,13 @@ def step_generator(seed: int, step: int) -> torch.Generator:
     return torch.Generator().manual_seed(int(state[0]) << 32 | int(state[1]))
 
 
-def warmup_cosine(step: int, warmup: int, total: int) -> float:
+def warmup_cosine(step: int, warmup: int, total: int, schedule: str = "cosine") -> float:
     """LR multiplier: linear warm-up over ``warmup`` steps, then cosine to 0 at ``total``
-    (diffusers ``get_cosine_schedule_with_warmup``, as DP3 uses)."""
+    (diffusers ``get_cosine_schedule_with_warmup``, as DP3 uses), or 1 (``constant``)."""
     if step < warmup:
         return step / max(1, warmup)
+    if schedule == "constant":
+        return 1.0
     progress = (step - warmup) / max(1, total - warmup)
     return max(0.0, 0.5 * (1.0 + math.cos(math.pi * min(progress, 1.0))))
 
@@ -152,7 +154,8 @@ class BCTrainer:
                                            weight_decay=train_config.weight_decay)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
             self.optimizer,
-            lambda s: warmup_cosine(s, train_config.warmup_steps, train_config.steps))
+            lambda s: warmup_cosine(s, train_config.warmup_steps, train_config.steps,
+                                    train_config.lr_schedule))
         self.step = 0
         if state is not None:
             self._restore(state)

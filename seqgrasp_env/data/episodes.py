@@ -111,6 +111,45 @@ class StepWindows:
         }
 
 
+class SequenceWindows:
+    """Index of (episode, start) windows of ``seq_len`` consecutive steps, for recurrent
+    policies (robomimic's ``SequenceDataset`` with ``seq_length`` and end padding).
+
+    Sample ``j`` starts at env step ``t``: observations and actions ``t .. t+L-1``, clamped to
+    the last step (the last observation/action repeated, as robomimic's ``pad_seq_length``).
+    ``t`` runs over every step ``0 .. T-1``.
+    """
+
+    def __init__(self, episodes: list[Episode], seq_len: int):
+        if seq_len < 1:
+            raise ValueError(f"seq_len must be >= 1, got {seq_len}")
+        if not episodes:
+            raise ValueError("SequenceWindows needs at least one episode")
+        self.episodes = episodes
+        self.seq_len = seq_len
+        self.index = np.array(
+            [(e, t) for e, ep in enumerate(episodes) for t in range(ep.length)], dtype=np.int64
+        )
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, j: int) -> dict[str, Any]:
+        """Returns ``{"obs": {key: (L, ...)}, "action": (L, 22)}`` as float32 numpy."""
+        e, t = self.index[j]
+        ep = self.episodes[e]
+        idx = np.clip(np.arange(t, t + self.seq_len), None, ep.length - 1)
+        return {"obs": {k: ep.observations[k][idx] for k in OBS_KEYS}, "action": ep.actions[idx]}
+
+    def batch(self, indices: np.ndarray) -> dict[str, Any]:
+        """Stack several samples: ``{"obs": {key: (B, L, ...)}, "action": (B, L, 22)}``."""
+        items = [self[int(j)] for j in indices]
+        return {
+            "obs": {k: np.stack([it["obs"][k] for it in items]) for k in OBS_KEYS},
+            "action": np.stack([it["action"] for it in items]),
+        }
+
+
 def synthetic_episodes(
     n_episodes: int = 4, length: int = 40, n_points: int = 64, seed: int = 0
 ) -> list[Episode]:

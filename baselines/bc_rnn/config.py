@@ -1,0 +1,115 @@
+"""Configuration of the BC-RNN baseline.
+
+Defaults are robomimic's published BC-RNN values (ARISE-Initiative/robomimic
+``robomimic/config/bc_config.py`` and ``scripts/generate_paper_configs.py``, v0.3): LSTM with
+2 layers of 400 units (low-dim; 1000 for images), sequence length 10 (``rnn.horizon`` and
+``train.seq_length``), GMM head with 5 modes, min std 1e-4, softplus std activation,
+low-noise evaluation, Adam lr 1e-4 without decay, batch 100, no EMA.
+
+robomimic's own model code is not used: robomimic 0.3.0 requires ``torchvision`` (whose PyPI
+wheels pin a CUDA torch build, which this project cannot install) and ``egl_probe`` (a CMake-built
+native package). This module follows its defaults instead.
+
+The point cloud goes through the same DP3-style PointNet MoDex uses (cpu-profile widths),
+trained jointly, and is concatenated with qpos (min-max normalised), f_i and h_{i-1}: the
+observations MoDex gets (issue #12).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+from modex_policies.core.train_config import TrainConfig
+from seqgrasp_env.spaces import ACTION_DIM, HISTORY_DIM, OS_DIM, QPOS_DIM
+
+
+@dataclass
+class BCRNNConfig:
+    """BC-RNN policy (robomimic defaults, see the module docstring).
+
+    Attributes:
+        seq_len: training sequence length and the rollout's hidden-state reset period
+            (robomimic ``rnn.horizon`` = ``train.seq_length`` = 10).
+        rnn_hidden, rnn_layers: LSTM size (400, 2).
+        gmm_modes: mixture components (5).
+        gmm_min_std: added to the softplus std (1e-4).
+        low_noise_eval: at evaluation every component's std is 1e-4, so a sample is the mean
+            of a mode drawn by the mixture weights (robomimic ``low_noise_eval``).
+        pointnet_hidden, pointnet_out: the DP3 point encoder (MoDex cpu widths).
+        n_points: M the policy was trained on (reference; the encoder max-pools).
+        action_dim, qpos_dim, os_dim, history_dim: the env's dimensions.
+    """
+
+    seq_len: int = 10
+    rnn_hidden: int = 400
+    rnn_layers: int = 2
+    gmm_modes: int = 5
+    gmm_min_std: float = 1e-4
+    low_noise_eval: bool = True
+    pointnet_hidden: tuple[int, ...] = (64, 128)
+    pointnet_out: int = 64
+    n_points: int = 512
+    action_dim: int = ACTION_DIM
+    qpos_dim: int = QPOS_DIM
+    os_dim: int = OS_DIM
+    history_dim: int = HISTORY_DIM
+
+    def __post_init__(self) -> None:
+        self.pointnet_hidden = tuple(int(v) for v in self.pointnet_hidden)
+        for name in ("seq_len", "rnn_hidden", "rnn_layers", "gmm_modes", "pointnet_out", "n_points"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"BCRNNConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.gmm_min_std <= 0:
+            raise ValueError(f"BCRNNConfig.gmm_min_std must be > 0, got {self.gmm_min_std}")
+
+    @property
+    def obs_feature_dim(self) -> int:
+        return self.pointnet_out + self.qpos_dim + self.os_dim + self.history_dim
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "BCRNNConfig":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown BCRNNConfig fields {unknown}")
+        return cls(**data)
+
+    def replace(self, **changes: Any) -> "BCRNNConfig":
+        return dataclasses.replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class Profile:
+    policy: BCRNNConfig
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+
+#: robomimic's training loop: Adam-style lr 1e-4 held constant, batch 100, no EMA, no warm-up.
+ROBOMIMIC_TRAIN = TrainConfig(steps=10000, batch_size=100, lr=1e-4, warmup_steps=0,
+                              lr_schedule="constant", use_ema=False, weight_decay=0.0,
+                              betas=(0.9, 0.999), checkpoint_every=500)
+
+PROFILES: dict[str, Profile] = {
+    "paper": Profile(BCRNNConfig(), ROBOMIMIC_TRAIN),
+    "cpu": Profile(BCRNNConfig(), ROBOMIMIC_TRAIN),
+    "test": Profile(BCRNNConfig(seq_len=4, rnn_hidden=32, rnn_layers=2, gmm_modes=2,
+                                pointnet_hidden=(16,), pointnet_out=16, n_points=16),
+                    dataclasses.replace(ROBOMIMIC_TRAIN, steps=40, batch_size=8, lr=1e-3,
+                                        checkpoint_every=20, log_every=5, num_threads=1)),
+}
+
+
+def get_profile(name: str) -> Profile:
+    if name not in PROFILES:
+        raise ValueError(f"unknown BC-RNN profile {name!r}; valid: {sorted(PROFILES)}")
+    return copy.deepcopy(PROFILES[name])

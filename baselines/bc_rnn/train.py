@@ -1,0 +1,71 @@
+"""``python -m baselines.bc_rnn.train``: train the BC-RNN baseline on the expert data.
+
+Usage::
+
+    python -m baselines.bc_rnn.train --dataset data/demos --out runs/bc_rnn_cpu_seed0
+    python -m baselines.bc_rnn.train --dataset data/demos --out runs/bc_rnn_cpu_seed0 --resume
+    python -m modex_policies.evaluate --checkpoint runs/bc_rnn_cpu_seed0/policy.safetensors
+
+The loop is the method-neutral :class:`modex_policies.core.training.BCTrainer` (exact resume
+after a kill) with robomimic's training settings (:data:`baselines.bc_rnn.config.ROBOMIMIC_TRAIN`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+from baselines.bc_rnn.config import PROFILES, get_profile
+from modex_policies.core.checkpoint import load_train_state
+from modex_policies.core.training import POLICY_FILE, STATE_FILE, BCTrainer
+from modex_policies.modex.train import load_training_episodes, write_provenance
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m baselines.bc_rnn.train", description=__doc__.split("\n")[0])
+    p.add_argument("--profile", choices=sorted(PROFILES), default="cpu")
+    p.add_argument("--steps", type=int, help="optimiser steps (profile default if omitted)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--dataset", help="collection folder (data/demos), Minari id or Minari root")
+    src.add_argument("--synthetic", action="store_true", help="train on synthetic_episodes()")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/train_state.pt")
+    p.add_argument("--checkpoint-every", type=int)
+    p.add_argument("--num-threads", type=int)
+    p.add_argument("--no-progress", action="store_true")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    prof = get_profile(args.profile)
+    overrides = {"steps": args.steps, "seed": args.seed, "checkpoint_every": args.checkpoint_every,
+                 "num_threads": args.num_threads}
+    train_cfg = dataclasses.replace(prof.train, **{k: v for k, v in overrides.items() if v is not None})
+    try:
+        episodes = load_training_episodes(args.dataset, args.synthetic, seed=args.seed)
+    except (ValueError, RuntimeError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    state_path = args.out / STATE_FILE
+    if args.resume and args.steps is None and state_path.exists():
+        saved = json.loads(load_train_state(state_path)["train_config"])
+        train_cfg = dataclasses.replace(train_cfg, steps=int(saved["steps"]))
+    trainer = BCTrainer(prof.policy, train_cfg, episodes, args.out, method="bc-rnn",
+                        resume=args.resume, show_progress=not args.no_progress)
+    write_provenance(args.out, args.dataset, args.seed, method="bc-rnn")
+    if trainer.step >= trainer.cfg.steps:
+        print(f"already trained to step {trainer.step} (>= --steps {trainer.cfg.steps})")
+        return 0
+    result = trainer.run()
+    print(f"trained to step {result['step']}: mean loss {result['loss']:.4f}; "
+          f"policy in {args.out / POLICY_FILE}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

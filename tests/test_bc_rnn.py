@@ -1,0 +1,94 @@
+"""BC-RNN baseline: robomimic defaults, sequence windows, the GMM likelihood goes up, a policy
+trained on one trajectory replays it through the zoo interface, hidden-state resets, checkpoint
+round trip by method name, bad input."""
+
+import numpy as np
+import pytest
+import torch
+
+from baselines.bc_rnn.config import PROFILES, get_profile
+from baselines.bc_rnn.policy import BCRNNPolicy
+from baselines.bc_rnn.train import main
+from modex_policies.core.checkpoint import CheckpointError, load_policy, save_policy
+from seqgrasp_env.data.episodes import SequenceWindows, synthetic_episodes
+
+torch.set_num_threads(1)
+
+
+def test_paper_profile_is_robomimics_bc_rnn():
+    prof = PROFILES["paper"]
+    p, t = prof.policy, prof.train
+    assert (p.rnn_layers, p.rnn_hidden, p.seq_len, p.gmm_modes, p.gmm_min_std) == (2, 400, 10, 5, 1e-4)
+    assert (t.lr, t.batch_size, t.use_ema, t.lr_schedule, t.weight_decay) == (1e-4, 100, False, "constant", 0.0)
+
+
+def test_sequence_windows_pad_the_end():
+    eps = synthetic_episodes(n_episodes=1, length=5, n_points=8)
+    w = SequenceWindows(eps, 3)
+    assert len(w) == 5
+    last = w[4]
+    np.testing.assert_array_equal(last["action"], eps[0].actions[[4, 4, 4]])
+    np.testing.assert_array_equal(w[1]["obs"]["qpos"], eps[0].observations["qpos"][[1, 2, 3]])
+    assert w.batch(np.array([0, 2]))["action"].shape == (2, 3, 22)
+
+
+def test_training_fits_one_trajectory_and_the_rollout_replays_it(tmp_path):
+    eps = synthetic_episodes(n_episodes=1, length=12, n_points=16)
+    prof = get_profile("test")
+    import dataclasses
+
+    train = dataclasses.replace(prof.train, steps=300, checkpoint_every=300, log_every=50)
+    from modex_policies.core.training import BCTrainer
+
+    tr = BCTrainer(prof.policy, train, eps, tmp_path, method="bc-rnn", show_progress=False)
+    first = tr.train_step()["loss"]
+    tr.run()
+    policy = load_policy(tmp_path / "policy.safetensors", method="bc-rnn")
+    assert isinstance(policy, BCRNNPolicy) and policy.method == "bc-rnn"
+    last = tr.policy.compute_loss(tr.windows.batch(np.arange(len(tr.windows))))[0].item()
+    assert last < first - 5  # the NLL of a deterministic trajectory falls a lot
+    policy.reset()
+    ep = eps[0]
+    errs = []
+    for t in range(ep.length):
+        obs = {k: v[t] for k, v in ep.observations.items()}
+        errs.append(np.abs(policy.act(obs) - ep.actions[t])[:3].max())
+    assert np.median(errs) < 0.02  # metres: the hand path is replayed
+
+
+def test_hidden_state_resets_per_env_and_every_seq_len():
+    torch.manual_seed(0)
+    prof = get_profile("test")
+    # one mode: with low-noise evaluation the action is then a deterministic function of the
+    # hidden state (several modes would be drawn at random per env)
+    policy = BCRNNPolicy(prof.policy.replace(gmm_modes=1)).eval()
+    eps = synthetic_episodes(n_episodes=2, length=6, n_points=16)
+    policy.fit_normalizer(eps)
+    obs = {k: np.stack([eps[0].observations[k][0]] * 2) for k in eps[0].observations}
+    a0 = policy.act_batch(obs)
+    np.testing.assert_allclose(a0[0], a0[1], atol=3e-3)  # same obs, fresh state, low noise
+    policy.act_batch(obs)
+    policy.reset(env_ids=[1])
+    a = policy.act_batch(obs)
+    # env 1 starts again (its output equals a fresh step), env 0 carries its state
+    np.testing.assert_allclose(a[1], a0[1], atol=3e-3)
+    assert not np.allclose(a[0], a0[0], atol=3e-3)
+    for _ in range(prof.policy.seq_len - 3):
+        policy.act_batch(obs)
+    a = policy.act_batch(obs)  # env 0 at step seq_len: hidden state reset (robomimic rnn_horizon)
+    np.testing.assert_allclose(a[0], a0[0], atol=3e-3)
+    with pytest.raises(ValueError, match="tracks 2"):
+        policy.act_batch({k: v[:1] for k, v in obs.items()})
+
+
+def test_checkpoints_and_bad_input(tmp_path):
+    torch.manual_seed(0)
+    policy = BCRNNPolicy(get_profile("test").policy)
+    with pytest.raises(RuntimeError, match="not fitted"):
+        policy.act_batch({k: v[:1] for k, v in synthetic_episodes(1, 3, 16)[0].observations.items()})
+    policy.fit_normalizer(synthetic_episodes(1, 5, 16))
+    save_policy(policy, tmp_path / "p.safetensors", method="bc-rnn")
+    with pytest.raises(CheckpointError, match="not a MoDex"):
+        load_policy(tmp_path / "p.safetensors", method="modex-bc")
+    assert main(["--profile", "test", "--out", str(tmp_path / "r"), "--dataset",
+                 str(tmp_path / "missing")]) == 2
