@@ -2,6 +2,7 @@
 
 * ``bc_rnn``: robomimic's BC-RNN (LSTM 2 x 400, sequence 10, GMM head with 5 modes) over the
   same observations as MoDex (the point cloud through a DP3 encoder trained jointly).
+* ``ppo``: PPO from scratch with stable-baselines3 on the env's dense r_base.
 
 Importing this package registers the baselines' methods (it imports no torch).
 """
@@ -11,3 +12,5 @@ from modex_policies.core.registry import Method, register_method
 register_method(Method("bc-rnn", "baselines.bc_rnn.policy:BCRNNPolicy", display_name="BC-RNN",
                        description="robomimic BC-RNN (LSTM + GMM) on the point cloud, qpos, OS and "
                                    "history"))
+register_method(Method("ppo", "baselines.ppo.policy:PPOPolicy", display_name="PPO",
+                       description="PPO from scratch (stable-baselines3) on r_base"))

@@ -16,6 +16,10 @@ which every OS is the third grasp of at least two.
 
 from __future__ import annotations
 
+from typing import Any
+
+import numpy as np
+
 from seqgrasp_env.opposition import OPPOSITION_SPACES, validate_new_os
 
 PROTOCOLS = ("feasible", "all")
@@ -42,3 +46,23 @@ def feasible_histories(stage: int, opposition: str) -> list[tuple[str, ...]]:
     if table is None:
         raise ValueError(f"stage must be 1, 2 or 3, got {stage!r}")
     return [seq[:-1] for seq in table if seq[-1] == opposition]
+
+
+def draw_training_start(rng: np.random.Generator, stages: tuple[int, ...] = (1, 2, 3),
+                        starts: str = "feasible") -> dict[str, Any]:
+    """Reset options of one RL training episode (MoDex's DPPO fine-tuning and the PPO baseline
+    draw alike): stage uniform in ``stages``, OS uniform, and for stages 2/3 a history uniform
+    among the feasible ones for that OS (``starts="feasible"``) or left to the env's bank draw
+    (``"all"``: any banked history lacking the OS). The start state itself is drawn by the env
+    from its bank (the training bank unless the env was built with another).
+    """
+    if starts not in PROTOCOLS:
+        raise ValueError(f"starts must be one of {PROTOCOLS}, got {starts!r}")
+    oses = list(OPPOSITION_SPACES)
+    stage = int(stages[int(rng.integers(len(stages)))])
+    opposition = oses[int(rng.integers(len(oses)))]
+    options: dict[str, Any] = {"stage": stage, "opposition": opposition}
+    if stage > 1 and starts == "feasible":
+        histories = feasible_histories(stage, opposition)
+        options["history"] = list(histories[int(rng.integers(len(histories)))])
+    return options

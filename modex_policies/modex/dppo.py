@@ -402,26 +402,17 @@ class EpisodeSpec:
 
 
 def episode_specs(cfg: DPPOConfig, iteration: int) -> list[EpisodeSpec]:
-    """The n_envs episode starts of an iteration: stage uniform in ``cfg.stages``, OS uniform,
-    and for stages 2/3 a feasible history uniform among those of the OS (``starts="feasible"``)
-    or left to the env's bank draw (``"all"``). The env seeds lie above
-    :data:`FINETUNE_SEED_BASE`, outside every evaluation range."""
-    from seqgrasp_env.opposition import OPPOSITION_SPACES
-    from seqgrasp_env.protocol import feasible_histories
+    """The n_envs episode starts of an iteration (:func:`seqgrasp_env.protocol.draw_training_start`:
+    stage uniform in ``cfg.stages``, OS uniform, a feasible history for stages 2/3 under
+    ``starts="feasible"``). The env seeds lie above :data:`FINETUNE_SEED_BASE`, outside every
+    evaluation range."""
+    from seqgrasp_env.protocol import draw_training_start
 
-    oses = list(OPPOSITION_SPACES)
     specs = []
     for env in range(cfg.n_envs):
         rng = np.random.default_rng([cfg.seed, iteration, env, 0xD990])
-        stage = cfg.stages[int(rng.integers(len(cfg.stages)))]
-        opposition = oses[int(rng.integers(len(oses)))]
-        history = None
-        if stage > 1 and cfg.starts == "feasible":
-            options = feasible_histories(stage, opposition)
-            history = tuple(options[int(rng.integers(len(options)))])
+        opts = draw_training_start(rng, cfg.stages, cfg.starts)
+        history = tuple(opts["history"]) if "history" in opts else None
         env_seed = FINETUNE_SEED_BASE + cfg.seed * 2**28 + iteration * 2**12 + env
-        opts: dict[str, Any] = {"stage": stage, "opposition": opposition}
-        if history is not None:
-            opts["history"] = list(history)
-        specs.append(EpisodeSpec(stage, opposition, history, env_seed, opts))
+        specs.append(EpisodeSpec(opts["stage"], opts["opposition"], history, env_seed, opts))
     return specs

@@ -1,0 +1,221 @@
+"""``python -m baselines.ppo.train``: PPO from scratch (stable-baselines3) on SeqGrasp-v0.
+
+Usage::
+
+    python -m baselines.ppo.train --out runs/ppo_seed0                 # 1 M env steps, 2 workers
+    python -m baselines.ppo.train --out runs/ppo_seed0 --resume        # after a kill
+    python -m modex_policies.evaluate --checkpoint runs/ppo_seed0/policy.safetensors
+
+Output folder: ``ppo_state.zip`` + ``vecnormalize.pkl`` (SB3's own resumable state, written
+atomically every ``checkpoint_every`` env steps), ``policy.safetensors`` (the deterministic actor
+for the zoo, loaded without unpickling: :class:`baselines.ppo.policy.PPOPolicy`), ``log.csv``
+(one row per rollout: env steps, episodes, success by stage, mean return), ``curves.png``,
+``tb/`` (SB3's TensorBoard log) and ``provenance.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from baselines.ppo.config import PROFILES, PPOConfig, get_profile
+
+STATE_FILE = "ppo_state.zip"
+VECNORM_FILE = "vecnormalize.pkl"
+POLICY_FILE = "policy.safetensors"
+LOG_FILE = "log.csv"
+LOG_FIELDS = ("env_steps", "episodes", "success", "success_stage1", "success_stage2",
+              "success_stage3", "episodes_stage1", "episodes_stage2", "episodes_stage3",
+              "os_respected", "return_mean")
+
+
+def export_policy(model, venv, cfg: PPOConfig, path: Path) -> None:
+    """The trained actor as a zoo checkpoint (safetensors + config, method ``ppo``)."""
+    from baselines.ppo.policy import PPOPolicy
+    from modex_policies.core.checkpoint import save_policy
+
+    ours = PPOPolicy(cfg)
+    ours.load_sb3_state(model.policy.state_dict())
+    rms = venv.obs_rms["qpos"]
+    ours.set_normalization(rms.mean, rms.var, venv.clip_obs)
+    save_policy(ours, path, method="ppo", extra_metadata={"env_steps": str(model.num_timesteps)})
+
+
+def _make_callback(cfg: PPOConfig, out: Path, venv_ref: dict):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class LogAndCheckpoint(BaseCallback):
+        """Per-rollout CSV row (success by stage from the episodes that ended) and atomic
+        checkpoints every ``cfg.checkpoint_every`` env steps."""
+
+        def _on_training_start(self) -> None:
+            self._reset_counts()
+            self._last_ckpt = self.model.num_timesteps
+
+        def _reset_counts(self) -> None:
+            self.ends: list[dict[str, Any]] = []
+
+        def _on_step(self) -> bool:
+            for done, info in zip(self.locals["dones"], self.locals["infos"]):
+                if done and "episode" in info:
+                    self.ends.append({"stage": int(info.get("stage", 0)),
+                                      "success": bool(info.get("is_success", False)),
+                                      "os": bool(info.get("os_respected", False)),
+                                      "ret": float(info["episode"]["r"])})
+            if self.model.num_timesteps - self._last_ckpt >= cfg.checkpoint_every:
+                save_state(self.model, venv_ref["venv"], cfg, out)
+                self._last_ckpt = self.model.num_timesteps
+            return True
+
+        def _on_rollout_end(self) -> None:
+            ends = self.ends
+            row = {"env_steps": self.model.num_timesteps, "episodes": len(ends),
+                   "success": np.mean([e["success"] for e in ends]) if ends else float("nan"),
+                   "os_respected": np.mean([e["os"] for e in ends]) if ends else float("nan"),
+                   "return_mean": np.mean([e["ret"] for e in ends]) if ends else float("nan")}
+            for stage in (1, 2, 3):
+                sel = [e["success"] for e in ends if e["stage"] == stage]
+                row[f"episodes_stage{stage}"] = len(sel)
+                row[f"success_stage{stage}"] = float(np.mean(sel)) if sel else float("nan")
+                self.logger.record(f"rollout/success_stage{stage}", row[f"success_stage{stage}"])
+            path = out / LOG_FILE
+            new = not path.exists()
+            with path.open("a", newline="") as f:
+                w = csv.DictWriter(f, LOG_FIELDS)
+                if new:
+                    w.writeheader()
+                w.writerow(row)
+            self._reset_counts()
+
+    return LogAndCheckpoint()
+
+
+def save_state(model, venv, cfg: PPOConfig, out: Path) -> None:
+    """SB3 zip + VecNormalize stats (each written to a temporary name, then renamed) + export."""
+    tmp_zip = out / (STATE_FILE + ".tmp.zip")
+    model.save(tmp_zip)
+    tmp_vn = out / (VECNORM_FILE + ".tmp")
+    venv.save(tmp_vn)
+    os.replace(tmp_vn, out / VECNORM_FILE)
+    os.replace(tmp_zip, out / STATE_FILE)
+    export_policy(model, venv, cfg, out / POLICY_FILE)
+
+
+def _truncate_log(out: Path, env_steps: int) -> None:
+    path = out / LOG_FILE
+    if not path.exists():
+        return
+    with path.open() as f:
+        rows = [r for r in csv.DictReader(f) if int(r["env_steps"]) <= env_steps]
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, LOG_FIELDS)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def plot_curves(out: Path) -> Path | None:
+    """Success by stage and mean return against env steps, from ``log.csv``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = out / LOG_FILE
+    if not path.exists():
+        return None
+    with path.open() as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return None
+    steps = np.array([float(r["env_steps"]) for r in rows]) / 1e3
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for stage in (1, 2, 3):
+        axes[0].plot(steps, [100 * float(r[f"success_stage{stage}"]) for r in rows], label=f"stage {stage}")
+    axes[0].set(xlabel="env steps (x1000)", ylabel="success % (rollout)", title="PPO from scratch: success")
+    axes[0].legend()
+    axes[1].plot(steps, [float(r["return_mean"]) for r in rows])
+    axes[1].set(xlabel="env steps (x1000)", ylabel="episode return (r_base)", title="return")
+    fig.tight_layout()
+    png = out / "curves.png"
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+    return png
+
+
+def train(cfg: PPOConfig, out: Path, resume: bool = False, env_kwargs: dict[str, Any] | None = None,
+          subprocess: bool = True) -> Any:
+    """Train (or resume) PPO to ``cfg.total_timesteps`` env steps; returns the SB3 model."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from baselines.ppo.env import home_action, make_vec_env
+    from baselines.ppo.policy import policy_kwargs
+    from modex_policies.modex.train import write_provenance
+    from seqgrasp_env.spaces import action_space
+
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(cfg.num_threads)
+    venv = make_vec_env(cfg, env_kwargs, subprocess)
+    if resume and (out / STATE_FILE).exists():
+        venv = VecNormalize.load(str(out / VECNORM_FILE), venv)
+        model = PPO.load(out / STATE_FILE, env=venv, device="cpu")
+        _truncate_log(out, model.num_timesteps)
+    else:
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=True, norm_obs_keys=["qpos"],
+                            gamma=cfg.gamma)
+        model = PPO("MultiInputPolicy", venv, learning_rate=cfg.lr, n_steps=cfg.n_steps,
+                    batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma,
+                    gae_lambda=cfg.gae_lambda, clip_range=cfg.clip_range, ent_coef=cfg.ent_coef,
+                    vf_coef=cfg.vf_coef, max_grad_norm=cfg.max_grad_norm,
+                    policy_kwargs=policy_kwargs(cfg), tensorboard_log=str(out / "tb"),
+                    seed=cfg.seed * 1000, device="cpu", verbose=0)
+        if cfg.init_mean_at_home:
+            space = action_space()
+            home = 2 * (home_action(env_kwargs) - space.low) / (space.high - space.low) - 1
+            with torch.no_grad():
+                model.policy.action_net.bias.copy_(torch.as_tensor(home, dtype=torch.float32))
+        (out / "config.json").write_text(cfg.to_json() + "\n")
+        write_provenance(out, None, cfg.seed, method="ppo",
+                         extra={"reward_without": list(cfg.reward_without)})
+    venv_ref = {"venv": venv}
+    remaining = cfg.total_timesteps - model.num_timesteps
+    try:
+        if remaining > 0:
+            model.learn(total_timesteps=remaining, reset_num_timesteps=False, tb_log_name="ppo",
+                        callback=_make_callback(cfg, out, venv_ref))
+        save_state(model, venv, cfg, out)
+        plot_curves(out)
+    finally:
+        venv.close()
+    return model
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m baselines.ppo.train", description=__doc__.split("\n")[0])
+    p.add_argument("--profile", choices=sorted(PROFILES), default="cpu")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--timesteps", type=int, help="env-step budget (profile default: 1 M)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--ent-coef", type=float)
+    p.add_argument("--log-std-init", type=float)
+    p.add_argument("--resume", action="store_true", help="continue from OUT/ppo_state.zip")
+    args = p.parse_args(argv)
+    cfg = get_profile(args.profile).replace(seed=args.seed)
+    for flag, name in (("timesteps", "total_timesteps"), ("ent_coef", "ent_coef"),
+                       ("log_std_init", "log_std_init")):
+        if getattr(args, flag) is not None:
+            cfg = cfg.replace(**{name: getattr(args, flag)})
+    model = train(cfg, args.out, resume=args.resume)
+    print(f"trained to {model.num_timesteps} env steps; policy in {args.out / POLICY_FILE}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,60 @@
+"""PPO baseline (stable-baselines3): training starts outside the evaluation seeds, a short run
+that logs, checkpoints and resumes, and the exported zoo policy equals SB3's deterministic
+prediction without unpickling anything."""
+
+import numpy as np
+import pytest
+import torch
+
+from baselines.ppo.config import PPO_SEED_BASE, get_profile
+from baselines.ppo.env import make_training_env
+from baselines.ppo.policy import PPOPolicy
+from baselines.ppo.train import POLICY_FILE, STATE_FILE, train
+from modex_policies.core.checkpoint import load_policy
+
+torch.set_num_threads(1)
+
+
+def test_training_starts_draw_stages_and_move_seeds_out_of_the_evaluation_range():
+    cfg = get_profile("test")
+    env = make_training_env(cfg, {"point_cloud": False})
+    seen = set()
+    env.reset(seed=3)
+    assert env.unwrapped.np_random_seed == PPO_SEED_BASE + 3
+    for _ in range(12):
+        _, info = env.reset()
+        seen.add(info["stage"])
+        if info["stage"] > 1:
+            assert info["opposition"] not in info["history"]
+    assert seen == {1, 2, 3}
+    assert env.action_space.low.min() == -1.0 and env.action_space.high.max() == 1.0
+    env.close()
+
+
+def test_short_run_resumes_and_the_zoo_policy_equals_sb3(tmp_path):
+    cfg = get_profile("test").replace(total_timesteps=32)
+    kwargs = {"max_episode_steps": 8}
+    model = train(cfg, tmp_path, env_kwargs=kwargs, subprocess=False)
+    assert model.num_timesteps == 32 and (tmp_path / STATE_FILE).exists()
+    model = train(cfg.replace(total_timesteps=64), tmp_path, resume=True, env_kwargs=kwargs,
+                  subprocess=False)
+    assert model.num_timesteps == 64  # continued, not restarted
+    rows = (tmp_path / "log.csv").read_text().strip().splitlines()[1:]
+    assert [int(r.split(",")[0]) for r in rows] == [32, 64]
+    assert sum(int(r.split(",")[1]) for r in rows) == 64 // 8  # every 8-step episode logged
+    policy = load_policy(tmp_path / POLICY_FILE, method="ppo")
+    assert isinstance(policy, PPOPolicy)
+    env = make_training_env(cfg, {"point_cloud": True})
+    obs, _ = env.reset(seed=1)
+    ours = policy.act(obs)
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    norm = VecNormalize.load(str(tmp_path / "vecnormalize.pkl"), model.get_env())
+    batched = {k: v[None] for k, v in obs.items()}
+    scaled, _ = model.predict(norm.normalize_obs(batched), deterministic=True)
+    low, high = env.unwrapped.action_space.low, env.unwrapped.action_space.high
+    expect = low + (np.clip(scaled[0], -1, 1) + 1) * 0.5 * (high - low)
+    np.testing.assert_allclose(ours, expect, rtol=1e-5, atol=1e-5)
+    env.close()
+    with pytest.raises(ValueError, match="point_cloud"):
+        policy.act({k: v for k, v in obs.items() if k != "point_cloud"})
