@@ -186,17 +186,20 @@ class DPPOConfig:
 DPPO_PROFILES: dict[str, DPPOConfig] = {
     "paper": DPPOConfig(),
     # cpu: 8 envs on the native vector env's threads, encoder frozen (the condition is computed
-    # once per decision and reused by the critic), all 10 DDIM steps fine-tuned; ~8.7 s per
-    # iteration on 2 idle cores (4.9 s rollout, 3.8 s update), so 500 iterations ~ 75 min.
-    # actor_lr 3e-5 sits between DPPO's robomimic/furniture (1e-5) and gym (1e-4) values: this
-    # run takes ~10x fewer actor gradient steps than DPPO's robomimic runs. Sampling floor 0.02,
-    # below DPPO's 0.04-0.1: the floor adds independent noise to every action element of every
-    # step, and on this task it costs grasps. Stage-1 rollout success of the shipped MoDex-BC
-    # (32 episodes each, fine-tuning seeds): deterministic DDIM 72 %, eta 1 without floor 66 %,
-    # eta 1 + floor 0.02 69 %, floor 0.05 (eta 0 or 1) 44 %. Exploration then comes from the
-    # eta = 1 chain's noise at the earlier denoising steps, which the later steps smooth.
+    # once per decision and reused by the critic), all 10 DDIM steps fine-tuned; ~9 s per
+    # iteration on 2 idle cores (5 s rollout, 4 s update), so 500 iterations ~ 75-80 min.
+    # Sampling floor 0.02, below DPPO's 0.04-0.1: the floor adds independent noise to every
+    # action element of every step, and on this task it costs grasps. Stage-1 rollout success
+    # of the shipped MoDex-BC (32 episodes each, fine-tuning seeds): deterministic DDIM 72 %,
+    # eta 1 without floor 66 %, eta 1 + floor 0.02 69 %, floor 0.05 (eta 0 or 1) 44 %.
+    # The log-prob floor follows it (0.02), with DPPO's [-5, 2] clamp shifted by log(0.1/0.02)
+    # so it bounds the same normalised deviations: a log-prob floor 5x the sampling noise makes
+    # the ratio clip 25x looser in KL than the sampler, and a first run (floors 0.02 / 0.1,
+    # actor LR 3e-5) lost all its successes within 6 actor iterations (docs/modex_dppo.md).
     "cpu": DPPOConfig(iterations=500, n_envs=8, finetune_encoder=False, batch_size=512,
-                      update_epochs=5, checkpoint_every=5, actor_lr=3e-5, min_sampling_std=0.02),
+                      update_epochs=5, checkpoint_every=5, actor_lr=1e-5, min_sampling_std=0.02,
+                      min_logprob_std=0.02,
+                      logprob_clamp=(-5.0 + math.log(5.0), 2.0 + math.log(5.0))),
     "test": DPPOConfig(iterations=2, n_envs=2, max_episode_steps=12, finetune_encoder=False,
                        ft_denoising_steps=2, batch_size=16, update_epochs=2,
                        n_critic_warmup_itr=1, lr_warmup_iterations=1, critic_hidden=(32, 32),
