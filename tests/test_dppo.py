@@ -293,3 +293,54 @@ def test_learning_curve_pools_episodes_and_writes_a_png(tmp_path):
     assert np.isnan(pooled_success(log, 2, 3)).all()  # no stage-2 episodes at all
     out = plot_learning_curve(path, tmp_path / "curve.png", window=2)
     assert out.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_dppo_update_moves_the_policy_toward_higher_reward(init_ckpt, tmp_path):
+    """The whole objective (log-probs on the chain, GAE, advantage normalisation, denoising
+    discount, clipped surrogate, Adam) on a bandit without the env: one decision per episode,
+    reward = -distance of the executed actions to a fixed target. The deterministic chunk must
+    move toward the target; with the reward's sign flipped it must move away."""
+    from modex_policies.modex.finetune import Rollout
+    from modex_policies.modex.policy import Condition
+
+    def run(sign):
+        cfg = tiny_cfg(n_envs=64, n_critic_warmup_itr=0, lr_warmup_iterations=0, actor_lr=1e-3,
+                       update_epochs=4, batch_size=128, ft_denoising_steps=5, iterations=1000,
+                       reward_scale_running=False, min_sampling_std=0.1, min_logprob_std=0.1)
+        tr = DPPOTrainer(cfg, init_ckpt, tmp_path / f"bandit{sign}", show_progress=False,
+                         env_kwargs={"point_cloud": False})
+        tr.env.close()
+        a = tr.actor
+        g = torch.Generator().manual_seed(0)
+        cond_g = torch.randn(1, a.config.global_cond_dim, generator=g).expand(64, -1).contiguous()
+        opp = torch.tensor([[1.0, 1.0, 0.0, 0.0]]).expand(64, -1).contiguous()
+        cond = Condition(cond_g, opp)
+        target = torch.full((a.config.n_action_steps, a.config.action_dim), 0.5)
+
+        def det_dist():
+            with torch.no_grad():
+                x0 = a.sample_chain(Condition(cond_g[:1], opp[:1]), torch.Generator().manual_seed(1),
+                                    eta=0.0, record=False)
+            return float((x0[0, : a.config.n_action_steps] - target).abs().mean())
+
+        start = det_dist()
+        for it in range(12):
+            tr.iteration = it
+            with torch.no_grad():
+                chain = a.sample_chain(cond, torch.Generator().manual_seed(100 + it), eta=1.0,
+                                       min_std=0.1, noise_clip=3.0, record=True)
+            x0 = chain.chunks[:, -1, : a.config.n_action_steps]
+            reward = -sign * (x0 - target).abs().mean(dim=(1, 2)).numpy()
+            ro = Rollout(obs={}, cond=cond_g[None], opposition=opp[None], chains=chain.chunks[None],
+                         rewards=reward[None], valid=np.ones((1, 64), bool),
+                         dones=np.ones((1, 64), bool), success=np.zeros(64, bool),
+                         os_respected=np.zeros(64, bool), unstable=np.zeros(64, bool),
+                         stages=np.ones(64, int), returns=reward, env_steps=64, seconds=0.0,
+                         privileged=torch.zeros(64, 18))
+            tr.update(ro)
+        return start, det_dist()
+
+    start, toward = run(+1.0)
+    _, away = run(-1.0)
+    assert toward < start - 0.02, (start, toward)
+    assert away > start + 0.02, (start, away)

@@ -91,6 +91,8 @@ class DPPOConfig:
         critic_hidden: critic MLP widths (DPPO: 256 x 3).
         critic_input: ``encoding`` (the policy's frozen observation encoding, plus f_i and the
             episode's time fraction) or ``own`` (a PointNet and context encoder of its own).
+        critic_privileged: the critic also reads the stage and the target object (one-hot);
+            the deployed actor never does.
         seed: seeds the rollouts' env seeds, the chain noise and the minibatch order.
         checkpoint_every: iterations between resumable checkpoints.
         num_threads: torch intra-op threads; the native vector env's physics threads.
@@ -131,6 +133,7 @@ class DPPOConfig:
     reward_scale_running: bool = True
     critic_hidden: tuple[int, ...] = (256, 256, 256)
     critic_input: str = "encoding"
+    critic_privileged: bool = True
     seed: int = 0
     checkpoint_every: int = 1
     num_threads: int = 2
@@ -185,9 +188,11 @@ class DPPOConfig:
 #: docs/modex_dppo.md); ``test``: unit tests only.
 DPPO_PROFILES: dict[str, DPPOConfig] = {
     "paper": DPPOConfig(),
-    # cpu: 8 envs on the native vector env's threads, encoder frozen (the condition is computed
-    # once per decision and reused by the critic), all 10 DDIM steps fine-tuned; ~9 s per
-    # iteration on 2 idle cores (5 s rollout, 4 s update), so 500 iterations ~ 75-80 min.
+    # cpu: 16 envs on the native vector env's threads, encoder frozen (the condition is computed
+    # once per decision and reused by the critic), all 10 DDIM steps fine-tuned, 280 iterations
+    # in ~75-80 min on 2 idle cores (speed: docs/modex_dppo.md). 8 envs per iteration (a first
+    # cpu profile) lost its successes within ~10 actor iterations: the advantages of 8
+    # episodes are mostly the start state's difficulty, hence also the critic's privileged input.
     # Sampling floor 0.02, below DPPO's 0.04-0.1: the floor adds independent noise to every
     # action element of every step, and on this task it costs grasps. Stage-1 rollout success
     # of the shipped MoDex-BC (32 episodes each, fine-tuning seeds): deterministic DDIM 72 %,
@@ -196,8 +201,9 @@ DPPO_PROFILES: dict[str, DPPOConfig] = {
     # so it bounds the same normalised deviations: a log-prob floor 5x the sampling noise makes
     # the ratio clip 25x looser in KL than the sampler, and a first run (floors 0.02 / 0.1,
     # actor LR 3e-5) lost all its successes within 6 actor iterations (docs/modex_dppo.md).
-    "cpu": DPPOConfig(iterations=500, n_envs=8, finetune_encoder=False, batch_size=512,
+    "cpu": DPPOConfig(iterations=280, n_envs=16, finetune_encoder=False, batch_size=1024,
                       update_epochs=5, checkpoint_every=5, actor_lr=1e-5, min_sampling_std=0.02,
+                      n_critic_warmup_itr=5,
                       min_logprob_std=0.02,
                       logprob_clamp=(-5.0 + math.log(5.0), 2.0 + math.log(5.0))),
     "test": DPPOConfig(iterations=2, n_envs=2, max_episode_steps=12, finetune_encoder=False,
@@ -366,7 +372,10 @@ class Critic(nn.Module):
 
     The time input makes the finite-horizon value well defined: a stage is scored at its last
     step and nothing after it counts, so the value of a state depends on the steps left. The
-    critic is not part of the deployed policy, so it may see what the policy does not.
+    critic is not part of the deployed policy, so it may see what the policy does not
+    (an asymmetric actor-critic): with ``privileged_dim`` > 0 it also reads the episode's stage
+    and target object (one-hot, :func:`privileged_features`), which set most of a stage's
+    difficulty, so the baseline removes that variance from the advantages.
 
     Args:
         cond_dim: G, size of the observation encoding it reads.
@@ -375,22 +384,39 @@ class Critic(nn.Module):
     """
 
     def __init__(self, cond_dim: int, hidden: tuple[int, ...] = (256, 256, 256),
-                 own_encoder: tuple[nn.Module, nn.Module] | None = None):
+                 own_encoder: tuple[nn.Module, nn.Module] | None = None, privileged_dim: int = 0):
         super().__init__()
         self.point_encoder, self.context_encoder = own_encoder or (None, None)
+        self.privileged_dim = privileged_dim
         layers: list[nn.Module] = []
-        width = cond_dim + 4 + 1
+        width = cond_dim + 4 + 1 + privileged_dim
         for h in hidden:
             layers += [nn.Linear(width, h), nn.Mish()]
             width = h
         layers.append(nn.Linear(width, 1))
         self.mlp = nn.Sequential(*layers)
 
-    def forward(self, cond: torch.Tensor, opposition: torch.Tensor,
-                time_fraction: torch.Tensor) -> torch.Tensor:
-        """cond (B, G), opposition (B, 4), time_fraction (B,) -> values (B,)."""
-        x = torch.cat([cond, opposition, time_fraction[:, None]], dim=-1)
+    def forward(self, cond: torch.Tensor, opposition: torch.Tensor, time_fraction: torch.Tensor,
+                privileged: torch.Tensor | None = None) -> torch.Tensor:
+        """cond (B, G), opposition (B, 4), time_fraction (B,), privileged (B, P) -> values (B,)."""
+        parts = [cond, opposition, time_fraction[:, None]]
+        if self.privileged_dim:
+            parts.append(privileged)
+        x = torch.cat(parts, dim=-1)
         return self.mlp(x).squeeze(-1)
+
+
+def privileged_features(stages: np.ndarray, objects: list[str]) -> np.ndarray:
+    """(N,) stages and target-object names -> (N, 3 + 15) one-hots for the critic."""
+    from seqgrasp_env.objects import OBJECT_NAMES
+
+    out = np.zeros((len(stages), 3 + len(OBJECT_NAMES)), np.float32)
+    out[np.arange(len(stages)), np.asarray(stages) - 1] = 1.0
+    out[np.arange(len(stages)), [3 + OBJECT_NAMES.index(o) for o in objects]] = 1.0
+    return out
+
+
+PRIVILEGED_DIM = 3 + 15
 
 
 @dataclass

@@ -49,7 +49,8 @@ from modex_policies.core.checkpoint import (CheckpointError, load_policy, load_t
                                             save_policy, save_train_state)
 from modex_policies.core.training import capture_rng_state, restore_rng_state
 from modex_policies.modex.config import ModexConfig
-from modex_policies.modex.dppo import (DPPO_PROFILES, Critic, DPPOConfig, RunningRewardScaler,
+from modex_policies.modex.dppo import (DPPO_PROFILES, PRIVILEGED_DIM, Critic, DPPOConfig,
+                                       RunningRewardScaler, privileged_features,
                                        clip_coefficient, denoising_discount, episode_specs,
                                        explained_variance, gae_advantages, get_dppo_profile,
                                        ppo_policy_loss, step_log_prob, value_loss)
@@ -100,6 +101,7 @@ class Rollout:
         valid: (T, N) the decision happened inside its env's episode.
         dones: (T, N) the decision is its episode's last.
         success, os_respected, unstable: (N,) at the episode's end; stages: (N,).
+        privileged: (N, P) the critic's privileged input (stage, target object).
         env_steps: env steps taken; seconds: wall time of the rollout.
     """
 
@@ -115,6 +117,7 @@ class Rollout:
     unstable: np.ndarray
     stages: np.ndarray
     returns: np.ndarray
+    privileged: torch.Tensor
     env_steps: int
     seconds: float
 
@@ -160,7 +163,8 @@ class DPPOTrainer:
         if cfg.critic_input == "own":
             own = (PointNetEncoder(pc.pointnet_hidden, pc.pointnet_out),
                    ContextEncoder(pc.qpos_dim, pc.history_dim, pc.context_hidden, pc.context_out))
-        self.critic = Critic(pc.global_cond_dim, cfg.critic_hidden, own)
+        self.critic = Critic(pc.global_cond_dim, cfg.critic_hidden, own,
+                             PRIVILEGED_DIM if cfg.critic_privileged else 0)
         self.actor_opt = torch.optim.AdamW(self.trainable, lr=cfg.actor_lr,
                                            weight_decay=cfg.actor_weight_decay)
         self.critic_opt = torch.optim.AdamW(self.critic.parameters(), lr=cfg.critic_lr,
@@ -288,8 +292,10 @@ class DPPOTrainer:
         s0 = a.config.num_inference_steps - cfg.ft_denoising_steps
         specs = episode_specs(cfg, self.iteration)
         t0 = time.perf_counter()
-        obs, _ = self.env.reset(seed=[s.env_seed for s in specs],
-                                options={"env_options": [s.options for s in specs]})
+        obs, reset_info = self.env.reset(seed=[s.env_seed for s in specs],
+                                         options={"env_options": [s.options for s in specs]})
+        privileged = torch.from_numpy(privileged_features(
+            np.array([s.stage for s in specs]), list(reset_info["object"])))
         hist = {k: np.repeat(v[:, None], to, axis=1) for k, v in obs.items()}
         gen = iteration_generator(cfg.seed, self.iteration, 0)
         alive = np.ones(n, bool)
@@ -344,7 +350,7 @@ class DPPOTrainer:
             opposition=torch.stack(opps), chains=torch.stack(chains),
             rewards=rewards[:t_used], valid=valid[:t_used], dones=dones[:t_used],
             success=success, os_respected=os_ok, unstable=unstable,
-            stages=np.array([s.stage for s in specs]), returns=ep_return,
+            stages=np.array([s.stage for s in specs]), returns=ep_return, privileged=privileged,
             env_steps=steps * n, seconds=time.perf_counter() - t0)
 
     # ---- update -------------------------------------------------------------------------------
@@ -361,8 +367,9 @@ class DPPOTrainer:
         return torch.cat([points, ctx], dim=-1).reshape(b, -1)
 
     def _values(self, ro: Rollout, idx: torch.Tensor, time_frac: torch.Tensor) -> torch.Tensor:
+        n = ro.privileged.shape[0]
         return self.critic(self._critic_cond(ro, idx), ro.opposition.flatten(0, 1)[idx],
-                           time_frac[idx])
+                           time_frac[idx], ro.privileged[idx % n])
 
     def _actor_cond(self, ro: Rollout, idx: torch.Tensor) -> torch.Tensor:
         if not self.cfg.finetune_encoder:
