@@ -344,3 +344,19 @@ def test_dppo_update_moves_the_policy_toward_higher_reward(init_ckpt, tmp_path):
     _, away = run(-1.0)
     assert toward < start - 0.02, (start, toward)
     assert away > start + 0.02, (start, away)
+
+
+def test_bc_regulariser_scores_the_pretrained_policys_chains(init_ckpt, tmp_path):
+    cfg = tiny_cfg(bc_loss_coeff=0.1, n_critic_warmup_itr=0, iterations=1)
+    tr = DPPOTrainer(cfg, init_ckpt, tmp_path / "bc", show_progress=False,
+                     env_kwargs={"point_cloud": False})
+    try:
+        ro = tr.rollout()
+        base = tr._base_chains(ro)
+        assert base.shape == ro.chains.flatten(0, 1).shape
+        assert not torch.equal(base, ro.chains.flatten(0, 1))  # its own draws
+        upd = tr.update(ro)
+        assert np.isfinite(upd["bc_loss"])
+        assert all(not p.requires_grad for p in tr.base_actor.parameters())
+    finally:
+        tr.close()

@@ -85,6 +85,9 @@ class DPPOConfig:
         min_lr_fraction: final LR as a fraction of the initial one (DPPO: 0.1).
         actor_weight_decay, critic_weight_decay: (DPPO: 0, 1e-5).
         n_critic_warmup_itr: iterations that train only the critic (DPPO: 2-5).
+        bc_loss_coeff: weight of DPPO's optional BC regulariser (``use_bc_loss``, after
+            Eq. 2 of arXiv:2403.03949): minus the log-probability, under the fine-tuned policy,
+            of chains the frozen pre-trained policy samples at the same observations; 0: off.
         max_grad_norm: actor gradient clip (DPPO: 1.0 on furniture; None off).
         reward_scale_running: divide rewards by the running std of the discounted return
             (DPPO: on).
@@ -129,6 +132,7 @@ class DPPOConfig:
     actor_weight_decay: float = 0.0
     critic_weight_decay: float = 1e-5
     n_critic_warmup_itr: int = 2
+    bc_loss_coeff: float = 0.0
     max_grad_norm: float | None = 1.0
     reward_scale_running: bool = True
     critic_hidden: tuple[int, ...] = (256, 256, 256)

@@ -66,7 +66,7 @@ LOG_FIELDS = ("iteration", "env_steps", "episodes", "return_mean", "success", "s
               "episodes_stage3", "os_respected", "unstable", "policy_loss", "value_loss",
               "approx_kl", "clip_fraction", "ratio_mean", "explained_variance", "epochs_run",
               "actor_updated", "actor_lr", "critic_lr", "env_steps_per_s", "rollout_s", "update_s",
-              "elapsed_s")
+              "elapsed_s", "bc_loss")
 
 
 def iteration_generator(seed: int, iteration: int, stream: int) -> torch.Generator:
@@ -156,6 +156,11 @@ class DPPOTrainer:
         self.show_progress = show_progress
         torch.set_num_threads(cfg.num_threads)
         self.actor = self._build_actor(load_policy(self.init))
+        # The frozen pre-trained policy, for DPPO's optional BC regulariser.
+        self.base_actor = self._build_actor(load_policy(self.init)) if cfg.bc_loss_coeff > 0 else None
+        if self.base_actor is not None:
+            for p in self.base_actor.parameters():
+                p.requires_grad_(False)
         self.trainable = self._select_trainable()
         torch.manual_seed(cfg.seed)  # critic initialisation
         pc = self.actor.config
@@ -377,10 +382,25 @@ class DPPOTrainer:
         obs = {k: v.reshape(-1, *v.shape[2:])[idx.numpy()] for k, v in ro.obs.items()}
         return self._condition(obs).global_cond
 
-    def _new_logprob(self, ro: Rollout, dec: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
-        """log pi_theta of fine-tuned step k of decision ``dec`` (flat), differentiable."""
+    def _base_chains(self, ro: Rollout) -> torch.Tensor:
+        """Chains the frozen pre-trained policy samples at the rollout's observations:
+        (T*N, K' + 1, Tp, Da), the fine-tuned part (the BC regulariser's targets)."""
+        cfg, b = self.cfg, self.base_actor
+        flat = ro.cond.flatten(0, 1)
+        opp = ro.opposition.flatten(0, 1) if b.config.use_os_conditioning else None
+        gen = iteration_generator(cfg.seed, self.iteration, 2)
+        with torch.no_grad():
+            chain = b.sample_chain(Condition(flat, opp), gen, eta=cfg.ddim_eta,
+                                   min_std=cfg.min_sampling_std, noise_clip=cfg.noise_clip)
+        s0 = b.config.num_inference_steps - cfg.ft_denoising_steps
+        return chain.chunks[:, s0:]
+
+    def _new_logprob(self, ro: Rollout, dec: torch.Tensor, k: torch.Tensor,
+                     chains: torch.Tensor | None = None) -> torch.Tensor:
+        """log pi_theta of fine-tuned step k of decision ``dec`` (flat), differentiable; of the
+        rollout's chains, or of ``chains`` (T*N, K' + 1, Tp, Da) given."""
         a, cfg = self.actor, self.cfg
-        chains = ro.chains.flatten(0, 1)
+        chains = ro.chains.flatten(0, 1) if chains is None else chains
         x_prev, x_next = chains[dec, k], chains[dec, k + 1]
         s0 = a.config.num_inference_steps - cfg.ft_denoising_steps
         t = a.schedule.timesteps[s0 + k]
@@ -424,6 +444,7 @@ class DPPOTrainer:
         n_batches = max(1, total // cfg.batch_size)
         gen = iteration_generator(cfg.seed, self.iteration, 1)
         update_actor = self.iteration >= cfg.n_critic_warmup_itr
+        base_chains = self._base_chains(ro) if (self.base_actor is not None and update_actor) else None
         stats: dict[str, list[float]] = {k: [] for k in ("policy_loss", "value_loss", "approx_kl",
                                                          "clip_fraction", "ratio_mean")}
         epochs_run = 0
@@ -443,6 +464,10 @@ class DPPOTrainer:
                 vl = value_loss(self._values(ro, dec, time_frac), ret_t[dec], val_t[dec],
                                 cfg.clip_vloss_coef)
                 loss = pl.loss + cfg.vf_coef * vl
+                if base_chains is not None:
+                    bc = -self._new_logprob(ro, dec, k, base_chains).mean()
+                    loss = loss + cfg.bc_loss_coeff * bc
+                    stats.setdefault("bc_loss", []).append(float(bc.detach()))
                 if not torch.isfinite(loss):
                     raise FloatingPointError(
                         f"non-finite DPPO loss at iteration {self.iteration} (policy "
@@ -469,7 +494,8 @@ class DPPOTrainer:
             self.actor_sched.step()
         self.critic_sched.step()
         valid = ro.valid.reshape(-1)
-        out = {k: float(np.mean(v)) for k, v in stats.items()}
+        out = {k: float(np.mean(v)) if v else float("nan") for k, v in stats.items()}
+        out.setdefault("bc_loss", float("nan"))
         out["explained_variance"] = explained_variance(values.reshape(-1)[valid], ret.reshape(-1)[valid])
         out["epochs_run"] = epochs_run
         out["actor_updated"] = int(update_actor)
