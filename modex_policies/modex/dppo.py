@@ -98,6 +98,8 @@ class DPPOConfig:
             the deployed actor never does.
         seed: seeds the rollouts' env seeds, the chain noise and the minibatch order.
         checkpoint_every: iterations between resumable checkpoints.
+        snapshot_every: iterations between kept copies of the policy
+            (``policy_itr{N}.safetensors``, for learning-curve evaluations; 0: none).
         num_threads: torch intra-op threads; the native vector env's physics threads.
     """
 
@@ -140,6 +142,7 @@ class DPPOConfig:
     critic_privileged: bool = True
     seed: int = 0
     checkpoint_every: int = 1
+    snapshot_every: int = 20
     num_threads: int = 2
 
     def __post_init__(self) -> None:
@@ -147,6 +150,8 @@ class DPPOConfig:
         self.reward_without = tuple(self.reward_without)
         self.logprob_clamp = tuple(float(v) for v in self.logprob_clamp)
         self.critic_hidden = tuple(int(v) for v in self.critic_hidden)
+        if self.snapshot_every < 0:
+            raise ValueError(f"DPPOConfig.snapshot_every must be >= 0, got {self.snapshot_every}")
         for name in ("iterations", "n_envs", "max_episode_steps", "ft_denoising_steps",
                      "update_epochs", "batch_size", "checkpoint_every", "num_threads"):
             if int(getattr(self, name)) < 1:
@@ -197,6 +202,10 @@ DPPO_PROFILES: dict[str, DPPOConfig] = {
     # in ~75-80 min on 2 idle cores (speed: docs/modex_dppo.md). 8 envs per iteration (a first
     # cpu profile) lost its successes within ~10 actor iterations: the advantages of 8
     # episodes are mostly the start state's difficulty, hence also the critic's privileged input.
+    # Actor LR 2e-6, a fifth of DPPO's: with 16 episodes per iteration and DPPO's 1e-5 the
+    # rollout success still fell steadily (56 % -> 19 % over 25 iterations): a noise-dominated
+    # gradient walks the pre-trained optimum downhill, and the walk grows with LR x sqrt(steps)
+    # while a consistent signal grows with LR x steps.
     # Sampling floor 0.02, below DPPO's 0.04-0.1: the floor adds independent noise to every
     # action element of every step, and on this task it costs grasps. Stage-1 rollout success
     # of the shipped MoDex-BC (32 episodes each, fine-tuning seeds): deterministic DDIM 72 %,
@@ -206,7 +215,7 @@ DPPO_PROFILES: dict[str, DPPOConfig] = {
     # the ratio clip 25x looser in KL than the sampler, and a first run (floors 0.02 / 0.1,
     # actor LR 3e-5) lost all its successes within 6 actor iterations (docs/modex_dppo.md).
     "cpu": DPPOConfig(iterations=280, n_envs=16, finetune_encoder=False, batch_size=1024,
-                      update_epochs=5, checkpoint_every=5, actor_lr=1e-5, min_sampling_std=0.02,
+                      update_epochs=5, checkpoint_every=5, actor_lr=2e-6, min_sampling_std=0.02,
                       n_critic_warmup_itr=5,
                       min_logprob_std=0.02,
                       logprob_clamp=(-5.0 + math.log(5.0), 2.0 + math.log(5.0))),

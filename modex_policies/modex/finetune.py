@@ -575,6 +575,9 @@ class DPPOTrainer:
                 bar.set_postfix(success=f"{last['success']:.2f}", kl=f"{last['approx_kl']:.1e}")
                 if self.iteration % self.cfg.checkpoint_every == 0 or self.iteration == self.cfg.iterations:
                     self.save_checkpoint()
+                if self.cfg.snapshot_every and self.iteration % self.cfg.snapshot_every == 0:
+                    save_policy(self.actor, self.out_dir / f"policy_itr{self.iteration}.safetensors",
+                                method="modex", extra_metadata={"dppo_iteration": str(self.iteration)})
         finally:
             bar.close()
             writer.close()
