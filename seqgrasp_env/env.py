@@ -91,6 +91,8 @@ class SeqGraspEnv(gym.Env):
         reward_config, osc_config, scene_config, point_cloud_config, placement_config:
             component configs (defaults: the paper's values, docs/design.md).
         init_state_bank: path of an init-state bank ``.npz``; ``None`` uses the bundled one.
+        privileged_info: add the full object clouds (:meth:`full_object_clouds`) to ``info`` as
+            ``full_cloud_target`` / ``full_cloud_held`` (SeqDiffuser; off by default).
         render_mode: ``"rgb_array"``, ``"depth_array"`` (offscreen; without a display
             ``import seqgrasp_env`` selects EGL or OSMesa when ``MUJOCO_GL`` is unset) or
             ``"human"`` (MuJoCo's passive viewer; needs a display).
@@ -117,6 +119,7 @@ class SeqGraspEnv(gym.Env):
         placement_config: PlacementConfig | None = None,
         init_state_bank: str | None = None,
         render_mode: str | None = None,
+        privileged_info: bool = False,
         width: int = 480,
         height: int = 360,
         camera: str = "overview",
@@ -139,6 +142,7 @@ class SeqGraspEnv(gym.Env):
                 "available (DISPLAY/WAYLAND_DISPLAY unset); use render_mode='rgb_array' to get "
                 "frames offscreen")
         self.default_stage = stage
+        self.privileged_info = privileged_info
         self.default_os = None if opposition is None else os_name(opposition)
         self.default_object = None if object_name is None else get_object(object_name).name
         self.frame_skip = frame_skip
@@ -299,6 +303,29 @@ class SeqGraspEnv(gym.Env):
             info[f"reward_raw_{term}"] = ev["terms"][term]
         return info
 
+    def full_object_clouds(self, n_points: int = 1024, seed: int = 0) -> dict[str, np.ndarray]:
+        """Privileged full point clouds of the target and the held objects, world frame:
+        ``{"target": (n, 3), "held": (K, n, 3)}``, sampled from each object's true surface
+        (:mod:`seqgrasp_env.full_cloud`; SeqDiffuser's input). Never part of the observation."""
+        from seqgrasp_env.full_cloud import surface_samples, to_world
+
+        if self._last_eval is None:
+            raise RuntimeError("call reset() before full_object_clouds()")
+        ep, p = self.task.ep, self.physics
+        clouds = []
+        for slot, name in enumerate(ep.objects):
+            g = int(p.active_slot_geom[slot])
+            clouds.append(to_world(surface_samples(name, n_points, seed), p.data.geom_xpos[g],
+                                   p.data.geom_xmat[g]))
+        return {"target": clouds[-1], "held": np.stack(clouds[:-1]) if len(clouds) > 1
+                else np.zeros((0, n_points, 3))}
+
+    def _with_privileged(self, info: dict) -> dict:
+        if self.privileged_info:
+            clouds = self.full_object_clouds()
+            info["full_cloud_target"], info["full_cloud_held"] = clouds["target"], clouds["held"]
+        return info
+
     # ------------------------------------------------------------------ API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         choice = self._parse_reset_options(dict(options or {}))
@@ -319,7 +346,7 @@ class SeqGraspEnv(gym.Env):
         obs, raw = self.task.observe(self.np_random, self.use_point_cloud)
         ev = self.task.evaluate()
         self._last_eval = ev
-        return obs, self._info(ev, raw, 0, False)
+        return obs, self._with_privileged(self._info(ev, raw, 0, False))
 
     def step(self, action):
         if self._last_eval is None:
@@ -341,7 +368,8 @@ class SeqGraspEnv(gym.Env):
         obs, raw = self.task.observe(self.np_random, self.use_point_cloud)
         ev = self.task.evaluate()
         self._last_eval = ev
-        return obs, float(ev["reward"]), False, False, self._info(ev, raw, clipped, False)
+        return (obs, float(ev["reward"]), False, False,
+                self._with_privileged(self._info(ev, raw, clipped, False)))
 
     def _safe_observation(self) -> dict:
         """An in-space observation after a blow-up: no cloud, NaN joints replaced by zeros."""
