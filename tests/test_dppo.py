@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 
-from modex_policies.core.checkpoint import CheckpointError, load_policy, load_train_state, save_policy
+from modex_policies.core.checkpoint import load_policy, load_train_state, save_policy
 from modex_policies.core.evaluate import EvalConfig, trial_specs
 from modex_policies.modex.config import get_profile
 from modex_policies.modex.dppo import (FINETUNE_SEED_BASE, DPPOConfig, RunningRewardScaler,

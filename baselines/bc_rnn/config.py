@@ -19,16 +19,16 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import json
 from dataclasses import dataclass, field
-from typing import Any
+
+from modex_policies.core.config_io import ConfigIO
 
 from modex_policies.core.train_config import TrainConfig
 from seqgrasp_env.spaces import ACTION_DIM, HISTORY_DIM, OS_DIM, QPOS_DIM
 
 
 @dataclass
-class BCRNNConfig:
+class BCRNNConfig(ConfigIO):
     """BC-RNN policy (robomimic defaults, see the module docstring).
 
     Attributes:
@@ -70,22 +70,6 @@ class BCRNNConfig:
     def obs_feature_dim(self) -> int:
         return self.pointnet_out + self.qpos_dim + self.os_dim + self.history_dim
 
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-    def to_json(self) -> str:
-        return json.dumps(self.to_dict(), sort_keys=True)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "BCRNNConfig":
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown BCRNNConfig fields {unknown}")
-        return cls(**data)
-
-    def replace(self, **changes: Any) -> "BCRNNConfig":
-        return dataclasses.replace(self, **changes)
 
 
 @dataclass(frozen=True)

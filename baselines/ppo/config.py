@@ -11,10 +11,9 @@ exported with the policy); actions are rescaled to [-1, 1] by Gymnasium's ``Resc
 from __future__ import annotations
 
 import copy
-import dataclasses
-import json
 from dataclasses import dataclass
-from typing import Any
+
+from modex_policies.core.config_io import ConfigIO
 
 #: Env seeds of PPO training start here (issue #12: every training seed outside the evaluation
 #: ranges; MoDex's fine-tuning uses 2**33 ..).
@@ -22,7 +21,7 @@ PPO_SEED_BASE = 2**34
 
 
 @dataclass
-class PPOConfig:
+class PPOConfig(ConfigIO):
     """PPO baseline (SB3) and its network.
 
     Attributes:
@@ -84,22 +83,6 @@ class PPOConfig:
         if self.starts not in ("feasible", "all"):
             raise ValueError(f"PPOConfig.starts must be 'feasible' or 'all', got {self.starts!r}")
 
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-    def to_json(self) -> str:
-        return json.dumps(self.to_dict(), sort_keys=True)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "PPOConfig":
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown PPOConfig fields {unknown}")
-        return cls(**data)
-
-    def replace(self, **changes: Any) -> "PPOConfig":
-        return dataclasses.replace(self, **changes)
 
 
 PROFILES: dict[str, PPOConfig] = {

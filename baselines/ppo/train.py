@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from baselines.ppo.config import PROFILES, PPOConfig, get_profile
+from modex_policies.core.csvlog import append_row, rewind
 
 STATE_FILE = "ppo_state.zip"
 VECNORM_FILE = "vecnormalize.pkl"
@@ -85,13 +86,7 @@ def _make_callback(cfg: PPOConfig, out: Path, venv_ref: dict):
                 row[f"episodes_stage{stage}"] = len(sel)
                 row[f"success_stage{stage}"] = float(np.mean(sel)) if sel else float("nan")
                 self.logger.record(f"rollout/success_stage{stage}", row[f"success_stage{stage}"])
-            path = out / LOG_FILE
-            new = not path.exists()
-            with path.open("a", newline="") as f:
-                w = csv.DictWriter(f, LOG_FIELDS)
-                if new:
-                    w.writeheader()
-                w.writerow(row)
+            append_row(out / LOG_FILE, LOG_FIELDS, row)
             self._reset_counts()
 
     return LogAndCheckpoint()
@@ -106,18 +101,6 @@ def save_state(model, venv, cfg: PPOConfig, out: Path) -> None:
     os.replace(tmp_vn, out / VECNORM_FILE)
     os.replace(tmp_zip, out / STATE_FILE)
     export_policy(model, venv, cfg, out / POLICY_FILE)
-
-
-def _truncate_log(out: Path, env_steps: int) -> None:
-    path = out / LOG_FILE
-    if not path.exists():
-        return
-    with path.open() as f:
-        rows = [r for r in csv.DictReader(f) if int(r["env_steps"]) <= env_steps]
-    with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, LOG_FIELDS)
-        w.writeheader()
-        w.writerows(rows)
 
 
 def plot_curves(out: Path) -> Path | None:
@@ -166,7 +149,7 @@ def train(cfg: PPOConfig, out: Path, resume: bool = False, env_kwargs: dict[str,
     if resume and (out / STATE_FILE).exists():
         venv = VecNormalize.load(str(out / VECNORM_FILE), venv)
         model = PPO.load(out / STATE_FILE, env=venv, device="cpu")
-        _truncate_log(out, model.num_timesteps)
+        rewind(out / LOG_FILE, LOG_FIELDS, "env_steps", model.num_timesteps)
     else:
         venv = VecNormalize(venv, norm_obs=True, norm_reward=True, norm_obs_keys=["qpos"],
                             gamma=cfg.gamma)

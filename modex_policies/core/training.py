@@ -25,7 +25,6 @@ Output folder: ``train_state.pt`` (resumable), ``policy.safetensors`` (EMA weigh
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import random
@@ -38,6 +37,7 @@ import torch
 from tqdm import tqdm
 
 from modex_policies.core.checkpoint import load_train_state, save_policy, save_train_state
+from modex_policies.core.csvlog import append_row, rewind
 from modex_policies.core.ema import EMA
 from modex_policies.core.registry import get_method
 from modex_policies.core.train_config import TrainConfig
@@ -205,24 +205,10 @@ class BCTrainer:
 
     def _truncate_log(self, step: int) -> None:
         """Drop rows logged after the checkpoint we resume from (they will be logged again)."""
-        path = self.out_dir / LOG_FILE
-        if not path.exists():
-            return
-        with path.open() as f:
-            rows = [r for r in csv.DictReader(f) if int(r["step"]) <= step]
-        with path.open("w", newline="") as f:
-            writer = csv.DictWriter(f, LOG_FIELDS)
-            writer.writeheader()
-            writer.writerows(rows)
+        rewind(self.out_dir / LOG_FILE, LOG_FIELDS, "step", step)
 
     def _log(self, row: dict[str, Any]) -> None:
-        path = self.out_dir / LOG_FILE
-        new = not path.exists()
-        with path.open("a", newline="") as f:
-            writer = csv.DictWriter(f, LOG_FIELDS)
-            if new:
-                writer.writeheader()
-            writer.writerow(row)
+        append_row(self.out_dir / LOG_FILE, LOG_FIELDS, row)
 
     # ---- loop ------------------------------------------------------------------------------
 

@@ -20,17 +20,16 @@ Where each default comes from (table in docs/design.md "Policies"):
 from __future__ import annotations
 
 import copy
-import dataclasses
-import json
 from dataclasses import dataclass, field
-from typing import Any
+
+from modex_policies.core.config_io import ConfigIO
 
 from modex_policies.core.train_config import TrainConfig
 from seqgrasp_env.spaces import ACTION_DIM, HISTORY_DIM, OS_DIM, QPOS_DIM
 
 
 @dataclass
-class ModexConfig:
+class ModexConfig(ConfigIO):
     """MoDex / MoDex-BC policy: DP3 encoder + OS-augmented conditional 1D U-Net.
 
     Attributes:
@@ -182,22 +181,6 @@ class ModexConfig:
         """Global condition of the U-Net without the step embedding: T_o * feature."""
         return self.n_obs_steps * self.obs_feature_dim
 
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-    def to_json(self) -> str:
-        return json.dumps(self.to_dict(), sort_keys=True)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "ModexConfig":
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown ModexConfig fields {unknown}")
-        return cls(**data)
-
-    def replace(self, **changes: Any) -> "ModexConfig":
-        return dataclasses.replace(self, **changes)
 
 
 @dataclass(frozen=True)

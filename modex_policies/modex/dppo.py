@@ -26,11 +26,11 @@ Shape glossary:
 from __future__ import annotations
 
 import copy
-import dataclasses
-import json
 import math
 from dataclasses import dataclass, field
 from typing import Any
+
+from modex_policies.core.config_io import ConfigIO
 
 import numpy as np
 import torch
@@ -45,7 +45,7 @@ FINETUNE_SEED_BASE = 2**33
 
 
 @dataclass
-class DPPOConfig:
+class DPPOConfig(ConfigIO):
     """DPPO fine-tuning of MoDex-BC (defaults: DPPO's published values, ``cfg/`` of
     irom-princeton/dppo, for the state tasks unless noted).
 
@@ -175,22 +175,6 @@ class DPPOConfig:
             if not 0.0 < getattr(self, name) <= 1.0:
                 raise ValueError(f"DPPOConfig.{name} must be in (0, 1], got {getattr(self, name)}")
 
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-    def to_json(self) -> str:
-        return json.dumps(self.to_dict(), sort_keys=True)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "DPPOConfig":
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown DPPOConfig fields {unknown}")
-        return cls(**data)
-
-    def replace(self, **changes: Any) -> "DPPOConfig":
-        return dataclasses.replace(self, **changes)
 
 
 #: ``paper``: DPPO's sizes; ``cpu``: a run of <= 2 h on this 2-core machine (measured in

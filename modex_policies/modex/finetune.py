@@ -47,8 +47,8 @@ from tqdm import tqdm
 
 from modex_policies.core.checkpoint import (CheckpointError, load_policy, load_train_state,
                                             save_policy, save_train_state)
+from modex_policies.core.csvlog import append_row, rewind
 from modex_policies.core.training import capture_rng_state, restore_rng_state
-from modex_policies.modex.config import ModexConfig
 from modex_policies.modex.dppo import (DPPO_PROFILES, PRIVILEGED_DIM, Critic, DPPOConfig,
                                        RunningRewardScaler, privileged_features,
                                        clip_coefficient, denoising_discount, episode_specs,
@@ -504,24 +504,10 @@ class DPPOTrainer:
     # ---- log ------------------------------------------------------------------------------------
 
     def _truncate_log(self, iteration: int) -> None:
-        path = self.out_dir / LOG_FILE
-        if not path.exists():
-            return
-        with path.open() as f:
-            rows = [r for r in csv.DictReader(f) if int(r["iteration"]) <= iteration]
-        with path.open("w", newline="") as f:
-            writer = csv.DictWriter(f, LOG_FIELDS)
-            writer.writeheader()
-            writer.writerows(rows)
+        rewind(self.out_dir / LOG_FILE, LOG_FIELDS, "iteration", iteration)
 
     def _log(self, row: dict[str, Any], writer) -> None:
-        path = self.out_dir / LOG_FILE
-        new = not path.exists()
-        with path.open("a", newline="") as f:
-            w = csv.DictWriter(f, LOG_FIELDS)
-            if new:
-                w.writeheader()
-            w.writerow(row)
+        append_row(self.out_dir / LOG_FILE, LOG_FIELDS, row)
         if writer is not None:
             for k, v in row.items():
                 if k != "iteration" and isinstance(v, (int, float)) and math.isfinite(v):

@@ -63,7 +63,32 @@ class Episode:
         return int(self.actions.shape[0])
 
 
-class StepWindows:
+class _Windows:
+    """Shared by the window indexes: ``index`` rows are (episode, start step)."""
+
+    index: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, j: int) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def batch(self, indices: np.ndarray) -> dict[str, Any]:
+        """Stack several samples: ``{"obs": {key: (B, T, ...)}, "action": (B, T', 22)}``."""
+        items = [self[int(j)] for j in indices]
+        return {
+            "obs": {k: np.stack([it["obs"][k] for it in items]) for k in OBS_KEYS},
+            "action": np.stack([it["action"] for it in items]),
+        }
+
+    @staticmethod
+    def _index(episodes: list[Episode]) -> np.ndarray:
+        return np.array([(e, t) for e, ep in enumerate(episodes) for t in range(ep.length)],
+                        dtype=np.int64)
+
+
+class StepWindows(_Windows):
     """Index of (episode, start) windows for training chunked policies.
 
     Sample ``j`` is centred on env step ``t`` of some episode: observations ``t-To+1 .. t``
@@ -84,12 +109,7 @@ class StepWindows:
         self.episodes = episodes
         self.n_obs_steps = n_obs_steps
         self.horizon = horizon
-        self.index = np.array(
-            [(e, t) for e, ep in enumerate(episodes) for t in range(ep.length)], dtype=np.int64
-        )
-
-    def __len__(self) -> int:
-        return len(self.index)
+        self.index = self._index(episodes)
 
     def __getitem__(self, j: int) -> dict[str, Any]:
         """Returns ``{"obs": {key: (To, ...)}, "action": (Tp, 22)}`` as float32 numpy."""
@@ -102,16 +122,9 @@ class StepWindows:
             "action": ep.actions[act_idx],
         }
 
-    def batch(self, indices: np.ndarray) -> dict[str, Any]:
-        """Stack several samples: ``{"obs": {key: (B, To, ...)}, "action": (B, Tp, 22)}``."""
-        items = [self[int(j)] for j in indices]
-        return {
-            "obs": {k: np.stack([it["obs"][k] for it in items]) for k in OBS_KEYS},
-            "action": np.stack([it["action"] for it in items]),
-        }
 
 
-class SequenceWindows:
+class SequenceWindows(_Windows):
     """Index of (episode, start) windows of ``seq_len`` consecutive steps, for recurrent
     policies (robomimic's ``SequenceDataset`` with ``seq_length`` and end padding).
 
@@ -127,12 +140,7 @@ class SequenceWindows:
             raise ValueError("SequenceWindows needs at least one episode")
         self.episodes = episodes
         self.seq_len = seq_len
-        self.index = np.array(
-            [(e, t) for e, ep in enumerate(episodes) for t in range(ep.length)], dtype=np.int64
-        )
-
-    def __len__(self) -> int:
-        return len(self.index)
+        self.index = self._index(episodes)
 
     def __getitem__(self, j: int) -> dict[str, Any]:
         """Returns ``{"obs": {key: (L, ...)}, "action": (L, 22)}`` as float32 numpy."""
@@ -141,13 +149,6 @@ class SequenceWindows:
         idx = np.clip(np.arange(t, t + self.seq_len), None, ep.length - 1)
         return {"obs": {k: ep.observations[k][idx] for k in OBS_KEYS}, "action": ep.actions[idx]}
 
-    def batch(self, indices: np.ndarray) -> dict[str, Any]:
-        """Stack several samples: ``{"obs": {key: (B, L, ...)}, "action": (B, L, 22)}``."""
-        items = [self[int(j)] for j in indices]
-        return {
-            "obs": {k: np.stack([it["obs"][k] for it in items]) for k in OBS_KEYS},
-            "action": np.stack([it["action"] for it in items]),
-        }
 
 
 def synthetic_episodes(
