@@ -22,20 +22,10 @@ import numpy as np
 import torch
 
 from modex_policies.modex.dppo import get_dppo_profile
+from benchmarks.policy_speed import time_call as median_seconds
 from modex_policies.modex.finetune import DPPOTrainer
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def median_seconds(fn, repeats: int = 20, warmup: int = 3) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
 
 
 def main() -> None:
@@ -69,9 +59,9 @@ def main() -> None:
                     a.sample_chain(tr._condition(obs), eta=cfg.ddim_eta, min_std=cfg.min_sampling_std,
                                    noise_clip=cfg.noise_clip)
 
-            d1 = median_seconds(lambda: decide(obs1))
-            dn = median_seconds(lambda: decide(obs_n))
-            det1 = median_seconds(lambda: a.predict_chunk(obs1))
+            d1 = median_seconds(lambda: decide(obs1), 20)
+            dn = median_seconds(lambda: decide(obs_n), 20)
+            det1 = median_seconds(lambda: a.predict_chunk(obs1), 20)
         finally:
             tr.close()
     n, ta = cfg.n_envs, a.config.n_action_steps

@@ -14,14 +14,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 from pathlib import Path
 
 from baselines.bc_rnn.config import PROFILES, get_profile
-from modex_policies.core.checkpoint import load_train_state
-from modex_policies.core.training import POLICY_FILE, STATE_FILE, BCTrainer
-from modex_policies.modex.train import load_training_episodes, write_provenance
+from modex_policies.modex.train import load_training_episodes, run_bc_training
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -51,21 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, RuntimeError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    state_path = args.out / STATE_FILE
-    if args.resume and args.steps is None and state_path.exists():
-        saved = json.loads(load_train_state(state_path)["train_config"])
-        train_cfg = dataclasses.replace(train_cfg, steps=int(saved["steps"]))
-    trainer = BCTrainer(prof.policy, train_cfg, episodes, args.out, method="bc-rnn",
-                        resume=args.resume, show_progress=not args.no_progress)
-    write_provenance(args.out, args.dataset, args.seed, method="bc-rnn")
-    if trainer.step >= trainer.cfg.steps:
-        print(f"already trained to step {trainer.step} (>= --steps {trainer.cfg.steps})")
-        return 0
-    result = trainer.run()
-    print(f"trained to step {result['step']}: mean loss {result['loss']:.4f}; "
-          f"policy in {args.out / POLICY_FILE}")
-    return 0
-
+    return run_bc_training("bc-rnn", prof.policy, train_cfg, episodes, args)
 
 if __name__ == "__main__":
     sys.exit(main())

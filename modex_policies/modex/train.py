@@ -106,14 +106,21 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, RuntimeError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    return run_bc_training("modex-bc", policy_cfg, train_cfg, episodes, args)
+
+
+def run_bc_training(method: str, policy_cfg, train_cfg: TrainConfig, episodes: list[Episode],
+                    args: argparse.Namespace) -> int:
+    """The BC CLIs' shared tail (MoDex-BC, BC-RNN): resume to the run's own step count unless
+    ``--steps`` is given, train, write the provenance, report."""
     state_path = args.out / STATE_FILE
     if args.resume and args.steps is None and state_path.exists():
         # Resuming without --steps continues to the step count the run was started with.
         saved = json.loads(load_train_state(state_path)["train_config"])
         train_cfg = dataclasses.replace(train_cfg, steps=int(saved["steps"]))
-    trainer = BCTrainer(policy_cfg, train_cfg, episodes, args.out, method="modex-bc",
+    trainer = BCTrainer(policy_cfg, train_cfg, episodes, args.out, method=method,
                         resume=args.resume, show_progress=not args.no_progress)
-    write_provenance(args.out, args.dataset, args.seed)
+    write_provenance(args.out, args.dataset, args.seed, method=method)
     if trainer.step >= trainer.cfg.steps:
         print(f"already trained to step {trainer.step} (>= --steps {trainer.cfg.steps})")
         return 0
