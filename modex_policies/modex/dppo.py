@@ -186,10 +186,10 @@ DPPO_PROFILES: dict[str, DPPOConfig] = {
     # in ~75-80 min on 2 idle cores (speed: docs/modex_dppo.md). 8 envs per iteration (a first
     # cpu profile) lost its successes within ~10 actor iterations: the advantages of 8
     # episodes are mostly the start state's difficulty, hence also the critic's privileged input.
-    # Actor LR 2e-6, a fifth of DPPO's: with 16 episodes per iteration and DPPO's 1e-5 the
-    # rollout success still fell steadily (56 % -> 19 % over 25 iterations): a noise-dominated
-    # gradient walks the pre-trained optimum downhill, and the walk grows with LR x sqrt(steps)
-    # while a consistent signal grows with LR x steps.
+    # DPPO's BC regulariser on (coefficient 1): with 16 episodes per iteration the gradient is
+    # mostly noise (shuffled advantages degrade the policy about as fast as real ones), and
+    # without the regulariser the rollout success fell from 48 % to 28 % (paired starts,
+    # iterations 10-29) at DPPO's LR 1e-5 and to 40 % at 2e-6; with it, 47 % (docs/modex_dppo.md).
     # Sampling floor 0.02, below DPPO's 0.04-0.1: the floor adds independent noise to every
     # action element of every step, and on this task it costs grasps. Stage-1 rollout success
     # of the shipped MoDex-BC (32 episodes each, fine-tuning seeds): deterministic DDIM 72 %,
@@ -199,7 +199,8 @@ DPPO_PROFILES: dict[str, DPPOConfig] = {
     # the ratio clip 25x looser in KL than the sampler, and a first run (floors 0.02 / 0.1,
     # actor LR 3e-5) lost all its successes within 6 actor iterations (docs/modex_dppo.md).
     "cpu": DPPOConfig(iterations=280, n_envs=16, finetune_encoder=False, batch_size=1024,
-                      update_epochs=5, checkpoint_every=5, actor_lr=2e-6, min_sampling_std=0.02,
+                      update_epochs=5, checkpoint_every=5, actor_lr=1e-5, min_sampling_std=0.02,
+                      bc_loss_coeff=1.0,
                       n_critic_warmup_itr=5,
                       min_logprob_std=0.02,
                       logprob_clamp=(-5.0 + math.log(5.0), 2.0 + math.log(5.0))),

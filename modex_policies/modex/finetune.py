@@ -597,6 +597,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="fine-tuning seed (default 0)")
     p.add_argument("--reward-without", nargs="*", default=[], metavar="TERM",
                    help="r_base terms to switch off (Table 2: grasp, maintain)")
+    p.add_argument("--bc-loss-coeff", type=float,
+                   help="weight of DPPO's BC regulariser (profile default if omitted; 0: off)")
     p.add_argument("--num-threads", type=int, help="torch and physics threads")
     p.add_argument("--resume", action="store_true", help="continue from OUT/finetune_state.pt")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -607,7 +609,7 @@ def config_from_args(args: argparse.Namespace) -> DPPOConfig:
     cfg = get_dppo_profile(args.profile)
     changes: dict[str, Any] = {"seed": args.seed, "reward_without": tuple(args.reward_without)}
     for flag, name in (("iterations", "iterations"), ("n_envs", "n_envs"),
-                       ("num_threads", "num_threads")):
+                       ("num_threads", "num_threads"), ("bc_loss_coeff", "bc_loss_coeff")):
         if getattr(args, flag) is not None:
             changes[name] = getattr(args, flag)
     return cfg.replace(**changes)
