@@ -360,3 +360,9 @@ def test_bc_regulariser_scores_the_pretrained_policys_chains(init_ckpt, tmp_path
         assert all(not p.requires_grad for p in tr.base_actor.parameters())
     finally:
         tr.close()
+
+
+def test_trailing_mean_does_not_pad_with_zeros():
+    from modex_policies.modex.curves import trailing_mean
+
+    np.testing.assert_allclose(trailing_mean(np.array([2.0, 4.0, 6.0, 8.0]), 2), [2, 3, 5, 7])

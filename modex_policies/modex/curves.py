@@ -43,6 +43,14 @@ def pooled_success(log: dict[str, np.ndarray], stage: int, window: int) -> np.nd
         return np.where(den > 0, num / den, np.nan)
 
 
+def trailing_mean(x: np.ndarray, window: int) -> np.ndarray:
+    """Mean of the last ``window`` values at every index (fewer at the start, no zero padding)."""
+    c = np.concatenate([[0.0], np.cumsum(x)])
+    idx = np.arange(1, len(x) + 1)
+    lo = np.maximum(0, idx - window)
+    return (c[idx] - c[lo]) / (idx - lo)
+
+
 def plot_learning_curve(log_path: str | Path, out: str | Path, window: int = 25,
                         title: str | None = None) -> Path:
     import matplotlib
@@ -58,7 +66,7 @@ def plot_learning_curve(log_path: str | Path, out: str | Path, window: int = 25,
     axes[0].set(xlabel="env steps (x1000)", ylabel=f"success % (pooled, {window} iterations)",
                 title="rollout success by stage")
     axes[0].legend()
-    axes[1].plot(steps, np.convolve(log["return_mean"], np.ones(window) / window)[: len(steps)])
+    axes[1].plot(steps, trailing_mean(log["return_mean"], window))
     axes[1].set(xlabel="env steps (x1000)", ylabel="episode return (r_base)",
                 title=f"return ({window}-iteration mean)")
     axes[2].plot(steps, log["approx_kl"], label="approx KL")
