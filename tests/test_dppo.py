@@ -366,3 +366,15 @@ def test_trailing_mean_does_not_pad_with_zeros():
     from modex_policies.modex.curves import trailing_mean
 
     np.testing.assert_allclose(trailing_mean(np.array([2.0, 4.0, 6.0, 8.0]), 2), [2, 3, 5, 7])
+
+
+def test_critic_with_its_own_encoder_trains(init_ckpt, tmp_path):
+    tr = DPPOTrainer(tiny_cfg(critic_input="own", n_critic_warmup_itr=1), init_ckpt, tmp_path / "own",
+                     show_progress=False, env_kwargs={"point_cloud": False})
+    try:
+        before = [p.detach().clone() for p in tr.critic.point_encoder.parameters()]
+        upd = tr.update(tr.rollout())
+        assert np.isfinite(upd["value_loss"])
+        assert any(not torch.equal(a, b) for a, b in zip(before, tr.critic.point_encoder.parameters()))
+    finally:
+        tr.close()

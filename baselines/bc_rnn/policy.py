@@ -20,7 +20,7 @@ Shape glossary:
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -31,12 +31,12 @@ from torch import nn
 
 from baselines.bc_rnn.config import BCRNNConfig
 from modex_policies.core.interface import BATCH_ACTION, BATCH_OBS, Policy, validate_obs_batch
-from modex_policies.core.normalizer import MinMaxNormalizer
+from modex_policies.core.normalizer import ActionQposNormalized, MinMaxNormalizer
 from modex_policies.modex.networks import PointNetEncoder
 from seqgrasp_env.data.episodes import Episode, SequenceWindows
 
 
-class BCRNNPolicy(nn.Module, Policy):
+class BCRNNPolicy(nn.Module, ActionQposNormalized, Policy):
     """robomimic BC-RNN-GMM on SeqGrasp's observations.
 
     Args:
@@ -61,11 +61,6 @@ class BCRNNPolicy(nn.Module, Policy):
         self._steps: np.ndarray | None = None  # (N,) steps since the last hidden-state reset
 
     # ---- data --------------------------------------------------------------------------------
-
-    def fit_normalizer(self, episodes: Iterable[Episode]) -> None:
-        episodes = list(episodes)
-        self.action_normalizer.fit(np.concatenate([e.actions for e in episodes]))
-        self.qpos_normalizer.fit(np.concatenate([e.observations["qpos"] for e in episodes]))
 
     @classmethod
     def config_for_episodes(cls, config: BCRNNConfig, episodes: list[Episode]) -> BCRNNConfig:
@@ -95,11 +90,6 @@ class BCRNNPolicy(nn.Module, Policy):
             scales = F.softplus(self.head_scale(rnn_out)).view(b, length, k, da) + self.config.gmm_min_std
         components = D.Independent(D.Normal(means, scales), 1)
         return D.MixtureSameFamily(D.Categorical(logits=self.head_logits(rnn_out)), components)
-
-    def _check_fitted(self) -> None:
-        if not (bool(self.action_normalizer.fitted) and bool(self.qpos_normalizer.fitted)):
-            raise RuntimeError("the policy's normaliser is not fitted: call fit_normalizer(episodes) "
-                               "or load a trained checkpoint")
 
     @staticmethod
     def _tensors(obs: Mapping[str, Any], batch_dims: int) -> dict[str, torch.Tensor]:

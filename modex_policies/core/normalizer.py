@@ -14,6 +14,8 @@ Shape glossary:
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import numpy as np
 import torch
 from torch import nn
@@ -55,3 +57,23 @@ class MinMaxNormalizer(nn.Module):
 
     def unnormalize(self, x: torch.Tensor) -> torch.Tensor:
         return x * self.half_range + self.centre
+
+
+class ActionQposNormalized:
+    """Mixin for policies that keep ``action_normalizer`` and ``qpos_normalizer``
+    (:class:`MinMaxNormalizer`, dims 22 and 23): fitting both on a dataset and the not-fitted
+    check every method runs before acting (MoDex-BC, BC-RNN)."""
+
+    action_normalizer: MinMaxNormalizer
+    qpos_normalizer: MinMaxNormalizer
+
+    def fit_normalizer(self, episodes: Iterable) -> None:
+        """Fit the action and qpos min/max on a dataset (``Episode`` objects)."""
+        episodes = list(episodes)
+        self.action_normalizer.fit(np.concatenate([e.actions for e in episodes]))
+        self.qpos_normalizer.fit(np.concatenate([e.observations["qpos"] for e in episodes]))
+
+    def _check_fitted(self) -> None:
+        if not (bool(self.action_normalizer.fitted) and bool(self.qpos_normalizer.fitted)):
+            raise RuntimeError("the policy's normaliser is not fitted: call fit_normalizer(episodes) "
+                               "or load a trained checkpoint")

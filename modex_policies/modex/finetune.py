@@ -148,14 +148,15 @@ class DPPOTrainer:
             saved = json.loads(state["dppo_config"])
             saved["iterations"] = cfg.iterations
             cfg = DPPOConfig.from_dict(saved)
-            if state["init_sha256"] != file_sha256(self.init):
-                raise CheckpointError(
-                    f"--init {self.init} is not the checkpoint this run started from (sha256 "
-                    f"{state['init_sha256'][:12]}...); resume with the same --init")
         self.cfg = cfg
         self.show_progress = show_progress
         torch.set_num_threads(cfg.num_threads)
         self.actor = self._build_actor(load_policy(self.init))
+        self.init_sha256 = file_sha256(self.init)  # once: every checkpoint records it
+        if state is not None and state["init_sha256"] != self.init_sha256:
+            raise CheckpointError(
+                f"--init {self.init} is not the checkpoint this run started from (sha256 "
+                f"{state['init_sha256'][:12]}...); resume with the same --init")
         # The frozen pre-trained policy, for DPPO's optional BC regulariser.
         self.base_actor = self._build_actor(load_policy(self.init)) if cfg.bc_loss_coeff > 0 else None
         if self.base_actor is not None:
@@ -244,7 +245,7 @@ class DPPOTrainer:
         from modex_policies.modex.train import write_provenance
 
         write_provenance(self.out_dir, None, self.cfg.seed, method="modex",
-                         extra={"init": str(self.init), "init_sha256": file_sha256(self.init),
+                         extra={"init": str(self.init), "init_sha256": self.init_sha256,
                                 "reward_without": list(self.cfg.reward_without)})
 
     # ---- state ----------------------------------------------------------------------------
@@ -254,7 +255,7 @@ class DPPOTrainer:
         # by hash on resume): the state of a cpu-profile run stays well under 25 MB.
         trainable = {n: p.detach().clone() for n, p in self.actor.named_parameters() if p.requires_grad}
         return {"kind": "dppo", "iteration": self.iteration, "dppo_config": self.cfg.to_json(),
-                "init_sha256": file_sha256(self.init), "actor_trainable": trainable,
+                "init_sha256": self.init_sha256, "actor_trainable": trainable,
                 "critic": self.critic.state_dict(), "actor_opt": self.actor_opt.state_dict(),
                 "critic_opt": self.critic_opt.state_dict(),
                 "actor_sched": self.actor_sched.state_dict(),
@@ -282,7 +283,7 @@ class DPPOTrainer:
         save_train_state(self.state_dict(), self.out_dir / STATE_FILE)
         save_policy(self.actor, self.out_dir / POLICY_FILE, method="modex",
                     extra_metadata={"dppo_iteration": str(self.iteration),
-                                    "init_sha256": file_sha256(self.init)})
+                                    "init_sha256": self.init_sha256})
 
     # ---- rollout ----------------------------------------------------------------------------
 
@@ -365,11 +366,8 @@ class DPPOTrainer:
         if self.cfg.critic_input == "encoding":
             return ro.cond.flatten(0, 1)[idx].detach()
         obs = {k: torch.from_numpy(v.reshape(-1, *v.shape[2:])[idx.numpy()]) for k, v in ro.obs.items()}
-        b, to = obs["qpos"].shape[:2]
-        points = self.critic.point_encoder(obs["point_cloud"].flatten(0, 1))
-        qpos = self.actor.qpos_normalizer.normalize(obs["qpos"]).flatten(0, 1)
-        ctx = self.critic.context_encoder(qpos, obs["history"].flatten(0, 1))
-        return torch.cat([points, ctx], dim=-1).reshape(b, -1)
+        return self.actor.observation_encoding(obs, self.critic.point_encoder,
+                                               self.critic.context_encoder, use_history=True)
 
     def _values(self, ro: Rollout, idx: torch.Tensor, time_frac: torch.Tensor) -> torch.Tensor:
         n = ro.privileged.shape[0]
@@ -446,7 +444,7 @@ class DPPOTrainer:
         update_actor = self.iteration >= cfg.n_critic_warmup_itr
         base_chains = self._base_chains(ro) if (self.base_actor is not None and update_actor) else None
         stats: dict[str, list[float]] = {k: [] for k in ("policy_loss", "value_loss", "approx_kl",
-                                                         "clip_fraction", "ratio_mean")}
+                                                         "clip_fraction", "ratio_mean", "bc_loss")}
         epochs_run = 0
         stop = False
         for _ in range(cfg.update_epochs):
@@ -467,7 +465,7 @@ class DPPOTrainer:
                 if base_chains is not None:
                     bc = -self._new_logprob(ro, dec, k, base_chains).mean()
                     loss = loss + cfg.bc_loss_coeff * bc
-                    stats.setdefault("bc_loss", []).append(float(bc.detach()))
+                    stats["bc_loss"].append(float(bc.detach()))
                 if not torch.isfinite(loss):
                     raise FloatingPointError(
                         f"non-finite DPPO loss at iteration {self.iteration} (policy "
@@ -495,7 +493,6 @@ class DPPOTrainer:
         self.critic_sched.step()
         valid = ro.valid.reshape(-1)
         out = {k: float(np.mean(v)) if v else float("nan") for k, v in stats.items()}
-        out.setdefault("bc_loss", float("nan"))
         out["explained_variance"] = explained_variance(values.reshape(-1)[valid], ret.reshape(-1)[valid])
         out["epochs_run"] = epochs_run
         out["actor_updated"] = int(update_actor)

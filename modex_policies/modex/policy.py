@@ -29,11 +29,10 @@ Shape glossary:
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+import copy
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
-
-import copy
 
 import numpy as np
 import torch
@@ -41,7 +40,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from modex_policies.core.interface import BATCH_ACTION, BATCH_OBS, ChunkedPolicy, validate_obs_batch
-from modex_policies.core.normalizer import MinMaxNormalizer
+from modex_policies.core.normalizer import ActionQposNormalized, MinMaxNormalizer
 from modex_policies.modex.config import ModexConfig
 from modex_policies.modex.networks import ConditionalUnet1D, ContextEncoder, PointNetEncoder
 from modex_policies.modex.scheduler import DiffusionSchedule, StepGaussian, sample_from_step
@@ -79,7 +78,7 @@ class Condition:
     opposition: torch.Tensor | None
 
 
-class ModexPolicy(nn.Module, ChunkedPolicy):
+class ModexPolicy(nn.Module, ActionQposNormalized, ChunkedPolicy):
     """MoDex-BC policy (and the actor that MoDex's DPPO fine-tunes).
 
     Args:
@@ -110,12 +109,6 @@ class ModexPolicy(nn.Module, ChunkedPolicy):
 
     # ---- data ------------------------------------------------------------------------------
 
-    def fit_normalizer(self, episodes: Iterable[Episode]) -> None:
-        """Fit the action and qpos min/max on a dataset."""
-        episodes = list(episodes)
-        self.action_normalizer.fit(np.concatenate([e.actions for e in episodes]))
-        self.qpos_normalizer.fit(np.concatenate([e.observations["qpos"] for e in episodes]))
-
     @classmethod
     def config_for_episodes(cls, config: ModexConfig, episodes: list[Episode]) -> ModexConfig:
         """``config`` with ``n_points`` set to the clouds' M in the data (the trainer calls it)."""
@@ -136,25 +129,28 @@ class ModexPolicy(nn.Module, ChunkedPolicy):
         return {k: torch.from_numpy(np.ascontiguousarray(v[:, to - self.n_obs_steps:]))
                 for k, v in obs.items()}
 
-    def _check_fitted(self) -> None:
-        if not (bool(self.action_normalizer.fitted) and bool(self.qpos_normalizer.fitted)):
-            raise RuntimeError("the policy's normaliser is not fitted: call fit_normalizer(episodes) "
-                               "or load a trained checkpoint")
-
     # ---- conditioning -------------------------------------------------------------------------
 
     def encode_condition(self, obs: dict[str, torch.Tensor]) -> Condition:
         """Observation tensors (B, To, ...) -> U-Net condition."""
-        b, to = obs["qpos"].shape[:2]
-        points = obs["point_cloud"].flatten(0, 1)  # (B*To, M, 3), metres, world frame
-        point_feat = self.point_encoder(points)
-        qpos = self.qpos_normalizer.normalize(obs["qpos"]).flatten(0, 1)
-        history = obs["history"].flatten(0, 1) if self.config.use_history else None
-        context = self.context_encoder(qpos, history)
-        global_cond = torch.cat([point_feat, context], dim=-1).reshape(b, to * self.config.obs_feature_dim)
+        global_cond = self.observation_encoding(obs, self.point_encoder, self.context_encoder,
+                                                self.config.use_history)
         # f_i is constant within a stage; take the newest step.
         opposition = obs["opposition"][:, -1] if self.config.use_os_conditioning else None
         return Condition(global_cond, opposition)
+
+    def observation_encoding(self, obs: dict[str, torch.Tensor], point_encoder: nn.Module,
+                             context_encoder: nn.Module, use_history: bool) -> torch.Tensor:
+        """(B, To, ...) -> (B, To * Do): per step the point feature and the (qpos, history)
+        context feature, with the policy's qpos normaliser (DPPO's own-encoder critic passes
+        its own encoders)."""
+        b, to = obs["qpos"].shape[:2]
+        points = obs["point_cloud"].flatten(0, 1)  # (B*To, M, 3), metres, world frame
+        point_feat = point_encoder(points)
+        qpos = self.qpos_normalizer.normalize(obs["qpos"]).flatten(0, 1)
+        history = obs["history"].flatten(0, 1) if use_history else None
+        context = context_encoder(qpos, history)
+        return torch.cat([point_feat, context], dim=-1).reshape(b, to * (point_feat.shape[-1] + context.shape[-1]))
 
     def augment_chunk(self, chunk: torch.Tensor, opposition: torch.Tensor | None) -> torch.Tensor:
         """OS-augmented chunk: (B, Tp, Da) -> (B, Tp, Da + 4), f_i appended to every action."""
@@ -210,7 +206,7 @@ class ModexPolicy(nn.Module, ChunkedPolicy):
         return int(hits[0, 0])
 
     def step_gaussian(self, cond: Condition, x_t: torch.Tensor, t: int, eta: float | None = None,
-                      films=None) -> StepGaussian:
+                      films=None, step_index: int | None = None) -> StepGaussian:
         """The Gaussian of one DDIM step from timestep ``t`` (differentiable; DPPO re-evaluates it).
 
         Args:
@@ -219,10 +215,12 @@ class ModexPolicy(nn.Module, ChunkedPolicy):
             t: diffusion timestep (an element of ``self.schedule.timesteps``).
             eta: DDIM eta (default ``config.ddim_eta``).
             films: pre-computed FiLM parameters for ``t`` (a speed-up used by the sampler).
+            step_index: ``t``'s position in the chain, if the caller knows it (the sampler);
+                otherwise looked up.
         """
         eta = self.config.ddim_eta if eta is None else eta
         x_in = self.augment_chunk(x_t, cond.opposition)
-        net = self.denoiser(self.step_index(t))
+        net = self.denoiser(self.step_index(t) if step_index is None else step_index)
         if films is None:
             out = net(x_in, torch.full((x_t.shape[0],), t, dtype=torch.int64), cond.global_cond)
         else:
@@ -252,7 +250,7 @@ class ModexPolicy(nn.Module, ChunkedPolicy):
         films = self._chain_films(timesteps, cond.global_cond)
         chunks, means, stds = [x], [], []
         for s, t in enumerate(timesteps.tolist()):
-            step = self.step_gaussian(cond, x, t, eta, films=films[s])
+            step = self.step_gaussian(cond, x, t, eta, films=films[s], step_index=s)
             x = sample_from_step(step, generator, min_std=min_std, noise_clip=noise_clip)
             if record:
                 chunks.append(x)
@@ -264,11 +262,11 @@ class ModexPolicy(nn.Module, ChunkedPolicy):
                               timesteps.clone())
 
     def _chain_films(self, timesteps: torch.Tensor, global_cond: torch.Tensor) -> list:
-        films = self.unet.film_parameters(timesteps, global_cond)
-        k_ft = self.config.finetuned_steps
-        if k_ft:
-            s0 = len(timesteps) - k_ft
-            films[s0:] = self.unet_ft.film_parameters(timesteps[s0:], global_cond)
+        """Every step's FiLM parameters, each from the U-Net that runs that step."""
+        s0 = len(timesteps) - self.config.finetuned_steps  # = S without a partial fine-tune
+        films = self.unet.film_parameters(timesteps[:s0], global_cond)
+        if s0 < len(timesteps):
+            films += self.unet_ft.film_parameters(timesteps[s0:], global_cond)
         return films
 
     def predict_chunk(self, obs_batch: Mapping[str, Any], generator: torch.Generator | None = None,
