@@ -39,6 +39,11 @@ class PrivilegedExpert(Policy):
         self._k = 0
         self.planner_error = ""
 
+    @property
+    def trial_note(self) -> str:
+        """What the evaluation writes to ``episodes.csv``'s ``note``: why no grasp was planned."""
+        return f"planner_error: {self.planner_error}" if self.planner_error else ""
+
     def bind(self, env) -> None:
         """The env whose simulator the expert reads (a ``gym.make``'d SeqGrasp env)."""
         self._env = env

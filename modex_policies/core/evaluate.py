@@ -221,7 +221,8 @@ def run_trial(policy, env, spec: TrialSpec) -> dict[str, Any]:
         obs, _, terminated, truncated, info = env.step(policy.act(obs))
         steps += 1
         done = terminated or truncated
-    return outcome_row(spec, info, steps)
+    # A policy may say how its trial went beyond success (SeqDiffuser: grasp vs planner failure).
+    return outcome_row(spec, info, steps, note=str(getattr(policy, "trial_note", "")))
 
 
 def trial_options(spec: TrialSpec) -> dict[str, Any]:
@@ -232,17 +233,19 @@ def trial_options(spec: TrialSpec) -> dict[str, Any]:
     return options
 
 
-def outcome_row(spec: TrialSpec, final_info: dict[str, Any], steps: int) -> dict[str, Any]:
-    """One ``episodes.csv`` row: success is ``info["is_success"]`` at the trial's final step."""
+def outcome_row(spec: TrialSpec, final_info: dict[str, Any], steps: int,
+                note: str = "") -> dict[str, Any]:
+    """One ``episodes.csv`` row: success is ``info["is_success"]`` at the trial's final step;
+    ``note`` is the policy's ``trial_note`` (e.g. SeqDiffuser's planner failure), if any."""
     return {**asdict(spec), "valid": True, "success": bool(final_info.get("is_success", False)),
             "os_respected": bool(final_info.get("os_respected", False)), "steps": steps,
-            "error": ""}
+            "error": "", "note": note}
 
 
 def invalid_row(spec: TrialSpec, error: Exception | str) -> dict[str, Any]:
     """A trial whose env refused its reset options (e.g. no compatible start state)."""
     return {**asdict(spec), "valid": False, "success": False, "os_respected": False, "steps": 0,
-            "error": str(error)}
+            "error": str(error), "note": ""}
 
 
 # ---- workers ------------------------------------------------------------------------------
@@ -352,6 +355,26 @@ def markdown_table(rows: list[dict[str, Any]], method: str, n_seeds: int) -> str
     return "\n".join(lines) + "\n"
 
 
+def note_breakdown(results: Sequence[dict[str, Any]]) -> str:
+    """Markdown table of the policies' trial notes per stage: how many trials ended with each
+    note kind (the text before ``:``; ``""`` = none) and how many of those succeeded.
+    Empty when no trial has a note (most methods)."""
+    kinds = sorted({str(r.get("note", "")).split(":")[0] for r in results})
+    if kinds == [""] or not kinds:
+        return ""
+    label = {"": "no note (executed)"}
+    lines = ["| stage | " + " | ".join(label.get(k, k) for k in kinds) + " |",
+             "|---|" + "---|" * len(kinds)]
+    for stage in sorted({r["stage"] for r in results}):
+        cells = []
+        for k in kinds:
+            rows = [r for r in results if r["stage"] == stage
+                    and str(r.get("note", "")).split(":")[0] == k]
+            cells.append(f"{len(rows)} ({sum(bool(r['success']) for r in rows)} succeeded)")
+        lines.append(f"| {stage} | " + " | ".join(cells) + " |")
+    return "\nTrial notes (the policy's own account of each trial):\n\n" + "\n".join(lines) + "\n"
+
+
 def write_report(out_dir: str | Path, results: Sequence[dict[str, Any]], metrics: dict[str, float],
                  cfg: EvalConfig, method: str = "policy") -> None:
     out = Path(out_dir)
@@ -369,7 +392,7 @@ def write_report(out_dir: str | Path, results: Sequence[dict[str, Any]], metrics
     (out / "summary.md").write_text(
         f"Protocol `{cfg.protocol}`, start states from the {prov['bank']} bank "
         f"(sha256 {prov['bank_sha256'][:12]}), manifest `{prov['manifest']}`.\n\n"
-        + markdown_table(rows, method, len(cfg.seeds)))
+        + markdown_table(rows, method, len(cfg.seeds)) + note_breakdown(results))
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
     (out / "provenance.json").write_text(json.dumps(prov, indent=2, sort_keys=True) + "\n")
 

@@ -177,10 +177,11 @@ def write_episode(root: str | Path, stage: int, name: str, arrays: dict) -> Path
 
 
 # ------------------------------------------------------------------------------ reading
-def read_episode(path: str | Path) -> dict[str, np.ndarray]:
-    """Every array of one episode file. Corrupt, truncated, foreign (missing
-    :data:`REQUIRED_KEYS`) or other-version files raise ValueError naming the file."""
-    data = load_checked(path, KIND, REQUIRED_KEYS, "format", READ_FORMATS)
+def read_episode(path: str | Path, keep=None) -> dict[str, np.ndarray]:
+    """Every array of one episode file (or those ``keep(name)`` selects). Corrupt, truncated,
+    foreign (missing :data:`REQUIRED_KEYS`) or other-version files raise ValueError naming the
+    file."""
+    data = load_checked(path, KIND, REQUIRED_KEYS, "format", READ_FORMATS, keep=keep)
     return upgrade_reward_keys(data, int(data["format"]))
 
 

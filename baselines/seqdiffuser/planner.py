@@ -1,0 +1,243 @@
+"""SeqDiffuser's motion side: reachability (IK), MuJoCo collision checks and an OMPL RRTConnect
+arm path in the Panda's 7-D joint space.
+
+A :class:`PlanningScene` is a private ``MjData`` on the env's model with a snapshot of the
+env's state: checking a configuration never touches the simulation. The objects already in
+hand move rigidly with the hand base (their pose relative to it is taken at the snapshot), the
+hand's joints are set to the posture the path is flown with, and a configuration is in
+collision when the robot or a held object penetrates the table, the floor or the target.
+
+IK is dm_control's damped least squares (``dm_control.utils.inverse_kinematics``) on the hand
+base site, from a given seed configuration; a solution outside the Panda's joint limits or off
+the pose by more than the tolerances is refused. Planning is OMPL's RRTConnect (the planner
+SeqGrasp and most grasp-then-plan pipelines use) followed by OMPL's path simplifier.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from seqgrasp_env.models import panda
+from seqgrasp_env.kinematics import mat_to_quat
+
+_OMPL_QUIET = False
+
+
+def _ompl():
+    """Import OMPL (the ``ompl`` wheel, 2.x) and silence its info logging once."""
+    global _OMPL_QUIET
+    try:
+        from ompl import base as ob, geometric as og, util as ou
+    except ImportError as e:  # pragma: no cover - depends on the install
+        raise ImportError("SeqDiffuser's planner needs OMPL: pip install 'ompl>=2.0.1,<3' "
+                          "(in the project's [policies] extra)") from e
+    if not _OMPL_QUIET:
+        ou.setLogLevel(ou.LogLevel.LOG_ERROR)
+        _OMPL_QUIET = True
+    return ob, og
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Reachability, collision and RRTConnect settings.
+
+    Attributes:
+        ik_pos_tol: largest IK position error accepted (m).
+        ik_rot_tol: largest IK orientation error accepted (rad).
+        ik_max_steps: dm_control IK iterations.
+        table_depth: deepest allowed penetration (m) of robot or held objects into the table,
+            floor or target along the path (0 = none).
+        plan_time: RRTConnect time budget per query (s).
+        resolution: OMPL state-validity checking resolution (fraction of the space extent).
+        waypoints: states of the interpolated path handed to the executor.
+    """
+
+    ik_pos_tol: float = 0.01
+    ik_rot_tol: float = 0.05
+    ik_max_steps: int = 100
+    table_depth: float = 0.0
+    plan_time: float = 1.0
+    resolution: float = 0.005
+    waypoints: int = 26
+
+
+class PlanningScene:
+    """Collision checks, FK and IK on a snapshot of a SeqGrasp env.
+
+    Args:
+        env: a reset ``SeqGrasp-v0`` env (wrappers allowed).
+        config: :class:`PlannerConfig`.
+    """
+
+    def __init__(self, env, config: PlannerConfig = PlannerConfig()):
+        base = env.unwrapped
+        p, ep = base.physics, base.task.ep
+        self.config = config
+        self.model = p.model
+        self.data = mujoco.MjData(self.model)
+        mujoco.mj_copyData(self.data, self.model, p.data)
+        mujoco.mj_kinematics(self.model, self.data)
+        self.physics = p
+        self.arm_qpos, self.hand_qpos = p.arm_qpos, p.hand_qpos
+        self.hand_site = p.hand_site
+        m = self.model
+        robot_root = m.body_rootid[m.site_bodyid[p.hand_site]]
+        geom_root = m.body_rootid[m.geom_bodyid]
+        self.held_slots = list(ep.held_slots)
+        held_geoms = [int(p.active_slot_geom[s]) for s in self.held_slots]
+        self.target_geom = int(p.active_slot_geom[ep.target_slot])
+        floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+        #: Geoms that move with the arm (robot links, hand, held objects) and the obstacles.
+        self.moving = np.zeros(m.ngeom, dtype=bool)
+        self.moving[geom_root == robot_root] = True
+        self.moving[held_geoms] = True
+        self.obstacle = np.zeros(m.ngeom, dtype=bool)
+        self.obstacle[[p.table_geom, self.target_geom] + ([floor] if floor >= 0 else [])] = True
+        # Held objects' poses in the hand-base frame, fixed for the whole plan.
+        hpos, hrot = self._hand_pose()
+        self._held_rel = []
+        for s in self.held_slots:
+            adr = p.slot_qpos[s]
+            pos = self.data.qpos[adr[:3]].copy()
+            rot = np.zeros(9)
+            mujoco.mju_quat2Mat(rot, self.data.qpos[adr[3:]])
+            self._held_rel.append((adr, hrot.T @ (pos - hpos), hrot.T @ rot.reshape(3, 3)))
+        self.lower = m.jnt_range[[m.jnt_qposadr.tolist().index(a) for a in self.arm_qpos], 0]
+        self.upper = m.jnt_range[[m.jnt_qposadr.tolist().index(a) for a in self.arm_qpos], 1]
+        self.start_arm = self.data.qpos[self.arm_qpos].copy()
+        self.start_hand = self.data.qpos[self.hand_qpos].copy()
+        self._ik_physics = None
+
+    # ---- configurations ----------------------------------------------------------------------
+    def _hand_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        return (self.data.site_xpos[self.hand_site].copy(),
+                self.data.site_xmat[self.hand_site].reshape(3, 3).copy())
+
+    def set_configuration(self, arm_q: np.ndarray, hand_q: np.ndarray | None = None) -> None:
+        """Put the robot at (arm_q, hand_q) and the held objects with the hand; kinematics."""
+        d = self.data
+        d.qpos[self.arm_qpos] = arm_q
+        if hand_q is not None:
+            d.qpos[self.hand_qpos] = hand_q
+        mujoco.mj_kinematics(self.model, d)
+        if self._held_rel:
+            hpos, hrot = self._hand_pose()
+            for adr, rel_pos, rel_rot in self._held_rel:
+                d.qpos[adr[:3]] = hpos + hrot @ rel_pos
+                d.qpos[adr[3:]] = mat_to_quat(hrot @ rel_rot)
+            mujoco.mj_kinematics(self.model, d)
+
+    def hand_pose(self, arm_q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """FK: hand-base position (3,) and quaternion (4,) at arm configuration ``arm_q``."""
+        self.set_configuration(arm_q)
+        pos, rot = self._hand_pose()
+        return pos, mat_to_quat(rot)
+
+    def penetrations(self, arm_q: np.ndarray, hand_q: np.ndarray | None = None
+                     ) -> list[tuple[int, int, float]]:
+        """(moving geom, obstacle geom, depth) of every penetration at this configuration."""
+        self.set_configuration(arm_q, hand_q)
+        d = self.data
+        mujoco.mj_collision(self.model, d)
+        out = []
+        for c in d.contact[: d.ncon]:
+            g1, g2 = int(c.geom1), int(c.geom2)
+            if self.moving[g1] and self.obstacle[g2]:
+                out.append((g1, g2, -float(c.dist)))
+            elif self.moving[g2] and self.obstacle[g1]:
+                out.append((g2, g1, -float(c.dist)))
+        return [x for x in out if x[2] > 0.0]
+
+    def in_collision(self, arm_q: np.ndarray, hand_q: np.ndarray | None = None,
+                     target_depth: float | None = None) -> bool:
+        """Penetration deeper than ``config.table_depth`` into the table/floor, or deeper than
+        ``target_depth`` (default the same) into the target."""
+        tol = self.config.table_depth
+        ttol = tol if target_depth is None else target_depth
+        return any(depth > (ttol if obst == self.target_geom else tol)
+                   for _, obst, depth in self.penetrations(arm_q, hand_q))
+
+    def within_limits(self, arm_q: np.ndarray) -> bool:
+        return bool(np.all(arm_q >= self.lower) and np.all(arm_q <= self.upper))
+
+    # ---- IK -----------------------------------------------------------------------------------
+    def ik(self, pos: np.ndarray, quat: np.ndarray, seed_q: np.ndarray | None = None
+           ) -> np.ndarray | None:
+        """Arm joints (7,) that put the hand base at (pos, quat), or None if unreachable
+        (dm_control IK from ``seed_q``, default the snapshot's arm; limits and tolerances
+        checked on the result)."""
+        from dm_control.mujoco import Physics, wrapper
+        from dm_control.utils.inverse_kinematics import qpos_from_site_pose
+
+        if self._ik_physics is None:  # dm_control wraps the same compiled model, own data
+            self._ik_physics = Physics.from_model(wrapper.MjModel(self.model))
+            # An unreachable pose is an expected answer here, not a warning per candidate.
+            logging.getLogger("absl").setLevel(logging.ERROR)
+        phys = self._ik_physics
+        phys.data.qpos[:] = self.data.qpos
+        phys.data.qpos[self.arm_qpos] = self.start_arm if seed_q is None else seed_q
+        res = qpos_from_site_pose(phys, "hand_base", target_pos=np.asarray(pos, float),
+                                  target_quat=np.asarray(quat, float),
+                                  joint_names=list(panda.JOINT_NAMES),
+                                  max_steps=self.config.ik_max_steps, inplace=True)
+        q = np.asarray(res.qpos)[self.arm_qpos].copy()
+        if not self.within_limits(q):
+            return None
+        got_pos, got_quat = self.hand_pose(q)
+        err = np.zeros(3)
+        mujoco.mju_subQuat(err, np.asarray(quat, float), got_quat)
+        if (np.linalg.norm(got_pos - pos) > self.config.ik_pos_tol
+                or np.linalg.norm(err) > self.config.ik_rot_tol):
+            return None
+        return q
+
+    # ---- planning -----------------------------------------------------------------------------
+    def plan(self, start_q: np.ndarray, goal_q: np.ndarray, hand_q: np.ndarray | None = None,
+             time_limit: float | None = None) -> tuple[np.ndarray | None, str]:
+        """RRTConnect from ``start_q`` to ``goal_q`` with the hand at ``hand_q``.
+
+        Returns ``(path, "")`` with ``path`` (W, 7) (W = ``config.waypoints``, start and goal
+        included) or ``(None, reason)``: the start or goal in collision or outside the
+        limits, or no path found in the time budget. Never raises for an infeasible query.
+        """
+        ob, og = _ompl()
+        start_q, goal_q = np.asarray(start_q, float), np.asarray(goal_q, float)
+        for name, q in (("start", start_q), ("goal", goal_q)):
+            if not self.within_limits(q):
+                return None, f"{name} configuration outside the joint limits"
+            if self.in_collision(q, hand_q):
+                return None, f"{name} configuration in collision"
+        space = ob.RealVectorStateSpace(len(start_q))
+        bounds = ob.RealVectorBounds(len(start_q))
+        for i, (lo, hi) in enumerate(zip(self.lower, self.upper)):
+            bounds.setLow(i, float(lo))
+            bounds.setHigh(i, float(hi))
+        space.setBounds(bounds)
+        ss = og.SimpleSetup(space)
+        buf = np.zeros(len(start_q))
+
+        def valid(state) -> bool:
+            for i in range(len(buf)):
+                buf[i] = state[i]
+            return not self.in_collision(buf, hand_q)
+
+        ss.setStateValidityChecker(valid)
+        ss.getSpaceInformation().setStateValidityCheckingResolution(self.config.resolution)
+        start, goal = space.allocState(), space.allocState()
+        for i in range(len(start_q)):
+            start[i], goal[i] = float(start_q[i]), float(goal_q[i])
+        ss.setStartAndGoalStates(start, goal)
+        ss.setPlanner(og.RRTConnect(ss.getSpaceInformation()))
+        solved = ss.solve(float(self.config.plan_time if time_limit is None else time_limit))
+        if not (solved and ss.haveExactSolutionPath()):
+            return None, "RRTConnect found no path in the time budget"
+        ss.simplifySolution()
+        path = ss.getSolutionPath()
+        path.interpolate(self.config.waypoints)
+        out = np.array([[path.getState(k)[i] for i in range(len(start_q))]
+                        for k in range(path.getStateCount())])
+        return out, ""

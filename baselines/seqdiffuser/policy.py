@@ -1,0 +1,255 @@
+"""SeqDiffuser: grasp diffusion on privileged full clouds, MuJoCo ranking, RRTConnect, scripted
+closure (issue #12; SeqGrasp, Lu et al. 2025, as the MoDex paper's SeqDiffuser baseline).
+
+Per trial, at its first step:
+
+1. read the target's and the held objects' full clouds from the simulator
+   (:meth:`seqgrasp_env.env.SeqGraspEnv.full_object_clouds`, privileged: the policy observation
+   has only the partial cloud), centred on the target's centroid;
+2. sample ``n_candidates`` grasps (:mod:`baselines.seqdiffuser.grasps`) from the conditional
+   diffusion model (DDIM, a generator seeded by the trial's env seed);
+3. rank them with MuJoCo: IK must reach the pre-grasp and the grasp pose, the open hand must not
+   penetrate the table there nor the target beyond ``target_depth``; among those, more OS
+   fingers touching the target with the closure posture ranks higher (then sample order);
+4. plan RRTConnect from the current arm configuration to the pre-grasp one (held objects moving
+   with the hand, :class:`~baselines.seqdiffuser.planner.PlanningScene`) for the best
+   ``max_plan_attempts`` candidates;
+5. play the path's forward-kinematics hand poses through the env's Cartesian action
+   (``transit_steps`` control steps), then the expert executor's approach, closure, lift and hold.
+
+``trial_note`` says how a trial ended before execution: ``""`` (a path was planned),
+``no_feasible_grasp: ...`` (every candidate failed the checks: a grasp failure) or
+``planner_failure: ...`` (feasible grasps, no path: the decoupled planner's failure, which the
+paper blames); the evaluation writes it to ``episodes.csv``.
+
+Shape glossary:
+    B   batch of training grasps;  N  candidates at test time
+    n   points per object cloud;   2n the packed held-object cloud
+    G   grasp dimensions (47);     C  condition features (2 * pointnet_out + 4 + 8)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from baselines.seqdiffuser.config import SeqDiffuserConfig
+from baselines.seqdiffuser.grasps import GraspSet, decode_grasp, grasp_condition
+from baselines.seqdiffuser.planner import PlannerConfig, PlanningScene
+from modex_policies.core.interface import Policy
+from modex_policies.core.normalizer import MinMaxNormalizer
+from modex_policies.modex.networks import PointNetEncoder
+from modex_policies.modex.networks.unet import SinusoidalStepEmbedding
+from modex_policies.modex.scheduler import DiffusionSchedule, sample_from_step
+from seqgrasp_env.expert import ExecutorConfig, scripted_actions
+from seqgrasp_env.opposition import FINGERS, os_fingers, os_name
+
+
+class FiLMResBlock(nn.Module):
+    """``h + MLP(LN(h) * (1 + scale) + shift)`` with (scale, shift) from the condition."""
+
+    def __init__(self, width: int, cond_dim: int):
+        super().__init__()
+        self.norm = nn.LayerNorm(width)
+        self.film = nn.Linear(cond_dim, 2 * width)
+        self.mlp = nn.Sequential(nn.Linear(width, width), nn.Mish(), nn.Linear(width, width))
+
+    def forward(self, h: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        scale, shift = self.film(cond).chunk(2, dim=-1)
+        return h + self.mlp(self.norm(h) * (1 + scale) + shift)
+
+
+class GraspDenoiser(nn.Module):
+    """epsilon_theta(x_t, t, c): (B, G), (B,), (B, C) -> (B, G)."""
+
+    def __init__(self, config: SeqDiffuserConfig):
+        super().__init__()
+        e = config.step_embed_dim
+        self.step_embed = nn.Sequential(SinusoidalStepEmbedding(e), nn.Linear(e, 4 * e), nn.Mish(),
+                                        nn.Linear(4 * e, e))
+        cond_dim = config.cond_dim + e
+        self.inp = nn.Linear(config.grasp_dim, config.width)
+        self.blocks = nn.ModuleList(FiLMResBlock(config.width, cond_dim)
+                                    for _ in range(config.n_blocks))
+        self.out = nn.Sequential(nn.LayerNorm(config.width), nn.Mish(),
+                                 nn.Linear(config.width, config.grasp_dim))
+
+    def forward(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        c = torch.cat([cond, self.step_embed(t)], dim=-1)
+        h = self.inp(x)
+        for block in self.blocks:
+            h = block(h, c)
+        return self.out(h)
+
+
+class SeqDiffuserPolicy(nn.Module, Policy):
+    """The SeqDiffuser baseline behind the zoo interface (one env at a time, privileged).
+
+    Args:
+        config: :class:`~baselines.seqdiffuser.config.SeqDiffuserConfig`.
+    """
+
+    config_class = SeqDiffuserConfig
+    #: The evaluation calls ``bind(env)`` before each trial (it reads the full clouds and plans).
+    requires_env = True
+
+    def __init__(self, config: SeqDiffuserConfig):
+        nn.Module.__init__(self)
+        self.config = config
+        self.target_encoder = PointNetEncoder(config.pointnet_hidden, config.pointnet_out)
+        self.held_encoder = PointNetEncoder(config.pointnet_hidden, config.pointnet_out)
+        self.denoiser = GraspDenoiser(config)
+        self.grasp_normalizer = MinMaxNormalizer(config.grasp_dim)
+        self.schedule = DiffusionSchedule(config.num_train_timesteps, config.num_inference_steps)
+        self.planner_config = PlannerConfig(waypoints=config.transit_steps + 1)
+        self.executor = dataclasses.replace(ExecutorConfig(), pregrasp_steps=1)
+        self._env = None
+        self._actions: list[np.ndarray] | None = None
+        self._k = 0
+        self.trial_note = ""
+
+    # ---- training (BCTrainer's hooks) ---------------------------------------------------------
+    def training_windows(self, grasps: dict) -> GraspSet:
+        return GraspSet(grasps, self.config.n_points)
+
+    def fit_normalizer(self, grasps: dict) -> None:
+        self.grasp_normalizer.fit(grasps["grasp"])
+
+    def condition(self, target_cloud: torch.Tensor, held_cloud: torch.Tensor,
+                  opposition: torch.Tensor, history: torch.Tensor) -> torch.Tensor:
+        """(B, n, 3), (B, 2n, 3), (B, 4), (B, 8) -> (B, C)."""
+        return torch.cat([self.target_encoder(target_cloud), self.held_encoder(held_cloud),
+                          opposition, history], dim=-1)
+
+    def compute_loss(self, batch: dict, generator: torch.Generator | None = None):
+        """DDPM epsilon-prediction MSE on the normalised grasp."""
+        if not bool(self.grasp_normalizer.fitted):
+            raise RuntimeError("fit_normalizer() before training")
+        t = {k: torch.as_tensor(v, dtype=torch.float32) for k, v in batch.items()}
+        x0 = self.grasp_normalizer.normalize(t["grasp"])
+        cond = self.condition(t["target_cloud"], t["held_cloud"], t["opposition"], t["history"])
+        noise = torch.randn(x0.shape, generator=generator)
+        steps = torch.randint(0, self.config.num_train_timesteps, (x0.shape[0],),
+                              generator=generator)
+        pred = self.denoiser(self.schedule.add_noise(x0, noise, steps), steps, cond)
+        loss = torch.nn.functional.mse_loss(pred, noise)
+        return loss, {"loss": float(loss.detach())}
+
+    @torch.no_grad()
+    def sample_grasps(self, cond_inputs: dict, n: int, generator: torch.Generator | None = None
+                      ) -> np.ndarray:
+        """(n, G) grasps (relative to the target centroid) for one scene's condition inputs
+        (:func:`~baselines.seqdiffuser.grasps.grasp_condition`), DDIM with eta 0."""
+        if not bool(self.grasp_normalizer.fitted):
+            raise RuntimeError("SeqDiffuser's grasp normaliser is not fitted: train or load a "
+                               "checkpoint first")
+        f = lambda k: torch.as_tensor(cond_inputs[k], dtype=torch.float32)[None].expand(  # noqa: E731
+            n, *np.shape(cond_inputs[k]))
+        cond = self.condition(f("target_cloud"), f("held_cloud"), f("opposition"), f("history"))
+        x = torch.randn((n, self.config.grasp_dim), generator=generator)
+        for t in self.schedule.timesteps.tolist():
+            eps = self.denoiser(x, torch.full((n,), t, dtype=torch.int64), cond)
+            x = sample_from_step(self.schedule.ddim_step_gaussian(x, eps, t, eta=0.0))
+        return self.grasp_normalizer.unnormalize(x).numpy().astype(np.float64)
+
+    # ---- acting ---------------------------------------------------------------------------------
+    def bind(self, env) -> None:
+        """The env whose simulator SeqDiffuser reads and plans in (a ``gym.make``'d SeqGrasp env)."""
+        self._env = env
+
+    def reset(self, env_ids: Sequence[int] | np.ndarray | None = None) -> None:
+        self._actions, self._k, self.trial_note = None, 0, ""
+
+    def act_batch(self, obs_batch) -> np.ndarray:
+        n = len(obs_batch["qpos"])
+        if n != 1:
+            raise ValueError(f"SeqDiffuser acts in one env (it plans in that env's simulator), "
+                             f"got a batch of {n}")
+        if self._env is None:
+            raise RuntimeError("SeqDiffuserPolicy needs the env: call bind(env) before the trial")
+        if self._actions is None:
+            self._actions = self._plan_trial(obs_batch)
+        action = self._actions[min(self._k, len(self._actions) - 1)]
+        self._k += 1
+        return np.asarray(action, dtype=np.float32)[None]
+
+    def _trial_generator(self) -> torch.Generator:
+        seed = getattr(self._env.unwrapped, "np_random_seed", None)
+        seed = 0 if seed is None or int(seed) < 0 else int(seed)
+        return torch.Generator().manual_seed(seed % 2**63)
+
+    def _plan_trial(self, obs_batch) -> list[np.ndarray]:
+        base = self._env.unwrapped
+        hold = [base.task.ep.start_action.copy()]
+        cfg = self.config
+        clouds = base.full_object_clouds(n_points=cfg.n_points)
+        opposition = np.asarray(obs_batch["opposition"][0], dtype=np.float32)
+        cond = grasp_condition(clouds, opposition, np.asarray(obs_batch["history"][0]))
+        grasps = [decode_grasp(g, cond["centroid"])
+                  for g in self.sample_grasps(cond, cfg.n_candidates, self._trial_generator())]
+        scene = PlanningScene(self._env, self.planner_config)
+        os_ = os_name(opposition)
+        ranked, counts = self.rank_candidates(scene, grasps, os_)
+        if not ranked:
+            self.trial_note = ("no_feasible_grasp: " + ", ".join(f"{k} {v}" for k, v in
+                                                                  counts.items() if v))
+            return hold
+        reasons = []
+        for _, i, q_pre in ranked[: cfg.max_plan_attempts]:
+            g = grasps[i]
+            path, why = scene.plan(scene.start_arm, q_pre, g.open_q)
+            if path is not None:
+                return self._actions_for(scene, g, os_, path)
+            reasons.append(why)
+        self.trial_note = f"planner_failure: {'; '.join(sorted(set(reasons)))}"
+        return hold
+
+    def rank_candidates(self, scene: PlanningScene, grasps, opposition: str):
+        """Feasible candidates as (score, index, pre-grasp arm q), best first, and a count of
+        why the others were refused."""
+        part = scene.physics.geom_hand_part
+        os_parts = {FINGERS.index(f) for f in os_fingers(opposition)}
+        counts = {"unreachable": 0, "pre-grasp in collision": 0, "grasp in collision": 0}
+        ranked = []
+        for i, g in enumerate(grasps):
+            q_pre = scene.ik(g.pre_pos, g.hand_quat)
+            q_at = None if q_pre is None else scene.ik(g.hand_pos, g.hand_quat, q_pre)
+            if q_at is None:
+                counts["unreachable"] += 1
+                continue
+            if scene.in_collision(q_pre, g.open_q):
+                counts["pre-grasp in collision"] += 1
+                continue
+            if scene.in_collision(q_at, g.open_q, target_depth=self.config.target_depth):
+                counts["grasp in collision"] += 1
+                continue
+            touching = {int(part[geom]) for geom, obst, _ in scene.penetrations(q_at, g.close_q)
+                        if obst == scene.target_geom}
+            ranked.append((len(touching & os_parts), i, q_pre))
+        ranked.sort(key=lambda r: (-r[0], r[1]))
+        return ranked, counts
+
+    def _actions_for(self, scene: PlanningScene, g, opposition: str, path: np.ndarray
+                     ) -> list[np.ndarray]:
+        """Transit along the path's FK hand poses (hand opening on the way), then the
+        executor's approach, closure, lift and hold from the pre-grasp."""
+        start_hand = scene.start_hand if self._env is None else \
+            self._env.unwrapped.task.ep.start_action[6:].copy()
+        steps = len(path) - 1
+        acts = []
+        for k, q in enumerate(path[1:], start=1):
+            pos, quat = scene.hand_pose(q)
+            hand = start_hand + (k / steps) * (g.open_q - start_hand)
+            acts.append(np.concatenate([pos, _axis_angle(quat), hand]))
+        acts += scripted_actions(g.plan(opposition), acts[-1], self.executor)
+        return acts
+
+
+def _axis_angle(quat: np.ndarray) -> np.ndarray:
+    from seqgrasp_env.kinematics import quat_to_axis_angle
+
+    return quat_to_axis_angle(quat)

@@ -1,0 +1,17 @@
+#!/bin/sh
+# BC-RNN baseline (issue #12), CPU profile, on the full expert dataset; rerun after a kill: it resumes.
+#   SEED=0 THREADS=2 sh scripts/train_bc_rnn.sh     -> runs/bc_rnn_cpu_seed0
+# Budget: the same wall time as MoDex-BC's cpu run (4465 s on this 2-core machine, runs/modex_bc_cpu_seed0/log.csv),
+# converted to optimiser steps at BC-RNN's measured idle-machine step time (1.2 s/step at batch 100 x
+# sequence 10, 2 threads) so that a paused or shared machine does not change the budget: 3700 steps.
+set -eu
+. "$(dirname "$0")/_env.sh"
+SEED="${SEED:-0}"
+THREADS="${THREADS:-2}"
+STEPS="${STEPS:-3700}"
+OUT="runs/bc_rnn_cpu_seed$SEED"
+RESUME=""
+[ -f "$OUT/train_state.pt" ] && RESUME="--resume"
+exec "$PYTHON" -m baselines.bc_rnn.train --profile cpu --dataset data/demos --steps "$STEPS" \
+  --seed "$SEED" --num-threads "$THREADS" --checkpoint-every 250 \
+  --out "$OUT" --no-progress $RESUME
