@@ -5,8 +5,8 @@ model conditioned on the object and the hand's current grasp state, then reaches
 separate planner. Its exact network and sizes are not in the MoDex paper; this baseline follows
 the same split on our data: the DP3-style PointNet (as MoDex, wider output) on the target's and
 the held objects' full clouds, a residual MLP denoiser with FiLM conditioning, the DDPM/DDIM
-schedule MoDex uses (100 training steps, 10 DDIM steps, squared-cosine betas, epsilon
-prediction), DP3's optimiser settings (AdamW 1e-4, warm-up 500, cosine, EMA).
+schedule MoDex uses (100 training steps, 10 DDIM steps, squared-cosine betas) with DP3's
+sample prediction, DP3's optimiser settings (AdamW 1e-4, warm-up 500, cosine, EMA).
 """
 
 from __future__ import annotations
@@ -30,11 +30,19 @@ class SeqDiffuserConfig(ConfigIO):
         n_points: points per object cloud fed to the encoders (training subsamples, test samples).
         width, n_blocks, step_embed_dim: the denoiser MLP.
         num_train_timesteps, num_inference_steps: DDPM K and DDIM S (MoDex's 100 / 10).
+        prediction_type: ``sample`` (DP3's default: the network predicts the clean grasp) or
+            ``epsilon``. Measured on the cpu profile (4000 steps): with ``epsilon`` the sampled
+            grasps of *training* examples were still 1.4-1.8 cm off their label per axis (label
+            std 2-3 cm), i.e. barely conditioned; docs/modex_policies.md records the same gap
+            for MoDex on short budgets.
         n_candidates: grasps sampled per trial and ranked by the MuJoCo checks.
         max_plan_attempts: best-ranked candidates tried with RRTConnect before giving up.
         transit_steps: control steps of the planned arm path to the pre-grasp (the expert's
             pre-grasp phase: 25).
-        target_depth: penetration into the target (m) allowed for the open hand at the grasp.
+        target_depth: penetration into the target (m) allowed for the open hand (and the
+            objects it holds) at the grasp: 4.5 cm, the deepest of the expert's own grasps over
+            86 training-side starts was 4.3 cm (held objects pressing on the target; 29 % of
+            them touch it at all), so no grasp the expert would make is refused.
     """
 
     pointnet_hidden: tuple[int, ...] = (64, 128, 256)
@@ -45,10 +53,11 @@ class SeqDiffuserConfig(ConfigIO):
     step_embed_dim: int = 64
     num_train_timesteps: int = 100
     num_inference_steps: int = 10
+    prediction_type: str = "sample"
     n_candidates: int = 32
     max_plan_attempts: int = 3
     transit_steps: int = 25
-    target_depth: float = 0.01
+    target_depth: float = 0.045
     grasp_dim: int = GRASP_DIM
     os_dim: int = OS_DIM
     history_dim: int = HISTORY_DIM
@@ -59,6 +68,9 @@ class SeqDiffuserConfig(ConfigIO):
                      "num_inference_steps", "n_candidates", "max_plan_attempts", "transit_steps"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"SeqDiffuserConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.prediction_type not in ("epsilon", "sample"):
+            raise ValueError(f"SeqDiffuserConfig.prediction_type must be 'epsilon' or 'sample', "
+                             f"got {self.prediction_type!r}")
         if self.num_train_timesteps % self.num_inference_steps:
             raise ValueError("num_train_timesteps must be a multiple of num_inference_steps")
 

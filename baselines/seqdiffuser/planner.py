@@ -23,6 +23,7 @@ import numpy as np
 
 from seqgrasp_env.models import panda
 from seqgrasp_env.kinematics import mat_to_quat
+from seqgrasp_env.physics import ARM_HOME
 
 _OMPL_QUIET = False
 
@@ -48,9 +49,15 @@ class PlannerConfig:
     Attributes:
         ik_pos_tol: largest IK position error accepted (m).
         ik_rot_tol: largest IK orientation error accepted (rad).
-        ik_max_steps: dm_control IK iterations.
+        ik_max_steps: dm_control IK iterations per seed.
+        ik_restarts: random seed postures tried after the given seed and home.
         table_depth: deepest allowed penetration (m) of robot or held objects into the table,
             floor or target along the path (0 = none).
+        grasp_table_depth: the same at the grasp pose itself, where fingertips meet the table
+            top and are pushed up by the contact: only gross collisions (palm or links into the
+            table) are refused, 2 cm; the expert's own grasps reach 3.8 mm at p95 and 8 mm at
+            most (training-side calibration in docs/baselines.md). Shallower contact only
+            lowers a candidate's rank.
         plan_time: RRTConnect time budget per query (s).
         resolution: OMPL state-validity checking resolution (fraction of the space extent).
         waypoints: states of the interpolated path handed to the executor.
@@ -59,7 +66,9 @@ class PlannerConfig:
     ik_pos_tol: float = 0.01
     ik_rot_tol: float = 0.05
     ik_max_steps: int = 100
+    ik_restarts: int = 2
     table_depth: float = 0.0
+    grasp_table_depth: float = 0.02
     plan_time: float = 1.0
     resolution: float = 0.005
     waypoints: int = 26
@@ -153,10 +162,10 @@ class PlanningScene:
         return [x for x in out if x[2] > 0.0]
 
     def in_collision(self, arm_q: np.ndarray, hand_q: np.ndarray | None = None,
-                     target_depth: float | None = None) -> bool:
-        """Penetration deeper than ``config.table_depth`` into the table/floor, or deeper than
-        ``target_depth`` (default the same) into the target."""
-        tol = self.config.table_depth
+                     target_depth: float | None = None, table_depth: float | None = None) -> bool:
+        """Penetration deeper than ``table_depth`` (default ``config.table_depth``) into the
+        table/floor, or deeper than ``target_depth`` (default the same) into the target."""
+        tol = self.config.table_depth if table_depth is None else table_depth
         ttol = tol if target_depth is None else target_depth
         return any(depth > (ttol if obst == self.target_geom else tol)
                    for _, obst, depth in self.penetrations(arm_q, hand_q))
@@ -167,9 +176,22 @@ class PlanningScene:
     # ---- IK -----------------------------------------------------------------------------------
     def ik(self, pos: np.ndarray, quat: np.ndarray, seed_q: np.ndarray | None = None
            ) -> np.ndarray | None:
-        """Arm joints (7,) that put the hand base at (pos, quat), or None if unreachable
-        (dm_control IK from ``seed_q``, default the snapshot's arm; limits and tolerances
-        checked on the result)."""
+        """Arm joints (7,) that put the hand base at (pos, quat), or None if unreachable.
+
+        dm_control's IK from ``seed_q`` (default the snapshot's arm), then, if that fails, from
+        the home posture and ``config.ik_restarts`` fixed random postures (damped least
+        squares gets stuck at joint limits from a bad seed); limits and tolerances are checked
+        on each result."""
+        seeds = [self.start_arm if seed_q is None else np.asarray(seed_q, float), ARM_HOME]
+        rng = np.random.default_rng(0)  # fixed: the same pose always gets the same answer
+        seeds += [rng.uniform(self.lower, self.upper) for _ in range(self.config.ik_restarts)]
+        for seed in seeds:
+            q = self._ik_from(pos, quat, seed)
+            if q is not None:
+                return q
+        return None
+
+    def _ik_from(self, pos, quat, seed: np.ndarray) -> np.ndarray | None:
         from dm_control.mujoco import Physics, wrapper
         from dm_control.utils.inverse_kinematics import qpos_from_site_pose
 
@@ -179,7 +201,7 @@ class PlanningScene:
             logging.getLogger("absl").setLevel(logging.ERROR)
         phys = self._ik_physics
         phys.data.qpos[:] = self.data.qpos
-        phys.data.qpos[self.arm_qpos] = self.start_arm if seed_q is None else seed_q
+        phys.data.qpos[self.arm_qpos] = seed
         res = qpos_from_site_pose(phys, "hand_base", target_pos=np.asarray(pos, float),
                                   target_quat=np.asarray(quat, float),
                                   joint_names=list(panda.JOINT_NAMES),

@@ -9,8 +9,9 @@ Per trial, at its first step:
 2. sample ``n_candidates`` grasps (:mod:`baselines.seqdiffuser.grasps`) from the conditional
    diffusion model (DDIM, a generator seeded by the trial's env seed);
 3. rank them with MuJoCo: IK must reach the pre-grasp and the grasp pose, the open hand must not
-   penetrate the table there nor the target beyond ``target_depth``; among those, more OS
-   fingers touching the target with the closure posture ranks higher (then sample order);
+   penetrate the table at the pre-grasp, nor grossly at the grasp, nor the target beyond
+   ``target_depth``; among those, more OS fingers touching the target with the closure posture
+   ranks higher, then less table contact at the grasp, then sample order;
 4. plan RRTConnect from the current arm configuration to the pre-grasp one (held objects moving
    with the hand, :class:`~baselines.seqdiffuser.planner.PlanningScene`) for the best
    ``max_plan_attempts`` candidates;
@@ -38,7 +39,7 @@ import torch
 from torch import nn
 
 from baselines.seqdiffuser.config import SeqDiffuserConfig
-from baselines.seqdiffuser.grasps import GraspSet, decode_grasp, grasp_condition
+from baselines.seqdiffuser.grasps import Grasp, GraspSet, decode_grasp, grasp_condition
 from baselines.seqdiffuser.planner import PlannerConfig, PlanningScene
 from modex_policies.core.interface import Policy
 from modex_policies.core.normalizer import MinMaxNormalizer
@@ -46,7 +47,7 @@ from modex_policies.modex.networks import PointNetEncoder
 from modex_policies.modex.networks.unet import SinusoidalStepEmbedding
 from modex_policies.modex.scheduler import DiffusionSchedule, sample_from_step
 from seqgrasp_env.expert import ExecutorConfig, scripted_actions
-from seqgrasp_env.opposition import FINGERS, os_fingers, os_name
+from seqgrasp_env.opposition import FINGER_JOINTS, FINGERS, busy_fingers, os_fingers, os_name
 
 
 class FiLMResBlock(nn.Module):
@@ -126,7 +127,8 @@ class SeqDiffuserPolicy(nn.Module, Policy):
                           opposition, history], dim=-1)
 
     def compute_loss(self, batch: dict, generator: torch.Generator | None = None):
-        """DDPM epsilon-prediction MSE on the normalised grasp."""
+        """DDPM MSE on the normalised grasp: against the clean grasp (``sample``) or the
+        noise (``epsilon``)."""
         if not bool(self.grasp_normalizer.fitted):
             raise RuntimeError("fit_normalizer() before training")
         t = {k: torch.as_tensor(v, dtype=torch.float32) for k, v in batch.items()}
@@ -136,7 +138,8 @@ class SeqDiffuserPolicy(nn.Module, Policy):
         steps = torch.randint(0, self.config.num_train_timesteps, (x0.shape[0],),
                               generator=generator)
         pred = self.denoiser(self.schedule.add_noise(x0, noise, steps), steps, cond)
-        loss = torch.nn.functional.mse_loss(pred, noise)
+        target = x0 if self.config.prediction_type == "sample" else noise
+        loss = torch.nn.functional.mse_loss(pred, target)
         return loss, {"loss": float(loss.detach())}
 
     @torch.no_grad()
@@ -152,8 +155,9 @@ class SeqDiffuserPolicy(nn.Module, Policy):
         cond = self.condition(f("target_cloud"), f("held_cloud"), f("opposition"), f("history"))
         x = torch.randn((n, self.config.grasp_dim), generator=generator)
         for t in self.schedule.timesteps.tolist():
-            eps = self.denoiser(x, torch.full((n,), t, dtype=torch.int64), cond)
-            x = sample_from_step(self.schedule.ddim_step_gaussian(x, eps, t, eta=0.0))
+            eps = self.denoiser(x, torch.full((n,), t, dtype=torch.int64), cond)  # or x0
+            x = sample_from_step(self.schedule.ddim_step_gaussian(
+                x, eps, t, eta=0.0, prediction_type=self.config.prediction_type))
         return self.grasp_normalizer.unnormalize(x).numpy().astype(np.float64)
 
     # ---- acting ---------------------------------------------------------------------------------
@@ -189,7 +193,8 @@ class SeqDiffuserPolicy(nn.Module, Policy):
         clouds = base.full_object_clouds(n_points=cfg.n_points)
         opposition = np.asarray(obs_batch["opposition"][0], dtype=np.float32)
         cond = grasp_condition(clouds, opposition, np.asarray(obs_batch["history"][0]))
-        grasps = [decode_grasp(g, cond["centroid"])
+        grasps = [self.keep_held_fingers(decode_grasp(g, cond["centroid"]), hold[0][6:],
+                                         base.task.ep.history)
                   for g in self.sample_grasps(cond, cfg.n_candidates, self._trial_generator())]
         scene = PlanningScene(self._env, self.planner_config)
         os_ = os_name(opposition)
@@ -208,6 +213,15 @@ class SeqDiffuserPolicy(nn.Module, Policy):
         self.trial_note = f"planner_failure: {'; '.join(sorted(set(reasons)))}"
         return hold
 
+    @staticmethod
+    def keep_held_fingers(g: Grasp, hand_targets: np.ndarray, history) -> Grasp:
+        """The fingers that hold earlier objects keep their current joint targets through the
+        whole grasp: the generator proposes the new grasp, it may not loosen an old one."""
+        idx = [j for f in busy_fingers(history) for j in FINGER_JOINTS[f]]
+        g.open_q[idx] = hand_targets[idx]
+        g.close_q[idx] = hand_targets[idx]
+        return g
+
     def rank_candidates(self, scene: PlanningScene, grasps, opposition: str):
         """Feasible candidates as (score, index, pre-grasp arm q), best first, and a count of
         why the others were refused."""
@@ -224,14 +238,18 @@ class SeqDiffuserPolicy(nn.Module, Policy):
             if scene.in_collision(q_pre, g.open_q):
                 counts["pre-grasp in collision"] += 1
                 continue
-            if scene.in_collision(q_at, g.open_q, target_depth=self.config.target_depth):
+            if scene.in_collision(q_at, g.open_q, target_depth=self.config.target_depth,
+                                  table_depth=scene.config.grasp_table_depth):
                 counts["grasp in collision"] += 1
                 continue
             touching = {int(part[geom]) for geom, obst, _ in scene.penetrations(q_at, g.close_q)
                         if obst == scene.target_geom}
-            ranked.append((len(touching & os_parts), i, q_pre))
-        ranked.sort(key=lambda r: (-r[0], r[1]))
-        return ranked, counts
+            table = max([d for _, obst, d in scene.penetrations(q_at, g.open_q)
+                         if obst != scene.target_geom] + [0.0])
+            ranked.append((len(touching & os_parts), table, i, q_pre))
+        # More OS fingers on the target first, then less table contact, then sample order.
+        ranked.sort(key=lambda r: (-r[0], r[1], r[2]))
+        return [(score, i, q) for score, _, i, q in ranked], counts
 
     def _actions_for(self, scene: PlanningScene, g, opposition: str, path: np.ndarray
                      ) -> list[np.ndarray]:
