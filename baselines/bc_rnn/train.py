@@ -13,11 +13,11 @@ after a kill) with robomimic's training settings (:data:`baselines.bc_rnn.config
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 from pathlib import Path
 
 from baselines.bc_rnn.config import PROFILES, get_profile
+from modex_policies.core.train_config import train_config_from_args
 from modex_policies.modex.train import load_training_episodes, run_bc_training
 
 
@@ -40,9 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     prof = get_profile(args.profile)
-    overrides = {"steps": args.steps, "seed": args.seed, "checkpoint_every": args.checkpoint_every,
-                 "num_threads": args.num_threads}
-    train_cfg = dataclasses.replace(prof.train, **{k: v for k, v in overrides.items() if v is not None})
+    train_cfg = train_config_from_args(prof.train, args)
     try:
         episodes = load_training_episodes(args.dataset, args.synthetic, seed=args.seed)
     except (ValueError, RuntimeError) as e:

@@ -47,6 +47,7 @@ from modex_policies.modex.networks import PointNetEncoder
 from modex_policies.modex.networks.unet import SinusoidalStepEmbedding
 from modex_policies.modex.scheduler import DiffusionSchedule, sample_from_step
 from seqgrasp_env.expert import ExecutorConfig, scripted_actions
+from seqgrasp_env.kinematics import quat_to_axis_angle
 from seqgrasp_env.opposition import FINGER_JOINTS, FINGERS, busy_fingers, os_fingers, os_name
 
 
@@ -255,19 +256,14 @@ class SeqDiffuserPolicy(nn.Module, Policy):
                      ) -> list[np.ndarray]:
         """Transit along the path's FK hand poses (hand opening on the way), then the
         executor's approach, closure, lift and hold from the pre-grasp."""
-        start_hand = scene.start_hand if self._env is None else \
-            self._env.unwrapped.task.ep.start_action[6:].copy()
+        # The hand starts from its current joint *targets* (what holds the earlier objects),
+        # not from the measured joints, so the held fingers' commands never jump.
+        start_hand = self._env.unwrapped.task.ep.start_action[6:].copy()
         steps = len(path) - 1
         acts = []
         for k, q in enumerate(path[1:], start=1):
             pos, quat = scene.hand_pose(q)
             hand = start_hand + (k / steps) * (g.open_q - start_hand)
-            acts.append(np.concatenate([pos, _axis_angle(quat), hand]))
+            acts.append(np.concatenate([pos, quat_to_axis_angle(quat), hand]))
         acts += scripted_actions(g.plan(opposition), acts[-1], self.executor)
         return acts
-
-
-def _axis_angle(quat: np.ndarray) -> np.ndarray:
-    from seqgrasp_env.kinematics import quat_to_axis_angle
-
-    return quat_to_axis_angle(quat)

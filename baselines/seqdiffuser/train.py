@@ -14,12 +14,12 @@ are extracted once into ``OUT/grasps.npz`` and reused on resume. The loop is the
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 from pathlib import Path
 
 from baselines.seqdiffuser.config import PROFILES, get_profile
 from baselines.seqdiffuser.grasps import describe, extract_grasps, load_grasps, save_grasps
+from modex_policies.core.train_config import train_config_from_args
 from modex_policies.modex.train import run_bc_training
 
 GRASPS_FILE = "grasps.npz"
@@ -54,9 +54,7 @@ def training_grasps(dataset: str, out: Path, stages, progress: bool) -> dict:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     prof = get_profile(args.profile)
-    overrides = {"steps": args.steps, "seed": args.seed, "checkpoint_every": args.checkpoint_every,
-                 "num_threads": args.num_threads}
-    train_cfg = dataclasses.replace(prof.train, **{k: v for k, v in overrides.items() if v is not None})
+    train_cfg = train_config_from_args(prof.train, args)
     try:
         args.out.mkdir(parents=True, exist_ok=True)
         grasps = training_grasps(args.dataset, args.out, args.stages, not args.no_progress)

@@ -237,15 +237,21 @@ def outcome_row(spec: TrialSpec, final_info: dict[str, Any], steps: int,
                 note: str = "") -> dict[str, Any]:
     """One ``episodes.csv`` row: success is ``info["is_success"]`` at the trial's final step;
     ``note`` is the policy's ``trial_note`` (e.g. SeqDiffuser's planner failure), if any."""
+    held = np.asarray(final_info.get("held", []), dtype=bool)
     return {**asdict(spec), "valid": True, "success": bool(final_info.get("is_success", False)),
             "os_respected": bool(final_info.get("os_respected", False)), "steps": steps,
-            "error": "", "note": note}
+            "error": "", "note": note,
+            # What the failure breakdown of the benchmark tables reads (final step).
+            "target_dz": float(final_info.get("target_dz", float("nan"))),
+            "target_held": bool(final_info.get("target_held", False)),
+            "held_all": bool(held.all()) if held.size else True}
 
 
 def invalid_row(spec: TrialSpec, error: Exception | str) -> dict[str, Any]:
     """A trial whose env refused its reset options (e.g. no compatible start state)."""
     return {**asdict(spec), "valid": False, "success": False, "os_respected": False, "steps": 0,
-            "error": str(error), "note": ""}
+            "error": str(error), "note": "", "target_dz": float("nan"), "target_held": False,
+            "held_all": False}
 
 
 # ---- workers ------------------------------------------------------------------------------
@@ -439,18 +445,8 @@ class EvalRunner:
 
         The per-trial rows are kept in ``self.results``.
         """
-        specs = trial_specs(self.config)
-        bar = tqdm(total=len(specs), desc="eval", unit="ep", disable=not self.config.show_progress)
-        try:
-            if self.config.backend == "vector":
-                results = run_vector_trials(policy_factory, self.env_factory, specs,
-                                            self.config.num_envs, self.config.torch_threads,
-                                            on_trial=lambda row: bar.update(1))
-            else:
-                results = self._run_pool(policy_factory, specs, bar)
-        finally:
-            bar.close()
-        self.results = sorted(results, key=lambda r: r["env_seed"])
+        self.results = sorted(self.run_specs(policy_factory, trial_specs(self.config)),
+                              key=lambda r: r["env_seed"])
         refused = [r for r in self.results if not r["valid"]]
         if refused and self.config.strict:
             listed = "; ".join(f"seed {r['env_seed']} stage {r['stage']} {r['opposition']} "
@@ -459,14 +455,37 @@ class EvalRunner:
                                f"the protocol is strict (e.g. {listed})")
         return summarize(self.results, self.config)
 
-    def _run_pool(self, policy_factory: PolicyFactory, specs: list[TrialSpec], bar) -> list[dict]:
+    def run_specs(self, policy_factory: PolicyFactory, specs: Sequence[TrialSpec],
+                  on_trial: Callable[[dict], None] | None = None,
+                  desc: str = "eval") -> list[dict[str, Any]]:
+        """Run exactly ``specs`` (any subset of the protocol's, e.g. those a cache lacks) on
+        the configured backend; ``on_trial(row)`` runs in this process as each trial ends (in
+        completion order), so a caller can persist rows one by one."""
+        bar = tqdm(total=len(specs), desc=desc, unit="ep", disable=not self.config.show_progress)
+
+        def done(row: dict[str, Any]) -> None:
+            bar.update(1)
+            if on_trial is not None:
+                on_trial(row)
+
+        try:
+            if self.config.backend == "vector":
+                return run_vector_trials(policy_factory, self.env_factory, list(specs),
+                                         self.config.num_envs, self.config.torch_threads,
+                                         on_trial=done)
+            return self._run_pool(policy_factory, list(specs), done)
+        finally:
+            bar.close()
+
+    def _run_pool(self, policy_factory: PolicyFactory, specs: list[TrialSpec],
+                  done: Callable[[dict], None]) -> list[dict]:
         results = []
         if self.config.workers <= 1:
             _init_worker(policy_factory, self.env_factory, self.config.torch_threads)
             try:
                 for spec in specs:
                     results.append(_worker_trial(spec))
-                    bar.update(1)
+                    done(results[-1])
             finally:
                 _close_worker_envs()
             return results
@@ -477,7 +496,7 @@ class EvalRunner:
             futures = [pool.submit(_worker_trial, spec) for spec in specs]
             for fut in as_completed(futures):
                 results.append(fut.result())
-                bar.update(1)
+                done(results[-1])
         return results
 
 

@@ -1,0 +1,549 @@
+"""``python -m benchmarks.tables``: the paper's Table 1 (per-stage success of every method) in one
+command, on the method registry and the paper's evaluation protocol.
+
+    python -m benchmarks.tables                                   # quick: shipped checkpoints, 2 trials/OS/stage, seed 0
+    python -m benchmarks.tables --profile paper                   # 4 OS x 3 stages x 20 trials x 3 seeds, feasible + all
+    python -m benchmarks.tables --methods expert modex-bc --checkpoint modex-bc=runs/x/policy.safetensors
+
+Every method runs on the very same trial specs (env seeds, stage-2/3 histories and start
+states: :func:`modex_policies.core.evaluate.trial_specs`), through the shared trial runner.
+
+**Cache.** Each trial's row is appended (flushed and fsynced) to
+``OUT/cache/<method>-<key>.jsonl`` as it finishes, where ``key`` hashes the method, the
+checkpoint's sha256, the manifest id (env defaults, data and banks), the start-state bank's
+sha256, the env options, the protocol and the package commit; rows are matched to trials by
+their spec. An interrupted run (even SIGKILL) resumes with the trials it lacks; a re-run with
+one more method evaluates only that method; a change of any key component starts a new cache
+file instead of mixing results.
+
+**Failure isolation.** A method whose checkpoint is missing is listed as *not available*; one
+that raises (at load or in a worker) is listed as *failed* with its error; the others complete.
+
+**Outputs** (``OUT/``): ``table1_<protocol>.{md,csv,tex}`` (mean +- std over seeds, best learned
+method per row in bold, the paper's number beside ours, Wilson 95 % intervals in the CSV and
+Markdown), ``failures_<protocol>.md`` (per method and stage: could not run, no feasible grasp,
+planner failure, held object dropped, target not lifted, lifted in hand but not 10 cm / not
+held), ``heatmap_<protocol>.png`` (per-OS success), ``bars_<protocol>.png`` (per stage),
+``episodes.csv`` (every trial of every method) and ``manifest.json`` (what it ran on).
+
+Not here yet (issue #13): Table 2 (its ablation checkpoints do not exist), the Ray backend and
+the README video.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import functools
+import hashlib
+import json
+import os
+import subprocess
+import sys
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from modex_policies.core.evaluate import (EvalConfig, EvalRunner, TrialSpec, trial_specs,
+                                          wilson_interval)
+from seqgrasp_env.opposition import os_names
+
+REPO = Path(__file__).resolve().parents[1]
+
+#: Paper Table 1 (modex_paper.tex, tab:baselines): success % (mean, std over 3 seeds; SeqDiffuser
+#: has no std in the paper). The paper's evaluation draws stage-2/3 starts like our ``all``
+#: protocol or ``feasible`` (it does not say, docs/modex_bc_results.md), so both tables show it.
+PAPER_TABLE1: dict[str, dict[int, tuple[float, float | None]]] = {
+    "bc-rnn": {1: (52.50, 1.02), 2: (11.67, 2.12), 3: (27.50, 2.70)},
+    "ppo": {1: (0.0, 0.0), 2: (0.0, 0.0), 3: (0.0, 0.0)},
+    "seqdiffuser": {1: (1.67, None), 2: (0.0, None), 3: (0.0, None)},
+    "modex-bc": {1: (57.08, 2.57), 2: (50.00, 3.06), 3: (42.08, 1.56)},
+    "modex": {1: (75.00, 3.68), 2: (49.58, 1.18), 3: (45.00, 2.70)},
+}
+#: The paper's column order, then the ceiling.
+DEFAULT_METHODS = ("bc-rnn", "ppo", "seqdiffuser", "modex-bc", "modex", "expert")
+#: Checkpoints shipped in ``checkpoints/`` (a missing file makes its row "not available").
+SHIPPED = {"modex-bc": "checkpoints/modex_bc_cpu.safetensors",
+           "modex": "checkpoints/modex_cpu.safetensors",
+           "bc-rnn": "checkpoints/bc_rnn_cpu.safetensors",
+           "ppo": "checkpoints/ppo_cpu.safetensors",
+           "seqdiffuser": "checkpoints/seqdiffuser_cpu.safetensors"}
+#: Methods that read the simulator: shown, never bolded as the best learned method.
+PRIVILEGED = {"expert"}
+CACHE_FORMAT = 1
+
+
+@dataclass(frozen=True)
+class Profile:
+    trials_per_os: int
+    seeds: tuple[int, ...]
+    protocols: tuple[str, ...]
+
+
+PROFILES = {
+    # A few minutes on 2 cores: 2 trials per OS and stage, one seed, the headline protocol.
+    "quick": Profile(trials_per_os=2, seeds=(0,), protocols=("feasible",)),
+    # The paper's protocol: 20 trials per OS per stage per evaluation seed, 3 seeds.
+    "paper": Profile(trials_per_os=20, seeds=(0, 1, 2), protocols=("feasible", "all")),
+}
+
+
+@dataclass
+class MethodResult:
+    """One method under one protocol: its rows, or why it has none."""
+
+    method: str
+    title: str
+    checkpoint: str | None
+    status: str = "ok"  # ok | failed | not available
+    error: str = ""
+    rows: list[dict[str, Any]] = field(default_factory=list)
+
+
+# ---------------------------------------------------------------------------- provenance
+def sha256_of(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def package_commit() -> str:
+    """The repository's commit; with uncommitted changes to tracked files, ``+dirty-<hash of
+    the diff>`` (so editing code between two runs changes the key); ``unknown`` outside git."""
+    try:
+        head = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True,
+                              text=True, check=True).stdout.strip()
+        diff = subprocess.run(["git", "-C", str(REPO), "diff", "HEAD"], capture_output=True,
+                              check=True).stdout
+        return head + (f"+dirty-{hashlib.sha256(diff).hexdigest()[:12]}" if diff else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def run_context(cfg: EvalConfig) -> dict[str, Any]:
+    """Everything a cached row depends on besides the method and its trial spec."""
+    from modex_policies.core.evaluate import provenance
+
+    import seqgrasp_env
+
+    prov = provenance(cfg)
+    return {"cache_format": CACHE_FORMAT, "manifest": prov["manifest"],
+            "bank_sha256": prov["bank_sha256"], "protocol": cfg.protocol, "env_id": cfg.env_id,
+            "horizon": cfg.horizon, "env_kwargs": {k: str(v) for k, v in cfg.env_kwargs.items()},
+            "seqgrasp_version": seqgrasp_env.__version__, "commit": package_commit()}
+
+
+def cache_key(method: str, checkpoint_sha: str, context: dict[str, Any]) -> str:
+    blob = json.dumps({"method": method, "checkpoint": checkpoint_sha, **context}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def spec_id(spec: TrialSpec | dict) -> str:
+    d = asdict(spec) if isinstance(spec, TrialSpec) else spec
+    return f"{d['seed']}/{d['stage']}/{d['opposition']}/{d['trial']}/{d['env_seed']}/{d['history']}"
+
+
+# ---------------------------------------------------------------------------- cache file
+def read_cache(path: Path) -> dict[str, dict[str, Any]]:
+    """Rows of a cache file by spec id; a torn last line (a kill mid-write) is skipped."""
+    rows: dict[str, dict[str, Any]] = {}
+    if not path.exists():
+        return rows
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            continue  # only the last line can be torn: it is written again
+        rows[spec_id(row)] = row
+    return rows
+
+
+class CacheWriter:
+    """Appends one JSON row per line, flushed and fsynced, so a SIGKILL loses at most the
+    trials still running."""
+
+    def __init__(self, path: Path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        # A torn last line would glue onto the next row: start on a fresh line.
+        if path.exists() and path.stat().st_size and not path.read_bytes().endswith(b"\n"):
+            with open(path, "ab") as f:
+                f.write(b"\n")
+        self.file = open(path, "a")
+
+    def __call__(self, row: dict[str, Any]) -> None:
+        self.file.write(json.dumps(_jsonable(row), sort_keys=True) + "\n")
+        self.file.flush()
+        os.fsync(self.file.fileno())
+
+    def close(self) -> None:
+        self.file.close()
+
+
+def _jsonable(row: dict[str, Any]) -> dict[str, Any]:
+    return {k: (v.item() if isinstance(v, np.generic) else v) for k, v in row.items()}
+
+
+# ---------------------------------------------------------------------------- running
+def policy_factory(method: str, checkpoint: Path | None):
+    """A picklable factory of the method's policy (and its registry entry)."""
+    from modex_policies.core.checkpoint import load_policy
+    from modex_policies.core.registry import get_method
+
+    spec = get_method(method)
+    if checkpoint is None:
+        if spec.needs_checkpoint:
+            raise ValueError(f"method {method!r} needs a checkpoint")
+        return spec, spec.load_class()
+    loaded = load_policy(checkpoint)  # fail fast with the checkpoint's own message
+    if loaded.method != spec.name:
+        raise ValueError(f"{checkpoint} holds method {loaded.method!r}, not {spec.name!r}")
+    return spec, functools.partial(load_policy, checkpoint)
+
+
+def evaluate_method(method: str, checkpoint: Path | None, cfg: EvalConfig, cache_dir: Path,
+                    log=print) -> MethodResult:
+    """Every trial of ``cfg`` for one method, from the cache where present."""
+    from modex_policies.core.registry import get_method
+
+    title = get_method(method).title
+    result = MethodResult(method, title, None if checkpoint is None else str(checkpoint))
+    if checkpoint is not None and not checkpoint.exists():
+        result.status, result.error = "not available", f"checkpoint {checkpoint} missing"
+        return result
+    try:
+        _, factory = policy_factory(method, checkpoint)
+        ckpt_sha = "none" if checkpoint is None else sha256_of(checkpoint)
+        key = cache_key(method, ckpt_sha, run_context(cfg))
+        path = cache_dir / f"{method}-{key}.jsonl"
+        specs = trial_specs(cfg)
+        cached = read_cache(path)
+        todo = [s for s in specs if spec_id(s) not in cached]
+        log(f"{title} ({cfg.protocol}): {len(specs) - len(todo)} of {len(specs)} trials cached, "
+            f"{len(todo)} to run")
+        if todo:
+            writer = CacheWriter(path)
+            try:
+                EvalRunner(cfg).run_specs(factory, todo, on_trial=writer,
+                                          desc=f"{method} {cfg.protocol}")
+            finally:
+                writer.close()
+            cached = read_cache(path)
+        result.rows = [cached[spec_id(s)] for s in specs]
+    except Exception as e:  # noqa: BLE001 - one failing method must not stop the table
+        result.status, result.error = "failed", f"{type(e).__name__}: {e}"
+        log(f"{title} ({cfg.protocol}) FAILED: {result.error}")
+    return result
+
+
+# ---------------------------------------------------------------------------- aggregation
+def stage_stats(rows: list[dict[str, Any]], stage: int | None, seeds) -> dict[str, float]:
+    """Success % mean and std over seeds (refused trials count as failures), pooled Wilson 95 %
+    interval, and n, for one stage (``None``: all stages, averaged per seed over stages)."""
+    sel = [r for r in rows if stage is None or r["stage"] == stage]
+    per_seed = []
+    for seed in seeds:
+        srows = [r for r in sel if r["seed"] == seed]
+        if stage is None:  # the paper's "Average": mean of the per-stage rates
+            stages = sorted({r["stage"] for r in srows})
+            per_seed.append(np.mean([np.mean([r["success"] for r in srows if r["stage"] == s])
+                                     for s in stages]) if stages else np.nan)
+        else:
+            per_seed.append(np.mean([r["success"] for r in srows]) if srows else np.nan)
+    lo, hi = wilson_interval(int(sum(bool(r["success"]) for r in sel)), len(sel))
+    return {"mean": 100 * float(np.mean(per_seed)), "std": 100 * float(np.std(per_seed)),
+            "wilson_lo": 100 * lo, "wilson_hi": 100 * hi, "n": len(sel)}
+
+
+FAILURE_KINDS = ("could not run", "no feasible grasp", "planner failure", "held object dropped",
+                 "target not lifted", "target lifted, not held / below 10 cm")
+
+
+def failure_kind(row: dict[str, Any], lift_height: float = 0.10) -> str | None:
+    """Why a trial failed (None for a success), first matching cause in FAILURE_KINDS order."""
+    if row["success"]:
+        return None
+    if not row["valid"]:
+        return "could not run"
+    note = str(row.get("note", ""))
+    if note.startswith("no_feasible_grasp"):
+        return "no feasible grasp"
+    if note.startswith("planner_failure"):
+        return "planner failure"
+    if not row.get("held_all", True):
+        return "held object dropped"
+    dz = row.get("target_dz", float("nan"))
+    if not (dz == dz) or dz < 0.02:  # NaN or the object barely moved up
+        return "target not lifted"
+    return "target lifted, not held / below 10 cm"
+
+
+# ---------------------------------------------------------------------------- writing
+def _cell(st: dict[str, float]) -> str:
+    return f"{st['mean']:.2f} ± {st['std']:.2f}"
+
+
+def _paper(method: str, stage: int | None, stages=(1, 2, 3)) -> str:
+    ref = PAPER_TABLE1.get(method)
+    if ref is None:
+        return ""
+    if stage is None:  # the average over the stages this table has
+        return f"{np.mean([ref[s][0] for s in stages]):.2f}"
+    mean, std = ref[stage]
+    return f"{mean:.2f}" + ("" if std is None else f" ± {std:.2f}")
+
+
+def table1(results: list[MethodResult], stages, seeds) -> dict[str, Any]:
+    """Rows ``stage -> method -> stats`` plus the best learned method per row."""
+    keys = list(stages) + [None]
+    stats = {k: {r.method: stage_stats(r.rows, k, seeds) for r in results if r.status == "ok"}
+             for k in keys}
+    best = {}
+    for k in keys:
+        learned = {m: s["mean"] for m, s in stats[k].items() if m not in PRIVILEGED}
+        best[k] = max(learned, key=learned.get) if learned else None
+    return {"stats": stats, "best": best, "keys": keys}
+
+
+def write_table1(out: Path, protocol: str, results: list[MethodResult], stages, seeds) -> None:
+    t = table1(results, stages, seeds)
+    label = lambda k: "Average" if k is None else f"Stage {k}"  # noqa: E731
+    cols = [r for r in results]
+    # Markdown: ours (paper) per cell; failed / unavailable columns say so.
+    head = "| | " + " | ".join(r.title for r in cols) + " |"
+    lines = [f"Table 1, protocol `{protocol}`: success % (mean ± std over {len(seeds)} seed(s)); "
+             "paper's number in brackets; best learned method in bold.", "", head,
+             "|---|" + "---|" * len(cols)]
+    for k in t["keys"]:
+        cells = []
+        for r in cols:
+            if r.status != "ok":
+                cells.append(f"{r.status}")
+                continue
+            st = t["stats"][k][r.method]
+            text = _cell(st)
+            if t["best"][k] == r.method:
+                text = f"**{text}**"
+            paper = _paper(r.method, k, stages)
+            cells.append(text + (f" ({paper})" if paper else ""))
+        lines.append(f"| {label(k)} | " + " | ".join(cells) + " |")
+    lines += ["", "Wilson 95 % intervals (pooled trials):", "",
+              "| | " + " | ".join(r.title for r in cols if r.status == "ok") + " |",
+              "|---|" + "---|" * sum(r.status == "ok" for r in cols)]
+    for k in t["keys"]:
+        lines.append(f"| {label(k)} | " + " | ".join(
+            f"{t['stats'][k][r.method]['wilson_lo']:.1f}-{t['stats'][k][r.method]['wilson_hi']:.1f}"
+            for r in cols if r.status == "ok") + " |")
+    notes = [f"- {r.title}: {r.status}: {r.error}" for r in cols if r.status != "ok"]
+    if notes:
+        lines += ["", *notes]
+    (out / f"table1_{protocol}.md").write_text("\n".join(lines) + "\n")
+
+    with open(out / f"table1_{protocol}.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["row", "method", "status", "mean_pct", "std_pct", "wilson_lo_pct",
+                    "wilson_hi_pct", "n", "paper", "best_learned"])
+        for k in t["keys"]:
+            for r in cols:
+                st = t["stats"][k].get(r.method)
+                w.writerow([label(k), r.method, r.status] +
+                           ([f"{st['mean']:.4f}", f"{st['std']:.4f}", f"{st['wilson_lo']:.4f}",
+                             f"{st['wilson_hi']:.4f}", st["n"]] if st else ["", "", "", "", ""]) +
+                           [_paper(r.method, k, stages), t["best"][k] == r.method])
+
+    tex = ["\\begin{tabular}{l" + "c" * len(cols) + "}", "\\toprule",
+           "\\textbf{Method} & " + " & ".join(f"\\textbf{{{r.title}}}" for r in cols) + " \\\\",
+           "\\midrule"]
+    for k in t["keys"]:
+        if k is None:
+            tex.append("\\midrule")
+        cells = []
+        for r in cols:
+            if r.status != "ok":
+                cells.append(r.status)
+                continue
+            st = t["stats"][k][r.method]
+            body = f"{st['mean']:.2f} {{\\scriptstyle \\pm {st['std']:.2f}}}"
+            cells.append(f"$\\mathbf{{{body}}}$" if t["best"][k] == r.method else f"${body}$")
+        tex.append(f"{label(k)} & " + " & ".join(cells) + " \\\\")
+    tex += ["\\bottomrule", "\\end{tabular}"]
+    (out / f"table1_{protocol}.tex").write_text("\n".join(tex) + "\n")
+
+
+def write_failures(out: Path, protocol: str, results: list[MethodResult], stages) -> None:
+    lines = [f"Failure breakdown, protocol `{protocol}` (trials per cause, final step; a trial "
+             "counts once, under its first cause):", "",
+             "| method | stage | trials | successes | " + " | ".join(FAILURE_KINDS) + " |",
+             "|---|---|---|---|" + "---|" * len(FAILURE_KINDS)]
+    for r in results:
+        if r.status != "ok":
+            continue
+        for stage in stages:
+            rows = [x for x in r.rows if x["stage"] == stage]
+            kinds = [failure_kind(x) for x in rows]
+            lines.append(f"| {r.title} | {stage} | {len(rows)} | {kinds.count(None)} | "
+                         + " | ".join(str(kinds.count(k)) for k in FAILURE_KINDS) + " |")
+    (out / f"failures_{protocol}.md").write_text("\n".join(lines) + "\n")
+
+
+def write_plots(out: Path, protocol: str, results: list[MethodResult], stages, seeds) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ok = [r for r in results if r.status == "ok"]
+    if not ok:
+        return
+    oses = os_names()
+    fig, axes = plt.subplots(1, len(ok), figsize=(2.6 * len(ok) + 1, 2.8), squeeze=False)
+    for ax, r in zip(axes[0], ok):
+        grid = np.full((len(stages), len(oses)), np.nan)
+        for i, s in enumerate(stages):
+            for j, o in enumerate(oses):
+                rows = [x for x in r.rows if x["stage"] == s and x["opposition"] == o]
+                if rows:
+                    grid[i, j] = 100 * np.mean([x["success"] for x in rows])
+        im = ax.imshow(grid, vmin=0, vmax=100, cmap="viridis")
+        for i in range(len(stages)):
+            for j in range(len(oses)):
+                if grid[i, j] == grid[i, j]:
+                    ax.text(j, i, f"{grid[i, j]:.0f}", ha="center", va="center",
+                            color="white" if grid[i, j] < 60 else "black", fontsize=8)
+        ax.set_xticks(range(len(oses)), oses)
+        ax.set_yticks(range(len(stages)), [f"stage {s}" for s in stages])
+        ax.set_title(r.title, fontsize=9)
+    fig.colorbar(im, ax=axes[0].tolist(), label="success %")
+    fig.savefig(out / f"heatmap_{protocol}.png", dpi=120, bbox_inches="tight")
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(1.2 * len(ok) * len(stages) / 2 + 3, 3))
+    width = 0.8 / len(ok)
+    for i, r in enumerate(ok):
+        st = [stage_stats(r.rows, s, seeds) for s in stages]
+        ax.bar(np.arange(len(stages)) + i * width, [x["mean"] for x in st], width,
+               yerr=[x["std"] for x in st], label=r.title, capsize=2)
+    ax.set_xticks(np.arange(len(stages)) + 0.4 - width / 2, [f"stage {s}" for s in stages])
+    ax.set_ylabel("success %")
+    ax.set_ylim(0, 100)
+    ax.legend(fontsize=7, ncol=2)
+    ax.set_title(f"protocol {protocol}")
+    fig.savefig(out / f"bars_{protocol}.png", dpi=120, bbox_inches="tight")
+    plt.close(fig)
+
+
+def write_outputs(out: Path, by_protocol: dict[str, list[MethodResult]], cfgs: dict[str, EvalConfig],
+                  profile: str) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    all_rows = []
+    for protocol, results in by_protocol.items():
+        cfg = cfgs[protocol]
+        write_table1(out, protocol, results, cfg.stages, cfg.seeds)
+        write_failures(out, protocol, results, cfg.stages)
+        write_plots(out, protocol, results, cfg.stages, cfg.seeds)
+        for r in results:
+            all_rows += [{"method": r.method, "protocol": protocol, **row} for row in r.rows]
+    if all_rows:
+        fields = list(dict.fromkeys(k for row in all_rows for k in row))
+        with open(out / "episodes.csv", "w", newline="") as f:
+            w = csv.DictWriter(f, fields)
+            w.writeheader()
+            w.writerows(all_rows)
+    import importlib.metadata as md
+
+    any_cfg = next(iter(cfgs.values()))
+    manifest = {
+        "profile": profile, "context": {p: run_context(c) for p, c in cfgs.items()},
+        "seeds": list(any_cfg.seeds), "stages": list(any_cfg.stages),
+        "oppositions": list(any_cfg.oppositions), "trials_per_os": any_cfg.trials_per_os,
+        "start_seed": any_cfg.start_seed,
+        "episode_specs_sha256": {p: hashlib.sha256(json.dumps(
+            [spec_id(s) for s in trial_specs(c)]).encode()).hexdigest() for p, c in cfgs.items()},
+        "methods": {p: [{"method": r.method, "checkpoint": r.checkpoint,
+                         "checkpoint_sha256": (sha256_of(Path(r.checkpoint))
+                                               if r.checkpoint and Path(r.checkpoint).exists()
+                                               else None),
+                         "status": r.status, "error": r.error} for r in rs]
+                    for p, rs in by_protocol.items()},
+        "libraries": {n: _version(md, n) for n in ("mujoco", "gymnasium", "torch", "numpy",
+                                                   "stable-baselines3", "ompl", "dm-control")},
+    }
+    (out / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+
+
+def _version(md, name: str) -> str:
+    try:
+        return md.version(name)
+    except md.PackageNotFoundError:
+        return "not installed"
+
+
+# ---------------------------------------------------------------------------- CLI
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.tables",
+                                description=__doc__.splitlines()[0])
+    p.add_argument("--profile", choices=sorted(PROFILES), default="quick")
+    p.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS),
+                   help="registered method names (default: the paper's columns and the ceiling)")
+    p.add_argument("--checkpoint", action="append", default=[], metavar="METHOD=PATH",
+                   help="use PATH for METHOD instead of the shipped checkpoint (repeatable)")
+    p.add_argument("--protocols", nargs="+", choices=("feasible", "all"))
+    p.add_argument("--stages", type=int, nargs="+", default=[1, 2, 3])
+    p.add_argument("--oppositions", nargs="+", default=os_names())
+    p.add_argument("--seeds", type=int, nargs="+")
+    p.add_argument("--trials", type=int, help="trials per OS per stage per seed")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--out", type=Path, default=Path("runs/tables"))
+    p.add_argument("--no-progress", action="store_true")
+    return p
+
+
+def checkpoints_for(methods, overrides: list[str]) -> dict[str, Path | None]:
+    from modex_policies.core.registry import get_method
+
+    given = {}
+    for item in overrides:
+        name, sep, path = item.partition("=")
+        if not sep or not path:
+            raise ValueError(f"--checkpoint takes METHOD=PATH, got {item!r}")
+        given[get_method(name).name] = Path(path)
+    out = {}
+    for m in methods:
+        spec = get_method(m)  # unknown names fail here, listing the registered ones
+        if spec.name in given:
+            out[spec.name] = given[spec.name]
+        elif spec.needs_checkpoint:
+            shipped = SHIPPED.get(spec.name)
+            out[spec.name] = (REPO / shipped) if shipped else Path(f"<no shipped checkpoint for {m}>")
+        else:
+            out[spec.name] = None
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    prof = PROFILES[args.profile]
+    try:
+        ckpts = checkpoints_for(args.methods, args.checkpoint)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    base = EvalConfig(stages=tuple(args.stages), oppositions=tuple(args.oppositions),
+                      trials_per_os=args.trials or prof.trials_per_os,
+                      seeds=tuple(args.seeds or prof.seeds), workers=args.workers,
+                      show_progress=not args.no_progress)
+    cfgs = {p: replace(base, protocol=p) for p in (args.protocols or prof.protocols)}
+    by_protocol = {p: [evaluate_method(m, c, cfg, args.out / "cache") for m, c in ckpts.items()]
+                   for p, cfg in cfgs.items()}
+    write_outputs(args.out, by_protocol, cfgs, args.profile)
+    for p in cfgs:
+        print((args.out / f"table1_{p}.md").read_text())
+    print(f"tables, failure breakdowns, plots, episodes.csv and manifest.json in {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,94 @@
+"""The benchmark harness (benchmarks/tables.py): a tiny sweep writes every file, the cache
+resumes after a kill (torn last line included) without re-running finished trials, a change of
+the key re-evaluates, and a method that raises is reported as failed while the others complete."""
+
+import json
+
+import numpy as np
+import pytest
+
+from benchmarks import tables
+from modex_policies.core.interface import Policy
+from modex_policies.core.registry import Method, register_method
+
+
+class RaisingPolicy(Policy):
+    """A method whose act fails: the harness must list it as failed, not crash."""
+
+    def reset(self, env_ids=None):
+        pass
+
+    def act_batch(self, obs_batch):
+        raise RuntimeError("this policy always fails")
+
+
+register_method(Method("test-raises", "test_tables:RaisingPolicy", display_name="Raises",
+                       needs_checkpoint=False), replace=True)
+register_method(Method("test-missing-class", "no_such_module:Nothing", display_name="Missing",
+                       needs_checkpoint=False), replace=True)
+
+SWEEP = ["--stages", "1", "--oppositions", "f1", "--trials", "2", "--workers", "1",
+         "--no-progress"]
+
+
+def test_tiny_sweep_files_cache_and_failures(tmp_path, capsys):
+    out = tmp_path / "t"
+    assert tables.main(["--methods", "expert", "test-raises", "test-missing-class", "modex",
+                        "--out", str(out), *SWEEP]) == 0
+    for name in ("table1_feasible.md", "table1_feasible.csv", "table1_feasible.tex",
+                 "failures_feasible.md", "heatmap_feasible.png", "bars_feasible.png",
+                 "episodes.csv", "manifest.json"):
+        assert (out / name).stat().st_size > 0, name
+    md = (out / "table1_feasible.md").read_text()
+    assert "Expert (privileged)" in md and "| Stage 1 |" in md and "| Average |" in md
+    assert "Raises: failed: RuntimeError: this policy always fails" in md
+    assert "Missing: failed:" in md
+    assert "MoDex: not available" in md  # no shipped MoDex checkpoint
+    rows = (out / "table1_feasible.csv").read_text().splitlines()
+    assert len(rows) == 1 + 2 * 4  # header + (stage 1, average) x 4 methods
+    episodes = (out / "episodes.csv").read_text().splitlines()
+    assert len(episodes) == 1 + 2  # two expert trials
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["context"]["feasible"]["manifest"] and manifest["trials_per_os"] == 2
+    # Re-running evaluates nothing: every trial comes from the cache.
+    capsys.readouterr()
+    assert tables.main(["--methods", "expert", "--out", str(out), *SWEEP]) == 0
+    assert "2 of 2 trials cached, 0 to run" in capsys.readouterr().out
+
+
+def test_resume_after_a_kill_runs_only_the_missing_trials(tmp_path, capsys):
+    from modex_policies.core.evaluate import EvalConfig
+
+    cfg = EvalConfig(stages=(1,), oppositions=("f2",), trials_per_os=3, seeds=(0,), workers=1,
+                     show_progress=False)
+    full = tables.evaluate_method("expert", None, cfg, tmp_path / "a")
+    assert full.status == "ok" and len(full.rows) == 3
+    (path,) = (tmp_path / "a").glob("expert-*.jsonl")
+    lines = path.read_text().splitlines()
+    # A kill after the first trial, in the middle of writing the second.
+    path.write_text(lines[0] + "\n" + lines[1][: len(lines[1]) // 2])
+    capsys.readouterr()
+    resumed = tables.evaluate_method("expert", None, cfg, tmp_path / "a")
+    assert "1 of 3 trials cached, 2 to run" in capsys.readouterr().out
+    key = lambda r: tables.spec_id(r)  # noqa: E731
+    assert sorted(map(key, resumed.rows)) == sorted(map(key, full.rows))
+    for a, b in zip(sorted(resumed.rows, key=key), sorted(full.rows, key=key)):
+        assert a["success"] == b["success"] and np.isclose(a["target_dz"], b["target_dz"])
+    assert len(tables.read_cache(path)) == 3
+    # Another protocol is another key: a new cache file, not mixed rows.
+    other = tables.evaluate_method("expert", None, cfg.__class__(**{**cfg.__dict__, "protocol": "all"}),
+                                   tmp_path / "a")
+    assert other.status == "ok" and len(list((tmp_path / "a").glob("expert-*.jsonl"))) == 2
+
+
+def test_failure_kinds_and_bad_arguments(tmp_path):
+    base = {"success": False, "valid": True, "note": "", "held_all": True, "target_dz": 0.0}
+    assert tables.failure_kind({**base, "success": True}) is None
+    assert tables.failure_kind({**base, "valid": False}) == "could not run"
+    assert tables.failure_kind({**base, "note": "planner_failure: x"}) == "planner failure"
+    assert tables.failure_kind({**base, "held_all": False}) == "held object dropped"
+    assert tables.failure_kind(base) == "target not lifted"
+    assert tables.failure_kind({**base, "target_dz": 0.05}).startswith("target lifted")
+    assert tables.main(["--checkpoint", "modex-bc", "--out", str(tmp_path)]) == 2
+    with pytest.raises(ValueError, match="unknown method"):
+        tables.checkpoints_for(["no-such-method"], [])
