@@ -43,7 +43,8 @@ def run(env, actions) -> bool:
 def calibrate(env, policy, trials: int, stages) -> None:
     """How deep the expert's own open hand (and what it holds) penetrates table and target at
     its grasp and pre-grasp poses: the source of SeqDiffuser's ranking tolerances."""
-    rows = {k: [] for k in ("grasp table", "grasp target", "pre-grasp table", "pre-grasp target")}
+    rows = {k: [] for k in ("grasp table", "grasp target (hand)", "grasp target (held objects)",
+                            "pre-grasp table", "pre-grasp target")}
     for stage in stages:
         for t in range(trials):
             seed = SEED_BASE + 100000 + 1000 * stage + t
@@ -57,8 +58,15 @@ def calibrate(env, policy, trials: int, stages) -> None:
                 continue
             for q, name in ((q_at, "grasp"), (q_pre, "pre-grasp")):
                 pen = scene.penetrations(q, plan.open_q)
+                tgt = [(g, d) for g, o, d in pen if o == scene.target_geom]
                 rows[f"{name} table"].append(max([d for _, o, d in pen if o != scene.target_geom] + [0]))
-                rows[f"{name} target"].append(max([d for _, o, d in pen if o == scene.target_geom] + [0]))
+                if name == "grasp":
+                    rows["grasp target (hand)"].append(
+                        max([d for g, d in tgt if not scene.held_geom[g]] + [0]))
+                    rows["grasp target (held objects)"].append(
+                        max([d for g, d in tgt if scene.held_geom[g]] + [0]))
+                else:
+                    rows["pre-grasp target"].append(max([d for _, d in tgt] + [0]))
     print("| penetration (m) | grasps | touching | p95 | max |\n|---|---|---|---|---|")
     for name, v in rows.items():
         v = np.asarray(v)

@@ -94,6 +94,9 @@ def test_extraction_reads_the_experts_grasp(expert_files, tmp_path):
     row = [i for i in range(2) if grasps["opposition"][i].tolist() == data["obs_opposition"][0].tolist()][0]
     d = decode_grasp(grasps["grasp"][row], centroid)
     assert np.allclose(d.hand_pos, g.hand_pos, atol=1e-5) and np.allclose(d.close_q, g.close_q, atol=1e-5)
+    assert np.allclose(d.pre_pos, g.pre_pos, atol=1e-5) and np.allclose(d.open_q, g.open_q, atol=1e-5)
+    assert np.allclose(d.close_pos, g.close_pos, atol=1e-5)
+    assert abs(abs(np.dot(d.hand_quat, g.hand_quat)) - 1) < 1e-6
     assert phase_indices(ExecutorConfig()) == (24, 49, 69)
     save_grasps(tmp_path / "g.npz", grasps)
     assert np.array_equal(load_grasps(tmp_path / "g.npz")["grasp"], grasps["grasp"])
@@ -127,6 +130,31 @@ def test_planner_finds_a_path_and_reports_a_goal_in_collision():
     assert path is None and "goal configuration in collision" in why
     # The snapshot is private: the env's own state did not move.
     assert np.allclose(env.unwrapped.physics.data.qpos[scene.arm_qpos], scene.start_arm)
+    env.close()
+
+
+def test_held_objects_move_rigidly_with_the_hand():
+    env = gym.make("SeqGrasp-v0", stage=2, point_cloud=False)
+    env.reset(seed=3, options={"opposition": "f2", "history": ["f1"]})
+    p = env.unwrapped.physics
+    scene = PlanningScene(env)
+    assert scene.held_slots == [0] and scene.held_geom.sum() == 1
+    adr = p.slot_qpos[0]
+    scene.set_configuration(scene.start_arm)
+    assert np.allclose(scene.data.qpos[adr], p.data.qpos[adr], atol=1e-9)  # at rest: unchanged
+
+    def relative(q):
+        scene.set_configuration(q)
+        pos, rot = scene.data.site_xpos[scene.hand_site], scene.data.site_xmat[scene.hand_site].reshape(3, 3)
+        return rot.T @ (scene.data.xpos[p.slot_body[0]] - pos), rot.T @ scene.data.xmat[p.slot_body[0]].reshape(3, 3)
+
+    r0, m0 = relative(scene.start_arm)
+    moved = scene.start_arm + np.array([0.3, -0.2, 0.1, 0.2, -0.3, 0.2, 0.4])
+    r1, m1 = relative(moved)
+    assert np.allclose(r0, r1, atol=1e-9) and np.allclose(m0, m1, atol=1e-9)
+    assert not np.allclose(scene.data.xpos[p.slot_body[0]], p.data.xpos[p.slot_body[0]])
+    # A straight segment through the table is not free; the planned path has exact waypoints.
+    assert scene.resample(np.stack([scene.start_arm, moved])).shape == (scene.config.waypoints, 7)
     env.close()
 
 

@@ -39,10 +39,16 @@ class SeqDiffuserConfig(ConfigIO):
         max_plan_attempts: best-ranked candidates tried with RRTConnect before giving up.
         transit_steps: control steps of the planned arm path to the pre-grasp (the expert's
             pre-grasp phase: 25).
-        target_depth: penetration into the target (m) allowed for the open hand (and the
-            objects it holds) at the grasp: 4.5 cm, the deepest of the expert's own grasps over
-            86 training-side starts was 4.3 cm (held objects pressing on the target; 29 % of
-            them touch it at all), so no grasp the expert would make is refused.
+        target_depth: penetration into the target (m) allowed for the open hand at the grasp,
+            and ``held_target_depth`` for the objects it holds: 3 cm and 4.5 cm, just above
+            the deepest of the expert's own grasps over 88 training-side calibration starts
+            (hand 2.7 cm, p95 1.5 cm; held objects 4.3 cm, they press on the target;
+            ``benchmarks/seqdiffuser_planner_check.py --calibrate``), so no grasp the expert
+            would make is refused.
+        cloud_points: points sampled per object surface (``seqgrasp_env.full_cloud``, seed 0):
+            the grasp labels are relative to the centroid of these, training stores them, and
+            the encoders see a random ``n_points`` subset (at test time drawn by the trial's
+            generator), so training and test share the reference point exactly.
     """
 
     pointnet_hidden: tuple[int, ...] = (64, 128, 256)
@@ -53,17 +59,25 @@ class SeqDiffuserConfig(ConfigIO):
     step_embed_dim: int = 64
     num_train_timesteps: int = 100
     num_inference_steps: int = 10
-    prediction_type: str = "sample"
+    # The dataclass default is MoDex's epsilon, so a config saved before this field existed
+    # (the first, epsilon-trained run) still loads as what it was trained with; the profiles
+    # below set "sample".
+    prediction_type: str = "epsilon"
     n_candidates: int = 32
     max_plan_attempts: int = 3
     transit_steps: int = 25
-    target_depth: float = 0.045
+    target_depth: float = 0.03
+    held_target_depth: float = 0.045
+    cloud_points: int = 1024
     grasp_dim: int = GRASP_DIM
     os_dim: int = OS_DIM
     history_dim: int = HISTORY_DIM
 
     def __post_init__(self) -> None:
         self.pointnet_hidden = tuple(int(v) for v in self.pointnet_hidden)
+        if self.n_points > self.cloud_points:
+            raise ValueError(f"SeqDiffuserConfig.n_points ({self.n_points}) must be <= "
+                             f"cloud_points ({self.cloud_points})")
         for name in ("pointnet_out", "n_points", "width", "n_blocks", "step_embed_dim",
                      "num_inference_steps", "n_candidates", "max_plan_attempts", "transit_steps"):
             if int(getattr(self, name)) < 1:
@@ -89,9 +103,11 @@ class Profile:
 DP3_TRAIN = TrainConfig(steps=4000, batch_size=128, checkpoint_every=500, log_every=50)
 
 PROFILES: dict[str, Profile] = {
-    "paper": Profile(SeqDiffuserConfig(), dataclasses.replace(DP3_TRAIN, steps=30000)),
-    "cpu": Profile(SeqDiffuserConfig(), DP3_TRAIN),
-    "test": Profile(SeqDiffuserConfig(pointnet_hidden=(16,), pointnet_out=16, n_points=32,
+    "paper": Profile(SeqDiffuserConfig(prediction_type="sample"),
+                     dataclasses.replace(DP3_TRAIN, steps=30000)),
+    "cpu": Profile(SeqDiffuserConfig(prediction_type="sample"), DP3_TRAIN),
+    "test": Profile(SeqDiffuserConfig(prediction_type="sample", pointnet_hidden=(16,),
+                                      pointnet_out=16, n_points=32, cloud_points=64,
                                       width=32, n_blocks=1, step_embed_dim=8,
                                       num_train_timesteps=10, num_inference_steps=2,
                                       n_candidates=4),

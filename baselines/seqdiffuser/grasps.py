@@ -130,13 +130,27 @@ def held_cloud(held: np.ndarray, n: int) -> np.ndarray:
     With one held object its points are repeated (a max-pooled PointNet feature does not
     change under repetition); with none the cloud is all zeros, i.e. the target's centroid (the
     grasp history tells the model the hand is empty)."""
-    held = np.asarray(held, dtype=np.float64).reshape(-1, n, 3)
+    held = np.asarray(held, dtype=np.float64)
+    if held.ndim != 3 or held.shape[1:] != (n, 3):
+        raise ValueError(f"held clouds must be (K, {n}, 3) like the target's, got {held.shape}")
     if len(held) > MAX_HELD:
         raise ValueError(f"at most {MAX_HELD} held objects, got {len(held)}")
     if len(held) == 0:
         return np.zeros((MAX_HELD * n, 3))
     reps = -(-MAX_HELD // len(held))
     return np.concatenate([held] * reps)[:MAX_HELD].reshape(MAX_HELD * n, 3)
+
+
+def subsample_condition(cond: dict, n_points: int, cloud_points: int,
+                        rng: np.random.Generator) -> dict:
+    """``n_points`` of the target cloud and of each held block of a :func:`grasp_condition`
+    built on ``cloud_points`` per object (what :class:`GraspSet` does per training draw)."""
+    out = dict(cond)
+    out["target_cloud"] = cond["target_cloud"][rng.choice(cloud_points, n_points, replace=False)]
+    blocks = cond["held_cloud"].reshape(MAX_HELD, cloud_points, 3)
+    out["held_cloud"] = np.concatenate([b[rng.choice(cloud_points, n_points, replace=False)]
+                                        for b in blocks])
+    return out
 
 
 def grasp_condition(clouds: dict[str, np.ndarray], opposition, history_vec: np.ndarray) -> dict:
@@ -206,9 +220,15 @@ def extract_grasps(root: str | Path, n_points: int = 1024, stages=(1, 2, 3),
         if not bool(data["success"]):
             continue
         acts = data["actions"]
-        if len(acts) <= closed_i:
-            raise ValueError(f"{f}: {len(acts)} actions, shorter than the executor's phases "
-                             f"({closed_i + 1}): not an expert trajectory of this ExecutorConfig")
+        # An expert trajectory of this ExecutorConfig dwells after each phase: the action at
+        # each phase index is held for settle_steps (a foreign or retimed file is refused).
+        dwell_ok = len(acts) > closed_i + cfg.settle_steps and all(
+            np.allclose(acts[i], acts[i + 1: i + 1 + cfg.settle_steps])
+            for i in (pre_i, at_i, closed_i))
+        if len(acts) != cfg.total_steps or not dwell_ok:
+            raise ValueError(f"{f}: {len(acts)} actions without the executor's dwell after each "
+                             f"phase: not an expert trajectory of ExecutorConfig "
+                             f"({cfg.total_steps} steps)")
         clouds = _episode_clouds(physics, data, n_points, seed=0)
         cond = grasp_condition(clouds, data["obs_opposition"][0], data["obs_history"][0])
         rows["target_cloud"].append(cond["target_cloud"])
@@ -248,9 +268,8 @@ class GraspSet:
     """Training samples of the grasp diffusion model: ``len`` and ``batch(indices)``, what
     :class:`~modex_policies.core.training.BCTrainer` draws from.
 
-    Each batch subsamples ``n_points`` of every stored cloud (a fresh subset per draw,
-    deterministic for the indices: the points are a pure function of the sample index and the
-    draw's first index, so an exactly resumed run draws the same points).
+    Each batch subsamples ``n_points`` of every stored cloud: the subsets are a pure function of
+    the batch's first index and its length (a resumed run draws the same points).
     """
 
     def __init__(self, grasps: dict, n_points: int):

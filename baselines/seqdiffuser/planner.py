@@ -5,12 +5,16 @@ A :class:`PlanningScene` is a private ``MjData`` on the env's model with a snaps
 env's state: checking a configuration never touches the simulation. The objects already in
 hand move rigidly with the hand base (their pose relative to it is taken at the snapshot), the
 hand's joints are set to the posture the path is flown with, and a configuration is in
-collision when the robot or a held object penetrates the table, the floor or the target.
+collision when the robot or a held object penetrates the table or the target (the floor geom
+collides with nothing, scene.py).
 
 IK is dm_control's damped least squares (``dm_control.utils.inverse_kinematics``) on the hand
 base site, from a given seed configuration; a solution outside the Panda's joint limits or off
-the pose by more than the tolerances is refused. Planning is OMPL's RRTConnect (the planner
-SeqGrasp and most grasp-then-plan pipelines use) followed by OMPL's path simplifier.
+the pose by more than the tolerances is refused. Planning first checks the straight joint-space
+segment (deterministic, and enough in most of these table-top scenes); only if it collides does
+OMPL's RRTConnect (the planner SeqGrasp and most grasp-then-plan pipelines use) run, followed by
+OMPL's path simplifier. OMPL draws from its own generator, seeded once per process
+(:data:`OMPL_SEED`): an RRTConnect path depends on how many plans that process made before.
 """
 
 from __future__ import annotations
@@ -26,10 +30,13 @@ from seqgrasp_env.kinematics import mat_to_quat
 from seqgrasp_env.physics import ARM_HOME
 
 _OMPL_QUIET = False
+#: OMPL's process-wide seed (set before its first planner; OMPL seeds every later generator from
+#: it, so runs are reproducible for the same sequence of plans in a process).
+OMPL_SEED = 20261215
 
 
 def _ompl():
-    """Import OMPL (the ``ompl`` wheel, 2.x) and silence its info logging once."""
+    """Import OMPL (the ``ompl`` wheel, 2.x), seed it and silence its info logging, once."""
     global _OMPL_QUIET
     try:
         from ompl import base as ob, geometric as og, util as ou
@@ -38,6 +45,7 @@ def _ompl():
                           "(in the project's [policies] extra)") from e
     if not _OMPL_QUIET:
         ou.setLogLevel(ou.LogLevel.LOG_ERROR)
+        ou.RNG.setSeed(OMPL_SEED)
         _OMPL_QUIET = True
     return ob, og
 
@@ -59,7 +67,9 @@ class PlannerConfig:
             most (training-side calibration in docs/baselines.md). Shallower contact only
             lowers a candidate's rank.
         plan_time: RRTConnect time budget per query (s).
-        resolution: OMPL state-validity checking resolution (fraction of the space extent).
+        resolution: state-validity checking resolution along a segment, as a fraction of the
+            joint space's extent (~13 rad for the Panda): 0.001 = every ~0.013 rad, about 1 cm
+            at the hand.
         waypoints: states of the interpolated path handed to the executor.
     """
 
@@ -70,7 +80,7 @@ class PlannerConfig:
     table_depth: float = 0.0
     grasp_table_depth: float = 0.02
     plan_time: float = 1.0
-    resolution: float = 0.005
+    resolution: float = 0.001
     waypoints: int = 26
 
 
@@ -99,13 +109,15 @@ class PlanningScene:
         self.held_slots = list(ep.held_slots)
         held_geoms = [int(p.active_slot_geom[s]) for s in self.held_slots]
         self.target_geom = int(p.active_slot_geom[ep.target_slot])
-        floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
         #: Geoms that move with the arm (robot links, hand, held objects) and the obstacles.
         self.moving = np.zeros(m.ngeom, dtype=bool)
         self.moving[geom_root == robot_root] = True
         self.moving[held_geoms] = True
+        #: Held objects among the moving geoms (they may press on the target at the grasp).
+        self.held_geom = np.zeros(m.ngeom, dtype=bool)
+        self.held_geom[held_geoms] = True
         self.obstacle = np.zeros(m.ngeom, dtype=bool)
-        self.obstacle[[p.table_geom, self.target_geom] + ([floor] if floor >= 0 else [])] = True
+        self.obstacle[[p.table_geom, self.target_geom]] = True
         # Held objects' poses in the hand-base frame, fixed for the whole plan.
         hpos, hrot = self._hand_pose()
         self._held_rel = []
@@ -162,13 +174,21 @@ class PlanningScene:
         return [x for x in out if x[2] > 0.0]
 
     def in_collision(self, arm_q: np.ndarray, hand_q: np.ndarray | None = None,
-                     target_depth: float | None = None, table_depth: float | None = None) -> bool:
+                     target_depth: float | None = None, table_depth: float | None = None,
+                     held_target_depth: float | None = None) -> bool:
         """Penetration deeper than ``table_depth`` (default ``config.table_depth``) into the
-        table/floor, or deeper than ``target_depth`` (default the same) into the target."""
+        table, or into the target deeper than ``target_depth`` (robot geoms) /
+        ``held_target_depth`` (held objects; both default to the table's tolerance)."""
         tol = self.config.table_depth if table_depth is None else table_depth
         ttol = tol if target_depth is None else target_depth
-        return any(depth > (ttol if obst == self.target_geom else tol)
-                   for _, obst, depth in self.penetrations(arm_q, hand_q))
+        htol = ttol if held_target_depth is None else held_target_depth
+
+        def limit(geom: int, obst: int) -> float:
+            if obst != self.target_geom:
+                return tol
+            return htol if self.held_geom[geom] else ttol
+
+        return any(depth > limit(g, obst) for g, obst, depth in self.penetrations(arm_q, hand_q))
 
     def within_limits(self, arm_q: np.ndarray) -> bool:
         return bool(np.all(arm_q >= self.lower) and np.all(arm_q <= self.upper))
@@ -218,21 +238,45 @@ class PlanningScene:
         return q
 
     # ---- planning -----------------------------------------------------------------------------
+    def segment_free(self, q0: np.ndarray, q1: np.ndarray, hand_q: np.ndarray | None = None
+                     ) -> bool:
+        """The straight joint-space segment q0 -> q1 is collision-free at ``config.resolution``."""
+        extent = float(np.linalg.norm(self.upper - self.lower))
+        n = max(int(np.ceil(np.linalg.norm(q1 - q0) / (self.config.resolution * extent))), 1)
+        return not any(self.in_collision(q0 + (k / n) * (q1 - q0), hand_q) for k in range(n + 1))
+
+    def resample(self, path: np.ndarray) -> np.ndarray:
+        """(P, 7) path -> exactly ``config.waypoints`` states, evenly spaced by joint-space arc
+        length (start and goal kept)."""
+        seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+        s = np.concatenate([[0.0], np.cumsum(seg)])
+        if s[-1] <= 0:
+            return np.repeat(path[:1], self.config.waypoints, axis=0)
+        t = np.linspace(0.0, s[-1], self.config.waypoints)
+        return np.stack([np.interp(t, s, path[:, j]) for j in range(path.shape[1])], axis=1)
+
     def plan(self, start_q: np.ndarray, goal_q: np.ndarray, hand_q: np.ndarray | None = None,
              time_limit: float | None = None) -> tuple[np.ndarray | None, str]:
-        """RRTConnect from ``start_q`` to ``goal_q`` with the hand at ``hand_q``.
+        """A collision-free path from ``start_q`` to ``goal_q`` with the hand at ``hand_q``:
+        the straight segment if it is free, else RRTConnect + simplification.
 
         Returns ``(path, "")`` with ``path`` (W, 7) (W = ``config.waypoints``, start and goal
-        included) or ``(None, reason)``: the start or goal in collision or outside the
-        limits, or no path found in the time budget. Never raises for an infeasible query.
+        included, evenly spaced) or ``(None, reason)``: the start or goal in collision or
+        outside the limits, or no path found in the time budget. Never raises for an
+        infeasible query.
         """
-        ob, og = _ompl()
         start_q, goal_q = np.asarray(start_q, float), np.asarray(goal_q, float)
         for name, q in (("start", start_q), ("goal", goal_q)):
             if not self.within_limits(q):
                 return None, f"{name} configuration outside the joint limits"
             if self.in_collision(q, hand_q):
                 return None, f"{name} configuration in collision"
+        if self.segment_free(start_q, goal_q, hand_q):
+            return self.resample(np.stack([start_q, goal_q])), ""
+        return self._rrt_connect(start_q, goal_q, hand_q, time_limit)
+
+    def _rrt_connect(self, start_q, goal_q, hand_q, time_limit) -> tuple[np.ndarray | None, str]:
+        ob, og = _ompl()
         space = ob.RealVectorStateSpace(len(start_q))
         bounds = ob.RealVectorBounds(len(start_q))
         for i, (lo, hi) in enumerate(zip(self.lower, self.upper)):
@@ -259,7 +303,9 @@ class PlanningScene:
             return None, "RRTConnect found no path in the time budget"
         ss.simplifySolution()
         path = ss.getSolutionPath()
-        path.interpolate(self.config.waypoints)
-        out = np.array([[path.getState(k)[i] for i in range(len(start_q))]
-                        for k in range(path.getStateCount())])
-        return out, ""
+        # Dense enough that resampling stays on the collision-checked segments' polyline.
+        path.interpolate(max(4 * self.config.waypoints, path.getStateCount()))
+        states = np.array([[path.getState(k)[i] for i in range(len(start_q))]
+                           for k in range(path.getStateCount())])
+        del path  # nanobind: do not keep OMPL's path object alive to interpreter exit
+        return self.resample(states), ""

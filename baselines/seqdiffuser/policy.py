@@ -39,7 +39,8 @@ import torch
 from torch import nn
 
 from baselines.seqdiffuser.config import SeqDiffuserConfig
-from baselines.seqdiffuser.grasps import Grasp, GraspSet, decode_grasp, grasp_condition
+from baselines.seqdiffuser.grasps import (Grasp, GraspSet, decode_grasp, grasp_condition,
+                                          subsample_condition)
 from baselines.seqdiffuser.planner import PlannerConfig, PlanningScene
 from modex_policies.core.interface import Policy
 from modex_policies.core.normalizer import MinMaxNormalizer
@@ -66,7 +67,7 @@ class FiLMResBlock(nn.Module):
 
 
 class GraspDenoiser(nn.Module):
-    """epsilon_theta(x_t, t, c): (B, G), (B,), (B, C) -> (B, G)."""
+    """The denoiser (predicts x0 or epsilon, ``prediction_type``): (B, G), (B,), (B, C) -> (B, G)."""
 
     def __init__(self, config: SeqDiffuserConfig):
         super().__init__()
@@ -191,12 +192,17 @@ class SeqDiffuserPolicy(nn.Module, Policy):
         base = self._env.unwrapped
         hold = [base.task.ep.start_action.copy()]
         cfg = self.config
-        clouds = base.full_object_clouds(n_points=cfg.n_points)
+        # The training labels' reference: the centroid of cloud_points surface samples; the
+        # encoders then see a random n_points subset, as in training.
+        clouds = base.full_object_clouds(n_points=cfg.cloud_points)
         opposition = np.asarray(obs_batch["opposition"][0], dtype=np.float32)
         cond = grasp_condition(clouds, opposition, np.asarray(obs_batch["history"][0]))
+        gen = self._trial_generator()
+        rng = np.random.default_rng(int(gen.initial_seed()))
+        cond = subsample_condition(cond, cfg.n_points, cfg.cloud_points, rng)
         grasps = [self.keep_held_fingers(decode_grasp(g, cond["centroid"]), hold[0][6:],
                                          base.task.ep.history)
-                  for g in self.sample_grasps(cond, cfg.n_candidates, self._trial_generator())]
+                  for g in self.sample_grasps(cond, cfg.n_candidates, gen)]
         scene = PlanningScene(self._env, self.planner_config)
         os_ = os_name(opposition)
         ranked, counts = self.rank_candidates(scene, grasps, os_)
@@ -240,7 +246,8 @@ class SeqDiffuserPolicy(nn.Module, Policy):
                 counts["pre-grasp in collision"] += 1
                 continue
             if scene.in_collision(q_at, g.open_q, target_depth=self.config.target_depth,
-                                  table_depth=scene.config.grasp_table_depth):
+                                  table_depth=scene.config.grasp_table_depth,
+                                  held_target_depth=self.config.held_target_depth):
                 counts["grasp in collision"] += 1
                 continue
             touching = {int(part[geom]) for geom, obst, _ in scene.penetrations(q_at, g.close_q)

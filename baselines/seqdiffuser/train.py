@@ -41,12 +41,16 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def training_grasps(dataset: str, out: Path, stages, progress: bool) -> dict:
+def training_grasps(dataset: str, out: Path, stages, progress: bool, cloud_points: int) -> dict:
     """The run's grasp set: ``OUT/grasps.npz`` if present, else extracted and written there."""
     path = out / GRASPS_FILE
     if path.exists():
-        return load_grasps(path)
-    grasps = extract_grasps(dataset, stages=tuple(stages), progress=progress)
+        grasps = load_grasps(path)
+        if grasps["target_cloud"].shape[1] != cloud_points:
+            raise ValueError(f"{path} stores {grasps['target_cloud'].shape[1]} points per "
+                             f"object, the config asks for cloud_points={cloud_points}")
+        return grasps
+    grasps = extract_grasps(dataset, n_points=cloud_points, stages=tuple(stages), progress=progress)
     save_grasps(path, grasps)
     return grasps
 
@@ -57,7 +61,8 @@ def main(argv: list[str] | None = None) -> int:
     train_cfg = train_config_from_args(prof.train, args)
     try:
         args.out.mkdir(parents=True, exist_ok=True)
-        grasps = training_grasps(args.dataset, args.out, args.stages, not args.no_progress)
+        grasps = training_grasps(args.dataset, args.out, args.stages, not args.no_progress,
+                                 prof.policy.cloud_points)
     except (ValueError, RuntimeError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
