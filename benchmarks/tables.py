@@ -275,8 +275,8 @@ def failure_kind(row: dict[str, Any], lift_height: float = 0.10) -> str | None:
         return "planner failure"
     if not row.get("held_all", True):
         return "held object dropped"
-    dz = row.get("target_dz", float("nan"))
-    if not (dz == dz) or dz < 0.02:  # NaN or the object barely moved up
+    dz = row.get("target_dz")
+    if dz in (None, "") or float(dz) < 0.02:  # unknown, or the object barely moved up
         return "target not lifted"
     return "target lifted, not held / below 10 cm"
 

@@ -74,6 +74,8 @@ def test_resume_after_a_kill_runs_only_the_missing_trials(tmp_path, capsys):
     assert sorted(map(key, resumed.rows)) == sorted(map(key, full.rows))
     for a, b in zip(sorted(resumed.rows, key=key), sorted(full.rows, key=key)):
         assert a["success"] == b["success"] and np.isclose(a["target_dz"], b["target_dz"])
+    assert tables.failure_kind({"success": False, "valid": True, "note": "", "held_all": True,
+                                "target_dz": None}) == "target not lifted"
     assert len(tables.read_cache(path)) == 3
     # Another protocol is another key: a new cache file, not mixed rows.
     other = tables.evaluate_method("expert", None, cfg.__class__(**{**cfg.__dict__, "protocol": "all"}),

@@ -242,7 +242,9 @@ def outcome_row(spec: TrialSpec, final_info: dict[str, Any], steps: int,
             "os_respected": bool(final_info.get("os_respected", False)), "steps": steps,
             "error": "", "note": note,
             # What the failure breakdown of the benchmark tables reads (final step).
-            "target_dz": float(final_info.get("target_dz", float("nan"))),
+            # None (not NaN, which equals nothing) when an env does not report it.
+            "target_dz": (None if final_info.get("target_dz") is None
+                          else float(final_info["target_dz"])),
             "target_held": bool(final_info.get("target_held", False)),
             "held_all": bool(held.all()) if held.size else True}
 
@@ -250,7 +252,7 @@ def outcome_row(spec: TrialSpec, final_info: dict[str, Any], steps: int,
 def invalid_row(spec: TrialSpec, error: Exception | str) -> dict[str, Any]:
     """A trial whose env refused its reset options (e.g. no compatible start state)."""
     return {**asdict(spec), "valid": False, "success": False, "os_respected": False, "steps": 0,
-            "error": str(error), "note": "", "target_dz": float("nan"), "target_held": False,
+            "error": str(error), "note": "", "target_dz": None, "target_held": False,
             "held_all": False}
 
 
