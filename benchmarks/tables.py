@@ -48,6 +48,7 @@ import numpy as np
 
 from modex_policies.core.evaluate import (EvalConfig, EvalRunner, TrialSpec, trial_specs,
                                           wilson_interval)
+from seqgrasp_env.data.manifest import sha256_file
 from seqgrasp_env.opposition import os_names
 
 REPO = Path(__file__).resolve().parents[1]
@@ -103,14 +104,6 @@ class MethodResult:
 
 
 # ---------------------------------------------------------------------------- provenance
-def sha256_of(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def package_commit() -> str:
     """The repository's commit; with uncommitted changes to tracked files, ``+dirty-<hash of
     the diff>`` (so editing code between two runs changes the key); ``unknown`` outside git."""
@@ -216,7 +209,7 @@ def evaluate_method(method: str, checkpoint: Path | None, cfg: EvalConfig, cache
         return result
     try:
         _, factory = policy_factory(method, checkpoint)
-        ckpt_sha = "none" if checkpoint is None else sha256_of(checkpoint)
+        ckpt_sha = "none" if checkpoint is None else sha256_file(checkpoint)
         key = cache_key(method, ckpt_sha, run_context(cfg))
         path = cache_dir / f"{method}-{key}.jsonl"
         specs = trial_specs(cfg)
@@ -463,7 +456,7 @@ def write_outputs(out: Path, by_protocol: dict[str, list[MethodResult]], cfgs: d
         "episode_specs_sha256": {p: hashlib.sha256(json.dumps(
             [spec_id(s) for s in trial_specs(c)]).encode()).hexdigest() for p, c in cfgs.items()},
         "methods": {p: [{"method": r.method, "checkpoint": r.checkpoint,
-                         "checkpoint_sha256": (sha256_of(Path(r.checkpoint))
+                         "checkpoint_sha256": (sha256_file(Path(r.checkpoint))
                                                if r.checkpoint and Path(r.checkpoint).exists()
                                                else None),
                          "status": r.status, "error": r.error} for r in rs]

@@ -18,25 +18,20 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from modex_policies.core.interface import ObsDict, Policy
+from modex_policies.core.interface import EnvPlannedPolicy, ObsDict
 from seqgrasp_env.expert import ExecutorConfig, plan_for_env, scripted_actions
 
 
-class PrivilegedExpert(Policy):
+class PrivilegedExpert(EnvPlannedPolicy):
     """Algorithm 1's expert behind the zoo interface (one env at a time).
 
     Args:
         executor: timing of the scripted phases (default: the collector's).
     """
 
-    #: The evaluation calls ``bind(env)`` before each trial.
-    requires_env = True
-
     def __init__(self, executor: ExecutorConfig | None = None):
+        super().__init__()
         self.executor = executor or ExecutorConfig()
-        self._env = None
-        self._actions: list[np.ndarray] | None = None
-        self._k = 0
         self.planner_error = ""
 
     @property
@@ -44,27 +39,11 @@ class PrivilegedExpert(Policy):
         """What the evaluation writes to ``episodes.csv``'s ``note``: why no grasp was planned."""
         return f"planner_error: {self.planner_error}" if self.planner_error else ""
 
-    def bind(self, env) -> None:
-        """The env whose simulator the expert reads (a ``gym.make``'d SeqGrasp env)."""
-        self._env = env
-
     def reset(self, env_ids: Sequence[int] | np.ndarray | None = None) -> None:
-        self._actions, self._k, self.planner_error = None, 0, ""
+        super().reset(env_ids)
+        self.planner_error = ""
 
-    def act_batch(self, obs_batch: ObsDict) -> np.ndarray:
-        n = len(obs_batch["qpos"])
-        if n != 1:
-            raise ValueError(f"the privileged expert acts in one env (it reads that env's "
-                             f"simulator), got a batch of {n}")
-        if self._env is None:
-            raise RuntimeError("PrivilegedExpert needs the env: call bind(env) before the trial")
-        if self._actions is None:
-            self._actions = self._plan()
-        action = self._actions[min(self._k, len(self._actions) - 1)]
-        self._k += 1
-        return action[None].astype(np.float32)
-
-    def _plan(self) -> list[np.ndarray]:
+    def plan_trial(self, obs_batch: ObsDict) -> list[np.ndarray]:
         try:
             plan, start = plan_for_env(self._env)
         except ValueError as e:  # no grasp exists for this OS and history

@@ -42,7 +42,7 @@ from baselines.seqdiffuser.config import SeqDiffuserConfig
 from baselines.seqdiffuser.grasps import (Grasp, GraspSet, decode_grasp, grasp_condition,
                                           subsample_condition)
 from baselines.seqdiffuser.planner import PlannerConfig, PlanningScene
-from modex_policies.core.interface import Policy
+from modex_policies.core.interface import EnvPlannedPolicy
 from modex_policies.core.normalizer import MinMaxNormalizer
 from modex_policies.modex.networks import PointNetEncoder
 from modex_policies.modex.networks.unet import SinusoidalStepEmbedding
@@ -89,7 +89,7 @@ class GraspDenoiser(nn.Module):
         return self.out(h)
 
 
-class SeqDiffuserPolicy(nn.Module, Policy):
+class SeqDiffuserPolicy(nn.Module, EnvPlannedPolicy):
     """The SeqDiffuser baseline behind the zoo interface (one env at a time, privileged).
 
     Args:
@@ -97,8 +97,6 @@ class SeqDiffuserPolicy(nn.Module, Policy):
     """
 
     config_class = SeqDiffuserConfig
-    #: The evaluation calls ``bind(env)`` before each trial (it reads the full clouds and plans).
-    requires_env = True
 
     def __init__(self, config: SeqDiffuserConfig):
         nn.Module.__init__(self)
@@ -110,9 +108,7 @@ class SeqDiffuserPolicy(nn.Module, Policy):
         self.schedule = DiffusionSchedule(config.num_train_timesteps, config.num_inference_steps)
         self.planner_config = PlannerConfig(waypoints=config.transit_steps + 1)
         self.executor = dataclasses.replace(ExecutorConfig(), pregrasp_steps=1)
-        self._env = None
-        self._actions: list[np.ndarray] | None = None
-        self._k = 0
+        EnvPlannedPolicy.__init__(self)
         self.trial_note = ""
 
     # ---- training (BCTrainer's hooks) ---------------------------------------------------------
@@ -162,33 +158,17 @@ class SeqDiffuserPolicy(nn.Module, Policy):
                 x, eps, t, eta=0.0, prediction_type=self.config.prediction_type))
         return self.grasp_normalizer.unnormalize(x).numpy().astype(np.float64)
 
-    # ---- acting ---------------------------------------------------------------------------------
-    def bind(self, env) -> None:
-        """The env whose simulator SeqDiffuser reads and plans in (a ``gym.make``'d SeqGrasp env)."""
-        self._env = env
-
+    # ---- acting (EnvPlannedPolicy: bind, one-env checks, plan once, play) -----------------------
     def reset(self, env_ids: Sequence[int] | np.ndarray | None = None) -> None:
-        self._actions, self._k, self.trial_note = None, 0, ""
-
-    def act_batch(self, obs_batch) -> np.ndarray:
-        n = len(obs_batch["qpos"])
-        if n != 1:
-            raise ValueError(f"SeqDiffuser acts in one env (it plans in that env's simulator), "
-                             f"got a batch of {n}")
-        if self._env is None:
-            raise RuntimeError("SeqDiffuserPolicy needs the env: call bind(env) before the trial")
-        if self._actions is None:
-            self._actions = self._plan_trial(obs_batch)
-        action = self._actions[min(self._k, len(self._actions) - 1)]
-        self._k += 1
-        return np.asarray(action, dtype=np.float32)[None]
+        super().reset(env_ids)
+        self.trial_note = ""
 
     def _trial_generator(self) -> torch.Generator:
         seed = getattr(self._env.unwrapped, "np_random_seed", None)
         seed = 0 if seed is None or int(seed) < 0 else int(seed)
         return torch.Generator().manual_seed(seed % 2**63)
 
-    def _plan_trial(self, obs_batch) -> list[np.ndarray]:
+    def plan_trial(self, obs_batch) -> list[np.ndarray]:
         base = self._env.unwrapped
         hold = [base.task.ep.start_action.copy()]
         cfg = self.config

@@ -62,6 +62,47 @@ class Policy(ABC):
         return self.act_batch(batched)[0]
 
 
+class EnvPlannedPolicy(Policy):
+    """A privileged method that reads its env's simulator once per trial, plans an open-loop
+    action sequence, plays it and holds the last action to the end (the expert, SeqDiffuser).
+
+    The evaluation calls ``bind(env)`` before each trial (``requires_env``). Subclasses
+    implement :meth:`plan_trial` and may extend :meth:`reset` (calling ``super().reset``).
+    """
+
+    requires_env = True
+
+    def __init__(self):
+        self._env = None
+        self._actions: list[np.ndarray] | None = None
+        self._k = 0
+
+    def bind(self, env) -> None:
+        """The env whose simulator the method reads (a ``gym.make``'d SeqGrasp env)."""
+        self._env = env
+
+    def reset(self, env_ids: Sequence[int] | np.ndarray | None = None) -> None:
+        self._actions, self._k = None, 0
+
+    @abstractmethod
+    def plan_trial(self, obs_batch: ObsDict) -> list[np.ndarray]:
+        """The whole trial's actions, from the bound env and the first observation (batch 1)."""
+
+    def act_batch(self, obs_batch: ObsDict) -> np.ndarray:
+        n = len(obs_batch["qpos"])
+        name = type(self).__name__
+        if n != 1:
+            raise ValueError(f"{name} acts in one env (it reads that env's simulator), "
+                             f"got a batch of {n}")
+        if self._env is None:
+            raise RuntimeError(f"{name} needs the env: call bind(env) before the trial")
+        if self._actions is None:
+            self._actions = self.plan_trial(obs_batch)
+        action = self._actions[min(self._k, len(self._actions) - 1)]
+        self._k += 1
+        return np.asarray(action, dtype=np.float32)[None]
+
+
 @dataclass
 class ChunkRecord:
     """What a chunking policy sampled at one env step, for RL fine-tuning (``record=True``).
