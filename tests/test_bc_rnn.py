@@ -18,7 +18,10 @@ torch.set_num_threads(1)
 def test_paper_profile_is_robomimics_bc_rnn():
     prof = PROFILES["paper"]
     p, t = prof.policy, prof.train
-    assert (p.rnn_layers, p.rnn_hidden, p.seq_len, p.gmm_modes, p.gmm_min_std) == (2, 400, 10, 5, 1e-4)
+    # robomimic's machine-generated-data setting: no GMM (the expert is scripted)
+    assert (p.rnn_layers, p.rnn_hidden, p.seq_len, p.head) == (2, 400, 10, "deterministic")
+    g = PROFILES["cpu-gmm"].policy
+    assert (g.head, g.gmm_modes, g.gmm_min_std) == ("gmm", 5, 1e-4)
     assert (t.lr, t.batch_size, t.use_ema, t.lr_schedule, t.weight_decay) == (1e-4, 100, False, "constant", 0.0)
 
 
@@ -32,7 +35,8 @@ def test_sequence_windows_pad_the_end():
     assert w.batch(np.array([0, 2]))["action"].shape == (2, 3, 22)
 
 
-def test_training_fits_one_trajectory_and_the_rollout_replays_it(tmp_path):
+@pytest.mark.parametrize("head", ["gmm", "deterministic"])
+def test_training_fits_one_trajectory_and_the_rollout_replays_it(tmp_path, head):
     eps = synthetic_episodes(n_episodes=1, length=12, n_points=16)
     prof = get_profile("test")
     import dataclasses
@@ -40,13 +44,17 @@ def test_training_fits_one_trajectory_and_the_rollout_replays_it(tmp_path):
     train = dataclasses.replace(prof.train, steps=300, checkpoint_every=300, log_every=50)
     from modex_policies.core.training import BCTrainer
 
-    tr = BCTrainer(prof.policy, train, eps, tmp_path, method="bc-rnn", show_progress=False)
+    tr = BCTrainer(prof.policy.replace(head=head), train, eps, tmp_path, method="bc-rnn",
+                   show_progress=False)
     first = tr.train_step()["loss"]
     tr.run()
     policy = load_policy(tmp_path / "policy.safetensors", method="bc-rnn")
     assert isinstance(policy, BCRNNPolicy) and policy.method == "bc-rnn"
     last = tr.policy.compute_loss(tr.windows.batch(np.arange(len(tr.windows))))[0].item()
-    assert last < first - 5  # the NLL of a deterministic trajectory falls a lot
+    if head == "gmm":
+        assert last < first - 5  # the NLL of a deterministic trajectory falls a lot
+    else:
+        assert last < 0.05 * first  # the squared error falls by more than 20x
     policy.reset()
     ep = eps[0]
     errs = []
@@ -79,6 +87,26 @@ def test_hidden_state_resets_per_env_and_every_seq_len():
     np.testing.assert_allclose(a[0], a0[0], atol=3e-3)
     with pytest.raises(ValueError, match="tracks 2"):
         policy.act_batch({k: v[:1] for k, v in obs.items()})
+
+
+def test_deterministic_head_rollout_equals_the_training_forward():
+    """act_batch step by step gives the same actions as the sequence forward of training, for a
+    window that starts at a hidden-state reset (the rollout path and the loss see one model)."""
+    torch.manual_seed(0)
+    prof = get_profile("test")
+    policy = BCRNNPolicy(prof.policy.replace(head="deterministic")).eval()
+    ep = synthetic_episodes(n_episodes=1, length=prof.policy.seq_len, n_points=16)[0]
+    policy.fit_normalizer([ep])
+    policy.reset()
+    stepped = np.stack([policy.act({k: v[t] for k, v in ep.observations.items()})
+                        for t in range(ep.length)])
+    obs = {k: torch.from_numpy(v[None, :ep.length]) for k, v in ep.observations.items()}
+    with torch.no_grad():
+        out, _ = policy.rnn(policy.encode(obs))
+        seq = policy.action_normalizer.unnormalize(policy.deterministic_action(out))[0].numpy()
+    np.testing.assert_allclose(stepped, seq, atol=1e-5)
+    with pytest.raises(ValueError, match="head"):
+        prof.policy.replace(head="flow")
 
 
 def test_checkpoints_and_bad_input(tmp_path):

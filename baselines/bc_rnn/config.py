@@ -6,6 +6,16 @@ Defaults are robomimic's published BC-RNN values (ARISE-Initiative/robomimic
 ``train.seq_length``), GMM head with 5 modes, min std 1e-4, softplus std activation,
 low-noise evaluation, Adam lr 1e-4 without decay, batch 100, no EMA.
 
+The action head follows robomimic's setting for the kind of data: a GMM for human
+demonstrations (``ph``/``mh``), a deterministic tanh head with an L2 loss for machine-generated
+data (``mg``: ``modify_bc_rnn_config_for_dataset`` sets ``gmm.enabled = False``; the LSTM stays at
+400 units and lr 1e-4 for low-dim). SeqGrasp's demonstrations come from a scripted expert, so the
+``cpu`` and ``paper`` profiles use the deterministic head. The GMM head is kept (``head="gmm"``,
+the dataclass default, so checkpoints trained with it load as such): trained at this project's
+wall budget it fit the 16 near-constant finger dimensions with tiny stds, whose 1/sigma^2
+gradients drown the arm dimensions in the shared LSTM; the arm-pose error stayed at 6-9 cm even
+on 4 training episodes, and the policy reached 0 % (docs/baselines.md).
+
 robomimic's own model code is not used: robomimic 0.3.0 requires ``torchvision`` (whose PyPI
 wheels pin a CUDA torch build, which this project cannot install) and ``egl_probe`` (a CMake-built
 native package). This module follows its defaults instead.
@@ -27,6 +37,10 @@ from modex_policies.core.train_config import TrainConfig
 from seqgrasp_env.spaces import ACTION_DIM, HISTORY_DIM, OS_DIM, QPOS_DIM
 
 
+#: Action heads of robomimic's BC-RNN (``algo.gmm.enabled`` True / False).
+HEADS = ("gmm", "deterministic")
+
+
 @dataclass
 class BCRNNConfig(ConfigIO):
     """BC-RNN policy (robomimic defaults, see the module docstring).
@@ -35,7 +49,9 @@ class BCRNNConfig(ConfigIO):
         seq_len: training sequence length and the rollout's hidden-state reset period
             (robomimic ``rnn.horizon`` = ``train.seq_length`` = 10).
         rnn_hidden, rnn_layers: LSTM size (400, 2).
-        gmm_modes: mixture components (5).
+        head: ``"gmm"`` (robomimic ph/mh: a Gaussian mixture, NLL loss) or ``"deterministic"``
+            (robomimic mg: tanh-squashed action, L2 loss).
+        gmm_modes: mixture components (5; GMM head only).
         gmm_min_std: added to the softplus std (1e-4).
         low_noise_eval: at evaluation every component's std is 1e-4, so a sample is the mean
             of a mode drawn by the mixture weights (robomimic ``low_noise_eval``).
@@ -45,6 +61,7 @@ class BCRNNConfig(ConfigIO):
     """
 
     seq_len: int = 10
+    head: str = "gmm"
     rnn_hidden: int = 400
     rnn_layers: int = 2
     gmm_modes: int = 5
@@ -63,6 +80,8 @@ class BCRNNConfig(ConfigIO):
         for name in ("seq_len", "rnn_hidden", "rnn_layers", "gmm_modes", "pointnet_out", "n_points"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"BCRNNConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.head not in HEADS:
+            raise ValueError(f"BCRNNConfig.head must be one of {HEADS}, got {self.head!r}")
         if self.gmm_min_std <= 0:
             raise ValueError(f"BCRNNConfig.gmm_min_std must be > 0, got {self.gmm_min_std}")
 
@@ -84,8 +103,11 @@ ROBOMIMIC_TRAIN = TrainConfig(steps=10000, batch_size=100, lr=1e-4, warmup_steps
                               betas=(0.9, 0.999), checkpoint_every=500)
 
 PROFILES: dict[str, Profile] = {
-    "paper": Profile(BCRNNConfig(), ROBOMIMIC_TRAIN),
-    "cpu": Profile(BCRNNConfig(), ROBOMIMIC_TRAIN),
+    # robomimic's machine-generated-data setting (see the module docstring): deterministic head.
+    "paper": Profile(BCRNNConfig(head="deterministic"), ROBOMIMIC_TRAIN),
+    "cpu": Profile(BCRNNConfig(head="deterministic"), ROBOMIMIC_TRAIN),
+    # robomimic's human-data setting, the one measured at 0 % here (kept for comparison).
+    "cpu-gmm": Profile(BCRNNConfig(head="gmm"), ROBOMIMIC_TRAIN),
     "test": Profile(BCRNNConfig(seq_len=4, rnn_hidden=32, rnn_layers=2, gmm_modes=2,
                                 pointnet_hidden=(16,), pointnet_out=16, n_points=16),
                     dataclasses.replace(ROBOMIMIC_TRAIN, steps=40, batch_size=8, lr=1e-3,

@@ -1,8 +1,11 @@
-"""BC-RNN: an LSTM over per-step observation features with a Gaussian-mixture action head
-(robomimic's ``BC_RNN_GMM``, ``robomimic/models/policy_nets.py`` ``RNNGMMActorNetwork``).
+"""BC-RNN: an LSTM over per-step observation features with robomimic's action heads
+(``robomimic/models/policy_nets.py``): ``RNNActorNetwork`` (deterministic, tanh-squashed, L2
+loss; robomimic's setting for machine-generated data, the ``cpu`` / ``paper`` profiles) or
+``RNNGMMActorNetwork`` (``BC_RNN_GMM``, robomimic's setting for human data).
 
 Per step t the encoder maps (point cloud, qpos, f_i, h_{i-1}) to a feature; the LSTM runs over a
-sequence of them; the head gives, per step, a mixture of ``gmm_modes`` diagonal Gaussians over
+sequence of them. The deterministic head gives, per step, tanh(linear(h_t)), the normalised
+action, trained by mean squared error (robomimic's BC loss, l2 weight 1). The GMM head gives a mixture of ``gmm_modes`` diagonal Gaussians over
 the normalised action (means tanh-squashed, std softplus + min_std, mixture logits), built with
 ``torch.distributions.MixtureSameFamily``. Training maximises the log-likelihood of the
 demonstrated actions over sequences of ``seq_len`` steps. At rollout the hidden state is
@@ -52,9 +55,12 @@ class BCRNNPolicy(nn.Module, ActionQposNormalized, Policy):
         self.rnn = nn.LSTM(config.obs_feature_dim, config.rnn_hidden, config.rnn_layers,
                            batch_first=True)
         k, da = config.gmm_modes, config.action_dim
-        self.head_mean = nn.Linear(config.rnn_hidden, k * da)
-        self.head_scale = nn.Linear(config.rnn_hidden, k * da)
-        self.head_logits = nn.Linear(config.rnn_hidden, k)
+        if config.head == "gmm":
+            self.head_mean = nn.Linear(config.rnn_hidden, k * da)
+            self.head_scale = nn.Linear(config.rnn_hidden, k * da)
+            self.head_logits = nn.Linear(config.rnn_hidden, k)
+        else:
+            self.head_mean = nn.Linear(config.rnn_hidden, da)
         self.action_normalizer = MinMaxNormalizer(config.action_dim)
         self.qpos_normalizer = MinMaxNormalizer(config.qpos_dim)
         self._hidden: tuple[torch.Tensor, torch.Tensor] | None = None  # (Y, N, H) each
@@ -79,6 +85,10 @@ class BCRNNPolicy(nn.Module, ActionQposNormalized, Policy):
         qpos = self.qpos_normalizer.normalize(obs["qpos"])
         return torch.cat([points, qpos, obs["opposition"], obs["history"]], dim=-1)
 
+    def deterministic_action(self, rnn_out: torch.Tensor) -> torch.Tensor:
+        """LSTM outputs (B, L, H) -> normalised actions (B, L, Da) (robomimic ``RNNActorNetwork``)."""
+        return torch.tanh(self.head_mean(rnn_out))
+
     def action_distribution(self, rnn_out: torch.Tensor, low_noise: bool) -> D.Distribution:
         """LSTM outputs (B, L, H) -> a mixture over normalised actions, batch shape (B, L)."""
         b, length, _ = rnn_out.shape
@@ -98,7 +108,8 @@ class BCRNNPolicy(nn.Module, ActionQposNormalized, Policy):
 
     def compute_loss(self, batch: Mapping[str, Any],
                      generator: torch.Generator | None = None) -> tuple[torch.Tensor, dict[str, float]]:
-        """Negative log-likelihood of the demonstrated actions, mean over (B, L) (robomimic)."""
+        """The head's loss over (B, L) (robomimic): the demonstrated actions' negative
+        log-likelihood (GMM) or mean squared error (deterministic)."""
         self._check_fitted()
         obs = self._tensors(batch[BATCH_OBS], batch_dims=2)
         action = torch.as_tensor(np.asarray(batch[BATCH_ACTION], dtype=np.float32))
@@ -107,8 +118,11 @@ class BCRNNPolicy(nn.Module, ActionQposNormalized, Policy):
                              f"{tuple(action.shape)}")
         target = self.action_normalizer.normalize(action).clamp(-1.0, 1.0)
         out, _ = self.rnn(self.encode(obs))
-        nll = -self.action_distribution(out, low_noise=False).log_prob(target).mean()
-        return nll, {"loss": float(nll.detach())}
+        if self.config.head == "deterministic":
+            loss = F.mse_loss(self.deterministic_action(out), target)
+        else:
+            loss = -self.action_distribution(out, low_noise=False).log_prob(target).mean()
+        return loss, {"loss": float(loss.detach())}
 
     # ---- rollout (the zoo interface) -------------------------------------------------------------
 
@@ -142,8 +156,12 @@ class BCRNNPolicy(nn.Module, ActionQposNormalized, Policy):
             h[:, stale] = 0.0
         with torch.inference_mode():
             out, hidden = self.rnn(self.encode(obs), self._hidden)
-            dist = self.action_distribution(out, low_noise=cfg.low_noise_eval and not self.training)
-            action = self.action_normalizer.unnormalize(dist.sample()[:, 0])
+            if cfg.head == "deterministic":
+                normalised = self.deterministic_action(out)[:, 0]
+            else:
+                dist = self.action_distribution(out, low_noise=cfg.low_noise_eval and not self.training)
+                normalised = dist.sample()[:, 0]
+            action = self.action_normalizer.unnormalize(normalised)
         self._hidden = (hidden[0].clone(), hidden[1].clone())
         self._steps += 1
         return action.numpy().astype(np.float32, copy=False)
