@@ -26,8 +26,15 @@ planner failure, held object dropped, target not lifted, lifted in hand but not 
 held), ``heatmap_<protocol>.png`` (per-OS success), ``bars_<protocol>.png`` (per stage),
 ``episodes.csv`` (every trial of every method) and ``manifest.json`` (what it ran on).
 
-Not here yet (issue #13): Table 2 (its ablation checkpoints do not exist), the Ray backend and
-the README video.
+**Table 2** (``--tables 1 2``, the default): the paper's ablation columns (:data:`TABLE2`),
+written as ``table2_<protocol>.{md,csv,tex}``; a variant whose checkpoint is not shipped is
+listed as *not available*.
+
+**Backends**: local worker processes (``--backend pool``, default) or Ray tasks
+(``--backend ray``: a local ``ray.init(num_cpus=workers)``, or ``--ray-address`` for a
+cluster). Trials are seeded per trial, so both give identical rows for the same specs.
+
+Not here yet (issue #13): the README video.
 """
 
 from __future__ import annotations
@@ -71,6 +78,36 @@ SHIPPED = {"modex-bc": "checkpoints/modex_bc_cpu.safetensors",
            "bc-rnn": "checkpoints/bc_rnn_cpu.safetensors",
            "ppo": "checkpoints/ppo_cpu.safetensors",
            "seqdiffuser": "checkpoints/seqdiffuser_cpu.safetensors"}
+
+@dataclass(frozen=True)
+class Variant:
+    """A Table 2 column: a registered method with a given checkpoint."""
+
+    name: str
+    title: str
+    method: str
+    checkpoint: str
+
+
+#: Paper Table 2 (modex_paper.tex, tab:ablation): each variant removes one component of MoDex.
+#: The "w/o grasp history" policy is MoDex-BC trained with ``--no-history``; the two reward
+#: ablations are DPPO fine-tunes with ``--reward-without grasp`` / ``maintain``.
+TABLE2: tuple[Variant, ...] = (
+    Variant("modex-bc", "MoDex-BC", "modex-bc", SHIPPED["modex-bc"]),
+    Variant("modex-bc-no-history", "w/o grasp history", "modex-bc",
+            "checkpoints/modex_bc_no_history_cpu.safetensors"),
+    Variant("modex", "MoDex (full)", "modex", SHIPPED["modex"]),
+    Variant("modex-no-grasp", "DPPO w/o r_grasp", "modex", "checkpoints/modex_no_grasp_cpu.safetensors"),
+    Variant("modex-no-maintain", "DPPO w/o r_maintain", "modex",
+            "checkpoints/modex_no_maintain_cpu.safetensors"),
+)
+PAPER_TABLE2: dict[str, dict[int, tuple[float, float | None]]] = {
+    "modex-bc": PAPER_TABLE1["modex-bc"],
+    "modex-bc-no-history": {1: (62.50, 3.68), 2: (48.75, 5.30), 3: (33.75, 2.70)},
+    "modex": PAPER_TABLE1["modex"],
+    "modex-no-grasp": {1: (70.83, 1.18), 2: (47.50, 2.04), 3: (38.33, 6.64)},
+    "modex-no-maintain": {1: (70.00, 3.68), 2: (44.17, 4.12), 3: (42.50, 1.77)},
+}
 #: Methods that read the simulator: shown, never bolded as the best learned method.
 PRIVILEGED = {"expert"}
 CACHE_FORMAT = 1
@@ -93,14 +130,18 @@ PROFILES = {
 
 @dataclass
 class MethodResult:
-    """One method under one protocol: its rows, or why it has none."""
+    """One method (or Table 2 variant) under one protocol: its rows, or why it has none."""
 
     method: str
     title: str
     checkpoint: str | None
     status: str = "ok"  # ok | failed | not available
+    name: str = ""  # the row's key in its table (Table 2 variants share a method); "" = method
     error: str = ""
     rows: list[dict[str, Any]] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.name = self.name or self.method
 
 
 # ---------------------------------------------------------------------------- provenance
@@ -198,12 +239,13 @@ def policy_factory(method: str, checkpoint: Path | None):
 
 
 def evaluate_method(method: str, checkpoint: Path | None, cfg: EvalConfig, cache_dir: Path,
-                    log=print) -> MethodResult:
-    """Every trial of ``cfg`` for one method, from the cache where present."""
+                    log=print, name: str = "", title: str = "") -> MethodResult:
+    """Every trial of ``cfg`` for one method, from the cache where present (``name`` and
+    ``title`` label a Table 2 variant; by default the method's)."""
     from modex_policies.core.registry import get_method
 
-    title = get_method(method).title
-    result = MethodResult(method, title, None if checkpoint is None else str(checkpoint))
+    title = title or get_method(method).title
+    result = MethodResult(method, title, None if checkpoint is None else str(checkpoint), name=name)
     if checkpoint is not None and not checkpoint.exists():
         result.status, result.error = "not available", f"checkpoint {checkpoint} missing"
         return result
@@ -252,11 +294,26 @@ def stage_stats(rows: list[dict[str, Any]], stage: int | None, seeds) -> dict[st
 
 
 FAILURE_KINDS = ("could not run", "no feasible grasp", "planner failure", "held object dropped",
-                 "target not lifted", "target lifted, not held / below 10 cm")
+                 "hand-table collision", "wrong fingers", "target not lifted",
+                 "timeout (lifted, not 10 cm / not held)")
 
 
-def failure_kind(row: dict[str, Any], lift_height: float = 0.10) -> str | None:
-    """Why a trial failed (None for a success), first matching cause in FAILURE_KINDS order."""
+def failure_kind(row: dict[str, Any]) -> str | None:
+    """Why a trial failed (None for a success), the first matching cause in FAILURE_KINDS order.
+
+    Read at the trial's final step (the horizon: the env ends an episode early only on success
+    or a physics blow-up), except the hand-table count, which covers every step:
+
+    - could not run: the env refused the start (no compatible start state) or the trial raised;
+    - no feasible grasp / planner failure: the method said so (SeqDiffuser's ``trial_note``);
+    - held object dropped: an earlier object is no longer held;
+    - hand-table collision: the target is not lifted (< 2 cm) and the hand touched the table
+      on at least one step;
+    - wrong fingers: the target is not lifted and in contact with the hand, but not with the
+      commanded OS (``os_respected`` false);
+    - target not lifted: < 2 cm up (or not reported);
+    - timeout: the target moved up but is not 10 cm up and in the hand at the horizon.
+    """
     if row["success"]:
         return None
     if not row["valid"]:
@@ -269,9 +326,14 @@ def failure_kind(row: dict[str, Any], lift_height: float = 0.10) -> str | None:
     if not row.get("held_all", True):
         return "held object dropped"
     dz = row.get("target_dz")
-    if dz in (None, "") or float(dz) < 0.02:  # unknown, or the object barely moved up
+    lifted = dz not in (None, "") and float(dz) >= 0.02  # the object clearly moved up
+    if not lifted and (row.get("hand_table_steps") or 0) > 0:
+        return "hand-table collision"
+    if not lifted and row.get("target_held") and not row.get("os_respected", True):
+        return "wrong fingers"
+    if not lifted:
         return "target not lifted"
-    return "target lifted, not held / below 10 cm"
+    return "timeout (lifted, not 10 cm / not held)"
 
 
 # ---------------------------------------------------------------------------- writing
@@ -279,8 +341,8 @@ def _cell(st: dict[str, float]) -> str:
     return f"{st['mean']:.2f} ± {st['std']:.2f}"
 
 
-def _paper(method: str, stage: int | None, stages=(1, 2, 3)) -> str:
-    ref = PAPER_TABLE1.get(method)
+def _paper(name: str, stage: int | None, stages=(1, 2, 3), paper=None) -> str:
+    ref = (PAPER_TABLE1 if paper is None else paper).get(name)
     if ref is None:
         return ""
     if stage is None:  # the average over the stages this table has
@@ -292,22 +354,34 @@ def _paper(method: str, stage: int | None, stages=(1, 2, 3)) -> str:
 def table1(results: list[MethodResult], stages, seeds) -> dict[str, Any]:
     """Rows ``stage -> method -> stats`` plus the best learned method per row."""
     keys = list(stages) + [None]
-    stats = {k: {r.method: stage_stats(r.rows, k, seeds) for r in results if r.status == "ok"}
+    stats = {k: {r.name: stage_stats(r.rows, k, seeds) for r in results if r.status == "ok"}
              for k in keys}
+    privileged = {r.name for r in results if r.method in PRIVILEGED}
     best = {}
     for k in keys:
-        learned = {m: s["mean"] for m, s in stats[k].items() if m not in PRIVILEGED}
+        learned = {m: s["mean"] for m, s in stats[k].items() if m not in privileged}
         best[k] = max(learned, key=learned.get) if learned else None
     return {"stats": stats, "best": best, "keys": keys}
 
 
-def write_table1(out: Path, protocol: str, results: list[MethodResult], stages, seeds) -> None:
+def os_respected_pct(rows: list[dict[str, Any]], stage: int | None) -> float:
+    """% of the (valid) trials whose final grasp used exactly the commanded OS."""
+    sel = [r for r in rows if (stage is None or r["stage"] == stage) and r["valid"]]
+    return 100 * float(np.mean([bool(r["os_respected"]) for r in sel])) if sel else float("nan")
+
+
+def write_table1(out: Path, protocol: str, results: list[MethodResult], stages, seeds,
+                 table: str = "table1", paper: dict | None = None) -> None:
+    """``OUT/<table>_<protocol>.{md,csv,tex}``: one column per result (Table 1: methods;
+    Table 2: variants), one row per stage and the average."""
+    paper = PAPER_TABLE1 if paper is None else paper
     t = table1(results, stages, seeds)
     label = lambda k: "Average" if k is None else f"Stage {k}"  # noqa: E731
     cols = [r for r in results]
+    what = "Table 1" if table == "table1" else "Table 2 (ablations)"
     # Markdown: ours (paper) per cell; failed / unavailable columns say so.
     head = "| | " + " | ".join(r.title for r in cols) + " |"
-    lines = [f"Table 1, protocol `{protocol}`: success % (mean ± std over {len(seeds)} seed(s)); "
+    lines = [f"{what}, protocol `{protocol}`: success % (mean ± std over {len(seeds)} seed(s)); "
              "paper's number in brackets; best learned method in bold.", "", head,
              "|---|" + "---|" * len(cols)]
     for k in t["keys"]:
@@ -316,36 +390,44 @@ def write_table1(out: Path, protocol: str, results: list[MethodResult], stages, 
             if r.status != "ok":
                 cells.append(f"{r.status}")
                 continue
-            st = t["stats"][k][r.method]
+            st = t["stats"][k][r.name]
             text = _cell(st)
-            if t["best"][k] == r.method:
+            if t["best"][k] == r.name:
                 text = f"**{text}**"
-            paper = _paper(r.method, k, stages)
-            cells.append(text + (f" ({paper})" if paper else ""))
+            ref = _paper(r.name, k, stages, paper)
+            cells.append(text + (f" ({ref})" if ref else ""))
         lines.append(f"| {label(k)} | " + " | ".join(cells) + " |")
     lines += ["", "Wilson 95 % intervals (pooled trials):", "",
               "| | " + " | ".join(r.title for r in cols if r.status == "ok") + " |",
               "|---|" + "---|" * sum(r.status == "ok" for r in cols)]
     for k in t["keys"]:
         lines.append(f"| {label(k)} | " + " | ".join(
-            f"{t['stats'][k][r.method]['wilson_lo']:.1f}-{t['stats'][k][r.method]['wilson_hi']:.1f}"
+            f"{t['stats'][k][r.name]['wilson_lo']:.1f}-{t['stats'][k][r.name]['wilson_hi']:.1f}"
             for r in cols if r.status == "ok") + " |")
+    lines += ["", "OS respected % (the final grasp touches the target with every part of the "
+              "commanded OS and no other finger; pooled valid trials):", "",
+              "| | " + " | ".join(r.title for r in cols if r.status == "ok") + " |",
+              "|---|" + "---|" * sum(r.status == "ok" for r in cols)]
+    for k in t["keys"]:
+        lines.append(f"| {label(k)} | " + " | ".join(
+            f"{os_respected_pct(r.rows, k):.1f}" for r in cols if r.status == "ok") + " |")
     notes = [f"- {r.title}: {r.status}: {r.error}" for r in cols if r.status != "ok"]
     if notes:
         lines += ["", *notes]
-    (out / f"table1_{protocol}.md").write_text("\n".join(lines) + "\n")
+    (out / f"{table}_{protocol}.md").write_text("\n".join(lines) + "\n")
 
-    with open(out / f"table1_{protocol}.csv", "w", newline="") as f:
+    with open(out / f"{table}_{protocol}.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["row", "method", "status", "mean_pct", "std_pct", "wilson_lo_pct",
-                    "wilson_hi_pct", "n", "paper", "best_learned"])
+        w.writerow(["row", "name", "method", "status", "mean_pct", "std_pct", "wilson_lo_pct",
+                    "wilson_hi_pct", "n", "os_respected_pct", "paper", "best_learned"])
         for k in t["keys"]:
             for r in cols:
-                st = t["stats"][k].get(r.method)
-                w.writerow([label(k), r.method, r.status] +
+                st = t["stats"][k].get(r.name)
+                w.writerow([label(k), r.name, r.method, r.status] +
                            ([f"{st['mean']:.4f}", f"{st['std']:.4f}", f"{st['wilson_lo']:.4f}",
-                             f"{st['wilson_hi']:.4f}", st["n"]] if st else ["", "", "", "", ""]) +
-                           [_paper(r.method, k, stages), t["best"][k] == r.method])
+                             f"{st['wilson_hi']:.4f}", st["n"], f"{os_respected_pct(r.rows, k):.4f}"]
+                            if st else ["", "", "", "", "", ""]) +
+                           [_paper(r.name, k, stages, paper), t["best"][k] == r.name])
 
     tex = ["\\begin{tabular}{l" + "c" * len(cols) + "}", "\\toprule",
            "\\textbf{Method} & " + " & ".join(f"\\textbf{{{r.title}}}" for r in cols) + " \\\\",
@@ -358,12 +440,12 @@ def write_table1(out: Path, protocol: str, results: list[MethodResult], stages, 
             if r.status != "ok":
                 cells.append(r.status)
                 continue
-            st = t["stats"][k][r.method]
+            st = t["stats"][k][r.name]
             body = f"{st['mean']:.2f} {{\\scriptstyle \\pm {st['std']:.2f}}}"
-            cells.append(f"$\\mathbf{{{body}}}$" if t["best"][k] == r.method else f"${body}$")
+            cells.append(f"$\\mathbf{{{body}}}$" if t["best"][k] == r.name else f"${body}$")
         tex.append(f"{label(k)} & " + " & ".join(cells) + " \\\\")
     tex += ["\\bottomrule", "\\end{tabular}"]
-    (out / f"table1_{protocol}.tex").write_text("\n".join(tex) + "\n")
+    (out / f"{table}_{protocol}.tex").write_text("\n".join(tex) + "\n")
 
 
 def write_failures(out: Path, protocol: str, results: list[MethodResult], stages) -> None:
@@ -429,16 +511,24 @@ def write_plots(out: Path, protocol: str, results: list[MethodResult], stages, s
 
 
 def write_outputs(out: Path, by_protocol: dict[str, list[MethodResult]], cfgs: dict[str, EvalConfig],
-                  profile: str) -> None:
+                  profile: str, table2: dict[str, list[MethodResult]] | None = None) -> None:
     out.mkdir(parents=True, exist_ok=True)
-    all_rows = []
+    all_rows, seen = [], set()
     for protocol, results in by_protocol.items():
         cfg = cfgs[protocol]
-        write_table1(out, protocol, results, cfg.stages, cfg.seeds)
-        write_failures(out, protocol, results, cfg.stages)
-        write_plots(out, protocol, results, cfg.stages, cfg.seeds)
-        for r in results:
-            all_rows += [{"method": r.method, "protocol": protocol, **row} for row in r.rows]
+        if results:  # Table 1 was asked for
+            write_table1(out, protocol, results, cfg.stages, cfg.seeds)
+            write_failures(out, protocol, results, cfg.stages)
+            write_plots(out, protocol, results, cfg.stages, cfg.seeds)
+        if table2 and table2.get(protocol):
+            write_table1(out, protocol, table2[protocol], cfg.stages, cfg.seeds, table="table2",
+                         paper=PAPER_TABLE2)
+        for r in results + (table2 or {}).get(protocol, []):
+            if (protocol, r.method, r.checkpoint) in seen:
+                continue  # a Table 2 column that is also a Table 1 column
+            seen.add((protocol, r.method, r.checkpoint))
+            all_rows += [{"method": r.method, "variant": r.name, "protocol": protocol, **row}
+                         for row in r.rows]
     if all_rows:
         fields = list(dict.fromkeys(k for row in all_rows for k in row))
         with open(out / "episodes.csv", "w", newline="") as f:
@@ -455,16 +545,19 @@ def write_outputs(out: Path, by_protocol: dict[str, list[MethodResult]], cfgs: d
         "start_seed": any_cfg.start_seed,
         "episode_specs_sha256": {p: hashlib.sha256(json.dumps(
             [spec_id(s) for s in trial_specs(c)]).encode()).hexdigest() for p, c in cfgs.items()},
-        "methods": {p: [{"method": r.method, "checkpoint": r.checkpoint,
-                         "checkpoint_sha256": (sha256_file(Path(r.checkpoint))
-                                               if r.checkpoint and Path(r.checkpoint).exists()
-                                               else None),
-                         "status": r.status, "error": r.error} for r in rs]
-                    for p, rs in by_protocol.items()},
+        "methods": {p: [_result_entry(r) for r in rs] for p, rs in by_protocol.items()},
+        "table2": {p: [_result_entry(r) for r in rs] for p, rs in (table2 or {}).items()},
         "libraries": {n: _version(md, n) for n in ("mujoco", "gymnasium", "torch", "numpy",
                                                    "stable-baselines3", "ompl", "dm-control")},
     }
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+
+
+def _result_entry(r: MethodResult) -> dict[str, Any]:
+    path = Path(r.checkpoint) if r.checkpoint else None
+    return {"name": r.name, "method": r.method, "checkpoint": r.checkpoint,
+            "checkpoint_sha256": sha256_file(path) if path and path.exists() else None,
+            "status": r.status, "error": r.error}
 
 
 def _version(md, name: str) -> str:
@@ -481,28 +574,52 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--profile", choices=sorted(PROFILES), default="quick")
     p.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS),
                    help="registered method names (default: the paper's columns and the ceiling)")
-    p.add_argument("--checkpoint", action="append", default=[], metavar="METHOD=PATH",
-                   help="use PATH for METHOD instead of the shipped checkpoint (repeatable)")
+    p.add_argument("--checkpoint", action="append", default=[], metavar="NAME=PATH",
+                   help="use PATH for method or Table 2 variant NAME instead of the shipped "
+                        "checkpoint (repeatable)")
     p.add_argument("--protocols", nargs="+", choices=("feasible", "all"))
     p.add_argument("--stages", type=int, nargs="+", default=[1, 2, 3])
     p.add_argument("--oppositions", nargs="+", default=os_names())
     p.add_argument("--seeds", type=int, nargs="+")
     p.add_argument("--trials", type=int, help="trials per OS per stage per seed")
+    p.add_argument("--tables", type=int, nargs="+", choices=(1, 2), default=[1, 2],
+                   help="which tables (2: the ablation variants; unshipped ones are listed as "
+                        "not available)")
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--backend", choices=("pool", "ray"), default="pool",
+                   help="pool: local worker processes; ray: the same trials as Ray tasks "
+                        "(identical rows)")
+    p.add_argument("--ray-address", default=None,
+                   help="Ray cluster for --backend ray (default: a local ray.init(num_cpus=workers))")
     p.add_argument("--out", type=Path, default=Path("runs/tables"))
     p.add_argument("--no-progress", action="store_true")
     return p
 
 
-def checkpoints_for(methods, overrides: list[str]) -> dict[str, Path | None]:
+def parse_overrides(overrides: list[str]) -> dict[str, Path]:
+    """``NAME=PATH`` items; NAME is a registered method or a Table 2 variant."""
     from modex_policies.core.registry import get_method
 
+    variants = {v.name for v in TABLE2}
     given = {}
     for item in overrides:
         name, sep, path = item.partition("=")
         if not sep or not path:
-            raise ValueError(f"--checkpoint takes METHOD=PATH, got {item!r}")
-        given[get_method(name).name] = Path(path)
+            raise ValueError(f"--checkpoint takes NAME=PATH, got {item!r}")
+        given[name if name in variants else get_method(name).name] = Path(path)
+    return given
+
+
+def table2_checkpoints(overrides: list[str]) -> list[tuple[Variant, Path]]:
+    """Table 2's columns with their checkpoints (an override replaces the shipped path)."""
+    given = parse_overrides(overrides)
+    return [(v, given.get(v.name, REPO / v.checkpoint)) for v in TABLE2]
+
+
+def checkpoints_for(methods, overrides: list[str]) -> dict[str, Path | None]:
+    from modex_policies.core.registry import get_method
+
+    given = parse_overrides(overrides)
     out = {}
     for m in methods:
         spec = get_method(m)  # unknown names fail here, listing the registered ones
@@ -520,20 +637,27 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     prof = PROFILES[args.profile]
     try:
-        ckpts = checkpoints_for(args.methods, args.checkpoint)
+        ckpts = checkpoints_for(args.methods, args.checkpoint) if 1 in args.tables else {}
+        variants = table2_checkpoints(args.checkpoint) if 2 in args.tables else []
+        base = EvalConfig(stages=tuple(args.stages), oppositions=tuple(args.oppositions),
+                          trials_per_os=args.trials or prof.trials_per_os,
+                          seeds=tuple(args.seeds or prof.seeds), workers=args.workers,
+                          backend=args.backend, ray_address=args.ray_address,
+                          show_progress=not args.no_progress)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    base = EvalConfig(stages=tuple(args.stages), oppositions=tuple(args.oppositions),
-                      trials_per_os=args.trials or prof.trials_per_os,
-                      seeds=tuple(args.seeds or prof.seeds), workers=args.workers,
-                      show_progress=not args.no_progress)
     cfgs = {p: replace(base, protocol=p) for p in (args.protocols or prof.protocols)}
-    by_protocol = {p: [evaluate_method(m, c, cfg, args.out / "cache") for m, c in ckpts.items()]
+    cache = args.out / "cache"
+    by_protocol = {p: [evaluate_method(m, c, cfg, cache) for m, c in ckpts.items()]
                    for p, cfg in cfgs.items()}
-    write_outputs(args.out, by_protocol, cfgs, args.profile)
+    table2 = {p: [evaluate_method(v.method, c, cfg, cache, name=v.name, title=v.title)
+                  for v, c in variants] for p, cfg in cfgs.items()} if variants else None
+    write_outputs(args.out, by_protocol, cfgs, args.profile, table2)
     for p in cfgs:
-        print((args.out / f"table1_{p}.md").read_text())
+        for t in ("table1", "table2"):
+            if (args.out / f"{t}_{p}.md").exists():
+                print((args.out / f"{t}_{p}.md").read_text())
     print(f"tables, failure breakdowns, plots, episodes.csv and manifest.json in {args.out}")
     return 0
 

@@ -287,6 +287,7 @@ class SeqGraspEnv(gym.Env):
             "os_respected": ev["os_respected"],
             "target_dz": ev["target_dz"],
             "lift_score": ev["lift_score"],
+            "hand_table": ev["hand_table"],
             "stage": ep.stage,
             "opposition": ep.opposition,
             "history": list(ep.history),

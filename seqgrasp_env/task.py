@@ -250,6 +250,7 @@ class SeqGraspTask:
             "target_held": target_in_hand,
             "target_dz": dz,
             "lift_score": lift,
+            "hand_table": bool(c.hand_table),
             # The grasp uses the commanded OS: every OS part touches the target, no other finger.
             "os_respected": bool(part_contact.all() and not off_os_contact),
         }

@@ -219,3 +219,20 @@ def test_os_respected_flags_a_grasp_with_the_wrong_fingers(env):
     for a in scripted_actions(plan, start):
         _, _, _, _, info = env.step(a.astype(np.float32))
     assert info["is_success"] and not info["os_respected"]
+
+
+def test_hand_table_contact_is_reported_in_info(env):
+    """info["hand_table"] (what the benchmark's hand-table failure category counts): False at
+    the home posture, True once the hand is driven down into the table away from the object."""
+    _, info = env.reset(seed=5, options={"opposition": "f1", "object": "sphere_s"})
+    assert info["hand_table"] is False
+    target = env.unwrapped.task.ep.start_action.astype(np.float32).copy()
+    u = env.unwrapped
+    obj = u.physics.slot_pos(u.task.ep.target_slot)
+    target[:2] = [obj[0], obj[1] + (0.2 if obj[1] < 0 else -0.2)]  # 20 cm beside the object
+    target[2] = -0.05  # below the table top
+    contact = []
+    for _ in range(60):
+        _, _, _, _, info = env.step(target)
+        contact.append(info["hand_table"])
+    assert any(contact) and info["reward_raw_avoid"] > 0

@@ -3,6 +3,7 @@ resumes after a kill (torn last line included) without re-running finished trial
 the key re-evaluates, and a method that raises is reported as failed while the others complete."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -34,7 +35,7 @@ SWEEP = ["--stages", "1", "--oppositions", "f1", "--trials", "2", "--workers", "
 def test_tiny_sweep_files_cache_and_failures(tmp_path, capsys):
     out = tmp_path / "t"
     assert tables.main(["--methods", "expert", "test-raises", "test-missing-class", "modex",
-                        "--out", str(out), *SWEEP]) == 0
+                        "--tables", "1", "--out", str(out), *SWEEP]) == 0
     for name in ("table1_feasible.md", "table1_feasible.csv", "table1_feasible.tex",
                  "failures_feasible.md", "heatmap_feasible.png", "bars_feasible.png",
                  "episodes.csv", "manifest.json"):
@@ -44,6 +45,8 @@ def test_tiny_sweep_files_cache_and_failures(tmp_path, capsys):
     assert "Raises: failed: RuntimeError: this policy always fails" in md
     assert "Missing: failed:" in md
     assert "MoDex: not available" in md  # no shipped MoDex checkpoint
+    assert "OS respected %" in md
+    assert not (out / "table2_feasible.md").exists()
     rows = (out / "table1_feasible.csv").read_text().splitlines()
     assert len(rows) == 1 + 2 * 4  # header + (stage 1, average) x 4 methods
     episodes = (out / "episodes.csv").read_text().splitlines()
@@ -52,8 +55,43 @@ def test_tiny_sweep_files_cache_and_failures(tmp_path, capsys):
     assert manifest["context"]["feasible"]["manifest"] and manifest["trials_per_os"] == 2
     # Re-running evaluates nothing: every trial comes from the cache.
     capsys.readouterr()
-    assert tables.main(["--methods", "expert", "--out", str(out), *SWEEP]) == 0
+    assert tables.main(["--methods", "expert", "--tables", "1", "--out", str(out), *SWEEP]) == 0
     assert "2 of 2 trials cached, 0 to run" in capsys.readouterr().out
+
+
+def test_table2_columns_are_the_papers_ablations(tmp_path):
+    """Table 2: MoDex-BC from its checkpoint, every variant without a checkpoint listed as not
+    available, the paper's ablation numbers beside ours."""
+    out = tmp_path / "t2"
+    missing = [f"--checkpoint={v.name}={tmp_path / 'none.safetensors'}"
+               for v in tables.TABLE2 if v.name != "modex-bc"]
+    assert tables.main(["--tables", "2", "--out", str(out), *missing, "--stages", "1",
+                        "--oppositions", "f1", "--trials", "1", "--workers", "1",
+                        "--no-progress"]) == 0
+    md = (out / "table2_feasible.md").read_text()
+    assert "Table 2 (ablations)" in md and "(57.08 ± 2.57)" in md  # the paper's MoDex-BC
+    for v in tables.TABLE2[1:]:
+        assert f"- {v.title}: not available" in md
+    assert not (out / "table1_feasible.md").exists()
+    rows = (out / "table2_feasible.csv").read_text().splitlines()
+    assert len(rows) == 1 + 2 * len(tables.TABLE2)
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert [e["name"] for e in manifest["table2"]["feasible"]] == [v.name for v in tables.TABLE2]
+
+
+def test_ray_backend_gives_the_local_rows(tmp_path):
+    """The same specs as Ray tasks (a local ray.init) give the rows of local workers."""
+    pytest.importorskip("ray", reason="the bench extra (ray) is not installed")
+    from modex_policies.core.evaluate import EvalConfig
+
+    cfg = EvalConfig(stages=(1,), oppositions=("f1", "f3"), trials_per_os=1, seeds=(0,),
+                     workers=1, show_progress=False)
+    local = tables.evaluate_method("expert", None, cfg, tmp_path / "local")
+    remote = tables.evaluate_method("expert", None, replace(cfg, backend="ray", workers=2),
+                                    tmp_path / "ray")
+    assert local.status == remote.status == "ok", (local.error, remote.error)
+    key = tables.spec_id
+    assert sorted(local.rows, key=key) == sorted(remote.rows, key=key)
 
 
 def test_resume_after_a_kill_runs_only_the_missing_trials(tmp_path, capsys):
@@ -90,7 +128,11 @@ def test_failure_kinds_and_bad_arguments(tmp_path):
     assert tables.failure_kind({**base, "note": "planner_failure: x"}) == "planner failure"
     assert tables.failure_kind({**base, "held_all": False}) == "held object dropped"
     assert tables.failure_kind(base) == "target not lifted"
-    assert tables.failure_kind({**base, "target_dz": 0.05}).startswith("target lifted")
+    assert tables.failure_kind({**base, "hand_table_steps": 3}) == "hand-table collision"
+    assert tables.failure_kind({**base, "target_held": True, "os_respected": False}) == "wrong fingers"
+    assert tables.failure_kind({**base, "target_held": True, "os_respected": True}) == "target not lifted"
+    lifted = {**base, "target_dz": 0.05, "hand_table_steps": 3, "target_held": True}
+    assert tables.failure_kind(lifted).startswith("timeout")
     assert tables.main(["--checkpoint", "modex-bc", "--out", str(tmp_path)]) == 2
     with pytest.raises(ValueError, match="unknown method"):
         tables.checkpoints_for(["no-such-method"], [])

@@ -55,7 +55,7 @@ from seqgrasp_env.protocol import PROTOCOLS, feasible_histories
 PolicyFactory = Callable[[], Any]  # () -> modex_policies.core.interface.Policy
 EnvFactory = Callable[[int], Any]  # stage -> gymnasium.Env
 #: Where trials run: worker processes, or batched on gymnasium.vector envs.
-BACKENDS = ("pool", "vector")
+BACKENDS = ("pool", "vector", "ray")
 
 
 @dataclass
@@ -77,8 +77,13 @@ class EvalConfig:
             ``"vector"`` (``num_envs`` envs in a ``gymnasium.vector.AsyncVectorEnv``, one
             batched ``policy.act_batch`` per step; the policy RNG is seeded once per stage, so
             outcomes are reproducible for a given ``num_envs`` but not equal to ``pool``'s).
+            ``"ray"``: the same per-trial tasks as ``pool`` on ``workers`` Ray actors
+            (``ray.util.ActorPool``), so its rows equal ``pool``'s for the same specs; a local
+            ``ray.init(num_cpus=workers)`` unless ``ray_address`` names a cluster.
         num_envs: envs of the ``vector`` backend (one per core is a good start).
-        torch_threads: torch threads per worker (pool) or of this process (vector).
+        ray_address: the ``ray`` backend's cluster (``ray.init(address=...)``, e.g. ``"auto"``
+            or ``"ray://head:10001"``); None starts a local Ray with ``workers`` CPUs.
+        torch_threads: torch threads per worker (pool, ray) or of this process (vector).
         env_kwargs: extra ``gymnasium.make`` keyword arguments.
         protocol: ``"feasible"`` or ``"all"`` (how stage 2/3 start states are drawn, above).
         bank: where stage 2/3 start states come from: ``"evaluation"`` (default; the packaged
@@ -99,6 +104,7 @@ class EvalConfig:
     workers: int = 2
     backend: str = "pool"
     num_envs: int = 2
+    ray_address: str | None = None
     torch_threads: int = 1
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     protocol: str = "feasible"
@@ -216,13 +222,15 @@ def run_trial(policy, env, spec: TrialSpec) -> dict[str, Any]:
         obs, info = env.reset(seed=spec.env_seed, options=trial_options(spec))
     except ValueError as e:
         return invalid_row(spec, e)
-    steps, done = 0, False
+    steps, table_steps, done = 0, 0, False
     while not done:
         obs, _, terminated, truncated, info = env.step(policy.act(obs))
         steps += 1
+        table_steps += bool(info.get("hand_table", False))
         done = terminated or truncated
     # A policy may say how its trial went beyond success (SeqDiffuser: grasp vs planner failure).
-    return outcome_row(spec, info, steps, note=str(getattr(policy, "trial_note", "")))
+    return outcome_row(spec, info, steps, note=str(getattr(policy, "trial_note", "")),
+                       hand_table_steps=table_steps)
 
 
 def trial_options(spec: TrialSpec) -> dict[str, Any]:
@@ -234,9 +242,10 @@ def trial_options(spec: TrialSpec) -> dict[str, Any]:
 
 
 def outcome_row(spec: TrialSpec, final_info: dict[str, Any], steps: int,
-                note: str = "") -> dict[str, Any]:
+                note: str = "", hand_table_steps: int | None = None) -> dict[str, Any]:
     """One ``episodes.csv`` row: success is ``info["is_success"]`` at the trial's final step;
-    ``note`` is the policy's ``trial_note`` (e.g. SeqDiffuser's planner failure), if any."""
+    ``note`` is the policy's ``trial_note`` (e.g. SeqDiffuser's planner failure), if any;
+    ``hand_table_steps`` counts the steps with a hand-table contact (``info["hand_table"]``)."""
     held = np.asarray(final_info.get("held", []), dtype=bool)
     return {**asdict(spec), "valid": True, "success": bool(final_info.get("is_success", False)),
             "os_respected": bool(final_info.get("os_respected", False)), "steps": steps,
@@ -246,14 +255,15 @@ def outcome_row(spec: TrialSpec, final_info: dict[str, Any], steps: int,
             "target_dz": (None if final_info.get("target_dz") is None
                           else float(final_info["target_dz"])),
             "target_held": bool(final_info.get("target_held", False)),
-            "held_all": bool(held.all()) if held.size else True}
+            "held_all": bool(held.all()) if held.size else True,
+            "hand_table_steps": hand_table_steps}
 
 
 def invalid_row(spec: TrialSpec, error: Exception | str) -> dict[str, Any]:
     """A trial whose env refused its reset options (e.g. no compatible start state)."""
     return {**asdict(spec), "valid": False, "success": False, "os_respected": False, "steps": 0,
             "error": str(error), "note": "", "target_dz": None, "target_held": False,
-            "held_all": False}
+            "held_all": False, "hand_table_steps": None}
 
 
 # ---- workers ------------------------------------------------------------------------------
@@ -475,6 +485,8 @@ class EvalRunner:
                 return run_vector_trials(policy_factory, self.env_factory, list(specs),
                                          self.config.num_envs, self.config.torch_threads,
                                          on_trial=done)
+            if self.config.backend == "ray":
+                return self._run_ray(policy_factory, list(specs), done)
             return self._run_pool(policy_factory, list(specs), done)
         finally:
             bar.close()
@@ -500,6 +512,50 @@ class EvalRunner:
                 results.append(fut.result())
                 done(results[-1])
         return results
+
+
+    def _run_ray(self, policy_factory: PolicyFactory, specs: list[TrialSpec],
+                 done: Callable[[dict], None]) -> list[dict]:
+        """The pool backend's tasks on Ray actors: each actor holds one policy and its envs
+        (``_init_worker``) and runs ``_worker_trial`` per spec; ``ActorPool`` hands out specs."""
+        try:
+            import ray
+            from ray.util import ActorPool
+        except ImportError as e:
+            raise RuntimeError("the ray backend needs ray: pip install 'seqgrasp[bench]'") from e
+        cfg = self.config
+        started = not ray.is_initialized()
+        if started:
+            if cfg.ray_address is None:
+                ray.init(num_cpus=max(cfg.workers, 1), include_dashboard=False,
+                         log_to_driver=False, configure_logging=False)
+            else:
+                ray.init(address=cfg.ray_address, log_to_driver=False)
+        n = max(1, min(cfg.workers, len(specs)))
+        actor = ray.remote(num_cpus=1)(_RayTrialWorker)
+        actors = [actor.remote(policy_factory, self.env_factory, cfg.torch_threads)
+                  for _ in range(n)]
+        results = []
+        try:
+            for row in ActorPool(actors).map_unordered(lambda a, spec: a.run.remote(spec), specs):
+                results.append(row)
+                done(row)
+        finally:
+            for a in actors:
+                ray.kill(a)
+            if started:
+                ray.shutdown()
+        return results
+
+
+class _RayTrialWorker:
+    """A Ray actor running trials like a pool worker process (same initialiser, same trial)."""
+
+    def __init__(self, policy_factory: PolicyFactory, env_factory: EnvFactory, torch_threads: int):
+        _init_worker(policy_factory, env_factory, torch_threads)
+
+    def run(self, spec: TrialSpec) -> dict[str, Any]:
+        return _worker_trial(spec)
 
 
 # ---- vector backend -----------------------------------------------------------------------
@@ -603,6 +659,7 @@ def _run_stage_group(envs, policy, group: list[TrialSpec], record) -> None:
     pending = list(reversed(group))  # pop() takes them in protocol order
     current: list[TrialSpec | None] = [None] * n
     steps = np.zeros(n, dtype=np.int64)
+    table_steps = np.zeros(n, dtype=np.int64)
     obs = None
 
     def start(slots: np.ndarray):
@@ -630,6 +687,7 @@ def _run_stage_group(envs, policy, group: list[TrialSpec], record) -> None:
             if started:
                 policy.reset(env_ids=started)
                 steps[started] = 0
+                table_steps[started] = 0
             todo = refused
 
     start(np.arange(n))
@@ -641,9 +699,10 @@ def _run_stage_group(envs, policy, group: list[TrialSpec], record) -> None:
             if spec is None:
                 continue
             steps[i] += 1
+            table_steps[i] += bool(_info_at(infos, "hand_table", i, False))
             if terminated[i] or truncated[i]:
                 final = {k: _info_at(infos, k, i, False) for k in ("is_success", "os_respected")}
-                record(outcome_row(spec, final, int(steps[i])))
+                record(outcome_row(spec, final, int(steps[i]), hand_table_steps=int(table_steps[i])))
                 current[i] = None
                 ended.append(i)
         if ended and pending:
@@ -677,7 +736,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="refuse to report if any trial could not run (the paper profile)")
     p.add_argument("--backend", choices=BACKENDS, default="pool",
                    help="pool: trials spread over --workers processes (bit-reproducible for any "
-                        "worker count); vector: --num-envs envs in a gymnasium AsyncVectorEnv")
+                        "worker count); vector: --num-envs envs in a gymnasium AsyncVectorEnv; "
+                        "ray: pool's trials as Ray tasks (--ray-address for a cluster)")
+    p.add_argument("--ray-address", default=None,
+                   help="Ray cluster address for --backend ray (default: a local ray.init)")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--num-envs", type=int, default=2)
     p.add_argument("--title", default=None,
@@ -695,7 +757,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = EvalConfig(horizon=args.horizon, stages=args.stages, oppositions=args.oppositions,
                          trials_per_os=args.trials, seeds=args.seeds, workers=args.workers,
                          backend=args.backend, num_envs=args.num_envs,
-                         protocol=args.protocol, bank=args.bank, strict=args.strict,
+                         ray_address=args.ray_address, protocol=args.protocol, bank=args.bank, strict=args.strict,
                          show_progress=not args.no_progress)
         if (args.checkpoint is None) == (args.method is None):
             raise ValueError("give exactly one of --checkpoint PATH or --method NAME")
