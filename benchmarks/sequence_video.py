@@ -1,0 +1,169 @@
+"""``python -m benchmarks.sequence_video``: a learned policy through a full 3-object sequence in
+SeqGrasp-Sequence-v0, as a video, with that sequence's success rate over 20 seeds beside it.
+
+    python -m benchmarks.sequence_video                                   # shipped MoDex, else MoDex-BC
+    python -m benchmarks.sequence_video --checkpoint runs/x/policy.safetensors --out runs/video
+
+**The fixed rule (no cherry-picking).** The sequence is the first feasible stage-3 sequence of
+the evaluation protocol, ``FEASIBLE_STAGE3[0]`` = f2 -> f1 -> f3 (also the expert's most
+reliable triple, docs/expert_success.md); the seeds are the first 20 evaluation seeds,
+100000 .. 100019 (objects and poses drawn by the seed); the video is seed 100000, whatever its
+outcome. Every seed is played once without rendering; the filmed replay of seed 100000 must
+reproduce its outcome (it is the same seeded episode), else the script fails.
+
+The policy is the shipped MoDex checkpoint when one exists, otherwise the shipped MoDex-BC
+(the README says which one the video shows). Frames come from a free camera that follows the
+palm at 55 cm, so the fingers are visible; each frame is labelled with the OS sequence, the
+stage and the number of objects held. Writes ``OUT/sequence_<method>.mp4`` and
+``OUT/sequence_<method>.md`` (the rule, the per-seed outcomes, the rate with a Wilson 95 % interval).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+#: The fixed rule (module docstring).
+RULE_SEQUENCE_INDEX = 0
+RULE_SEEDS = tuple(range(100_000, 100_020))
+CANDIDATES = ("checkpoints/modex_cpu.safetensors", "checkpoints/modex_bc_cpu.safetensors")
+
+
+def default_checkpoint() -> Path:
+    for c in CANDIDATES:
+        if (REPO / c).exists():
+            return REPO / c
+    raise FileNotFoundError(f"none of the shipped checkpoints {CANDIDATES} exists")
+
+
+def play(checkpoint: str, seed: int, sequence: tuple[str, ...], film: bool = False,
+         size: tuple[int, int] = (480, 360)) -> tuple[dict, list[np.ndarray]]:
+    """One seeded sequence episode; with ``film``, the labelled frames."""
+    import gymnasium as gym
+
+    import seqgrasp_env  # noqa: F401
+    from modex_policies.core.checkpoint import load_policy
+    from modex_policies.core.evaluate import seed_everything
+    from seqgrasp_env.sequence import run_sequence
+
+    import torch
+
+    torch.set_num_threads(1)
+    policy = load_policy(checkpoint)
+    env = gym.make("SeqGrasp-Sequence-v0")
+    frames: list[np.ndarray] = []
+    cam = renderer = None
+    if film:
+        import mujoco
+
+        from seqgrasp_env.env import _offscreen_renderer
+
+        base = env.unwrapped
+        renderer = _offscreen_renderer(base.model, size[1], size[0])
+        cam = mujoco.MjvCamera()
+        cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+        cam.distance, cam.azimuth, cam.elevation = 0.55, 135.0, -25.0
+        cam.lookat[:] = base.physics.palm_centre()
+
+    def on_step(obs, info):
+        if not film:
+            return
+        base = env.unwrapped
+        # follow the palm, smoothed so the view does not shake with every finger motion
+        cam.lookat[:] = 0.8 * np.asarray(cam.lookat) + 0.2 * base.physics.palm_centre()
+        renderer.update_scene(base.data, camera=cam)
+        frames.append(label(renderer.render().copy(), info))
+
+    seed_everything(seed)
+    result = run_sequence(env, policy, seed=seed, options={"sequence": list(sequence)},
+                          on_step=on_step)
+    env.close()
+    return result, frames
+
+
+def label(frame: np.ndarray, info: dict) -> np.ndarray:
+    from PIL import Image, ImageDraw, ImageFont
+
+    img = Image.fromarray(frame)
+    draw = ImageDraw.Draw(img)
+    font = ImageFont.load_default(size=15)
+    seq = " -> ".join(f"[{o}]" if k == info["stage"] - 1 else o
+                      for k, o in enumerate(info["sequence"]))
+    held = int(info["stages_completed"])
+    text = f"OS sequence {seq}   stage {info['stage']}   objects held {held}/3"
+    if info["end_reason"]:
+        text += f"   {info['end_reason'].upper()}"
+    draw.rectangle([0, 0, img.width, 22], fill=(0, 0, 0))
+    draw.text((6, 3), text, fill=(255, 255, 255), font=font)
+    return np.asarray(img)
+
+
+def wilson(k: int, n: int) -> tuple[float, float]:
+    from modex_policies.core.evaluate import wilson_interval
+
+    return wilson_interval(k, n)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.sequence_video",
+                                description=__doc__.splitlines()[0])
+    p.add_argument("--checkpoint", type=Path, help="default: shipped MoDex, else MoDex-BC")
+    p.add_argument("--out", type=Path, default=Path("runs/tables"))
+    p.add_argument("--workers", type=int, default=2)
+    args = p.parse_args(argv)
+    from modex_policies.core.checkpoint import load_policy
+    from seqgrasp_env.protocol import FEASIBLE_STAGE3
+    from seqgrasp_env.expert.demo import write_video
+
+    try:
+        ckpt = args.checkpoint or default_checkpoint()
+        method = load_policy(ckpt).method
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    sequence = FEASIBLE_STAGE3[RULE_SEQUENCE_INDEX]
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max(1, args.workers)) as pool:
+        results = list(pool.map(play, [str(ckpt)] * len(RULE_SEEDS), RULE_SEEDS,
+                                [sequence] * len(RULE_SEEDS)))
+    outcomes = [r for r, _ in results]
+    filmed, frames = play(str(ckpt), RULE_SEEDS[0], sequence, film=True)
+    if filmed != outcomes[0]:
+        raise RuntimeError(f"the filmed replay of seed {RULE_SEEDS[0]} differs from its run: "
+                           f"{filmed} vs {outcomes[0]}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    video = write_video(frames, args.out / f"sequence_{method}.mp4", fps=20)
+    wall = time.perf_counter() - t0
+    n = len(outcomes)
+    counts = [sum(o["stages_completed"] >= k for o in outcomes) for k in (1, 2, 3)]
+    lines = [f"# {method}: full sequence {' -> '.join(sequence)} in SeqGrasp-Sequence-v0", "",
+             f"Checkpoint `{Path(ckpt).name}`. Rule: sequence FEASIBLE_STAGE3[{RULE_SEQUENCE_INDEX}], "
+             f"seeds {RULE_SEEDS[0]}..{RULE_SEEDS[-1]}, video = seed {RULE_SEEDS[0]} "
+             f"(stages completed: {outcomes[0]['stages_completed']}, {outcomes[0]['end_reason']}). "
+             f"Wall time {wall:.0f} s.", "",
+             "| objects held at the end | seeds | % | Wilson 95 % |", "|---|---|---|---|"]
+    for k, c in zip((1, 2, 3), counts):
+        lo, hi = wilson(c, n)
+        lines.append(f"| >= {k} | {c}/{n} | {100 * c / n:.0f} | {100 * lo:.0f}-{100 * hi:.0f} |")
+    lines += ["", "| seed | objects | stages completed | end |", "|---|---|---|---|"]
+    lines += [f"| {s} | {', '.join(str(x) for x in o['objects'])} | {o['stages_completed']} | "
+              f"{o['end_reason']} |" for s, o in zip(RULE_SEEDS, outcomes)]
+    report = args.out / f"sequence_{method}.md"
+    report.write_text("\n".join(lines) + "\n")
+    (args.out / f"sequence_{method}.json").write_text(json.dumps(
+        {"checkpoint": str(ckpt), "sequence": sequence, "seeds": RULE_SEEDS,
+         "outcomes": outcomes, "wall_s": wall}, indent=2) + "\n")
+    print("\n".join(lines[:9]))
+    print(f"wrote {video} and {report}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
