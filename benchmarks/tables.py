@@ -34,7 +34,11 @@ listed as *not available*.
 (``--backend ray``: a local ``ray.init(num_cpus=workers)``, or ``--ray-address`` for a
 cluster). Trials are seeded per trial, so both give identical rows for the same specs.
 
-Not here yet (issue #13): the README video.
+**Full sequence** (``--sequences N`` per seed; paper profile 20): every Table 1 method through
+whole 3-object episodes of SeqGrasp-Sequence-v0 (:mod:`benchmarks.full_sequence`), written as
+``full_sequence.{md,csv}`` (% ending with >= 1, 2, 3 objects grasped), cached the same way.
+
+The README video: ``python -m benchmarks.sequence_video``.
 """
 
 from __future__ import annotations
@@ -118,13 +122,16 @@ class Profile:
     trials_per_os: int
     seeds: tuple[int, ...]
     protocols: tuple[str, ...]
+    sequences: int  # full-sequence trials per seed (benchmarks/full_sequence.py)
 
 
 PROFILES = {
     # A few minutes on 2 cores: 2 trials per OS and stage, one seed, the headline protocol.
-    "quick": Profile(trials_per_os=2, seeds=(0,), protocols=("feasible",)),
-    # The paper's protocol: 20 trials per OS per stage per evaluation seed, 3 seeds.
-    "paper": Profile(trials_per_os=20, seeds=(0, 1, 2), protocols=("feasible", "all")),
+    "quick": Profile(trials_per_os=2, seeds=(0,), protocols=("feasible",), sequences=0),
+    # The paper's protocol: 20 trials per OS per stage per evaluation seed, 3 seeds; and 20
+    # full sequences per seed (each feasible sequence twice), beyond the paper.
+    "paper": Profile(trials_per_os=20, seeds=(0, 1, 2), protocols=("feasible", "all"),
+                     sequences=20),
 }
 
 
@@ -182,8 +189,10 @@ def spec_id(spec: TrialSpec | dict) -> str:
 
 
 # ---------------------------------------------------------------------------- cache file
-def read_cache(path: Path) -> dict[str, dict[str, Any]]:
-    """Rows of a cache file by spec id; a torn last line (a kill mid-write) is skipped."""
+def read_cache(path: Path, key=None) -> dict[str, dict[str, Any]]:
+    """Rows of a cache file by spec id (``key(row)``, default :func:`spec_id`); a torn last
+    line (a kill mid-write) is skipped."""
+    key = key or spec_id
     rows: dict[str, dict[str, Any]] = {}
     if not path.exists():
         return rows
@@ -192,7 +201,7 @@ def read_cache(path: Path) -> dict[str, dict[str, Any]]:
             row = json.loads(line)
         except json.JSONDecodeError:
             continue  # only the last line can be torn: it is written again
-        rows[spec_id(row)] = row
+        rows[key(row)] = row
     return rows
 
 
@@ -272,6 +281,85 @@ def evaluate_method(method: str, checkpoint: Path | None, cfg: EvalConfig, cache
         result.status, result.error = "failed", f"{type(e).__name__}: {e}"
         log(f"{title} ({cfg.protocol}) FAILED: {result.error}")
     return result
+
+
+def evaluate_sequences(method: str, checkpoint: Path | None, seeds, per_seed: int, workers: int,
+                       cache_dir: Path, log=print) -> MethodResult:
+    """The method's full-sequence trials (SeqGrasp-Sequence-v0), cached like Table 1's."""
+    from benchmarks.full_sequence import run_sequence_trials, sequence_spec_id, sequence_specs
+    from modex_policies.core.registry import get_method
+    from seqgrasp_env.data.manifest import manifest_id
+    from seqgrasp_env.sequence import DEFAULT_HOLD_STEPS
+
+    import seqgrasp_env
+
+    title = get_method(method).title
+    result = MethodResult(method, title, None if checkpoint is None else str(checkpoint))
+    if checkpoint is not None and not checkpoint.exists():
+        result.status, result.error = "not available", f"checkpoint {checkpoint} missing"
+        return result
+    try:
+        _, factory = policy_factory(method, checkpoint)
+        ckpt_sha = "none" if checkpoint is None else sha256_file(checkpoint)
+        context = {"cache_format": CACHE_FORMAT, "kind": "full-sequence",
+                   "env_id": "SeqGrasp-Sequence-v0", "hold_steps": DEFAULT_HOLD_STEPS,
+                   "manifest": manifest_id(), "seqgrasp_version": seqgrasp_env.__version__,
+                   "commit": package_commit()}
+        path = cache_dir / f"{method}-seq-{cache_key(method, ckpt_sha, context)}.jsonl"
+        specs = sequence_specs(seeds, per_seed)
+        cached = read_cache(path, sequence_spec_id)
+        todo = [sp for sp in specs if sequence_spec_id(sp) not in cached]
+        log(f"{title} (full sequence): {len(specs) - len(todo)} of {len(specs)} cached, "
+            f"{len(todo)} to run")
+        if todo:
+            writer = CacheWriter(path)
+            try:
+                run_sequence_trials(factory, todo, workers, writer)
+            finally:
+                writer.close()
+            cached = read_cache(path, sequence_spec_id)
+        result.rows = [cached[sequence_spec_id(sp)] for sp in specs]
+    except Exception as e:  # noqa: BLE001 - one failing method must not stop the table
+        result.status, result.error = "failed", f"{type(e).__name__}: {e}"
+        log(f"{title} (full sequence) FAILED: {result.error}")
+    return result
+
+
+def write_full_sequence(out: Path, results: list[MethodResult], seeds) -> None:
+    """``OUT/full_sequence.{md,csv}``: % of sequences with >= 1, 2, 3 objects grasped."""
+    from benchmarks.full_sequence import held_stats
+
+    ok = [r for r in results if r.status == "ok"]
+    lines = ["Full sequence (SeqGrasp-Sequence-v0, stages 1 -> 2 -> 3 in one episode, the ten "
+             "feasible sequences in turn): % of episodes ending with at least k objects grasped "
+             f"and handed over (mean ± std over {len(seeds)} seed(s); Wilson 95 % pooled).", "",
+             "| | " + " | ".join(r.title for r in results) + " |",
+             "|---|" + "---|" * len(results)]
+    for k in (1, 2, 3):
+        cells = []
+        for r in results:
+            if r.status != "ok":
+                cells.append(r.status)
+                continue
+            st = held_stats(r.rows, seeds, k)
+            cells.append(f"{st['mean']:.1f} ± {st['std']:.1f} [{st['wilson_lo']:.0f}-"
+                         f"{st['wilson_hi']:.0f}]")
+        lines.append(f"| >= {k} held | " + " | ".join(cells) + " |")
+    if ok:
+        lines.append("| episodes | " + " | ".join(str(len(r.rows)) if r.status == "ok" else ""
+                                                  for r in results) + " |")
+    notes = [f"- {r.title}: {r.status}: {r.error}" for r in results if r.status != "ok"]
+    (out / "full_sequence.md").write_text("\n".join(lines + ([""] + notes if notes else [])) + "\n")
+    with open(out / "full_sequence.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["method", "status", "k_held", "mean_pct", "std_pct", "wilson_lo_pct",
+                    "wilson_hi_pct", "n"])
+        for r in results:
+            for k in (1, 2, 3):
+                st = held_stats(r.rows, seeds, k) if r.status == "ok" else None
+                w.writerow([r.method, r.status, k] + ([f"{st['mean']:.4f}", f"{st['std']:.4f}",
+                            f"{st['wilson_lo']:.4f}", f"{st['wilson_hi']:.4f}", st["n"]]
+                           if st else ["", "", "", "", ""]))
 
 
 # ---------------------------------------------------------------------------- aggregation
@@ -585,6 +673,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tables", type=int, nargs="+", choices=(1, 2), default=[1, 2],
                    help="which tables (2: the ablation variants; unshipped ones are listed as "
                         "not available)")
+    p.add_argument("--sequences", type=int,
+                   help="full-sequence trials (SeqGrasp-Sequence-v0) per seed for the Table 1 "
+                        "methods; 0: none (profile default: quick 0, paper 20)")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--backend", choices=("pool", "ray"), default="pool",
                    help="pool: local worker processes; ray: the same trials as Ray tasks "
@@ -654,6 +745,12 @@ def main(argv: list[str] | None = None) -> int:
     table2 = {p: [evaluate_method(v.method, c, cfg, cache, name=v.name, title=v.title)
                   for v, c in variants] for p, cfg in cfgs.items()} if variants else None
     write_outputs(args.out, by_protocol, cfgs, args.profile, table2)
+    n_seq = prof.sequences if args.sequences is None else args.sequences
+    if n_seq > 0 and ckpts:
+        seq_results = [evaluate_sequences(m, c, base.seeds, n_seq, args.workers, cache)
+                       for m, c in ckpts.items()]
+        write_full_sequence(args.out, seq_results, base.seeds)
+        print((args.out / "full_sequence.md").read_text())
     for p in cfgs:
         for t in ("table1", "table2"):
             if (args.out / f"{t}_{p}.md").exists():

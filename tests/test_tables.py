@@ -136,3 +136,26 @@ def test_failure_kinds_and_bad_arguments(tmp_path):
     assert tables.main(["--checkpoint", "modex-bc", "--out", str(tmp_path)]) == 2
     with pytest.raises(ValueError, match="unknown method"):
         tables.checkpoints_for(["no-such-method"], [])
+
+
+def test_full_sequence_table(tmp_path, capsys):
+    """--sequences: every Table 1 method through whole 3-object episodes, cached, tabulated."""
+    from benchmarks.full_sequence import sequence_specs
+
+    specs = sequence_specs((0, 1), 12)
+    assert specs[10].sequence == specs[0].sequence == "f2>f1>f3"  # the ten sequences in turn
+    assert len({s.env_seed for s in specs}) == 24 and min(s.env_seed for s in specs) >= 300_000
+    out = tmp_path / "seq"
+    args = ["--methods", "expert", "test-raises", "--tables", "1", "--stages", "1",
+            "--oppositions", "f1", "--trials", "1", "--sequences", "2", "--workers", "1",
+            "--no-progress", "--out", str(out)]
+    assert tables.main(args) == 0
+    md = (out / "full_sequence.md").read_text()
+    assert "| >= 3 held |" in md and "Raises: failed" in md
+    rows = (out / "full_sequence.csv").read_text().splitlines()
+    assert len(rows) == 1 + 3 * 2
+    expert = [r for r in rows if r.startswith("expert,ok,1,")]
+    assert expert and float(expert[0].split(",")[3]) > 0  # the expert grasps at least one
+    capsys.readouterr()
+    assert tables.main(args) == 0
+    assert "2 of 2 cached, 0 to run" in capsys.readouterr().out

@@ -1,0 +1,117 @@
+"""The "full sequence" benchmark: every method through whole 3-object episodes of
+SeqGrasp-Sequence-v0 (stage 1 -> 2 -> 3, sequential spawn), beside Table 1.
+
+Trial ``t`` of evaluation seed ``s`` plays the feasible sequence ``FEASIBLE_STAGE3[t % 10]``
+(so 20 trials per seed cover each of the ten sequences twice) with env seed
+``FULL_SEQUENCE_START_SEED + 1000 s + t``: a range of its own, outside the stage-wise
+evaluation seeds (100000 ..), the expert collections (2**20 .. 2**31) and every RL training
+range (2**33 ..). The policy is reset (and re-bound, for privileged methods) at every stage
+hand-over (:func:`seqgrasp_env.sequence.run_sequence`). A row records how many objects were
+grasped and handed over (0..3) and why the episode ended.
+
+Used by ``python -m benchmarks.tables`` (``--sequences N`` per seed; the table
+``full_sequence.{md,csv}``); the runner here is the harness's worker pool for these episodes.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+#: First env seed of the full-sequence trials (module docstring).
+FULL_SEQUENCE_START_SEED = 300_000
+
+
+@dataclass(frozen=True)
+class SequenceSpec:
+    """One full-sequence trial: evaluation seed, trial index, env seed, OS sequence."""
+
+    seed: int
+    trial: int
+    env_seed: int
+    sequence: str  # "f2>f1>f3"
+
+
+def sequence_specs(seeds, trials_per_seed: int,
+                   start_seed: int = FULL_SEQUENCE_START_SEED) -> list[SequenceSpec]:
+    from seqgrasp_env.protocol import FEASIBLE_STAGE3
+
+    if trials_per_seed < 1:
+        raise ValueError(f"trials per seed must be >= 1, got {trials_per_seed}")
+    return [SequenceSpec(s, t, start_seed + 1000 * s + t,
+                         ">".join(FEASIBLE_STAGE3[t % len(FEASIBLE_STAGE3)]))
+            for s in seeds for t in range(trials_per_seed)]
+
+
+def sequence_spec_id(spec: SequenceSpec | dict) -> str:
+    d = asdict(spec) if isinstance(spec, SequenceSpec) else spec
+    return f"seq/{d['seed']}/{d['trial']}/{d['env_seed']}/{d['sequence']}"
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(policy_factory: Callable[[], Any], torch_threads: int) -> None:
+    import gymnasium as gym
+    import torch
+
+    import seqgrasp_env  # noqa: F401
+
+    torch.set_num_threads(torch_threads)
+    _WORKER.clear()
+    _WORKER.update(policy=policy_factory(), env=gym.make("SeqGrasp-Sequence-v0"))
+
+
+def run_sequence_trial(spec: SequenceSpec) -> dict[str, Any]:
+    """One full-sequence trial in this worker (policy RNG seeded by the env seed)."""
+    from modex_policies.core.evaluate import seed_everything
+    from seqgrasp_env.sequence import run_sequence
+
+    seed_everything(spec.env_seed)
+    try:
+        r = run_sequence(_WORKER["env"], _WORKER["policy"], seed=spec.env_seed,
+                         options={"sequence": spec.sequence.split(">")})
+    except ValueError as e:  # e.g. a reset the env refused
+        return {**asdict(spec), "valid": False, "stages_completed": 0, "success": False,
+                "end_reason": "error", "steps": 0, "objects": "", "error": str(e)}
+    return {**asdict(spec), "valid": True, "stages_completed": r["stages_completed"],
+            "success": r["success"], "end_reason": r["end_reason"], "steps": r["steps"],
+            "objects": ">".join(str(o) for o in r["objects"]), "error": ""}
+
+
+def run_sequence_trials(policy_factory: Callable[[], Any], specs: list[SequenceSpec],
+                        workers: int, on_row: Callable[[dict], None],
+                        torch_threads: int = 1) -> None:
+    """Every spec on ``workers`` processes (in this process for <= 1), ``on_row`` per result."""
+    if workers <= 1:
+        _init_worker(policy_factory, torch_threads)
+        try:
+            for spec in specs:
+                on_row(run_sequence_trial(spec))
+        finally:
+            _WORKER["env"].close()
+            _WORKER.clear()
+        return
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
+                             initializer=_init_worker,
+                             initargs=(policy_factory, torch_threads)) as pool:
+        for fut in as_completed([pool.submit(run_sequence_trial, s) for s in specs]):
+            on_row(fut.result())
+
+
+def held_stats(rows: list[dict[str, Any]], seeds, k: int) -> dict[str, float]:
+    """% of trials that ended with at least ``k`` objects grasped and handed over: mean and std
+    over seeds, and the pooled Wilson 95 % interval."""
+    from modex_policies.core.evaluate import wilson_interval
+
+    per_seed = [np.mean([r["stages_completed"] >= k for r in rows if r["seed"] == s])
+                for s in seeds if any(r["seed"] == s for r in rows)]
+    hits = sum(r["stages_completed"] >= k for r in rows)
+    lo, hi = wilson_interval(int(hits), len(rows))
+    return {"mean": 100 * float(np.mean(per_seed)) if per_seed else float("nan"),
+            "std": 100 * float(np.std(per_seed)) if per_seed else float("nan"),
+            "wilson_lo": 100 * lo, "wilson_hi": 100 * hi, "n": len(rows)}
