@@ -58,3 +58,29 @@ def test_short_run_resumes_and_the_zoo_policy_equals_sb3(tmp_path):
     env.close()
     with pytest.raises(ValueError, match="point_cloud"):
         policy.act({k: v for k, v in obs.items() if k != "point_cloud"})
+
+
+def test_sweep_report_picks_the_highest_late_return(tmp_path):
+    """The sweep's choice reads training rollouts only: the second half's mean return."""
+    import csv as _csv
+    import json as _json
+
+    from baselines.ppo import sweep
+    from baselines.ppo.train import LOG_FIELDS
+
+    returns = {sweep.GRID[0]: [5, 6, 7, 8], sweep.GRID[1]: [20, 1, 1, 1], sweep.GRID[2]: [1, 2, 9, 9]}
+    for (lsi, ent), rets in returns.items():
+        folder = sweep.point_dir(tmp_path, lsi, ent)
+        folder.mkdir(parents=True)
+        with (folder / "log.csv").open("w", newline="") as f:
+            w = _csv.DictWriter(f, LOG_FIELDS)
+            w.writeheader()
+            for k, r in enumerate(rets):
+                w.writerow({**dict.fromkeys(LOG_FIELDS, 0.0), "env_steps": 2048 * (k + 1),
+                            "return_mean": r})
+        (folder / "wall.json").write_text(_json.dumps({"wall_s": 10.0}))
+    result = sweep.report(tmp_path)
+    chosen = result["chosen"]
+    assert (chosen["log_std_init"], chosen["ent_coef"]) == sweep.GRID[2]  # late mean 9 beats 7.5 and 1
+    assert chosen["steps_per_s"] == 2048 * 4 / 10.0
+    assert "**(chosen)**" in (tmp_path / "sweep.md").read_text()
