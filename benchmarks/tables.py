@@ -38,6 +38,11 @@ cluster). Trials are seeded per trial, so both give identical rows for the same 
 whole 3-object episodes of SeqGrasp-Sequence-v0 (:mod:`benchmarks.full_sequence`), written as
 ``full_sequence.{md,csv}`` (% ending with >= 1, 2, 3 objects grasped), cached the same way.
 
+**Robustness** (``--robust``): the Table 1 methods again on SeqGrasp-Robust-v0
+(:mod:`seqgrasp_env.robustness`: depth noise, dropout, camera error, mass and friction, action
+latency, seeded per trial), the same trial specs, written as ``robustness_<protocol>.{md,csv}``
+with the drop from nominal per method and stage.
+
 The README video: ``python -m benchmarks.sequence_video``.
 """
 
@@ -323,6 +328,40 @@ def evaluate_sequences(method: str, checkpoint: Path | None, seeds, per_seed: in
         result.status, result.error = "failed", f"{type(e).__name__}: {e}"
         log(f"{title} (full sequence) FAILED: {result.error}")
     return result
+
+
+def write_robustness(out: Path, protocol: str, nominal: list[MethodResult],
+                     robust: list[MethodResult], stages, seeds) -> None:
+    """``OUT/robustness_<protocol>.{md,csv}``: each method's success on SeqGrasp-Robust-v0 (same
+    trial specs) beside its nominal Table 1 success, and the drop in points."""
+    keys = list(stages) + [None]
+    label = lambda k: "Average" if k is None else f"Stage {k}"  # noqa: E731
+    by_name = {r.name: r for r in nominal}
+    lines = [f"Robustness, protocol `{protocol}`: success % on SeqGrasp-Robust-v0 (2 mm depth "
+             "noise, 10 % dropout, 2 cm / 2 deg camera error, +-30 % mass and friction, one step "
+             "of action latency; the same trials) vs nominal; drop in points (mean over "
+             f"{len(seeds)} seed(s)).", "",
+             "| | " + " | ".join(r.title for r in robust) + " |", "|---|" + "---|" * len(robust)]
+    rows_csv = []
+    for k in keys:
+        cells = []
+        for r in robust:
+            n = by_name.get(r.name)
+            if r.status != "ok" or n is None or n.status != "ok":
+                cells.append(r.status if r.status != "ok" else "no nominal row")
+                continue
+            rs, ns = stage_stats(r.rows, k, seeds), stage_stats(n.rows, k, seeds)
+            drop = ns["mean"] - rs["mean"]
+            cells.append(f"{rs['mean']:.1f} (nominal {ns['mean']:.1f}, drop {drop:+.1f})")
+            rows_csv.append([label(k), r.name, f"{ns['mean']:.4f}", f"{rs['mean']:.4f}",
+                             f"{drop:.4f}", rs["n"]])
+        lines.append(f"| {label(k)} | " + " | ".join(cells) + " |")
+    notes = [f"- {r.title}: {r.status}: {r.error}" for r in robust if r.status != "ok"]
+    (out / f"robustness_{protocol}.md").write_text("\n".join(lines + ([""] + notes if notes else [])) + "\n")
+    with open(out / f"robustness_{protocol}.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["row", "method", "nominal_pct", "robust_pct", "drop_points", "n"])
+        w.writerows(rows_csv)
 
 
 def write_full_sequence(out: Path, results: list[MethodResult], seeds) -> None:
@@ -676,6 +715,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sequences", type=int,
                    help="full-sequence trials (SeqGrasp-Sequence-v0) per seed for the Table 1 "
                         "methods; 0: none (profile default: quick 0, paper 20)")
+    p.add_argument("--robust", action="store_true",
+                   help="also evaluate the Table 1 methods on SeqGrasp-Robust-v0 (same trials) "
+                        "and write the drop from nominal (robustness_<protocol>.md)")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--backend", choices=("pool", "ray"), default="pool",
                    help="pool: local worker processes; ray: the same trials as Ray tasks "
@@ -745,6 +787,14 @@ def main(argv: list[str] | None = None) -> int:
     table2 = {p: [evaluate_method(v.method, c, cfg, cache, name=v.name, title=v.title)
                   for v, c in variants] for p, cfg in cfgs.items()} if variants else None
     write_outputs(args.out, by_protocol, cfgs, args.profile, table2)
+    if args.robust and ckpts:
+        from seqgrasp_env.registration import ROBUST_ENV_ID
+
+        for p, cfg in cfgs.items():
+            rcfg = replace(cfg, env_id=ROBUST_ENV_ID)
+            robust = [evaluate_method(m, c, rcfg, cache) for m, c in ckpts.items()]
+            write_robustness(args.out, p, by_protocol[p], robust, cfg.stages, cfg.seeds)
+            print((args.out / f"robustness_{p}.md").read_text())
     n_seq = prof.sequences if args.sequences is None else args.sequences
     if n_seq > 0 and ckpts:
         seq_results = [evaluate_sequences(m, c, base.seeds, n_seq, args.workers, cache)

@@ -29,6 +29,8 @@ from gymnasium.envs.registration import EnvSpec, register, registry
 ENV_ID = "SeqGrasp-v0"
 #: The whole three-object task in one episode (:mod:`seqgrasp_env.sequence`).
 SEQUENCE_ENV_ID = "SeqGrasp-Sequence-v0"
+#: SeqGrasp-v0 under a real cell's perturbations (:mod:`seqgrasp_env.robustness`).
+ROBUST_ENV_ID = "SeqGrasp-Robust-v0"
 #: Steps of one stage episode (7.5 s at 20 Hz): the registered ``max_episode_steps``.
 DEFAULT_HORIZON = 150
 
@@ -63,7 +65,7 @@ def make_env(**kwargs: Any) -> gymnasium.Env:
 
 
 def register_envs() -> None:
-    """Register ``SeqGrasp-v0`` and ``SeqGrasp-Sequence-v0`` (idempotent). A string entry point keeps the registration free
+    """Register ``SeqGrasp-v0``, ``SeqGrasp-Sequence-v0`` and ``SeqGrasp-Robust-v0`` (idempotent). A string entry point keeps the registration free
     of MuJoCo imports and lets Minari's ``recover_environment()`` find the env again."""
     if ENV_ID not in registry:
         register(id=ENV_ID, entry_point="seqgrasp_env.registration:make_env",
@@ -73,3 +75,6 @@ def register_envs() -> None:
         # No max_episode_steps: each stage has its own budget (stage_horizon), at most 3 x 150.
         register(id=SEQUENCE_ENV_ID, entry_point="seqgrasp_env.sequence:make_sequence_env",
                  disable_env_checker=True)
+    if ROBUST_ENV_ID not in registry:
+        register(id=ROBUST_ENV_ID, entry_point="seqgrasp_env.robustness:make_robust_env",
+                 max_episode_steps=DEFAULT_HORIZON, disable_env_checker=True)

@@ -159,3 +159,16 @@ def test_full_sequence_table(tmp_path, capsys):
     capsys.readouterr()
     assert tables.main(args) == 0
     assert "2 of 2 cached, 0 to run" in capsys.readouterr().out
+
+
+def test_robust_profile_reports_the_drop(tmp_path):
+    out = tmp_path / "rob"
+    assert tables.main(["--methods", "expert", "--tables", "1", "--robust", "--stages", "1",
+                        "--oppositions", "f1", "--trials", "2", "--workers", "1", "--no-progress",
+                        "--out", str(out)]) == 0
+    md = (out / "robustness_feasible.md").read_text()
+    assert "SeqGrasp-Robust-v0" in md and "nominal" in md and "drop" in md
+    rows = (out / "robustness_feasible.csv").read_text().splitlines()
+    assert len(rows) == 1 + 2  # stage 1 and average, one method
+    # the robust trials are their own cache entries (env id in the key)
+    assert len(list((out / "cache").glob("expert-*.jsonl"))) == 2
