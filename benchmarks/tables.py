@@ -43,6 +43,10 @@ whole 3-object episodes of SeqGrasp-Sequence-v0 (:mod:`benchmarks.full_sequence`
 latency, seeded per trial), the same trial specs, written as ``robustness_<protocol>.{md,csv}``
 with the drop from nominal per method and stage.
 
+**Unseen objects** (``--unseen``): the Table 1 methods with every target drawn from the
+held-out set (:mod:`seqgrasp_env.unseen`), the same trial specs and start states, written as
+``unseen_<protocol>.{md,csv}`` with the drop from the training objects.
+
 The README video: ``python -m benchmarks.sequence_video``.
 """
 
@@ -330,17 +334,26 @@ def evaluate_sequences(method: str, checkpoint: Path | None, seeds, per_seed: in
     return result
 
 
+ROBUST_CAPTION = ("Robustness, protocol `{protocol}`: success % on SeqGrasp-Robust-v0 (2 mm depth "
+                  "noise, 10 % dropout, 2 cm / 2 deg camera error, +-30 % mass and friction, one "
+                  "step of action latency; the same trials) vs nominal")
+UNSEEN_CAPTION = ("Unseen objects, protocol `{protocol}`: success % with the target drawn from the "
+                  "held-out set (seqgrasp_env.unseen: capsule, ellipsoid, cone, hexagonal and "
+                  "triangular prisms; the same trial specs and start states) vs the training "
+                  "objects")
+
+
 def write_robustness(out: Path, protocol: str, nominal: list[MethodResult],
-                     robust: list[MethodResult], stages, seeds) -> None:
-    """``OUT/robustness_<protocol>.{md,csv}``: each method's success on SeqGrasp-Robust-v0 (same
-    trial specs) beside its nominal Table 1 success, and the drop in points."""
+                     robust: list[MethodResult], stages, seeds, kind: str = "robustness",
+                     caption: str = ROBUST_CAPTION) -> None:
+    """``OUT/<kind>_<protocol>.{md,csv}``: each method's success under a variant env (the
+    robustness profile, the unseen objects; same trial specs) beside its nominal Table 1
+    success, and the drop in points."""
     keys = list(stages) + [None]
     label = lambda k: "Average" if k is None else f"Stage {k}"  # noqa: E731
     by_name = {r.name: r for r in nominal}
-    lines = [f"Robustness, protocol `{protocol}`: success % on SeqGrasp-Robust-v0 (2 mm depth "
-             "noise, 10 % dropout, 2 cm / 2 deg camera error, +-30 % mass and friction, one step "
-             "of action latency; the same trials) vs nominal; drop in points (mean over "
-             f"{len(seeds)} seed(s)).", "",
+    lines = [caption.format(protocol=protocol) + f"; drop in points (mean over {len(seeds)} "
+             "seed(s)).", "",
              "| | " + " | ".join(r.title for r in robust) + " |", "|---|" + "---|" * len(robust)]
     rows_csv = []
     for k in keys:
@@ -357,10 +370,10 @@ def write_robustness(out: Path, protocol: str, nominal: list[MethodResult],
                              f"{drop:.4f}", rs["n"]])
         lines.append(f"| {label(k)} | " + " | ".join(cells) + " |")
     notes = [f"- {r.title}: {r.status}: {r.error}" for r in robust if r.status != "ok"]
-    (out / f"robustness_{protocol}.md").write_text("\n".join(lines + ([""] + notes if notes else [])) + "\n")
-    with open(out / f"robustness_{protocol}.csv", "w", newline="") as f:
+    (out / f"{kind}_{protocol}.md").write_text("\n".join(lines + ([""] + notes if notes else [])) + "\n")
+    with open(out / f"{kind}_{protocol}.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["row", "method", "nominal_pct", "robust_pct", "drop_points", "n"])
+        w.writerow(["row", "method", "nominal_pct", f"{kind}_pct", "drop_points", "n"])
         w.writerows(rows_csv)
 
 
@@ -718,6 +731,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robust", action="store_true",
                    help="also evaluate the Table 1 methods on SeqGrasp-Robust-v0 (same trials) "
                         "and write the drop from nominal (robustness_<protocol>.md)")
+    p.add_argument("--unseen", action="store_true",
+                   help="also evaluate the Table 1 methods with targets from the held-out object "
+                        "set (same trials) and write the drop (unseen_<protocol>.md)")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--backend", choices=("pool", "ray"), default="pool",
                    help="pool: local worker processes; ray: the same trials as Ray tasks "
@@ -795,6 +811,16 @@ def main(argv: list[str] | None = None) -> int:
             robust = [evaluate_method(m, c, rcfg, cache) for m, c in ckpts.items()]
             write_robustness(args.out, p, by_protocol[p], robust, cfg.stages, cfg.seeds)
             print((args.out / f"robustness_{p}.md").read_text())
+    if args.unseen and ckpts:
+        from seqgrasp_env.unseen import UNSEEN_NAMES
+
+        for p, cfg in cfgs.items():
+            ucfg = replace(cfg, env_kwargs={**cfg.env_kwargs, "extra_objects": UNSEEN_NAMES,
+                                            "object_set": UNSEEN_NAMES})
+            unseen = [evaluate_method(m, c, ucfg, cache) for m, c in ckpts.items()]
+            write_robustness(args.out, p, by_protocol[p], unseen, cfg.stages, cfg.seeds,
+                             kind="unseen", caption=UNSEEN_CAPTION)
+            print((args.out / f"unseen_{p}.md").read_text())
     n_seq = prof.sequences if args.sequences is None else args.sequences
     if n_seq > 0 and ckpts:
         seq_results = [evaluate_sequences(m, c, base.seeds, n_seq, args.workers, cache)

@@ -93,6 +93,11 @@ class SeqGraspEnv(gym.Env):
         init_state_bank: path of an init-state bank ``.npz``; ``None`` uses the bundled one.
         privileged_info: add the full object clouds (:meth:`full_object_clouds`) to ``info`` as
             ``full_cloud_target`` / ``full_cloud_held`` (SeqDiffuser; off by default).
+        extra_objects: objects beyond the training catalogue to build into the model: held-out
+            names (``seqgrasp_env.unseen.UNSEEN_NAMES``) or STL/OBJ paths. Default none: the
+            training model exactly.
+        object_set: the names a reset draws the target from when ``object`` is not given
+            (default: the 15 training objects; e.g. ``UNSEEN_NAMES`` for the held-out profile).
         render_mode: ``"rgb_array"``, ``"depth_array"`` (offscreen; without a display
             ``import seqgrasp_env`` selects EGL or OSMesa when ``MUJOCO_GL`` is unset) or
             ``"human"`` (MuJoCo's passive viewer; needs a display).
@@ -120,6 +125,8 @@ class SeqGraspEnv(gym.Env):
         init_state_bank: str | None = None,
         render_mode: str | None = None,
         privileged_info: bool = False,
+        extra_objects: tuple[str, ...] | list[str] = (),
+        object_set: tuple[str, ...] | list[str] | None = None,
         width: int = 480,
         height: int = 360,
         camera: str = "overview",
@@ -155,7 +162,14 @@ class SeqGraspEnv(gym.Env):
         scene_config = scene_config or SceneConfig()
         if osc_config is not None:  # the in-model OSC takes its gains from the scene
             scene_config = dataclasses.replace(scene_config, osc=osc_config)
-        self.physics = Physics(scene_config)
+        extra = tuple(get_object(o) for o in extra_objects)
+        self.physics = Physics(scene_config, extra)
+        self.object_set = tuple(OBJECT_NAMES if object_set is None else
+                                (get_object(o).name for o in object_set))
+        missing = [o for o in self.object_set if o not in self.physics.object_names]
+        if missing:
+            raise ValueError(f"object_set names {missing}, which the model lacks: add them to "
+                             "extra_objects")
         pc_cfg = point_cloud_config or PointCloudConfig(n_points=n_points)
         self.sensor = PointCloudSensor(self.physics.model, pc_cfg)
         self.reward_config = reward_config or RewardConfig()
@@ -253,7 +267,10 @@ class SeqGraspEnv(gym.Env):
         validate_new_os(opposition, history)
         obj = choice["object"]
         if obj is None:
-            obj = OBJECT_NAMES[int(rng.integers(len(OBJECT_NAMES)))]
+            obj = self.object_set[int(rng.integers(len(self.object_set)))]
+        elif obj not in self.physics.object_names:
+            raise ValueError(f"object {obj!r} is not in this env's model; build it with "
+                             f"extra_objects=[{obj!r}]")
         return stage, opposition, obj, init_state
 
     def _validate_action(self, action) -> np.ndarray:
@@ -315,9 +332,12 @@ class SeqGraspEnv(gym.Env):
         ep, p = self.task.ep, self.physics
         clouds = []
         for slot, name in enumerate(ep.objects):
-            g = int(p.active_slot_geom[slot])
-            clouds.append(to_world(surface_samples(name, n_points, seed), p.data.geom_xpos[g],
-                                   p.data.geom_xmat[g]))
+            # The samples are in the object's body frame (a primitive's geom sits at the body
+            # origin; a mesh geom is re-expressed by MuJoCo in its inertia frame, its vertices
+            # are given in the body frame): place them with the slot body's pose.
+            b = int(p.slot_body[slot])
+            clouds.append(to_world(surface_samples(name, n_points, seed), p.data.xpos[b],
+                                   p.data.xmat[b]))
         return {"target": clouds[-1], "held": np.stack(clouds[:-1]) if len(clouds) > 1
                 else np.zeros((0, n_points, 3))}
 

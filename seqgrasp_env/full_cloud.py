@@ -37,6 +37,9 @@ def object_mesh(spec: ObjectSpec):
                                          sections=CYLINDER_SECTIONS)
     if spec.kind == "box":
         return trimesh.creation.box(extents=2 * np.asarray(spec.size))
+    if spec.kind == "mesh":  # held-out / user objects: their own (convex) mesh
+        return trimesh.Trimesh(vertices=np.asarray(spec.mesh_vertices).reshape(-1, 3),
+                               faces=np.asarray(spec.mesh_faces).reshape(-1, 3), process=False)
     raise ValueError(f"object {spec.name!r} has unknown kind {spec.kind!r}")
 
 
@@ -58,8 +61,8 @@ def _surface_samples(name: str, n: int, seed: int) -> np.ndarray:
 
 
 def surface_samples(name: str, n: int = 1024, seed: int = 0) -> np.ndarray:
-    """``n`` surface points of catalogue object ``name`` in its geom frame, (n, 3) metres
-    (deterministic for a seed; cached)."""
+    """``n`` surface points of object ``name`` in its body frame (a primitive's geom frame),
+    (n, 3) metres (deterministic for a seed; cached)."""
     if n < 1:
         raise ValueError(f"n must be >= 1, got {n}")
     return _surface_samples(get_object(name).name, int(n), int(seed)).copy()

@@ -20,8 +20,11 @@ class ObjectSpec:
 
     Attributes:
         name: unique id used in ``reset(options={"object": ...})``.
-        kind: ``"sphere"``, ``"cylinder"`` or ``"box"``.
-        size: MuJoCo geom size (sphere (r,), cylinder (r, half-h), box (hx, hy, hz)), metres.
+        kind: ``"sphere"``, ``"cylinder"``, ``"box"`` (the training catalogue) or ``"mesh"``
+            (held-out and user objects, :mod:`seqgrasp_env.unseen`).
+        size: MuJoCo geom size (sphere (r,), cylinder (r, half-h), box (hx, hy, hz)), metres;
+            a mesh's horizontal half-widths (x, y) and the height of its centre of mass above
+            its lowest vertex (z).
         mass: kg.
         friction: MuJoCo (sliding, torsional, rolling) friction.
         rgba: colour for rendering.
@@ -33,19 +36,26 @@ class ObjectSpec:
     mass: float
     friction: tuple[float, float, float] = (1.0, 0.01, 1e-4)
     rgba: tuple[float, float, float, float] = (0.8, 0.3, 0.2, 1.0)
+    #: Mesh objects only: flat vertex list (x, y, z, ...) in the body frame (COM at the origin),
+    #: flat triangle indices, and the diagonal inertia per the object's mass.
+    mesh_vertices: tuple[float, ...] | None = None
+    mesh_faces: tuple[int, ...] | None = None
+    mesh_inertia: tuple[float, float, float] | None = None
 
     @property
     def half_height(self) -> float:
-        """Height of the centre above the table when resting upright."""
+        """Height of the centre (a mesh's COM) above the table when resting upright."""
         return self.size[0] if self.kind == "sphere" else self.size[-1]
 
     @property
     def half_width(self) -> float:
         """Smallest horizontal half-extent: what the fingers close on."""
-        return self.size[0] if self.kind != "box" else min(self.size[0], self.size[1])
+        return min(self.size[0], self.size[1]) if self.kind in ("box", "mesh") else self.size[0]
 
     @property
     def bounding_radius(self) -> float:
+        if self.kind == "mesh":
+            return float(np.linalg.norm(np.asarray(self.mesh_vertices).reshape(-1, 3), axis=1).max())
         if self.kind == "sphere":
             return self.size[0]
         if self.kind == "cylinder":
@@ -55,6 +65,8 @@ class ObjectSpec:
     def inertia(self) -> np.ndarray:
         """Diagonal inertia of a solid of this shape and mass about its centre."""
         m = self.mass
+        if self.kind == "mesh":
+            return np.asarray(self.mesh_inertia, dtype=np.float64)
         if self.kind == "sphere":
             r = self.size[0]
             return np.full(3, 0.4 * m * r * r)
@@ -91,8 +103,16 @@ OBJECT_NAMES: tuple[str, ...] = tuple(OBJECTS)
 
 
 def get_object(name: str) -> ObjectSpec:
-    """Look an object up by name; unknown names raise ValueError listing the valid ones."""
-    try:
-        return OBJECTS[name]
-    except KeyError:
-        raise ValueError(f"unknown object {name!r}; valid: {list(OBJECT_NAMES)}") from None
+    """Look an object up by name: the catalogue, the held-out set (``"unseen/cone_m"``) or a
+    user mesh (an STL/OBJ path, :func:`seqgrasp_env.unseen.mesh_object`); unknown names raise
+    ValueError listing the valid ones."""
+    spec = OBJECTS.get(name)
+    if spec is not None:
+        return spec
+    from seqgrasp_env.unseen import UNSEEN_NAMES, get_extra_object
+
+    spec = get_extra_object(str(name))
+    if spec is None:
+        raise ValueError(f"unknown object {name!r}; valid: {list(OBJECT_NAMES)}, the held-out "
+                         f"{list(UNSEEN_NAMES)} or an STL/OBJ path")
+    return spec

@@ -16,7 +16,7 @@ from seqgrasp_env.models.scene import (
     HIDDEN_GROUP, OBJECT_BIT, OBJECT_GROUP, PARK_POS, SceneConfig, build_scene_spec,
     slot_geom_name, TABLE_TOP_Z,
 )
-from seqgrasp_env.objects import CATALOGUE, OBJECT_NAMES, ObjectSpec, get_object
+from seqgrasp_env.objects import CATALOGUE, ObjectSpec, get_object
 from seqgrasp_env.opposition import FINGERS
 from seqgrasp_env.spaces import ARM_DOF, HAND_DOF, MAX_STAGES
 
@@ -59,9 +59,13 @@ class Physics:
     ``slot_qpos[s]`` (7 entries: pos + quat), ``slot_dof[s]`` (6).
     """
 
-    def __init__(self, scene_config: SceneConfig = SceneConfig()):
+    def __init__(self, scene_config: SceneConfig = SceneConfig(), extra_objects=()):
         self.scene_config = scene_config
-        self.model = build_scene_spec(scene_config).compile()
+        #: Objects this model has slot geoms for: the catalogue, then any extra (held-out,
+        #: user-mesh) objects.
+        self.objects: tuple[ObjectSpec, ...] = tuple(CATALOGUE) + tuple(extra_objects)
+        self.object_names: tuple[str, ...] = tuple(o.name for o in self.objects)
+        self.model = build_scene_spec(scene_config, extra_objects).compile()
         self.data = mujoco.MjData(self.model)
         m = self.model
         jid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)  # noqa: E731
@@ -109,7 +113,7 @@ class Physics:
         self.slot_dof = np.array([np.arange(m.jnt_dofadr[j], m.jnt_dofadr[j] + 6) for j in slot_j])
         self.slot_geoms = {
             (s, o.name): mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, slot_geom_name(s, o.name))
-            for s in range(MAX_STAGES) for o in CATALOGUE
+            for s in range(MAX_STAGES) for o in self.objects
         }
         # Geom -> slot index, -1 for non-object geoms.
         self.geom_slot = np.full(m.ngeom, -1, dtype=np.int64)
@@ -154,9 +158,13 @@ class Physics:
         if len(objects) != MAX_STAGES:
             raise ValueError(f"expected {MAX_STAGES} slot entries, got {objects}")
         m = self.model
+        missing = [n for n in objects if n is not None and n not in self.object_names]
+        if missing:
+            raise ValueError(f"objects {missing} are not in this model; build the env with "
+                             f"extra_objects={missing} (gym.make('SeqGrasp-v0', extra_objects=...))")
         for s, name in enumerate(objects):
             spec: ObjectSpec | None = get_object(name) if name is not None else None
-            for o in OBJECT_NAMES:
+            for o in self.object_names:
                 g = self.slot_geoms[(s, o)]
                 on = spec is not None and o == spec.name
                 m.geom_contype[g] = OBJECT_BIT if on else 0

@@ -161,14 +161,19 @@ def test_full_sequence_table(tmp_path, capsys):
     assert "2 of 2 cached, 0 to run" in capsys.readouterr().out
 
 
-def test_robust_profile_reports_the_drop(tmp_path):
+def test_robust_and_unseen_profiles_report_the_drop(tmp_path):
     out = tmp_path / "rob"
-    assert tables.main(["--methods", "expert", "--tables", "1", "--robust", "--stages", "1",
+    assert tables.main(["--methods", "expert", "--tables", "1", "--robust", "--unseen", "--stages", "1", "2",
                         "--oppositions", "f1", "--trials", "2", "--workers", "1", "--no-progress",
                         "--out", str(out)]) == 0
     md = (out / "robustness_feasible.md").read_text()
     assert "SeqGrasp-Robust-v0" in md and "nominal" in md and "drop" in md
     rows = (out / "robustness_feasible.csv").read_text().splitlines()
-    assert len(rows) == 1 + 2  # stage 1 and average, one method
-    # the robust trials are their own cache entries (env id in the key)
-    assert len(list((out / "cache").glob("expert-*.jsonl"))) == 2
+    assert len(rows) == 1 + 3  # stages 1, 2 and average, one method
+    assert "held-out set" in (out / "unseen_feasible.md").read_text()
+    assert len((out / "unseen_feasible.csv").read_text().splitlines()) == 1 + 3
+    # the variant trials are their own cache entries (env id / env options in the key)
+    assert len(list((out / "cache").glob("expert-*.jsonl"))) == 3
+    episodes = [json.loads(x) for f in (out / "cache").glob("expert-*.jsonl")
+                for x in f.read_text().splitlines()]
+    assert all(e["valid"] for e in episodes)  # stage-2 starts from the bank with unseen targets

@@ -179,9 +179,9 @@ def _episode_clouds(physics, data: dict, n_points: int, seed: int) -> dict[str, 
     mujoco.mj_kinematics(physics.model, physics.data)
     clouds = []
     for slot, name in enumerate(objects):
-        g = int(physics.active_slot_geom[slot])
-        clouds.append(to_world(surface_samples(name, n_points, seed), physics.data.geom_xpos[g],
-                               physics.data.geom_xmat[g]))
+        b = int(physics.slot_body[slot])  # body frame, as SeqGraspEnv.full_object_clouds
+        clouds.append(to_world(surface_samples(name, n_points, seed), physics.data.xpos[b],
+                               physics.data.xmat[b]))
     return {"target": clouds[-1], "held": np.stack(clouds[:-1]) if held
             else np.zeros((0, n_points, 3))}
 

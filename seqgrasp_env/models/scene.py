@@ -113,7 +113,13 @@ def slot_geom_name(slot: int, object_name: str) -> str:
     return f"slot{slot}_{object_name}"
 
 
-def _add_slots(spec: mujoco.MjSpec) -> None:
+def _add_slots(spec: mujoco.MjSpec, objects=CATALOGUE) -> None:
+    """Three object slots, each with one (hidden, non-colliding) geom per object; the task
+    switches one geom per slot on. Mesh objects share one mesh asset across the slots."""
+    for obj in objects:
+        if obj.kind == "mesh":
+            spec.add_mesh(name=f"mesh_{obj.name}", uservert=list(obj.mesh_vertices),
+                          userface=list(obj.mesh_faces))
     for slot in range(MAX_STAGES):
         body = spec.worldbody.add_body(name=f"slot{slot}", pos=list(PARK_POS + [0.3 * slot, 0, 0]))
         body.add_freejoint(name=f"slot{slot}_free")
@@ -124,20 +130,25 @@ def _add_slots(spec: mujoco.MjSpec) -> None:
         body.iquat = [1.0, 0.0, 0.0, 0.0]
         body.mass = first.mass
         body.inertia = list(first.inertia())
-        for obj in CATALOGUE:
+        for obj in objects:
             gtype = {"sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
                      "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER,
-                     "box": mujoco.mjtGeom.mjGEOM_BOX}[obj.kind]
+                     "box": mujoco.mjtGeom.mjGEOM_BOX,
+                     "mesh": mujoco.mjtGeom.mjGEOM_MESH}[obj.kind]
             size = list(obj.size) + [0.0] * (3 - len(obj.size))
-            body.add_geom(
+            geom = body.add_geom(
                 name=slot_geom_name(slot, obj.name), type=gtype, size=size,
                 friction=list(obj.friction), condim=4, priority=1, contype=0, conaffinity=0,
                 group=HIDDEN_GROUP, rgba=list(obj.rgba), mass=0.0,
             )
+            if obj.kind == "mesh":
+                geom.meshname = f"mesh_{obj.name}"
 
 
-def build_scene_spec(cfg: SceneConfig = SceneConfig()) -> mujoco.MjSpec:
-    """Build the full scene as an ``MjSpec`` (compile with ``.compile()``)."""
+def build_scene_spec(cfg: SceneConfig = SceneConfig(), extra_objects=()) -> mujoco.MjSpec:
+    """Build the full scene as an ``MjSpec`` (compile with ``.compile()``); ``extra_objects``
+    (:class:`ObjectSpec` list, e.g. the held-out set) get slot geoms after the catalogue's, so
+    without them the model is exactly the training one."""
     spec = mujoco.MjSpec()
     spec.modelname = "seqgrasp"
     spec.compiler.degree = False  # MjSpec reads angles in degrees unless told otherwise
@@ -149,6 +160,12 @@ def build_scene_spec(cfg: SceneConfig = SceneConfig()) -> mujoco.MjSpec:
     opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
     opt.iterations = cfg.iterations
     opt.ls_iterations = cfg.ls_iterations
+    if any(o.kind == "mesh" for o in extra_objects):
+        # MuJoCo 4.0.1's native CCD gives a flat mesh face on the table one contact, and the
+        # object sinks (5 mm for the cone); libccd's multi-point path gives the face its
+        # support polygon (5 contacts, 0.09 mm). Only models with mesh objects set this: the
+        # training model has none, and its primitive pairs do not use CCD.
+        opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_NATIVECCD
     spec.visual.global_.offwidth = max(cfg.render_width, 640)
     spec.visual.global_.offheight = max(cfg.render_height, 480)
     spec.visual.quality.shadowsize = 0  # shadows off: they cost ~8x on a CPU renderer
@@ -190,5 +207,5 @@ def build_scene_spec(cfg: SceneConfig = SceneConfig()) -> mujoco.MjSpec:
                          fovy=cfg.camera_fovy)
     world.add_camera(name="overview", pos=[1.35, -0.85, 0.75],
                      quat=list(look_at_quat((1.35, -0.85, 0.75), (0.5, 0.0, 0.15))), fovy=45)
-    _add_slots(spec)
+    _add_slots(spec, tuple(CATALOGUE) + tuple(extra_objects))
     return spec

@@ -1,0 +1,147 @@
+"""Held-out objects the training catalogue does not have, and user meshes (issue #14).
+
+Built with trimesh as convex meshes (MuJoCo convexifies every collision mesh anyway, so a
+convex shape collides exactly as drawn):
+
+| name                  | shape                                         | graspable half-width |
+|-----------------------|-----------------------------------------------|----------------------|
+| unseen/capsule_m      | capsule, r 2.2 cm, 5 cm between the caps, lying along x | 2.2 cm |
+| unseen/ellipsoid_m    | ellipsoid, semi-axes 3.0 / 2.4 / 2.0 cm (resting on the shortest) | 2.4 cm |
+| unseen/cone_m         | cone, base r 2.8 cm, 7 cm tall, base down     | 2.8 cm (base) |
+| unseen/hexprism_m     | hexagonal prism, circumradius 2.6 cm, 6 cm tall | 2.25 cm |
+| unseen/triprism_m     | triangular prism, circumradius 3.0 cm, 5 cm tall | 2.25 cm |
+
+Sizes sit in the catalogue's range (half-widths 2-3 cm, docs/design.md "Feasibility study").
+Each mesh is centred on its centre of mass, so the body frame is the COM, the resting height is
+the distance from the COM to the lowest vertex and the inertia (trimesh's, of a solid of uniform
+density) is about the body origin. Composite (multi-part) shapes are not included: a slot holds
+one geom per object.
+
+``mesh_object(path)`` turns a user STL/OBJ into an object: scaled by ``scale``, its convex hull
+centred on its COM, refused with a clear error when it cannot fit the hand.
+
+Use: ``gym.make("SeqGrasp-v0", extra_objects=UNSEEN_NAMES)``, then
+``reset(options={"object": "unseen/cone_m"})``, or ``object_set=UNSEEN_NAMES`` to draw targets
+among them. The default env (no ``extra_objects``) has exactly the training model.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from seqgrasp_env.objects import ObjectSpec
+
+PREFIX = "unseen/"
+_ORANGE = (0.9, 0.6, 0.15, 1.0)
+#: What the hand can close on (m): the catalogue spans half-widths 1.5-3 cm; the Allegro's
+#: opposition spaces held 1.25-3.5 cm in the feasibility study.
+MIN_HALF_WIDTH, MAX_HALF_WIDTH = 0.0125, 0.035
+#: Tallest object that stands under the home hand pose with margin (m, full height).
+MAX_HEIGHT = 0.12
+#: Vertices of the spherical and curved meshes (enough that faceting is < 1 mm).
+_ICO_SUBDIV, _SECTIONS = 3, 32
+
+
+def _trimesh_shapes():
+    import trimesh
+
+    # Round-bottomed shapes lie on a side that is a stable rest: the capsule along x, the
+    # ellipsoid on its shortest axis (upright, either would roll away).
+    cap = trimesh.creation.capsule(height=0.05, radius=0.022, count=[_SECTIONS, _SECTIONS])
+    cap.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+    ell = trimesh.creation.icosphere(subdivisions=_ICO_SUBDIV, radius=1.0)
+    ell.apply_scale([0.030, 0.024, 0.020])
+    cone = trimesh.creation.cone(radius=0.028, height=0.07, sections=_SECTIONS)
+    hexa = trimesh.creation.cylinder(radius=0.026, height=0.06, sections=6)
+    tri = trimesh.creation.cylinder(radius=0.030, height=0.05, sections=3)
+    return {"capsule_m": (cap, 0.08), "ellipsoid_m": (ell, 0.07), "cone_m": (cone, 0.07),
+            "hexprism_m": (hexa, 0.09), "triprism_m": (tri, 0.07)}
+
+
+def spec_from_mesh(name: str, mesh, mass: float, rgba=_ORANGE) -> ObjectSpec:
+    """An :class:`ObjectSpec` of kind ``"mesh"``: the convex hull centred on its COM, with its
+    horizontal half-widths and the COM height as ``size`` and trimesh's inertia (solid, uniform density)."""
+    hull = mesh.convex_hull
+    hull.apply_translation(-hull.center_mass)
+    verts = np.asarray(hull.vertices, dtype=np.float64)
+    half = (verts.max(axis=0) - verts.min(axis=0)) / 2  # horizontal half-widths (x, y)
+    inertia = np.asarray(hull.moment_inertia, dtype=np.float64) * (mass / hull.mass)
+    return ObjectSpec(name, "mesh", (float(half[0]), float(half[1]), float(-verts[:, 2].min())),
+                      float(mass), rgba=rgba, mesh_vertices=tuple(map(float, verts.reshape(-1))),
+                      mesh_faces=tuple(int(i) for i in np.asarray(hull.faces).reshape(-1)),
+                      mesh_inertia=tuple(map(float, np.diag(inertia))))
+
+
+@lru_cache(maxsize=1)
+def unseen_catalogue() -> dict[str, ObjectSpec]:
+    """The held-out set by name (built once per process)."""
+    return {PREFIX + k: spec_from_mesh(PREFIX + k, mesh, mass)
+            for k, (mesh, mass) in _trimesh_shapes().items()}
+
+
+UNSEEN_NAMES: tuple[str, ...] = tuple(PREFIX + k for k in
+                                      ("capsule_m", "ellipsoid_m", "cone_m", "hexprism_m", "triprism_m"))
+
+#: User meshes loaded in this process, by the name they were given.
+_USER: dict[str, ObjectSpec] = {}
+
+
+def check_fits_hand(spec: ObjectSpec) -> None:
+    """Refuse an object the hand cannot hold, naming the size that is out of range."""
+    half_width = spec.half_width
+    if spec.kind == "mesh":  # COM to the lowest vertex, plus COM to the highest
+        height = spec.size[2] + float(np.asarray(spec.mesh_vertices).reshape(-1, 3)[:, 2].max())
+    else:
+        height = 2 * spec.half_height
+    if not MIN_HALF_WIDTH <= half_width <= MAX_HALF_WIDTH:
+        raise ValueError(
+            f"object {spec.name!r} has a graspable half-width of {100 * half_width:.1f} cm; the "
+            f"hand holds {100 * MIN_HALF_WIDTH:.2f}-{100 * MAX_HALF_WIDTH:.1f} cm (rescale it)")
+    if height > MAX_HEIGHT:
+        raise ValueError(f"object {spec.name!r} is {100 * height:.1f} cm tall; at most "
+                         f"{100 * MAX_HEIGHT:.0f} cm fits under the hand (rescale it)")
+
+
+def mesh_object(path: str | Path, scale: float = 1.0, mass: float = 0.08,
+                name: str | None = None) -> ObjectSpec:
+    """A user STL/OBJ (metres after ``scale``) as an object named ``name`` (default: the path).
+
+    Raises:
+        ValueError: the file is missing or not a mesh, the mesh is empty, or it does not fit
+            the hand (:func:`check_fits_hand`).
+    """
+    import trimesh
+
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"mesh file {path} does not exist")
+    try:
+        mesh = trimesh.load(path, force="mesh")
+    except Exception as e:  # trimesh raises many types for unreadable files
+        raise ValueError(f"{path} is not a mesh trimesh can read ({type(e).__name__}: {e})") from e
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) < 4:
+        raise ValueError(f"{path} holds no closed surface (need a mesh with faces)")
+    if scale <= 0 or mass <= 0:
+        raise ValueError(f"scale and mass must be > 0, got {scale}, {mass}")
+    mesh.apply_scale(scale)
+    spec = spec_from_mesh(name or str(path), mesh, mass)
+    check_fits_hand(spec)
+    _USER[spec.name] = spec
+    return spec
+
+
+def get_extra_object(name: str) -> ObjectSpec | None:
+    """An unseen or user-mesh object by name; a path to an STL/OBJ is loaded on first use."""
+    if name.startswith(PREFIX):
+        cat = unseen_catalogue()
+        if name not in cat:
+            raise ValueError(f"unknown unseen object {name!r}; valid: {list(UNSEEN_NAMES)}")
+        return cat[name]
+    if name in _USER:
+        return _USER[name]
+    if name.lower().endswith((".stl", ".obj", ".ply", ".off")):
+        return mesh_object(name)
+    return None
