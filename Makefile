@@ -6,7 +6,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo expert-demo test bench clean
 
 setup: $(STAMP)
 
@@ -17,7 +17,15 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e ".[all,dev]"
 	touch $(STAMP)
 
+# The main job: the benchmark harness's quick profile on the shipped checkpoints (Table 1,
+# failure breakdown, plots), then the shipped learned policy through a full 3-object sequence
+# on video with that sequence's 20-seed success rate. Outputs in runs/quick/.
 demo: setup
+	$(PY) -m benchmarks.tables --out runs/quick
+	$(PY) -m benchmarks.sequence_video --out runs/quick
+
+# The expert (privileged) through a 3-object sequence -> sequence.mp4.
+expert-demo: setup
 	$(PY) -m seqgrasp_env.expert.demo
 
 test: setup
