@@ -256,10 +256,13 @@ def policy_factory(method: str, checkpoint: Path | None):
     return spec, functools.partial(load_policy, checkpoint)
 
 
-def evaluate_method(method: str, checkpoint: Path | None, cfg: EvalConfig, cache_dir: Path,
-                    log=print, name: str = "", title: str = "") -> MethodResult:
-    """Every trial of ``cfg`` for one method, from the cache where present (``name`` and
-    ``title`` label a Table 2 variant; by default the method's)."""
+def cached_evaluation(method: str, checkpoint: Path | None, what: str, context: dict[str, Any],
+                      specs: list, key, run, cache_dir: Path, log=print, name: str = "",
+                      title: str = "") -> MethodResult:
+    """One method's rows for ``specs``, from its cache file where present, running the rest
+    with ``run(factory, todo, on_row)``; ``key(spec or row)`` matches rows to specs and
+    ``context`` (with the checkpoint's sha256) names the cache file. A missing checkpoint makes
+    the result *not available*, any exception *failed*."""
     from modex_policies.core.registry import get_method
 
     title = title or get_method(method).title
@@ -270,68 +273,55 @@ def evaluate_method(method: str, checkpoint: Path | None, cfg: EvalConfig, cache
     try:
         _, factory = policy_factory(method, checkpoint)
         ckpt_sha = "none" if checkpoint is None else sha256_file(checkpoint)
-        key = cache_key(method, ckpt_sha, run_context(cfg))
-        path = cache_dir / f"{method}-{key}.jsonl"
-        specs = trial_specs(cfg)
-        cached = read_cache(path)
-        todo = [s for s in specs if spec_id(s) not in cached]
-        log(f"{title} ({cfg.protocol}): {len(specs) - len(todo)} of {len(specs)} trials cached, "
+        tag = "" if context.get("kind", "stage") == "stage" else f"{context['kind']}-"
+        path = cache_dir / f"{method}-{tag}{cache_key(method, ckpt_sha, context)}.jsonl"
+        cached = read_cache(path, key)
+        todo = [sp for sp in specs if key(sp) not in cached]
+        log(f"{title} ({what}): {len(specs) - len(todo)} of {len(specs)} trials cached, "
             f"{len(todo)} to run")
         if todo:
             writer = CacheWriter(path)
             try:
-                EvalRunner(cfg).run_specs(factory, todo, on_trial=writer,
-                                          desc=f"{method} {cfg.protocol}")
+                run(factory, todo, writer)
             finally:
                 writer.close()
-            cached = read_cache(path)
-        result.rows = [cached[spec_id(s)] for s in specs]
+            cached = read_cache(path, key)
+        result.rows = [cached[key(sp)] for sp in specs]
     except Exception as e:  # noqa: BLE001 - one failing method must not stop the table
         result.status, result.error = "failed", f"{type(e).__name__}: {e}"
-        log(f"{title} ({cfg.protocol}) FAILED: {result.error}")
+        log(f"{title} ({what}) FAILED: {result.error}")
     return result
+
+
+def evaluate_method(method: str, checkpoint: Path | None, cfg: EvalConfig, cache_dir: Path,
+                    log=print, name: str = "", title: str = "") -> MethodResult:
+    """Every trial of ``cfg`` for one method, from the cache where present (``name`` and
+    ``title`` label a Table 2 variant; by default the method's)."""
+    def run(factory, todo, on_row):
+        EvalRunner(cfg).run_specs(factory, todo, on_trial=on_row, desc=f"{method} {cfg.protocol}")
+
+    return cached_evaluation(method, checkpoint, cfg.protocol, run_context(cfg), trial_specs(cfg),
+                             spec_id, run, cache_dir, log, name, title)
 
 
 def evaluate_sequences(method: str, checkpoint: Path | None, seeds, per_seed: int, workers: int,
                        cache_dir: Path, log=print) -> MethodResult:
     """The method's full-sequence trials (SeqGrasp-Sequence-v0), cached like Table 1's."""
     from benchmarks.full_sequence import run_sequence_trials, sequence_spec_id, sequence_specs
-    from modex_policies.core.registry import get_method
     from seqgrasp_env.data.manifest import manifest_id
     from seqgrasp_env.sequence import DEFAULT_HOLD_STEPS
 
     import seqgrasp_env
 
-    title = get_method(method).title
-    result = MethodResult(method, title, None if checkpoint is None else str(checkpoint))
-    if checkpoint is not None and not checkpoint.exists():
-        result.status, result.error = "not available", f"checkpoint {checkpoint} missing"
-        return result
-    try:
-        _, factory = policy_factory(method, checkpoint)
-        ckpt_sha = "none" if checkpoint is None else sha256_file(checkpoint)
-        context = {"cache_format": CACHE_FORMAT, "kind": "full-sequence",
-                   "env_id": "SeqGrasp-Sequence-v0", "hold_steps": DEFAULT_HOLD_STEPS,
-                   "manifest": manifest_id(), "seqgrasp_version": seqgrasp_env.__version__,
-                   "commit": package_commit()}
-        path = cache_dir / f"{method}-seq-{cache_key(method, ckpt_sha, context)}.jsonl"
-        specs = sequence_specs(seeds, per_seed)
-        cached = read_cache(path, sequence_spec_id)
-        todo = [sp for sp in specs if sequence_spec_id(sp) not in cached]
-        log(f"{title} (full sequence): {len(specs) - len(todo)} of {len(specs)} cached, "
-            f"{len(todo)} to run")
-        if todo:
-            writer = CacheWriter(path)
-            try:
-                run_sequence_trials(factory, todo, workers, writer)
-            finally:
-                writer.close()
-            cached = read_cache(path, sequence_spec_id)
-        result.rows = [cached[sequence_spec_id(sp)] for sp in specs]
-    except Exception as e:  # noqa: BLE001 - one failing method must not stop the table
-        result.status, result.error = "failed", f"{type(e).__name__}: {e}"
-        log(f"{title} (full sequence) FAILED: {result.error}")
-    return result
+    context = {"cache_format": CACHE_FORMAT, "kind": "seq", "env_id": "SeqGrasp-Sequence-v0",
+               "hold_steps": DEFAULT_HOLD_STEPS, "manifest": manifest_id(),
+               "seqgrasp_version": seqgrasp_env.__version__, "commit": package_commit()}
+
+    def run(factory, todo, on_row):
+        run_sequence_trials(factory, todo, workers, on_row)
+
+    return cached_evaluation(method, checkpoint, "full sequence", context,
+                             sequence_specs(seeds, per_seed), sequence_spec_id, run, cache_dir, log)
 
 
 ROBUST_CAPTION = ("Robustness, protocol `{protocol}`: success % on SeqGrasp-Robust-v0 (2 mm depth "

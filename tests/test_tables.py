@@ -158,7 +158,7 @@ def test_full_sequence_table(tmp_path, capsys):
     assert expert and float(expert[0].split(",")[3]) > 0  # the expert grasps at least one
     capsys.readouterr()
     assert tables.main(args) == 0
-    assert "2 of 2 cached, 0 to run" in capsys.readouterr().out
+    assert "2 of 2 trials cached, 0 to run" in capsys.readouterr().out
 
 
 def test_robust_and_unseen_profiles_report_the_drop(tmp_path):
