@@ -7,7 +7,9 @@ Trial ``t`` of evaluation seed ``s`` plays the feasible sequence ``FEASIBLE_STAG
 evaluation seeds (100000 ..), the expert collections (2**20 .. 2**31) and every RL training
 range (2**33 ..). The policy is reset (and re-bound, for privileged methods) at every stage
 hand-over (:func:`seqgrasp_env.sequence.run_sequence`). A row records how many objects were
-grasped and handed over (0..3) and why the episode ended.
+grasped and handed over (0..3) and why the episode ended (``error`` when the env refused the
+reset; the row then counts as a failure). The trials run on local worker processes
+(the harness's ``--backend ray`` applies to the stage trials only).
 
 Used by ``python -m benchmarks.tables`` (``--sequences N`` per seed; the table
 ``full_sequence.{md,csv}``); the runner here is the harness's worker pool for these episodes.
@@ -40,8 +42,8 @@ def sequence_specs(seeds, trials_per_seed: int,
                    start_seed: int = FULL_SEQUENCE_START_SEED) -> list[SequenceSpec]:
     from seqgrasp_env.protocol import FEASIBLE_STAGE3
 
-    if trials_per_seed < 1:
-        raise ValueError(f"trials per seed must be >= 1, got {trials_per_seed}")
+    if not 1 <= trials_per_seed <= 1000:
+        raise ValueError(f"trials per seed must be in 1..1000 (the seed block), got {trials_per_seed}")
     return [SequenceSpec(s, t, start_seed + 1000 * s + t,
                          ">".join(FEASIBLE_STAGE3[t % len(FEASIBLE_STAGE3)]))
             for s in seeds for t in range(trials_per_seed)]
@@ -75,7 +77,7 @@ def run_sequence_trial(spec: SequenceSpec) -> dict[str, Any]:
     try:
         r = run_sequence(_WORKER["env"], _WORKER["policy"], seed=spec.env_seed,
                          options={"sequence": spec.sequence.split(">")})
-    except ValueError as e:  # e.g. a reset the env refused
+    except ValueError as e:  # a reset the env refused (a policy's own errors propagate)
         return {**asdict(spec), "valid": False, "stages_completed": 0, "success": False,
                 "end_reason": "error", "steps": 0, "objects": "", "error": str(e)}
     return {**asdict(spec), "valid": True, "stages_completed": r["stages_completed"],

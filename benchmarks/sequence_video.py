@@ -130,7 +130,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     sequence = FEASIBLE_STAGE3[RULE_SEQUENCE_INDEX]
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(max(1, args.workers)) as pool:
+    import multiprocessing as mp
+
+    with ProcessPoolExecutor(max(1, args.workers), mp_context=mp.get_context("spawn")) as pool:
         results = list(pool.map(play, [str(ckpt)] * len(RULE_SEEDS), RULE_SEEDS,
                                 [sequence] * len(RULE_SEEDS)))
     outcomes = [r for r, _ in results]

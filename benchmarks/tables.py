@@ -330,7 +330,7 @@ ROBUST_CAPTION = ("Robustness, protocol `{protocol}`: success % on SeqGrasp-Robu
 UNSEEN_CAPTION = ("Unseen objects, protocol `{protocol}`: success % with the target drawn from the "
                   "held-out set (seqgrasp_env.unseen: capsule, ellipsoid, cone, hexagonal and "
                   "triangular prisms; the same trial specs and start states) vs the training "
-                  "objects")
+                  "objects on the same model (with the meshes, so the same collider)")
 
 
 def write_robustness(out: Path, protocol: str, nominal: list[MethodResult],
@@ -431,8 +431,8 @@ FAILURE_KINDS = ("could not run", "no feasible grasp", "planner failure", "held 
 def failure_kind(row: dict[str, Any]) -> str | None:
     """Why a trial failed (None for a success), the first matching cause in FAILURE_KINDS order.
 
-    Read at the trial's final step (the horizon: the env ends an episode early only on success
-    or a physics blow-up), except the hand-table count, which covers every step:
+    Read at the trial's final step (the horizon: the env never ends a stage early except on a
+    physics blow-up), except the hand-table count, which covers every step:
 
     - could not run: the env refused the start (no compatible start state) or the trial raised;
     - no feasible grasp / planner failure: the method said so (SeqDiffuser's ``trial_note``);
@@ -805,10 +805,14 @@ def main(argv: list[str] | None = None) -> int:
         from seqgrasp_env.unseen import UNSEEN_NAMES
 
         for p, cfg in cfgs.items():
-            ucfg = replace(cfg, env_kwargs={**cfg.env_kwargs, "extra_objects": UNSEEN_NAMES,
-                                            "object_set": UNSEEN_NAMES})
-            unseen = [evaluate_method(m, c, ucfg, cache) for m, c in ckpts.items()]
-            write_robustness(args.out, p, by_protocol[p], unseen, cfg.stages, cfg.seeds,
+            # Both sides on the model with the mesh objects (it collides with libccd, see
+            # seqgrasp_env/models/scene.py), so the drop is the objects', not the collider's.
+            with_meshes = {**cfg.env_kwargs, "extra_objects": UNSEEN_NAMES}
+            train = replace(cfg, env_kwargs=with_meshes)
+            held_out = replace(cfg, env_kwargs={**with_meshes, "object_set": UNSEEN_NAMES})
+            nominal = [evaluate_method(m, c, train, cache) for m, c in ckpts.items()]
+            unseen = [evaluate_method(m, c, held_out, cache) for m, c in ckpts.items()]
+            write_robustness(args.out, p, nominal, unseen, cfg.stages, cfg.seeds,
                              kind="unseen", caption=UNSEEN_CAPTION)
             print((args.out / f"unseen_{p}.md").read_text())
     n_seq = prof.sequences if args.sequences is None else args.sequences

@@ -151,7 +151,6 @@ class SeqGraspEnv(gym.Env):
         self.default_stage = stage
         self.privileged_info = privileged_info
         self.default_os = None if opposition is None else os_name(opposition)
-        self.default_object = None if object_name is None else get_object(object_name).name
         self.frame_skip = frame_skip
         self.use_point_cloud = point_cloud
         self.render_mode = render_mode
@@ -162,14 +161,13 @@ class SeqGraspEnv(gym.Env):
         scene_config = scene_config or SceneConfig()
         if osc_config is not None:  # the in-model OSC takes its gains from the scene
             scene_config = dataclasses.replace(scene_config, osc=osc_config)
-        extra = tuple(get_object(o) for o in extra_objects)
-        self.physics = Physics(scene_config, extra)
+        self.physics = Physics(scene_config, _extra_object_specs(extra_objects))
         self.object_set = tuple(OBJECT_NAMES if object_set is None else
-                                (get_object(o).name for o in object_set))
-        missing = [o for o in self.object_set if o not in self.physics.object_names]
-        if missing:
-            raise ValueError(f"object_set names {missing}, which the model lacks: add them to "
-                             "extra_objects")
+                                (self.physics.object_spec(str(o)).name for o in object_set))
+        if not self.object_set:
+            raise ValueError("object_set is empty: name at least one object to draw targets from")
+        self.default_object = (None if object_name is None
+                               else self.physics.object_spec(str(object_name)).name)
         pc_cfg = point_cloud_config or PointCloudConfig(n_points=n_points)
         self.sensor = PointCloudSensor(self.physics.model, pc_cfg)
         self.reward_config = reward_config or RewardConfig()
@@ -236,7 +234,7 @@ class SeqGraspEnv(gym.Env):
         if opposition is not None and init_state is not None:
             validate_new_os(opposition, init_state.history)
         obj = options.get("object", self.default_object)
-        obj = get_object(obj).name if obj is not None else None
+        obj = self.physics.object_spec(str(obj)).name if obj is not None else None
         history = options.get("history")
         if history is not None:
             history = tuple(os_name(h) for h in history)
@@ -268,9 +266,6 @@ class SeqGraspEnv(gym.Env):
         obj = choice["object"]
         if obj is None:
             obj = self.object_set[int(rng.integers(len(self.object_set)))]
-        elif obj not in self.physics.object_names:
-            raise ValueError(f"object {obj!r} is not in this env's model; build it with "
-                             f"extra_objects=[{obj!r}]")
         return stage, opposition, obj, init_state
 
     def _validate_action(self, action) -> np.ndarray:
@@ -336,8 +331,8 @@ class SeqGraspEnv(gym.Env):
             # origin; a mesh geom is re-expressed by MuJoCo in its inertia frame, its vertices
             # are given in the body frame): place them with the slot body's pose.
             b = int(p.slot_body[slot])
-            clouds.append(to_world(surface_samples(name, n_points, seed), p.data.xpos[b],
-                                   p.data.xmat[b]))
+            samples = surface_samples(p.object_spec(name), n_points, seed)
+            clouds.append(to_world(samples, p.data.xpos[b], p.data.xmat[b]))
         return {"target": clouds[-1], "held": np.stack(clouds[:-1]) if len(clouds) > 1
                 else np.zeros((0, n_points, 3))}
 
@@ -450,6 +445,19 @@ class SeqGraspEnv(gym.Env):
         if self._viewer is not None:
             self._viewer.close()
             self._viewer = None
+
+
+def _extra_object_specs(extra_objects) -> tuple:
+    """``extra_objects`` (held-out names, STL/OBJ paths or ``ObjectSpec``s) -> specs."""
+    from seqgrasp_env.objects import OBJECTS, ObjectSpec
+
+    if isinstance(extra_objects, (str, ObjectSpec)):
+        raise ValueError(f"extra_objects must be a list of objects, got the single {extra_objects!r}")
+    specs = tuple(o if isinstance(o, ObjectSpec) else get_object(str(o)) for o in extra_objects)
+    clash = [o.name for o in specs if o.name in OBJECTS]
+    if clash:
+        raise ValueError(f"extra_objects {clash} are training-catalogue objects, always in the model")
+    return specs
 
 
 def _offscreen_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Renderer:

@@ -44,10 +44,9 @@ def object_mesh(spec: ObjectSpec):
 
 
 @lru_cache(maxsize=256)
-def _surface_samples(name: str, n: int, seed: int) -> np.ndarray:
+def _surface_samples(spec: ObjectSpec, n: int, seed: int) -> np.ndarray:
     import trimesh
 
-    spec = get_object(name)
     pts, _ = trimesh.sample.sample_surface(object_mesh(spec), n, seed=seed)
     pts = np.asarray(pts, dtype=np.float64)
     if spec.kind == "sphere":  # onto the exact sphere, not its facets
@@ -60,12 +59,14 @@ def _surface_samples(name: str, n: int, seed: int) -> np.ndarray:
     return pts
 
 
-def surface_samples(name: str, n: int = 1024, seed: int = 0) -> np.ndarray:
-    """``n`` surface points of object ``name`` in its body frame (a primitive's geom frame),
-    (n, 3) metres (deterministic for a seed; cached)."""
+def surface_samples(obj: str | ObjectSpec, n: int = 1024, seed: int = 0) -> np.ndarray:
+    """``n`` surface points of an object (a name or its spec) in its body frame (a primitive's
+    geom frame), (n, 3) metres (deterministic for a seed; cached per spec, so two user meshes
+    of one name but different scales never share samples)."""
     if n < 1:
         raise ValueError(f"n must be >= 1, got {n}")
-    return _surface_samples(get_object(name).name, int(n), int(seed)).copy()
+    spec = obj if isinstance(obj, ObjectSpec) else get_object(obj)
+    return _surface_samples(spec, int(n), int(seed)).copy()
 
 
 def to_world(points: np.ndarray, pos: np.ndarray, xmat: np.ndarray) -> np.ndarray:

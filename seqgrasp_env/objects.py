@@ -63,7 +63,8 @@ class ObjectSpec:
         return float(np.linalg.norm(self.size))
 
     def inertia(self) -> np.ndarray:
-        """Diagonal inertia of a solid of this shape and mass about its centre."""
+        """Diagonal inertia of a solid of this shape and mass about its centre (a mesh's body
+        axes are its principal axes, :func:`seqgrasp_env.unseen.spec_from_mesh`)."""
         m = self.mass
         if self.kind == "mesh":
             return np.asarray(self.mesh_inertia, dtype=np.float64)

@@ -65,6 +65,9 @@ class Physics:
         #: user-mesh) objects.
         self.objects: tuple[ObjectSpec, ...] = tuple(CATALOGUE) + tuple(extra_objects)
         self.object_names: tuple[str, ...] = tuple(o.name for o in self.objects)
+        self._specs = {o.name: o for o in self.objects}
+        if len(self._specs) != len(self.objects):
+            raise ValueError(f"extra_objects repeat an object name: {[o.name for o in extra_objects]}")
         self.model = build_scene_spec(scene_config, extra_objects).compile()
         self.data = mujoco.MjData(self.model)
         m = self.model
@@ -163,7 +166,7 @@ class Physics:
             raise ValueError(f"objects {missing} are not in this model; build the env with "
                              f"extra_objects={missing} (gym.make('SeqGrasp-v0', extra_objects=...))")
         for s, name in enumerate(objects):
-            spec: ObjectSpec | None = get_object(name) if name is not None else None
+            spec: ObjectSpec | None = self.object_spec(name) if name is not None else None
             for o in self.object_names:
                 g = self.slot_geoms[(s, o)]
                 on = spec is not None and o == spec.name
@@ -181,6 +184,16 @@ class Physics:
                 self.active_slot_geom[s] = self.slot_geoms[(s, spec.name)]
             self.slot_objects[s] = name
         mujoco.mj_setConst(m, self.data)
+
+    def object_spec(self, name: str) -> ObjectSpec:
+        """The spec of an object of this model (catalogue or extra), by name; the model's own
+        copy, so a user mesh reads the same in every worker process."""
+        spec = self._specs.get(name)
+        if spec is None:
+            get_object(name)  # an unknown name gets the catalogue's error
+            raise ValueError(f"object {name!r} is not in this model; build the env with "
+                             f"extra_objects=[{name!r}]")
+        return spec
 
     def park_slot(self, s: int) -> None:
         self.set_slot_pose(s, PARK_POS + [0.3 * s, 0, 0], np.array([1.0, 0, 0, 0]))

@@ -73,7 +73,10 @@ class RobustnessWrapper(gym.Wrapper):
     def __init__(self, env: gym.Env, config: RobustnessConfig | None = None):
         super().__init__(env)
         self.config = config or RobustnessConfig()
+        # Two streams: per-episode draws (physics, extrinsics) and per-step draws (cloud noise),
+        # so switching one perturbation off or an empty cloud never shifts the other's draws.
         self._rng = np.random.default_rng()
+        self._step_rng = np.random.default_rng()
         self._pending: list[np.ndarray] = []
         self._saved: dict[str, np.ndarray] | None = None
         self._cam_rot = np.eye(3)
@@ -140,13 +143,13 @@ class RobustnessWrapper(gym.Wrapper):
         if cfg.depth_noise_std:
             ray = pts - cam
             ray /= np.maximum(np.linalg.norm(ray, axis=1, keepdims=True), 1e-9)
-            pts = pts + ray * self._rng.normal(0, cfg.depth_noise_std, (len(pts), 1))
+            pts = pts + ray * self._step_rng.normal(0, cfg.depth_noise_std, (len(pts), 1))
         if cfg.dropout:
-            keep = self._rng.random(len(pts)) >= cfg.dropout
+            keep = self._step_rng.random(len(pts)) >= cfg.dropout
             if keep.any() and not keep.all():
                 kept = np.flatnonzero(keep)
                 lost = np.flatnonzero(~keep)
-                pts[lost] = pts[self._rng.choice(kept, size=len(lost))]
+                pts[lost] = pts[self._step_rng.choice(kept, size=len(lost))]
         pts = (pts - cam) @ self._cam_rot.T + cam + self._cam_shift
         return pts.astype(np.float32)
 
@@ -159,7 +162,8 @@ class RobustnessWrapper(gym.Wrapper):
         obs, info = self.env.reset(seed=seed, options=options)
         if seed is not None:
             # The perturbations are a function of the episode seed: every method meets the same.
-            self._rng = np.random.default_rng([int(seed), 0x0B0B])
+            episode, step = np.random.SeedSequence([int(seed), 0x0B0B]).spawn(2)
+            self._rng, self._step_rng = np.random.default_rng(episode), np.random.default_rng(step)
         self._perturb_physics()
         self._draw_extrinsics()
         start = self.env.unwrapped.task.ep.start_action.astype(np.float32)
@@ -168,9 +172,9 @@ class RobustnessWrapper(gym.Wrapper):
 
     def step(self, action):
         # A bad action raises now, not ``latency`` steps later when it would be applied.
-        action = self.env.unwrapped._validate_action(action).astype(np.float32)
+        self.env.unwrapped._validate_action(action)
         if self.config.latency:
-            self._pending.append(action)
+            self._pending.append(np.array(action, dtype=np.float32))
             action = self._pending.pop(0)
         obs, reward, terminated, truncated, info = self.env.step(action)
         return self._observation(obs), reward, terminated, truncated, info

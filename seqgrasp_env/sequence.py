@@ -23,7 +23,7 @@ physics blows up. ``info`` adds:
 | stages_completed  | grasps completed and handed over so far (0..3)                      |
 | stage_steps       | steps spent in the current stage                                    |
 | stage_advanced    | this step completed a stage and the observation is the next stage's |
-| end_reason        | ``"success"``, ``"timeout"``, ``"sim_unstable"`` at the last step, else None |
+| end_reason        | ``"success"``, ``"timeout"``, ``"sim_unstable"`` or ``"handover_failed"`` (the next target found no free place) at the last step, else None |
 
 Reset options: ``sequence`` (three distinct OS names; default: drawn uniformly among the
 feasible sequences of the evaluation protocol, :data:`seqgrasp_env.protocol.FEASIBLE_STAGE3`)
@@ -40,7 +40,6 @@ import gymnasium as gym
 import numpy as np
 
 from seqgrasp_env.env import SeqGraspEnv
-from seqgrasp_env.objects import get_object
 from seqgrasp_env.opposition import os_name, validate_new_os
 from seqgrasp_env.protocol import FEASIBLE_STAGE3
 from seqgrasp_env.registration import DEFAULT_HORIZON, SEQUENCE_ENV_ID  # noqa: F401
@@ -49,7 +48,7 @@ from seqgrasp_env.spaces import MAX_STAGES
 #: Consecutive successful steps before a stage is handed over (0.5 s at 20 Hz): the grasp must
 #: hold while the arm keeps lifting, not only touch 10 cm once.
 DEFAULT_HOLD_STEPS = 10
-END_REASONS = ("success", "timeout", "sim_unstable")
+END_REASONS = ("success", "timeout", "sim_unstable", "handover_failed")
 
 
 class SeqGraspSequenceEnv(gym.Env):
@@ -121,6 +120,9 @@ class SeqGraspSequenceEnv(gym.Env):
         if unknown:
             raise ValueError(f"unknown reset options {sorted(unknown)}; valid: ['objects', 'sequence']")
         super().reset(seed=seed)
+        # The stage env's seed is drawn first, so a seed gives the same objects and poses
+        # whether the sequence is passed in or drawn.
+        stage_seed = int(self.np_random.integers(2**62)) if seed is not None else None
         if "sequence" in options:
             sequence = self._check_sequence(options["sequence"])
         elif self.default_sequence is not None:
@@ -130,9 +132,9 @@ class SeqGraspSequenceEnv(gym.Env):
         objects = list(options.get("objects") or [None] * MAX_STAGES)
         if len(objects) != MAX_STAGES:
             raise ValueError(f"objects must name {MAX_STAGES} objects, got {objects}")
-        objects = [None if o is None else get_object(o).name for o in objects]
-        # The stage env gets its own seed from ours, so a seeded sequence is reproducible.
-        stage_seed = int(self.np_random.integers(2**62)) if seed is not None else None
+        # Checked against the model now, not at a hand-over in the middle of step().
+        objects = [None if o is None else self.stage_env.physics.object_spec(str(o)).name
+                   for o in objects]
         obs, info = self.stage_env.reset(seed=stage_seed, options={
             "stage": 1, "opposition": sequence[0], **({"object": objects[0]} if objects[0] else {})})
         self._sequence, self._objects = sequence, objects
@@ -154,12 +156,15 @@ class SeqGraspSequenceEnv(gym.Env):
             if self._stage == MAX_STAGES:
                 end = "success"
             else:
-                obs, info = self._next_stage()
-                advanced = True
+                try:
+                    obs, info = self._next_stage()
+                    advanced = True
+                except RuntimeError as e:  # the next target found no free place on the table
+                    end, info = "handover_failed", {**info, "handover_error": str(e)}
         elif self._stage_steps >= self.stage_horizon:
             end = "timeout"
         self._done = end is not None
-        return (obs, float(reward), end == "success", end in ("timeout", "sim_unstable"),
+        return (obs, float(reward), end == "success", end is not None and end != "success",
                 self._info(info, advanced, end))
 
     def _next_stage(self):
@@ -189,7 +194,8 @@ class SeqGraspSequenceEnv(gym.Env):
 def run_sequence(env: gym.Env, policy, seed: int | None = None,
                  options: dict[str, Any] | None = None, on_step=None) -> dict[str, Any]:
     """Play one sequence episode with a zoo policy (``reset`` / ``act``); the policy is reset at
-    the start and at each stage hand-over, and re-bound if it reads the simulator.
+    the start and at each stage hand-over; a privileged policy is bound to ``env`` once (it
+    reads the current stage's simulator through ``env.unwrapped``).
 
     Returns ``{"stages_completed", "success", "end_reason", "steps", "sequence", "objects"}``;
     ``on_step(obs, info)`` runs after every step (e.g. to render a frame)."""

@@ -14,7 +14,6 @@ import numpy as np
 from seqgrasp_env import rewards as R
 from seqgrasp_env.kinematics import axis_angle_to_quat, quat_to_axis_angle
 from seqgrasp_env.models.scene import NOMINAL_SPOT, TABLE_TOP_Z
-from seqgrasp_env.objects import get_object
 from seqgrasp_env.opposition import (
     FINGER_JOINTS, FINGERS, history_vector, idle_fingers, os_fingers, os_vector,
 )
@@ -102,7 +101,7 @@ class SeqGraspTask:
                 p.data.qpos[p.slot_qpos[s]] = init_state.object_qpos[s]
                 p.data.qvel[p.slot_dof[s]] = init_state.object_qvel[s]
             action = init_state.action.copy()
-        rest_z = self._place_target(rng, len(objects) - 1, get_object(target))
+        rest_z = self._place_target(rng, len(objects) - 1, self.physics.object_spec(target))
         mujoco.mj_forward(p.model, p.data)
 
         ep = StageProgress(stage=stage, opposition=opposition, history=history, objects=objects,
@@ -131,7 +130,7 @@ class SeqGraspTask:
         self._held_slot_arr = np.asarray(ep.held_slots, dtype=np.int64)
         self._held_bodies = p.slot_body[self._held_slot_arr]
         self._target_body = int(p.slot_body[ep.target_slot])
-        self._target_half_width = get_object(ep.objects[-1]).half_width
+        self._target_half_width = self.physics.object_spec(ep.objects[-1]).half_width
         self._idle_qpos = p.hand_qpos[ep.idle_joints]
         self._enabled = {k: cfg.enabled(k) for k in R.TERMS}
         self._os_vec = os_vector(ep.opposition)
@@ -139,7 +138,7 @@ class SeqGraspTask:
         slots = np.arange(ep.stage)
         self._cloud_geoms = p.active_slot_geom[slots].copy()
         self._cloud_bodies = p.slot_body[slots]
-        self._cloud_radii = np.array([get_object(o).bounding_radius + 0.005 for o in ep.objects])
+        self._cloud_radii = np.array([self.physics.object_spec(o).bounding_radius + 0.005 for o in ep.objects])
 
     def _place_target(self, rng: np.random.Generator, slot: int, obj) -> float:
         """Sample the target pose on the table, clear of the hand and held objects."""
@@ -165,7 +164,7 @@ class SeqGraspTask:
         if np.min(np.linalg.norm(hand_pts - centre, axis=1)) < r + 0.015:
             return False
         for s in range(slot):
-            other = get_object(p.slot_objects[s])
+            other = p.object_spec(p.slot_objects[s])
             if np.linalg.norm(p.data.qpos[p.slot_qpos[s][:3]] - centre) < r + other.bounding_radius:
                 return False
         return True

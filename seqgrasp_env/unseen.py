@@ -18,7 +18,10 @@ density) is about the body origin. Composite (multi-part) shapes are not include
 one geom per object.
 
 ``mesh_object(path)`` turns a user STL/OBJ into an object: scaled by ``scale``, its convex hull
-centred on its COM, refused with a clear error when it cannot fit the hand.
+centred on its COM and expressed in its principal inertia axes (no rotation for a mesh that
+is symmetric about its own axes), refused
+with a clear error when it cannot fit the hand. Pass the returned spec (picklable) in
+``extra_objects``, so worker processes build the very same object.
 
 Use: ``gym.make("SeqGrasp-v0", extra_objects=UNSEEN_NAMES)``, then
 ``reset(options={"object": "unseen/cone_m"})``, or ``object_set=UNSEEN_NAMES`` to draw targets
@@ -66,13 +69,34 @@ def spec_from_mesh(name: str, mesh, mass: float, rgba=_ORANGE) -> ObjectSpec:
     horizontal half-widths and the COM height as ``size`` and trimesh's inertia (solid, uniform density)."""
     hull = mesh.convex_hull
     hull.apply_translation(-hull.center_mass)
+    # The slot bodies keep a diagonal inertia in their own axes (MuJoCo compiles them as simple
+    # bodies), so the mesh is re-expressed in its principal axes, the permutation and signs
+    # chosen closest to the mesh's own axes: a symmetric mesh is not rotated at all.
+    hull.apply_transform(_principal_rotation(np.asarray(hull.moment_inertia)))
     verts = np.asarray(hull.vertices, dtype=np.float64)
     half = (verts.max(axis=0) - verts.min(axis=0)) / 2  # horizontal half-widths (x, y)
-    inertia = np.asarray(hull.moment_inertia, dtype=np.float64) * (mass / hull.mass)
+    inertia = np.diag(np.asarray(hull.moment_inertia, dtype=np.float64)) * (mass / hull.mass)
     return ObjectSpec(name, "mesh", (float(half[0]), float(half[1]), float(-verts[:, 2].min())),
                       float(mass), rgba=rgba, mesh_vertices=tuple(map(float, verts.reshape(-1))),
                       mesh_faces=tuple(int(i) for i in np.asarray(hull.faces).reshape(-1)),
-                      mesh_inertia=tuple(map(float, np.diag(inertia))))
+                      mesh_inertia=tuple(map(float, inertia)))
+
+
+def _principal_rotation(inertia: np.ndarray) -> np.ndarray:
+    """4x4 transform taking a mesh to its principal inertia axes, the proper rotation among the
+    axis permutations and signs that is closest to the identity."""
+    import itertools
+
+    _, axes = np.linalg.eigh(inertia)
+    best, best_trace = np.eye(3), -np.inf
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product((1.0, -1.0), repeat=3):
+            r = axes[:, perm] * np.asarray(signs)
+            if np.linalg.det(r) > 0 and np.trace(r) > best_trace:
+                best, best_trace = r, np.trace(r)
+    transform = np.eye(4)
+    transform[:3, :3] = best.T  # new coordinates = R^T old
+    return transform
 
 
 @lru_cache(maxsize=1)
@@ -84,10 +108,6 @@ def unseen_catalogue() -> dict[str, ObjectSpec]:
 
 UNSEEN_NAMES: tuple[str, ...] = tuple(PREFIX + k for k in
                                       ("capsule_m", "ellipsoid_m", "cone_m", "hexprism_m", "triprism_m"))
-
-#: User meshes loaded in this process, by the name they were given.
-_USER: dict[str, ObjectSpec] = {}
-
 
 def check_fits_hand(spec: ObjectSpec) -> None:
     """Refuse an object the hand cannot hold, naming the size that is out of range."""
@@ -129,19 +149,18 @@ def mesh_object(path: str | Path, scale: float = 1.0, mass: float = 0.08,
     mesh.apply_scale(scale)
     spec = spec_from_mesh(name or str(path), mesh, mass)
     check_fits_hand(spec)
-    _USER[spec.name] = spec
     return spec
 
 
 def get_extra_object(name: str) -> ObjectSpec | None:
-    """An unseen or user-mesh object by name; a path to an STL/OBJ is loaded on first use."""
+    """A held-out object by name, or an STL/OBJ path loaded at scale 1 and mass 0.08 kg (for
+    another scale or mass pass ``mesh_object(path, scale, mass)``'s spec to ``extra_objects``:
+    the env keeps the spec, so worker processes simulate the same object)."""
     if name.startswith(PREFIX):
         cat = unseen_catalogue()
         if name not in cat:
             raise ValueError(f"unknown unseen object {name!r}; valid: {list(UNSEEN_NAMES)}")
         return cat[name]
-    if name in _USER:
-        return _USER[name]
     if name.lower().endswith((".stl", ".obj", ".ply", ".off")):
         return mesh_object(name)
     return None

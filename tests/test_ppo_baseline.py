@@ -79,7 +79,12 @@ def test_sweep_report_picks_the_highest_late_return(tmp_path):
                 w.writerow({**dict.fromkeys(LOG_FIELDS, 0.0), "env_steps": 2048 * (k + 1),
                             "return_mean": r})
         (folder / "wall.json").write_text(_json.dumps({"wall_s": 10.0}))
+        (folder / "done.json").write_text(_json.dumps({"timesteps": 2048 * 4}))
+    unfinished = sweep.point_dir(tmp_path, *sweep.GRID[3])  # started, not done: not ranked
+    unfinished.mkdir()
+    (unfinished / "log.csv").write_text((sweep.point_dir(tmp_path, *sweep.GRID[2]) / "log.csv").read_text().replace("9", "99"))
     result = sweep.report(tmp_path)
+    assert len(result["points"]) == 3
     chosen = result["chosen"]
     assert (chosen["log_std_init"], chosen["ent_coef"]) == sweep.GRID[2]  # late mean 9 beats 7.5 and 1
     assert chosen["steps_per_s"] == 2048 * 4 / 10.0

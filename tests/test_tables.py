@@ -172,8 +172,9 @@ def test_robust_and_unseen_profiles_report_the_drop(tmp_path):
     assert len(rows) == 1 + 3  # stages 1, 2 and average, one method
     assert "held-out set" in (out / "unseen_feasible.md").read_text()
     assert len((out / "unseen_feasible.csv").read_text().splitlines()) == 1 + 3
-    # the variant trials are their own cache entries (env id / env options in the key)
-    assert len(list((out / "cache").glob("expert-*.jsonl"))) == 3
+    # the variant trials are their own cache entries (env id / env options in the key): nominal,
+    # robust, training objects on the mesh model, unseen objects
+    assert len(list((out / "cache").glob("expert-*.jsonl"))) == 4
     episodes = [json.loads(x) for f in (out / "cache").glob("expert-*.jsonl")
                 for x in f.read_text().splitlines()]
     assert all(e["valid"] for e in episodes)  # stage-2 starts from the bank with unseen targets

@@ -95,3 +95,21 @@ def test_user_meshes_load_by_path_and_bad_ones_are_refused(tmp_path):
         mesh_object(junk)
     with pytest.raises(ValueError, match="unknown unseen object"):
         get_object("unseen/teapot")
+
+
+def test_an_asymmetric_mesh_is_put_in_its_principal_axes():
+    """The slot body's inertia is diagonal in its own axes: a mesh whose products of inertia
+    are not zero is re-expressed in its principal axes; a symmetric one is left as it is."""
+    import trimesh
+
+    from seqgrasp_env.unseen import spec_from_mesh
+
+    skew = trimesh.creation.box(extents=[0.05, 0.03, 0.04])
+    skew.apply_transform(trimesh.transformations.rotation_matrix(0.5, [0, 0, 1]))
+    spec = spec_from_mesh("skew", skew, 0.08)
+    verts = np.asarray(spec.mesh_vertices).reshape(-1, 3)
+    inertia = trimesh.Trimesh(verts, np.asarray(spec.mesh_faces).reshape(-1, 3)).moment_inertia
+    off = inertia - np.diag(np.diag(inertia))
+    assert np.abs(off).max() < 1e-9 * np.abs(inertia).max() + 1e-15
+    cone = get_object("unseen/cone_m")
+    assert np.asarray(cone.mesh_vertices).reshape(-1, 3)[:, 2].max() == pytest.approx(0.0525)  # still upright

@@ -41,7 +41,9 @@ def run_point(out: Path, log_std: float, ent: float, timesteps: int) -> float:
     folder = point_dir(out, log_std, ent)
     done = folder / "done.json"
     if done.exists():
-        return 0.0
+        if json.loads(done.read_text())["timesteps"] >= timesteps:
+            return 0.0
+        done.unlink()  # a bigger budget than the finished run's: continue it
     cmd = [sys.executable, "-m", "baselines.ppo.train", "--out", str(folder), "--timesteps",
            str(timesteps), "--seed", str(SWEEP_SEED), "--log-std-init", str(log_std),
            "--ent-coef", str(ent)]
@@ -78,8 +80,9 @@ def summarize_point(folder: Path) -> dict[str, float] | None:
 def report(out: Path) -> dict:
     points = {}
     for log_std, ent in GRID:
-        s = summarize_point(point_dir(out, log_std, ent))
-        if s is not None:
+        folder = point_dir(out, log_std, ent)
+        s = summarize_point(folder) if (folder / "done.json").exists() else None
+        if s is not None and s["return_late"] == s["return_late"]:  # finished, not NaN
             points[f"{log_std:g},{ent:g}"] = {"log_std_init": log_std, "ent_coef": ent, **s}
     best = max(points.values(), key=lambda p: p["return_late"]) if points else None
     lines = ["# PPO exploration sweep (training rollouts, seed 100)", "",

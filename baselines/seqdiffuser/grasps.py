@@ -180,7 +180,8 @@ def _episode_clouds(physics, data: dict, n_points: int, seed: int) -> dict[str, 
     clouds = []
     for slot, name in enumerate(objects):
         b = int(physics.slot_body[slot])  # body frame, as SeqGraspEnv.full_object_clouds
-        clouds.append(to_world(surface_samples(name, n_points, seed), physics.data.xpos[b],
+        clouds.append(to_world(surface_samples(physics.object_spec(name), n_points, seed),
+                               physics.data.xpos[b],
                                physics.data.xmat[b]))
     return {"target": clouds[-1], "held": np.stack(clouds[:-1]) if held
             else np.zeros((0, n_points, 3))}

@@ -163,8 +163,10 @@ def build_scene_spec(cfg: SceneConfig = SceneConfig(), extra_objects=()) -> mujo
     if any(o.kind == "mesh" for o in extra_objects):
         # MuJoCo 4.0.1's native CCD gives a flat mesh face on the table one contact, and the
         # object sinks (5 mm for the cone); libccd's multi-point path gives the face its
-        # support polygon (5 contacts, 0.09 mm). Only models with mesh objects set this: the
-        # training model has none, and its primitive pairs do not use CCD.
+        # support polygon (5 contacts, 0.09 mm). The flag is model-wide: the convex pairs of
+        # the training objects (cylinder-box, cylinder-capsule) then use libccd too, so only
+        # models with mesh objects set it, and the harness compares unseen objects against
+        # training objects on this same model.
         opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_NATIVECCD
     spec.visual.global_.offwidth = max(cfg.render_width, 640)
     spec.visual.global_.offheight = max(cfg.render_height, 480)
