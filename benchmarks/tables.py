@@ -675,12 +675,23 @@ def write_outputs(out: Path, by_protocol: dict[str, list[MethodResult]], cfgs: d
         "start_seed": any_cfg.start_seed,
         "episode_specs_sha256": {p: hashlib.sha256(json.dumps(
             [spec_id(s) for s in trial_specs(c)]).encode()).hexdigest() for p, c in cfgs.items()},
+        # seed/stage/OS/trial/env seed/history of every trial, in protocol order
+        "episode_specs": {p: [spec_id(s) for s in trial_specs(c)] for p, c in cfgs.items()},
+        # the frozen manifest: env defaults, dataset and bank digests (seqgrasp_env/assets)
+        "frozen_manifest": _frozen_manifest(),
         "methods": {p: [_result_entry(r) for r in rs] for p, rs in by_protocol.items()},
         "table2": {p: [_result_entry(r) for r in rs] for p, rs in (table2 or {}).items()},
         "libraries": {n: _version(md, n) for n in ("mujoco", "gymnasium", "torch", "numpy",
                                                    "stable-baselines3", "ompl", "dm-control")},
     }
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+
+
+def _frozen_manifest() -> dict[str, Any]:
+    from seqgrasp_env.data.manifest import manifest_path
+
+    path = manifest_path()
+    return json.loads(path.read_text()) if path.exists() else {}
 
 
 def _result_entry(r: MethodResult) -> dict[str, Any]:

@@ -53,6 +53,8 @@ def test_tiny_sweep_files_cache_and_failures(tmp_path, capsys):
     assert len(episodes) == 1 + 2  # two expert trials
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["context"]["feasible"]["manifest"] and manifest["trials_per_os"] == 2
+    assert len(manifest["episode_specs"]["feasible"]) == 2
+    assert manifest["frozen_manifest"]["env"]["model_digest"]  # env defaults, data and banks
     # Re-running evaluates nothing: every trial comes from the cache.
     capsys.readouterr()
     assert tables.main(["--methods", "expert", "--tables", "1", "--out", str(out), *SWEEP]) == 0
