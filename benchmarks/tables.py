@@ -60,6 +60,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -153,6 +154,7 @@ class MethodResult:
     checkpoint: str | None
     status: str = "ok"  # ok | failed | not available
     name: str = ""  # the row's key in its table (Table 2 variants share a method); "" = method
+    wall_s: float = 0.0  # seconds this run spent evaluating it (0 when every trial was cached)
     error: str = ""
     rows: list[dict[str, Any]] = field(default_factory=list)
 
@@ -281,10 +283,13 @@ def cached_evaluation(method: str, checkpoint: Path | None, what: str, context: 
             f"{len(todo)} to run")
         if todo:
             writer = CacheWriter(path)
+            t0 = time.perf_counter()
             try:
                 run(factory, todo, writer)
             finally:
                 writer.close()
+                result.wall_s = time.perf_counter() - t0
+            log(f"{title} ({what}): {len(todo)} trials in {result.wall_s:.0f} s")
             cached = read_cache(path, key)
         result.rows = [cached[key(sp)] for sp in specs]
     except Exception as e:  # noqa: BLE001 - one failing method must not stop the table
@@ -698,7 +703,7 @@ def _result_entry(r: MethodResult) -> dict[str, Any]:
     path = Path(r.checkpoint) if r.checkpoint else None
     return {"name": r.name, "method": r.method, "checkpoint": r.checkpoint,
             "checkpoint_sha256": sha256_file(path) if path and path.exists() else None,
-            "status": r.status, "error": r.error}
+            "status": r.status, "error": r.error, "wall_s": round(r.wall_s, 1)}
 
 
 def _version(md, name: str) -> str:
