@@ -162,7 +162,7 @@ def test_vector_backend_gives_the_pool_backends_rows(num_envs):
     assert json.dumps(m_vec, sort_keys=True) == json.dumps(m_pool, sort_keys=True)  # NaN-safe
     assert m_vec["eval/stage3/n_invalid"] == 2 * 3  # f4 at stage 3 has no start state
     with pytest.raises(ValueError, match="backend"):
-        EvalConfig(backend="ray")
+        EvalConfig(backend="spark")
 
 
 class HoldStill(Policy):
