@@ -105,6 +105,10 @@ class SeqGraspSequenceEnv(gym.Env):
     def data(self):
         return self.stage_env.data
 
+    def full_object_clouds(self, n_points: int = 1024, seed: int = 0):
+        """The stage env's privileged full object clouds (SeqDiffuser reads them)."""
+        return self.stage_env.full_object_clouds(n_points, seed)
+
     @staticmethod
     def _check_sequence(sequence) -> tuple[str, ...]:
         seq = tuple(os_name(s) for s in sequence)

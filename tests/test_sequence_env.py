@@ -53,6 +53,8 @@ def test_expert_completes_a_feasible_sequence_stage_by_stage(env):
     assert u.task.ep.history == ["f2", "f1"] and u.stage_env.task.ep.stage == 3
     assert len(set(result["objects"])) >= 1 and None not in result["objects"]
     assert result["steps"] < 3 * u.stage_horizon
+    # privileged methods read the current stage through the sequence env (SeqDiffuser)
+    assert u.full_object_clouds()["held"].shape == (2, 1024, 3)
 
 
 def test_standing_still_times_out_at_stage_one(env):
