@@ -22,8 +22,6 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from typing import Any, Callable
 
-import numpy as np
-
 #: First env seed of the full-sequence trials (module docstring).
 FULL_SEQUENCE_START_SEED = 300_000
 
@@ -107,13 +105,9 @@ def run_sequence_trials(policy_factory: Callable[[], Any], specs: list[SequenceS
 
 def held_stats(rows: list[dict[str, Any]], seeds, k: int) -> dict[str, float]:
     """% of trials that ended with at least ``k`` objects grasped and handed over: mean and std
-    over seeds, and the pooled Wilson 95 % interval."""
-    from modex_policies.core.evaluate import wilson_interval
+    over seeds, and the pooled Wilson 95 % interval (the tables' :func:`stage_stats` on that
+    hit)."""
+    from benchmarks.tables import stage_stats
 
-    per_seed = [np.mean([r["stages_completed"] >= k for r in rows if r["seed"] == s])
-                for s in seeds if any(r["seed"] == s for r in rows)]
-    hits = sum(r["stages_completed"] >= k for r in rows)
-    lo, hi = wilson_interval(int(hits), len(rows))
-    return {"mean": 100 * float(np.mean(per_seed)) if per_seed else float("nan"),
-            "std": 100 * float(np.std(per_seed)) if per_seed else float("nan"),
-            "wilson_lo": 100 * lo, "wilson_hi": 100 * hi, "n": len(rows)}
+    hits = [{"seed": r["seed"], "stage": 0, "success": r["stages_completed"] >= k} for r in rows]
+    return stage_stats(hits, 0, seeds)

@@ -8,7 +8,8 @@ SeqGrasp-Sequence-v0, as a video, with that sequence's success rate over 20 seed
 the evaluation protocol, ``FEASIBLE_STAGE3[0]`` = f2 -> f1 -> f3 (also the expert's most
 reliable triple, docs/expert_success.md); the seeds are the first 20 evaluation seeds,
 100000 .. 100019 (objects and poses drawn by the seed); the video is seed 100000, whatever its
-outcome. Every seed is played once without rendering; the filmed replay of seed 100000 must
+outcome. Every seed is played once without rendering, on the harness's full-sequence workers
+(:func:`benchmarks.full_sequence.run_sequence_trials`); the filmed replay of seed 100000 must
 reproduce its outcome (it is the same seeded episode), else the script fails.
 
 The policy is the shipped MoDex checkpoint when one exists, otherwise the shipped MoDex-BC
@@ -21,10 +22,10 @@ stage and the number of objects held. Writes ``OUT/sequence_<method>.mp4`` and
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -45,7 +46,8 @@ def default_checkpoint() -> Path:
 
 def play(checkpoint: str, seed: int, sequence: tuple[str, ...], film: bool = False,
          size: tuple[int, int] = (480, 360)) -> tuple[dict, list[np.ndarray]]:
-    """One seeded sequence episode; with ``film``, the labelled frames."""
+    """One seeded sequence episode, seeded like the harness's full-sequence trials; with
+    ``film``, the labelled frames."""
     import gymnasium as gym
 
     import seqgrasp_env  # noqa: F401
@@ -105,12 +107,6 @@ def label(frame: np.ndarray, info: dict) -> np.ndarray:
     return np.asarray(img)
 
 
-def wilson(k: int, n: int) -> tuple[float, float]:
-    from modex_policies.core.evaluate import wilson_interval
-
-    return wilson_interval(k, n)
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.sequence_video",
                                 description=__doc__.splitlines()[0])
@@ -118,9 +114,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=Path("runs/tables"))
     p.add_argument("--workers", type=int, default=2)
     args = p.parse_args(argv)
+    from benchmarks.full_sequence import SequenceSpec, run_sequence_trials
     from modex_policies.core.checkpoint import load_policy
-    from seqgrasp_env.protocol import FEASIBLE_STAGE3
+    from modex_policies.core.evaluate import wilson_interval
     from seqgrasp_env.expert.demo import write_video
+    from seqgrasp_env.protocol import FEASIBLE_STAGE3
 
     try:
         ckpt = args.checkpoint or default_checkpoint()
@@ -130,16 +128,17 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     sequence = FEASIBLE_STAGE3[RULE_SEQUENCE_INDEX]
     t0 = time.perf_counter()
-    import multiprocessing as mp
-
-    with ProcessPoolExecutor(max(1, args.workers), mp_context=mp.get_context("spawn")) as pool:
-        results = list(pool.map(play, [str(ckpt)] * len(RULE_SEEDS), RULE_SEEDS,
-                                [sequence] * len(RULE_SEEDS)))
-    outcomes = [r for r, _ in results]
+    # The 20 seeds on the harness's full-sequence workers (benchmarks/full_sequence.py).
+    specs = [SequenceSpec(0, t, s, ">".join(sequence)) for t, s in enumerate(RULE_SEEDS)]
+    by_seed: dict[int, dict] = {}
+    run_sequence_trials(functools.partial(load_policy, str(ckpt)), specs, args.workers,
+                        lambda row: by_seed.update({row["env_seed"]: row}))
+    outcomes = [by_seed[s] for s in RULE_SEEDS]
     filmed, frames = play(str(ckpt), RULE_SEEDS[0], sequence, film=True)
-    if filmed != outcomes[0]:
+    replay = {k: filmed[k] for k in ("stages_completed", "end_reason", "steps")}
+    if replay != {k: outcomes[0][k] for k in replay}:
         raise RuntimeError(f"the filmed replay of seed {RULE_SEEDS[0]} differs from its run: "
-                           f"{filmed} vs {outcomes[0]}")
+                           f"{replay} vs {outcomes[0]}")
     args.out.mkdir(parents=True, exist_ok=True)
     video = write_video(frames, args.out / f"sequence_{method}.mp4", fps=20)
     wall = time.perf_counter() - t0
@@ -152,10 +151,10 @@ def main(argv: list[str] | None = None) -> int:
              f"Wall time {wall:.0f} s.", "",
              "| objects held at the end | seeds | % | Wilson 95 % |", "|---|---|---|---|"]
     for k, c in zip((1, 2, 3), counts):
-        lo, hi = wilson(c, n)
+        lo, hi = wilson_interval(c, n)
         lines.append(f"| >= {k} | {c}/{n} | {100 * c / n:.0f} | {100 * lo:.0f}-{100 * hi:.0f} |")
     lines += ["", "| seed | objects | stages completed | end |", "|---|---|---|---|"]
-    lines += [f"| {s} | {', '.join(str(x) for x in o['objects'])} | {o['stages_completed']} | "
+    lines += [f"| {s} | {o['objects'].replace('>', ', ')} | {o['stages_completed']} | "
               f"{o['end_reason']} |" for s, o in zip(RULE_SEEDS, outcomes)]
     report = args.out / f"sequence_{method}.md"
     report.write_text("\n".join(lines) + "\n")

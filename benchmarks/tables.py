@@ -176,17 +176,24 @@ def package_commit() -> str:
         return "unknown"
 
 
-def run_context(cfg: EvalConfig) -> dict[str, Any]:
-    """Everything a cached row depends on besides the method and its trial spec."""
-    from modex_policies.core.evaluate import provenance
+def package_context() -> dict[str, Any]:
+    """What every cached row depends on: the cache format, the manifest (env defaults, data,
+    banks), the package version and commit."""
+    from seqgrasp_env.data.manifest import manifest_id
 
     import seqgrasp_env
 
-    prov = provenance(cfg)
-    return {"cache_format": CACHE_FORMAT, "manifest": prov["manifest"],
-            "bank_sha256": prov["bank_sha256"], "protocol": cfg.protocol, "env_id": cfg.env_id,
-            "horizon": cfg.horizon, "env_kwargs": {k: str(v) for k, v in cfg.env_kwargs.items()},
+    return {"cache_format": CACHE_FORMAT, "manifest": manifest_id(),
             "seqgrasp_version": seqgrasp_env.__version__, "commit": package_commit()}
+
+
+def run_context(cfg: EvalConfig) -> dict[str, Any]:
+    """Everything a cached stage-trial row depends on besides the method and its trial spec."""
+    from modex_policies.core.evaluate import provenance
+
+    return {**package_context(), "bank_sha256": provenance(cfg)["bank_sha256"],
+            "protocol": cfg.protocol, "env_id": cfg.env_id, "horizon": cfg.horizon,
+            "env_kwargs": {k: str(v) for k, v in cfg.env_kwargs.items()}}
 
 
 def cache_key(method: str, checkpoint_sha: str, context: dict[str, Any]) -> str:
@@ -258,6 +265,15 @@ def policy_factory(method: str, checkpoint: Path | None):
     return spec, functools.partial(load_policy, checkpoint)
 
 
+def shown_path(path: Path) -> str:
+    """A path as the tables print it: relative to the repository when inside it, so a
+    committed table names no machine's folders."""
+    try:
+        return str(Path(path).resolve().relative_to(REPO))
+    except ValueError:
+        return str(path)
+
+
 def cached_evaluation(method: str, checkpoint: Path | None, what: str, context: dict[str, Any],
                       specs: list, key, run, cache_dir: Path, log=print, name: str = "",
                       title: str = "") -> MethodResult:
@@ -270,12 +286,12 @@ def cached_evaluation(method: str, checkpoint: Path | None, what: str, context: 
     title = title or get_method(method).title
     result = MethodResult(method, title, None if checkpoint is None else str(checkpoint), name=name)
     if checkpoint is not None and not checkpoint.exists():
-        result.status, result.error = "not available", f"checkpoint {checkpoint} missing"
+        result.status, result.error = "not available", f"checkpoint {shown_path(checkpoint)} missing"
         return result
     try:
         _, factory = policy_factory(method, checkpoint)
         ckpt_sha = "none" if checkpoint is None else sha256_file(checkpoint)
-        tag = "" if context.get("kind", "stage") == "stage" else f"{context['kind']}-"
+        tag = f"{context['kind']}-" if "kind" in context else ""
         path = cache_dir / f"{method}-{tag}{cache_key(method, ckpt_sha, context)}.jsonl"
         cached = read_cache(path, key)
         todo = [sp for sp in specs if key(sp) not in cached]
@@ -313,14 +329,10 @@ def evaluate_sequences(method: str, checkpoint: Path | None, seeds, per_seed: in
                        cache_dir: Path, log=print) -> MethodResult:
     """The method's full-sequence trials (SeqGrasp-Sequence-v0), cached like Table 1's."""
     from benchmarks.full_sequence import run_sequence_trials, sequence_spec_id, sequence_specs
-    from seqgrasp_env.data.manifest import manifest_id
     from seqgrasp_env.sequence import DEFAULT_HOLD_STEPS
 
-    import seqgrasp_env
-
-    context = {"cache_format": CACHE_FORMAT, "kind": "seq", "env_id": "SeqGrasp-Sequence-v0",
-               "hold_steps": DEFAULT_HOLD_STEPS, "manifest": manifest_id(),
-               "seqgrasp_version": seqgrasp_env.__version__, "commit": package_commit()}
+    context = {**package_context(), "kind": "seq", "env_id": "SeqGrasp-Sequence-v0",
+               "hold_steps": DEFAULT_HOLD_STEPS}
 
     def run(factory, todo, on_row):
         run_sequence_trials(factory, todo, workers, on_row)

@@ -18,7 +18,6 @@ reported beside it (from scratch they are ~0 this early, so return is the usable
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import subprocess
 import sys
@@ -26,6 +25,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from baselines.ppo.train import LOG_FILE
+from modex_policies.core.csvlog import read_rows
 
 #: (log_std_init, ent_coef): SB3's defaults are (0, 0); the baseline's are (-1, 0).
 GRID: tuple[tuple[float, float], ...] = ((-1.0, 0.0), (-0.5, 0.0), (-1.5, 0.0), (-1.0, 0.005))
@@ -52,23 +54,24 @@ def run_point(out: Path, log_std: float, ent: float, timesteps: int) -> float:
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True)
     wall = time.perf_counter() - t0
-    prev = json.loads((folder / "wall.json").read_text())["wall_s"] if (folder / "wall.json").exists() else 0.0
-    (folder / "wall.json").write_text(json.dumps({"wall_s": prev + wall}) + "\n")
+    (folder / "wall.json").write_text(json.dumps({"wall_s": _wall(folder, 0.0) + wall}) + "\n")
     done.write_text(json.dumps({"timesteps": timesteps}) + "\n")
     return wall
 
 
+def _wall(folder: Path, default: float) -> float:
+    """Wall seconds the point's runs have taken so far (``wall.json``)."""
+    path = folder / "wall.json"
+    return json.loads(path.read_text())["wall_s"] if path.exists() else default
+
+
 def summarize_point(folder: Path) -> dict[str, float] | None:
-    path = folder / "log.csv"
-    if not path.exists():
-        return None
-    with path.open() as f:
-        rows = list(csv.DictReader(f))
+    rows = read_rows(folder / LOG_FILE)
     if not rows:
         return None
     late = rows[len(rows) // 2:]
     num = lambda key, rs: float(np.nanmean([float(r[key]) for r in rs]))  # noqa: E731
-    wall = json.loads((folder / "wall.json").read_text())["wall_s"] if (folder / "wall.json").exists() else float("nan")
+    wall = _wall(folder, float("nan"))
     steps = float(rows[-1]["env_steps"])
     return {"env_steps": steps, "rollouts": len(rows), "return_late": num("return_mean", late),
             "return_first": float(rows[0]["return_mean"]), "success_late": num("success", late),

@@ -16,7 +16,6 @@ for the zoo, loaded without unpickling: :class:`baselines.ppo.policy.PPOPolicy`)
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 import sys
 from pathlib import Path
@@ -26,7 +25,7 @@ import numpy as np
 import torch
 
 from baselines.ppo.config import PROFILES, PPOConfig, get_profile
-from modex_policies.core.csvlog import append_row, rewind
+from modex_policies.core.csvlog import append_row, read_rows, rewind
 
 STATE_FILE = "ppo_state.zip"
 VECNORM_FILE = "vecnormalize.pkl"
@@ -110,11 +109,7 @@ def plot_curves(out: Path) -> Path | None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    path = out / LOG_FILE
-    if not path.exists():
-        return None
-    with path.open() as f:
-        rows = list(csv.DictReader(f))
+    rows = read_rows(out / LOG_FILE)
     if not rows:
         return None
     steps = np.array([float(r["env_steps"]) for r in rows]) / 1e3

@@ -19,13 +19,20 @@ def append_row(path: Path, fields: Sequence[str], row: dict[str, Any]) -> None:
         writer.writerow(row)
 
 
+def read_rows(path: Path) -> list[dict[str, str]]:
+    """Every row of a log (strings, as written); [] when there is no log yet."""
+    if not path.exists():
+        return []
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
 def rewind(path: Path, fields: Sequence[str], key: str, upto: float) -> None:
     """Keep only the rows whose ``key`` is <= ``upto`` (the checkpoint a run resumes from):
     the rows after it will be logged again."""
     if not path.exists():
         return
-    with path.open() as f:
-        rows = [r for r in csv.DictReader(f) if float(r[key]) <= upto]
+    rows = [r for r in read_rows(path) if float(r[key]) <= upto]
     with path.open("w", newline="") as f:
         writer = csv.DictWriter(f, fields)
         writer.writeheader()

@@ -757,8 +757,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg = EvalConfig(horizon=args.horizon, stages=args.stages, oppositions=args.oppositions,
                          trials_per_os=args.trials, seeds=args.seeds, workers=args.workers,
                          backend=args.backend, num_envs=args.num_envs,
-                         ray_address=args.ray_address, protocol=args.protocol, bank=args.bank, strict=args.strict,
-                         show_progress=not args.no_progress)
+                         ray_address=args.ray_address, protocol=args.protocol, bank=args.bank,
+                         strict=args.strict, show_progress=not args.no_progress)
         if (args.checkpoint is None) == (args.method is None):
             raise ValueError("give exactly one of --checkpoint PATH or --method NAME")
         if args.checkpoint is not None:
