@@ -28,12 +28,14 @@ FULL_SEQUENCE_START_SEED = 300_000
 
 @dataclass(frozen=True)
 class SequenceSpec:
-    """One full-sequence trial: evaluation seed, trial index, env seed, OS sequence."""
+    """One full-sequence trial: evaluation seed, trial index, env seed, OS sequence and, when
+    the targets are chosen in advance (the selection benchmark), the targets in grasp order."""
 
     seed: int
     trial: int
     env_seed: int
     sequence: str  # "f2>f1>f3"
+    targets: str = ""  # "sphere_s>box_m>cylinder_l"; "" = drawn per stage by the env
 
 
 def sequence_specs(seeds, trials_per_seed: int,
@@ -49,7 +51,8 @@ def sequence_specs(seeds, trials_per_seed: int,
 
 def sequence_spec_id(spec: SequenceSpec | dict) -> str:
     d = asdict(spec) if isinstance(spec, SequenceSpec) else spec
-    return f"seq/{d['seed']}/{d['trial']}/{d['env_seed']}/{d['sequence']}"
+    base = f"seq/{d['seed']}/{d['trial']}/{d['env_seed']}/{d['sequence']}"
+    return f"{base}/{d['targets']}" if d.get("targets") else base  # old ids unchanged
 
 
 _WORKER: dict[str, Any] = {}
@@ -73,8 +76,10 @@ def run_sequence_trial(spec: SequenceSpec) -> dict[str, Any]:
 
     seed_everything(spec.env_seed)
     try:
-        r = run_sequence(_WORKER["env"], _WORKER["policy"], seed=spec.env_seed,
-                         options={"sequence": spec.sequence.split(">")})
+        options: dict[str, Any] = {"sequence": spec.sequence.split(">")}
+        if spec.targets:
+            options["objects"] = spec.targets.split(">")
+        r = run_sequence(_WORKER["env"], _WORKER["policy"], seed=spec.env_seed, options=options)
     except ValueError as e:  # a reset the env refused (a policy's own errors propagate)
         return {**asdict(spec), "valid": False, "stages_completed": 0, "success": False,
                 "end_reason": "error", "steps": 0, "objects": "", "error": str(e)}

@@ -87,7 +87,12 @@ class PPOConfig(ConfigIO):
 
 PROFILES: dict[str, PPOConfig] = {
     "paper": PPOConfig(),
-    "cpu": PPOConfig(),
+    # cpu: the learner's update is ~80 % of the wall time with the paper widths (47 s of a 56 s
+    # rollout+update of 2048 steps, 1 thread; the per-point LayerNorm'd MLP over 256 x 512 points
+    # is 0.57 s per minibatch). Half the per-point widths (still DP3's LayerNorm'd PointNet) and
+    # the learner on both cores while the workers wait cut a minibatch to 0.16 s
+    # (benchmarks measured in docs/baselines.md); SB3's 10 epochs and every RL setting unchanged.
+    "cpu": PPOConfig(pointnet_hidden=(32, 64), num_threads=2, checkpoint_every=10_240),
     "test": PPOConfig(total_timesteps=64, n_envs=2, n_steps=16, batch_size=16, n_epochs=1,
                       net_arch=(16,), pointnet_hidden=(8,), pointnet_out=8, checkpoint_every=32),
 }
