@@ -52,6 +52,7 @@ class SeqGraspEnv(gym.Env):
     | history       | (8,)   | h_{i-1}: OS vectors of earlier grasps, empty slots -1           |
     | qpos          | (23,)  | 7 Panda joint angles, then 16 Allegro joint angles (rad)        |
     | point_cloud   | (M, 3) | partial cloud of target + held objects, world frame (M = 512)   |
+    | target_mask   | (M,)   | only with ``target_mask=True`` (clutter): 1 on the target's points |
 
     Action (``Box(22,)``, float32, absolute targets in physical units):
 
@@ -98,6 +99,9 @@ class SeqGraspEnv(gym.Env):
             training model exactly.
         object_set: the names a reset draws the target from when ``object`` is not given
             (default: the 15 training objects; e.g. ``UNSEEN_NAMES`` for the held-out profile).
+        target_mask: add the observation key ``target_mask`` (M,), 1 on the target's points:
+            the clutter scene (reset option ``waiting``), where the cloud also holds objects
+            that wait on the table for later stages. Off by default (the paper's observation).
         render_mode: ``"rgb_array"``, ``"depth_array"`` (offscreen; without a display
             ``import seqgrasp_env`` selects EGL or OSMesa when ``MUJOCO_GL`` is unset) or
             ``"human"`` (MuJoCo's passive viewer; needs a display).
@@ -127,6 +131,7 @@ class SeqGraspEnv(gym.Env):
         privileged_info: bool = False,
         extra_objects: tuple[str, ...] | list[str] = (),
         object_set: tuple[str, ...] | list[str] | None = None,
+        target_mask: bool = False,
         width: int = 480,
         height: int = 360,
         camera: str = "overview",
@@ -180,7 +185,8 @@ class SeqGraspEnv(gym.Env):
                              f"OSCConfig.update_every {self.controller.config.update_every}")
         self.dt = p.model.opt.timestep * frame_skip
 
-        self.observation_space = observation_space(pc_cfg.n_points)
+        self.target_mask = bool(target_mask)
+        self.observation_space = observation_space(pc_cfg.n_points, self.target_mask)
         self.action_space = action_space()
         self._action = np.zeros(ACTION_DIM)
         self._clipped_total = 0
@@ -218,7 +224,7 @@ class SeqGraspEnv(gym.Env):
         Returns the fixed choices: ``stage``, ``opposition`` (name or None), ``object`` (name
         or None), ``init_state`` (StageState or None), ``history`` (tuple of OS names or None).
         """
-        known = {"stage", "opposition", "object", "init_state", "history"}
+        known = {"stage", "opposition", "object", "init_state", "history", "waiting", "table_state"}
         unknown = set(options) - known
         if unknown:
             raise ValueError(f"unknown reset options {sorted(unknown)}; valid: {sorted(known)}")
@@ -248,8 +254,20 @@ class SeqGraspEnv(gym.Env):
                 validate_new_os(h, history[:k])
             if opposition is not None:
                 validate_new_os(opposition, history)
+        waiting = [self.physics.object_spec(str(o)).name for o in options.get("waiting", ())]
+        if stage + len(waiting) > MAX_STAGES:
+            raise ValueError(f"stage {stage} leaves room for {MAX_STAGES - stage} waiting objects, "
+                             f"got {waiting}")
+        table_state = options.get("table_state")
+        if table_state is not None:
+            if obj is None:
+                raise ValueError("reset option 'table_state' continues a clutter scene: name the "
+                                 "target with 'object' (the first of its objects)")
+            missing = {"object_qpos", "object_qvel"} - set(table_state)
+            if missing:
+                raise ValueError(f"table_state lacks {sorted(missing)}")
         return {"stage": stage, "opposition": opposition, "object": obj, "init_state": init_state,
-                "history": history}
+                "history": history, "waiting": waiting, "table_state": table_state}
 
     def _draw_episode(self, choice: dict[str, Any], rng: np.random.Generator
                       ) -> tuple[int, str, str, StageState | None]:
@@ -310,6 +328,8 @@ class SeqGraspEnv(gym.Env):
             "sim_unstable": unstable,
             "point_cloud_raw_points": raw_points,
         }
+        if self.target_mask or ep.waiting:
+            info["waiting_objects"] = list(ep.waiting)
         for part, value in ev["contributions"].items():
             info[f"reward_{part}"] = value
         for term in TERMS:
@@ -356,10 +376,11 @@ class SeqGraspEnv(gym.Env):
         if rng_seed is not None:
             self._np_random_seed = rng_seed
         self._last_eval = None  # from here on the previous episode is gone
-        self._action = self.task.reset(self.np_random, stage, opposition, obj, init_state)
+        self._action = self.task.reset(self.np_random, stage, opposition, obj, init_state,
+                                       choice["waiting"], choice["table_state"])
         self._apply_targets(self._action)
         self._clipped_total = 0
-        obs, raw = self.task.observe(self.np_random, self.use_point_cloud)
+        obs, raw = self.task.observe(self.np_random, self.use_point_cloud, self.target_mask)
         ev = self.task.evaluate()
         self._last_eval = ev
         return obs, self._with_privileged(self._info(ev, raw, 0, False))
@@ -381,7 +402,7 @@ class SeqGraspEnv(gym.Env):
                       terms=dict.fromkeys(TERMS, 0.0), contributions=dict.fromkeys(PARTS, 0.0))
             info = self._info(ev, 0, clipped, True)
             return obs, 0.0, False, True, info
-        obs, raw = self.task.observe(self.np_random, self.use_point_cloud)
+        obs, raw = self.task.observe(self.np_random, self.use_point_cloud, self.target_mask)
         ev = self.task.evaluate()
         self._last_eval = ev
         return (obs, float(ev["reward"]), False, False,
@@ -389,7 +410,7 @@ class SeqGraspEnv(gym.Env):
 
     def _safe_observation(self) -> dict:
         """An in-space observation after a blow-up: no cloud, NaN joints replaced by zeros."""
-        obs, _ = self.task.observe(self.np_random, with_point_cloud=False)
+        obs, _ = self.task.observe(self.np_random, with_point_cloud=False, target_mask=self.target_mask)
         q = np.nan_to_num(obs["qpos"], nan=0.0, posinf=0.0, neginf=0.0)
         obs["qpos"] = np.clip(q, -QPOS_LIMIT, QPOS_LIMIT).astype(np.float32)
         return obs
@@ -413,6 +434,15 @@ class SeqGraspEnv(gym.Env):
                 f"{ev['target_held']}, earlier objects held: {held or 'none'}): its state cannot "
                 "start the next stage")
         return self.task.stage_state(self._action)
+
+    def table_state(self) -> dict:
+        """The clutter scene's objects waiting on the table (``objects``) with their
+        ``object_qpos`` / ``object_qvel``: with the next one as ``object``, the rest as
+        ``waiting`` and this as ``table_state``, a reset from :meth:`stage_state` continues
+        the scene (what SeqGrasp-Sequence-v0's clutter mode does at a hand-over)."""
+        if self._last_eval is None:
+            raise RuntimeError("call reset() before table_state()")
+        return self.task.table_state()
 
     def render(self):
         if self.render_mode is None:

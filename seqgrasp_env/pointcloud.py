@@ -107,12 +107,14 @@ class DepthCamera:
         mask = self.roi_mask(centres, radii, pos, rot)
         return pos, self._dirs_cam.take(np.flatnonzero(mask), axis=0) @ rot.T
 
-    def cast(self, model, data, centres, radii, object_geoms: np.ndarray) -> np.ndarray:
-        """World points (R_hit, 3) where rays hit one of ``object_geoms``."""
+    def cast(self, model, data, centres, radii, object_geoms: np.ndarray,
+             with_geoms: bool = False):
+        """World points (R_hit, 3) where rays hit one of ``object_geoms`` (and, with
+        ``with_geoms``, the (R_hit,) geom id each point lies on)."""
         pos, dirs = self.rays(data, centres, radii)
         n = dirs.shape[0]
         if n == 0:
-            return np.zeros((0, 3))
+            return (np.zeros((0, 3)), np.zeros(0, np.int32)) if with_geoms else np.zeros((0, 3))
         geomid, dist = self._buffers(n)
         mujoco.mj_multiRay(model, data, pos, dirs.reshape(-1), self.geomgroup, 1, -1, geomid,
                            dist, None, n, self.max_depth)
@@ -120,7 +122,8 @@ class DepthCamera:
         keep[object_geoms] = True
         hit = keep[geomid] & (dist >= 0)  # geomid -1 (no hit) reads the last entry: False
         keep[object_geoms] = False
-        return pos + dirs[hit] * dist[hit, None]
+        points = pos + dirs[hit] * dist[hit, None]
+        return (points, geomid[hit].copy()) if with_geoms else points
 
     def _buffers(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """Output buffers of ``mj_multiRay`` for n rays (views of buffers kept across calls)."""
@@ -145,18 +148,36 @@ class PointCloudSensor:
         return np.concatenate(clouds, axis=0)
 
     def observe(self, model, data, object_geoms, centres, radii,
-                rng: np.random.Generator) -> tuple[np.ndarray, int]:
-        """Returns ((M, 3) float32 cloud, number of raw hits). Zeros if nothing is visible."""
+                rng: np.random.Generator, label_geoms=None):
+        """Returns ((M, 3) float32 cloud, number of raw hits). Zeros if nothing is visible.
+
+        With ``label_geoms`` (geom ids, e.g. the target's) also an (M,) float32 mask, 1 for the
+        points on those geoms (the clutter scene's ``target_mask``); the cloud and the draws
+        from ``rng`` are the same as without it."""
         m = self.config.n_points
-        pts = self.raw_points(model, data, np.asarray(object_geoms), centres, radii)
+        geoms = np.asarray(object_geoms)
+        if label_geoms is None:
+            pts = self.raw_points(model, data, geoms, centres, radii)
+            hit_geoms = None
+        else:
+            parts = [cam.cast(model, data, centres, radii, geoms, with_geoms=True)
+                     for cam in self.cameras]
+            pts = np.concatenate([q for q, _ in parts], axis=0)
+            hit_geoms = np.concatenate([g for _, g in parts])
         n = pts.shape[0]
         if n == 0:
-            return np.zeros((m, 3), dtype=np.float32), 0
-        if n >= m:
-            idx = rng.choice(n, size=m, replace=False)
+            cloud, mask, idx = np.zeros((m, 3), dtype=np.float32), np.zeros(m, np.float32), None
         else:
-            idx = np.concatenate([np.arange(n), rng.integers(0, n, size=m - n)])
-        cloud = pts[idx]
-        if self.config.noise_std > 0:
-            cloud = cloud + rng.normal(0.0, self.config.noise_std, size=cloud.shape)
-        return cloud.astype(np.float32), n
+            if n >= m:
+                idx = rng.choice(n, size=m, replace=False)
+            else:
+                idx = np.concatenate([np.arange(n), rng.integers(0, n, size=m - n)])
+            cloud = pts[idx]
+            if self.config.noise_std > 0:
+                cloud = cloud + rng.normal(0.0, self.config.noise_std, size=cloud.shape)
+            cloud = cloud.astype(np.float32)
+        if label_geoms is None:
+            return cloud, n
+        if idx is not None:
+            mask = np.isin(hit_geoms[idx], np.asarray(label_geoms)).astype(np.float32)
+        return cloud, n, mask

@@ -1,4 +1,4 @@
-"""SeqGrasp-Sequence-v0: the whole three-object task in one episode (sequential spawn).
+"""SeqGrasp-Sequence-v0: the whole three-object task in one episode (sequential spawn or clutter).
 
 One episode runs stages 1 -> 2 -> 3 of :class:`~seqgrasp_env.env.SeqGraspEnv`. When the current
 grasp succeeds (target >= 10 cm up and in the hand, every earlier object held: the stage's
@@ -27,9 +27,19 @@ physics blows up. ``info`` adds:
 
 Reset options: ``sequence`` (three distinct OS names; default: drawn uniformly among the
 feasible sequences of the evaluation protocol, :data:`seqgrasp_env.protocol.FEASIBLE_STAGE3`)
-and ``objects`` (three catalogue names; default: drawn per stage by the stage env).
+and ``objects`` (three catalogue names in grasp order; default: drawn per stage by the stage
+env, or at reset in clutter mode).
 
-The *clutter* scene mode of issue #14 (all three objects on the table at reset) is not built.
+Scene modes (``scene``):
+
+* ``"sequential"`` (default): the next target appears on the table at the hand-over, as above.
+* ``"clutter"``: all three objects are on the table at reset, clear of each other (the stage
+  env's placement, reset option ``waiting``); at a hand-over the next target is the object
+  already lying there, where it lies now (pushed or not), and the last one keeps waiting
+  (:meth:`SeqGraspEnv.table_state`). The cloud then also shows the waiting objects, so the
+  observation gains ``target_mask`` (M,), 1 on the target's points. Policies trained on
+  SeqGrasp-v0's observation have never seen other objects in the cloud: evaluate them in
+  sequential mode only (the privileged expert runs in both).
 """
 
 from __future__ import annotations
@@ -49,6 +59,7 @@ from seqgrasp_env.spaces import MAX_STAGES
 #: hold while the arm keeps lifting, not only touch 10 cm once.
 DEFAULT_HOLD_STEPS = 10
 END_REASONS = ("success", "timeout", "sim_unstable", "handover_failed")
+SCENES = ("sequential", "clutter")
 
 
 class SeqGraspSequenceEnv(gym.Env):
@@ -58,13 +69,15 @@ class SeqGraspSequenceEnv(gym.Env):
         stage_horizon: steps each stage may take (SeqGrasp-v0's ``max_episode_steps``, 150).
         hold_steps: consecutive successful steps that complete a stage (10).
         sequence: default OS sequence (three names); None draws a feasible one per episode.
+        scene: ``"sequential"`` or ``"clutter"`` (module docstring).
         **stage_env_kwargs: passed to :class:`SeqGraspEnv` (point cloud, configs, render mode).
     """
 
     metadata = SeqGraspEnv.metadata
 
     def __init__(self, stage_horizon: int = DEFAULT_HORIZON, hold_steps: int = DEFAULT_HOLD_STEPS,
-                 sequence: list[str] | tuple[str, ...] | None = None, **stage_env_kwargs: Any):
+                 sequence: list[str] | tuple[str, ...] | None = None, scene: str = "sequential",
+                 **stage_env_kwargs: Any):
         super().__init__()
         if stage_horizon < 1:
             raise ValueError(f"stage_horizon must be >= 1, got {stage_horizon}")
@@ -73,9 +86,14 @@ class SeqGraspSequenceEnv(gym.Env):
         for key in ("stage", "opposition"):
             if key in stage_env_kwargs:
                 raise ValueError(f"{key!r} is set per stage by the sequence; pass sequence=[...]")
+        if scene not in SCENES:
+            raise ValueError(f"unknown scene {scene!r}; valid: {list(SCENES)}")
+        if "target_mask" in stage_env_kwargs:
+            raise ValueError("target_mask follows the scene (on in clutter mode); do not pass it")
+        self.scene = scene
         self.stage_horizon, self.hold_steps = int(stage_horizon), int(hold_steps)
         self.default_sequence = None if sequence is None else self._check_sequence(sequence)
-        self.stage_env = SeqGraspEnv(**stage_env_kwargs)
+        self.stage_env = SeqGraspEnv(target_mask=scene == "clutter", **stage_env_kwargs)
         self.observation_space = self.stage_env.observation_space
         self.action_space = self.stage_env.action_space
         self.render_mode = self.stage_env.render_mode
@@ -139,8 +157,15 @@ class SeqGraspSequenceEnv(gym.Env):
         # Checked against the model now, not at a hand-over in the middle of step().
         objects = [None if o is None else self.stage_env.physics.object_spec(str(o)).name
                    for o in objects]
-        obs, info = self.stage_env.reset(seed=stage_seed, options={
-            "stage": 1, "opposition": sequence[0], **({"object": objects[0]} if objects[0] else {})})
+        first: dict[str, Any] = {"stage": 1, "opposition": sequence[0]}
+        if self.scene == "clutter":  # every object is on the table from the start
+            pool = self.stage_env.object_set
+            objects = [o if o is not None else pool[int(self.np_random.integers(len(pool)))]
+                       for o in objects]
+            first["waiting"] = objects[1:]
+        if objects[0]:
+            first["object"] = objects[0]
+        obs, info = self.stage_env.reset(seed=stage_seed, options=first)
         self._sequence, self._objects = sequence, objects
         self._stage, self._stage_steps, self._streak, self._completed = 1, 0, 0, 0
         self._done = False
@@ -173,20 +198,27 @@ class SeqGraspSequenceEnv(gym.Env):
 
     def _next_stage(self):
         state = self.stage_env.stage_state()
+        table = self.stage_env.table_state() if self.scene == "clutter" else None
         self._stage += 1
         self._stage_steps, self._streak = 0, 0
-        nxt = self._objects[self._stage - 1]
+        options: dict[str, Any] = {"init_state": state, "opposition": self._sequence[self._stage - 1]}
+        if table is not None:  # the next target is the first waiting object, where it lies
+            options.update(object=table["objects"][0], waiting=table["objects"][1:],
+                           table_state={"object_qpos": table["object_qpos"],
+                                        "object_qvel": table["object_qvel"]})
+        elif self._objects[self._stage - 1]:
+            options["object"] = self._objects[self._stage - 1]
         # No seed: the stage env continues its own generator, seeded at the episode's reset.
-        return self.stage_env.reset(options={
-            "init_state": state, "opposition": self._sequence[self._stage - 1],
-            **({"object": nxt} if nxt else {})})
+        return self.stage_env.reset(options=options)
 
     def _info(self, stage_info: dict, advanced: bool, end: str | None) -> dict:
         ep = self.stage_env.task.ep
         return {**stage_info, "sequence": list(self._sequence),
-                "objects": list(ep.objects) + [None] * (MAX_STAGES - len(ep.objects)),
+                "objects": (list(ep.objects) + list(ep.waiting)
+                            + [None] * (MAX_STAGES - len(ep.objects) - len(ep.waiting))),
                 "stage": self._stage, "stages_completed": self._completed,
-                "stage_steps": self._stage_steps, "stage_advanced": advanced, "end_reason": end}
+                "stage_steps": self._stage_steps, "stage_advanced": advanced, "end_reason": end,
+                "scene": self.scene}
 
     def render(self):
         return self.stage_env.render()
@@ -229,4 +261,4 @@ def make_sequence_env(**kwargs: Any) -> gym.Env:
 
 
 __all__ = ["SEQUENCE_ENV_ID", "SeqGraspSequenceEnv", "run_sequence", "make_sequence_env",
-           "DEFAULT_HOLD_STEPS", "END_REASONS"]
+           "DEFAULT_HOLD_STEPS", "END_REASONS", "SCENES"]

@@ -41,14 +41,18 @@ POSITION_LOW = np.array([0.25, -0.40, 0.0])
 POSITION_HIGH = np.array([0.85, 0.40, 0.60])
 
 
-def observation_space(n_points: int) -> spaces.Dict:
-    """The ``Dict`` observation space (float32) for clouds of ``n_points`` points."""
-    return spaces.Dict({
+def observation_space(n_points: int, target_mask: bool = False) -> spaces.Dict:
+    """The ``Dict`` observation space (float32) for clouds of ``n_points`` points; with
+    ``target_mask`` (the clutter scene) also ``target_mask`` (M,): 1 on the target's points."""
+    keys = {
         "opposition": spaces.Box(0.0, 1.0, (OS_DIM,), np.float32),
         "history": spaces.Box(-1.0, 1.0, (HISTORY_DIM,), np.float32),
         "qpos": spaces.Box(-QPOS_LIMIT, QPOS_LIMIT, (QPOS_DIM,), np.float32),
         "point_cloud": spaces.Box(-POINT_LIMIT, POINT_LIMIT, (n_points, 3), np.float32),
-    })
+    }
+    if target_mask:
+        keys["target_mask"] = spaces.Box(0.0, 1.0, (n_points,), np.float32)
+    return spaces.Dict(keys)
 
 
 def action_space() -> spaces.Box:

@@ -61,6 +61,8 @@ class StageProgress:
     held_rel0: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     os_contact_made: bool = False
     start_action: np.ndarray = field(default_factory=lambda: np.zeros(ACTION_DIM))
+    #: Clutter scene: objects waiting on the table for later stages (slots after the target).
+    waiting: list[str] = field(default_factory=list)
 
     @property
     def target_slot(self) -> int:
@@ -84,13 +86,23 @@ class SeqGraspTask:
 
     # ------------------------------------------------------------------ reset
     def reset(self, rng: np.random.Generator, stage: int, opposition: str, target: str,
-              init_state: StageState | None) -> np.ndarray:
-        """Build the stage; returns the initial action (the controller's starting target)."""
+              init_state: StageState | None, waiting: list[str] | tuple[str, ...] = (),
+              table_state: dict | None = None) -> np.ndarray:
+        """Build the stage; returns the initial action (the controller's starting target).
+
+        ``waiting`` (the clutter scene): objects placed on the table besides the target, in the
+        slots after it, clear of each other. ``table_state`` continues a clutter scene: the
+        ``object_qpos`` (K, 7) / ``object_qvel`` (K, 6) of the target and the waiting objects
+        (:meth:`table_state`) instead of fresh placements."""
         p = self.physics
         history = list(init_state.history) if init_state is not None else []
         held = list(init_state.objects) if init_state is not None else []
+        waiting = list(waiting)
         objects = held + [target]
-        p.reset_scene(objects)
+        if len(objects) + len(waiting) > MAX_STAGES:
+            raise ValueError(f"{len(objects)} objects in stage {stage} and {len(waiting)} waiting "
+                             f"exceed the scene's {MAX_STAGES} object slots")
+        p.reset_scene(objects + waiting)
         if init_state is None:
             p.set_robot(ARM_HOME, HAND_HOME)
             action = home_action()
@@ -101,11 +113,26 @@ class SeqGraspTask:
                 p.data.qpos[p.slot_qpos[s]] = init_state.object_qpos[s]
                 p.data.qvel[p.slot_dof[s]] = init_state.object_qvel[s]
             action = init_state.action.copy()
-        rest_z = self._place_target(rng, len(objects) - 1, self.physics.object_spec(target))
+        first = len(objects) - 1  # the target's slot, then the waiting objects'
+        if table_state is not None:
+            qpos = np.asarray(table_state["object_qpos"], dtype=np.float64)
+            qvel = np.asarray(table_state["object_qvel"], dtype=np.float64)
+            if qpos.shape != (1 + len(waiting), 7) or qvel.shape != (1 + len(waiting), 6):
+                raise ValueError(f"table_state needs object_qpos ({1 + len(waiting)}, 7) and "
+                                 f"object_qvel ({1 + len(waiting)}, 6) for the target and the "
+                                 f"waiting objects, got {qpos.shape} and {qvel.shape}")
+            for k in range(1 + len(waiting)):
+                p.data.qpos[p.slot_qpos[first + k]] = qpos[k]
+                p.data.qvel[p.slot_dof[first + k]] = qvel[k]
+            rest_z = float(qpos[0, 2])
+        else:
+            rest_z = self._place_target(rng, first, self.physics.object_spec(target))
+            for k, name in enumerate(waiting):
+                self._place_target(rng, first + 1 + k, self.physics.object_spec(name))
         mujoco.mj_forward(p.model, p.data)
 
         ep = StageProgress(stage=stage, opposition=opposition, history=history, objects=objects,
-                           target_rest_z=rest_z, start_action=action.copy())
+                           target_rest_z=rest_z, start_action=action.copy(), waiting=waiting)
         idle = idle_fingers(opposition, history)
         ep.idle_joints = np.array(sorted(j for f in idle for j in FINGER_JOINTS[f]), dtype=np.int64)
         ep.idle_q0 = p.data.qpos[p.hand_qpos[ep.idle_joints]].copy()
@@ -135,10 +162,12 @@ class SeqGraspTask:
         self._enabled = {k: cfg.enabled(k) for k in R.TERMS}
         self._os_vec = os_vector(ep.opposition)
         self._history_vec = history_vector(ep.history)
-        slots = np.arange(ep.stage)
+        slots = np.arange(ep.stage + len(ep.waiting))  # held, target, waiting (clutter)
         self._cloud_geoms = p.active_slot_geom[slots].copy()
         self._cloud_bodies = p.slot_body[slots]
-        self._cloud_radii = np.array([self.physics.object_spec(o).bounding_radius + 0.005 for o in ep.objects])
+        self._cloud_radii = np.array([self.physics.object_spec(o).bounding_radius + 0.005
+                                      for o in ep.objects + ep.waiting])
+        self._target_geoms = p.active_slot_geom[[ep.target_slot]].copy()
 
     def _place_target(self, rng: np.random.Generator, slot: int, obj) -> float:
         """Sample the target pose on the table, clear of the hand and held objects."""
@@ -177,14 +206,21 @@ class SeqGraspTask:
         return (d.xpos[p.slot_body[np.asarray(slots, dtype=np.int64)]] - d.site_xpos[p.hand_site]) @ rot
 
     # ------------------------------------------------------------------ observation
-    def observe(self, rng: np.random.Generator, with_point_cloud: bool) -> tuple[dict, int]:
-        """The observation dict (docs/design.md "Observation") and the raw number of cloud hits."""
+    def observe(self, rng: np.random.Generator, with_point_cloud: bool,
+                target_mask: bool = False) -> tuple[dict, int]:
+        """The observation dict (docs/design.md "Observation") and the raw number of cloud hits;
+        ``target_mask`` adds the (M,) mask of the target's points (the clutter scene)."""
         p = self.physics
         n_pts = self.sensor.config.n_points if self.sensor is not None else 0
+        mask = np.zeros(n_pts, dtype=np.float32)
         if with_point_cloud and self.sensor is not None:
             centres, radii = self.cloud_targets()
-            cloud, raw = self.sensor.observe(p.model, p.data, self._cloud_geoms, centres, radii,
-                                             rng)
+            if target_mask:
+                cloud, raw, mask = self.sensor.observe(p.model, p.data, self._cloud_geoms, centres,
+                                                       radii, rng, label_geoms=self._target_geoms)
+            else:
+                cloud, raw = self.sensor.observe(p.model, p.data, self._cloud_geoms, centres,
+                                                 radii, rng)
         else:
             cloud, raw = np.zeros((n_pts, 3), dtype=np.float32), 0
         obs = {  # fresh arrays every step (Gymnasium's checker flags reused observations)
@@ -193,11 +229,13 @@ class SeqGraspTask:
             "qpos": p.data.qpos[p.robot_qpos_ids].astype(np.float32),
             "point_cloud": cloud,
         }
+        if target_mask:
+            obs["target_mask"] = mask
         return obs, raw
 
     def cloud_targets(self) -> tuple[np.ndarray, np.ndarray]:
         """Centres (K, 3) and radii (K,) of the spheres the cameras cast rays at: each object in
-        the scene (target and held ones), bounding radius + 5 mm."""
+        the scene (target, held and waiting ones), bounding radius + 5 mm."""
         return self.physics.data.xpos[self._cloud_bodies], self._cloud_radii
 
     # ------------------------------------------------------------------ evaluation
@@ -269,6 +307,17 @@ class SeqGraspTask:
             object_qvel=np.array([p.data.qvel[p.slot_dof[s]] for s in slots]),
             action=np.asarray(action, dtype=np.float64).copy(),
         )
+
+
+    def table_state(self) -> dict:
+        """The objects waiting on the table for later stages (clutter), with their poses and
+        velocities: the ``table_state`` that continues the scene at the next stage, where the
+        first of them becomes the target and the rest keep waiting."""
+        p, ep = self.physics, self.ep
+        slots = range(ep.stage, ep.stage + len(ep.waiting))
+        return {"objects": list(ep.waiting),
+                "object_qpos": np.array([p.data.qpos[p.slot_qpos[s]] for s in slots]),
+                "object_qvel": np.array([p.data.qvel[p.slot_dof[s]] for s in slots])}
 
 
 def action_to_targets(action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -87,3 +87,65 @@ def test_bad_options_raise():
     with pytest.raises(ValueError, match="hold_steps"):
         SeqGraspSequenceEnv(hold_steps=0)
     e.close()
+
+
+# ---------------------------------------------------------------------------- clutter scene
+def test_clutter_reset_puts_all_three_objects_on_the_table_apart():
+    e = SeqGraspSequenceEnv(scene="clutter")
+    check_env(e, skip_render_check=True)
+    for seed in range(5):
+        obs, info = e.reset(seed=seed)
+        p = e.physics
+        assert info["scene"] == "clutter" and None not in info["objects"]
+        assert info["waiting_objects"] == info["objects"][1:]
+        pos = np.array([p.data.qpos[p.slot_qpos[s]][:3] for s in range(3)])
+        specs = [p.object_spec(o) for o in info["objects"]]
+        assert np.allclose(pos[:, 2], [sp.half_height for sp in specs])  # resting on the table
+        for a in range(3):
+            for b in range(a):
+                assert np.linalg.norm(pos[a] - pos[b]) > specs[a].bounding_radius + specs[b].bounding_radius
+        # the mask marks exactly the points on the target
+        m = obs["target_mask"] > 0
+        d = np.linalg.norm(obs["point_cloud"] - pos[0], axis=1)
+        assert 0 < m.sum() < len(m)
+        assert (d[m] <= specs[0].bounding_radius + 1e-3).all()
+        assert (d[~m] > specs[0].bounding_radius).all()
+
+
+def test_expert_completes_a_clutter_sequence_and_targets_stay_where_they_lie():
+    e = SeqGraspSequenceEnv(scene="clutter")
+    trace = []
+
+    def on_step(obs, info):
+        p = e.physics
+        trace.append((info["stage_advanced"], info["stage"],
+                      np.array([p.data.qpos[p.slot_qpos[s]][:3] for s in range(3)])))
+
+    r = run_sequence(e, PrivilegedExpert(), seed=2, options={"sequence": ["f2", "f1", "f3"]},
+                     on_step=on_step)
+    assert r["success"] and r["stages_completed"] == 3
+    advances = [i for i, (adv, _, _) in enumerate(trace) if adv]
+    assert [trace[i][1] for i in advances] == [2, 3]
+    for i in advances:  # the new target is the waiting object, where it lay a step before
+        stage = trace[i][1]
+        assert np.allclose(trace[i][2][stage - 1], trace[i - 1][2][stage - 1], atol=2e-3)
+
+
+def test_target_mask_keeps_the_cloud_and_the_default_observation():
+    from seqgrasp_env.env import SeqGraspEnv
+
+    plain, masked = SeqGraspEnv(), SeqGraspEnv(target_mask=True)
+    a, _ = plain.reset(seed=4, options={"stage": 1, "object": "box_m"})
+    b, _ = masked.reset(seed=4, options={"stage": 1, "object": "box_m"})
+    assert "target_mask" not in a and set(b) == set(a) | {"target_mask"}
+    assert np.array_equal(a["point_cloud"], b["point_cloud"]) and (b["target_mask"] == 1).all()
+    with pytest.raises(ValueError, match="room for 2 waiting"):
+        masked.reset(options={"stage": 1, "waiting": ["box_m"] * 3})
+    with pytest.raises(ValueError, match="name the target"):
+        masked.reset(options={"stage": 1, "table_state": {"object_qpos": 0, "object_qvel": 0}})
+    with pytest.raises(ValueError, match="object_qpos"):
+        masked.reset(options={"stage": 1, "object": "box_m", "waiting": ["box_s"],
+                              "table_state": {"object_qpos": np.zeros((1, 7)),
+                                              "object_qvel": np.zeros((1, 6))}})
+    with pytest.raises(ValueError, match="unknown scene"):
+        SeqGraspSequenceEnv(scene="heap")
