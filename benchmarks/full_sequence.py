@@ -58,7 +58,8 @@ def sequence_spec_id(spec: SequenceSpec | dict) -> str:
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(policy_factory: Callable[[], Any], torch_threads: int) -> None:
+def _init_worker(policy_factory: Callable[[], Any], torch_threads: int,
+                 env_kwargs: dict[str, Any] | None = None) -> None:
     import gymnasium as gym
     import torch
 
@@ -66,7 +67,7 @@ def _init_worker(policy_factory: Callable[[], Any], torch_threads: int) -> None:
 
     torch.set_num_threads(torch_threads)
     _WORKER.clear()
-    _WORKER.update(policy=policy_factory(), env=gym.make("SeqGrasp-Sequence-v0"))
+    _WORKER.update(policy=policy_factory(), env=gym.make("SeqGrasp-Sequence-v0", **(env_kwargs or {})))
 
 
 def run_sequence_trial(spec: SequenceSpec) -> dict[str, Any]:
@@ -90,10 +91,11 @@ def run_sequence_trial(spec: SequenceSpec) -> dict[str, Any]:
 
 def run_sequence_trials(policy_factory: Callable[[], Any], specs: list[SequenceSpec],
                         workers: int, on_row: Callable[[dict], None],
-                        torch_threads: int = 1) -> None:
-    """Every spec on ``workers`` processes (in this process for <= 1), ``on_row`` per result."""
+                        torch_threads: int = 1, env_kwargs: dict[str, Any] | None = None) -> None:
+    """Every spec on ``workers`` processes (in this process for <= 1), ``on_row`` per result;
+    ``env_kwargs`` go to ``gym.make("SeqGrasp-Sequence-v0")`` (e.g. ``scene="clutter"``)."""
     if workers <= 1:
-        _init_worker(policy_factory, torch_threads)
+        _init_worker(policy_factory, torch_threads, env_kwargs)
         try:
             for spec in specs:
                 on_row(run_sequence_trial(spec))
@@ -103,7 +105,7 @@ def run_sequence_trials(policy_factory: Callable[[], Any], specs: list[SequenceS
         return
     with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
                              initializer=_init_worker,
-                             initargs=(policy_factory, torch_threads)) as pool:
+                             initargs=(policy_factory, torch_threads, env_kwargs)) as pool:
         for fut in as_completed([pool.submit(run_sequence_trial, s) for s in specs]):
             on_row(fut.result())
 

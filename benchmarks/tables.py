@@ -36,7 +36,9 @@ cluster). Trials are seeded per trial, so both give identical rows for the same 
 
 **Full sequence** (``--sequences N`` per seed; paper profile 20): every Table 1 method through
 whole 3-object episodes of SeqGrasp-Sequence-v0 (:mod:`benchmarks.full_sequence`), written as
-``full_sequence.{md,csv}`` (% ending with >= 1, 2, 3 objects grasped), cached the same way.
+``full_sequence.{md,csv}`` (% ending with >= 1, 2, 3 objects grasped), cached the same way;
+``--clutter`` adds the same trials in the clutter scene (all three objects on the table from the
+start) for the methods that do not read the partial cloud (``full_sequence_clutter.{md,csv}``).
 
 **Robustness** (``--robust``): the Table 1 methods again on SeqGrasp-Robust-v0
 (:mod:`seqgrasp_env.robustness`: depth noise, dropout, camera error, mass and friction, action
@@ -124,6 +126,9 @@ PAPER_TABLE2: dict[str, dict[int, tuple[float, float | None]]] = {
 }
 #: Methods that read the simulator: shown, never bolded as the best learned method.
 PRIVILEGED = {"expert"}
+#: Methods that run in the clutter scene: they do not read the partial cloud (the expert reads
+#: the simulator, SeqDiffuser the privileged full clouds of the target and held objects).
+CLUTTER_METHODS = {"expert", "seqdiffuser"}
 CACHE_FORMAT = 1
 
 
@@ -152,7 +157,7 @@ class MethodResult:
     method: str
     title: str
     checkpoint: str | None
-    status: str = "ok"  # ok | failed | not available
+    status: str = "ok"  # ok | failed | not available | not evaluated
     name: str = ""  # the row's key in its table (Table 2 variants share a method); "" = method
     wall_s: float = 0.0  # seconds this run spent evaluating it (0 when every trial was cached)
     error: str = ""
@@ -326,18 +331,29 @@ def evaluate_method(method: str, checkpoint: Path | None, cfg: EvalConfig, cache
 
 
 def evaluate_sequences(method: str, checkpoint: Path | None, seeds, per_seed: int, workers: int,
-                       cache_dir: Path, log=print) -> MethodResult:
-    """The method's full-sequence trials (SeqGrasp-Sequence-v0), cached like Table 1's."""
+                       cache_dir: Path, log=print, scene: str = "sequential") -> MethodResult:
+    """The method's full-sequence trials (SeqGrasp-Sequence-v0 in ``scene`` mode), cached like
+    Table 1's. In clutter mode only :data:`CLUTTER_METHODS` run (the others read a cloud that
+    never held other objects in training): the rest are marked as not evaluated."""
     from benchmarks.full_sequence import run_sequence_trials, sequence_spec_id, sequence_specs
+    from modex_policies.core.registry import get_method
     from seqgrasp_env.sequence import DEFAULT_HOLD_STEPS
 
-    context = {**package_context(), "kind": "seq", "env_id": "SeqGrasp-Sequence-v0",
-               "hold_steps": DEFAULT_HOLD_STEPS}
+    if scene == "clutter" and method not in CLUTTER_METHODS:
+        return MethodResult(method, get_method(method).title,
+                            None if checkpoint is None else str(checkpoint),
+                            status="not evaluated",
+                            error="trained on clouds of the target and held objects only; "
+                                  "evaluated in sequential-spawn mode")
+    context = {**package_context(), "kind": "seq" if scene == "sequential" else f"seq-{scene}",
+               "env_id": "SeqGrasp-Sequence-v0", "hold_steps": DEFAULT_HOLD_STEPS}
+    env_kwargs = {} if scene == "sequential" else {"scene": scene}
 
     def run(factory, todo, on_row):
-        run_sequence_trials(factory, todo, workers, on_row)
+        run_sequence_trials(factory, todo, workers, on_row, env_kwargs=env_kwargs)
 
-    return cached_evaluation(method, checkpoint, "full sequence", context,
+    what = "full sequence" if scene == "sequential" else f"full sequence ({scene})"
+    return cached_evaluation(method, checkpoint, what, context,
                              sequence_specs(seeds, per_seed), sequence_spec_id, run, cache_dir, log)
 
 
@@ -384,12 +400,17 @@ def write_robustness(out: Path, protocol: str, nominal: list[MethodResult],
         w.writerows(rows_csv)
 
 
-def write_full_sequence(out: Path, results: list[MethodResult], seeds) -> None:
-    """``OUT/full_sequence.{md,csv}``: % of sequences with >= 1, 2, 3 objects grasped."""
+def write_full_sequence(out: Path, results: list[MethodResult], seeds,
+                        scene: str = "sequential") -> None:
+    """``OUT/full_sequence.{md,csv}`` (``full_sequence_clutter.*`` for the clutter scene): % of
+    sequences with >= 1, 2, 3 objects grasped."""
     from benchmarks.full_sequence import held_stats
 
     ok = [r for r in results if r.status == "ok"]
-    lines = ["Full sequence (SeqGrasp-Sequence-v0, stages 1 -> 2 -> 3 in one episode, the ten "
+    stem = "full_sequence" if scene == "sequential" else f"full_sequence_{scene}"
+    mode = ("" if scene == "sequential" else
+            ", clutter scene: all three objects on the table from the start")
+    lines = [f"Full sequence (SeqGrasp-Sequence-v0{mode}, stages 1 -> 2 -> 3 in one episode, the ten "
              "feasible sequences in turn): % of episodes ending with at least k objects grasped "
              f"and handed over (mean ± std over {len(seeds)} seed(s); Wilson 95 % pooled).", "",
              "| | " + " | ".join(r.title for r in results) + " |",
@@ -408,8 +429,8 @@ def write_full_sequence(out: Path, results: list[MethodResult], seeds) -> None:
         lines.append("| episodes | " + " | ".join(str(len(r.rows)) if r.status == "ok" else ""
                                                   for r in results) + " |")
     notes = [f"- {r.title}: {r.status}: {r.error}" for r in results if r.status != "ok"]
-    (out / "full_sequence.md").write_text("\n".join(lines + ([""] + notes if notes else [])) + "\n")
-    with open(out / "full_sequence.csv", "w", newline="") as f:
+    (out / f"{stem}.md").write_text("\n".join(lines + ([""] + notes if notes else [])) + "\n")
+    with open(out / f"{stem}.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["method", "status", "k_held", "mean_pct", "std_pct", "wilson_lo_pct",
                     "wilson_hi_pct", "n"])
@@ -746,6 +767,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sequences", type=int,
                    help="full-sequence trials (SeqGrasp-Sequence-v0) per seed for the Table 1 "
                         "methods; 0: none (profile default: quick 0, paper 20)")
+    p.add_argument("--clutter", action="store_true",
+                   help="also run the full sequences in the clutter scene (all three objects on "
+                        "the table at reset) for the methods that do not read the partial cloud "
+                        "(full_sequence_clutter.md)")
     p.add_argument("--robust", action="store_true",
                    help="also evaluate the Table 1 methods on SeqGrasp-Robust-v0 (same trials) "
                         "and write the drop from nominal (robustness_<protocol>.md)")
@@ -849,6 +874,11 @@ def main(argv: list[str] | None = None) -> int:
                        for m, c in ckpts.items()]
         write_full_sequence(args.out, seq_results, base.seeds)
         print((args.out / "full_sequence.md").read_text())
+        if args.clutter:
+            clutter = [evaluate_sequences(m, c, base.seeds, n_seq, args.workers, cache,
+                                          scene="clutter") for m, c in ckpts.items()]
+            write_full_sequence(args.out, clutter, base.seeds, scene="clutter")
+            print((args.out / "full_sequence_clutter.md").read_text())
     for p in cfgs:
         for t in ("table1", "table2"):
             if (args.out / f"{t}_{p}.md").exists():

@@ -161,6 +161,16 @@ def test_full_sequence_table(tmp_path, capsys):
     capsys.readouterr()
     assert tables.main(args) == 0
     assert "2 of 2 trials cached, 0 to run" in capsys.readouterr().out
+    # --clutter: the same trials with all three objects on the table, a cache file of its own;
+    # a method that reads the partial cloud is not evaluated there
+    assert tables.main(args + ["--clutter", "--methods", "expert", "modex-bc"]) == 0
+    out_text = capsys.readouterr().out
+    assert "Expert (privileged) (full sequence (clutter)): 0 of 2 trials cached" in out_text
+    md = (out / "full_sequence_clutter.md").read_text()
+    assert "clutter scene" in md and "MoDex-BC: not evaluated" in md
+    clutter_rows = (out / "full_sequence_clutter.csv").read_text().splitlines()
+    assert any(r.startswith("expert,ok,1,") for r in clutter_rows)
+    assert any(r.startswith("modex-bc,not evaluated,1,") for r in clutter_rows)
 
 
 def test_robust_and_unseen_profiles_report_the_drop(tmp_path):
