@@ -150,12 +150,9 @@ class SuccessRates:
                            "counts": dict(sorted(self.counts.items()))}, indent=1) + "\n"
 
     def save(self, path: str | Path) -> None:
-        import os
+        from seqgrasp_env.npzio import atomic_write_bytes
 
-        path = Path(path)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(self.to_json())
-        os.replace(tmp, path)
+        atomic_write_bytes(path, self.to_json().encode())
 
     @classmethod
     def load(cls, path: str | Path | None = None) -> "SuccessRates":
