@@ -92,7 +92,10 @@ PROFILES: dict[str, PPOConfig] = {
     # is 0.57 s per minibatch). Half the per-point widths (still DP3's LayerNorm'd PointNet) and
     # the learner on both cores while the workers wait cut a minibatch to 0.16 s
     # (benchmarks measured in docs/baselines.md); SB3's 10 epochs and every RL setting unchanged.
-    "cpu": PPOConfig(pointnet_hidden=(32, 64), num_threads=2, checkpoint_every=10_240),
+    # log_std_init -1.5: the exploration sweep's choice (python -m baselines.ppo.sweep, seed 100,
+    # 40 k steps per point, highest late training return; docs/ppo_sweep.md).
+    "cpu": PPOConfig(pointnet_hidden=(32, 64), num_threads=2, checkpoint_every=10_240,
+                     log_std_init=-1.5),
     "test": PPOConfig(total_timesteps=64, n_envs=2, n_steps=16, batch_size=16, n_epochs=1,
                       net_arch=(16,), pointnet_hidden=(8,), pointnet_out=8, checkpoint_every=32),
 }
