@@ -19,8 +19,9 @@ file instead of mixing results.
 **Failure isolation.** A method whose checkpoint is missing is listed as *not available*; one
 that raises (at load or in a worker) is listed as *failed* with its error; the others complete.
 
-**Outputs** (``OUT/``): ``table1_<protocol>.{md,csv,tex}`` (mean +- std over seeds, best learned
-method per row in bold, the paper's number beside ours, Wilson 95 % intervals in the CSV and
+**Outputs** (``OUT/``): ``table1_<protocol>.{md,csv,tex}`` (mean +- std over seeds, the best
+method on the policy observation per row in bold (not the expert or SeqDiffuser, which read
+privileged inputs), the paper's number beside ours, Wilson 95 % intervals in the CSV and
 Markdown), ``failures_<protocol>.md`` (per method and stage: could not run, no feasible grasp,
 planner failure, held object dropped, target not lifted, lifted in hand but not 10 cm / not
 held), ``heatmap_<protocol>.png`` (per-OS success), ``bars_<protocol>.png`` (per stage),
@@ -126,6 +127,10 @@ PAPER_TABLE2: dict[str, dict[int, tuple[float, float | None]]] = {
 }
 #: Methods that read the simulator: shown, never bolded as the best learned method.
 PRIVILEGED = {"expert"}
+#: Learned methods with privileged inputs (SeqDiffuser's full object clouds, its original
+#: formulation): shown, marked, not bolded; the bold goes to the best method on the policy
+#: observation (partial cloud, qpos, OS, history), the comparison the paper's Table 1 makes.
+PRIVILEGED_INPUTS = {"seqdiffuser"}
 #: Methods that run in the clutter scene: they do not read the partial cloud (the expert reads
 #: the simulator, SeqDiffuser the privileged full clouds of the target and held objects).
 CLUTTER_METHODS = {"expert", "seqdiffuser"}
@@ -524,7 +529,7 @@ def table1(results: list[MethodResult], stages, seeds) -> dict[str, Any]:
     keys = list(stages) + [None]
     stats = {k: {r.name: stage_stats(r.rows, k, seeds) for r in results if r.status == "ok"}
              for k in keys}
-    privileged = {r.name for r in results if r.method in PRIVILEGED}
+    privileged = {r.name for r in results if r.method in PRIVILEGED | PRIVILEGED_INPUTS}
     best = {}
     for k in keys:
         learned = {m: s["mean"] for m, s in stats[k].items() if m not in privileged}
@@ -550,7 +555,8 @@ def write_table1(out: Path, protocol: str, results: list[MethodResult], stages, 
     # Markdown: ours (paper) per cell; failed / unavailable columns say so.
     head = "| | " + " | ".join(r.title for r in cols) + " |"
     lines = [f"{what}, protocol `{protocol}`: success % (mean ± std over {len(seeds)} seed(s)); "
-             "paper's number in brackets; best learned method in bold.", "", head,
+             "paper's number in brackets; best method on the policy observation in bold (the "
+             "expert reads the simulator, SeqDiffuser the full object clouds).", "", head,
              "|---|" + "---|" * len(cols)]
     for k in t["keys"]:
         cells = []

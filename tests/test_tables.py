@@ -190,3 +190,14 @@ def test_robust_and_unseen_profiles_report_the_drop(tmp_path):
     episodes = [json.loads(x) for f in (out / "cache").glob("expert-*.jsonl")
                 for x in f.read_text().splitlines()]
     assert all(e["valid"] for e in episodes)  # stage-2 starts from the bank with unseen targets
+
+
+def test_bold_goes_to_the_best_method_on_the_policy_observation():
+    """Neither the expert (simulator) nor SeqDiffuser (full object clouds) can be the bold one."""
+    def result(method, rate):
+        rows = [{"seed": 0, "stage": 1, "success": i < rate} for i in range(10)]
+        return tables.MethodResult(method, method, None, rows=rows)
+
+    t = tables.table1([result("expert", 10), result("seqdiffuser", 9), result("modex-bc", 7),
+                       result("bc-rnn", 3)], stages=(1,), seeds=(0,))
+    assert t["best"][1] == "modex-bc" and t["stats"][1]["seqdiffuser"]["mean"] == 90.0
