@@ -36,12 +36,16 @@ from typing import Any
 
 import numpy as np
 
+from modex_policies.selection.perception import SURVEY_FIT_SEED
+
 #: Env seeds of the selection trials (outside every other range: stage-wise evaluation 100000..,
 #: full sequence 300000.., survey fit 600000.., expert collections 2**20..).
 SELECTION_START_SEED = 400_000
 #: Survey clouds of the trials' objects: ``SELECTION_SURVEY_SEED + 10 (1000 s + t) + i``.
 SELECTION_SURVEY_SEED = 500_000
 ARMS = ("selector", "random", "fixed")
+#: Evaluation seeds 0..9 keep every survey seed below the estimator's fit range.
+MAX_SEEDS = 10
 BOOTSTRAP = 10_000
 
 
@@ -165,6 +169,10 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if not 1 <= args.per_seed < 1000:
         raise SystemExit(f"--per-seed must be in 1..999 (the seed block), got {args.per_seed}")
+    if not all(0 <= s < MAX_SEEDS for s in args.seeds):
+        raise SystemExit(f"--seeds must be in 0..{MAX_SEEDS - 1}: larger ones would reach the "
+                         f"estimator's fit range (survey seeds {SELECTION_SURVEY_SEED} + "
+                         f"10 (1000 s + t) + i stay below {SURVEY_FIT_SEED})")
     from benchmarks.full_sequence import run_sequence_trials, sequence_spec_id
     from benchmarks.tables import cached_evaluation, package_context
     from modex_policies.core.registry import get_method

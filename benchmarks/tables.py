@@ -834,6 +834,10 @@ def checkpoints_for(methods, overrides: list[str]) -> dict[str, Path | None]:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     prof = PROFILES[args.profile]
+    if args.clutter and (prof.sequences if args.sequences is None else args.sequences) < 1:
+        print("error: --clutter plays full sequences: give --sequences N (N >= 1; the "
+              f"{args.profile} profile plays none)", file=sys.stderr)
+        return 2
     try:
         ckpts = checkpoints_for(args.methods, args.checkpoint) if 1 in args.tables else {}
         variants = table2_checkpoints(args.checkpoint) if 2 in args.tables else []

@@ -260,14 +260,34 @@ class SeqGraspEnv(gym.Env):
                              f"got {waiting}")
         table_state = options.get("table_state")
         if table_state is not None:
-            if obj is None:
-                raise ValueError("reset option 'table_state' continues a clutter scene: name the "
-                                 "target with 'object' (the first of its objects)")
-            missing = {"object_qpos", "object_qvel"} - set(table_state)
-            if missing:
-                raise ValueError(f"table_state lacks {sorted(missing)}")
+            table_state = self._check_table_state(table_state, obj, waiting)
         return {"stage": stage, "opposition": opposition, "object": obj, "init_state": init_state,
                 "history": history, "waiting": waiting, "table_state": table_state}
+
+    @staticmethod
+    def _check_table_state(table_state: dict, obj: str | None, waiting: list[str]) -> dict:
+        """The ``table_state`` option, checked before anything changes: poses and velocities
+        of the target and the waiting objects (and, if it names them, the same objects)."""
+        if obj is None:
+            raise ValueError("reset option 'table_state' continues a clutter scene: name the "
+                             "target with 'object' (the first of its objects)")
+        missing = {"object_qpos", "object_qvel"} - set(table_state)
+        if missing:
+            raise ValueError(f"table_state lacks {sorted(missing)}")
+        k = 1 + len(waiting)
+        qpos = np.asarray(table_state["object_qpos"], dtype=np.float64)
+        qvel = np.asarray(table_state["object_qvel"], dtype=np.float64)
+        if qpos.shape != (k, 7) or qvel.shape != (k, 6):
+            raise ValueError(f"table_state needs object_qpos ({k}, 7) and object_qvel ({k}, 6) "
+                             f"for the target and the waiting objects, got {qpos.shape} and "
+                             f"{qvel.shape}")
+        if not (np.isfinite(qpos).all() and np.isfinite(qvel).all()):
+            raise ValueError("table_state holds NaN or inf")
+        named = table_state.get("objects")
+        if named is not None and list(named) != [obj, *waiting]:
+            raise ValueError(f"table_state is of the objects {list(named)}, but the reset names "
+                             f"target {obj!r} and waiting {waiting}")
+        return {"object_qpos": qpos, "object_qvel": qvel}
 
     def _draw_episode(self, choice: dict[str, Any], rng: np.random.Generator
                       ) -> tuple[int, str, str, StageState | None]:

@@ -142,26 +142,28 @@ class SeqGraspSequenceEnv(gym.Env):
         if unknown:
             raise ValueError(f"unknown reset options {sorted(unknown)}; valid: ['objects', 'sequence']")
         super().reset(seed=seed)
-        # The stage env's seed is drawn first, so a seed gives the same objects and poses
-        # whether the sequence is passed in or drawn.
+        # The stage env's seed is drawn first, then the clutter scene's objects, then the
+        # sequence: a seed gives the same objects and poses whether the sequence is passed in
+        # or drawn.
         stage_seed = int(self.np_random.integers(2**62)) if seed is not None else None
-        if "sequence" in options:
-            sequence = self._check_sequence(options["sequence"])
-        elif self.default_sequence is not None:
-            sequence = self.default_sequence
-        else:
-            sequence = FEASIBLE_STAGE3[int(self.np_random.integers(len(FEASIBLE_STAGE3)))]
         objects = list(options.get("objects") or [None] * MAX_STAGES)
         if len(objects) != MAX_STAGES:
             raise ValueError(f"objects must name {MAX_STAGES} objects, got {objects}")
         # Checked against the model now, not at a hand-over in the middle of step().
         objects = [None if o is None else self.stage_env.physics.object_spec(str(o)).name
                    for o in objects]
-        first: dict[str, Any] = {"stage": 1, "opposition": sequence[0]}
-        if self.scene == "clutter":  # every object is on the table from the start
-            pool = self.stage_env.object_set
+        if self.scene == "clutter":  # every object is on the table from the start; drawn
+            pool = self.stage_env.object_set  # with replacement, as sequential spawn's stages
             objects = [o if o is not None else pool[int(self.np_random.integers(len(pool)))]
                        for o in objects]
+        if "sequence" in options:
+            sequence = self._check_sequence(options["sequence"])
+        elif self.default_sequence is not None:
+            sequence = self.default_sequence
+        else:
+            sequence = FEASIBLE_STAGE3[int(self.np_random.integers(len(FEASIBLE_STAGE3)))]
+        first: dict[str, Any] = {"stage": 1, "opposition": sequence[0]}
+        if self.scene == "clutter":
             first["waiting"] = objects[1:]
         if objects[0]:
             first["object"] = objects[0]
@@ -204,8 +206,7 @@ class SeqGraspSequenceEnv(gym.Env):
         options: dict[str, Any] = {"init_state": state, "opposition": self._sequence[self._stage - 1]}
         if table is not None:  # the next target is the first waiting object, where it lies
             options.update(object=table["objects"][0], waiting=table["objects"][1:],
-                           table_state={"object_qpos": table["object_qpos"],
-                                        "object_qvel": table["object_qvel"]})
+                           table_state=table)
         elif self._objects[self._stage - 1]:
             options["object"] = self._objects[self._stage - 1]
         # No seed: the stage env continues its own generator, seeded at the episode's reset.

@@ -115,12 +115,9 @@ class SeqGraspTask:
             action = init_state.action.copy()
         first = len(objects) - 1  # the target's slot, then the waiting objects'
         if table_state is not None:
+            # Shapes are checked by SeqGraspEnv._check_table_state before the reset starts.
             qpos = np.asarray(table_state["object_qpos"], dtype=np.float64)
             qvel = np.asarray(table_state["object_qvel"], dtype=np.float64)
-            if qpos.shape != (1 + len(waiting), 7) or qvel.shape != (1 + len(waiting), 6):
-                raise ValueError(f"table_state needs object_qpos ({1 + len(waiting)}, 7) and "
-                                 f"object_qvel ({1 + len(waiting)}, 6) for the target and the "
-                                 f"waiting objects, got {qpos.shape} and {qvel.shape}")
             for k in range(1 + len(waiting)):
                 p.data.qpos[p.slot_qpos[first + k]] = qpos[k]
                 p.data.qvel[p.slot_dof[first + k]] = qvel[k]

@@ -101,6 +101,31 @@ def test_rates_file_round_trip_and_errors(tmp_path):
         SuccessRates.load(tmp_path / "foreign.json")
     with pytest.raises(FileNotFoundError, match="modex_policies.selection.fit"):
         SuccessRates.load(tmp_path / "missing.json")
+    d = json.loads((tmp_path / "r.json").read_text())
+    d["counts"]["f1"] = [5, 2]  # more successes than trials
+    (tmp_path / "edited.json").write_text(json.dumps(d))
+    with pytest.raises(ValueError, match="damaged.*0 <= successes <= trials"):
+        SuccessRates.load(tmp_path / "edited.json")
+    del d["kinds"]
+    (tmp_path / "partial.json").write_text(json.dumps(d))
+    with pytest.raises(ValueError, match=r"lacks \['kinds'\]"):
+        SuccessRates.load(tmp_path / "partial.json")
+
+
+def test_plan_score_is_the_product_of_the_stage_rates():
+    recs = [([], "f2", "sphere_m", True)] * 6 + [(["f2"], "f1", "box_m", True)] * 3 \
+        + [(["f2"], "f1", "box_m", False)] * 1 + [(["f2", "f1"], "f3", "cylinder_m", False)] * 2
+    r = SuccessRates.from_records(recs)
+    # f2 with sphere_m: pair (6+2)/(6+4) = 0.8, kind = (6 + 4*0.8)/10 = 0.92, object the same
+    # shrink again: (6 + 4*0.92)/10 = 0.968
+    assert r.rate([], "f2", "sphere_m") == pytest.approx(0.968)
+    p2 = r.rate(["f2"], "f1", "box_m")
+    pair = (3 + 2) / (4 + 4)
+    kind = (3 + 4 * pair) / 8
+    assert p2 == pytest.approx((3 + 4 * kind) / 8)
+    p3 = r.rate(["f2", "f1"], "f3", "cylinder_m")
+    assert r.sequence_rate(("f2", "f1", "f3"), ["sphere_m", "box_m", "cylinder_m"]) == \
+        pytest.approx(0.968 * p2 * p3)
 
 
 def test_shipped_rates_cover_every_feasible_sequence():
@@ -151,3 +176,10 @@ def test_selection_benchmark_plans_share_objects_and_are_feasible():
     assert d["diff"] == pytest.approx(0.0) and d["lo"] < 0 < d["hi"]
     assert paired_difference([True] * 5, [False] * 5)["lo"] == pytest.approx(100.0)
 
+
+
+def test_selection_seeds_stay_out_of_the_estimator_fit_range():
+    from benchmarks.selection import main
+
+    with pytest.raises(SystemExit, match="must be in 0..9"):
+        main(["--seeds", "10", "--out", "/tmp/never-written"])

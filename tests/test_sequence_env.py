@@ -126,9 +126,10 @@ def test_expert_completes_a_clutter_sequence_and_targets_stay_where_they_lie():
     assert r["success"] and r["stages_completed"] == 3
     advances = [i for i, (adv, _, _) in enumerate(trace) if adv]
     assert [trace[i][1] for i in advances] == [2, 3]
-    for i in advances:  # the new target is the waiting object, where it lay a step before
+    for i in advances:  # the new target and the one still waiting stay where they lay
         stage = trace[i][1]
-        assert np.allclose(trace[i][2][stage - 1], trace[i - 1][2][stage - 1], atol=2e-3)
+        for slot in range(stage - 1, 3):
+            assert np.allclose(trace[i][2][slot], trace[i - 1][2][slot], atol=2e-3), (stage, slot)
 
 
 def test_target_mask_keeps_the_cloud_and_the_default_observation():
@@ -149,3 +150,20 @@ def test_target_mask_keeps_the_cloud_and_the_default_observation():
                                               "object_qvel": np.zeros((1, 6))}})
     with pytest.raises(ValueError, match="unknown scene"):
         SeqGraspSequenceEnv(scene="heap")
+    # a refused table_state leaves the env as it was: the episode goes on
+    masked.reset(seed=1, options={"stage": 1, "object": "box_m", "waiting": ["box_s"]})
+    state = masked.np_random.bit_generator.state
+    with pytest.raises(ValueError, match="table_state is of the objects"):
+        masked.reset(options={"stage": 1, "object": "box_m", "waiting": ["box_s"],
+                              "table_state": {"objects": ["box_s", "box_m"],
+                                              "object_qpos": np.zeros((2, 7)),
+                                              "object_qvel": np.zeros((2, 6))}})
+    assert masked.np_random.bit_generator.state == state
+    masked.step(masked.task.ep.start_action)
+
+
+def test_clutter_objects_do_not_depend_on_passing_the_sequence():
+    e = SeqGraspSequenceEnv(scene="clutter")
+    _, drawn = e.reset(seed=5)
+    _, passed = e.reset(seed=5, options={"sequence": drawn["sequence"]})
+    assert drawn["objects"] == passed["objects"]

@@ -201,3 +201,8 @@ def test_bold_goes_to_the_best_method_on_the_policy_observation():
     t = tables.table1([result("expert", 10), result("seqdiffuser", 9), result("modex-bc", 7),
                        result("bc-rnn", 3)], stages=(1,), seeds=(0,))
     assert t["best"][1] == "modex-bc" and t["stats"][1]["seqdiffuser"]["mean"] == 90.0
+
+
+def test_clutter_without_sequences_is_refused(tmp_path, capsys):
+    assert tables.main(["--clutter", "--out", str(tmp_path)]) == 2  # quick profile plays none
+    assert "--clutter plays full sequences" in capsys.readouterr().err

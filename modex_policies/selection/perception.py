@@ -22,9 +22,10 @@ Features (all from the cloud, metres unless noted):
 The classifier is k nearest neighbours on standardised features, fit on survey clouds of the
 training catalogue drawn with seeds of its own range (:data:`SURVEY_FIT_SEED`, never an
 evaluation seed); it returns the nearest catalogue object, so kind and size come with it.
-On clean clouds of seeds outside the fit it names the exact object in 100 % of the tests'
-draws (``tests/test_selection.py``); an object outside the catalogue maps to the most similar
-one. Measured on clean clouds only: depth noise of a few mm (the robustness profile) would
+On clean clouds of seeds outside the fit it named the exact object for 624 of 630 objects
+(99.0 %, ``python -m benchmarks.selection``; the six misses took a box for ``cylinder_m``; the
+test asserts >= 90 % exact and every kind right on one cloud per object); an object outside the
+catalogue maps to the most similar one. Measured on clean clouds only: depth noise of a few mm (the robustness profile) would
 blur features 4-5.
 
 Shape glossary: M points, F = 7 features, N fitted clouds.

@@ -89,6 +89,11 @@ class SuccessRates:
     and ``"<seq>"`` (``<seq>`` = history and OS, ``"f2->f1"``; the stage is its length)."""
 
     def __init__(self, counts: dict[str, list[int]], kinds: dict[str, str], source: str = "<memory>"):
+        bad = {k: v for k, v in counts.items()
+               if len(v) != 2 or not 0 <= int(v[0]) <= int(v[1])}
+        if bad:
+            raise ValueError(f"success counts must be [successes, trials] with 0 <= successes <= "
+                             f"trials; {source} has {dict(list(bad.items())[:3])}")
         self.counts = {k: [int(v[0]), int(v[1])] for k, v in counts.items()}
         self.kinds = dict(kinds)
         self.source = source
@@ -168,7 +173,13 @@ class SuccessRates:
             raise ValueError(f"{path} is not a SeqGrasp success-rate file")
         if d.get("format") != RATES_FORMAT:
             raise ValueError(f"{path} has format {d.get('format')!r}; this version reads {RATES_FORMAT}")
-        return cls(d["counts"], d["kinds"], d.get("source", str(path)))
+        missing = {"counts", "kinds"} - set(d)
+        if missing:
+            raise ValueError(f"{path} lacks {sorted(missing)}: not a complete success-rate file")
+        try:
+            return cls(d["counts"], d["kinds"], d.get("source", str(path)))
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{path} is a damaged success-rate file: {e}") from e
 
 
 def _check_candidates(candidates: Sequence[Any], history: Sequence[str]) -> None:
