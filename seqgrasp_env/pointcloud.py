@@ -142,10 +142,15 @@ class PointCloudSensor:
                                     config.max_depth) for c in config.cameras]
 
     def raw_points(self, model, data, object_geoms: np.ndarray, centres: np.ndarray,
-                   radii: np.ndarray) -> np.ndarray:
-        """All object hits of all cameras, (R_hit, 3)."""
-        clouds = [cam.cast(model, data, centres, radii, object_geoms) for cam in self.cameras]
-        return np.concatenate(clouds, axis=0)
+                   radii: np.ndarray, with_geoms: bool = False):
+        """All object hits of all cameras, (R_hit, 3) (and, with ``with_geoms``, the (R_hit,)
+        geom id of each)."""
+        hits = [cam.cast(model, data, centres, radii, object_geoms, with_geoms)
+                for cam in self.cameras]
+        if not with_geoms:
+            return np.concatenate(hits, axis=0)
+        return (np.concatenate([q for q, _ in hits], axis=0),
+                np.concatenate([g for _, g in hits]))
 
     def observe(self, model, data, object_geoms, centres, radii,
                 rng: np.random.Generator, label_geoms=None):
@@ -157,13 +162,9 @@ class PointCloudSensor:
         m = self.config.n_points
         geoms = np.asarray(object_geoms)
         if label_geoms is None:
-            pts = self.raw_points(model, data, geoms, centres, radii)
-            hit_geoms = None
+            pts, hit_geoms = self.raw_points(model, data, geoms, centres, radii), None
         else:
-            parts = [cam.cast(model, data, centres, radii, geoms, with_geoms=True)
-                     for cam in self.cameras]
-            pts = np.concatenate([q for q, _ in parts], axis=0)
-            hit_geoms = np.concatenate([g for _, g in parts])
+            pts, hit_geoms = self.raw_points(model, data, geoms, centres, radii, with_geoms=True)
         n = pts.shape[0]
         if n == 0:
             cloud, mask, idx = np.zeros((m, 3), dtype=np.float32), np.zeros(m, np.float32), None
