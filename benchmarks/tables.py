@@ -11,8 +11,9 @@ states: :func:`modex_policies.core.evaluate.trial_specs`), through the shared tr
 **Cache.** Each trial's row is appended (flushed and fsynced) to
 ``OUT/cache/<method>-<key>.jsonl`` as it finishes, where ``key`` hashes the method, the
 checkpoint's sha256, the manifest id (env defaults, data and banks), the start-state bank's
-sha256, the env options, the protocol and the package commit; rows are matched to trials by
-their spec. An interrupted run (even SIGKILL) resumes with the trials it lacks; a re-run with
+sha256, the env options, the protocol and the digest of the code that produces rows
+(:data:`ROW_CODE`: env, policies, baselines, trial runners; not docs, tests or this file's
+formatting); rows are matched to trials by their spec. An interrupted run (even SIGKILL) resumes with the trials it lacks; a re-run with
 one more method evaluates only that method; a change of any key component starts a new cache
 file instead of mixing results.
 
@@ -175,7 +176,9 @@ class MethodResult:
 # ---------------------------------------------------------------------------- provenance
 def package_commit() -> str:
     """The repository's commit; with uncommitted changes to tracked files, ``+dirty-<hash of
-    the diff>`` (so editing code between two runs changes the key); ``unknown`` outside git."""
+    the diff>``; ``unknown`` outside git. Provenance only (written to ``manifest.json``): the
+    cache key uses :func:`row_code_digest`, so a commit that touches only docs, tests or the
+    table layout keeps every cached row."""
     try:
         head = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True,
                               text=True, check=True).stdout.strip()
@@ -186,15 +189,39 @@ def package_commit() -> str:
         return "unknown"
 
 
+#: The code a cached row depends on: the env, the expert, every policy and baseline, the trial
+#: runner (modex_policies.core) and the sequence / selection runners. The rest of benchmarks/
+#: (this file's tables and plots), tests/ and docs/ format or check rows and never change one.
+ROW_CODE = ("seqgrasp_env", "modex_policies", "baselines", "benchmarks/full_sequence.py",
+            "benchmarks/selection.py")
+
+
+def row_code_digest(root: Path = REPO, parts: tuple[str, ...] = ROW_CODE) -> str:
+    """sha256 of the path and bytes of every file under ``parts`` (byte-code caches excluded),
+    read from the working tree, so uncommitted edits count and it works outside git too."""
+    h = hashlib.sha256()
+    for part in parts:
+        base = root / part
+        if not base.exists():
+            raise FileNotFoundError(f"row code {base} missing: cannot key the cache")
+        files = [base] if base.is_file() else sorted(
+            f for f in base.rglob("*") if f.is_file() and "__pycache__" not in f.parts
+            and f.suffix not in (".pyc", ".pyo", ".so"))
+        for f in files:
+            h.update(str(f.relative_to(root)).encode() + b"\0")
+            h.update(hashlib.sha256(f.read_bytes()).digest())
+    return h.hexdigest()[:16]
+
+
 def package_context() -> dict[str, Any]:
     """What every cached row depends on: the cache format, the manifest (env defaults, data,
-    banks), the package version and commit."""
+    banks), the package version and the digest of the code that produces rows."""
     from seqgrasp_env.data.manifest import manifest_id
 
     import seqgrasp_env
 
     return {"cache_format": CACHE_FORMAT, "manifest": manifest_id(),
-            "seqgrasp_version": seqgrasp_env.__version__, "commit": package_commit()}
+            "seqgrasp_version": seqgrasp_env.__version__, "row_code": row_code_digest()}
 
 
 def run_context(cfg: EvalConfig) -> dict[str, Any]:
@@ -713,7 +740,8 @@ def write_outputs(out: Path, by_protocol: dict[str, list[MethodResult]], cfgs: d
 
     any_cfg = next(iter(cfgs.values()))
     manifest = {
-        "profile": profile, "context": {p: run_context(c) for p, c in cfgs.items()},
+        "profile": profile, "commit": package_commit(),
+        "context": {p: run_context(c) for p, c in cfgs.items()},
         "seeds": list(any_cfg.seeds), "stages": list(any_cfg.stages),
         "oppositions": list(any_cfg.oppositions), "trials_per_os": any_cfg.trials_per_os,
         "start_seed": any_cfg.start_seed,

@@ -206,3 +206,29 @@ def test_bold_goes_to_the_best_method_on_the_policy_observation():
 def test_clutter_without_sequences_is_refused(tmp_path, capsys):
     assert tables.main(["--clutter", "--out", str(tmp_path)]) == 2  # quick profile plays none
     assert "--clutter plays full sequences" in capsys.readouterr().err
+
+
+def test_row_code_digest_follows_code_not_docs(tmp_path):
+    """The cache key's code digest changes with any byte of the code that produces rows (even
+    uncommitted), and not with docs, tests or the table formatting."""
+    (tmp_path / "pkg" / "sub").mkdir(parents=True)
+    (tmp_path / "pkg" / "sub" / "law.py").write_text("GAIN = 150\n")
+    (tmp_path / "runner.py").write_text("def run(): pass\n")
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "docs" / "table.md").write_text("| a |\n")
+    parts = ("pkg", "runner.py")
+    first = tables.row_code_digest(tmp_path, parts)
+    (tmp_path / "docs" / "table.md").write_text("| b |\n")
+    (tmp_path / "pkg" / "sub" / "__pycache__").mkdir()
+    (tmp_path / "pkg" / "sub" / "__pycache__" / "law.cpython-311.pyc").write_bytes(b"\0")
+    assert tables.row_code_digest(tmp_path, parts) == first
+    (tmp_path / "pkg" / "sub" / "law.py").write_text("GAIN = 151\n")
+    changed = tables.row_code_digest(tmp_path, parts)
+    assert changed != first
+    (tmp_path / "pkg" / "sub" / "law.py").rename(tmp_path / "pkg" / "law.py")  # a move counts
+    assert tables.row_code_digest(tmp_path, parts) not in (first, changed)
+    with pytest.raises(FileNotFoundError, match="row code"):
+        tables.row_code_digest(tmp_path, ("pkg", "missing.py"))
+    # The repository's own digest covers the env and the policies.
+    assert set(tables.ROW_CODE) >= {"seqgrasp_env", "modex_policies", "baselines"}
+    assert "row_code" in tables.package_context() and "commit" not in tables.package_context()
