@@ -17,8 +17,6 @@ Used by ``python -m benchmarks.tables`` (``--sequences N`` per seed; the table
 
 from __future__ import annotations
 
-import multiprocessing as mp
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from typing import Any, Callable
 
@@ -70,6 +68,12 @@ def _init_worker(policy_factory: Callable[[], Any], torch_threads: int,
     _WORKER.update(policy=policy_factory(), env=gym.make("SeqGrasp-Sequence-v0", **(env_kwargs or {})))
 
 
+def _close_worker() -> None:
+    if "env" in _WORKER:
+        _WORKER["env"].close()
+    _WORKER.clear()
+
+
 def run_sequence_trial(spec: SequenceSpec) -> dict[str, Any]:
     """One full-sequence trial in this worker (policy RNG seeded by the env seed)."""
     from modex_policies.core.evaluate import seed_everything
@@ -94,20 +98,10 @@ def run_sequence_trials(policy_factory: Callable[[], Any], specs: list[SequenceS
                         torch_threads: int = 1, env_kwargs: dict[str, Any] | None = None) -> None:
     """Every spec on ``workers`` processes (in this process for <= 1), ``on_row`` per result;
     ``env_kwargs`` go to ``gym.make("SeqGrasp-Sequence-v0")`` (e.g. ``scene="clutter"``)."""
-    if workers <= 1:
-        _init_worker(policy_factory, torch_threads, env_kwargs)
-        try:
-            for spec in specs:
-                on_row(run_sequence_trial(spec))
-        finally:
-            _WORKER["env"].close()
-            _WORKER.clear()
-        return
-    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
-                             initializer=_init_worker,
-                             initargs=(policy_factory, torch_threads, env_kwargs)) as pool:
-        for fut in as_completed([pool.submit(run_sequence_trial, s) for s in specs]):
-            on_row(fut.result())
+    from modex_policies.core.evaluate import map_on_workers
+
+    map_on_workers(_init_worker, (policy_factory, torch_threads, env_kwargs), run_sequence_trial,
+                   specs, workers, on_row, _close_worker)
 
 
 def held_stats(rows: list[dict[str, Any]], seeds, k: int) -> dict[str, float]:

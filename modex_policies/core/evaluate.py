@@ -268,6 +268,27 @@ def invalid_row(spec: TrialSpec, error: Exception | str) -> dict[str, Any]:
 
 # ---- workers ------------------------------------------------------------------------------
 
+def map_on_workers(initializer: Callable[..., None], initargs: tuple, task: Callable[[Any], Any],
+                   items: Sequence[Any], workers: int, on_result: Callable[[Any], None],
+                   teardown: Callable[[], None]) -> None:
+    """``task(item)`` for every item, ``on_result`` per result as it finishes: in this process
+    for ``workers <= 1`` (``initializer(*initargs)`` first, ``teardown()`` after, even on error),
+    else on ``workers`` spawned processes each initialised once (spawn: a fork would inherit
+    MuJoCo/torch thread state). The stage-trial pool and the full-sequence pool both run on it."""
+    if workers <= 1:
+        initializer(*initargs)
+        try:
+            for item in items:
+                on_result(task(item))
+        finally:
+            teardown()
+        return
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
+                             initializer=initializer, initargs=initargs) as pool:
+        for fut in as_completed([pool.submit(task, item) for item in items]):
+            on_result(fut.result())
+
+
 _WORKER: dict[str, Any] = {}
 
 
@@ -493,26 +514,15 @@ class EvalRunner:
 
     def _run_pool(self, policy_factory: PolicyFactory, specs: list[TrialSpec],
                   done: Callable[[dict], None]) -> list[dict]:
-        results = []
-        if self.config.workers <= 1:
-            _init_worker(policy_factory, self.env_factory, self.config.torch_threads)
-            try:
-                for spec in specs:
-                    results.append(_worker_trial(spec))
-                    done(results[-1])
-            finally:
-                _close_worker_envs()
-            return results
-        with ProcessPoolExecutor(self.config.workers, mp_context=mp.get_context("spawn"),
-                                 initializer=_init_worker,
-                                 initargs=(policy_factory, self.env_factory,
-                                           self.config.torch_threads)) as pool:
-            futures = [pool.submit(_worker_trial, spec) for spec in specs]
-            for fut in as_completed(futures):
-                results.append(fut.result())
-                done(results[-1])
-        return results
+        results: list[dict] = []
 
+        def collect(row: dict) -> None:
+            results.append(row)
+            done(row)
+
+        map_on_workers(_init_worker, (policy_factory, self.env_factory, self.config.torch_threads),
+                       _worker_trial, specs, self.config.workers, collect, _close_worker_envs)
+        return results
 
     def _run_ray(self, policy_factory: PolicyFactory, specs: list[TrialSpec],
                  done: Callable[[dict], None]) -> list[dict]:
