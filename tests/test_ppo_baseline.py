@@ -9,7 +9,7 @@ import torch
 from baselines.ppo.config import PPO_SEED_BASE, get_profile
 from baselines.ppo.env import make_training_env
 from baselines.ppo.policy import PPOPolicy
-from baselines.ppo.train import POLICY_FILE, STATE_FILE, train
+from baselines.ppo.train import POLICY_FILE, STATE_FILE, export_from_state, resume_seed, train
 from modex_policies.core.checkpoint import load_policy
 
 torch.set_num_threads(1)
@@ -52,8 +52,11 @@ def test_short_run_resumes_and_the_zoo_policy_equals_sb3(tmp_path):
     norm = VecNormalize.load(str(tmp_path / "vecnormalize.pkl"), model.get_env())
     batched = {k: v[None] for k, v in obs.items()}
     scaled, _ = model.predict(norm.normalize_obs(batched), deterministic=True)
-    low, high = env.unwrapped.action_space.low, env.unwrapped.action_space.high
-    expect = low + (np.clip(scaled[0], -1, 1) + 1) * 0.5 * (high - low)
+    from gymnasium.wrappers import RescaleAction
+
+    rescale = env.env  # Monitor(RescaleAction(...)): the wrapper training stepped through
+    assert isinstance(rescale, RescaleAction)
+    expect = rescale.action(np.clip(scaled[0], -1, 1))  # SB3 clips to the [-1, 1] box first
     np.testing.assert_allclose(ours, expect, rtol=1e-5, atol=1e-5)
     env.close()
     with pytest.raises(ValueError, match="point_cloud"):
@@ -89,3 +92,54 @@ def test_sweep_report_picks_the_highest_late_return(tmp_path):
     assert (chosen["log_std_init"], chosen["ent_coef"]) == sweep.GRID[2]  # late mean 9 beats 7.5 and 1
     assert chosen["steps_per_s"] == 2048 * 4 / 10.0
     assert "**(chosen)**" in (tmp_path / "sweep.md").read_text()
+
+
+def test_checkpoints_follow_the_update_and_a_resume_draws_fresh_starts(tmp_path, monkeypatch):
+    """A checkpoint holds the weights after the update of every rollout it counts; a resumed
+    run continues on seeds of its own (SB3's load would replay step 0's starts); a resume
+    with another algorithm config, or a fresh run over a run, is refused."""
+    from baselines.ppo import train as ppo_train
+
+    saves = []
+    real_save = ppo_train.save_state
+
+    def recording_save(model, venv, cfg, out):
+        saves.append((model.num_timesteps, model._n_updates))
+        real_save(model, venv, cfg, out)
+
+    monkeypatch.setattr(ppo_train, "save_state", recording_save)
+    cfg = get_profile("test").replace(total_timesteps=64, checkpoint_every=32)
+    rollout = cfg.n_steps * cfg.n_envs
+    kwargs = {"max_episode_steps": 8}
+    model = train(cfg, tmp_path, env_kwargs=kwargs, subprocess=False)
+    first_seeds = [e.unwrapped.np_random_seed for e in model.get_env().venv.envs]
+    assert first_seeds == [PPO_SEED_BASE + cfg.seed * 1000 + r for r in range(cfg.n_envs)]
+    assert [s for s, _ in saves] == [32, 64]  # at rollout 2's start, and at the end
+    assert all(n == s // rollout * cfg.n_epochs for s, n in saves)  # after that rollout's update
+    model = train(cfg.replace(total_timesteps=96), tmp_path, resume=True, env_kwargs=kwargs,
+                  subprocess=False)
+    resumed_seeds = [e.unwrapped.np_random_seed for e in model.get_env().venv.envs]
+    assert resumed_seeds == [PPO_SEED_BASE + resume_seed(cfg, 64) + r for r in range(cfg.n_envs)]
+    assert not set(resumed_seeds) & set(first_seeds)
+    assert resume_seed(cfg, 64) >= 10**6 > 1000 * 100 + cfg.n_envs  # above fresh runs and the sweep
+    with pytest.raises(ValueError, match="ent_coef"):
+        train(cfg.replace(total_timesteps=128, ent_coef=0.1), tmp_path, resume=True,
+              env_kwargs=kwargs, subprocess=False)
+    with pytest.raises(FileExistsError, match="--resume"):
+        train(cfg, tmp_path, env_kwargs=kwargs, subprocess=False)
+    # The export from the saved state alone equals the run's own export.
+    shipped = load_policy(tmp_path / POLICY_FILE, method="ppo").state_dict()
+    again = load_policy(export_from_state(tmp_path), method="ppo").state_dict()
+    assert shipped.keys() == again.keys()
+    for k in shipped:
+        assert torch.equal(shipped[k], again[k]), k
+
+
+def test_an_sb3_state_without_the_action_head_is_refused():
+    from baselines.ppo.policy import build_sb3_policy
+
+    cfg = get_profile("test")
+    state = {k: v for k, v in build_sb3_policy(cfg).state_dict().items()
+             if not k.startswith("action_net.")}
+    with pytest.raises(ValueError, match="action_net"):
+        PPOPolicy(cfg).load_sb3_state(state)

@@ -63,8 +63,11 @@ class PPOPolicy(nn.Module, Policy):
         self.policy_net = sb3.mlp_extractor.policy_net
         self.action_net = sb3.action_net
         space = action_space()
-        self.register_buffer("qpos_mean", torch.zeros(QPOS_DIM))
-        self.register_buffer("qpos_var", torch.ones(QPOS_DIM))
+        # float64 like VecNormalize's RunningMeanStd: a near-constant qpos dimension (tiny var)
+        # would amplify a float32 rounding of the statistics
+        self.register_buffer("qpos_mean", torch.zeros(QPOS_DIM, dtype=torch.float64))
+        self.register_buffer("qpos_var", torch.ones(QPOS_DIM, dtype=torch.float64))
+        self.register_buffer("obs_epsilon", torch.tensor(1e-8, dtype=torch.float64))
         self.register_buffer("clip_obs", torch.tensor(10.0))
         self.register_buffer("action_low", torch.as_tensor(space.low))
         self.register_buffer("action_high", torch.as_tensor(space.high))
@@ -72,6 +75,10 @@ class PPOPolicy(nn.Module, Policy):
     #: SB3 state-dict prefixes -> ours.
     SB3_PREFIXES = {"features_extractor.": "features.", "mlp_extractor.policy_net.": "policy_net.",
                     "action_net.": "action_net."}
+
+    #: Buffers that come from VecNormalize and the action space, not from SB3's policy.
+    NORMALIZATION_BUFFERS = ("qpos_mean", "qpos_var", "obs_epsilon", "clip_obs", "action_low",
+                             "action_high")
 
     def load_sb3_state(self, sb3_state: Mapping[str, torch.Tensor]) -> None:
         """Copy the actor's tensors from an SB3 ``MultiInputActorCriticPolicy.state_dict()``."""
@@ -81,16 +88,18 @@ class PPOPolicy(nn.Module, Policy):
                 if name.startswith(src):
                     ours[dst + name[len(src):]] = value
         missing, unexpected = self.load_state_dict(ours, strict=False)
-        missing = [m for m in missing if not m.startswith(("qpos_", "clip_obs", "action_"))]
+        missing = [m for m in missing if m not in self.NORMALIZATION_BUFFERS]
         if missing or unexpected:
             raise ValueError(f"SB3 state does not fit the PPO actor: missing {missing}, "
                              f"unexpected {unexpected}")
 
-    def set_normalization(self, mean: np.ndarray, var: np.ndarray, clip_obs: float) -> None:
-        """Copy ``VecNormalize.obs_rms["qpos"]`` (mean, var) and its ``clip_obs``."""
-        self.qpos_mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
-        self.qpos_var.copy_(torch.as_tensor(var, dtype=torch.float32))
+    def set_normalization(self, mean: np.ndarray, var: np.ndarray, clip_obs: float,
+                          epsilon: float = 1e-8) -> None:
+        """Copy ``VecNormalize.obs_rms["qpos"]`` (mean, var), its ``clip_obs`` and ``epsilon``."""
+        self.qpos_mean.copy_(torch.as_tensor(mean, dtype=torch.float64))
+        self.qpos_var.copy_(torch.as_tensor(var, dtype=torch.float64))
         self.clip_obs.fill_(float(clip_obs))
+        self.obs_epsilon.fill_(float(epsilon))
 
     def reset(self, env_ids: Sequence[int] | np.ndarray | None = None) -> None:
         pass  # memoryless
@@ -101,9 +110,9 @@ class PPOPolicy(nn.Module, Policy):
 
     def act_batch(self, obs_batch: Mapping[str, Any]) -> np.ndarray:
         obs = {k: torch.from_numpy(v) for k, v in validate_obs_batch(obs_batch, 1).items()}
-        # VecNormalize: (x - mean) / sqrt(var + eps), clipped (eps 1e-8, SB3's default)
-        obs["qpos"] = ((obs["qpos"] - self.qpos_mean) / torch.sqrt(self.qpos_var + 1e-8)).clamp(
-            -self.clip_obs, self.clip_obs)
+        # VecNormalize: (x - mean) / sqrt(var + eps), clipped, in float64 then cast (as SB3)
+        qpos = (obs["qpos"].double() - self.qpos_mean) / torch.sqrt(self.qpos_var + self.obs_epsilon)
+        obs["qpos"] = qpos.clamp(-float(self.clip_obs), float(self.clip_obs)).float()
         with torch.inference_mode():
             scaled = self.scaled_action(obs).clamp(-1.0, 1.0)
         # RescaleAction's inverse: [-1, 1] -> [low, high]

@@ -4,6 +4,7 @@ Usage::
 
     python -m baselines.ppo.train --out runs/ppo_seed0                 # 1 M env steps, 2 workers
     python -m baselines.ppo.train --out runs/ppo_seed0 --resume        # after a kill
+    python -m baselines.ppo.train --out runs/ppo_seed0 --export        # policy.safetensors from the state
     python -m modex_policies.evaluate --checkpoint runs/ppo_seed0/policy.safetensors
 
 Output folder: ``ppo_state.zip`` + ``vecnormalize.pkl`` (SB3's own resumable state, written
@@ -16,6 +17,7 @@ for the zoo, loaded without unpickling: :class:`baselines.ppo.policy.PPOPolicy`)
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 from pathlib import Path
@@ -41,10 +43,13 @@ def export_policy(model, venv, cfg: PPOConfig, path: Path) -> None:
     from baselines.ppo.policy import PPOPolicy
     from modex_policies.core.checkpoint import save_policy
 
-    ours = PPOPolicy(cfg)
+    # A fresh SB3 policy's initialisation draws from torch's global RNG: keep the training
+    # stream independent of how often a checkpoint exports.
+    with torch.random.fork_rng():
+        ours = PPOPolicy(cfg)
     ours.load_sb3_state(model.policy.state_dict())
     rms = venv.obs_rms["qpos"]
-    ours.set_normalization(rms.mean, rms.var, venv.clip_obs)
+    ours.set_normalization(rms.mean, rms.var, venv.clip_obs, venv.epsilon)
     save_policy(ours, path, method="ppo", extra_metadata={"env_steps": str(model.num_timesteps)})
 
 
@@ -53,7 +58,10 @@ def _make_callback(cfg: PPOConfig, out: Path, venv_ref: dict):
 
     class LogAndCheckpoint(BaseCallback):
         """Per-rollout CSV row (success by stage from the episodes that ended) and atomic
-        checkpoints every ``cfg.checkpoint_every`` env steps."""
+        checkpoints every ``cfg.checkpoint_every`` env steps, written at the start of a
+        rollout: after the previous rollout's update, so weights, step counter, VecNormalize
+        statistics and log rows all describe the same point (a checkpoint taken at a
+        rollout's last step would hold the weights before its update)."""
 
         def _on_training_start(self) -> None:
             self._reset_counts()
@@ -69,10 +77,12 @@ def _make_callback(cfg: PPOConfig, out: Path, venv_ref: dict):
                                       "success": bool(info.get("is_success", False)),
                                       "os": bool(info.get("os_respected", False)),
                                       "ret": float(info["episode"]["r"])})
+            return True
+
+        def _on_rollout_start(self) -> None:
             if self.model.num_timesteps - self._last_ckpt >= cfg.checkpoint_every:
                 save_state(self.model, venv_ref["venv"], cfg, out)
                 self._last_ckpt = self.model.num_timesteps
-            return True
 
         def _on_rollout_end(self) -> None:
             ends = self.ends
@@ -91,15 +101,70 @@ def _make_callback(cfg: PPOConfig, out: Path, venv_ref: dict):
     return LogAndCheckpoint()
 
 
+def _fsync(path: Path) -> None:
+    with open(path, "rb") as f:
+        os.fsync(f.fileno())
+
+
 def save_state(model, venv, cfg: PPOConfig, out: Path) -> None:
-    """SB3 zip + VecNormalize stats (each written to a temporary name, then renamed) + export."""
+    """SB3 zip + VecNormalize stats (each written to a temporary name, synced, then renamed)
+    + export. The zip's step counter is checked against the stats' on resume."""
     tmp_zip = out / (STATE_FILE + ".tmp.zip")
     model.save(tmp_zip)
     tmp_vn = out / (VECNORM_FILE + ".tmp")
     venv.save(tmp_vn)
+    for tmp in (tmp_zip, tmp_vn):
+        _fsync(tmp)
     os.replace(tmp_vn, out / VECNORM_FILE)
     os.replace(tmp_zip, out / STATE_FILE)
     export_policy(model, venv, cfg, out / POLICY_FILE)
+
+
+def resume_seed(cfg: PPOConfig, num_timesteps: int) -> int:
+    """SB3's seed for a run resumed at ``num_timesteps``. ``PPO.load`` re-seeds torch, numpy,
+    the action space and the envs with the run's first seed, which would replay the starts
+    (stage, OS, history, object) and sampling noise of step 0 after every resume; a resumed
+    run instead continues on fresh streams of its own: env seeds ``PPO_SEED_BASE + 10**6 *
+    (1 + rollouts done) + 1000 * seed + rank``, above every fresh run's block (1000 per seed)
+    and the sweep's (seed 100), still inside the PPO range and outside every evaluation seed."""
+    rollouts = num_timesteps // (cfg.n_steps * cfg.n_envs)
+    return 10**6 * (1 + rollouts) + cfg.seed * 1000
+
+
+#: Settings a resume may change: the budget and the machine's bookkeeping, not the algorithm.
+RESUME_MAY_CHANGE = ("total_timesteps", "checkpoint_every", "num_threads")
+
+
+def check_resume_config(cfg: PPOConfig, out: Path) -> None:
+    """A resume continues the run it finds: refuse a config that differs from OUT/config.json
+    (a changed entropy coefficient would be ignored by SB3's zip yet written into the export)."""
+    path = out / "config.json"
+    if not path.exists():
+        return
+    saved = PPOConfig.from_dict(json.loads(path.read_text()))
+    diff = {k: (getattr(saved, k), getattr(cfg, k)) for k in saved.__dataclass_fields__
+            if getattr(saved, k) != getattr(cfg, k) and k not in RESUME_MAY_CHANGE}
+    if diff:
+        raise ValueError(f"--resume with a config that differs from {path}: "
+                         + ", ".join(f"{k}: run {a!r}, now {b!r}" for k, (a, b) in diff.items()))
+
+
+def export_from_state(out: Path) -> Path:
+    """Write OUT/policy.safetensors again from the run's resumable state (SB3 zip, VecNormalize
+    stats, config.json), without envs: after a change of the export format, or to ship a run."""
+    import pickle
+
+    from stable_baselines3 import PPO
+
+    for name in (STATE_FILE, VECNORM_FILE, "config.json"):
+        if not (out / name).exists():
+            raise FileNotFoundError(f"{out / name} missing: not a PPO run folder")
+    cfg = PPOConfig.from_dict(json.loads((out / "config.json").read_text()))
+    model = PPO.load(out / STATE_FILE, device="cpu")
+    with open(out / VECNORM_FILE, "rb") as f:
+        vecnorm = pickle.load(f)  # our own file (written by save_state), without its venv
+    export_policy(model, vecnorm, cfg, out / POLICY_FILE)
+    return out / POLICY_FILE
 
 
 def plot_curves(out: Path) -> Path | None:
@@ -142,10 +207,16 @@ def train(cfg: PPOConfig, out: Path, resume: bool = False, env_kwargs: dict[str,
     torch.set_num_threads(cfg.num_threads)
     venv = make_vec_env(cfg, env_kwargs, subprocess)
     if resume and (out / STATE_FILE).exists():
+        check_resume_config(cfg, out)
         venv = VecNormalize.load(str(out / VECNORM_FILE), venv)
         model = PPO.load(out / STATE_FILE, env=venv, device="cpu")
+        model.set_random_seed(resume_seed(cfg, model.num_timesteps))
         rewind(out / LOG_FILE, LOG_FIELDS, "env_steps", model.num_timesteps)
     else:
+        if (out / STATE_FILE).exists():
+            raise FileExistsError(f"{out} holds a PPO run: pass --resume to continue it, or "
+                                  "another --out")
+        (out / LOG_FILE).unlink(missing_ok=True)  # a log without a state belongs to no run
         venv = VecNormalize(venv, norm_obs=True, norm_reward=True, norm_obs_keys=["qpos"],
                             gamma=cfg.gamma)
         model = PPO("MultiInputPolicy", venv, learning_rate=cfg.lr, n_steps=cfg.n_steps,
@@ -184,7 +255,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--ent-coef", type=float)
     p.add_argument("--log-std-init", type=float)
     p.add_argument("--resume", action="store_true", help="continue from OUT/ppo_state.zip")
+    p.add_argument("--export", action="store_true",
+                   help="only rewrite OUT/policy.safetensors (and curves.png) from the run's state")
     args = p.parse_args(argv)
+    if args.export:
+        print(f"exported {export_from_state(args.out)}; curves in {plot_curves(args.out)}")
+        return 0
     cfg = get_profile(args.profile).replace(seed=args.seed)
     for flag, name in (("timesteps", "total_timesteps"), ("ent_coef", "ent_coef"),
                        ("log_std_init", "log_std_init")):

@@ -4,6 +4,7 @@ the zoo: BC, DPPO, PPO)."""
 from __future__ import annotations
 
 import csv
+import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -33,7 +34,11 @@ def rewind(path: Path, fields: Sequence[str], key: str, upto: float) -> None:
     if not path.exists():
         return
     rows = [r for r in read_rows(path) if float(r[key]) <= upto]
-    with path.open("w", newline="") as f:
+    tmp = path.with_name(path.name + ".tmp")  # rename over the log: a kill keeps one whole log
+    with tmp.open("w", newline="") as f:
         writer = csv.DictWriter(f, fields)
         writer.writeheader()
         writer.writerows(rows)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
