@@ -65,7 +65,8 @@ def _init_worker(policy_factory: Callable[[], Any], torch_threads: int,
 
     torch.set_num_threads(torch_threads)
     _WORKER.clear()
-    _WORKER.update(policy=policy_factory(), env=gym.make("SeqGrasp-Sequence-v0", **(env_kwargs or {})))
+    _WORKER.update(policy=policy_factory(), env_kwargs=dict(env_kwargs or {}),
+                   env=gym.make("SeqGrasp-Sequence-v0", **(env_kwargs or {})))
 
 
 def _close_worker() -> None:
@@ -85,9 +86,15 @@ def run_sequence_trial(spec: SequenceSpec) -> dict[str, Any]:
         if spec.targets:
             options["objects"] = spec.targets.split(">")
         r = run_sequence(_WORKER["env"], _WORKER["policy"], seed=spec.env_seed, options=options)
-    except ValueError as e:  # a reset the env refused (a policy's own errors propagate)
+    except Exception as e:  # noqa: BLE001 - a refused reset, or the policy or env raising:
+        # a listed failure like the stage trials'; the env's state is suspect, so rebuild it
+        import gymnasium as gym
+
+        _WORKER["env"].close()
+        _WORKER["env"] = gym.make("SeqGrasp-Sequence-v0", **_WORKER["env_kwargs"])
         return {**asdict(spec), "valid": False, "stages_completed": 0, "success": False,
-                "end_reason": "error", "steps": 0, "objects": "", "error": str(e)}
+                "end_reason": "error", "steps": 0, "objects": "",
+                "error": f"{type(e).__name__}: {e}"}
     return {**asdict(spec), "valid": True, "stages_completed": r["stages_completed"],
             "success": r["success"], "end_reason": r["end_reason"], "steps": r["steps"],
             "objects": ">".join(str(o) for o in r["objects"]), "error": ""}

@@ -78,7 +78,7 @@ from seqgrasp_env.opposition import os_names
 
 REPO = Path(__file__).resolve().parents[1]
 
-#: Paper Table 1 (modex_paper.tex, tab:baselines): success % (mean, std over 3 seeds; SeqDiffuser
+#: Paper Table 1 (modex_paper.tex, tab:sim_sr_pen): success % (mean, std over 3 seeds; SeqDiffuser
 #: has no std in the paper). The paper's evaluation draws stage-2/3 starts like our ``all``
 #: protocol or ``feasible`` (it does not say, docs/modex_bc_results.md), so both tables show it.
 PAPER_TABLE1: dict[str, dict[int, tuple[float, float | None]]] = {
@@ -88,6 +88,10 @@ PAPER_TABLE1: dict[str, dict[int, tuple[float, float | None]]] = {
     "modex-bc": {1: (57.08, 2.57), 2: (50.00, 3.06), 3: (42.08, 1.56)},
     "modex": {1: (75.00, 3.68), 2: (49.58, 1.18), 3: (45.00, 2.70)},
 }
+#: The paper's Average row (tab:sim_sr_pen) with its own std; Table 2 (tab:ablation) has none.
+PAPER_TABLE1_AVERAGE: dict[str, tuple[float, float | None]] = {
+    "bc-rnn": (30.56, 0.20), "ppo": (0.0, 0.0), "seqdiffuser": (0.56, None),
+    "modex-bc": (49.72, 0.71), "modex": (56.53, 1.37)}
 #: The paper's column order, then the ceiling.
 DEFAULT_METHODS = ("bc-rnn", "ppo", "seqdiffuser", "modex-bc", "modex", "expert")
 #: Checkpoints shipped in ``checkpoints/`` (a missing file makes its row "not available").
@@ -144,6 +148,9 @@ class Profile:
     seeds: tuple[int, ...]
     protocols: tuple[str, ...]
     sequences: int  # full-sequence trials per seed (benchmarks/full_sequence.py)
+    # Strict: a method with any trial that could not run (no start state, an exception) gets
+    # no rate in the tables, only the listing of those trials (issue #9's protocol rule).
+    strict: bool = False
 
 
 PROFILES = {
@@ -152,7 +159,7 @@ PROFILES = {
     # The paper's protocol: 20 trials per OS per stage per evaluation seed, 3 seeds; and 20
     # full sequences per seed (each feasible sequence twice), beyond the paper.
     "paper": Profile(trials_per_os=20, seeds=(0, 1, 2), protocols=("feasible", "all"),
-                     sequences=20),
+                     sequences=20, strict=True),
 }
 
 
@@ -163,7 +170,7 @@ class MethodResult:
     method: str
     title: str
     checkpoint: str | None
-    status: str = "ok"  # ok | failed | not available | not evaluated
+    status: str = "ok"  # ok | failed | not available | not evaluated | refused
     name: str = ""  # the row's key in its table (Table 2 variants share a method); "" = method
     wall_s: float = 0.0  # seconds this run spent evaluating it (0 when every trial was cached)
     error: str = ""
@@ -461,6 +468,11 @@ def write_full_sequence(out: Path, results: list[MethodResult], seeds,
         lines.append("| episodes | " + " | ".join(str(len(r.rows)) if r.status == "ok" else ""
                                                   for r in results) + " |")
     notes = [f"- {r.title}: {r.status}: {r.error}" for r in results if r.status != "ok"]
+    from benchmarks.full_sequence import sequence_spec_id
+
+    listed = [(r, x) for r in results if r.status in ("ok", "refused") for x in invalid_rows(r)]
+    notes += [f"- {r.title}: sequence {sequence_spec_id(x)} could not run (counted as 0 held): "
+              f"{x.get('error', '')}" for r, x in listed]
     (out / f"{stem}.md").write_text("\n".join(lines + ([""] + notes if notes else [])) + "\n")
     with open(out / f"{stem}.csv", "w", newline="") as f:
         w = csv.writer(f)
@@ -542,17 +554,23 @@ def _cell(st: dict[str, float]) -> str:
 
 
 def _paper(name: str, stage: int | None, stages=(1, 2, 3), paper=None) -> str:
+    """The paper's cell; for the Average row only where the paper prints one (Table 1 over
+    all three stages: its own mean and std), never an average we would compute for it."""
     ref = (PAPER_TABLE1 if paper is None else paper).get(name)
     if ref is None:
         return ""
-    if stage is None:  # the average over the stages this table has
-        return f"{np.mean([ref[s][0] for s in stages]):.2f}"
-    mean, std = ref[stage]
+    if stage is None:
+        if paper is not None or tuple(stages) != (1, 2, 3) or name not in PAPER_TABLE1_AVERAGE:
+            return ""
+        mean, std = PAPER_TABLE1_AVERAGE[name]
+    else:
+        mean, std = ref[stage]
     return f"{mean:.2f}" + ("" if std is None else f" ± {std:.2f}")
 
 
 def table1(results: list[MethodResult], stages, seeds) -> dict[str, Any]:
-    """Rows ``stage -> method -> stats`` plus the best learned method per row."""
+    """Rows ``stage -> method -> stats`` plus, per row, the set of best methods on the policy
+    observation (every column tied at the best mean; none when the best is 0 %)."""
     keys = list(stages) + [None]
     stats = {k: {r.name: stage_stats(r.rows, k, seeds) for r in results if r.status == "ok"}
              for k in keys}
@@ -560,13 +578,15 @@ def table1(results: list[MethodResult], stages, seeds) -> dict[str, Any]:
     best = {}
     for k in keys:
         learned = {m: s["mean"] for m, s in stats[k].items() if m not in privileged}
-        best[k] = max(learned, key=learned.get) if learned else None
+        top = max(learned.values(), default=0.0)
+        best[k] = {m for m, v in learned.items() if v == top} if top > 0 else set()
     return {"stats": stats, "best": best, "keys": keys}
 
 
 def os_respected_pct(rows: list[dict[str, Any]], stage: int | None) -> float:
-    """% of the (valid) trials whose final grasp used exactly the commanded OS."""
-    sel = [r for r in rows if (stage is None or r["stage"] == stage) and r["valid"]]
+    """% of the trials whose final grasp used exactly the commanded OS (a trial that could not
+    run counts as not respected, as in the success rate and ``evaluate.summarize``)."""
+    sel = [r for r in rows if stage is None or r["stage"] == stage]
     return 100 * float(np.mean([bool(r["os_respected"]) for r in sel])) if sel else float("nan")
 
 
@@ -581,7 +601,8 @@ def write_table1(out: Path, protocol: str, results: list[MethodResult], stages, 
     what = "Table 1" if table == "table1" else "Table 2 (ablations)"
     # Markdown: ours (paper) per cell; failed / unavailable columns say so.
     head = "| | " + " | ".join(r.title for r in cols) + " |"
-    lines = [f"{what}, protocol `{protocol}`: success % (mean ± std over {len(seeds)} seed(s)); "
+    lines = [f"{what}, protocol `{protocol}`: success % (mean ± population std over "
+             f"{len(seeds)} evaluation seed(s), as the paper); "
              "paper's number in brackets; best method on the policy observation in bold (the "
              "expert reads the simulator, SeqDiffuser the full object clouds).", "", head,
              "|---|" + "---|" * len(cols)]
@@ -593,7 +614,7 @@ def write_table1(out: Path, protocol: str, results: list[MethodResult], stages, 
                 continue
             st = t["stats"][k][r.name]
             text = _cell(st)
-            if t["best"][k] == r.name:
+            if r.name in t["best"][k]:
                 text = f"**{text}**"
             ref = _paper(r.name, k, stages, paper)
             cells.append(text + (f" ({ref})" if ref else ""))
@@ -606,7 +627,8 @@ def write_table1(out: Path, protocol: str, results: list[MethodResult], stages, 
             f"{t['stats'][k][r.name]['wilson_lo']:.1f}-{t['stats'][k][r.name]['wilson_hi']:.1f}"
             for r in cols if r.status == "ok") + " |")
     lines += ["", "OS respected % (the final grasp touches the target with every part of the "
-              "commanded OS and no other finger; pooled valid trials):", "",
+              "commanded OS and no other finger; pooled trials, one that could not run counts "
+              "as not respected):", "",
               "| | " + " | ".join(r.title for r in cols if r.status == "ok") + " |",
               "|---|" + "---|" * sum(r.status == "ok" for r in cols)]
     for k in t["keys"]:
@@ -628,7 +650,7 @@ def write_table1(out: Path, protocol: str, results: list[MethodResult], stages, 
                            ([f"{st['mean']:.4f}", f"{st['std']:.4f}", f"{st['wilson_lo']:.4f}",
                              f"{st['wilson_hi']:.4f}", st["n"], f"{os_respected_pct(r.rows, k):.4f}"]
                             if st else ["", "", "", "", "", ""]) +
-                           [_paper(r.name, k, stages, paper), t["best"][k] == r.name])
+                           [_paper(r.name, k, stages, paper), r.name in t["best"][k]])
 
     tex = ["\\begin{tabular}{l" + "c" * len(cols) + "}", "\\toprule",
            "\\textbf{Method} & " + " & ".join(f"\\textbf{{{r.title}}}" for r in cols) + " \\\\",
@@ -643,10 +665,26 @@ def write_table1(out: Path, protocol: str, results: list[MethodResult], stages, 
                 continue
             st = t["stats"][k][r.name]
             body = f"{st['mean']:.2f} {{\\scriptstyle \\pm {st['std']:.2f}}}"
-            cells.append(f"$\\mathbf{{{body}}}$" if t["best"][k] == r.name else f"${body}$")
+            cells.append(f"$\\mathbf{{{body}}}$" if r.name in t["best"][k] else f"${body}$")
         tex.append(f"{label(k)} & " + " & ".join(cells) + " \\\\")
     tex += ["\\bottomrule", "\\end{tabular}"]
     (out / f"{table}_{protocol}.tex").write_text("\n".join(tex) + "\n")
+
+
+def invalid_rows(result: MethodResult) -> list[dict[str, Any]]:
+    return [x for x in result.rows if not x.get("valid", True)]
+
+
+def refuse_if_invalid(result: MethodResult, strict: bool) -> MethodResult:
+    """Under a strict profile, a method with trials that could not run is *refused*: no rate
+    is reported for it (its rows stay in ``episodes.csv`` and the trials are listed in the
+    failure file); otherwise those trials count as failures and are listed."""
+    bad = invalid_rows(result)
+    if strict and result.status == "ok" and bad:
+        result.status = "refused"
+        result.error = (f"{len(bad)} of {len(result.rows)} trials could not run; the strict "
+                        "profile reports no rate that includes them (listed in the failure file)")
+    return result
 
 
 def write_failures(out: Path, protocol: str, results: list[MethodResult], stages) -> None:
@@ -655,13 +693,20 @@ def write_failures(out: Path, protocol: str, results: list[MethodResult], stages
              "| method | stage | trials | successes | " + " | ".join(FAILURE_KINDS) + " |",
              "|---|---|---|---|" + "---|" * len(FAILURE_KINDS)]
     for r in results:
-        if r.status != "ok":
+        if r.status not in ("ok", "refused"):
             continue
         for stage in stages:
             rows = [x for x in r.rows if x["stage"] == stage]
             kinds = [failure_kind(x) for x in rows]
             lines.append(f"| {r.title} | {stage} | {len(rows)} | {kinds.count(None)} | "
                          + " | ".join(str(kinds.count(k)) for k in FAILURE_KINDS) + " |")
+    listed = [(r, x) for r in results if r.status in ("ok", "refused") for x in invalid_rows(r)]
+    lines += ["", f"Trials that could not run: {len(listed)}."]
+    if listed:
+        lines += ["", "| method | trial (seed/stage/OS/trial/env seed/history) | error |",
+                  "|---|---|---|"]
+        lines += [f"| {r.title} | {spec_id(x)} | {str(x.get('error', '')).replace('|', '/')} |"
+                  for r, x in listed]
     (out / f"failures_{protocol}.md").write_text("\n".join(lines) + "\n")
 
 
@@ -811,6 +856,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--unseen", action="store_true",
                    help="also evaluate the Table 1 methods with targets from the held-out object "
                         "set (same trials) and write the drop (unseen_<protocol>.md)")
+    p.add_argument("--strict", action="store_true",
+                   help="refuse to report a method with any trial that could not run (the "
+                        "paper profile always does)")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--backend", choices=("pool", "ray"), default="pool",
                    help="pool: local worker processes; ray: the same trials as Ray tasks "
@@ -879,9 +927,17 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     cfgs = {p: replace(base, protocol=p) for p in (args.protocols or prof.protocols)}
     cache = args.out / "cache"
-    by_protocol = {p: [evaluate_method(m, c, cfg, cache) for m, c in ckpts.items()]
+    strict = prof.strict or args.strict
+
+    def evaluate(*a, **kw) -> MethodResult:
+        return refuse_if_invalid(evaluate_method(*a, **kw), strict)
+
+    def sequences(*a, **kw) -> MethodResult:
+        return refuse_if_invalid(evaluate_sequences(*a, **kw), strict)
+
+    by_protocol = {p: [evaluate(m, c, cfg, cache) for m, c in ckpts.items()]
                    for p, cfg in cfgs.items()}
-    table2 = {p: [evaluate_method(v.method, c, cfg, cache, name=v.name, title=v.title)
+    table2 = {p: [evaluate(v.method, c, cfg, cache, name=v.name, title=v.title)
                   for v, c in variants] for p, cfg in cfgs.items()} if variants else None
     write_outputs(args.out, by_protocol, cfgs, args.profile, table2)
     if args.robust and ckpts:
@@ -889,7 +945,7 @@ def main(argv: list[str] | None = None) -> int:
 
         for p, cfg in cfgs.items():
             rcfg = replace(cfg, env_id=ROBUST_ENV_ID)
-            robust = [evaluate_method(m, c, rcfg, cache) for m, c in ckpts.items()]
+            robust = [evaluate(m, c, rcfg, cache) for m, c in ckpts.items()]
             write_robustness(args.out, p, by_protocol[p], robust, cfg.stages, cfg.seeds)
             print((args.out / f"robustness_{p}.md").read_text())
     if args.unseen and ckpts:
@@ -901,20 +957,20 @@ def main(argv: list[str] | None = None) -> int:
             with_meshes = {**cfg.env_kwargs, "extra_objects": UNSEEN_NAMES}
             train = replace(cfg, env_kwargs=with_meshes)
             held_out = replace(cfg, env_kwargs={**with_meshes, "object_set": UNSEEN_NAMES})
-            nominal = [evaluate_method(m, c, train, cache) for m, c in ckpts.items()]
-            unseen = [evaluate_method(m, c, held_out, cache) for m, c in ckpts.items()]
+            nominal = [evaluate(m, c, train, cache) for m, c in ckpts.items()]
+            unseen = [evaluate(m, c, held_out, cache) for m, c in ckpts.items()]
             write_robustness(args.out, p, nominal, unseen, cfg.stages, cfg.seeds,
                              kind="unseen", caption=UNSEEN_CAPTION)
             print((args.out / f"unseen_{p}.md").read_text())
     n_seq = prof.sequences if args.sequences is None else args.sequences
     if n_seq > 0 and ckpts:
-        seq_results = [evaluate_sequences(m, c, base.seeds, n_seq, args.workers, cache)
+        seq_results = [sequences(m, c, base.seeds, n_seq, args.workers, cache)
                        for m, c in ckpts.items()]
         write_full_sequence(args.out, seq_results, base.seeds)
         print((args.out / "full_sequence.md").read_text())
         if args.clutter:
-            clutter = [evaluate_sequences(m, c, base.seeds, n_seq, args.workers, cache,
-                                          scene="clutter") for m, c in ckpts.items()]
+            clutter = [sequences(m, c, base.seeds, n_seq, args.workers, cache,
+                                 scene="clutter") for m, c in ckpts.items()]
             write_full_sequence(args.out, clutter, base.seeds, scene="clutter")
             print((args.out / "full_sequence_clutter.md").read_text())
     for p in cfgs:

@@ -42,15 +42,19 @@ def test_tiny_sweep_files_cache_and_failures(tmp_path, capsys):
         assert (out / name).stat().st_size > 0, name
     md = (out / "table1_feasible.md").read_text()
     assert "Expert (privileged)" in md and "| Stage 1 |" in md and "| Average |" in md
-    assert "Raises: failed: RuntimeError: this policy always fails" in md
-    assert "Missing: failed:" in md
+    # A policy that raises mid-episode: each trial is a listed failure (not a lost column)...
+    assert "Raises" in md and "Raises: failed" not in md
+    failures = (out / "failures_feasible.md").read_text()
+    assert "Trials that could not run: 2." in failures
+    assert failures.count("RuntimeError at step 0: this policy always fails") == 2
+    assert "Missing: failed:" in md  # ...one that cannot even load is a failed column
     assert "MoDex: not available" in md  # no shipped MoDex checkpoint
     assert "OS respected %" in md
     assert not (out / "table2_feasible.md").exists()
     rows = (out / "table1_feasible.csv").read_text().splitlines()
     assert len(rows) == 1 + 2 * 4  # header + (stage 1, average) x 4 methods
     episodes = (out / "episodes.csv").read_text().splitlines()
-    assert len(episodes) == 1 + 2  # two expert trials
+    assert len(episodes) == 1 + 2 + 2  # two expert trials, two that raised
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["context"]["feasible"]["manifest"] and manifest["trials_per_os"] == 2
     assert len(manifest["episode_specs"]["feasible"]) == 2
@@ -59,6 +63,14 @@ def test_tiny_sweep_files_cache_and_failures(tmp_path, capsys):
     capsys.readouterr()
     assert tables.main(["--methods", "expert", "--tables", "1", "--out", str(out), *SWEEP]) == 0
     assert "2 of 2 trials cached, 0 to run" in capsys.readouterr().out
+    # Strict (the paper profile's rule): the method with trials that could not run gets no
+    # rate, the others are reported as before.
+    assert tables.main(["--methods", "expert", "test-raises", "--tables", "1", "--strict",
+                        "--out", str(out), *SWEEP]) == 0
+    md = (out / "table1_feasible.md").read_text()
+    assert "Raises: refused: 2 of 2 trials could not run" in md
+    assert "| refused |" in md and "100.00" in md  # the expert's stage 1 is still there
+    assert tables.PROFILES["paper"].strict and not tables.PROFILES["quick"].strict
 
 
 def test_table2_columns_are_the_papers_ablations(tmp_path):
@@ -153,7 +165,8 @@ def test_full_sequence_table(tmp_path, capsys):
             "--no-progress", "--out", str(out)]
     assert tables.main(args) == 0
     md = (out / "full_sequence.md").read_text()
-    assert "| >= 3 held |" in md and "Raises: failed" in md
+    assert "| >= 3 held |" in md and "Raises: failed" not in md
+    assert md.count("could not run (counted as 0 held): RuntimeError: this policy always fails") == 2
     rows = (out / "full_sequence.csv").read_text().splitlines()
     assert len(rows) == 1 + 3 * 2
     expert = [r for r in rows if r.startswith("expert,ok,1,")]
@@ -200,7 +213,24 @@ def test_bold_goes_to_the_best_method_on_the_policy_observation():
 
     t = tables.table1([result("expert", 10), result("seqdiffuser", 9), result("modex-bc", 7),
                        result("bc-rnn", 3)], stages=(1,), seeds=(0,))
-    assert t["best"][1] == "modex-bc" and t["stats"][1]["seqdiffuser"]["mean"] == 90.0
+    assert t["best"][1] == {"modex-bc"} and t["stats"][1]["seqdiffuser"]["mean"] == 90.0
+    # A tie bolds every tied column; a row where the best is 0 % bolds nothing.
+    tie = tables.table1([result("modex-bc", 7), result("bc-rnn", 7), result("ppo", 2)],
+                        stages=(1,), seeds=(0,))
+    assert tie["best"][1] == {"modex-bc", "bc-rnn"}
+    zero = tables.table1([result("modex-bc", 0), result("bc-rnn", 0)], stages=(1,), seeds=(0,))
+    assert zero["best"][1] == set()
+
+
+def test_paper_cells_are_the_papers_own_numbers():
+    """The Average row quotes the paper's printed mean and std (Table 1 only, all three
+    stages); Table 2 and a stage subset get no invented paper average."""
+    assert tables._paper("modex-bc", None) == "49.72 ± 0.71"
+    assert tables._paper("seqdiffuser", None) == "0.56"
+    assert tables._paper("modex-bc", None, stages=(1,)) == ""
+    assert tables._paper("modex-bc", None, paper=tables.PAPER_TABLE2) == ""
+    assert tables._paper("modex-no-grasp", 2, paper=tables.PAPER_TABLE2) == "47.50 ± 2.04"
+    assert tables._paper("expert", 1) == ""
 
 
 def test_clutter_without_sequences_is_refused(tmp_path, capsys):

@@ -223,11 +223,16 @@ def run_trial(policy, env, spec: TrialSpec) -> dict[str, Any]:
     except ValueError as e:
         return invalid_row(spec, e)
     steps, table_steps, done = 0, 0, False
-    while not done:
-        obs, _, terminated, truncated, info = env.step(policy.act(obs))
-        steps += 1
-        table_steps += bool(info.get("hand_table", False))
-        done = terminated or truncated
+    try:
+        while not done:
+            obs, _, terminated, truncated, info = env.step(policy.act(obs))
+            steps += 1
+            table_steps += bool(info.get("hand_table", False))
+            done = terminated or truncated
+    except Exception as e:  # noqa: BLE001 - the protocol: a trial that raises is a listed failure
+        # (the policy's or the env's error); the caller rebuilds the env (``crashed``).
+        return {**invalid_row(spec, f"{type(e).__name__} at step {steps}: {e}"), "crashed": True,
+                "steps": steps}
     # A policy may say how its trial went beyond success (SeqDiffuser: grasp vs planner failure).
     return outcome_row(spec, info, steps, note=str(getattr(policy, "trial_note", "")),
                        hand_table_steps=table_steps)
@@ -260,7 +265,9 @@ def outcome_row(spec: TrialSpec, final_info: dict[str, Any], steps: int,
 
 
 def invalid_row(spec: TrialSpec, error: Exception | str) -> dict[str, Any]:
-    """A trial whose env refused its reset options (e.g. no compatible start state)."""
+    """A trial that could not run: the env refused its reset options (e.g. no compatible start
+    state), or the policy or the env raised mid-episode (``run_trial``). It counts as a failure
+    in every rate and is listed; a strict protocol refuses to report it."""
     return {**asdict(spec), "valid": False, "success": False, "os_respected": False, "steps": 0,
             "error": str(error), "note": "", "target_dz": None, "target_held": False,
             "held_all": False, "hand_table_steps": None}
@@ -304,7 +311,10 @@ def _worker_trial(spec: TrialSpec) -> dict[str, Any]:
     envs = _WORKER["envs"]
     if spec.stage not in envs:
         envs[spec.stage] = _WORKER["env_factory"](spec.stage)
-    return run_trial(_WORKER["policy"], envs[spec.stage], spec)
+    row = run_trial(_WORKER["policy"], envs[spec.stage], spec)
+    if row.pop("crashed", False):  # its state is suspect: the next trial gets a fresh env
+        envs.pop(spec.stage).close()
+    return row
 
 
 def _close_worker_envs() -> None:
