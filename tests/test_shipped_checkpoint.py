@@ -29,3 +29,20 @@ def test_shipped_policy_acts_in_the_env():
     assert np.linalg.norm(a1[:3] - home[:3]) < 0.05
     obs, *_ = env.step(a1)
     assert env.observation_space.contains(obs)
+
+
+def test_shipped_ppo_policy_is_the_full_budget_run_and_acts():
+    """The shipped PPO baseline: the 1 M-step run (its metadata says so), loaded without
+    unpickling, deterministic, its action inside the env's box."""
+    from modex_policies.core.checkpoint import checkpoint_metadata, load_policy
+
+    path = CKPT.parent / "ppo_cpu.safetensors"
+    assert int(checkpoint_metadata(path)["env_steps"]) >= 1_000_000
+    policy = load_policy(path, method="ppo")
+    env = gym.make("SeqGrasp-v0")
+    obs, _ = env.reset(seed=7, options={"opposition": "f1", "object": "box_m"})
+    a1, a2 = policy.act(obs), policy.act(obs)
+    np.testing.assert_array_equal(a1, a2)
+    box = env.action_space
+    assert a1.shape == box.shape and np.all(a1 >= box.low - 1e-6) and np.all(a1 <= box.high + 1e-6)
+    env.close()
