@@ -560,7 +560,8 @@ def _paper(name: str, stage: int | None, stages=(1, 2, 3), paper=None) -> str:
     if ref is None:
         return ""
     if stage is None:
-        if paper is not None or tuple(stages) != (1, 2, 3) or name not in PAPER_TABLE1_AVERAGE:
+        table2 = paper is not None and paper is not PAPER_TABLE1
+        if table2 or tuple(stages) != (1, 2, 3) or name not in PAPER_TABLE1_AVERAGE:
             return ""
         mean, std = PAPER_TABLE1_AVERAGE[name]
     else:

@@ -226,6 +226,7 @@ def test_paper_cells_are_the_papers_own_numbers():
     """The Average row quotes the paper's printed mean and std (Table 1 only, all three
     stages); Table 2 and a stage subset get no invented paper average."""
     assert tables._paper("modex-bc", None) == "49.72 ± 0.71"
+    assert tables._paper("modex-bc", None, paper=tables.PAPER_TABLE1) == "49.72 ± 0.71"
     assert tables._paper("seqdiffuser", None) == "0.56"
     assert tables._paper("modex-bc", None, stages=(1,)) == ""
     assert tables._paper("modex-bc", None, paper=tables.PAPER_TABLE2) == ""
