@@ -58,15 +58,20 @@ _WORKER: dict[str, Any] = {}
 
 def _init_worker(policy_factory: Callable[[], Any], torch_threads: int,
                  env_kwargs: dict[str, Any] | None = None) -> None:
-    import gymnasium as gym
     import torch
 
     import seqgrasp_env  # noqa: F401
 
     torch.set_num_threads(torch_threads)
     _WORKER.clear()
-    _WORKER.update(policy=policy_factory(), env_kwargs=dict(env_kwargs or {}),
-                   env=gym.make("SeqGrasp-Sequence-v0", **(env_kwargs or {})))
+    _WORKER.update(policy=policy_factory(), env_kwargs=dict(env_kwargs or {}))
+    _WORKER["env"] = _new_env()
+
+
+def _new_env():
+    import gymnasium as gym
+
+    return gym.make("SeqGrasp-Sequence-v0", **_WORKER["env_kwargs"])
 
 
 def _close_worker() -> None:
@@ -88,10 +93,8 @@ def run_sequence_trial(spec: SequenceSpec) -> dict[str, Any]:
         r = run_sequence(_WORKER["env"], _WORKER["policy"], seed=spec.env_seed, options=options)
     except Exception as e:  # noqa: BLE001 - a refused reset, or the policy or env raising:
         # a listed failure like the stage trials'; the env's state is suspect, so rebuild it
-        import gymnasium as gym
-
         _WORKER["env"].close()
-        _WORKER["env"] = gym.make("SeqGrasp-Sequence-v0", **_WORKER["env_kwargs"])
+        _WORKER["env"] = _new_env()
         return {**asdict(spec), "valid": False, "stages_completed": 0, "success": False,
                 "end_reason": "error", "steps": 0, "objects": "",
                 "error": f"{type(e).__name__}: {e}"}

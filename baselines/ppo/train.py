@@ -108,7 +108,7 @@ def _fsync(path: Path) -> None:
 
 def save_state(model, venv, cfg: PPOConfig, out: Path) -> None:
     """SB3 zip + VecNormalize stats (each written to a temporary name, synced, then renamed)
-    + export. The zip's step counter is checked against the stats' on resume."""
+    + export."""
     tmp_zip = out / (STATE_FILE + ".tmp.zip")
     model.save(tmp_zip)
     tmp_vn = out / (VECNORM_FILE + ".tmp")

@@ -4,10 +4,12 @@ the zoo: BC, DPPO, PPO)."""
 from __future__ import annotations
 
 import csv
-import os
+import io
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+
+from seqgrasp_env.npzio import atomic_write_bytes
 
 
 def append_row(path: Path, fields: Sequence[str], row: dict[str, Any]) -> None:
@@ -34,11 +36,8 @@ def rewind(path: Path, fields: Sequence[str], key: str, upto: float) -> None:
     if not path.exists():
         return
     rows = [r for r in read_rows(path) if float(r[key]) <= upto]
-    tmp = path.with_name(path.name + ".tmp")  # rename over the log: a kill keeps one whole log
-    with tmp.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fields)
-        writer.writeheader()
-        writer.writerows(rows)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    text = io.StringIO(newline="")
+    writer = csv.DictWriter(text, fields)
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write_bytes(path, text.getvalue().encode())  # a kill keeps one whole log
