@@ -133,6 +133,32 @@ def test_planner_finds_a_path_and_reports_a_goal_in_collision():
     env.close()
 
 
+def test_rrt_connect_path_depends_only_on_its_query():
+    """OMPL is re-seeded per query: the same query planned before and after other plans in one
+    process (an evaluation worker's life) returns the very same path, and the path detours."""
+    env = gym.make("SeqGrasp-v0", point_cloud=False)
+    env.reset(seed=1, options={"stage": 1, "opposition": "f2"})
+    scene = PlanningScene(env)
+    start = scene.start_arm.copy()
+    wall = start[0] + 0.3
+
+    def blocked(q, hand_q):  # a wall across joint 1, open only above joint 2 = start + 0.3
+        return abs(q[0] - wall) < 0.05 and q[1] < start[1] + 0.3
+
+    scene.in_collision = blocked
+    hand = np.zeros(16)
+    goal_b = start + np.array([0.6, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    goal_a = start + np.array([0.6, 0.0, 0.2, 0.0, 0.0, 0.0, 0.1])
+    path_b, why = scene._rrt_connect(start, goal_b, hand, 2.0)
+    assert why == "" and path_b.max(axis=0)[1] > start[1] + 0.3  # went over the wall
+    assert not any(blocked(q, hand) for q in path_b)
+    for _ in range(2):
+        assert scene._rrt_connect(start, goal_a, hand, 2.0)[0] is not None
+    again, _ = scene._rrt_connect(start, goal_b, hand, 2.0)
+    assert np.array_equal(again, path_b)
+    env.close()
+
+
 def test_held_objects_move_rigidly_with_the_hand():
     env = gym.make("SeqGrasp-v0", stage=2, point_cloud=False)
     env.reset(seed=3, options={"opposition": "f2", "history": ["f1"]})

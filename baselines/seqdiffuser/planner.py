@@ -13,13 +13,16 @@ base site, from a given seed configuration; a solution outside the Panda's joint
 the pose by more than the tolerances is refused. Planning first checks the straight joint-space
 segment (deterministic, and enough in most of these table-top scenes); only if it collides does
 OMPL's RRTConnect (the planner SeqGrasp and most grasp-then-plan pipelines use) run, followed by
-OMPL's path simplifier. OMPL draws from its own generator, seeded once per process
-(:data:`OMPL_SEED`): an RRTConnect path depends on how many plans that process made before.
+OMPL's path simplifier. OMPL draws from its own process-wide seed generator; it is re-seeded
+before every query from :data:`OMPL_SEED` and the query itself (:func:`query_seed`), so a path
+depends only on its query, not on how many plans the process (an evaluation worker) made before.
+What still varies is a query RRTConnect solves only near its time budget, on a slower machine.
 """
 
 from __future__ import annotations
 
 import logging
+import zlib
 from dataclasses import dataclass
 
 import mujoco
@@ -30,13 +33,12 @@ from seqgrasp_env.kinematics import mat_to_quat
 from seqgrasp_env.physics import ARM_HOME
 
 _OMPL_QUIET = False
-#: OMPL's process-wide seed (set before its first planner; OMPL seeds every later generator from
-#: it, so runs are reproducible for the same sequence of plans in a process).
+#: Base of OMPL's per-query seed (:func:`query_seed`).
 OMPL_SEED = 20261215
 
 
 def _ompl():
-    """Import OMPL (the ``ompl`` wheel, 2.x), seed it and silence its info logging, once."""
+    """Import OMPL (the ``ompl`` wheel, 2.x) and silence its info logging, once."""
     global _OMPL_QUIET
     try:
         from ompl import base as ob, geometric as og, util as ou
@@ -45,9 +47,29 @@ def _ompl():
                           "(in the project's [policies] extra)") from e
     if not _OMPL_QUIET:
         ou.setLogLevel(ou.LogLevel.LOG_ERROR)
-        ou.RNG.setSeed(OMPL_SEED)
         _OMPL_QUIET = True
     return ob, og
+
+
+def query_seed(start_q: np.ndarray, goal_q: np.ndarray, hand_q: np.ndarray) -> int:
+    """OMPL's seed for one query: :data:`OMPL_SEED` mixed with the query's exact float bytes
+    (a pure function of the query; OMPL refuses 0)."""
+    raw = np.concatenate([np.asarray(q, np.float64).ravel() for q in (start_q, goal_q, hand_q)])
+    return 1 + (zlib.crc32(raw.tobytes(), OMPL_SEED) % (2**31 - 2))
+
+
+def _seed_ompl(seed: int) -> None:
+    """Re-seed OMPL's seed generator, from which the samplers and the path simplifier that a
+    fresh ``SimpleSetup`` creates draw their seeds. OMPL logs an error when seeds were drawn
+    before ("changing seed now will not lead to deterministic sampling"); that is about the
+    generators that already exist, which a new query never uses, so the message is silenced."""
+    from ompl import util as ou
+
+    ou.setLogLevel(ou.LogLevel.LOG_NONE)
+    try:
+        ou.RNG.setSeed(int(seed))
+    finally:
+        ou.setLogLevel(ou.LogLevel.LOG_ERROR)
 
 
 @dataclass(frozen=True)
@@ -277,6 +299,7 @@ class PlanningScene:
 
     def _rrt_connect(self, start_q, goal_q, hand_q, time_limit) -> tuple[np.ndarray | None, str]:
         ob, og = _ompl()
+        _seed_ompl(query_seed(start_q, goal_q, hand_q))
         space = ob.RealVectorStateSpace(len(start_q))
         bounds = ob.RealVectorBounds(len(start_q))
         for i, (lo, hi) in enumerate(zip(self.lower, self.upper)):
