@@ -110,6 +110,9 @@ def test_resume_equals_an_uninterrupted_run(tmp_path):
     rows_a, rows_b = read_log(tmp_path / "straight" / "log.csv"), read_log(tmp_path / "crash" / "log.csv")
     assert [r["step"] for r in rows_b] == [str(s) for s in range(1, 21)]
     assert [r["loss"] for r in rows_a] == [r["loss"] for r in rows_b]
+    # elapsed_s counts the whole run: the resumed segment continues from step 10's row.
+    elapsed = [float(r["elapsed_s"]) for r in rows_b]
+    assert all(b >= a for a, b in zip(elapsed, elapsed[1:])) and elapsed[10] >= elapsed[9]
 
 
 def test_resume_after_sigkill_equals_an_uninterrupted_run(tmp_path):

@@ -37,7 +37,7 @@ import torch
 from tqdm import tqdm
 
 from modex_policies.core.checkpoint import load_train_state, save_policy, save_train_state
-from modex_policies.core.csvlog import append_row, rewind
+from modex_policies.core.csvlog import append_row, read_rows, rewind
 from modex_policies.core.ema import EMA
 from modex_policies.core.registry import get_method
 from modex_policies.core.train_config import TrainConfig
@@ -157,6 +157,7 @@ class BCTrainer:
             lambda s: warmup_cosine(s, train_config.warmup_steps, train_config.steps,
                                     train_config.lr_schedule))
         self.step = 0
+        self._elapsed_before = 0.0  # wall seconds of earlier segments of a resumed run
         if state is not None:
             self._restore(state)
         self._write_config()
@@ -172,6 +173,10 @@ class BCTrainer:
         restore_rng_state(state["rng"])
         self.step = int(state["step"])
         self._truncate_log(self.step)
+        rows = read_rows(self.out_dir / LOG_FILE)
+        # elapsed_s counts the whole run: a resumed segment continues from the checkpoint's row
+        # (the time spent after that checkpoint, before the kill, is not counted).
+        self._elapsed_before = float(rows[-1]["elapsed_s"]) if rows else 0.0
 
     def state_dict(self) -> dict[str, Any]:
         return {
@@ -252,7 +257,7 @@ class BCTrainer:
                 row = {"step": self.step, "loss": np.mean(losses[-window_n:]), "lr": metrics["lr"],
                        "ema_decay": metrics["ema_decay"],
                        "samples_per_s": window_n * self.cfg.batch_size / max(now - window_t, 1e-9),
-                       "elapsed_s": now - t0}
+                       "elapsed_s": self._elapsed_before + now - t0}
                 self._log(row)
                 bar.set_postfix(loss=f"{row['loss']:.4f}", lr=f"{row['lr']:.1e}")
                 window_t, window_n = now, 0
