@@ -113,11 +113,17 @@ class Variant:
 
 #: Paper Table 2 (modex_paper.tex, tab:ablation): each variant removes one component of MoDex.
 #: The "w/o grasp history" policy is MoDex-BC trained with ``--no-history``; the two reward
-#: ablations are DPPO fine-tunes with ``--reward-without grasp`` / ``maintain``.
+#: ablations are DPPO fine-tunes with ``--reward-without grasp`` / ``maintain``. The "w/o OS
+#: conditioning" column is ours (MoDex-BC trained with ``--no-os-conditioning``): the paper claims
+#: its effect in the text ("removing the OS condition causes the largest drop at Stages 2 and 3")
+#: but prints no number for it. The BC columns use the BC profile and budget
+#: (``ABLATION=... sh scripts/train_bc.sh``).
 TABLE2: tuple[Variant, ...] = (
     Variant("modex-bc", "MoDex-BC", "modex-bc", SHIPPED["modex-bc"]),
     Variant("modex-bc-no-history", "w/o grasp history", "modex-bc",
             "checkpoints/modex_bc_no_history_cpu.safetensors"),
+    Variant("modex-bc-no-os", "w/o OS conditioning (ours)", "modex-bc",
+            "checkpoints/modex_bc_no_os_conditioning_cpu.safetensors"),
     Variant("modex", "MoDex (full)", "modex", SHIPPED["modex"]),
     Variant("modex-no-grasp", "DPPO w/o r_grasp", "modex", "checkpoints/modex_no_grasp_cpu.safetensors"),
     Variant("modex-no-maintain", "DPPO w/o r_maintain", "modex",
