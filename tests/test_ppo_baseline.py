@@ -2,6 +2,8 @@
 that logs, checkpoints and resumes, and the exported zoo policy equals SB3's deterministic
 prediction without unpickling anything."""
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -9,7 +11,8 @@ import torch
 from baselines.ppo.config import PPO_SEED_BASE, get_profile
 from baselines.ppo.env import make_training_env
 from baselines.ppo.policy import PPOPolicy
-from baselines.ppo.train import POLICY_FILE, STATE_FILE, export_from_state, resume_seed, train
+from baselines.ppo.train import (POLICY_FILE, STATE_FILE, export_from_state, resume_seed,
+                                 state_paths, train)
 from modex_policies.core.checkpoint import load_policy
 
 torch.set_num_threads(1)
@@ -36,9 +39,15 @@ def test_short_run_resumes_and_the_zoo_policy_equals_sb3(tmp_path):
     kwargs = {"max_episode_steps": 8}
     model = train(cfg, tmp_path, env_kwargs=kwargs, subprocess=False)
     assert model.num_timesteps == 32 and (tmp_path / STATE_FILE).exists()
+    first = state_paths(tmp_path)
     model = train(cfg.replace(total_timesteps=64), tmp_path, resume=True, env_kwargs=kwargs,
                   subprocess=False)
     assert model.num_timesteps == 64  # continued, not restarted
+    # The pointer names the new pair; the old pair is gone, nothing else is left behind.
+    zip_path, vn_path = state_paths(tmp_path)
+    assert json.loads((tmp_path / STATE_FILE).read_text())["num_timesteps"] == 64
+    assert zip_path.name == "ppo_state.64.zip" and not any(p.exists() for p in first)
+    assert sorted(p.name for p in tmp_path.glob("*.zip")) == ["ppo_state.64.zip"]
     rows = (tmp_path / "log.csv").read_text().strip().splitlines()[1:]
     assert [int(r.split(",")[0]) for r in rows] == [32, 64]
     assert sum(int(r.split(",")[1]) for r in rows) == 64 // 8  # every 8-step episode logged
@@ -49,7 +58,7 @@ def test_short_run_resumes_and_the_zoo_policy_equals_sb3(tmp_path):
     ours = policy.act(obs)
     from stable_baselines3.common.vec_env import VecNormalize
 
-    norm = VecNormalize.load(str(tmp_path / "vecnormalize.pkl"), model.get_env())
+    norm = VecNormalize.load(str(vn_path), model.get_env())
     batched = {k: v[None] for k, v in obs.items()}
     scaled, _ = model.predict(norm.normalize_obs(batched), deterministic=True)
     from gymnasium.wrappers import RescaleAction
@@ -143,3 +152,21 @@ def test_an_sb3_state_without_the_action_head_is_refused():
              if not k.startswith("action_net.")}
     with pytest.raises(ValueError, match="action_net"):
         PPOPolicy(cfg).load_sb3_state(state)
+
+
+def test_state_pointer_errors_and_legacy_layout(tmp_path):
+    """No state -> None (fresh run); a corrupt pointer or one naming a missing file is a clear
+    error, never a silent fresh start over a run; a run of the old layout is still found."""
+    assert state_paths(tmp_path) is None
+    (tmp_path / STATE_FILE).write_text("{not json")
+    with pytest.raises(ValueError, match="corrupt"):
+        state_paths(tmp_path)
+    (tmp_path / STATE_FILE).write_text(json.dumps(
+        {"num_timesteps": 8, "state": "ppo_state.8.zip", "vecnormalize": "vecnormalize.8.pkl"}))
+    with pytest.raises(FileNotFoundError, match="ppo_state.8.zip"):
+        state_paths(tmp_path)
+    legacy = tmp_path / "legacy"
+    legacy.mkdir()
+    (legacy / "ppo_state.zip").write_bytes(b"x")
+    (legacy / "vecnormalize.pkl").write_bytes(b"x")
+    assert state_paths(legacy) == (legacy / "ppo_state.zip", legacy / "vecnormalize.pkl")

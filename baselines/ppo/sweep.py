@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines.ppo.train import LOG_FILE
+from baselines.ppo.train import LOG_FILE, state_paths
 from modex_policies.core.csvlog import read_rows
 
 #: (log_std_init, ent_coef): SB3's defaults are (0, 0); the grid is centred on (-1, 0). The cpu
@@ -50,7 +50,7 @@ def run_point(out: Path, log_std: float, ent: float, timesteps: int) -> float:
     cmd = [sys.executable, "-m", "baselines.ppo.train", "--out", str(folder), "--timesteps",
            str(timesteps), "--seed", str(SWEEP_SEED), "--log-std-init", str(log_std),
            "--ent-coef", str(ent)]
-    if (folder / "ppo_state.zip").exists():
+    if state_paths(folder) is not None:
         cmd.append("--resume")
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True)

@@ -7,8 +7,9 @@ Usage::
     python -m baselines.ppo.train --out runs/ppo_seed0 --export        # policy.safetensors from the state
     python -m modex_policies.evaluate --checkpoint runs/ppo_seed0/policy.safetensors
 
-Output folder: ``ppo_state.zip`` + ``vecnormalize.pkl`` (SB3's own resumable state, written
-atomically every ``checkpoint_every`` env steps), ``policy.safetensors`` (the deterministic actor
+Output folder: ``checkpoint.json`` naming ``ppo_state.<steps>.zip`` + ``vecnormalize.<steps>.pkl``
+(SB3's own resumable state and the observation statistics of the same update, written every
+``checkpoint_every`` env steps; the pointer is replaced atomically), ``policy.safetensors`` (the deterministic actor
 for the zoo, loaded without unpickling: :class:`baselines.ppo.policy.PPOPolicy`), ``log.csv``
 (one row per rollout: env steps, episodes, success by stage, mean return), ``curves.png``,
 ``tb/`` (SB3's TensorBoard log) and ``provenance.json``.
@@ -29,8 +30,13 @@ import torch
 from baselines.ppo.config import PROFILES, PPOConfig, get_profile
 from modex_policies.core.csvlog import append_row, read_rows, rewind
 
-STATE_FILE = "ppo_state.zip"
-VECNORM_FILE = "vecnormalize.pkl"
+#: The pointer to a run's resumable state: {"num_timesteps", "state", "vecnormalize"}, the last
+#: two naming files of OUT written for that step (``ppo_state.<steps>.zip``,
+#: ``vecnormalize.<steps>.pkl``). The pointer is replaced atomically after both files are on
+#: disk, so a kill at any moment leaves one consistent pair (SB3 zip and VecNormalize stats of
+#: the same update), never a new zip with old statistics.
+STATE_FILE = "checkpoint.json"
+LEGACY_STATE, LEGACY_VECNORM = "ppo_state.zip", "vecnormalize.pkl"
 POLICY_FILE = "policy.safetensors"
 LOG_FILE = "log.csv"
 LOG_FIELDS = ("env_steps", "episodes", "success", "success_stage1", "success_stage2",
@@ -106,17 +112,41 @@ def _fsync(path: Path) -> None:
         os.fsync(f.fileno())
 
 
+def state_paths(out: Path) -> tuple[Path, Path] | None:
+    """(SB3 zip, VecNormalize stats) of the run in OUT, from its pointer; None without a state.
+    A pointer naming a missing file is an error (a folder copied in part), not a fresh start."""
+    pointer = out / STATE_FILE
+    if not pointer.exists():
+        legacy = out / LEGACY_STATE, out / LEGACY_VECNORM  # runs written before the pointer
+        return legacy if legacy[0].exists() and legacy[1].exists() else None
+    try:
+        meta = json.loads(pointer.read_text())
+        paths = out / meta["state"], out / meta["vecnormalize"]
+    except (ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"{pointer} is corrupt ({e}); restore it or start another --out") from e
+    for path in paths:
+        if not path.exists():
+            raise FileNotFoundError(f"{path} named by {pointer} is missing")
+    return paths
+
+
 def save_state(model, venv, cfg: PPOConfig, out: Path) -> None:
-    """SB3 zip + VecNormalize stats (each written to a temporary name, synced, then renamed)
-    + export."""
-    tmp_zip = out / (STATE_FILE + ".tmp.zip")
-    model.save(tmp_zip)
-    tmp_vn = out / (VECNORM_FILE + ".tmp")
-    venv.save(tmp_vn)
-    for tmp in (tmp_zip, tmp_vn):
-        _fsync(tmp)
-    os.replace(tmp_vn, out / VECNORM_FILE)
-    os.replace(tmp_zip, out / STATE_FILE)
+    """SB3 zip + VecNormalize stats under this step's names (each synced), then the pointer,
+    atomically, then the previous pair is removed; then the export."""
+    from seqgrasp_env.npzio import atomic_write_bytes
+
+    previous = state_paths(out)
+    steps = int(model.num_timesteps)
+    zip_path, vn_path = out / f"ppo_state.{steps}.zip", out / f"vecnormalize.{steps}.pkl"
+    model.save(zip_path)
+    venv.save(vn_path)
+    for path in (zip_path, vn_path):
+        _fsync(path)
+    meta = {"num_timesteps": steps, "state": zip_path.name, "vecnormalize": vn_path.name}
+    atomic_write_bytes(out / STATE_FILE, (json.dumps(meta) + "\n").encode())
+    for path in previous or ():
+        if path not in (zip_path, vn_path):
+            path.unlink(missing_ok=True)  # the pointer no longer names it
     export_policy(model, venv, cfg, out / POLICY_FILE)
 
 
@@ -156,12 +186,14 @@ def export_from_state(out: Path) -> Path:
 
     from stable_baselines3 import PPO
 
-    for name in (STATE_FILE, VECNORM_FILE, "config.json"):
+    paths = state_paths(out)
+    for name in (STATE_FILE, "config.json"):
         if not (out / name).exists():
             raise FileNotFoundError(f"{out / name} missing: not a PPO run folder")
+    zip_path, vn_path = paths
     cfg = PPOConfig.from_dict(json.loads((out / "config.json").read_text()))
-    model = PPO.load(out / STATE_FILE, device="cpu")
-    with open(out / VECNORM_FILE, "rb") as f:
+    model = PPO.load(zip_path, device="cpu")
+    with open(vn_path, "rb") as f:
         vecnorm = pickle.load(f)  # our own file (written by save_state), without its venv
     export_policy(model, vecnorm, cfg, out / POLICY_FILE)
     return out / POLICY_FILE
@@ -206,14 +238,15 @@ def train(cfg: PPOConfig, out: Path, resume: bool = False, env_kwargs: dict[str,
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.num_threads)
     venv = make_vec_env(cfg, env_kwargs, subprocess)
-    if resume and (out / STATE_FILE).exists():
+    paths = state_paths(out)
+    if resume and paths is not None:
         check_resume_config(cfg, out)
-        venv = VecNormalize.load(str(out / VECNORM_FILE), venv)
-        model = PPO.load(out / STATE_FILE, env=venv, device="cpu")
+        venv = VecNormalize.load(str(paths[1]), venv)
+        model = PPO.load(paths[0], env=venv, device="cpu")
         model.set_random_seed(resume_seed(cfg, model.num_timesteps))
         rewind(out / LOG_FILE, LOG_FIELDS, "env_steps", model.num_timesteps)
     else:
-        if (out / STATE_FILE).exists():
+        if paths is not None:
             raise FileExistsError(f"{out} holds a PPO run: pass --resume to continue it, or "
                                   "another --out")
         (out / LOG_FILE).unlink(missing_ok=True)  # a log without a state belongs to no run
@@ -254,7 +287,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--ent-coef", type=float)
     p.add_argument("--log-std-init", type=float)
-    p.add_argument("--resume", action="store_true", help="continue from OUT/ppo_state.zip")
+    p.add_argument("--resume", action="store_true", help="continue from the state OUT/checkpoint.json names")
     p.add_argument("--export", action="store_true",
                    help="only rewrite OUT/policy.safetensors (and curves.png) from the run's state")
     args = p.parse_args(argv)
