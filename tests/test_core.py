@@ -177,14 +177,22 @@ class HoldStill(Policy):
         return np.tile(home, (n, 1))
 
 
-@pytest.mark.parametrize("backend", ["pool", "vector"])
-def test_a_users_agent_runs_through_the_evaluation_on_the_real_env(backend):
-    cfg = EvalConfig(stages=(1, 2), oppositions=("f1", "f4"), trials_per_os=1, seeds=(0,),
-                     horizon=3, workers=1, backend=backend, num_envs=2, show_progress=False)
-    runner = EvalRunner(cfg)
-    metrics = runner.run(HoldStill)
-    assert len(runner.results) == 4 and all(r["valid"] and r["steps"] == 3 for r in runner.results)
-    assert metrics["eval/stage1/success_rate"] == 0.0  # holding still lifts nothing
+def test_a_users_agent_runs_through_the_evaluation_on_the_real_env():
+    """Both backends on the real env give the very same rows, the failure breakdown's fields
+    (target_dz, target_held, held_all) included."""
+    results = {}
+    for backend in ("pool", "vector"):
+        cfg = EvalConfig(stages=(1, 2), oppositions=("f1", "f4"), trials_per_os=1, seeds=(0,),
+                         horizon=3, workers=1, backend=backend, num_envs=2, show_progress=False)
+        runner = EvalRunner(cfg)
+        metrics = runner.run(HoldStill)
+        assert len(runner.results) == 4
+        assert all(r["valid"] and r["steps"] == 3 for r in runner.results)
+        assert metrics["eval/stage1/success_rate"] == 0.0  # holding still lifts nothing
+        results[backend] = sorted(runner.results, key=lambda r: (r["stage"], r["opposition"]))
+    assert all(isinstance(r["target_dz"], float) for r in results["pool"])
+    assert any(r["held_all"] for r in results["pool"] if r["stage"] == 2)  # still holding
+    assert results["vector"] == results["pool"]
 
 
 def test_the_privileged_expert_is_a_method_of_the_evaluation(tmp_path, capsys):

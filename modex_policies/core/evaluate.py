@@ -721,7 +721,9 @@ def _run_stage_group(envs, policy, group: list[TrialSpec], record) -> None:
             steps[i] += 1
             table_steps[i] += bool(_info_at(infos, "hand_table", i, False))
             if terminated[i] or truncated[i]:
-                final = {k: _info_at(infos, k, i, False) for k in ("is_success", "os_respected")}
+                # The final step's fields that run_trial's rows carry (the failure breakdown).
+                final = {k: v for k in ("is_success", "os_respected", "target_dz", "target_held",
+                                        "held") if (v := _info_at(infos, k, i)) is not None}
                 record(outcome_row(spec, final, int(steps[i]), hand_table_steps=int(table_steps[i])))
                 current[i] = None
                 ended.append(i)
