@@ -1,0 +1,116 @@
+"""Success over training seeds: one evaluation folder per training seed -> mean +- std.
+
+Usage::
+
+    python -m benchmarks.training_seeds runs/modex_bc_cpu_seed0/eval_feasible \\
+        runs/modex_bc_cpu_seed1/eval_feasible [--out docs/x.md]
+
+Each folder is the output of ``python -m modex_policies.evaluate`` (its ``metrics.json`` and
+``provenance.json``) for one training seed, all on the same protocol and evaluation seeds
+(refused otherwise: a mean over different trial sets would not mean anything). Per stage it
+prints each training seed's success (the mean over its evaluation seeds), the mean and the
+population std over training seeds (the spread due to training, the evaluation's own
+convention of ``np.std``), and the std over every (training seed, evaluation seed) cell (both
+sources of spread).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+STAGES = (1, 2, 3)
+
+
+def load_run(folder: Path) -> dict:
+    """``metrics.json`` and the protocol facts of one evaluation folder (clear errors)."""
+    metrics_path, prov_path = folder / "metrics.json", folder / "provenance.json"
+    for path in (metrics_path, prov_path):
+        if not path.exists():
+            raise FileNotFoundError(f"{path} missing: not an evaluation folder of "
+                                    "python -m modex_policies.evaluate")
+    try:
+        metrics = json.loads(metrics_path.read_text())
+        prov = json.loads(prov_path.read_text())
+    except ValueError as e:
+        raise ValueError(f"{folder}: corrupt metrics.json or provenance.json ({e})") from e
+    seeds = sorted(int(k.split("/")[2][4:]) for k in metrics
+                   if k.startswith("eval/stage1/seed") and k.endswith("/success_rate"))
+    if not seeds:
+        raise ValueError(f"{metrics_path} has no per-seed success rates")
+    cells = np.array([[metrics[f"eval/stage{s}/seed{e}/success_rate"] for e in seeds]
+                      for s in STAGES])  # (stages, evaluation seeds)
+    return {"folder": str(folder), "cells": cells, "seeds": seeds,
+            "protocol": _protocol(prov), "os_respected": [metrics.get(f"eval/stage{s}/os_respected_rate")
+                                                         for s in STAGES]}
+
+
+def _protocol(prov: dict) -> tuple:
+    """What must agree across training seeds: protocol, bank, manifest, evaluation seeds and
+    trials (``provenance.json`` of ``modex_policies.evaluate``)."""
+    return (prov.get("protocol"), prov.get("bank_sha256"), prov.get("manifest"),
+            json.dumps(prov.get("seeds")), prov.get("start_seed"), prov.get("trials_per_os"))
+
+
+def aggregate(runs: list[dict]) -> dict:
+    """Per stage (and the average over stages): each run's mean, the mean and std over runs,
+    the std over all (run, evaluation seed) cells."""
+    if len(runs) < 2:
+        raise ValueError("need the evaluation folders of at least two training seeds")
+    folders = [Path(r["folder"]).resolve() for r in runs]
+    if len(set(folders)) != len(folders):
+        raise ValueError("the same evaluation folder was given twice")
+    first = runs[0]
+    for r in runs[1:]:
+        if r["protocol"] != first["protocol"] or r["seeds"] != first["seeds"]:
+            raise ValueError(f"{r['folder']} was evaluated on another protocol, bank, manifest "
+                             f"or seed set than {first['folder']}: {r['protocol']} vs "
+                             f"{first['protocol']}")
+    cells = np.stack([r["cells"] for r in runs])  # (runs, stages, evaluation seeds)
+    cells = np.concatenate([cells, cells.mean(axis=1, keepdims=True)], axis=1)  # + average row
+    per_run = cells.mean(axis=2)  # (runs, stages + 1)
+    return {"per_run": per_run, "mean": per_run.mean(axis=0), "std_training": per_run.std(axis=0),
+            "std_cells": cells.transpose(1, 0, 2).reshape(cells.shape[1], -1).std(axis=1),
+            "n_runs": len(runs), "n_eval_seeds": len(first["seeds"])}
+
+
+def render(runs: list[dict], agg: dict, title: str) -> str:
+    rows = [f"{title}: success % over {agg['n_runs']} training seeds x {agg['n_eval_seeds']} "
+            "evaluation seeds (population std; protocol "
+            f"`{runs[0]['protocol'][0]}`, manifest `{runs[0]['protocol'][2]}`).", ""]
+    head = "| stage | " + " | ".join(f"run {i}" for i in range(len(runs))) + \
+        " | mean +- std over training seeds | std over all cells |"
+    rows += [head, "|" + "---|" * (len(runs) + 3)]
+    for j, name in enumerate([f"stage {s}" for s in STAGES] + ["average"]):
+        cells = " | ".join(f"{100 * agg['per_run'][i, j]:.2f}" for i in range(len(runs)))
+        rows.append(f"| {name} | {cells} | **{100 * agg['mean'][j]:.2f} +- "
+                    f"{100 * agg['std_training'][j]:.2f}** | {100 * agg['std_cells'][j]:.2f} |")
+    rows += ["", "Runs: " + "; ".join(f"run {i} = `{r['folder']}`" for i, r in enumerate(runs))]
+    return "\n".join(rows) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.training_seeds",
+                                description=__doc__.split("\n")[0])
+    p.add_argument("folders", nargs="+", type=Path, help="one evaluation folder per training seed")
+    p.add_argument("--title", default="MoDex-BC")
+    p.add_argument("--out", type=Path, help="also write the Markdown table here")
+    args = p.parse_args(argv)
+    try:
+        runs = [load_run(f) for f in args.folders]
+        text = render(runs, aggregate(runs), args.title)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(text, end="")
+    if args.out:
+        args.out.write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
