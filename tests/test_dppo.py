@@ -158,6 +158,14 @@ def test_config_refuses_bad_values():
         DPPOConfig(starts="some")
     with pytest.raises(ValueError, match="min_logprob_std"):
         DPPOConfig(min_logprob_std=0.0)
+    from modex_policies.modex.finetune import build_parser, config_from_args
+
+    args = build_parser().parse_args(["--init", "x", "--out", "y", "--batch-size", "3040",
+                                      "--actor-lr", "3e-6", "--update-epochs", "2"])
+    cfg = config_from_args(args)
+    assert (cfg.batch_size, cfg.actor_lr, cfg.update_epochs) == (3040, 3e-6, 2)
+    with pytest.raises(ValueError, match="batch_size"):
+        config_from_args(build_parser().parse_args(["--init", "x", "--out", "y", "--batch-size", "0"]))
 
 
 # ---- the trainer -------------------------------------------------------------------------------
@@ -218,6 +226,9 @@ def test_resume_after_sigkill_equals_an_uninterrupted_run(init_ckpt, tmp_path):
     assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()
     killed_at = load_train_state(killed / STATE_FILE)["iteration"]
     assert 0 < killed_at < 4  # really interrupted mid-run
+    # An override that differs from the run's saved config is refused, not silently ignored.
+    assert main([*args, "--out", str(killed), "--resume", "--batch-size", "7"]) == 2
+    assert load_train_state(killed / STATE_FILE)["iteration"] == killed_at  # nothing touched
     assert main([*args, "--out", str(killed), "--resume"]) == 0
     assert main([*args, "--out", str(tmp_path / "straight")]) == 0
     _same_state(tmp_path / "straight", killed)

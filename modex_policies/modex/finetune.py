@@ -597,28 +597,50 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bc-loss-coeff", type=float,
                    help="weight of DPPO's BC regulariser (profile default if omitted; 0: off)")
     p.add_argument("--num-threads", type=int, help="torch and physics threads")
+    p.add_argument("--batch-size", type=int,
+                   help="override the profile's (decision, denoising step) pairs per minibatch")
+    p.add_argument("--update-epochs", type=int, help="override the profile's update epochs")
+    p.add_argument("--actor-lr", type=float, help="override the profile's actor learning rate")
     p.add_argument("--resume", action="store_true", help="continue from OUT/finetune_state.pt")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
 
+#: Command-line overrides of the profile (flag attribute -> DPPOConfig field).
+OVERRIDES = {"iterations": "iterations", "n_envs": "n_envs", "num_threads": "num_threads",
+             "bc_loss_coeff": "bc_loss_coeff", "batch_size": "batch_size",
+             "update_epochs": "update_epochs", "actor_lr": "actor_lr"}
+
+
 def config_from_args(args: argparse.Namespace) -> DPPOConfig:
     cfg = get_dppo_profile(args.profile)
     changes: dict[str, Any] = {"seed": args.seed, "reward_without": tuple(args.reward_without)}
-    for flag, name in (("iterations", "iterations"), ("n_envs", "n_envs"),
-                       ("num_threads", "num_threads"), ("bc_loss_coeff", "bc_loss_coeff")):
+    for flag, name in OVERRIDES.items():
         if getattr(args, flag) is not None:
             changes[name] = getattr(args, flag)
     return cfg.replace(**changes)
+
+
+def check_resume_overrides(args: argparse.Namespace, saved: dict[str, Any]) -> None:
+    """A resume continues the saved config (only ``iterations`` may grow): an override given on
+    the command line that differs from it is refused rather than silently ignored."""
+    diff = {name: (saved.get(name), getattr(args, flag)) for flag, name in OVERRIDES.items()
+            if name not in ("iterations", "num_threads") and getattr(args, flag) is not None
+            and getattr(args, flag) != saved.get(name)}
+    if diff:
+        raise ValueError("--resume continues the run's saved config; these overrides differ from "
+                         "it: " + ", ".join(f"{k}: run {a!r}, now {b!r}" for k, (a, b) in diff.items()))
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         cfg = config_from_args(args)
-        if args.resume and args.iterations is None and (args.out / STATE_FILE).exists():
+        if args.resume and (args.out / STATE_FILE).exists():
             saved = json.loads(load_train_state(args.out / STATE_FILE)["dppo_config"])
-            cfg = cfg.replace(iterations=int(saved["iterations"]))
+            check_resume_overrides(args, saved)
+            if args.iterations is None:
+                cfg = cfg.replace(iterations=int(saved["iterations"]))
         trainer = DPPOTrainer(cfg, args.init, args.out, resume=args.resume,
                               show_progress=not args.no_progress)
     except (ValueError, FileNotFoundError) as e:
