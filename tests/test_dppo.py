@@ -389,3 +389,31 @@ def test_critic_with_its_own_encoder_trains(init_ckpt, tmp_path):
         assert any(not torch.equal(a, b) for a, b in zip(before, tr.critic.point_encoder.parameters()))
     finally:
         tr.close()
+
+
+def test_paired_rollouts_replay_a_runs_starts_and_perturb_moves_every_parameter(init_ckpt, tmp_path):
+    """modex_policies.modex.paired: the base policy rolled out at iteration 0 reproduces the
+    run's own (critic-only) iteration 0 exactly; a sign perturbation moves every fine-tuned
+    parameter by exactly eps and changes the rollout."""
+    from modex_policies.modex.paired import compare, paired_rollouts, perturb_
+
+    kwargs = {"point_cloud": False}
+    tr = DPPOTrainer(tiny_cfg(iterations=1), init_ckpt, tmp_path / "run", show_progress=False,
+                     env_kwargs=kwargs)
+    try:
+        tr.run()  # the test profile's first iteration trains only the critic
+    finally:
+        tr.close()
+    base = paired_rollouts(init_ckpt, range(0, 1), profile="test", env_kwargs=kwargs)
+    row = (tmp_path / "run" / "log.csv").read_text().splitlines()
+    head, first = row[0].split(","), row[1].split(",")
+    assert np.mean(base[0]["returns"]) == pytest.approx(float(first[head.index("return_mean")]))
+    assert paired_rollouts(init_ckpt, range(0, 1), profile="test", env_kwargs=kwargs) == base
+    moved = paired_rollouts(init_ckpt, range(0, 1), profile="test", env_kwargs=kwargs, perturb=0.05)
+    assert moved[0]["stages"] == base[0]["stages"] and moved[0]["returns"] != base[0]["returns"]
+    params = [torch.zeros(3, 2, requires_grad=True), torch.ones(4, requires_grad=True)]
+    perturb_(params, 0.01)
+    assert torch.allclose(params[0].abs(), torch.full((3, 2), 0.01))
+    assert torch.allclose((params[1] - 1).abs(), torch.full((4,), 0.01))
+    (tmp_path / "base.json").write_text(__import__("json").dumps(base))
+    assert "(2 paired episodes)" in compare(tmp_path / "run" / "log.csv", tmp_path / "base.json")

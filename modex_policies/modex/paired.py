@@ -1,0 +1,172 @@
+"""Paired rollouts for DPPO diagnostics: a policy on the very episode starts of given fine-tuning
+iterations.
+
+Usage::
+
+    python -m modex_policies.modex.paired --init checkpoints/modex_bc_cpu.safetensors \\
+        --iterations 10 29 --out runs/paired/base.json
+    python -m modex_policies.modex.paired --init checkpoints/modex_bc_cpu.safetensors \\
+        --iterations 10 29 --perturb 1e-3 --out runs/paired/sign_1e-3.json
+    python -m modex_policies.modex.paired --compare runs/dppo/log.csv runs/paired/base.json
+
+A fine-tuning run's episode starts (stage, OS, history, object, pose) and its chain noise are
+pure functions of (seed, iteration, n_envs) (``modex_policies.modex.finetune``), so rolling out
+another policy at the same iterations gives a paired comparison: the same starts and the same
+noise, only the policy differs (binomial noise of a 320-episode rate ~2.7 points, shared starts
+remove the start-difficulty part of a difference). This is how ``docs/modex_dppo.md`` compares
+a DPPO run with the policy it started from (``docs/dppo_logs/base_policy_on_iterations_*.json``).
+
+``--perturb EPS`` adds ``EPS * sign(N(0, 1))`` to every fine-tuned parameter (a fixed seed): one
+Adam-like step of size EPS in a random direction, to measure how far the policy's success moves
+under updates that carry no signal. Nothing is trained and no env seed of the evaluation range
+is used (the fine-tuning seeds start at 2**33).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from seqgrasp_env.npzio import atomic_write_bytes
+from modex_policies.modex.dppo import DPPO_PROFILES, get_dppo_profile
+from modex_policies.modex.finetune import DPPOTrainer
+
+STAGES = (1, 2, 3)
+
+
+def perturb_(params: list[torch.nn.Parameter], eps: float, seed: int = 0) -> None:
+    """In place: every parameter += eps * sign(N(0, 1)), from a seeded generator."""
+    gen = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for p in params:
+            p.add_(eps * torch.sign(torch.randn(p.shape, generator=gen, dtype=p.dtype)))
+
+
+def paired_rollouts(init: Path, iterations: range, profile: str = "cpu", seed: int = 0,
+                    n_envs: int | None = None, perturb: float = 0.0, perturb_seed: int = 0,
+                    env_kwargs: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+    """Per iteration: ``{"iteration", "success": [bool] * n_envs, "stages": [int] * n_envs,
+    "returns": [float] * n_envs}``, the rows of ``docs/dppo_logs/base_policy_on_iterations_*.json``
+    (whose older files lack ``returns``)."""
+    cfg = get_dppo_profile(profile).replace(seed=seed, bc_loss_coeff=0.0)
+    if n_envs is not None:
+        cfg = cfg.replace(n_envs=n_envs)
+    out = []
+    with tempfile.TemporaryDirectory() as tmp:
+        trainer = DPPOTrainer(cfg, init, tmp, show_progress=False, env_kwargs=env_kwargs)
+        try:
+            if perturb:
+                perturb_(trainer.trainable, perturb, perturb_seed)
+            for it in iterations:
+                trainer.iteration = it
+                ro = trainer.rollout()
+                out.append({"iteration": it, "success": [bool(s) for s in ro.success],
+                            "stages": [int(s) for s in ro.stages],
+                            "returns": [float(r) for r in ro.returns]})
+        finally:
+            trainer.close()
+    return out
+
+
+def _rates(pairs: list[tuple[bool, int]]) -> dict[str, float]:
+    """Success % over all episodes and by stage, from (success, stage) pairs."""
+    rates = {"all": 100 * sum(s for s, _ in pairs) / max(len(pairs), 1)}
+    for st in STAGES:
+        sel = [s for s, g in pairs if g == st]
+        rates[f"stage{st}"] = 100 * sum(sel) / len(sel) if sel else float("nan")
+    return rates
+
+
+def rates_of_rollouts(rows: list[dict[str, Any]], iterations: set[int] | None = None) -> dict:
+    pairs = [(s, g) for r in rows if iterations is None or r["iteration"] in iterations
+             for s, g in zip(r["success"], r["stages"])]
+    return {**_rates(pairs), "episodes": len(pairs)}
+
+
+def rates_of_log(log: Path, iterations: set[int]) -> dict:
+    """The same rates from a fine-tuning run's ``log.csv`` (per-iteration rates x counts)."""
+    with open(log) as f:
+        rows = [r for r in csv.DictReader(f) if int(r["iteration"]) in iterations]
+    if not rows:
+        raise ValueError(f"{log} has no rows for iterations {sorted(iterations)[:3]}...")
+    n = sum(int(r["episodes"]) for r in rows)
+    rates = {"all": 100 * sum(float(r["success"]) * int(r["episodes"]) for r in rows) / n,
+             "episodes": n}
+    for st in STAGES:
+        k = sum(int(r[f"episodes_stage{st}"]) for r in rows)
+        won = sum(float(r[f"success_stage{st}"]) * int(r[f"episodes_stage{st}"])
+                  for r in rows if int(r[f"episodes_stage{st}"]))
+        rates[f"stage{st}"] = 100 * won / k if k else float("nan")
+    return rates
+
+
+def _load_rollouts(path: Path) -> list[dict[str, Any]]:
+    try:
+        rows = json.loads(Path(path).read_text())
+        assert isinstance(rows, list) and all("iteration" in r and "success" in r for r in rows)
+    except (ValueError, AssertionError, OSError) as e:
+        raise ValueError(f"{path} is not a paired-rollout file ({e})") from e
+    return rows
+
+
+def compare(log: Path, base: Path, lo: int | None = None, hi: int | None = None) -> str:
+    """A run's log against paired base rollouts, on the iterations both cover (or lo..hi)."""
+    rows = _load_rollouts(base)
+    its = {r["iteration"] for r in rows}
+    if lo is not None:
+        its = {i for i in its if lo <= i <= (hi if hi is not None else i)}
+    run, ref = rates_of_log(log, its), rates_of_rollouts(rows, its)
+    if run["episodes"] != ref["episodes"]:
+        raise ValueError(f"{log} and {base} cover different episodes on iterations "
+                         f"{min(its)}-{max(its)} ({run['episodes']} vs {ref['episodes']})")
+    fmt = lambda r: " | ".join(f"{r[k]:.1f}" for k in ("all", "stage1", "stage2", "stage3"))  # noqa: E731
+    return (f"iterations {min(its)}-{max(its)} ({run['episodes']} paired episodes)\n"
+            f"| policy | all | stage 1 | stage 2 | stage 3 |\n|---|---|---|---|---|\n"
+            f"| {log} | {fmt(run)} |\n| {base} | {fmt(ref)} |\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m modex_policies.modex.paired",
+                                description=__doc__.split("\n")[0])
+    p.add_argument("--init", type=Path, help="policy checkpoint to roll out")
+    p.add_argument("--iterations", type=int, nargs=2, metavar=("FIRST", "LAST"))
+    p.add_argument("--profile", default="cpu", choices=sorted(DPPO_PROFILES))
+    p.add_argument("--seed", type=int, default=0, help="the fine-tuning run's seed")
+    p.add_argument("--n-envs", type=int, help="the fine-tuning run's n_envs (profile default)")
+    p.add_argument("--perturb", type=float, default=0.0, help="random sign step of this size")
+    p.add_argument("--perturb-seed", type=int, default=0)
+    p.add_argument("--out", type=Path, help="rollouts JSON")
+    p.add_argument("--compare", type=Path, nargs=2, metavar=("LOG_CSV", "ROLLOUTS_JSON"))
+    p.add_argument("--range", type=int, nargs=2, metavar=("FIRST", "LAST"),
+                   help="with --compare: only these iterations")
+    args = p.parse_args(argv)
+    try:
+        if args.compare:
+            lo, hi = args.range or (None, None)
+            print(compare(*args.compare, lo, hi), end="")
+            return 0
+        if not (args.init and args.iterations and args.out):
+            raise ValueError("pass --init, --iterations FIRST LAST and --out (or --compare)")
+        first, last = args.iterations
+        rows = paired_rollouts(args.init, range(first, last + 1), args.profile, args.seed,
+                               args.n_envs, args.perturb, args.perturb_seed)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(args.out, (json.dumps(rows) + "\n").encode())
+    r = rates_of_rollouts(rows)
+    print(f"{r['episodes']} episodes: success {r['all']:.1f} % (stage 1 {r['stage1']:.1f}, "
+          f"stage 2 {r['stage2']:.1f}, stage 3 {r['stage3']:.1f}) -> {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
