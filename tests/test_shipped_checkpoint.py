@@ -46,3 +46,24 @@ def test_shipped_ppo_policy_is_the_full_budget_run_and_acts():
     box = env.action_space
     assert a1.shape == box.shape and np.all(a1 >= box.low - 1e-6) and np.all(a1 <= box.high + 1e-6)
     env.close()
+
+
+def test_shipped_no_history_ablation_ignores_the_history():
+    """Table 2's w/o grasp history checkpoint: MoDex-BC without h_{i-1}, trained to the full
+    budget; its chunk does not change when only the history observation does."""
+    from modex_policies.core.checkpoint import checkpoint_metadata, load_policy
+
+    path = CKPT.parent / "modex_bc_no_history_cpu.safetensors"
+    assert checkpoint_metadata(path)["train_step"] == "16000"
+    policy = load_policy(path, method="modex-bc")
+    assert not policy.config.use_history and policy.config.use_os_conditioning
+    env = gym.make("SeqGrasp-v0", stage=2)
+    obs, _ = env.reset(seed=5, options={"opposition": "f1", "history": ["f2"]})
+    other = dict(obs, history=np.zeros_like(obs["history"]))
+    acts = []
+    for o in (obs, other):
+        torch.manual_seed(0)
+        policy.reset()
+        acts.append(policy.act(o))
+    np.testing.assert_array_equal(*acts)
+    env.close()
