@@ -44,9 +44,7 @@ def load_run(folder: Path) -> dict:
         raise ValueError(f"{metrics_path} has no per-seed success rates")
     cells = np.array([[metrics[f"eval/stage{s}/seed{e}/success_rate"] for e in seeds]
                       for s in STAGES])  # (stages, evaluation seeds)
-    return {"folder": str(folder), "cells": cells, "seeds": seeds,
-            "protocol": _protocol(prov), "os_respected": [metrics.get(f"eval/stage{s}/os_respected_rate")
-                                                         for s in STAGES]}
+    return {"folder": str(folder), "cells": cells, "seeds": seeds, "protocol": _protocol(prov)}
 
 
 def _protocol(prov: dict) -> tuple:

@@ -142,6 +142,20 @@ def test_checkpoints_follow_the_update_and_a_resume_draws_fresh_starts(tmp_path,
     assert shipped.keys() == again.keys()
     for k in shipped:
         assert torch.equal(shipped[k], again[k]), k
+    # A run folder of the layout before the pointer (ppo_state.zip + vecnormalize.pkl) exports too.
+    import shutil
+
+    legacy = tmp_path / "legacy"
+    legacy.mkdir()
+    zip_path, vn_path = state_paths(tmp_path)
+    shutil.copy(zip_path, legacy / "ppo_state.zip")
+    shutil.copy(vn_path, legacy / "vecnormalize.pkl")
+    shutil.copy(tmp_path / "config.json", legacy / "config.json")
+    old = load_policy(export_from_state(legacy), method="ppo").state_dict()
+    for k in shipped:
+        assert torch.equal(shipped[k], old[k]), k
+    with pytest.raises(FileNotFoundError, match="checkpoint.json missing"):
+        export_from_state(tmp_path / "empty")
 
 
 def test_an_sb3_state_without_the_action_head_is_refused():

@@ -187,9 +187,9 @@ def export_from_state(out: Path) -> Path:
     from stable_baselines3 import PPO
 
     paths = state_paths(out)
-    for name in (STATE_FILE, "config.json"):
-        if not (out / name).exists():
-            raise FileNotFoundError(f"{out / name} missing: not a PPO run folder")
+    if paths is None or not (out / "config.json").exists():
+        missing = out / (STATE_FILE if paths is None else "config.json")
+        raise FileNotFoundError(f"{missing} missing: not a PPO run folder")
     zip_path, vn_path = paths
     cfg = PPOConfig.from_dict(json.loads((out / "config.json").read_text()))
     model = PPO.load(zip_path, device="cpu")

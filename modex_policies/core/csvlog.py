@@ -30,14 +30,15 @@ def read_rows(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-def rewind(path: Path, fields: Sequence[str], key: str, upto: float) -> None:
+def rewind(path: Path, fields: Sequence[str], key: str, upto: float) -> list[dict[str, str]]:
     """Keep only the rows whose ``key`` is <= ``upto`` (the checkpoint a run resumes from):
-    the rows after it will be logged again."""
+    the rows after it will be logged again. Returns the rows kept ([] without a log)."""
     if not path.exists():
-        return
+        return []
     rows = [r for r in read_rows(path) if float(r[key]) <= upto]
     text = io.StringIO(newline="")
     writer = csv.DictWriter(text, fields)
     writer.writeheader()
     writer.writerows(rows)
     atomic_write_bytes(path, text.getvalue().encode())  # a kill keeps one whole log
+    return rows

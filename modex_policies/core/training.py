@@ -37,7 +37,7 @@ import torch
 from tqdm import tqdm
 
 from modex_policies.core.checkpoint import load_train_state, save_policy, save_train_state
-from modex_policies.core.csvlog import append_row, read_rows, rewind
+from modex_policies.core.csvlog import append_row, rewind
 from modex_policies.core.ema import EMA
 from modex_policies.core.registry import get_method
 from modex_policies.core.train_config import TrainConfig
@@ -172,8 +172,7 @@ class BCTrainer:
         self.scheduler.load_state_dict(state["scheduler"])
         restore_rng_state(state["rng"])
         self.step = int(state["step"])
-        self._truncate_log(self.step)
-        rows = read_rows(self.out_dir / LOG_FILE)
+        rows = self._truncate_log(self.step)
         # elapsed_s counts the whole run: a resumed segment continues from the checkpoint's row
         # (the time spent after that checkpoint, before the kill, is not counted).
         self._elapsed_before = float(rows[-1]["elapsed_s"]) if rows else 0.0
@@ -208,9 +207,10 @@ class BCTrainer:
 
     # ---- log -------------------------------------------------------------------------------
 
-    def _truncate_log(self, step: int) -> None:
-        """Drop rows logged after the checkpoint we resume from (they will be logged again)."""
-        rewind(self.out_dir / LOG_FILE, LOG_FIELDS, "step", step)
+    def _truncate_log(self, step: int) -> list[dict[str, str]]:
+        """Drop rows logged after the checkpoint we resume from (they will be logged again);
+        returns the rows kept."""
+        return rewind(self.out_dir / LOG_FILE, LOG_FIELDS, "step", step)
 
     def _log(self, row: dict[str, Any]) -> None:
         append_row(self.out_dir / LOG_FILE, LOG_FIELDS, row)

@@ -625,7 +625,7 @@ def check_resume_overrides(args: argparse.Namespace, saved: dict[str, Any]) -> N
     """A resume continues the saved config (only ``iterations`` may grow): an override given on
     the command line that differs from it is refused rather than silently ignored."""
     diff = {name: (saved.get(name), getattr(args, flag)) for flag, name in OVERRIDES.items()
-            if name not in ("iterations", "num_threads") and getattr(args, flag) is not None
+            if name != "iterations" and getattr(args, flag) is not None
             and getattr(args, flag) != saved.get(name)}
     if diff:
         raise ValueError("--resume continues the run's saved config; these overrides differ from "

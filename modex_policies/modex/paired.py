@@ -110,9 +110,13 @@ def rates_of_log(log: Path, iterations: set[int]) -> dict:
 def _load_rollouts(path: Path) -> list[dict[str, Any]]:
     try:
         rows = json.loads(Path(path).read_text())
-        assert isinstance(rows, list) and all("iteration" in r and "success" in r for r in rows)
-    except (ValueError, AssertionError, OSError) as e:
+    except (ValueError, OSError) as e:
         raise ValueError(f"{path} is not a paired-rollout file ({e})") from e
+    if not (isinstance(rows, list) and all(isinstance(r, dict) and {"iteration", "success",
+                                                                     "stages"} <= r.keys()
+                                           for r in rows)):
+        raise ValueError(f"{path} is not a paired-rollout file (a list of rows with iteration, "
+                         "success and stages)")
     return rows
 
 
