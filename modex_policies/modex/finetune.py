@@ -122,6 +122,17 @@ class Rollout:
     seconds: float
 
 
+def load_resume_state(out_dir: str | Path) -> dict[str, Any] | None:
+    """The DPPO state a run in ``out_dir`` would resume from, or None where it has none yet."""
+    path = Path(out_dir) / STATE_FILE
+    if not path.exists():
+        return None
+    state = load_train_state(path)
+    if state.get("kind") != "dppo":
+        raise CheckpointError(f"{path} is not a DPPO fine-tuning state")
+    return state
+
+
 class DPPOTrainer:
     """DPPO fine-tuning of a MoDex-BC (or MoDex) checkpoint, exactly resumable.
 
@@ -133,18 +144,19 @@ class DPPOTrainer:
         show_progress: tqdm bar.
         env_kwargs: extra :class:`~seqgrasp_env.env.SeqGraspEnv` arguments (tests; never the
             evaluation bank).
+        state: a state already read with :func:`load_resume_state` to continue from (the CLI
+            reads it once to check its overrides); implies ``resume``.
     """
 
     def __init__(self, cfg: DPPOConfig, init: str | Path, out_dir: str | Path, resume: bool = False,
-                 show_progress: bool = True, env_kwargs: dict[str, Any] | None = None):
+                 show_progress: bool = True, env_kwargs: dict[str, Any] | None = None,
+                 state: dict[str, Any] | None = None):
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.init = Path(init)
-        state = None
-        if resume and (self.out_dir / STATE_FILE).exists():
-            state = load_train_state(self.out_dir / STATE_FILE)
-            if state.get("kind") != "dppo":
-                raise CheckpointError(f"{self.out_dir / STATE_FILE} is not a DPPO fine-tuning state")
+        if state is None and resume:
+            state = load_resume_state(self.out_dir)
+        if state is not None:
             saved = json.loads(state["dppo_config"])
             saved["iterations"] = cfg.iterations
             cfg = DPPOConfig.from_dict(saved)
@@ -636,13 +648,16 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         cfg = config_from_args(args)
-        if args.resume and (args.out / STATE_FILE).exists():
-            saved = json.loads(load_train_state(args.out / STATE_FILE)["dppo_config"])
+        # Read once (~20 MB for the cpu profile): the overrides are checked against it and the
+        # trainer restores from the same dict.
+        state = load_resume_state(args.out) if args.resume else None
+        if state is not None:
+            saved = json.loads(state["dppo_config"])
             check_resume_overrides(args, saved)
             if args.iterations is None:
                 cfg = cfg.replace(iterations=int(saved["iterations"]))
-        trainer = DPPOTrainer(cfg, args.init, args.out, resume=args.resume,
-                              show_progress=not args.no_progress)
+        trainer = DPPOTrainer(cfg, args.init, args.out, show_progress=not args.no_progress,
+                              state=state)
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
