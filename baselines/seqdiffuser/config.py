@@ -105,9 +105,7 @@ DP3_TRAIN = TrainConfig(steps=4000, batch_size=128, checkpoint_every=500, log_ev
 PROFILES: dict[str, Profile] = {
     "paper": Profile(SeqDiffuserConfig(prediction_type="sample"),
                      dataclasses.replace(DP3_TRAIN, steps=30000)),
-    # width 384 (1.7 M denoiser parameters instead of 2.7 M): the shipped float32 checkpoint
-    # stays under the 10 MB the repository allows a tracked file (7.4 MB; at 512 it was 11.4).
-    "cpu": Profile(SeqDiffuserConfig(prediction_type="sample", width=384), DP3_TRAIN),
+    "cpu": Profile(SeqDiffuserConfig(prediction_type="sample"), DP3_TRAIN),
     "test": Profile(SeqDiffuserConfig(prediction_type="sample", pointnet_hidden=(16,),
                                       pointnet_out=16, n_points=32, cloud_points=64,
                                       width=32, n_blocks=1, step_embed_dim=8,
