@@ -67,3 +67,27 @@ def test_shipped_no_history_ablation_ignores_the_history():
         acts.append(policy.act(o))
     np.testing.assert_array_equal(*acts)
     env.close()
+
+
+def test_shipped_no_os_conditioning_ablation_ignores_the_opposition():
+    """Table 2's w/o OS conditioning checkpoint (ours): MoDex-BC without f_i in the U-Net's
+    condition, trained to the full budget; its chunk does not change when only the commanded
+    OS does, while the shipped MoDex-BC's does."""
+    from modex_policies.core.checkpoint import checkpoint_metadata, load_policy
+
+    path = CKPT.parent / "modex_bc_no_os_conditioning_cpu.safetensors"
+    assert checkpoint_metadata(path)["train_step"] == "16000"
+    ablated = load_policy(path, method="modex-bc")
+    assert not ablated.config.use_os_conditioning and ablated.config.use_history
+    env = gym.make("SeqGrasp-v0", stage=2)
+    obs, _ = env.reset(seed=5, options={"opposition": "f1", "history": ["f2"]})
+    other = dict(obs, opposition=np.roll(obs["opposition"], 1, axis=-1))
+    assert not np.array_equal(other["opposition"], obs["opposition"])
+    for policy, same in ((ablated, True), (load_policy(CKPT), False)):
+        acts = []
+        for o in (obs, other):
+            torch.manual_seed(0)
+            policy.reset()
+            acts.append(policy.act(o))
+        assert np.array_equal(*acts) == same
+    env.close()
