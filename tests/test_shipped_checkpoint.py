@@ -16,12 +16,7 @@ def test_shipped_policy_acts_in_the_env():
     policy = load_policy(CKPT)
     env = gym.make("SeqGrasp-v0")
     obs, _ = env.reset(seed=123, options={"opposition": "f3", "object": "sphere_m"})
-    torch.manual_seed(0)
-    policy.reset()
-    a1 = policy.act(obs)
-    torch.manual_seed(0)
-    policy.reset()
-    a2 = policy.act(obs)
+    a1, a2 = seeded_actions(policy, obs, obs)
     assert a1.shape == (22,) and np.isfinite(a1).all()
     np.testing.assert_array_equal(a1, a2)
     # a trained policy starts near the expert's first target: the home pose, f3 fingers open
@@ -48,6 +43,17 @@ def test_shipped_ppo_policy_is_the_full_budget_run_and_acts():
     env.close()
 
 
+def seeded_actions(policy, *observations) -> list[np.ndarray]:
+    """The policy's first action on each observation, from a fresh reset and the same seed, so
+    two of them differ only through the observation."""
+    acts = []
+    for o in observations:
+        torch.manual_seed(0)
+        policy.reset()
+        acts.append(policy.act(o))
+    return acts
+
+
 def test_shipped_no_history_ablation_ignores_the_history():
     """Table 2's w/o grasp history checkpoint: MoDex-BC without h_{i-1}, trained to the full
     budget; its chunk does not change when only the history observation does."""
@@ -60,12 +66,7 @@ def test_shipped_no_history_ablation_ignores_the_history():
     env = gym.make("SeqGrasp-v0", stage=2)
     obs, _ = env.reset(seed=5, options={"opposition": "f1", "history": ["f2"]})
     other = dict(obs, history=np.zeros_like(obs["history"]))
-    acts = []
-    for o in (obs, other):
-        torch.manual_seed(0)
-        policy.reset()
-        acts.append(policy.act(o))
-    np.testing.assert_array_equal(*acts)
+    np.testing.assert_array_equal(*seeded_actions(policy, obs, other))
     env.close()
 
 
@@ -84,10 +85,5 @@ def test_shipped_no_os_conditioning_ablation_ignores_the_opposition():
     other = dict(obs, opposition=np.roll(obs["opposition"], 1, axis=-1))
     assert not np.array_equal(other["opposition"], obs["opposition"])
     for policy, same in ((ablated, True), (load_policy(CKPT), False)):
-        acts = []
-        for o in (obs, other):
-            torch.manual_seed(0)
-            policy.reset()
-            acts.append(policy.act(o))
-        assert np.array_equal(*acts) == same
+        assert np.array_equal(*seeded_actions(policy, obs, other)) == same
     env.close()
