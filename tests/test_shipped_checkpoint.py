@@ -54,17 +54,23 @@ def seeded_actions(policy, *observations) -> list[np.ndarray]:
     return acts
 
 
+def full_budget_ablation_on_a_stage2_start(filename: str):
+    """A shipped Table 2 ablation (checked to be the full 16000-step run) and a stage-2 start
+    (f1 after f2) to probe it on: ``(policy, env, obs)``."""
+    from modex_policies.core.checkpoint import checkpoint_metadata, load_policy
+
+    path = CKPT.parent / filename
+    assert checkpoint_metadata(path)["train_step"] == "16000"
+    env = gym.make("SeqGrasp-v0", stage=2)
+    obs, _ = env.reset(seed=5, options={"opposition": "f1", "history": ["f2"]})
+    return load_policy(path, method="modex-bc"), env, obs
+
+
 def test_shipped_no_history_ablation_ignores_the_history():
     """Table 2's w/o grasp history checkpoint: MoDex-BC without h_{i-1}, trained to the full
     budget; its chunk does not change when only the history observation does."""
-    from modex_policies.core.checkpoint import checkpoint_metadata, load_policy
-
-    path = CKPT.parent / "modex_bc_no_history_cpu.safetensors"
-    assert checkpoint_metadata(path)["train_step"] == "16000"
-    policy = load_policy(path, method="modex-bc")
+    policy, env, obs = full_budget_ablation_on_a_stage2_start("modex_bc_no_history_cpu.safetensors")
     assert not policy.config.use_history and policy.config.use_os_conditioning
-    env = gym.make("SeqGrasp-v0", stage=2)
-    obs, _ = env.reset(seed=5, options={"opposition": "f1", "history": ["f2"]})
     other = dict(obs, history=np.zeros_like(obs["history"]))
     np.testing.assert_array_equal(*seeded_actions(policy, obs, other))
     env.close()
@@ -74,14 +80,11 @@ def test_shipped_no_os_conditioning_ablation_ignores_the_opposition():
     """Table 2's w/o OS conditioning checkpoint (ours): MoDex-BC without f_i in the U-Net's
     condition, trained to the full budget; its chunk does not change when only the commanded
     OS does, while the shipped MoDex-BC's does."""
-    from modex_policies.core.checkpoint import checkpoint_metadata, load_policy
+    from modex_policies.core.checkpoint import load_policy
 
-    path = CKPT.parent / "modex_bc_no_os_conditioning_cpu.safetensors"
-    assert checkpoint_metadata(path)["train_step"] == "16000"
-    ablated = load_policy(path, method="modex-bc")
+    ablated, env, obs = full_budget_ablation_on_a_stage2_start(
+        "modex_bc_no_os_conditioning_cpu.safetensors")
     assert not ablated.config.use_os_conditioning and ablated.config.use_history
-    env = gym.make("SeqGrasp-v0", stage=2)
-    obs, _ = env.reset(seed=5, options={"opposition": "f1", "history": ["f2"]})
     other = dict(obs, opposition=np.roll(obs["opposition"], 1, axis=-1))
     assert not np.array_equal(other["opposition"], obs["opposition"])
     for policy, same in ((ablated, True), (load_policy(CKPT), False)):

@@ -25,7 +25,6 @@ is used (the fine-tuning seeds start at 2**33).
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import sys
 import tempfile
@@ -35,6 +34,7 @@ from typing import Any
 import torch
 
 from seqgrasp_env.npzio import atomic_write_bytes
+from modex_policies.core.csvlog import read_rows
 from modex_policies.modex.dppo import DPPO_PROFILES, get_dppo_profile
 from modex_policies.modex.finetune import DPPOTrainer
 
@@ -92,8 +92,9 @@ def rates_of_rollouts(rows: list[dict[str, Any]], iterations: set[int] | None = 
 
 def rates_of_log(log: Path, iterations: set[int]) -> dict:
     """The same rates from a fine-tuning run's ``log.csv`` (per-iteration rates x counts)."""
-    with open(log) as f:
-        rows = [r for r in csv.DictReader(f) if int(r["iteration"]) in iterations]
+    if not Path(log).exists():
+        raise FileNotFoundError(f"{log}: no such fine-tuning log")
+    rows = [r for r in read_rows(Path(log)) if int(r["iteration"]) in iterations]
     if not rows:
         raise ValueError(f"{log} has no rows for iterations {sorted(iterations)[:3]}...")
     n = sum(int(r["episodes"]) for r in rows)
