@@ -257,6 +257,32 @@ def test_partial_finetune_tunes_only_the_last_steps(init_ckpt, tmp_path):
     assert [tuned.denoiser(s) is tuned.unet_ft for s in range(5)] == [False, False, False, True, True]
 
 
+def test_unet_parts_trains_only_those_parts(init_ckpt, tmp_path):
+    """unet_parts = ("up", "final"): after two actor iterations those parts moved, every other
+    U-Net and encoder parameter is bit-identical to the pre-trained one, and the resume state
+    holds only the trained parts."""
+    cfg = tiny_cfg(unet_parts=("up", "final"), ft_denoising_steps=5, iterations=2,
+                   n_critic_warmup_itr=0, actor_lr=1e-3)  # K' = S: one U-Net
+    tr = DPPOTrainer(cfg, init_ckpt, tmp_path / "run", show_progress=False,
+                     env_kwargs={"point_cloud": False})
+    try:
+        tr.run()
+    finally:
+        tr.close()
+    base = load_policy(init_ckpt).state_dict()
+    tuned = load_policy(tmp_path / "run" / "policy.safetensors", method="modex").state_dict()
+    trained = lambda n: n.startswith(("unet.up.", "unet.final."))  # noqa: E731
+    for name, value in base.items():
+        if not trained(name):
+            torch.testing.assert_close(tuned[name], value, rtol=0, atol=0, msg=name)
+    for part in ("unet.up.", "unet.final."):
+        assert any(not torch.equal(tuned[n], v) for n, v in base.items() if n.startswith(part)), part
+    saved = load_train_state(tmp_path / "run" / STATE_FILE)["actor_trainable"]
+    assert saved and all(trained(n) for n in saved)
+    with pytest.raises(ValueError, match="unknown U-Net parts"):
+        DPPOConfig(unet_parts=("decoder",))
+
+
 def test_bad_input_is_refused_clearly(init_ckpt, tmp_path, capsys):
     from seqgrasp_env.bank import default_eval_bank_path
 

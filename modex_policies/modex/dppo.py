@@ -43,6 +43,11 @@ from seqgrasp_env.rewards import TERMS
 #: can meet an evaluation start (issue #9: every training seed outside the evaluation range).
 FINETUNE_SEED_BASE = 2**33
 
+#: The top-level parts of the U-Net (``modex_policies.modex.networks.unet.ConditionalUnet1D``)
+#: that ``DPPOConfig.unet_parts`` can restrict fine-tuning to: the diffusion-step embedding,
+#: the down path, the middle blocks, the up path and the output convolutions.
+UNET_PARTS = ("step_encoder", "down", "mid", "up", "final")
+
 
 @dataclass
 class DPPOConfig(ConfigIO):
@@ -68,6 +73,9 @@ class DPPOConfig(ConfigIO):
         logprob_clamp: per-element log-probability clamp (DPPO: [-5, 2]).
         finetune_encoder: also fine-tune the point-cloud and context encoders (DPPO fine-tunes
             its vision encoder); off, the condition is computed once per decision.
+        unet_parts: the parts of the fine-tuned U-Net that are trained (names of
+            :data:`UNET_PARTS`); empty: all of it (DPPO). Ours: fewer trained parameters give
+            a noise-driven Adam walk fewer directions to drift in (docs/modex_dppo.md).
         gamma: env-MDP discount per decision (DPPO: 0.999).
         gae_lambda: GAE lambda (DPPO: 0.95).
         gamma_denoising: denoising discount (DPPO: 0.99 state, 0.9 image).
@@ -116,6 +124,7 @@ class DPPOConfig(ConfigIO):
     noise_clip: float = 3.0
     logprob_clamp: tuple[float, float] = (-5.0, 2.0)
     finetune_encoder: bool = True
+    unet_parts: tuple[str, ...] = ()
     gamma: float = 0.999
     gae_lambda: float = 0.95
     gamma_denoising: float = 0.99
@@ -150,6 +159,11 @@ class DPPOConfig(ConfigIO):
         self.reward_without = tuple(self.reward_without)
         self.logprob_clamp = tuple(float(v) for v in self.logprob_clamp)
         self.critic_hidden = tuple(int(v) for v in self.critic_hidden)
+        self.unet_parts = tuple(self.unet_parts)
+        unknown_parts = [p for p in self.unet_parts if p not in UNET_PARTS]
+        if unknown_parts:
+            raise ValueError(f"DPPOConfig.unet_parts names unknown U-Net parts {unknown_parts}; "
+                             f"parts: {list(UNET_PARTS)}")
         if self.snapshot_every < 0:
             raise ValueError(f"DPPOConfig.snapshot_every must be >= 0, got {self.snapshot_every}")
         for name in ("iterations", "n_envs", "max_episode_steps", "ft_denoising_steps",

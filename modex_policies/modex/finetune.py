@@ -49,8 +49,8 @@ from modex_policies.core.checkpoint import (CheckpointError, load_policy, load_t
                                             save_policy, save_train_state)
 from modex_policies.core.csvlog import append_row, rewind
 from modex_policies.core.training import capture_rng_state, restore_rng_state
-from modex_policies.modex.dppo import (DPPO_PROFILES, PRIVILEGED_DIM, Critic, DPPOConfig,
-                                       RunningRewardScaler, privileged_features,
+from modex_policies.modex.dppo import (DPPO_PROFILES, PRIVILEGED_DIM, UNET_PARTS, Critic,
+                                       DPPOConfig, RunningRewardScaler, privileged_features,
                                        clip_coefficient, denoising_discount, episode_specs,
                                        explained_variance, gae_advantages, get_dppo_profile,
                                        ppo_policy_loss, step_log_prob, value_loss)
@@ -223,10 +223,16 @@ class DPPOTrainer:
         return actor.eval()
 
     def _select_trainable(self) -> list[torch.nn.Parameter]:
-        """Freeze all but the fine-tuned U-Net (and the encoders with ``finetune_encoder``)."""
+        """Freeze all but the fine-tuned U-Net's ``unet_parts`` (all of it by default) and,
+        with ``finetune_encoder``, the encoders."""
         a = self.actor
         net = a.unet_ft if a.config.finetuned_steps else a.unet
-        modules = [net] + ([a.point_encoder, a.context_encoder] if self.cfg.finetune_encoder else [])
+        parts = self.cfg.unet_parts or UNET_PARTS
+        missing = [name for name in parts if not hasattr(net, name)]
+        if missing:
+            raise ValueError(f"the policy's U-Net has no parts {missing} (unet_parts)")
+        modules = [getattr(net, name) for name in parts]
+        modules += [a.point_encoder, a.context_encoder] if self.cfg.finetune_encoder else []
         for p in a.parameters():
             p.requires_grad_(False)
         params = [p for m in modules for p in m.parameters()]
@@ -613,6 +619,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override the profile's (decision, denoising step) pairs per minibatch")
     p.add_argument("--update-epochs", type=int, help="override the profile's update epochs")
     p.add_argument("--actor-lr", type=float, help="override the profile's actor learning rate")
+    p.add_argument("--unet-parts", nargs="+", choices=UNET_PARTS, metavar="PART",
+                   help=f"fine-tune only these U-Net parts ({', '.join(UNET_PARTS)}; default all)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/finetune_state.pt")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
@@ -621,7 +629,7 @@ def build_parser() -> argparse.ArgumentParser:
 #: Command-line overrides of the profile (flag attribute -> DPPOConfig field).
 OVERRIDES = {"iterations": "iterations", "n_envs": "n_envs", "num_threads": "num_threads",
              "bc_loss_coeff": "bc_loss_coeff", "batch_size": "batch_size",
-             "update_epochs": "update_epochs", "actor_lr": "actor_lr"}
+             "update_epochs": "update_epochs", "actor_lr": "actor_lr", "unet_parts": "unet_parts"}
 
 
 def config_from_args(args: argparse.Namespace) -> DPPOConfig:

@@ -18,7 +18,8 @@ a DPPO run with the policy it started from (``docs/dppo_logs/base_policy_on_iter
 
 ``--perturb EPS`` adds ``EPS * sign(N(0, 1))`` to every fine-tuned parameter (a fixed seed): one
 Adam-like step of size EPS in a random direction, to measure how far the policy's success moves
-under updates that carry no signal. Nothing is trained and no env seed of the evaluation range
+under updates that carry no signal; ``--unet-parts`` restricts it to parts of the U-Net, as the
+fine-tuning flag of that name restricts training. Nothing is trained and no env seed of the evaluation range
 is used (the fine-tuning seeds start at 2**33).
 """
 
@@ -35,7 +36,7 @@ import torch
 
 from seqgrasp_env.npzio import atomic_write_bytes
 from modex_policies.core.csvlog import read_rows
-from modex_policies.modex.dppo import DPPO_PROFILES, get_dppo_profile
+from modex_policies.modex.dppo import DPPO_PROFILES, UNET_PARTS, get_dppo_profile
 from modex_policies.modex.finetune import DPPOTrainer
 
 STAGES = (1, 2, 3)
@@ -51,11 +52,13 @@ def perturb_(params: list[torch.nn.Parameter], eps: float, seed: int = 0) -> Non
 
 def paired_rollouts(init: Path, iterations: range, profile: str = "cpu", seed: int = 0,
                     n_envs: int | None = None, perturb: float = 0.0, perturb_seed: int = 0,
-                    env_kwargs: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+                    env_kwargs: dict[str, Any] | None = None,
+                    unet_parts: tuple[str, ...] = ()) -> list[dict[str, Any]]:
     """Per iteration: ``{"iteration", "success": [bool] * n_envs, "stages": [int] * n_envs,
     "returns": [float] * n_envs}``, the rows of ``docs/dppo_logs/base_policy_on_iterations_*.json``
-    (whose older files lack ``returns``)."""
-    cfg = get_dppo_profile(profile).replace(seed=seed, bc_loss_coeff=0.0)
+    (whose older files lack ``returns``). ``unet_parts`` restricts ``perturb`` to those U-Net
+    parts (:data:`~modex_policies.modex.dppo.UNET_PARTS`; empty: all of it)."""
+    cfg = get_dppo_profile(profile).replace(seed=seed, bc_loss_coeff=0.0, unet_parts=unet_parts)
     if n_envs is not None:
         cfg = cfg.replace(n_envs=n_envs)
     out = []
@@ -147,6 +150,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--n-envs", type=int, help="the fine-tuning run's n_envs (profile default)")
     p.add_argument("--perturb", type=float, default=0.0, help="random sign step of this size")
     p.add_argument("--perturb-seed", type=int, default=0)
+    p.add_argument("--unet-parts", nargs="+", choices=UNET_PARTS, default=[], metavar="PART",
+                   help="with --perturb: only these U-Net parts (default all)")
     p.add_argument("--out", type=Path, help="rollouts JSON")
     p.add_argument("--compare", type=Path, nargs=2, metavar=("LOG_CSV", "ROLLOUTS_JSON"))
     p.add_argument("--range", type=int, nargs=2, metavar=("FIRST", "LAST"),
@@ -161,7 +166,8 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError("pass --init, --iterations FIRST LAST and --out (or --compare)")
         first, last = args.iterations
         rows = paired_rollouts(args.init, range(first, last + 1), args.profile, args.seed,
-                               args.n_envs, args.perturb, args.perturb_seed)
+                               args.n_envs, args.perturb, args.perturb_seed,
+                               unet_parts=tuple(args.unet_parts))
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
