@@ -74,8 +74,9 @@ class DPPOConfig(ConfigIO):
         finetune_encoder: also fine-tune the point-cloud and context encoders (DPPO fine-tunes
             its vision encoder); off, the condition is computed once per decision.
         unet_parts: the parts of the fine-tuned U-Net that are trained (names of
-            :data:`UNET_PARTS`); empty: all of it (DPPO). Ours: fewer trained parameters give
-            a noise-driven Adam walk fewer directions to drift in (docs/modex_dppo.md).
+            :data:`UNET_PARTS`); empty: all of it (DPPO). Ours, for probing where the
+            pre-trained policy is fragile: a random 1e-3 step on ``final`` alone costs 17
+            stage-1 points (docs/modex_dppo.md).
         gamma: env-MDP discount per decision (DPPO: 0.999).
         gae_lambda: GAE lambda (DPPO: 0.95).
         gamma_denoising: denoising discount (DPPO: 0.99 state, 0.9 image).

@@ -227,11 +227,7 @@ class DPPOTrainer:
         with ``finetune_encoder``, the encoders."""
         a = self.actor
         net = a.unet_ft if a.config.finetuned_steps else a.unet
-        parts = self.cfg.unet_parts or UNET_PARTS
-        missing = [name for name in parts if not hasattr(net, name)]
-        if missing:
-            raise ValueError(f"the policy's U-Net has no parts {missing} (unet_parts)")
-        modules = [getattr(net, name) for name in parts]
+        modules = [getattr(net, name) for name in self.cfg.unet_parts or UNET_PARTS]
         modules += [a.point_encoder, a.context_encoder] if self.cfg.finetune_encoder else []
         for p in a.parameters():
             p.requires_grad_(False)

@@ -19,8 +19,8 @@ a DPPO run with the policy it started from (``docs/dppo_logs/base_policy_on_iter
 ``--perturb EPS`` adds ``EPS * sign(N(0, 1))`` to every fine-tuned parameter (a fixed seed): one
 Adam-like step of size EPS in a random direction, to measure how far the policy's success moves
 under updates that carry no signal; ``--unet-parts`` restricts it to parts of the U-Net, as the
-fine-tuning flag of that name restricts training. Nothing is trained and no env seed of the evaluation range
-is used (the fine-tuning seeds start at 2**33).
+fine-tuning flag of that name restricts training. Nothing is trained and no env seed of the
+evaluation range is used (the fine-tuning seeds start at 2**33).
 """
 
 from __future__ import annotations
