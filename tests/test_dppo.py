@@ -48,6 +48,15 @@ def tiny_cfg(**changes):
     return get_dppo_profile("test").replace(**changes)
 
 
+def finetune_tiny(cfg, init, out):
+    """Run ``cfg`` to its last iteration on the env without point clouds (fast)."""
+    tr = DPPOTrainer(cfg, init, out, show_progress=False, env_kwargs={"point_cloud": False})
+    try:
+        tr.run()
+    finally:
+        tr.close()
+
+
 # ---- pure pieces -----------------------------------------------------------------------------
 
 
@@ -240,12 +249,7 @@ def test_resume_after_sigkill_equals_an_uninterrupted_run(init_ckpt, tmp_path):
 
 def test_partial_finetune_tunes_only_the_last_steps(init_ckpt, tmp_path):
     cfg = tiny_cfg(ft_denoising_steps=2, iterations=2, n_critic_warmup_itr=0, actor_lr=1e-3)
-    tr = DPPOTrainer(cfg, init_ckpt, tmp_path / "run", show_progress=False,
-                     env_kwargs={"point_cloud": False})
-    try:
-        tr.run()
-    finally:
-        tr.close()
+    finetune_tiny(cfg, init_ckpt, tmp_path / "run")
     base = load_policy(init_ckpt)
     tuned = load_policy(tmp_path / "run" / "policy.safetensors", method="modex")
     assert tuned.config.finetuned_steps == 2 and tuned.unet_ft is not None
@@ -263,12 +267,7 @@ def test_unet_parts_trains_only_those_parts(init_ckpt, tmp_path):
     holds only the trained parts."""
     cfg = tiny_cfg(unet_parts=("up", "final"), ft_denoising_steps=5, iterations=2,
                    n_critic_warmup_itr=0, actor_lr=1e-3)  # K' = S: one U-Net
-    tr = DPPOTrainer(cfg, init_ckpt, tmp_path / "run", show_progress=False,
-                     env_kwargs={"point_cloud": False})
-    try:
-        tr.run()
-    finally:
-        tr.close()
+    finetune_tiny(cfg, init_ckpt, tmp_path / "run")
     base = load_policy(init_ckpt).state_dict()
     tuned = load_policy(tmp_path / "run" / "policy.safetensors", method="modex").state_dict()
     trained = lambda n: n.startswith(("unet.up.", "unet.final."))  # noqa: E731
