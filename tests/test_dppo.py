@@ -423,12 +423,8 @@ def test_paired_rollouts_replay_a_runs_starts_and_perturb_moves_every_parameter(
     from modex_policies.modex.paired import compare, paired_rollouts, perturb_
 
     kwargs = {"point_cloud": False}
-    tr = DPPOTrainer(tiny_cfg(iterations=1), init_ckpt, tmp_path / "run", show_progress=False,
-                     env_kwargs=kwargs)
-    try:
-        tr.run()  # the test profile's first iteration trains only the critic
-    finally:
-        tr.close()
+    # the test profile's first iteration trains only the critic
+    finetune_tiny(tiny_cfg(iterations=1), init_ckpt, tmp_path / "run")
     base = paired_rollouts(init_ckpt, range(0, 1), profile="test", env_kwargs=kwargs)
     row = (tmp_path / "run" / "log.csv").read_text().splitlines()
     head, first = row[0].split(","), row[1].split(",")
