@@ -5,8 +5,9 @@ import pytest
 import torch
 from safetensors.torch import save_file
 
-from modex_policies.core.checkpoint import (CheckpointError, load_policy, load_train_state, save_policy,
-                                       save_train_state)
+from modex_policies.core.checkpoint import (CheckpointError, checkpoint_metadata, convert_policy,
+                                           load_policy, load_train_state, save_policy,
+                                           save_train_state)
 from modex_policies.modex.config import get_profile
 from modex_policies.modex.policy import ModexPolicy
 from seqgrasp_env.data.episodes import StepWindows, synthetic_episodes
@@ -34,6 +35,38 @@ def test_round_trip_keeps_config_weights_and_normaliser(trained, tmp_path):
     g = lambda: torch.Generator().manual_seed(1)  # noqa: E731
     np.testing.assert_array_equal(loaded.predict_chunk(obs, g()), policy.predict_chunk(obs, g()))
     assert not list(tmp_path.glob("*.tmp"))  # atomic write leaves no temporary file
+
+
+def test_float16_storage_rounds_parameters_only_and_loads_as_float32(trained, tmp_path):
+    """convert_policy --parameter-dtype float16: the file is about half as large, its parameters
+    load as float32 holding exactly the float16-rounded weights, the normaliser buffers are
+    bit-identical, and the metadata says what was done while keeping the extra keys."""
+    policy, obs = trained
+    full, half = tmp_path / "full.safetensors", tmp_path / "half.safetensors"
+    save_policy(policy, full, extra_metadata={"train_step": "7"})
+    convert_policy(full, half, "float16")
+    assert half.stat().st_size < 0.6 * full.stat().st_size
+    meta = checkpoint_metadata(half)
+    assert meta["parameter_dtype"] == "float16" and meta["train_step"] == "7"
+    loaded = load_policy(half)
+    params = dict(policy.named_parameters())
+    n_rounded = 0
+    for k, v in loaded.state_dict().items():
+        ref = policy.state_dict()[k]
+        assert v.dtype == ref.dtype, k
+        if k in params:
+            assert torch.equal(v, ref.half().float()), k
+            n_rounded += int(not torch.equal(v, ref))
+        else:
+            assert torch.equal(v, ref), k  # buffers (normaliser) keep every bit
+    assert n_rounded > 0  # the rounding really happened, the test would see a fp32 file
+    chunk = loaded.predict_chunk(obs, torch.Generator().manual_seed(1))
+    assert np.isfinite(chunk).all()
+    with pytest.raises(ValueError, match="unknown parameter_dtype 'int8'"):
+        save_policy(policy, tmp_path / "x.safetensors", parameter_dtype="int8")
+    save_policy(policy, tmp_path / "y.safetensors", extra_metadata={"parameter_dtype": "float8"})
+    with pytest.raises(CheckpointError, match="stores its parameters as 'float8'"):
+        load_policy(tmp_path / "y.safetensors")
 
 
 def test_missing_file(tmp_path):

@@ -90,3 +90,25 @@ def test_shipped_no_os_conditioning_ablation_ignores_the_opposition():
     for policy, same in ((ablated, True), (load_policy(CKPT), False)):
         assert np.array_equal(*seeded_actions(policy, obs, other)) == same
     env.close()
+
+
+def test_shipped_modex_is_dppo_of_the_shipped_modex_bc_and_acts():
+    """The shipped MoDex: a DPPO fine-tune (60 iterations) of exactly the shipped MoDex-BC file
+    (its init hash), stored in float16; it loads as MoDex, acts deterministically, and its
+    first action differs from MoDex-BC's on the same start and seed (fine-tuning moved it)."""
+    from modex_policies.core.checkpoint import checkpoint_metadata, load_policy
+    from modex_policies.modex.finetune import file_sha256
+
+    path = CKPT.parent / "modex_cpu.safetensors"
+    meta = checkpoint_metadata(path)
+    assert meta["method"] == "modex" and meta["dppo_iteration"] == "60"
+    assert meta["init_sha256"] == file_sha256(CKPT) and meta["parameter_dtype"] == "float16"
+    modex = load_policy(path, method="modex")
+    assert modex.config.ddim_eta == 0.0  # evaluated with MoDex-BC's deterministic sampler
+    env = gym.make("SeqGrasp-v0")
+    obs, _ = env.reset(seed=11, options={"opposition": "f2", "object": "cylinder_m"})
+    a1, a2 = seeded_actions(modex, obs, obs)
+    np.testing.assert_array_equal(a1, a2)
+    (b,) = seeded_actions(load_policy(CKPT), obs)
+    assert np.isfinite(a1).all() and not np.array_equal(a1, b)
+    env.close()

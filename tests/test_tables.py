@@ -35,6 +35,7 @@ SWEEP = ["--stages", "1", "--oppositions", "f1", "--trials", "2", "--workers", "
 def test_tiny_sweep_files_cache_and_failures(tmp_path, capsys):
     out = tmp_path / "t"
     assert tables.main(["--methods", "expert", "test-raises", "test-missing-class", "modex",
+                        f"--checkpoint=modex={tmp_path / 'none.safetensors'}",
                         "--tables", "1", "--out", str(out), *SWEEP]) == 0
     for name in ("table1_feasible.md", "table1_feasible.csv", "table1_feasible.tex",
                  "failures_feasible.md", "heatmap_feasible.png", "bars_feasible.png",
@@ -48,7 +49,7 @@ def test_tiny_sweep_files_cache_and_failures(tmp_path, capsys):
     assert "Trials that could not run: 2." in failures
     assert failures.count("RuntimeError at step 0: this policy always fails") == 2
     assert "Missing: failed:" in md  # ...one that cannot even load is a failed column
-    assert "MoDex: not available" in md  # no shipped MoDex checkpoint
+    assert "MoDex: not available" in md  # its checkpoint does not exist
     assert "OS respected %" in md
     assert not (out / "table2_feasible.md").exists()
     rows = (out / "table1_feasible.csv").read_text().splitlines()

@@ -4,7 +4,11 @@ for every method of the zoo.
 Policy checkpoint (``*.safetensors``): one file with every tensor of ``state_dict`` (networks
 and normaliser buffers) and, in the safetensors metadata, ``format = "modex_policy"``,
 ``format_version``, ``method`` (the registry name, :mod:`modex_policies.core.registry`),
-``policy_class`` and ``config`` (the policy's config as JSON). :func:`load_policy` picks the
+``policy_class`` and ``config`` (the policy's config as JSON), and, where the parameters were
+stored narrower than they compute (:func:`convert_policy`, ``--parameter-dtype float16``, to fit
+the shipped checkpoints in git), ``parameter_dtype``: the file's parameters are then that dtype
+and load into the network's own (float32) parameters exactly as rounded; buffers (normalisers)
+always keep their dtype. :func:`load_policy` picks the
 class from the registry entry the metadata names, so it loads any registered method; files
 written before ``method`` existed name only ``policy_class`` and load as the first method
 registered for that class (``ModexPolicy`` -> MoDex-BC). Loading never executes code from the
@@ -19,6 +23,7 @@ process killed mid-write leaves the previous file intact.
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import struct
@@ -54,22 +59,52 @@ def _read_existing(path: Path, what: str) -> bytes:
 # ---- policy checkpoints ---------------------------------------------------------------------
 
 
+#: Storage dtypes :func:`save_policy` may narrow floating parameters to (the names of
+#: ``--parameter-dtype``). float16, not bfloat16: its 11-bit mantissa rounds a weight by at
+#: most 2**-11 of itself, bfloat16's 8 bits by 2**-8.
+PARAMETER_DTYPES = {"float16": torch.float16}
+
+
 def save_policy(policy: torch.nn.Module, path: str | os.PathLike, method: str | None = None,
-                extra_metadata: dict[str, str] | None = None) -> None:
+                extra_metadata: dict[str, str] | None = None,
+                parameter_dtype: str | None = None) -> None:
     """Save a checkpointable policy (config + weights + normaliser) of a registered method.
 
     Args:
         policy: an ``nn.Module`` with ``config.to_json()`` whose class a registered method names.
         method: registry name; default the first method registered for the policy's class.
         extra_metadata: more string metadata (e.g. ``train_step``).
+        parameter_dtype: a key of :data:`PARAMETER_DTYPES` to store the floating parameters in
+            (halves the file; a loaded policy computes in its own dtype with the rounded
+            weights, so evaluate the file you ship); ``None`` stores them as they are.
     """
     spec = _method_for(type(policy).__name__, method, where=f"saving {type(policy).__name__}")
     tensors = {k: v.detach().cpu().contiguous() for k, v in policy.state_dict().items()}
     metadata = {"format": POLICY_FORMAT, "format_version": POLICY_FORMAT_VERSION,
                 "method": spec.name, "policy_class": type(policy).__name__,
                 "config": policy.config.to_json()}
+    if parameter_dtype is not None:
+        if parameter_dtype not in PARAMETER_DTYPES:
+            raise ValueError(f"unknown parameter_dtype {parameter_dtype!r}; "
+                             f"one of {sorted(PARAMETER_DTYPES)}")
+        for name, param in policy.named_parameters():
+            if param.is_floating_point():
+                tensors[name] = tensors[name].to(PARAMETER_DTYPES[parameter_dtype])
+        metadata["parameter_dtype"] = parameter_dtype
     metadata.update(extra_metadata or {})
     atomic_write_bytes(path, st_save(tensors, metadata=metadata))
+
+
+def convert_policy(src: str | os.PathLike, dst: str | os.PathLike,
+                   parameter_dtype: str | None) -> None:
+    """Re-save the policy checkpoint ``src`` as ``dst`` with its parameters stored in
+    ``parameter_dtype`` (method and extra metadata kept: iteration, init hash, ...)."""
+    meta = checkpoint_metadata(src)
+    policy = load_policy(src)
+    own = {"format", "format_version", "method", "policy_class", "config", "parameter_dtype"}
+    save_policy(policy, dst, method=policy.method,
+                extra_metadata={k: v for k, v in meta.items() if k not in own},
+                parameter_dtype=parameter_dtype)
 
 
 def _method_for(class_name: str, method: str | None, where: str) -> Method:
@@ -180,7 +215,12 @@ def load_policy(path: str | os.PathLike, map_location: str = "cpu", method: str 
     except Exception as e:  # safetensors raises its own error type for corrupt payloads
         raise CheckpointError(f"{path} has corrupt tensor data: {e}") from None
     policy = cls(config)
+    stored = meta.get("parameter_dtype")
+    if stored is not None and stored not in PARAMETER_DTYPES:
+        raise CheckpointError(f"{path} stores its parameters as {stored!r}, which this code does "
+                              f"not read (one of {sorted(PARAMETER_DTYPES)})")
     try:
+        # load_state_dict copies into the network's parameters, so narrowed ones widen here.
         policy.load_state_dict(tensors, strict=True)
     except RuntimeError as e:
         raise CheckpointError(f"{path} does not match its config's network: {e}") from None
@@ -220,3 +260,20 @@ def load_train_state(path: str | os.PathLike) -> dict[str, Any]:
         raise CheckpointError(f"{path} has training-state version {state.get('version')!r}; "
                               f"this code reads {TRAIN_STATE_VERSION}")
     return state
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m modex_policies.core.checkpoint SRC DST --parameter-dtype float16``."""
+    p = argparse.ArgumentParser(description=convert_policy.__doc__)
+    p.add_argument("src", type=Path)
+    p.add_argument("dst", type=Path)
+    p.add_argument("--parameter-dtype", choices=sorted(PARAMETER_DTYPES), default=None,
+                   help="store the floating parameters in this dtype (default: as the network's)")
+    args = p.parse_args(argv)
+    convert_policy(args.src, args.dst, args.parameter_dtype)
+    print(f"{args.dst}: {args.dst.stat().st_size / 1e6:.2f} MB "
+          f"(from {args.src.stat().st_size / 1e6:.2f} MB)")
+
+
+if __name__ == "__main__":
+    main()
