@@ -1,16 +1,18 @@
 #!/bin/sh
-# MoDex: DPPO fine-tuning of the shipped MoDex-BC checkpoint, cpu profile; rerun after a kill:
-# it resumes exactly.
-#   SEED=0 THREADS=2 sh scripts/finetune_modex.sh          -> runs/modex_cpu_seed0
-#   SEED=0 WITHOUT=grasp sh scripts/finetune_modex.sh      -> runs/modex_cpu_wo_grasp_seed0 (Table 2)
+# MoDex: DPPO fine-tuning of the shipped MoDex-BC checkpoint, cpu64 profile (the shipped
+# checkpoints/modex_cpu.safetensors, ~51 min on 2 idle cores); rerun after a kill: it resumes exactly.
+#   SEED=0 THREADS=2 sh scripts/finetune_modex.sh          -> runs/modex_cpu64_seed0
+#   SEED=0 WITHOUT=grasp sh scripts/finetune_modex.sh      -> runs/modex_cpu64_wo_grasp_seed0 (Table 2)
+#   PROFILE=cpu sh scripts/finetune_modex.sh               -> the 16-env profile of runs 1-6
 set -eu
 . "$(dirname "$0")/_env.sh"
 SEED="${SEED:-0}"
 THREADS="${THREADS:-2}"
 WITHOUT="${WITHOUT:-}"
+PROFILE="${PROFILE:-cpu64}"
 INIT="${INIT:-checkpoints/modex_bc_cpu.safetensors}"
-OUT="runs/modex_cpu${WITHOUT:+_wo_$WITHOUT}_seed$SEED"
+OUT="runs/modex_${PROFILE}${WITHOUT:+_wo_$WITHOUT}_seed$SEED"
 RESUME=""
 [ -f "$OUT/finetune_state.pt" ] && RESUME="--resume"
-exec "$PYTHON" -m modex_policies.finetune --init "$INIT" --profile cpu --seed "$SEED" \
+exec "$PYTHON" -m modex_policies.finetune --init "$INIT" --profile "$PROFILE" --seed "$SEED" \
   --num-threads "$THREADS" --out "$OUT" --no-progress ${WITHOUT:+--reward-without $WITHOUT} $RESUME

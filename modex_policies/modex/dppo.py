@@ -191,34 +191,39 @@ class DPPOConfig(ConfigIO):
                 raise ValueError(f"DPPOConfig.{name} must be in (0, 1], got {getattr(self, name)}")
 
 
+# cpu: 16 envs on the native vector env's threads, encoder frozen (the condition is computed
+# once per decision and reused by the critic), all 10 DDIM steps fine-tuned, 280 iterations
+# in ~75-80 min on 2 idle cores (speed: docs/modex_dppo.md). 8 envs per iteration (a first
+# cpu profile) lost its successes within ~10 actor iterations: the advantages of 8
+# episodes are mostly the start state's difficulty, hence also the critic's privileged input.
+# DPPO's BC regulariser on (coefficient 1): with 16 episodes per iteration the gradient is
+# mostly noise (shuffled advantages degrade the policy about as fast as real ones), and
+# without the regulariser the rollout success fell from 48 % to 28 % (paired starts,
+# iterations 10-29) at DPPO's LR 1e-5 and to 40 % at 2e-6; with it, 47 % (docs/modex_dppo.md).
+# Sampling floor 0.02, below DPPO's 0.04-0.1: the floor adds independent noise to every
+# action element of every step, and on this task it costs grasps. Stage-1 rollout success
+# of the shipped MoDex-BC (32 episodes each, fine-tuning seeds): deterministic DDIM 72 %,
+# eta 1 without floor 66 %, eta 1 + floor 0.02 69 %, floor 0.05 (eta 0 or 1) 44 %.
+# The log-prob floor follows it (0.02), with DPPO's [-5, 2] clamp shifted by log(0.1/0.02)
+# so it bounds the same normalised deviations: a log-prob floor 5x the sampling noise makes
+# the ratio clip 25x looser in KL than the sampler, and a first run (floors 0.02 / 0.1,
+# actor LR 3e-5) lost all its successes within 6 actor iterations (docs/modex_dppo.md).
+_CPU = DPPOConfig(iterations=280, n_envs=16, finetune_encoder=False, batch_size=1024,
+                  update_epochs=5, checkpoint_every=5, actor_lr=1e-5, min_sampling_std=0.02,
+                  bc_loss_coeff=1.0, n_critic_warmup_itr=5, min_logprob_std=0.02,
+                  logprob_clamp=(-5.0 + math.log(5.0), 2.0 + math.log(5.0)))
 
 #: ``paper``: DPPO's sizes; ``cpu``: a run of <= 2 h on this 2-core machine (measured in
-#: docs/modex_dppo.md); ``test``: unit tests only.
+#: docs/modex_dppo.md); ``cpu64``: the shipped MoDex's; ``test``: unit tests only.
 DPPO_PROFILES: dict[str, DPPOConfig] = {
     "paper": DPPOConfig(),
-    # cpu: 16 envs on the native vector env's threads, encoder frozen (the condition is computed
-    # once per decision and reused by the critic), all 10 DDIM steps fine-tuned, 280 iterations
-    # in ~75-80 min on 2 idle cores (speed: docs/modex_dppo.md). 8 envs per iteration (a first
-    # cpu profile) lost its successes within ~10 actor iterations: the advantages of 8
-    # episodes are mostly the start state's difficulty, hence also the critic's privileged input.
-    # DPPO's BC regulariser on (coefficient 1): with 16 episodes per iteration the gradient is
-    # mostly noise (shuffled advantages degrade the policy about as fast as real ones), and
-    # without the regulariser the rollout success fell from 48 % to 28 % (paired starts,
-    # iterations 10-29) at DPPO's LR 1e-5 and to 40 % at 2e-6; with it, 47 % (docs/modex_dppo.md).
-    # Sampling floor 0.02, below DPPO's 0.04-0.1: the floor adds independent noise to every
-    # action element of every step, and on this task it costs grasps. Stage-1 rollout success
-    # of the shipped MoDex-BC (32 episodes each, fine-tuning seeds): deterministic DDIM 72 %,
-    # eta 1 without floor 66 %, eta 1 + floor 0.02 69 %, floor 0.05 (eta 0 or 1) 44 %.
-    # The log-prob floor follows it (0.02), with DPPO's [-5, 2] clamp shifted by log(0.1/0.02)
-    # so it bounds the same normalised deviations: a log-prob floor 5x the sampling noise makes
-    # the ratio clip 25x looser in KL than the sampler, and a first run (floors 0.02 / 0.1,
-    # actor LR 3e-5) lost all its successes within 6 actor iterations (docs/modex_dppo.md).
-    "cpu": DPPOConfig(iterations=280, n_envs=16, finetune_encoder=False, batch_size=1024,
-                      update_epochs=5, checkpoint_every=5, actor_lr=1e-5, min_sampling_std=0.02,
-                      bc_loss_coeff=1.0,
-                      n_critic_warmup_itr=5,
-                      min_logprob_std=0.02,
-                      logprob_clamp=(-5.0 + math.log(5.0), 2.0 + math.log(5.0))),
+    "cpu": _CPU,
+    # cpu64: the shipped MoDex (checkpoints/modex_cpu.safetensors, DPPO run 7). 4x the
+    # episodes per update, the minibatch grown with them (so ~15 Adam steps per iteration, each
+    # gradient with half the noise std), BC regulariser 0.3: 60 iterations in ~51 min. The
+    # first configuration that does not lose MoDex-BC's successes (paired +1.1 +- 0.6 points;
+    # coefficient 0.1 +0.3, and 0.3 at 16 envs -2.2; docs/modex_dppo.md).
+    "cpu64": _CPU.replace(iterations=60, n_envs=64, batch_size=4096, bc_loss_coeff=0.3),
     "test": DPPOConfig(iterations=2, n_envs=2, max_episode_steps=12, finetune_encoder=False,
                        ft_denoising_steps=2, batch_size=16, update_epochs=2,
                        n_critic_warmup_itr=1, lr_warmup_iterations=1, critic_hidden=(32, 32),

@@ -600,8 +600,8 @@ def build_parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--init", required=True, type=Path,
                    help="MoDex-BC (or MoDex) policy checkpoint to fine-tune (.safetensors)")
-    p.add_argument("--profile", default="cpu", choices=sorted(DPPO_PROFILES),
-                   help="DPPO config profile (default cpu)")
+    p.add_argument("--profile", default="cpu64", choices=sorted(DPPO_PROFILES),
+                   help="DPPO config profile (default cpu64: the shipped MoDex)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
     p.add_argument("--iterations", type=int, help="override the profile's iterations")
     p.add_argument("--n-envs", type=int, help="override the profile's n_envs")
