@@ -34,6 +34,7 @@ import argparse
 import csv
 import functools
 import json
+import math
 import multiprocessing as mp
 import random
 import sys
@@ -338,6 +339,33 @@ def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float,
     centre = (p + z * z / (2 * n)) / denom
     half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
     return float(max(centre - half, 0.0)), float(min(centre + half, 1.0))
+
+
+def paired_difference(both: int, only_a: int, only_b: int, neither: int) -> dict:
+    """Success difference b - a of two paired binary outcomes (e.g. two policies on the same trials).
+
+    ``newcombe``: Newcombe (1998) method 10, the hybrid score interval for the difference of
+    paired proportions (non-degenerate with few or no discordant pairs); ``wald``: the
+    discordant-pair Wald interval; ``p_mcnemar``: McNemar's exact two-sided test."""
+    n = both + only_a + only_b + neither
+    diff = (only_b - only_a) / n
+    pa, pb = (both + only_a) / n, (both + only_b) / n
+    la, ua = wilson_interval(both + only_a, n)
+    lb, ub = wilson_interval(both + only_b, n)
+    den = (both + only_a) * (only_b + neither) * (both + only_b) * (only_a + neither)
+    # phi of the 2x2 table, with Newcombe's correction of a positive AD - BC by N/2
+    ad_bc = both * neither - only_a * only_b
+    ad_bc = max(ad_bc - n / 2, 0.0) if ad_bc > 0 else ad_bc
+    phi = ad_bc / math.sqrt(den) if den > 0 else 0.0
+    # theta = pb - pa: lower bound from pb's lower and pa's upper Wilson limits
+    delta = math.sqrt(max((pb - lb) ** 2 - 2 * phi * (pb - lb) * (ua - pa) + (ua - pa) ** 2, 0))
+    eps = math.sqrt(max((ub - pb) ** 2 - 2 * phi * (ub - pb) * (pa - la) + (pa - la) ** 2, 0))
+    se = math.sqrt(max(only_a + only_b - (only_b - only_a) ** 2 / n, 0.0)) / n
+    k, m = min(only_a, only_b), only_a + only_b
+    p = min(1.0, 2 * sum(math.comb(m, i) for i in range(k + 1)) / 2 ** m) if m else 1.0
+    return {"n": n, "diff": diff, "newcombe": (diff - delta, diff + eps),
+            "wald": (diff - 1.959964 * se, diff + 1.959964 * se), "p_mcnemar": p,
+            "discordant": m, "only_a": only_a, "only_b": only_b}
 
 
 def summarize(results: Sequence[dict[str, Any]], cfg: EvalConfig) -> dict[str, float]:
