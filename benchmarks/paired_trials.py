@@ -63,12 +63,12 @@ def compare(a: dict, b: dict) -> dict[str, dict]:
     out = {}
     for name in sorted(groups, key=lambda g: (g == "all", g)):
         keys = groups[name]
+        n = len(keys)
         sa, sb = [a[k]["success"] for k in keys], [b[k]["success"] for k in keys]
         both = sum(x and y for x, y in zip(sa, sb))
         only_a = sum(x and not y for x, y in zip(sa, sb))
         only_b = sum(y and not x for x, y in zip(sa, sb))
-        st = paired_difference(both, only_a, only_b, len(keys) - both - only_a - only_b)
-        n = len(keys)
+        st = paired_difference(both, only_a, only_b, n - both - only_a - only_b)
         st.update(rate_a=100 * sum(sa) / n, rate_b=100 * sum(sb) / n,
                   os_a=100 * sum(a[k]["os_respected"] for k in keys) / n,
                   os_b=100 * sum(b[k]["os_respected"] for k in keys) / n)
