@@ -52,14 +52,14 @@ def play(checkpoint: str, seed: int, sequence: tuple[str, ...], film: bool = Fal
 
     import seqgrasp_env  # noqa: F401
     from modex_policies.core.checkpoint import load_policy
-    from modex_policies.core.evaluate import seed_everything
+    from modex_policies.core.evaluate import seed_everything, sensor_kwargs
     from seqgrasp_env.sequence import run_sequence
 
     import torch
 
     torch.set_num_threads(1)
     policy = load_policy(checkpoint)
-    env = gym.make("SeqGrasp-Sequence-v0")
+    env = gym.make("SeqGrasp-Sequence-v0", **sensor_kwargs(policy.point_cloud_cameras))
     frames: list[np.ndarray] = []
     cam = renderer = None
     if film:
@@ -116,13 +116,14 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     from benchmarks.full_sequence import SequenceSpec, run_sequence_trials
     from modex_policies.core.checkpoint import load_policy
-    from modex_policies.core.evaluate import wilson_interval
+    from modex_policies.core.evaluate import sensor_kwargs, wilson_interval
     from seqgrasp_env.expert.demo import write_video
     from seqgrasp_env.protocol import FEASIBLE_STAGE3
 
     try:
         ckpt = args.checkpoint or default_checkpoint()
-        method = load_policy(ckpt).method
+        loaded = load_policy(ckpt)
+        method = loaded.method
     except (FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -132,7 +133,8 @@ def main(argv: list[str] | None = None) -> int:
     specs = [SequenceSpec(0, t, s, ">".join(sequence)) for t, s in enumerate(RULE_SEEDS)]
     by_seed: dict[int, dict] = {}
     run_sequence_trials(functools.partial(load_policy, str(ckpt)), specs, args.workers,
-                        lambda row: by_seed.update({row["env_seed"]: row}))
+                        lambda row: by_seed.update({row["env_seed"]: row}),
+                        env_kwargs=sensor_kwargs(loaded.point_cloud_cameras))
     outcomes = [by_seed[s] for s in RULE_SEEDS]
     filmed, frames = play(str(ckpt), RULE_SEEDS[0], sequence, film=True)
     replay = {k: filmed[k] for k in ("stages_completed", "end_reason", "steps")}

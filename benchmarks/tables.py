@@ -71,7 +71,8 @@ from typing import Any
 
 import numpy as np
 
-from modex_policies.core.evaluate import (EvalConfig, EvalRunner, TrialSpec, trial_specs,
+from modex_policies.core.evaluate import (EvalConfig, EvalRunner, TrialSpec, checkpoint_sensor,
+                                          sensor_kwargs, trial_specs, with_policy_sensor,
                                           wilson_interval)
 from seqgrasp_env.data.manifest import sha256_file
 from seqgrasp_env.opposition import os_names
@@ -367,7 +368,10 @@ def cached_evaluation(method: str, checkpoint: Path | None, what: str, context: 
 def evaluate_method(method: str, checkpoint: Path | None, cfg: EvalConfig, cache_dir: Path,
                     log=print, name: str = "", title: str = "") -> MethodResult:
     """Every trial of ``cfg`` for one method, from the cache where present (``name`` and
-    ``title`` label a Table 2 variant; by default the method's)."""
+    ``title`` label a Table 2 variant; by default the method's). The envs render clouds with
+    the checkpoint's own cameras (part of the cache key through ``env_kwargs``)."""
+    cfg = with_policy_sensor(cfg, checkpoint_sensor(checkpoint))
+
     def run(factory, todo, on_row):
         EvalRunner(cfg).run_specs(factory, todo, on_trial=on_row, desc=f"{method} {cfg.protocol}")
 
@@ -390,9 +394,11 @@ def evaluate_sequences(method: str, checkpoint: Path | None, seeds, per_seed: in
                             status="not evaluated",
                             error="trained on clouds of the target and held objects only; "
                                   "evaluated in sequential-spawn mode")
+    env_kwargs = {**({} if scene == "sequential" else {"scene": scene}),
+                  **sensor_kwargs(checkpoint_sensor(checkpoint))}  # the policy's own cameras
     context = {**package_context(), "kind": "seq" if scene == "sequential" else f"seq-{scene}",
-               "env_id": "SeqGrasp-Sequence-v0", "hold_steps": DEFAULT_HOLD_STEPS}
-    env_kwargs = {} if scene == "sequential" else {"scene": scene}
+               "env_id": "SeqGrasp-Sequence-v0", "hold_steps": DEFAULT_HOLD_STEPS,
+               "env_kwargs": {k: str(v) for k, v in env_kwargs.items()}}
 
     def run(factory, todo, on_row):
         run_sequence_trials(factory, todo, workers, on_row, env_kwargs=env_kwargs)
@@ -597,6 +603,14 @@ def os_respected_pct(rows: list[dict[str, Any]], stage: int | None) -> float:
     return 100 * float(np.mean([bool(r["os_respected"]) for r in sel])) if sel else float("nan")
 
 
+def result_cameras(r: MethodResult) -> tuple[str, ...]:
+    """The cameras of the clouds a result's policy reads; () for methods that read the
+    simulator or full object clouds instead (the expert, SeqDiffuser)."""
+    if r.method in PRIVILEGED | PRIVILEGED_INPUTS:
+        return ()
+    return checkpoint_sensor(r.checkpoint) or ()
+
+
 def write_table1(out: Path, protocol: str, results: list[MethodResult], stages, seeds,
                  table: str = "table1", paper: dict | None = None) -> None:
     """``OUT/<table>_<protocol>.{md,csv,tex}``: one column per result (Table 1: methods;
@@ -641,6 +655,12 @@ def write_table1(out: Path, protocol: str, results: list[MethodResult], stages, 
     for k in t["keys"]:
         lines.append(f"| {label(k)} | " + " | ".join(
             f"{os_respected_pct(r.rows, k):.1f}" for r in cols if r.status == "ok") + " |")
+    sensors = [f"{r.title}: {' + '.join(result_cameras(r))}" for r in cols
+               if r.status == "ok" and result_cameras(r)]
+    if sensors:
+        lines += ["", "Point-cloud cameras each policy was trained and is evaluated with (a "
+                  "checkpoint from before issue #9's second camera has `depth_front` only): "
+                  + "; ".join(sensors) + "."]
     notes = [f"- {r.title}: {r.status}: {r.error}" for r in cols if r.status != "ok"]
     if notes:
         lines += ["", *notes]
@@ -821,6 +841,7 @@ def _frozen_manifest() -> dict[str, Any]:
 def _result_entry(r: MethodResult) -> dict[str, Any]:
     path = Path(r.checkpoint) if r.checkpoint else None
     return {"name": r.name, "method": r.method, "checkpoint": r.checkpoint,
+            "point_cloud_cameras": list(result_cameras(r)),
             "checkpoint_sha256": sha256_file(path) if path and path.exists() else None,
             "status": r.status, "error": r.error, "wall_s": round(r.wall_s, 1)}
 

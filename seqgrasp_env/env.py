@@ -200,6 +200,11 @@ class SeqGraspEnv(gym.Env):
         return self.physics.model
 
     @property
+    def point_cloud_cameras(self) -> tuple[str, ...]:
+        """The cameras the observation's point cloud fuses (a trained policy records them)."""
+        return tuple(self.sensor.config.cameras)
+
+    @property
     def data(self) -> mujoco.MjData:
         """The MuJoCo data (as ``MujocoEnv.data``); also ``physics.data``."""
         return self.physics.data

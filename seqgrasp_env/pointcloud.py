@@ -36,7 +36,7 @@ class PointCloudConfig:
     """
 
     n_points: int = 512
-    cameras: tuple[str, ...] = ("depth_front",)
+    cameras: tuple[str, ...] = ("depth_front", "depth_side")
     width: int = 240
     height: int = 180
     occlusion: bool = True

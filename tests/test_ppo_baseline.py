@@ -53,6 +53,8 @@ def test_short_run_resumes_and_the_zoo_policy_equals_sb3(tmp_path):
     assert sum(int(r.split(",")[1]) for r in rows) == 64 // 8  # every 8-step episode logged
     policy = load_policy(tmp_path / POLICY_FILE, method="ppo")
     assert isinstance(policy, PPOPolicy)
+    # its training envs' cloud sensor travels with it (here the env default)
+    assert policy.point_cloud_cameras == ("depth_front", "depth_side")
     env = make_training_env(cfg, {"point_cloud": True})
     obs, _ = env.reset(seed=1)
     ours = policy.act(obs)
@@ -138,7 +140,9 @@ def test_checkpoints_follow_the_update_and_a_resume_draws_fresh_starts(tmp_path,
         train(cfg, tmp_path, env_kwargs=kwargs, subprocess=False)
     # The export from the saved state alone equals the run's own export.
     shipped = load_policy(tmp_path / POLICY_FILE, method="ppo").state_dict()
-    again = load_policy(export_from_state(tmp_path), method="ppo").state_dict()
+    again_policy = load_policy(export_from_state(tmp_path), method="ppo")
+    assert again_policy.point_cloud_cameras == ("depth_front", "depth_side")
+    again = again_policy.state_dict()
     assert shipped.keys() == again.keys()
     for k in shipped:
         assert torch.equal(shipped[k], again[k]), k
@@ -151,7 +155,9 @@ def test_checkpoints_follow_the_update_and_a_resume_draws_fresh_starts(tmp_path,
     shutil.copy(zip_path, legacy / "ppo_state.zip")
     shutil.copy(vn_path, legacy / "vecnormalize.pkl")
     shutil.copy(tmp_path / "config.json", legacy / "config.json")
-    old = load_policy(export_from_state(legacy), method="ppo").state_dict()
+    old_policy = load_policy(export_from_state(legacy), method="ppo")
+    assert old_policy.point_cloud_cameras == ("depth_front",)  # such runs had one camera
+    old = old_policy.state_dict()
     for k in shipped:
         assert torch.equal(shipped[k], old[k]), k
     with pytest.raises(FileNotFoundError, match="checkpoint.json missing"):

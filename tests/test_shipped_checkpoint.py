@@ -13,7 +13,11 @@ CKPT = Path(__file__).resolve().parents[1] / "checkpoints" / "modex_bc_cpu.safet
 def test_shipped_policy_acts_in_the_env():
     from modex_policies.core.checkpoint import load_policy
 
+    from seqgrasp_env.pointcloud import PointCloudConfig
+
     policy = load_policy(CKPT)
+    # the headline checkpoint is trained on the env's own (current default) cloud sensor
+    assert policy.point_cloud_cameras == PointCloudConfig().cameras
     env = gym.make("SeqGrasp-v0")
     obs, _ = env.reset(seed=123, options={"opposition": "f3", "object": "sphere_m"})
     a1, a2 = seeded_actions(policy, obs, obs)
@@ -92,23 +96,33 @@ def test_shipped_no_os_conditioning_ablation_ignores_the_opposition():
     env.close()
 
 
-def test_shipped_modex_is_dppo_of_the_shipped_modex_bc_and_acts():
-    """The shipped MoDex: a DPPO fine-tune (60 iterations) of exactly the shipped MoDex-BC file
-    (its init hash), stored in float16; it loads as MoDex, acts deterministically, and its
-    first action differs from MoDex-BC's on the same start and seed (fine-tuning moved it)."""
+def shipped_modex_bc_files() -> list[Path]:
+    """The shipped MoDex-BC checkpoints: the current one and those of earlier manifests that
+    shipped results still name (checkpoints/legacy/)."""
+    return [CKPT, *sorted((CKPT.parent / "legacy").glob("modex_bc_cpu_*.safetensors"))]
+
+
+def test_shipped_modex_is_dppo_of_a_shipped_modex_bc_and_acts():
+    """The shipped MoDex: a DPPO fine-tune (60 iterations) of exactly one of the shipped
+    MoDex-BC files (its init hash), on that file's cloud sensor, stored in float16; it loads as
+    MoDex, acts deterministically, and its first action differs from its MoDex-BC's on the same
+    start and seed (fine-tuning moved it)."""
     from modex_policies.core.checkpoint import checkpoint_metadata, load_policy
     from modex_policies.modex.finetune import file_sha256
 
     path = CKPT.parent / "modex_cpu.safetensors"
     meta = checkpoint_metadata(path)
     assert meta["method"] == "modex" and meta["dppo_iteration"] == "60"
-    assert meta["init_sha256"] == file_sha256(CKPT) and meta["parameter_dtype"] == "float16"
+    inits = [f for f in shipped_modex_bc_files() if file_sha256(f) == meta["init_sha256"]]
+    assert len(inits) == 1 and meta["parameter_dtype"] == "float16"
+    init = load_policy(inits[0], method="modex-bc")
     modex = load_policy(path, method="modex")
+    assert modex.point_cloud_cameras == init.point_cloud_cameras
     assert modex.config.ddim_eta == 0.0  # evaluated with MoDex-BC's deterministic sampler
     env = gym.make("SeqGrasp-v0")
     obs, _ = env.reset(seed=11, options={"opposition": "f2", "object": "cylinder_m"})
     a1, a2 = seeded_actions(modex, obs, obs)
     np.testing.assert_array_equal(a1, a2)
-    (b,) = seeded_actions(load_policy(CKPT), obs)
+    (b,) = seeded_actions(init, obs)
     assert np.isfinite(a1).all() and not np.array_equal(a1, b)
     env.close()

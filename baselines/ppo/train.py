@@ -44,10 +44,11 @@ LOG_FIELDS = ("env_steps", "episodes", "success", "success_stage1", "success_sta
               "os_respected", "return_mean")
 
 
-def export_policy(model, venv, cfg: PPOConfig, path: Path) -> None:
-    """The trained actor as a zoo checkpoint (safetensors + config, method ``ppo``)."""
+def export_policy(model, venv, cfg: PPOConfig, path: Path, cameras: tuple[str, ...]) -> None:
+    """The trained actor as a zoo checkpoint (safetensors + config, method ``ppo``); ``cameras``
+    are those of its training envs' clouds, which its evaluation must use too."""
     from baselines.ppo.policy import PPOPolicy
-    from modex_policies.core.checkpoint import save_policy
+    from modex_policies.core.checkpoint import cameras_metadata, save_policy
 
     # A fresh SB3 policy's initialisation draws from torch's global RNG: keep the training
     # stream independent of how often a checkpoint exports.
@@ -56,7 +57,8 @@ def export_policy(model, venv, cfg: PPOConfig, path: Path) -> None:
     ours.load_sb3_state(model.policy.state_dict())
     rms = venv.obs_rms["qpos"]
     ours.set_normalization(rms.mean, rms.var, venv.clip_obs, venv.epsilon)
-    save_policy(ours, path, method="ppo", extra_metadata={"env_steps": str(model.num_timesteps)})
+    save_policy(ours, path, method="ppo", extra_metadata={"env_steps": str(model.num_timesteps),
+                                                          **cameras_metadata(cameras)})
 
 
 def _make_callback(cfg: PPOConfig, out: Path, venv_ref: dict):
@@ -142,12 +144,14 @@ def save_state(model, venv, cfg: PPOConfig, out: Path) -> None:
     venv.save(vn_path)
     for path in (zip_path, vn_path):
         _fsync(path)
-    meta = {"num_timesteps": steps, "state": zip_path.name, "vecnormalize": vn_path.name}
+    cameras = tuple(venv.get_attr("point_cloud_cameras", indices=[0])[0])  # the training sensor
+    meta = {"num_timesteps": steps, "state": zip_path.name, "vecnormalize": vn_path.name,
+            "point_cloud_cameras": list(cameras)}
     atomic_write_bytes(out / STATE_FILE, (json.dumps(meta) + "\n").encode())
     for path in previous or ():
         if path not in (zip_path, vn_path):
             path.unlink(missing_ok=True)  # the pointer no longer names it
-    export_policy(model, venv, cfg, out / POLICY_FILE)
+    export_policy(model, venv, cfg, out / POLICY_FILE, cameras)
 
 
 def resume_seed(cfg: PPOConfig, num_timesteps: int) -> int:
@@ -179,6 +183,16 @@ def check_resume_config(cfg: PPOConfig, out: Path) -> None:
                          + ", ".join(f"{k}: run {a!r}, now {b!r}" for k, (a, b) in diff.items()))
 
 
+def state_cameras(out: Path) -> tuple[str, ...]:
+    """The cloud cameras the run in OUT trained with (from its state pointer; runs before it
+    recorded them trained on the one-camera sensor)."""
+    from seqgrasp_env.data.episode_files import LEGACY_CAMERAS
+
+    pointer = out / STATE_FILE
+    meta = json.loads(pointer.read_text()) if pointer.exists() else {}
+    return tuple(meta.get("point_cloud_cameras", LEGACY_CAMERAS))
+
+
 def export_from_state(out: Path) -> Path:
     """Write OUT/policy.safetensors again from the run's resumable state (SB3 zip, VecNormalize
     stats, config.json), without envs: after a change of the export format, or to ship a run."""
@@ -195,7 +209,7 @@ def export_from_state(out: Path) -> Path:
     model = PPO.load(zip_path, device="cpu")
     with open(vn_path, "rb") as f:
         vecnorm = pickle.load(f)  # our own file (written by save_state), without its venv
-    export_policy(model, vecnorm, cfg, out / POLICY_FILE)
+    export_policy(model, vecnorm, cfg, out / POLICY_FILE, state_cameras(out))
     return out / POLICY_FILE
 
 

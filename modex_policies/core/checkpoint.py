@@ -225,7 +225,27 @@ def load_policy(path: str | os.PathLike, map_location: str = "cpu", method: str 
     except RuntimeError as e:
         raise CheckpointError(f"{path} does not match its config's network: {e}") from None
     policy.method = spec.name
+    policy.point_cloud_cameras = checkpoint_cameras(meta)
     return policy.to(map_location).eval()
+
+
+def checkpoint_cameras(meta: dict[str, str]) -> tuple[str, ...]:
+    """The cameras of the point clouds the checkpoint's policy was trained on (its metadata
+    ``point_cloud_cameras``, comma-joined); a checkpoint without the key predates it and was
+    trained on the one-camera sensor of manifest ``a858a4d7166e``. Evaluating a policy on
+    another sensor than its own is a distribution shift, so every evaluation env is built with
+    these (:func:`modex_policies.core.evaluate.sensor_kwargs`)."""
+    from seqgrasp_env.data.episode_files import LEGACY_CAMERAS
+
+    text = meta.get("point_cloud_cameras")
+    if text is None:
+        return LEGACY_CAMERAS
+    return tuple(c for c in text.split(",") if c)
+
+
+def cameras_metadata(cameras: tuple[str, ...] | None) -> dict[str, str]:
+    """``save_policy`` metadata naming the policy's cloud cameras (none when unknown)."""
+    return {} if cameras is None else {"point_cloud_cameras": ",".join(cameras)}
 
 
 # ---- training states ------------------------------------------------------------------------

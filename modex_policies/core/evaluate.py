@@ -40,6 +40,7 @@ import random
 import sys
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
+import dataclasses
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -189,6 +190,37 @@ def trial_specs(cfg: EvalConfig) -> list[TrialSpec]:
                     specs.append(TrialSpec(seed, stage, os_, trial, env_seed,
                                            trial_history(cfg.protocol, stage, os_, env_seed)))
     return specs
+
+
+def sensor_kwargs(cameras: tuple[str, ...] | None) -> dict[str, Any]:
+    """Env keyword arguments that render a policy's point clouds with the cameras it was trained
+    on (``policy.point_cloud_cameras``, set by ``load_policy``); ``None`` (no checkpoint, e.g.
+    the expert) keeps the env's default sensor."""
+    if cameras is None:
+        return {}
+    from seqgrasp_env.pointcloud import PointCloudConfig
+
+    return {"point_cloud_config": PointCloudConfig(cameras=tuple(cameras))}
+
+
+def with_policy_sensor(config: "EvalConfig", cameras: tuple[str, ...] | None) -> "EvalConfig":
+    """``config`` with the evaluation envs' cloud sensor set to a policy's own ``cameras``
+    (an explicit ``point_cloud_config`` in ``config.env_kwargs`` takes precedence)."""
+    return dataclasses.replace(config, env_kwargs={**sensor_kwargs(cameras), **config.env_kwargs})
+
+
+def checkpoint_sensor(checkpoint: str | Path | None) -> tuple[str, ...] | None:
+    """The cloud cameras of a checkpoint file's policy, read from its header (``None`` without a
+    checkpoint, or for a file that cannot be read: loading it reports that error)."""
+    from modex_policies.core.checkpoint import (CheckpointError, checkpoint_cameras,
+                                                checkpoint_metadata)
+
+    if checkpoint is None:
+        return None
+    try:
+        return checkpoint_cameras(checkpoint_metadata(checkpoint))
+    except (CheckpointError, OSError):
+        return None
 
 
 def make_seqgrasp_env(stage: int, env_id: str = "SeqGrasp-v0", horizon: int | None = None,
@@ -468,7 +500,8 @@ def write_report(out_dir: str | Path, results: Sequence[dict[str, Any]], metrics
     prov = provenance(cfg)
     (out / "summary.md").write_text(
         f"Protocol `{cfg.protocol}`, start states from the {prov['bank']} bank "
-        f"(sha256 {prov['bank_sha256'][:12]}), manifest `{prov['manifest']}`.\n\n"
+        f"(sha256 {prov['bank_sha256'][:12]}), manifest `{prov['manifest']}`, clouds from "
+        f"{' + '.join(prov['point_cloud_cameras'])}.\n\n"
         + markdown_table(rows, method, len(cfg.seeds)) + note_breakdown(results))
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
     (out / "provenance.json").write_text(json.dumps(prov, indent=2, sort_keys=True) + "\n")
@@ -488,7 +521,15 @@ def provenance(cfg: EvalConfig) -> dict[str, Any]:
             "bank_path": str(bank),
             "bank_sha256": sha256_file(bank) if bank.exists() else "missing",
             "seeds": list(cfg.seeds), "trials_per_os": cfg.trials_per_os,
-            "start_seed": cfg.start_seed}
+            "start_seed": cfg.start_seed, "point_cloud_cameras": list(eval_cameras(cfg))}
+
+
+def eval_cameras(cfg: EvalConfig) -> tuple[str, ...]:
+    """The cameras the evaluation envs render clouds with (the policy's, else the default)."""
+    from seqgrasp_env.pointcloud import PointCloudConfig
+
+    pc = cfg.env_kwargs.get("point_cloud_config") or PointCloudConfig()
+    return tuple(pc.cameras)
 
 
 # ---- runner -------------------------------------------------------------------------------
@@ -813,8 +854,10 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError("give exactly one of --checkpoint PATH or --method NAME")
         if args.checkpoint is not None:
             # fail fast, with the checkpoint's own error message
-            spec = get_method(load_policy(args.checkpoint).method)
+            loaded = load_policy(args.checkpoint)
+            spec = get_method(loaded.method)
             factory = functools.partial(load_policy, args.checkpoint)
+            cfg = with_policy_sensor(cfg, loaded.point_cloud_cameras)
         else:
             spec = get_method(args.method)
             if spec.needs_checkpoint:

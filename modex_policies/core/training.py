@@ -36,11 +36,13 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from modex_policies.core.checkpoint import load_train_state, save_policy, save_train_state
+from modex_policies.core.checkpoint import (cameras_metadata, load_train_state, save_policy,
+                                            save_train_state)
 from modex_policies.core.csvlog import append_row, rewind
 from modex_policies.core.ema import EMA
 from modex_policies.core.registry import get_method
 from modex_policies.core.train_config import TrainConfig
+from seqgrasp_env.data.dataset import dataset_cameras
 from seqgrasp_env.data.episodes import Episode
 
 STATE_FILE = "train_state.pt"
@@ -147,6 +149,10 @@ class BCTrainer:
         self.policy = policy_cls(policy_config)
         self.windows = self.policy.training_windows(episodes)
         self.policy.fit_normalizer(episodes)
+        # The sensor of the training clouds travels with the checkpoint (evaluated on the same).
+        # Methods that train on other records (SeqDiffuser's grasp set) see no env cloud.
+        self.sensor_metadata = cameras_metadata(
+            dataset_cameras(episodes) if isinstance(episodes, list) else None)
         self.ema = EMA(self.policy, train_config.ema_power, train_config.ema_inv_gamma,
                        train_config.ema_max_decay) if train_config.use_ema else None
         self.optimizer = torch.optim.AdamW(self.policy.parameters(), lr=train_config.lr,
@@ -198,7 +204,7 @@ class BCTrainer:
     def save_checkpoint(self) -> None:
         save_train_state(self.state_dict(), self.out_dir / STATE_FILE)
         save_policy(self.export_policy, self.out_dir / POLICY_FILE, method=self.method,
-                    extra_metadata={"train_step": str(self.step)})
+                    extra_metadata={"train_step": str(self.step), **self.sensor_metadata})
 
     def _write_config(self) -> None:
         text = json.dumps({"policy": self.policy_config.to_dict(), "train": self.cfg.to_dict()},

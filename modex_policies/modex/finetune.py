@@ -45,8 +45,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from modex_policies.core.checkpoint import (CheckpointError, load_policy, load_train_state,
-                                            save_policy, save_train_state)
+from modex_policies.core.checkpoint import (CheckpointError, cameras_metadata, load_policy,
+                                            load_train_state, save_policy, save_train_state)
 from modex_policies.core.csvlog import append_row, rewind
 from modex_policies.core.training import capture_rng_state, restore_rng_state
 from modex_policies.modex.dppo import (DPPO_PROFILES, PRIVILEGED_DIM, UNET_PARTS, Critic,
@@ -163,7 +163,10 @@ class DPPOTrainer:
         self.cfg = cfg
         self.show_progress = show_progress
         torch.set_num_threads(cfg.num_threads)
-        self.actor = self._build_actor(load_policy(self.init))
+        init_policy = load_policy(self.init)
+        # rollouts see the clouds MoDex-BC was trained on, and MoDex keeps that sensor
+        self.cameras = init_policy.point_cloud_cameras
+        self.actor = self._build_actor(init_policy)
         self.init_sha256 = file_sha256(self.init)  # once: every checkpoint records it
         if state is not None and state["init_sha256"] != self.init_sha256:
             raise CheckpointError(
@@ -245,7 +248,9 @@ class DPPOTrainer:
         if bank is not None and Path(bank).resolve() == Path(default_eval_bank_path()).resolve():
             raise ValueError("fine-tuning must never start from the evaluation bank "
                              f"({default_eval_bank_path()}); it uses the training bank")
-        kwargs = dict(env_kwargs)
+        from modex_policies.core.evaluate import sensor_kwargs
+
+        kwargs = {**sensor_kwargs(self.cameras), **env_kwargs}
         if self.cfg.reward_without:
             kwargs["reward_config"] = RewardConfig.without(*self.cfg.reward_without)
         return SeqGraspVectorEnv(num_envs=self.cfg.n_envs,
@@ -297,7 +302,8 @@ class DPPOTrainer:
         save_train_state(self.state_dict(), self.out_dir / STATE_FILE)
         save_policy(self.actor, self.out_dir / POLICY_FILE, method="modex",
                     extra_metadata={"dppo_iteration": str(self.iteration),
-                                    "init_sha256": self.init_sha256})
+                                    "init_sha256": self.init_sha256,
+                                    **cameras_metadata(self.cameras)})
 
     # ---- rollout ----------------------------------------------------------------------------
 
@@ -574,7 +580,8 @@ class DPPOTrainer:
                     self.save_checkpoint()
                 if self.cfg.snapshot_every and self.iteration % self.cfg.snapshot_every == 0:
                     save_policy(self.actor, self.out_dir / f"policy_itr{self.iteration}.safetensors",
-                                method="modex", extra_metadata={"dppo_iteration": str(self.iteration)})
+                                method="modex", extra_metadata={"dppo_iteration": str(self.iteration),
+                                                                **cameras_metadata(self.cameras)})
         finally:
             bar.close()
             writer.close()

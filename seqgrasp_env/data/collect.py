@@ -82,7 +82,9 @@ def record_expert_episode(env, seed: int, options: dict) -> dict:
             "states": [state()], "planner_error": "",
             # what the arm's ctrl in mj_state means (pose target with the in-model OSC, torques
             # with the Python one): a replay must use the same actuation
-            "arm_actuation": base.physics.arm_actuation}
+            "arm_actuation": base.physics.arm_actuation,
+            # which sensor rendered the clouds: a policy must be evaluated with the same one
+            "point_cloud_cameras": base.sensor.config.cameras}
     try:
         plan, start = plan_for_env(env)
     except ValueError as exc:  # no grasp exists, e.g. both clamp fingers already busy

@@ -24,6 +24,7 @@ def load_episode_file(path: str | Path) -> Episode:
     obs = {k: data[f"obs_{k}"] for k in ("opposition", "history", "qpos", "point_cloud")}
     meta = {"object": str(data["object"]), "stage": int(data["stage"]),
             "os_sequence": ef.episode_sequence(data),
+            "point_cloud_cameras": ef.episode_cameras(data),
             "seed": int(data["seed"]), "success": bool(data["success"]), "file": str(path)}
     infos = {k: v for k, v in data.items() if k.startswith("reward_")}
     return Episode(observations=obs, actions=data["actions"], rewards=data["rewards"],
@@ -46,14 +47,31 @@ def load_episodes(root: str | Path, stages=(1, 2, 3), successful_only: bool = Tr
     return episodes
 
 
+def dataset_cameras(episodes: list[Episode]) -> tuple[str, ...] | None:
+    """The cameras every episode's clouds were rendered with (a policy trained on them must be
+    evaluated with the same sensor); ``None`` when no episode says (synthetic data).
+
+    Raises:
+        ValueError: episodes rendered with different cameras (a mixed dataset).
+    """
+    found = {tuple(e.metadata["point_cloud_cameras"]) for e in episodes
+             if e.metadata.get("point_cloud_cameras") is not None}
+    if len(found) > 1:
+        raise ValueError(f"the dataset mixes point clouds of different cameras {sorted(found)}: "
+                         "re-collect (or re-render) it with one sensor")
+    return found.pop() if found else None
+
+
 # ---------------------------------------------------------------------------------- Minari
 #: Sidecar written next to every exported Minari dataset: names this format and its version,
 #: so that a foreign or outdated dataset is refused with a clear message.
 SIDECAR = "seqgrasp_format.json"
 #: 2: infos hold reward contributions ``reward_<part>`` and ``reward_raw_<term>`` (1: raw terms
-#: as ``reward_<term>``, still read; :func:`episode_files.upgrade_reward_keys`).
-MINARI_FORMAT = 2
-MINARI_READ_FORMATS = (1, 2)
+#: as ``reward_<term>``, still read; :func:`episode_files.upgrade_reward_keys`). 3: every
+#: episode's options name the cameras of its clouds (``point_cloud_cameras``; before: the one
+#: camera of ``episode_files.LEGACY_CAMERAS``).
+MINARI_FORMAT = 3
+MINARI_READ_FORMATS = (1, 2, 3)
 
 
 def minari_dataset_id(stage: int) -> str:
@@ -73,7 +91,8 @@ def _episode_buffer(path: Path, index: int):
                "object": str(data["object"]), "history": str(data["history"]),
                "success": bool(data["success"]), "source_file": path.name,
                # version-1 files predate the in-model OSC: their arm ctrl holds motor torques
-               "arm_actuation": str(data.get("arm_actuation", "motor"))}
+               "arm_actuation": str(data.get("arm_actuation", "motor")),
+               "point_cloud_cameras": ",".join(ef.episode_cameras(data))}
     # h5py stores no numpy unicode arrays: string fields go in as Python lists of str.
     init = ef.state_dict(data, "init_")
     if init:
@@ -191,11 +210,14 @@ def load_minari_episodes(stage: int, minari_root: str | Path) -> list[Episode]:
     for ep, md in zip(ds.iterate_episodes(), meta):
         opts = md.get("options", {})
         hist = ef.parse_sequence(opts.get("history", ""))
+        cams = opts.get("point_cloud_cameras")
+        cams = ef.LEGACY_CAMERAS if cams is None else tuple(c for c in str(cams).split(",") if c)
         episodes.append(Episode(
             observations={k: np.asarray(v) for k, v in ep.observations.items()},
             actions=np.asarray(ep.actions, np.float32), rewards=np.asarray(ep.rewards, np.float32),
             metadata={"object": opts.get("object"), "stage": int(opts.get("stage", stage)),
                       "os_sequence": hist + [opts.get("opposition")], "seed": md.get("seed"),
+                      "point_cloud_cameras": cams,
                       "success": bool(opts.get("success", True))},
             infos=ef.upgrade_reward_keys({k: np.asarray(v) for k, v in ep.infos.items()},
                                          version),

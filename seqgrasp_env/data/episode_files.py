@@ -3,11 +3,11 @@
 A collection folder ``<root>`` holds one folder per stage, ``<root>/stage<i>/``, and in it one
 file ``<job id>.npz`` per finished job (successful or not), written atomically (temporary file +
 rename, :func:`seqgrasp_env.npzio.atomic_savez`) so a killed run never leaves half a file.
-Format version 2 (``EPISODE_FORMAT``), compressed ``.npz``, no pickles:
+Format version 3 (``EPISODE_FORMAT``), compressed ``.npz``, no pickles:
 
 | key                 | shape / dtype     | meaning                                             |
 |---------------------|-------------------|-----------------------------------------------------|
-| format              | () int            | 2                                                   |
+| format              | () int            | 3                                                   |
 | stage               | () int            | the stage of the episode                            |
 | object              | () str            | catalogue name of the object grasped                |
 | opposition          | () str            | the OS of this grasp                                |
@@ -18,6 +18,8 @@ Format version 2 (``EPISODE_FORMAT``), compressed ``.npz``, no pickles:
 | mj_state            | (T+1, S) float64  | MuJoCo ``mjSTATE_INTEGRATION`` state of every step  |
 | arm_actuation       | () str            | ``SceneConfig.arm_actuation`` of the env (the arm's |
 |                     |                   | ctrl in mj_state: plugin target or motor torques)   |
+| point_cloud_cameras | () str            | the cameras ``obs_point_cloud`` fuses, comma-joined |
+|                     |                   | ("depth_front,depth_side"; "" without a cloud)      |
 | is_success          | (T+1,) bool       | per step                                            |
 | held                | (T+1, 2) bool     | per step, earlier objects still held                |
 | obs_opposition      | (T+1, 4) float32  | observations                                        |
@@ -34,6 +36,8 @@ Format version 2 (``EPISODE_FORMAT``), compressed ``.npz``, no pickles:
 ``init_*``/``final_*`` are a :meth:`StageState.to_dict` with a prefix (``history``/``objects``
 as unicode arrays). This module is the only reader and writer of these files.
 
+Version 2 files predate ``point_cloud_cameras``: their clouds are the one-camera sensor of
+manifest ``a858a4d7166e`` (``LEGACY_CAMERAS``), which :func:`episode_cameras` returns for them.
 Version 1 (collected before the env reported reward contributions) stored each term's own value
 as ``reward_<term>`` and no ``reward_clip``; :func:`read_episode` still reads it and renames
 those arrays ``reward_raw_<term>`` (a version-1 file has no ``reward_<part>`` contributions).
@@ -51,9 +55,11 @@ from seqgrasp_env.rewards import PARTS, TERMS
 from seqgrasp_env.spaces import ACTION_DIM, MAX_STAGES
 from seqgrasp_env.state import StageState
 
-EPISODE_FORMAT = 2
-#: Versions this module reads (see the module docstring for version 1).
-READ_FORMATS = (1, 2)
+EPISODE_FORMAT = 3
+#: Versions this module reads (see the module docstring for versions 1 and 2).
+READ_FORMATS = (1, 2, 3)
+#: The cloud sensor of every file before version 3 (one camera, manifest a858a4d7166e).
+LEGACY_CAMERAS = ("depth_front",)
 _V1_REWARD_KEYS = frozenset(f"reward_{t}" for t in TERMS)
 KIND = "SeqGrasp episode file"
 #: Keys every episode file holds (a file lacking one is refused as foreign).
@@ -154,6 +160,7 @@ def episode_arrays(stage: int, obj: str, opposition: str, seed: int, traj: dict,
         seed=np.array(seed), success=np.array(success),
         planner_error=np.array(traj["planner_error"]), mj_state=np.array(traj["states"]),
         arm_actuation=np.array(traj["arm_actuation"]),
+        point_cloud_cameras=np.array(",".join(traj["point_cloud_cameras"])),
         is_success=np.array([i["is_success"] for i in infos]), held=held,
         obs_opposition=_stack(traj["observations"], "opposition"),
         obs_history=_stack(traj["observations"], "history"),
@@ -167,6 +174,15 @@ def episode_arrays(stage: int, obj: str, opposition: str, seed: int, traj: dict,
     if init is not None:
         arrays.update(state_arrays("init_", init))
     return arrays
+
+
+def episode_cameras(data: dict) -> tuple[str, ...]:
+    """The cameras an episode's ``obs_point_cloud`` was rendered with (``LEGACY_CAMERAS`` for
+    files before version 3, which did not record them)."""
+    if "point_cloud_cameras" not in data:
+        return LEGACY_CAMERAS
+    text = str(data["point_cloud_cameras"])
+    return tuple(text.split(",")) if text else ()
 
 
 def write_episode(root: str | Path, stage: int, name: str, arrays: dict) -> Path:
