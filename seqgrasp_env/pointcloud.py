@@ -140,6 +140,11 @@ class PointCloudSensor:
         self.config = config
         self.cameras = [DepthCamera(model, c, config.width, config.height, config.occlusion,
                                     config.max_depth) for c in config.cameras]
+        #: (M,) index into ``cameras`` of the camera that saw each point of the last observed
+        #: cloud (-1 where the cloud is zero-filled): a perturbation that depends on the ray
+        #: (depth noise, extrinsics) needs each point's own camera.
+        self.last_point_cameras = np.full(config.n_points, -1, dtype=np.int64)
+        self._hit_cameras = np.zeros(0, dtype=np.int64)
 
     def raw_points(self, model, data, object_geoms: np.ndarray, centres: np.ndarray,
                    radii: np.ndarray, with_geoms: bool = False):
@@ -147,6 +152,8 @@ class PointCloudSensor:
         geom id of each)."""
         hits = [cam.cast(model, data, centres, radii, object_geoms, with_geoms)
                 for cam in self.cameras]
+        self._hit_cameras = np.repeat(np.arange(len(hits)),
+                                      [len(h[0] if with_geoms else h) for h in hits])
         if not with_geoms:
             return np.concatenate(hits, axis=0)
         return (np.concatenate([q for q, _ in hits], axis=0),
@@ -168,12 +175,14 @@ class PointCloudSensor:
         n = pts.shape[0]
         if n == 0:
             cloud, mask, idx = np.zeros((m, 3), dtype=np.float32), np.zeros(m, np.float32), None
+            self.last_point_cameras = np.full(m, -1, dtype=np.int64)
         else:
             if n >= m:
                 idx = rng.choice(n, size=m, replace=False)
             else:
                 idx = np.concatenate([np.arange(n), rng.integers(0, n, size=m - n)])
             cloud = pts[idx]
+            self.last_point_cameras = self._hit_cameras[idx]
             if self.config.noise_std > 0:
                 cloud = cloud + rng.normal(0.0, self.config.noise_std, size=cloud.shape)
             cloud = cloud.astype(np.float32)

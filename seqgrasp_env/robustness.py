@@ -3,16 +3,18 @@
 The paper's case for RL fine-tuning is robustness and sim-to-real; this env measures it. Per
 episode (drawn from the reset seed, so every method meets the same perturbations):
 
-- **camera extrinsics**: the cloud is reported through a camera pose that is off by a rotation
-  of up to ``extrinsic_rot_deg`` about a random axis through the camera and a translation of
-  up to ``extrinsic_trans`` (m): a rigid error of the whole cloud, as a mis-calibrated camera gives;
+- **camera extrinsics**: each camera's points are reported through a camera pose that is off by
+  a rotation of up to ``extrinsic_rot_deg`` about a random axis through that camera and a
+  translation of up to ``extrinsic_trans`` (m), drawn per camera: a rigid error of what each
+  camera sees, as mis-calibrated cameras give (two fused cameras then disagree);
 - **object mass and friction**: every object in the scene (target and held) gets its mass (and
   inertia) and sliding friction scaled by factors uniform in ``1 +- mass_range`` /
   ``1 +- friction_range``;
 
 and per step:
 
-- **depth noise**: every point moves along its camera ray by N(0, ``depth_noise_std``) (m);
+- **depth noise**: every point moves along the ray of the camera that saw it by
+  N(0, ``depth_noise_std``) (m);
 - **dropout**: each point is lost with probability ``dropout``; lost points are replaced by
   copies of kept ones, so the cloud keeps exactly M points like the sensor's own output;
 - **action latency**: the action applied at step t is the one given at step t - ``latency``
@@ -79,8 +81,8 @@ class RobustnessWrapper(gym.Wrapper):
         self._step_rng = np.random.default_rng()
         self._pending: list[np.ndarray] = []
         self._saved: dict[str, np.ndarray] | None = None
-        self._cam_rot = np.eye(3)
-        self._cam_shift = np.zeros(3)
+        self._cam_rot = [np.eye(3)]  # per camera of the cloud
+        self._cam_shift = [np.zeros(3)]
 
     # ------------------------------------------------------------------ physics
     def _restore_physics(self) -> None:
@@ -121,27 +123,31 @@ class RobustnessWrapper(gym.Wrapper):
     # ------------------------------------------------------------------ cloud
     def _draw_extrinsics(self) -> None:
         cfg = self.config
-        axis = self._rng.normal(size=3)
-        angle = np.deg2rad(self._rng.uniform(-cfg.extrinsic_rot_deg, cfg.extrinsic_rot_deg))
-        self._cam_rot = _rotation(axis, angle) if cfg.extrinsic_rot_deg else np.eye(3)
-        direction = self._rng.normal(size=3)
-        self._cam_shift = (direction / np.linalg.norm(direction)
-                           * self._rng.uniform(0, cfg.extrinsic_trans))
+        self._cam_rot, self._cam_shift = [], []
+        for _ in self.env.unwrapped.sensor.cameras:  # in camera order: one camera draws as before
+            axis = self._rng.normal(size=3)
+            angle = np.deg2rad(self._rng.uniform(-cfg.extrinsic_rot_deg, cfg.extrinsic_rot_deg))
+            self._cam_rot.append(_rotation(axis, angle) if cfg.extrinsic_rot_deg else np.eye(3))
+            direction = self._rng.normal(size=3)
+            self._cam_shift.append(direction / np.linalg.norm(direction)
+                                   * self._rng.uniform(0, cfg.extrinsic_trans))
 
-    def _camera_position(self) -> np.ndarray:
+    def _camera_positions(self) -> np.ndarray:
+        """(K, 3) world positions of the cloud's cameras."""
         base = self.env.unwrapped
-        cam = base.sensor.cameras[0].cam_id  # the cloud's first camera
-        return base.data.cam_xpos[cam].copy()
+        return np.array([base.data.cam_xpos[c.cam_id] for c in base.sensor.cameras])
 
     def perturb_cloud(self, cloud: np.ndarray) -> np.ndarray:
-        """(M, 3) world-frame cloud -> the perturbed cloud (same shape, float32)."""
+        """(M, 3) world-frame cloud (the sensor's last observation) -> the perturbed cloud
+        (same shape, float32)."""
         cfg = self.config
         if not np.any(cloud):
             return cloud
         pts = cloud.astype(np.float64)
-        cam = self._camera_position()
+        which = np.maximum(self.env.unwrapped.sensor.last_point_cameras, 0).copy()  # (M,)
+        positions = self._camera_positions()
         if cfg.depth_noise_std:
-            ray = pts - cam
+            ray = pts - positions[which]
             ray /= np.maximum(np.linalg.norm(ray, axis=1, keepdims=True), 1e-9)
             pts = pts + ray * self._step_rng.normal(0, cfg.depth_noise_std, (len(pts), 1))
         if cfg.dropout:
@@ -149,8 +155,11 @@ class RobustnessWrapper(gym.Wrapper):
             if keep.any() and not keep.all():
                 kept = np.flatnonzero(keep)
                 lost = np.flatnonzero(~keep)
-                pts[lost] = pts[self._step_rng.choice(kept, size=len(lost))]
-        pts = (pts - cam) @ self._cam_rot.T + cam + self._cam_shift
+                source = self._step_rng.choice(kept, size=len(lost))
+                pts[lost], which[lost] = pts[source], which[source]
+        for k, (rot, shift) in enumerate(zip(self._cam_rot, self._cam_shift)):
+            sel = which == k
+            pts[sel] = (pts[sel] - positions[k]) @ rot.T + positions[k] + shift
         return pts.astype(np.float32)
 
     def _observation(self, obs: dict) -> dict:

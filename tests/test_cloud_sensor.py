@@ -156,3 +156,15 @@ def test_dppo_rolls_out_with_and_keeps_the_init_policys_sensor(tmp_path):
     finally:
         tr.close()
     assert load_policy(tmp_path / "run" / "policy.safetensors").point_cloud_cameras == ("depth_side",)
+
+
+def test_tables_name_each_policys_cameras(tmp_path):
+    from benchmarks.tables import MethodResult, result_cameras
+
+    legacy = _trained_checkpoint(tmp_path / "legacy", None)
+    two = _trained_checkpoint(tmp_path / "two", TWO)
+    assert result_cameras(MethodResult("modex-bc", "MoDex-BC", str(legacy))) == ("depth_front",)
+    assert result_cameras(MethodResult("modex-bc", "MoDex-BC", str(two))) == TWO
+    # the expert reads the simulator, SeqDiffuser full object clouds: no sensor to name
+    assert result_cameras(MethodResult("expert", "Expert", None)) == ()
+    assert result_cameras(MethodResult("seqdiffuser", "SeqDiffuser", str(two))) == ()

@@ -78,3 +78,31 @@ def test_latency_applies_the_previous_action_and_bad_actions_raise_at_once():
         lagged.step(np.full(22, np.nan, np.float32))
     with pytest.raises(ValueError, match="dropout"):
         RobustnessConfig(dropout=1.5)
+
+
+def test_each_point_is_perturbed_through_its_own_camera():
+    """The cloud fuses two cameras: depth noise moves every point along the ray of the camera
+    that saw it (the sensor records which), and each camera gets its own extrinsic error."""
+    noise_only = RobustnessConfig(depth_noise_std=0.002, dropout=0, extrinsic_trans=0,
+                                  extrinsic_rot_deg=0, mass_range=0, friction_range=0, latency=0)
+    env = RobustnessWrapper(SeqGraspEnv(), noise_only)
+    obs, _ = env.reset(seed=4, options=OPTS)
+    nominal, _ = SeqGraspEnv().reset(seed=4, options=OPTS)
+    base = env.unwrapped
+    which = base.sensor.last_point_cameras
+    assert set(np.unique(which)) == {0, 1}  # both cameras see the box at the start
+    cams = np.array([base.data.cam_xpos[c.cam_id] for c in base.sensor.cameras])
+    moved = obs["point_cloud"].astype(np.float64) - nominal["point_cloud"]
+    ray = nominal["point_cloud"] - cams[which]
+    cos = np.abs((moved * ray).sum(1)) / (np.linalg.norm(moved, axis=1) * np.linalg.norm(ray, axis=1))
+    assert np.all(cos > 0.999)  # along its own camera's ray (the other camera's is ~90 deg off)
+    # extrinsics only: the two cameras' points move by different rigid errors
+    extr = RobustnessConfig(depth_noise_std=0, dropout=0, extrinsic_trans=0.02, extrinsic_rot_deg=0,
+                            mass_range=0, friction_range=0, latency=0)
+    env = RobustnessWrapper(SeqGraspEnv(), extr)
+    obs, _ = env.reset(seed=4, options=OPTS)
+    shift = obs["point_cloud"].astype(np.float64) - nominal["point_cloud"]
+    s0, s1 = shift[which == 0], shift[which == 1]
+    np.testing.assert_allclose(s0, s0[:1].repeat(len(s0), 0), atol=1e-6)  # rigid per camera
+    np.testing.assert_allclose(s1, s1[:1].repeat(len(s1), 0), atol=1e-6)
+    assert np.linalg.norm(s0[0] - s1[0]) > 1e-4
