@@ -77,7 +77,6 @@ def test_episode_files_and_loader_name_the_cameras(tmp_path):
 
 
 def _trained_checkpoint(tmp_path, cameras):
-    from modex_policies.core.train_config import TrainConfig
     from modex_policies.core.training import BCTrainer
     from modex_policies.modex.config import get_profile
 
