@@ -135,18 +135,12 @@ def test_minari_export_keeps_the_cameras(tmp_path):
 
 
 def test_dppo_rolls_out_with_and_keeps_the_init_policys_sensor(tmp_path):
-    from modex_policies.modex.config import get_profile
+    from conftest import save_tiny_modex_bc
     from modex_policies.modex.dppo import get_dppo_profile
     from modex_policies.modex.finetune import DPPOTrainer
-    from modex_policies.modex.policy import ModexPolicy
 
-    torch.manual_seed(0)
-    cfg = get_profile("test").policy.replace(horizon=8, n_action_steps=4, num_inference_steps=5,
-                                             num_train_timesteps=20)
-    policy = ModexPolicy(cfg)
-    policy.fit_normalizer(synthetic_episodes(n_episodes=2, length=10, n_points=16))
-    init = tmp_path / "bc.safetensors"
-    save_policy(policy, init, method="modex-bc", extra_metadata={"point_cloud_cameras": "depth_side"})
+    init = save_tiny_modex_bc(tmp_path / "bc.safetensors",
+                              extra_metadata={"point_cloud_cameras": "depth_side"})
     tr = DPPOTrainer(get_dppo_profile("test"), init, tmp_path / "run", show_progress=False,
                      env_kwargs={"point_cloud": False})
     try:

@@ -16,16 +16,15 @@ import torch
 
 from modex_policies.core.checkpoint import load_policy, load_train_state, save_policy
 from modex_policies.core.evaluate import EvalConfig, trial_specs
-from modex_policies.modex.config import get_profile
 from modex_policies.modex.dppo import (FINETUNE_SEED_BASE, DPPOConfig, RunningRewardScaler,
                                        clip_coefficient, denoising_discount, episode_specs,
                                        gae_advantages, get_dppo_profile, ppo_policy_loss,
                                        step_log_prob)
 from modex_policies.modex.finetune import STATE_FILE, DPPOTrainer, main
-from modex_policies.modex.policy import ModexPolicy
 from modex_policies.modex.scheduler import DiffusionSchedule, ddim_step_gaussian_batched
-from seqgrasp_env.data.episodes import synthetic_episodes
 from seqgrasp_env.protocol import feasible_histories
+
+from conftest import save_tiny_modex_bc
 
 torch.set_num_threads(1)
 ROOT = Path(__file__).resolve().parents[1]
@@ -34,14 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="module")
 def init_ckpt(tmp_path_factory):
     """A tiny MoDex-BC checkpoint (test profile, 5 DDIM steps, Tp 8, Ta 4)."""
-    torch.manual_seed(0)
-    cfg = get_profile("test").policy.replace(horizon=8, n_action_steps=4, num_inference_steps=5,
-                                             num_train_timesteps=20)
-    policy = ModexPolicy(cfg)
-    policy.fit_normalizer(synthetic_episodes(n_episodes=2, length=10, n_points=16))
-    path = tmp_path_factory.mktemp("init") / "bc.safetensors"
-    save_policy(policy, path, method="modex-bc")
-    return path
+    return save_tiny_modex_bc(tmp_path_factory.mktemp("init") / "bc.safetensors")
 
 
 def tiny_cfg(**changes):
