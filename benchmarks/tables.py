@@ -655,8 +655,8 @@ def write_table1(out: Path, protocol: str, results: list[MethodResult], stages, 
     for k in t["keys"]:
         lines.append(f"| {label(k)} | " + " | ".join(
             f"{os_respected_pct(r.rows, k):.1f}" for r in cols if r.status == "ok") + " |")
-    sensors = [f"{r.title}: {' + '.join(result_cameras(r))}" for r in cols
-               if r.status == "ok" and result_cameras(r)]
+    cams = {r.name: result_cameras(r) for r in cols if r.status == "ok"}
+    sensors = [f"{r.title}: {' + '.join(cams[r.name])}" for r in cols if cams.get(r.name)]
     if sensors:
         lines += ["", "Point-cloud cameras each policy was trained and is evaluated with (a "
                   "checkpoint from before issue #9's second camera has `depth_front` only): "
