@@ -235,17 +235,16 @@ def checkpoint_cameras(meta: dict[str, str]) -> tuple[str, ...]:
     trained on the one-camera sensor of manifest ``a858a4d7166e``. Evaluating a policy on
     another sensor than its own is a distribution shift, so every evaluation env is built with
     these (:func:`modex_policies.core.evaluate.sensor_kwargs`)."""
-    from seqgrasp_env.data.episode_files import LEGACY_CAMERAS
+    from seqgrasp_env.data.episode_files import parse_cameras
 
-    text = meta.get("point_cloud_cameras")
-    if text is None:
-        return LEGACY_CAMERAS
-    return tuple(c for c in text.split(",") if c)
+    return parse_cameras(meta.get("point_cloud_cameras"))
 
 
 def cameras_metadata(cameras: tuple[str, ...] | None) -> dict[str, str]:
     """``save_policy`` metadata naming the policy's cloud cameras (none when unknown)."""
-    return {} if cameras is None else {"point_cloud_cameras": ",".join(cameras)}
+    from seqgrasp_env.data.episode_files import format_cameras
+
+    return {} if cameras is None else {"point_cloud_cameras": format_cameras(cameras)}
 
 
 # ---- training states ------------------------------------------------------------------------

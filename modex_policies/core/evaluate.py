@@ -40,8 +40,7 @@ import random
 import sys
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-import dataclasses
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -206,7 +205,7 @@ def sensor_kwargs(cameras: tuple[str, ...] | None) -> dict[str, Any]:
 def with_policy_sensor(config: "EvalConfig", cameras: tuple[str, ...] | None) -> "EvalConfig":
     """``config`` with the evaluation envs' cloud sensor set to a policy's own ``cameras``
     (an explicit ``point_cloud_config`` in ``config.env_kwargs`` takes precedence)."""
-    return dataclasses.replace(config, env_kwargs={**sensor_kwargs(cameras), **config.env_kwargs})
+    return replace(config, env_kwargs={**sensor_kwargs(cameras), **config.env_kwargs})
 
 
 def checkpoint_sensor(checkpoint: str | Path | None) -> tuple[str, ...] | None:

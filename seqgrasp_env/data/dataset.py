@@ -92,7 +92,7 @@ def _episode_buffer(path: Path, index: int):
                "success": bool(data["success"]), "source_file": path.name,
                # version-1 files predate the in-model OSC: their arm ctrl holds motor torques
                "arm_actuation": str(data.get("arm_actuation", "motor")),
-               "point_cloud_cameras": ",".join(ef.episode_cameras(data))}
+               "point_cloud_cameras": ef.format_cameras(ef.episode_cameras(data))}
     # h5py stores no numpy unicode arrays: string fields go in as Python lists of str.
     init = ef.state_dict(data, "init_")
     if init:
@@ -210,14 +210,12 @@ def load_minari_episodes(stage: int, minari_root: str | Path) -> list[Episode]:
     for ep, md in zip(ds.iterate_episodes(), meta):
         opts = md.get("options", {})
         hist = ef.parse_sequence(opts.get("history", ""))
-        cams = opts.get("point_cloud_cameras")
-        cams = ef.LEGACY_CAMERAS if cams is None else tuple(c for c in str(cams).split(",") if c)
         episodes.append(Episode(
             observations={k: np.asarray(v) for k, v in ep.observations.items()},
             actions=np.asarray(ep.actions, np.float32), rewards=np.asarray(ep.rewards, np.float32),
             metadata={"object": opts.get("object"), "stage": int(opts.get("stage", stage)),
                       "os_sequence": hist + [opts.get("opposition")], "seed": md.get("seed"),
-                      "point_cloud_cameras": cams,
+                      "point_cloud_cameras": ef.parse_cameras(opts.get("point_cloud_cameras")),
                       "success": bool(opts.get("success", True))},
             infos=ef.upgrade_reward_keys({k: np.asarray(v) for k, v in ep.infos.items()},
                                          version),

@@ -160,7 +160,7 @@ def episode_arrays(stage: int, obj: str, opposition: str, seed: int, traj: dict,
         seed=np.array(seed), success=np.array(success),
         planner_error=np.array(traj["planner_error"]), mj_state=np.array(traj["states"]),
         arm_actuation=np.array(traj["arm_actuation"]),
-        point_cloud_cameras=np.array(",".join(traj["point_cloud_cameras"])),
+        point_cloud_cameras=np.array(format_cameras(traj["point_cloud_cameras"])),
         is_success=np.array([i["is_success"] for i in infos]), held=held,
         obs_opposition=_stack(traj["observations"], "opposition"),
         obs_history=_stack(traj["observations"], "history"),
@@ -176,13 +176,24 @@ def episode_arrays(stage: int, obj: str, opposition: str, seed: int, traj: dict,
     return arrays
 
 
+def format_cameras(cameras) -> str:
+    """Camera names as stored in episode files, Minari options and checkpoint metadata:
+    comma-joined ("depth_front,depth_side"; "" for none)."""
+    return ",".join(cameras)
+
+
+def parse_cameras(text) -> tuple[str, ...]:
+    """Inverse of :func:`format_cameras`; ``None`` (a record from before the cameras were
+    stored) is the one-camera sensor of manifest a858a4d7166e, ``LEGACY_CAMERAS``."""
+    if text is None:
+        return LEGACY_CAMERAS
+    return tuple(c for c in str(text).split(",") if c)
+
+
 def episode_cameras(data: dict) -> tuple[str, ...]:
     """The cameras an episode's ``obs_point_cloud`` was rendered with (``LEGACY_CAMERAS`` for
     files before version 3, which did not record them)."""
-    if "point_cloud_cameras" not in data:
-        return LEGACY_CAMERAS
-    text = str(data["point_cloud_cameras"])
-    return tuple(text.split(",")) if text else ()
+    return parse_cameras(data.get("point_cloud_cameras"))
 
 
 def write_episode(root: str | Path, stage: int, name: str, arrays: dict) -> Path:
