@@ -229,13 +229,15 @@ def row_code_digest(root: Path = REPO, parts: tuple[str, ...] = ROW_CODE) -> str
 
 def package_context() -> dict[str, Any]:
     """What every cached row depends on: the cache format, the manifest (env defaults, data,
-    banks), the package version and the digest of the code that produces rows."""
-    from seqgrasp_env.data.manifest import manifest_id
+    banks), the package version, the digest of the code that produces rows and the software
+    stack (a row computed with another MuJoCo, NumPy, torch or CPU may differ trial by trial)."""
+    from seqgrasp_env.data.manifest import manifest_id, software_stack
 
     import seqgrasp_env
 
     return {"cache_format": CACHE_FORMAT, "manifest": manifest_id(),
-            "seqgrasp_version": seqgrasp_env.__version__, "row_code": row_code_digest()}
+            "seqgrasp_version": seqgrasp_env.__version__, "row_code": row_code_digest(),
+            "software": software_stack()}
 
 
 def run_context(cfg: EvalConfig) -> dict[str, Any]:

@@ -11,6 +11,8 @@ from seqgrasp_env.data.manifest import (
     load_manifest,
     manifest_id,
     manifest_path,
+    software_stack,
+    stack_notes,
 )
 
 
@@ -54,3 +56,27 @@ def test_bad_manifest_files_are_refused(tmp_path):
     bad.write_text(json.dumps({"version": 99}))
     with pytest.raises(ValueError, match="version 99"):
         load_manifest(bad)
+
+
+def test_software_stack_names_the_running_versions():
+    import mujoco
+    import numpy as np
+
+    stack = software_stack()
+    assert stack["mujoco"] == mujoco.__version__
+    assert stack["numpy"] == np.__version__
+    assert stack["cpu"] and stack["python"].count(".") == 2
+
+
+def test_a_different_collection_stack_is_a_note_not_a_difference(tmp_path):
+    # Another MuJoCo changes single trials, not the frozen env or data: --check names it as a
+    # note and still matches.
+    manifest = json.loads(manifest_path().read_text())
+    manifest["dataset"]["frozen_on"] = {**software_stack(), "mujoco": "0.0.1"}
+    notes = stack_notes(manifest)
+    assert len(notes) == 1 and "mujoco 0.0.1" in notes[0]
+    manifest["dataset"]["frozen_on"] = software_stack()
+    assert stack_notes(manifest) == []
+    path = tmp_path / "manifest.json"
+    path.write_text(json.dumps(manifest))
+    assert check_manifest(path=path) == check_manifest()

@@ -100,6 +100,8 @@ def test_runner_reports_per_stage_success_and_invalid_trials(tmp_path, workers):
     assert "Protocol `feasible`, start states from the evaluation bank" in md
     prov = json.loads((tmp_path / "provenance.json").read_text())
     assert prov["bank"] == "evaluation" and len(prov["bank_sha256"]) == 64
+    import mujoco  # the stack that computed it: trials can differ across MuJoCo versions
+    assert prov["software"]["mujoco"] == mujoco.__version__
     assert (tmp_path / "episodes.csv").read_text().count("\n") == 1 + 2 * 3 * 4 * 4
 
 

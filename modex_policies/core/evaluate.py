@@ -509,7 +509,7 @@ def write_report(out_dir: str | Path, results: Sequence[dict[str, Any]], metrics
 def provenance(cfg: EvalConfig) -> dict[str, Any]:
     """What a result was produced on: the manifest id, the protocol and the start-state bank."""
     from seqgrasp_env.bank import default_bank_path, default_eval_bank_path
-    from seqgrasp_env.data.manifest import manifest_id, sha256_file
+    from seqgrasp_env.data.manifest import manifest_id, sha256_file, software_stack
 
     # Named from the bank the envs really get (env_kwargs may override cfg.bank).
     bank = Path(cfg.make_kwargs().get("init_state_bank") or default_bank_path())
@@ -520,7 +520,9 @@ def provenance(cfg: EvalConfig) -> dict[str, Any]:
             "bank_path": str(bank),
             "bank_sha256": sha256_file(bank) if bank.exists() else "missing",
             "seeds": list(cfg.seeds), "trials_per_os": cfg.trials_per_os,
-            "start_seed": cfg.start_seed, "point_cloud_cameras": list(eval_cameras(cfg))}
+            "start_seed": cfg.start_seed, "point_cloud_cameras": list(eval_cameras(cfg)),
+            # single trials can differ across MuJoCo / NumPy versions and CPUs
+            "software": software_stack()}
 
 
 def eval_cameras(cfg: EvalConfig) -> tuple[str, ...]:

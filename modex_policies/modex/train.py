@@ -89,11 +89,11 @@ def write_provenance(out: Path, dataset, seed: int, method: str = "modex-bc",
                      extra: dict | None = None) -> None:
     """What this run trains on: the manifest id (seqgrasp_env.data.manifest), dataset, seed
     (and, for a fine-tune, ``extra``: its init checkpoint and reward)."""
-    from seqgrasp_env.data.manifest import manifest_id
+    from seqgrasp_env.data.manifest import manifest_id, software_stack
     from seqgrasp_env.npzio import atomic_write_bytes
 
     prov = {"manifest": manifest_id(), "dataset": str(dataset), "seed": seed, "method": method,
-            **(extra or {})}
+            "software": software_stack(), **(extra or {})}
     atomic_write_bytes(Path(out) / "provenance.json",
                        (json.dumps(prov, indent=2, sort_keys=True) + "\n").encode())
 

@@ -30,9 +30,10 @@ import dataclasses
 import hashlib
 import io
 import json
+import platform
 import subprocess
 import sys
-from importlib import resources
+from importlib import metadata, resources
 from pathlib import Path
 
 import numpy as np
@@ -158,6 +159,48 @@ def bank_hashes() -> dict:
                             ("evaluation", default_eval_bank_path()))}
 
 
+#: Packages whose version can change a trial's outcome: a measured example, six stage-2 expert
+#: episodes of the first paper-size collection (mujoco 4.0.1, another machine) that fail here,
+#: at the same commit, with mujoco 4.1.0, and one of them succeeds again with 4.0.1 on this CPU.
+_STACK_PACKAGES = ("mujoco", "numpy", "torch")
+
+
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``; ``platform.processor()`` elsewhere)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def software_stack() -> dict[str, str]:
+    """What the numbers were computed with besides the code: Python, the packages that set the
+    floating-point path (MuJoCo, NumPy, torch) and the CPU. Contact-rich episodes are chaotic, so
+    two stacks can disagree on single trials with identical code, seeds and start states."""
+    stack = {"python": platform.python_version(), "machine": platform.machine(),
+             "cpu": cpu_model()}
+    for name in _STACK_PACKAGES:
+        try:
+            stack[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            stack[name] = "not installed"
+    return stack
+
+
+def stack_notes(manifest: dict) -> list[str]:
+    """Where the running stack differs from the one the manifest's data was collected on (not
+    differences of the frozen content: the same env and data give trial-level deviations only)."""
+    frozen = manifest.get("dataset", {}).get("frozen_on")
+    if not frozen:
+        return []
+    now = software_stack()
+    return [f"frozen (freeze.sh runs on the collecting machine) with {k} {frozen[k]}, running {now.get(k)}: single expert and policy "
+            "outcomes may differ" for k in sorted(frozen) if now.get(k) != frozen[k]]
+
+
 def _git_commit() -> str:
     try:
         return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
@@ -198,7 +241,7 @@ def write_manifest(dataset: str | Path, collected_at: str | None = None) -> dict
         "env": env_defaults(),
         "banks": bank_hashes(),
         "dataset": {"source": str(dataset), "collected_with_commit": collected_at or _git_commit(),
-                    **dataset_summary(rows)},
+                    "frozen_on": software_stack(), **dataset_summary(rows)},
         "episodes": episodes_path().name,
     }
     buf = io.StringIO()
@@ -248,11 +291,14 @@ def main(argv=None) -> int:
             print(f"wrote {manifest_path()} (id {manifest_id()}) and {episodes_path()}")
             return 0
         problems = check_manifest(args.dataset)
+        notes = stack_notes(load_manifest())
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     for p in problems:
         print(p)
+    for n in notes:
+        print(f"note: {n}")
     print(f"manifest {manifest_id()}: " + ("matches" if not problems else
                                            f"{len(problems)} difference(s)"))
     return 1 if problems else 0
