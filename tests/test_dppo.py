@@ -386,6 +386,11 @@ def test_bc_regulariser_scores_the_pretrained_policys_chains(init_ckpt, tmp_path
         upd = tr.update(ro)
         assert np.isfinite(upd["bc_loss"])
         assert all(not p.requires_grad for p in tr.base_actor.parameters())
+        # its own copy of the init weights, which the actor's updates leave alone
+        init = load_policy(init_ckpt).state_dict()
+        base = tr.base_actor.state_dict()
+        assert all(torch.equal(base[k], v) for k, v in init.items())
+        assert any(not torch.equal(v, base[k]) for k, v in tr.actor.state_dict().items())
     finally:
         tr.close()
 

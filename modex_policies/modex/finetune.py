@@ -31,6 +31,7 @@ S DDIM steps, To observation steps, Tp / Ta predicted / executed actions, Da = 2
 from __future__ import annotations
 
 import argparse
+import copy
 import csv
 import hashlib
 import json
@@ -172,8 +173,9 @@ class DPPOTrainer:
             raise CheckpointError(
                 f"--init {self.init} is not the checkpoint this run started from (sha256 "
                 f"{state['init_sha256'][:12]}...); resume with the same --init")
-        # The frozen pre-trained policy, for DPPO's optional BC regulariser.
-        self.base_actor = self._build_actor(load_policy(self.init)) if cfg.bc_loss_coeff > 0 else None
+        # The frozen pre-trained policy, for DPPO's optional BC regulariser: a copy of the actor
+        # before any update or restore (the checkpoint is read once).
+        self.base_actor = copy.deepcopy(self.actor) if cfg.bc_loss_coeff > 0 else None
         if self.base_actor is not None:
             for p in self.base_actor.parameters():
                 p.requires_grad_(False)
