@@ -12,7 +12,7 @@ from baselines.ppo.config import PPO_SEED_BASE, get_profile
 from baselines.ppo.env import make_training_env
 from baselines.ppo.policy import PPOPolicy
 from baselines.ppo.train import (POLICY_FILE, STATE_FILE, export_from_state, resume_seed,
-                                 state_paths, train)
+                                 state_cameras, state_paths, train)
 from modex_policies.core.checkpoint import load_policy
 
 torch.set_num_threads(1)
@@ -180,6 +180,14 @@ def test_state_pointer_errors_and_legacy_layout(tmp_path):
     assert state_paths(tmp_path) is None
     (tmp_path / STATE_FILE).write_text("{not json")
     with pytest.raises(ValueError, match="corrupt"):
+        state_paths(tmp_path)
+    with pytest.raises(ValueError, match="corrupt"):  # the export reads the same pointer
+        state_cameras(tmp_path)
+    (tmp_path / STATE_FILE).write_text("[1, 2]")
+    with pytest.raises(ValueError, match="corrupt"):
+        state_paths(tmp_path)
+    (tmp_path / STATE_FILE).write_text(json.dumps({"state": "ppo_state.8.zip"}))
+    with pytest.raises(ValueError, match="corrupt.*vecnormalize"):
         state_paths(tmp_path)
     (tmp_path / STATE_FILE).write_text(json.dumps(
         {"num_timesteps": 8, "state": "ppo_state.8.zip", "vecnormalize": "vecnormalize.8.pkl"}))

@@ -114,21 +114,36 @@ def _fsync(path: Path) -> None:
         os.fsync(f.fileno())
 
 
+def read_state_pointer(out: Path) -> dict | None:
+    """The run's state pointer (``STATE_FILE``: file names of the SB3 zip and VecNormalize
+    stats, the cloud cameras); None without one. A corrupt pointer is an error."""
+    pointer = out / STATE_FILE
+    if not pointer.exists():
+        return None
+    try:
+        meta = json.loads(pointer.read_text())
+        if not isinstance(meta, dict):
+            raise TypeError(f"a JSON object was expected, got {type(meta).__name__}")
+        return meta
+    except (ValueError, TypeError) as e:
+        raise ValueError(f"{pointer} is corrupt ({e}); restore it or start another --out") from e
+
+
 def state_paths(out: Path) -> tuple[Path, Path] | None:
     """(SB3 zip, VecNormalize stats) of the run in OUT, from its pointer; None without a state.
     A pointer naming a missing file is an error (a folder copied in part), not a fresh start."""
-    pointer = out / STATE_FILE
-    if not pointer.exists():
+    meta = read_state_pointer(out)
+    if meta is None:
         legacy = out / LEGACY_STATE, out / LEGACY_VECNORM  # runs written before the pointer
         return legacy if legacy[0].exists() and legacy[1].exists() else None
     try:
-        meta = json.loads(pointer.read_text())
         paths = out / meta["state"], out / meta["vecnormalize"]
-    except (ValueError, KeyError, TypeError) as e:
-        raise ValueError(f"{pointer} is corrupt ({e}); restore it or start another --out") from e
+    except (KeyError, TypeError) as e:
+        raise ValueError(f"{out / STATE_FILE} is corrupt (no {e}); restore it or start "
+                         "another --out") from e
     for path in paths:
         if not path.exists():
-            raise FileNotFoundError(f"{path} named by {pointer} is missing")
+            raise FileNotFoundError(f"{path} named by {out / STATE_FILE} is missing")
     return paths
 
 
@@ -188,8 +203,7 @@ def state_cameras(out: Path) -> tuple[str, ...]:
     recorded them trained on the one-camera sensor)."""
     from seqgrasp_env.data.episode_files import LEGACY_CAMERAS
 
-    pointer = out / STATE_FILE
-    meta = json.loads(pointer.read_text()) if pointer.exists() else {}
+    meta = read_state_pointer(out) or {}
     return tuple(meta.get("point_cloud_cameras", LEGACY_CAMERAS))
 
 
