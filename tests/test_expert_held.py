@@ -78,3 +78,33 @@ def test_f2_then_f4_lifts_both(env):
                                                    "opposition": "f4", "object": "box_l"})
     assert r2["success"], r2["info"]
     assert r2["info"]["held"].all() and r2["info"]["target_dz"] >= 0.10
+
+
+@pytest.mark.parametrize("seed", [20, 21, 22, 23])
+def test_f2_then_f1_pinches_a_flat_topped_target_against_the_straight_index(env, seed):
+    """Without the approach clearance (F1_FIXED_CLEAR = 0) the descending index tip caught the
+    cylinder's rim and shoved it along the fingers, out of the thumb's sweep: all four of these
+    seeds failed (and 13 of 24 cylinder/box trials after this f2 grasp)."""
+    r1 = run_expert_episode(env, seed=11, options={"opposition": "f2", "object": "sphere_m"})
+    assert r1["success"]
+    r2 = run_expert_episode(env, seed=seed, options={"init_state": env.unwrapped.stage_state(),
+                                                     "opposition": "f1", "object": "cylinder_ms"})
+    assert r2["success"], r2["info"]
+    assert r2["info"]["held"].all() and r2["info"]["target_dz"] >= 0.10
+
+
+def test_f1_against_a_straight_index_leaves_the_approach_clearance():
+    from seqgrasp_env.expert.poses import (F1_FIXED_CLEAR, F1_INDEX_AXIS_Z, F1_INDEX_HALF,
+                                           _finger_y0, plan_f1)
+    obj = get_object("cylinder_ms")
+    pos = np.array([0.6, 0.0, obj.half_height])
+    hand_q = np.zeros(16)
+    hand_q[1] = 1.57  # the index straight down, holding an f2 object
+    plan = plan_f1(obj, pos, 0.0, hand_q.copy(), busy={"index", "middle"}, hand_q=hand_q)
+    rot = np.zeros(9)
+    import mujoco
+    mujoco.mju_quat2Mat(rot, plan.hand_quat)
+    p_obj = rot.reshape(3, 3).T @ (pos - plan.hand_pos)  # the object centre, palm frame
+    gap = np.hypot(p_obj[1] - _finger_y0("index"), p_obj[2] - F1_INDEX_AXIS_Z)
+    assert F1_FIXED_CLEAR > 0
+    assert gap == pytest.approx(obj.half_width + F1_INDEX_HALF + F1_FIXED_CLEAR, abs=1e-9)

@@ -126,6 +126,10 @@ F1_INDEX_AXIS_Z = 0.0149  #: palm-z of a straight-down index (hand FK)
 F1_INDEX_HALF = 0.012  #: half-thickness of the index tip capsule
 F1_FIXED_MAX_DEPTH = 0.105  #: deepest object centre (palm-x) the thumb/index pinch reaches
 F1_FIXED_MIN_HAND_Z = 0.136  #: the straight index tip (0.131 below the palm) clears the table
+#: Clearance (m) between the object and the straight index during the approach: the descending
+#: index tip otherwise catches a flat top's rim (cylinders, boxes) and shoves the object along
+#: the fingers; the thumb's sweep then presses it onto the index.
+F1_FIXED_CLEAR = 0.006
 
 
 def _thumb_tip(s: float, base_q: np.ndarray) -> np.ndarray:
@@ -161,7 +165,7 @@ def _plan_f1_fixed_index(obj: ObjectSpec, pos: np.ndarray, rot: np.ndarray,
     s_g = s_at(max(2 * w - F1_SQUEEZE, 0.0))
     k = int(np.argmin(np.abs(grid - s_c)))
     u = (yz[k] - axis) / max(dist[k], 1e-9)
-    c_yz = axis + u * (w + F1_INDEX_HALF)
+    c_yz = axis + u * (w + F1_INDEX_HALF + F1_FIXED_CLEAR)
     p_obj = np.array([depth, c_yz[0], c_yz[1]])
     # Held objects that would still reach the table: roll the index side down first.
     rot = _roll_to_clear(rot, pos, p_obj, held_points)
