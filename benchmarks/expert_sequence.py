@@ -50,12 +50,13 @@ def parse_sequence(text: str) -> tuple[list[str], str]:
 def start_states(history: list[str], root: str | None) -> list:
     from seqgrasp_env.bank import InitStateBank
     from seqgrasp_env.data import episode_files as ef
+    from seqgrasp_env.state import states_with_history
 
     if root is None:
         states = InitStateBank.load().states
     else:
         states = ef.final_states(ef.stage_dir(root, len(history)))
-    pool = [s for s in states if list(s.history) == history]
+    pool = states_with_history(states, history)
     if not pool:
         raise ValueError(f"no start state with history {'->'.join(history)} in "
                          f"{root or 'the training bank'}")
@@ -107,7 +108,8 @@ def run(sequence: str, trials: int, seed: int, root: str | None) -> dict:
             traj = record_expert_episode(env, env_seed, {"stage": len(history) + 1,
                                                          "opposition": opposition,
                                                          "object": obj, "init_state": start})
-            mode = failure_mode(traj["infos"][1:] or traj["infos"], traj["planner_error"], cfg)
+            # infos[0] is the reset's; a planner refusal has no steps and is classified first
+            mode = failure_mode(traj["infos"][1:], traj["planner_error"], cfg)
             modes[mode] += 1
             by_object[obj].append(mode == "ok")
     finally:

@@ -23,7 +23,7 @@ import numpy as np
 
 from seqgrasp_env.npzio import atomic_savez, load_checked
 from seqgrasp_env.spaces import ACTION_DIM, MAX_STAGES, QPOS_DIM
-from seqgrasp_env.state import STATE_VERSION, StageState, starts_for_os
+from seqgrasp_env.state import STATE_VERSION, StageState, starts_for_os, states_with_history
 
 BANK_VERSION = 1
 _K = MAX_STAGES - 1
@@ -62,7 +62,7 @@ class InitStateBank:
         if exclude_os is not None:
             pool = starts_for_os(pool, exclude_os)
         if history is not None:
-            pool = [s for s in pool if tuple(s.history) == tuple(history)]
+            pool = states_with_history(pool, history)
         if not pool:
             have = sorted({tuple(s.history) for s in self.for_stage(stage)})
             raise ValueError(

@@ -100,3 +100,10 @@ def starts_for_os(states: list[StageState], opposition: str) -> list[StageState]
     does not already use it (an OS is used once per sequence; Algorithm 1 skips f_k in h_{i-1}).
     """
     return [s for s in states if opposition not in s.history]
+
+
+def states_with_history(states: list[StageState], history) -> list[StageState]:
+    """The states whose history is exactly ``history`` (the OSes of the earlier grasps, in
+    order), in their original order."""
+    want = tuple(history)
+    return [s for s in states if tuple(s.history) == want]

@@ -139,8 +139,8 @@ def state_paths(out: Path) -> tuple[Path, Path] | None:
     try:
         paths = out / meta["state"], out / meta["vecnormalize"]
     except (KeyError, TypeError) as e:
-        raise ValueError(f"{out / STATE_FILE} is corrupt (no {e}); restore it or start "
-                         "another --out") from e
+        raise ValueError(f"{out / STATE_FILE} is corrupt (missing or bad entry {e}); restore it "
+                         "or start another --out") from e
     for path in paths:
         if not path.exists():
             raise FileNotFoundError(f"{path} named by {out / STATE_FILE} is missing")

@@ -197,8 +197,9 @@ def stack_notes(manifest: dict) -> list[str]:
     if not frozen:
         return []
     now = software_stack()
-    return [f"frozen (freeze.sh runs on the collecting machine) with {k} {frozen[k]}, running {now.get(k)}: single expert and policy "
-            "outcomes may differ" for k in sorted(frozen) if now.get(k) != frozen[k]]
+    return [f"frozen (freeze.sh runs on the collecting machine) with {k} {frozen[k]}, running "
+            f"{now.get(k)}: single expert and policy outcomes may differ"
+            for k in sorted(frozen) if now.get(k) != frozen[k]]
 
 
 def _git_commit() -> str:
