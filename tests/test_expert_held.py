@@ -108,3 +108,56 @@ def test_f1_against_a_straight_index_leaves_the_approach_clearance():
     gap = np.hypot(p_obj[1] - _finger_y0("index"), p_obj[2] - F1_INDEX_AXIS_Z)
     assert F1_FIXED_CLEAR > 0
     assert gap == pytest.approx(obj.half_width + F1_INDEX_HALF + F1_FIXED_CLEAR, abs=1e-9)
+
+
+@pytest.fixture(scope="module")
+def f1_sphere_state(env):
+    r = run_expert_episode(env, seed=11, options={"opposition": "f1", "object": "sphere_m"})
+    assert r["success"]
+    return env.unwrapped.stage_state()
+
+
+@pytest.mark.parametrize("target", ["sphere_ms", "cylinder_ms"])
+@pytest.mark.parametrize("seed", [30, 31, 32, 33])
+def test_f1_then_f2_clamps_beside_the_pinched_sphere(env, f1_sphere_state, target, seed):
+    """With the symmetric clamp plan the target overlapped the pinched sphere and all eight of
+    these trials failed (the sphere rolled out of the pinch, or the target was never held)."""
+    r = run_expert_episode(env, seed=seed, options={"init_state": f1_sphere_state,
+                                                    "opposition": "f2", "object": target})
+    assert r["success"], r["info"]
+    assert r["info"]["held"].all() and r["info"]["target_dz"] >= 0.10
+    assert r["info"]["os_respected"]  # the index's inner face and the middle touch the target
+
+
+def test_f2_beside_a_pinch_keeps_clear_of_the_pinched_object_and_the_table(env, f1_sphere_state):
+    """The plan itself: the target's centre is farther from every surface point of the pinched
+    object than the target's half-width (the symmetric clamp plan was not), and the pitched
+    hand keeps the pinched object above the table."""
+    import mujoco
+
+    from seqgrasp_env.expert.poses import plan_clamp, plan_f2
+
+    env.reset(seed=30, options={"init_state": f1_sphere_state, "opposition": "f2",
+                                "object": "sphere_ms"})
+    base = env.unwrapped
+    p = base.physics
+    held = held_points_in_palm(p, base.task.ep.held_slots)
+    hand_q = p.data.qpos[p.hand_qpos].copy()
+    start_q = base.task.ep.start_action[6:].copy()
+    obj = get_object("sphere_ms")
+    pos = np.array([0.6, 0.0, obj.half_height])
+
+    def centre_in_palm(plan):
+        rot = np.zeros(9)
+        mujoco.mju_quat2Mat(rot, plan.hand_quat)
+        rot = rot.reshape(3, 3)
+        return rot, rot.T @ (pos - plan.hand_pos)
+
+    kw = dict(busy={"thumb", "index"}, hand_q=hand_q, held_points=held)
+    rot, c = centre_in_palm(plan_f2(obj, pos, 0.0, start_q.copy(), **kw))
+    assert np.linalg.norm(held - c, axis=1).min() > obj.half_width
+    assert held_drop(rot, held) + HELD_CLEARANCE <= plan_f2(obj, pos, 0.0, start_q.copy(),
+                                                            **kw).hand_pos[2] + 1e-9
+    assert not np.allclose(rot, R_TOP)  # pitched: top-down, the sphere would reach the table
+    _, c_sym = centre_in_palm(plan_clamp("f2", obj, pos, 0.0, start_q.copy(), **kw))
+    assert np.linalg.norm(held - c_sym, axis=1).min() < obj.half_width

@@ -27,3 +27,15 @@ def fingertips_in_palm(hand_q: np.ndarray) -> np.ndarray:
     data.qpos[:] = np.clip(hand_q, JOINT_RANGES[:, 0], JOINT_RANGES[:, 1])
     mujoco.mj_kinematics(model, data)
     return data.site_xpos[sites].copy()
+
+
+def link_centres_in_palm(hand_q: np.ndarray, finger: str) -> np.ndarray:
+    """(4, 3) centres of a finger's proximal, medial, distal and tip collision geoms in the palm
+    frame (``finger`` one of thumb, index, middle, ring)."""
+    model, data, _ = _hand_model()
+    data.qpos[:] = np.clip(hand_q, JOINT_RANGES[:, 0], JOINT_RANGES[:, 1])
+    mujoco.mj_kinematics(model, data)
+    pre = _TIP_ORDER[("thumb", "index", "middle", "ring").index(finger)]
+    ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"{pre}_{part}_collision")
+           for part in ("proximal", "medial", "distal", "tip")]
+    return data.geom_xpos[ids].copy()

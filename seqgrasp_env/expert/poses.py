@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from seqgrasp_env.expert.hand_fk import fingertips_in_palm
+from seqgrasp_env.expert.hand_fk import fingertips_in_palm, link_centres_in_palm
 from seqgrasp_env.models.allegro import JOINT_RANGES
 from seqgrasp_env.objects import ObjectSpec
 from seqgrasp_env.opposition import FINGER_JOINTS, busy_fingers
@@ -258,6 +258,65 @@ CLAMP_FIXED_CLEAR = 0.003
 HELD_CLEARANCE = 0.002
 
 
+# ------------------------------------------------- f2 beside an f1 pinch: pitched clamp
+#: With the index curled around an f1 object, the object sits under the index tip, 10 cm below
+#: the palm, exactly in the index-middle clamp gap, and the symmetric clamp plan overlaps it
+#: (docs/expert_success.md). The target goes instead beside the curled index's distal link,
+#: higher up the finger and nearer its tip, where the pinched object is not; the bent middle
+#: presses it onto the index's inner face, and the hand pitches its fingers down until the
+#: pinched object (now beside the target, not below it) clears the table.
+#: Where along the index the target's centre goes: 0 = medial link centre, 1 = distal link
+#: centre, 1.5 = half a link further toward the tip (dev trials from training-bank starts, f1->f2,
+#: 40 + 80 per value: 0 17/40, 0.5 27/40, 1.0 36/40 + 76/80, 1.5 38/40 + 77/80, 2.0 76/80).
+F2P_ALONG = 1.5
+F2P_MIDDLE_J1 = 1.2  #: middle bent so its medial/distal links line up with the curled index
+F2P_CLEAR = 0.003  #: gap between target and index face at the end of the approach
+F2P_SQUEEZE = 0.15  #: middle j0 closure (rad) past contact
+F2P_PITCHES = np.radians(np.arange(0.0, 75.0, 5.0))
+F2P_TIP_CLEAR = 0.006  #: fingertips above the table
+FINGER_HALF_WIDTH = 0.014  #: half-width (palm y) of a finger's box links
+
+
+def rot_y(angle: float) -> np.ndarray:
+    """Rotation about y; on the right of the top-down palm rotation a pitch that tilts the
+    fingers (palm +z) down."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def _plan_f2_beside_pinch(obj: ObjectSpec, pos: np.ndarray, rot: np.ndarray, base_q: np.ndarray,
+                          hand_q: np.ndarray, held_points: np.ndarray) -> GraspPlan | None:
+    """f2 with a curled (f1) index: the middle presses the target onto the index's inner face
+    above the pinched object, the hand pitched; ``None`` if no pitch clears the table."""
+    w = obj.size[1] if obj.kind == "box" else obj.half_width
+    links = link_centres_in_palm(hand_q, "index")
+    xz = links[1, [0, 2]] + F2P_ALONG * (links[2, [0, 2]] - links[1, [0, 2]])
+    face = float(links[1:3, 1].min()) - FINGER_HALF_WIDTH
+    p_obj = np.array([xz[0], face - w - F2P_CLEAR, xz[1]])
+    # middle: its face at the target's -y side at the contact depth (j0 swings the bent finger
+    # about the palm z axis, y = depth * sin j0)
+    y_mid = p_obj[1] - w - FINGER_HALF_WIDTH + F2P_CLEAR
+    th_c = float(np.arcsin(np.clip(y_mid / p_obj[0], -1.0, 1.0)))
+    q_open, q_close = base_q.copy(), base_q.copy()
+    _set_finger(q_open, "middle", [th_c - 2 * CLAMP_OPEN_MARGIN, F2P_MIDDLE_J1, 0.0, 0.0])
+    _set_finger(q_close, "middle", [th_c + F2P_SQUEEZE, F2P_MIDDLE_J1, 0.0, 0.0])
+    q_open = np.clip(q_open, JOINT_RANGES[:, 0], JOINT_RANGES[:, 1])
+    q_close = np.clip(q_close, JOINT_RANGES[:, 0], JOINT_RANGES[:, 1])
+    hq = hand_q.copy()
+    hq[list(FINGER_JOINTS["middle"])] = q_open[list(FINGER_JOINTS["middle"])]
+    tips = fingertips_in_palm(hq)
+    for pitch in F2P_PITCHES:
+        r = rot @ rot_y(pitch)
+        hand_z = float(-(r @ p_obj)[2]) + obj.half_height
+        tip_drop = float(-(tips @ r.T)[:, 2].max()) + TIP_RADIUS
+        if (held_drop(r, held_points) + HELD_CLEARANCE <= hand_z
+                and tip_drop + F2P_TIP_CLEAR <= hand_z):
+            hand_pos = pos - r @ p_obj
+            return GraspPlan("f2", hand_pos, mat_to_quat(r), np.array([0.0, 0.0, -1.0]), 0.10,
+                             q_open, q_close)
+    return None
+
+
 def _finger_y0(finger: str) -> float:
     return {"index": CLAMP_SPACING, "middle": 0.0, "ring": -CLAMP_SPACING}[finger]
 
@@ -325,6 +384,14 @@ def plan_clamp(opposition: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, ba
 
 
 def plan_f2(obj, pos, yaw, base_q, busy=frozenset(), **kw) -> GraspPlan:
+    hand_q, held = kw.get("hand_q"), kw.get("held_points")
+    if ("index" in busy and hand_q is not None and hand_q[1] <= F1_STRAIGHT_INDEX_J1
+            and held is not None and len(held)):
+        # the index is curled around an f1 object: clamp beside it, higher up the index
+        rot = _top_rot(obj, yaw, kw.get("ring_hook", False))
+        plan = _plan_f2_beside_pinch(obj, pos, rot, base_q, hand_q, held)
+        if plan is not None:
+            return plan
     return plan_clamp("f2", obj, pos, yaw, base_q, busy, **kw)
 
 
