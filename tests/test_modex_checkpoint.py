@@ -113,3 +113,26 @@ def test_train_state_errors(trained, tmp_path):
     save_policy(trained[0], tmp_path / "p.safetensors")
     with pytest.raises(CheckpointError, match="p.safetensors is not a readable training state"):
         load_train_state(tmp_path / "p.safetensors")
+
+
+def test_checkpoints_name_the_manifest_they_were_trained_under(trained, tmp_path):
+    """save_policy records the manifest id in force; a conversion keeps the source's, and a file
+    older than the key converts to 'not recorded', never to today's id."""
+    from modex_policies.core.checkpoint import NOT_RECORDED, trained_on_manifest
+    from seqgrasp_env.data.manifest import manifest_id
+
+    policy, _ = trained
+    new, old = tmp_path / "new.safetensors", tmp_path / "old.safetensors"
+    save_policy(policy, new)
+    assert trained_on_manifest(new) == manifest_id()
+    save_policy(policy, old, extra_metadata={"trained_on_manifest": "a858a4d7166e"})
+    convert_policy(old, tmp_path / "old16.safetensors", "float16")
+    assert trained_on_manifest(tmp_path / "old16.safetensors") == "a858a4d7166e"
+    # strip the key, as in the files written before it existed
+    from safetensors.torch import load_file
+    meta = checkpoint_metadata(new)
+    del meta["trained_on_manifest"]
+    save_file(load_file(new), tmp_path / "legacy.safetensors", metadata=meta)
+    assert trained_on_manifest(tmp_path / "legacy.safetensors") == NOT_RECORDED
+    convert_policy(tmp_path / "legacy.safetensors", tmp_path / "legacy16.safetensors", "float16")
+    assert trained_on_manifest(tmp_path / "legacy16.safetensors") == NOT_RECORDED

@@ -103,6 +103,12 @@ def test_runner_reports_per_stage_success_and_invalid_trials(tmp_path, workers):
     import mujoco  # the stack that computed it: trials can differ across MuJoCo versions
     assert prov["software"]["mujoco"] == mujoco.__version__
     assert (tmp_path / "episodes.csv").read_text().count("\n") == 1 + 2 * 3 * 4 * 4
+    assert "policy_trained_on_manifest" not in prov and "trained under" not in md
+    # a checkpoint trained under another manifest: both ids, in the summary and the provenance
+    write_report(tmp_path, runner.results, metrics, cfg, method="Sign", trained_on="0123456789ab")
+    assert "The policy was trained under manifest `0123456789ab`." in (tmp_path / "summary.md").read_text()
+    prov = json.loads((tmp_path / "provenance.json").read_text())
+    assert prov["policy_trained_on_manifest"] == "0123456789ab"
 
 
 def test_results_do_not_depend_on_worker_assignment():

@@ -4,7 +4,8 @@ for every method of the zoo.
 Policy checkpoint (``*.safetensors``): one file with every tensor of ``state_dict`` (networks
 and normaliser buffers) and, in the safetensors metadata, ``format = "modex_policy"``,
 ``format_version``, ``method`` (the registry name, :mod:`modex_policies.core.registry`),
-``policy_class`` and ``config`` (the policy's config as JSON), and, where the parameters were
+``policy_class``, ``config`` (the policy's config as JSON), ``trained_on_manifest`` (the manifest
+id in force when it was saved by training; ``not recorded`` in files older than the key), and, where the parameters were
 stored narrower than they compute (:func:`convert_policy`, ``--parameter-dtype float16``, to fit
 the shipped checkpoints in git), ``parameter_dtype``: the file's parameters are then that dtype
 and load into the network's own (float32) parameters exactly as rounded; buffers (normalisers)
@@ -36,6 +37,7 @@ from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
 from modex_policies.core.registry import Method, get_method, methods_for_class
+from seqgrasp_env.data.manifest import manifest_id
 from seqgrasp_env.npzio import atomic_write_bytes
 
 POLICY_FORMAT = "modex_policy"
@@ -63,6 +65,9 @@ def _read_existing(path: Path, what: str) -> bytes:
 #: ``--parameter-dtype``). float16, not bfloat16: its 11-bit mantissa rounds a weight by at
 #: most 2**-11 of itself, bfloat16's 8 bits by 2**-8.
 PARAMETER_DTYPES = {"float16": torch.float16}
+#: Metadata key of the manifest id in force at training time, and its value in older files.
+TRAINED_ON_KEY = "trained_on_manifest"
+NOT_RECORDED = "not recorded"
 
 
 def save_policy(policy: torch.nn.Module, path: str | os.PathLike, method: str | None = None,
@@ -91,6 +96,9 @@ def save_policy(policy: torch.nn.Module, path: str | os.PathLike, method: str | 
             if param.is_floating_point():
                 tensors[name] = tensors[name].to(PARAMETER_DTYPES[parameter_dtype])
         metadata["parameter_dtype"] = parameter_dtype
+    # the manifest (env defaults, data, banks) in force while the policy was trained: a result
+    # of this file names it beside the manifest it was evaluated on
+    metadata[TRAINED_ON_KEY] = manifest_id()
     metadata.update(extra_metadata or {})
     atomic_write_bytes(path, st_save(tensors, metadata=metadata))
 
@@ -102,9 +110,16 @@ def convert_policy(src: str | os.PathLike, dst: str | os.PathLike,
     meta = checkpoint_metadata(src)
     policy = load_policy(src)
     own = {"format", "format_version", "method", "policy_class", "config", "parameter_dtype"}
-    save_policy(policy, dst, method=policy.method,
-                extra_metadata={k: v for k, v in meta.items() if k not in own},
+    extra = {k: v for k, v in meta.items() if k not in own}
+    extra.setdefault(TRAINED_ON_KEY, NOT_RECORDED)  # a file older than the key: not today's
+    save_policy(policy, dst, method=policy.method, extra_metadata=extra,
                 parameter_dtype=parameter_dtype)
+
+
+def trained_on_manifest(path: str | os.PathLike) -> str:
+    """The manifest id a policy checkpoint was trained under (:data:`NOT_RECORDED` for files
+    written before the key existed)."""
+    return checkpoint_metadata(path).get(TRAINED_ON_KEY, NOT_RECORDED)
 
 
 def _method_for(class_name: str, method: str | None, where: str) -> Method:

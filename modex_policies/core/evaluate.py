@@ -484,7 +484,9 @@ def note_breakdown(results: Sequence[dict[str, Any]]) -> str:
 
 
 def write_report(out_dir: str | Path, results: Sequence[dict[str, Any]], metrics: dict[str, float],
-                 cfg: EvalConfig, method: str = "policy") -> None:
+                 cfg: EvalConfig, method: str = "policy", trained_on: str | None = None) -> None:
+    """episodes.csv, summary.csv/.md, metrics.json, provenance.json; ``trained_on``: the
+    manifest id the evaluated checkpoint was trained under (``None``: no checkpoint)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with (out / "episodes.csv").open("w", newline="") as f:
@@ -497,10 +499,15 @@ def write_report(out_dir: str | Path, results: Sequence[dict[str, Any]], metrics
         writer.writeheader()
         writer.writerows(rows)
     prov = provenance(cfg)
+    trained = ""
+    if trained_on is not None:
+        prov["policy_trained_on_manifest"] = trained_on
+        if trained_on != prov["manifest"]:
+            trained = f" The policy was trained under manifest `{trained_on}`."
     (out / "summary.md").write_text(
         f"Protocol `{cfg.protocol}`, start states from the {prov['bank']} bank "
         f"(sha256 {prov['bank_sha256'][:12]}), manifest `{prov['manifest']}`, clouds from "
-        f"{' + '.join(prov['point_cloud_cameras'])}.\n\n"
+        f"{' + '.join(prov['point_cloud_cameras'])}.{trained}\n\n"
         + markdown_table(rows, method, len(cfg.seeds)) + note_breakdown(results))
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
     (out / "provenance.json").write_text(json.dumps(prov, indent=2, sort_keys=True) + "\n")
@@ -841,7 +848,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from modex_policies.core.checkpoint import load_policy
+    from modex_policies.core.checkpoint import load_policy, trained_on_manifest
     from modex_policies.core.registry import get_method
 
     args = build_parser().parse_args(argv)
@@ -875,7 +882,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 3
     title = args.title or spec.title
-    write_report(args.out, runner.results, metrics, cfg, method=f"{title} ({cfg.protocol})")
+    trained_on = None if args.checkpoint is None else trained_on_manifest(args.checkpoint)
+    write_report(args.out, runner.results, metrics, cfg, method=f"{title} ({cfg.protocol})",
+                 trained_on=trained_on)
     print((args.out / "summary.md").read_text(), end="")
     return 0
 
