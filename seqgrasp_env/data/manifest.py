@@ -49,7 +49,8 @@ _MODEL_ARRAYS = ("body_mass", "body_inertia", "body_pos", "body_quat", "geom_typ
                  "geom_conaffinity", "jnt_type", "jnt_range", "dof_damping", "dof_armature",
                  "dof_frictionloss", "actuator_gainprm", "actuator_biasprm", "actuator_ctrlrange")
 _OPT_FIELDS = ("timestep", "iterations", "ls_iterations", "solver", "cone", "impratio",
-               "integrator", "gravity", "tolerance", "noslip_iterations")
+               "integrator", "gravity", "tolerance", "noslip_iterations", "disableflags",
+               "enableflags")
 
 
 def assets_dir() -> Path:
