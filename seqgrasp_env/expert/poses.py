@@ -273,7 +273,6 @@ F2P_MIDDLE_J1 = 1.2  #: middle bent so its medial/distal links line up with the 
 F2P_CLEAR = 0.003  #: gap between target and index face at the end of the approach
 F2P_SQUEEZE = 0.15  #: middle j0 closure (rad) past contact
 F2P_PITCHES = np.radians(np.arange(0.0, 75.0, 5.0))
-F2P_TIP_CLEAR = 0.006  #: fingertips above the table
 FINGER_HALF_WIDTH = 0.014  #: half-width (palm y) of a finger's box links
 
 
@@ -287,7 +286,8 @@ def rot_y(angle: float) -> np.ndarray:
 def _plan_f2_beside_pinch(obj: ObjectSpec, pos: np.ndarray, rot: np.ndarray, base_q: np.ndarray,
                           hand_q: np.ndarray, held_points: np.ndarray) -> GraspPlan | None:
     """f2 with a curled (f1) index: the middle presses the target onto the index's inner face
-    above the pinched object, the hand pitched; ``None`` if no pitch clears the table."""
+    above the pinched object, the hand pitched; ``None`` if no pitch of :data:`F2P_PITCHES`
+    keeps the held objects above the table."""
     w = obj.size[1] if obj.kind == "box" else obj.half_width
     links = link_centres_in_palm(hand_q, "index")
     xz = links[1, [0, 2]] + F2P_ALONG * (links[2, [0, 2]] - links[1, [0, 2]])
@@ -302,15 +302,13 @@ def _plan_f2_beside_pinch(obj: ObjectSpec, pos: np.ndarray, rot: np.ndarray, bas
     _set_finger(q_close, "middle", [th_c + F2P_SQUEEZE, F2P_MIDDLE_J1, 0.0, 0.0])
     q_open = np.clip(q_open, JOINT_RANGES[:, 0], JOINT_RANGES[:, 1])
     q_close = np.clip(q_close, JOINT_RANGES[:, 0], JOINT_RANGES[:, 1])
-    hq = hand_q.copy()
-    hq[list(FINGER_JOINTS["middle"])] = q_open[list(FINGER_JOINTS["middle"])]
-    tips = fingertips_in_palm(hq)
+    # Only the held objects are kept off the table. A test that every fingertip clears it too
+    # would refuse 272 of the 590 such plans of the collection of manifest 56d12f1a4982, whose
+    # f1->f2 trials succeed 95 % of the time with this one.
     for pitch in F2P_PITCHES:
         r = rot @ rot_y(pitch)
         hand_z = float(-(r @ p_obj)[2]) + obj.half_height
-        tip_drop = float(-(tips @ r.T)[:, 2].max()) + TIP_RADIUS
-        if (held_drop(r, held_points) + HELD_CLEARANCE <= hand_z
-                and tip_drop + F2P_TIP_CLEAR <= hand_z):
+        if held_drop(r, held_points) + HELD_CLEARANCE <= hand_z:
             hand_pos = pos - r @ p_obj
             return GraspPlan("f2", hand_pos, mat_to_quat(r), np.array([0.0, 0.0, -1.0]), 0.10,
                              q_open, q_close)
