@@ -109,6 +109,8 @@ def test_runner_reports_per_stage_success_and_invalid_trials(tmp_path, workers):
     assert "The policy was trained under manifest `0123456789ab`." in (tmp_path / "summary.md").read_text()
     prov = json.loads((tmp_path / "provenance.json").read_text())
     assert prov["policy_trained_on_manifest"] == "0123456789ab"
+    write_report(tmp_path, runner.results, metrics, cfg, method="Sign", trained_on="not recorded")
+    assert "does not record the manifest" in (tmp_path / "summary.md").read_text()
 
 
 def test_results_do_not_depend_on_worker_assignment():

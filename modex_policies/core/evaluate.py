@@ -499,10 +499,14 @@ def write_report(out_dir: str | Path, results: Sequence[dict[str, Any]], metrics
         writer.writeheader()
         writer.writerows(rows)
     prov = provenance(cfg)
+    from modex_policies.core.checkpoint import NOT_RECORDED
+
     trained = ""
     if trained_on is not None:
         prov["policy_trained_on_manifest"] = trained_on
-        if trained_on != prov["manifest"]:
+        if trained_on == NOT_RECORDED:
+            trained = " The checkpoint does not record the manifest it was trained under."
+        elif trained_on != prov["manifest"]:
             trained = f" The policy was trained under manifest `{trained_on}`."
     (out / "summary.md").write_text(
         f"Protocol `{cfg.protocol}`, start states from the {prov['bank']} bank "
