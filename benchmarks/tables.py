@@ -845,7 +845,21 @@ def _result_entry(r: MethodResult) -> dict[str, Any]:
     return {"name": r.name, "method": r.method, "checkpoint": r.checkpoint,
             "point_cloud_cameras": list(result_cameras(r)),
             "checkpoint_sha256": sha256_file(path) if path and path.exists() else None,
+            # the manifest the policy was trained under (the results ran on "frozen_manifest")
+            "trained_on_manifest": _trained_on(path),
             "status": r.status, "error": r.error, "wall_s": round(r.wall_s, 1)}
+
+
+def _trained_on(path: Path | None) -> str | None:
+    """The checkpoint's ``trained_on_manifest`` (``None`` without a readable checkpoint)."""
+    from modex_policies.core.checkpoint import CheckpointError, trained_on_manifest
+
+    if path is None or not path.exists():
+        return None
+    try:
+        return trained_on_manifest(path)
+    except (CheckpointError, ValueError):
+        return None
 
 
 def _version(md, name: str) -> str:

@@ -92,6 +92,12 @@ def test_table2_columns_are_the_papers_ablations(tmp_path):
     assert len(rows) == 1 + 2 * len(tables.TABLE2)
     manifest = json.loads((out / "manifest.json").read_text())
     assert [e["name"] for e in manifest["table2"]["feasible"]] == [v.name for v in tables.TABLE2]
+    # each column names the manifest its checkpoint was trained under (the shipped MoDex-BC:
+    # today's); a missing checkpoint has none
+    from seqgrasp_env.data.manifest import manifest_id
+    trained = {e["name"]: e["trained_on_manifest"] for e in manifest["table2"]["feasible"]}
+    assert trained["modex-bc"] == manifest_id()
+    assert all(trained[v.name] is None for v in tables.TABLE2 if v.name != "modex-bc")
 
 
 def test_ray_backend_gives_the_local_rows(tmp_path):
