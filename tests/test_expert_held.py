@@ -154,10 +154,10 @@ def test_f2_beside_a_pinch_keeps_clear_of_the_pinched_object_and_the_table(env, 
         return rot, rot.T @ (pos - plan.hand_pos)
 
     kw = dict(busy={"thumb", "index"}, hand_q=hand_q, held_points=held)
-    rot, c = centre_in_palm(plan_f2(obj, pos, 0.0, start_q.copy(), **kw))
+    plan = plan_f2(obj, pos, 0.0, start_q.copy(), **kw)
+    rot, c = centre_in_palm(plan)
     assert np.linalg.norm(held - c, axis=1).min() > obj.half_width
-    assert held_drop(rot, held) + HELD_CLEARANCE <= plan_f2(obj, pos, 0.0, start_q.copy(),
-                                                            **kw).hand_pos[2] + 1e-9
+    assert held_drop(rot, held) + HELD_CLEARANCE <= plan.hand_pos[2] + 1e-9
     assert not np.allclose(rot, R_TOP)  # pitched: top-down, the sphere would reach the table
     _, c_sym = centre_in_palm(plan_clamp("f2", obj, pos, 0.0, start_q.copy(), **kw))
     assert np.linalg.norm(held - c_sym, axis=1).min() < obj.half_width

@@ -5,8 +5,8 @@ Policy checkpoint (``*.safetensors``): one file with every tensor of ``state_dic
 and normaliser buffers) and, in the safetensors metadata, ``format = "modex_policy"``,
 ``format_version``, ``method`` (the registry name, :mod:`modex_policies.core.registry`),
 ``policy_class``, ``config`` (the policy's config as JSON), ``trained_on_manifest`` (the manifest
-id in force when it was saved by training; ``not recorded`` in files older than the key), and, where the parameters were
-stored narrower than they compute (:func:`convert_policy`, ``--parameter-dtype float16``, to fit
+id in force when it was saved by training; ``not recorded`` in files older than the key), and,
+where the parameters were stored narrower than they compute (:func:`convert_policy`, ``--parameter-dtype float16``, to fit
 the shipped checkpoints in git), ``parameter_dtype``: the file's parameters are then that dtype
 and load into the network's own (float32) parameters exactly as rounded; buffers (normalisers)
 always keep their dtype. :func:`load_policy` picks the

@@ -122,6 +122,12 @@ def _top_rot(obj: ObjectSpec, yaw: float, ring_hook: bool) -> np.ndarray:
 
 #: Index j1 (rad) above which a busy index counts as a straight-down clamp finger.
 F1_STRAIGHT_INDEX_J1 = 1.3
+
+
+def _straight_down(hand_q: np.ndarray, finger: str) -> bool:
+    """Whether ``finger`` stands straight down (an f2/f3 clamp finger), not curled (f1's index),
+    from its measured j1."""
+    return bool(hand_q[FINGER_JOINTS[finger][1]] > F1_STRAIGHT_INDEX_J1)
 F1_INDEX_AXIS_Z = 0.0149  #: palm-z of a straight-down index (hand FK)
 F1_INDEX_HALF = 0.012  #: half-thickness of the index tip capsule
 F1_FIXED_MAX_DEPTH = 0.105  #: deepest object centre (palm-x) the thumb/index pinch reaches
@@ -180,7 +186,7 @@ def plan_f1(obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np.ndarray,
     """Thumb-index pinch, top-down; ``ring_hook``: the ring holds an f4 object."""
     rot = _top_rot(obj, yaw, ring_hook)
     hand_q = base_q if hand_q is None else hand_q
-    if "index" in busy and hand_q[1] > F1_STRAIGHT_INDEX_J1:
+    if "index" in busy and _straight_down(hand_q, "index"):
         return _plan_f1_fixed_index(obj, pos, rot, base_q, hand_q, held_points)
     # The pinch axis runs along the hand's fingers, i.e. the box's x extent after alignment.
     width = 2 * (obj.size[0] if obj.kind == "box" else obj.half_width)
@@ -231,10 +237,11 @@ CLAMP_MAX_DEPTH = 0.120  #: deepest contact used for the contact angle (m)
 CLAMP_FINGERS = {"f2": ("index", "middle"), "f3": ("middle", "ring")}
 
 
-def _clamp_q(base_q: np.ndarray, fingers: tuple[str, str], j0: tuple[float, float]) -> np.ndarray:
+def _clamp_q(base_q: np.ndarray, fingers: tuple[str, ...], j0: tuple[float, ...],
+             j1: float = CLAMP_J1) -> np.ndarray:
     q = base_q.copy()
     for f, a in zip(fingers, j0):
-        _set_finger(q, f, [a, CLAMP_J1, 0.0, 0.0])
+        _set_finger(q, f, [a, j1, 0.0, 0.0])
     return np.clip(q, JOINT_RANGES[:, 0], JOINT_RANGES[:, 1])
 
 
@@ -297,11 +304,8 @@ def _plan_f2_beside_pinch(obj: ObjectSpec, pos: np.ndarray, rot: np.ndarray, bas
     # about the palm z axis, y = depth * sin j0)
     y_mid = p_obj[1] - w - FINGER_HALF_WIDTH + F2P_CLEAR
     th_c = float(np.arcsin(np.clip(y_mid / p_obj[0], -1.0, 1.0)))
-    q_open, q_close = base_q.copy(), base_q.copy()
-    _set_finger(q_open, "middle", [th_c - 2 * CLAMP_OPEN_MARGIN, F2P_MIDDLE_J1, 0.0, 0.0])
-    _set_finger(q_close, "middle", [th_c + F2P_SQUEEZE, F2P_MIDDLE_J1, 0.0, 0.0])
-    q_open = np.clip(q_open, JOINT_RANGES[:, 0], JOINT_RANGES[:, 1])
-    q_close = np.clip(q_close, JOINT_RANGES[:, 0], JOINT_RANGES[:, 1])
+    q_open = _clamp_q(base_q, ("middle",), (th_c - 2 * CLAMP_OPEN_MARGIN,), j1=F2P_MIDDLE_J1)
+    q_close = _clamp_q(base_q, ("middle",), (th_c + F2P_SQUEEZE,), j1=F2P_MIDDLE_J1)
     # Only the held objects are kept off the table. A test that every fingertip clears it too
     # would refuse 272 of the 590 such plans of the collection of manifest 56d12f1a4982, whose
     # f1->f2 trials succeed 95 % of the time with this one.
@@ -343,7 +347,7 @@ def plan_clamp(opposition: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, ba
     up, lo = fingers
     y_obj = centre[1]
     # A busy finger curled for another OS (f1's index) keeps the symmetric plan.
-    fixed = [f for f in fingers if f in busy and hand_q[FINGER_JOINTS[f][1]] > F1_STRAIGHT_INDEX_J1]
+    fixed = [f for f in fingers if f in busy and _straight_down(hand_q, f)]
     if len(fixed) == 2:
         raise ValueError(f"{opposition}: both clamp fingers hold earlier objects")
     if fixed:
@@ -383,7 +387,7 @@ def plan_clamp(opposition: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, ba
 
 def plan_f2(obj, pos, yaw, base_q, busy=frozenset(), **kw) -> GraspPlan:
     hand_q, held = kw.get("hand_q"), kw.get("held_points")
-    if ("index" in busy and hand_q is not None and hand_q[1] <= F1_STRAIGHT_INDEX_J1
+    if ("index" in busy and hand_q is not None and not _straight_down(hand_q, "index")
             and held is not None and len(held)):
         # the index is curled around an f1 object: clamp beside it, higher up the index
         rot = _top_rot(obj, yaw, kw.get("ring_hook", False))
