@@ -663,6 +663,7 @@ def write_table1(out: Path, protocol: str, results: list[MethodResult], stages, 
         lines += ["", "Point-cloud cameras each policy was trained and is evaluated with (a "
                   "checkpoint from before issue #9's second camera has `depth_front` only): "
                   + "; ".join(sensors) + "."]
+    lines += training_manifest_lines(cols)
     notes = [f"- {r.title}: {r.status}: {r.error}" for r in cols if r.status != "ok"]
     if notes:
         lines += ["", *notes]
@@ -698,6 +699,35 @@ def write_table1(out: Path, protocol: str, results: list[MethodResult], stages, 
         tex.append(f"{label(k)} & " + " & ".join(cells) + " \\\\")
     tex += ["\\bottomrule", "\\end{tabular}"]
     (out / f"{table}_{protocol}.tex").write_text("\n".join(tex) + "\n")
+
+
+def training_manifest_lines(cols: list[MethodResult]) -> list[str]:
+    """A sentence naming the manifest each checkpoint was trained under, beside the one the
+    table ran on, so that a column trained on other data (an older collection) is visible in
+    the table itself and not only in manifest.json."""
+    from modex_policies.core.checkpoint import NOT_RECORDED
+    from seqgrasp_env.data.manifest import manifest_id
+
+    try:
+        ran_on = manifest_id()
+    except (FileNotFoundError, ValueError):
+        ran_on = None
+    trained = {r.title: _trained_on(Path(r.checkpoint)) for r in cols
+               if r.status == "ok" and r.checkpoint}
+    if not trained:
+        return []
+    parts = []
+    for title, m in trained.items():
+        if m is None:
+            parts.append(f"{title}: unreadable")
+        elif m == NOT_RECORDED:
+            parts.append(f"{title}: not recorded (a file older than the key)")
+        elif m == ran_on:
+            parts.append(f"{title}: `{m}`")
+        else:
+            parts.append(f"{title}: `{m}` (**not** this table's manifest)")
+    return ["", f"Trials ran on manifest `{ran_on}`. Manifest each checkpoint was trained "
+                "under: " + "; ".join(parts) + "."]
 
 
 def invalid_rows(result: MethodResult) -> list[dict[str, Any]]:

@@ -98,6 +98,38 @@ def test_table2_columns_are_the_papers_ablations(tmp_path):
     trained = {e["name"]: e["trained_on_manifest"] for e in manifest["table2"]["feasible"]}
     assert trained["modex-bc"] == manifest_id()
     assert all(trained[v.name] is None for v in tables.TABLE2 if v.name != "modex-bc")
+    # ... and the Markdown says it too, beside the manifest the trials ran on
+    assert f"Trials ran on manifest `{manifest_id()}`" in md
+    assert f"MoDex-BC: `{manifest_id()}`." in md
+
+
+def test_table_markdown_flags_a_checkpoint_trained_on_other_data(tmp_path):
+    """A column whose checkpoint was trained under another manifest (or before the key) is
+    marked in the table text, not only in manifest.json."""
+    from safetensors.torch import load_file, save_file
+
+    from modex_policies.core.checkpoint import checkpoint_metadata
+    from seqgrasp_env.data.manifest import manifest_id
+
+    shipped = "checkpoints/modex_bc_cpu.safetensors"
+    meta, weights = checkpoint_metadata(shipped), load_file(shipped)
+    other, legacy = tmp_path / "other.safetensors", tmp_path / "legacy.safetensors"
+    save_file(weights, other, metadata={**meta, "trained_on_manifest": "a858a4d7166e"})
+    save_file(weights, legacy, metadata={k: v for k, v in meta.items()
+                                         if k != "trained_on_manifest"})
+    cols = [tables.MethodResult("modex-bc", "Today", shipped),
+            tables.MethodResult("modex-bc", "Other", str(other), name="o"),
+            tables.MethodResult("modex-bc", "Legacy", str(legacy), name="l"),
+            tables.MethodResult("modex-bc", "Gone", str(tmp_path / "none"), name="g",
+                                status="not available"),
+            tables.MethodResult("expert", "Expert", None, name="e")]
+    text = "\n".join(tables.training_manifest_lines(cols))
+    assert f"Trials ran on manifest `{manifest_id()}`" in text
+    assert f"Today: `{manifest_id()}`;" in text
+    assert "Other: `a858a4d7166e` (**not** this table's manifest)" in text
+    assert "Legacy: not recorded" in text
+    assert "Gone" not in text and "Expert" not in text  # no rate, or no checkpoint
+    assert tables.training_manifest_lines([cols[-1]]) == []
 
 
 def test_ray_backend_gives_the_local_rows(tmp_path):
