@@ -1,0 +1,11 @@
+#!/bin/sh
+# PPO from scratch (stable-baselines3), cpu profile, 1 M env steps (~2.5-3 h on 2 idle cores);
+# rerun after a kill: it resumes from OUT/checkpoint.json. The policy is written at the end.
+#   SEED=0 sh scripts/train_ppo.sh      -> runs/ppo_cpu_seed0/policy.safetensors
+set -eu
+. "$(dirname "$0")/_env.sh"
+SEED="${SEED:-0}"
+OUT="runs/ppo_cpu_seed$SEED"
+RESUME=""
+[ -f "$OUT/checkpoint.json" ] && RESUME="--resume"
+exec "$PYTHON" -m baselines.ppo.train --profile cpu --out "$OUT" --seed "$SEED" $RESUME
