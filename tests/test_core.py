@@ -146,6 +146,20 @@ def test_only_envs_that_replan_are_recorded():
     assert rec.chunk.shape[0] == 1 and rec.chain.chunks.shape[0] == 1
 
 
+def test_a_test_time_ta_replans_that_often_and_is_bounded_by_the_chunk():
+    policy, obs = _fitted_modex()  # Tp = 8, Ta = 4
+    assert policy.chunk_length == 8
+    policy.set_action_steps(2)
+    _ = policy.act_batch(obs)
+    records = [policy.act_batch(obs, record=True)[1] for _ in range(5)]
+    # chunks at steps 0, 2, 4: with the first step already taken, steps 2 and 4 of these five
+    assert [r is not None for r in records] == [False, True, False, True, False]
+    for bad in (0, 9, 2.5, True):
+        with pytest.raises(ValueError, match="n_action_steps must be an int in 1..8"):
+            policy.set_action_steps(bad)
+    assert policy.n_action_steps == 2
+
+
 # ---- evaluation on gymnasium.vector envs -------------------------------------------------------
 
 

@@ -1,5 +1,6 @@
 """EvalRunner: the paper's protocol against a small fake SeqGrasp-like env."""
 
+import csv
 import json
 import functools
 
@@ -170,6 +171,21 @@ def test_smoke_evaluation_on_the_real_env(tmp_path):
     summary = (tmp_path / "eval" / "summary.md").read_text()
     assert "| stage 3 |" in summary and "| average |" in summary
     assert main(["--checkpoint", str(tmp_path / "none.safetensors"), "--out", str(tmp_path)]) == 2
+    # A development run: its own env seeds and a test-time Ta, both recorded.
+    assert main(["--checkpoint", str(tmp_path / "random.safetensors"), "--out", str(tmp_path / "dev"),
+                 "--seeds", "0", "--trials", "1", "--horizon", "4", "--workers", "1", "--stages",
+                 "1", "--start-seed", "400000", "--n-action-steps", "2", "--bank", "training",
+                 "--no-progress"]) == 0
+    prov = json.loads((tmp_path / "dev" / "provenance.json").read_text())
+    assert prov["start_seed"] == 400_000 and prov["n_action_steps_override"] == 2
+    assert prov["bank"] == "training"
+    with (tmp_path / "dev" / "episodes.csv").open() as f:
+        dev_seeds = [int(r["env_seed"]) for r in csv.DictReader(f)]
+    assert dev_seeds and min(dev_seeds) >= 400_000
+    assert "Test-time Ta = 2" in (tmp_path / "dev" / "summary.md").read_text()
+    horizon = get_profile("test").policy.horizon
+    assert main(["--checkpoint", str(tmp_path / "random.safetensors"), "--out", str(tmp_path / "x"),
+                 "--n-action-steps", str(horizon + 1)]) == 2
 
 
 def test_feasible_protocol_draws_listed_histories_and_strict_refuses_invalid():

@@ -93,6 +93,10 @@ class EvalConfig:
             path of a bank ``.npz``. An ``init_state_bank`` in ``env_kwargs`` takes precedence.
         strict: raise instead of reporting when a trial could not run (the paper profile).
         show_progress: tqdm bar.
+        n_action_steps: a test-time Ta for chunked policies (actions executed per predicted
+            chunk; None: the checkpoint's own). Recorded in the provenance and the summary.
+            Choose it on development trials (``bank="training"`` and a ``start_seed`` outside
+            100000 .. 199999), never on the evaluation seeds.
     """
 
     env_id: str = "SeqGrasp-v0"
@@ -112,6 +116,7 @@ class EvalConfig:
     bank: str = "evaluation"
     strict: bool = False
     show_progress: bool = True
+    n_action_steps: int | None = None
 
     def __post_init__(self) -> None:
         self.stages, self.seeds = tuple(self.stages), tuple(self.seeds)
@@ -134,6 +139,11 @@ class EvalConfig:
             raise ValueError(f"EvalConfig.num_envs must be >= 1, got {self.num_envs}")
         if self.horizon is not None and self.horizon < 1:
             raise ValueError(f"EvalConfig.horizon must be >= 1, got {self.horizon}")
+        if self.start_seed < 0:
+            raise ValueError(f"EvalConfig.start_seed must be >= 0, got {self.start_seed}")
+        if self.n_action_steps is not None and self.n_action_steps < 1:
+            raise ValueError(f"EvalConfig.n_action_steps must be >= 1 or None, got "
+                             f"{self.n_action_steps}")
         if self.bank not in ("evaluation", "training") and not Path(self.bank).is_file():
             raise ValueError(f"EvalConfig.bank must be 'evaluation', 'training' or an existing "
                              f"bank file, got {self.bank!r}")
@@ -508,6 +518,10 @@ def write_report(out_dir: str | Path, results: Sequence[dict[str, Any]], metrics
             trained = " The checkpoint does not record the manifest it was trained under."
         elif trained_on != prov["manifest"]:
             trained = f" The policy was trained under manifest `{trained_on}`."
+    if cfg.n_action_steps is not None:
+        trained += f" Test-time Ta = {cfg.n_action_steps} (not the checkpoint's)."
+    if cfg.start_seed != EvalConfig.start_seed:
+        trained += f" Env seeds from {cfg.start_seed} (not the evaluation seeds)."
     (out / "summary.md").write_text(
         f"Protocol `{cfg.protocol}`, start states from the {prov['bank']} bank "
         f"(sha256 {prov['bank_sha256'][:12]}), manifest `{prov['manifest']}`, clouds from "
@@ -532,6 +546,7 @@ def provenance(cfg: EvalConfig) -> dict[str, Any]:
             "bank_sha256": sha256_file(bank) if bank.exists() else "missing",
             "seeds": list(cfg.seeds), "trials_per_os": cfg.trials_per_os,
             "start_seed": cfg.start_seed, "point_cloud_cameras": list(eval_cameras(cfg)),
+            "n_action_steps_override": cfg.n_action_steps,
             # single trials can differ across MuJoCo / NumPy versions and CPUs
             "software": software_stack()}
 
@@ -848,11 +863,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--title", default=None,
                    help="name in the Markdown table (default: the method's display name)")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--start-seed", type=int, default=EvalConfig.start_seed,
+                   help="first env seed (default 100000: the evaluation seeds; development "
+                        "trials, e.g. choosing --n-action-steps, use another range with "
+                        "--bank training)")
+    p.add_argument("--n-action-steps", type=int, default=None,
+                   help="test-time Ta of a chunked policy (default: the checkpoint's)")
     return p
 
 
+def load_policy_with_action_steps(path: str | Path, n_action_steps: int | None):
+    """:func:`load_policy`, then a test-time Ta (picklable for the worker processes).
+
+    Raises:
+        ValueError: a Ta for a policy that does not execute chunks, or one longer than its chunk.
+    """
+    from modex_policies.core.checkpoint import load_policy
+    from modex_policies.core.interface import ChunkedPolicy
+
+    policy = load_policy(path)
+    if n_action_steps is not None:
+        if not isinstance(policy, ChunkedPolicy):
+            raise ValueError(f"--n-action-steps: {type(policy).__name__} ({path}) does not "
+                             "execute action chunks")
+        policy.set_action_steps(n_action_steps)
+    return policy
+
+
 def main(argv: list[str] | None = None) -> int:
-    from modex_policies.core.checkpoint import load_policy, trained_on_manifest
+    from modex_policies.core.checkpoint import trained_on_manifest
     from modex_policies.core.registry import get_method
 
     args = build_parser().parse_args(argv)
@@ -861,17 +900,21 @@ def main(argv: list[str] | None = None) -> int:
                          trials_per_os=args.trials, seeds=args.seeds, workers=args.workers,
                          backend=args.backend, num_envs=args.num_envs,
                          ray_address=args.ray_address, protocol=args.protocol, bank=args.bank,
-                         strict=args.strict, show_progress=not args.no_progress)
+                         strict=args.strict, show_progress=not args.no_progress,
+                         start_seed=args.start_seed, n_action_steps=args.n_action_steps)
         if (args.checkpoint is None) == (args.method is None):
             raise ValueError("give exactly one of --checkpoint PATH or --method NAME")
         if args.checkpoint is not None:
             # fail fast, with the checkpoint's own error message
-            loaded = load_policy(args.checkpoint)
+            loaded = load_policy_with_action_steps(args.checkpoint, args.n_action_steps)
             spec = get_method(loaded.method)
-            factory = functools.partial(load_policy, args.checkpoint)
+            factory = functools.partial(load_policy_with_action_steps, args.checkpoint,
+                                        args.n_action_steps)
             cfg = with_policy_sensor(cfg, loaded.point_cloud_cameras)
         else:
             spec = get_method(args.method)
+            if args.n_action_steps is not None:
+                raise ValueError("--n-action-steps applies to a --checkpoint policy")
             if spec.needs_checkpoint:
                 raise ValueError(f"method {spec.name!r} is loaded from a checkpoint: "
                                  "pass --checkpoint PATH")

@@ -185,6 +185,25 @@ class ChunkedPolicy(Policy):
     def num_envs(self) -> int | None:
         return None if self._queue is None else self._queue.shape[0]
 
+    #: Tp, actions per predicted chunk: the most Ta can be (None: the method does not say).
+    chunk_length: int | None = None
+
+    def set_action_steps(self, n_action_steps: int) -> None:
+        """Execute ``n_action_steps`` actions of each chunk before re-planning (a test-time
+        change of Ta: the network is untouched; shorter means more frequent re-planning).
+        Resets every env's queue and history.
+
+        Raises:
+            ValueError: not an int in 1 .. ``chunk_length``.
+        """
+        limit = self.chunk_length
+        if (isinstance(n_action_steps, bool) or not isinstance(n_action_steps, (int, np.integer))
+                or n_action_steps < 1 or (limit is not None and n_action_steps > limit)):
+            raise ValueError(f"n_action_steps must be an int in 1..{limit or 'Tp'} (the predicted "
+                             f"chunk's length), got {n_action_steps!r}")
+        self.n_action_steps = int(n_action_steps)
+        self.reset()
+
     def reset(self, env_ids: Sequence[int] | np.ndarray | None = None) -> None:
         if env_ids is None or self._queue is None:
             self._obs_history = self._queue = self._queue_pos = self._fresh = None

@@ -92,6 +92,7 @@ class ModexPolicy(nn.Module, ActionQposNormalized, ChunkedPolicy):
         nn.Module.__init__(self)
         ChunkedPolicy.__init__(self, config.n_obs_steps, config.n_action_steps)
         self.config = config
+        self.chunk_length = config.horizon
         self.point_encoder = PointNetEncoder(config.pointnet_hidden, config.pointnet_out)
         self.context_encoder = ContextEncoder(
             config.qpos_dim, config.history_dim if config.use_history else 0,
