@@ -2,7 +2,9 @@
 # Every learned method of the tables, retrained on the frozen data (the manifest in
 # seqgrasp_env/assets/manifest.json), one job at a time (two jobs on 2 cores only slow each other),
 # in the order the issues need them. Resumable at two levels: a finished step leaves
-# runs/<step>/.complete (naming the manifest) and is skipped on that manifest; an unfinished one resumes from its own checkpoint (each
+# runs/<step>/.complete (naming the manifest) and is skipped on that manifest, as is a step whose
+# shipped checkpoint (4th column) records that it was trained on this manifest (`trained_on_manifest`
+# in its metadata), so a new machine does not redo what ships; an unfinished one resumes from its own checkpoint (each
 # script below does that). Rerun the same command after a kill, on this machine or a new one
 # whose data/ holds the frozen collection.
 #   sh scripts/retrain_on_manifest.sh            # all steps still to do, in order (~13 h on 2 cores)
@@ -15,20 +17,21 @@ set -eu
 . "$(dirname "$0")/_env.sh"
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
 
-# step | output folder | command (each script resumes from its folder's checkpoint)
+# step | output folder | command (each script resumes from its folder's checkpoint) | the shipped
+# checkpoint of that run (seed 0), if any
 STEP_TABLE='
-bc-seed1|runs/modex_bc_cpu_seed1|SEED=1 sh scripts/train_bc.sh
-modex-seed0|runs/modex_cpu64_seed0|SEED=0 sh scripts/finetune_modex.sh
-bc-no-history|runs/modex_bc_no_history_cpu_seed0|ABLATION=no-history SEED=0 sh scripts/train_bc.sh
-bc-no-os-conditioning|runs/modex_bc_no_os_conditioning_cpu_seed0|ABLATION=no-os-conditioning SEED=0 sh scripts/train_bc.sh
-modex-wo-grasp|runs/modex_cpu64_wo_grasp_seed0|SEED=0 WITHOUT=grasp sh scripts/finetune_modex.sh
-modex-wo-maintain|runs/modex_cpu64_wo_maintain_seed0|SEED=0 WITHOUT=maintain sh scripts/finetune_modex.sh
-seqdiffuser|runs/seqdiffuser_cpu_seed0|SEED=0 sh scripts/train_seqdiffuser.sh
-bc-rnn|runs/bc_rnn_cpu_seed0|SEED=0 sh scripts/train_bc_rnn.sh
-ppo|runs/ppo_cpu_seed0|SEED=0 sh scripts/train_ppo.sh
-modex-seed1|runs/modex_cpu64_seed1|SEED=1 sh scripts/finetune_modex.sh
+bc-seed1|runs/modex_bc_cpu_seed1|SEED=1 sh scripts/train_bc.sh|
+modex-seed0|runs/modex_cpu64_seed0|SEED=0 sh scripts/finetune_modex.sh|checkpoints/modex_cpu.safetensors
+bc-no-history|runs/modex_bc_no_history_cpu_seed0|ABLATION=no-history SEED=0 sh scripts/train_bc.sh|checkpoints/modex_bc_no_history_cpu.safetensors
+bc-no-os-conditioning|runs/modex_bc_no_os_conditioning_cpu_seed0|ABLATION=no-os-conditioning SEED=0 sh scripts/train_bc.sh|checkpoints/modex_bc_no_os_conditioning_cpu.safetensors
+modex-wo-grasp|runs/modex_cpu64_wo_grasp_seed0|SEED=0 WITHOUT=grasp sh scripts/finetune_modex.sh|
+modex-wo-maintain|runs/modex_cpu64_wo_maintain_seed0|SEED=0 WITHOUT=maintain sh scripts/finetune_modex.sh|
+seqdiffuser|runs/seqdiffuser_cpu_seed0|SEED=0 sh scripts/train_seqdiffuser.sh|checkpoints/seqdiffuser_cpu.safetensors
+bc-rnn|runs/bc_rnn_cpu_seed0|SEED=0 sh scripts/train_bc_rnn.sh|checkpoints/bc_rnn_cpu.safetensors
+ppo|runs/ppo_cpu_seed0|SEED=0 sh scripts/train_ppo.sh|checkpoints/ppo_cpu.safetensors
+modex-seed1|runs/modex_cpu64_seed1|SEED=1 sh scripts/finetune_modex.sh|
 '
-# ~minutes each here: 70 (rest of) / 100 / 75 / 75 / 100 / 100 / 17 / 65 / 170 / 100
+# ~minutes each here: 75 / 90 / 75 / 75 / 100 / 100 / 17 / 65 / 170 / 100
 
 steps_in_table() { echo "$STEP_TABLE" | sed '/^$/d' | cut -d'|' -f1; }
 field() { echo "$STEP_TABLE" | grep "^$1|" | cut -d'|' -f"$2"; }
@@ -42,12 +45,20 @@ for s in $WANT; do
 done
 
 MANIFEST=$("$PYTHON" -c "from seqgrasp_env.data.manifest import manifest_id; print(manifest_id())")
-is_complete() { [ -f "$1/.complete" ] && [ "$(head -n1 "$1/.complete")" = "$MANIFEST" ]; }
+trained_on() {  # the manifest a shipped checkpoint records ("" if none or no file)
+  [ -n "$1" ] && [ -f "$1" ] || { echo ""; return; }
+  "$PYTHON" -c "import sys; from modex_policies.core.checkpoint import trained_on_manifest; print(trained_on_manifest(sys.argv[1]))" "$1"
+}
+is_complete() {  # step
+  out=$(field "$1" 2)
+  { [ -f "$out/.complete" ] && [ "$(head -n1 "$out/.complete")" = "$MANIFEST" ]; } ||
+    [ "$(trained_on "$(field "$1" 4)")" = "$MANIFEST" ]
+}
 
 if [ "${1:-}" = "--list" ]; then
   for s in $WANT; do
     out=$(field "$s" 2)
-    if is_complete "$out"; then state="done"; elif [ -d "$out" ]; then state="started"; else state="to do"; fi
+    if is_complete "$s"; then state="done"; elif [ -d "$out" ]; then state="started"; else state="to do"; fi
     printf '%-22s %-8s %s\n' "$s" "$state" "$(field "$s" 3)"
   done
   exit 0
@@ -61,8 +72,8 @@ fi
 
 for s in $WANT; do
   out=$(field "$s" 2)
-  if is_complete "$out"; then
-    echo "[$s] done on manifest $MANIFEST ($out/.complete)"
+  if is_complete "$s"; then
+    echo "[$s] done on manifest $MANIFEST ($out/.complete or its shipped checkpoint)"
     continue
   fi
   cmd=$(field "$s" 3)
