@@ -76,6 +76,31 @@ def test_protocol_seeds_are_fixed_distinct_and_disjoint_from_training():
         EvalConfig(stages=(4,))
 
 
+class CountingSignPolicy(SignPolicy):
+    """SignPolicy that counts its chunk predictions (in this process)."""
+
+    calls = 0
+
+    def predict_chunk(self, obs_batch):
+        CountingSignPolicy.calls += 1
+        return super().predict_chunk(obs_batch)
+
+
+@pytest.mark.parametrize("backend", ["pool", "vector"])
+def test_the_runner_applies_a_test_time_ta_to_every_policy_it_builds(backend):
+    """EvalConfig.n_action_steps reaches the policies of any factory (not only the CLI's):
+    3-step episodes re-plan at steps 0 and 2 with the policy's own Ta 2, every step with Ta 1."""
+    calls = {}
+    for ta in (None, 1):
+        CountingSignPolicy.calls = 0
+        cfg = EvalConfig(stages=(1,), oppositions=("f1",), trials_per_os=2, seeds=(0,),
+                         workers=1, backend=backend, num_envs=1, show_progress=False,
+                         n_action_steps=ta)
+        EvalRunner(cfg, env_factory=make_fake_env).run(CountingSignPolicy)
+        calls[ta] = CountingSignPolicy.calls
+    assert calls == {None: 2 * 2, 1: 2 * 3}
+
+
 @pytest.mark.parametrize("workers", [1, 2])
 def test_runner_reports_per_stage_success_and_invalid_trials(tmp_path, workers):
     cfg = EvalConfig(trials_per_os=4, seeds=(0, 1), workers=workers, show_progress=False)

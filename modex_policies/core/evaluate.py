@@ -94,7 +94,8 @@ class EvalConfig:
         strict: raise instead of reporting when a trial could not run (the paper profile).
         show_progress: tqdm bar.
         n_action_steps: a test-time Ta for chunked policies (actions executed per predicted
-            chunk; None: the checkpoint's own). Recorded in the provenance and the summary.
+            chunk; None: the policy's own), set by the runner on every policy it builds, whatever
+            the factory or backend. Recorded in the provenance and the summary.
             Choose it on development trials (``bank="training"`` and a ``start_seed`` outside
             100000 .. 199999), never on the evaluation seeds.
     """
@@ -511,21 +512,21 @@ def write_report(out_dir: str | Path, results: Sequence[dict[str, Any]], metrics
     prov = provenance(cfg)
     from modex_policies.core.checkpoint import NOT_RECORDED
 
-    trained = ""
+    notes = ""
     if trained_on is not None:
         prov["policy_trained_on_manifest"] = trained_on
         if trained_on == NOT_RECORDED:
-            trained = " The checkpoint does not record the manifest it was trained under."
+            notes = " The checkpoint does not record the manifest it was trained under."
         elif trained_on != prov["manifest"]:
-            trained = f" The policy was trained under manifest `{trained_on}`."
+            notes = f" The policy was trained under manifest `{trained_on}`."
     if cfg.n_action_steps is not None:
-        trained += f" Test-time Ta = {cfg.n_action_steps} (not the checkpoint's)."
+        notes += f" Test-time Ta = {cfg.n_action_steps} (not the checkpoint's)."
     if cfg.start_seed != EvalConfig.start_seed:
-        trained += f" Env seeds from {cfg.start_seed} (not the evaluation seeds)."
+        notes += f" Env seeds from {cfg.start_seed} (not the evaluation seeds)."
     (out / "summary.md").write_text(
         f"Protocol `{cfg.protocol}`, start states from the {prov['bank']} bank "
         f"(sha256 {prov['bank_sha256'][:12]}), manifest `{prov['manifest']}`, clouds from "
-        f"{' + '.join(prov['point_cloud_cameras'])}.{trained}\n\n"
+        f"{' + '.join(prov['point_cloud_cameras'])}.{notes}\n\n"
         + markdown_table(rows, method, len(cfg.seeds)) + note_breakdown(results))
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
     (out / "provenance.json").write_text(json.dumps(prov, indent=2, sort_keys=True) + "\n")
@@ -601,6 +602,9 @@ class EvalRunner:
         the configured backend; ``on_trial(row)`` runs in this process as each trial ends (in
         completion order), so a caller can persist rows one by one."""
         bar = tqdm(total=len(specs), desc=desc, unit="ep", disable=not self.config.show_progress)
+        if self.config.n_action_steps is not None:
+            policy_factory = functools.partial(_build_with_action_steps, policy_factory,
+                                               self.config.n_action_steps)
 
         def done(row: dict[str, Any]) -> None:
             bar.update(1)
@@ -872,26 +876,29 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def load_policy_with_action_steps(path: str | Path, n_action_steps: int | None):
-    """:func:`load_policy`, then a test-time Ta (picklable for the worker processes).
+def apply_action_steps(policy, n_action_steps: int | None):
+    """A test-time Ta on a built policy (``None``: unchanged); returns the policy.
 
     Raises:
         ValueError: a Ta for a policy that does not execute chunks, or one longer than its chunk.
     """
-    from modex_policies.core.checkpoint import load_policy
     from modex_policies.core.interface import ChunkedPolicy
 
-    policy = load_policy(path)
-    if n_action_steps is not None:
-        if not isinstance(policy, ChunkedPolicy):
-            raise ValueError(f"--n-action-steps: {type(policy).__name__} ({path}) does not "
-                             "execute action chunks")
-        policy.set_action_steps(n_action_steps)
+    if n_action_steps is None:
+        return policy
+    if not isinstance(policy, ChunkedPolicy):
+        raise ValueError(f"n_action_steps: {type(policy).__name__} does not execute action chunks")
+    policy.set_action_steps(n_action_steps)
     return policy
 
 
+def _build_with_action_steps(policy_factory: PolicyFactory, n_action_steps: int):
+    """``policy_factory()`` with a test-time Ta (module level: picklable for the workers)."""
+    return apply_action_steps(policy_factory(), n_action_steps)
+
+
 def main(argv: list[str] | None = None) -> int:
-    from modex_policies.core.checkpoint import trained_on_manifest
+    from modex_policies.core.checkpoint import load_policy, trained_on_manifest
     from modex_policies.core.registry import get_method
 
     args = build_parser().parse_args(argv)
@@ -906,10 +913,9 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError("give exactly one of --checkpoint PATH or --method NAME")
         if args.checkpoint is not None:
             # fail fast, with the checkpoint's own error message
-            loaded = load_policy_with_action_steps(args.checkpoint, args.n_action_steps)
+            loaded = apply_action_steps(load_policy(args.checkpoint), cfg.n_action_steps)
             spec = get_method(loaded.method)
-            factory = functools.partial(load_policy_with_action_steps, args.checkpoint,
-                                        args.n_action_steps)
+            factory = functools.partial(load_policy, args.checkpoint)  # the runner sets Ta
             cfg = with_policy_sensor(cfg, loaded.point_cloud_cameras)
         else:
             spec = get_method(args.method)
