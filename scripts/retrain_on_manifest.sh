@@ -18,10 +18,12 @@ set -eu
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
 
 # step | output folder | command (each script resumes from its folder's checkpoint) | the shipped
-# checkpoint of that run (seed 0), if any
+# checkpoint of that run (seed 0), if any. modex-seed0 names none: the shipped MoDex was
+# fine-tuned at T_a 8, and every DPPO row of the tables now fine-tunes at the MoDex-BC
+# checkpoint's T_a 16 (docs/modex_bc_results.md, "Test-time Ta"), so it is run again.
 STEP_TABLE='
 bc-seed1|runs/modex_bc_cpu_seed1|SEED=1 sh scripts/train_bc.sh|
-modex-seed0|runs/modex_cpu64_seed0|SEED=0 sh scripts/finetune_modex.sh|checkpoints/modex_cpu.safetensors
+modex-seed0|runs/modex_cpu64_seed0|SEED=0 sh scripts/finetune_modex.sh|
 bc-no-history|runs/modex_bc_no_history_cpu_seed0|ABLATION=no-history SEED=0 sh scripts/train_bc.sh|checkpoints/modex_bc_no_history_cpu.safetensors
 bc-no-os-conditioning|runs/modex_bc_no_os_conditioning_cpu_seed0|ABLATION=no-os-conditioning SEED=0 sh scripts/train_bc.sh|checkpoints/modex_bc_no_os_conditioning_cpu.safetensors
 modex-wo-grasp|runs/modex_cpu64_wo_grasp_seed0|SEED=0 WITHOUT=grasp sh scripts/finetune_modex.sh|

@@ -5,12 +5,14 @@ import pytest
 import torch
 from safetensors.torch import save_file
 
-from modex_policies.core.checkpoint import (CheckpointError, checkpoint_metadata, convert_policy,
+from modex_policies.core.checkpoint import (CheckpointError, checkpoint_lineage, checkpoint_metadata,
+                                           convert_policy,
                                            load_policy, load_train_state, save_policy,
                                            save_train_state)
 from modex_policies.modex.config import get_profile
 from modex_policies.modex.policy import ModexPolicy
 from seqgrasp_env.data.episodes import StepWindows, synthetic_episodes
+from seqgrasp_env.data.manifest import sha256_file
 
 torch.set_num_threads(1)
 
@@ -35,6 +37,35 @@ def test_round_trip_keeps_config_weights_and_normaliser(trained, tmp_path):
     g = lambda: torch.Generator().manual_seed(1)  # noqa: E731
     np.testing.assert_array_equal(loaded.predict_chunk(obs, g()), policy.predict_chunk(obs, g()))
     assert not list(tmp_path.glob("*.tmp"))  # atomic write leaves no temporary file
+
+
+def test_an_execution_ta_set_after_training_changes_only_the_config_and_is_recorded(trained,
+                                                                                   tmp_path):
+    """convert_policy(n_action_steps=K): the loaded policy executes K actions per chunk, every
+    weight and buffer is bit-identical (float16 file re-saved as float16 included), the metadata
+    keeps the T_a it was trained with, and a T_a beyond the chunk is refused."""
+    policy, obs = trained
+    assert policy.config.n_action_steps != 16
+    src, dst = tmp_path / "src.safetensors", tmp_path / "ta16.safetensors"
+    save_policy(policy, src, parameter_dtype="float16", extra_metadata={"train_step": "7"})
+    convert_policy(src, dst, "float16", n_action_steps=16)
+    before, after = load_policy(src), load_policy(dst)
+    assert after.config == before.config.replace(n_action_steps=16)
+    assert after.n_action_steps == 16
+    for k, v in after.state_dict().items():
+        assert torch.equal(v, before.state_dict()[k]), k
+    meta = checkpoint_metadata(dst)
+    first = str(policy.config.n_action_steps)
+    assert meta["n_action_steps_set_after_training"] == f"{first} -> 16"
+    assert meta["train_step"] == "7" and meta["parameter_dtype"] == "float16"
+    again = tmp_path / "ta12.safetensors"
+    convert_policy(dst, again, "float16", n_action_steps=12)  # the first T_a is kept
+    assert checkpoint_metadata(again)["n_action_steps_set_after_training"] == f"{first} -> 12"
+    # each re-saved file can be traced to the files it came from (newest first)
+    assert checkpoint_lineage(again) == [sha256_file(again), sha256_file(dst), sha256_file(src)]
+    with pytest.raises(ValueError, match="must be <= horizon"):
+        convert_policy(src, tmp_path / "bad.safetensors", None, n_action_steps=17)
+    assert not (tmp_path / "bad.safetensors").exists()
 
 
 def test_float16_storage_rounds_parameters_only_and_loads_as_float32(trained, tmp_path):

@@ -107,13 +107,13 @@ def test_shipped_modex_is_dppo_of_a_shipped_modex_bc_and_acts():
     MoDex-BC files (its init hash), on that file's cloud sensor, stored in float16; it loads as
     MoDex, acts deterministically, and its first action differs from its MoDex-BC's on the same
     start and seed (fine-tuning moved it)."""
-    from modex_policies.core.checkpoint import checkpoint_metadata, load_policy
-    from modex_policies.modex.finetune import file_sha256
+    from modex_policies.core.checkpoint import checkpoint_lineage, checkpoint_metadata, load_policy
 
     path = CKPT.parent / "modex_cpu.safetensors"
     meta = checkpoint_metadata(path)
     assert meta["method"] == "modex" and meta["dppo_iteration"] == "60"
-    inits = [f for f in shipped_modex_bc_files() if file_sha256(f) == meta["init_sha256"]]
+    # the init by hash, or a shipped file re-saved from it (a T_a set after training)
+    inits = [f for f in shipped_modex_bc_files() if meta["init_sha256"] in checkpoint_lineage(f)]
     assert len(inits) == 1 and meta["parameter_dtype"] == "float16"
     init = load_policy(inits[0], method="modex-bc")
     modex = load_policy(path, method="modex")

@@ -25,6 +25,7 @@ process killed mid-write leaves the previous file intact.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import struct
@@ -37,7 +38,7 @@ from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
 from modex_policies.core.registry import Method, get_method, methods_for_class
-from seqgrasp_env.data.manifest import manifest_id
+from seqgrasp_env.data.manifest import manifest_id, sha256_file
 from seqgrasp_env.npzio import atomic_write_bytes
 
 POLICY_FORMAT = "modex_policy"
@@ -103,15 +104,48 @@ def save_policy(policy: torch.nn.Module, path: str | os.PathLike, method: str | 
     atomic_write_bytes(path, st_save(tensors, metadata=metadata))
 
 
+#: Metadata key recording an execution T_a set after training (``"8 -> 16"``).
+ACTION_STEPS_CHANGED_KEY = "n_action_steps_set_after_training"
+#: Metadata key of a converted file: the sha256 of every file it was converted from, oldest
+#: first, comma-separated, so a run that names its init by hash (DPPO's ``init_sha256``) can
+#: still be traced to the re-saved file.
+CONVERTED_FROM_KEY = "converted_from_sha256"
+
+
+def checkpoint_lineage(path: str | os.PathLike) -> list[str]:
+    """The sha256 of ``path`` and of every file it was converted from (newest first)."""
+    own = sha256_file(path)
+    earlier = checkpoint_metadata(path).get(CONVERTED_FROM_KEY, "")
+    return [own] + [h for h in reversed(earlier.split(",")) if h]
+
+
 def convert_policy(src: str | os.PathLike, dst: str | os.PathLike,
-                   parameter_dtype: str | None) -> None:
+                   parameter_dtype: str | None, n_action_steps: int | None = None) -> None:
     """Re-save the policy checkpoint ``src`` as ``dst`` with its parameters stored in
-    ``parameter_dtype`` (method and extra metadata kept: iteration, init hash, ...)."""
+    ``parameter_dtype`` (method and extra metadata kept: iteration, init hash, ...).
+
+    ``n_action_steps``: a new execution T_a for a chunked policy (its config's
+    ``n_action_steps``; weights unchanged), for a T_a selected after training; the change is
+    recorded under :data:`ACTION_STEPS_CHANGED_KEY`.
+    """
     meta = checkpoint_metadata(src)
     policy = load_policy(src)
     own = {"format", "format_version", "method", "policy_class", "config", "parameter_dtype"}
     extra = {k: v for k, v in meta.items() if k not in own}
     extra.setdefault(TRAINED_ON_KEY, NOT_RECORDED)  # a file older than the key: not today's
+    extra[CONVERTED_FROM_KEY] = ",".join(
+        [h for h in extra.get(CONVERTED_FROM_KEY, "").split(",") if h] + [sha256_file(src)])
+    if n_action_steps is not None:
+        old = getattr(policy.config, "n_action_steps", None)
+        if old is None or not hasattr(policy, "set_action_steps"):
+            raise CheckpointError(f"{src}: method {policy.method!r} does not execute action "
+                                  "chunks; it has no n_action_steps to set")
+        # replace() re-validates (T_a <= T_p); the policy's own queue length follows
+        policy.config = dataclasses.replace(policy.config, n_action_steps=int(n_action_steps))
+        policy.set_action_steps(int(n_action_steps))
+        history = extra.get(ACTION_STEPS_CHANGED_KEY)
+        first = history.split(" -> ")[0] if history else str(old)
+        extra[ACTION_STEPS_CHANGED_KEY] = f"{first} -> {int(n_action_steps)}"
     save_policy(policy, dst, method=policy.method, extra_metadata=extra,
                 parameter_dtype=parameter_dtype)
 
@@ -303,8 +337,13 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("dst", type=Path)
     p.add_argument("--parameter-dtype", choices=sorted(PARAMETER_DTYPES), default=None,
                    help="store the floating parameters in this dtype (default: as the network's)")
+    p.add_argument("--n-action-steps", type=int, default=None, metavar="TA",
+                   help="a chunked policy's execution T_a, set after training (recorded in the "
+                        f"metadata as {ACTION_STEPS_CHANGED_KEY})")
     args = p.parse_args(argv)
-    convert_policy(args.src, args.dst, args.parameter_dtype)
+    if args.src.resolve() == args.dst.resolve():
+        p.error("SRC and DST are the same file; write DST elsewhere, check it, then move it")
+    convert_policy(args.src, args.dst, args.parameter_dtype, args.n_action_steps)
     print(f"{args.dst}: {args.dst.stat().st_size / 1e6:.2f} MB "
           f"(from {args.src.stat().st_size / 1e6:.2f} MB)")
 

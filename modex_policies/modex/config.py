@@ -202,7 +202,13 @@ PROFILES: dict[str, Profile] = {
         # docs/modex_policies.md.
         # The per-point MLP drops DP3's 256 layer (64-128 then projection to 64): with 512
         # points x T_o = 2 x batch 64 the 128-256 layer alone made a training step ~3x slower.
-        ModexConfig(down_dims=(64, 128), step_embed_dim=64, pointnet_hidden=(64, 128)),
+        # T_a = T_p = 16 (the whole chunk executed before re-planning; DP3's default is 8, DPPO's
+        # configs execute the whole chunk, act_steps = horizon_steps): selected on development
+        # trials only (training-bank starts, seeds from 300000; T_a 4 / 8 / 12 / 16 gave
+        # 32.5 / 52.5 / 62.8 / 63.4 % at stages 2-3, docs/modex_bc_results.md "Test-time Ta").
+        # Behaviour cloning does not use T_a; it sets how the policy acts and what DPPO tunes.
+        ModexConfig(down_dims=(64, 128), step_embed_dim=64, pointnet_hidden=(64, 128),
+                    n_action_steps=16),
         TrainConfig(batch_size=64, steps=3000, warmup_steps=200, checkpoint_every=250),
     ),
     "test": Profile(
