@@ -664,6 +664,7 @@ def write_table1(out: Path, protocol: str, results: list[MethodResult], stages, 
                   "checkpoint from before issue #9's second camera has `depth_front` only): "
                   + "; ".join(sensors) + "."]
     lines += training_manifest_lines(cols)
+    lines += action_steps_lines(cols)
     notes = [f"- {r.title}: {r.status}: {r.error}" for r in cols if r.status != "ok"]
     if notes:
         lines += ["", *notes]
@@ -728,6 +729,37 @@ def training_manifest_lines(cols: list[MethodResult]) -> list[str]:
             parts.append(f"{title}: `{m}` (**not** this table's manifest)")
     return ["", f"Trials ran on manifest `{ran_on}`. Manifest each checkpoint was trained "
                 "under: " + "; ".join(parts) + "."]
+
+
+def checkpoint_action_steps(path: str | Path | None) -> tuple[int, int] | None:
+    """``(T_a, T_p)`` of a chunked policy's checkpoint, read from its header; ``None`` for a
+    method without action chunks, no checkpoint, or a file that cannot be read."""
+    from modex_policies.core.checkpoint import CheckpointError, checkpoint_metadata
+
+    if not path:
+        return None
+    try:
+        cfg = json.loads(checkpoint_metadata(path).get("config", "{}"))
+    except (CheckpointError, OSError, ValueError):
+        return None
+    if "n_action_steps" not in cfg or "horizon" not in cfg:
+        return None
+    return int(cfg["n_action_steps"]), int(cfg["horizon"])
+
+
+def action_steps_lines(cols: list[MethodResult]) -> list[str]:
+    """A sentence giving each chunked column's executed / predicted actions per decision: the
+    DP3-family rows are compared at the T_a their checkpoints execute, which is not always the
+    same (MoDex-BC executes 16 since issue #9's test-time selection; a MoDex fine-tuned at 8
+    keeps 8), so a table that mixes them says so."""
+    steps = {r.title: checkpoint_action_steps(r.checkpoint) for r in cols if r.status == "ok"}
+    parts = [f"{title} {ta} / {tp}" for title, v in steps.items() if v for ta, tp in [v]]
+    if not parts:
+        return []
+    mixed = len({v[0] for v in steps.values() if v}) > 1
+    return ["", "Actions executed / predicted per policy decision (T_a / T_p, each checkpoint's "
+                "own): " + "; ".join(parts) + "."
+            + (" **The chunked columns execute different T_a.**" if mixed else "")]
 
 
 def invalid_rows(result: MethodResult) -> list[dict[str, Any]]:

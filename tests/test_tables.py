@@ -302,3 +302,26 @@ def test_row_code_digest_follows_code_not_docs(tmp_path):
     # The repository's own digest covers the env and the policies.
     assert set(tables.ROW_CODE) >= {"seqgrasp_env", "modex_policies", "baselines"}
     assert "row_code" in tables.package_context() and "commit" not in tables.package_context()
+
+
+def test_table_markdown_gives_each_chunked_columns_executed_action_steps(tmp_path):
+    """The T_a / T_p of every chunked checkpoint is in the table text, and a table whose chunked
+    columns execute different T_a says so (MoDex-BC at 16 beside a MoDex fine-tuned at 8)."""
+    from modex_policies.core.checkpoint import convert_policy
+
+    shipped = "checkpoints/modex_bc_cpu.safetensors"
+    ta = tables.checkpoint_action_steps(shipped)
+    assert ta is not None and ta[0] <= ta[1]
+    other = tmp_path / "ta4.safetensors"
+    convert_policy(shipped, other, None, n_action_steps=4)
+    same = [tables.MethodResult("modex-bc", "A", shipped),
+            tables.MethodResult("modex-bc", "B", shipped, name="b"),
+            tables.MethodResult("expert", "Expert", None, name="e")]
+    text = "\n".join(tables.action_steps_lines(same))
+    assert f"A {ta[0]} / {ta[1]}; B {ta[0]} / {ta[1]}." in text and "different" not in text
+    assert "Expert" not in text
+    mixed = same[:1] + [tables.MethodResult("modex-bc", "Short", str(other), name="s")]
+    text = "\n".join(tables.action_steps_lines(mixed))
+    assert f"Short 4 / {ta[1]}" in text and "execute different T_a" in text
+    assert tables.action_steps_lines(same[-1:]) == []
+    assert tables.checkpoint_action_steps(tmp_path / "missing.safetensors") is None
