@@ -46,10 +46,23 @@ for s in $WANT; do
   fi
 done
 
-MANIFEST=$("$PYTHON" -c "from seqgrasp_env.data.manifest import manifest_id; print(manifest_id())")
+# One Python start for the manifest id and every shipped checkpoint's trained_on_manifest
+# (first line: the manifest; then "path|manifest" per existing file). The script never ships a
+# checkpoint, so these do not change while it runs.
+# shellcheck disable=SC2046
+FACTS=$("$PYTHON" -c "
+import os, sys
+from modex_policies.core.checkpoint import trained_on_manifest
+from seqgrasp_env.data.manifest import manifest_id
+print(manifest_id())
+for p in sys.argv[1:]:
+    if os.path.isfile(p):
+        print(p + '|' + trained_on_manifest(p))
+" $(echo "$STEP_TABLE" | sed '/^$/d' | cut -d'|' -f4))
+MANIFEST=$(echo "$FACTS" | head -n1)
 trained_on() {  # the manifest a shipped checkpoint records ("" if none or no file)
-  [ -n "$1" ] && [ -f "$1" ] || { echo ""; return; }
-  "$PYTHON" -c "import sys; from modex_policies.core.checkpoint import trained_on_manifest; print(trained_on_manifest(sys.argv[1]))" "$1"
+  [ -n "$1" ] || { echo ""; return; }
+  echo "$FACTS" | sed 1d | grep -F "$1|" | head -n1 | cut -d'|' -f2
 }
 is_complete() {  # step
   out=$(field "$1" 2)
