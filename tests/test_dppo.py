@@ -204,6 +204,28 @@ def test_recorded_chain_logprobs_and_first_update_ratio(init_ckpt, tmp_path):
         tr.close()
 
 
+def test_executing_the_whole_chunk_rolls_out_and_updates(init_ckpt, tmp_path):
+    """T_a = T_p (the cpu profile's MoDex-BC executes its whole chunk): a 12-step stage is 2
+    decisions of 8 (the last one cut to 4 steps by the horizon), and the update is finite."""
+    from modex_policies.core.checkpoint import convert_policy
+
+    whole = tmp_path / "whole.safetensors"
+    convert_policy(init_ckpt, whole, None, n_action_steps=8)  # the tiny init's T_p
+    tr = DPPOTrainer(tiny_cfg(), whole, tmp_path / "run", show_progress=False,
+                     env_kwargs={"point_cloud": False})
+    try:
+        assert tr.actor.config.n_action_steps == tr.actor.config.horizon == 8
+        ro = tr.rollout()
+        assert ro.rewards.shape == (2, tr.cfg.n_envs) and ro.valid.all() and ro.dones[-1].all()
+        tr.update(ro)  # iteration 0: the critic's warm-up
+        tr.iteration += 1  # as run() does between iterations
+        upd = tr.update(tr.rollout())  # the actor's first update
+        assert upd["actor_updated"] == 1
+        assert all(np.isfinite(float(v)) for k, v in upd.items() if k != "bc_loss")  # bc off
+    finally:
+        tr.close()
+
+
 def _same_state(a, b):
     sa, sb = load_train_state(a / STATE_FILE), load_train_state(b / STATE_FILE)
     assert sa["iteration"] == sb["iteration"]
