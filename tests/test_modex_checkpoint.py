@@ -5,8 +5,8 @@ import pytest
 import torch
 from safetensors.torch import save_file
 
-from modex_policies.core.checkpoint import (CheckpointError, checkpoint_lineage, checkpoint_metadata,
-                                           convert_policy,
+from modex_policies.core.checkpoint import (AS_NETWORK, CheckpointError, checkpoint_lineage,
+                                           checkpoint_metadata, convert_policy,
                                            load_policy, load_train_state, save_policy,
                                            save_train_state)
 from modex_policies.modex.config import get_profile
@@ -66,6 +66,22 @@ def test_an_execution_ta_set_after_training_changes_only_the_config_and_is_recor
     with pytest.raises(ValueError, match="must be <= horizon"):
         convert_policy(src, tmp_path / "bad.safetensors", None, n_action_steps=17)
     assert not (tmp_path / "bad.safetensors").exists()
+
+
+def test_convert_keeps_the_source_storage_dtype_unless_told(trained, tmp_path):
+    """convert_policy without a dtype keeps src's storage (a float16 file stays float16 and about
+    as large, its weights bit-identical); AS_NETWORK widens it explicitly and says so."""
+    policy, _ = trained
+    half, kept, wide = (tmp_path / f"{n}.safetensors" for n in ("half", "kept", "wide"))
+    save_policy(policy, half, parameter_dtype="float16")
+    convert_policy(half, kept, n_action_steps=16)
+    assert checkpoint_metadata(kept)["parameter_dtype"] == "float16"
+    assert kept.stat().st_size < 1.05 * half.stat().st_size
+    for k, v in load_policy(kept).state_dict().items():
+        assert torch.equal(v, load_policy(half).state_dict()[k]), k
+    convert_policy(half, wide, AS_NETWORK)
+    assert "parameter_dtype" not in checkpoint_metadata(wide)
+    assert wide.stat().st_size > 1.6 * half.stat().st_size
 
 
 def test_float16_storage_rounds_parameters_only_and_loads_as_float32(trained, tmp_path):

@@ -119,16 +119,29 @@ def checkpoint_lineage(path: str | os.PathLike) -> list[str]:
     return [own] + [h for h in reversed(earlier.split(",")) if h]
 
 
+#: ``convert_policy(parameter_dtype=...)``: store the parameters as the network computes them
+#: (widening a narrowed file; the rounding it had stays in the weights).
+AS_NETWORK = "as-network"
+
+
 def convert_policy(src: str | os.PathLike, dst: str | os.PathLike,
-                   parameter_dtype: str | None, n_action_steps: int | None = None) -> None:
+                   parameter_dtype: str | None = None, n_action_steps: int | None = None) -> None:
     """Re-save the policy checkpoint ``src`` as ``dst`` with its parameters stored in
     ``parameter_dtype`` (method and extra metadata kept: iteration, init hash, ...).
+
+    ``parameter_dtype``: a key of :data:`PARAMETER_DTYPES`, :data:`AS_NETWORK`, or ``None`` to
+    keep ``src``'s storage dtype (so a float16 file re-saved for another T_a stays float16 and
+    bit-identical in its weights, rather than silently doubling in size).
 
     ``n_action_steps``: a new execution T_a for a chunked policy (its config's
     ``n_action_steps``; weights unchanged), for a T_a selected after training; the change is
     recorded under :data:`ACTION_STEPS_CHANGED_KEY`.
     """
     meta = checkpoint_metadata(src)
+    if parameter_dtype is None:
+        parameter_dtype = meta.get("parameter_dtype")  # None: src stored them as computed
+    elif parameter_dtype == AS_NETWORK:
+        parameter_dtype = None
     policy = load_policy(src)
     own = {"format", "format_version", "method", "policy_class", "config", "parameter_dtype"}
     extra = {k: v for k, v in meta.items() if k not in own}
@@ -335,8 +348,10 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=convert_policy.__doc__)
     p.add_argument("src", type=Path)
     p.add_argument("dst", type=Path)
-    p.add_argument("--parameter-dtype", choices=sorted(PARAMETER_DTYPES), default=None,
-                   help="store the floating parameters in this dtype (default: as the network's)")
+    p.add_argument("--parameter-dtype", choices=sorted(PARAMETER_DTYPES) + [AS_NETWORK],
+                   default=None,
+                   help="store the floating parameters in this dtype, or as the network computes "
+                        f"them ({AS_NETWORK}); default: as SRC stores them")
     p.add_argument("--n-action-steps", type=int, default=None, metavar="TA",
                    help="a chunked policy's execution T_a, set after training (recorded in the "
                         f"metadata as {ACTION_STEPS_CHANGED_KEY})")
