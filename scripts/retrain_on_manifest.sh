@@ -7,7 +7,7 @@
 # in its metadata), so a new machine does not redo what ships; an unfinished one resumes from its own checkpoint (each
 # script below does that). Rerun the same command after a kill, on this machine or a new one
 # whose data/ holds the frozen collection.
-#   sh scripts/retrain_on_manifest.sh            # all steps still to do, in order (~13 h on 2 cores)
+#   sh scripts/retrain_on_manifest.sh            # all steps still to do, in order (~11 h on 2 cores)
 #   sh scripts/retrain_on_manifest.sh --list     # what is done, what is left, and each step's command
 #   STEPS="bc-seed1 modex-seed0" sh scripts/retrain_on_manifest.sh   # only these, in this order
 # Times are this machine's (AVX2-only AMD EPYC, 2 cores). Nothing here ships a checkpoint: copying
@@ -18,12 +18,12 @@ set -eu
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
 
 # step | output folder | command (each script resumes from its folder's checkpoint) | the shipped
-# checkpoint of that run (seed 0), if any. modex-seed0 names none: the shipped MoDex was
-# fine-tuned at T_a 8, and every DPPO row of the tables now fine-tunes at the MoDex-BC
-# checkpoint's T_a 16 (docs/modex_bc_results.md, "Test-time Ta"), so it is run again.
+# checkpoint of that run (seed 0), if any. Every DPPO row of the tables fine-tunes at the MoDex-BC
+# checkpoint's T_a 16 (docs/modex_bc_results.md, "Test-time Ta"); the shipped MoDex is the
+# modex-seed0 run at T_a 16 (2026-12-20), so that step is done on this manifest.
 STEP_TABLE='
 bc-seed1|runs/modex_bc_cpu_seed1|SEED=1 sh scripts/train_bc.sh|
-modex-seed0|runs/modex_cpu64_seed0|SEED=0 sh scripts/finetune_modex.sh|
+modex-seed0|runs/modex_cpu64_seed0|SEED=0 sh scripts/finetune_modex.sh|checkpoints/modex_cpu.safetensors
 bc-no-history|runs/modex_bc_no_history_cpu_seed0|ABLATION=no-history SEED=0 sh scripts/train_bc.sh|checkpoints/modex_bc_no_history_cpu.safetensors
 bc-no-os-conditioning|runs/modex_bc_no_os_conditioning_cpu_seed0|ABLATION=no-os-conditioning SEED=0 sh scripts/train_bc.sh|checkpoints/modex_bc_no_os_conditioning_cpu.safetensors
 modex-wo-grasp|runs/modex_cpu64_wo_grasp_seed0|SEED=0 WITHOUT=grasp sh scripts/finetune_modex.sh|
@@ -33,7 +33,7 @@ bc-rnn|runs/bc_rnn_cpu_seed0|SEED=0 sh scripts/train_bc_rnn.sh|checkpoints/bc_rn
 ppo|runs/ppo_cpu_seed0|SEED=0 sh scripts/train_ppo.sh|checkpoints/ppo_cpu.safetensors
 modex-seed1|runs/modex_cpu64_seed1|SEED=1 sh scripts/finetune_modex.sh|
 '
-# ~minutes each here: 75 / 90 / 75 / 75 / 100 / 100 / 17 / 65 / 170 / 100
+# ~minutes each here: 75 / 45 / 75 / 75 / 45 / 45 / 17 / 65 / 170 / 45 (DPPO at T_a 16: 44 min)
 
 steps_in_table() { echo "$STEP_TABLE" | sed '/^$/d' | cut -d'|' -f1; }
 field() { echo "$STEP_TABLE" | grep "^$1|" | cut -d'|' -f"$2"; }
