@@ -20,7 +20,8 @@ file instead of mixing results.
 **Failure isolation.** A method whose checkpoint is missing is listed as *not available*; one
 that raises (at load or in a worker) is listed as *failed* with its error; the others complete.
 
-**Outputs** (``OUT/``): ``table1_<protocol>.{md,csv,tex}`` (mean +- std over seeds, the best
+**Outputs** (``OUT/``): ``reports/<column>_<protocol>/`` (each column's rows as a standalone
+evaluation report: summary.md, metrics.json, episodes.csv), ``table1_<protocol>.{md,csv,tex}`` (mean +- std over seeds, the best
 method on the policy observation per row in bold (not the expert or SeqDiffuser, which read
 privileged inputs), the paper's number beside ours, Wilson 95 % intervals in the CSV and
 Markdown), ``failures_<protocol>.md`` (per method and stage: could not run, no feasible grasp,
@@ -866,6 +867,7 @@ def write_outputs(out: Path, by_protocol: dict[str, list[MethodResult]], cfgs: d
             seen.add((protocol, r.method, r.checkpoint))
             all_rows += [{"method": r.method, "variant": r.name, "protocol": protocol, **row}
                          for row in r.rows]
+            write_column_report(out, protocol, r, cfg)
     if all_rows:
         fields = list(dict.fromkeys(k for row in all_rows for k in row))
         with open(out / "episodes.csv", "w", newline="") as f:
@@ -893,6 +895,22 @@ def write_outputs(out: Path, by_protocol: dict[str, list[MethodResult]], cfgs: d
                                                    "stable-baselines3", "ompl", "dm-control")},
     }
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+
+
+def write_column_report(out: Path, protocol: str, r: MethodResult, cfg: EvalConfig) -> None:
+    """``OUT/reports/<column>_<protocol>/``: the column's rows in the report a standalone
+    ``python -m modex_policies.evaluate`` run writes (summary.md/.csv, metrics.json,
+    episodes.csv, provenance.json), so a checkpoint's ``*.eval.md`` can be made from a harness
+    run without evaluating it twice (the harness rows are the standalone rows). Nothing for a
+    column without rows."""
+    from modex_policies.core.evaluate import summarize, write_report
+
+    if r.status != "ok" or not r.rows:
+        return
+    cfg = with_policy_sensor(cfg, checkpoint_sensor(Path(r.checkpoint) if r.checkpoint else None))
+    write_report(out / "reports" / f"{r.name}_{protocol}", r.rows, summarize(r.rows, cfg), cfg,
+                 method=f"{r.title} ({protocol})",
+                 trained_on=_trained_on(Path(r.checkpoint)) if r.checkpoint else None)
 
 
 def _frozen_manifest() -> dict[str, Any]:

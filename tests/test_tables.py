@@ -74,6 +74,25 @@ def test_tiny_sweep_files_cache_and_failures(tmp_path, capsys):
     assert tables.PROFILES["paper"].strict and not tables.PROFILES["quick"].strict
 
 
+def test_column_report_is_the_standalone_evaluation_report(tmp_path):
+    """Each harness column is also written as the report ``modex_policies.evaluate`` writes, and
+    it is that report: same summary and metrics for the same trials, so a checkpoint's
+    ``*.eval.md`` can come from a harness run."""
+    from modex_policies.core import evaluate
+
+    out = tmp_path / "t"
+    assert tables.main(["--methods", "expert", "--tables", "1", "--out", str(out), *SWEEP]) == 0
+    alone = tmp_path / "alone"
+    assert evaluate.main(["--method", "expert", "--seeds", "0", "--stages", "1", "--oppositions",
+                          "f1", "--trials", "2", "--workers", "1", "--no-progress",
+                          "--out", str(alone)]) == 0
+    report = out / "reports" / "expert_feasible"
+    assert (report / "summary.md").read_text() == (alone / "summary.md").read_text()
+    assert (json.loads((report / "metrics.json").read_text())
+            == json.loads((alone / "metrics.json").read_text()))
+    assert not (out / "reports" / "test-raises_feasible").exists()  # not asked for
+
+
 def test_table2_columns_are_the_papers_ablations(tmp_path):
     """Table 2: MoDex-BC from its checkpoint, every variant without a checkpoint listed as not
     available, the paper's ablation numbers beside ours."""
