@@ -2,9 +2,10 @@
 # Every learned method of the tables, retrained on the frozen data (the manifest in
 # seqgrasp_env/assets/manifest.json), one job at a time (two jobs on 2 cores only slow each other),
 # in the order the issues need them. Resumable at two levels: a finished step leaves
-# runs/<step>/.complete (naming the manifest) and is skipped on that manifest, as is a step whose
-# shipped checkpoint (4th column) records that it was trained on this manifest (`trained_on_manifest`
-# in its metadata), so a new machine does not redo what ships; an unfinished one resumes from its own checkpoint (each
+# runs/<step>/.complete (naming the manifest and the step's recipe) and is skipped on that manifest,
+# as is a step whose shipped checkpoint (4th column) records that it was trained on this manifest
+# (`trained_on_manifest` in its metadata) and holds the step's recipe (5th column), so a new
+# machine does not redo what ships; an unfinished one resumes from its own checkpoint (each
 # script below does that). Rerun the same command after a kill, on this machine or a new one
 # whose data/ holds the frozen collection.
 #   sh scripts/retrain_on_manifest.sh            # all steps still to do, in order (~11 h on 2 cores)
@@ -18,20 +19,23 @@ set -eu
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
 
 # step | output folder | command (each script resumes from its folder's checkpoint) | the shipped
-# checkpoint of that run (seed 0), if any. Every DPPO row of the tables fine-tunes at the MoDex-BC
-# checkpoint's T_a 16 (docs/modex_bc_results.md, "Test-time Ta"); the shipped MoDex is the
-# modex-seed0 run at T_a 16 (2026-12-20), so that step is done on this manifest.
+# checkpoint of that run (seed 0), if any | recipe: KEY=VALUE pairs (comma-separated) that the
+# shipped checkpoint's config or metadata must hold for it to count as this step's result, for a
+# recipe that changed within one manifest (the DPPO rows moved from T_a 8 to T_a 16 on
+# 56d12f1a4982; a T_a-8 fine-tune of this manifest is not done). A step's .complete records its
+# recipe too. Every DPPO row of the tables fine-tunes at the MoDex-BC checkpoint's T_a 16
+# (docs/modex_bc_results.md, "Test-time Ta"), 60 iterations.
 STEP_TABLE='
 bc-seed1|runs/modex_bc_cpu_seed1|SEED=1 sh scripts/train_bc.sh|
-modex-seed0|runs/modex_cpu64_seed0|SEED=0 sh scripts/finetune_modex.sh|checkpoints/modex_cpu.safetensors
+modex-seed0|runs/modex_cpu64_seed0|SEED=0 sh scripts/finetune_modex.sh|checkpoints/modex_cpu.safetensors|n_action_steps=16,dppo_iteration=60
 bc-no-history|runs/modex_bc_no_history_cpu_seed0|ABLATION=no-history SEED=0 sh scripts/train_bc.sh|checkpoints/modex_bc_no_history_cpu.safetensors
 bc-no-os-conditioning|runs/modex_bc_no_os_conditioning_cpu_seed0|ABLATION=no-os-conditioning SEED=0 sh scripts/train_bc.sh|checkpoints/modex_bc_no_os_conditioning_cpu.safetensors
-modex-wo-grasp|runs/modex_cpu64_wo_grasp_seed0|SEED=0 WITHOUT=grasp sh scripts/finetune_modex.sh|
-modex-wo-maintain|runs/modex_cpu64_wo_maintain_seed0|SEED=0 WITHOUT=maintain sh scripts/finetune_modex.sh|
+modex-wo-grasp|runs/modex_cpu64_wo_grasp_seed0|SEED=0 WITHOUT=grasp sh scripts/finetune_modex.sh|checkpoints/modex_no_grasp_cpu.safetensors|n_action_steps=16,dppo_iteration=60
+modex-wo-maintain|runs/modex_cpu64_wo_maintain_seed0|SEED=0 WITHOUT=maintain sh scripts/finetune_modex.sh|checkpoints/modex_no_maintain_cpu.safetensors|n_action_steps=16,dppo_iteration=60
 seqdiffuser|runs/seqdiffuser_cpu_seed0|SEED=0 sh scripts/train_seqdiffuser.sh|checkpoints/seqdiffuser_cpu.safetensors
 bc-rnn|runs/bc_rnn_cpu_seed0|SEED=0 sh scripts/train_bc_rnn.sh|checkpoints/bc_rnn_cpu.safetensors
 ppo|runs/ppo_cpu_seed0|SEED=0 sh scripts/train_ppo.sh|checkpoints/ppo_cpu.safetensors
-modex-seed1|runs/modex_cpu64_seed1|SEED=1 sh scripts/finetune_modex.sh|
+modex-seed1|runs/modex_cpu64_seed1|SEED=1 sh scripts/finetune_modex.sh||n_action_steps=16,dppo_iteration=60
 '
 # ~minutes each here: 75 / 45 / 75 / 75 / 45 / 45 / 17 / 65 / 170 / 45 (DPPO at T_a 16: 44 min)
 
@@ -46,28 +50,36 @@ for s in $WANT; do
   fi
 done
 
-# One Python start for the manifest id and every shipped checkpoint's trained_on_manifest
-# (first line: the manifest; then "path|manifest" per existing file). The script never ships a
-# checkpoint, so these do not change while it runs.
+# One Python start for the manifest id and, per shipped checkpoint, the manifest it records and
+# whether it holds its step's recipe (first line: the manifest; then "path|manifest|1 or 0" per
+# existing file). The script never ships a checkpoint, so these do not change while it runs.
 # shellcheck disable=SC2046
 FACTS=$("$PYTHON" -c "
-import os, sys
-from modex_policies.core.checkpoint import trained_on_manifest
+import json, os, sys
+from modex_policies.core.checkpoint import checkpoint_metadata, trained_on_manifest
 from seqgrasp_env.data.manifest import manifest_id
 print(manifest_id())
-for p in sys.argv[1:]:
-    if os.path.isfile(p):
-        print(p + '|' + trained_on_manifest(p))
-" $(echo "$STEP_TABLE" | sed '/^$/d' | cut -d'|' -f4))
+for item in sys.argv[1:]:
+    p, _, recipe = item.partition('|')
+    if not os.path.isfile(p):
+        continue
+    meta = checkpoint_metadata(p)
+    known = {**meta, **json.loads(meta.get('config') or '{}')}
+    pairs = [kv.partition('=') for kv in recipe.split(',') if kv]
+    holds = all(str(known.get(k)) == v for k, _, v in pairs)
+    print(p + '|' + trained_on_manifest(p) + '|' + ('1' if holds else '0'))
+" $(echo "$STEP_TABLE" | sed '/^$/d' | cut -d'|' -f4,5 | grep -v '^|\{0,1\}$'))
 MANIFEST=$(echo "$FACTS" | head -n1)
-trained_on() {  # the manifest a shipped checkpoint records ("" if none or no file)
+shipped_fact() {  # path field: 2 the manifest it records, 3 its recipe holds ("" if no file)
   [ -n "$1" ] || { echo ""; return; }
-  echo "$FACTS" | sed 1d | grep -F "$1|" | head -n1 | cut -d'|' -f2
+  echo "$FACTS" | sed 1d | grep -F "$1|" | head -n1 | cut -d'|' -f"$2"
 }
-is_complete() {  # step
+is_complete() {  # step: its .complete names this manifest and recipe, or its shipped file does
   out=$(field "$1" 2)
-  { [ -f "$out/.complete" ] && [ "$(head -n1 "$out/.complete")" = "$MANIFEST" ]; } ||
-    [ "$(trained_on "$(field "$1" 4)")" = "$MANIFEST" ]
+  ck=$(field "$1" 4)
+  { [ -f "$out/.complete" ] && [ "$(sed -n 1p "$out/.complete")" = "$MANIFEST" ] &&
+      [ "$(sed -n 3p "$out/.complete")" = "$(field "$1" 5)" ]; } ||
+    { [ "$(shipped_fact "$ck" 2)" = "$MANIFEST" ] && [ "$(shipped_fact "$ck" 3)" = 1 ]; }
 }
 
 if [ "${1:-}" = "--list" ]; then
@@ -95,6 +107,6 @@ for s in $WANT; do
   echo "[$s] $(date -u +%H:%M:%S) start: $cmd"
   PYTHON="$PYTHON" sh -c "$cmd"
   mkdir -p "$out"
-  printf '%s\n%s\n' "$MANIFEST" "$(date -u +%Y-%m-%dT%H:%M:%SZ)" > "$out/.complete"
+  printf '%s\n%s\n%s\n' "$MANIFEST" "$(date -u +%Y-%m-%dT%H:%M:%SZ)" "$(field "$s" 5)" > "$out/.complete"
   echo "[$s] $(date -u +%H:%M:%S) done"
 done
