@@ -4,6 +4,7 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+import pytest
 
 import torch  # noqa: E402
 
@@ -102,14 +103,21 @@ def shipped_modex_bc_files() -> list[Path]:
     return [CKPT, *sorted((CKPT.parent / "legacy").glob("modex_bc_cpu_*.safetensors"))]
 
 
-def test_shipped_modex_is_dppo_of_a_shipped_modex_bc_and_acts():
-    """The shipped MoDex: a DPPO fine-tune (60 iterations) of exactly one of the shipped
+#: The shipped DPPO fine-tunes: MoDex (every reward term) and Table 2's two reward ablations
+#: (``--reward-without grasp`` / ``maintain``), each the same cpu64 recipe from the same MoDex-BC.
+DPPO_FILES = ("modex_cpu.safetensors", "modex_no_grasp_cpu.safetensors",
+              "modex_no_maintain_cpu.safetensors")
+
+
+@pytest.mark.parametrize("filename", DPPO_FILES)
+def test_shipped_modex_is_dppo_of_a_shipped_modex_bc_and_acts(filename):
+    """A shipped DPPO checkpoint: a fine-tune (60 iterations) of exactly one of the shipped
     MoDex-BC files (its init hash), on that file's cloud sensor, stored in float16; it loads as
     MoDex, acts deterministically, and its first action differs from its MoDex-BC's on the same
     start and seed (fine-tuning moved it)."""
     from modex_policies.core.checkpoint import checkpoint_lineage, checkpoint_metadata, load_policy
 
-    path = CKPT.parent / "modex_cpu.safetensors"
+    path = CKPT.parent / filename
     meta = checkpoint_metadata(path)
     assert meta["method"] == "modex" and meta["dppo_iteration"] == "60"
     # the init by hash, or a shipped file re-saved from it (a T_a set after training)
@@ -126,3 +134,58 @@ def test_shipped_modex_is_dppo_of_a_shipped_modex_bc_and_acts():
     (b,) = seeded_actions(init, obs)
     assert np.isfinite(a1).all() and not np.array_equal(a1, b)
     env.close()
+
+
+def test_shipped_dppo_ablations_are_separate_runs_from_the_same_start():
+    """Table 2's DPPO columns are real runs of their own, not a copy of MoDex: the three files
+    name one init and one manifest, and every pair differs in its weights."""
+    from safetensors.numpy import load_file
+
+    from modex_policies.core.checkpoint import checkpoint_metadata
+
+    metas = [checkpoint_metadata(CKPT.parent / f) for f in DPPO_FILES]
+    assert len({m["init_sha256"] for m in metas}) == 1
+    assert len({m["trained_on_manifest"] for m in metas}) == 1
+    weights = [load_file(CKPT.parent / f) for f in DPPO_FILES]
+    assert all(w.keys() == weights[0].keys() for w in weights)
+    for i in range(3):
+        for j in range(i + 1, 3):
+            moved = [k for k in weights[i] if not np.array_equal(weights[i][k], weights[j][k])]
+            assert moved, f"{DPPO_FILES[i]} and {DPPO_FILES[j]} hold the same weights"
+
+
+def retrain_list(tmp_path, script_text: str) -> dict[str, str]:
+    """``retrain_on_manifest.sh --list`` run on a copy of the script (in a scratch tree that
+    links the real checkpoints/): each step's state."""
+    import os
+    import re
+    import subprocess
+    import sys
+
+    repo = CKPT.parents[1]
+    (tmp_path / "scripts").mkdir(exist_ok=True)
+    (tmp_path / "scripts" / "retrain_on_manifest.sh").write_text(script_text)
+    (tmp_path / "scripts" / "_env.sh").write_text((repo / "scripts" / "_env.sh").read_text())
+    if not (tmp_path / "checkpoints").exists():
+        (tmp_path / "checkpoints").symlink_to(repo / "checkpoints")
+    out = subprocess.run(["sh", str(tmp_path / "scripts" / "retrain_on_manifest.sh"), "--list"],
+                         capture_output=True, text=True, check=True,
+                         env={**os.environ, "PYTHON": sys.executable}).stdout
+    states = [re.match(r"(\S+)\s+(done|started|to do)\s", line) for line in out.splitlines()]
+    assert all(states), out
+    return dict(m.groups() for m in states)
+
+
+def test_retrain_chain_counts_a_shipped_dppo_run_as_done_only_with_its_recipe(tmp_path):
+    """The retrain chain skips a step whose shipped checkpoint was trained on this manifest
+    *and* holds the step's recipe (T_a 16, 60 iterations for the DPPO rows); the same file under
+    another recipe (a T_a-8 fine-tune) is not done."""
+    text = (CKPT.parents[1] / "scripts" / "retrain_on_manifest.sh").read_text()
+    states = retrain_list(tmp_path, text)
+    for step in ("modex-seed0", "modex-wo-grasp", "modex-wo-maintain"):
+        assert states[step] == "done", (step, states)
+    assert states["modex-seed1"] == "to do"  # no shipped file, no run here
+    other = text.replace("modex_cpu.safetensors|n_action_steps=16",
+                         "modex_cpu.safetensors|n_action_steps=8")
+    assert other != text
+    assert retrain_list(tmp_path, other)["modex-seed0"] == "to do"
