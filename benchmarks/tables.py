@@ -907,10 +907,10 @@ def write_column_report(out: Path, protocol: str, r: MethodResult, cfg: EvalConf
 
     if r.status != "ok" or not r.rows:
         return
-    cfg = with_policy_sensor(cfg, checkpoint_sensor(Path(r.checkpoint) if r.checkpoint else None))
+    ckpt = Path(r.checkpoint) if r.checkpoint else None
+    cfg = with_policy_sensor(cfg, checkpoint_sensor(ckpt))
     write_report(out / "reports" / f"{r.name}_{protocol}", r.rows, summarize(r.rows, cfg), cfg,
-                 method=f"{r.title} ({protocol})",
-                 trained_on=_trained_on(Path(r.checkpoint)) if r.checkpoint else None)
+                 method=f"{r.title} ({protocol})", trained_on=_trained_on(ckpt))
 
 
 def _frozen_manifest() -> dict[str, Any]:

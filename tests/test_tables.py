@@ -81,7 +81,8 @@ def test_column_report_is_the_standalone_evaluation_report(tmp_path):
     from modex_policies.core import evaluate
 
     out = tmp_path / "t"
-    assert tables.main(["--methods", "expert", "--tables", "1", "--out", str(out), *SWEEP]) == 0
+    assert tables.main(["--methods", "expert", "modex", "--tables", "1", "--out", str(out),
+                        f"--checkpoint=modex={tmp_path / 'none.safetensors'}", *SWEEP]) == 0
     alone = tmp_path / "alone"
     assert evaluate.main(["--method", "expert", "--seeds", "0", "--stages", "1", "--oppositions",
                           "f1", "--trials", "2", "--workers", "1", "--no-progress",
@@ -90,7 +91,7 @@ def test_column_report_is_the_standalone_evaluation_report(tmp_path):
     assert (report / "summary.md").read_text() == (alone / "summary.md").read_text()
     assert (json.loads((report / "metrics.json").read_text())
             == json.loads((alone / "metrics.json").read_text()))
-    assert not (out / "reports" / "test-raises_feasible").exists()  # not asked for
+    assert not (out / "reports" / "modex_feasible").exists()  # not available: no rows, no report
 
 
 def test_table2_columns_are_the_papers_ablations(tmp_path):
