@@ -60,7 +60,7 @@ def seeded_actions(policy, *observations) -> list[np.ndarray]:
 
 
 def full_budget_ablation_on_a_stage2_start(filename: str):
-    """A shipped Table 2 ablation (checked to be the full 16000-step run) and a stage-2 start
+    """A shipped Table 2 BC ablation (checked to be the full 16000-step run) and a stage-2 start
     (f1 after f2) to probe it on: ``(policy, env, obs)``."""
     from modex_policies.core.checkpoint import checkpoint_metadata, load_policy
 
@@ -69,6 +69,28 @@ def full_budget_ablation_on_a_stage2_start(filename: str):
     env = gym.make("SeqGrasp-v0", stage=2)
     obs, _ = env.reset(seed=5, options={"opposition": "f1", "history": ["f2"]})
     return load_policy(path, method="modex-bc"), env, obs
+
+
+#: The Table 2 BC ablations retrained on the shipped MoDex-BC's manifest (the w/o OS conditioning
+#: file joins when its retraining ships; until then it is the one-camera file of an older one).
+LIKE_FOR_LIKE_BC_ABLATIONS = ("modex_bc_no_history_cpu.safetensors",)
+
+
+@pytest.mark.parametrize("filename", LIKE_FOR_LIKE_BC_ABLATIONS)
+def test_shipped_bc_ablation_is_like_for_like_with_modex_bc(filename):
+    """The ablation differs from the shipped MoDex-BC by its removed input alone: the same
+    manifest's data, cloud cameras, execution T_a and training step count, stored in float16."""
+    from modex_policies.core.checkpoint import (NOT_RECORDED, checkpoint_metadata, load_policy,
+                                                trained_on_manifest)
+
+    path = CKPT.parent / filename
+    meta, reference_meta = checkpoint_metadata(path), checkpoint_metadata(CKPT)
+    assert meta["train_step"] == reference_meta["train_step"] and meta["parameter_dtype"] == "float16"
+    assert trained_on_manifest(path) == trained_on_manifest(CKPT) != NOT_RECORDED
+    policy, reference = load_policy(path, method="modex-bc"), load_policy(CKPT)
+    assert policy.point_cloud_cameras == reference.point_cloud_cameras
+    assert policy.config.n_action_steps == reference.config.n_action_steps
+    assert (policy.config.use_history, policy.config.use_os_conditioning) != (True, True)
 
 
 def test_shipped_no_history_ablation_ignores_the_history():
