@@ -20,7 +20,8 @@ from modex_policies.modex.dppo import (FINETUNE_SEED_BASE, DPPOConfig, RunningRe
                                        clip_coefficient, denoising_discount, episode_specs,
                                        gae_advantages, get_dppo_profile, ppo_policy_loss,
                                        step_log_prob)
-from modex_policies.modex.finetune import STATE_FILE, DPPOTrainer, main
+from modex_policies.modex.finetune import (POLICY_FILE, REWARD_WITHOUT_KEY, STATE_FILE,
+                                          DPPOTrainer, main)
 from modex_policies.modex.scheduler import DiffusionSchedule, ddim_step_gaussian_batched
 from seqgrasp_env.protocol import feasible_histories
 
@@ -224,6 +225,27 @@ def test_executing_the_whole_chunk_rolls_out_and_updates(init_ckpt, tmp_path):
         assert all(np.isfinite(float(v)) for k, v in upd.items() if k != "bc_loss")  # bc off
     finally:
         tr.close()
+
+
+@pytest.mark.parametrize("without", [(), ("grasp",), ("grasp", "maintain")])
+def test_saved_policy_records_its_reward_ablation_and_init(init_ckpt, tmp_path, without):
+    """A MoDex file says which fine-tune it is: Table 2's reward ablations differ from MoDex only
+    by the switched-off terms, so the file records them (empty for the full r_base) beside its
+    init's hash."""
+    import hashlib
+
+    from modex_policies.core.checkpoint import checkpoint_metadata
+
+    tr = DPPOTrainer(tiny_cfg(reward_without=without), init_ckpt, tmp_path / "run",
+                     show_progress=False, env_kwargs={"point_cloud": False})
+    try:
+        tr.save_checkpoint()
+    finally:
+        tr.close()
+    meta = checkpoint_metadata(tmp_path / "run" / POLICY_FILE)
+    assert meta[REWARD_WITHOUT_KEY] == ",".join(without)
+    init_sha = hashlib.sha256(Path(init_ckpt).read_bytes()).hexdigest()
+    assert meta["init_sha256"] == init_sha and meta["dppo_iteration"] == "0"
 
 
 def _same_state(a, b):

@@ -62,6 +62,8 @@ from modex_policies.modex.scheduler import ddim_step_gaussian_batched
 STATE_FILE = "finetune_state.pt"
 POLICY_FILE = "policy.safetensors"
 LOG_FILE = "log.csv"
+#: Policy metadata key: the r_base terms a fine-tune switched off ("" = every term, the paper's MoDex).
+REWARD_WITHOUT_KEY = "reward_without"
 LOG_FIELDS = ("iteration", "env_steps", "episodes", "return_mean", "success", "success_stage1",
               "success_stage2", "success_stage3", "episodes_stage1", "episodes_stage2",
               "episodes_stage3", "os_respected", "unstable", "policy_loss", "value_loss",
@@ -303,9 +305,16 @@ class DPPOTrainer:
     def save_checkpoint(self) -> None:
         save_train_state(self.state_dict(), self.out_dir / STATE_FILE)
         save_policy(self.actor, self.out_dir / POLICY_FILE, method="modex",
-                    extra_metadata={"dppo_iteration": str(self.iteration),
-                                    "init_sha256": self.init_sha256,
-                                    **cameras_metadata(self.cameras)})
+                    extra_metadata=self.policy_metadata())
+
+    def policy_metadata(self) -> dict[str, str]:
+        """What a saved MoDex policy records about its fine-tune, so a file tells which run it is
+        (Table 2's reward ablations differ only here): the iteration, the init by hash, the
+        reward terms switched off (comma-separated, empty for the paper's full r_base) and the
+        cloud sensor."""
+        return {"dppo_iteration": str(self.iteration), "init_sha256": self.init_sha256,
+                REWARD_WITHOUT_KEY: ",".join(self.cfg.reward_without),
+                **cameras_metadata(self.cameras)}
 
     # ---- rollout ----------------------------------------------------------------------------
 
@@ -582,8 +591,7 @@ class DPPOTrainer:
                     self.save_checkpoint()
                 if self.cfg.snapshot_every and self.iteration % self.cfg.snapshot_every == 0:
                     save_policy(self.actor, self.out_dir / f"policy_itr{self.iteration}.safetensors",
-                                method="modex", extra_metadata={"dppo_iteration": str(self.iteration),
-                                                                **cameras_metadata(self.cameras)})
+                                method="modex", extra_metadata=self.policy_metadata())
         finally:
             bar.close()
             writer.close()
