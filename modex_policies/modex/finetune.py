@@ -33,7 +33,6 @@ from __future__ import annotations
 import argparse
 import copy
 import csv
-import hashlib
 import json
 import math
 import sys
@@ -58,6 +57,7 @@ from modex_policies.modex.dppo import (DPPO_PROFILES, PRIVILEGED_DIM, UNET_PARTS
 from modex_policies.modex.networks import ContextEncoder, PointNetEncoder
 from modex_policies.modex.policy import Condition, ModexPolicy
 from modex_policies.modex.scheduler import ddim_step_gaussian_batched
+from seqgrasp_env.data.manifest import sha256_file
 
 STATE_FILE = "finetune_state.pt"
 POLICY_FILE = "policy.safetensors"
@@ -85,10 +85,6 @@ def warmup_cosine_floor(iteration: int, warmup: int, total: int, floor: float) -
         return (iteration + 1) / (warmup + 1)
     progress = min(1.0, (iteration - warmup) / max(1, total - warmup))
     return floor + (1 - floor) * 0.5 * (1 + math.cos(math.pi * progress))
-
-
-def file_sha256(path: str | Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 @dataclass
@@ -170,7 +166,7 @@ class DPPOTrainer:
         # rollouts see the clouds MoDex-BC was trained on, and MoDex keeps that sensor
         self.cameras = init_policy.point_cloud_cameras
         self.actor = self._build_actor(init_policy)
-        self.init_sha256 = file_sha256(self.init)  # once: every checkpoint records it
+        self.init_sha256 = sha256_file(self.init)  # once: every checkpoint records it
         if state is not None and state["init_sha256"] != self.init_sha256:
             raise CheckpointError(
                 f"--init {self.init} is not the checkpoint this run started from (sha256 "
