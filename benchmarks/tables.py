@@ -105,12 +105,19 @@ SHIPPED = {"modex-bc": "checkpoints/modex_bc_cpu.safetensors",
 
 @dataclass(frozen=True)
 class Variant:
-    """A Table 2 column: a registered method with a given checkpoint."""
+    """A Table 2 column: a registered method with a given checkpoint.
+
+    ``requires``: what that checkpoint must hold for the column to be the ablation it names,
+    as (key, value) over its config and metadata (``check_variant_checkpoint``), so a
+    ``--checkpoint`` override of the wrong kind (a MoDex-BC with history in the w/o history
+    column, a full-reward DPPO file in a reward ablation's) is refused before it is evaluated.
+    A key the file does not record (written before the key existed) is not checked."""
 
     name: str
     title: str
     method: str
     checkpoint: str
+    requires: tuple[tuple[str, Any], ...] = ()
 
 
 #: Paper Table 2 (modex_paper.tex, tab:ablation): each variant removes one component of MoDex.
@@ -120,16 +127,23 @@ class Variant:
 #: its effect in the text ("removing the OS condition causes the largest drop at Stages 2 and 3")
 #: but prints no number for it. The BC columns use the BC profile and budget
 #: (``ABLATION=... sh scripts/train_bc.sh``).
+_BOTH_INPUTS = (("use_history", True), ("use_os_conditioning", True))
 TABLE2: tuple[Variant, ...] = (
-    Variant("modex-bc", "MoDex-BC", "modex-bc", SHIPPED["modex-bc"]),
+    Variant("modex-bc", "MoDex-BC", "modex-bc", SHIPPED["modex-bc"],
+            (("method", "modex-bc"), *_BOTH_INPUTS)),
     Variant("modex-bc-no-history", "w/o grasp history", "modex-bc",
-            "checkpoints/modex_bc_no_history_cpu.safetensors"),
+            "checkpoints/modex_bc_no_history_cpu.safetensors",
+            (("method", "modex-bc"), ("use_history", False), ("use_os_conditioning", True))),
     Variant("modex-bc-no-os", "w/o OS conditioning (ours)", "modex-bc",
-            "checkpoints/modex_bc_no_os_conditioning_cpu.safetensors"),
-    Variant("modex", "MoDex (full)", "modex", SHIPPED["modex"]),
-    Variant("modex-no-grasp", "DPPO w/o r_grasp", "modex", "checkpoints/modex_no_grasp_cpu.safetensors"),
+            "checkpoints/modex_bc_no_os_conditioning_cpu.safetensors",
+            (("method", "modex-bc"), ("use_history", True), ("use_os_conditioning", False))),
+    Variant("modex", "MoDex (full)", "modex", SHIPPED["modex"],
+            (("method", "modex"), *_BOTH_INPUTS, ("reward_without", ""))),
+    Variant("modex-no-grasp", "DPPO w/o r_grasp", "modex", "checkpoints/modex_no_grasp_cpu.safetensors",
+            (("method", "modex"), *_BOTH_INPUTS, ("reward_without", "grasp"))),
     Variant("modex-no-maintain", "DPPO w/o r_maintain", "modex",
-            "checkpoints/modex_no_maintain_cpu.safetensors"),
+            "checkpoints/modex_no_maintain_cpu.safetensors",
+            (("method", "modex"), *_BOTH_INPUTS, ("reward_without", "maintain"))),
 )
 PAPER_TABLE2: dict[str, dict[int, tuple[float, float | None]]] = {
     "modex-bc": PAPER_TABLE1["modex-bc"],
@@ -1008,10 +1022,30 @@ def parse_overrides(overrides: list[str]) -> dict[str, Path]:
     return given
 
 
+def check_variant_checkpoint(variant: Variant, path: Path) -> None:
+    """Refuse (ValueError naming the key) a checkpoint that is not the ablation its Table 2
+    column names; a missing file is left to the column's *not available*."""
+    from modex_policies.core.checkpoint import checkpoint_metadata
+
+    if not path.is_file():
+        return
+    meta = checkpoint_metadata(path)
+    known = {**meta, **json.loads(meta.get("config") or "{}")}
+    wrong = [f"{k} = {known[k]!r} (the column needs {v!r})" for k, v in variant.requires
+             if k in known and known[k] != v]
+    if wrong:
+        raise ValueError(f"{shown_path(path)} is not a {variant.title!r} checkpoint: "
+                         + "; ".join(wrong))
+
+
 def table2_checkpoints(overrides: list[str]) -> list[tuple[Variant, Path]]:
-    """Table 2's columns with their checkpoints (an override replaces the shipped path)."""
+    """Table 2's columns with their checkpoints (an override replaces the shipped path), each
+    checked to be the ablation its column names."""
     given = parse_overrides(overrides)
-    return [(v, given.get(v.name, REPO / v.checkpoint)) for v in TABLE2]
+    out = [(v, given.get(v.name, REPO / v.checkpoint)) for v in TABLE2]
+    for v, path in out:
+        check_variant_checkpoint(v, path)
+    return out
 
 
 def checkpoints_for(methods, overrides: list[str]) -> dict[str, Path | None]:

@@ -345,3 +345,33 @@ def test_table_markdown_gives_each_chunked_columns_executed_action_steps(tmp_pat
     assert f"Short 4 / {ta[1]}" in text and "execute different T_a" in text
     assert tables.action_steps_lines(same[-1:]) == []
     assert tables.checkpoint_action_steps(tmp_path / "missing.safetensors") is None
+
+
+def test_table2_refuses_a_checkpoint_that_is_not_its_columns_ablation(tmp_path):
+    """A ``--checkpoint`` override of the wrong kind is refused before any evaluation, naming
+    the key: MoDex-BC (with history) in the w/o history column, a DPPO file that records
+    another reward ablation in w/o r_grasp; a file that does not record the key passes."""
+    import json
+
+    from safetensors.torch import load_file, save_file
+
+    from modex_policies.core.checkpoint import checkpoint_metadata
+
+    shipped = "checkpoints/modex_bc_cpu.safetensors"
+    with pytest.raises(ValueError, match=r"not a 'w/o grasp history' checkpoint: use_history = True"):
+        tables.table2_checkpoints([f"modex-bc-no-history={shipped}"])
+    dppo = "checkpoints/modex_no_grasp_cpu.safetensors"
+    meta, weights = checkpoint_metadata(dppo), load_file(dppo)
+    assert "reward_without" not in meta  # shipped before the key: not checked
+    assert dict(tables.table2_checkpoints([f"modex-no-grasp={dppo}"]))
+    other = tmp_path / "maintain.safetensors"
+    save_file(weights, other, metadata={**meta, "reward_without": "maintain"})
+    with pytest.raises(ValueError, match=r"reward_without = 'maintain' \(the column needs 'grasp'\)"):
+        tables.table2_checkpoints([f"modex-no-grasp={other}"])
+    no_os = tmp_path / "no_os.safetensors"
+    config = {**json.loads(meta["config"]), "use_os_conditioning": False}
+    save_file(weights, no_os, metadata={**meta, "config": json.dumps(config)})
+    with pytest.raises(ValueError, match="use_os_conditioning = False"):
+        tables.table2_checkpoints([f"modex={no_os}"])
+    assert tables.main(["--tables", "2", "--checkpoint", f"modex-bc={no_os}",
+                        "--out", str(tmp_path / "out")]) == 2  # a clear CLI error, no run
