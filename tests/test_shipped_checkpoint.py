@@ -71,9 +71,9 @@ def full_budget_ablation_on_a_stage2_start(filename: str):
     return load_policy(path, method="modex-bc"), env, obs
 
 
-#: The Table 2 BC ablations retrained on the shipped MoDex-BC's manifest (the w/o OS conditioning
-#: file joins when its retraining ships; until then it is the one-camera file of an older one).
-LIKE_FOR_LIKE_BC_ABLATIONS = ("modex_bc_no_history_cpu.safetensors",)
+#: The Table 2 BC ablations, retrained on the shipped MoDex-BC's manifest.
+LIKE_FOR_LIKE_BC_ABLATIONS = ("modex_bc_no_history_cpu.safetensors",
+                              "modex_bc_no_os_conditioning_cpu.safetensors")
 
 
 @pytest.mark.parametrize("filename", LIKE_FOR_LIKE_BC_ABLATIONS)
