@@ -749,12 +749,12 @@ def training_manifest_lines(cols: list[MethodResult]) -> list[str]:
 def checkpoint_action_steps(path: str | Path | None) -> tuple[int, int] | None:
     """``(T_a, T_p)`` of a chunked policy's checkpoint, read from its header; ``None`` for a
     method without action chunks, no checkpoint, or a file that cannot be read."""
-    from modex_policies.core.checkpoint import CheckpointError, checkpoint_metadata
+    from modex_policies.core.checkpoint import CheckpointError, checkpoint_facts
 
     if not path:
         return None
     try:
-        cfg = json.loads(checkpoint_metadata(path).get("config", "{}"))
+        cfg = checkpoint_facts(path)
     except (CheckpointError, OSError, ValueError):
         return None
     if "n_action_steps" not in cfg or "horizon" not in cfg:
@@ -1025,12 +1025,11 @@ def parse_overrides(overrides: list[str]) -> dict[str, Path]:
 def check_variant_checkpoint(variant: Variant, path: Path) -> None:
     """Refuse (ValueError naming the key) a checkpoint that is not the ablation its Table 2
     column names; a missing file is left to the column's *not available*."""
-    from modex_policies.core.checkpoint import checkpoint_metadata
+    from modex_policies.core.checkpoint import checkpoint_facts
 
     if not path.is_file():
         return
-    meta = checkpoint_metadata(path)
-    known = {**meta, **json.loads(meta.get("config") or "{}")}
+    known = checkpoint_facts(path)
     wrong = [f"{k} = {known[k]!r} (the column needs {v!r})" for k, v in variant.requires
              if k in known and known[k] != v]
     if wrong:

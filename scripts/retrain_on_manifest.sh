@@ -55,16 +55,15 @@ done
 # existing file). The script never ships a checkpoint, so these do not change while it runs.
 # shellcheck disable=SC2046
 FACTS=$("$PYTHON" -c "
-import json, os, sys
-from modex_policies.core.checkpoint import checkpoint_metadata, trained_on_manifest
+import os, sys
+from modex_policies.core.checkpoint import checkpoint_facts, trained_on_manifest
 from seqgrasp_env.data.manifest import manifest_id
 print(manifest_id())
 for item in sys.argv[1:]:
     p, _, recipe = item.partition('|')
     if not os.path.isfile(p):
         continue
-    meta = checkpoint_metadata(p)
-    known = {**meta, **json.loads(meta.get('config') or '{}')}
+    known = checkpoint_facts(p)
     pairs = [kv.partition('=') for kv in recipe.split(',') if kv]
     holds = all(str(known.get(k)) == v for k, _, v in pairs)
     print(p + '|' + trained_on_manifest(p) + '|' + ('1' if holds else '0'))

@@ -222,6 +222,14 @@ def checkpoint_metadata(path: str | os.PathLike) -> dict[str, str]:
     return meta
 
 
+def checkpoint_facts(path: str | os.PathLike) -> dict[str, Any]:
+    """A checkpoint's metadata and its policy config in one dict (config values keep their JSON
+    types), so a caller asking "is this file that run?" (`use_history`, `n_action_steps`,
+    `reward_without`, ...) reads one place whichever of the two records the key."""
+    meta = checkpoint_metadata(path)
+    return {**meta, **json.loads(meta.get("config") or "{}")}
+
+
 def _check_format(meta: dict[str, str], path: Path) -> None:
     if meta.get("format") != POLICY_FORMAT:
         raise CheckpointError(
