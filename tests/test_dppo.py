@@ -3,6 +3,7 @@ DPPO's log-probability, the clipped surrogate, the reward scaler, the episode dr
 trainer: ratio 1 before any update, log-probs on the recorded chain, exact resume after
 SIGKILL, a partial (K' < S) fine-tune, bad input."""
 
+import json
 import os
 import signal
 import subprocess
@@ -20,8 +21,8 @@ from modex_policies.modex.dppo import (FINETUNE_SEED_BASE, DPPOConfig, RunningRe
                                        clip_coefficient, denoising_discount, episode_specs,
                                        gae_advantages, get_dppo_profile, ppo_policy_loss,
                                        step_log_prob)
-from modex_policies.modex.finetune import (POLICY_FILE, REWARD_WITHOUT_KEY, STATE_FILE,
-                                          DPPOTrainer, main)
+from modex_policies.modex.finetune import (DPPO_CONFIG_KEY, POLICY_FILE, REWARD_WITHOUT_KEY,
+                                          STATE_FILE, DPPOTrainer, main)
 from modex_policies.modex.scheduler import DiffusionSchedule, ddim_step_gaussian_batched
 from seqgrasp_env.protocol import feasible_histories
 
@@ -246,6 +247,9 @@ def test_saved_policy_records_its_reward_ablation_and_init(init_ckpt, tmp_path, 
     assert meta[REWARD_WITHOUT_KEY] == ",".join(without)
     init_sha = hashlib.sha256(Path(init_ckpt).read_bytes()).hexdigest()
     assert meta["init_sha256"] == init_sha and meta["dppo_iteration"] == "0"
+    saved_cfg = json.loads(meta[DPPO_CONFIG_KEY])
+    assert saved_cfg["batch_size"] == tr.cfg.batch_size and saved_cfg["seed"] == tr.cfg.seed
+    assert tuple(saved_cfg["reward_without"]) == without
 
 
 def _same_state(a, b):

@@ -64,6 +64,8 @@ POLICY_FILE = "policy.safetensors"
 LOG_FILE = "log.csv"
 #: Policy metadata key: the r_base terms a fine-tune switched off ("" = every term, the paper's MoDex).
 REWARD_WITHOUT_KEY = "reward_without"
+#: Metadata key of a saved policy's DPPO config (JSON).
+DPPO_CONFIG_KEY = "dppo_config"
 LOG_FIELDS = ("iteration", "env_steps", "episodes", "return_mean", "success", "success_stage1",
               "success_stage2", "success_stage3", "episodes_stage1", "episodes_stage2",
               "episodes_stage3", "os_respected", "unstable", "policy_loss", "value_loss",
@@ -306,10 +308,12 @@ class DPPOTrainer:
     def policy_metadata(self) -> dict[str, str]:
         """What a saved MoDex policy records about its fine-tune, so a file tells which run it is
         (Table 2's reward ablations differ only here): the iteration, the init by hash, the
-        reward terms switched off (comma-separated, empty for the paper's full r_base) and the
-        cloud sensor."""
+        reward terms switched off (comma-separated, empty for the paper's full r_base), the cloud
+        sensor, and the whole fine-tuning config (two cpu64 runs differed only in their
+        minibatch, which nothing else in the file showed)."""
         return {"dppo_iteration": str(self.iteration), "init_sha256": self.init_sha256,
                 REWARD_WITHOUT_KEY: ",".join(self.cfg.reward_without),
+                DPPO_CONFIG_KEY: self.cfg.to_json(),
                 **cameras_metadata(self.cameras)}
 
     # ---- rollout ----------------------------------------------------------------------------
