@@ -1,0 +1,114 @@
+"""Iteration-by-iteration comparison of two DPPO fine-tuning runs on the same rollout starts.
+
+Two ``modex_policies.finetune`` runs with the same fine-tuning seed and envs per iteration draw the
+same episode starts (stage, OS, history, object, pose, chain-noise seed) at every iteration, so
+the difference of their rollout success is best read iteration by iteration: the start
+difficulty, most of an iteration's swing, cancels. This prints, per rate (all stages, each stage,
+OS respected), B's mean over the chosen iterations and the mean per-iteration difference B - A
+with its standard error.
+
+    python -m benchmarks.paired_runs docs/dppo_logs/cpu64_56d12f1a4982_ta16_seed0.csv \\
+        docs/dppo_logs/cpu64_56d12f1a4982_ta16_b2048_seed0.csv --first 5 [--last 59]
+
+Each argument is a run folder (its ``log.csv``) or the log itself. An iteration whose per-stage
+episode counts differ between the two logs did not share its starts; that is an error naming it,
+since a difference there would mix the policies with the starts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import sys
+from pathlib import Path
+
+#: The rates compared (log column -> label).
+RATES = {"success": "all", "success_stage1": "stage 1", "success_stage2": "stage 2",
+         "success_stage3": "stage 3", "os_respected": "OS respected"}
+#: Columns that must agree for an iteration's starts to be the same.
+START_KEYS = ("episodes", "episodes_stage1", "episodes_stage2", "episodes_stage3")
+
+
+def read_log(path: str | Path) -> dict[int, dict[str, str]]:
+    """``{iteration: row}`` of a fine-tuning run's ``log.csv``."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "log.csv"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} does not exist (expected a fine-tuning run's log.csv)")
+    with path.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    missing = [c for c in ("iteration", *RATES, *START_KEYS) if rows and c not in rows[0]]
+    if not rows or missing:
+        raise ValueError(f"{path} is not a DPPO log (empty, or missing columns {missing})")
+    return {int(r["iteration"]): r for r in rows}
+
+
+def paired_iterations(a: dict[int, dict[str, str]], b: dict[int, dict[str, str]],
+                      first: int = 0, last: int | None = None) -> list[int]:
+    """The iterations both logs hold in ``[first, last]``, each checked to share its starts."""
+    its = sorted(i for i in a.keys() & b.keys() if i >= first and (last is None or i <= last))
+    if not its:
+        raise ValueError(f"the two logs share no iteration in [{first}, {last}]")
+    for i in its:
+        diff = [k for k in START_KEYS if a[i][k] != b[i][k]]
+        if diff:
+            raise ValueError(f"iteration {i}: the runs did not share their starts ({diff[0]}: "
+                             f"{a[i][diff[0]]} vs {b[i][diff[0]]}); same seed and n_envs?")
+    return its
+
+
+def mean_and_standard_error(xs: list[float]) -> tuple[float, float]:
+    m = sum(xs) / len(xs)
+    if len(xs) < 2:
+        return m, float("nan")
+    var = sum((x - m) ** 2 for x in xs) / (len(xs) - 1)
+    return m, math.sqrt(var / len(xs))
+
+
+def compare_runs(a: dict[int, dict[str, str]], b: dict[int, dict[str, str]],
+                 first: int = 0, last: int | None = None) -> dict[str, dict[str, float]]:
+    """Per rate: B's mean % and the mean per-iteration difference B - A (points) +- its s.e."""
+    its = paired_iterations(a, b, first, last)
+    out: dict[str, dict[str, float]] = {}
+    for key, label in RATES.items():
+        d = [100.0 * (float(b[i][key]) - float(a[i][key])) for i in its]
+        m, se = mean_and_standard_error(d)
+        out[label] = {"b_pct": 100.0 * sum(float(b[i][key]) for i in its) / len(its),
+                      "diff": m, "se": se, "iterations": len(its), "first": its[0], "last": its[-1]}
+    return out
+
+
+def to_markdown(res: dict[str, dict[str, float]], names: tuple[str, str]) -> str:
+    r0 = next(iter(res.values()))
+    head = (f"iterations {r0['first']}-{r0['last']} ({r0['iterations']} paired): "
+            f"{names[1]} and {names[1]} - {names[0]}\n\n")
+    lines = ["| | " + " | ".join(res) + " |", "|---" * (len(res) + 1) + "|",
+             f"| {names[1]} % | " + " | ".join(f"{v['b_pct']:.1f}" for v in res.values()) + " |",
+             f"| {names[1]} - {names[0]} (points, +- s.e.) | "
+             + " | ".join(f"{v['diff']:+.2f} +- {v['se']:.2f}" for v in res.values()) + " |"]
+    return head + "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.paired_runs",
+                                description=__doc__.split("\n\n")[0])
+    p.add_argument("a", help="run folder or log.csv of the reference run (A)")
+    p.add_argument("b", help="run folder or log.csv of the compared run (B)")
+    p.add_argument("--first", type=int, default=0,
+                   help="first iteration compared (e.g. the first actor iteration)")
+    p.add_argument("--last", type=int, help="last iteration compared (default: the last shared)")
+    p.add_argument("--names", nargs=2, default=("A", "B"), metavar=("A", "B"))
+    args = p.parse_args(argv)
+    try:
+        res = compare_runs(read_log(args.a), read_log(args.b), args.first, args.last)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(to_markdown(res, tuple(args.names)), end="")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
