@@ -129,9 +129,12 @@ def shipped_modex_bc_files() -> list[Path]:
 #: (``--reward-without grasp`` / ``maintain``), each the same cpu64 recipe from the same MoDex-BC.
 DPPO_FILES = ("modex_cpu.safetensors", "modex_no_grasp_cpu.safetensors",
               "modex_no_maintain_cpu.safetensors")
+#: DPPO runs committed as candidates (evaluated, documented in docs/modex_dppo.md, not in the
+#: tables): the same recipe and init, one setting changed (the minibatch).
+CANDIDATE_DPPO_FILES = ("candidates/modex_cpu_b2048.safetensors",)
 
 
-@pytest.mark.parametrize("filename", DPPO_FILES)
+@pytest.mark.parametrize("filename", DPPO_FILES + CANDIDATE_DPPO_FILES)
 def test_shipped_modex_is_dppo_of_a_shipped_modex_bc_and_acts(filename):
     """A shipped DPPO checkpoint: a fine-tune (60 iterations) of exactly one of the shipped
     MoDex-BC files (its init hash), on that file's cloud sensor, stored in float16; it loads as
@@ -159,21 +162,22 @@ def test_shipped_modex_is_dppo_of_a_shipped_modex_bc_and_acts(filename):
 
 
 def test_shipped_dppo_ablations_are_separate_runs_from_the_same_start():
-    """Table 2's DPPO columns are real runs of their own, not a copy of MoDex: the three files
-    name one init and one manifest, and every pair differs in its weights."""
+    """Table 2's DPPO columns (and the candidate runs) are real runs of their own, not a copy of
+    MoDex: the files name one init and one manifest, and every pair differs in its weights."""
     from safetensors.numpy import load_file
 
     from modex_policies.core.checkpoint import checkpoint_metadata
 
-    metas = [checkpoint_metadata(CKPT.parent / f) for f in DPPO_FILES]
+    files = DPPO_FILES + CANDIDATE_DPPO_FILES
+    metas = [checkpoint_metadata(CKPT.parent / f) for f in files]
     assert len({m["init_sha256"] for m in metas}) == 1
     assert len({m["trained_on_manifest"] for m in metas}) == 1
-    weights = [load_file(CKPT.parent / f) for f in DPPO_FILES]
+    weights = [load_file(CKPT.parent / f) for f in files]
     assert all(w.keys() == weights[0].keys() for w in weights)
-    for i in range(3):
-        for j in range(i + 1, 3):
+    for i in range(len(files)):
+        for j in range(i + 1, len(files)):
             moved = [k for k in weights[i] if not np.array_equal(weights[i][k], weights[j][k])]
-            assert moved, f"{DPPO_FILES[i]} and {DPPO_FILES[j]} hold the same weights"
+            assert moved, f"{files[i]} and {files[j]} hold the same weights"
 
 
 def retrain_list(tmp_path, script_text: str) -> dict[str, str]:
