@@ -213,7 +213,8 @@ def test_executing_the_whole_chunk_rolls_out_and_updates(init_ckpt, tmp_path):
 
     whole = tmp_path / "whole.safetensors"
     convert_policy(init_ckpt, whole, None, n_action_steps=8)  # the tiny init's T_p
-    tr = DPPOTrainer(tiny_cfg(), whole, tmp_path / "run", show_progress=False,
+    # 2 decisions x 2 envs x 2 fine-tuned steps = 8 pairs: minibatches of 3 give 2 per epoch
+    tr = DPPOTrainer(tiny_cfg(batch_size=3), whole, tmp_path / "run", show_progress=False,
                      env_kwargs={"point_cloud": False})
     try:
         assert tr.actor.config.n_action_steps == tr.actor.config.horizon == 8
@@ -223,6 +224,10 @@ def test_executing_the_whole_chunk_rolls_out_and_updates(init_ckpt, tmp_path):
         tr.iteration += 1  # as run() does between iterations
         upd = tr.update(tr.rollout())  # the actor's first update
         assert upd["actor_updated"] == 1
+        # the minibatch count is pairs // batch_size (remainder skipped), one actor step each
+        pairs = 2 * tr.cfg.n_envs * tr.cfg.ft_denoising_steps
+        assert upd["minibatches"] == pairs // tr.cfg.batch_size == 2
+        assert upd["actor_steps"] == upd["epochs_run"] * upd["minibatches"]
         assert all(np.isfinite(float(v)) for k, v in upd.items() if k != "bc_loss")  # bc off
     finally:
         tr.close()

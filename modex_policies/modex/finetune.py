@@ -71,7 +71,7 @@ LOG_FIELDS = ("iteration", "env_steps", "episodes", "return_mean", "success", "s
               "episodes_stage3", "os_respected", "unstable", "policy_loss", "value_loss",
               "approx_kl", "clip_fraction", "ratio_mean", "explained_variance", "epochs_run",
               "actor_updated", "actor_lr", "critic_lr", "env_steps_per_s", "rollout_s", "update_s",
-              "elapsed_s", "bc_loss")
+              "elapsed_s", "bc_loss", "minibatches", "actor_steps")
 
 
 def iteration_generator(seed: int, iteration: int, stream: int) -> torch.Generator:
@@ -476,7 +476,7 @@ class DPPOTrainer:
         base_chains = self._base_chains(ro) if (self.base_actor is not None and update_actor) else None
         stats: dict[str, list[float]] = {k: [] for k in ("policy_loss", "value_loss", "approx_kl",
                                                          "clip_fraction", "ratio_mean", "bc_loss")}
-        epochs_run = 0
+        epochs_run = actor_steps = 0
         stop = False
         for _ in range(cfg.update_epochs):
             epochs_run += 1
@@ -509,6 +509,7 @@ class DPPOTrainer:
                     if cfg.max_grad_norm is not None:
                         torch.nn.utils.clip_grad_norm_(self.trainable, cfg.max_grad_norm)
                     self.actor_opt.step()
+                    actor_steps += 1
                 self.critic_opt.step()
                 for key, v in (("policy_loss", float(pl.loss.detach())), ("value_loss", float(vl.detach())),
                                ("approx_kl", pl.approx_kl), ("clip_fraction", pl.clip_fraction),
@@ -526,6 +527,10 @@ class DPPOTrainer:
         out = {k: float(np.mean(v)) if v else float("nan") for k, v in stats.items()}
         out["explained_variance"] = explained_variance(values.reshape(-1)[valid], ret.reshape(-1)[valid])
         out["epochs_run"] = epochs_run
+        # Logged because the count hides in `pairs // batch_size`: at T_a 16 the cpu64 profile's
+        # 4096 of 6400 pairs gave one minibatch, 5 actor steps per iteration (docs/modex_dppo.md).
+        out["minibatches"] = n_batches
+        out["actor_steps"] = actor_steps
         out["actor_updated"] = int(update_actor)
         return out
 
