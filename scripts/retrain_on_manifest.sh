@@ -8,7 +8,7 @@
 # machine does not redo what ships; an unfinished one resumes from its own checkpoint (each
 # script below does that). Rerun the same command after a kill, on this machine or a new one
 # whose data/ holds the frozen collection.
-#   sh scripts/retrain_on_manifest.sh            # all steps still to do, in order (~11 h on 2 cores)
+#   sh scripts/retrain_on_manifest.sh            # all steps still to do, in order (~15 h on 2 cores)
 #   sh scripts/retrain_on_manifest.sh --list     # what is done, what is left, and each step's command
 #   STEPS="bc-seed1 modex-seed0" sh scripts/retrain_on_manifest.sh   # only these, in this order
 # Times are this machine's (AVX2-only AMD EPYC, 2 cores). Nothing here ships a checkpoint: copying
@@ -36,8 +36,14 @@ seqdiffuser|runs/seqdiffuser_cpu_seed0|SEED=0 sh scripts/train_seqdiffuser.sh|ch
 bc-rnn|runs/bc_rnn_cpu_seed0|SEED=0 sh scripts/train_bc_rnn.sh|checkpoints/bc_rnn_cpu.safetensors
 ppo|runs/ppo_cpu_seed0|SEED=0 sh scripts/train_ppo.sh|checkpoints/ppo_cpu.safetensors
 modex-seed1|runs/modex_cpu64_seed1|SEED=1 sh scripts/finetune_modex.sh||n_action_steps=16,dppo_iteration=60
+modex-b2048-wo-grasp|runs/modex_cpu64_b2048_wo_grasp_seed0|BATCH_SIZE=2048 SEED=0 WITHOUT=grasp sh scripts/finetune_modex.sh||n_action_steps=16,dppo_iteration=60
+modex-b2048-wo-maintain|runs/modex_cpu64_b2048_wo_maintain_seed0|BATCH_SIZE=2048 SEED=0 WITHOUT=maintain sh scripts/finetune_modex.sh||n_action_steps=16,dppo_iteration=60
+modex-b2048-seed1|runs/modex_cpu64_b2048_seed1|BATCH_SIZE=2048 SEED=1 sh scripts/finetune_modex.sh||n_action_steps=16,dppo_iteration=60
 '
-# ~minutes each here: 75 / 45 / 75 / 75 / 45 / 45 / 17 / 65 / 170 / 45 (DPPO at T_a 16: 44 min)
+# ~minutes each here: 75 / 45 / 75 / 75 / 45 / 45 / 17 / 65 / 170 / 45 (DPPO at T_a 16: 44 min),
+# and 73 for each minibatch-2048 DPPO run (the candidate MoDex's recipe, docs/modex_dppo.md: its
+# seed-0 run is checkpoints/candidates/modex_cpu_b2048.safetensors; these three make Table 2's
+# reward ablations and a second seed at its recipe before it ships)
 
 steps_in_table() { echo "$STEP_TABLE" | sed '/^$/d' | cut -d'|' -f1; }
 field() { echo "$STEP_TABLE" | grep "^$1|" | cut -d'|' -f"$2"; }
@@ -86,7 +92,7 @@ if [ "${1:-}" = "--list" ]; then
   for s in $WANT; do
     out=$(field "$s" 2)
     if is_complete "$s"; then state="done"; elif [ -d "$out" ]; then state="started"; else state="to do"; fi
-    printf '%-22s %-8s %s\n' "$s" "$state" "$(field "$s" 3)"
+    printf '%-24s %-8s %s\n' "$s" "$state" "$(field "$s" 3)"
   done
   exit 0
 fi
