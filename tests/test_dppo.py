@@ -240,7 +240,7 @@ def test_saved_policy_records_its_reward_ablation_and_init(init_ckpt, tmp_path, 
     init's hash."""
     import hashlib
 
-    from modex_policies.core.checkpoint import checkpoint_metadata
+    from modex_policies.core.checkpoint import checkpoint_facts, checkpoint_metadata
 
     tr = DPPOTrainer(tiny_cfg(reward_without=without), init_ckpt, tmp_path / "run",
                      show_progress=False, env_kwargs={"point_cloud": False})
@@ -255,6 +255,10 @@ def test_saved_policy_records_its_reward_ablation_and_init(init_ckpt, tmp_path, 
     saved_cfg = json.loads(meta[DPPO_CONFIG_KEY])
     assert saved_cfg["batch_size"] == tr.cfg.batch_size and saved_cfg["seed"] == tr.cfg.seed
     assert tuple(saved_cfg["reward_without"]) == without
+    # checkpoint_facts keeps the fine-tune's config apart from the policy's (both have ddim_eta)
+    facts = checkpoint_facts(tmp_path / "run" / POLICY_FILE)
+    assert facts["dppo.batch_size"] == tr.cfg.batch_size
+    assert facts["dppo.ddim_eta"] == tr.cfg.ddim_eta and facts["ddim_eta"] == tr.actor.config.ddim_eta
 
 
 def _same_state(a, b):

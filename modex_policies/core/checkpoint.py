@@ -225,9 +225,14 @@ def checkpoint_metadata(path: str | os.PathLike) -> dict[str, str]:
 def checkpoint_facts(path: str | os.PathLike) -> dict[str, Any]:
     """A checkpoint's metadata and its policy config in one dict (config values keep their JSON
     types), so a caller asking "is this file that run?" (`use_history`, `n_action_steps`,
-    `reward_without`, ...) reads one place whichever of the two records the key."""
+    `reward_without`, ...) reads one place whichever of the two records the key. A DPPO
+    fine-tune's own config (metadata ``dppo_config``) comes in as ``dppo.<field>`` (e.g.
+    ``dppo.batch_size``): its ``ddim_eta`` and ``seed`` are the fine-tuning chain's and run's, not
+    the policy's."""
     meta = checkpoint_metadata(path)
-    return {**meta, **json.loads(meta.get("config") or "{}")}
+    dppo = json.loads(meta.get("dppo_config") or "{}")
+    return {**meta, **json.loads(meta.get("config") or "{}"),
+            **{f"dppo.{k}": v for k, v in dppo.items()}}
 
 
 def _check_format(meta: dict[str, str], path: Path) -> None:
