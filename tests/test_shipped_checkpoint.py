@@ -130,8 +130,10 @@ def shipped_modex_bc_files() -> list[Path]:
 DPPO_FILES = ("modex_cpu.safetensors", "modex_no_grasp_cpu.safetensors",
               "modex_no_maintain_cpu.safetensors")
 #: DPPO runs committed as candidates (evaluated, documented in docs/modex_dppo.md, not in the
-#: tables): the same recipe and init, one setting changed (the minibatch).
-CANDIDATE_DPPO_FILES = ("candidates/modex_cpu_b2048.safetensors",)
+#: tables): the same recipe and init with the minibatch changed (and, for Table 2's w/o r_grasp
+#: at that minibatch, one reward term off).
+CANDIDATE_DPPO_FILES = ("candidates/modex_cpu_b2048.safetensors",
+                        "candidates/modex_no_grasp_cpu_b2048.safetensors")
 
 
 @pytest.mark.parametrize("filename", DPPO_FILES + CANDIDATE_DPPO_FILES)
