@@ -18,10 +18,11 @@ since a difference there would mix the policies with the starts.
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import sys
 from pathlib import Path
+
+from benchmarks.paired_trials import read_result_csv
 
 #: The rates compared (log column -> label).
 RATES = {"success": "all", "success_stage1": "stage 1", "success_stage2": "stage 2",
@@ -32,16 +33,8 @@ START_KEYS = ("episodes", "episodes_stage1", "episodes_stage2", "episodes_stage3
 
 def read_log(path: str | Path) -> dict[int, dict[str, str]]:
     """``{iteration: row}`` of a fine-tuning run's ``log.csv``."""
-    path = Path(path)
-    if path.is_dir():
-        path = path / "log.csv"
-    if not path.is_file():
-        raise FileNotFoundError(f"{path} does not exist (expected a fine-tuning run's log.csv)")
-    with path.open(newline="") as f:
-        rows = list(csv.DictReader(f))
-    missing = [c for c in ("iteration", *RATES, *START_KEYS) if rows and c not in rows[0]]
-    if not rows or missing:
-        raise ValueError(f"{path} is not a DPPO log (empty, or missing columns {missing})")
+    _, rows = read_result_csv(path, "log.csv", "a DPPO log (a fine-tuning run's log.csv)",
+                              ("iteration", *RATES, *START_KEYS))
     return {int(r["iteration"]): r for r in rows}
 
 

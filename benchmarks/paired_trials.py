@@ -27,19 +27,29 @@ from seqgrasp_env.npzio import atomic_write_bytes
 TRIAL_KEY = ("seed", "stage", "opposition", "trial", "env_seed", "history")
 
 
-def read_outcomes(path: str | Path) -> dict[tuple[str, ...], dict[str, bool]]:
-    """``{trial key: {"success", "os_respected"}}`` from an evaluation's ``episodes.csv``."""
+def read_result_csv(path: str | Path, file_name: str, what: str,
+                    required: tuple[str, ...]) -> tuple[Path, list[dict[str, str]]]:
+    """The rows of a run's result CSV: ``path`` is the file or the folder holding ``file_name``;
+    a missing file, an empty one or one without the ``required`` columns is an error naming
+    ``what`` it should have been."""
     path = Path(path)
     if path.is_dir():
-        path = path / "episodes.csv"
+        path = path / file_name
     if not path.is_file():
-        raise FileNotFoundError(f"{path} does not exist (expected an evaluation's episodes.csv)")
+        raise FileNotFoundError(f"{path} does not exist (expected {what})")
     with path.open(newline="") as f:
         rows = list(csv.DictReader(f))
-    missing = [c for c in (*TRIAL_KEY, "success", "os_respected") if rows and c not in rows[0]]
+    missing = [c for c in required if rows and c not in rows[0]]
     if not rows or missing:
-        raise ValueError(f"{path} is not an evaluation's episodes.csv "
+        raise ValueError(f"{path} is not {what} "
                          f"({'no rows' if not rows else 'missing columns ' + ', '.join(missing)})")
+    return path, rows
+
+
+def read_outcomes(path: str | Path) -> dict[tuple[str, ...], dict[str, bool]]:
+    """``{trial key: {"success", "os_respected"}}`` from an evaluation's ``episodes.csv``."""
+    path, rows = read_result_csv(path, "episodes.csv", "an evaluation's episodes.csv",
+                                 (*TRIAL_KEY, "success", "os_respected"))
     out = {}
     for r in rows:
         key = tuple(r[c] for c in TRIAL_KEY)
