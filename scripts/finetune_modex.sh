@@ -1,18 +1,22 @@
 #!/bin/sh
 # MoDex: DPPO fine-tuning of the shipped MoDex-BC checkpoint, cpu64 profile (the shipped
-# checkpoints/modex_cpu.safetensors, ~51 min on 2 idle cores); rerun after a kill: it resumes exactly.
-#   SEED=0 THREADS=2 sh scripts/finetune_modex.sh          -> runs/modex_cpu64_seed0
-#   SEED=0 WITHOUT=grasp sh scripts/finetune_modex.sh      -> runs/modex_cpu64_wo_grasp_seed0 (Table 2)
+# checkpoints/modex_cpu.safetensors, ~73 min on 2 idle cores); rerun after a kill: it resumes exactly.
+#   SEED=0 THREADS=2 sh scripts/finetune_modex.sh          -> runs/modex_cpu64_b2048_seed0
+#   SEED=0 WITHOUT=grasp sh scripts/finetune_modex.sh      -> runs/modex_cpu64_b2048_wo_grasp_seed0 (Table 2)
 #   PROFILE=cpu sh scripts/finetune_modex.sh               -> the 16-env profile of runs 1-6
-#   BATCH_SIZE=2048 sh scripts/finetune_modex.sh           -> runs/modex_cpu64_b2048_seed0: 3 minibatches
-#     (15 Adam steps) per iteration at T_a 16 instead of the profile's 1 (docs/modex_dppo.md)
+#   BATCH_SIZE=4096 sh scripts/finetune_modex.sh           -> runs/modex_cpu64_b4096_seed0: the previous
+#     shipped MoDex's minibatch (one minibatch, 5 Adam steps per iteration at T_a 16; docs/modex_dppo.md;
+#     that run's own folder was runs/modex_cpu64_seed0)
+# BATCH_SIZE (for cpu64 default 2048, the profile's) is written into the folder name, so a run of
+# another minibatch never resumes in this one's folder.
 set -eu
 . "$(dirname "$0")/_env.sh"
 SEED="${SEED:-0}"
 THREADS="${THREADS:-2}"
 WITHOUT="${WITHOUT:-}"
 PROFILE="${PROFILE:-cpu64}"
-BATCH_SIZE="${BATCH_SIZE:-}"
+# a cpu64 run names its minibatch in its folder: 2048 (the profile's) unless BATCH_SIZE says otherwise
+if [ "$PROFILE" = cpu64 ]; then BATCH_SIZE="${BATCH_SIZE-2048}"; else BATCH_SIZE="${BATCH_SIZE:-}"; fi
 INIT="${INIT:-checkpoints/modex_bc_cpu.safetensors}"
 OUT="runs/modex_${PROFILE}${BATCH_SIZE:+_b$BATCH_SIZE}${WITHOUT:+_wo_$WITHOUT}_seed$SEED"
 RESUME=""

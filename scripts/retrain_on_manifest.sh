@@ -27,23 +27,19 @@ export MUJOCO_GL="${MUJOCO_GL:-egl}"
 # (docs/modex_bc_results.md, "Test-time Ta"), 60 iterations.
 STEP_TABLE='
 bc-seed1|runs/modex_bc_cpu_seed1|SEED=1 sh scripts/train_bc.sh|
-modex-seed0|runs/modex_cpu64_seed0|SEED=0 sh scripts/finetune_modex.sh|checkpoints/modex_cpu.safetensors|n_action_steps=16,dppo_iteration=60
+modex-seed0|runs/modex_cpu64_b2048_seed0|SEED=0 sh scripts/finetune_modex.sh|checkpoints/modex_cpu.safetensors|n_action_steps=16,dppo_iteration=60,dppo.batch_size=2048
 bc-no-history|runs/modex_bc_no_history_cpu_seed0|ABLATION=no-history SEED=0 sh scripts/train_bc.sh|checkpoints/modex_bc_no_history_cpu.safetensors
 bc-no-os-conditioning|runs/modex_bc_no_os_conditioning_cpu_seed0|ABLATION=no-os-conditioning SEED=0 sh scripts/train_bc.sh|checkpoints/modex_bc_no_os_conditioning_cpu.safetensors
-modex-wo-grasp|runs/modex_cpu64_wo_grasp_seed0|SEED=0 WITHOUT=grasp sh scripts/finetune_modex.sh|checkpoints/modex_no_grasp_cpu.safetensors|n_action_steps=16,dppo_iteration=60
-modex-wo-maintain|runs/modex_cpu64_wo_maintain_seed0|SEED=0 WITHOUT=maintain sh scripts/finetune_modex.sh|checkpoints/modex_no_maintain_cpu.safetensors|n_action_steps=16,dppo_iteration=60
+modex-wo-grasp|runs/modex_cpu64_b2048_wo_grasp_seed0|SEED=0 WITHOUT=grasp sh scripts/finetune_modex.sh|checkpoints/modex_no_grasp_cpu.safetensors|n_action_steps=16,dppo_iteration=60,dppo.batch_size=2048
+modex-wo-maintain|runs/modex_cpu64_b2048_wo_maintain_seed0|SEED=0 WITHOUT=maintain sh scripts/finetune_modex.sh|checkpoints/modex_no_maintain_cpu.safetensors|n_action_steps=16,dppo_iteration=60,dppo.batch_size=2048
 seqdiffuser|runs/seqdiffuser_cpu_seed0|SEED=0 sh scripts/train_seqdiffuser.sh|checkpoints/seqdiffuser_cpu.safetensors
 bc-rnn|runs/bc_rnn_cpu_seed0|SEED=0 sh scripts/train_bc_rnn.sh|checkpoints/bc_rnn_cpu.safetensors
 ppo|runs/ppo_cpu_seed0|SEED=0 sh scripts/train_ppo.sh|checkpoints/ppo_cpu.safetensors
-modex-seed1|runs/modex_cpu64_seed1|SEED=1 sh scripts/finetune_modex.sh||n_action_steps=16,dppo_iteration=60
-modex-b2048-wo-grasp|runs/modex_cpu64_b2048_wo_grasp_seed0|BATCH_SIZE=2048 SEED=0 WITHOUT=grasp sh scripts/finetune_modex.sh||n_action_steps=16,dppo_iteration=60
-modex-b2048-wo-maintain|runs/modex_cpu64_b2048_wo_maintain_seed0|BATCH_SIZE=2048 SEED=0 WITHOUT=maintain sh scripts/finetune_modex.sh||n_action_steps=16,dppo_iteration=60
-modex-b2048-seed1|runs/modex_cpu64_b2048_seed1|BATCH_SIZE=2048 SEED=1 sh scripts/finetune_modex.sh||n_action_steps=16,dppo_iteration=60
+modex-seed1|runs/modex_cpu64_b2048_seed1|SEED=1 sh scripts/finetune_modex.sh||n_action_steps=16,dppo_iteration=60,dppo.batch_size=2048
 '
-# ~minutes each here: 75 / 45 / 75 / 75 / 45 / 45 / 17 / 65 / 170 / 45 (DPPO at T_a 16: 44 min),
-# and 73 for each minibatch-2048 DPPO run (the candidate MoDex's recipe, docs/modex_dppo.md: its
-# seed-0 run is checkpoints/candidates/modex_cpu_b2048.safetensors; these three make Table 2's
-# reward ablations and a second seed at its recipe before it ships)
+# ~minutes each here: 75 / 73 / 75 / 75 / 73 / 73 / 17 / 65 / 170 / 73 (each DPPO row: 60
+# iterations at T_a 16 and minibatch 2048, the cpu64 profile's since 2026-12-21; a file of the
+# previous minibatch 4096 fails the dppo.batch_size check, docs/modex_dppo.md)
 
 steps_in_table() { echo "$STEP_TABLE" | sed '/^$/d' | cut -d'|' -f1; }
 field() { echo "$STEP_TABLE" | grep "^$1|" | cut -d'|' -f"$2"; }

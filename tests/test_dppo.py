@@ -261,6 +261,40 @@ def test_saved_policy_records_its_reward_ablation_and_init(init_ckpt, tmp_path, 
     assert facts["dppo.ddim_eta"] == tr.cfg.ddim_eta and facts["ddim_eta"] == tr.actor.config.ddim_eta
 
 
+def test_export_writes_the_runs_weights_with_this_codes_metadata(init_ckpt, tmp_path):
+    """``--export`` rebuilds a run's policy from its state (init + fine-tuned tensors) without
+    training: same weights as the run's own policy file, the metadata of today's code; the
+    wrong init or a folder without a state is refused."""
+    from safetensors.torch import load_file
+
+    from modex_policies.core.checkpoint import checkpoint_metadata
+
+    run = tmp_path / "run"
+    tr = DPPOTrainer(tiny_cfg(reward_without=("maintain",)), init_ckpt, run, show_progress=False,
+                     env_kwargs={"point_cloud": False})
+    try:
+        with torch.no_grad():  # a state that differs from the init, as after an update
+            for q in tr.trainable:
+                q.add_(0.01 * torch.randn_like(q))
+        tr.iteration = 3
+        tr.save_checkpoint()
+    finally:
+        tr.close()
+    dst = tmp_path / "exported.safetensors"
+    assert main(["--init", str(init_ckpt), "--out", str(run), "--export", str(dst)]) == 0
+    ours, theirs = load_file(dst), load_file(run / POLICY_FILE)
+    assert ours.keys() == theirs.keys()
+    assert all(torch.equal(ours[k], theirs[k]) for k in ours)
+    meta, want = checkpoint_metadata(dst), checkpoint_metadata(run / POLICY_FILE)
+    for key in ("dppo_iteration", "init_sha256", REWARD_WITHOUT_KEY, DPPO_CONFIG_KEY, "method"):
+        assert meta[key] == want[key], key
+    assert meta["dppo_iteration"] == "3" and meta[REWARD_WITHOUT_KEY] == "maintain"
+    other = tmp_path / "other_init.safetensors"
+    other.write_bytes(Path(init_ckpt).read_bytes() + b" ")  # another file: another hash
+    assert main(["--init", str(other), "--out", str(run), "--export", str(dst)]) == 2
+    assert main(["--init", str(init_ckpt), "--out", str(tmp_path / "none"), "--export", str(dst)]) == 2
+
+
 def _same_state(a, b):
     sa, sb = load_train_state(a / STATE_FILE), load_train_state(b / STATE_FILE)
     assert sa["iteration"] == sb["iteration"]

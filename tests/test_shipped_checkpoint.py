@@ -129,14 +129,33 @@ def shipped_modex_bc_files() -> list[Path]:
 #: (``--reward-without grasp`` / ``maintain``), each the same cpu64 recipe from the same MoDex-BC.
 DPPO_FILES = ("modex_cpu.safetensors", "modex_no_grasp_cpu.safetensors",
               "modex_no_maintain_cpu.safetensors")
-#: DPPO runs committed as candidates (evaluated, documented in docs/modex_dppo.md, not in the
-#: tables): the same recipe and init with the minibatch changed (and, for Table 2's w/o r_grasp
-#: at that minibatch, one reward term off).
-CANDIDATE_DPPO_FILES = ("candidates/modex_cpu_b2048.safetensors",
-                        "candidates/modex_no_grasp_cpu_b2048.safetensors")
+#: The reward terms each shipped DPPO file was fine-tuned without (empty: the paper's r_base).
+DPPO_REWARD_WITHOUT = {"modex_cpu.safetensors": "", "modex_no_grasp_cpu.safetensors": "grasp",
+                       "modex_no_maintain_cpu.safetensors": "maintain"}
+#: Shipped DPPO files saved before a policy recorded its DPPO config (``dppo_config``): the
+#: w/o r_maintain column until its minibatch-2048 re-run ships.
+DPPO_FILES_WITHOUT_CONFIG = ("modex_no_maintain_cpu.safetensors",)
 
 
-@pytest.mark.parametrize("filename", DPPO_FILES + CANDIDATE_DPPO_FILES)
+@pytest.mark.parametrize("filename", sorted(set(DPPO_FILES) - set(DPPO_FILES_WITHOUT_CONFIG)))
+def test_shipped_dppo_file_is_the_cpu64_recipe(filename):
+    """Every shipped DPPO file is the ``cpu64`` profile as it stands (``python -m
+    modex_policies.finetune`` reproduces it) with only its reward ablation and the thread count
+    set: a file of another minibatch, seed or iteration count fails here, not in a table."""
+    import json
+
+    from modex_policies.core.checkpoint import checkpoint_metadata
+    from modex_policies.modex.dppo import get_dppo_profile
+
+    meta = checkpoint_metadata(CKPT.parent / filename)
+    saved = json.loads(meta["dppo_config"])
+    profile = json.loads(get_dppo_profile("cpu64").to_json())
+    differs = {k for k in profile if saved.get(k) != profile[k]} - {"reward_without", "num_threads"}
+    assert not differs, {k: (saved.get(k), profile[k]) for k in differs}
+    assert ",".join(saved["reward_without"]) == meta["reward_without"] == DPPO_REWARD_WITHOUT[filename]
+
+
+@pytest.mark.parametrize("filename", DPPO_FILES)
 def test_shipped_modex_is_dppo_of_a_shipped_modex_bc_and_acts(filename):
     """A shipped DPPO checkpoint: a fine-tune (60 iterations) of exactly one of the shipped
     MoDex-BC files (its init hash), on that file's cloud sensor, stored in float16; it loads as
@@ -164,13 +183,12 @@ def test_shipped_modex_is_dppo_of_a_shipped_modex_bc_and_acts(filename):
 
 
 def test_shipped_dppo_ablations_are_separate_runs_from_the_same_start():
-    """Table 2's DPPO columns (and the candidate runs) are real runs of their own, not a copy of
-    MoDex: the files name one init and one manifest, and every pair differs in its weights."""
+    """Table 2's DPPO columns are real runs of their own, not a copy of MoDex: the files name one init and one manifest, and every pair differs in its weights."""
     from safetensors.numpy import load_file
 
     from modex_policies.core.checkpoint import checkpoint_metadata
 
-    files = DPPO_FILES + CANDIDATE_DPPO_FILES
+    files = DPPO_FILES
     metas = [checkpoint_metadata(CKPT.parent / f) for f in files]
     assert len({m["init_sha256"] for m in metas}) == 1
     assert len({m["trained_on_manifest"] for m in metas}) == 1
@@ -206,13 +224,21 @@ def retrain_list(tmp_path, script_text: str) -> dict[str, str]:
 
 def test_retrain_chain_counts_a_shipped_dppo_run_as_done_only_with_its_recipe(tmp_path):
     """The retrain chain skips a step whose shipped checkpoint was trained on this manifest
-    *and* holds the step's recipe (T_a 16, 60 iterations for the DPPO rows); the same file under
-    another recipe (a T_a-8 fine-tune) is not done."""
+    *and* holds the step's recipe (T_a 16, 60 iterations, minibatch 2048 for the DPPO rows); the
+    same file under another recipe (a T_a-8 fine-tune, or the old minibatch 4096) is not done,
+    nor is a file that does not record its minibatch."""
     text = (CKPT.parents[1] / "scripts" / "retrain_on_manifest.sh").read_text()
     states = retrain_list(tmp_path, text)
-    for step in ("modex-seed0", "modex-wo-grasp", "modex-wo-maintain"):
-        assert states[step] == "done", (step, states)
+    step_of = {"modex_cpu.safetensors": "modex-seed0", "modex_no_grasp_cpu.safetensors": "modex-wo-grasp",
+               "modex_no_maintain_cpu.safetensors": "modex-wo-maintain"}
+    for filename, step in step_of.items():
+        want = "to do" if filename in DPPO_FILES_WITHOUT_CONFIG else "done"
+        assert states[step] == want, (step, states)
     assert states["modex-seed1"] == "to do"  # no shipped file, no run here
+    batch = text.replace("modex_cpu.safetensors|n_action_steps=16,dppo_iteration=60,dppo.batch_size=2048",
+                         "modex_cpu.safetensors|n_action_steps=16,dppo_iteration=60,dppo.batch_size=4096")
+    assert batch != text
+    assert retrain_list(tmp_path, batch)["modex-seed0"] == "to do"
     other = text.replace("modex_cpu.safetensors|n_action_steps=16",
                          "modex_cpu.safetensors|n_action_steps=8")
     assert other != text

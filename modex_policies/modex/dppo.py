@@ -218,12 +218,15 @@ _CPU = DPPOConfig(iterations=280, n_envs=16, finetune_encoder=False, batch_size=
 DPPO_PROFILES: dict[str, DPPOConfig] = {
     "paper": DPPOConfig(),
     "cpu": _CPU,
-    # cpu64: the shipped MoDex (checkpoints/modex_cpu.safetensors, DPPO run 7). 4x the
-    # episodes per update, the minibatch grown with them (so ~15 Adam steps per iteration, each
-    # gradient with half the noise std), BC regulariser 0.3: 60 iterations in ~51 min. The
-    # first configuration that does not lose MoDex-BC's successes (paired +1.1 +- 0.6 points;
-    # coefficient 0.1 +0.3, and 0.3 at 16 envs -2.2; docs/modex_dppo.md).
-    "cpu64": _CPU.replace(iterations=60, n_envs=64, batch_size=4096, bc_loss_coeff=0.3),
+    # cpu64: the shipped MoDex (checkpoints/modex_cpu.safetensors). 4x the episodes per
+    # update (DPPO run 7), BC regulariser 0.3: the first configuration that did not lose
+    # MoDex-BC's successes (paired +1.1 +- 0.6 points; coefficient 0.1 +0.3, and 0.3 at 16 envs
+    # -2.2; docs/modex_dppo.md). Minibatch 2048 of the 6400 (decision, step) pairs an iteration
+    # has at T_a 16: 3 minibatches, 15 actor Adam steps per iteration, as run 7 had at T_a 8.
+    # It was 4096 until the T_a-16 MoDex (sized for T_a 8's 12 800 pairs): one minibatch, 5
+    # steps, and the fine-tune barely moved (paired -0.97 +- 0.34 vs 2048; docs/modex_dppo.md,
+    # "Fifteen Adam steps per iteration at T_a 16"). ~73 min for 60 iterations here.
+    "cpu64": _CPU.replace(iterations=60, n_envs=64, batch_size=2048, bc_loss_coeff=0.3),
     "test": DPPOConfig(iterations=2, n_envs=2, max_episode_steps=12, finetune_encoder=False,
                        ft_denoising_steps=2, batch_size=16, update_epochs=2,
                        n_critic_warmup_itr=1, lr_warmup_iterations=1, critic_hidden=(32, 32),

@@ -6,6 +6,7 @@ Usage::
         --out runs/modex_cpu
     python -m modex_policies.finetune --init ... --out runs/modex_cpu --resume        # after a kill
     python -m modex_policies.finetune --init ... --reward-without grasp --out runs/dppo_wo_grasp
+    python -m modex_policies.finetune --init ... --out runs/modex_cpu --export DST.safetensors
 
 One iteration (DPPO, ``agent/finetune/train_ppo_diffusion_agent.py`` with
 ``reset_at_iteration``): every env of the native vector env starts a stage episode at a stage,
@@ -134,6 +135,77 @@ def load_resume_state(out_dir: str | Path) -> dict[str, Any] | None:
     return state
 
 
+def finetune_actor(base: torch.nn.Module, init: Path, ft_denoising_steps: int) -> ModexPolicy:
+    """The actor DPPO fine-tunes from the policy loaded from ``init``: ``base`` itself where its
+    config already fine-tunes ``ft_denoising_steps`` (a MoDex resumed as init), else a copy with
+    a separate fine-tuned U-Net for the last ``ft_denoising_steps`` DDIM steps (none when all
+    steps are fine-tuned), initialised from the pre-trained one."""
+    if not isinstance(base, ModexPolicy):
+        raise CheckpointError(f"--init {init} holds a {type(base).__name__}; DPPO "
+                              "fine-tunes MoDex-BC / MoDex checkpoints (ModexPolicy)")
+    s, k_ft = base.config.num_inference_steps, ft_denoising_steps
+    if k_ft > s:
+        raise ValueError(f"ft_denoising_steps = {k_ft} > the policy's {s} DDIM steps ({init})")
+    want = 0 if k_ft == s else k_ft
+    have = base.config.finetuned_steps
+    if have == want:
+        return base.eval()
+    if have:
+        raise ValueError(f"{init} was fine-tuned on its last {have} DDIM steps; "
+                         f"ft_denoising_steps = {k_ft} would mix two fine-tunes")
+    actor = ModexPolicy(base.config.replace(finetuned_steps=want))
+    missing, unexpected = actor.load_state_dict(base.state_dict(), strict=False)
+    if unexpected or any(not m.startswith("unet_ft.") for m in missing):
+        raise CheckpointError(f"{init} does not match its config: {missing} {unexpected}")
+    actor.unet_ft.load_state_dict(actor.unet.state_dict())
+    return actor.eval()
+
+
+def load_trainable(actor: ModexPolicy, trainable: dict[str, torch.Tensor]) -> None:
+    """Copy a fine-tuning state's ``actor_trainable`` tensors into ``actor`` (the rest of the
+    actor is the --init file's)."""
+    params = dict(actor.named_parameters())
+    with torch.no_grad():
+        for name, value in trainable.items():
+            if name not in params or params[name].shape != value.shape:
+                raise CheckpointError(f"fine-tuning state does not match the actor ({name})")
+            params[name].copy_(value)
+
+
+def dppo_policy_metadata(cfg: DPPOConfig, iteration: int, init_sha256: str,
+                         cameras) -> dict[str, str]:
+    """What a saved MoDex policy records about its fine-tune, so a file tells which run it is
+    (Table 2's reward ablations differ only here): the iteration, the init by hash, the reward
+    terms switched off (comma-separated, empty for the paper's full r_base), the cloud sensor,
+    and the whole fine-tuning config (two cpu64 runs differed only in their minibatch, which
+    nothing else in the file showed)."""
+    return {"dppo_iteration": str(iteration), "init_sha256": init_sha256,
+            REWARD_WITHOUT_KEY: ",".join(cfg.reward_without),
+            DPPO_CONFIG_KEY: cfg.to_json(), **cameras_metadata(cameras)}
+
+
+def export_policy(run_dir: str | Path, init: str | Path, dst: str | Path) -> Path:
+    """Write the policy of the DPPO run in ``run_dir`` (its ``finetune_state.pt``, fine-tuned
+    from ``init``) to ``dst`` with this code's metadata, training nothing: for a run whose
+    ``policy.safetensors`` was saved before a metadata field existed. The weights are the
+    state's, so they equal the run's own policy file's."""
+    state = load_resume_state(run_dir)
+    if state is None:
+        raise FileNotFoundError(f"{Path(run_dir) / STATE_FILE} missing: nothing to export")
+    init = Path(init)
+    init_sha256 = sha256_file(init)
+    if state["init_sha256"] != init_sha256:
+        raise CheckpointError(f"--init {init} is not the checkpoint {run_dir} started from "
+                              f"(sha256 {state['init_sha256'][:12]}...)")
+    cfg = DPPOConfig.from_dict(json.loads(state["dppo_config"]))
+    base = load_policy(init)
+    actor = finetune_actor(base, init, cfg.ft_denoising_steps)
+    load_trainable(actor, state["actor_trainable"])
+    meta = dppo_policy_metadata(cfg, int(state["iteration"]), init_sha256, base.point_cloud_cameras)
+    save_policy(actor, dst, method="modex", extra_metadata=meta)
+    return Path(dst)
+
+
 class DPPOTrainer:
     """DPPO fine-tuning of a MoDex-BC (or MoDex) checkpoint, exactly resumable.
 
@@ -206,26 +278,7 @@ class DPPOTrainer:
     # ---- construction ---------------------------------------------------------------------
 
     def _build_actor(self, base: torch.nn.Module) -> ModexPolicy:
-        if not isinstance(base, ModexPolicy):
-            raise CheckpointError(f"--init {self.init} holds a {type(base).__name__}; DPPO "
-                                  "fine-tunes MoDex-BC / MoDex checkpoints (ModexPolicy)")
-        s, k_ft = base.config.num_inference_steps, self.cfg.ft_denoising_steps
-        if k_ft > s:
-            raise ValueError(f"ft_denoising_steps = {k_ft} > the policy's {s} DDIM steps "
-                             f"({self.init})")
-        want = 0 if k_ft == s else k_ft
-        have = base.config.finetuned_steps
-        if have == want:
-            return base.eval()
-        if have:
-            raise ValueError(f"{self.init} was fine-tuned on its last {have} DDIM steps; "
-                             f"ft_denoising_steps = {k_ft} would mix two fine-tunes")
-        actor = ModexPolicy(base.config.replace(finetuned_steps=want))
-        missing, unexpected = actor.load_state_dict(base.state_dict(), strict=False)
-        if unexpected or any(not m.startswith("unet_ft.") for m in missing):
-            raise CheckpointError(f"{self.init} does not match its config: {missing} {unexpected}")
-        actor.unet_ft.load_state_dict(actor.unet.state_dict())
-        return actor.eval()
+        return finetune_actor(base, self.init, self.cfg.ft_denoising_steps)
 
     def _select_trainable(self) -> list[torch.nn.Parameter]:
         """Freeze all but the fine-tuned U-Net's ``unet_parts`` (all of it by default) and,
@@ -284,12 +337,7 @@ class DPPOTrainer:
                 "scaler": self.scaler.state_dict(), "rng": capture_rng_state()}
 
     def _restore(self, state: dict[str, Any]) -> None:
-        params = dict(self.actor.named_parameters())
-        with torch.no_grad():
-            for name, value in state["actor_trainable"].items():
-                if name not in params or params[name].shape != value.shape:
-                    raise CheckpointError(f"fine-tuning state does not match the actor ({name})")
-                params[name].copy_(value)
+        load_trainable(self.actor, state["actor_trainable"])
         self.critic.load_state_dict(state["critic"])
         self.actor_opt.load_state_dict(state["actor_opt"])
         self.critic_opt.load_state_dict(state["critic_opt"])
@@ -306,15 +354,7 @@ class DPPOTrainer:
                     extra_metadata=self.policy_metadata())
 
     def policy_metadata(self) -> dict[str, str]:
-        """What a saved MoDex policy records about its fine-tune, so a file tells which run it is
-        (Table 2's reward ablations differ only here): the iteration, the init by hash, the
-        reward terms switched off (comma-separated, empty for the paper's full r_base), the cloud
-        sensor, and the whole fine-tuning config (two cpu64 runs differed only in their
-        minibatch, which nothing else in the file showed)."""
-        return {"dppo_iteration": str(self.iteration), "init_sha256": self.init_sha256,
-                REWARD_WITHOUT_KEY: ",".join(self.cfg.reward_without),
-                DPPO_CONFIG_KEY: self.cfg.to_json(),
-                **cameras_metadata(self.cameras)}
+        return dppo_policy_metadata(self.cfg, self.iteration, self.init_sha256, self.cameras)
 
     # ---- rollout ----------------------------------------------------------------------------
 
@@ -641,6 +681,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"fine-tune only these U-Net parts ({', '.join(UNET_PARTS)}; default all)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/finetune_state.pt")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--export", type=Path, metavar="DST",
+                   help="train nothing: write OUT's fine-tuned policy (from its finetune_state.pt) "
+                        "to DST with this code's metadata")
     return p
 
 
@@ -672,6 +715,13 @@ def check_resume_overrides(args: argparse.Namespace, saved: dict[str, Any]) -> N
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.export is not None:
+        try:
+            print(f"policy of {args.out} written to {export_policy(args.out, args.init, args.export)}")
+        except (ValueError, FileNotFoundError, CheckpointError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        return 0
     try:
         cfg = config_from_args(args)
         # Read once (~20 MB for the cpu profile): the overrides are checked against it and the
