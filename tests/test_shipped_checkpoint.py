@@ -132,12 +132,9 @@ DPPO_FILES = ("modex_cpu.safetensors", "modex_no_grasp_cpu.safetensors",
 #: The reward terms each shipped DPPO file was fine-tuned without (empty: the paper's r_base).
 DPPO_REWARD_WITHOUT = {"modex_cpu.safetensors": "", "modex_no_grasp_cpu.safetensors": "grasp",
                        "modex_no_maintain_cpu.safetensors": "maintain"}
-#: Shipped DPPO files saved before a policy recorded its DPPO config (``dppo_config``): the
-#: w/o r_maintain column until its minibatch-2048 re-run ships.
-DPPO_FILES_WITHOUT_CONFIG = ("modex_no_maintain_cpu.safetensors",)
 
 
-@pytest.mark.parametrize("filename", sorted(set(DPPO_FILES) - set(DPPO_FILES_WITHOUT_CONFIG)))
+@pytest.mark.parametrize("filename", DPPO_FILES)
 def test_shipped_dppo_file_is_the_cpu64_recipe(filename):
     """Every shipped DPPO file is the ``cpu64`` profile as it stands (``python -m
     modex_policies.finetune`` reproduces it) with only its reward ablation and the thread count
@@ -226,14 +223,11 @@ def test_retrain_chain_counts_a_shipped_dppo_run_as_done_only_with_its_recipe(tm
     """The retrain chain skips a step whose shipped checkpoint was trained on this manifest
     *and* holds the step's recipe (T_a 16, 60 iterations, minibatch 2048 for the DPPO rows); the
     same file under another recipe (a T_a-8 fine-tune, or the old minibatch 4096) is not done,
-    nor is a file that does not record its minibatch."""
+    nor (through the check's ``dppo.batch_size``) a file that does not record its minibatch."""
     text = (CKPT.parents[1] / "scripts" / "retrain_on_manifest.sh").read_text()
     states = retrain_list(tmp_path, text)
-    step_of = {"modex_cpu.safetensors": "modex-seed0", "modex_no_grasp_cpu.safetensors": "modex-wo-grasp",
-               "modex_no_maintain_cpu.safetensors": "modex-wo-maintain"}
-    for filename, step in step_of.items():
-        want = "to do" if filename in DPPO_FILES_WITHOUT_CONFIG else "done"
-        assert states[step] == want, (step, states)
+    for step in ("modex-seed0", "modex-wo-grasp", "modex-wo-maintain"):
+        assert states[step] == "done", (step, states)
     assert states["modex-seed1"] == "to do"  # no shipped file, no run here
     batch = text.replace("modex_cpu.safetensors|n_action_steps=16,dppo_iteration=60,dppo.batch_size=2048",
                          "modex_cpu.safetensors|n_action_steps=16,dppo_iteration=60,dppo.batch_size=4096")

@@ -362,8 +362,11 @@ def test_table2_refuses_a_checkpoint_that_is_not_its_columns_ablation(tmp_path):
         tables.table2_checkpoints([f"modex-bc-no-history={shipped}"])
     dppo = "checkpoints/modex_no_grasp_cpu.safetensors"
     meta, weights = checkpoint_metadata(dppo), load_file(dppo)
-    assert "reward_without" not in meta  # shipped before the key: not checked
+    assert meta["reward_without"] == "grasp"  # the shipped file records its ablation
     assert dict(tables.table2_checkpoints([f"modex-no-grasp={dppo}"]))
+    unrecorded = tmp_path / "unrecorded.safetensors"  # a file from before the key: not checked
+    save_file(weights, unrecorded, metadata={k: v for k, v in meta.items() if k != "reward_without"})
+    assert dict(tables.table2_checkpoints([f"modex-no-grasp={unrecorded}"]))
     other = tmp_path / "maintain.safetensors"
     save_file(weights, other, metadata={**meta, "reward_without": "maintain"})
     with pytest.raises(ValueError, match=r"reward_without = 'maintain' \(the column needs 'grasp'\)"):
