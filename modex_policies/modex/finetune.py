@@ -184,6 +184,13 @@ def dppo_policy_metadata(cfg: DPPOConfig, iteration: int, init_sha256: str,
             DPPO_CONFIG_KEY: cfg.to_json(), **cameras_metadata(cameras)}
 
 
+def check_state_init(state: dict[str, Any], init: Path, init_sha256: str) -> None:
+    """A fine-tuning state continues (or is exported) only from the init it started from."""
+    if state["init_sha256"] != init_sha256:
+        raise CheckpointError(f"--init {init} is not the checkpoint this run started from (sha256 "
+                              f"{state['init_sha256'][:12]}...); use the run's own --init")
+
+
 def export_policy(run_dir: str | Path, init: str | Path, dst: str | Path) -> Path:
     """Write the policy of the DPPO run in ``run_dir`` (its ``finetune_state.pt``, fine-tuned
     from ``init``) to ``dst`` with this code's metadata, training nothing: for a run whose
@@ -194,9 +201,7 @@ def export_policy(run_dir: str | Path, init: str | Path, dst: str | Path) -> Pat
         raise FileNotFoundError(f"{Path(run_dir) / STATE_FILE} missing: nothing to export")
     init = Path(init)
     init_sha256 = sha256_file(init)
-    if state["init_sha256"] != init_sha256:
-        raise CheckpointError(f"--init {init} is not the checkpoint {run_dir} started from "
-                              f"(sha256 {state['init_sha256'][:12]}...)")
+    check_state_init(state, init, init_sha256)
     cfg = DPPOConfig.from_dict(json.loads(state["dppo_config"]))
     base = load_policy(init)
     actor = finetune_actor(base, init, cfg.ft_denoising_steps)
@@ -241,10 +246,8 @@ class DPPOTrainer:
         self.cameras = init_policy.point_cloud_cameras
         self.actor = self._build_actor(init_policy)
         self.init_sha256 = sha256_file(self.init)  # once: every checkpoint records it
-        if state is not None and state["init_sha256"] != self.init_sha256:
-            raise CheckpointError(
-                f"--init {self.init} is not the checkpoint this run started from (sha256 "
-                f"{state['init_sha256'][:12]}...); resume with the same --init")
+        if state is not None:
+            check_state_init(state, self.init, self.init_sha256)
         # The frozen pre-trained policy, for DPPO's optional BC regulariser: a copy of the actor
         # before any update or restore (the checkpoint is read once).
         self.base_actor = copy.deepcopy(self.actor) if cfg.bc_loss_coeff > 0 else None
