@@ -180,7 +180,8 @@ def test_shipped_modex_is_dppo_of_a_shipped_modex_bc_and_acts(filename):
 
 
 def test_shipped_dppo_ablations_are_separate_runs_from_the_same_start():
-    """Table 2's DPPO columns are real runs of their own, not a copy of MoDex: the files name one init and one manifest, and every pair differs in its weights."""
+    """Table 2's DPPO columns are real runs of their own, not a copy of MoDex: the files name one
+    init and one manifest, and every pair differs in its weights."""
     from safetensors.numpy import load_file
 
     from modex_policies.core.checkpoint import checkpoint_metadata
