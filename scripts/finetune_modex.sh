@@ -7,7 +7,7 @@
 #   BATCH_SIZE=4096 sh scripts/finetune_modex.sh           -> runs/modex_cpu64_b4096_seed0: the previous
 #     shipped MoDex's minibatch (one minibatch, 5 Adam steps per iteration at T_a 16; docs/modex_dppo.md;
 #     that run's own folder was runs/modex_cpu64_seed0)
-# BATCH_SIZE (for cpu64 default 2048, the profile's) is written into the folder name, so a run of
+# BATCH_SIZE (for cpu64 default: the profile's, 2048) is written into the folder name, so a run of
 # another minibatch never resumes in this one's folder.
 set -eu
 . "$(dirname "$0")/_env.sh"
@@ -15,8 +15,12 @@ SEED="${SEED:-0}"
 THREADS="${THREADS:-2}"
 WITHOUT="${WITHOUT:-}"
 PROFILE="${PROFILE:-cpu64}"
-# a cpu64 run names its minibatch in its folder: 2048 (the profile's) unless BATCH_SIZE says otherwise
-if [ "$PROFILE" = cpu64 ]; then BATCH_SIZE="${BATCH_SIZE-2048}"; else BATCH_SIZE="${BATCH_SIZE:-}"; fi
+# a cpu64 run names its minibatch in its folder: the profile's (read from it, so the name cannot
+# drift from the recipe) unless BATCH_SIZE says otherwise
+if [ "$PROFILE" = cpu64 ] && [ -z "${BATCH_SIZE+set}" ]; then
+  BATCH_SIZE="$("$PYTHON" -c 'from modex_policies.modex.dppo import get_dppo_profile; print(get_dppo_profile("cpu64").batch_size)')"
+fi
+BATCH_SIZE="${BATCH_SIZE:-}"
 INIT="${INIT:-checkpoints/modex_bc_cpu.safetensors}"
 OUT="runs/modex_${PROFILE}${BATCH_SIZE:+_b$BATCH_SIZE}${WITHOUT:+_wo_$WITHOUT}_seed$SEED"
 RESUME=""

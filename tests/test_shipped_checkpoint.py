@@ -125,13 +125,15 @@ def shipped_modex_bc_files() -> list[Path]:
     return [CKPT, *sorted((CKPT.parent / "legacy").glob("modex_bc_cpu_*.safetensors"))]
 
 
-#: The shipped DPPO fine-tunes: MoDex (every reward term) and Table 2's two reward ablations
-#: (``--reward-without grasp`` / ``maintain``), each the same cpu64 recipe from the same MoDex-BC.
-DPPO_FILES = ("modex_cpu.safetensors", "modex_no_grasp_cpu.safetensors",
-              "modex_no_maintain_cpu.safetensors")
-#: The reward terms each shipped DPPO file was fine-tuned without (empty: the paper's r_base).
-DPPO_REWARD_WITHOUT = {"modex_cpu.safetensors": "", "modex_no_grasp_cpu.safetensors": "grasp",
-                       "modex_no_maintain_cpu.safetensors": "maintain"}
+#: The shipped DPPO fine-tunes and the reward terms each was fine-tuned without (empty: the
+#: paper's r_base), read from Table 2's columns (benchmarks/tables.py), the one place that says
+#: which file is which ablation: MoDex and the two reward ablations, each the same cpu64 recipe
+#: from the same MoDex-BC.
+from benchmarks.tables import TABLE2  # noqa: E402
+
+DPPO_REWARD_WITHOUT = {Path(v.checkpoint).name: dict(v.requires)["reward_without"]
+                       for v in TABLE2 if v.method == "modex"}
+DPPO_FILES = tuple(DPPO_REWARD_WITHOUT)
 
 
 @pytest.mark.parametrize("filename", DPPO_FILES)
