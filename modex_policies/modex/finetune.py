@@ -191,6 +191,15 @@ def check_state_init(state: dict[str, Any], init: Path, init_sha256: str) -> Non
                               f"{state['init_sha256'][:12]}...); use the run's own --init")
 
 
+def saved_config(state: dict[str, Any], iterations: int | None = None) -> DPPOConfig:
+    """The config a fine-tuning state was saved with; ``iterations`` (a resumed run's new
+    target) replaces the saved one when given."""
+    saved = json.loads(state["dppo_config"])
+    if iterations is not None:
+        saved["iterations"] = iterations
+    return DPPOConfig.from_dict(saved)
+
+
 def export_policy(run_dir: str | Path, init: str | Path, dst: str | Path) -> Path:
     """Write the policy of the DPPO run in ``run_dir`` (its ``finetune_state.pt``, fine-tuned
     from ``init``) to ``dst`` with this code's metadata, training nothing: for a run whose
@@ -202,7 +211,7 @@ def export_policy(run_dir: str | Path, init: str | Path, dst: str | Path) -> Pat
     init = Path(init)
     init_sha256 = sha256_file(init)
     check_state_init(state, init, init_sha256)
-    cfg = DPPOConfig.from_dict(json.loads(state["dppo_config"]))
+    cfg = saved_config(state)
     base = load_policy(init)
     actor = finetune_actor(base, init, cfg.ft_denoising_steps)
     load_trainable(actor, state["actor_trainable"])
@@ -235,9 +244,7 @@ class DPPOTrainer:
         if state is None and resume:
             state = load_resume_state(self.out_dir)
         if state is not None:
-            saved = json.loads(state["dppo_config"])
-            saved["iterations"] = cfg.iterations
-            cfg = DPPOConfig.from_dict(saved)
+            cfg = saved_config(state, iterations=cfg.iterations)
         self.cfg = cfg
         self.show_progress = show_progress
         torch.set_num_threads(cfg.num_threads)

@@ -1,0 +1,148 @@
+"""Success on the ``all`` protocol split by whether the commanded OS can still be done.
+
+The ``all`` protocol (``seqgrasp_env.protocol``) starts stage 2/3 from any banked state whose
+history lacks the commanded OS, so many of its commands cannot be completed with this hand (f3
+after f4 needs the ring twice; f2 after f1 and f3 finds index and middle busy). A policy that
+obeys the command fails those trials; one that ignores it (the w/o OS conditioning ablation)
+can still lift the object with the fingers that are free. This script says which is which:
+per report folder of an ``all`` run, success and OS respected on the trials whose (history,
+OS) is one of the protocol's feasible sequences and on the others.
+
+``episodes.csv`` of an ``all`` run does not record the history the env drew (the trial asks
+for none), so it is recomputed here: the start state is a pure function of the trial's env
+seed and options, so a reset of an evaluation env with the same seed, stage and OS draws the
+same state (checked against the report's bank hash).
+
+    python -m benchmarks.all_protocol_split runs/tables_56d/reports/modex-bc_all \\
+        runs/tables_56d/reports/modex-bc-no-os_all --out docs/all_protocol_split.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+
+from seqgrasp_env.protocol import FEASIBLE_STAGE2, FEASIBLE_STAGE3
+
+#: Every (history..., OS) sequence a trial can complete (the protocol's fixed lists).
+FEASIBLE_SEQUENCES = frozenset(FEASIBLE_STAGE2) | frozenset(FEASIBLE_STAGE3)
+
+
+def is_feasible_command(history: Sequence[str], opposition: str) -> bool:
+    """Whether ``opposition`` after ``history`` is one of the feasible sequences."""
+    return (*history, opposition) in FEASIBLE_SEQUENCES
+
+
+def read_all_report(folder: str | Path) -> tuple[list[dict[str, str]], dict]:
+    """The rows and provenance of one report folder; it must be an ``all`` protocol run."""
+    folder = Path(folder)
+    episodes, provenance = folder / "episodes.csv", folder / "provenance.json"
+    for f in (episodes, provenance):
+        if not f.is_file():
+            raise FileNotFoundError(f"{f} missing: not an evaluation report folder")
+    prov = json.loads(provenance.read_text())
+    if prov.get("protocol") != "all":
+        raise ValueError(f"{folder} is a {prov.get('protocol')!r} protocol run; the split is "
+                         "for 'all' runs (the feasible protocol commands feasible OSes only)")
+    with episodes.open(newline="") as f:
+        return list(csv.DictReader(f)), prov
+
+
+def start_histories(trials: Iterable[tuple[int, int, str]], bank_path: str,
+                    ) -> dict[tuple[int, int, str], tuple[str, ...]]:
+    """``(env_seed, stage, OS) -> history`` of each stage-2/3 trial, by resetting an evaluation
+    env of that bank with the trial's seed and options (what the run's own reset drew)."""
+    import gymnasium
+
+    import seqgrasp_env  # noqa: F401  (registers SeqGrasp-v0)
+
+    envs: dict[int, gymnasium.Env] = {}
+    out = {}
+    try:
+        for env_seed, stage, os_ in sorted(set(trials)):
+            if stage not in envs:
+                envs[stage] = gymnasium.make("SeqGrasp-v0", stage=stage, init_state_bank=bank_path)
+            _, info = envs[stage].reset(seed=env_seed, options={"stage": stage, "opposition": os_})
+            out[(env_seed, stage, os_)] = tuple(info["history"])
+    finally:
+        for env in envs.values():
+            env.close()
+    return out
+
+
+def split_rates(rows: Iterable[Mapping[str, str]],
+                histories: Mapping[tuple[int, int, str], tuple[str, ...]]) -> dict:
+    """``{(stage, feasible): (trials, success %, OS respected %)}`` over the stage-2/3 rows; a
+    trial that could not run counts as a failure (as in every rate of the tables)."""
+    counts: dict[tuple[int, bool], list[int]] = {}
+    for r in rows:
+        stage = int(r["stage"])
+        if stage == 1:
+            continue
+        history = histories[(int(r["env_seed"]), stage, r["opposition"])]
+        c = counts.setdefault((stage, is_feasible_command(history, r["opposition"])), [0, 0, 0])
+        c[0] += 1
+        c[1] += r["success"] == "True"
+        c[2] += r["os_respected"] == "True"
+    return {k: (n, 100.0 * s / n, 100.0 * o / n) for k, (n, s, o) in sorted(counts.items())}
+
+
+def split_table(names: Sequence[str], rates: Sequence[dict]) -> str:
+    """Markdown: one row per report, per stage success / OS respected on feasible and
+    infeasible commands, with the trial counts."""
+    head = ["report"]
+    for stage in (2, 3):
+        for feasible in (True, False):
+            head.append(f"stage {stage}, {'feasible' if feasible else 'infeasible'} OS: "
+                        "success / OS respected % (trials)")
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, r in zip(names, rates):
+        cells = [name]
+        for stage in (2, 3):
+            for feasible in (True, False):
+                n, s, o = r.get((stage, feasible), (0, float("nan"), float("nan")))
+                cells.append(f"{s:.1f} / {o:.1f} ({n})")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("reports", nargs="+", help="report folders of 'all' protocol runs")
+    p.add_argument("--out", help="also write the table to this markdown file")
+    args = p.parse_args(argv)
+    try:
+        reports = [read_all_report(f) for f in args.reports]
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    banks = {(prov["bank_path"], prov["bank_sha256"]) for _, prov in reports}
+    if len(banks) != 1:
+        print(f"error: the reports ran on different banks {sorted(banks)}", file=sys.stderr)
+        return 2
+    (bank_path, bank_sha256), = banks
+    from seqgrasp_env.data.manifest import sha256_file
+
+    if not Path(bank_path).is_file() or sha256_file(bank_path) != bank_sha256:
+        print(f"error: bank {bank_path} is missing or not the one the runs used "
+              f"(sha256 {bank_sha256[:12]}...)", file=sys.stderr)
+        return 2
+    trials = {(int(r["env_seed"]), int(r["stage"]), r["opposition"])
+              for rows, _ in reports for r in rows if int(r["stage"]) > 1}
+    histories = start_histories(trials, bank_path)
+    names = [Path(f).name for f in args.reports]
+    table = split_table(names, [split_rates(rows, histories) for rows, _ in reports])
+    print(table, end="")
+    if args.out:
+        tmp = Path(args.out).with_suffix(".tmp")
+        tmp.write_text(table)
+        tmp.replace(args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
