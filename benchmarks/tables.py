@@ -12,7 +12,8 @@ states: :func:`modex_policies.core.evaluate.trial_specs`), through the shared tr
 ``OUT/cache/<method>-<key>.jsonl`` as it finishes, where ``key`` hashes the method, the
 checkpoint's sha256, the manifest id (env defaults, data and banks), the start-state bank's
 sha256, the env options, the protocol and the digest of the code that produces rows
-(:data:`ROW_CODE`: env, policies, baselines, trial runners; not docs, tests or this file's
+(:data:`ROW_CODE`: env, policies, baselines, trial runners; not docs, tests, the trainers of
+:data:`TRAINING_ONLY` or this file's
 formatting); rows are matched to trials by their spec. An interrupted run (even SIGKILL) resumes with the trials it lacks; a re-run with
 one more method evaluates only that method; a change of any key component starts a new cache
 file instead of mixing results.
@@ -223,12 +224,28 @@ def package_commit() -> str:
 #: (this file's tables and plots), tests/ and docs/ format or check rows and never change one.
 ROW_CODE = ("seqgrasp_env", "modex_policies", "baselines", "benchmarks/full_sequence.py",
             "benchmarks/selection.py")
+#: Files under ROW_CODE that only train, fine-tune, fit or plot: no evaluation imports them
+#: (tests/test_tables.py runs a trial of every method, a full sequence and the selection runner
+#: in a fresh interpreter and checks that none of these was loaded), so an edit to a trainer
+#: keeps every cached row. The env and its data code stay in: the env's defaults are the rows'.
+TRAINING_ONLY = (
+    "modex_policies/train.py", "modex_policies/finetune.py",
+    "modex_policies/core/training.py", "modex_policies/core/ema.py", "modex_policies/core/csvlog.py",
+    "modex_policies/modex/train.py", "modex_policies/modex/finetune.py",
+    "modex_policies/modex/dppo.py", "modex_policies/modex/curves.py",
+    "modex_policies/modex/paired.py", "modex_policies/selection/fit.py",
+    "baselines/bc_rnn/train.py", "baselines/ppo/train.py", "baselines/ppo/sweep.py",
+    "baselines/ppo/env.py", "baselines/seqdiffuser/train.py",
+)
 
 
-def row_code_digest(root: Path = REPO, parts: tuple[str, ...] = ROW_CODE) -> str:
-    """sha256 of the path and bytes of every file under ``parts`` (byte-code caches excluded),
-    read from the working tree, so uncommitted edits count and it works outside git too."""
+def row_code_digest(root: Path = REPO, parts: tuple[str, ...] = ROW_CODE,
+                    exclude: tuple[str, ...] = TRAINING_ONLY) -> str:
+    """sha256 of the path and bytes of every file under ``parts`` but ``exclude`` (paths from
+    ``root``; byte-code caches excluded too), read from the working tree, so uncommitted edits
+    count and it works outside git too."""
     h = hashlib.sha256()
+    skip = {root / e for e in exclude}
     for part in parts:
         base = root / part
         if not base.exists():
@@ -236,7 +253,7 @@ def row_code_digest(root: Path = REPO, parts: tuple[str, ...] = ROW_CODE) -> str
         files = [base] if base.is_file() else sorted(
             f for f in base.rglob("*") if f.is_file() and "__pycache__" not in f.parts
             and f.suffix not in (".pyc", ".pyo", ".so"))
-        for f in files:
+        for f in (f for f in files if f not in skip):
             h.update(str(f.relative_to(root)).encode() + b"\0")
             h.update(hashlib.sha256(f.read_bytes()).digest())
     return h.hexdigest()[:16]

@@ -322,6 +322,47 @@ def test_row_code_digest_follows_code_not_docs(tmp_path):
     # The repository's own digest covers the env and the policies.
     assert set(tables.ROW_CODE) >= {"seqgrasp_env", "modex_policies", "baselines"}
     assert "row_code" in tables.package_context() and "commit" not in tables.package_context()
+    # A training-only file is not part of the digest.
+    (tmp_path / "pkg" / "train.py").write_text("EPOCHS = 1\n")
+    moved = tables.row_code_digest(tmp_path, parts, exclude=("pkg/train.py",))
+    (tmp_path / "pkg" / "train.py").write_text("EPOCHS = 2\n")
+    assert tables.row_code_digest(tmp_path, parts, exclude=("pkg/train.py",)) == moved
+    assert tables.row_code_digest(tmp_path, parts, exclude=()) != moved
+
+
+def _module_of(path: str) -> str:
+    return path.removesuffix(".py").removesuffix("/__init__").replace("/", ".")
+
+
+def test_no_row_code_imports_a_training_only_file():
+    """The digest leaves TRAINING_ONLY out, which is sound only if no file of the row code
+    imports one of them, at the top or inside a function, and no registered method names one
+    as its policy class (read statically, so a lazy import is seen too)."""
+    import ast
+
+    from modex_policies.core.registry import methods
+
+    excluded = {_module_of(p) for p in tables.TRAINING_ONLY}
+    for p in tables.TRAINING_ONLY:
+        assert (tables.REPO / p).is_file(), f"TRAINING_ONLY names {p}, which does not exist"
+    offenders = []
+    for part in tables.ROW_CODE:
+        base = tables.REPO / part
+        for f in [base] if base.is_file() else sorted(base.rglob("*.py")):
+            rel = str(f.relative_to(tables.REPO))
+            if rel in tables.TRAINING_ONLY:
+                continue
+            for node in ast.walk(ast.parse(f.read_text())):
+                names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                         [node.module, *(f"{node.module}.{a.name}" for a in node.names)]
+                         if isinstance(node, ast.ImportFrom) and node.module and not node.level
+                         else [])
+                offenders += [(rel, n) for n in names if n in excluded]
+    for name, method in methods().items():
+        module = method.policy_class.partition(":")[0]
+        if module in excluded:
+            offenders.append((f"method {name}", module))
+    assert not offenders, offenders
 
 
 def test_table_markdown_gives_each_chunked_columns_executed_action_steps(tmp_path):
