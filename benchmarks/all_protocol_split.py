@@ -8,10 +8,10 @@ can still lift the object with the fingers that are free. This script says which
 per report folder of an ``all`` run, success and OS respected on the trials whose (history,
 OS) is one of the protocol's feasible sequences and on the others.
 
-``episodes.csv`` of an ``all`` run does not record the history the env drew (the trial asks
-for none), so it is recomputed here: the start state is a pure function of the trial's env
-seed and options, so a reset of an evaluation env with the same seed, stage and OS draws the
-same state (checked against the report's bank hash).
+Each row's ``start_history`` is the history the env drew (the trial asks for none). Reports
+written before that column existed get it recomputed: the start state is a pure function of the
+trial's env seed and options, so a reset of an evaluation env with the same seed, stage and OS
+draws the same state (checked against the report's bank hash).
 
     python -m benchmarks.all_protocol_split runs/tables_56d/reports/modex-bc_all \\
         runs/tables_56d/reports/modex-bc-no-os_all --out docs/all_protocol_split.md
@@ -53,9 +53,10 @@ def read_all_report(folder: str | Path) -> tuple[list[dict[str, str]], dict]:
 
 
 def start_histories(trials: Iterable[tuple[int, int, str]], bank_path: str,
-                    ) -> dict[tuple[int, int, str], tuple[str, ...]]:
+                    ) -> dict[tuple[int, int, str], tuple[str, ...] | None]:
     """``(env_seed, stage, OS) -> history`` of each stage-2/3 trial, by resetting an evaluation
-    env of that bank with the trial's seed and options (what the run's own reset drew)."""
+    env of that bank with the trial's seed and options (what the run's own reset drew); None
+    where the env refuses the options (no banked start: the trial could not run)."""
     import gymnasium
 
     import seqgrasp_env  # noqa: F401  (registers SeqGrasp-v0)
@@ -66,7 +67,12 @@ def start_histories(trials: Iterable[tuple[int, int, str]], bank_path: str,
         for env_seed, stage, os_ in sorted(set(trials)):
             if stage not in envs:
                 envs[stage] = gymnasium.make("SeqGrasp-v0", stage=stage, init_state_bank=bank_path)
-            _, info = envs[stage].reset(seed=env_seed, options={"stage": stage, "opposition": os_})
+            try:
+                _, info = envs[stage].reset(seed=env_seed,
+                                            options={"stage": stage, "opposition": os_})
+            except ValueError:
+                out[(env_seed, stage, os_)] = None
+                continue
             out[(env_seed, stage, os_)] = tuple(info["history"])
     finally:
         for env in envs.values():
@@ -74,21 +80,35 @@ def start_histories(trials: Iterable[tuple[int, int, str]], bank_path: str,
     return out
 
 
+def row_start_history(row: Mapping[str, str],
+                      recomputed: Mapping[tuple[int, int, str], tuple[str, ...] | None] | None = None,
+                      ) -> tuple[str, ...] | None:
+    """The history a row's trial started from: its ``start_history`` column, else the
+    recomputed one; None for a trial that could not run (it had no start state)."""
+    if "start_history" in row:
+        return tuple(h for h in row["start_history"].split("->") if h) \
+            if row["valid"] == "True" else None
+    return recomputed[(int(row["env_seed"]), int(row["stage"]), row["opposition"])]
+
+
 def split_rates(rows: Iterable[Mapping[str, str]],
-                histories: Mapping[tuple[int, int, str], tuple[str, ...]]) -> dict:
-    """``{(stage, feasible): (trials, success %, OS respected %)}`` over the stage-2/3 rows; a
-    trial that could not run counts as a failure (as in every rate of the tables)."""
-    counts: dict[tuple[int, bool], list[int]] = {}
+                recomputed: Mapping[tuple[int, int, str], tuple[str, ...] | None] | None = None,
+                ) -> dict:
+    """``{(stage, feasible): (trials, success %, OS respected %)}`` over the stage-2/3 rows;
+    ``feasible`` is None for the trials that could not run (no start state, so no command to
+    judge), which every rate of the tables counts as failures."""
+    counts: dict[tuple[int, bool | None], list[int]] = {}
     for r in rows:
         stage = int(r["stage"])
         if stage == 1:
             continue
-        history = histories[(int(r["env_seed"]), stage, r["opposition"])]
-        c = counts.setdefault((stage, is_feasible_command(history, r["opposition"])), [0, 0, 0])
+        history = row_start_history(r, recomputed)
+        feasible = None if history is None else is_feasible_command(history, r["opposition"])
+        c = counts.setdefault((stage, feasible), [0, 0, 0])
         c[0] += 1
         c[1] += r["success"] == "True"
         c[2] += r["os_respected"] == "True"
-    return {k: (n, 100.0 * s / n, 100.0 * o / n) for k, (n, s, o) in sorted(counts.items())}
+    return {k: (n, 100.0 * s / n, 100.0 * o / n) for k, (n, s, o) in counts.items()}
 
 
 def split_table(names: Sequence[str], rates: Sequence[dict]) -> str:
@@ -104,8 +124,8 @@ def split_table(names: Sequence[str], rates: Sequence[dict]) -> str:
         cells = [name]
         for stage in (2, 3):
             for feasible in (True, False):
-                n, s, o = r.get((stage, feasible), (0, float("nan"), float("nan")))
-                cells.append(f"{s:.1f} / {o:.1f} ({n})")
+                n, s, o = r.get((stage, feasible), (0, 0.0, 0.0))
+                cells.append(f"{s:.1f} / {o:.1f} ({n})" if n else "- (0)")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -120,22 +140,32 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    banks = {(prov["bank_path"], prov["bank_sha256"]) for _, prov in reports}
-    if len(banks) != 1:
-        print(f"error: the reports ran on different banks {sorted(banks)}", file=sys.stderr)
-        return 2
-    (bank_path, bank_sha256), = banks
-    from seqgrasp_env.data.manifest import sha256_file
+    # Reports from before the start_history column: their histories are recomputed, on the
+    # very bank they ran on.
+    old = [(rows, prov) for rows, prov in reports if rows and "start_history" not in rows[0]]
+    histories = {}
+    if old:
+        banks = {(prov["bank_path"], prov["bank_sha256"]) for _, prov in old}
+        if len(banks) != 1:
+            print(f"error: the reports ran on different banks {sorted(banks)}", file=sys.stderr)
+            return 2
+        (bank_path, bank_sha256), = banks
+        from seqgrasp_env.data.manifest import sha256_file
 
-    if not Path(bank_path).is_file() or sha256_file(bank_path) != bank_sha256:
-        print(f"error: bank {bank_path} is missing or not the one the runs used "
-              f"(sha256 {bank_sha256[:12]}...)", file=sys.stderr)
-        return 2
-    trials = {(int(r["env_seed"]), int(r["stage"]), r["opposition"])
-              for rows, _ in reports for r in rows if int(r["stage"]) > 1}
-    histories = start_histories(trials, bank_path)
+        if not Path(bank_path).is_file() or sha256_file(bank_path) != bank_sha256:
+            print(f"error: bank {bank_path} is missing or not the one the runs used "
+                  f"(sha256 {bank_sha256[:12]}...)", file=sys.stderr)
+            return 2
+        histories = start_histories({(int(r["env_seed"]), int(r["stage"]), r["opposition"])
+                                     for rows, _ in old for r in rows if int(r["stage"]) > 1},
+                                    bank_path)
     names = [Path(f).name for f in args.reports]
-    table = split_table(names, [split_rates(rows, histories) for rows, _ in reports])
+    rates = [split_rates(rows, histories) for rows, _ in reports]
+    table = split_table(names, rates)
+    not_run = {n: sum(r.get((st, None), (0,))[0] for st in (2, 3)) for n, r in zip(names, rates)}
+    if any(not_run.values()):
+        table += ("\nTrials that could not run (no start state; failures in every rate, in "
+                  "neither half): " + ", ".join(f"{n} {k}" for n, k in not_run.items()) + "\n")
     print(table, end="")
     if args.out:
         tmp = Path(args.out).with_suffix(".tmp")

@@ -31,6 +31,13 @@ def test_rates_split_by_feasibility_and_skip_stage1():
     rates = aps.split_rates(rows, histories)
     assert rates == {(2, False): (1, 100.0, 100.0), (2, True): (2, 50.0, 0.0)}
     assert "50.0 / 0.0 (2)" in aps.split_table(["x"], [rates])
+    # A row that records its start (every report since the column exists) needs no recompute;
+    # a trial that could not run has no command to judge.
+    recorded = [{**r, "valid": "True", "start_history": "->".join(histories[
+        (int(r["env_seed"]), int(r["stage"]), r["opposition"])])} for r in rows[1:]]
+    recorded.append({"stage": "3", "env_seed": "5", "opposition": "f4", "success": "False",
+                     "os_respected": "False", "valid": "False", "start_history": ""})
+    assert aps.split_rates(recorded) == {**rates, (3, None): (1, 0.0, 0.0)}
 
 
 def test_recomputed_history_is_the_one_a_reused_env_draws():
@@ -50,15 +57,18 @@ def test_recomputed_history_is_the_one_a_reused_env_draws():
     assert len(got[(101_100, 2, "f3")]) == 1
 
 
-def _report(folder, protocol, bank):
+def _report(folder, protocol, bank, start_history=None):
     folder.mkdir()
     (folder / "provenance.json").write_text(json.dumps(
         {"protocol": protocol, "bank_path": bank, "bank_sha256": sha256_file(bank)}))
+    row = {"stage": 2, "env_seed": 101_100, "opposition": "f3", "success": True,
+           "os_respected": True}
+    if start_history is not None:
+        row.update(valid=True, start_history=start_history)
     with (folder / "episodes.csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, ["stage", "env_seed", "opposition", "success", "os_respected"])
+        w = csv.DictWriter(f, list(row))
         w.writeheader()
-        w.writerow({"stage": 2, "env_seed": 101_100, "opposition": "f3", "success": True,
-                    "os_respected": True})
+        w.writerow(row)
     return str(folder)
 
 
@@ -71,6 +81,12 @@ def test_cli_refuses_a_feasible_run_and_writes_the_table(tmp_path, capsys):
     out = tmp_path / "split.md"
     assert aps.main([_report(tmp_path / "a", "all", bank), "--out", str(out)]) == 0
     assert "(1)" in out.read_text()
+    # A report with the start_history column is read as it is (no bank needed).
+    recorded = _report(tmp_path / "b", "all", bank, start_history="f4")
+    prov = json.loads((tmp_path / "b" / "provenance.json").read_text())
+    (tmp_path / "b" / "provenance.json").write_text(json.dumps({**prov, "bank_path": "gone.npz"}))
+    assert aps.main([recorded]) == 0
+    assert "| b | - (0) | 100.0 / 100.0 (1) |" in capsys.readouterr().out  # f3 after f4: infeasible
 
 
 def test_cli_refuses_a_report_of_another_bank(tmp_path, capsys):

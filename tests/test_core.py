@@ -193,20 +193,31 @@ class HoldStill(Policy):
 
 def test_a_users_agent_runs_through_the_evaluation_on_the_real_env():
     """Both backends on the real env give the very same rows, the failure breakdown's fields
-    (target_dz, target_held, held_all) included."""
+    (target_dz, target_held, held_all) and the start state's history included (the ``all``
+    protocol asks for none, so the env draws it and the row records which)."""
     results = {}
     for backend in ("pool", "vector"):
-        cfg = EvalConfig(stages=(1, 2), oppositions=("f1", "f4"), trials_per_os=1, seeds=(0,),
-                         horizon=3, workers=1, backend=backend, num_envs=2, show_progress=False)
-        runner = EvalRunner(cfg)
-        metrics = runner.run(HoldStill)
-        assert len(runner.results) == 4
-        assert all(r["valid"] and r["steps"] == 3 for r in runner.results)
-        assert metrics["eval/stage1/success_rate"] == 0.0  # holding still lifts nothing
-        results[backend] = sorted(runner.results, key=lambda r: (r["stage"], r["opposition"]))
-    assert all(isinstance(r["target_dz"], float) for r in results["pool"])
-    assert any(r["held_all"] for r in results["pool"] if r["stage"] == 2)  # still holding
-    assert results["vector"] == results["pool"]
+        for protocol in ("feasible", "all"):
+            cfg = EvalConfig(stages=(1, 2), oppositions=("f1", "f4"), trials_per_os=1,
+                             seeds=(0,), horizon=3, workers=1, backend=backend, num_envs=2,
+                             show_progress=False, protocol=protocol)
+            runner = EvalRunner(cfg)
+            metrics = runner.run(HoldStill)
+            assert len(runner.results) == 4
+            assert all(r["valid"] and r["steps"] == 3 for r in runner.results)
+            assert metrics["eval/stage1/success_rate"] == 0.0  # holding still lifts nothing
+            results[backend, protocol] = sorted(runner.results,
+                                                key=lambda r: (r["stage"], r["opposition"]))
+    feasible, drawn = results["pool", "feasible"], results["pool", "all"]
+    assert all(isinstance(r["target_dz"], float) for r in feasible)
+    assert any(r["held_all"] for r in feasible if r["stage"] == 2)  # still holding
+    assert all(r["start_history"] == r["history"] for r in feasible)
+    for r in drawn:
+        start = r["start_history"].split("->") if r["start_history"] else []
+        assert r["history"] == "" and len(start) == r["stage"] - 1
+        assert r["opposition"] not in start
+    for protocol in ("feasible", "all"):
+        assert results["vector", protocol] == results["pool", protocol]
 
 
 def test_the_privileged_expert_is_a_method_of_the_evaluation(tmp_path, capsys):

@@ -265,6 +265,7 @@ def run_trial(policy, env, spec: TrialSpec) -> dict[str, Any]:
         obs, info = env.reset(seed=spec.env_seed, options=trial_options(spec))
     except ValueError as e:
         return invalid_row(spec, e)
+    start_history = format_sequence(info.get("history", []))
     steps, table_steps, done = 0, 0, False
     try:
         while not done:
@@ -275,7 +276,7 @@ def run_trial(policy, env, spec: TrialSpec) -> dict[str, Any]:
     except Exception as e:  # noqa: BLE001 - the protocol: a trial that raises is a listed failure
         # (the policy's or the env's error); the caller rebuilds the env (``crashed``).
         return {**invalid_row(spec, f"{type(e).__name__} at step {steps}: {e}"), "crashed": True,
-                "steps": steps}
+                "steps": steps, "start_history": start_history}
     # A policy may say how its trial went beyond success (SeqDiffuser: grasp vs planner failure).
     return outcome_row(spec, info, steps, note=str(getattr(policy, "trial_note", "")),
                        hand_table_steps=table_steps)
@@ -293,9 +294,12 @@ def outcome_row(spec: TrialSpec, final_info: dict[str, Any], steps: int,
                 note: str = "", hand_table_steps: int | None = None) -> dict[str, Any]:
     """One ``episodes.csv`` row: success is ``info["is_success"]`` at the trial's final step;
     ``note`` is the policy's ``trial_note`` (e.g. SeqDiffuser's planner failure), if any;
-    ``hand_table_steps`` counts the steps with a hand-table contact (``info["hand_table"]``)."""
+    ``hand_table_steps`` counts the steps with a hand-table contact (``info["hand_table"]``);
+    ``start_history`` is the history the start state really had (``info["history"]``; under
+    ``all`` the trial's ``history`` is "" and the env drew it)."""
     held = np.asarray(final_info.get("held", []), dtype=bool)
-    return {**asdict(spec), "valid": True, "success": bool(final_info.get("is_success", False)),
+    return {**asdict(spec), "start_history": format_sequence(final_info.get("history", [])),
+            "valid": True, "success": bool(final_info.get("is_success", False)),
             "os_respected": bool(final_info.get("os_respected", False)), "steps": steps,
             "error": "", "note": note,
             # What the failure breakdown of the benchmark tables reads (final step).
@@ -311,7 +315,8 @@ def invalid_row(spec: TrialSpec, error: Exception | str) -> dict[str, Any]:
     """A trial that could not run: the env refused its reset options (e.g. no compatible start
     state), or the policy or the env raised mid-episode (``run_trial``). It counts as a failure
     in every rate and is listed; a strict protocol refuses to report it."""
-    return {**asdict(spec), "valid": False, "success": False, "os_respected": False, "steps": 0,
+    return {**asdict(spec), "start_history": "", "valid": False, "success": False,
+            "os_respected": False, "steps": 0,
             "error": str(error), "note": "", "target_dz": None, "target_held": False,
             "held_all": False, "hand_table_steps": None}
 
@@ -823,7 +828,8 @@ def _run_stage_group(envs, policy, group: list[TrialSpec], record) -> None:
             if terminated[i] or truncated[i]:
                 # The final step's fields that run_trial's rows carry (the failure breakdown).
                 final = {k: v for k in ("is_success", "os_respected", "target_dz", "target_held",
-                                        "held") if (v := _info_at(infos, k, i)) is not None}
+                                        "held", "history")
+                         if (v := _info_at(infos, k, i)) is not None}
                 record(outcome_row(spec, final, int(steps[i]), hand_table_steps=int(table_steps[i])))
                 current[i] = None
                 ended.append(i)
