@@ -106,7 +106,11 @@ for s in $WANT; do
   fi
   cmd=$(field "$s" 3)
   echo "[$s] $(date -u +%H:%M:%S) start: $cmd"
-  PYTHON="$PYTHON" sh -c "$cmd"
+  # The step's recipe is its command alone: the knobs of the training scripts are cleared, so
+  # this script's own STEPS (or a PROFILE / BATCH_SIZE left in the caller's shell) never reaches
+  # one (train_bc_rnn.sh reads STEPS as its optimiser steps). THREADS is the caller's to set.
+  env -u STEPS -u PROFILE -u BATCH_SIZE -u WITHOUT -u ABLATION -u INIT -u OUT -u SEED \
+    PYTHON="$PYTHON" sh -c "$cmd"
   mkdir -p "$out"
   printf '%s\n%s\n%s\n' "$MANIFEST" "$(date -u +%Y-%m-%dT%H:%M:%SZ)" "$(field "$s" 5)" > "$out/.complete"
   echo "[$s] $(date -u +%H:%M:%S) done"

@@ -240,3 +240,34 @@ def test_retrain_chain_counts_a_shipped_dppo_run_as_done_only_with_its_recipe(tm
                          "modex_cpu.safetensors|n_action_steps=8")
     assert other != text
     assert retrain_list(tmp_path, other)["modex-seed0"] == "to do"
+
+
+def test_retrain_chain_runs_each_step_with_its_own_recipe_only(tmp_path):
+    """The chain's own ``STEPS`` (and a ``PROFILE`` or ``SEED`` left in the caller's shell)
+    never reaches a step's command: ``train_bc_rnn.sh`` reads ``STEPS`` as its optimiser
+    steps, so ``STEPS=bc-rnn sh scripts/retrain_on_manifest.sh`` once handed it ``--steps
+    bc-rnn``. A finished step leaves its ``.complete``."""
+    import os
+    import re
+    import subprocess
+    import sys
+
+    repo = CKPT.parents[1]
+    text = (repo / "scripts" / "retrain_on_manifest.sh").read_text()
+    probe = 'probe|runs/probe|echo "STEPS=${STEPS:-} PROFILE=${PROFILE:-} SEED=${SEED:-}" > seen.txt|\n'
+    text, n = re.subn(r"STEP_TABLE='\n.*?'\n", lambda m: "STEP_TABLE='\n" + probe + "'\n", text,
+                      flags=re.S)
+    assert n == 1
+    (tmp_path / "scripts").mkdir()
+    (tmp_path / "scripts" / "retrain_on_manifest.sh").write_text(text)
+    (tmp_path / "scripts" / "_env.sh").write_text((repo / "scripts" / "_env.sh").read_text())
+    fake = tmp_path / "python"  # the data check passes; everything else is the real interpreter
+    fake.write_text(f'#!/bin/sh\n[ "$1 $2" = "-m seqgrasp_env.data.manifest" ] && exit 0\n'
+                    f'exec {sys.executable} "$@"\n')
+    fake.chmod(0o755)
+    subprocess.run(["sh", str(tmp_path / "scripts" / "retrain_on_manifest.sh")], check=True,
+                   capture_output=True, cwd=tmp_path,
+                   env={**os.environ, "PYTHON": str(fake), "STEPS": "probe", "PROFILE": "paper",
+                        "SEED": "7"})
+    assert (tmp_path / "seen.txt").read_text().strip() == "STEPS= PROFILE= SEED="
+    assert (tmp_path / "runs" / "probe" / ".complete").is_file()
