@@ -37,7 +37,7 @@ bc-rnn|runs/bc_rnn_cpu_seed0|SEED=0 sh scripts/train_bc_rnn.sh|checkpoints/bc_rn
 ppo|runs/ppo_cpu_seed0|SEED=0 sh scripts/train_ppo.sh|checkpoints/ppo_cpu.safetensors
 modex-seed1|runs/modex_cpu64_b2048_seed1|SEED=1 sh scripts/finetune_modex.sh||n_action_steps=16,dppo_iteration=60,dppo.batch_size=2048
 '
-# ~minutes each here: 75 / 73 / 75 / 75 / 73 / 73 / 17 / 65 / 170 / 73 (each DPPO row: 60
+# ~minutes each here: 75 / 73 / 75 / 75 / 73 / 66 / 17 / 65 / 170 / 63 (each DPPO row: 60
 # iterations at T_a 16 and minibatch 2048, the cpu64 profile's since 2026-12-21; a file of the
 # previous minibatch 4096 fails the dppo.batch_size check, docs/modex_dppo.md)
 
