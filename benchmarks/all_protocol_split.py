@@ -25,6 +25,7 @@ import json
 import sys
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 from seqgrasp_env.protocol import FEASIBLE_STAGE2, FEASIBLE_STAGE3
 
@@ -80,18 +81,23 @@ def start_histories(trials: Iterable[tuple[int, int, str]], bank_path: str,
     return out
 
 
-def row_start_history(row: Mapping[str, str],
+def _true(value: Any) -> bool:
+    """A row's boolean, as the harness holds it (bool) or as episodes.csv spells it ("True")."""
+    return value is True or value == "True"
+
+
+def row_start_history(row: Mapping[str, Any],
                       recomputed: Mapping[tuple[int, int, str], tuple[str, ...] | None] | None = None,
                       ) -> tuple[str, ...] | None:
     """The history a row's trial started from: its ``start_history`` column, else the
     recomputed one; None for a trial that could not run (it had no start state)."""
     if "start_history" in row:
         return tuple(h for h in row["start_history"].split("->") if h) \
-            if row["valid"] == "True" else None
+            if _true(row["valid"]) else None
     return recomputed[(int(row["env_seed"]), int(row["stage"]), row["opposition"])]
 
 
-def split_rates(rows: Iterable[Mapping[str, str]],
+def split_rates(rows: Iterable[Mapping[str, Any]],
                 recomputed: Mapping[tuple[int, int, str], tuple[str, ...] | None] | None = None,
                 ) -> dict:
     """``{(stage, feasible): (trials, success %, OS respected %)}`` over the stage-2/3 rows;
@@ -106,15 +112,15 @@ def split_rates(rows: Iterable[Mapping[str, str]],
         feasible = None if history is None else is_feasible_command(history, r["opposition"])
         c = counts.setdefault((stage, feasible), [0, 0, 0])
         c[0] += 1
-        c[1] += r["success"] == "True"
-        c[2] += r["os_respected"] == "True"
+        c[1] += _true(r["success"])
+        c[2] += _true(r["os_respected"])
     return {k: (n, 100.0 * s / n, 100.0 * o / n) for k, (n, s, o) in counts.items()}
 
 
-def split_table(names: Sequence[str], rates: Sequence[dict]) -> str:
-    """Markdown: one row per report, per stage success / OS respected on feasible and
-    infeasible commands, with the trial counts."""
-    head = ["report"]
+def split_table(names: Sequence[str], rates: Sequence[dict], first: str = "report") -> str:
+    """Markdown: one row per report (``first`` heads that column), per stage success / OS
+    respected on feasible and infeasible commands, with the trial counts."""
+    head = [first]
     for stage in (2, 3):
         for feasible in (True, False):
             head.append(f"stage {stage}, {'feasible' if feasible else 'infeasible'} OS: "

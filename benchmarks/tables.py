@@ -28,7 +28,9 @@ privileged inputs), the paper's number beside ours, Wilson 95 % intervals in the
 Markdown), ``failures_<protocol>.md`` (per method and stage: could not run, no feasible grasp,
 planner failure, held object dropped, target not lifted, lifted in hand but not 10 cm / not
 held), ``heatmap_<protocol>.png`` (per-OS success), ``bars_<protocol>.png`` (per stage),
-``episodes.csv`` (every trial of every method) and ``manifest.json`` (what it ran on).
+``commands_all.md`` (protocol ``all``: stages 2-3 split into commands that can and cannot be
+done after the start's history, :mod:`benchmarks.all_protocol_split`), ``episodes.csv`` (every
+trial of every method) and ``manifest.json`` (what it ran on).
 
 **Table 2** (``--tables 1 2``, the default): the paper's ablation columns (:data:`TABLE2`),
 written as ``table2_<protocol>.{md,csv,tex}``; a variant whose checkpoint is not shipped is
@@ -833,6 +835,32 @@ def write_failures(out: Path, protocol: str, results: list[MethodResult], stages
     (out / f"failures_{protocol}.md").write_text("\n".join(lines) + "\n")
 
 
+def write_commands(out: Path, results: list[MethodResult]) -> None:
+    """``commands_all.md``: each column's stage-2/3 success and OS respected on the ``all``
+    protocol, split into commands that can be done after the start's history and those that
+    cannot (:mod:`benchmarks.all_protocol_split`; the rows' ``start_history``). Columns whose
+    rows predate that field (an old cache) are left out and named."""
+    from benchmarks.all_protocol_split import split_rates, split_table
+
+    ok = [r for r in results if r.status in ("ok", "refused") and r.rows
+          and any(x["stage"] > 1 for x in r.rows)]
+    have = [r for r in ok if all("start_history" in x for x in r.rows)]
+    if not have:
+        return
+    lines = ["Protocol `all`, stages 2-3 split by whether the commanded OS can still be done "
+             "after the start's history (the protocol's feasible sequences, "
+             "`seqgrasp_env/protocol.py`): success % / OS respected % (trials). A policy that "
+             "ignores the command can lift the object on the infeasible ones with the free "
+             "fingers; one that obeys it fails them.", ""]
+    lines.append(split_table([r.title for r in have], [split_rates(r.rows) for r in have],
+                             first="method"))
+    missing = [r.title for r in ok if r not in have]
+    if missing:
+        lines.append(f"Left out (rows without start_history, from an older cache): "
+                     f"{', '.join(missing)}.")
+    (out / "commands_all.md").write_text("\n".join(lines).rstrip("\n") + "\n")
+
+
 def write_plots(out: Path, protocol: str, results: list[MethodResult], stages, seeds) -> None:
     import matplotlib
 
@@ -892,6 +920,9 @@ def write_outputs(out: Path, by_protocol: dict[str, list[MethodResult]], cfgs: d
         if table2 and table2.get(protocol):
             write_table1(out, protocol, table2[protocol], cfg.stages, cfg.seeds, table="table2",
                          paper=PAPER_TABLE2)
+        if protocol == "all":
+            columns = {(r.method, r.checkpoint): r for r in results + (table2 or {}).get("all", [])}
+            write_commands(out, list(columns.values()))
         for r in results + (table2 or {}).get(protocol, []):
             if (protocol, r.method, r.checkpoint) in seen:
                 continue  # a Table 2 column that is also a Table 1 column

@@ -419,3 +419,21 @@ def test_table2_refuses_a_checkpoint_that_is_not_its_columns_ablation(tmp_path):
         tables.table2_checkpoints([f"modex={no_os}"])
     assert tables.main(["--tables", "2", "--checkpoint", f"modex-bc={no_os}",
                         "--out", str(tmp_path / "out")]) == 2  # a clear CLI error, no run
+
+
+def test_all_protocol_writes_the_feasible_infeasible_command_split(tmp_path):
+    """On ``all`` the harness splits stages 2-3 by whether the command can still be done after
+    the start's history (each row's ``start_history``); the counts cover every trial."""
+    import re
+
+    out = tmp_path / "t"
+    assert tables.main(["--methods", "expert", "--tables", "1", "--protocols", "all",
+                        "--stages", "2", "--oppositions", "f3", "f4", "--trials", "3",
+                        "--workers", "1", "--no-progress", "--out", str(out)]) == 0
+    text = (out / "commands_all.md").read_text()
+    row = next(line for line in text.splitlines() if line.startswith("| Expert"))
+    counts = [int(n) for n in re.findall(r"\((\d+)\)", row)]
+    assert sum(counts[:2]) == 2 * 3 and counts[2:] == [0, 0]  # stage 2 only
+    episodes = (out / "episodes.csv").read_text().splitlines()
+    assert "start_history" in episodes[0]
+    assert not (out / "commands_feasible.md").exists()
