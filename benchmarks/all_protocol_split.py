@@ -27,6 +27,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from seqgrasp_env.data.episode_files import parse_sequence
 from seqgrasp_env.protocol import FEASIBLE_STAGE2, FEASIBLE_STAGE3
 
 #: Every (history..., OS) sequence a trial can complete (the protocol's fixed lists).
@@ -92,8 +93,7 @@ def row_start_history(row: Mapping[str, Any],
     """The history a row's trial started from: its ``start_history`` column, else the
     recomputed one; None for a trial that could not run (it had no start state)."""
     if "start_history" in row:
-        return tuple(h for h in row["start_history"].split("->") if h) \
-            if _true(row["valid"]) else None
+        return tuple(parse_sequence(row["start_history"])) if _true(row["valid"]) else None
     return recomputed[(int(row["env_seed"]), int(row["stage"]), row["opposition"])]
 
 
