@@ -226,10 +226,9 @@ def package_commit() -> str:
 #: (this file's tables and plots), tests/ and docs/ format or check rows and never change one.
 ROW_CODE = ("seqgrasp_env", "modex_policies", "baselines", "benchmarks/full_sequence.py",
             "benchmarks/selection.py")
-#: Files under ROW_CODE that only train, fine-tune, fit or plot: no evaluation imports them
-#: (tests/test_tables.py runs a trial of every method, a full sequence and the selection runner
-#: in a fresh interpreter and checks that none of these was loaded), so an edit to a trainer
-#: keeps every cached row. The env and its data code stay in: the env's defaults are the rows'.
+#: Files under ROW_CODE that only train, fine-tune, fit or plot: no row-code file imports them
+#: and no registered method's class lives in one (tests/test_tables.py reads every import of the
+#: row code statically, lazy ones included), so an edit to a trainer keeps every cached row. The env and its data code stay in: the env's defaults are the rows'.
 TRAINING_ONLY = (
     "modex_policies/train.py", "modex_policies/finetune.py",
     "modex_policies/core/training.py", "modex_policies/core/ema.py", "modex_policies/core/csvlog.py",
@@ -910,7 +909,7 @@ def write_plots(out: Path, protocol: str, results: list[MethodResult], stages, s
 def write_outputs(out: Path, by_protocol: dict[str, list[MethodResult]], cfgs: dict[str, EvalConfig],
                   profile: str, table2: dict[str, list[MethodResult]] | None = None) -> None:
     out.mkdir(parents=True, exist_ok=True)
-    all_rows, seen = [], set()
+    all_rows = []
     for protocol, results in by_protocol.items():
         cfg = cfgs[protocol]
         if results:  # Table 1 was asked for
@@ -920,13 +919,14 @@ def write_outputs(out: Path, by_protocol: dict[str, list[MethodResult]], cfgs: d
         if table2 and table2.get(protocol):
             write_table1(out, protocol, table2[protocol], cfg.stages, cfg.seeds, table="table2",
                          paper=PAPER_TABLE2)
-        if protocol == "all":
-            columns = {(r.method, r.checkpoint): r for r in results + (table2 or {}).get("all", [])}
-            write_commands(out, list(columns.values()))
+        # Each evaluated column once: a Table 2 column that is also a Table 1 column is Table 1's.
+        columns = []
         for r in results + (table2 or {}).get(protocol, []):
-            if (protocol, r.method, r.checkpoint) in seen:
-                continue  # a Table 2 column that is also a Table 1 column
-            seen.add((protocol, r.method, r.checkpoint))
+            if (r.method, r.checkpoint) not in {(c.method, c.checkpoint) for c in columns}:
+                columns.append(r)
+        if protocol == "all":
+            write_commands(out, columns)
+        for r in columns:
             all_rows += [{"method": r.method, "variant": r.name, "protocol": protocol, **row}
                          for row in r.rows]
             write_column_report(out, protocol, r, cfg)

@@ -200,6 +200,16 @@ def test_shipped_dppo_ablations_are_separate_runs_from_the_same_start():
             assert moved, f"{files[i]} and {files[j]} hold the same weights"
 
 
+def chain_copy(tmp_path, script_text: str) -> Path:
+    """``script_text`` as ``scripts/retrain_on_manifest.sh`` of the scratch tree ``tmp_path``
+    (with the real ``_env.sh``, which makes that tree the repository root); its path."""
+    script = tmp_path / "scripts" / "retrain_on_manifest.sh"
+    script.parent.mkdir(exist_ok=True)
+    script.write_text(script_text)
+    (script.parent / "_env.sh").write_text((CKPT.parents[1] / "scripts" / "_env.sh").read_text())
+    return script
+
+
 def retrain_list(tmp_path, script_text: str) -> dict[str, str]:
     """``retrain_on_manifest.sh --list`` run on a copy of the script (in a scratch tree that
     links the real checkpoints/): each step's state."""
@@ -208,13 +218,10 @@ def retrain_list(tmp_path, script_text: str) -> dict[str, str]:
     import subprocess
     import sys
 
-    repo = CKPT.parents[1]
-    (tmp_path / "scripts").mkdir(exist_ok=True)
-    (tmp_path / "scripts" / "retrain_on_manifest.sh").write_text(script_text)
-    (tmp_path / "scripts" / "_env.sh").write_text((repo / "scripts" / "_env.sh").read_text())
+    script = chain_copy(tmp_path, script_text)
     if not (tmp_path / "checkpoints").exists():
-        (tmp_path / "checkpoints").symlink_to(repo / "checkpoints")
-    out = subprocess.run(["sh", str(tmp_path / "scripts" / "retrain_on_manifest.sh"), "--list"],
+        (tmp_path / "checkpoints").symlink_to(CKPT.parents[1] / "checkpoints")
+    out = subprocess.run(["sh", str(script), "--list"],
                          capture_output=True, text=True, check=True,
                          env={**os.environ, "PYTHON": sys.executable}).stdout
     states = [re.match(r"(\S+)\s+(done|started|to do)\s", line) for line in out.splitlines()]
@@ -252,20 +259,17 @@ def test_retrain_chain_runs_each_step_with_its_own_recipe_only(tmp_path):
     import subprocess
     import sys
 
-    repo = CKPT.parents[1]
-    text = (repo / "scripts" / "retrain_on_manifest.sh").read_text()
+    text = (CKPT.parents[1] / "scripts" / "retrain_on_manifest.sh").read_text()
     probe = 'probe|runs/probe|echo "STEPS=${STEPS:-} PROFILE=${PROFILE:-} SEED=${SEED:-}" > seen.txt|\n'
     text, n = re.subn(r"STEP_TABLE='\n.*?'\n", lambda m: "STEP_TABLE='\n" + probe + "'\n", text,
                       flags=re.S)
     assert n == 1
-    (tmp_path / "scripts").mkdir()
-    (tmp_path / "scripts" / "retrain_on_manifest.sh").write_text(text)
-    (tmp_path / "scripts" / "_env.sh").write_text((repo / "scripts" / "_env.sh").read_text())
+    script = chain_copy(tmp_path, text)
     fake = tmp_path / "python"  # the data check passes; everything else is the real interpreter
     fake.write_text(f'#!/bin/sh\n[ "$1 $2" = "-m seqgrasp_env.data.manifest" ] && exit 0\n'
                     f'exec {sys.executable} "$@"\n')
     fake.chmod(0o755)
-    subprocess.run(["sh", str(tmp_path / "scripts" / "retrain_on_manifest.sh")], check=True,
+    subprocess.run(["sh", str(script)], check=True,
                    capture_output=True, cwd=tmp_path,
                    env={**os.environ, "PYTHON": str(fake), "STEPS": "probe", "PROFILE": "paper",
                         "SEED": "7"})
