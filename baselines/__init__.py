@@ -11,12 +11,27 @@ Importing this package registers the baselines' methods (it imports no torch).
 
 from modex_policies.core.registry import Method, register_method
 
-register_method(Method("bc-rnn", "baselines.bc_rnn.policy:BCRNNPolicy", display_name="BC-RNN",
-                       description="robomimic BC-RNN (LSTM + GMM) on the point cloud, qpos, OS and "
-                                   "history"))
-register_method(Method("ppo", "baselines.ppo.policy:PPOPolicy", display_name="PPO",
-                       description="PPO from scratch (stable-baselines3) on r_base"))
-register_method(Method("seqdiffuser", "baselines.seqdiffuser.policy:SeqDiffuserPolicy",
-                       display_name="SeqDiffuser",
-                       description="grasp diffusion on full object clouds + OMPL RRTConnect "
-                                   "(privileged)"))
+register_method(
+    Method(
+        "bc-rnn",
+        "baselines.bc_rnn.policy:BCRNNPolicy",
+        display_name="BC-RNN",
+        description="robomimic BC-RNN (LSTM + GMM) on the point cloud, qpos, OS and history",
+    )
+)
+register_method(
+    Method(
+        "ppo",
+        "baselines.ppo.policy:PPOPolicy",
+        display_name="PPO",
+        description="PPO from scratch (stable-baselines3) on r_base",
+    )
+)
+register_method(
+    Method(
+        "seqdiffuser",
+        "baselines.seqdiffuser.policy:SeqDiffuserPolicy",
+        display_name="SeqDiffuser",
+        description="grasp diffusion on full object clouds + OMPL RRTConnect (privileged)",
+    )
+)

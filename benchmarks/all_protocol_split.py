@@ -48,14 +48,18 @@ def read_all_report(folder: str | Path) -> tuple[list[dict[str, str]], dict]:
             raise FileNotFoundError(f"{f} missing: not an evaluation report folder")
     prov = json.loads(provenance.read_text())
     if prov.get("protocol") != "all":
-        raise ValueError(f"{folder} is a {prov.get('protocol')!r} protocol run; the split is "
-                         "for 'all' runs (the feasible protocol commands feasible OSes only)")
+        raise ValueError(
+            f"{folder} is a {prov.get('protocol')!r} protocol run; the split is "
+            "for 'all' runs (the feasible protocol commands feasible OSes only)"
+        )
     with episodes.open(newline="") as f:
         return list(csv.DictReader(f)), prov
 
 
-def start_histories(trials: Iterable[tuple[int, int, str]], bank_path: str,
-                    ) -> dict[tuple[int, int, str], tuple[str, ...] | None]:
+def start_histories(
+    trials: Iterable[tuple[int, int, str]],
+    bank_path: str,
+) -> dict[tuple[int, int, str], tuple[str, ...] | None]:
     """``(env_seed, stage, OS) -> history`` of each stage-2/3 trial, by resetting an evaluation
     env of that bank with the trial's seed and options (what the run's own reset drew); None
     where the env refuses the options (no banked start: the trial could not run)."""
@@ -70,8 +74,9 @@ def start_histories(trials: Iterable[tuple[int, int, str]], bank_path: str,
             if stage not in envs:
                 envs[stage] = gymnasium.make("SeqGrasp-v0", stage=stage, init_state_bank=bank_path)
             try:
-                _, info = envs[stage].reset(seed=env_seed,
-                                            options={"stage": stage, "opposition": os_})
+                _, info = envs[stage].reset(
+                    seed=env_seed, options={"stage": stage, "opposition": os_}
+                )
             except ValueError:
                 out[(env_seed, stage, os_)] = None
                 continue
@@ -87,9 +92,10 @@ def _true(value: Any) -> bool:
     return value is True or value == "True"
 
 
-def row_start_history(row: Mapping[str, Any],
-                      recomputed: Mapping[tuple[int, int, str], tuple[str, ...] | None] | None = None,
-                      ) -> tuple[str, ...] | None:
+def row_start_history(
+    row: Mapping[str, Any],
+    recomputed: Mapping[tuple[int, int, str], tuple[str, ...] | None] | None = None,
+) -> tuple[str, ...] | None:
     """The history a row's trial started from: its ``start_history`` column, else the
     recomputed one; None for a trial that could not run (it had no start state)."""
     if "start_history" in row:
@@ -97,9 +103,10 @@ def row_start_history(row: Mapping[str, Any],
     return recomputed[(int(row["env_seed"]), int(row["stage"]), row["opposition"])]
 
 
-def split_rates(rows: Iterable[Mapping[str, Any]],
-                recomputed: Mapping[tuple[int, int, str], tuple[str, ...] | None] | None = None,
-                ) -> dict:
+def split_rates(
+    rows: Iterable[Mapping[str, Any]],
+    recomputed: Mapping[tuple[int, int, str], tuple[str, ...] | None] | None = None,
+) -> dict:
     """``{(stage, feasible): (trials, success %, OS respected %)}`` over the stage-2/3 rows;
     ``feasible`` is None for the trials that could not run (no start state, so no command to
     judge), which every rate of the tables counts as failures."""
@@ -123,8 +130,10 @@ def split_table(names: Sequence[str], rates: Sequence[dict], first: str = "repor
     head = [first]
     for stage in (2, 3):
         for feasible in (True, False):
-            head.append(f"stage {stage}, {'feasible' if feasible else 'infeasible'} OS: "
-                        "success / OS respected % (trials)")
+            head.append(
+                f"stage {stage}, {'feasible' if feasible else 'infeasible'} OS: "
+                "success / OS respected % (trials)"
+            )
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, r in zip(names, rates):
         cells = [name]
@@ -155,23 +164,34 @@ def main(argv: Sequence[str] | None = None) -> int:
         if len(banks) != 1:
             print(f"error: the reports ran on different banks {sorted(banks)}", file=sys.stderr)
             return 2
-        (bank_path, bank_sha256), = banks
+        ((bank_path, bank_sha256),) = banks
         from seqgrasp_env.data.manifest import sha256_file
 
         if not Path(bank_path).is_file() or sha256_file(bank_path) != bank_sha256:
-            print(f"error: bank {bank_path} is missing or not the one the runs used "
-                  f"(sha256 {bank_sha256[:12]}...)", file=sys.stderr)
+            print(
+                f"error: bank {bank_path} is missing or not the one the runs used "
+                f"(sha256 {bank_sha256[:12]}...)",
+                file=sys.stderr,
+            )
             return 2
-        histories = start_histories({(int(r["env_seed"]), int(r["stage"]), r["opposition"])
-                                     for rows, _ in old for r in rows if int(r["stage"]) > 1},
-                                    bank_path)
+        histories = start_histories(
+            {
+                (int(r["env_seed"]), int(r["stage"]), r["opposition"])
+                for rows, _ in old
+                for r in rows
+                if int(r["stage"]) > 1
+            },
+            bank_path,
+        )
     names = [Path(f).name for f in args.reports]
     rates = [split_rates(rows, histories) for rows, _ in reports]
     table = split_table(names, rates)
     not_run = {n: sum(r.get((st, None), (0,))[0] for st in (2, 3)) for n, r in zip(names, rates)}
     if any(not_run.values()):
-        table += ("\nTrials that could not run (no start state; failures in every rate, in "
-                  "neither half): " + ", ".join(f"{n} {k}" for n, k in not_run.items()) + "\n")
+        table += (
+            "\nTrials that could not run (no start state; failures in every rate, in "
+            "neither half): " + ", ".join(f"{n} {k}" for n, k in not_run.items()) + "\n"
+        )
     print(table, end="")
     if args.out:
         tmp = Path(args.out).with_suffix(".tmp")

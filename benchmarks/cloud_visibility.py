@@ -34,8 +34,10 @@ def main(argv=None) -> None:
     files = ef.stage_files(args.root, args.stage)
     if not files:
         raise SystemExit(f"no stage-{args.stage} episode files under {args.root}")
-    print(f"stage {args.stage}, {args.root}: median distinct cloud points at steps "
-          f"0, {args.every}, {2 * args.every}, ... (M = 512)")
+    print(
+        f"stage {args.stage}, {args.root}: median distinct cloud points at steps "
+        f"0, {args.every}, {2 * args.every}, ... (M = 512)"
+    )
     for os_ in OPPOSITION_SPACES:
         chosen = [f for f in files if f"_{os_}_" in f.name][: args.per_os]
         rows, blind = [], []
@@ -46,8 +48,10 @@ def main(argv=None) -> None:
             blind.append(np.mean([distinct_points(c) < 5 for c in pc]))
         n = min(len(r) for r in rows)
         med = np.median(np.array([r[:n] for r in rows]), axis=0).astype(int)
-        print(f"{os_}: {len(chosen)} episodes  {' '.join(f'{m:4d}' for m in med)}   "
-              f"steps with < 5 distinct points: {100 * np.mean(blind):.0f} %")
+        print(
+            f"{os_}: {len(chosen)} episodes  {' '.join(f'{m:4d}' for m in med)}   "
+            f"steps with < 5 distinct points: {100 * np.mean(blind):.0f} %"
+        )
 
 
 if __name__ == "__main__":

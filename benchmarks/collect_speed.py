@@ -36,9 +36,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=24)
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--success-rates", type=float, nargs=3, default=None,
-                        help="expert success per stage for the projection (default: stage 1 "
-                             "measured here, stages 2/3 from data/demos/stage*/summary.csv)")
+    parser.add_argument(
+        "--success-rates",
+        type=float,
+        nargs=3,
+        default=None,
+        help="expert success per stage for the projection (default: stage 1 "
+        "measured here, stages 2/3 from data/demos/stage*/summary.csv)",
+    )
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
@@ -56,11 +61,15 @@ def main() -> None:
     episodes_needed = sum(PAPER_SUCCESSES[s] / max(rates[s - 1], 1e-3) for s in (1, 2, 3))
     print(f"episodes: {len(jobs)} (stage 1)")
     print(f"1 worker : {per_worker:.2f} episodes/s ({t_single:.1f} s)")
-    print(f"{args.workers} workers: {pool_rate:.2f} episodes/s ({t_pool:.1f} s), "
-          f"speed-up {pool_rate / per_worker:.2f}x")
+    print(
+        f"{args.workers} workers: {pool_rate:.2f} episodes/s ({t_pool:.1f} s), "
+        f"speed-up {pool_rate / per_worker:.2f}x"
+    )
     print(f"success rates used: stage1 {rates[0]:.2f} stage2 {rates[1]:.2f} stage3 {rates[2]:.2f}")
-    print(f"paper-size collection (564/592/525 successes): {episodes_needed:.0f} episodes, "
-          f"{episodes_needed / pool_rate / 60:.1f} min with {args.workers} workers (goal < 30 min)")
+    print(
+        f"paper-size collection (564/592/525 successes): {episodes_needed:.0f} episodes, "
+        f"{episodes_needed / pool_rate / 60:.1f} min with {args.workers} workers (goal < 30 min)"
+    )
 
 
 def _measured_rates() -> list[float]:
@@ -73,7 +82,9 @@ def _measured_rates() -> list[float]:
             rates.append(0.5)  # placeholder until collected; printed above
             continue
         rows = list(csv.DictReader(path.open()))
-        rates.append(sum(int(r["success"]) for r in rows) / max(sum(int(r["trials"]) for r in rows), 1))
+        rates.append(
+            sum(int(r["success"]) for r in rows) / max(sum(int(r["trials"]) for r in rows), 1)
+        )
     return rates
 
 

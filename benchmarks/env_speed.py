@@ -45,9 +45,14 @@ class Timing:
     def row(self) -> dict:
         n = max(self.steps, 1)
         env, phys, rays = self.env_s / n, self.physics_s / n, self.rays_s / n
-        return {"steps": self.steps, "steps_per_s": 1.0 / env, "env_ms": 1e3 * env,
-                "physics_ms": 1e3 * phys, "cloud_floor_ms": 1e3 * (phys + rays),
-                "rays_per_step": self.n_rays / n}
+        return {
+            "steps": self.steps,
+            "steps_per_s": 1.0 / env,
+            "env_ms": 1e3 * env,
+            "physics_ms": 1e3 * phys,
+            "cloud_floor_ms": 1e3 * (phys + rays),
+            "rays_per_step": self.n_rays / n,
+        }
 
 
 def cloud_rays(base) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -68,8 +73,9 @@ def time_rays(m, d, rays, buffers) -> tuple[float, int]:
             buffers[0], buffers[1] = np.empty(n, np.int32), np.empty(n)
         flat = dirs.reshape(-1)
         t0 = time.perf_counter()
-        mujoco.mj_multiRay(m, d, pos, flat, group, 1, -1, buffers[0][:n], buffers[1][:n],
-                           None, n, 3.0)
+        mujoco.mj_multiRay(
+            m, d, pos, flat, group, 1, -1, buffers[0][:n], buffers[1][:n], None, n, 3.0
+        )
         total += time.perf_counter() - t0
         count += n
     return total, count
@@ -83,10 +89,12 @@ def episode_actions(env, policy: str, rng: np.random.Generator, length: int) -> 
     return [rng.uniform(space.low, space.high).astype(np.float32) for _ in range(length)]
 
 
-def measure(controller: str, stage: int, policy: str, point_cloud: bool, episodes: int,
-            seed: int) -> dict:
-    env = gym.make("SeqGrasp-v0", point_cloud=point_cloud,
-                   scene_config=SceneConfig(arm_actuation=controller)).unwrapped
+def measure(
+    controller: str, stage: int, policy: str, point_cloud: bool, episodes: int, seed: int
+) -> dict:
+    env = gym.make(
+        "SeqGrasp-v0", point_cloud=point_cloud, scene_config=SceneConfig(arm_actuation=controller)
+    ).unwrapped
     m = env.physics.model
     scratch = mujoco.MjData(m)
     spec = mujoco.mjtState.mjSTATE_INTEGRATION
@@ -119,16 +127,20 @@ def measure(controller: str, stage: int, policy: str, point_cloud: bool, episode
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--controllers", nargs="+", default=["motor", "osc_plugin"],
-                        choices=["motor", "osc_plugin"])
+    parser.add_argument(
+        "--controllers", nargs="+", default=["motor", "osc_plugin"], choices=["motor", "osc_plugin"]
+    )
     parser.add_argument("--stages", type=int, nargs="+", default=[1, 2, 3])
-    parser.add_argument("--policies", nargs="+", default=["expert", "random"],
-                        choices=["expert", "random"])
+    parser.add_argument(
+        "--policies", nargs="+", default=["expert", "random"], choices=["expert", "random"]
+    )
     parser.add_argument("--episodes", type=int, default=2, help="episodes per row")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    head = (f"{'controller':<11}{'stage':>6}{'policy':>8}{'cloud':>6}{'steps':>7}{'steps/s':>9}"
-            f"{'env ms':>8}{'phys ms':>9}{'cloud fl ms':>12}{'rays':>7}{'ratio':>7}  goal")
+    head = (
+        f"{'controller':<11}{'stage':>6}{'policy':>8}{'cloud':>6}{'steps':>7}{'steps/s':>9}"
+        f"{'env ms':>8}{'phys ms':>9}{'cloud fl ms':>12}{'rays':>7}{'ratio':>7}  goal"
+    )
     print(head)
     for controller in args.controllers:
         for stage in args.stages:
@@ -136,11 +148,13 @@ def main() -> None:
                 for cloud in (False, True):
                     r = measure(controller, stage, policy, cloud, args.episodes, args.seed)
                     floor = r["cloud_floor_ms"] if cloud else r["physics_ms"]
-                    print(f"{controller:<11}{stage:>6}{policy:>8}{'on' if cloud else 'off':>6}"
-                          f"{r['steps']:>7}{r['steps_per_s']:>9.0f}{r['env_ms']:>8.3f}"
-                          f"{r['physics_ms']:>9.3f}{r['cloud_floor_ms'] if cloud else float('nan'):>12.3f}"
-                          f"{r['rays_per_step']:>7.0f}{r['env_ms'] / floor:>7.2f}  <= 1.3",
-                          flush=True)
+                    print(
+                        f"{controller:<11}{stage:>6}{policy:>8}{'on' if cloud else 'off':>6}"
+                        f"{r['steps']:>7}{r['steps_per_s']:>9.0f}{r['env_ms']:>8.3f}"
+                        f"{r['physics_ms']:>9.3f}{r['cloud_floor_ms'] if cloud else float('nan'):>12.3f}"
+                        f"{r['rays_per_step']:>7.0f}{r['env_ms'] / floor:>7.2f}  <= 1.3",
+                        flush=True,
+                    )
 
 
 if __name__ == "__main__":

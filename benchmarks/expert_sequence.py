@@ -58,15 +58,21 @@ def start_states(history: list[str], root: str | None) -> list:
         states = ef.final_states(ef.stage_dir(root, len(history)))
     pool = states_with_history(states, history)
     if not pool:
-        raise ValueError(f"no start state with history {'->'.join(history)} in "
-                         f"{root or 'the training bank'}")
+        raise ValueError(
+            f"no start state with history {'->'.join(history)} in {root or 'the training bank'}"
+        )
     return pool
 
 
 def phase_of(step: int, cfg) -> str:
     """The executor phase that action ``step`` (0-based) belongs to."""
-    ends = np.cumsum([cfg.pregrasp_steps + cfg.settle_steps, cfg.approach_steps + cfg.settle_steps,
-                      cfg.close_steps + cfg.settle_steps])
+    ends = np.cumsum(
+        [
+            cfg.pregrasp_steps + cfg.settle_steps,
+            cfg.approach_steps + cfg.settle_steps,
+            cfg.close_steps + cfg.settle_steps,
+        ]
+    )
     return ("pregrasp", "approach", "close", "lift")[int(np.searchsorted(ends, step, "right"))]
 
 
@@ -105,23 +111,40 @@ def run(sequence: str, trials: int, seed: int, root: str | None) -> dict:
             start = pool[int(rng.integers(len(pool)))]
             obj = OBJECT_NAMES[int(rng.integers(len(OBJECT_NAMES)))]
             env_seed = SEED_BASE + int(rng.integers(1 << 32))
-            traj = record_expert_episode(env, env_seed, {"stage": len(history) + 1,
-                                                         "opposition": opposition,
-                                                         "object": obj, "init_state": start})
+            traj = record_expert_episode(
+                env,
+                env_seed,
+                {
+                    "stage": len(history) + 1,
+                    "opposition": opposition,
+                    "object": obj,
+                    "init_state": start,
+                },
+            )
             # infos[0] is the reset's; a planner refusal has no steps and is classified first
             mode = failure_mode(traj["infos"][1:], traj["planner_error"], cfg)
             modes[mode] += 1
             by_object[obj].append(mode == "ok")
     finally:
         env.close()
-    return {"sequence": sequence, "trials": trials, "starts": len(pool), "modes": dict(modes),
-            "by_object": {k: (sum(v), len(v)) for k, v in sorted(by_object.items())}}
+    return {
+        "sequence": sequence,
+        "trials": trials,
+        "starts": len(pool),
+        "modes": dict(modes),
+        "by_object": {k: (sum(v), len(v)) for k, v in sorted(by_object.items())},
+    }
 
 
 def report(res: dict) -> str:
     ok = res["modes"].get("ok", 0)
-    lines = [f"{res['sequence']}: {ok}/{res['trials']} ({100 * ok / res['trials']:.0f} %), "
-             f"{res['starts']} start states", "", "| outcome | trials |", "|---|---|"]
+    lines = [
+        f"{res['sequence']}: {ok}/{res['trials']} ({100 * ok / res['trials']:.0f} %), "
+        f"{res['starts']} start states",
+        "",
+        "| outcome | trials |",
+        "|---|---|",
+    ]
     lines += [f"| {m} | {n} |" for m, n in sorted(res["modes"].items(), key=lambda x: -x[1])]
     lines += ["", "| target | success |", "|---|---|"]
     lines += [f"| {o} | {a}/{b} |" for o, (a, b) in res["by_object"].items()]
@@ -133,8 +156,11 @@ def main(argv=None) -> int:
     p.add_argument("sequence", help="e.g. f3->f2->f1 (the last OS is the grasp under test)")
     p.add_argument("--trials", type=int, default=40)
     p.add_argument("--seed", type=int, default=12345, help="draws of starts, targets, env seeds")
-    p.add_argument("--root", default=None,
-                   help="collection folder to draw starts from (default: the training bank)")
+    p.add_argument(
+        "--root",
+        default=None,
+        help="collection folder to draw starts from (default: the training bank)",
+    )
     args = p.parse_args(argv)
     if args.trials < 1:
         p.error("--trials must be >= 1")

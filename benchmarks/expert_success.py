@@ -66,7 +66,9 @@ LABEL = {"motor": "Python OSC (motor)", "osc_plugin": "OSC plugin"}
 # ------------------------------------------------------------------ trials
 def trial_seed(*key: int) -> int:
     """The seed of the trial identified by ``key`` (outside :data:`EVAL_RANGE`)."""
-    for word in np.random.SeedSequence(ENTROPY, spawn_key=tuple(int(k) for k in key)).generate_state(8):
+    for word in np.random.SeedSequence(
+        ENTROPY, spawn_key=tuple(int(k) for k in key)
+    ).generate_state(8):
         s = int(word)
         if not EVAL_RANGE[0] <= s <= EVAL_RANGE[1]:
             return s
@@ -85,9 +87,17 @@ def make_trials(seeds: int = 2, per_pair: int = 3, bank=None) -> list[dict]:
     for i, obj in enumerate(OBJECT_NAMES):
         for j, os_ in enumerate(oss):
             for k in range(seeds):
-                trials.append({"id": f"s1/{os_}/{obj}/{k}", "stage": 1, "history": (),
-                               "os": os_, "object": obj, "bank_index": -1,
-                               "seed": trial_seed(1, i, j, k)})
+                trials.append(
+                    {
+                        "id": f"s1/{os_}/{obj}/{k}",
+                        "stage": 1,
+                        "history": (),
+                        "os": os_,
+                        "object": obj,
+                        "bank_index": -1,
+                        "seed": trial_seed(1, i, j, k),
+                    }
+                )
     bank = InitStateBank.load() if bank is None else bank
     for stage in (2, 3):
         by_hist: dict[tuple, list[int]] = defaultdict(list)
@@ -106,9 +116,17 @@ def make_trials(seeds: int = 2, per_pair: int = 3, bank=None) -> list[dict]:
                 else:
                     pick = list(idx)
                 for b in pick:
-                    trials.append({"id": f"s{stage}/{'-'.join(hist)}->{os_}/b{b}", "stage": stage,
-                                   "history": hist, "os": os_, "object": None, "bank_index": b,
-                                   "seed": trial_seed(stage, b, j)})
+                    trials.append(
+                        {
+                            "id": f"s{stage}/{'-'.join(hist)}->{os_}/b{b}",
+                            "stage": stage,
+                            "history": hist,
+                            "os": os_,
+                            "object": None,
+                            "bank_index": b,
+                            "seed": trial_seed(stage, b, j),
+                        }
+                    )
     return trials
 
 
@@ -198,13 +216,19 @@ def _group_rows(rows: list[dict], key) -> list[str]:
 
 def render(rows: list[dict], header: list[str]) -> str:
     L = list(header)
-    L += ["", "## By stage and OS", "",
-          "| stage | OS | trials | Python OSC (motor) | OSC plugin | plugin - motor | discordant |",
-          "|---|---|---|---|---|---|---|"]
+    L += [
+        "",
+        "## By stage and OS",
+        "",
+        "| stage | OS | trials | Python OSC (motor) | OSC plugin | plugin - motor | discordant |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for stage in (1, 2, 3):
         srows = [r for r in rows if r["stage"] == stage]
         for (os_,), n, a, b, dis in _group_rows(srows, lambda r: (r["os"],)):
-            L.append(f"| {stage} | {os_} | {n} | {_pct(a, n)} | {_pct(b, n)} | {b - a:+d} | {dis} |")
+            L.append(
+                f"| {stage} | {os_} | {n} | {_pct(a, n)} | {_pct(b, n)} | {b - a:+d} | {dis} |"
+            )
         n = len(srows)
         a = sum(r["motor_success"] for r in srows)
         b = sum(r["osc_plugin_success"] for r in srows)
@@ -218,9 +242,13 @@ def render(rows: list[dict], header: list[str]) -> str:
 
     for stage in (2, 3):
         srows = [r for r in rows if r["stage"] == stage]
-        L += ["", f"## Stage {stage} by sequence (history -> OS)", "",
-              "| sequence | trials | Python OSC (motor) | OSC plugin | plugin - motor |",
-              "|---|---|---|---|---|"]
+        L += [
+            "",
+            f"## Stage {stage} by sequence (history -> OS)",
+            "",
+            "| sequence | trials | Python OSC (motor) | OSC plugin | plugin - motor |",
+            "|---|---|---|---|---|",
+        ]
         for (hist, os_), m, a, b, _ in _group_rows(srows, lambda r: (r["history"], r["os"])):
             seq = "->".join(hist.split("-") + [os_])
             L.append(f"| {seq} | {m} | {a} | {b} | {b - a:+d} |")
@@ -232,40 +260,61 @@ def render(rows: list[dict], header: list[str]) -> str:
     st = paired_difference(both, only_a, only_b, n - both - only_a - only_b)
     lo, hi = st["newcombe"]
     wl, wh = st["wald"]
-    L += ["", "## Paired comparison", "",
-          (f"- trials whose outcome differs between the controllers: **{st['discordant']}** of {n} "
-          f"(motor only: {only_a}, plugin only: {only_b}; both succeed: {both})"),
-          (f"- overall success difference plugin - motor: {100 * st['diff']:+.2f} points; 95 % "
-          f"interval (Newcombe hybrid score, paired) [{100 * lo:+.2f}, {100 * hi:+.2f}] points; "
-          f"discordant-pair Wald [{100 * wl:+.2f}, {100 * wh:+.2f}]; McNemar exact p = "
-          f"{st['p_mcnemar']:.3g}")]
+    L += [
+        "",
+        "## Paired comparison",
+        "",
+        (
+            f"- trials whose outcome differs between the controllers: **{st['discordant']}** of {n} "
+            f"(motor only: {only_a}, plugin only: {only_b}; both succeed: {both})"
+        ),
+        (
+            f"- overall success difference plugin - motor: {100 * st['diff']:+.2f} points; 95 % "
+            f"interval (Newcombe hybrid score, paired) [{100 * lo:+.2f}, {100 * hi:+.2f}] points; "
+            f"discordant-pair Wald [{100 * wl:+.2f}, {100 * wh:+.2f}]; McNemar exact p = "
+            f"{st['p_mcnemar']:.3g}"
+        ),
+    ]
     dmm = np.array([r.get("hand_diff_mm", np.nan) for r in rows], dtype=float)
     ok = np.isfinite(dmm)
     if ok.any():
-        L.append(f"- final hand-base position, plugin vs motor: median {np.median(dmm[ok]):.3f} mm, "
-                 f"max {dmm[ok].max():.3f} mm ({int((dmm[ok] > 1.0).sum())} trials > 1 mm)")
+        L.append(
+            f"- final hand-base position, plugin vs motor: median {np.median(dmm[ok]):.3f} mm, "
+            f"max {dmm[ok].max():.3f} mm ({int((dmm[ok] > 1.0).sum())} trials > 1 mm)"
+        )
     disc = [r for r in rows if r["motor_success"] != r["osc_plugin_success"]]
     if disc:
-        L += ["", "Discordant trials:", "",
-              "| trial | object | seed | motor | plugin | dz motor (m) | dz plugin (m) | hand diff mm |",
-              "|---|---|---|---|---|---|---|---|"]
+        L += [
+            "",
+            "Discordant trials:",
+            "",
+            "| trial | object | seed | motor | plugin | dz motor (m) | dz plugin (m) | hand diff mm |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
         for r in disc:
-            L.append(f"| {r['id']} | {r['object']} | {r['seed']} | {r['motor_success']} | "
-                     f"{r['osc_plugin_success']} | {r['motor_dz']:.3f} | {r['osc_plugin_dz']:.3f} | "
-                     f"{r.get('hand_diff_mm', np.nan):.2f} |")
+            L.append(
+                f"| {r['id']} | {r['object']} | {r['seed']} | {r['motor_success']} | "
+                f"{r['osc_plugin_success']} | {r['motor_dz']:.3f} | {r['osc_plugin_dz']:.3f} | "
+                f"{r.get('hand_diff_mm', np.nan):.2f} |"
+            )
     refused = [r for r in rows if r["refused"]]
     L += ["", f"Trials the planner refused (counted as failures under both): {len(refused)}"]
     if refused:
-        L += [""] + [f"- {r['id']} ({r['object']}, seed {r['seed']}): {r['refused']}"
-                     for r in refused]
+        L += [""] + [
+            f"- {r['id']} ({r['object']}, seed {r['seed']}): {r['refused']}" for r in refused
+        ]
     return "\n".join(L) + "\n"
 
 
 def _git(*args: str) -> str:
     try:
-        return subprocess.run(["git", "--no-optional-locks", *args], capture_output=True,
-                              text=True, check=True,
-                              cwd=Path(__file__).resolve().parents[1]).stdout.strip()
+        return subprocess.run(
+            ["git", "--no-optional-locks", *args],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=Path(__file__).resolve().parents[1],
+        ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
 
@@ -288,8 +337,9 @@ def source_digest() -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=2, help="stage-1 seeds per object and OS")
-    parser.add_argument("--per-pair", type=int, default=3,
-                        help="stage-2/3 banked starts per (history, OS)")
+    parser.add_argument(
+        "--per-pair", type=int, default=3, help="stage-2/3 banked starts per (history, OS)"
+    )
     parser.add_argument("--workers", type=int, default=2, help="worker processes (spawn)")
     parser.add_argument("--out", default="runs/expert_success/table.md")
     args = parser.parse_args(argv)
@@ -311,8 +361,11 @@ def main(argv: list[str] | None = None) -> int:
         for k, row in enumerate(pool.imap_unordered(_work, trials, chunksize=1), 1):
             rows.append(row)
             if k % 20 == 0 or k == len(trials):
-                print(f"[{time.perf_counter() - t0:6.0f} s] {k}/{len(trials)} trials",
-                      file=sys.stderr, flush=True)
+                print(
+                    f"[{time.perf_counter() - t0:6.0f} s] {k}/{len(trials)} trials",
+                    file=sys.stderr,
+                    flush=True,
+                )
     rows.sort(key=lambda r: order[r["id"]])
     wall = time.perf_counter() - t0
     changed = _git("rev-parse", "HEAD") != commit or source_digest() != digest
@@ -320,22 +373,37 @@ def main(argv: list[str] | None = None) -> int:
     cmd = "python benchmarks/expert_success.py" + "".join(f" {a}" for a in (argv or sys.argv[1:]))
     n1 = sum(t["stage"] == 1 for t in trials)
     header = [
-        "# Expert success: Python OSC vs in-model OSC plugin", "",
+        "# Expert success: Python OSC vs in-model OSC plugin",
+        "",
         f"- command: `{cmd}`",
         f"- commit: `{commit}` (expert and env code of this commit"
-        + (f"; seqgrasp_env has uncommitted changes: {dirty.splitlines()}" if dirty else
-           "; seqgrasp_env clean") + f"; source digest {digest}"
-        + ("; WARNING: the commit or the sources changed during the run" if changed else
-           ", unchanged during the run") + ")",
-        (f"- controllers: `{MODES[0]}` ({LABEL[MODES[0]]}) vs `{MODES[1]}` ({LABEL[MODES[1]]}), "
-        "`gym.make(\"SeqGrasp-v0\", point_cloud=False, scene_config=SceneConfig(arm_actuation=MODE))`"),
-        (f"- trials: {len(trials)} (stage 1: {n1} = objects x OS x {args.seeds} seeds; stages 2/3: "
-        f"{len(trials) - n1} banked starts, <= {args.per_pair} per (history, OS)), each under both "
-        f"controllers with the same seed (SeedSequence({ENTROPY:#x}, spawn_key=trial), outside "
-        f"{EVAL_RANGE[0]}-{EVAL_RANGE[1]})"),
-        (f"- date: {started:%Y-%m-%d %H:%M %Z}; wall time {wall:.0f} s on {args.workers} spawn "
-        f"workers; episode time summed: motor {sum(r['motor_s'] for r in rows):.0f} s, plugin "
-        f"{sum(r['osc_plugin_s'] for r in rows):.0f} s"),
+        + (
+            f"; seqgrasp_env has uncommitted changes: {dirty.splitlines()}"
+            if dirty
+            else "; seqgrasp_env clean"
+        )
+        + f"; source digest {digest}"
+        + (
+            "; WARNING: the commit or the sources changed during the run"
+            if changed
+            else ", unchanged during the run"
+        )
+        + ")",
+        (
+            f"- controllers: `{MODES[0]}` ({LABEL[MODES[0]]}) vs `{MODES[1]}` ({LABEL[MODES[1]]}), "
+            '`gym.make("SeqGrasp-v0", point_cloud=False, scene_config=SceneConfig(arm_actuation=MODE))`'
+        ),
+        (
+            f"- trials: {len(trials)} (stage 1: {n1} = objects x OS x {args.seeds} seeds; stages 2/3: "
+            f"{len(trials) - n1} banked starts, <= {args.per_pair} per (history, OS)), each under both "
+            f"controllers with the same seed (SeedSequence({ENTROPY:#x}, spawn_key=trial), outside "
+            f"{EVAL_RANGE[0]}-{EVAL_RANGE[1]})"
+        ),
+        (
+            f"- date: {started:%Y-%m-%d %H:%M %Z}; wall time {wall:.0f} s on {args.workers} spawn "
+            f"workers; episode time summed: motor {sum(r['motor_s'] for r in rows):.0f} s, plugin "
+            f"{sum(r['osc_plugin_s'] for r in rows):.0f} s"
+        ),
     ]
     text = render(rows, header)
     print(text)

@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from modex_policies.modex.dppo import get_dppo_profile
 from benchmarks.policy_speed import time_call as median_seconds
+from modex_policies.modex.dppo import get_dppo_profile
 from modex_policies.modex.finetune import DPPOTrainer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -35,8 +35,9 @@ def main() -> None:
     p.add_argument("--iterations", type=int, default=3)
     p.add_argument("--threads", type=int, default=2)
     args = p.parse_args()
-    cfg = get_dppo_profile(args.profile).replace(iterations=args.iterations,
-                                                 num_threads=args.threads, n_critic_warmup_itr=0)
+    cfg = get_dppo_profile(args.profile).replace(
+        iterations=args.iterations, num_threads=args.threads, n_critic_warmup_itr=0
+    )
     with tempfile.TemporaryDirectory() as tmp:
         tr = DPPOTrainer(cfg, args.init, tmp, show_progress=False)
         try:
@@ -56,8 +57,12 @@ def main() -> None:
 
             def decide(obs):
                 with torch.no_grad():
-                    a.sample_chain(tr._condition(obs), eta=cfg.ddim_eta, min_std=cfg.min_sampling_std,
-                                   noise_clip=cfg.noise_clip)
+                    a.sample_chain(
+                        tr._condition(obs),
+                        eta=cfg.ddim_eta,
+                        min_std=cfg.min_sampling_std,
+                        noise_clip=cfg.noise_clip,
+                    )
 
             d1 = median_seconds(lambda: decide(obs1), 20)
             dn = median_seconds(lambda: decide(obs_n), 20)
@@ -69,17 +74,27 @@ def main() -> None:
     decisions = int(np.ceil(cfg.max_episode_steps / ta))
     env_per_decision = (roll - decisions * dn) / decisions
     it = roll + float(np.median(updates))
-    print(f"profile {args.profile}: {n} envs, Ta {ta}, K' {cfg.ft_denoising_steps}, "
-          f"{args.threads} threads, {args.iterations} iterations (medians)")
+    print(
+        f"profile {args.profile}: {n} envs, Ta {ta}, K' {cfg.ft_denoising_steps}, "
+        f"{args.threads} threads, {args.iterations} iterations (medians)"
+    )
     print("| quantity | value |\n|---|---|")
     print(f"| rollout env steps/s | {np.median(env_steps) / roll:.0f} |")
-    print(f"| update (decision, denoising step) samples/s, all epochs | "
-          f"{np.median(pairs) / np.median(updates):.0f} |")
-    print(f"| wall per iteration | {it:.2f} s (rollout {roll:.2f} + update {np.median(updates):.2f}) |")
-    print(f"| full run of {get_dppo_profile(args.profile).iterations} iterations | "
-          f"{get_dppo_profile(args.profile).iterations * it / 3600:.2f} h (goal <= 2 h) |")
+    print(
+        f"| update (decision, denoising step) samples/s, all epochs | "
+        f"{np.median(pairs) / np.median(updates):.0f} |"
+    )
+    print(
+        f"| wall per iteration | {it:.2f} s (rollout {roll:.2f} + update {np.median(updates):.2f}) |"
+    )
+    print(
+        f"| full run of {get_dppo_profile(args.profile).iterations} iterations | "
+        f"{get_dppo_profile(args.profile).iterations * it / 3600:.2f} h (goal <= 2 h) |"
+    )
     print(f"| decision, batch 1, stochastic chain (fine-tuning) | {1e3 * d1:.1f} ms |")
-    print(f"| decision, batch 1, deterministic (evaluation) | {1e3 * det1:.1f} ms (goal <= 15 ms) |")
+    print(
+        f"| decision, batch 1, deterministic (evaluation) | {1e3 * det1:.1f} ms (goal <= 15 ms) |"
+    )
     print(f"| decision, batch {n} | {1e3 * dn:.1f} ms |")
     print(f"| env time per decision ({n} envs x {ta} steps) | {1e3 * env_per_decision:.1f} ms |")
     print(f"| decision / env time per decision | {dn / env_per_decision:.2f} (goal <= 0.25) |")

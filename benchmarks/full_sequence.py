@@ -17,8 +17,9 @@ Used by ``python -m benchmarks.tables`` (``--sequences N`` per seed; the table
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import Any, Callable
+from typing import Any
 
 #: First env seed of the full-sequence trials (module docstring).
 FULL_SEQUENCE_START_SEED = 300_000
@@ -36,15 +37,22 @@ class SequenceSpec:
     targets: str = ""  # "sphere_s>box_m>cylinder_l"; "" = drawn per stage by the env
 
 
-def sequence_specs(seeds, trials_per_seed: int,
-                   start_seed: int = FULL_SEQUENCE_START_SEED) -> list[SequenceSpec]:
+def sequence_specs(
+    seeds, trials_per_seed: int, start_seed: int = FULL_SEQUENCE_START_SEED
+) -> list[SequenceSpec]:
     from seqgrasp_env.protocol import FEASIBLE_STAGE3
 
     if not 1 <= trials_per_seed <= 1000:
-        raise ValueError(f"trials per seed must be in 1..1000 (the seed block), got {trials_per_seed}")
-    return [SequenceSpec(s, t, start_seed + 1000 * s + t,
-                         ">".join(FEASIBLE_STAGE3[t % len(FEASIBLE_STAGE3)]))
-            for s in seeds for t in range(trials_per_seed)]
+        raise ValueError(
+            f"trials per seed must be in 1..1000 (the seed block), got {trials_per_seed}"
+        )
+    return [
+        SequenceSpec(
+            s, t, start_seed + 1000 * s + t, ">".join(FEASIBLE_STAGE3[t % len(FEASIBLE_STAGE3)])
+        )
+        for s in seeds
+        for t in range(trials_per_seed)
+    ]
 
 
 def sequence_spec_id(spec: SequenceSpec | dict) -> str:
@@ -56,8 +64,9 @@ def sequence_spec_id(spec: SequenceSpec | dict) -> str:
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(policy_factory: Callable[[], Any], torch_threads: int,
-                 env_kwargs: dict[str, Any] | None = None) -> None:
+def _init_worker(
+    policy_factory: Callable[[], Any], torch_threads: int, env_kwargs: dict[str, Any] | None = None
+) -> None:
     import torch
 
     import seqgrasp_env  # noqa: F401
@@ -95,23 +104,49 @@ def run_sequence_trial(spec: SequenceSpec) -> dict[str, Any]:
         # a listed failure like the stage trials'; the env's state is suspect, so rebuild it
         _WORKER["env"].close()
         _WORKER["env"] = _new_env()
-        return {**asdict(spec), "valid": False, "stages_completed": 0, "success": False,
-                "end_reason": "error", "steps": 0, "objects": "",
-                "error": f"{type(e).__name__}: {e}"}
-    return {**asdict(spec), "valid": True, "stages_completed": r["stages_completed"],
-            "success": r["success"], "end_reason": r["end_reason"], "steps": r["steps"],
-            "objects": ">".join(str(o) for o in r["objects"]), "error": ""}
+        return {
+            **asdict(spec),
+            "valid": False,
+            "stages_completed": 0,
+            "success": False,
+            "end_reason": "error",
+            "steps": 0,
+            "objects": "",
+            "error": f"{type(e).__name__}: {e}",
+        }
+    return {
+        **asdict(spec),
+        "valid": True,
+        "stages_completed": r["stages_completed"],
+        "success": r["success"],
+        "end_reason": r["end_reason"],
+        "steps": r["steps"],
+        "objects": ">".join(str(o) for o in r["objects"]),
+        "error": "",
+    }
 
 
-def run_sequence_trials(policy_factory: Callable[[], Any], specs: list[SequenceSpec],
-                        workers: int, on_row: Callable[[dict], None],
-                        torch_threads: int = 1, env_kwargs: dict[str, Any] | None = None) -> None:
+def run_sequence_trials(
+    policy_factory: Callable[[], Any],
+    specs: list[SequenceSpec],
+    workers: int,
+    on_row: Callable[[dict], None],
+    torch_threads: int = 1,
+    env_kwargs: dict[str, Any] | None = None,
+) -> None:
     """Every spec on ``workers`` processes (in this process for <= 1), ``on_row`` per result;
     ``env_kwargs`` go to ``gym.make("SeqGrasp-Sequence-v0")`` (e.g. ``scene="clutter"``)."""
     from modex_policies.core.evaluate import map_on_workers
 
-    map_on_workers(_init_worker, (policy_factory, torch_threads, env_kwargs), run_sequence_trial,
-                   specs, workers, on_row, _close_worker)
+    map_on_workers(
+        _init_worker,
+        (policy_factory, torch_threads, env_kwargs),
+        run_sequence_trial,
+        specs,
+        workers,
+        on_row,
+        _close_worker,
+    )
 
 
 def held_stats(rows: list[dict[str, Any]], seeds, k: int) -> dict[str, float]:

@@ -77,8 +77,12 @@ class Replay:
         mujoco.mj_forward(p.model, p.data)
         # the env's task, rebound to this physics (no sensor: the cloud is not needed here)
         src = base.physics
-        memo = {id(src): p, id(src.model): p.model, id(src.data): p.data,
-                id(base.task.sensor): None}
+        memo = {
+            id(src): p,
+            id(src.model): p.model,
+            id(src.data): p.data,
+            id(base.task.sensor): None,
+        }
         self.task = copy.deepcopy(base.task, memo)
         if self.mode == "osc_plugin":  # ctrl holds the arm target, not the env's torques
             pos, quat, _ = action_to_targets(self.task.ep.start_action)
@@ -100,7 +104,7 @@ def _pose(p: Physics) -> tuple[np.ndarray, np.ndarray]:
     return pos, mat_to_quat(rot)
 
 
-def replay(r: Replay, env, actions, timer: "Timer | None" = None) -> dict:
+def replay(r: Replay, env, actions, timer: Timer | None = None) -> dict:
     r.start_from(env)
     poses, ok, ev = [], True, None
     for a in actions:
@@ -112,9 +116,12 @@ def replay(r: Replay, env, actions, timer: "Timer | None" = None) -> dict:
             break
         ev = r.task.evaluate()
         poses.append(_pose(r.p))
-    return {"poses": poses, "stable": ok,
-            "success": bool(ok and ev is not None and ev["is_success"]),
-            "qpos": r.p.data.qpos.copy()}
+    return {
+        "poses": poses,
+        "stable": ok,
+        "success": bool(ok and ev is not None and ev["is_success"]),
+        "qpos": r.p.data.qpos.copy(),
+    }
 
 
 class Timer:
@@ -185,8 +192,12 @@ def compare(pa: list, pb: list) -> dict:
         return {"rms_mm": np.nan, "max_mm": np.nan, "rms_deg": np.nan, "max_deg": np.nan}
     dp = np.array([np.linalg.norm(pa[k][0] - pb[k][0]) for k in range(n)]) * 1e3
     do = np.rad2deg([np.linalg.norm(orientation_error(pa[k][1], pb[k][1])) for k in range(n)])
-    return {"rms_mm": float(np.sqrt(np.mean(dp ** 2))), "max_mm": float(dp.max()),
-            "rms_deg": float(np.sqrt(np.mean(do ** 2))), "max_deg": float(do.max())}
+    return {
+        "rms_mm": float(np.sqrt(np.mean(dp**2))),
+        "max_mm": float(dp.max()),
+        "rms_deg": float(np.sqrt(np.mean(do**2))),
+        "max_deg": float(do.max()),
+    }
 
 
 def cases(seeds: int, objects: list[str], bank_cases: int) -> list[tuple[str, int, dict]]:
@@ -201,8 +212,13 @@ def cases(seeds: int, objects: list[str], bank_cases: int) -> list[tuple[str, in
         for k in range(bank_cases):
             os_ = oss[(k + stage) % len(oss)]
             obj = objects[int(rng.integers(len(objects)))]
-            out.append((f"s{stage} {os_} {obj}", 100 + k,
-                        {"stage": stage, "opposition": os_, "object": obj}))
+            out.append(
+                (
+                    f"s{stage} {os_} {obj}",
+                    100 + k,
+                    {"stage": stage, "opposition": os_, "object": obj},
+                )
+            )
     return out
 
 
@@ -242,8 +258,13 @@ def step_response(mode: str, seconds: float = 2.0) -> dict:
         hit = np.flatnonzero(e <= 0.1 * e0)
         return float((hit[0] + 1) * dt) if len(hit) else np.nan
 
-    return {"t90_pos": t90(ep, e0p), "t90_ori": t90(eo, e0o), "final_mm": ep[-1] * 1e3,
-            "final_deg": np.rad2deg(eo[-1]), "traj": traj}
+    return {
+        "t90_pos": t90(ep, e0p),
+        "t90_ori": t90(eo, e0o),
+        "final_mm": ep[-1] * 1e3,
+        "final_deg": np.rad2deg(eo[-1]),
+        "traj": traj,
+    }
 
 
 def hold_sag(mode: str, seconds: float = 2.0) -> float:
@@ -270,10 +291,14 @@ def main() -> None:
     ra, rb = Replay("motor"), Replay("osc_plugin")
     timer = None if args.no_timing else Timer()
     rows = []
-    print("hand-base pose, plugin vs Python OSC replay of the same expert actions, per control "
-          "step; success = is_success at the end (env run / Python replay / plugin replay)")
-    print(f"{'case':<22}{'seed':>5}{'steps':>6}{'RMS mm':>10}{'max mm':>10}{'RMS deg':>10}"
-          f"{'max deg':>10}  {'env':>4} {'py':>4} {'plug':>4}  py==env")
+    print(
+        "hand-base pose, plugin vs Python OSC replay of the same expert actions, per control "
+        "step; success = is_success at the end (env run / Python replay / plugin replay)"
+    )
+    print(
+        f"{'case':<22}{'seed':>5}{'steps':>6}{'RMS mm':>10}{'max mm':>10}{'RMS deg':>10}"
+        f"{'max deg':>10}  {'env':>4} {'py':>4} {'plug':>4}  py==env"
+    )
     for name, seed0, options in cases(args.seeds, args.objects, args.bank_cases):
         res = None
         for seed in range(seed0, seed0 + 5 * 1000, 1000):  # a start the expert can plan for
@@ -294,52 +319,77 @@ def main() -> None:
         own = a if env.unwrapped.physics.arm_actuation == ra.mode else b
         same = bool(np.array_equal(own["qpos"][ra.p.robot_qpos_ids].astype(np.float32), env_q))
         c = compare(a["poses"], b["poses"])
-        rows.append(dict(c, name=name, env=res["success"], a=a["success"], b=b["success"],
-                         same=same, stable=b["stable"]))
+        rows.append(
+            dict(
+                c,
+                name=name,
+                env=res["success"],
+                a=a["success"],
+                b=b["success"],
+                same=same,
+                stable=b["stable"],
+            )
+        )
         yn = lambda v: "yes" if v else "no"  # noqa: E731
-        print(f"{name:<22}{seed:>5}{len(actions):>6}{c['rms_mm']:>10.2e}{c['max_mm']:>10.2e}"
-              f"{c['rms_deg']:>10.2e}{c['max_deg']:>10.2e}  {yn(res['success']):>4} "
-              f"{yn(a['success']):>4} {yn(b['success']):>4}  {yn(same)}"
-              + ("" if b["stable"] else "  plugin run UNSTABLE"))
+        print(
+            f"{name:<22}{seed:>5}{len(actions):>6}{c['rms_mm']:>10.2e}{c['max_mm']:>10.2e}"
+            f"{c['rms_deg']:>10.2e}{c['max_deg']:>10.2e}  {yn(res['success']):>4} "
+            f"{yn(a['success']):>4} {yn(b['success']):>4}  {yn(same)}"
+            + ("" if b["stable"] else "  plugin run UNSTABLE")
+        )
     env_actuation = env.unwrapped.physics.arm_actuation
     env.close()
 
     rms_mm = np.array([r["rms_mm"] for r in rows])
     rms_deg = np.array([r["rms_deg"] for r in rows])
-    print(f"\nall {len(rows)} cases: RMS position {np.nanmean(rms_mm):.2e} mm mean, "
-          f"{np.nanmax(rms_mm):.2e} mm worst (goal <= {GOAL_POS_MM}); RMS orientation "
-          f"{np.nanmean(rms_deg):.2e} deg mean, {np.nanmax(rms_deg):.2e} deg worst "
-          f"(goal <= {GOAL_ORI_DEG}); max position {max(r['max_mm'] for r in rows):.2e} mm, "
-          f"max orientation {max(r['max_deg'] for r in rows):.2e} deg")
-    print(f"expert success: env {sum(r['env'] for r in rows)}/{len(rows)}, Python OSC replay "
-          f"{sum(r['a'] for r in rows)}/{len(rows)}, plugin replay "
-          f"{sum(r['b'] for r in rows)}/{len(rows)}; success differs in "
-          f"{sum(r['a'] != r['b'] for r in rows)} case(s); the replay of the env's own actuation "
-          f"({env_actuation}) == env trajectory in "
-          f"{sum(r['same'] for r in rows)}/{len(rows)}")
+    print(
+        f"\nall {len(rows)} cases: RMS position {np.nanmean(rms_mm):.2e} mm mean, "
+        f"{np.nanmax(rms_mm):.2e} mm worst (goal <= {GOAL_POS_MM}); RMS orientation "
+        f"{np.nanmean(rms_deg):.2e} deg mean, {np.nanmax(rms_deg):.2e} deg worst "
+        f"(goal <= {GOAL_ORI_DEG}); max position {max(r['max_mm'] for r in rows):.2e} mm, "
+        f"max orientation {max(r['max_deg'] for r in rows):.2e} deg"
+    )
+    print(
+        f"expert success: env {sum(r['env'] for r in rows)}/{len(rows)}, Python OSC replay "
+        f"{sum(r['a'] for r in rows)}/{len(rows)}, plugin replay "
+        f"{sum(r['b'] for r in rows)}/{len(rows)}; success differs in "
+        f"{sum(r['a'] != r['b'] for r in rows)} case(s); the replay of the env's own actuation "
+        f"({env_actuation}) == env trajectory in "
+        f"{sum(r['same'] for r in rows)}/{len(rows)}"
+    )
 
     print("\nstep response from home (9.8 cm, 30 deg), time to 90 %, and hold sag over 2 s:")
     sa, sb = step_response("motor"), step_response("osc_plugin")
     c = compare(sa["traj"], sb["traj"])
-    print(f"{'controller':<14}{'t90 pos ms':>11}{'t90 ori ms':>11}{'err@2s mm':>10}"
-          f"{'err@2s deg':>11}{'sag mm':>8}")
+    print(
+        f"{'controller':<14}{'t90 pos ms':>11}{'t90 ori ms':>11}{'err@2s mm':>10}"
+        f"{'err@2s deg':>11}{'sag mm':>8}"
+    )
     for name, s, mode in (("python OSC", sa, "motor"), ("plugin OSC", sb, "osc_plugin")):
-        print(f"{name:<14}{s['t90_pos'] * 1e3:>11.1f}{s['t90_ori'] * 1e3:>11.1f}"
-              f"{s['final_mm']:>10.3f}{s['final_deg']:>11.3f}{hold_sag(mode):>8.4f}")
+        print(
+            f"{name:<14}{s['t90_pos'] * 1e3:>11.1f}{s['t90_ori'] * 1e3:>11.1f}"
+            f"{s['final_mm']:>10.3f}{s['final_deg']:>11.3f}{hold_sag(mode):>8.4f}"
+        )
     dp = abs(sb["t90_pos"] / sa["t90_pos"] - 1)
     do = abs(sb["t90_ori"] / sa["t90_ori"] - 1)
-    print(f"rise-time difference: position {dp * 100:.2f} %, orientation {do * 100:.2f} % "
-          f"(goal <= {GOAL_RISE * 100:.0f} %); step trajectories differ by max "
-          f"{c['max_mm']:.2e} mm / {c['max_deg']:.2e} deg")
+    print(
+        f"rise-time difference: position {dp * 100:.2f} %, orientation {do * 100:.2f} % "
+        f"(goal <= {GOAL_RISE * 100:.0f} %); step trajectories differ by max "
+        f"{c['max_mm']:.2e} mm / {c['max_deg']:.2e} deg"
+    )
 
     if timer is not None and timer.n:
         tp, tf, ty = (timer.total[k] / timer.n * 1e6 for k in ("plugin", "floor", "python"))
-        print(f"\nspeed of one control step ({FRAME_SKIP} physics steps), mean over {timer.n} "
-              "expert control steps, all from the same states:")
+        print(
+            f"\nspeed of one control step ({FRAME_SKIP} physics steps), mean over {timer.n} "
+            "expert control steps, all from the same states:"
+        )
         print(f"  plugin mj_step(m, d, {FRAME_SKIP}) : {tp:8.1f} us   {tp / tf:5.3f}x floor")
         print(f"  physics floor ({FRAME_SKIP} x raw mj_step, motor model): {tf:8.1f} us   1.000x")
-        print(f"  Python OSC loop (today)         : {ty:8.1f} us   {ty / tf:5.3f}x floor, "
-              f"{ty / tp:5.2f}x the plugin")
+        print(
+            f"  Python OSC loop (today)         : {ty:8.1f} us   {ty / tf:5.3f}x floor, "
+            f"{ty / tp:5.2f}x the plugin"
+        )
 
 
 if __name__ == "__main__":

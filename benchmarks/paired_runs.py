@@ -25,21 +25,34 @@ from pathlib import Path
 from benchmarks.paired_trials import read_result_csv
 
 #: The rates compared (log column -> label).
-RATES = {"success": "all", "success_stage1": "stage 1", "success_stage2": "stage 2",
-         "success_stage3": "stage 3", "os_respected": "OS respected"}
+RATES = {
+    "success": "all",
+    "success_stage1": "stage 1",
+    "success_stage2": "stage 2",
+    "success_stage3": "stage 3",
+    "os_respected": "OS respected",
+}
 #: Columns that must agree for an iteration's starts to be the same.
 START_KEYS = ("episodes", "episodes_stage1", "episodes_stage2", "episodes_stage3")
 
 
 def read_log(path: str | Path) -> dict[int, dict[str, str]]:
     """``{iteration: row}`` of a fine-tuning run's ``log.csv``."""
-    _, rows = read_result_csv(path, "log.csv", "a DPPO log (a fine-tuning run's log.csv)",
-                              ("iteration", *RATES, *START_KEYS))
+    _, rows = read_result_csv(
+        path,
+        "log.csv",
+        "a DPPO log (a fine-tuning run's log.csv)",
+        ("iteration", *RATES, *START_KEYS),
+    )
     return {int(r["iteration"]): r for r in rows}
 
 
-def paired_iterations(a: dict[int, dict[str, str]], b: dict[int, dict[str, str]],
-                      first: int = 0, last: int | None = None) -> list[int]:
+def paired_iterations(
+    a: dict[int, dict[str, str]],
+    b: dict[int, dict[str, str]],
+    first: int = 0,
+    last: int | None = None,
+) -> list[int]:
     """The iterations both logs hold in ``[first, last]``, each checked to share its starts."""
     its = sorted(i for i in a.keys() & b.keys() if i >= first and (last is None or i <= last))
     if not its:
@@ -47,8 +60,10 @@ def paired_iterations(a: dict[int, dict[str, str]], b: dict[int, dict[str, str]]
     for i in its:
         diff = [k for k in START_KEYS if a[i][k] != b[i][k]]
         if diff:
-            raise ValueError(f"iteration {i}: the runs did not share their starts ({diff[0]}: "
-                             f"{a[i][diff[0]]} vs {b[i][diff[0]]}); same seed and n_envs?")
+            raise ValueError(
+                f"iteration {i}: the runs did not share their starts ({diff[0]}: "
+                f"{a[i][diff[0]]} vs {b[i][diff[0]]}); same seed and n_envs?"
+            )
     return its
 
 
@@ -60,37 +75,58 @@ def mean_and_standard_error(xs: list[float]) -> tuple[float, float]:
     return m, math.sqrt(var / len(xs))
 
 
-def compare_runs(a: dict[int, dict[str, str]], b: dict[int, dict[str, str]],
-                 first: int = 0, last: int | None = None) -> dict[str, dict[str, float]]:
+def compare_runs(
+    a: dict[int, dict[str, str]],
+    b: dict[int, dict[str, str]],
+    first: int = 0,
+    last: int | None = None,
+) -> dict[str, dict[str, float]]:
     """Per rate: B's mean % and the mean per-iteration difference B - A (points) +- its s.e."""
     its = paired_iterations(a, b, first, last)
     out: dict[str, dict[str, float]] = {}
     for key, label in RATES.items():
         d = [100.0 * (float(b[i][key]) - float(a[i][key])) for i in its]
         m, se = mean_and_standard_error(d)
-        out[label] = {"b_pct": 100.0 * sum(float(b[i][key]) for i in its) / len(its),
-                      "diff": m, "se": se, "iterations": len(its), "first": its[0], "last": its[-1]}
+        out[label] = {
+            "b_pct": 100.0 * sum(float(b[i][key]) for i in its) / len(its),
+            "diff": m,
+            "se": se,
+            "iterations": len(its),
+            "first": its[0],
+            "last": its[-1],
+        }
     return out
 
 
 def to_markdown(res: dict[str, dict[str, float]], names: tuple[str, str]) -> str:
     r0 = next(iter(res.values()))
-    head = (f"iterations {r0['first']}-{r0['last']} ({r0['iterations']} paired): "
-            f"{names[1]} and {names[1]} - {names[0]}\n\n")
-    lines = ["| | " + " | ".join(res) + " |", "|---" * (len(res) + 1) + "|",
-             f"| {names[1]} % | " + " | ".join(f"{v['b_pct']:.1f}" for v in res.values()) + " |",
-             f"| {names[1]} - {names[0]} (points, +- s.e.) | "
-             + " | ".join(f"{v['diff']:+.2f} +- {v['se']:.2f}" for v in res.values()) + " |"]
+    head = (
+        f"iterations {r0['first']}-{r0['last']} ({r0['iterations']} paired): "
+        f"{names[1]} and {names[1]} - {names[0]}\n\n"
+    )
+    lines = [
+        "| | " + " | ".join(res) + " |",
+        "|---" * (len(res) + 1) + "|",
+        f"| {names[1]} % | " + " | ".join(f"{v['b_pct']:.1f}" for v in res.values()) + " |",
+        f"| {names[1]} - {names[0]} (points, +- s.e.) | "
+        + " | ".join(f"{v['diff']:+.2f} +- {v['se']:.2f}" for v in res.values())
+        + " |",
+    ]
     return head + "\n".join(lines) + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.paired_runs",
-                                description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(
+        prog="python -m benchmarks.paired_runs", description=__doc__.split("\n\n")[0]
+    )
     p.add_argument("a", help="run folder or log.csv of the reference run (A)")
     p.add_argument("b", help="run folder or log.csv of the compared run (B)")
-    p.add_argument("--first", type=int, default=0,
-                   help="first iteration compared (e.g. the first actor iteration)")
+    p.add_argument(
+        "--first",
+        type=int,
+        default=0,
+        help="first iteration compared (e.g. the first actor iteration)",
+    )
     p.add_argument("--last", type=int, help="last iteration compared (default: the last shared)")
     p.add_argument("--names", nargs=2, default=("A", "B"), metavar=("A", "B"))
     args = p.parse_args(argv)

@@ -27,8 +27,9 @@ from seqgrasp_env.npzio import atomic_write_bytes
 TRIAL_KEY = ("seed", "stage", "opposition", "trial", "env_seed", "history")
 
 
-def read_result_csv(path: str | Path, file_name: str, what: str,
-                    required: tuple[str, ...]) -> tuple[Path, list[dict[str, str]]]:
+def read_result_csv(
+    path: str | Path, file_name: str, what: str, required: tuple[str, ...]
+) -> tuple[Path, list[dict[str, str]]]:
     """The rows of a run's result CSV: ``path`` is the file or the folder holding ``file_name``;
     a missing file, an empty one or one without the ``required`` columns is an error naming
     ``what`` it should have been."""
@@ -41,15 +42,21 @@ def read_result_csv(path: str | Path, file_name: str, what: str,
         rows = list(csv.DictReader(f))
     missing = [c for c in required if rows and c not in rows[0]]
     if not rows or missing:
-        raise ValueError(f"{path} is not {what} "
-                         f"({'no rows' if not rows else 'missing columns ' + ', '.join(missing)})")
+        raise ValueError(
+            f"{path} is not {what} "
+            f"({'no rows' if not rows else 'missing columns ' + ', '.join(missing)})"
+        )
     return path, rows
 
 
 def read_outcomes(path: str | Path) -> dict[tuple[str, ...], dict[str, bool]]:
     """``{trial key: {"success", "os_respected"}}`` from an evaluation's ``episodes.csv``."""
-    path, rows = read_result_csv(path, "episodes.csv", "an evaluation's episodes.csv",
-                                 (*TRIAL_KEY, "success", "os_respected"))
+    path, rows = read_result_csv(
+        path,
+        "episodes.csv",
+        "an evaluation's episodes.csv",
+        (*TRIAL_KEY, "success", "os_respected"),
+    )
     out = {}
     for r in rows:
         key = tuple(r[c] for c in TRIAL_KEY)
@@ -64,9 +71,11 @@ def compare(a: dict, b: dict) -> dict[str, dict]:
     (B - A) plus both rates and both OS-respected rates, in percent."""
     if a.keys() != b.keys():
         first = sorted(a.keys() ^ b.keys())[0]
-        raise ValueError(f"the evaluations hold different trials (e.g. "
-                         f"{dict(zip(TRIAL_KEY, first))} is in only one); compare runs of the same "
-                         "protocol, seeds and bank")
+        raise ValueError(
+            f"the evaluations hold different trials (e.g. "
+            f"{dict(zip(TRIAL_KEY, first))} is in only one); compare runs of the same "
+            "protocol, seeds and bank"
+        )
     groups: dict[str, list] = {"all": sorted(a)}
     for key in sorted(a):
         groups.setdefault(key[TRIAL_KEY.index("stage")], []).append(key)
@@ -79,23 +88,30 @@ def compare(a: dict, b: dict) -> dict[str, dict]:
         only_a = sum(x and not y for x, y in zip(sa, sb))
         only_b = sum(y and not x for x, y in zip(sa, sb))
         st = paired_difference(both, only_a, only_b, n - both - only_a - only_b)
-        st.update(rate_a=100 * sum(sa) / n, rate_b=100 * sum(sb) / n,
-                  os_a=100 * sum(a[k]["os_respected"] for k in keys) / n,
-                  os_b=100 * sum(b[k]["os_respected"] for k in keys) / n)
+        st.update(
+            rate_a=100 * sum(sa) / n,
+            rate_b=100 * sum(sb) / n,
+            os_a=100 * sum(a[k]["os_respected"] for k in keys) / n,
+            os_b=100 * sum(b[k]["os_respected"] for k in keys) / n,
+        )
         out[name] = st
     return out
 
 
 def markdown(stats: dict[str, dict], name_a: str, name_b: str) -> str:
-    lines = [f"| stage | trials | {name_a} % | {name_b} % | only {name_a} | only {name_b} | "
-             f"{name_b} - {name_a} (95 % paired) | McNemar p | OS respected % ({name_a} / {name_b}) |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"| stage | trials | {name_a} % | {name_b} % | only {name_a} | only {name_b} | "
+        f"{name_b} - {name_a} (95 % paired) | McNemar p | OS respected % ({name_a} / {name_b}) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for name, st in stats.items():
         lo, hi = st["newcombe"]
-        lines.append(f"| {name} | {st['n']} | {st['rate_a']:.2f} | {st['rate_b']:.2f} | "
-                     f"{st['only_a']} | {st['only_b']} | {100 * st['diff']:+.2f} "
-                     f"[{100 * lo:+.1f}, {100 * hi:+.1f}] | {st['p_mcnemar']:.3g} | "
-                     f"{st['os_a']:.1f} / {st['os_b']:.1f} |")
+        lines.append(
+            f"| {name} | {st['n']} | {st['rate_a']:.2f} | {st['rate_b']:.2f} | "
+            f"{st['only_a']} | {st['only_b']} | {100 * st['diff']:+.2f} "
+            f"[{100 * lo:+.1f}, {100 * hi:+.1f}] | {st['p_mcnemar']:.3g} | "
+            f"{st['os_a']:.1f} / {st['os_b']:.1f} |"
+        )
     return "\n".join(lines) + "\n"
 
 

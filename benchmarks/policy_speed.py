@@ -56,8 +56,13 @@ def main() -> None:
     for b in (1, 16):
         obs = windows.batch(np.arange(b))["obs"]
         sec = time_call(lambda: policy.predict_chunk(obs), args.repeats)
-        rows.append((f"predict_chunk, batch {b}", f"{1e3 * sec:.2f} ms/chunk",
-                     f"{1e3 * sec / b:.2f} ms/env"))
+        rows.append(
+            (
+                f"predict_chunk, batch {b}",
+                f"{1e3 * sec:.2f} ms/chunk",
+                f"{1e3 * sec / b:.2f} ms/env",
+            )
+        )
 
     batch_size = prof.train.batch_size
     policy.train()
@@ -71,12 +76,19 @@ def main() -> None:
         opt.step()
 
     sec = time_call(train_step, args.train_steps, warmup=2)
-    rows.append((f"train step, batch {batch_size}", f"{1e3 * sec:.0f} ms/step",
-                 f"{batch_size / sec:.0f} samples/s"))
+    rows.append(
+        (
+            f"train step, batch {batch_size}",
+            f"{1e3 * sec:.0f} ms/step",
+            f"{batch_size / sec:.0f} samples/s",
+        )
+    )
 
-    print(f"profile {args.profile}: down_dims {cfg.down_dims}, {n_params / 1e6:.2f} M params, "
-          f"M = {cfg.n_points}, T_p = {cfg.horizon}, DDIM {cfg.num_inference_steps} steps, "
-          f"{args.threads} torch threads")
+    print(
+        f"profile {args.profile}: down_dims {cfg.down_dims}, {n_params / 1e6:.2f} M params, "
+        f"M = {cfg.n_points}, T_p = {cfg.horizon}, DDIM {cfg.num_inference_steps} steps, "
+        f"{args.threads} torch threads"
+    )
     print("| what | time | rate |\n|---|---|---|")
     for r in rows:
         print(f"| {r[0]} | {r[1]} | {r[2]} |")

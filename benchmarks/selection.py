@@ -61,7 +61,11 @@ def plan_trials(seeds, per_seed: int, estimator, rates) -> tuple[dict[str, list]
     """The specs of every arm and one record per trial (objects, estimates, plans)."""
     from benchmarks.full_sequence import SequenceSpec
     from modex_policies.selection.perception import Surveyor
-    from modex_policies.selection.selector import FixedSequenceSelector, RandomSelector, RateSelector
+    from modex_policies.selection.selector import (
+        FixedSequenceSelector,
+        RandomSelector,
+        RateSelector,
+    )
 
     selector, fixed = RateSelector(rates), FixedSequenceSelector(rates.best_fixed_sequence())
     specs: dict[str, list] = {a: [] for a in ARMS}
@@ -72,19 +76,41 @@ def plan_trials(seeds, per_seed: int, estimator, rates) -> tuple[dict[str, list]
             for t in range(per_seed):
                 env_seed = SELECTION_START_SEED + 1000 * s + t
                 objects = draw_objects(env_seed)
-                estimates = [estimator.estimate(surveyor.cloud(
-                    o, SELECTION_SURVEY_SEED + 10 * (1000 * s + t) + i)) for i, o in enumerate(objects)]
-                plans = {"selector": selector.plan(estimates),
-                         "random": RandomSelector([env_seed, 0x4A4D]).plan(objects),
-                         "fixed": fixed.plan(objects)}
+                estimates = [
+                    estimator.estimate(
+                        surveyor.cloud(o, SELECTION_SURVEY_SEED + 10 * (1000 * s + t) + i)
+                    )
+                    for i, o in enumerate(objects)
+                ]
+                plans = {
+                    "selector": selector.plan(estimates),
+                    "random": RandomSelector([env_seed, 0x4A4D]).plan(objects),
+                    "fixed": fixed.plan(objects),
+                }
                 for arm, plan in plans.items():
-                    specs[arm].append(SequenceSpec(s, t, env_seed, ">".join(plan.sequence),
-                                                   ">".join(objects[i] for i in plan.order)))
-                records.append({"seed": s, "trial": t, "env_seed": env_seed, "objects": objects,
-                                "estimated": [e.name for e in estimates],
-                                **{f"plan_{a}": specs[a][-1].sequence + " / " + specs[a][-1].targets
-                                   for a in ARMS},
-                                "selector_score": plans["selector"].score})
+                    specs[arm].append(
+                        SequenceSpec(
+                            s,
+                            t,
+                            env_seed,
+                            ">".join(plan.sequence),
+                            ">".join(objects[i] for i in plan.order),
+                        )
+                    )
+                records.append(
+                    {
+                        "seed": s,
+                        "trial": t,
+                        "env_seed": env_seed,
+                        "objects": objects,
+                        "estimated": [e.name for e in estimates],
+                        **{
+                            f"plan_{a}": specs[a][-1].sequence + " / " + specs[a][-1].targets
+                            for a in ARMS
+                        },
+                        "selector_score": plans["selector"].score,
+                    }
+                )
     finally:
         surveyor.close()
     return specs, records
@@ -95,8 +121,11 @@ def paired_difference(a: list[bool], b: list[bool], seed: int = 0) -> dict[str, 
     d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
     rng = np.random.default_rng(seed)
     boot = d[rng.integers(len(d), size=(BOOTSTRAP, len(d)))].mean(1)
-    return {"diff": 100 * float(d.mean()), "lo": 100 * float(np.percentile(boot, 2.5)),
-            "hi": 100 * float(np.percentile(boot, 97.5))}
+    return {
+        "diff": 100 * float(d.mean()),
+        "lo": 100 * float(np.percentile(boot, 2.5)),
+        "hi": 100 * float(np.percentile(boot, 97.5)),
+    }
 
 
 def summarize(results: dict[str, Any], records: list[dict], seeds) -> dict[str, Any]:
@@ -115,64 +144,112 @@ def summarize(results: dict[str, Any], records: list[dict], seeds) -> dict[str, 
     objs = [(o, e) for rec in records for o, e in zip(rec["objects"], rec["estimated"])]
     from seqgrasp_env.objects import get_object
 
-    summary["estimator"] = {"objects": len(objs),
-                            "exact": float(np.mean([o == e for o, e in objs])),
-                            "kind": float(np.mean([get_object(o).kind == get_object(e).kind
-                                                   for o, e in objs]))}
+    summary["estimator"] = {
+        "objects": len(objs),
+        "exact": float(np.mean([o == e for o, e in objs])),
+        "kind": float(np.mean([get_object(o).kind == get_object(e).kind for o, e in objs])),
+    }
     return summary
 
 
-def write_report(out: Path, method_title: str, results, summary, records, seeds, per_seed,
-                 fixed_sequence, wall_s: float) -> None:
-    lines = [f"# OS and grasp-order selection: {method_title} in SeqGrasp-Sequence-v0", "",
-             f"{len(seeds)} seeds x {per_seed} sequences per arm (env seeds "
-             f"{SELECTION_START_SEED} + 1000 s + t), the same three objects per trial in every arm; "
-             f"% of episodes with at least k objects grasped and held (mean ± std over seeds, "
-             "pooled Wilson 95 %).", "",
-             "| arm | >= 1 held | >= 2 held | >= 3 held | episodes |", "|---|---|---|---|---|"]
-    labels = {"selector": "selector (estimated objects, expert rates)",
-              "random": "uniformly random valid plan",
-              "fixed": f"best fixed sequence ({fixed_sequence})"}
+def write_report(
+    out: Path,
+    method_title: str,
+    results,
+    summary,
+    records,
+    seeds,
+    per_seed,
+    fixed_sequence,
+    wall_s: float,
+) -> None:
+    lines = [
+        f"# OS and grasp-order selection: {method_title} in SeqGrasp-Sequence-v0",
+        "",
+        f"{len(seeds)} seeds x {per_seed} sequences per arm (env seeds "
+        f"{SELECTION_START_SEED} + 1000 s + t), the same three objects per trial in every arm; "
+        f"% of episodes with at least k objects grasped and held (mean ± std over seeds, "
+        "pooled Wilson 95 %).",
+        "",
+        "| arm | >= 1 held | >= 2 held | >= 3 held | episodes |",
+        "|---|---|---|---|---|",
+    ]
+    labels = {
+        "selector": "selector (estimated objects, expert rates)",
+        "random": "uniformly random valid plan",
+        "fixed": f"best fixed sequence ({fixed_sequence})",
+    }
     for arm in ARMS:
         r = results.get(arm)
         if r is None or r.status != "ok":
             lines.append(f"| {labels[arm]} | {getattr(r, 'status', 'not run')} | | | |")
             continue
         cells = [summary["arms"][arm][f"held_{k}"] for k in (1, 2, 3)]
-        lines.append(f"| {labels[arm]} | " + " | ".join(
-            f"{c['mean']:.1f} ± {c['std']:.1f} [{c['wilson_lo']:.0f}-{c['wilson_hi']:.0f}]"
-            for c in cells) + f" | {len(r.rows)} |")
-    lines += ["", "Paired difference of 3-object success, selector minus arm (percentage points, "
-              f"bootstrap 95 % over trials, {BOOTSTRAP} resamples):", ""]
+        lines.append(
+            f"| {labels[arm]} | "
+            + " | ".join(
+                f"{c['mean']:.1f} ± {c['std']:.1f} [{c['wilson_lo']:.0f}-{c['wilson_hi']:.0f}]"
+                for c in cells
+            )
+            + f" | {len(r.rows)} |"
+        )
+    lines += [
+        "",
+        "Paired difference of 3-object success, selector minus arm (percentage points, "
+        f"bootstrap 95 % over trials, {BOOTSTRAP} resamples):",
+        "",
+    ]
     for arm, d in summary["paired"].items():
         lines.append(f"- vs {labels[arm]}: {d['diff']:+.1f} [{d['lo']:+.1f}, {d['hi']:+.1f}]")
     est = summary["estimator"]
-    lines += ["", f"Object estimates from the survey clouds: {100 * est['exact']:.1f} % exact "
-              f"catalogue object, {100 * est['kind']:.1f} % right kind ({est['objects']} objects).",
-              "", f"Wall time of the runs here: {wall_s:.0f} s.", ""]
+    lines += [
+        "",
+        f"Object estimates from the survey clouds: {100 * est['exact']:.1f} % exact "
+        f"catalogue object, {100 * est['kind']:.1f} % right kind ({est['objects']} objects).",
+        "",
+        f"Wall time of the runs here: {wall_s:.0f} s.",
+        "",
+    ]
     (out / "selection.md").write_text("\n".join(lines))
-    (out / "selection.json").write_text(json.dumps(
-        {"summary": summary, "fixed_sequence": fixed_sequence, "seeds": list(seeds),
-         "per_seed": per_seed, "records": records}, indent=1, default=float) + "\n")
+    (out / "selection.json").write_text(
+        json.dumps(
+            {
+                "summary": summary,
+                "fixed_sequence": fixed_sequence,
+                "seeds": list(seeds),
+                "per_seed": per_seed,
+                "records": records,
+            },
+            indent=1,
+            default=float,
+        )
+        + "\n"
+    )
     print("\n".join(lines))
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.selection", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="python -m benchmarks.selection", description=__doc__.splitlines()[0]
+    )
     p.add_argument("--out", type=Path, default=Path("runs/selection"))
     p.add_argument("--method", default="expert")
     p.add_argument("--checkpoint", type=Path)
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    p.add_argument("--per-seed", type=int, default=70, help="sequences per seed and arm (3 x 70 >= 200)")
+    p.add_argument(
+        "--per-seed", type=int, default=70, help="sequences per seed and arm (3 x 70 >= 200)"
+    )
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--rates", type=Path, help="success-rate file (default: the shipped one)")
     args = p.parse_args(argv)
     if not 1 <= args.per_seed < 1000:
         raise SystemExit(f"--per-seed must be in 1..999 (the seed block), got {args.per_seed}")
     if not all(0 <= s < MAX_SEEDS for s in args.seeds):
-        raise SystemExit(f"--seeds must be in 0..{MAX_SEEDS - 1}: larger ones would reach the "
-                         f"estimator's fit range (survey seeds {SELECTION_SURVEY_SEED} + "
-                         f"10 (1000 s + t) + i stay below {SURVEY_FIT_SEED})")
+        raise SystemExit(
+            f"--seeds must be in 0..{MAX_SEEDS - 1}: larger ones would reach the "
+            f"estimator's fit range (survey seeds {SELECTION_SURVEY_SEED} + "
+            f"10 (1000 s + t) + i stay below {SURVEY_FIT_SEED})"
+        )
     from benchmarks.full_sequence import run_sequence_trials, sequence_spec_id
     from benchmarks.tables import cached_evaluation, package_context
     from modex_policies.core.registry import get_method
@@ -186,18 +263,40 @@ def main(argv: list[str] | None = None) -> int:
     estimator = ObjectEstimator.fit_from_env()
     specs, records = plan_trials(args.seeds, args.per_seed, estimator, rates)
     fixed = "->".join(rates.best_fixed_sequence())
+
     def run(factory, todo, on_row):
         run_sequence_trials(factory, todo, args.workers, on_row)
 
     results = {}
     for arm in ARMS:
-        context = {**package_context(), "kind": f"sel-{arm}", "env_id": "SeqGrasp-Sequence-v0",
-                   "hold_steps": DEFAULT_HOLD_STEPS}
-        results[arm] = cached_evaluation(args.method, args.checkpoint, f"selection: {arm}", context,
-                                         specs[arm], sequence_spec_id, run, args.out / "cache")
+        context = {
+            **package_context(),
+            "kind": f"sel-{arm}",
+            "env_id": "SeqGrasp-Sequence-v0",
+            "hold_steps": DEFAULT_HOLD_STEPS,
+        }
+        results[arm] = cached_evaluation(
+            args.method,
+            args.checkpoint,
+            f"selection: {arm}",
+            context,
+            specs[arm],
+            sequence_spec_id,
+            run,
+            args.out / "cache",
+        )
     summary = summarize(results, records, args.seeds)
-    write_report(args.out, get_method(args.method).title, results, summary, records, args.seeds,
-                 args.per_seed, fixed, time.perf_counter() - t0)
+    write_report(
+        args.out,
+        get_method(args.method).title,
+        results,
+        summary,
+        records,
+        args.seeds,
+        args.per_seed,
+        fixed,
+        time.perf_counter() - t0,
+    )
     return 0 if all(r.status == "ok" for r in results.values()) else 1
 
 

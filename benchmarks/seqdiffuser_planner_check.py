@@ -43,13 +43,22 @@ def run(env, actions) -> bool:
 def calibrate(env, policy, trials: int, stages) -> None:
     """How deep the expert's own open hand (and what it holds) penetrates table and target at
     its grasp and pre-grasp poses: the source of SeqDiffuser's ranking tolerances."""
-    rows = {k: [] for k in ("grasp table", "grasp target (hand)", "grasp target (held objects)",
-                            "pre-grasp table", "pre-grasp target")}
+    rows = {
+        k: []
+        for k in (
+            "grasp table",
+            "grasp target (hand)",
+            "grasp target (held objects)",
+            "pre-grasp table",
+            "pre-grasp target",
+        )
+    }
     for stage in stages:
         for t in range(trials):
             seed = SEED_BASE + 100000 + 1000 * stage + t
-            env.reset(seed=seed, options=draw_training_start(np.random.default_rng(seed),
-                                                             stages=(stage,)))
+            env.reset(
+                seed=seed, options=draw_training_start(np.random.default_rng(seed), stages=(stage,))
+            )
             plan, _ = plan_for_env(env)
             scene = PlanningScene(env, policy.planner_config)
             q_pre = scene.ik(plan.hand_pos - plan.approach * plan.approach_distance, plan.hand_quat)
@@ -59,27 +68,36 @@ def calibrate(env, policy, trials: int, stages) -> None:
             for q, name in ((q_at, "grasp"), (q_pre, "pre-grasp")):
                 pen = scene.penetrations(q, plan.open_q)
                 tgt = [(g, d) for g, o, d in pen if o == scene.target_geom]
-                rows[f"{name} table"].append(max([d for _, o, d in pen if o != scene.target_geom] + [0]))
+                rows[f"{name} table"].append(
+                    max([d for _, o, d in pen if o != scene.target_geom] + [0])
+                )
                 if name == "grasp":
                     rows["grasp target (hand)"].append(
-                        max([d for g, d in tgt if not scene.held_geom[g]] + [0]))
+                        max([d for g, d in tgt if not scene.held_geom[g]] + [0])
+                    )
                     rows["grasp target (held objects)"].append(
-                        max([d for g, d in tgt if scene.held_geom[g]] + [0]))
+                        max([d for g, d in tgt if scene.held_geom[g]] + [0])
+                    )
                 else:
                     rows["pre-grasp target"].append(max([d for _, d in tgt] + [0]))
     print("| penetration (m) | grasps | touching | p95 | max |\n|---|---|---|---|---|")
     for name, v in rows.items():
         v = np.asarray(v)
-        print(f"| {name} | {len(v)} | {np.mean(v > 0):.0%} | {np.quantile(v, 0.95):.4f} | {v.max():.4f} |")
+        print(
+            f"| {name} | {len(v)} | {np.mean(v > 0):.0%} | {np.quantile(v, 0.95):.4f} | {v.max():.4f} |"
+        )
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--trials", type=int, default=8, help="trials per stage")
     p.add_argument("--stages", type=int, nargs="+", default=[1, 2, 3])
-    p.add_argument("--calibrate", action="store_true",
-                   help="print the expert grasps' penetration depths instead (the ranking's "
-                        "tolerances; seeds from 2**35 + 100000)")
+    p.add_argument(
+        "--calibrate",
+        action="store_true",
+        help="print the expert grasps' penetration depths instead (the ranking's "
+        "tolerances; seeds from 2**35 + 100000)",
+    )
     args = p.parse_args(argv)
     env = gym.make("SeqGrasp-v0", point_cloud=False)
     if args.calibrate:
@@ -87,7 +105,9 @@ def main(argv=None) -> int:
         return 0
     policy = SeqDiffuserPolicy(get_profile("cpu").policy)
     policy.bind(env)
-    print("| stage | expert open-loop | planner half | refused by ranking | no path | plan s (mean) |")
+    print(
+        "| stage | expert open-loop | planner half | refused by ranking | no path | plan s (mean) |"
+    )
     print("|---|---|---|---|---|---|")
     for stage in args.stages:
         ok_exp = ok_plan = refused = no_path = 0
@@ -117,8 +137,10 @@ def main(argv=None) -> int:
                 continue
             ok_plan += run(env, policy._actions_for(scene, g, plan.opposition, path))
         n = args.trials
-        print(f"| {stage} | {ok_exp}/{n} | {ok_plan}/{n} | {refused} | {no_path} | "
-              f"{np.mean(times) if times else float('nan'):.2f} |")
+        print(
+            f"| {stage} | {ok_exp}/{n} | {ok_plan}/{n} | {refused} | {no_path} | "
+            f"{np.mean(times) if times else float('nan'):.2f} |"
+        )
     env.close()
     return 0
 

@@ -44,18 +44,22 @@ def default_checkpoint() -> Path:
     raise FileNotFoundError(f"none of the shipped checkpoints {CANDIDATES} exists")
 
 
-def play(checkpoint: str, seed: int, sequence: tuple[str, ...], film: bool = False,
-         size: tuple[int, int] = (480, 360)) -> tuple[dict, list[np.ndarray]]:
+def play(
+    checkpoint: str,
+    seed: int,
+    sequence: tuple[str, ...],
+    film: bool = False,
+    size: tuple[int, int] = (480, 360),
+) -> tuple[dict, list[np.ndarray]]:
     """One seeded sequence episode, seeded like the harness's full-sequence trials; with
     ``film``, the labelled frames."""
     import gymnasium as gym
+    import torch
 
     import seqgrasp_env  # noqa: F401
     from modex_policies.core.checkpoint import load_policy
     from modex_policies.core.evaluate import seed_everything, sensor_kwargs
     from seqgrasp_env.sequence import run_sequence
-
-    import torch
 
     torch.set_num_threads(1)
     policy = load_policy(checkpoint)
@@ -84,8 +88,9 @@ def play(checkpoint: str, seed: int, sequence: tuple[str, ...], film: bool = Fal
         frames.append(label(renderer.render().copy(), info))
 
     seed_everything(seed)
-    result = run_sequence(env, policy, seed=seed, options={"sequence": list(sequence)},
-                          on_step=on_step)
+    result = run_sequence(
+        env, policy, seed=seed, options={"sequence": list(sequence)}, on_step=on_step
+    )
     env.close()
     return result, frames
 
@@ -96,8 +101,9 @@ def label(frame: np.ndarray, info: dict) -> np.ndarray:
     img = Image.fromarray(frame)
     draw = ImageDraw.Draw(img)
     font = ImageFont.load_default(size=15)
-    seq = " -> ".join(f"[{o}]" if k == info["stage"] - 1 else o
-                      for k, o in enumerate(info["sequence"]))
+    seq = " -> ".join(
+        f"[{o}]" if k == info["stage"] - 1 else o for k, o in enumerate(info["sequence"])
+    )
     held = int(info["stages_completed"])
     text = f"OS sequence {seq}   stage {info['stage']}   objects held {held}/3"
     if info["end_reason"]:
@@ -108,8 +114,9 @@ def label(frame: np.ndarray, info: dict) -> np.ndarray:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.sequence_video",
-                                description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="python -m benchmarks.sequence_video", description=__doc__.splitlines()[0]
+    )
     p.add_argument("--checkpoint", type=Path, help="default: shipped MoDex, else MoDex-BC")
     p.add_argument("--out", type=Path, default=Path("runs/tables"))
     p.add_argument("--workers", type=int, default=2)
@@ -132,37 +139,60 @@ def main(argv: list[str] | None = None) -> int:
     # The 20 seeds on the harness's full-sequence workers (benchmarks/full_sequence.py).
     specs = [SequenceSpec(0, t, s, ">".join(sequence)) for t, s in enumerate(RULE_SEEDS)]
     by_seed: dict[int, dict] = {}
-    run_sequence_trials(functools.partial(load_policy, str(ckpt)), specs, args.workers,
-                        lambda row: by_seed.update({row["env_seed"]: row}),
-                        env_kwargs=sensor_kwargs(loaded.point_cloud_cameras))
+    run_sequence_trials(
+        functools.partial(load_policy, str(ckpt)),
+        specs,
+        args.workers,
+        lambda row: by_seed.update({row["env_seed"]: row}),
+        env_kwargs=sensor_kwargs(loaded.point_cloud_cameras),
+    )
     outcomes = [by_seed[s] for s in RULE_SEEDS]
     filmed, frames = play(str(ckpt), RULE_SEEDS[0], sequence, film=True)
     replay = {k: filmed[k] for k in ("stages_completed", "end_reason", "steps")}
     if replay != {k: outcomes[0][k] for k in replay}:
-        raise RuntimeError(f"the filmed replay of seed {RULE_SEEDS[0]} differs from its run: "
-                           f"{replay} vs {outcomes[0]}")
+        raise RuntimeError(
+            f"the filmed replay of seed {RULE_SEEDS[0]} differs from its run: "
+            f"{replay} vs {outcomes[0]}"
+        )
     args.out.mkdir(parents=True, exist_ok=True)
     video = write_video(frames, args.out / f"sequence_{method}.mp4", fps=20)
     wall = time.perf_counter() - t0
     n = len(outcomes)
     counts = [sum(o["stages_completed"] >= k for o in outcomes) for k in (1, 2, 3)]
-    lines = [f"# {method}: full sequence {' -> '.join(sequence)} in SeqGrasp-Sequence-v0", "",
-             f"Checkpoint `{Path(ckpt).name}`. Rule: sequence FEASIBLE_STAGE3[{RULE_SEQUENCE_INDEX}], "
-             f"seeds {RULE_SEEDS[0]}..{RULE_SEEDS[-1]}, video = seed {RULE_SEEDS[0]} "
-             f"(stages completed: {outcomes[0]['stages_completed']}, {outcomes[0]['end_reason']}). "
-             f"Wall time {wall:.0f} s.", "",
-             "| objects held at the end | seeds | % | Wilson 95 % |", "|---|---|---|---|"]
+    lines = [
+        f"# {method}: full sequence {' -> '.join(sequence)} in SeqGrasp-Sequence-v0",
+        "",
+        f"Checkpoint `{Path(ckpt).name}`. Rule: sequence FEASIBLE_STAGE3[{RULE_SEQUENCE_INDEX}], "
+        f"seeds {RULE_SEEDS[0]}..{RULE_SEEDS[-1]}, video = seed {RULE_SEEDS[0]} "
+        f"(stages completed: {outcomes[0]['stages_completed']}, {outcomes[0]['end_reason']}). "
+        f"Wall time {wall:.0f} s.",
+        "",
+        "| objects held at the end | seeds | % | Wilson 95 % |",
+        "|---|---|---|---|",
+    ]
     for k, c in zip((1, 2, 3), counts):
         lo, hi = wilson_interval(c, n)
         lines.append(f"| >= {k} | {c}/{n} | {100 * c / n:.0f} | {100 * lo:.0f}-{100 * hi:.0f} |")
     lines += ["", "| seed | objects | stages completed | end |", "|---|---|---|---|"]
-    lines += [f"| {s} | {o['objects'].replace('>', ', ')} | {o['stages_completed']} | "
-              f"{o['end_reason']} |" for s, o in zip(RULE_SEEDS, outcomes)]
+    lines += [
+        f"| {s} | {o['objects'].replace('>', ', ')} | {o['stages_completed']} | {o['end_reason']} |"
+        for s, o in zip(RULE_SEEDS, outcomes)
+    ]
     report = args.out / f"sequence_{method}.md"
     report.write_text("\n".join(lines) + "\n")
-    (args.out / f"sequence_{method}.json").write_text(json.dumps(
-        {"checkpoint": str(ckpt), "sequence": sequence, "seeds": RULE_SEEDS,
-         "outcomes": outcomes, "wall_s": wall}, indent=2) + "\n")
+    (args.out / f"sequence_{method}.json").write_text(
+        json.dumps(
+            {
+                "checkpoint": str(ckpt),
+                "sequence": sequence,
+                "seeds": RULE_SEEDS,
+                "outcomes": outcomes,
+                "wall_s": wall,
+            },
+            indent=2,
+        )
+        + "\n"
+    )
     print("\n".join(lines[:9]))
     print(f"wrote {video} and {report}")
     return 0

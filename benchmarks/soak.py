@@ -66,11 +66,27 @@ FLAG_CAP = 500
 MAX_RESPAWNS = 8
 
 COUNTERS = (
-    "episodes", "steps", "crashes", "reset_failures", "step_crashes", "worker_deaths",
-    "reset_refused", "nonfinite_obs_steps", "nonfinite_reward_steps", "nonfinite_info_steps",
-    "nonfinite_episodes", "sim_unstable", "out_of_space_steps", "out_of_space_episodes",
-    "clipped_entries", "clipped_steps", "ncon_sum", "ncon_max", "target_held_steps",
-    "success_episodes", "episode_seconds",
+    "episodes",
+    "steps",
+    "crashes",
+    "reset_failures",
+    "step_crashes",
+    "worker_deaths",
+    "reset_refused",
+    "nonfinite_obs_steps",
+    "nonfinite_reward_steps",
+    "nonfinite_info_steps",
+    "nonfinite_episodes",
+    "sim_unstable",
+    "out_of_space_steps",
+    "out_of_space_episodes",
+    "clipped_entries",
+    "clipped_steps",
+    "ncon_sum",
+    "ncon_max",
+    "target_held_steps",
+    "success_episodes",
+    "episode_seconds",
 )
 
 
@@ -116,8 +132,9 @@ def add_counts(acc: dict, rec: dict) -> None:
     acc["nonfinite_obs_steps"] += rec["nonfinite_obs"]
     acc["nonfinite_reward_steps"] += rec["nonfinite_reward"]
     acc["nonfinite_info_steps"] += rec["nonfinite_info"]
-    acc["nonfinite_episodes"] += bool(rec["nonfinite_obs"] or rec["nonfinite_reward"]
-                                      or rec["nonfinite_info"])
+    acc["nonfinite_episodes"] += bool(
+        rec["nonfinite_obs"] or rec["nonfinite_reward"] or rec["nonfinite_info"]
+    )
     acc["sim_unstable"] += bool(rec["unstable"])
     acc["out_of_space_steps"] += rec["out_of_space"]
     acc["out_of_space_episodes"] += bool(rec["out_of_space"])
@@ -199,11 +216,28 @@ def run_episode(env, i: int, cfg: dict) -> dict:
     import numpy as np
 
     stage, os_, kind, seed = episode_plan(i, cfg)
-    rec = {"i": i, "stage": stage, "os": os_, "kind": kind, "object": None, "status": "ok",
-           "steps": 0, "nonfinite_obs": 0, "nonfinite_reward": 0, "nonfinite_info": 0,
-           "unstable": False, "out_of_space": 0, "clipped": 0, "clipped_steps": 0,
-           "ncon_sum": 0, "ncon_max": 0, "target_held_steps": 0, "success": False,
-           "seconds": 0.0, "tb": None}
+    rec = {
+        "i": i,
+        "stage": stage,
+        "os": os_,
+        "kind": kind,
+        "object": None,
+        "status": "ok",
+        "steps": 0,
+        "nonfinite_obs": 0,
+        "nonfinite_reward": 0,
+        "nonfinite_info": 0,
+        "unstable": False,
+        "out_of_space": 0,
+        "clipped": 0,
+        "clipped_steps": 0,
+        "ncon_sum": 0,
+        "ncon_max": 0,
+        "target_held_steps": 0,
+        "success": False,
+        "seconds": 0.0,
+        "tb": None,
+    }
     t0 = time.perf_counter()
     space = env.observation_space
     u = env.unwrapped
@@ -275,9 +309,11 @@ def worker_main(label: str, task_q, result_q, cfg: dict, parent_pid: int) -> Non
         import seqgrasp_env  # noqa: F401
 
         env = gym.make("SeqGrasp-v0")
-        info = {"max_episode_steps": env.spec.max_episode_steps,
-                "point_cloud": bool(env.unwrapped.use_point_cloud),
-                "n_points": int(env.observation_space["point_cloud"].shape[0])}
+        info = {
+            "max_episode_steps": env.spec.max_episode_steps,
+            "point_cloud": bool(env.unwrapped.use_point_cloud),
+            "n_points": int(env.observation_space["point_cloud"].shape[0]),
+        }
     except Exception:  # noqa: BLE001  (reported to the parent)
         result_q.put(("fatal", label, traceback.format_exc()))
         return
@@ -285,9 +321,21 @@ def worker_main(label: str, task_q, result_q, cfg: dict, parent_pid: int) -> Non
     warm_done = False
 
     def mem(tag: str) -> None:
-        result_q.put(("mem", label, {"worker": label, "pid": os.getpid(), "worker_episodes": n,
-                                     "tag": tag, "rss_mb": round(rss_mb(), 2),
-                                     "peak_rss_mb": round(peak_rss_mb(), 2), "time": _now()}))
+        result_q.put(
+            (
+                "mem",
+                label,
+                {
+                    "worker": label,
+                    "pid": os.getpid(),
+                    "worker_episodes": n,
+                    "tag": tag,
+                    "rss_mb": round(rss_mb(), 2),
+                    "peak_rss_mb": round(peak_rss_mb(), 2),
+                    "time": _now(),
+                },
+            )
+        )
 
     result_q.put(("hello", label, {"pid": os.getpid(), **info}))
     mem("after_make")
@@ -321,15 +369,33 @@ def worker_main(label: str, task_q, result_q, cfg: dict, parent_pid: int) -> Non
 def new_state(args, pairs, missing) -> dict:
     return {
         "version": STATE_VERSION,
-        "config": {"episodes": args.episodes, "seed_base": args.seed_base, "pairs": pairs,
-                   "pairs_without_start_state": missing, "kinds": list(KINDS),
-                   "far_scale": FAR_SCALE, "walk_sigma_frac": WALK_SIGMA_FRAC,
-                   "warmup": args.warmup, "mem_every": args.mem_every,
-                   "rss_max_mb": args.rss_max_mb, "rss_max_frac": args.rss_max_frac,
-                   "env": "gym.make('SeqGrasp-v0') (point cloud on)"},
-        "started": _now(), "updated": _now(), "complete": False,
-        "done": [], "totals": new_counts(), "by_pair": {}, "by_kind": {}, "workers": {},
-        "segments": [], "tracebacks": [], "flagged": {}, "memory": [], "verdict": {},
+        "config": {
+            "episodes": args.episodes,
+            "seed_base": args.seed_base,
+            "pairs": pairs,
+            "pairs_without_start_state": missing,
+            "kinds": list(KINDS),
+            "far_scale": FAR_SCALE,
+            "walk_sigma_frac": WALK_SIGMA_FRAC,
+            "warmup": args.warmup,
+            "mem_every": args.mem_every,
+            "rss_max_mb": args.rss_max_mb,
+            "rss_max_frac": args.rss_max_frac,
+            "env": "gym.make('SeqGrasp-v0') (point cloud on)",
+        },
+        "started": _now(),
+        "updated": _now(),
+        "complete": False,
+        "done": [],
+        "totals": new_counts(),
+        "by_pair": {},
+        "by_kind": {},
+        "workers": {},
+        "segments": [],
+        "tracebacks": [],
+        "flagged": {},
+        "memory": [],
+        "verdict": {},
     }
 
 
@@ -349,19 +415,29 @@ def memory_verdict(state: dict) -> tuple[list[str], dict]:
     for w, rows in by_worker.items():
         rows = sorted(rows, key=lambda r: r["worker_episodes"])
         warm = [r for r in rows if r["worker_episodes"] >= cfg["warmup"]]
-        row = {"first_mb": rows[0]["rss_mb"], "last_mb": rows[-1]["rss_mb"],
-               "last_episodes": rows[-1]["worker_episodes"], "readings": len(rows)}
+        row = {
+            "first_mb": rows[0]["rss_mb"],
+            "last_mb": rows[-1]["rss_mb"],
+            "last_episodes": rows[-1]["worker_episodes"],
+            "readings": len(rows),
+        }
         if warm:
             base, last = warm[0], rows[-1]
             growth = last["rss_mb"] - base["rss_mb"]
             frac = growth / base["rss_mb"] if base["rss_mb"] else 0.0
-            row.update(warm_mb=base["rss_mb"], warm_episodes=base["worker_episodes"],
-                       growth_mb=round(growth, 2), growth_frac=round(frac, 4),
-                       ok=bool(growth <= cfg["rss_max_mb"] and frac <= cfg["rss_max_frac"]))
+            row.update(
+                warm_mb=base["rss_mb"],
+                warm_episodes=base["worker_episodes"],
+                growth_mb=round(growth, 2),
+                growth_frac=round(frac, 4),
+                ok=bool(growth <= cfg["rss_max_mb"] and frac <= cfg["rss_max_frac"]),
+            )
             if not row["ok"]:
-                reasons.append(f"worker {w}: RSS {base['rss_mb']:.1f} -> {last['rss_mb']:.1f} MB "
-                               f"(+{growth:.1f} MB, {100 * frac:+.1f} %) from episode "
-                               f"{base['worker_episodes']} to {last['worker_episodes']}")
+                reasons.append(
+                    f"worker {w}: RSS {base['rss_mb']:.1f} -> {last['rss_mb']:.1f} MB "
+                    f"(+{growth:.1f} MB, {100 * frac:+.1f} %) from episode "
+                    f"{base['worker_episodes']} to {last['worker_episodes']}"
+                )
         else:
             row.update(warm_mb=None, growth_mb=None, growth_frac=None, ok=None)
         table[w] = row
@@ -372,8 +448,10 @@ def verdict(state: dict) -> dict:
     t = state["totals"]
     reasons = []
     if t["crashes"]:
-        reasons.append(f"{t['crashes']} crashes ({t['reset_failures']} in reset, "
-                       f"{t['step_crashes']} in step, {t['worker_deaths']} worker deaths)")
+        reasons.append(
+            f"{t['crashes']} crashes ({t['reset_failures']} in reset, "
+            f"{t['step_crashes']} in step, {t['worker_deaths']} worker deaths)"
+        )
     for k in ("nonfinite_obs_steps", "nonfinite_reward_steps", "nonfinite_info_steps"):
         if t[k]:
             reasons.append(f"{t[k]} {k.replace('_', ' ')}")
@@ -388,8 +466,17 @@ def save(state: dict, out: Path) -> None:
     state["updated"] = _now()
     state["verdict"] = verdict(state)
     atomic_write_bytes(out / SUMMARY, (json.dumps(state, indent=1) + "\n").encode())
-    fields = ["segment", "worker", "pid", "tag", "worker_episodes", "total_episodes_done",
-              "rss_mb", "peak_rss_mb", "time"]
+    fields = [
+        "segment",
+        "worker",
+        "pid",
+        "tag",
+        "worker_episodes",
+        "total_episodes_done",
+        "rss_mb",
+        "peak_rss_mb",
+        "time",
+    ]
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore")
     w.writeheader()
@@ -402,12 +489,16 @@ def save(state: dict, out: Path) -> None:
 class Soak:
     def __init__(self, args, state: dict, out: Path):
         self.args, self.state, self.out = args, state, out
-        self.cfg = {"pairs": state["config"]["pairs"], "seed_base": state["config"]["seed_base"],
-                    "warmup": args.warmup, "mem_every": args.mem_every}
+        self.cfg = {
+            "pairs": state["config"]["pairs"],
+            "seed_base": state["config"]["seed_base"],
+            "warmup": args.warmup,
+            "mem_every": args.mem_every,
+        }
         self.done = from_ranges(state["done"])
         n = state["config"]["episodes"]
         remaining = [i for i in range(n) if i not in self.done]
-        self.pending = [remaining[k:k + args.chunk] for k in range(0, len(remaining), args.chunk)]
+        self.pending = [remaining[k : k + args.chunk] for k in range(0, len(remaining), args.chunk)]
         self.segment = len(state["segments"])
         self.ctx = mp.get_context("spawn")
         self.result_q = self.ctx.Queue()
@@ -425,13 +516,18 @@ class Soak:
     # -- workers
     def spawn(self, label: str) -> None:
         q = self.ctx.Queue()
-        p = self.ctx.Process(target=worker_main, name=f"soak-{label}",
-                             args=(label, q, self.result_q, self.cfg, os.getpid()), daemon=True)
+        p = self.ctx.Process(
+            target=worker_main,
+            name=f"soak-{label}",
+            args=(label, q, self.result_q, self.cfg, os.getpid()),
+            daemon=True,
+        )
         p.start()
         self.procs[label], self.task_qs[label] = p, q
         self.inflight[label] = []
-        self.state["workers"].setdefault(label, {**new_counts(), "pid": p.pid,
-                                                 "segment": self.segment})
+        self.state["workers"].setdefault(
+            label, {**new_counts(), "pid": p.pid, "segment": self.segment}
+        )
 
     def handle(self, kind: str, label: str, payload) -> None:
         st = self.state
@@ -449,8 +545,9 @@ class Soak:
         elif kind == "ep":
             self.record(label, payload)
         elif kind == "mem":
-            st["memory"].append({**payload, "segment": self.segment,
-                                 "total_episodes_done": len(self.done)})
+            st["memory"].append(
+                {**payload, "segment": self.segment, "total_episodes_done": len(self.done)}
+            )
         elif kind == "bye":
             self.finished.add(label)
         elif kind == "fatal":
@@ -478,9 +575,17 @@ class Soak:
         if rec["status"] in ("reset_failure", "step_crash", "worker_died"):
             flag(st, "crash", i)
             if len(st["tracebacks"]) < self.args.max_tracebacks:
-                st["tracebacks"].append({"i": i, "worker": label, "where": rec["status"],
-                                         "stage": rec["stage"], "os": rec["os"],
-                                         "kind": rec["kind"], "tb": rec["tb"]})
+                st["tracebacks"].append(
+                    {
+                        "i": i,
+                        "worker": label,
+                        "where": rec["status"],
+                        "stage": rec["stage"],
+                        "os": rec["os"],
+                        "kind": rec["kind"],
+                        "tb": rec["tb"],
+                    }
+                )
             print(f"CRASH episode {i} ({rec['status']}, worker {label}):\n{rec['tb']}", flush=True)
         if rec["status"] == "refused":
             flag(st, "reset_refused", i)
@@ -504,13 +609,31 @@ class Soak:
             left = [i for i in self.inflight.get(label, []) if i not in self.done]
             if left:  # the episode it was running killed it; the rest of its chunk goes back
                 stage, os_, kind, _ = episode_plan(left[0], self.cfg)
-                self.record(label, {
-                    "i": left[0], "stage": stage, "os": os_, "kind": kind, "object": None,
-                    "status": "worker_died", "steps": 0, "nonfinite_obs": 0,
-                    "nonfinite_reward": 0, "nonfinite_info": 0, "unstable": False,
-                    "out_of_space": 0, "clipped": 0, "clipped_steps": 0, "ncon_sum": 0,
-                    "ncon_max": 0, "target_held_steps": 0, "success": False, "seconds": 0.0,
-                    "tb": f"worker process {label} (pid {p.pid}) died, exit code {p.exitcode}"})
+                self.record(
+                    label,
+                    {
+                        "i": left[0],
+                        "stage": stage,
+                        "os": os_,
+                        "kind": kind,
+                        "object": None,
+                        "status": "worker_died",
+                        "steps": 0,
+                        "nonfinite_obs": 0,
+                        "nonfinite_reward": 0,
+                        "nonfinite_info": 0,
+                        "unstable": False,
+                        "out_of_space": 0,
+                        "clipped": 0,
+                        "clipped_steps": 0,
+                        "ncon_sum": 0,
+                        "ncon_max": 0,
+                        "target_held_steps": 0,
+                        "success": False,
+                        "seconds": 0.0,
+                        "tb": f"worker process {label} (pid {p.pid}) died, exit code {p.exitcode}",
+                    },
+                )
                 if left[1:]:
                     self.pending.insert(0, left[1:])
             if not self.stop and self.pending and self.respawns < MAX_RESPAWNS:
@@ -538,16 +661,24 @@ class Soak:
             if r.get("segment") == self.segment:
                 mem[r["worker"]] = r["rss_mb"]
         mem_s = " ".join(f"{w}={v:.0f}MB" for w, v in sorted(mem.items()))
-        print(f"[{done:>6}/{n_total}] {100 * done / n_total:5.1f}%  {sps:6.1f} steps/s "
-              f"{eps:5.2f} ep/s  crashes={t['crashes']} nonfinite={t['nonfinite_episodes']} "
-              f"unstable={t['sim_unstable']} refused={t['reset_refused']} "
-              f"out_of_space={t['out_of_space_episodes']}  rss {mem_s}  "
-              f"ETA {eta / 60:.1f} min", flush=True)
+        print(
+            f"[{done:>6}/{n_total}] {100 * done / n_total:5.1f}%  {sps:6.1f} steps/s "
+            f"{eps:5.2f} ep/s  crashes={t['crashes']} nonfinite={t['nonfinite_episodes']} "
+            f"unstable={t['sim_unstable']} refused={t['reset_refused']} "
+            f"out_of_space={t['out_of_space_episodes']}  rss {mem_s}  "
+            f"ETA {eta / 60:.1f} min",
+            flush=True,
+        )
 
     def run(self) -> None:
         n_total = self.state["config"]["episodes"]
-        seg = {"segment": self.segment, "started": _now(), "workers": self.args.workers,
-               "episodes_before": len(self.done), "command": " ".join(sys.argv)}
+        seg = {
+            "segment": self.segment,
+            "started": _now(),
+            "workers": self.args.workers,
+            "episodes_before": len(self.done),
+            "command": " ".join(sys.argv),
+        }
         self.state["segments"].append(seg)
         for w in range(self.args.workers):
             self.spawn(f"s{self.segment}w{w}")
@@ -568,8 +699,9 @@ class Soak:
                     last_check = now
                 if len(self.done) >= self.next_progress:
                     self.progress()
-                    self.next_progress = (len(self.done) // self.args.progress_every + 1) \
-                        * self.args.progress_every
+                    self.next_progress = (
+                        len(self.done) // self.args.progress_every + 1
+                    ) * self.args.progress_every
                     self._save_segment(seg, now)
                 elif now - self.last_save >= self.args.save_every:
                     self._save_segment(seg, now)
@@ -590,8 +722,12 @@ class Soak:
 
     def _save_segment(self, seg: dict, now: float) -> None:
         wall = now - self.t_start
-        seg.update(wall_s=round(wall, 1), episodes=self.seg_eps, steps=self.seg_steps,
-                   steps_per_s=round(self.seg_steps / wall, 1) if wall > 0 else None)
+        seg.update(
+            wall_s=round(wall, 1),
+            episodes=self.seg_eps,
+            steps=self.seg_steps,
+            steps_per_s=round(self.seg_steps / wall, 1) if wall > 0 else None,
+        )
         self.state["done"] = to_ranges(self.done)
         for w in self.state["workers"].values():
             if w["episode_seconds"] > 0:
@@ -607,31 +743,44 @@ def markdown(state: dict) -> str:
     v = verdict(state)
     lines = []
     done = t["episodes"]
-    lines.append(f"Episodes done: {done} of {cfg['episodes']} "
-                 f"({'complete' if state['complete'] else 'partial'}); seeds "
-                 f"{cfg['seed_base']}..{cfg['seed_base'] + cfg['episodes'] - 1}; "
-                 f"verdict: {'PASS' if v['ok'] else 'FAIL: ' + '; '.join(v['reasons'])}.")
+    lines.append(
+        f"Episodes done: {done} of {cfg['episodes']} "
+        f"({'complete' if state['complete'] else 'partial'}); seeds "
+        f"{cfg['seed_base']}..{cfg['seed_base'] + cfg['episodes'] - 1}; "
+        f"verdict: {'PASS' if v['ok'] else 'FAIL: ' + '; '.join(v['reasons'])}."
+    )
     lines.append("")
     walls = sum(s.get("wall_s") or 0 for s in state["segments"])
     steps = sum(s.get("steps") or 0 for s in state["segments"])
-    lines.append("| segment | started | workers | episodes | steps | wall s | steps/s (all workers) |")
+    lines.append(
+        "| segment | started | workers | episodes | steps | wall s | steps/s (all workers) |"
+    )
     lines.append("|---|---|---|---|---|---|---|")
     for s in state["segments"]:
-        lines.append(f"| {s['segment']} | {s['started']} | {s['workers']} | {s.get('episodes', 0)} "
-                     f"| {s.get('steps', 0)} | {s.get('wall_s', 0)} | {s.get('steps_per_s')} |")
+        lines.append(
+            f"| {s['segment']} | {s['started']} | {s['workers']} | {s.get('episodes', 0)} "
+            f"| {s.get('steps', 0)} | {s.get('wall_s', 0)} | {s.get('steps_per_s')} |"
+        )
     if walls:
         lines.append(f"| all | | | {done} | {steps} | {walls:.1f} | {steps / walls:.1f} |")
     lines.append("")
 
-    cols = [("episodes", "episodes"), ("steps", "steps"), ("crashes", "crashes"),
-            ("reset_failures", "reset failures"), ("reset_refused", "reset refused (no start state)"),
-            ("nonfinite_episodes", "non-finite (episodes)"),
-            ("nonfinite_obs_steps", "non-finite obs (steps)"),
-            ("nonfinite_reward_steps", "non-finite reward (steps)"),
-            ("sim_unstable", "sim_unstable truncations"),
-            ("out_of_space_episodes", "obs outside space (episodes)"),
-            ("clipped_steps", "steps with clipped action"), ("mean_ncon", "mean contacts"),
-            ("target_held_steps", "steps target in hand"), ("success_episodes", "successes")]
+    cols = [
+        ("episodes", "episodes"),
+        ("steps", "steps"),
+        ("crashes", "crashes"),
+        ("reset_failures", "reset failures"),
+        ("reset_refused", "reset refused (no start state)"),
+        ("nonfinite_episodes", "non-finite (episodes)"),
+        ("nonfinite_obs_steps", "non-finite obs (steps)"),
+        ("nonfinite_reward_steps", "non-finite reward (steps)"),
+        ("sim_unstable", "sim_unstable truncations"),
+        ("out_of_space_episodes", "obs outside space (episodes)"),
+        ("clipped_steps", "steps with clipped action"),
+        ("mean_ncon", "mean contacts"),
+        ("target_held_steps", "steps target in hand"),
+        ("success_episodes", "successes"),
+    ]
 
     def row(name, c):
         vals = []
@@ -657,45 +806,76 @@ def markdown(state: dict) -> str:
             lines.append(row(f"stage {s} {o}", state["by_pair"][key]))
     if cfg.get("pairs_without_start_state"):
         lines.append("")
-        lines.append("Pairs without a start state in the bank (not cycled): "
-                     + ", ".join(f"{s}/{o}" for s, o in cfg["pairs_without_start_state"]))
-    lines += ["", "Resident memory per worker (MB):", "",
-              ("| worker | after make | first after warm-up (episode) | last (episode) | growth | "
-               "within bound | env steps/s (in episodes) |"), "|---|---|---|---|---|---|---|"]
+        lines.append(
+            "Pairs without a start state in the bank (not cycled): "
+            + ", ".join(f"{s}/{o}" for s, o in cfg["pairs_without_start_state"])
+        )
+    lines += [
+        "",
+        "Resident memory per worker (MB):",
+        "",
+        (
+            "| worker | after make | first after warm-up (episode) | last (episode) | growth | "
+            "within bound | env steps/s (in episodes) |"
+        ),
+        "|---|---|---|---|---|---|---|",
+    ]
     for w, m in v["memory"].items():
         c = state["workers"].get(w, {})
-        warm = (f"{m['warm_mb']:.1f} ({m['warm_episodes']})" if m["warm_mb"] is not None else "-")
-        growth = (f"{m['growth_mb']:+.1f} MB ({100 * m['growth_frac']:+.1f} %)"
-                  if m["growth_mb"] is not None else "-")
-        lines.append(f"| {w} | {m['first_mb']:.1f} | {warm} | {m['last_mb']:.1f} "
-                     f"({m['last_episodes']}) | {growth} | "
-                     f"{'-' if m['ok'] is None else ('yes' if m['ok'] else 'NO')} | "
-                     f"{c.get('steps_per_s', '-')} |")
+        warm = f"{m['warm_mb']:.1f} ({m['warm_episodes']})" if m["warm_mb"] is not None else "-"
+        growth = (
+            f"{m['growth_mb']:+.1f} MB ({100 * m['growth_frac']:+.1f} %)"
+            if m["growth_mb"] is not None
+            else "-"
+        )
+        lines.append(
+            f"| {w} | {m['first_mb']:.1f} | {warm} | {m['last_mb']:.1f} "
+            f"({m['last_episodes']}) | {growth} | "
+            f"{'-' if m['ok'] is None else ('yes' if m['ok'] else 'NO')} | "
+            f"{c.get('steps_per_s', '-')} |"
+        )
     if state["tracebacks"]:
         lines += ["", "First tracebacks:", ""]
         for tb in state["tracebacks"]:
-            lines += [f"episode {tb['i']} ({tb['where']}, worker {tb['worker']}):", "```",
-                      tb["tb"].rstrip(), "```"]
+            lines += [
+                f"episode {tb['i']} ({tb['where']}, worker {tb['worker']}):",
+                "```",
+                tb["tb"].rstrip(),
+                "```",
+            ]
     return "\n".join(lines) + "\n"
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--episodes", type=int, default=None,
-                   help="number of episodes (default 10,000; with --resume: the saved run's, "
-                        "a larger number extends it)")
+    p = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        help="number of episodes (default 10,000; with --resume: the saved run's, "
+        "a larger number extends it)",
+    )
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     p.add_argument("--seed-base", type=int, default=2_000_000)
     p.add_argument("--out", type=Path, default=Path("runs/soak"))
-    p.add_argument("--resume", action="store_true",
-                   help="continue the run saved in --out (the episodes not yet done)")
-    p.add_argument("--overwrite", action="store_true",
-                   help="start afresh even if --out holds a run")
-    p.add_argument("--table", action="store_true",
-                   help="print the markdown tables of --out/summary.json and exit")
-    p.add_argument("--warmup", type=int, default=30,
-                   help="worker episodes before the baseline RSS reading")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run saved in --out (the episodes not yet done)",
+    )
+    p.add_argument(
+        "--overwrite", action="store_true", help="start afresh even if --out holds a run"
+    )
+    p.add_argument(
+        "--table",
+        action="store_true",
+        help="print the markdown tables of --out/summary.json and exit",
+    )
+    p.add_argument(
+        "--warmup", type=int, default=30, help="worker episodes before the baseline RSS reading"
+    )
     p.add_argument("--mem-every", type=int, default=500, help="RSS reading every N worker episodes")
     p.add_argument("--rss-max-mb", type=float, default=50.0)
     p.add_argument("--rss-max-frac", type=float, default=0.20)
@@ -720,13 +900,18 @@ def main(argv=None) -> int:
             return 2
         state = json.loads(summary.read_text())
         if state.get("version") != STATE_VERSION:
-            print(f"{summary}: version {state.get('version')}, expected {STATE_VERSION}",
-                  file=sys.stderr)
+            print(
+                f"{summary}: version {state.get('version')}, expected {STATE_VERSION}",
+                file=sys.stderr,
+            )
             return 2
         if args.episodes is not None and args.episodes != state["config"]["episodes"]:
             if args.episodes < state["config"]["episodes"]:
-                print(f"--resume: --episodes {args.episodes} is below the saved run's "
-                      f"{state['config']['episodes']}", file=sys.stderr)
+                print(
+                    f"--resume: --episodes {args.episodes} is below the saved run's "
+                    f"{state['config']['episodes']}",
+                    file=sys.stderr,
+                )
                 return 2
             print(f"--resume: extending the run to {args.episodes} episodes", flush=True)
             state["config"]["episodes"] = args.episodes
@@ -737,17 +922,22 @@ def main(argv=None) -> int:
         if args.episodes is None:
             args.episodes = 10_000
         if summary.exists() and not args.overwrite:
-            print(f"{summary} exists: pass --resume to continue it or --overwrite to start afresh",
-                  file=sys.stderr)
+            print(
+                f"{summary} exists: pass --resume to continue it or --overwrite to start afresh",
+                file=sys.stderr,
+            )
             return 2
         pairs, missing = valid_pairs()
         state = new_state(args, pairs, missing)
     out.mkdir(parents=True, exist_ok=True)
 
     cfg = state["config"]
-    print(f"soak: {cfg['episodes']} episodes ({cfg['episodes'] - state['totals']['episodes']} to "
-          f"go), {args.workers} workers, pairs {[f'{st}/{o}' for st, o in cfg['pairs']]}, "
-          f"kinds {list(KINDS)}, seeds from {cfg['seed_base']}, out {out}", flush=True)
+    print(
+        f"soak: {cfg['episodes']} episodes ({cfg['episodes'] - state['totals']['episodes']} to "
+        f"go), {args.workers} workers, pairs {[f'{st}/{o}' for st, o in cfg['pairs']]}, "
+        f"kinds {list(KINDS)}, seeds from {cfg['seed_base']}, out {out}",
+        flush=True,
+    )
     if cfg["pairs_without_start_state"]:
         print(f"no bank start state for {cfg['pairs_without_start_state']}: not cycled", flush=True)
     soak = Soak(args, state, out)
@@ -759,8 +949,11 @@ def main(argv=None) -> int:
         print("FAIL: " + "; ".join(v["reasons"]), flush=True)
         return 1
     if not state["complete"]:
-        print(f"stopped at {state['totals']['episodes']} of {cfg['episodes']} episodes; resume: "
-              f"python benchmarks/soak.py --resume --out {out}", flush=True)
+        print(
+            f"stopped at {state['totals']['episodes']} of {cfg['episodes']} episodes; resume: "
+            f"python benchmarks/soak.py --resume --out {out}",
+            flush=True,
+        )
         return 2
     print("PASS", flush=True)
     return 0

@@ -75,9 +75,16 @@ from typing import Any
 
 import numpy as np
 
-from modex_policies.core.evaluate import (EvalConfig, EvalRunner, TrialSpec, checkpoint_sensor,
-                                          sensor_kwargs, trial_specs, with_policy_sensor,
-                                          wilson_interval)
+from modex_policies.core.evaluate import (
+    EvalConfig,
+    EvalRunner,
+    TrialSpec,
+    checkpoint_sensor,
+    sensor_kwargs,
+    trial_specs,
+    wilson_interval,
+    with_policy_sensor,
+)
 from seqgrasp_env.data.manifest import sha256_file
 from seqgrasp_env.opposition import os_names
 
@@ -95,16 +102,23 @@ PAPER_TABLE1: dict[str, dict[int, tuple[float, float | None]]] = {
 }
 #: The paper's Average row (tab:sim_sr_pen) with its own std; Table 2 (tab:ablation) has none.
 PAPER_TABLE1_AVERAGE: dict[str, tuple[float, float | None]] = {
-    "bc-rnn": (30.56, 0.20), "ppo": (0.0, 0.0), "seqdiffuser": (0.56, None),
-    "modex-bc": (49.72, 0.71), "modex": (56.53, 1.37)}
+    "bc-rnn": (30.56, 0.20),
+    "ppo": (0.0, 0.0),
+    "seqdiffuser": (0.56, None),
+    "modex-bc": (49.72, 0.71),
+    "modex": (56.53, 1.37),
+}
 #: The paper's column order, then the ceiling.
 DEFAULT_METHODS = ("bc-rnn", "ppo", "seqdiffuser", "modex-bc", "modex", "expert")
 #: Checkpoints shipped in ``checkpoints/`` (a missing file makes its row "not available").
-SHIPPED = {"modex-bc": "checkpoints/modex_bc_cpu.safetensors",
-           "modex": "checkpoints/modex_cpu.safetensors",
-           "bc-rnn": "checkpoints/bc_rnn_cpu.safetensors",
-           "ppo": "checkpoints/ppo_cpu.safetensors",
-           "seqdiffuser": "checkpoints/seqdiffuser_cpu.safetensors"}
+SHIPPED = {
+    "modex-bc": "checkpoints/modex_bc_cpu.safetensors",
+    "modex": "checkpoints/modex_cpu.safetensors",
+    "bc-rnn": "checkpoints/bc_rnn_cpu.safetensors",
+    "ppo": "checkpoints/ppo_cpu.safetensors",
+    "seqdiffuser": "checkpoints/seqdiffuser_cpu.safetensors",
+}
+
 
 @dataclass(frozen=True)
 class Variant:
@@ -132,21 +146,48 @@ class Variant:
 #: (``ABLATION=... sh scripts/train_bc.sh``).
 _BOTH_INPUTS = (("use_history", True), ("use_os_conditioning", True))
 TABLE2: tuple[Variant, ...] = (
-    Variant("modex-bc", "MoDex-BC", "modex-bc", SHIPPED["modex-bc"],
-            (("method", "modex-bc"), *_BOTH_INPUTS)),
-    Variant("modex-bc-no-history", "w/o grasp history", "modex-bc",
-            "checkpoints/modex_bc_no_history_cpu.safetensors",
-            (("method", "modex-bc"), ("use_history", False), ("use_os_conditioning", True))),
-    Variant("modex-bc-no-os", "w/o OS conditioning (ours)", "modex-bc",
-            "checkpoints/modex_bc_no_os_conditioning_cpu.safetensors",
-            (("method", "modex-bc"), ("use_history", True), ("use_os_conditioning", False))),
-    Variant("modex", "MoDex (full)", "modex", SHIPPED["modex"],
-            (("method", "modex"), *_BOTH_INPUTS, ("reward_without", ""))),
-    Variant("modex-no-grasp", "DPPO w/o r_grasp", "modex", "checkpoints/modex_no_grasp_cpu.safetensors",
-            (("method", "modex"), *_BOTH_INPUTS, ("reward_without", "grasp"))),
-    Variant("modex-no-maintain", "DPPO w/o r_maintain", "modex",
-            "checkpoints/modex_no_maintain_cpu.safetensors",
-            (("method", "modex"), *_BOTH_INPUTS, ("reward_without", "maintain"))),
+    Variant(
+        "modex-bc",
+        "MoDex-BC",
+        "modex-bc",
+        SHIPPED["modex-bc"],
+        (("method", "modex-bc"), *_BOTH_INPUTS),
+    ),
+    Variant(
+        "modex-bc-no-history",
+        "w/o grasp history",
+        "modex-bc",
+        "checkpoints/modex_bc_no_history_cpu.safetensors",
+        (("method", "modex-bc"), ("use_history", False), ("use_os_conditioning", True)),
+    ),
+    Variant(
+        "modex-bc-no-os",
+        "w/o OS conditioning (ours)",
+        "modex-bc",
+        "checkpoints/modex_bc_no_os_conditioning_cpu.safetensors",
+        (("method", "modex-bc"), ("use_history", True), ("use_os_conditioning", False)),
+    ),
+    Variant(
+        "modex",
+        "MoDex (full)",
+        "modex",
+        SHIPPED["modex"],
+        (("method", "modex"), *_BOTH_INPUTS, ("reward_without", "")),
+    ),
+    Variant(
+        "modex-no-grasp",
+        "DPPO w/o r_grasp",
+        "modex",
+        "checkpoints/modex_no_grasp_cpu.safetensors",
+        (("method", "modex"), *_BOTH_INPUTS, ("reward_without", "grasp")),
+    ),
+    Variant(
+        "modex-no-maintain",
+        "DPPO w/o r_maintain",
+        "modex",
+        "checkpoints/modex_no_maintain_cpu.safetensors",
+        (("method", "modex"), *_BOTH_INPUTS, ("reward_without", "maintain")),
+    ),
 )
 PAPER_TABLE2: dict[str, dict[int, tuple[float, float | None]]] = {
     "modex-bc": PAPER_TABLE1["modex-bc"],
@@ -183,8 +224,9 @@ PROFILES = {
     "quick": Profile(trials_per_os=2, seeds=(0,), protocols=("feasible",), sequences=0),
     # The paper's protocol: 20 trials per OS per stage per evaluation seed, 3 seeds; and 20
     # full sequences per seed (each feasible sequence twice), beyond the paper.
-    "paper": Profile(trials_per_os=20, seeds=(0, 1, 2), protocols=("feasible", "all"),
-                     sequences=20, strict=True),
+    "paper": Profile(
+        trials_per_os=20, seeds=(0, 1, 2), protocols=("feasible", "all"), sequences=20, strict=True
+    ),
 }
 
 
@@ -212,10 +254,15 @@ def package_commit() -> str:
     cache key uses :func:`row_code_digest`, so a commit that touches only docs, tests or the
     table layout keeps every cached row."""
     try:
-        head = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True,
-                              text=True, check=True).stdout.strip()
-        diff = subprocess.run(["git", "-C", str(REPO), "diff", "HEAD"], capture_output=True,
-                              check=True).stdout
+        head = subprocess.run(
+            ["git", "-C", str(REPO), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        diff = subprocess.run(
+            ["git", "-C", str(REPO), "diff", "HEAD"], capture_output=True, check=True
+        ).stdout
         return head + (f"+dirty-{hashlib.sha256(diff).hexdigest()[:12]}" if diff else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
@@ -224,24 +271,39 @@ def package_commit() -> str:
 #: The code a cached row depends on: the env, the expert, every policy and baseline, the trial
 #: runner (modex_policies.core) and the sequence / selection runners. The rest of benchmarks/
 #: (this file's tables and plots), tests/ and docs/ format or check rows and never change one.
-ROW_CODE = ("seqgrasp_env", "modex_policies", "baselines", "benchmarks/full_sequence.py",
-            "benchmarks/selection.py")
+ROW_CODE = (
+    "seqgrasp_env",
+    "modex_policies",
+    "baselines",
+    "benchmarks/full_sequence.py",
+    "benchmarks/selection.py",
+)
 #: Files under ROW_CODE that only train, fine-tune, fit or plot: no row-code file imports them
 #: and no registered method's class lives in one (tests/test_tables.py reads every import of the
 #: row code statically, lazy ones included), so an edit to a trainer keeps every cached row. The env and its data code stay in: the env's defaults are the rows'.
 TRAINING_ONLY = (
-    "modex_policies/train.py", "modex_policies/finetune.py",
-    "modex_policies/core/training.py", "modex_policies/core/ema.py", "modex_policies/core/csvlog.py",
-    "modex_policies/modex/train.py", "modex_policies/modex/finetune.py",
-    "modex_policies/modex/dppo.py", "modex_policies/modex/curves.py",
-    "modex_policies/modex/paired.py", "modex_policies/selection/fit.py",
-    "baselines/bc_rnn/train.py", "baselines/ppo/train.py", "baselines/ppo/sweep.py",
-    "baselines/ppo/env.py", "baselines/seqdiffuser/train.py",
+    "modex_policies/train.py",
+    "modex_policies/finetune.py",
+    "modex_policies/core/training.py",
+    "modex_policies/core/ema.py",
+    "modex_policies/core/csvlog.py",
+    "modex_policies/modex/train.py",
+    "modex_policies/modex/finetune.py",
+    "modex_policies/modex/dppo.py",
+    "modex_policies/modex/curves.py",
+    "modex_policies/modex/paired.py",
+    "modex_policies/selection/fit.py",
+    "baselines/bc_rnn/train.py",
+    "baselines/ppo/train.py",
+    "baselines/ppo/sweep.py",
+    "baselines/ppo/env.py",
+    "baselines/seqdiffuser/train.py",
 )
 
 
-def row_code_digest(root: Path = REPO, parts: tuple[str, ...] = ROW_CODE,
-                    exclude: tuple[str, ...] = TRAINING_ONLY) -> str:
+def row_code_digest(
+    root: Path = REPO, parts: tuple[str, ...] = ROW_CODE, exclude: tuple[str, ...] = TRAINING_ONLY
+) -> str:
     """sha256 of the path and bytes of every file under ``parts`` but ``exclude`` (paths from
     ``root``; byte-code caches excluded too), read from the working tree, so uncommitted edits
     count and it works outside git too."""
@@ -251,9 +313,17 @@ def row_code_digest(root: Path = REPO, parts: tuple[str, ...] = ROW_CODE,
         base = root / part
         if not base.exists():
             raise FileNotFoundError(f"row code {base} missing: cannot key the cache")
-        files = [base] if base.is_file() else sorted(
-            f for f in base.rglob("*") if f.is_file() and "__pycache__" not in f.parts
-            and f.suffix not in (".pyc", ".pyo", ".so"))
+        files = (
+            [base]
+            if base.is_file()
+            else sorted(
+                f
+                for f in base.rglob("*")
+                if f.is_file()
+                and "__pycache__" not in f.parts
+                and f.suffix not in (".pyc", ".pyo", ".so")
+            )
+        )
         for f in (f for f in files if f not in skip):
             h.update(str(f.relative_to(root)).encode() + b"\0")
             h.update(hashlib.sha256(f.read_bytes()).digest())
@@ -264,22 +334,30 @@ def package_context() -> dict[str, Any]:
     """What every cached row depends on: the cache format, the manifest (env defaults, data,
     banks), the package version, the digest of the code that produces rows and the software
     stack (a row computed with another MuJoCo, NumPy, torch or CPU may differ trial by trial)."""
+    import seqgrasp_env
     from seqgrasp_env.data.manifest import manifest_id, software_stack
 
-    import seqgrasp_env
-
-    return {"cache_format": CACHE_FORMAT, "manifest": manifest_id(),
-            "seqgrasp_version": seqgrasp_env.__version__, "row_code": row_code_digest(),
-            "software": software_stack()}
+    return {
+        "cache_format": CACHE_FORMAT,
+        "manifest": manifest_id(),
+        "seqgrasp_version": seqgrasp_env.__version__,
+        "row_code": row_code_digest(),
+        "software": software_stack(),
+    }
 
 
 def run_context(cfg: EvalConfig) -> dict[str, Any]:
     """Everything a cached stage-trial row depends on besides the method and its trial spec."""
     from modex_policies.core.evaluate import provenance
 
-    return {**package_context(), "bank_sha256": provenance(cfg)["bank_sha256"],
-            "protocol": cfg.protocol, "env_id": cfg.env_id, "horizon": cfg.horizon,
-            "env_kwargs": {k: str(v) for k, v in cfg.env_kwargs.items()}}
+    return {
+        **package_context(),
+        "bank_sha256": provenance(cfg)["bank_sha256"],
+        "protocol": cfg.protocol,
+        "env_id": cfg.env_id,
+        "horizon": cfg.horizon,
+        "env_kwargs": {k: str(v) for k, v in cfg.env_kwargs.items()},
+    }
 
 
 def cache_key(method: str, checkpoint_sha: str, context: dict[str, Any]) -> str:
@@ -360,9 +438,19 @@ def shown_path(path: Path) -> str:
         return str(path)
 
 
-def cached_evaluation(method: str, checkpoint: Path | None, what: str, context: dict[str, Any],
-                      specs: list, key, run, cache_dir: Path, log=print, name: str = "",
-                      title: str = "") -> MethodResult:
+def cached_evaluation(
+    method: str,
+    checkpoint: Path | None,
+    what: str,
+    context: dict[str, Any],
+    specs: list,
+    key,
+    run,
+    cache_dir: Path,
+    log=print,
+    name: str = "",
+    title: str = "",
+) -> MethodResult:
     """One method's rows for ``specs``, from its cache file where present, running the rest
     with ``run(factory, todo, on_row)``; ``key(spec or row)`` matches rows to specs and
     ``context`` (with the checkpoint's sha256) names the cache file. A missing checkpoint makes
@@ -372,7 +460,10 @@ def cached_evaluation(method: str, checkpoint: Path | None, what: str, context: 
     title = title or get_method(method).title
     result = MethodResult(method, title, None if checkpoint is None else str(checkpoint), name=name)
     if checkpoint is not None and not checkpoint.exists():
-        result.status, result.error = "not available", f"checkpoint {shown_path(checkpoint)} missing"
+        result.status, result.error = (
+            "not available",
+            f"checkpoint {shown_path(checkpoint)} missing",
+        )
         return result
     try:
         _, factory = policy_factory(method, checkpoint)
@@ -381,8 +472,10 @@ def cached_evaluation(method: str, checkpoint: Path | None, what: str, context: 
         path = cache_dir / f"{method}-{tag}{cache_key(method, ckpt_sha, context)}.jsonl"
         cached = read_cache(path, key)
         todo = [sp for sp in specs if key(sp) not in cached]
-        log(f"{title} ({what}): {len(specs) - len(todo)} of {len(specs)} trials cached, "
-            f"{len(todo)} to run")
+        log(
+            f"{title} ({what}): {len(specs) - len(todo)} of {len(specs)} trials cached, "
+            f"{len(todo)} to run"
+        )
         if todo:
             writer = CacheWriter(path)
             t0 = time.perf_counter()
@@ -400,8 +493,15 @@ def cached_evaluation(method: str, checkpoint: Path | None, what: str, context: 
     return result
 
 
-def evaluate_method(method: str, checkpoint: Path | None, cfg: EvalConfig, cache_dir: Path,
-                    log=print, name: str = "", title: str = "") -> MethodResult:
+def evaluate_method(
+    method: str,
+    checkpoint: Path | None,
+    cfg: EvalConfig,
+    cache_dir: Path,
+    log=print,
+    name: str = "",
+    title: str = "",
+) -> MethodResult:
     """Every trial of ``cfg`` for one method, from the cache where present (``name`` and
     ``title`` label a Table 2 variant; by default the method's). The envs render clouds with
     the checkpoint's own cameras (part of the cache key through ``env_kwargs``)."""
@@ -410,12 +510,31 @@ def evaluate_method(method: str, checkpoint: Path | None, cfg: EvalConfig, cache
     def run(factory, todo, on_row):
         EvalRunner(cfg).run_specs(factory, todo, on_trial=on_row, desc=f"{method} {cfg.protocol}")
 
-    return cached_evaluation(method, checkpoint, cfg.protocol, run_context(cfg), trial_specs(cfg),
-                             spec_id, run, cache_dir, log, name, title)
+    return cached_evaluation(
+        method,
+        checkpoint,
+        cfg.protocol,
+        run_context(cfg),
+        trial_specs(cfg),
+        spec_id,
+        run,
+        cache_dir,
+        log,
+        name,
+        title,
+    )
 
 
-def evaluate_sequences(method: str, checkpoint: Path | None, seeds, per_seed: int, workers: int,
-                       cache_dir: Path, log=print, scene: str = "sequential") -> MethodResult:
+def evaluate_sequences(
+    method: str,
+    checkpoint: Path | None,
+    seeds,
+    per_seed: int,
+    workers: int,
+    cache_dir: Path,
+    log=print,
+    scene: str = "sequential",
+) -> MethodResult:
     """The method's full-sequence trials (SeqGrasp-Sequence-v0 in ``scene`` mode), cached like
     Table 1's. In clutter mode only :data:`CLUTTER_METHODS` run (the others read a cloud that
     never held other objects in training): the rest are marked as not evaluated."""
@@ -424,46 +543,78 @@ def evaluate_sequences(method: str, checkpoint: Path | None, seeds, per_seed: in
     from seqgrasp_env.sequence import DEFAULT_HOLD_STEPS
 
     if scene == "clutter" and method not in CLUTTER_METHODS:
-        return MethodResult(method, get_method(method).title,
-                            None if checkpoint is None else str(checkpoint),
-                            status="not evaluated",
-                            error="trained on clouds of the target and held objects only; "
-                                  "evaluated in sequential-spawn mode")
-    env_kwargs = {**({} if scene == "sequential" else {"scene": scene}),
-                  **sensor_kwargs(checkpoint_sensor(checkpoint))}  # the policy's own cameras
-    context = {**package_context(), "kind": "seq" if scene == "sequential" else f"seq-{scene}",
-               "env_id": "SeqGrasp-Sequence-v0", "hold_steps": DEFAULT_HOLD_STEPS,
-               "env_kwargs": {k: str(v) for k, v in env_kwargs.items()}}
+        return MethodResult(
+            method,
+            get_method(method).title,
+            None if checkpoint is None else str(checkpoint),
+            status="not evaluated",
+            error="trained on clouds of the target and held objects only; "
+            "evaluated in sequential-spawn mode",
+        )
+    env_kwargs = {
+        **({} if scene == "sequential" else {"scene": scene}),
+        **sensor_kwargs(checkpoint_sensor(checkpoint)),
+    }  # the policy's own cameras
+    context = {
+        **package_context(),
+        "kind": "seq" if scene == "sequential" else f"seq-{scene}",
+        "env_id": "SeqGrasp-Sequence-v0",
+        "hold_steps": DEFAULT_HOLD_STEPS,
+        "env_kwargs": {k: str(v) for k, v in env_kwargs.items()},
+    }
 
     def run(factory, todo, on_row):
         run_sequence_trials(factory, todo, workers, on_row, env_kwargs=env_kwargs)
 
     what = "full sequence" if scene == "sequential" else f"full sequence ({scene})"
-    return cached_evaluation(method, checkpoint, what, context,
-                             sequence_specs(seeds, per_seed), sequence_spec_id, run, cache_dir, log)
+    return cached_evaluation(
+        method,
+        checkpoint,
+        what,
+        context,
+        sequence_specs(seeds, per_seed),
+        sequence_spec_id,
+        run,
+        cache_dir,
+        log,
+    )
 
 
-ROBUST_CAPTION = ("Robustness, protocol `{protocol}`: success % on SeqGrasp-Robust-v0 (2 mm depth "
-                  "noise, 10 % dropout, 2 cm / 2 deg camera error, +-30 % mass and friction, one "
-                  "step of action latency; the same trials) vs nominal")
-UNSEEN_CAPTION = ("Unseen objects, protocol `{protocol}`: success % with the target drawn from the "
-                  "held-out set (seqgrasp_env.unseen: capsule, ellipsoid, cone, hexagonal and "
-                  "triangular prisms; the same trial specs and start states) vs the training "
-                  "objects on the same model (with the meshes, so the same collider)")
+ROBUST_CAPTION = (
+    "Robustness, protocol `{protocol}`: success % on SeqGrasp-Robust-v0 (2 mm depth "
+    "noise, 10 % dropout, 2 cm / 2 deg camera error, +-30 % mass and friction, one "
+    "step of action latency; the same trials) vs nominal"
+)
+UNSEEN_CAPTION = (
+    "Unseen objects, protocol `{protocol}`: success % with the target drawn from the "
+    "held-out set (seqgrasp_env.unseen: capsule, ellipsoid, cone, hexagonal and "
+    "triangular prisms; the same trial specs and start states) vs the training "
+    "objects on the same model (with the meshes, so the same collider)"
+)
 
 
-def write_robustness(out: Path, protocol: str, nominal: list[MethodResult],
-                     robust: list[MethodResult], stages, seeds, kind: str = "robustness",
-                     caption: str = ROBUST_CAPTION) -> None:
+def write_robustness(
+    out: Path,
+    protocol: str,
+    nominal: list[MethodResult],
+    robust: list[MethodResult],
+    stages,
+    seeds,
+    kind: str = "robustness",
+    caption: str = ROBUST_CAPTION,
+) -> None:
     """``OUT/<kind>_<protocol>.{md,csv}``: each method's success under a variant env (the
     robustness profile, the unseen objects; same trial specs) beside its nominal Table 1
     success, and the drop in points."""
     keys = list(stages) + [None]
     label = lambda k: "Average" if k is None else f"Stage {k}"  # noqa: E731
     by_name = {r.name: r for r in nominal}
-    lines = [caption.format(protocol=protocol) + f"; drop in points (mean over {len(seeds)} "
-             "seed(s)).", "",
-             "| | " + " | ".join(r.title for r in robust) + " |", "|---|" + "---|" * len(robust)]
+    lines = [
+        caption.format(protocol=protocol) + f"; drop in points (mean over {len(seeds)} seed(s)).",
+        "",
+        "| | " + " | ".join(r.title for r in robust) + " |",
+        "|---|" + "---|" * len(robust),
+    ]
     rows_csv = []
     for k in keys:
         cells = []
@@ -475,32 +626,42 @@ def write_robustness(out: Path, protocol: str, nominal: list[MethodResult],
             rs, ns = stage_stats(r.rows, k, seeds), stage_stats(n.rows, k, seeds)
             drop = ns["mean"] - rs["mean"]
             cells.append(f"{rs['mean']:.1f} (nominal {ns['mean']:.1f}, drop {drop:+.1f})")
-            rows_csv.append([label(k), r.name, f"{ns['mean']:.4f}", f"{rs['mean']:.4f}",
-                             f"{drop:.4f}", rs["n"]])
+            rows_csv.append(
+                [label(k), r.name, f"{ns['mean']:.4f}", f"{rs['mean']:.4f}", f"{drop:.4f}", rs["n"]]
+            )
         lines.append(f"| {label(k)} | " + " | ".join(cells) + " |")
     notes = [f"- {r.title}: {r.status}: {r.error}" for r in robust if r.status != "ok"]
-    (out / f"{kind}_{protocol}.md").write_text("\n".join(lines + ([""] + notes if notes else [])) + "\n")
+    (out / f"{kind}_{protocol}.md").write_text(
+        "\n".join(lines + ([""] + notes if notes else [])) + "\n"
+    )
     with open(out / f"{kind}_{protocol}.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["row", "method", "nominal_pct", f"{kind}_pct", "drop_points", "n"])
         w.writerows(rows_csv)
 
 
-def write_full_sequence(out: Path, results: list[MethodResult], seeds,
-                        scene: str = "sequential") -> None:
+def write_full_sequence(
+    out: Path, results: list[MethodResult], seeds, scene: str = "sequential"
+) -> None:
     """``OUT/full_sequence.{md,csv}`` (``full_sequence_clutter.*`` for the clutter scene): % of
     sequences with >= 1, 2, 3 objects grasped."""
     from benchmarks.full_sequence import held_stats
 
     ok = [r for r in results if r.status == "ok"]
     stem = "full_sequence" if scene == "sequential" else f"full_sequence_{scene}"
-    mode = ("" if scene == "sequential" else
-            ", clutter scene: all three objects on the table from the start")
-    lines = [f"Full sequence (SeqGrasp-Sequence-v0{mode}, stages 1 -> 2 -> 3 in one episode, the ten "
-             "feasible sequences in turn): % of episodes ending with at least k objects grasped "
-             f"and handed over (mean ± std over {len(seeds)} seed(s); Wilson 95 % pooled).", "",
-             "| | " + " | ".join(r.title for r in results) + " |",
-             "|---|" + "---|" * len(results)]
+    mode = (
+        ""
+        if scene == "sequential"
+        else ", clutter scene: all three objects on the table from the start"
+    )
+    lines = [
+        f"Full sequence (SeqGrasp-Sequence-v0{mode}, stages 1 -> 2 -> 3 in one episode, the ten "
+        "feasible sequences in turn): % of episodes ending with at least k objects grasped "
+        f"and handed over (mean ± std over {len(seeds)} seed(s); Wilson 95 % pooled).",
+        "",
+        "| | " + " | ".join(r.title for r in results) + " |",
+        "|---|" + "---|" * len(results),
+    ]
     for k in (1, 2, 3):
         cells = []
         for r in results:
@@ -508,29 +669,57 @@ def write_full_sequence(out: Path, results: list[MethodResult], seeds,
                 cells.append(r.status)
                 continue
             st = held_stats(r.rows, seeds, k)
-            cells.append(f"{st['mean']:.1f} ± {st['std']:.1f} [{st['wilson_lo']:.0f}-"
-                         f"{st['wilson_hi']:.0f}]")
+            cells.append(
+                f"{st['mean']:.1f} ± {st['std']:.1f} [{st['wilson_lo']:.0f}-{st['wilson_hi']:.0f}]"
+            )
         lines.append(f"| >= {k} held | " + " | ".join(cells) + " |")
     if ok:
-        lines.append("| episodes | " + " | ".join(str(len(r.rows)) if r.status == "ok" else ""
-                                                  for r in results) + " |")
+        lines.append(
+            "| episodes | "
+            + " | ".join(str(len(r.rows)) if r.status == "ok" else "" for r in results)
+            + " |"
+        )
     notes = [f"- {r.title}: {r.status}: {r.error}" for r in results if r.status != "ok"]
     from benchmarks.full_sequence import sequence_spec_id
 
     listed = [(r, x) for r in results if r.status in ("ok", "refused") for x in invalid_rows(r)]
-    notes += [f"- {r.title}: sequence {sequence_spec_id(x)} could not run (counted as 0 held): "
-              f"{x.get('error', '')}" for r, x in listed]
+    notes += [
+        f"- {r.title}: sequence {sequence_spec_id(x)} could not run (counted as 0 held): "
+        f"{x.get('error', '')}"
+        for r, x in listed
+    ]
     (out / f"{stem}.md").write_text("\n".join(lines + ([""] + notes if notes else [])) + "\n")
     with open(out / f"{stem}.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["method", "status", "k_held", "mean_pct", "std_pct", "wilson_lo_pct",
-                    "wilson_hi_pct", "n"])
+        w.writerow(
+            [
+                "method",
+                "status",
+                "k_held",
+                "mean_pct",
+                "std_pct",
+                "wilson_lo_pct",
+                "wilson_hi_pct",
+                "n",
+            ]
+        )
         for r in results:
             for k in (1, 2, 3):
                 st = held_stats(r.rows, seeds, k) if r.status == "ok" else None
-                w.writerow([r.method, r.status, k] + ([f"{st['mean']:.4f}", f"{st['std']:.4f}",
-                            f"{st['wilson_lo']:.4f}", f"{st['wilson_hi']:.4f}", st["n"]]
-                           if st else ["", "", "", "", ""]))
+                w.writerow(
+                    [r.method, r.status, k]
+                    + (
+                        [
+                            f"{st['mean']:.4f}",
+                            f"{st['std']:.4f}",
+                            f"{st['wilson_lo']:.4f}",
+                            f"{st['wilson_hi']:.4f}",
+                            st["n"],
+                        ]
+                        if st
+                        else ["", "", "", "", ""]
+                    )
+                )
 
 
 # ---------------------------------------------------------------------------- aggregation
@@ -543,18 +732,33 @@ def stage_stats(rows: list[dict[str, Any]], stage: int | None, seeds) -> dict[st
         srows = [r for r in sel if r["seed"] == seed]
         if stage is None:  # the paper's "Average": mean of the per-stage rates
             stages = sorted({r["stage"] for r in srows})
-            per_seed.append(np.mean([np.mean([r["success"] for r in srows if r["stage"] == s])
-                                     for s in stages]) if stages else np.nan)
+            per_seed.append(
+                np.mean([np.mean([r["success"] for r in srows if r["stage"] == s]) for s in stages])
+                if stages
+                else np.nan
+            )
         else:
             per_seed.append(np.mean([r["success"] for r in srows]) if srows else np.nan)
     lo, hi = wilson_interval(int(sum(bool(r["success"]) for r in sel)), len(sel))
-    return {"mean": 100 * float(np.mean(per_seed)), "std": 100 * float(np.std(per_seed)),
-            "wilson_lo": 100 * lo, "wilson_hi": 100 * hi, "n": len(sel)}
+    return {
+        "mean": 100 * float(np.mean(per_seed)),
+        "std": 100 * float(np.std(per_seed)),
+        "wilson_lo": 100 * lo,
+        "wilson_hi": 100 * hi,
+        "n": len(sel),
+    }
 
 
-FAILURE_KINDS = ("could not run", "no feasible grasp", "planner failure", "held object dropped",
-                 "hand-table collision", "wrong fingers", "target not lifted",
-                 "timeout (lifted, not 10 cm / not held)")
+FAILURE_KINDS = (
+    "could not run",
+    "no feasible grasp",
+    "planner failure",
+    "held object dropped",
+    "hand-table collision",
+    "wrong fingers",
+    "target not lifted",
+    "timeout (lifted, not 10 cm / not held)",
+)
 
 
 def failure_kind(row: dict[str, Any]) -> str | None:
@@ -620,8 +824,10 @@ def table1(results: list[MethodResult], stages, seeds) -> dict[str, Any]:
     """Rows ``stage -> method -> stats`` plus, per row, the set of best methods on the policy
     observation (every column tied at the best mean; none when the best is 0 %)."""
     keys = list(stages) + [None]
-    stats = {k: {r.name: stage_stats(r.rows, k, seeds) for r in results if r.status == "ok"}
-             for k in keys}
+    stats = {
+        k: {r.name: stage_stats(r.rows, k, seeds) for r in results if r.status == "ok"}
+        for k in keys
+    }
     privileged = {r.name for r in results if r.method in PRIVILEGED | PRIVILEGED_INPUTS}
     best = {}
     for k in keys:
@@ -646,8 +852,15 @@ def result_cameras(r: MethodResult) -> tuple[str, ...]:
     return checkpoint_sensor(r.checkpoint) or ()
 
 
-def write_table1(out: Path, protocol: str, results: list[MethodResult], stages, seeds,
-                 table: str = "table1", paper: dict | None = None) -> None:
+def write_table1(
+    out: Path,
+    protocol: str,
+    results: list[MethodResult],
+    stages,
+    seeds,
+    table: str = "table1",
+    paper: dict | None = None,
+) -> None:
     """``OUT/<table>_<protocol>.{md,csv,tex}``: one column per result (Table 1: methods;
     Table 2: variants), one row per stage and the average."""
     paper = PAPER_TABLE1 if paper is None else paper
@@ -657,11 +870,15 @@ def write_table1(out: Path, protocol: str, results: list[MethodResult], stages, 
     what = "Table 1" if table == "table1" else "Table 2 (ablations)"
     # Markdown: ours (paper) per cell; failed / unavailable columns say so.
     head = "| | " + " | ".join(r.title for r in cols) + " |"
-    lines = [f"{what}, protocol `{protocol}`: success % (mean ± population std over "
-             f"{len(seeds)} evaluation seed(s), as the paper); "
-             "paper's number in brackets; best method on the policy observation in bold (the "
-             "expert reads the simulator, SeqDiffuser the full object clouds).", "", head,
-             "|---|" + "---|" * len(cols)]
+    lines = [
+        f"{what}, protocol `{protocol}`: success % (mean ± population std over "
+        f"{len(seeds)} evaluation seed(s), as the paper); "
+        "paper's number in brackets; best method on the policy observation in bold (the "
+        "expert reads the simulator, SeqDiffuser the full object clouds).",
+        "",
+        head,
+        "|---|" + "---|" * len(cols),
+    ]
     for k in t["keys"]:
         cells = []
         for r in cols:
@@ -675,27 +892,48 @@ def write_table1(out: Path, protocol: str, results: list[MethodResult], stages, 
             ref = _paper(r.name, k, stages, paper)
             cells.append(text + (f" ({ref})" if ref else ""))
         lines.append(f"| {label(k)} | " + " | ".join(cells) + " |")
-    lines += ["", "Wilson 95 % intervals (pooled trials):", "",
-              "| | " + " | ".join(r.title for r in cols if r.status == "ok") + " |",
-              "|---|" + "---|" * sum(r.status == "ok" for r in cols)]
+    lines += [
+        "",
+        "Wilson 95 % intervals (pooled trials):",
+        "",
+        "| | " + " | ".join(r.title for r in cols if r.status == "ok") + " |",
+        "|---|" + "---|" * sum(r.status == "ok" for r in cols),
+    ]
     for k in t["keys"]:
-        lines.append(f"| {label(k)} | " + " | ".join(
-            f"{t['stats'][k][r.name]['wilson_lo']:.1f}-{t['stats'][k][r.name]['wilson_hi']:.1f}"
-            for r in cols if r.status == "ok") + " |")
-    lines += ["", "OS respected % (the final grasp touches the target with every part of the "
-              "commanded OS and no other finger; pooled trials, one that could not run counts "
-              "as not respected):", "",
-              "| | " + " | ".join(r.title for r in cols if r.status == "ok") + " |",
-              "|---|" + "---|" * sum(r.status == "ok" for r in cols)]
+        lines.append(
+            f"| {label(k)} | "
+            + " | ".join(
+                f"{t['stats'][k][r.name]['wilson_lo']:.1f}-{t['stats'][k][r.name]['wilson_hi']:.1f}"
+                for r in cols
+                if r.status == "ok"
+            )
+            + " |"
+        )
+    lines += [
+        "",
+        "OS respected % (the final grasp touches the target with every part of the "
+        "commanded OS and no other finger; pooled trials, one that could not run counts "
+        "as not respected):",
+        "",
+        "| | " + " | ".join(r.title for r in cols if r.status == "ok") + " |",
+        "|---|" + "---|" * sum(r.status == "ok" for r in cols),
+    ]
     for k in t["keys"]:
-        lines.append(f"| {label(k)} | " + " | ".join(
-            f"{os_respected_pct(r.rows, k):.1f}" for r in cols if r.status == "ok") + " |")
+        lines.append(
+            f"| {label(k)} | "
+            + " | ".join(f"{os_respected_pct(r.rows, k):.1f}" for r in cols if r.status == "ok")
+            + " |"
+        )
     cams = {r.name: result_cameras(r) for r in cols if r.status == "ok"}
     sensors = [f"{r.title}: {' + '.join(cams[r.name])}" for r in cols if cams.get(r.name)]
     if sensors:
-        lines += ["", "Point-cloud cameras each policy was trained and is evaluated with (a "
-                  "checkpoint from before issue #9's second camera has `depth_front` only): "
-                  + "; ".join(sensors) + "."]
+        lines += [
+            "",
+            "Point-cloud cameras each policy was trained and is evaluated with (a "
+            "checkpoint from before issue #9's second camera has `depth_front` only): "
+            + "; ".join(sensors)
+            + ".",
+        ]
     lines += training_manifest_lines(cols)
     lines += action_steps_lines(cols)
     notes = [f"- {r.title}: {r.status}: {r.error}" for r in cols if r.status != "ok"]
@@ -705,20 +943,48 @@ def write_table1(out: Path, protocol: str, results: list[MethodResult], stages, 
 
     with open(out / f"{table}_{protocol}.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["row", "name", "method", "status", "mean_pct", "std_pct", "wilson_lo_pct",
-                    "wilson_hi_pct", "n", "os_respected_pct", "paper", "best_learned"])
+        w.writerow(
+            [
+                "row",
+                "name",
+                "method",
+                "status",
+                "mean_pct",
+                "std_pct",
+                "wilson_lo_pct",
+                "wilson_hi_pct",
+                "n",
+                "os_respected_pct",
+                "paper",
+                "best_learned",
+            ]
+        )
         for k in t["keys"]:
             for r in cols:
                 st = t["stats"][k].get(r.name)
-                w.writerow([label(k), r.name, r.method, r.status] +
-                           ([f"{st['mean']:.4f}", f"{st['std']:.4f}", f"{st['wilson_lo']:.4f}",
-                             f"{st['wilson_hi']:.4f}", st["n"], f"{os_respected_pct(r.rows, k):.4f}"]
-                            if st else ["", "", "", "", "", ""]) +
-                           [_paper(r.name, k, stages, paper), r.name in t["best"][k]])
+                w.writerow(
+                    [label(k), r.name, r.method, r.status]
+                    + (
+                        [
+                            f"{st['mean']:.4f}",
+                            f"{st['std']:.4f}",
+                            f"{st['wilson_lo']:.4f}",
+                            f"{st['wilson_hi']:.4f}",
+                            st["n"],
+                            f"{os_respected_pct(r.rows, k):.4f}",
+                        ]
+                        if st
+                        else ["", "", "", "", "", ""]
+                    )
+                    + [_paper(r.name, k, stages, paper), r.name in t["best"][k]]
+                )
 
-    tex = ["\\begin{tabular}{l" + "c" * len(cols) + "}", "\\toprule",
-           "\\textbf{Method} & " + " & ".join(f"\\textbf{{{r.title}}}" for r in cols) + " \\\\",
-           "\\midrule"]
+    tex = [
+        "\\begin{tabular}{l" + "c" * len(cols) + "}",
+        "\\toprule",
+        "\\textbf{Method} & " + " & ".join(f"\\textbf{{{r.title}}}" for r in cols) + " \\\\",
+        "\\midrule",
+    ]
     for k in t["keys"]:
         if k is None:
             tex.append("\\midrule")
@@ -746,8 +1012,9 @@ def training_manifest_lines(cols: list[MethodResult]) -> list[str]:
         ran_on = manifest_id()
     except (FileNotFoundError, ValueError):
         ran_on = None
-    trained = {r.title: _trained_on(Path(r.checkpoint)) for r in cols
-               if r.status == "ok" and r.checkpoint}
+    trained = {
+        r.title: _trained_on(Path(r.checkpoint)) for r in cols if r.status == "ok" and r.checkpoint
+    }
     if not trained:
         return []
     parts = []
@@ -760,8 +1027,11 @@ def training_manifest_lines(cols: list[MethodResult]) -> list[str]:
             parts.append(f"{title}: `{m}`")
         else:
             parts.append(f"{title}: `{m}` (**not** this table's manifest)")
-    return ["", f"Trials ran on manifest `{ran_on}`. Manifest each checkpoint was trained "
-                "under: " + "; ".join(parts) + "."]
+    return [
+        "",
+        f"Trials ran on manifest `{ran_on}`. Manifest each checkpoint was trained "
+        "under: " + "; ".join(parts) + ".",
+    ]
 
 
 def checkpoint_action_steps(path: str | Path | None) -> tuple[int, int] | None:
@@ -790,9 +1060,14 @@ def action_steps_lines(cols: list[MethodResult]) -> list[str]:
     if not parts:
         return []
     mixed = len({v[0] for v in steps.values() if v}) > 1
-    return ["", "Actions executed / predicted per policy decision (T_a / T_p, each checkpoint's "
-                "own): " + "; ".join(parts) + "."
-            + (" **The chunked columns execute different T_a.**" if mixed else "")]
+    return [
+        "",
+        "Actions executed / predicted per policy decision (T_a / T_p, each checkpoint's "
+        "own): "
+        + "; ".join(parts)
+        + "."
+        + (" **The chunked columns execute different T_a.**" if mixed else ""),
+    ]
 
 
 def invalid_rows(result: MethodResult) -> list[dict[str, Any]]:
@@ -806,31 +1081,44 @@ def refuse_if_invalid(result: MethodResult, strict: bool) -> MethodResult:
     bad = invalid_rows(result)
     if strict and result.status == "ok" and bad:
         result.status = "refused"
-        result.error = (f"{len(bad)} of {len(result.rows)} trials could not run; the strict "
-                        "profile reports no rate that includes them (listed in the failure file)")
+        result.error = (
+            f"{len(bad)} of {len(result.rows)} trials could not run; the strict "
+            "profile reports no rate that includes them (listed in the failure file)"
+        )
     return result
 
 
 def write_failures(out: Path, protocol: str, results: list[MethodResult], stages) -> None:
-    lines = [f"Failure breakdown, protocol `{protocol}` (trials per cause, final step; a trial "
-             "counts once, under its first cause):", "",
-             "| method | stage | trials | successes | " + " | ".join(FAILURE_KINDS) + " |",
-             "|---|---|---|---|" + "---|" * len(FAILURE_KINDS)]
+    lines = [
+        f"Failure breakdown, protocol `{protocol}` (trials per cause, final step; a trial "
+        "counts once, under its first cause):",
+        "",
+        "| method | stage | trials | successes | " + " | ".join(FAILURE_KINDS) + " |",
+        "|---|---|---|---|" + "---|" * len(FAILURE_KINDS),
+    ]
     for r in results:
         if r.status not in ("ok", "refused"):
             continue
         for stage in stages:
             rows = [x for x in r.rows if x["stage"] == stage]
             kinds = [failure_kind(x) for x in rows]
-            lines.append(f"| {r.title} | {stage} | {len(rows)} | {kinds.count(None)} | "
-                         + " | ".join(str(kinds.count(k)) for k in FAILURE_KINDS) + " |")
+            lines.append(
+                f"| {r.title} | {stage} | {len(rows)} | {kinds.count(None)} | "
+                + " | ".join(str(kinds.count(k)) for k in FAILURE_KINDS)
+                + " |"
+            )
     listed = [(r, x) for r in results if r.status in ("ok", "refused") for x in invalid_rows(r)]
     lines += ["", f"Trials that could not run: {len(listed)}."]
     if listed:
-        lines += ["", "| method | trial (seed/stage/OS/trial/env seed/history) | error |",
-                  "|---|---|---|"]
-        lines += [f"| {r.title} | {spec_id(x)} | {str(x.get('error', '')).replace('|', '/')} |"
-                  for r, x in listed]
+        lines += [
+            "",
+            "| method | trial (seed/stage/OS/trial/env seed/history) | error |",
+            "|---|---|---|",
+        ]
+        lines += [
+            f"| {r.title} | {spec_id(x)} | {str(x.get('error', '')).replace('|', '/')} |"
+            for r, x in listed
+        ]
     (out / f"failures_{protocol}.md").write_text("\n".join(lines) + "\n")
 
 
@@ -841,22 +1129,30 @@ def write_commands(out: Path, results: list[MethodResult]) -> None:
     rows predate that field (an old cache) are left out and named."""
     from benchmarks.all_protocol_split import split_rates, split_table
 
-    ok = [r for r in results if r.status in ("ok", "refused") and r.rows
-          and any(x["stage"] > 1 for x in r.rows)]
+    ok = [
+        r
+        for r in results
+        if r.status in ("ok", "refused") and r.rows and any(x["stage"] > 1 for x in r.rows)
+    ]
     have = [r for r in ok if all("start_history" in x for x in r.rows)]
     if not have:
         return
-    lines = ["Protocol `all`, stages 2-3 split by whether the commanded OS can still be done "
-             "after the start's history (the protocol's feasible sequences, "
-             "`seqgrasp_env/protocol.py`): success % / OS respected % (trials). A policy that "
-             "ignores the command can lift the object on the infeasible ones with the free "
-             "fingers; one that obeys it fails them.", ""]
-    lines.append(split_table([r.title for r in have], [split_rates(r.rows) for r in have],
-                             first="method"))
+    lines = [
+        "Protocol `all`, stages 2-3 split by whether the commanded OS can still be done "
+        "after the start's history (the protocol's feasible sequences, "
+        "`seqgrasp_env/protocol.py`): success % / OS respected % (trials). A policy that "
+        "ignores the command can lift the object on the infeasible ones with the free "
+        "fingers; one that obeys it fails them.",
+        "",
+    ]
+    lines.append(
+        split_table([r.title for r in have], [split_rates(r.rows) for r in have], first="method")
+    )
     missing = [r.title for r in ok if r not in have]
     if missing:
-        lines.append(f"Left out (rows without start_history, from an older cache): "
-                     f"{', '.join(missing)}.")
+        lines.append(
+            f"Left out (rows without start_history, from an older cache): {', '.join(missing)}."
+        )
     (out / "commands_all.md").write_text("\n".join(lines).rstrip("\n") + "\n")
 
 
@@ -882,8 +1178,15 @@ def write_plots(out: Path, protocol: str, results: list[MethodResult], stages, s
         for i in range(len(stages)):
             for j in range(len(oses)):
                 if grid[i, j] == grid[i, j]:
-                    ax.text(j, i, f"{grid[i, j]:.0f}", ha="center", va="center",
-                            color="white" if grid[i, j] < 60 else "black", fontsize=8)
+                    ax.text(
+                        j,
+                        i,
+                        f"{grid[i, j]:.0f}",
+                        ha="center",
+                        va="center",
+                        color="white" if grid[i, j] < 60 else "black",
+                        fontsize=8,
+                    )
         ax.set_xticks(range(len(oses)), oses)
         ax.set_yticks(range(len(stages)), [f"stage {s}" for s in stages])
         ax.set_title(r.title, fontsize=9)
@@ -895,8 +1198,14 @@ def write_plots(out: Path, protocol: str, results: list[MethodResult], stages, s
     width = 0.8 / len(ok)
     for i, r in enumerate(ok):
         st = [stage_stats(r.rows, s, seeds) for s in stages]
-        ax.bar(np.arange(len(stages)) + i * width, [x["mean"] for x in st], width,
-               yerr=[x["std"] for x in st], label=r.title, capsize=2)
+        ax.bar(
+            np.arange(len(stages)) + i * width,
+            [x["mean"] for x in st],
+            width,
+            yerr=[x["std"] for x in st],
+            label=r.title,
+            capsize=2,
+        )
     ax.set_xticks(np.arange(len(stages)) + 0.4 - width / 2, [f"stage {s}" for s in stages])
     ax.set_ylabel("success %")
     ax.set_ylim(0, 100)
@@ -906,8 +1215,13 @@ def write_plots(out: Path, protocol: str, results: list[MethodResult], stages, s
     plt.close(fig)
 
 
-def write_outputs(out: Path, by_protocol: dict[str, list[MethodResult]], cfgs: dict[str, EvalConfig],
-                  profile: str, table2: dict[str, list[MethodResult]] | None = None) -> None:
+def write_outputs(
+    out: Path,
+    by_protocol: dict[str, list[MethodResult]],
+    cfgs: dict[str, EvalConfig],
+    profile: str,
+    table2: dict[str, list[MethodResult]] | None = None,
+) -> None:
     out.mkdir(parents=True, exist_ok=True)
     all_rows = []
     for protocol, results in by_protocol.items():
@@ -917,8 +1231,15 @@ def write_outputs(out: Path, by_protocol: dict[str, list[MethodResult]], cfgs: d
             write_failures(out, protocol, results, cfg.stages)
             write_plots(out, protocol, results, cfg.stages, cfg.seeds)
         if table2 and table2.get(protocol):
-            write_table1(out, protocol, table2[protocol], cfg.stages, cfg.seeds, table="table2",
-                         paper=PAPER_TABLE2)
+            write_table1(
+                out,
+                protocol,
+                table2[protocol],
+                cfg.stages,
+                cfg.seeds,
+                table="table2",
+                paper=PAPER_TABLE2,
+            )
         # Each evaluated column once: a Table 2 column that is also a Table 1 column is Table 1's.
         columns = []
         for r in results + (table2 or {}).get(protocol, []):
@@ -927,8 +1248,10 @@ def write_outputs(out: Path, by_protocol: dict[str, list[MethodResult]], cfgs: d
         if protocol == "all":
             write_commands(out, columns)
         for r in columns:
-            all_rows += [{"method": r.method, "variant": r.name, "protocol": protocol, **row}
-                         for row in r.rows]
+            all_rows += [
+                {"method": r.method, "variant": r.name, "protocol": protocol, **row}
+                for row in r.rows
+            ]
             write_column_report(out, protocol, r, cfg)
     if all_rows:
         fields = list(dict.fromkeys(k for row in all_rows for k in row))
@@ -940,21 +1263,36 @@ def write_outputs(out: Path, by_protocol: dict[str, list[MethodResult]], cfgs: d
 
     any_cfg = next(iter(cfgs.values()))
     manifest = {
-        "profile": profile, "commit": package_commit(),
+        "profile": profile,
+        "commit": package_commit(),
         "context": {p: run_context(c) for p, c in cfgs.items()},
-        "seeds": list(any_cfg.seeds), "stages": list(any_cfg.stages),
-        "oppositions": list(any_cfg.oppositions), "trials_per_os": any_cfg.trials_per_os,
+        "seeds": list(any_cfg.seeds),
+        "stages": list(any_cfg.stages),
+        "oppositions": list(any_cfg.oppositions),
+        "trials_per_os": any_cfg.trials_per_os,
         "start_seed": any_cfg.start_seed,
-        "episode_specs_sha256": {p: hashlib.sha256(json.dumps(
-            [spec_id(s) for s in trial_specs(c)]).encode()).hexdigest() for p, c in cfgs.items()},
+        "episode_specs_sha256": {
+            p: hashlib.sha256(json.dumps([spec_id(s) for s in trial_specs(c)]).encode()).hexdigest()
+            for p, c in cfgs.items()
+        },
         # seed/stage/OS/trial/env seed/history of every trial, in protocol order
         "episode_specs": {p: [spec_id(s) for s in trial_specs(c)] for p, c in cfgs.items()},
         # the frozen manifest: env defaults, dataset and bank digests (seqgrasp_env/assets)
         "frozen_manifest": _frozen_manifest(),
         "methods": {p: [_result_entry(r) for r in rs] for p, rs in by_protocol.items()},
         "table2": {p: [_result_entry(r) for r in rs] for p, rs in (table2 or {}).items()},
-        "libraries": {n: _version(md, n) for n in ("mujoco", "gymnasium", "torch", "numpy",
-                                                   "stable-baselines3", "ompl", "dm-control")},
+        "libraries": {
+            n: _version(md, n)
+            for n in (
+                "mujoco",
+                "gymnasium",
+                "torch",
+                "numpy",
+                "stable-baselines3",
+                "ompl",
+                "dm-control",
+            )
+        },
     }
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
 
@@ -971,8 +1309,14 @@ def write_column_report(out: Path, protocol: str, r: MethodResult, cfg: EvalConf
         return
     ckpt = Path(r.checkpoint) if r.checkpoint else None
     cfg = with_policy_sensor(cfg, checkpoint_sensor(ckpt))
-    write_report(out / "reports" / f"{r.name}_{protocol}", r.rows, summarize(r.rows, cfg), cfg,
-                 method=f"{r.title} ({protocol})", trained_on=_trained_on(ckpt))
+    write_report(
+        out / "reports" / f"{r.name}_{protocol}",
+        r.rows,
+        summarize(r.rows, cfg),
+        cfg,
+        method=f"{r.title} ({protocol})",
+        trained_on=_trained_on(ckpt),
+    )
 
 
 def _frozen_manifest() -> dict[str, Any]:
@@ -984,12 +1328,18 @@ def _frozen_manifest() -> dict[str, Any]:
 
 def _result_entry(r: MethodResult) -> dict[str, Any]:
     path = Path(r.checkpoint) if r.checkpoint else None
-    return {"name": r.name, "method": r.method, "checkpoint": r.checkpoint,
-            "point_cloud_cameras": list(result_cameras(r)),
-            "checkpoint_sha256": sha256_file(path) if path and path.exists() else None,
-            # the manifest the policy was trained under (the results ran on "frozen_manifest")
-            "trained_on_manifest": _trained_on(path),
-            "status": r.status, "error": r.error, "wall_s": round(r.wall_s, 1)}
+    return {
+        "name": r.name,
+        "method": r.method,
+        "checkpoint": r.checkpoint,
+        "point_cloud_cameras": list(result_cameras(r)),
+        "checkpoint_sha256": sha256_file(path) if path and path.exists() else None,
+        # the manifest the policy was trained under (the results ran on "frozen_manifest")
+        "trained_on_manifest": _trained_on(path),
+        "status": r.status,
+        "error": r.error,
+        "wall_s": round(r.wall_s, 1),
+    }
 
 
 def _trained_on(path: Path | None) -> str | None:
@@ -1013,44 +1363,80 @@ def _version(md, name: str) -> str:
 
 # ---------------------------------------------------------------------------- CLI
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.tables",
-                                description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="python -m benchmarks.tables", description=__doc__.splitlines()[0]
+    )
     p.add_argument("--profile", choices=sorted(PROFILES), default="quick")
-    p.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS),
-                   help="registered method names (default: the paper's columns and the ceiling)")
-    p.add_argument("--checkpoint", action="append", default=[], metavar="NAME=PATH",
-                   help="use PATH for method or Table 2 variant NAME instead of the shipped "
-                        "checkpoint (repeatable)")
+    p.add_argument(
+        "--methods",
+        nargs="+",
+        default=list(DEFAULT_METHODS),
+        help="registered method names (default: the paper's columns and the ceiling)",
+    )
+    p.add_argument(
+        "--checkpoint",
+        action="append",
+        default=[],
+        metavar="NAME=PATH",
+        help="use PATH for method or Table 2 variant NAME instead of the shipped "
+        "checkpoint (repeatable)",
+    )
     p.add_argument("--protocols", nargs="+", choices=("feasible", "all"))
     p.add_argument("--stages", type=int, nargs="+", default=[1, 2, 3])
     p.add_argument("--oppositions", nargs="+", default=os_names())
     p.add_argument("--seeds", type=int, nargs="+")
     p.add_argument("--trials", type=int, help="trials per OS per stage per seed")
-    p.add_argument("--tables", type=int, nargs="+", choices=(1, 2), default=[1, 2],
-                   help="which tables (2: the ablation variants; unshipped ones are listed as "
-                        "not available)")
-    p.add_argument("--sequences", type=int,
-                   help="full-sequence trials (SeqGrasp-Sequence-v0) per seed for the Table 1 "
-                        "methods; 0: none (profile default: quick 0, paper 20)")
-    p.add_argument("--clutter", action="store_true",
-                   help="also run the full sequences in the clutter scene (all three objects on "
-                        "the table at reset) for the methods that do not read the partial cloud "
-                        "(full_sequence_clutter.md)")
-    p.add_argument("--robust", action="store_true",
-                   help="also evaluate the Table 1 methods on SeqGrasp-Robust-v0 (same trials) "
-                        "and write the drop from nominal (robustness_<protocol>.md)")
-    p.add_argument("--unseen", action="store_true",
-                   help="also evaluate the Table 1 methods with targets from the held-out object "
-                        "set (same trials) and write the drop (unseen_<protocol>.md)")
-    p.add_argument("--strict", action="store_true",
-                   help="refuse to report a method with any trial that could not run (the "
-                        "paper profile always does)")
+    p.add_argument(
+        "--tables",
+        type=int,
+        nargs="+",
+        choices=(1, 2),
+        default=[1, 2],
+        help="which tables (2: the ablation variants; unshipped ones are listed as not available)",
+    )
+    p.add_argument(
+        "--sequences",
+        type=int,
+        help="full-sequence trials (SeqGrasp-Sequence-v0) per seed for the Table 1 "
+        "methods; 0: none (profile default: quick 0, paper 20)",
+    )
+    p.add_argument(
+        "--clutter",
+        action="store_true",
+        help="also run the full sequences in the clutter scene (all three objects on "
+        "the table at reset) for the methods that do not read the partial cloud "
+        "(full_sequence_clutter.md)",
+    )
+    p.add_argument(
+        "--robust",
+        action="store_true",
+        help="also evaluate the Table 1 methods on SeqGrasp-Robust-v0 (same trials) "
+        "and write the drop from nominal (robustness_<protocol>.md)",
+    )
+    p.add_argument(
+        "--unseen",
+        action="store_true",
+        help="also evaluate the Table 1 methods with targets from the held-out object "
+        "set (same trials) and write the drop (unseen_<protocol>.md)",
+    )
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="refuse to report a method with any trial that could not run (the "
+        "paper profile always does)",
+    )
     p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--backend", choices=("pool", "ray"), default="pool",
-                   help="pool: local worker processes; ray: the same trials as Ray tasks "
-                        "(identical rows)")
-    p.add_argument("--ray-address", default=None,
-                   help="Ray cluster for --backend ray (default: a local ray.init(num_cpus=workers))")
+    p.add_argument(
+        "--backend",
+        choices=("pool", "ray"),
+        default="pool",
+        help="pool: local worker processes; ray: the same trials as Ray tasks (identical rows)",
+    )
+    p.add_argument(
+        "--ray-address",
+        default=None,
+        help="Ray cluster for --backend ray (default: a local ray.init(num_cpus=workers))",
+    )
     p.add_argument("--out", type=Path, default=Path("runs/tables"))
     p.add_argument("--no-progress", action="store_true")
     return p
@@ -1078,11 +1464,15 @@ def check_variant_checkpoint(variant: Variant, path: Path) -> None:
     if not path.is_file():
         return
     known = checkpoint_facts(path)
-    wrong = [f"{k} = {known[k]!r} (the column needs {v!r})" for k, v in variant.requires
-             if k in known and known[k] != v]
+    wrong = [
+        f"{k} = {known[k]!r} (the column needs {v!r})"
+        for k, v in variant.requires
+        if k in known and known[k] != v
+    ]
     if wrong:
-        raise ValueError(f"{shown_path(path)} is not a {variant.title!r} checkpoint: "
-                         + "; ".join(wrong))
+        raise ValueError(
+            f"{shown_path(path)} is not a {variant.title!r} checkpoint: " + "; ".join(wrong)
+        )
 
 
 def table2_checkpoints(overrides: list[str]) -> list[tuple[Variant, Path]]:
@@ -1106,7 +1496,9 @@ def checkpoints_for(methods, overrides: list[str]) -> dict[str, Path | None]:
             out[spec.name] = given[spec.name]
         elif spec.needs_checkpoint:
             shipped = SHIPPED.get(spec.name)
-            out[spec.name] = (REPO / shipped) if shipped else Path(f"<no shipped checkpoint for {m}>")
+            out[spec.name] = (
+                (REPO / shipped) if shipped else Path(f"<no shipped checkpoint for {m}>")
+            )
         else:
             out[spec.name] = None
     return out
@@ -1116,17 +1508,25 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     prof = PROFILES[args.profile]
     if args.clutter and (prof.sequences if args.sequences is None else args.sequences) < 1:
-        print("error: --clutter plays full sequences: give --sequences N (N >= 1; the "
-              f"{args.profile} profile plays none)", file=sys.stderr)
+        print(
+            "error: --clutter plays full sequences: give --sequences N (N >= 1; the "
+            f"{args.profile} profile plays none)",
+            file=sys.stderr,
+        )
         return 2
     try:
         ckpts = checkpoints_for(args.methods, args.checkpoint) if 1 in args.tables else {}
         variants = table2_checkpoints(args.checkpoint) if 2 in args.tables else []
-        base = EvalConfig(stages=tuple(args.stages), oppositions=tuple(args.oppositions),
-                          trials_per_os=args.trials or prof.trials_per_os,
-                          seeds=tuple(args.seeds or prof.seeds), workers=args.workers,
-                          backend=args.backend, ray_address=args.ray_address,
-                          show_progress=not args.no_progress)
+        base = EvalConfig(
+            stages=tuple(args.stages),
+            oppositions=tuple(args.oppositions),
+            trials_per_os=args.trials or prof.trials_per_os,
+            seeds=tuple(args.seeds or prof.seeds),
+            workers=args.workers,
+            backend=args.backend,
+            ray_address=args.ray_address,
+            show_progress=not args.no_progress,
+        )
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -1140,10 +1540,17 @@ def main(argv: list[str] | None = None) -> int:
     def sequences(*a, **kw) -> MethodResult:
         return refuse_if_invalid(evaluate_sequences(*a, **kw), strict)
 
-    by_protocol = {p: [evaluate(m, c, cfg, cache) for m, c in ckpts.items()]
-                   for p, cfg in cfgs.items()}
-    table2 = {p: [evaluate(v.method, c, cfg, cache, name=v.name, title=v.title)
-                  for v, c in variants] for p, cfg in cfgs.items()} if variants else None
+    by_protocol = {
+        p: [evaluate(m, c, cfg, cache) for m, c in ckpts.items()] for p, cfg in cfgs.items()
+    }
+    table2 = (
+        {
+            p: [evaluate(v.method, c, cfg, cache, name=v.name, title=v.title) for v, c in variants]
+            for p, cfg in cfgs.items()
+        }
+        if variants
+        else None
+    )
     write_outputs(args.out, by_protocol, cfgs, args.profile, table2)
     if args.robust and ckpts:
         from seqgrasp_env.registration import ROBUST_ENV_ID
@@ -1164,18 +1571,29 @@ def main(argv: list[str] | None = None) -> int:
             held_out = replace(cfg, env_kwargs={**with_meshes, "object_set": UNSEEN_NAMES})
             nominal = [evaluate(m, c, train, cache) for m, c in ckpts.items()]
             unseen = [evaluate(m, c, held_out, cache) for m, c in ckpts.items()]
-            write_robustness(args.out, p, nominal, unseen, cfg.stages, cfg.seeds,
-                             kind="unseen", caption=UNSEEN_CAPTION)
+            write_robustness(
+                args.out,
+                p,
+                nominal,
+                unseen,
+                cfg.stages,
+                cfg.seeds,
+                kind="unseen",
+                caption=UNSEEN_CAPTION,
+            )
             print((args.out / f"unseen_{p}.md").read_text())
     n_seq = prof.sequences if args.sequences is None else args.sequences
     if n_seq > 0 and ckpts:
-        seq_results = [sequences(m, c, base.seeds, n_seq, args.workers, cache)
-                       for m, c in ckpts.items()]
+        seq_results = [
+            sequences(m, c, base.seeds, n_seq, args.workers, cache) for m, c in ckpts.items()
+        ]
         write_full_sequence(args.out, seq_results, base.seeds)
         print((args.out / "full_sequence.md").read_text())
         if args.clutter:
-            clutter = [sequences(m, c, base.seeds, n_seq, args.workers, cache,
-                                 scene="clutter") for m, c in ckpts.items()]
+            clutter = [
+                sequences(m, c, base.seeds, n_seq, args.workers, cache, scene="clutter")
+                for m, c in ckpts.items()
+            ]
             write_full_sequence(args.out, clutter, base.seeds, scene="clutter")
             print((args.out / "full_sequence_clutter.md").read_text())
     for p in cfgs:

@@ -31,27 +31,38 @@ def load_run(folder: Path) -> dict:
     metrics_path, prov_path = folder / "metrics.json", folder / "provenance.json"
     for path in (metrics_path, prov_path):
         if not path.exists():
-            raise FileNotFoundError(f"{path} missing: not an evaluation folder of "
-                                    "python -m modex_policies.evaluate")
+            raise FileNotFoundError(
+                f"{path} missing: not an evaluation folder of python -m modex_policies.evaluate"
+            )
     try:
         metrics = json.loads(metrics_path.read_text())
         prov = json.loads(prov_path.read_text())
     except ValueError as e:
         raise ValueError(f"{folder}: corrupt metrics.json or provenance.json ({e})") from e
-    seeds = sorted(int(k.split("/")[2][4:]) for k in metrics
-                   if k.startswith("eval/stage1/seed") and k.endswith("/success_rate"))
+    seeds = sorted(
+        int(k.split("/")[2][4:])
+        for k in metrics
+        if k.startswith("eval/stage1/seed") and k.endswith("/success_rate")
+    )
     if not seeds:
         raise ValueError(f"{metrics_path} has no per-seed success rates")
-    cells = np.array([[metrics[f"eval/stage{s}/seed{e}/success_rate"] for e in seeds]
-                      for s in STAGES])  # (stages, evaluation seeds)
+    cells = np.array(
+        [[metrics[f"eval/stage{s}/seed{e}/success_rate"] for e in seeds] for s in STAGES]
+    )  # (stages, evaluation seeds)
     return {"folder": str(folder), "cells": cells, "seeds": seeds, "protocol": _protocol(prov)}
 
 
 def _protocol(prov: dict) -> tuple:
     """What must agree across training seeds: protocol, bank, manifest, evaluation seeds and
     trials (``provenance.json`` of ``modex_policies.evaluate``)."""
-    return (prov.get("protocol"), prov.get("bank_sha256"), prov.get("manifest"),
-            json.dumps(prov.get("seeds")), prov.get("start_seed"), prov.get("trials_per_os"))
+    return (
+        prov.get("protocol"),
+        prov.get("bank_sha256"),
+        prov.get("manifest"),
+        json.dumps(prov.get("seeds")),
+        prov.get("start_seed"),
+        prov.get("trials_per_os"),
+    )
 
 
 def aggregate(runs: list[dict]) -> dict:
@@ -65,35 +76,51 @@ def aggregate(runs: list[dict]) -> dict:
     first = runs[0]
     for r in runs[1:]:
         if r["protocol"] != first["protocol"] or r["seeds"] != first["seeds"]:
-            raise ValueError(f"{r['folder']} was evaluated on another protocol, bank, manifest "
-                             f"or seed set than {first['folder']}: {r['protocol']} vs "
-                             f"{first['protocol']}")
+            raise ValueError(
+                f"{r['folder']} was evaluated on another protocol, bank, manifest "
+                f"or seed set than {first['folder']}: {r['protocol']} vs "
+                f"{first['protocol']}"
+            )
     cells = np.stack([r["cells"] for r in runs])  # (runs, stages, evaluation seeds)
     cells = np.concatenate([cells, cells.mean(axis=1, keepdims=True)], axis=1)  # + average row
     per_run = cells.mean(axis=2)  # (runs, stages + 1)
-    return {"per_run": per_run, "mean": per_run.mean(axis=0), "std_training": per_run.std(axis=0),
-            "std_cells": cells.transpose(1, 0, 2).reshape(cells.shape[1], -1).std(axis=1),
-            "n_runs": len(runs), "n_eval_seeds": len(first["seeds"])}
+    return {
+        "per_run": per_run,
+        "mean": per_run.mean(axis=0),
+        "std_training": per_run.std(axis=0),
+        "std_cells": cells.transpose(1, 0, 2).reshape(cells.shape[1], -1).std(axis=1),
+        "n_runs": len(runs),
+        "n_eval_seeds": len(first["seeds"]),
+    }
 
 
 def render(runs: list[dict], agg: dict, title: str) -> str:
-    rows = [f"{title}: success % over {agg['n_runs']} training seeds x {agg['n_eval_seeds']} "
-            "evaluation seeds (population std; protocol "
-            f"`{runs[0]['protocol'][0]}`, manifest `{runs[0]['protocol'][2]}`).", ""]
-    head = "| stage | " + " | ".join(f"run {i}" for i in range(len(runs))) + \
-        " | mean +- std over training seeds | std over all cells |"
+    rows = [
+        f"{title}: success % over {agg['n_runs']} training seeds x {agg['n_eval_seeds']} "
+        "evaluation seeds (population std; protocol "
+        f"`{runs[0]['protocol'][0]}`, manifest `{runs[0]['protocol'][2]}`).",
+        "",
+    ]
+    head = (
+        "| stage | "
+        + " | ".join(f"run {i}" for i in range(len(runs)))
+        + " | mean +- std over training seeds | std over all cells |"
+    )
     rows += [head, "|" + "---|" * (len(runs) + 3)]
     for j, name in enumerate([f"stage {s}" for s in STAGES] + ["average"]):
         cells = " | ".join(f"{100 * agg['per_run'][i, j]:.2f}" for i in range(len(runs)))
-        rows.append(f"| {name} | {cells} | **{100 * agg['mean'][j]:.2f} +- "
-                    f"{100 * agg['std_training'][j]:.2f}** | {100 * agg['std_cells'][j]:.2f} |")
+        rows.append(
+            f"| {name} | {cells} | **{100 * agg['mean'][j]:.2f} +- "
+            f"{100 * agg['std_training'][j]:.2f}** | {100 * agg['std_cells'][j]:.2f} |"
+        )
     rows += ["", "Runs: " + "; ".join(f"run {i} = `{r['folder']}`" for i, r in enumerate(runs))]
     return "\n".join(rows) + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.training_seeds",
-                                description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(
+        prog="python -m benchmarks.training_seeds", description=__doc__.split("\n")[0]
+    )
     p.add_argument("folders", nargs="+", type=Path, help="one evaluation folder per training seed")
     p.add_argument("--title", default="MoDex-BC")
     p.add_argument("--out", type=Path, help="also write the Markdown table here")

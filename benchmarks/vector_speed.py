@@ -62,8 +62,13 @@ def vector_env_rate(point_cloud: bool, stage: int, num_envs: int, steps: int, se
 
 
 def native_env_rate(point_cloud: bool, stage: int, num_envs: int, steps: int, seed: int) -> float:
-    envs = gym.make_vec("SeqGrasp-v0", num_envs=num_envs, vectorization_mode="vector_entry_point",
-                        point_cloud=point_cloud, stage=stage)
+    envs = gym.make_vec(
+        "SeqGrasp-v0",
+        num_envs=num_envs,
+        vectorization_mode="vector_entry_point",
+        point_cloud=point_cloud,
+        stage=stage,
+    )
     return _rate(envs, steps, seed)
 
 
@@ -75,8 +80,10 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=600, help="env steps per measurement")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    print(f"{'cloud':<6}{'stage':>6}{'kind':>8}{'envs':>6}{'env steps/s':>13}{'x one env':>11}"
-          f"{'x async N':>11}")
+    print(
+        f"{'cloud':<6}{'stage':>6}{'kind':>8}{'envs':>6}{'env steps/s':>13}{'x one env':>11}"
+        f"{'x async N':>11}"
+    )
     for cloud in (False, True):
         for stage in args.stages:
             tag = f"{'on' if cloud else 'off':<6}{stage:>6}"
@@ -85,8 +92,9 @@ def main() -> None:
             asyncs = {}
             for n in args.async_envs:
                 asyncs[n] = vector_env_rate(cloud, stage, n, args.steps, args.seed)
-                print(f"{tag}{'async':>8}{n:>6}{asyncs[n]:>13.0f}{asyncs[n] / one:>11.2f}",
-                      flush=True)
+                print(
+                    f"{tag}{'async':>8}{n:>6}{asyncs[n]:>13.0f}{asyncs[n] / one:>11.2f}", flush=True
+                )
             for n in args.native_envs:
                 rate = native_env_rate(cloud, stage, n, max(args.steps, 4 * n), args.seed)
                 vs = f"{rate / asyncs[n]:>11.2f}" if n in asyncs else f"{'':>11}"

@@ -15,12 +15,29 @@ Importing this package registers the built-in methods (it imports no torch).
 
 from modex_policies.core.registry import Method, register_method
 
-register_method(Method("modex-bc", "modex_policies.modex.policy:ModexPolicy", display_name="MoDex-BC",
-                       description="DP3-style diffusion policy conditioned on OS and grasp history, "
-                                   "behaviour cloning only"))
-register_method(Method("modex", "modex_policies.modex.policy:ModexPolicy", display_name="MoDex",
-                       description="MoDex-BC fine-tuned with DPPO on the paper's reward"))
-register_method(Method("expert", "modex_policies.privileged_expert:PrivilegedExpert",
-                       display_name="Expert (privileged)", needs_checkpoint=False,
-                       description="Algorithm 1's scripted expert reading the simulator: the "
-                                   "ceiling row"))
+register_method(
+    Method(
+        "modex-bc",
+        "modex_policies.modex.policy:ModexPolicy",
+        display_name="MoDex-BC",
+        description="DP3-style diffusion policy conditioned on OS and grasp history, "
+        "behaviour cloning only",
+    )
+)
+register_method(
+    Method(
+        "modex",
+        "modex_policies.modex.policy:ModexPolicy",
+        display_name="MoDex",
+        description="MoDex-BC fine-tuned with DPPO on the paper's reward",
+    )
+)
+register_method(
+    Method(
+        "expert",
+        "modex_policies.privileged_expert:PrivilegedExpert",
+        display_name="Expert (privileged)",
+        needs_checkpoint=False,
+        description="Algorithm 1's scripted expert reading the simulator: the ceiling row",
+    )
+)

@@ -1,8 +1,8 @@
 """SeqGrasp-v0: sequential multi-object dexterous grasping with a Franka Panda and an Allegro hand.
 
-    import gymnasium as gym
-    import seqgrasp_env  # registers SeqGrasp-v0
-    env = gym.make("SeqGrasp-v0", stage=1)
+import gymnasium as gym
+import seqgrasp_env  # registers SeqGrasp-v0
+env = gym.make("SeqGrasp-v0", stage=1)
 """
 
 import ctypes.util

@@ -27,8 +27,17 @@ from seqgrasp_env.state import STATE_VERSION, StageState, starts_for_os, states_
 
 BANK_VERSION = 1
 _K = MAX_STAGES - 1
-_KEYS = ("version", "stage", "history", "objects", "robot_qpos", "robot_qvel", "object_qpos",
-         "object_qvel", "action")
+_KEYS = (
+    "version",
+    "stage",
+    "history",
+    "objects",
+    "robot_qpos",
+    "robot_qvel",
+    "object_qpos",
+    "object_qvel",
+    "action",
+)
 
 
 def default_bank_path() -> Path:
@@ -54,8 +63,13 @@ class InitStateBank:
     def for_stage(self, stage: int) -> list[StageState]:
         return [s for s in self.states if s.stage == stage]
 
-    def sample(self, stage: int, rng: np.random.Generator, exclude_os: str | None = None,
-               history: tuple[str, ...] | list[str] | None = None) -> StageState:
+    def sample(
+        self,
+        stage: int,
+        rng: np.random.Generator,
+        exclude_os: str | None = None,
+        history: tuple[str, ...] | list[str] | None = None,
+    ) -> StageState:
         """A uniformly drawn start state of ``stage`` whose history does not use ``exclude_os``
         and, if given, is exactly ``history`` (the OSes of the earlier grasps, in order)."""
         pool = self.for_stage(stage)
@@ -87,17 +101,20 @@ class InitStateBank:
             hist[i, :k], objs[i, :k] = s.history, s.objects
             oq[i, :k], ov[i, :k] = s.object_qpos, s.object_qvel
         arrays = dict(
-            version=np.array(BANK_VERSION), stage=np.array([s.stage for s in self.states]),
-            history=hist, objects=objs,
+            version=np.array(BANK_VERSION),
+            stage=np.array([s.stage for s in self.states]),
+            history=hist,
+            objects=objs,
             robot_qpos=np.array([s.robot_qpos for s in self.states]).reshape(n, QPOS_DIM),
             robot_qvel=np.array([s.robot_qvel for s in self.states]).reshape(n, QPOS_DIM),
-            object_qpos=oq, object_qvel=ov,
+            object_qpos=oq,
+            object_qvel=ov,
             action=np.array([s.action for s in self.states]).reshape(n, ACTION_DIM),
         )
         atomic_savez(path, **arrays)
 
     @classmethod
-    def load(cls, path: str | os.PathLike | None = None) -> "InitStateBank":
+    def load(cls, path: str | os.PathLike | None = None) -> InitStateBank:
         """Load a bank; ``None`` = the bundled one. Bad files raise ValueError naming the file."""
         path = Path(path) if path is not None else default_bank_path()
         if not path.exists():
@@ -110,16 +127,23 @@ class InitStateBank:
         states = []
         for i in range(len(data["stage"])):
             k = int(data["stage"][i]) - 1
-            states.append(StageState(
-                history=[str(h) for h in data["history"][i, :k]],
-                objects=[str(o) for o in data["objects"][i, :k]],
-                robot_qpos=data["robot_qpos"][i], robot_qvel=data["robot_qvel"][i],
-                object_qpos=data["object_qpos"][i, :k], object_qvel=data["object_qvel"][i, :k],
-                action=data["action"][i], version=STATE_VERSION,
-            ))
+            states.append(
+                StageState(
+                    history=[str(h) for h in data["history"][i, :k]],
+                    objects=[str(o) for o in data["objects"][i, :k]],
+                    robot_qpos=data["robot_qpos"][i],
+                    robot_qvel=data["robot_qvel"][i],
+                    object_qpos=data["object_qpos"][i, :k],
+                    object_qvel=data["object_qvel"][i, :k],
+                    action=data["action"][i],
+                    version=STATE_VERSION,
+                )
+            )
         return cls(states, source=str(path))
 
 
 if __name__ == "__main__":
-    raise SystemExit("the bank builder moved: python -m seqgrasp_env.data.bank_builder "
-                     "--from-dataset data/demos --per-history 25 --seed 0 --out PATH")
+    raise SystemExit(
+        "the bank builder moved: python -m seqgrasp_env.data.bank_builder "
+        "--from-dataset data/demos --per-history 25 --seed 0 --out PATH"
+    )

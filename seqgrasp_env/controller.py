@@ -33,8 +33,14 @@ import numpy as np
 from seqgrasp_env.kinematics import orientation_error
 
 
-def site_pose_error(data, site: int, target_pos: np.ndarray, target_quat: np.ndarray,
-                    quat_buf: np.ndarray, err_buf: np.ndarray) -> np.ndarray:
+def site_pose_error(
+    data,
+    site: int,
+    target_pos: np.ndarray,
+    target_quat: np.ndarray,
+    quat_buf: np.ndarray,
+    err_buf: np.ndarray,
+) -> np.ndarray:
     """(6,) [position error, rotation-vector error] of ``site`` to the target, world frame.
 
     ``quat_buf`` (4,) and ``err_buf`` (3,) are caller-owned scratch buffers (no allocation per
@@ -87,8 +93,18 @@ class OperationalSpaceController:
             alone does not need them).
     """
 
-    def __init__(self, model, data, site: int, arm_dof, arm_qpos, torque_limit, rest_posture,
-                 config: OSCConfig = OSCConfig(), arm_act=None):
+    def __init__(
+        self,
+        model,
+        data,
+        site: int,
+        arm_dof,
+        arm_qpos,
+        torque_limit,
+        rest_posture,
+        config: OSCConfig = OSCConfig(),
+        arm_act=None,
+    ):
         self.model, self.data, self.site = model, data, site
         self.arm_act = None if arm_act is None else np.asarray(arm_act)
         self.arm_dof = np.asarray(arm_dof)
@@ -118,8 +134,9 @@ class OperationalSpaceController:
 
     def pose_error(self) -> np.ndarray:
         """(6,) [position error, rotation-vector error] of the site, world frame."""
-        return site_pose_error(self.data, self.site, self.target_pos, self.target_quat,
-                               self._quat, self._err_ori)
+        return site_pose_error(
+            self.data, self.site, self.target_pos, self.target_quat, self._quat, self._err_ori
+        )
 
     def step(self, nstep: int) -> bool:
         """Advance ``nstep`` physics steps with the law evaluated every ``update_every`` of them
@@ -197,18 +214,26 @@ class PluginOSC:
         arm_act = np.sort(np.asarray(arm_act))
         inst = model.actuator_plugin[arm_act]
         if len(arm_act) != 7 or np.any(inst < 0) or np.any(inst != inst[0]):
-            raise ValueError("PluginOSC needs the 7 arm actuators of one seqgrasp.osc instance; "
-                             "build the scene with SceneConfig(arm_actuation='osc_plugin')")
+            raise ValueError(
+                "PluginOSC needs the 7 arm actuators of one seqgrasp.osc instance; "
+                "build the scene with SceneConfig(arm_actuation='osc_plugin')"
+            )
         self.model, self.data, self.arm_act = model, data, arm_act
         self.instance = int(inst[0])
         attrs = plugin_config(model, self.instance)
-        self.site = site if site is not None else mujoco.mj_name2id(
-            model, mujoco.mjtObj.mjOBJ_SITE, attrs["site"])
+        self.site = (
+            site
+            if site is not None
+            else mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, attrs["site"])
+        )
         self.config = OSCConfig(
-            kp_pos=float(attrs["kp_pos"]), kp_ori=float(attrs["kp_ori"]),
-            damping_ratio=float(attrs["damping_ratio"]), kp_null=float(attrs["kp_null"]),
+            kp_pos=float(attrs["kp_pos"]),
+            kp_ori=float(attrs["kp_ori"]),
+            damping_ratio=float(attrs["damping_ratio"]),
+            kp_null=float(attrs["kp_null"]),
             max_pos_error=float(attrs["max_pos_error"]),
-            max_ori_error=float(attrs["max_ori_error"]))
+            max_ori_error=float(attrs["max_ori_error"]),
+        )
         self.rest_posture = np.array(attrs["rest"].split(), dtype=np.float64)
         self.ctrl_ids = model.actuator_ctrladr[arm_act].copy()
         self._pos_ids, self._quat_ids = self.ctrl_ids[:3], self.ctrl_ids[3:]
@@ -231,8 +256,9 @@ class PluginOSC:
 
     def pose_error(self) -> np.ndarray:
         """(6,) [position error, rotation-vector error] of the site, world frame (unclipped)."""
-        return site_pose_error(self.data, self.site, self.target_pos, self.target_quat,
-                               self._quat, self._err_ori)
+        return site_pose_error(
+            self.data, self.site, self.target_pos, self.target_quat, self._quat, self._err_ori
+        )
 
     def step(self, nstep: int) -> bool:
         """Advance ``nstep`` physics steps: one ``mj_step`` call, the law runs inside it."""
@@ -255,5 +281,14 @@ def make_arm_controller(physics, osc: OSCConfig) -> OperationalSpaceController |
     p = physics
     if p.arm_actuation == "osc_plugin":
         return PluginOSC(p.model, p.data, p.arm_act, p.hand_site)
-    return OperationalSpaceController(p.model, p.data, p.hand_site, p.arm_dof, p.arm_qpos,
-                                      p.arm_torque_limit, ARM_HOME, osc, arm_act=p.arm_act)
+    return OperationalSpaceController(
+        p.model,
+        p.data,
+        p.hand_site,
+        p.arm_dof,
+        p.arm_qpos,
+        p.arm_torque_limit,
+        ARM_HOME,
+        osc,
+        arm_act=p.arm_act,
+    )

@@ -56,8 +56,9 @@ def box_to_spec(box: spaces.Box, name: str | None = None) -> specs.BoundedArray:
     """A ``BoundedArray`` with the shape, dtype and (element-wise) bounds of a ``Box``."""
     if not isinstance(box, spaces.Box):
         raise TypeError(f"expected a gymnasium Box for {name!r}, got {type(box).__name__}")
-    return specs.BoundedArray(shape=box.shape, dtype=box.dtype, minimum=box.low,
-                              maximum=box.high, name=name)
+    return specs.BoundedArray(
+        shape=box.shape, dtype=box.dtype, minimum=box.low, maximum=box.high, name=name
+    )
 
 
 class SeqGraspDmEnv(dm_env.Environment):
@@ -74,20 +75,31 @@ class SeqGraspDmEnv(dm_env.Environment):
     The wrapped env is ``gym_env``; ``close()`` closes it.
     """
 
-    def __init__(self, env: gym.Env | str | None = None, *, seed: int | None = None,
-                 reset_options: ResetOptions = None, **make_kwargs: Any):
+    def __init__(
+        self,
+        env: gym.Env | str | None = None,
+        *,
+        seed: int | None = None,
+        reset_options: ResetOptions = None,
+        **make_kwargs: Any,
+    ):
         if env is None or isinstance(env, str):
             # SeqGrasp-v0 is registered: importing this module imported seqgrasp_env.
             env = gym.make(env or "SeqGrasp-v0", **make_kwargs)
         elif make_kwargs:
-            raise TypeError(f"make kwargs {sorted(make_kwargs)} given with an existing env; "
-                            "configure the env before wrapping it")
+            raise TypeError(
+                f"make kwargs {sorted(make_kwargs)} given with an existing env; "
+                "configure the env before wrapping it"
+            )
         if seed is not None and (not isinstance(seed, (int, np.integer)) or seed < 0):
             raise ValueError(f"seed must be a non-negative int or None, got {seed!r}")
-        if not (reset_options is None or callable(reset_options)
-                or isinstance(reset_options, Mapping)):
-            raise TypeError("reset_options must be a dict, a callable episode_index -> dict, "
-                            f"or None; got {type(reset_options).__name__}")
+        if not (
+            reset_options is None or callable(reset_options) or isinstance(reset_options, Mapping)
+        ):
+            raise TypeError(
+                "reset_options must be a dict, a callable episode_index -> dict, "
+                f"or None; got {type(reset_options).__name__}"
+            )
         self.gym_env = env
         self.seed = None if seed is None else int(seed)
         self.reset_options = reset_options
@@ -95,13 +107,15 @@ class SeqGraspDmEnv(dm_env.Environment):
         obs_space = env.observation_space
         if isinstance(obs_space, spaces.Dict):
             self._obs_spec: dict[str, specs.BoundedArray] | specs.BoundedArray = {
-                k: box_to_spec(s, name=k) for k, s in obs_space.spaces.items()}
+                k: box_to_spec(s, name=k) for k, s in obs_space.spaces.items()
+            }
         else:
             self._obs_spec = box_to_spec(obs_space, name="observation")
         self._action_spec = box_to_spec(env.action_space, name="action")
         self._reward_spec = specs.Array(shape=(), dtype=np.float64, name="reward")
-        self._discount_spec = specs.BoundedArray(shape=(), dtype=np.float64, minimum=0.0,
-                                                 maximum=1.0, name="discount")
+        self._discount_spec = specs.BoundedArray(
+            shape=(), dtype=np.float64, minimum=0.0, maximum=1.0, name="discount"
+        )
 
         self._episode_index = -1  # index of the current episode; -1 before the first reset
         self._needs_reset = True  # fresh adapter, or the last step was LAST
@@ -125,8 +139,10 @@ class SeqGraspDmEnv(dm_env.Environment):
         if opts is None:
             return None
         if not isinstance(opts, Mapping):
-            raise TypeError(f"reset_options({episode_index}) returned "
-                            f"{type(opts).__name__}, expected a dict or None")
+            raise TypeError(
+                f"reset_options({episode_index}) returned "
+                f"{type(opts).__name__}, expected a dict or None"
+            )
         return dict(opts)
 
     def _convert(self, obs):

@@ -26,7 +26,12 @@ from seqgrasp_env.pointcloud import PointCloudConfig, PointCloudSensor
 from seqgrasp_env.registration import DEFAULT_HORIZON
 from seqgrasp_env.rewards import PARTS, TERMS, RewardConfig
 from seqgrasp_env.spaces import (  # noqa: F401  (POSITION_LOW/HIGH: re-exported)
-    ACTION_DIM, MAX_STAGES, POSITION_HIGH, POSITION_LOW, QPOS_LIMIT, action_space,
+    ACTION_DIM,
+    MAX_STAGES,
+    POSITION_HIGH,
+    POSITION_LOW,
+    QPOS_LIMIT,
+    action_space,
     observation_space,
 )
 from seqgrasp_env.state import StageState
@@ -143,7 +148,8 @@ class SeqGraspEnv(gym.Env):
                 f"horizon={horizon}: the stage horizon of SeqGrasp-v0 is gym.make's "
                 f"max_episode_steps (default {self.DEFAULT_HORIZON}), e.g. "
                 f"gym.make('SeqGrasp-v0', max_episode_steps={horizon}); a SeqGraspEnv built "
-                "directly has no time limit (wrap it in gymnasium.wrappers.TimeLimit)")
+                "directly has no time limit (wrap it in gymnasium.wrappers.TimeLimit)"
+            )
         if frame_skip < 1:
             raise ValueError(f"frame_skip must be >= 1, got {frame_skip}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -152,7 +158,8 @@ class SeqGraspEnv(gym.Env):
             raise RuntimeError(
                 "render_mode='human' opens MuJoCo's viewer, which needs a display, and none is "
                 "available (DISPLAY/WAYLAND_DISPLAY unset); use render_mode='rgb_array' to get "
-                "frames offscreen")
+                "frames offscreen"
+            )
         self.default_stage = stage
         self.privileged_info = privileged_info
         self.default_os = None if opposition is None else os_name(opposition)
@@ -167,22 +174,29 @@ class SeqGraspEnv(gym.Env):
         if osc_config is not None:  # the in-model OSC takes its gains from the scene
             scene_config = dataclasses.replace(scene_config, osc=osc_config)
         self.physics = Physics(scene_config, _extra_object_specs(extra_objects))
-        self.object_set = tuple(OBJECT_NAMES if object_set is None else
-                                (self.physics.object_spec(str(o)).name for o in object_set))
+        self.object_set = tuple(
+            OBJECT_NAMES
+            if object_set is None
+            else (self.physics.object_spec(str(o)).name for o in object_set)
+        )
         if not self.object_set:
             raise ValueError("object_set is empty: name at least one object to draw targets from")
-        self.default_object = (None if object_name is None
-                               else self.physics.object_spec(str(object_name)).name)
+        self.default_object = (
+            None if object_name is None else self.physics.object_spec(str(object_name)).name
+        )
         pc_cfg = point_cloud_config or PointCloudConfig(n_points=n_points)
         self.sensor = PointCloudSensor(self.physics.model, pc_cfg)
         self.reward_config = reward_config or RewardConfig()
-        self.task = SeqGraspTask(self.physics, self.reward_config, self.sensor,
-                                 placement_config or PlacementConfig())
+        self.task = SeqGraspTask(
+            self.physics, self.reward_config, self.sensor, placement_config or PlacementConfig()
+        )
         p = self.physics
         self.controller = make_arm_controller(p, scene_config.osc)
         if frame_skip % self.controller.config.update_every:
-            raise ValueError(f"frame_skip {frame_skip} is not a multiple of "
-                             f"OSCConfig.update_every {self.controller.config.update_every}")
+            raise ValueError(
+                f"frame_skip {frame_skip} is not a multiple of "
+                f"OSCConfig.update_every {self.controller.config.update_every}"
+            )
         self.dt = p.model.opt.timestep * frame_skip
 
         self.target_mask = bool(target_mask)
@@ -213,7 +227,9 @@ class SeqGraspEnv(gym.Env):
     @staticmethod
     def _check_stage(stage: int) -> None:
         if stage not in range(1, MAX_STAGES + 1):
-            raise ValueError(f"stage must be one of {list(range(1, MAX_STAGES + 1))}, got {stage!r}")
+            raise ValueError(
+                f"stage must be one of {list(range(1, MAX_STAGES + 1))}, got {stage!r}"
+            )
 
     def _init_state_bank(self):
         if self._bank is None:
@@ -236,7 +252,9 @@ class SeqGraspEnv(gym.Env):
         init_state = options.get("init_state")
         if init_state is not None and not isinstance(init_state, StageState):
             init_state = StageState.from_dict(init_state)
-        stage = options.get("stage", init_state.stage if init_state is not None else self.default_stage)
+        stage = options.get(
+            "stage", init_state.stage if init_state is not None else self.default_stage
+        )
         self._check_stage(stage)
         if init_state is not None and init_state.stage != stage:
             raise ValueError(f"init_state starts stage {init_state.stage}, but stage={stage}")
@@ -250,32 +268,46 @@ class SeqGraspEnv(gym.Env):
         if history is not None:
             history = tuple(os_name(h) for h in history)
             if init_state is not None:
-                raise ValueError("reset options 'history' and 'init_state' exclude each other: "
-                                 "the init_state brings its own history")
+                raise ValueError(
+                    "reset options 'history' and 'init_state' exclude each other: "
+                    "the init_state brings its own history"
+                )
             if len(history) != stage - 1:
-                raise ValueError(f"history {list(history)} has {len(history)} grasps; stage "
-                                 f"{stage} starts after {stage - 1}")
+                raise ValueError(
+                    f"history {list(history)} has {len(history)} grasps; stage "
+                    f"{stage} starts after {stage - 1}"
+                )
             for k, h in enumerate(history):
                 validate_new_os(h, history[:k])
             if opposition is not None:
                 validate_new_os(opposition, history)
         waiting = [self.physics.object_spec(str(o)).name for o in options.get("waiting", ())]
         if stage + len(waiting) > MAX_STAGES:
-            raise ValueError(f"stage {stage} leaves room for {MAX_STAGES - stage} waiting objects, "
-                             f"got {waiting}")
+            raise ValueError(
+                f"stage {stage} leaves room for {MAX_STAGES - stage} waiting objects, got {waiting}"
+            )
         table_state = options.get("table_state")
         if table_state is not None:
             table_state = self._check_table_state(table_state, obj, waiting)
-        return {"stage": stage, "opposition": opposition, "object": obj, "init_state": init_state,
-                "history": history, "waiting": waiting, "table_state": table_state}
+        return {
+            "stage": stage,
+            "opposition": opposition,
+            "object": obj,
+            "init_state": init_state,
+            "history": history,
+            "waiting": waiting,
+            "table_state": table_state,
+        }
 
     @staticmethod
     def _check_table_state(table_state: dict, obj: str | None, waiting: list[str]) -> dict:
         """The ``table_state`` option, checked before anything changes: poses and velocities
         of the target and the waiting objects (and, if it names them, the same objects)."""
         if obj is None:
-            raise ValueError("reset option 'table_state' continues a clutter scene: name the "
-                             "target with 'object' (the first of its objects)")
+            raise ValueError(
+                "reset option 'table_state' continues a clutter scene: name the "
+                "target with 'object' (the first of its objects)"
+            )
         missing = {"object_qpos", "object_qvel"} - set(table_state)
         if missing:
             raise ValueError(f"table_state lacks {sorted(missing)}")
@@ -283,24 +315,30 @@ class SeqGraspEnv(gym.Env):
         qpos = np.asarray(table_state["object_qpos"], dtype=np.float64)
         qvel = np.asarray(table_state["object_qvel"], dtype=np.float64)
         if qpos.shape != (k, 7) or qvel.shape != (k, 6):
-            raise ValueError(f"table_state needs object_qpos ({k}, 7) and object_qvel ({k}, 6) "
-                             f"for the target and the waiting objects, got {qpos.shape} and "
-                             f"{qvel.shape}")
+            raise ValueError(
+                f"table_state needs object_qpos ({k}, 7) and object_qvel ({k}, 6) "
+                f"for the target and the waiting objects, got {qpos.shape} and "
+                f"{qvel.shape}"
+            )
         if not (np.isfinite(qpos).all() and np.isfinite(qvel).all()):
             raise ValueError("table_state holds NaN or inf")
         named = table_state.get("objects")
         if named is not None and list(named) != [obj, *waiting]:
-            raise ValueError(f"table_state is of the objects {list(named)}, but the reset names "
-                             f"target {obj!r} and waiting {waiting}")
+            raise ValueError(
+                f"table_state is of the objects {list(named)}, but the reset names "
+                f"target {obj!r} and waiting {waiting}"
+            )
         return {"object_qpos": qpos, "object_qvel": qvel}
 
-    def _draw_episode(self, choice: dict[str, Any], rng: np.random.Generator
-                      ) -> tuple[int, str, str, StageState | None]:
+    def _draw_episode(
+        self, choice: dict[str, Any], rng: np.random.Generator
+    ) -> tuple[int, str, str, StageState | None]:
         """Fill in what the options left open, drawing from ``rng``."""
         stage, opposition, init_state = choice["stage"], choice["opposition"], choice["init_state"]
         if stage > 1 and init_state is None:
-            init_state = self._init_state_bank().sample(stage, rng, exclude_os=opposition,
-                                                        history=choice["history"])
+            init_state = self._init_state_bank().sample(
+                stage, rng, exclude_os=opposition, history=choice["history"]
+            )
         history = init_state.history if init_state is not None else []
         if opposition is None:
             free = [k for k in OPPOSITION_SPACES if k not in history]
@@ -378,8 +416,10 @@ class SeqGraspEnv(gym.Env):
             b = int(p.slot_body[slot])
             samples = surface_samples(p.object_spec(name), n_points, seed)
             clouds.append(to_world(samples, p.data.xpos[b], p.data.xmat[b]))
-        return {"target": clouds[-1], "held": np.stack(clouds[:-1]) if len(clouds) > 1
-                else np.zeros((0, n_points, 3))}
+        return {
+            "target": clouds[-1],
+            "held": np.stack(clouds[:-1]) if len(clouds) > 1 else np.zeros((0, n_points, 3)),
+        }
 
     def _with_privileged(self, info: dict) -> dict:
         if self.privileged_info:
@@ -401,8 +441,15 @@ class SeqGraspEnv(gym.Env):
         if rng_seed is not None:
             self._np_random_seed = rng_seed
         self._last_eval = None  # from here on the previous episode is gone
-        self._action = self.task.reset(self.np_random, stage, opposition, obj, init_state,
-                                       choice["waiting"], choice["table_state"])
+        self._action = self.task.reset(
+            self.np_random,
+            stage,
+            opposition,
+            obj,
+            init_state,
+            choice["waiting"],
+            choice["table_state"],
+        )
         self._apply_targets(self._action)
         self._clipped_total = 0
         obs, raw = self.task.observe(self.np_random, self.use_point_cloud, self.target_mask)
@@ -423,19 +470,31 @@ class SeqGraspEnv(gym.Env):
         unstable = not self._simulate()
         if unstable:
             obs = self._safe_observation()
-            ev = dict(self._last_eval, reward=0.0, is_success=False,
-                      terms=dict.fromkeys(TERMS, 0.0), contributions=dict.fromkeys(PARTS, 0.0))
+            ev = dict(
+                self._last_eval,
+                reward=0.0,
+                is_success=False,
+                terms=dict.fromkeys(TERMS, 0.0),
+                contributions=dict.fromkeys(PARTS, 0.0),
+            )
             info = self._info(ev, 0, clipped, True)
             return obs, 0.0, False, True, info
         obs, raw = self.task.observe(self.np_random, self.use_point_cloud, self.target_mask)
         ev = self.task.evaluate()
         self._last_eval = ev
-        return (obs, float(ev["reward"]), False, False,
-                self._with_privileged(self._info(ev, raw, clipped, False)))
+        return (
+            obs,
+            float(ev["reward"]),
+            False,
+            False,
+            self._with_privileged(self._info(ev, raw, clipped, False)),
+        )
 
     def _safe_observation(self) -> dict:
         """An in-space observation after a blow-up: no cloud, NaN joints replaced by zeros."""
-        obs, _ = self.task.observe(self.np_random, with_point_cloud=False, target_mask=self.target_mask)
+        obs, _ = self.task.observe(
+            self.np_random, with_point_cloud=False, target_mask=self.target_mask
+        )
         q = np.nan_to_num(obs["qpos"], nan=0.0, posinf=0.0, neginf=0.0)
         obs["qpos"] = np.clip(q, -QPOS_LIMIT, QPOS_LIMIT).astype(np.float32)
         return obs
@@ -449,7 +508,9 @@ class SeqGraspEnv(gym.Env):
                 that the hand does not hold; or this is the last stage.
         """
         if self._last_eval is None:
-            raise ValueError("stage_state() needs a running episode: call reset() and solve the stage")
+            raise ValueError(
+                "stage_state() needs a running episode: call reset() and solve the stage"
+            )
         if not self._last_eval["is_success"]:
             ev, ep = self._last_eval, self.task.ep
             held = dict(zip(ep.objects[:-1], ev["held"].tolist()))
@@ -457,7 +518,8 @@ class SeqGraspEnv(gym.Env):
                 f"stage {ep.stage} is not solved at this step (target {ep.objects[-1]} lifted "
                 f"{ev['target_dz']:.3f} m of {self.reward_config.lift_height} m, in hand: "
                 f"{ev['target_held']}, earlier objects held: {held or 'none'}): its state cannot "
-                "start the next stage")
+                "start the next stage"
+            )
         return self.task.stage_state(self._action)
 
     def table_state(self) -> dict:
@@ -507,11 +569,15 @@ def _extra_object_specs(extra_objects) -> tuple:
     from seqgrasp_env.objects import OBJECTS, ObjectSpec
 
     if isinstance(extra_objects, (str, ObjectSpec)):
-        raise ValueError(f"extra_objects must be a list of objects, got the single {extra_objects!r}")
+        raise ValueError(
+            f"extra_objects must be a list of objects, got the single {extra_objects!r}"
+        )
     specs = tuple(o if isinstance(o, ObjectSpec) else get_object(str(o)) for o in extra_objects)
     clash = [o.name for o in specs if o.name in OBJECTS]
     if clash:
-        raise ValueError(f"extra_objects {clash} are training-catalogue objects, always in the model")
+        raise ValueError(
+            f"extra_objects {clash} are training-catalogue objects, always in the model"
+        )
     return specs
 
 
@@ -526,7 +592,8 @@ def _offscreen_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoc
             f"offscreen rendering failed ({type(e).__name__}: {e}); MUJOCO_GL is "
             f"{os.environ.get('MUJOCO_GL')!r}. Without a display set MUJOCO_GL=egl (or osmesa) "
             "before mujoco is first imported; `import seqgrasp_env` does this itself when it "
-            "is imported first") from e
+            "is imported first"
+        ) from e
     flags = renderer.scene.flags
     flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
     flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0

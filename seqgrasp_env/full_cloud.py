@@ -33,13 +33,17 @@ def object_mesh(spec: ObjectSpec):
     if spec.kind == "sphere":
         return trimesh.creation.icosphere(subdivisions=ICOSPHERE_SUBDIVISIONS, radius=spec.size[0])
     if spec.kind == "cylinder":
-        return trimesh.creation.cylinder(radius=spec.size[0], height=2 * spec.size[1],
-                                         sections=CYLINDER_SECTIONS)
+        return trimesh.creation.cylinder(
+            radius=spec.size[0], height=2 * spec.size[1], sections=CYLINDER_SECTIONS
+        )
     if spec.kind == "box":
         return trimesh.creation.box(extents=2 * np.asarray(spec.size))
     if spec.kind == "mesh":  # held-out / user objects: their own (convex) mesh
-        return trimesh.Trimesh(vertices=np.asarray(spec.mesh_vertices).reshape(-1, 3),
-                               faces=np.asarray(spec.mesh_faces).reshape(-1, 3), process=False)
+        return trimesh.Trimesh(
+            vertices=np.asarray(spec.mesh_vertices).reshape(-1, 3),
+            faces=np.asarray(spec.mesh_faces).reshape(-1, 3),
+            process=False,
+        )
     raise ValueError(f"object {spec.name!r} has unknown kind {spec.kind!r}")
 
 

@@ -39,9 +39,12 @@ def mat_to_quat(mat: np.ndarray) -> np.ndarray:
     return quat
 
 
-def orientation_error(target_quat: np.ndarray, current_quat: np.ndarray,
-                      current_mat: np.ndarray | None = None,
-                      out: np.ndarray | None = None) -> np.ndarray:
+def orientation_error(
+    target_quat: np.ndarray,
+    current_quat: np.ndarray,
+    current_mat: np.ndarray | None = None,
+    out: np.ndarray | None = None,
+) -> np.ndarray:
     """Rotation vector (world frame) that takes ``current`` to ``target``.
 
     ``mju_subQuat`` gives the error in the current frame; it is rotated to the world by the

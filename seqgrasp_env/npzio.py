@@ -43,9 +43,14 @@ def atomic_savez(path: str | os.PathLike, **arrays) -> None:
     atomic_write(path, lambda fh: np.savez_compressed(fh, **arrays))
 
 
-def load_checked(path: str | os.PathLike, kind: str, required, version_key: str,
-                 version: int | tuple[int, ...],
-                 keep: Callable[[str], bool] | None = None) -> dict[str, np.ndarray]:
+def load_checked(
+    path: str | os.PathLike,
+    kind: str,
+    required,
+    version_key: str,
+    version: int | tuple[int, ...],
+    keep: Callable[[str], bool] | None = None,
+) -> dict[str, np.ndarray]:
     """Read ``path`` into a dict; ValueError naming the file if it is corrupt, truncated,
     lacks ``required`` keys (a foreign file) or has a ``version_key`` value that is not
     ``version`` (one, or a tuple of the versions the caller reads).
@@ -67,6 +72,8 @@ def load_checked(path: str | os.PathLike, kind: str, required, version_key: str,
         raise ValueError(f"{path} is not {article} {kind} (missing {missing})")
     versions = version if isinstance(version, tuple) else (version,)
     if int(data[version_key]) not in versions:
-        raise ValueError(f"{path}: {kind} version {int(data[version_key])}, this package reads "
-                         f"version {' or '.join(map(str, versions))}")
+        raise ValueError(
+            f"{path}: {kind} version {int(data[version_key])}, this package reads "
+            f"version {' or '.join(map(str, versions))}"
+        )
     return data

@@ -55,7 +55,9 @@ class ObjectSpec:
     @property
     def bounding_radius(self) -> float:
         if self.kind == "mesh":
-            return float(np.linalg.norm(np.asarray(self.mesh_vertices).reshape(-1, 3), axis=1).max())
+            return float(
+                np.linalg.norm(np.asarray(self.mesh_vertices).reshape(-1, 3), axis=1).max()
+            )
         if self.kind == "sphere":
             return self.size[0]
         if self.kind == "cylinder":
@@ -114,6 +116,8 @@ def get_object(name: str) -> ObjectSpec:
 
     spec = get_extra_object(str(name))
     if spec is None:
-        raise ValueError(f"unknown object {name!r}; valid: {list(OBJECT_NAMES)}, the held-out "
-                         f"{list(UNSEEN_NAMES)} or an STL/OBJ path")
+        raise ValueError(
+            f"unknown object {name!r}; valid: {list(OBJECT_NAMES)}, the held-out "
+            f"{list(UNSEEN_NAMES)} or an STL/OBJ path"
+        )
     return spec

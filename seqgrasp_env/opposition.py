@@ -58,8 +58,9 @@ def os_name(opposition: str | Sequence[float] | np.ndarray) -> str:
         return opposition
     vec = np.asarray(opposition, dtype=np.float64).reshape(-1)
     if vec.shape != (OS_DIM,):
-        raise ValueError(f"an opposition vector has shape ({OS_DIM},), "
-                         f"got {np.asarray(opposition).shape}")
+        raise ValueError(
+            f"an opposition vector has shape ({OS_DIM},), got {np.asarray(opposition).shape}"
+        )
     for name, ref in OPPOSITION_SPACES.items():
         if np.array_equal(vec, np.asarray(ref, dtype=np.float64)):
             return name

@@ -13,8 +13,14 @@ import numpy as np
 
 from seqgrasp_env.models import allegro, panda
 from seqgrasp_env.models.scene import (
-    HIDDEN_GROUP, OBJECT_BIT, OBJECT_GROUP, PARK_POS, SceneConfig, build_scene_spec,
-    slot_geom_name, TABLE_TOP_Z,
+    HIDDEN_GROUP,
+    OBJECT_BIT,
+    OBJECT_GROUP,
+    PARK_POS,
+    TABLE_TOP_Z,
+    SceneConfig,
+    build_scene_spec,
+    slot_geom_name,
 )
 from seqgrasp_env.objects import CATALOGUE, ObjectSpec, get_object
 from seqgrasp_env.opposition import FINGERS
@@ -31,9 +37,13 @@ HAND_HOME[12] = 0.3
 HAND_PARTS: tuple[str, ...] = (*FINGERS, "palm")
 _PREFIX_TO_PART = {"ff": "index", "mf": "middle", "rf": "ring", "th": "thumb"}
 #: MuJoCo warnings that mean the state diverged (MuJoCo resets it and counts the warning).
-_BAD_STATE_WARNINGS = np.array([int(mujoco.mjtWarning.mjWARN_BADQACC),
-                                int(mujoco.mjtWarning.mjWARN_BADQVEL),
-                                int(mujoco.mjtWarning.mjWARN_BADQPOS)])
+_BAD_STATE_WARNINGS = np.array(
+    [
+        int(mujoco.mjtWarning.mjWARN_BADQACC),
+        int(mujoco.mjtWarning.mjWARN_BADQVEL),
+        int(mujoco.mjtWarning.mjWARN_BADQPOS),
+    ]
+)
 
 
 @dataclass
@@ -67,7 +77,9 @@ class Physics:
         self.object_names: tuple[str, ...] = tuple(o.name for o in self.objects)
         self._specs = {o.name: o for o in self.objects}
         if len(self._specs) != len(self.objects):
-            raise ValueError(f"extra_objects repeat an object name: {[o.name for o in extra_objects]}")
+            raise ValueError(
+                f"extra_objects repeat an object name: {[o.name for o in extra_objects]}"
+            )
         self.model = build_scene_spec(scene_config, extra_objects).compile()
         self.data = mujoco.MjData(self.model)
         m = self.model
@@ -91,10 +103,12 @@ class Physics:
 
         self.hand_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "hand_base")
         self.palm_centre_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "palm_centre")
-        self.tip_sites = np.array([
-            mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"{p}_tip_centre")
-            for p in ("th", "ff", "mf", "rf")  # FINGERS order: thumb, index, middle, ring
-        ])
+        self.tip_sites = np.array(
+            [
+                mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"{p}_tip_centre")
+                for p in ("th", "ff", "mf", "rf")  # FINGERS order: thumb, index, middle, ring
+            ]
+        )
         self.table_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "table")
 
         # Geom -> hand part index (0..3 fingers in FINGERS order, 4 palm), -1 otherwise.
@@ -108,15 +122,18 @@ class Physics:
         self.hand_geoms = np.flatnonzero(self.geom_hand_part >= 0)
 
         # Slots: bodies, free-joint addresses, per-object geom ids.
-        self.slot_body = np.array([
-            mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"slot{s}") for s in range(MAX_STAGES)
-        ])
+        self.slot_body = np.array(
+            [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"slot{s}") for s in range(MAX_STAGES)]
+        )
         slot_j = [jid(f"slot{s}_free") for s in range(MAX_STAGES)]
-        self.slot_qpos = np.array([np.arange(m.jnt_qposadr[j], m.jnt_qposadr[j] + 7) for j in slot_j])
+        self.slot_qpos = np.array(
+            [np.arange(m.jnt_qposadr[j], m.jnt_qposadr[j] + 7) for j in slot_j]
+        )
         self.slot_dof = np.array([np.arange(m.jnt_dofadr[j], m.jnt_dofadr[j] + 6) for j in slot_j])
         self.slot_geoms = {
             (s, o.name): mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, slot_geom_name(s, o.name))
-            for s in range(MAX_STAGES) for o in self.objects
+            for s in range(MAX_STAGES)
+            for o in self.objects
         }
         # Geom -> slot index, -1 for non-object geoms.
         self.geom_slot = np.full(m.ngeom, -1, dtype=np.int64)
@@ -163,8 +180,10 @@ class Physics:
         m = self.model
         missing = [n for n in objects if n is not None and n not in self.object_names]
         if missing:
-            raise ValueError(f"objects {missing} are not in this model; build the env with "
-                             f"extra_objects={missing} (gym.make('SeqGrasp-v0', extra_objects=...))")
+            raise ValueError(
+                f"objects {missing} are not in this model; build the env with "
+                f"extra_objects={missing} (gym.make('SeqGrasp-v0', extra_objects=...))"
+            )
         for s, name in enumerate(objects):
             spec: ObjectSpec | None = self.object_spec(name) if name is not None else None
             for o in self.object_names:
@@ -191,8 +210,9 @@ class Physics:
         spec = self._specs.get(name)
         if spec is None:
             get_object(name)  # an unknown name gets the catalogue's error
-            raise ValueError(f"object {name!r} is not in this model; build the env with "
-                             f"extra_objects=[{name!r}]")
+            raise ValueError(
+                f"object {name!r} is not in this model; build the env with extra_objects=[{name!r}]"
+            )
         return spec
 
     def park_slot(self, s: int) -> None:
@@ -225,7 +245,9 @@ class Physics:
 
     def hand_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """Hand base (palm frame origin) position and rotation matrix (3, 3) in the world."""
-        return self.data.site_xpos[self.hand_site].copy(), self.data.site_xmat[self.hand_site].reshape(3, 3).copy()
+        return self.data.site_xpos[self.hand_site].copy(), self.data.site_xmat[
+            self.hand_site
+        ].reshape(3, 3).copy()
 
     def fingertips(self) -> np.ndarray:
         """(4, 3) fingertip sphere centres in FINGERS order (thumb, index, middle, ring)."""
@@ -246,8 +268,7 @@ class Physics:
             touch[codes[:, 0], codes[:, 1]] = True
             touch |= touch.T
         s, t = MAX_STAGES, self._code_table
-        return ContactSummary(touch[:s, s:t].copy(), touch[:s, t].copy(),
-                              bool(touch[s:t, t].any()))
+        return ContactSummary(touch[:s, s:t].copy(), touch[:s, t].copy(), bool(touch[s:t, t].any()))
 
     def hand_table_clearance(self) -> float:
         """Lowest point of the hand's collision geoms above the table top (m), from AABBs.

@@ -57,8 +57,15 @@ class PointCloudConfig:
 class DepthCamera:
     """One fixed camera of the model, casting rays toward objects."""
 
-    def __init__(self, model: mujoco.MjModel, name: str, width: int, height: int,
-                 occlusion: bool, max_depth: float):
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        name: str,
+        width: int,
+        height: int,
+        occlusion: bool,
+        max_depth: float,
+    ):
         self.cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, name)
         if self.cam_id < 0:
             raise ValueError(f"unknown camera {name!r}")
@@ -107,8 +114,7 @@ class DepthCamera:
         mask = self.roi_mask(centres, radii, pos, rot)
         return pos, self._dirs_cam.take(np.flatnonzero(mask), axis=0) @ rot.T
 
-    def cast(self, model, data, centres, radii, object_geoms: np.ndarray,
-             with_geoms: bool = False):
+    def cast(self, model, data, centres, radii, object_geoms: np.ndarray, with_geoms: bool = False):
         """World points (R_hit, 3) where rays hit one of ``object_geoms`` (and, with
         ``with_geoms``, the (R_hit,) geom id each point lies on)."""
         pos, dirs = self.rays(data, centres, radii)
@@ -116,8 +122,20 @@ class DepthCamera:
         if n == 0:
             return (np.zeros((0, 3)), np.zeros(0, np.int32)) if with_geoms else np.zeros((0, 3))
         geomid, dist = self._buffers(n)
-        mujoco.mj_multiRay(model, data, pos, dirs.reshape(-1), self.geomgroup, 1, -1, geomid,
-                           dist, None, n, self.max_depth)
+        mujoco.mj_multiRay(
+            model,
+            data,
+            pos,
+            dirs.reshape(-1),
+            self.geomgroup,
+            1,
+            -1,
+            geomid,
+            dist,
+            None,
+            n,
+            self.max_depth,
+        )
         keep = self._is_object
         keep[object_geoms] = True
         hit = keep[geomid] & (dist >= 0)  # geomid -1 (no hit) reads the last entry: False
@@ -138,29 +156,40 @@ class PointCloudSensor:
 
     def __init__(self, model: mujoco.MjModel, config: PointCloudConfig = PointCloudConfig()):
         self.config = config
-        self.cameras = [DepthCamera(model, c, config.width, config.height, config.occlusion,
-                                    config.max_depth) for c in config.cameras]
+        self.cameras = [
+            DepthCamera(model, c, config.width, config.height, config.occlusion, config.max_depth)
+            for c in config.cameras
+        ]
         #: (M,) index into ``cameras`` of the camera that saw each point of the last observed
         #: cloud (-1 where the cloud is zero-filled): a perturbation that depends on the ray
         #: (depth noise, extrinsics) needs each point's own camera.
         self.last_point_cameras = np.full(config.n_points, -1, dtype=np.int64)
         self._hit_cameras = np.zeros(0, dtype=np.int64)
 
-    def raw_points(self, model, data, object_geoms: np.ndarray, centres: np.ndarray,
-                   radii: np.ndarray, with_geoms: bool = False):
+    def raw_points(
+        self,
+        model,
+        data,
+        object_geoms: np.ndarray,
+        centres: np.ndarray,
+        radii: np.ndarray,
+        with_geoms: bool = False,
+    ):
         """All object hits of all cameras, (R_hit, 3) (and, with ``with_geoms``, the (R_hit,)
         geom id of each)."""
-        hits = [cam.cast(model, data, centres, radii, object_geoms, with_geoms)
-                for cam in self.cameras]
-        self._hit_cameras = np.repeat(np.arange(len(hits)),
-                                      [len(h[0] if with_geoms else h) for h in hits])
+        hits = [
+            cam.cast(model, data, centres, radii, object_geoms, with_geoms) for cam in self.cameras
+        ]
+        self._hit_cameras = np.repeat(
+            np.arange(len(hits)), [len(h[0] if with_geoms else h) for h in hits]
+        )
         if not with_geoms:
             return np.concatenate(hits, axis=0)
-        return (np.concatenate([q for q, _ in hits], axis=0),
-                np.concatenate([g for _, g in hits]))
+        return (np.concatenate([q for q, _ in hits], axis=0), np.concatenate([g for _, g in hits]))
 
-    def observe(self, model, data, object_geoms, centres, radii,
-                rng: np.random.Generator, label_geoms=None):
+    def observe(
+        self, model, data, object_geoms, centres, radii, rng: np.random.Generator, label_geoms=None
+    ):
         """Returns ((M, 3) float32 cloud, number of raw hits). Zeros if nothing is visible.
 
         With ``label_geoms`` (geom ids, e.g. the target's) also an (M,) float32 mask, 1 for the

@@ -26,14 +26,24 @@ PROTOCOLS = ("feasible", "all")
 
 #: Stage-3 sequences (h_1, h_2, f_3) of the feasible protocol.
 FEASIBLE_STAGE3: tuple[tuple[str, str, str], ...] = (
-    ("f2", "f1", "f3"), ("f4", "f2", "f1"), ("f2", "f1", "f4"), ("f2", "f4", "f1"),
-    ("f2", "f3", "f1"), ("f3", "f2", "f1"), ("f1", "f2", "f4"), ("f4", "f1", "f2"),
-    ("f1", "f2", "f3"), ("f1", "f4", "f2"),
+    ("f2", "f1", "f3"),
+    ("f4", "f2", "f1"),
+    ("f2", "f1", "f4"),
+    ("f2", "f4", "f1"),
+    ("f2", "f3", "f1"),
+    ("f3", "f2", "f1"),
+    ("f1", "f2", "f4"),
+    ("f4", "f1", "f2"),
+    ("f1", "f2", "f3"),
+    ("f1", "f4", "f2"),
 )
 #: Stage-2 sequences (h_1, f_2): every ordered pair of distinct OSes but the ring twice.
 FEASIBLE_STAGE2: tuple[tuple[str, str], ...] = tuple(
-    (a, b) for a in OPPOSITION_SPACES for b in OPPOSITION_SPACES
-    if a != b and {a, b} != {"f3", "f4"})
+    (a, b)
+    for a in OPPOSITION_SPACES
+    for b in OPPOSITION_SPACES
+    if a != b and {a, b} != {"f3", "f4"}
+)
 
 
 def feasible_histories(stage: int, opposition: str) -> list[tuple[str, ...]]:
@@ -48,8 +58,9 @@ def feasible_histories(stage: int, opposition: str) -> list[tuple[str, ...]]:
     return [seq[:-1] for seq in table if seq[-1] == opposition]
 
 
-def draw_training_start(rng: np.random.Generator, stages: tuple[int, ...] = (1, 2, 3),
-                        starts: str = "feasible") -> dict[str, Any]:
+def draw_training_start(
+    rng: np.random.Generator, stages: tuple[int, ...] = (1, 2, 3), starts: str = "feasible"
+) -> dict[str, Any]:
     """Reset options of one RL training episode (MoDex's DPPO fine-tuning and the PPO baseline
     draw alike): stage uniform in ``stages``, OS uniform, and for stages 2/3 a history uniform
     among the feasible ones for that OS (``starts="feasible"``) or left to the env's bank draw

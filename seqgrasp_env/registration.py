@@ -68,13 +68,24 @@ def register_envs() -> None:
     """Register ``SeqGrasp-v0``, ``SeqGrasp-Sequence-v0`` and ``SeqGrasp-Robust-v0`` (idempotent). A string entry point keeps the registration free
     of MuJoCo imports and lets Minari's ``recover_environment()`` find the env again."""
     if ENV_ID not in registry:
-        register(id=ENV_ID, entry_point="seqgrasp_env.registration:make_env",
-                 vector_entry_point="seqgrasp_env.vector:SeqGraspVectorEnv",
-                 max_episode_steps=DEFAULT_HORIZON, disable_env_checker=True)
+        register(
+            id=ENV_ID,
+            entry_point="seqgrasp_env.registration:make_env",
+            vector_entry_point="seqgrasp_env.vector:SeqGraspVectorEnv",
+            max_episode_steps=DEFAULT_HORIZON,
+            disable_env_checker=True,
+        )
     if SEQUENCE_ENV_ID not in registry:
         # No max_episode_steps: each stage has its own budget (stage_horizon), at most 3 x 150.
-        register(id=SEQUENCE_ENV_ID, entry_point="seqgrasp_env.sequence:make_sequence_env",
-                 disable_env_checker=True)
+        register(
+            id=SEQUENCE_ENV_ID,
+            entry_point="seqgrasp_env.sequence:make_sequence_env",
+            disable_env_checker=True,
+        )
     if ROBUST_ENV_ID not in registry:
-        register(id=ROBUST_ENV_ID, entry_point="seqgrasp_env.robustness:make_robust_env",
-                 max_episode_steps=DEFAULT_HORIZON, disable_env_checker=True)
+        register(
+            id=ROBUST_ENV_ID,
+            entry_point="seqgrasp_env.robustness:make_robust_env",
+            max_episode_steps=DEFAULT_HORIZON,
+            disable_env_checker=True,
+        )

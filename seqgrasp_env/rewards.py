@@ -76,7 +76,7 @@ class RewardConfig:
         return bool(getattr(self, f"use_{term}"))
 
     @classmethod
-    def without(cls, *terms: str, **kwargs) -> "RewardConfig":
+    def without(cls, *terms: str, **kwargs) -> RewardConfig:
         """A config with the named terms switched off, e.g. ``RewardConfig.without("grasp")``."""
         for t in terms:
             if t not in TERMS:
@@ -111,9 +111,15 @@ def reward_ina(idle_q: np.ndarray, idle_q0: np.ndarray) -> float:
     return float(np.abs(idle_q - idle_q0).sum()) / idle_q.size
 
 
-def reward_grasp(part_dist: np.ndarray, part_contact: np.ndarray, lift: float,
-                 reach_scale: float = 0.05, w_reach: float = 0.3, w_contact: float = 0.3,
-                 w_lift: float = 0.4) -> float:
+def reward_grasp(
+    part_dist: np.ndarray,
+    part_contact: np.ndarray,
+    lift: float,
+    reach_scale: float = 0.05,
+    w_reach: float = 0.3,
+    w_contact: float = 0.3,
+    w_lift: float = 0.4,
+) -> float:
     """r_grasp: the OS's hand parts approach and touch the target, and lift it.
 
     Args:
@@ -130,8 +136,13 @@ def reward_grasp(part_dist: np.ndarray, part_contact: np.ndarray, lift: float,
     return w_reach * reach + w_contact * contact + w_lift * lifted
 
 
-def reward_maintain(target_contact: bool, held: np.ndarray, drift: np.ndarray,
-                    w_maintain: float = 0.3, scale: float = 0.02) -> float:
+def reward_maintain(
+    target_contact: bool,
+    held: np.ndarray,
+    drift: np.ndarray,
+    w_maintain: float = 0.3,
+    scale: float = 0.02,
+) -> float:
     """r_maintain: earlier objects stay held and still while the new grasp touches the target.
 
     Active only when an active part touches the target; scaled by the fraction of earlier
@@ -147,9 +158,16 @@ def reward_maintain(target_contact: bool, held: np.ndarray, drift: np.ndarray,
     return float(w_maintain * (np.count_nonzero(held) / held.size) * np.exp(-drift.max() / scale))
 
 
-def reward_avoid(hand_table: bool, clearance: float, off_os_contact: bool,
-                 os_contact_made: bool, w_table: float = 0.5, w_near: float = 0.2,
-                 near_distance: float = 0.01, w_off_os: float = 0.3) -> float:
+def reward_avoid(
+    hand_table: bool,
+    clearance: float,
+    off_os_contact: bool,
+    os_contact_made: bool,
+    w_table: float = 0.5,
+    w_near: float = 0.2,
+    near_distance: float = 0.01,
+    w_off_os: float = 0.3,
+) -> float:
     """r_avoid (a penalty, subtracted): hand-table contact and near-contact, and the target
     touched by a finger outside f_i before any OS part has touched it.
 

@@ -56,7 +56,9 @@ class RobustnessConfig:
                 raise ValueError(f"RobustnessConfig.{name} must be >= 0, got {getattr(self, name)}")
         for name in ("dropout", "mass_range", "friction_range"):
             if not 0 <= getattr(self, name) < 1:
-                raise ValueError(f"RobustnessConfig.{name} must be in [0, 1), got {getattr(self, name)}")
+                raise ValueError(
+                    f"RobustnessConfig.{name} must be in [0, 1), got {getattr(self, name)}"
+                )
         if self.latency < 0:
             raise ValueError(f"RobustnessConfig.latency must be >= 0 steps, got {self.latency}")
 
@@ -98,8 +100,11 @@ class RobustnessWrapper(gym.Wrapper):
     def _perturb_physics(self) -> None:
         cfg, base = self.config, self.env.unwrapped
         m, d, p = base.model, base.data, base.physics
-        self._saved = {"mass": m.body_mass.copy(), "inertia": m.body_inertia.copy(),
-                       "friction": m.geom_friction.copy()}
+        self._saved = {
+            "mass": m.body_mass.copy(),
+            "inertia": m.body_inertia.copy(),
+            "friction": m.geom_friction.copy(),
+        }
         changed = False
         for s, g in enumerate(p.active_slot_geom):
             if g < 0:
@@ -111,7 +116,9 @@ class RobustnessWrapper(gym.Wrapper):
                 m.body_inertia[b] *= k
                 changed = True
             if cfg.friction_range:
-                m.geom_friction[g, 0] *= 1 + self._rng.uniform(-cfg.friction_range, cfg.friction_range)
+                m.geom_friction[g, 0] *= 1 + self._rng.uniform(
+                    -cfg.friction_range, cfg.friction_range
+                )
         if changed:
             # mj_setConst recomputes the mass-derived constants but resets qpos to qpos0:
             # keep the episode's state.
@@ -129,8 +136,9 @@ class RobustnessWrapper(gym.Wrapper):
             angle = np.deg2rad(self._rng.uniform(-cfg.extrinsic_rot_deg, cfg.extrinsic_rot_deg))
             self._cam_rot.append(_rotation(axis, angle) if cfg.extrinsic_rot_deg else np.eye(3))
             direction = self._rng.normal(size=3)
-            self._cam_shift.append(direction / np.linalg.norm(direction)
-                                   * self._rng.uniform(0, cfg.extrinsic_trans))
+            self._cam_shift.append(
+                direction / np.linalg.norm(direction) * self._rng.uniform(0, cfg.extrinsic_trans)
+            )
 
     def _camera_positions(self) -> np.ndarray:
         """(K, 3) world positions of the cloud's cameras."""

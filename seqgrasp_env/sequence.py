@@ -47,7 +47,6 @@ from __future__ import annotations
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 
 from seqgrasp_env.env import SeqGraspEnv
 from seqgrasp_env.opposition import os_name, validate_new_os
@@ -75,14 +74,21 @@ class SeqGraspSequenceEnv(gym.Env):
 
     metadata = SeqGraspEnv.metadata
 
-    def __init__(self, stage_horizon: int = DEFAULT_HORIZON, hold_steps: int = DEFAULT_HOLD_STEPS,
-                 sequence: list[str] | tuple[str, ...] | None = None, scene: str = "sequential",
-                 **stage_env_kwargs: Any):
+    def __init__(
+        self,
+        stage_horizon: int = DEFAULT_HORIZON,
+        hold_steps: int = DEFAULT_HOLD_STEPS,
+        sequence: list[str] | tuple[str, ...] | None = None,
+        scene: str = "sequential",
+        **stage_env_kwargs: Any,
+    ):
         super().__init__()
         if stage_horizon < 1:
             raise ValueError(f"stage_horizon must be >= 1, got {stage_horizon}")
         if not 1 <= hold_steps <= stage_horizon:
-            raise ValueError(f"hold_steps must be in 1..stage_horizon ({stage_horizon}), got {hold_steps}")
+            raise ValueError(
+                f"hold_steps must be in 1..stage_horizon ({stage_horizon}), got {hold_steps}"
+            )
         for key in ("stage", "opposition"):
             if key in stage_env_kwargs:
                 raise ValueError(f"{key!r} is set per stage by the sequence; pass sequence=[...]")
@@ -140,7 +146,9 @@ class SeqGraspSequenceEnv(gym.Env):
         options = dict(options or {})
         unknown = set(options) - {"sequence", "objects"}
         if unknown:
-            raise ValueError(f"unknown reset options {sorted(unknown)}; valid: ['objects', 'sequence']")
+            raise ValueError(
+                f"unknown reset options {sorted(unknown)}; valid: ['objects', 'sequence']"
+            )
         super().reset(seed=seed)
         # The stage env's seed is drawn first, then the clutter scene's objects, then the
         # sequence: a seed gives the same objects and poses whether the sequence is passed in
@@ -150,12 +158,15 @@ class SeqGraspSequenceEnv(gym.Env):
         if len(objects) != MAX_STAGES:
             raise ValueError(f"objects must name {MAX_STAGES} objects, got {objects}")
         # Checked against the model now, not at a hand-over in the middle of step().
-        objects = [None if o is None else self.stage_env.physics.object_spec(str(o)).name
-                   for o in objects]
+        objects = [
+            None if o is None else self.stage_env.physics.object_spec(str(o)).name for o in objects
+        ]
         if self.scene == "clutter":  # every object is on the table from the start; drawn
             pool = self.stage_env.object_set  # with replacement, as sequential spawn's stages
-            objects = [o if o is not None else pool[int(self.np_random.integers(len(pool)))]
-                       for o in objects]
+            objects = [
+                o if o is not None else pool[int(self.np_random.integers(len(pool)))]
+                for o in objects
+            ]
         if "sequence" in options:
             sequence = self._check_sequence(options["sequence"])
         elif self.default_sequence is not None:
@@ -195,18 +206,27 @@ class SeqGraspSequenceEnv(gym.Env):
         elif self._stage_steps >= self.stage_horizon:
             end = "timeout"
         self._done = end is not None
-        return (obs, float(reward), end == "success", end is not None and end != "success",
-                self._info(info, advanced, end))
+        return (
+            obs,
+            float(reward),
+            end == "success",
+            end is not None and end != "success",
+            self._info(info, advanced, end),
+        )
 
     def _next_stage(self):
         state = self.stage_env.stage_state()
         table = self.stage_env.table_state() if self.scene == "clutter" else None
         self._stage += 1
         self._stage_steps, self._streak = 0, 0
-        options: dict[str, Any] = {"init_state": state, "opposition": self._sequence[self._stage - 1]}
+        options: dict[str, Any] = {
+            "init_state": state,
+            "opposition": self._sequence[self._stage - 1],
+        }
         if table is not None:  # the next target is the first waiting object, where it lies
-            options.update(object=table["objects"][0], waiting=table["objects"][1:],
-                           table_state=table)
+            options.update(
+                object=table["objects"][0], waiting=table["objects"][1:], table_state=table
+            )
         elif self._objects[self._stage - 1]:
             options["object"] = self._objects[self._stage - 1]
         # No seed: the stage env continues its own generator, seeded at the episode's reset.
@@ -214,12 +234,21 @@ class SeqGraspSequenceEnv(gym.Env):
 
     def _info(self, stage_info: dict, advanced: bool, end: str | None) -> dict:
         ep = self.stage_env.task.ep
-        return {**stage_info, "sequence": list(self._sequence),
-                "objects": (list(ep.objects) + list(ep.waiting)
-                            + [None] * (MAX_STAGES - len(ep.objects) - len(ep.waiting))),
-                "stage": self._stage, "stages_completed": self._completed,
-                "stage_steps": self._stage_steps, "stage_advanced": advanced, "end_reason": end,
-                "scene": self.scene}
+        return {
+            **stage_info,
+            "sequence": list(self._sequence),
+            "objects": (
+                list(ep.objects)
+                + list(ep.waiting)
+                + [None] * (MAX_STAGES - len(ep.objects) - len(ep.waiting))
+            ),
+            "stage": self._stage,
+            "stages_completed": self._completed,
+            "stage_steps": self._stage_steps,
+            "stage_advanced": advanced,
+            "end_reason": end,
+            "scene": self.scene,
+        }
 
     def render(self):
         return self.stage_env.render()
@@ -228,8 +257,13 @@ class SeqGraspSequenceEnv(gym.Env):
         self.stage_env.close()
 
 
-def run_sequence(env: gym.Env, policy, seed: int | None = None,
-                 options: dict[str, Any] | None = None, on_step=None) -> dict[str, Any]:
+def run_sequence(
+    env: gym.Env,
+    policy,
+    seed: int | None = None,
+    options: dict[str, Any] | None = None,
+    on_step=None,
+) -> dict[str, Any]:
     """Play one sequence episode with a zoo policy (``reset`` / ``act``); the policy is reset at
     the start and at each stage hand-over; a privileged policy is bound to ``env`` once (it
     reads the current stage's simulator through ``env.unwrapped``).
@@ -249,9 +283,14 @@ def run_sequence(env: gym.Env, policy, seed: int | None = None,
             on_step(obs, info)
         if info["stage_advanced"] and not done:
             policy.reset()
-    return {"stages_completed": int(info["stages_completed"]), "success": info["end_reason"] == "success",
-            "end_reason": info["end_reason"], "steps": steps, "sequence": info["sequence"],
-            "objects": info["objects"]}
+    return {
+        "stages_completed": int(info["stages_completed"]),
+        "success": info["end_reason"] == "success",
+        "end_reason": info["end_reason"],
+        "steps": steps,
+        "sequence": info["sequence"],
+        "objects": info["objects"],
+    }
 
 
 def make_sequence_env(**kwargs: Any) -> gym.Env:
@@ -261,5 +300,12 @@ def make_sequence_env(**kwargs: Any) -> gym.Env:
     return ResetSafeEnvChecker(SeqGraspSequenceEnv(**kwargs))
 
 
-__all__ = ["SEQUENCE_ENV_ID", "SeqGraspSequenceEnv", "run_sequence", "make_sequence_env",
-           "DEFAULT_HOLD_STEPS", "END_REASONS", "SCENES"]
+__all__ = [
+    "SEQUENCE_ENV_ID",
+    "SeqGraspSequenceEnv",
+    "run_sequence",
+    "make_sequence_env",
+    "DEFAULT_HOLD_STEPS",
+    "END_REASONS",
+    "SCENES",
+]

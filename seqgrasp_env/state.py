@@ -58,8 +58,13 @@ class StageState:
             raise ValueError(f"an OS may not be reused in one sequence: {self.history}")
         for name in self.objects:
             get_object(name)
-        shapes = {"robot_qpos": (QPOS_DIM,), "robot_qvel": (QPOS_DIM,), "object_qpos": (k, 7),
-                  "object_qvel": (k, 6), "action": (ACTION_DIM,)}
+        shapes = {
+            "robot_qpos": (QPOS_DIM,),
+            "robot_qvel": (QPOS_DIM,),
+            "object_qpos": (k, 7),
+            "object_qvel": (k, 6),
+            "action": (ACTION_DIM,),
+        }
         for key, shape in shapes.items():
             arr = np.asarray(getattr(self, key), dtype=np.float64)
             if arr.shape != shape:
@@ -75,24 +80,43 @@ class StageState:
         return len(self.history) + 1
 
     def to_dict(self) -> dict:
-        return {"version": self.version, "history": list(self.history),
-                "objects": list(self.objects), "robot_qpos": self.robot_qpos.copy(),
-                "robot_qvel": self.robot_qvel.copy(), "object_qpos": self.object_qpos.copy(),
-                "object_qvel": self.object_qvel.copy(), "action": self.action.copy()}
+        return {
+            "version": self.version,
+            "history": list(self.history),
+            "objects": list(self.objects),
+            "robot_qpos": self.robot_qpos.copy(),
+            "robot_qvel": self.robot_qvel.copy(),
+            "object_qpos": self.object_qpos.copy(),
+            "object_qvel": self.object_qvel.copy(),
+            "action": self.action.copy(),
+        }
 
     @classmethod
-    def from_dict(cls, d: dict) -> "StageState":
+    def from_dict(cls, d: dict) -> StageState:
         if not isinstance(d, dict):
             raise ValueError(f"a stage state is a dict or StageState, got {type(d).__name__}")
-        missing = {"version", "history", "objects", "robot_qpos", "robot_qvel", "object_qpos",
-                   "object_qvel", "action"} - set(d)
+        missing = {
+            "version",
+            "history",
+            "objects",
+            "robot_qpos",
+            "robot_qvel",
+            "object_qpos",
+            "object_qvel",
+            "action",
+        } - set(d)
         if missing:
             raise ValueError(f"stage state lacks keys {sorted(missing)}")
-        return cls(history=[str(h) for h in d["history"]], objects=[str(o) for o in d["objects"]],
-                   robot_qpos=d["robot_qpos"], robot_qvel=d["robot_qvel"],
-                   object_qpos=np.reshape(d["object_qpos"], (-1, 7)),
-                   object_qvel=np.reshape(d["object_qvel"], (-1, 6)), action=d["action"],
-                   version=int(d["version"]))
+        return cls(
+            history=[str(h) for h in d["history"]],
+            objects=[str(o) for o in d["objects"]],
+            robot_qpos=d["robot_qpos"],
+            robot_qvel=d["robot_qvel"],
+            object_qpos=np.reshape(d["object_qpos"], (-1, 7)),
+            object_qvel=np.reshape(d["object_qvel"], (-1, 6)),
+            action=d["action"],
+            version=int(d["version"]),
+        )
 
 
 def starts_for_os(states: list[StageState], opposition: str) -> list[StageState]:

@@ -15,7 +15,12 @@ from seqgrasp_env import rewards as R
 from seqgrasp_env.kinematics import axis_angle_to_quat, quat_to_axis_angle
 from seqgrasp_env.models.scene import NOMINAL_SPOT, TABLE_TOP_Z
 from seqgrasp_env.opposition import (
-    FINGER_JOINTS, FINGERS, history_vector, idle_fingers, os_fingers, os_vector,
+    FINGER_JOINTS,
+    FINGERS,
+    history_vector,
+    idle_fingers,
+    os_fingers,
+    os_vector,
 )
 from seqgrasp_env.physics import ARM_HOME, HAND_HOME, HAND_PARTS, Physics
 from seqgrasp_env.pointcloud import PointCloudSensor
@@ -76,8 +81,13 @@ class StageProgress:
 class SeqGraspTask:
     """Sets up stages, observes, and scores them."""
 
-    def __init__(self, physics: Physics, reward_config: R.RewardConfig,
-                 sensor: PointCloudSensor | None, placement: PlacementConfig = PlacementConfig()):
+    def __init__(
+        self,
+        physics: Physics,
+        reward_config: R.RewardConfig,
+        sensor: PointCloudSensor | None,
+        placement: PlacementConfig = PlacementConfig(),
+    ):
         self.physics = physics
         self.reward_config = reward_config
         self.sensor = sensor
@@ -85,9 +95,16 @@ class SeqGraspTask:
         self.ep = StageProgress()
 
     # ------------------------------------------------------------------ reset
-    def reset(self, rng: np.random.Generator, stage: int, opposition: str, target: str,
-              init_state: StageState | None, waiting: list[str] | tuple[str, ...] = (),
-              table_state: dict | None = None) -> np.ndarray:
+    def reset(
+        self,
+        rng: np.random.Generator,
+        stage: int,
+        opposition: str,
+        target: str,
+        init_state: StageState | None,
+        waiting: list[str] | tuple[str, ...] = (),
+        table_state: dict | None = None,
+    ) -> np.ndarray:
         """Build the stage; returns the initial action (the controller's starting target).
 
         ``waiting`` (the clutter scene): objects placed on the table besides the target, in the
@@ -100,8 +117,10 @@ class SeqGraspTask:
         waiting = list(waiting)
         objects = held + [target]
         if len(objects) + len(waiting) > MAX_STAGES:
-            raise ValueError(f"{len(objects)} objects in stage {stage} and {len(waiting)} waiting "
-                             f"exceed the scene's {MAX_STAGES} object slots")
+            raise ValueError(
+                f"{len(objects)} objects in stage {stage} and {len(waiting)} waiting "
+                f"exceed the scene's {MAX_STAGES} object slots"
+            )
         p.reset_scene(objects + waiting)
         if init_state is None:
             p.set_robot(ARM_HOME, HAND_HOME)
@@ -128,8 +147,15 @@ class SeqGraspTask:
                 self._place_target(rng, first + 1 + k, self.physics.object_spec(name))
         mujoco.mj_forward(p.model, p.data)
 
-        ep = StageProgress(stage=stage, opposition=opposition, history=history, objects=objects,
-                           target_rest_z=rest_z, start_action=action.copy(), waiting=waiting)
+        ep = StageProgress(
+            stage=stage,
+            opposition=opposition,
+            history=history,
+            objects=objects,
+            target_rest_z=rest_z,
+            start_action=action.copy(),
+            waiting=waiting,
+        )
         idle = idle_fingers(opposition, history)
         ep.idle_joints = np.array(sorted(j for f in idle for j in FINGER_JOINTS[f]), dtype=np.int64)
         ep.idle_q0 = p.data.qpos[p.hand_qpos[ep.idle_joints]].copy()
@@ -147,8 +173,9 @@ class SeqGraspTask:
         if ep.opposition == "f4":  # ring against the palm: the palm is an active part
             active.append(HAND_PARTS.index("palm"))
         self._active_parts_arr = np.asarray(active, dtype=np.int64)
-        self._off_os_arr = np.asarray([FINGERS.index(f) for f in FINGERS if f not in fingers],
-                                      dtype=np.int64)
+        self._off_os_arr = np.asarray(
+            [FINGERS.index(f) for f in FINGERS if f not in fingers], dtype=np.int64
+        )
         part_sites = np.append(p.tip_sites, p.palm_centre_site)  # HAND_PARTS order
         self._active_sites = part_sites[self._active_parts_arr]
         self._held_slot_arr = np.asarray(ep.held_slots, dtype=np.int64)
@@ -162,8 +189,9 @@ class SeqGraspTask:
         slots = np.arange(ep.stage + len(ep.waiting))  # held, target, waiting (clutter)
         self._cloud_geoms = p.active_slot_geom[slots].copy()
         self._cloud_bodies = p.slot_body[slots]
-        self._cloud_radii = np.array([self.physics.object_spec(o).bounding_radius + 0.005
-                                      for o in ep.objects + ep.waiting])
+        self._cloud_radii = np.array(
+            [self.physics.object_spec(o).bounding_radius + 0.005 for o in ep.objects + ep.waiting]
+        )
         self._target_geoms = p.active_slot_geom[[ep.target_slot]].copy()
 
     def _place_target(self, rng: np.random.Generator, slot: int, obj) -> float:
@@ -200,11 +228,14 @@ class SeqGraspTask:
         p = self.physics
         d = p.data
         rot = d.site_xmat[p.hand_site].reshape(3, 3)
-        return (d.xpos[p.slot_body[np.asarray(slots, dtype=np.int64)]] - d.site_xpos[p.hand_site]) @ rot
+        return (
+            d.xpos[p.slot_body[np.asarray(slots, dtype=np.int64)]] - d.site_xpos[p.hand_site]
+        ) @ rot
 
     # ------------------------------------------------------------------ observation
-    def observe(self, rng: np.random.Generator, with_point_cloud: bool,
-                target_mask: bool = False) -> tuple[dict, int]:
+    def observe(
+        self, rng: np.random.Generator, with_point_cloud: bool, target_mask: bool = False
+    ) -> tuple[dict, int]:
         """The observation dict (docs/design.md "Observation") and the raw number of cloud hits;
         ``target_mask`` adds the (M,) mask of the target's points (the clutter scene)."""
         p = self.physics
@@ -213,11 +244,19 @@ class SeqGraspTask:
         if with_point_cloud and self.sensor is not None:
             centres, radii = self.cloud_targets()
             if target_mask:
-                cloud, raw, mask = self.sensor.observe(p.model, p.data, self._cloud_geoms, centres,
-                                                       radii, rng, label_geoms=self._target_geoms)
+                cloud, raw, mask = self.sensor.observe(
+                    p.model,
+                    p.data,
+                    self._cloud_geoms,
+                    centres,
+                    radii,
+                    rng,
+                    label_geoms=self._target_geoms,
+                )
             else:
-                cloud, raw = self.sensor.observe(p.model, p.data, self._cloud_geoms, centres,
-                                                 radii, rng)
+                cloud, raw = self.sensor.observe(
+                    p.model, p.data, self._cloud_geoms, centres, radii, rng
+                )
         else:
             cloud, raw = np.zeros((n_pts, 3), dtype=np.float32), 0
         obs = {  # fresh arrays every step (Gymnasium's checker flags reused observations)
@@ -250,8 +289,10 @@ class SeqGraspTask:
         lift = R.lift_score(dz, cfg.lift_height)
         success = bool(dz >= cfg.lift_height and target_in_hand and held.all())
 
-        part_dist = np.linalg.norm(d.site_xpos[self._active_sites] - centre, axis=1) \
+        part_dist = (
+            np.linalg.norm(d.site_xpos[self._active_sites] - centre, axis=1)
             - self._target_half_width
+        )
         part_contact = c.hand_part[t, self._active_parts_arr]
         touching = bool(part_contact.any())
         if touching:
@@ -266,13 +307,28 @@ class SeqGraspTask:
         raw = {
             "succ": R.reward_succ(cfg.r_succ),
             "ina": R.reward_ina(d.qpos[self._idle_qpos], ep.idle_q0),
-            "grasp": R.reward_grasp(part_dist, part_contact, lift, cfg.reach_scale, cfg.w_reach,
-                                    cfg.w_contact, cfg.w_lift),
-            "maintain": R.reward_maintain(touching, held, drift, cfg.w_maintain,
-                                          cfg.maintain_scale),
-            "avoid": R.reward_avoid(c.hand_table, p.hand_table_clearance(), off_os_contact,
-                                    ep.os_contact_made and not touching,
-                                    cfg.w_table, cfg.w_near, cfg.near_distance, cfg.w_off_os),
+            "grasp": R.reward_grasp(
+                part_dist,
+                part_contact,
+                lift,
+                cfg.reach_scale,
+                cfg.w_reach,
+                cfg.w_contact,
+                cfg.w_lift,
+            ),
+            "maintain": R.reward_maintain(
+                touching, held, drift, cfg.w_maintain, cfg.maintain_scale
+            ),
+            "avoid": R.reward_avoid(
+                c.hand_table,
+                p.hand_table_clearance(),
+                off_os_contact,
+                ep.os_contact_made and not touching,
+                cfg.w_table,
+                cfg.w_near,
+                cfg.near_distance,
+                cfg.w_off_os,
+            ),
         }
         terms = {k: (v if self._enabled[k] else 0.0) for k, v in raw.items()}
         return {
@@ -298,13 +354,14 @@ class SeqGraspTask:
         slots = list(range(ep.stage))
         dofs = np.concatenate([p.arm_dof, p.hand_dof])
         return StageState(
-            history=ep.history + [ep.opposition], objects=list(ep.objects),
-            robot_qpos=p.robot_qpos(), robot_qvel=p.data.qvel[dofs].copy(),
+            history=ep.history + [ep.opposition],
+            objects=list(ep.objects),
+            robot_qpos=p.robot_qpos(),
+            robot_qvel=p.data.qvel[dofs].copy(),
             object_qpos=np.array([p.data.qpos[p.slot_qpos[s]] for s in slots]),
             object_qvel=np.array([p.data.qvel[p.slot_dof[s]] for s in slots]),
             action=np.asarray(action, dtype=np.float64).copy(),
         )
-
 
     def table_state(self) -> dict:
         """The objects waiting on the table for later stages (clutter), with their poses and
@@ -312,9 +369,11 @@ class SeqGraspTask:
         first of them becomes the target and the rest keep waiting."""
         p, ep = self.physics, self.ep
         slots = range(ep.stage, ep.stage + len(ep.waiting))
-        return {"objects": list(ep.waiting),
-                "object_qpos": np.array([p.data.qpos[p.slot_qpos[s]] for s in slots]),
-                "object_qvel": np.array([p.data.qvel[p.slot_dof[s]] for s in slots])}
+        return {
+            "objects": list(ep.waiting),
+            "object_qpos": np.array([p.data.qpos[p.slot_qpos[s]] for s in slots]),
+            "object_qvel": np.array([p.data.qvel[p.slot_dof[s]] for s in slots]),
+        }
 
 
 def action_to_targets(action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -60,8 +60,13 @@ def _trimesh_shapes():
     cone = trimesh.creation.cone(radius=0.028, height=0.07, sections=_SECTIONS)
     hexa = trimesh.creation.cylinder(radius=0.026, height=0.06, sections=6)
     tri = trimesh.creation.cylinder(radius=0.030, height=0.05, sections=3)
-    return {"capsule_m": (cap, 0.08), "ellipsoid_m": (ell, 0.07), "cone_m": (cone, 0.07),
-            "hexprism_m": (hexa, 0.09), "triprism_m": (tri, 0.07)}
+    return {
+        "capsule_m": (cap, 0.08),
+        "ellipsoid_m": (ell, 0.07),
+        "cone_m": (cone, 0.07),
+        "hexprism_m": (hexa, 0.09),
+        "triprism_m": (tri, 0.07),
+    }
 
 
 def spec_from_mesh(name: str, mesh, mass: float, rgba=_ORANGE) -> ObjectSpec:
@@ -76,10 +81,16 @@ def spec_from_mesh(name: str, mesh, mass: float, rgba=_ORANGE) -> ObjectSpec:
     verts = np.asarray(hull.vertices, dtype=np.float64)
     half = (verts.max(axis=0) - verts.min(axis=0)) / 2  # horizontal half-widths (x, y)
     inertia = np.diag(np.asarray(hull.moment_inertia, dtype=np.float64)) * (mass / hull.mass)
-    return ObjectSpec(name, "mesh", (float(half[0]), float(half[1]), float(-verts[:, 2].min())),
-                      float(mass), rgba=rgba, mesh_vertices=tuple(map(float, verts.reshape(-1))),
-                      mesh_faces=tuple(int(i) for i in np.asarray(hull.faces).reshape(-1)),
-                      mesh_inertia=tuple(map(float, inertia)))
+    return ObjectSpec(
+        name,
+        "mesh",
+        (float(half[0]), float(half[1]), float(-verts[:, 2].min())),
+        float(mass),
+        rgba=rgba,
+        mesh_vertices=tuple(map(float, verts.reshape(-1))),
+        mesh_faces=tuple(int(i) for i in np.asarray(hull.faces).reshape(-1)),
+        mesh_inertia=tuple(map(float, inertia)),
+    )
 
 
 def _principal_rotation(inertia: np.ndarray) -> np.ndarray:
@@ -102,12 +113,16 @@ def _principal_rotation(inertia: np.ndarray) -> np.ndarray:
 @lru_cache(maxsize=1)
 def unseen_catalogue() -> dict[str, ObjectSpec]:
     """The held-out set by name (built once per process)."""
-    return {PREFIX + k: spec_from_mesh(PREFIX + k, mesh, mass)
-            for k, (mesh, mass) in _trimesh_shapes().items()}
+    return {
+        PREFIX + k: spec_from_mesh(PREFIX + k, mesh, mass)
+        for k, (mesh, mass) in _trimesh_shapes().items()
+    }
 
 
-UNSEEN_NAMES: tuple[str, ...] = tuple(PREFIX + k for k in
-                                      ("capsule_m", "ellipsoid_m", "cone_m", "hexprism_m", "triprism_m"))
+UNSEEN_NAMES: tuple[str, ...] = tuple(
+    PREFIX + k for k in ("capsule_m", "ellipsoid_m", "cone_m", "hexprism_m", "triprism_m")
+)
+
 
 def check_fits_hand(spec: ObjectSpec) -> None:
     """Refuse an object the hand cannot hold, naming the size that is out of range."""
@@ -119,14 +134,18 @@ def check_fits_hand(spec: ObjectSpec) -> None:
     if not MIN_HALF_WIDTH <= half_width <= MAX_HALF_WIDTH:
         raise ValueError(
             f"object {spec.name!r} has a graspable half-width of {100 * half_width:.1f} cm; the "
-            f"hand holds {100 * MIN_HALF_WIDTH:.2f}-{100 * MAX_HALF_WIDTH:.1f} cm (rescale it)")
+            f"hand holds {100 * MIN_HALF_WIDTH:.2f}-{100 * MAX_HALF_WIDTH:.1f} cm (rescale it)"
+        )
     if height > MAX_HEIGHT:
-        raise ValueError(f"object {spec.name!r} is {100 * height:.1f} cm tall; at most "
-                         f"{100 * MAX_HEIGHT:.0f} cm fits under the hand (rescale it)")
+        raise ValueError(
+            f"object {spec.name!r} is {100 * height:.1f} cm tall; at most "
+            f"{100 * MAX_HEIGHT:.0f} cm fits under the hand (rescale it)"
+        )
 
 
-def mesh_object(path: str | Path, scale: float = 1.0, mass: float = 0.08,
-                name: str | None = None) -> ObjectSpec:
+def mesh_object(
+    path: str | Path, scale: float = 1.0, mass: float = 0.08, name: str | None = None
+) -> ObjectSpec:
     """A user STL/OBJ (metres after ``scale``) as an object named ``name`` (default: the path).
 
     Raises:

@@ -51,8 +51,13 @@ class SeqGraspVectorEnv(VectorEnv):
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 
-    def __init__(self, num_envs: int, max_episode_steps: int | None = DEFAULT_HORIZON,
-                 num_threads: int | None = None, **env_kwargs: Any):
+    def __init__(
+        self,
+        num_envs: int,
+        max_episode_steps: int | None = DEFAULT_HORIZON,
+        num_threads: int | None = None,
+        **env_kwargs: Any,
+    ):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         if env_kwargs.get("render_mode") is not None:
@@ -77,8 +82,9 @@ class SeqGraspVectorEnv(VectorEnv):
 
     # ---- Gymnasium API --------------------------------------------------------------------
 
-    def reset(self, *, seed: int | list[int | None] | None = None,
-              options: dict[str, Any] | None = None):
+    def reset(
+        self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
+    ):
         options = dict(options or {})
         mask = options.pop("reset_mask", None)
         per_env = self._per_env_options(options.pop("env_options", None), options)
@@ -89,10 +95,13 @@ class SeqGraspVectorEnv(VectorEnv):
         ids = np.flatnonzero(mask)
         never = [i for i in range(self.num_envs) if self._obs[i] is None and not mask[i]]
         if never or not ids.size:
-            raise ValueError("reset_mask must select at least one env, and the first reset every "
-                             f"env (never reset: {never})")
-        results = self._map(lambda i: self.envs[i].reset(seed=seeds[i], options=per_env[i] or None),
-                            ids)
+            raise ValueError(
+                "reset_mask must select at least one env, and the first reset every "
+                f"env (never reset: {never})"
+            )
+        results = self._map(
+            lambda i: self.envs[i].reset(seed=seeds[i], options=per_env[i] or None), ids
+        )
         env_infos: list[dict | None] = [None] * self.num_envs
         for i, (obs, info) in zip(ids, results):
             self._obs[i] = obs
@@ -104,7 +113,9 @@ class SeqGraspVectorEnv(VectorEnv):
     def step(self, actions):
         actions = np.asarray(actions)
         if actions.shape != self.action_space.shape:
-            raise ValueError(f"actions must have shape {self.action_space.shape}, got {actions.shape}")
+            raise ValueError(
+                f"actions must have shape {self.action_space.shape}, got {actions.shape}"
+            )
         if any(o is None for o in self._obs):
             raise RuntimeError("call reset() before step()")
         # Checked here, before any env steps: an env refusing its action on a worker thread
@@ -148,7 +159,9 @@ class SeqGraspVectorEnv(VectorEnv):
         """``[fn(i) for i in ids]``, the ids split into one contiguous chunk per thread (one
         task per thread rather than per env: less pool overhead, same calls per env)."""
         ids = list(ids)
-        chunks = [c for c in np.array_split(np.asarray(ids, dtype=np.int64), self._threads) if c.size]
+        chunks = [
+            c for c in np.array_split(np.asarray(ids, dtype=np.int64), self._threads) if c.size
+        ]
         parts = self._pool.map(lambda chunk: [fn(int(i)) for i in chunk], chunks)
         return [r for part in parts for r in part]
 
@@ -158,8 +171,10 @@ class SeqGraspVectorEnv(VectorEnv):
         if env_options is None:
             return [shared] * self.num_envs
         if isinstance(env_options, dict) or len(env_options) != self.num_envs:
-            raise ValueError(f"options['env_options'] must be a list of {self.num_envs} dicts "
-                             "(or None entries), one per env")
+            raise ValueError(
+                f"options['env_options'] must be a list of {self.num_envs} dicts "
+                "(or None entries), one per env"
+            )
         return [{**shared, **(opts or {})} for opts in env_options]
 
     def _seeds(self, seed) -> list[int | None]:

@@ -25,8 +25,9 @@ def save_tiny_modex_bc(path, extra_metadata=None):
     from seqgrasp_env.data.episodes import synthetic_episodes
 
     torch.manual_seed(0)
-    cfg = get_profile("test").policy.replace(horizon=8, n_action_steps=4, num_inference_steps=5,
-                                             num_train_timesteps=20)
+    cfg = get_profile("test").policy.replace(
+        horizon=8, n_action_steps=4, num_inference_steps=5, num_train_timesteps=20
+    )
     policy = ModexPolicy(cfg)
     policy.fit_normalizer(synthetic_episodes(n_episodes=2, length=10, n_points=16))
     save_policy(policy, path, method="modex-bc", extra_metadata=extra_metadata)

@@ -22,10 +22,34 @@ def test_feasible_commands_are_the_protocols_sequences():
 
 def test_rates_split_by_feasibility_and_skip_stage1():
     rows = [
-        {"stage": "1", "env_seed": "1", "opposition": "f1", "success": "True", "os_respected": "True"},
-        {"stage": "2", "env_seed": "2", "opposition": "f2", "success": "True", "os_respected": "False"},
-        {"stage": "2", "env_seed": "3", "opposition": "f2", "success": "False", "os_respected": "False"},
-        {"stage": "2", "env_seed": "4", "opposition": "f4", "success": "True", "os_respected": "True"},
+        {
+            "stage": "1",
+            "env_seed": "1",
+            "opposition": "f1",
+            "success": "True",
+            "os_respected": "True",
+        },
+        {
+            "stage": "2",
+            "env_seed": "2",
+            "opposition": "f2",
+            "success": "True",
+            "os_respected": "False",
+        },
+        {
+            "stage": "2",
+            "env_seed": "3",
+            "opposition": "f2",
+            "success": "False",
+            "os_respected": "False",
+        },
+        {
+            "stage": "2",
+            "env_seed": "4",
+            "opposition": "f4",
+            "success": "True",
+            "os_respected": "True",
+        },
     ]
     histories = {(2, 2, "f2"): ("f1",), (3, 2, "f2"): ("f1",), (4, 2, "f4"): ("f3",)}
     rates = aps.split_rates(rows, histories)
@@ -33,10 +57,27 @@ def test_rates_split_by_feasibility_and_skip_stage1():
     assert "50.0 / 0.0 (2)" in aps.split_table(["x"], [rates])
     # A row that records its start (every report since the column exists) needs no recompute;
     # a trial that could not run has no command to judge.
-    recorded = [{**r, "valid": "True", "start_history": "->".join(histories[
-        (int(r["env_seed"]), int(r["stage"]), r["opposition"])])} for r in rows[1:]]
-    recorded.append({"stage": "3", "env_seed": "5", "opposition": "f4", "success": "False",
-                     "os_respected": "False", "valid": "False", "start_history": ""})
+    recorded = [
+        {
+            **r,
+            "valid": "True",
+            "start_history": "->".join(
+                histories[(int(r["env_seed"]), int(r["stage"]), r["opposition"])]
+            ),
+        }
+        for r in rows[1:]
+    ]
+    recorded.append(
+        {
+            "stage": "3",
+            "env_seed": "5",
+            "opposition": "f4",
+            "success": "False",
+            "os_respected": "False",
+            "valid": "False",
+            "start_history": "",
+        }
+    )
     assert aps.split_rates(recorded) == {**rates, (3, None): (1, 0.0, 0.0)}
 
 
@@ -59,10 +100,16 @@ def test_recomputed_history_is_the_one_a_reused_env_draws():
 
 def _report(folder, protocol, bank, start_history=None):
     folder.mkdir()
-    (folder / "provenance.json").write_text(json.dumps(
-        {"protocol": protocol, "bank_path": bank, "bank_sha256": sha256_file(bank)}))
-    row = {"stage": 2, "env_seed": 101_100, "opposition": "f3", "success": True,
-           "os_respected": True}
+    (folder / "provenance.json").write_text(
+        json.dumps({"protocol": protocol, "bank_path": bank, "bank_sha256": sha256_file(bank)})
+    )
+    row = {
+        "stage": 2,
+        "env_seed": 101_100,
+        "opposition": "f3",
+        "success": True,
+        "os_respected": True,
+    }
     if start_history is not None:
         row.update(valid=True, start_history=start_history)
     with (folder / "episodes.csv").open("w", newline="") as f:

@@ -62,9 +62,11 @@ def test_runtime_bank_imports_no_builder_code():
     import subprocess
     import sys
 
-    code = ("import sys, seqgrasp_env.bank; "
-            "bad = [m for m in sys.modules if m.startswith(('seqgrasp_env.data', "
-            "'seqgrasp_env.expert', 'seqgrasp_env.env'))]; assert not bad, bad")
+    code = (
+        "import sys, seqgrasp_env.bank; "
+        "bad = [m for m in sys.modules if m.startswith(('seqgrasp_env.data', "
+        "'seqgrasp_env.expert', 'seqgrasp_env.env'))]; assert not bad, bad"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
@@ -87,6 +89,13 @@ def test_builder_requires_out_and_refuses_the_packaged_bank(tmp_path, capsys, mo
     assert default_bank_path().read_bytes() == before
     # with the flag it gets past the check (and fails on the empty dataset instead)
     with pytest.raises(ValueError, match="no successful stage-1/2 episodes"):
-        bank_builder.main(["--from-dataset", str(tmp_path), "--out", str(default_bank_path()),
-                           "--overwrite-packaged"])
+        bank_builder.main(
+            [
+                "--from-dataset",
+                str(tmp_path),
+                "--out",
+                str(default_bank_path()),
+                "--overwrite-packaged",
+            ]
+        )
     assert default_bank_path().read_bytes() == before

@@ -22,7 +22,13 @@ def test_paper_profile_is_robomimics_bc_rnn():
     assert (p.rnn_layers, p.rnn_hidden, p.seq_len, p.head) == (2, 400, 10, "deterministic")
     g = PROFILES["cpu-gmm"].policy
     assert (g.head, g.gmm_modes, g.gmm_min_std) == ("gmm", 5, 1e-4)
-    assert (t.lr, t.batch_size, t.use_ema, t.lr_schedule, t.weight_decay) == (1e-4, 100, False, "constant", 0.0)
+    assert (t.lr, t.batch_size, t.use_ema, t.lr_schedule, t.weight_decay) == (
+        1e-4,
+        100,
+        False,
+        "constant",
+        0.0,
+    )
 
 
 def test_sequence_windows_pad_the_end():
@@ -44,8 +50,9 @@ def test_training_fits_one_trajectory_and_the_rollout_replays_it(tmp_path, head)
     train = dataclasses.replace(prof.train, steps=300, checkpoint_every=300, log_every=50)
     from modex_policies.core.training import BCTrainer
 
-    tr = BCTrainer(prof.policy.replace(head=head), train, eps, tmp_path, method="bc-rnn",
-                   show_progress=False)
+    tr = BCTrainer(
+        prof.policy.replace(head=head), train, eps, tmp_path, method="bc-rnn", show_progress=False
+    )
     first = tr.train_step()["loss"]
     tr.run()
     policy = load_policy(tmp_path / "policy.safetensors", method="bc-rnn")
@@ -98,9 +105,10 @@ def test_deterministic_head_rollout_equals_the_training_forward():
     ep = synthetic_episodes(n_episodes=1, length=prof.policy.seq_len, n_points=16)[0]
     policy.fit_normalizer([ep])
     policy.reset()
-    stepped = np.stack([policy.act({k: v[t] for k, v in ep.observations.items()})
-                        for t in range(ep.length)])
-    obs = {k: torch.from_numpy(v[None, :ep.length]) for k, v in ep.observations.items()}
+    stepped = np.stack(
+        [policy.act({k: v[t] for k, v in ep.observations.items()}) for t in range(ep.length)]
+    )
+    obs = {k: torch.from_numpy(v[None, : ep.length]) for k, v in ep.observations.items()}
     with torch.no_grad():
         out, _ = policy.rnn(policy.encode(obs))
         seq = policy.action_normalizer.unnormalize(policy.deterministic_action(out))[0].numpy()
@@ -113,10 +121,23 @@ def test_checkpoints_and_bad_input(tmp_path):
     torch.manual_seed(0)
     policy = BCRNNPolicy(get_profile("test").policy)
     with pytest.raises(RuntimeError, match="not fitted"):
-        policy.act_batch({k: v[:1] for k, v in synthetic_episodes(1, 3, 16)[0].observations.items()})
+        policy.act_batch(
+            {k: v[:1] for k, v in synthetic_episodes(1, 3, 16)[0].observations.items()}
+        )
     policy.fit_normalizer(synthetic_episodes(1, 5, 16))
     save_policy(policy, tmp_path / "p.safetensors", method="bc-rnn")
     with pytest.raises(CheckpointError, match="not a MoDex"):
         load_policy(tmp_path / "p.safetensors", method="modex-bc")
-    assert main(["--profile", "test", "--out", str(tmp_path / "r"), "--dataset",
-                 str(tmp_path / "missing")]) == 2
+    assert (
+        main(
+            [
+                "--profile",
+                "test",
+                "--out",
+                str(tmp_path / "r"),
+                "--dataset",
+                str(tmp_path / "missing"),
+            ]
+        )
+        == 2
+    )

@@ -9,10 +9,19 @@ import numpy as np
 import pytest
 import torch
 
-from modex_policies.core.checkpoint import (checkpoint_cameras, checkpoint_metadata, load_policy,
-                                           save_policy)
-from modex_policies.core.evaluate import (EvalConfig, EvalRunner, eval_cameras, provenance,
-                                         with_policy_sensor)
+from modex_policies.core.checkpoint import (
+    checkpoint_cameras,
+    checkpoint_metadata,
+    load_policy,
+    save_policy,
+)
+from modex_policies.core.evaluate import (
+    EvalConfig,
+    EvalRunner,
+    eval_cameras,
+    provenance,
+    with_policy_sensor,
+)
 from seqgrasp_env.data import collect
 from seqgrasp_env.data import episode_files as ef
 from seqgrasp_env.data.dataset import dataset_cameras, load_episodes
@@ -38,8 +47,11 @@ def _raw_hits_of_expert_episode(cameras, seed=3):
     env.reset(seed=seed, options={"opposition": "f4", "object": "box_m"})
     plan, start = plan_for_env(env)
     hits = []
-    execute(env, scripted_actions(plan, start),
-            lambda k, a, obs, r, info: hits.append(info["point_cloud_raw_points"]))
+    execute(
+        env,
+        scripted_actions(plan, start),
+        lambda k, a, obs, r, info: hits.append(info["point_cloud_raw_points"]),
+    )
     return np.array(hits)
 
 
@@ -96,8 +108,9 @@ def test_bc_checkpoint_records_its_dataset_sensor_and_evaluation_uses_it(tmp_pat
     assert checkpoint_metadata(path)["point_cloud_cameras"] == "depth_side"
     policy = load_policy(path)
     assert policy.point_cloud_cameras == ("depth_side",)
-    cfg = with_policy_sensor(EvalConfig(stages=(1,), trials_per_os=1, seeds=(0,), workers=1),
-                             policy.point_cloud_cameras)
+    cfg = with_policy_sensor(
+        EvalConfig(stages=(1,), trials_per_os=1, seeds=(0,), workers=1), policy.point_cloud_cameras
+    )
     assert eval_cameras(cfg) == ("depth_side",)
     assert provenance(cfg)["point_cloud_cameras"] == ["depth_side"]
     env = EvalRunner(cfg).env_factory(1)
@@ -118,7 +131,9 @@ def test_checkpoint_without_the_record_is_the_legacy_one_camera_policy(tmp_path)
     from modex_policies.core.checkpoint import convert_policy
 
     policy = load_policy(path)
-    save_policy(policy, tmp_path / "two.safetensors", extra_metadata={"point_cloud_cameras": ",".join(TWO)})
+    save_policy(
+        policy, tmp_path / "two.safetensors", extra_metadata={"point_cloud_cameras": ",".join(TWO)}
+    )
     convert_policy(tmp_path / "two.safetensors", tmp_path / "half.safetensors", "float16")
     assert load_policy(tmp_path / "half.safetensors").point_cloud_cameras == TWO
 
@@ -136,19 +151,28 @@ def test_minari_export_keeps_the_cameras(tmp_path):
 
 def test_dppo_rolls_out_with_and_keeps_the_init_policys_sensor(tmp_path):
     from conftest import save_tiny_modex_bc
+
     from modex_policies.modex.dppo import get_dppo_profile
     from modex_policies.modex.finetune import DPPOTrainer
 
-    init = save_tiny_modex_bc(tmp_path / "bc.safetensors",
-                              extra_metadata={"point_cloud_cameras": "depth_side"})
-    tr = DPPOTrainer(get_dppo_profile("test"), init, tmp_path / "run", show_progress=False,
-                     env_kwargs={"point_cloud": False})
+    init = save_tiny_modex_bc(
+        tmp_path / "bc.safetensors", extra_metadata={"point_cloud_cameras": "depth_side"}
+    )
+    tr = DPPOTrainer(
+        get_dppo_profile("test"),
+        init,
+        tmp_path / "run",
+        show_progress=False,
+        env_kwargs={"point_cloud": False},
+    )
     try:
         assert {e.point_cloud_cameras for e in tr.env.envs} == {("depth_side",)}
         tr.save_checkpoint()
     finally:
         tr.close()
-    assert load_policy(tmp_path / "run" / "policy.safetensors").point_cloud_cameras == ("depth_side",)
+    assert load_policy(tmp_path / "run" / "policy.safetensors").point_cloud_cameras == (
+        "depth_side",
+    )
 
 
 def test_tables_name_each_policys_cameras(tmp_path):

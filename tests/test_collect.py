@@ -10,8 +10,11 @@ from seqgrasp_env.data.episodes import StepWindows
 
 
 def _jobs(tmp_path, stage=1):
-    return [j for j in collect.plan_jobs(stage, 1, 0, tmp_path)
-            if j[2] in ("sphere_m", "box_s") and j[3] in ("f1", "f2")]
+    return [
+        j
+        for j in collect.plan_jobs(stage, 1, 0, tmp_path)
+        if j[2] in ("sphere_m", "box_s") and j[3] in ("f1", "f2")
+    ]
 
 
 def test_collect_resume_and_load(tmp_path):
@@ -48,8 +51,9 @@ def test_recorded_actions_replay_to_the_same_state(tmp_path):
     name, _ = collect.run_job(job)
     ep = load_episode_file(tmp_path / "stage1" / f"{name}.npz")
     env = gym.make("SeqGrasp-v0")
-    obs, _ = env.reset(seed=int(ep.metadata["seed"]),
-                       options={"opposition": job[3], "object": job[2]})
+    obs, _ = env.reset(
+        seed=int(ep.metadata["seed"]), options={"opposition": job[3], "object": job[2]}
+    )
     np.testing.assert_array_equal(obs["qpos"], ep.observations["qpos"][0])
     for a in ep.actions:
         obs, *_ = env.step(a)
@@ -82,7 +86,7 @@ def test_minari_round_trip_replay_and_errors(tmp_path):
     import gymnasium as gym
     import mujoco
 
-    from seqgrasp_env.data.dataset import export_minari, load_minari_episodes, open_minari, SIDECAR
+    from seqgrasp_env.data.dataset import SIDECAR, export_minari, load_minari_episodes, open_minari
 
     (tmp_path / "stage1").mkdir()
     jobs = _jobs(tmp_path)[:2]
@@ -100,8 +104,10 @@ def test_minari_round_trip_replay_and_errors(tmp_path):
     assert ep.infos["mj_state"].shape[0] == ep.length + 1
     # replay the stored actions from the stored reset: the same final state
     env = gym.make("SeqGrasp-v0")
-    env.reset(seed=int(ep.metadata["seed"]),
-              options={"opposition": ep.metadata["os_sequence"][-1], "object": ep.metadata["object"]})
+    env.reset(
+        seed=int(ep.metadata["seed"]),
+        options={"opposition": ep.metadata["os_sequence"][-1], "object": ep.metadata["object"]},
+    )
     for a in ep.actions:
         obs, *_ = env.step(a)
     np.testing.assert_allclose(obs["qpos"], ep.observations["qpos"][-1], atol=1e-5)
@@ -111,8 +117,9 @@ def test_minari_round_trip_replay_and_errors(tmp_path):
     m, d = env.unwrapped.physics.model, env.unwrapped.physics.data
     mujoco.mj_setState(m, d, ep.infos["mj_state"][10], mujoco.mjtState.mjSTATE_INTEGRATION)
     mujoco.mj_forward(m, d)
-    np.testing.assert_allclose(env.unwrapped.physics.robot_qpos(), ep.observations["qpos"][10],
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        env.unwrapped.physics.robot_qpos(), ep.observations["qpos"][10], atol=1e-6
+    )
     # foreign and truncated datasets are refused with the folder named
     (folder / SIDECAR).unlink()
     with pytest.raises(ValueError, match="not a SeqGrasp dataset"):
@@ -161,8 +168,19 @@ def test_collector_survives_sigkill(tmp_path):
     import sys
     import time
 
-    cmd = [sys.executable, "-m", "seqgrasp_env.data.collect", "--stage", "1", "--trials", "1",
-           "--workers", "1", "--out", str(tmp_path)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "seqgrasp_env.data.collect",
+        "--stage",
+        "1",
+        "--trials",
+        "1",
+        "--workers",
+        "1",
+        "--out",
+        str(tmp_path),
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     stage = tmp_path / "stage1"
     deadline = time.time() + 60

@@ -12,8 +12,9 @@ from seqgrasp_env.physics import ARM_HOME, Physics
 def _setup():
     p = Physics(SceneConfig(arm_actuation="motor"))  # the Python OSC drives torque motors
     p.go_home()
-    ctrl = OperationalSpaceController(p.model, p.data, p.hand_site, p.arm_dof, p.arm_qpos,
-                                      p.arm_torque_limit, ARM_HOME)
+    ctrl = OperationalSpaceController(
+        p.model, p.data, p.hand_site, p.arm_dof, p.arm_qpos, p.arm_torque_limit, ARM_HOME
+    )
     return p, ctrl
 
 

@@ -54,9 +54,16 @@ def test_the_horizon_is_max_episode_steps_and_truncates_once():
 # ---- a refused reset changes nothing ------------------------------------------------------------
 
 
-@pytest.mark.parametrize("bad", [{"opposition": "f9"}, {"object": "teapot"}, {"stage": 5},
-                                 {"colour": "red"}, {"stage": 3, "opposition": "f1",
-                                                     "init_state": {"version": 1}}])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"opposition": "f9"},
+        {"object": "teapot"},
+        {"stage": 5},
+        {"colour": "red"},
+        {"stage": 3, "opposition": "f1", "init_state": {"version": 1}},
+    ],
+)
 def test_a_refused_first_reset_leaves_the_checked_env_usable(bad):
     env = gym.make("SeqGrasp-v0", point_cloud=False)  # the default checker stack of gym.make
     with pytest.raises(ValueError):
@@ -73,8 +80,9 @@ def test_a_refused_reset_mid_episode_keeps_the_episode(env):
     env.step(hold)
     before = env.unwrapped.data.qpos.copy()
     with pytest.raises(ValueError, match="already in the grasp history"):
-        env.reset(options={"opposition": "f1", "stage": 2,
-                           "init_state": _state_with_history(["f1"])})
+        env.reset(
+            options={"opposition": "f1", "stage": 2, "init_state": _state_with_history(["f1"])}
+        )
     np.testing.assert_array_equal(env.unwrapped.data.qpos, before)
     assert env.unwrapped.task.ep.objects == ["sphere_m"]
     env.step(hold)  # the episode goes on
@@ -122,12 +130,20 @@ def test_reward_parts_add_up_over_expert_episodes(env):
         seen["success" if info["is_success"] else "other"] += 1
         seen["clipped"] += parts["clip"] != 0.0
 
-    res = run_expert_episode(env, seed=0, options={"opposition": "f2", "object": "sphere_s"},
-                             on_step=check)
+    res = run_expert_episode(
+        env, seed=0, options={"opposition": "f2", "object": "sphere_s"}, on_step=check
+    )
     assert res["success"]
-    res = run_expert_episode(env, seed=1, on_step=check,
-                             options={"opposition": "f1", "object": "cylinder_m",
-                                      "init_state": env.unwrapped.stage_state()})
+    res = run_expert_episode(
+        env,
+        seed=1,
+        on_step=check,
+        options={
+            "opposition": "f1",
+            "object": "cylinder_m",
+            "init_state": env.unwrapped.stage_state(),
+        },
+    )
     assert res["success"] and seen["success"] > 0 and seen["other"] > 0 and seen["clipped"] > 0
 
 
@@ -158,10 +174,19 @@ def test_stage_state_refuses_an_unsolved_stage(env):
 
 
 def _run_headless(code: str) -> subprocess.CompletedProcess:
-    environ = {k: v for k, v in os.environ.items()
-               if k not in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY", "PYOPENGL_PLATFORM")}
-    return subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=environ,
-                          capture_output=True, text=True, timeout=120)
+    environ = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY", "PYOPENGL_PLATFORM")
+    }
+    return subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=ROOT,
+        env=environ,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
 
 
 def test_rgb_rendering_works_without_a_display_or_mujoco_gl():
@@ -169,7 +194,8 @@ def test_rgb_rendering_works_without_a_display_or_mujoco_gl():
         "import gymnasium as gym, os, seqgrasp_env\n"
         "e = gym.make('SeqGrasp-v0', render_mode='rgb_array', width=64, height=48)\n"
         "e.reset(seed=0); f = e.render()\n"
-        "print(os.environ['MUJOCO_GL'], f.shape, int(f.std() > 5))\n")
+        "print(os.environ['MUJOCO_GL'], f.shape, int(f.std() > 5))\n"
+    )
     assert proc.returncode == 0, proc.stderr
     backend, *rest = proc.stdout.split()
     assert backend in ("egl", "osmesa") and " ".join(rest) == "(48, 64, 3) 1"
@@ -177,8 +203,8 @@ def test_rgb_rendering_works_without_a_display_or_mujoco_gl():
 
 def test_human_rendering_says_clearly_when_there_is_no_display():
     proc = _run_headless(
-        "import gymnasium as gym, seqgrasp_env\n"
-        "gym.make('SeqGrasp-v0', render_mode='human')\n")
+        "import gymnasium as gym, seqgrasp_env\ngym.make('SeqGrasp-v0', render_mode='human')\n"
+    )
     assert proc.returncode != 0
     assert "RuntimeError" in proc.stderr and "needs a display" in proc.stderr
 
@@ -194,31 +220,71 @@ def test_registered_defaults_are_pinned():
     opt = base.model.opt
     pinned = {
         "max_episode_steps": env.spec.max_episode_steps,
-        "frame_skip": base.frame_skip, "timestep": opt.timestep, "dt": base.dt,
-        "integrator": int(opt.integrator), "solver": int(opt.solver),
-        "iterations": int(opt.iterations), "cone": int(opt.cone), "impratio": opt.impratio,
+        "frame_skip": base.frame_skip,
+        "timestep": opt.timestep,
+        "dt": base.dt,
+        "integrator": int(opt.integrator),
+        "solver": int(opt.solver),
+        "iterations": int(opt.iterations),
+        "cone": int(opt.cone),
+        "impratio": opt.impratio,
         "n_points": base.observation_space["point_cloud"].shape[0],
         "osc": dataclasses.asdict(base.controller.config),
         "reward": dataclasses.asdict(base.reward_config),
         "placement": {k: float(v) for k, v in dataclasses.asdict(base.task.placement).items()},
     }
     assert pinned == {
-        "max_episode_steps": 150, "frame_skip": 25, "timestep": 0.002, "dt": pytest.approx(0.05),
+        "max_episode_steps": 150,
+        "frame_skip": 25,
+        "timestep": 0.002,
+        "dt": pytest.approx(0.05),
         "integrator": int(mujoco.mjtIntegrator.mjINT_IMPLICITFAST),
-        "solver": int(mujoco.mjtSolver.mjSOL_NEWTON), "iterations": 50,
-        "cone": int(mujoco.mjtCone.mjCONE_ELLIPTIC), "impratio": 10.0, "n_points": 512,
-        "osc": {"kp_pos": 150.0, "kp_ori": 150.0, "damping_ratio": 1.0, "kp_null": 10.0,
-                "max_pos_error": 0.15, "max_ori_error": 0.8, "update_every": 1},
-        "reward": {"use_succ": True, "use_ina": True, "use_grasp": True, "use_maintain": True,
-                   "use_avoid": True, "r_succ": 5.0, "lambda_ina": 0.5, "r_min": -1.0,
-                   "r_max": 1.0, "lift_height": 0.10, "reach_scale": 0.05, "w_reach": 0.3,
-                   "w_contact": 0.3, "w_lift": 0.4, "w_maintain": 0.3, "maintain_scale": 0.02,
-                   "w_table": 0.5, "w_near": 0.2, "near_distance": 0.01, "w_off_os": 0.3},
-        "placement": {"xy_range": 0.10, "yaw_range": pytest.approx(np.pi / 4),
-                      "clearance": 0.02, "max_tries": 100.0},
+        "solver": int(mujoco.mjtSolver.mjSOL_NEWTON),
+        "iterations": 50,
+        "cone": int(mujoco.mjtCone.mjCONE_ELLIPTIC),
+        "impratio": 10.0,
+        "n_points": 512,
+        "osc": {
+            "kp_pos": 150.0,
+            "kp_ori": 150.0,
+            "damping_ratio": 1.0,
+            "kp_null": 10.0,
+            "max_pos_error": 0.15,
+            "max_ori_error": 0.8,
+            "update_every": 1,
+        },
+        "reward": {
+            "use_succ": True,
+            "use_ina": True,
+            "use_grasp": True,
+            "use_maintain": True,
+            "use_avoid": True,
+            "r_succ": 5.0,
+            "lambda_ina": 0.5,
+            "r_min": -1.0,
+            "r_max": 1.0,
+            "lift_height": 0.10,
+            "reach_scale": 0.05,
+            "w_reach": 0.3,
+            "w_contact": 0.3,
+            "w_lift": 0.4,
+            "w_maintain": 0.3,
+            "maintain_scale": 0.02,
+            "w_table": 0.5,
+            "w_near": 0.2,
+            "near_distance": 0.01,
+            "w_off_os": 0.3,
+        },
+        "placement": {
+            "xy_range": 0.10,
+            "yaw_range": pytest.approx(np.pi / 4),
+            "clearance": 0.02,
+            "max_tries": 100.0,
+        },
     }
-    hand_and_objects = np.concatenate([base.physics.hand_geoms,
-                                       np.flatnonzero(base.physics.geom_slot >= 0)])
+    hand_and_objects = np.concatenate(
+        [base.physics.hand_geoms, np.flatnonzero(base.physics.geom_slot >= 0)]
+    )
     assert set(base.model.geom_condim[hand_and_objects].tolist()) == {4}
 
 

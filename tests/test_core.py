@@ -7,10 +7,15 @@ import numpy as np
 import pytest
 import torch
 from safetensors.torch import save as st_save
+from test_modex_evaluate import SignPolicy, make_fake_env
 from torch import nn
 
-from modex_policies.core.checkpoint import (CheckpointError, checkpoint_method, load_policy,
-                                            save_policy)
+from modex_policies.core.checkpoint import (
+    CheckpointError,
+    checkpoint_method,
+    load_policy,
+    save_policy,
+)
 from modex_policies.core.evaluate import EvalConfig, EvalRunner
 from modex_policies.core.interface import ChunkedPolicy, Policy
 from modex_policies.core.registry import Method, get_method, methods, register_method
@@ -18,7 +23,6 @@ from modex_policies.modex.config import get_profile
 from modex_policies.modex.policy import ModexPolicy
 from seqgrasp_env.data.episodes import StepWindows, synthetic_episodes
 from seqgrasp_env.spaces import ACTION_DIM
-from test_modex_evaluate import SignPolicy, make_fake_env
 
 torch.set_num_threads(1)
 
@@ -77,17 +81,29 @@ def test_load_policy_builds_the_class_of_the_checkpoints_method(tmp_path):
     policy = load_policy(path)
     assert type(policy) is BiasPolicy and policy.config.value == 0.25
     policy.reset()
-    np.testing.assert_allclose(policy.act({"opposition": np.zeros(4), "history": -np.ones(8),
-                                           "qpos": np.zeros(23), "point_cloud": np.zeros((8, 3))}),
-                               np.full(ACTION_DIM, 0.25))
+    np.testing.assert_allclose(
+        policy.act(
+            {
+                "opposition": np.zeros(4),
+                "history": -np.ones(8),
+                "qpos": np.zeros(23),
+                "point_cloud": np.zeros((8, 3)),
+            }
+        ),
+        np.full(ACTION_DIM, 0.25),
+    )
     with pytest.raises(CheckpointError, match="holds a Bias policy.*not a MoDex-BC one"):
         load_policy(path, method="modex-bc")
 
 
 def test_a_file_naming_an_unregistered_class_is_refused_without_importing_it(tmp_path):
     path = tmp_path / "evil.safetensors"
-    meta = {"format": "modex_policy", "format_version": "1", "policy_class": "system",
-            "config": "{}"}
+    meta = {
+        "format": "modex_policy",
+        "format_version": "1",
+        "policy_class": "system",
+        "config": "{}",
+    }
     path.write_bytes(st_save({"w": torch.zeros(1)}, metadata=meta))
     with pytest.raises(CheckpointError, match="no registered method is implemented by .*'system'"):
         load_policy(path)
@@ -169,8 +185,9 @@ def test_vector_backend_gives_the_pool_backends_rows(num_envs):
     common = dict(trials_per_os=3, seeds=(0, 1), show_progress=False)
     pool = EvalRunner(EvalConfig(workers=1, **common), env_factory=make_fake_env)
     m_pool = pool.run(SignPolicy)
-    vec = EvalRunner(EvalConfig(backend="vector", num_envs=num_envs, **common),
-                     env_factory=make_fake_env)
+    vec = EvalRunner(
+        EvalConfig(backend="vector", num_envs=num_envs, **common), env_factory=make_fake_env
+    )
     m_vec = vec.run(SignPolicy)
     assert vec.results == pool.results
     assert json.dumps(m_vec, sort_keys=True) == json.dumps(m_pool, sort_keys=True)  # NaN-safe
@@ -198,16 +215,26 @@ def test_a_users_agent_runs_through_the_evaluation_on_the_real_env():
     results = {}
     for backend in ("pool", "vector"):
         for protocol in ("feasible", "all"):
-            cfg = EvalConfig(stages=(1, 2), oppositions=("f1", "f4"), trials_per_os=1,
-                             seeds=(0,), horizon=3, workers=1, backend=backend, num_envs=2,
-                             show_progress=False, protocol=protocol)
+            cfg = EvalConfig(
+                stages=(1, 2),
+                oppositions=("f1", "f4"),
+                trials_per_os=1,
+                seeds=(0,),
+                horizon=3,
+                workers=1,
+                backend=backend,
+                num_envs=2,
+                show_progress=False,
+                protocol=protocol,
+            )
             runner = EvalRunner(cfg)
             metrics = runner.run(HoldStill)
             assert len(runner.results) == 4
             assert all(r["valid"] and r["steps"] == 3 for r in runner.results)
             assert metrics["eval/stage1/success_rate"] == 0.0  # holding still lifts nothing
-            results[backend, protocol] = sorted(runner.results,
-                                                key=lambda r: (r["stage"], r["opposition"]))
+            results[backend, protocol] = sorted(
+                runner.results, key=lambda r: (r["stage"], r["opposition"])
+            )
     feasible, drawn = results["pool", "feasible"], results["pool", "all"]
     assert all(isinstance(r["target_dz"], float) for r in feasible)
     assert any(r["held_all"] for r in feasible if r["stage"] == 2)  # still holding
@@ -225,14 +252,28 @@ def test_the_privileged_expert_is_a_method_of_the_evaluation(tmp_path, capsys):
 
     spec = get_method("expert")
     assert not spec.needs_checkpoint and spec.title == "Expert (privileged)"
-    cfg = EvalConfig(stages=(1,), oppositions=("f1", "f3"), trials_per_os=1, seeds=(0,),
-                     workers=1, show_progress=False)
+    cfg = EvalConfig(
+        stages=(1,),
+        oppositions=("f1", "f3"),
+        trials_per_os=1,
+        seeds=(0,),
+        workers=1,
+        show_progress=False,
+    )
     runner = EvalRunner(cfg)
     metrics = runner.run(spec.load_class())
     assert metrics["eval/stage1/success_rate"] == 1.0  # the expert lifts these (ceiling row)
     with pytest.raises(ValueError, match="pool backend only"):
-        EvalRunner(EvalConfig(stages=(1,), oppositions=("f1",), trials_per_os=1, seeds=(0,),
-                              backend="vector", show_progress=False)).run(spec.load_class())
+        EvalRunner(
+            EvalConfig(
+                stages=(1,),
+                oppositions=("f1",),
+                trials_per_os=1,
+                seeds=(0,),
+                backend="vector",
+                show_progress=False,
+            )
+        ).run(spec.load_class())
     assert main(["--method", "modex-bc", "--out", str(tmp_path)]) == 2
     assert "pass --checkpoint" in capsys.readouterr().err
     assert main(["--out", str(tmp_path)]) == 2

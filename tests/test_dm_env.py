@@ -52,8 +52,9 @@ class DmEnvContractTimeLimitTest(_ContractMixin, absltest.TestCase):
     """Point cloud off; an existing gym env is wrapped."""
 
     def make_object_under_test(self):
-        return SeqGraspDmEnv(gym.make("SeqGrasp-v0", stage=1, point_cloud=False,
-                                      max_episode_steps=H), seed=1)
+        return SeqGraspDmEnv(
+            gym.make("SeqGrasp-v0", stage=1, point_cloud=False, max_episode_steps=H), seed=1
+        )
 
 
 # ---------------------------------------------------------------- adapter specifics
@@ -121,7 +122,8 @@ class _TerminateAt(gym.Wrapper):
 
 def test_termination_discount_zero_and_close():
     gym_env = _TerminateAt(
-        gym.make("SeqGrasp-v0", stage=1, point_cloud=False, max_episode_steps=2), n=2)
+        gym.make("SeqGrasp-v0", stage=1, point_cloud=False, max_episode_steps=2), n=2
+    )
     e = SeqGraspDmEnv(gym_env, seed=0)
     assert e.gym_env is gym_env
     steps = run_episode(e, [mid_action(e)] * 5)
@@ -154,8 +156,14 @@ def _rollout(seed, n_episodes=2, **kw):
     for _ in range(n_episodes):
         acts = [rng.uniform(s.minimum, s.maximum).astype(np.float32) for _ in range(H)]
         steps = run_episode(e, acts)
-        out.append(([ts.observation for ts in steps], [ts.reward for ts in steps[1:]],
-                    e.last_info["object"], e.last_info["opposition"]))
+        out.append(
+            (
+                [ts.observation for ts in steps],
+                [ts.reward for ts in steps[1:]],
+                e.last_info["object"],
+                e.last_info["opposition"],
+            )
+        )
     e.close()
     return out
 
@@ -176,9 +184,13 @@ def test_same_seed_same_episodes():
 
 def test_reset_options_dict_and_callable():
     os_names = list(OPPOSITION_SPACES)
-    with SeqGraspDmEnv(seed=0, reset_options={"object": OBJECT_NAMES[0],
-                                              "opposition": os_names[0]},
-                       stage=1, point_cloud=False, max_episode_steps=H) as e:
+    with SeqGraspDmEnv(
+        seed=0,
+        reset_options={"object": OBJECT_NAMES[0], "opposition": os_names[0]},
+        stage=1,
+        point_cloud=False,
+        max_episode_steps=H,
+    ) as e:
         for _ in range(2):
             e.reset()
             assert e.last_info["object"] == OBJECT_NAMES[0]
@@ -188,8 +200,11 @@ def test_reset_options_dict_and_callable():
 
     def opts(k):
         seen.append(k)
-        return {"stage": 1, "object": OBJECT_NAMES[k % len(OBJECT_NAMES)],
-                "opposition": os_names[k % len(os_names)]}
+        return {
+            "stage": 1,
+            "object": OBJECT_NAMES[k % len(OBJECT_NAMES)],
+            "opposition": os_names[k % len(os_names)],
+        }
 
     with SeqGraspDmEnv(seed=0, reset_options=opts, point_cloud=False, max_episode_steps=H) as e:
         a = mid_action(e)
@@ -258,10 +273,18 @@ def test_constructor_validation():
 
 
 def test_imports_dm_env_not_dm_control():
-    code = ("import sys, seqgrasp_env.dm_env_adapter; "
-            "assert 'dm_control' not in sys.modules, 'dm_control imported'")
+    code = (
+        "import sys, seqgrasp_env.dm_env_adapter; "
+        "assert 'dm_control' not in sys.modules, 'dm_control imported'"
+    )
     env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
-    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
-                       text=True, timeout=60, check=False)
+    r = subprocess.run(
+        [sys.executable, "-c", code],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     assert r.returncode == 0, r.stderr
     assert "GLFW" not in r.stderr

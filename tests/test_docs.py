@@ -32,7 +32,7 @@ def python_blocks(path: Path) -> list[tuple[int, str]]:
         i += 1
         while i < len(lines) and not lines[i].strip().startswith(fence):
             line = lines[i]
-            body.append(line[len(indent):] if line.startswith(indent) else line)
+            body.append(line[len(indent) :] if line.startswith(indent) else line)
             i += 1
         i += 1  # closing fence
         if lang in ("python", "py", "python3"):
@@ -92,7 +92,11 @@ def test_doc_snippet_runs(doc, line, source, monkeypatch):
 # ---- the documented commands exist and parse their flags ------------------------------------
 
 _COMMAND = re.compile(r"python3? (-m [A-Za-z_][\w.]*|benchmarks/\w+\.py)")
-COMMAND_FILES = [*DOC_FILES, ROOT / "checkpoints" / "README.md", *sorted((ROOT / "scripts").glob("*.sh"))]
+COMMAND_FILES = [
+    *DOC_FILES,
+    ROOT / "checkpoints" / "README.md",
+    *sorted((ROOT / "scripts").glob("*.sh")),
+]
 
 
 def documented_commands() -> list[str]:
@@ -109,7 +113,13 @@ def test_documented_command_answers_help(command):
     import sys
 
     args = command.split() if command.startswith("-m") else [command]
-    proc = subprocess.run([sys.executable, *args, "--help"], cwd=ROOT, capture_output=True,
-                          text=True, timeout=120, env=dict(os.environ, MUJOCO_GL="egl"))
+    proc = subprocess.run(
+        [sys.executable, *args, "--help"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=dict(os.environ, MUJOCO_GL="egl"),
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "usage:" in proc.stdout

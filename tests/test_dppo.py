@@ -14,19 +14,32 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import save_tiny_modex_bc
 
 from modex_policies.core.checkpoint import load_policy, load_train_state, save_policy
 from modex_policies.core.evaluate import EvalConfig, trial_specs
-from modex_policies.modex.dppo import (FINETUNE_SEED_BASE, DPPOConfig, RunningRewardScaler,
-                                       clip_coefficient, denoising_discount, episode_specs,
-                                       gae_advantages, get_dppo_profile, ppo_policy_loss,
-                                       step_log_prob)
-from modex_policies.modex.finetune import (DPPO_CONFIG_KEY, POLICY_FILE, REWARD_WITHOUT_KEY,
-                                          STATE_FILE, DPPOTrainer, main)
+from modex_policies.modex.dppo import (
+    FINETUNE_SEED_BASE,
+    DPPOConfig,
+    RunningRewardScaler,
+    clip_coefficient,
+    denoising_discount,
+    episode_specs,
+    gae_advantages,
+    get_dppo_profile,
+    ppo_policy_loss,
+    step_log_prob,
+)
+from modex_policies.modex.finetune import (
+    DPPO_CONFIG_KEY,
+    POLICY_FILE,
+    REWARD_WITHOUT_KEY,
+    STATE_FILE,
+    DPPOTrainer,
+    main,
+)
 from modex_policies.modex.scheduler import DiffusionSchedule, ddim_step_gaussian_batched
 from seqgrasp_env.protocol import feasible_histories
-
-from conftest import save_tiny_modex_bc
 
 torch.set_num_threads(1)
 ROOT = Path(__file__).resolve().parents[1]
@@ -94,8 +107,10 @@ def test_batched_ddim_gaussian_equals_the_scalar_step(prediction_type, eta):
     out = torch.randn(4, 6, 3, generator=g)
     mean, std = ddim_step_gaussian_batched(sched, x, out, t, eta, prediction_type)
     for i in range(4):
-        ref = sched.ddim_step_gaussian(x[i:i + 1], out[i:i + 1], int(t[i]), eta, prediction_type)
-        torch.testing.assert_close(mean[i:i + 1], ref.mean)
+        ref = sched.ddim_step_gaussian(
+            x[i : i + 1], out[i : i + 1], int(t[i]), eta, prediction_type
+        )
+        torch.testing.assert_close(mean[i : i + 1], ref.mean)
         assert std[i].item() == pytest.approx(float(ref.std), abs=1e-7)
     assert std[2].item() == 0.0  # the last DDIM step (t = 0) is deterministic
 
@@ -163,20 +178,39 @@ def test_config_refuses_bad_values():
         DPPOConfig(min_logprob_std=0.0)
     from modex_policies.modex.finetune import build_parser, config_from_args
 
-    args = build_parser().parse_args(["--init", "x", "--out", "y", "--batch-size", "3040",
-                                      "--actor-lr", "3e-6", "--update-epochs", "2"])
+    args = build_parser().parse_args(
+        [
+            "--init",
+            "x",
+            "--out",
+            "y",
+            "--batch-size",
+            "3040",
+            "--actor-lr",
+            "3e-6",
+            "--update-epochs",
+            "2",
+        ]
+    )
     cfg = config_from_args(args)
     assert (cfg.batch_size, cfg.actor_lr, cfg.update_epochs) == (3040, 3e-6, 2)
     with pytest.raises(ValueError, match="batch_size"):
-        config_from_args(build_parser().parse_args(["--init", "x", "--out", "y", "--batch-size", "0"]))
+        config_from_args(
+            build_parser().parse_args(["--init", "x", "--out", "y", "--batch-size", "0"])
+        )
 
 
 # ---- the trainer -------------------------------------------------------------------------------
 
 
 def test_recorded_chain_logprobs_and_first_update_ratio(init_ckpt, tmp_path):
-    tr = DPPOTrainer(tiny_cfg(), init_ckpt, tmp_path / "run", show_progress=False,
-                     env_kwargs={"point_cloud": False})
+    tr = DPPOTrainer(
+        tiny_cfg(),
+        init_ckpt,
+        tmp_path / "run",
+        show_progress=False,
+        env_kwargs={"point_cloud": False},
+    )
     try:
         ro = tr.rollout()
         t_len, n = ro.rewards.shape
@@ -192,13 +226,21 @@ def test_recorded_chain_logprobs_and_first_update_ratio(init_ckpt, tmp_path):
 
         cond = Condition(ro.cond[0], ro.opposition[0])
         ref = a.step_gaussian(cond, x_prev, int(a.schedule.timesteps[s0 + k]), eta=tr.cfg.ddim_eta)
-        expect = step_log_prob(ro.chains[0, :, k + 1], ref.mean, ref.std.expand(n),
-                               tr.cfg.min_logprob_std, a.config.n_action_steps, tr.cfg.logprob_clamp)
+        expect = step_log_prob(
+            ro.chains[0, :, k + 1],
+            ref.mean,
+            ref.std.expand(n),
+            tr.cfg.min_logprob_std,
+            a.config.n_action_steps,
+            tr.cfg.logprob_clamp,
+        )
         with torch.no_grad():
             got = tr._new_logprob(ro, dec, torch.full((n,), k))
         torch.testing.assert_close(got, expect)
         # the sampled chain came from those means with at least the floored std
-        assert torch.all((ro.chains[0, :, k + 1] - ref.mean).abs() <= 3 * max(float(ref.std), 0.1) + 1e-5)
+        assert torch.all(
+            (ro.chains[0, :, k + 1] - ref.mean).abs() <= 3 * max(float(ref.std), 0.1) + 1e-5
+        )
         upd = tr.update(ro)  # iteration 0: critic warm-up, the policy's ratio is exactly 1
         assert upd["actor_updated"] == 0 and upd["approx_kl"] == pytest.approx(0.0, abs=1e-7)
         assert upd["ratio_mean"] == pytest.approx(1.0, abs=1e-6)
@@ -214,8 +256,13 @@ def test_executing_the_whole_chunk_rolls_out_and_updates(init_ckpt, tmp_path):
     whole = tmp_path / "whole.safetensors"
     convert_policy(init_ckpt, whole, None, n_action_steps=8)  # the tiny init's T_p
     # 2 decisions x 2 envs x 2 fine-tuned steps = 8 pairs: minibatches of 3 give 2 per epoch
-    tr = DPPOTrainer(tiny_cfg(batch_size=3), whole, tmp_path / "run", show_progress=False,
-                     env_kwargs={"point_cloud": False})
+    tr = DPPOTrainer(
+        tiny_cfg(batch_size=3),
+        whole,
+        tmp_path / "run",
+        show_progress=False,
+        env_kwargs={"point_cloud": False},
+    )
     try:
         assert tr.actor.config.n_action_steps == tr.actor.config.horizon == 8
         ro = tr.rollout()
@@ -242,8 +289,13 @@ def test_saved_policy_records_its_reward_ablation_and_init(init_ckpt, tmp_path, 
 
     from modex_policies.core.checkpoint import checkpoint_facts, checkpoint_metadata
 
-    tr = DPPOTrainer(tiny_cfg(reward_without=without), init_ckpt, tmp_path / "run",
-                     show_progress=False, env_kwargs={"point_cloud": False})
+    tr = DPPOTrainer(
+        tiny_cfg(reward_without=without),
+        init_ckpt,
+        tmp_path / "run",
+        show_progress=False,
+        env_kwargs={"point_cloud": False},
+    )
     try:
         tr.save_checkpoint()
     finally:
@@ -258,7 +310,9 @@ def test_saved_policy_records_its_reward_ablation_and_init(init_ckpt, tmp_path, 
     # checkpoint_facts keeps the fine-tune's config apart from the policy's (both have ddim_eta)
     facts = checkpoint_facts(tmp_path / "run" / POLICY_FILE)
     assert facts["dppo.batch_size"] == tr.cfg.batch_size
-    assert facts["dppo.ddim_eta"] == tr.cfg.ddim_eta and facts["ddim_eta"] == tr.actor.config.ddim_eta
+    assert (
+        facts["dppo.ddim_eta"] == tr.cfg.ddim_eta and facts["ddim_eta"] == tr.actor.config.ddim_eta
+    )
 
 
 def test_export_writes_the_runs_weights_with_this_codes_metadata(init_ckpt, tmp_path):
@@ -270,8 +324,13 @@ def test_export_writes_the_runs_weights_with_this_codes_metadata(init_ckpt, tmp_
     from modex_policies.core.checkpoint import checkpoint_metadata
 
     run = tmp_path / "run"
-    tr = DPPOTrainer(tiny_cfg(reward_without=("maintain",)), init_ckpt, run, show_progress=False,
-                     env_kwargs={"point_cloud": False})
+    tr = DPPOTrainer(
+        tiny_cfg(reward_without=("maintain",)),
+        init_ckpt,
+        run,
+        show_progress=False,
+        env_kwargs={"point_cloud": False},
+    )
     try:
         with torch.no_grad():  # a state that differs from the init, as after an update
             for q in tr.trainable:
@@ -292,7 +351,9 @@ def test_export_writes_the_runs_weights_with_this_codes_metadata(init_ckpt, tmp_
     other = tmp_path / "other_init.safetensors"
     other.write_bytes(Path(init_ckpt).read_bytes() + b" ")  # another file: another hash
     assert main(["--init", str(other), "--out", str(run), "--export", str(dst)]) == 2
-    assert main(["--init", str(init_ckpt), "--out", str(tmp_path / "none"), "--export", str(dst)]) == 2
+    assert (
+        main(["--init", str(init_ckpt), "--out", str(tmp_path / "none"), "--export", str(dst)]) == 2
+    )
 
 
 def _same_state(a, b):
@@ -308,8 +369,12 @@ def _same_state(a, b):
 def test_resume_after_sigkill_equals_an_uninterrupted_run(init_ckpt, tmp_path):
     args = ["--init", str(init_ckpt), "--profile", "test", "--iterations", "4", "--no-progress"]
     killed = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, "-m", "modex_policies.finetune", *args, "--out", str(killed)],
-                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "modex_policies.finetune", *args, "--out", str(killed)],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     deadline = time.time() + 120
     while not (killed / STATE_FILE).exists() and time.time() < deadline and proc.poll() is None:
         time.sleep(0.02)
@@ -338,18 +403,31 @@ def test_partial_finetune_tunes_only_the_last_steps(init_ckpt, tmp_path):
     assert tuned.config.finetuned_steps == 2 and tuned.unet_ft is not None
     for (n, p), q in zip(base.unet.state_dict().items(), tuned.unet.state_dict().values()):
         torch.testing.assert_close(p, q, rtol=0, atol=0)  # the first S - K' steps: frozen
-    moved = any(not torch.equal(p, q) for p, q in zip(base.unet.state_dict().values(),
-                                                       tuned.unet_ft.state_dict().values()))
+    moved = any(
+        not torch.equal(p, q)
+        for p, q in zip(base.unet.state_dict().values(), tuned.unet_ft.state_dict().values())
+    )
     assert moved
-    assert [tuned.denoiser(s) is tuned.unet_ft for s in range(5)] == [False, False, False, True, True]
+    assert [tuned.denoiser(s) is tuned.unet_ft for s in range(5)] == [
+        False,
+        False,
+        False,
+        True,
+        True,
+    ]
 
 
 def test_unet_parts_trains_only_those_parts(init_ckpt, tmp_path):
     """unet_parts = ("up", "final"): after two actor iterations those parts moved, every other
     U-Net and encoder parameter is bit-identical to the pre-trained one, and the resume state
     holds only the trained parts."""
-    cfg = tiny_cfg(unet_parts=("up", "final"), ft_denoising_steps=5, iterations=2,
-                   n_critic_warmup_itr=0, actor_lr=1e-3)  # K' = S: one U-Net
+    cfg = tiny_cfg(
+        unet_parts=("up", "final"),
+        ft_denoising_steps=5,
+        iterations=2,
+        n_critic_warmup_itr=0,
+        actor_lr=1e-3,
+    )  # K' = S: one U-Net
     finetune_tiny(cfg, init_ckpt, tmp_path / "run")
     base = load_policy(init_ckpt).state_dict()
     tuned = load_policy(tmp_path / "run" / "policy.safetensors", method="modex").state_dict()
@@ -358,7 +436,9 @@ def test_unet_parts_trains_only_those_parts(init_ckpt, tmp_path):
         if not trained(name):
             torch.testing.assert_close(tuned[name], value, rtol=0, atol=0, msg=name)
     for part in ("unet.up.", "unet.final."):
-        assert any(not torch.equal(tuned[n], v) for n, v in base.items() if n.startswith(part)), part
+        assert any(not torch.equal(tuned[n], v) for n, v in base.items() if n.startswith(part)), (
+            part
+        )
     saved = load_train_state(tmp_path / "run" / STATE_FILE)["actor_trainable"]
     assert saved and all(trained(n) for n in saved)
     with pytest.raises(ValueError, match="unknown U-Net parts"):
@@ -371,23 +451,57 @@ def test_bad_input_is_refused_clearly(init_ckpt, tmp_path, capsys):
     with pytest.raises(ValueError, match="ft_denoising_steps = 9"):
         DPPOTrainer(tiny_cfg(ft_denoising_steps=9), init_ckpt, tmp_path / "a", show_progress=False)
     with pytest.raises(ValueError, match="evaluation bank"):
-        DPPOTrainer(tiny_cfg(), init_ckpt, tmp_path / "b", show_progress=False,
-                    env_kwargs={"init_state_bank": default_eval_bank_path()})
+        DPPOTrainer(
+            tiny_cfg(),
+            init_ckpt,
+            tmp_path / "b",
+            show_progress=False,
+            env_kwargs={"init_state_bank": default_eval_bank_path()},
+        )
     bogus = tmp_path / "bogus.safetensors"
     bogus.write_bytes(b"not a checkpoint")
     assert main(["--init", str(bogus), "--profile", "test", "--out", str(tmp_path / "c")]) == 2
     assert "bogus.safetensors" in capsys.readouterr().err
     # resuming with another --init than the run started from
-    assert main(["--init", str(init_ckpt), "--profile", "test", "--iterations", "1",
-                 "--out", str(tmp_path / "d"), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "--init",
+                str(init_ckpt),
+                "--profile",
+                "test",
+                "--iterations",
+                "1",
+                "--out",
+                str(tmp_path / "d"),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     other = tmp_path / "other.safetensors"
     torch.manual_seed(5)
     p = load_policy(init_ckpt)
     with torch.no_grad():
         next(p.unet.parameters()).add_(1.0)
     save_policy(p, other, method="modex-bc")
-    assert main(["--init", str(other), "--profile", "test", "--iterations", "2",
-                 "--out", str(tmp_path / "d"), "--resume", "--no-progress"]) == 2
+    assert (
+        main(
+            [
+                "--init",
+                str(other),
+                "--profile",
+                "test",
+                "--iterations",
+                "2",
+                "--out",
+                str(tmp_path / "d"),
+                "--resume",
+                "--no-progress",
+            ]
+        )
+        == 2
+    )
     assert "not the checkpoint this run started from" in capsys.readouterr().err
 
 
@@ -398,8 +512,14 @@ def test_learning_curve_pools_episodes_and_writes_a_png(tmp_path):
     path = tmp_path / "log.csv"
     rows = [dict.fromkeys(LOG_FIELDS, 0.0) for _ in range(3)]
     for i, (n1, s1) in enumerate([(2, 0.5), (0, float("nan")), (1, 1.0)]):
-        rows[i].update(iteration=i, env_steps=100 * (i + 1), episodes_stage1=n1, success_stage1=s1,
-                       approx_kl=1e-3, clip_fraction=0.1)
+        rows[i].update(
+            iteration=i,
+            env_steps=100 * (i + 1),
+            episodes_stage1=n1,
+            success_stage1=s1,
+            approx_kl=1e-3,
+            clip_fraction=0.1,
+        )
     import csv
 
     with path.open("w", newline="") as f:
@@ -423,11 +543,26 @@ def test_dppo_update_moves_the_policy_toward_higher_reward(init_ckpt, tmp_path):
     from modex_policies.modex.policy import Condition
 
     def run(sign):
-        cfg = tiny_cfg(n_envs=64, n_critic_warmup_itr=0, lr_warmup_iterations=0, actor_lr=1e-3,
-                       update_epochs=4, batch_size=128, ft_denoising_steps=5, iterations=1000,
-                       reward_scale_running=False, min_sampling_std=0.1, min_logprob_std=0.1)
-        tr = DPPOTrainer(cfg, init_ckpt, tmp_path / f"bandit{sign}", show_progress=False,
-                         env_kwargs={"point_cloud": False})
+        cfg = tiny_cfg(
+            n_envs=64,
+            n_critic_warmup_itr=0,
+            lr_warmup_iterations=0,
+            actor_lr=1e-3,
+            update_epochs=4,
+            batch_size=128,
+            ft_denoising_steps=5,
+            iterations=1000,
+            reward_scale_running=False,
+            min_sampling_std=0.1,
+            min_logprob_std=0.1,
+        )
+        tr = DPPOTrainer(
+            cfg,
+            init_ckpt,
+            tmp_path / f"bandit{sign}",
+            show_progress=False,
+            env_kwargs={"point_cloud": False},
+        )
         tr.env.close()
         a = tr.actor
         g = torch.Generator().manual_seed(0)
@@ -438,24 +573,45 @@ def test_dppo_update_moves_the_policy_toward_higher_reward(init_ckpt, tmp_path):
 
         def det_dist():
             with torch.no_grad():
-                x0 = a.sample_chain(Condition(cond_g[:1], opp[:1]), torch.Generator().manual_seed(1),
-                                    eta=0.0, record=False)
+                x0 = a.sample_chain(
+                    Condition(cond_g[:1], opp[:1]),
+                    torch.Generator().manual_seed(1),
+                    eta=0.0,
+                    record=False,
+                )
             return float((x0[0, : a.config.n_action_steps] - target).abs().mean())
 
         start = det_dist()
         for it in range(12):
             tr.iteration = it
             with torch.no_grad():
-                chain = a.sample_chain(cond, torch.Generator().manual_seed(100 + it), eta=1.0,
-                                       min_std=0.1, noise_clip=3.0, record=True)
+                chain = a.sample_chain(
+                    cond,
+                    torch.Generator().manual_seed(100 + it),
+                    eta=1.0,
+                    min_std=0.1,
+                    noise_clip=3.0,
+                    record=True,
+                )
             x0 = chain.chunks[:, -1, : a.config.n_action_steps]
             reward = -sign * (x0 - target).abs().mean(dim=(1, 2)).numpy()
-            ro = Rollout(obs={}, cond=cond_g[None], opposition=opp[None], chains=chain.chunks[None],
-                         rewards=reward[None], valid=np.ones((1, 64), bool),
-                         dones=np.ones((1, 64), bool), success=np.zeros(64, bool),
-                         os_respected=np.zeros(64, bool), unstable=np.zeros(64, bool),
-                         stages=np.ones(64, int), returns=reward, env_steps=64, seconds=0.0,
-                         privileged=torch.zeros(64, 18))
+            ro = Rollout(
+                obs={},
+                cond=cond_g[None],
+                opposition=opp[None],
+                chains=chain.chunks[None],
+                rewards=reward[None],
+                valid=np.ones((1, 64), bool),
+                dones=np.ones((1, 64), bool),
+                success=np.zeros(64, bool),
+                os_respected=np.zeros(64, bool),
+                unstable=np.zeros(64, bool),
+                stages=np.ones(64, int),
+                returns=reward,
+                env_steps=64,
+                seconds=0.0,
+                privileged=torch.zeros(64, 18),
+            )
             tr.update(ro)
         return start, det_dist()
 
@@ -467,8 +623,9 @@ def test_dppo_update_moves_the_policy_toward_higher_reward(init_ckpt, tmp_path):
 
 def test_bc_regulariser_scores_the_pretrained_policys_chains(init_ckpt, tmp_path):
     cfg = tiny_cfg(bc_loss_coeff=0.1, n_critic_warmup_itr=0, iterations=1)
-    tr = DPPOTrainer(cfg, init_ckpt, tmp_path / "bc", show_progress=False,
-                     env_kwargs={"point_cloud": False})
+    tr = DPPOTrainer(
+        cfg, init_ckpt, tmp_path / "bc", show_progress=False, env_kwargs={"point_cloud": False}
+    )
     try:
         ro = tr.rollout()
         base = tr._base_chains(ro)
@@ -493,18 +650,27 @@ def test_trailing_mean_does_not_pad_with_zeros():
 
 
 def test_critic_with_its_own_encoder_trains(init_ckpt, tmp_path):
-    tr = DPPOTrainer(tiny_cfg(critic_input="own", n_critic_warmup_itr=1), init_ckpt, tmp_path / "own",
-                     show_progress=False, env_kwargs={"point_cloud": False})
+    tr = DPPOTrainer(
+        tiny_cfg(critic_input="own", n_critic_warmup_itr=1),
+        init_ckpt,
+        tmp_path / "own",
+        show_progress=False,
+        env_kwargs={"point_cloud": False},
+    )
     try:
         before = [p.detach().clone() for p in tr.critic.point_encoder.parameters()]
         upd = tr.update(tr.rollout())
         assert np.isfinite(upd["value_loss"])
-        assert any(not torch.equal(a, b) for a, b in zip(before, tr.critic.point_encoder.parameters()))
+        assert any(
+            not torch.equal(a, b) for a, b in zip(before, tr.critic.point_encoder.parameters())
+        )
     finally:
         tr.close()
 
 
-def test_paired_rollouts_replay_a_runs_starts_and_perturb_moves_every_parameter(init_ckpt, tmp_path):
+def test_paired_rollouts_replay_a_runs_starts_and_perturb_moves_every_parameter(
+    init_ckpt, tmp_path
+):
     """modex_policies.modex.paired: the base policy rolled out at iteration 0 reproduces the
     run's own (critic-only) iteration 0 exactly; a sign perturbation moves every fine-tuned
     parameter by exactly eps and changes the rollout."""

@@ -30,6 +30,7 @@ def test_gymnasium_check_env(env):
 
 def test_sb3_check_env():
     from stable_baselines3.common import env_checker as sb3
+
     sb3.check_env(gym.make("SeqGrasp-v0").unwrapped, warn=True)
 
 
@@ -193,8 +194,9 @@ def test_stage2_from_a_stage1_end_state_starts_with_the_object_held(env):
     restored = StageState.from_dict(state.to_dict())
     with pytest.raises(ValueError, match="already in the grasp history"):
         env.reset(seed=2, options={"init_state": restored, "opposition": "f1"})
-    obs, info = env.reset(seed=2, options={"init_state": restored, "opposition": "f4",
-                                           "object": "box_m"})
+    obs, info = env.reset(
+        seed=2, options={"init_state": restored, "opposition": "f4", "object": "box_m"}
+    )
     assert info["stage"] == 2 and info["held_objects"] == ["sphere_s"]
     assert info["held"].tolist() == [True]
     np.testing.assert_array_equal(obs["history"][:4], OPPOSITION_SPACES["f1"])

@@ -63,8 +63,14 @@ def test_final_hand_positions_agree(rows):
 def test_outcome_independent_of_what_ran_before(envs, trials, bank, rows):
     """Workers run trials in any order: a trial repeated after others gives the same result."""
     again = bench.run_trial(envs, trials[0], bank)
-    for key in ("motor_success", "osc_plugin_success", "motor_dz", "osc_plugin_dz",
-                "hand_diff_mm", "object"):
+    for key in (
+        "motor_success",
+        "osc_plugin_success",
+        "motor_dz",
+        "osc_plugin_dz",
+        "hand_diff_mm",
+        "object",
+    ):
         assert again[key] == rows[0][key], key
 
 

@@ -74,8 +74,11 @@ def test_f2_then_f4_lifts_both(env):
     """A large f4 target that the held f2 object used to push away during the side approach."""
     r1 = run_expert_episode(env, seed=11, options={"opposition": "f2", "object": "sphere_m"})
     assert r1["success"]
-    r2 = run_expert_episode(env, seed=12, options={"init_state": env.unwrapped.stage_state(),
-                                                   "opposition": "f4", "object": "box_l"})
+    r2 = run_expert_episode(
+        env,
+        seed=12,
+        options={"init_state": env.unwrapped.stage_state(), "opposition": "f4", "object": "box_l"},
+    )
     assert r2["success"], r2["info"]
     assert r2["info"]["held"].all() and r2["info"]["target_dz"] >= 0.10
 
@@ -87,15 +90,28 @@ def test_f2_then_f1_pinches_a_flat_topped_target_against_the_straight_index(env,
     seeds failed (and 13 of 24 cylinder/box trials after this f2 grasp)."""
     r1 = run_expert_episode(env, seed=11, options={"opposition": "f2", "object": "sphere_m"})
     assert r1["success"]
-    r2 = run_expert_episode(env, seed=seed, options={"init_state": env.unwrapped.stage_state(),
-                                                     "opposition": "f1", "object": "cylinder_ms"})
+    r2 = run_expert_episode(
+        env,
+        seed=seed,
+        options={
+            "init_state": env.unwrapped.stage_state(),
+            "opposition": "f1",
+            "object": "cylinder_ms",
+        },
+    )
     assert r2["success"], r2["info"]
     assert r2["info"]["held"].all() and r2["info"]["target_dz"] >= 0.10
 
 
 def test_f1_against_a_straight_index_leaves_the_approach_clearance():
-    from seqgrasp_env.expert.poses import (F1_FIXED_CLEAR, F1_INDEX_AXIS_Z, F1_INDEX_HALF,
-                                           _finger_y0, plan_f1)
+    from seqgrasp_env.expert.poses import (
+        F1_FIXED_CLEAR,
+        F1_INDEX_AXIS_Z,
+        F1_INDEX_HALF,
+        _finger_y0,
+        plan_f1,
+    )
+
     obj = get_object("cylinder_ms")
     pos = np.array([0.6, 0.0, obj.half_height])
     hand_q = np.zeros(16)
@@ -103,6 +119,7 @@ def test_f1_against_a_straight_index_leaves_the_approach_clearance():
     plan = plan_f1(obj, pos, 0.0, hand_q.copy(), busy={"index", "middle"}, hand_q=hand_q)
     rot = np.zeros(9)
     import mujoco
+
     mujoco.mju_quat2Mat(rot, plan.hand_quat)
     p_obj = rot.reshape(3, 3).T @ (pos - plan.hand_pos)  # the object centre, palm frame
     gap = np.hypot(p_obj[1] - _finger_y0("index"), p_obj[2] - F1_INDEX_AXIS_Z)
@@ -122,8 +139,11 @@ def f1_sphere_state(env):
 def test_f1_then_f2_clamps_beside_the_pinched_sphere(env, f1_sphere_state, target, seed):
     """With the symmetric clamp plan the target overlapped the pinched sphere and all eight of
     these trials failed (the sphere rolled out of the pinch, or the target was never held)."""
-    r = run_expert_episode(env, seed=seed, options={"init_state": f1_sphere_state,
-                                                    "opposition": "f2", "object": target})
+    r = run_expert_episode(
+        env,
+        seed=seed,
+        options={"init_state": f1_sphere_state, "opposition": "f2", "object": target},
+    )
     assert r["success"], r["info"]
     assert r["info"]["held"].all() and r["info"]["target_dz"] >= 0.10
     assert r["info"]["os_respected"]  # the index's inner face and the middle touch the target
@@ -137,8 +157,9 @@ def test_f2_beside_a_pinch_keeps_clear_of_the_pinched_object_and_the_table(env, 
 
     from seqgrasp_env.expert.poses import plan_clamp, plan_f2
 
-    env.reset(seed=30, options={"init_state": f1_sphere_state, "opposition": "f2",
-                                "object": "sphere_ms"})
+    env.reset(
+        seed=30, options={"init_state": f1_sphere_state, "opposition": "f2", "object": "sphere_ms"}
+    )
     base = env.unwrapped
     p = base.physics
     held = held_points_in_palm(p, base.task.ep.held_slots)

@@ -10,8 +10,12 @@ from seqgrasp_env.expert.executor import ExecutorConfig
 def test_sequences_are_parsed_and_checked():
     assert parse_sequence("f3->f2->f1") == (["f3", "f2"], "f1")
     assert parse_sequence(" f2 -> f4 ") == (["f2"], "f4")
-    for bad, msg in (("f3->f9", "unknown OS"), ("f1", "2-3 distinct"), ("f1->f1", "2-3 distinct"),
-                     ("f1->f2->f3->f4", "2-3 distinct")):
+    for bad, msg in (
+        ("f3->f9", "unknown OS"),
+        ("f1", "2-3 distinct"),
+        ("f1->f1", "2-3 distinct"),
+        ("f1->f2->f3->f4", "2-3 distinct"),
+    ):
         with pytest.raises(ValueError, match=msg):
             parse_sequence(bad)
 
@@ -27,8 +31,9 @@ def test_phases_follow_the_executor_durations():
 
 
 def _infos(held, target, success=False):
-    out = [{"held": np.array(h), "target_held": t, "is_success": False}
-           for h, t in zip(held, target)]
+    out = [
+        {"held": np.array(h), "target_held": t, "is_success": False} for h, t in zip(held, target)
+    ]
     out[-1]["is_success"] = success
     return out
 

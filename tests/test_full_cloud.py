@@ -41,13 +41,18 @@ def test_env_clouds_follow_the_objects_and_stay_out_of_the_observation():
     target = get_object(info["object"])
     centre = p.data.geom_xpos[p.active_slot_geom[1]]
     if target.kind == "sphere":
-        np.testing.assert_allclose(np.linalg.norm(clouds["target"] - centre, axis=1), target.size[0],
-                                   atol=1e-9)
+        np.testing.assert_allclose(
+            np.linalg.norm(clouds["target"] - centre, axis=1), target.size[0], atol=1e-9
+        )
     assert np.linalg.norm(clouds["target"].mean(0) - centre) < 0.01
     env.close()
     env = gym.make("SeqGrasp-v0", point_cloud=False, stage=1, privileged_info=True)
     _, info = env.reset(seed=4)
-    assert info["full_cloud_target"].shape == (1024, 3) and info["full_cloud_held"].shape == (0, 1024, 3)
+    assert info["full_cloud_target"].shape == (1024, 3) and info["full_cloud_held"].shape == (
+        0,
+        1024,
+        3,
+    )
     _, _, _, _, info = env.step(env.unwrapped.task.ep.start_action.astype(np.float32))
     assert "full_cloud_target" in info
     env.close()

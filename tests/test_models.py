@@ -77,7 +77,9 @@ def test_home_pose_palm_faces_table_and_is_collision_free():
     mujoco.mju_mat2Quat(quat, rot.reshape(-1))
     assert abs(abs(np.dot(quat, TOP_DOWN_QUAT)) - 1) < 1e-6
     assert p.data.ncon == 0
-    assert np.all(ARM_HOME >= panda.JOINT_RANGES[:, 0]) and np.all(ARM_HOME <= panda.JOINT_RANGES[:, 1])
+    assert np.all(ARM_HOME >= panda.JOINT_RANGES[:, 0]) and np.all(
+        ARM_HOME <= panda.JOINT_RANGES[:, 1]
+    )
 
 
 def test_scene_contact_settings():

@@ -5,10 +5,17 @@ import pytest
 import torch
 from safetensors.torch import save_file
 
-from modex_policies.core.checkpoint import (AS_NETWORK, CheckpointError, checkpoint_lineage,
-                                           checkpoint_metadata, convert_policy,
-                                           load_policy, load_train_state, save_policy,
-                                           save_train_state)
+from modex_policies.core.checkpoint import (
+    AS_NETWORK,
+    CheckpointError,
+    checkpoint_lineage,
+    checkpoint_metadata,
+    convert_policy,
+    load_policy,
+    load_train_state,
+    save_policy,
+    save_train_state,
+)
 from modex_policies.modex.config import get_profile
 from modex_policies.modex.policy import ModexPolicy
 from seqgrasp_env.data.episodes import StepWindows, synthetic_episodes
@@ -39,8 +46,9 @@ def test_round_trip_keeps_config_weights_and_normaliser(trained, tmp_path):
     assert not list(tmp_path.glob("*.tmp"))  # atomic write leaves no temporary file
 
 
-def test_an_execution_ta_set_after_training_changes_only_the_config_and_is_recorded(trained,
-                                                                                   tmp_path):
+def test_an_execution_ta_set_after_training_changes_only_the_config_and_is_recorded(
+    trained, tmp_path
+):
     """convert_policy(n_action_steps=K): the loaded policy executes K actions per chunk, every
     weight and buffer is bit-identical (float16 file re-saved as float16 included), the metadata
     keeps the T_a it was trained with, and a T_a beyond the chunk is refused."""
@@ -177,6 +185,7 @@ def test_checkpoints_name_the_manifest_they_were_trained_under(trained, tmp_path
     assert trained_on_manifest(tmp_path / "old16.safetensors") == "a858a4d7166e"
     # strip the key, as in the files written before it existed
     from safetensors.torch import load_file
+
     meta = checkpoint_metadata(new)
     del meta["trained_on_manifest"]
     save_file(load_file(new), tmp_path / "legacy.safetensors", metadata=meta)

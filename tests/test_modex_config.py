@@ -16,25 +16,33 @@ def test_paper_defaults_follow_dp3_and_the_paper():
     # OS-augmented chunk: 22 action channels + 4 OS channels in, 22 out.
     assert cfg.unet_input_dim == 26 and cfg.action_dim == 22
     train = get_profile("paper").train
-    assert (train.lr, train.weight_decay, train.warmup_steps, train.ema_power) == (1e-4, 1e-6, 500, 0.75)
+    assert (train.lr, train.weight_decay, train.warmup_steps, train.ema_power) == (
+        1e-4,
+        1e-6,
+        500,
+        0.75,
+    )
 
 
 def test_ablation_switches_change_the_network_inputs():
     assert ModexConfig(use_os_conditioning=False).unet_input_dim == 22
 
 
-@pytest.mark.parametrize("changes, match", [
-    ({"horizon": 10}, "cannot be down-sampled"),
-    ({"horizon": 8, "n_action_steps": 9}, "must be <= horizon"),
-    ({"down_dims": (60, 128, 256)}, "divisible by n_groups"),
-    ({"kernel_size": 4}, "must be odd"),
-    ({"num_inference_steps": 7}, "multiple of num_inference_steps"),
-    ({"num_inference_steps": 200}, "must be <= num_train_timesteps"),
-    ({"beta_schedule": "linear"}, "not supported"),
-    ({"n_obs_steps": 0}, "n_obs_steps must be >= 1"),
-    ({"ddim_eta": 1.5}, "ddim_eta"),
-    ({"down_dims": ()}, "at least one"),
-])
+@pytest.mark.parametrize(
+    "changes, match",
+    [
+        ({"horizon": 10}, "cannot be down-sampled"),
+        ({"horizon": 8, "n_action_steps": 9}, "must be <= horizon"),
+        ({"down_dims": (60, 128, 256)}, "divisible by n_groups"),
+        ({"kernel_size": 4}, "must be odd"),
+        ({"num_inference_steps": 7}, "multiple of num_inference_steps"),
+        ({"num_inference_steps": 200}, "must be <= num_train_timesteps"),
+        ({"beta_schedule": "linear"}, "not supported"),
+        ({"n_obs_steps": 0}, "n_obs_steps must be >= 1"),
+        ({"ddim_eta": 1.5}, "ddim_eta"),
+        ({"down_dims": ()}, "at least one"),
+    ],
+)
 def test_inconsistent_policy_configs_are_rejected(changes, match):
     with pytest.raises(ValueError, match=match):
         ModexConfig(**changes)

@@ -1,17 +1,24 @@
 """EvalRunner: the paper's protocol against a small fake SeqGrasp-like env."""
 
 import csv
-import json
 import functools
+import json
 
 import gymnasium
 import numpy as np
 import pytest
 from gymnasium import spaces
 
-from modex_policies.core.evaluate import (EvalConfig, EvalRunner, episode_seed, markdown_table,
-                                     summary_rows, trial_specs, wilson_interval,
-                                     write_report)
+from modex_policies.core.evaluate import (
+    EvalConfig,
+    EvalRunner,
+    episode_seed,
+    markdown_table,
+    summary_rows,
+    trial_specs,
+    wilson_interval,
+    write_report,
+)
 from modex_policies.core.interface import ChunkedPolicy
 from seqgrasp_env.opposition import history_vector, os_vector
 
@@ -22,14 +29,23 @@ class FakeSeqGraspEnv(gymnasium.Env):
 
     def __init__(self, stage=1, horizon=3):
         self.stage, self.horizon = stage, horizon
-        self.observation_space = spaces.Dict({
-            "opposition": spaces.Box(-1, 1, (4,)), "history": spaces.Box(-1, 1, (8,)),
-            "qpos": spaces.Box(-5, 5, (23,)), "point_cloud": spaces.Box(-5, 5, (8, 3))})
+        self.observation_space = spaces.Dict(
+            {
+                "opposition": spaces.Box(-1, 1, (4,)),
+                "history": spaces.Box(-1, 1, (8,)),
+                "qpos": spaces.Box(-5, 5, (23,)),
+                "point_cloud": spaces.Box(-5, 5, (8, 3)),
+            }
+        )
         self.action_space = spaces.Box(-5, 5, (22,))
 
     def _obs(self):
-        return {"opposition": os_vector(self.os), "history": history_vector([]),
-                "qpos": np.full(23, self.t, np.float32), "point_cloud": np.zeros((8, 3), np.float32)}
+        return {
+            "opposition": os_vector(self.os),
+            "history": history_vector([]),
+            "qpos": np.full(23, self.t, np.float32),
+            "point_cloud": np.zeros((8, 3), np.float32),
+        }
 
     def reset(self, seed=None, options=None):
         super().reset(seed=seed)
@@ -93,9 +109,17 @@ def test_the_runner_applies_a_test_time_ta_to_every_policy_it_builds(backend):
     calls = {}
     for ta in (None, 1):
         CountingSignPolicy.calls = 0
-        cfg = EvalConfig(stages=(1,), oppositions=("f1",), trials_per_os=2, seeds=(0,),
-                         workers=1, backend=backend, num_envs=1, show_progress=False,
-                         n_action_steps=ta)
+        cfg = EvalConfig(
+            stages=(1,),
+            oppositions=("f1",),
+            trials_per_os=2,
+            seeds=(0,),
+            workers=1,
+            backend=backend,
+            num_envs=1,
+            show_progress=False,
+            n_action_steps=ta,
+        )
         EvalRunner(cfg, env_factory=make_fake_env).run(CountingSignPolicy)
         calls[ta] = CountingSignPolicy.calls
     assert calls == {None: 2 * 2, 1: 2 * 3}
@@ -127,12 +151,16 @@ def test_runner_reports_per_stage_success_and_invalid_trials(tmp_path, workers):
     prov = json.loads((tmp_path / "provenance.json").read_text())
     assert prov["bank"] == "evaluation" and len(prov["bank_sha256"]) == 64
     import mujoco  # the stack that computed it: trials can differ across MuJoCo versions
+
     assert prov["software"]["mujoco"] == mujoco.__version__
     assert (tmp_path / "episodes.csv").read_text().count("\n") == 1 + 2 * 3 * 4 * 4
     assert "policy_trained_on_manifest" not in prov and "trained under" not in md
     # a checkpoint trained under another manifest: both ids, in the summary and the provenance
     write_report(tmp_path, runner.results, metrics, cfg, method="Sign", trained_on="0123456789ab")
-    assert "The policy was trained under manifest `0123456789ab`." in (tmp_path / "summary.md").read_text()
+    assert (
+        "The policy was trained under manifest `0123456789ab`."
+        in (tmp_path / "summary.md").read_text()
+    )
     prov = json.loads((tmp_path / "provenance.json").read_text())
     assert prov["policy_trained_on_manifest"] == "0123456789ab"
     write_report(tmp_path, runner.results, metrics, cfg, method="Sign", trained_on="not recorded")
@@ -146,13 +174,22 @@ def test_results_do_not_depend_on_worker_assignment():
     b = EvalRunner(cfg, env_factory=make_fake_env)
     b.run(functools.partial(SignPolicy))
     assert a.results == b.results
-    rows = summary_rows({"eval/stage1/success_rate": 0.5, "eval/stage1/success_rate_std": 0.1,
-                         "eval/stage1/wilson95_low": 0.2, "eval/stage1/wilson95_high": 0.8,
-                         "eval/stage1/os_respected_rate": 0.25,
-                         "eval/stage1/n_episodes": 8, "eval/stage1/n_invalid": 0,
-                         "eval/average/success_rate": 0.5, "eval/average/success_rate_std": 0.1,
-                         "eval/average/wilson95_low": 0.2, "eval/average/wilson95_high": 0.8},
-                        cfg)
+    rows = summary_rows(
+        {
+            "eval/stage1/success_rate": 0.5,
+            "eval/stage1/success_rate_std": 0.1,
+            "eval/stage1/wilson95_low": 0.2,
+            "eval/stage1/wilson95_high": 0.8,
+            "eval/stage1/os_respected_rate": 0.25,
+            "eval/stage1/n_episodes": 8,
+            "eval/stage1/n_invalid": 0,
+            "eval/average/success_rate": 0.5,
+            "eval/average/success_rate_std": 0.1,
+            "eval/average/wilson95_low": 0.2,
+            "eval/average/wilson95_high": 0.8,
+        },
+        cfg,
+    )
     assert "| stage 1 | 50.00 +- 10.00 | 20.0-80.0 | 25.0 | 8 | 0 |" in markdown_table(rows, "x", 1)
 
 
@@ -169,7 +206,10 @@ def test_eval_config_bank_choices(tmp_path):
 
     assert EvalConfig().make_kwargs()["init_state_bank"] == str(default_eval_bank_path())
     assert "init_state_bank" not in EvalConfig(bank="training").make_kwargs()
-    assert EvalConfig(env_kwargs={"init_state_bank": "x.npz"}).make_kwargs()["init_state_bank"] == "x.npz"
+    assert (
+        EvalConfig(env_kwargs={"init_state_bank": "x.npz"}).make_kwargs()["init_state_bank"]
+        == "x.npz"
+    )
     with pytest.raises(ValueError, match="EvalConfig.bank"):
         EvalConfig(bank=str(tmp_path / "missing.npz"))
 
@@ -179,8 +219,8 @@ def test_smoke_evaluation_on_the_real_env(tmp_path):
     import torch
 
     from modex_policies.core.checkpoint import save_policy
-    from modex_policies.modex.config import get_profile
     from modex_policies.core.evaluate import main
+    from modex_policies.modex.config import get_profile
     from modex_policies.modex.policy import ModexPolicy
     from seqgrasp_env.data.episodes import synthetic_episodes
 
@@ -188,19 +228,60 @@ def test_smoke_evaluation_on_the_real_env(tmp_path):
     policy = ModexPolicy(get_profile("test").policy)
     policy.fit_normalizer(synthetic_episodes(n_episodes=2, length=4, n_points=8))
     save_policy(policy, tmp_path / "random.safetensors")
-    assert main(["--checkpoint", str(tmp_path / "random.safetensors"), "--out", str(tmp_path / "eval"),
-                 "--seeds", "0", "--trials", "1", "--horizon", "4", "--workers", "1",
-                 "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "--checkpoint",
+                str(tmp_path / "random.safetensors"),
+                "--out",
+                str(tmp_path / "eval"),
+                "--seeds",
+                "0",
+                "--trials",
+                "1",
+                "--horizon",
+                "4",
+                "--workers",
+                "1",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     rows = (tmp_path / "eval" / "episodes.csv").read_text().splitlines()
     assert len(rows) == 1 + 3 * 4
     summary = (tmp_path / "eval" / "summary.md").read_text()
     assert "| stage 3 |" in summary and "| average |" in summary
     assert main(["--checkpoint", str(tmp_path / "none.safetensors"), "--out", str(tmp_path)]) == 2
     # A development run: its own env seeds and a test-time Ta, both recorded.
-    assert main(["--checkpoint", str(tmp_path / "random.safetensors"), "--out", str(tmp_path / "dev"),
-                 "--seeds", "0", "--trials", "1", "--horizon", "4", "--workers", "1", "--stages",
-                 "1", "--start-seed", "400000", "--n-action-steps", "2", "--bank", "training",
-                 "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "--checkpoint",
+                str(tmp_path / "random.safetensors"),
+                "--out",
+                str(tmp_path / "dev"),
+                "--seeds",
+                "0",
+                "--trials",
+                "1",
+                "--horizon",
+                "4",
+                "--workers",
+                "1",
+                "--stages",
+                "1",
+                "--start-seed",
+                "400000",
+                "--n-action-steps",
+                "2",
+                "--bank",
+                "training",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     prov = json.loads((tmp_path / "dev" / "provenance.json").read_text())
     assert prov["start_seed"] == 400_000 and prov["n_action_steps_override"] == 2
     assert prov["bank"] == "training"
@@ -209,8 +290,19 @@ def test_smoke_evaluation_on_the_real_env(tmp_path):
     assert dev_seeds and min(dev_seeds) >= 400_000
     assert "Test-time Ta = 2" in (tmp_path / "dev" / "summary.md").read_text()
     horizon = get_profile("test").policy.horizon
-    assert main(["--checkpoint", str(tmp_path / "random.safetensors"), "--out", str(tmp_path / "x"),
-                 "--n-action-steps", str(horizon + 1)]) == 2
+    assert (
+        main(
+            [
+                "--checkpoint",
+                str(tmp_path / "random.safetensors"),
+                "--out",
+                str(tmp_path / "x"),
+                "--n-action-steps",
+                str(horizon + 1),
+            ]
+        )
+        == 2
+    )
 
 
 def test_feasible_protocol_draws_listed_histories_and_strict_refuses_invalid():
@@ -232,8 +324,9 @@ def test_feasible_protocol_draws_listed_histories_and_strict_refuses_invalid():
     assert len(FEASIBLE_STAGE2) == 10 and len(FEASIBLE_STAGE3) == 10
     assert all(s.history == "" for s in trial_specs(EvalConfig(protocol="all")))
     assert trial_specs(cfg) == specs  # a pure function of the config
-    strict = EvalConfig(stages=(3,), trials_per_os=1, seeds=(0,), workers=1, strict=True,
-                        show_progress=False)
+    strict = EvalConfig(
+        stages=(3,), trials_per_os=1, seeds=(0,), workers=1, strict=True, show_progress=False
+    )
     with pytest.raises(RuntimeError, match="could not run"):
         EvalRunner(strict, env_factory=make_fake_env).run(SignPolicy)
     with pytest.raises(ValueError, match="protocol"):
@@ -243,8 +336,7 @@ def test_feasible_protocol_draws_listed_histories_and_strict_refuses_invalid():
 def test_the_env_starts_from_the_requested_history():
     env = gymnasium.make("SeqGrasp-v0", point_cloud=False)
     for stage, history, os_ in ((2, ["f3"], "f2"), (3, ["f2", "f1"], "f3")):
-        _, info = env.reset(seed=1, options={"stage": stage, "opposition": os_,
-                                             "history": history})
+        _, info = env.reset(seed=1, options={"stage": stage, "opposition": os_, "history": history})
         assert info["history"] == history and info["opposition"] == os_
     with pytest.raises(ValueError, match="history"):
         env.reset(seed=1, options={"stage": 3, "opposition": "f3", "history": ["f2"]})

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import torch
 
-from modex_policies.modex.config import get_profile
 from modex_policies.core.interface import ChunkedPolicy, Policy
+from modex_policies.modex.config import get_profile
 from modex_policies.modex.policy import ModexPolicy
 from seqgrasp_env.data.episodes import OBS_KEYS, StepWindows, synthetic_episodes
 from seqgrasp_env.opposition import history_vector, os_vector
@@ -44,8 +44,14 @@ def test_opposition_and_history_change_the_prediction():
     policy, episodes = make_policy()
     obs = obs_batch(episodes)
     base = chunk(policy, obs)
-    other_os = {**obs, "opposition": np.broadcast_to(os_vector("f4"), obs["opposition"].shape).copy()}
-    other_h = {**obs, "history": np.broadcast_to(history_vector(["f2"]), obs["history"].shape).copy()}
+    other_os = {
+        **obs,
+        "opposition": np.broadcast_to(os_vector("f4"), obs["opposition"].shape).copy(),
+    }
+    other_h = {
+        **obs,
+        "history": np.broadcast_to(history_vector(["f2"]), obs["history"].shape).copy(),
+    }
     assert not np.allclose(chunk(policy, other_os), base)
     assert not np.allclose(chunk(policy, other_h), base)
 
@@ -54,11 +60,17 @@ def test_ablations_ignore_the_removed_signal():
     no_os, episodes = make_policy(use_os_conditioning=False)
     assert no_os.unet.down[0][0].block1[0].in_channels == 22
     obs = obs_batch(episodes)
-    other_os = {**obs, "opposition": np.broadcast_to(os_vector("f4"), obs["opposition"].shape).copy()}
+    other_os = {
+        **obs,
+        "opposition": np.broadcast_to(os_vector("f4"), obs["opposition"].shape).copy(),
+    }
     np.testing.assert_array_equal(chunk(no_os, other_os), chunk(no_os, obs))
     no_h, _ = make_policy(use_history=False)
     assert no_h.context_encoder.mlp[0].in_features == 23
-    other_h = {**obs, "history": np.broadcast_to(history_vector(["f2", "f3"]), obs["history"].shape).copy()}
+    other_h = {
+        **obs,
+        "history": np.broadcast_to(history_vector(["f2", "f3"]), obs["history"].shape).copy(),
+    }
     np.testing.assert_array_equal(chunk(no_h, other_h), chunk(no_h, obs))
 
 
@@ -109,8 +121,12 @@ class CountingPolicy(ChunkedPolicy):
 
 
 def fake_obs(n, value):
-    return {"opposition": np.zeros((n, 4)), "history": -np.ones((n, 8)),
-            "qpos": np.full((n, 23), value, np.float32), "point_cloud": np.zeros((n, 6, 3))}
+    return {
+        "opposition": np.zeros((n, 4)),
+        "history": -np.ones((n, 8)),
+        "qpos": np.full((n, 23), value, np.float32),
+        "point_cloud": np.zeros((n, 6, 3)),
+    }
 
 
 def test_act_replans_every_ta_steps_and_pads_history_at_reset():

@@ -16,9 +16,14 @@ torch.set_num_threads(1)
 @pytest.mark.parametrize("eta", [0.0, 1.0])
 def test_ddim_steps_match_diffusers(eta):
     ours = DiffusionSchedule(100, 10, clip_sample=True)
-    ref = DDIMScheduler(num_train_timesteps=100, beta_schedule="squaredcos_cap_v2",
-                        clip_sample=True, set_alpha_to_one=True, steps_offset=0,
-                        prediction_type="epsilon")
+    ref = DDIMScheduler(
+        num_train_timesteps=100,
+        beta_schedule="squaredcos_cap_v2",
+        clip_sample=True,
+        set_alpha_to_one=True,
+        steps_offset=0,
+        prediction_type="epsilon",
+    )
     ref.set_timesteps(10)
     assert ours.timesteps.tolist() == ref.timesteps.tolist()
     torch.testing.assert_close(ours.alphas_cumprod, ref.alphas_cumprod)
@@ -55,8 +60,9 @@ def test_exposed_step_gaussians_reproduce_the_sampler():
     with torch.no_grad():
         cond = policy.encode_condition(policy._obs_tensors(obs))
         chain = policy.sample_chain(cond, generator=torch.Generator().manual_seed(3), min_std=0.05)
-        final = policy.sample_chain(cond, generator=torch.Generator().manual_seed(3), min_std=0.05,
-                                    record=False)
+        final = policy.sample_chain(
+            cond, generator=torch.Generator().manual_seed(3), min_std=0.05, record=False
+        )
         # Replay: the same generator gives the same initial noise and per-step noise.
         g = torch.Generator().manual_seed(3)
         x = torch.randn(chain.chunks[:, 0].shape, generator=g)

@@ -14,9 +14,9 @@ import pytest
 import torch
 
 from modex_policies.core.checkpoint import load_policy, load_train_state
-from modex_policies.modex.config import get_profile
 from modex_policies.core.training import BCTrainer as Trainer
 from modex_policies.core.training import batch_indices, warmup_cosine
+from modex_policies.modex.config import get_profile
 from modex_policies.modex.train import load_training_episodes, main
 from seqgrasp_env.data.episodes import StepWindows, synthetic_episodes
 
@@ -26,8 +26,16 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def tiny(steps=20, **train_changes):
     prof = get_profile("test")
-    train = dataclasses.replace(prof.train, steps=steps, batch_size=8, lr=1e-3, warmup_steps=3,
-                                checkpoint_every=10, log_every=1, **train_changes)
+    train = dataclasses.replace(
+        prof.train,
+        steps=steps,
+        batch_size=8,
+        lr=1e-3,
+        warmup_steps=3,
+        checkpoint_every=10,
+        log_every=1,
+        **train_changes,
+    )
     return prof.policy.replace(horizon=8, n_action_steps=4), train
 
 
@@ -52,11 +60,19 @@ def test_policy_trained_on_one_trajectory_reproduces_it(tmp_path):
     # far more steps to do so (docs/modex_policies.md).
     episodes = synthetic_episodes(n_episodes=1, length=16, n_points=16)
     prof = get_profile("test")
-    policy_cfg = prof.policy.replace(down_dims=(64,), horizon=8, n_action_steps=4,
-                                     prediction_type="sample")
-    train_cfg = dataclasses.replace(prof.train, steps=200, lr=3e-3, warmup_steps=10,
-                                    batch_size=16, checkpoint_every=10**6, log_every=10**6,
-                                    use_ema=False)
+    policy_cfg = prof.policy.replace(
+        down_dims=(64,), horizon=8, n_action_steps=4, prediction_type="sample"
+    )
+    train_cfg = dataclasses.replace(
+        prof.train,
+        steps=200,
+        lr=3e-3,
+        warmup_steps=10,
+        batch_size=16,
+        checkpoint_every=10**6,
+        log_every=10**6,
+        use_ema=False,
+    )
     trainer = Trainer(policy_cfg, train_cfg, episodes, tmp_path, show_progress=False)
     trainer.run()
     policy = trainer.export_policy.eval()
@@ -99,15 +115,21 @@ def test_resume_equals_an_uninterrupted_run(tmp_path):
     policy_cfg, train_cfg = tiny(steps=20)
     Trainer(policy_cfg, train_cfg, episodes, tmp_path / "straight", show_progress=False).run()
     # "Crash" at step 13: the checkpoint of step 10 survives, log rows 11-13 are stale.
-    Trainer(policy_cfg, train_cfg, episodes, tmp_path / "crash", show_progress=False).run(stop_at=13)
+    Trainer(policy_cfg, train_cfg, episodes, tmp_path / "crash", show_progress=False).run(
+        stop_at=13
+    )
     torch.manual_seed(123)
     np.random.seed(123)  # disturb the global RNGs: the checkpoint must restore them
-    resumed = Trainer(policy_cfg, train_cfg, episodes, tmp_path / "crash", resume=True,
-                      show_progress=False)
+    resumed = Trainer(
+        policy_cfg, train_cfg, episodes, tmp_path / "crash", resume=True, show_progress=False
+    )
     assert resumed.step == 10
     resumed.run()
     assert_same_training_state(tmp_path / "straight", tmp_path / "crash")
-    rows_a, rows_b = read_log(tmp_path / "straight" / "log.csv"), read_log(tmp_path / "crash" / "log.csv")
+    rows_a, rows_b = (
+        read_log(tmp_path / "straight" / "log.csv"),
+        read_log(tmp_path / "crash" / "log.csv"),
+    )
     assert [r["step"] for r in rows_b] == [str(s) for s in range(1, 21)]
     assert [r["loss"] for r in rows_a] == [r["loss"] for r in rows_b]
     # elapsed_s counts the whole run: the resumed segment continues from step 10's row.
@@ -116,13 +138,33 @@ def test_resume_equals_an_uninterrupted_run(tmp_path):
 
 
 def test_resume_after_sigkill_equals_an_uninterrupted_run(tmp_path):
-    args = ["--profile", "test", "--synthetic", "--steps", "80", "--batch-size", "8",
-            "--checkpoint-every", "10", "--log-every", "10", "--num-threads", "1", "--no-progress"]
+    args = [
+        "--profile",
+        "test",
+        "--synthetic",
+        "--steps",
+        "80",
+        "--batch-size",
+        "8",
+        "--checkpoint-every",
+        "10",
+        "--log-every",
+        "10",
+        "--num-threads",
+        "1",
+        "--no-progress",
+    ]
     killed = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, "-m", "modex_policies.train", *args, "--out", str(killed)],
-                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "modex_policies.train", *args, "--out", str(killed)],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     deadline = time.time() + 60
-    while not (killed / "train_state.pt").exists() and time.time() < deadline and proc.poll() is None:
+    while (
+        not (killed / "train_state.pt").exists() and time.time() < deadline and proc.poll() is None
+    ):
         time.sleep(0.02)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()

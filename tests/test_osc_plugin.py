@@ -23,8 +23,9 @@ def _plugin(osc: OSCConfig = OSCConfig()):
 
 
 def _python_osc(p: Physics, osc: OSCConfig = OSCConfig()) -> OperationalSpaceController:
-    return OperationalSpaceController(p.model, p.data, p.hand_site, p.arm_dof, p.arm_qpos,
-                                      p.arm_torque_limit, ARM_HOME, osc)
+    return OperationalSpaceController(
+        p.model, p.data, p.hand_site, p.arm_dof, p.arm_qpos, p.arm_torque_limit, ARM_HOME, osc
+    )
 
 
 def test_default_is_the_plugin_and_its_model_layout():
@@ -44,9 +45,20 @@ def test_default_is_the_plugin_and_its_model_layout():
         SceneConfig(arm_actuation="position")
 
 
-@pytest.mark.parametrize("osc", [OSCConfig(), OSCConfig(kp_pos=210.5, kp_ori=95.0,
-                                                        damping_ratio=0.8, kp_null=4.0,
-                                                        max_pos_error=0.05, max_ori_error=0.3)])
+@pytest.mark.parametrize(
+    "osc",
+    [
+        OSCConfig(),
+        OSCConfig(
+            kp_pos=210.5,
+            kp_ori=95.0,
+            damping_ratio=0.8,
+            kp_null=4.0,
+            max_pos_error=0.05,
+            max_ori_error=0.3,
+        ),
+    ],
+)
 def test_plugin_torque_equals_python_torque(osc):
     """Same state, same target: the plugin's torque (mj_forward) is the Python law's."""
     p, plug = _plugin(osc)
@@ -64,8 +76,11 @@ def test_plugin_torque_equals_python_torque(osc):
         far = k % 3 == 0  # beyond the error clipping
         pos = d.site_xpos[p.hand_site] + rng.normal(0, 0.3 if far else 0.01, 3)
         quat = np.zeros(4)
-        mujoco.mju_mulQuat(quat, axis_angle_to_quat(rng.normal(0, 1.0 if far else 0.02, 3)),
-                           mat_to_quat(d.site_xmat[p.hand_site]))
+        mujoco.mju_mulQuat(
+            quat,
+            axis_angle_to_quat(rng.normal(0, 1.0 if far else 0.02, 3)),
+            mat_to_quat(d.site_xmat[p.hand_site]),
+        )
         py.set_target(pos, quat)
         plug.set_target(pos, quat)
         mujoco.mj_forward(m, d)
@@ -95,8 +110,9 @@ def test_step_target_converges_like_the_python_osc():
     pos0, rot0 = pp.hand_pose()
     target_pos = pos0 + np.array([0.06, -0.05, -0.06])  # 9.8 cm
     target_quat = np.zeros(4)
-    mujoco.mju_mulQuat(target_quat, axis_angle_to_quat(np.deg2rad(30) * np.array([0, 0, 1.0])),
-                       mat_to_quat(rot0))
+    mujoco.mju_mulQuat(
+        target_quat, axis_angle_to_quat(np.deg2rad(30) * np.array([0, 0, 1.0])), mat_to_quat(rot0)
+    )
     plug.set_target(target_pos, target_quat)
     py.set_target(target_pos, target_quat)
 
@@ -169,8 +185,11 @@ def test_build_is_cached(tmp_path, monkeypatch):
 
 def test_broken_source_gives_a_clear_error(tmp_path):
     src = tmp_path / "osc_plugin.c"
-    src.write_text(native.OSC_SOURCE.read_text().replace("static int osc_nstate(",
-                                                         "static int osc_nstate(((", 1))
+    src.write_text(
+        native.OSC_SOURCE.read_text().replace(
+            "static int osc_nstate(", "static int osc_nstate(((", 1
+        )
+    )
     with pytest.raises(RuntimeError) as info:
         native.build(src, cache=tmp_path / "cache")
     msg = str(info.value)

@@ -7,8 +7,18 @@ import pytest
 
 from benchmarks.paired_runs import compare_runs, main, read_log
 
-FIELDS = ("iteration", "episodes", "episodes_stage1", "episodes_stage2", "episodes_stage3",
-          "success", "success_stage1", "success_stage2", "success_stage3", "os_respected")
+FIELDS = (
+    "iteration",
+    "episodes",
+    "episodes_stage1",
+    "episodes_stage2",
+    "episodes_stage3",
+    "success",
+    "success_stage1",
+    "success_stage2",
+    "success_stage3",
+    "os_respected",
+)
 
 
 def write_log(path, rows):
@@ -16,10 +26,20 @@ def write_log(path, rows):
         w = csv.DictWriter(f, FIELDS)
         w.writeheader()
         for it, (s1, n1) in enumerate(rows):
-            w.writerow({"iteration": it, "episodes": 4, "episodes_stage1": n1,
-                        "episodes_stage2": 4 - n1, "episodes_stage3": 0, "success": s1,
-                        "success_stage1": s1, "success_stage2": 0.5, "success_stage3": 0.0,
-                        "os_respected": s1})
+            w.writerow(
+                {
+                    "iteration": it,
+                    "episodes": 4,
+                    "episodes_stage1": n1,
+                    "episodes_stage2": 4 - n1,
+                    "episodes_stage3": 0,
+                    "success": s1,
+                    "success_stage1": s1,
+                    "success_stage2": 0.5,
+                    "success_stage3": 0.0,
+                    "os_respected": s1,
+                }
+            )
     return path
 
 

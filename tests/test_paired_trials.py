@@ -16,17 +16,31 @@ def write_episodes(path, outcomes):
         w = csv.DictWriter(f, COLUMNS)
         w.writeheader()
         for i, (stage, success, os_ok) in enumerate(outcomes):
-            w.writerow({"seed": 0, "stage": stage, "opposition": "f1", "trial": i,
-                        "env_seed": 100_000 + i, "history": "" if stage == 1 else "f2",
-                        "success": success, "os_respected": os_ok, "steps": 150})
+            w.writerow(
+                {
+                    "seed": 0,
+                    "stage": stage,
+                    "opposition": "f1",
+                    "trial": i,
+                    "env_seed": 100_000 + i,
+                    "history": "" if stage == 1 else "f2",
+                    "success": success,
+                    "os_respected": os_ok,
+                    "steps": 150,
+                }
+            )
     return path
 
 
 def test_counts_discordant_trials_per_stage_and_pooled(tmp_path):
-    a = write_episodes(tmp_path / "a", [(1, True, True), (1, True, True), (1, False, False),
-                                        (2, False, True), (2, False, True)])
-    b = write_episodes(tmp_path / "b", [(1, True, True), (1, False, True), (1, True, True),
-                                        (2, True, True), (2, True, False)])
+    a = write_episodes(
+        tmp_path / "a",
+        [(1, True, True), (1, True, True), (1, False, False), (2, False, True), (2, False, True)],
+    )
+    b = write_episodes(
+        tmp_path / "b",
+        [(1, True, True), (1, False, True), (1, True, True), (2, True, True), (2, True, False)],
+    )
     stats = pt.compare(pt.read_outcomes(a), pt.read_outcomes(b))
     assert list(stats) == ["1", "2", "all"]
     assert (stats["1"]["only_a"], stats["1"]["only_b"]) == (1, 1) and stats["1"]["diff"] == 0

@@ -11,8 +11,15 @@ import torch
 from baselines.ppo.config import PPO_SEED_BASE, get_profile
 from baselines.ppo.env import make_training_env
 from baselines.ppo.policy import PPOPolicy
-from baselines.ppo.train import (POLICY_FILE, STATE_FILE, export_from_state, resume_seed,
-                                 state_cameras, state_paths, train)
+from baselines.ppo.train import (
+    POLICY_FILE,
+    STATE_FILE,
+    export_from_state,
+    resume_seed,
+    state_cameras,
+    state_paths,
+    train,
+)
 from modex_policies.core.checkpoint import load_policy
 
 torch.set_num_threads(1)
@@ -40,8 +47,9 @@ def test_short_run_resumes_and_the_zoo_policy_equals_sb3(tmp_path):
     model = train(cfg, tmp_path, env_kwargs=kwargs, subprocess=False)
     assert model.num_timesteps == 32 and (tmp_path / STATE_FILE).exists()
     first = state_paths(tmp_path)
-    model = train(cfg.replace(total_timesteps=64), tmp_path, resume=True, env_kwargs=kwargs,
-                  subprocess=False)
+    model = train(
+        cfg.replace(total_timesteps=64), tmp_path, resume=True, env_kwargs=kwargs, subprocess=False
+    )
     assert model.num_timesteps == 64  # continued, not restarted
     # The pointer names the new pair; the old pair is gone, nothing else is left behind.
     zip_path, vn_path = state_paths(tmp_path)
@@ -82,7 +90,11 @@ def test_sweep_report_picks_the_highest_late_return(tmp_path):
     from baselines.ppo import sweep
     from baselines.ppo.train import LOG_FIELDS
 
-    returns = {sweep.GRID[0]: [5, 6, 7, 8], sweep.GRID[1]: [20, 1, 1, 1], sweep.GRID[2]: [1, 2, 9, 9]}
+    returns = {
+        sweep.GRID[0]: [5, 6, 7, 8],
+        sweep.GRID[1]: [20, 1, 1, 1],
+        sweep.GRID[2]: [1, 2, 9, 9],
+    }
     for (lsi, ent), rets in returns.items():
         folder = sweep.point_dir(tmp_path, lsi, ent)
         folder.mkdir(parents=True)
@@ -90,17 +102,26 @@ def test_sweep_report_picks_the_highest_late_return(tmp_path):
             w = _csv.DictWriter(f, LOG_FIELDS)
             w.writeheader()
             for k, r in enumerate(rets):
-                w.writerow({**dict.fromkeys(LOG_FIELDS, 0.0), "env_steps": 2048 * (k + 1),
-                            "return_mean": r})
+                w.writerow(
+                    {
+                        **dict.fromkeys(LOG_FIELDS, 0.0),
+                        "env_steps": 2048 * (k + 1),
+                        "return_mean": r,
+                    }
+                )
         (folder / "wall.json").write_text(_json.dumps({"wall_s": 10.0}))
         (folder / "done.json").write_text(_json.dumps({"timesteps": 2048 * 4}))
     unfinished = sweep.point_dir(tmp_path, *sweep.GRID[3])  # started, not done: not ranked
     unfinished.mkdir()
-    (unfinished / "log.csv").write_text((sweep.point_dir(tmp_path, *sweep.GRID[2]) / "log.csv").read_text().replace("9", "99"))
+    (unfinished / "log.csv").write_text(
+        (sweep.point_dir(tmp_path, *sweep.GRID[2]) / "log.csv").read_text().replace("9", "99")
+    )
     result = sweep.report(tmp_path)
     assert len(result["points"]) == 3
     chosen = result["chosen"]
-    assert (chosen["log_std_init"], chosen["ent_coef"]) == sweep.GRID[2]  # late mean 9 beats 7.5 and 1
+    assert (chosen["log_std_init"], chosen["ent_coef"]) == sweep.GRID[
+        2
+    ]  # late mean 9 beats 7.5 and 1
     assert chosen["steps_per_s"] == 2048 * 4 / 10.0
     assert "**(chosen)**" in (tmp_path / "sweep.md").read_text()
 
@@ -127,15 +148,21 @@ def test_checkpoints_follow_the_update_and_a_resume_draws_fresh_starts(tmp_path,
     assert first_seeds == [PPO_SEED_BASE + cfg.seed * 1000 + r for r in range(cfg.n_envs)]
     assert [s for s, _ in saves] == [32, 64]  # at rollout 2's start, and at the end
     assert all(n == s // rollout * cfg.n_epochs for s, n in saves)  # after that rollout's update
-    model = train(cfg.replace(total_timesteps=96), tmp_path, resume=True, env_kwargs=kwargs,
-                  subprocess=False)
+    model = train(
+        cfg.replace(total_timesteps=96), tmp_path, resume=True, env_kwargs=kwargs, subprocess=False
+    )
     resumed_seeds = [e.unwrapped.np_random_seed for e in model.get_env().venv.envs]
     assert resumed_seeds == [PPO_SEED_BASE + resume_seed(cfg, 64) + r for r in range(cfg.n_envs)]
     assert not set(resumed_seeds) & set(first_seeds)
     assert resume_seed(cfg, 64) >= 10**6 > 1000 * 100 + cfg.n_envs  # above fresh runs and the sweep
     with pytest.raises(ValueError, match="ent_coef"):
-        train(cfg.replace(total_timesteps=128, ent_coef=0.1), tmp_path, resume=True,
-              env_kwargs=kwargs, subprocess=False)
+        train(
+            cfg.replace(total_timesteps=128, ent_coef=0.1),
+            tmp_path,
+            resume=True,
+            env_kwargs=kwargs,
+            subprocess=False,
+        )
     with pytest.raises(FileExistsError, match="--resume"):
         train(cfg, tmp_path, env_kwargs=kwargs, subprocess=False)
     # The export from the saved state alone equals the run's own export.
@@ -168,8 +195,11 @@ def test_an_sb3_state_without_the_action_head_is_refused():
     from baselines.ppo.policy import build_sb3_policy
 
     cfg = get_profile("test")
-    state = {k: v for k, v in build_sb3_policy(cfg).state_dict().items()
-             if not k.startswith("action_net.")}
+    state = {
+        k: v
+        for k, v in build_sb3_policy(cfg).state_dict().items()
+        if not k.startswith("action_net.")
+    }
     with pytest.raises(ValueError, match="action_net"):
         PPOPolicy(cfg).load_sb3_state(state)
 
@@ -189,8 +219,11 @@ def test_state_pointer_errors_and_legacy_layout(tmp_path):
     (tmp_path / STATE_FILE).write_text(json.dumps({"state": "ppo_state.8.zip"}))
     with pytest.raises(ValueError, match="corrupt.*vecnormalize"):
         state_paths(tmp_path)
-    (tmp_path / STATE_FILE).write_text(json.dumps(
-        {"num_timesteps": 8, "state": "ppo_state.8.zip", "vecnormalize": "vecnormalize.8.pkl"}))
+    (tmp_path / STATE_FILE).write_text(
+        json.dumps(
+            {"num_timesteps": 8, "state": "ppo_state.8.zip", "vecnormalize": "vecnormalize.8.pkl"}
+        )
+    )
     with pytest.raises(FileNotFoundError, match="ppo_state.8.zip"):
         state_paths(tmp_path)
     legacy = tmp_path / "legacy"

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import seqgrasp_env  # noqa: F401
-from seqgrasp_env.robustness import RobustnessConfig, RobustnessWrapper
 from seqgrasp_env.env import SeqGraspEnv
+from seqgrasp_env.robustness import RobustnessConfig, RobustnessWrapper
 
 OPTS = {"opposition": "f1", "object": "box_m"}
 
@@ -52,8 +52,11 @@ def test_seeded_bounded_and_undone():
     assert 0.7 <= ratio_mass <= 1.3 and ratio_mass != 1.0
     assert 0.7 <= ratio_fric <= 1.3 and ratio_fric != 1.0
     # the state survives mj_setConst: the robot starts where the nominal env starts
-    np.testing.assert_allclose(base.data.qpos[base.physics.robot_qpos_ids],
-                               ref.data.qpos[ref.physics.robot_qpos_ids], atol=1e-9)
+    np.testing.assert_allclose(
+        base.data.qpos[base.physics.robot_qpos_ids],
+        ref.data.qpos[ref.physics.robot_qpos_ids],
+        atol=1e-9,
+    )
     env.reset(seed=6, options=OPTS)  # another episode: other factors, none compounding
     assert base.model.body_mass[b] / ref.model.body_mass[b] != ratio_mass
     assert 0.7 <= base.model.body_mass[b] / ref.model.body_mass[b] <= 1.3
@@ -83,8 +86,15 @@ def test_latency_applies_the_previous_action_and_bad_actions_raise_at_once():
 def test_each_point_is_perturbed_through_its_own_camera():
     """The cloud fuses two cameras: depth noise moves every point along the ray of the camera
     that saw it (the sensor records which), and each camera gets its own extrinsic error."""
-    noise_only = RobustnessConfig(depth_noise_std=0.002, dropout=0, extrinsic_trans=0,
-                                  extrinsic_rot_deg=0, mass_range=0, friction_range=0, latency=0)
+    noise_only = RobustnessConfig(
+        depth_noise_std=0.002,
+        dropout=0,
+        extrinsic_trans=0,
+        extrinsic_rot_deg=0,
+        mass_range=0,
+        friction_range=0,
+        latency=0,
+    )
     env = RobustnessWrapper(SeqGraspEnv(), noise_only)
     obs, _ = env.reset(seed=4, options=OPTS)
     nominal, _ = SeqGraspEnv().reset(seed=4, options=OPTS)
@@ -94,11 +104,20 @@ def test_each_point_is_perturbed_through_its_own_camera():
     cams = np.array([base.data.cam_xpos[c.cam_id] for c in base.sensor.cameras])
     moved = obs["point_cloud"].astype(np.float64) - nominal["point_cloud"]
     ray = nominal["point_cloud"] - cams[which]
-    cos = np.abs((moved * ray).sum(1)) / (np.linalg.norm(moved, axis=1) * np.linalg.norm(ray, axis=1))
+    cos = np.abs((moved * ray).sum(1)) / (
+        np.linalg.norm(moved, axis=1) * np.linalg.norm(ray, axis=1)
+    )
     assert np.all(cos > 0.999)  # along its own camera's ray (the other camera's is ~90 deg off)
     # extrinsics only: the two cameras' points move by different rigid errors
-    extr = RobustnessConfig(depth_noise_std=0, dropout=0, extrinsic_trans=0.02, extrinsic_rot_deg=0,
-                            mass_range=0, friction_range=0, latency=0)
+    extr = RobustnessConfig(
+        depth_noise_std=0,
+        dropout=0,
+        extrinsic_trans=0.02,
+        extrinsic_rot_deg=0,
+        mass_range=0,
+        friction_range=0,
+        latency=0,
+    )
     env = RobustnessWrapper(SeqGraspEnv(), extr)
     obs, _ = env.reset(seed=4, options=OPTS)
     shift = obs["point_cloud"].astype(np.float64) - nominal["point_cloud"]

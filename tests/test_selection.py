@@ -11,8 +11,14 @@ import pytest
 
 from modex_policies.selection.perception import ObjectEstimator, Surveyor, cloud_features
 from modex_policies.selection.selector import (
-    FixedSequenceSelector, RandomSelector, RateSelector, SuccessRates, feasible_completions,
-    feasible_next, is_feasible)
+    FixedSequenceSelector,
+    RandomSelector,
+    RateSelector,
+    SuccessRates,
+    feasible_completions,
+    feasible_next,
+    is_feasible,
+)
 from seqgrasp_env.objects import OBJECT_NAMES, get_object
 from seqgrasp_env.protocol import FEASIBLE_STAGE3
 
@@ -65,7 +71,9 @@ def test_rates_shrink_object_to_kind_to_pair():
     assert r.rate([], "f2") == pytest.approx(0.5)  # no data: the prior
     pair = r.rate([], "f1")
     assert pair == pytest.approx((8 + 4 * 0.5) / (16 + 4))
-    assert r.rate([], "f1", "sphere_s") > r.rate([], "f1", "sphere_m") > pair  # kind informs an unseen size
+    assert (
+        r.rate([], "f1", "sphere_s") > r.rate([], "f1", "sphere_m") > pair
+    )  # kind informs an unseen size
     assert r.rate([], "f1", "box_m") < r.rate([], "f1", "box_s") < pair
 
 
@@ -82,17 +90,24 @@ def test_rate_selector_assigns_objects_to_the_stages_they_succeed_at():
     plan = RateSelector(rates).plan(["cylinder_m", "sphere_m", "box_m"])
     assert plan.sequence[:2] == ("f2", "f1")
     assert plan.order[1] != 0  # the cylinder is not the f1 grasp after f2
-    best = max(itertools.product(itertools.permutations(range(3)), FEASIBLE_STAGE3),
-               key=lambda c: rates.sequence_rate(c[1], [["cylinder_m", "sphere_m", "box_m"][i] for i in c[0]]))
-    assert plan.score == pytest.approx(rates.sequence_rate(
-        best[1], [["cylinder_m", "sphere_m", "box_m"][i] for i in best[0]]))
+    best = max(
+        itertools.product(itertools.permutations(range(3)), FEASIBLE_STAGE3),
+        key=lambda c: rates.sequence_rate(
+            c[1], [["cylinder_m", "sphere_m", "box_m"][i] for i in c[0]]
+        ),
+    )
+    assert plan.score == pytest.approx(
+        rates.sequence_rate(best[1], [["cylinder_m", "sphere_m", "box_m"][i] for i in best[0]])
+    )
 
 
 def test_rates_file_round_trip_and_errors(tmp_path):
     r = SuccessRates.from_records([([], "f1", "box_m", True), (["f1"], "f2", "sphere_s", False)])
     r.save(tmp_path / "r.json")
     back = SuccessRates.load(tmp_path / "r.json")
-    assert back.counts == r.counts and back.rate(["f1"], "f2", "sphere_s") == r.rate(["f1"], "f2", "sphere_s")
+    assert back.counts == r.counts and back.rate(["f1"], "f2", "sphere_s") == r.rate(
+        ["f1"], "f2", "sphere_s"
+    )
     (tmp_path / "bad.json").write_text("{not json")
     with pytest.raises(ValueError, match="corrupt JSON"):
         SuccessRates.load(tmp_path / "bad.json")
@@ -113,8 +128,12 @@ def test_rates_file_round_trip_and_errors(tmp_path):
 
 
 def test_plan_score_is_the_product_of_the_stage_rates():
-    recs = [([], "f2", "sphere_m", True)] * 6 + [(["f2"], "f1", "box_m", True)] * 3 \
-        + [(["f2"], "f1", "box_m", False)] * 1 + [(["f2", "f1"], "f3", "cylinder_m", False)] * 2
+    recs = (
+        [([], "f2", "sphere_m", True)] * 6
+        + [(["f2"], "f1", "box_m", True)] * 3
+        + [(["f2"], "f1", "box_m", False)] * 1
+        + [(["f2", "f1"], "f3", "cylinder_m", False)] * 2
+    )
     r = SuccessRates.from_records(recs)
     # f2 with sphere_m: pair (6+2)/(6+4) = 0.8, kind = (6 + 4*0.8)/10 = 0.92, object the same
     # shrink again: (6 + 4*0.92)/10 = 0.968
@@ -124,8 +143,9 @@ def test_plan_score_is_the_product_of_the_stage_rates():
     kind = (3 + 4 * pair) / 8
     assert p2 == pytest.approx((3 + 4 * kind) / 8)
     p3 = r.rate(["f2", "f1"], "f3", "cylinder_m")
-    assert r.sequence_rate(("f2", "f1", "f3"), ["sphere_m", "box_m", "cylinder_m"]) == \
-        pytest.approx(0.968 * p2 * p3)
+    assert r.sequence_rate(
+        ("f2", "f1", "f3"), ["sphere_m", "box_m", "cylinder_m"]
+    ) == pytest.approx(0.968 * p2 * p3)
 
 
 def test_shipped_rates_cover_every_feasible_sequence():
@@ -149,8 +169,10 @@ def test_estimator_names_objects_from_their_clouds():
     est = ObjectEstimator.fit_from_env(clouds_per_object=3)
     surveyor = Surveyor()
     try:
-        names = [est.estimate(surveyor.cloud(o, 123_000 + 7 * i)).name
-                 for i, o in enumerate(OBJECT_NAMES)]
+        names = [
+            est.estimate(surveyor.cloud(o, 123_000 + 7 * i)).name
+            for i, o in enumerate(OBJECT_NAMES)
+        ]
     finally:
         surveyor.close()
     truth = list(OBJECT_NAMES)
@@ -175,7 +197,6 @@ def test_selection_benchmark_plans_share_objects_and_are_feasible():
     d = paired_difference([True, True, False, False], [False, True, False, True])
     assert d["diff"] == pytest.approx(0.0) and d["lo"] < 0 < d["hi"]
     assert paired_difference([True] * 5, [False] * 5)["lo"] == pytest.approx(100.0)
-
 
 
 def test_selection_seeds_stay_out_of_the_estimator_fit_range():

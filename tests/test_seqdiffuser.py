@@ -2,25 +2,34 @@
 collision reported), the planned pipeline lifting an object with the expert's grasp, training a
 few steps, checkpoint round trip, acting through the shared evaluation."""
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
 
-import gymnasium as gym
-
 import seqgrasp_env  # noqa: F401
 from baselines.seqdiffuser.config import get_profile
-from baselines.seqdiffuser.grasps import (GRASP_DIM, Grasp, GraspSet, decode_grasp,
-                                          extract_grasps, grasp_from_actions, held_cloud,
-                                          load_grasps, phase_indices, rot6d, rot6d_to_mat,
-                                          save_grasps)
+from baselines.seqdiffuser.grasps import (
+    GRASP_DIM,
+    Grasp,
+    GraspSet,
+    decode_grasp,
+    extract_grasps,
+    grasp_from_actions,
+    held_cloud,
+    load_grasps,
+    phase_indices,
+    rot6d,
+    rot6d_to_mat,
+    save_grasps,
+)
 from baselines.seqdiffuser.planner import PlanningScene
 from baselines.seqdiffuser.policy import SeqDiffuserPolicy
 from baselines.seqdiffuser.train import main as train_main
 from modex_policies.core.checkpoint import CheckpointError, load_policy, save_policy
 from modex_policies.core.evaluate import TrialSpec, run_trial
 from seqgrasp_env.data import collect
-from seqgrasp_env.expert import ExecutorConfig, plan_for_env, scripted_actions
+from seqgrasp_env.expert import ExecutorConfig, plan_for_env
 from seqgrasp_env.kinematics import axis_angle_to_quat
 
 
@@ -29,8 +38,9 @@ def expert_files(tmp_path_factory):
     """Two real expert episodes at stage 1 (f1, f2 on sphere_m)."""
     root = tmp_path_factory.mktemp("demos")
     (root / "stage1").mkdir()
-    for job in [j for j in collect.plan_jobs(1, 1, 0, root)
-                if j[2] == "sphere_m" and j[3] in ("f1", "f2")]:
+    for job in [
+        j for j in collect.plan_jobs(1, 1, 0, root) if j[2] == "sphere_m" and j[3] in ("f1", "f2")
+    ]:
         collect.run_job(job)
     return root
 
@@ -39,7 +49,9 @@ def _expert_grasp(env) -> tuple[Grasp, str]:
     plan, _ = plan_for_env(env)
     pre = plan.hand_pos - plan.approach * plan.approach_distance
     close = plan.hand_pos if plan.close_pos is None else plan.close_pos
-    return Grasp(plan.hand_pos, plan.hand_quat, pre, close, plan.open_q, plan.close_q), plan.opposition
+    return Grasp(
+        plan.hand_pos, plan.hand_quat, pre, close, plan.open_q, plan.close_q
+    ), plan.opposition
 
 
 def test_rot6d_and_grasp_round_trip():
@@ -47,6 +59,7 @@ def test_rot6d_and_grasp_round_trip():
     q = axis_angle_to_quat(rng.normal(size=3))
     mat = np.zeros(9)
     import mujoco
+
     mujoco.mju_quat2Mat(mat, q)
     assert np.allclose(rot6d_to_mat(rot6d(mat.reshape(3, 3))), mat.reshape(3, 3), atol=1e-9)
     pre = np.concatenate([[0.5, 0.1, 0.3], [0.1, 2.0, 0.3], rng.uniform(0, 1, 16)])
@@ -70,10 +83,16 @@ def test_rot6d_and_grasp_round_trip():
 
 def test_held_cloud_packing():
     n = 4
-    assert np.all(held_cloud(np.zeros((0, n, 3)), n) == 0) and held_cloud(np.zeros((0, n, 3)), n).shape == (8, 3)
+    assert np.all(held_cloud(np.zeros((0, n, 3)), n) == 0) and held_cloud(
+        np.zeros((0, n, 3)), n
+    ).shape == (8, 3)
     one = np.arange(12, dtype=float).reshape(1, n, 3)
     packed = held_cloud(one, n)
-    assert packed.shape == (8, 3) and np.allclose(packed[:4], one[0]) and np.allclose(packed[4:], one[0])
+    assert (
+        packed.shape == (8, 3)
+        and np.allclose(packed[:4], one[0])
+        and np.allclose(packed[4:], one[0])
+    )
     with pytest.raises(ValueError, match="at most 2"):
         held_cloud(np.zeros((3, n, 3)), n)
 
@@ -85,16 +104,27 @@ def test_extraction_reads_the_experts_grasp(expert_files, tmp_path):
     # The extracted grasp is the expert's plan: replanning the same reset gives the same pose.
     env = gym.make("SeqGrasp-v0", point_cloud=False)
     from seqgrasp_env.data import episode_files as ef
+
     f = sorted(ef.stage_files(expert_files, 1))[0]
     data = ef.read_episode(f)
-    env.reset(seed=int(data["seed"]), options={"stage": 1, "opposition": str(data["opposition"]),
-                                               "object": str(data["object"])})
+    env.reset(
+        seed=int(data["seed"]),
+        options={"stage": 1, "opposition": str(data["opposition"]), "object": str(data["object"])},
+    )
     g, _ = _expert_grasp(env)
     centroid = env.unwrapped.full_object_clouds(n_points=64)["target"].mean(axis=0)
-    row = [i for i in range(2) if grasps["opposition"][i].tolist() == data["obs_opposition"][0].tolist()][0]
+    row = [
+        i
+        for i in range(2)
+        if grasps["opposition"][i].tolist() == data["obs_opposition"][0].tolist()
+    ][0]
     d = decode_grasp(grasps["grasp"][row], centroid)
-    assert np.allclose(d.hand_pos, g.hand_pos, atol=1e-5) and np.allclose(d.close_q, g.close_q, atol=1e-5)
-    assert np.allclose(d.pre_pos, g.pre_pos, atol=1e-5) and np.allclose(d.open_q, g.open_q, atol=1e-5)
+    assert np.allclose(d.hand_pos, g.hand_pos, atol=1e-5) and np.allclose(
+        d.close_q, g.close_q, atol=1e-5
+    )
+    assert np.allclose(d.pre_pos, g.pre_pos, atol=1e-5) and np.allclose(
+        d.open_q, g.open_q, atol=1e-5
+    )
     assert np.allclose(d.close_pos, g.close_pos, atol=1e-5)
     assert abs(abs(np.dot(d.hand_quat, g.hand_quat)) - 1) < 1e-6
     assert phase_indices(ExecutorConfig()) == (24, 49, 69)
@@ -171,8 +201,13 @@ def test_held_objects_move_rigidly_with_the_hand():
 
     def relative(q):
         scene.set_configuration(q)
-        pos, rot = scene.data.site_xpos[scene.hand_site], scene.data.site_xmat[scene.hand_site].reshape(3, 3)
-        return rot.T @ (scene.data.xpos[p.slot_body[0]] - pos), rot.T @ scene.data.xmat[p.slot_body[0]].reshape(3, 3)
+        pos, rot = (
+            scene.data.site_xpos[scene.hand_site],
+            scene.data.site_xmat[scene.hand_site].reshape(3, 3),
+        )
+        return rot.T @ (scene.data.xpos[p.slot_body[0]] - pos), rot.T @ scene.data.xmat[
+            p.slot_body[0]
+        ].reshape(3, 3)
 
     r0, m0 = relative(scene.start_arm)
     moved = scene.start_arm + np.array([0.3, -0.2, 0.1, 0.2, -0.3, 0.2, 0.4])
@@ -206,22 +241,39 @@ def test_planned_pipeline_lifts_with_the_experts_grasp():
 
 def test_train_checkpoint_and_act_through_the_evaluation(expert_files, tmp_path):
     out = tmp_path / "run"
-    assert train_main(["--profile", "test", "--dataset", str(expert_files), "--out", str(out),
-                       "--no-progress"]) == 0
+    assert (
+        train_main(
+            [
+                "--profile",
+                "test",
+                "--dataset",
+                str(expert_files),
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     policy = load_policy(out / "policy.safetensors")
     assert isinstance(policy, SeqDiffuserPolicy)
     again = load_policy(out / "policy.safetensors")
     for a, b in zip(policy.state_dict().values(), again.state_dict().values()):
         assert torch.equal(a, b)
     env = gym.make("SeqGrasp-v0")
-    row = run_trial(policy, env, TrialSpec(stage=1, opposition="f2", seed=0, trial=0,
-                                           env_seed=123, history=""))
+    row = run_trial(
+        policy, env, TrialSpec(stage=1, opposition="f2", seed=0, trial=0, env_seed=123, history="")
+    )
     assert row["valid"] and row["steps"] == 150
     # Untrained grasps: either a planned attempt (note "") or a named failure.
-    assert row["note"] == "" or row["note"].split(":")[0] in ("no_feasible_grasp", "planner_failure")
+    assert row["note"] == "" or row["note"].split(":")[0] in (
+        "no_feasible_grasp",
+        "planner_failure",
+    )
     # Seeded by the trial: the same env seed samples the same candidates.
-    row2 = run_trial(policy, env, TrialSpec(stage=1, opposition="f2", seed=0, trial=0,
-                                            env_seed=123, history=""))
+    row2 = run_trial(
+        policy, env, TrialSpec(stage=1, opposition="f2", seed=0, trial=0, env_seed=123, history="")
+    )
     assert row2["note"] == row["note"] and row2["success"] == row["success"]
     with pytest.raises(ValueError, match="batch of 2"):
         policy.act_batch({"qpos": np.zeros((2, 23))})
@@ -233,17 +285,30 @@ def test_train_checkpoint_and_act_through_the_evaluation(expert_files, tmp_path)
     save_policy(policy, tmp_path / "p.safetensors", method="seqdiffuser")
     with pytest.raises(CheckpointError):
         load_policy(tmp_path / "p.safetensors", method="modex-bc")
-    assert train_main(["--profile", "test", "--dataset", str(tmp_path / "missing"),
-                       "--out", str(tmp_path / "r2")]) == 2
+    assert (
+        train_main(
+            [
+                "--profile",
+                "test",
+                "--dataset",
+                str(tmp_path / "missing"),
+                "--out",
+                str(tmp_path / "r2"),
+            ]
+        )
+        == 2
+    )
 
 
 def test_note_breakdown_counts_planner_and_grasp_failures():
     from modex_policies.core.evaluate import note_breakdown
 
-    rows = [{"stage": 1, "success": True, "note": ""},
-            {"stage": 1, "success": False, "note": "planner_failure: RRTConnect found no path"},
-            {"stage": 2, "success": False, "note": "no_feasible_grasp: unreachable 32"},
-            {"stage": 2, "success": False, "note": ""}]
+    rows = [
+        {"stage": 1, "success": True, "note": ""},
+        {"stage": 1, "success": False, "note": "planner_failure: RRTConnect found no path"},
+        {"stage": 2, "success": False, "note": "no_feasible_grasp: unreachable 32"},
+        {"stage": 2, "success": False, "note": ""},
+    ]
     table = note_breakdown(rows)
     assert "| 1 | 1 (1 succeeded) | 0 (0 succeeded) | 1 (0 succeeded) |" in table
     assert "| 2 | 1 (0 succeeded) | 1 (0 succeeded) | 0 (0 succeeded) |" in table

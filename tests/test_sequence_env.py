@@ -41,10 +41,18 @@ def test_check_env():
 
 def test_expert_completes_a_feasible_sequence_stage_by_stage(env):
     advanced = []
-    result = run_sequence(env, PrivilegedExpert(), seed=0, options={"sequence": ["f2", "f1", "f3"]},
-                          on_step=lambda obs, info: advanced.append(
-                              (info["stage_advanced"], info["stage"], obs["history"].copy())))
-    assert result["success"] and result["stages_completed"] == 3 and result["end_reason"] == "success"
+    result = run_sequence(
+        env,
+        PrivilegedExpert(),
+        seed=0,
+        options={"sequence": ["f2", "f1", "f3"]},
+        on_step=lambda obs, info: advanced.append(
+            (info["stage_advanced"], info["stage"], obs["history"].copy())
+        ),
+    )
+    assert (
+        result["success"] and result["stages_completed"] == 3 and result["end_reason"] == "success"
+    )
     hand_overs = [(stage, hist) for adv, stage, hist in advanced if adv]
     assert [s for s, _ in hand_overs] == [2, 3]
     # the history observation gains each completed OS at the hand-over
@@ -103,7 +111,10 @@ def test_clutter_reset_puts_all_three_objects_on_the_table_apart():
         assert np.allclose(pos[:, 2], [sp.half_height for sp in specs])  # resting on the table
         for a in range(3):
             for b in range(a):
-                assert np.linalg.norm(pos[a] - pos[b]) > specs[a].bounding_radius + specs[b].bounding_radius
+                assert (
+                    np.linalg.norm(pos[a] - pos[b])
+                    > specs[a].bounding_radius + specs[b].bounding_radius
+                )
         # the mask marks exactly the points on the target
         m = obs["target_mask"] > 0
         d = np.linalg.norm(obs["point_cloud"] - pos[0], axis=1)
@@ -118,11 +129,17 @@ def test_expert_completes_a_clutter_sequence_and_targets_stay_where_they_lie():
 
     def on_step(obs, info):
         p = e.physics
-        trace.append((info["stage_advanced"], info["stage"],
-                      np.array([p.data.qpos[p.slot_qpos[s]][:3] for s in range(3)])))
+        trace.append(
+            (
+                info["stage_advanced"],
+                info["stage"],
+                np.array([p.data.qpos[p.slot_qpos[s]][:3] for s in range(3)]),
+            )
+        )
 
-    r = run_sequence(e, PrivilegedExpert(), seed=2, options={"sequence": ["f2", "f1", "f3"]},
-                     on_step=on_step)
+    r = run_sequence(
+        e, PrivilegedExpert(), seed=2, options={"sequence": ["f2", "f1", "f3"]}, on_step=on_step
+    )
     assert r["success"] and r["stages_completed"] == 3
     advances = [i for i, (adv, _, _) in enumerate(trace) if adv]
     assert [trace[i][1] for i in advances] == [2, 3]
@@ -145,19 +162,32 @@ def test_target_mask_keeps_the_cloud_and_the_default_observation():
     with pytest.raises(ValueError, match="name the target"):
         masked.reset(options={"stage": 1, "table_state": {"object_qpos": 0, "object_qvel": 0}})
     with pytest.raises(ValueError, match="object_qpos"):
-        masked.reset(options={"stage": 1, "object": "box_m", "waiting": ["box_s"],
-                              "table_state": {"object_qpos": np.zeros((1, 7)),
-                                              "object_qvel": np.zeros((1, 6))}})
+        masked.reset(
+            options={
+                "stage": 1,
+                "object": "box_m",
+                "waiting": ["box_s"],
+                "table_state": {"object_qpos": np.zeros((1, 7)), "object_qvel": np.zeros((1, 6))},
+            }
+        )
     with pytest.raises(ValueError, match="unknown scene"):
         SeqGraspSequenceEnv(scene="heap")
     # a refused table_state leaves the env as it was: the episode goes on
     masked.reset(seed=1, options={"stage": 1, "object": "box_m", "waiting": ["box_s"]})
     state = masked.np_random.bit_generator.state
     with pytest.raises(ValueError, match="table_state is of the objects"):
-        masked.reset(options={"stage": 1, "object": "box_m", "waiting": ["box_s"],
-                              "table_state": {"objects": ["box_s", "box_m"],
-                                              "object_qpos": np.zeros((2, 7)),
-                                              "object_qvel": np.zeros((2, 6))}})
+        masked.reset(
+            options={
+                "stage": 1,
+                "object": "box_m",
+                "waiting": ["box_s"],
+                "table_state": {
+                    "objects": ["box_s", "box_m"],
+                    "object_qpos": np.zeros((2, 7)),
+                    "object_qvel": np.zeros((2, 6)),
+                },
+            }
+        )
     assert masked.np_random.bit_generator.state == state
     masked.step(masked.task.ep.start_action)
 

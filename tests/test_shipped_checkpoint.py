@@ -5,7 +5,6 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
-
 import torch  # noqa: E402
 
 CKPT = Path(__file__).resolve().parents[1] / "checkpoints" / "modex_bc_cpu.safetensors"
@@ -13,7 +12,6 @@ CKPT = Path(__file__).resolve().parents[1] / "checkpoints" / "modex_bc_cpu.safet
 
 def test_shipped_policy_acts_in_the_env():
     from modex_policies.core.checkpoint import load_policy
-
     from seqgrasp_env.pointcloud import PointCloudConfig
 
     policy = load_policy(CKPT)
@@ -72,20 +70,28 @@ def full_budget_ablation_on_a_stage2_start(filename: str):
 
 
 #: The Table 2 BC ablations, retrained on the shipped MoDex-BC's manifest.
-LIKE_FOR_LIKE_BC_ABLATIONS = ("modex_bc_no_history_cpu.safetensors",
-                              "modex_bc_no_os_conditioning_cpu.safetensors")
+LIKE_FOR_LIKE_BC_ABLATIONS = (
+    "modex_bc_no_history_cpu.safetensors",
+    "modex_bc_no_os_conditioning_cpu.safetensors",
+)
 
 
 @pytest.mark.parametrize("filename", LIKE_FOR_LIKE_BC_ABLATIONS)
 def test_shipped_bc_ablation_is_like_for_like_with_modex_bc(filename):
     """The ablation differs from the shipped MoDex-BC by its removed input alone: the same
     manifest's data, cloud cameras, execution T_a and training step count, stored in float16."""
-    from modex_policies.core.checkpoint import (NOT_RECORDED, checkpoint_metadata, load_policy,
-                                                trained_on_manifest)
+    from modex_policies.core.checkpoint import (
+        NOT_RECORDED,
+        checkpoint_metadata,
+        load_policy,
+        trained_on_manifest,
+    )
 
     path = CKPT.parent / filename
     meta, reference_meta = checkpoint_metadata(path), checkpoint_metadata(CKPT)
-    assert meta["train_step"] == reference_meta["train_step"] and meta["parameter_dtype"] == "float16"
+    assert (
+        meta["train_step"] == reference_meta["train_step"] and meta["parameter_dtype"] == "float16"
+    )
     assert trained_on_manifest(path) == trained_on_manifest(CKPT) != NOT_RECORDED
     policy, reference = load_policy(path, method="modex-bc"), load_policy(CKPT)
     assert policy.point_cloud_cameras == reference.point_cloud_cameras
@@ -110,7 +116,8 @@ def test_shipped_no_os_conditioning_ablation_ignores_the_opposition():
     from modex_policies.core.checkpoint import load_policy
 
     ablated, env, obs = full_budget_ablation_on_a_stage2_start(
-        "modex_bc_no_os_conditioning_cpu.safetensors")
+        "modex_bc_no_os_conditioning_cpu.safetensors"
+    )
     assert not ablated.config.use_os_conditioning and ablated.config.use_history
     other = dict(obs, opposition=np.roll(obs["opposition"], 1, axis=-1))
     assert not np.array_equal(other["opposition"], obs["opposition"])
@@ -131,8 +138,11 @@ def shipped_modex_bc_files() -> list[Path]:
 #: from the same MoDex-BC.
 from benchmarks.tables import TABLE2  # noqa: E402
 
-DPPO_REWARD_WITHOUT = {Path(v.checkpoint).name: dict(v.requires)["reward_without"]
-                       for v in TABLE2 if v.method == "modex"}
+DPPO_REWARD_WITHOUT = {
+    Path(v.checkpoint).name: dict(v.requires)["reward_without"]
+    for v in TABLE2
+    if v.method == "modex"
+}
 DPPO_FILES = tuple(DPPO_REWARD_WITHOUT)
 
 
@@ -151,7 +161,9 @@ def test_shipped_dppo_file_is_the_cpu64_recipe(filename):
     profile = json.loads(get_dppo_profile("cpu64").to_json())
     differs = {k for k in profile if saved.get(k) != profile[k]} - {"reward_without", "num_threads"}
     assert not differs, {k: (saved.get(k), profile[k]) for k in differs}
-    assert ",".join(saved["reward_without"]) == meta["reward_without"] == DPPO_REWARD_WITHOUT[filename]
+    assert (
+        ",".join(saved["reward_without"]) == meta["reward_without"] == DPPO_REWARD_WITHOUT[filename]
+    )
 
 
 @pytest.mark.parametrize("filename", DPPO_FILES)
@@ -221,9 +233,13 @@ def retrain_list(tmp_path, script_text: str) -> dict[str, str]:
     script = chain_copy(tmp_path, script_text)
     if not (tmp_path / "checkpoints").exists():
         (tmp_path / "checkpoints").symlink_to(CKPT.parents[1] / "checkpoints")
-    out = subprocess.run(["sh", str(script), "--list"],
-                         capture_output=True, text=True, check=True,
-                         env={**os.environ, "PYTHON": sys.executable}).stdout
+    out = subprocess.run(
+        ["sh", str(script), "--list"],
+        capture_output=True,
+        text=True,
+        check=True,
+        env={**os.environ, "PYTHON": sys.executable},
+    ).stdout
     states = [re.match(r"(\S+)\s+(done|started|to do)\s", line) for line in out.splitlines()]
     assert all(states), out
     return dict(m.groups() for m in states)
@@ -239,12 +255,15 @@ def test_retrain_chain_counts_a_shipped_dppo_run_as_done_only_with_its_recipe(tm
     for step in ("modex-seed0", "modex-wo-grasp", "modex-wo-maintain"):
         assert states[step] == "done", (step, states)
     assert states["modex-seed1"] == "to do"  # no shipped file, no run here
-    batch = text.replace("modex_cpu.safetensors|n_action_steps=16,dppo_iteration=60,dppo.batch_size=2048",
-                         "modex_cpu.safetensors|n_action_steps=16,dppo_iteration=60,dppo.batch_size=4096")
+    batch = text.replace(
+        "modex_cpu.safetensors|n_action_steps=16,dppo_iteration=60,dppo.batch_size=2048",
+        "modex_cpu.safetensors|n_action_steps=16,dppo_iteration=60,dppo.batch_size=4096",
+    )
     assert batch != text
     assert retrain_list(tmp_path, batch)["modex-seed0"] == "to do"
-    other = text.replace("modex_cpu.safetensors|n_action_steps=16",
-                         "modex_cpu.safetensors|n_action_steps=8")
+    other = text.replace(
+        "modex_cpu.safetensors|n_action_steps=16", "modex_cpu.safetensors|n_action_steps=8"
+    )
     assert other != text
     assert retrain_list(tmp_path, other)["modex-seed0"] == "to do"
 
@@ -260,18 +279,26 @@ def test_retrain_chain_runs_each_step_with_its_own_recipe_only(tmp_path):
     import sys
 
     text = (CKPT.parents[1] / "scripts" / "retrain_on_manifest.sh").read_text()
-    probe = 'probe|runs/probe|echo "STEPS=${STEPS:-} PROFILE=${PROFILE:-} SEED=${SEED:-}" > seen.txt|\n'
-    text, n = re.subn(r"STEP_TABLE='\n.*?'\n", lambda m: "STEP_TABLE='\n" + probe + "'\n", text,
-                      flags=re.S)
+    probe = (
+        'probe|runs/probe|echo "STEPS=${STEPS:-} PROFILE=${PROFILE:-} SEED=${SEED:-}" > seen.txt|\n'
+    )
+    text, n = re.subn(
+        r"STEP_TABLE='\n.*?'\n", lambda m: "STEP_TABLE='\n" + probe + "'\n", text, flags=re.S
+    )
     assert n == 1
     script = chain_copy(tmp_path, text)
     fake = tmp_path / "python"  # the data check passes; everything else is the real interpreter
-    fake.write_text(f'#!/bin/sh\n[ "$1 $2" = "-m seqgrasp_env.data.manifest" ] && exit 0\n'
-                    f'exec {sys.executable} "$@"\n')
+    fake.write_text(
+        f'#!/bin/sh\n[ "$1 $2" = "-m seqgrasp_env.data.manifest" ] && exit 0\n'
+        f'exec {sys.executable} "$@"\n'
+    )
     fake.chmod(0o755)
-    subprocess.run(["sh", str(script)], check=True,
-                   capture_output=True, cwd=tmp_path,
-                   env={**os.environ, "PYTHON": str(fake), "STEPS": "probe", "PROFILE": "paper",
-                        "SEED": "7"})
+    subprocess.run(
+        ["sh", str(script)],
+        check=True,
+        capture_output=True,
+        cwd=tmp_path,
+        env={**os.environ, "PYTHON": str(fake), "STEPS": "probe", "PROFILE": "paper", "SEED": "7"},
+    )
     assert (tmp_path / "seen.txt").read_text().strip() == "STEPS= PROFILE= SEED="
     assert (tmp_path / "runs" / "probe" / ".complete").is_file()

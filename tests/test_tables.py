@@ -23,23 +23,55 @@ class RaisingPolicy(Policy):
         raise RuntimeError("this policy always fails")
 
 
-register_method(Method("test-raises", "test_tables:RaisingPolicy", display_name="Raises",
-                       needs_checkpoint=False), replace=True)
-register_method(Method("test-missing-class", "no_such_module:Nothing", display_name="Missing",
-                       needs_checkpoint=False), replace=True)
+register_method(
+    Method(
+        "test-raises", "test_tables:RaisingPolicy", display_name="Raises", needs_checkpoint=False
+    ),
+    replace=True,
+)
+register_method(
+    Method(
+        "test-missing-class",
+        "no_such_module:Nothing",
+        display_name="Missing",
+        needs_checkpoint=False,
+    ),
+    replace=True,
+)
 
-SWEEP = ["--stages", "1", "--oppositions", "f1", "--trials", "2", "--workers", "1",
-         "--no-progress"]
+SWEEP = ["--stages", "1", "--oppositions", "f1", "--trials", "2", "--workers", "1", "--no-progress"]
 
 
 def test_tiny_sweep_files_cache_and_failures(tmp_path, capsys):
     out = tmp_path / "t"
-    assert tables.main(["--methods", "expert", "test-raises", "test-missing-class", "modex",
-                        f"--checkpoint=modex={tmp_path / 'none.safetensors'}",
-                        "--tables", "1", "--out", str(out), *SWEEP]) == 0
-    for name in ("table1_feasible.md", "table1_feasible.csv", "table1_feasible.tex",
-                 "failures_feasible.md", "heatmap_feasible.png", "bars_feasible.png",
-                 "episodes.csv", "manifest.json"):
+    assert (
+        tables.main(
+            [
+                "--methods",
+                "expert",
+                "test-raises",
+                "test-missing-class",
+                "modex",
+                f"--checkpoint=modex={tmp_path / 'none.safetensors'}",
+                "--tables",
+                "1",
+                "--out",
+                str(out),
+                *SWEEP,
+            ]
+        )
+        == 0
+    )
+    for name in (
+        "table1_feasible.md",
+        "table1_feasible.csv",
+        "table1_feasible.tex",
+        "failures_feasible.md",
+        "heatmap_feasible.png",
+        "bars_feasible.png",
+        "episodes.csv",
+        "manifest.json",
+    ):
         assert (out / name).stat().st_size > 0, name
     md = (out / "table1_feasible.md").read_text()
     assert "Expert (privileged)" in md and "| Stage 1 |" in md and "| Average |" in md
@@ -66,8 +98,22 @@ def test_tiny_sweep_files_cache_and_failures(tmp_path, capsys):
     assert "2 of 2 trials cached, 0 to run" in capsys.readouterr().out
     # Strict (the paper profile's rule): the method with trials that could not run gets no
     # rate, the others are reported as before.
-    assert tables.main(["--methods", "expert", "test-raises", "--tables", "1", "--strict",
-                        "--out", str(out), *SWEEP]) == 0
+    assert (
+        tables.main(
+            [
+                "--methods",
+                "expert",
+                "test-raises",
+                "--tables",
+                "1",
+                "--strict",
+                "--out",
+                str(out),
+                *SWEEP,
+            ]
+        )
+        == 0
+    )
     md = (out / "table1_feasible.md").read_text()
     assert "Raises: refused: 2 of 2 trials could not run" in md
     assert "| refused |" in md and "100.00" in md  # the expert's stage 1 is still there
@@ -81,16 +127,50 @@ def test_column_report_is_the_standalone_evaluation_report(tmp_path):
     from modex_policies.core import evaluate
 
     out = tmp_path / "t"
-    assert tables.main(["--methods", "expert", "modex", "--tables", "1", "--out", str(out),
-                        f"--checkpoint=modex={tmp_path / 'none.safetensors'}", *SWEEP]) == 0
+    assert (
+        tables.main(
+            [
+                "--methods",
+                "expert",
+                "modex",
+                "--tables",
+                "1",
+                "--out",
+                str(out),
+                f"--checkpoint=modex={tmp_path / 'none.safetensors'}",
+                *SWEEP,
+            ]
+        )
+        == 0
+    )
     alone = tmp_path / "alone"
-    assert evaluate.main(["--method", "expert", "--seeds", "0", "--stages", "1", "--oppositions",
-                          "f1", "--trials", "2", "--workers", "1", "--no-progress",
-                          "--out", str(alone)]) == 0
+    assert (
+        evaluate.main(
+            [
+                "--method",
+                "expert",
+                "--seeds",
+                "0",
+                "--stages",
+                "1",
+                "--oppositions",
+                "f1",
+                "--trials",
+                "2",
+                "--workers",
+                "1",
+                "--no-progress",
+                "--out",
+                str(alone),
+            ]
+        )
+        == 0
+    )
     report = out / "reports" / "expert_feasible"
     assert (report / "summary.md").read_text() == (alone / "summary.md").read_text()
-    assert (json.loads((report / "metrics.json").read_text())
-            == json.loads((alone / "metrics.json").read_text()))
+    assert json.loads((report / "metrics.json").read_text()) == json.loads(
+        (alone / "metrics.json").read_text()
+    )
     assert not (out / "reports" / "modex_feasible").exists()  # not available: no rows, no report
 
 
@@ -98,11 +178,32 @@ def test_table2_columns_are_the_papers_ablations(tmp_path):
     """Table 2: MoDex-BC from its checkpoint, every variant without a checkpoint listed as not
     available, the paper's ablation numbers beside ours."""
     out = tmp_path / "t2"
-    missing = [f"--checkpoint={v.name}={tmp_path / 'none.safetensors'}"
-               for v in tables.TABLE2 if v.name != "modex-bc"]
-    assert tables.main(["--tables", "2", "--out", str(out), *missing, "--stages", "1",
-                        "--oppositions", "f1", "--trials", "1", "--workers", "1",
-                        "--no-progress"]) == 0
+    missing = [
+        f"--checkpoint={v.name}={tmp_path / 'none.safetensors'}"
+        for v in tables.TABLE2
+        if v.name != "modex-bc"
+    ]
+    assert (
+        tables.main(
+            [
+                "--tables",
+                "2",
+                "--out",
+                str(out),
+                *missing,
+                "--stages",
+                "1",
+                "--oppositions",
+                "f1",
+                "--trials",
+                "1",
+                "--workers",
+                "1",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     md = (out / "table2_feasible.md").read_text()
     assert "Table 2 (ablations)" in md and "(57.08 ± 2.57)" in md  # the paper's MoDex-BC
     for v in tables.TABLE2[1:]:
@@ -115,6 +216,7 @@ def test_table2_columns_are_the_papers_ablations(tmp_path):
     # each column names the manifest its checkpoint was trained under (the shipped MoDex-BC:
     # today's); a missing checkpoint has none
     from seqgrasp_env.data.manifest import manifest_id
+
     trained = {e["name"]: e["trained_on_manifest"] for e in manifest["table2"]["feasible"]}
     assert trained["modex-bc"] == manifest_id()
     assert all(trained[v.name] is None for v in tables.TABLE2 if v.name != "modex-bc")
@@ -135,14 +237,18 @@ def test_table_markdown_flags_a_checkpoint_trained_on_other_data(tmp_path):
     meta, weights = checkpoint_metadata(shipped), load_file(shipped)
     other, legacy = tmp_path / "other.safetensors", tmp_path / "legacy.safetensors"
     save_file(weights, other, metadata={**meta, "trained_on_manifest": "a858a4d7166e"})
-    save_file(weights, legacy, metadata={k: v for k, v in meta.items()
-                                         if k != "trained_on_manifest"})
-    cols = [tables.MethodResult("modex-bc", "Today", shipped),
-            tables.MethodResult("modex-bc", "Other", str(other), name="o"),
-            tables.MethodResult("modex-bc", "Legacy", str(legacy), name="l"),
-            tables.MethodResult("modex-bc", "Gone", str(tmp_path / "none"), name="g",
-                                status="not available"),
-            tables.MethodResult("expert", "Expert", None, name="e")]
+    save_file(
+        weights, legacy, metadata={k: v for k, v in meta.items() if k != "trained_on_manifest"}
+    )
+    cols = [
+        tables.MethodResult("modex-bc", "Today", shipped),
+        tables.MethodResult("modex-bc", "Other", str(other), name="o"),
+        tables.MethodResult("modex-bc", "Legacy", str(legacy), name="l"),
+        tables.MethodResult(
+            "modex-bc", "Gone", str(tmp_path / "none"), name="g", status="not available"
+        ),
+        tables.MethodResult("expert", "Expert", None, name="e"),
+    ]
     text = "\n".join(tables.training_manifest_lines(cols))
     assert f"Trials ran on manifest `{manifest_id()}`" in text
     assert f"Today: `{manifest_id()}`;" in text
@@ -157,11 +263,18 @@ def test_ray_backend_gives_the_local_rows(tmp_path):
     pytest.importorskip("ray", reason="the bench extra (ray) is not installed")
     from modex_policies.core.evaluate import EvalConfig
 
-    cfg = EvalConfig(stages=(1,), oppositions=("f1", "f3"), trials_per_os=1, seeds=(0,),
-                     workers=1, show_progress=False)
+    cfg = EvalConfig(
+        stages=(1,),
+        oppositions=("f1", "f3"),
+        trials_per_os=1,
+        seeds=(0,),
+        workers=1,
+        show_progress=False,
+    )
     local = tables.evaluate_method("expert", None, cfg, tmp_path / "local")
-    remote = tables.evaluate_method("expert", None, replace(cfg, backend="ray", workers=2),
-                                    tmp_path / "ray")
+    remote = tables.evaluate_method(
+        "expert", None, replace(cfg, backend="ray", workers=2), tmp_path / "ray"
+    )
     assert local.status == remote.status == "ok", (local.error, remote.error)
     key = tables.spec_id
     assert sorted(local.rows, key=key) == sorted(remote.rows, key=key)
@@ -170,8 +283,14 @@ def test_ray_backend_gives_the_local_rows(tmp_path):
 def test_resume_after_a_kill_runs_only_the_missing_trials(tmp_path, capsys):
     from modex_policies.core.evaluate import EvalConfig
 
-    cfg = EvalConfig(stages=(1,), oppositions=("f2",), trials_per_os=3, seeds=(0,), workers=1,
-                     show_progress=False)
+    cfg = EvalConfig(
+        stages=(1,),
+        oppositions=("f2",),
+        trials_per_os=3,
+        seeds=(0,),
+        workers=1,
+        show_progress=False,
+    )
     full = tables.evaluate_method("expert", None, cfg, tmp_path / "a")
     assert full.status == "ok" and len(full.rows) == 3
     (path,) = (tmp_path / "a").glob("expert-*.jsonl")
@@ -185,12 +304,17 @@ def test_resume_after_a_kill_runs_only_the_missing_trials(tmp_path, capsys):
     assert sorted(map(key, resumed.rows)) == sorted(map(key, full.rows))
     for a, b in zip(sorted(resumed.rows, key=key), sorted(full.rows, key=key)):
         assert a["success"] == b["success"] and np.isclose(a["target_dz"], b["target_dz"])
-    assert tables.failure_kind({"success": False, "valid": True, "note": "", "held_all": True,
-                                "target_dz": None}) == "target not lifted"
+    assert (
+        tables.failure_kind(
+            {"success": False, "valid": True, "note": "", "held_all": True, "target_dz": None}
+        )
+        == "target not lifted"
+    )
     assert len(tables.read_cache(path)) == 3
     # Another protocol is another key: a new cache file, not mixed rows.
-    other = tables.evaluate_method("expert", None, cfg.__class__(**{**cfg.__dict__, "protocol": "all"}),
-                                   tmp_path / "a")
+    other = tables.evaluate_method(
+        "expert", None, cfg.__class__(**{**cfg.__dict__, "protocol": "all"}), tmp_path / "a"
+    )
     assert other.status == "ok" and len(list((tmp_path / "a").glob("expert-*.jsonl"))) == 2
 
 
@@ -202,8 +326,13 @@ def test_failure_kinds_and_bad_arguments(tmp_path):
     assert tables.failure_kind({**base, "held_all": False}) == "held object dropped"
     assert tables.failure_kind(base) == "target not lifted"
     assert tables.failure_kind({**base, "hand_table_steps": 3}) == "hand-table collision"
-    assert tables.failure_kind({**base, "target_held": True, "os_respected": False}) == "wrong fingers"
-    assert tables.failure_kind({**base, "target_held": True, "os_respected": True}) == "target not lifted"
+    assert (
+        tables.failure_kind({**base, "target_held": True, "os_respected": False}) == "wrong fingers"
+    )
+    assert (
+        tables.failure_kind({**base, "target_held": True, "os_respected": True})
+        == "target not lifted"
+    )
     lifted = {**base, "target_dz": 0.05, "hand_table_steps": 3, "target_held": True}
     assert tables.failure_kind(lifted).startswith("timeout")
     assert tables.main(["--checkpoint", "modex-bc", "--out", str(tmp_path)]) == 2
@@ -219,13 +348,32 @@ def test_full_sequence_table(tmp_path, capsys):
     assert specs[10].sequence == specs[0].sequence == "f2>f1>f3"  # the ten sequences in turn
     assert len({s.env_seed for s in specs}) == 24 and min(s.env_seed for s in specs) >= 300_000
     out = tmp_path / "seq"
-    args = ["--methods", "expert", "test-raises", "--tables", "1", "--stages", "1",
-            "--oppositions", "f1", "--trials", "1", "--sequences", "2", "--workers", "1",
-            "--no-progress", "--out", str(out)]
+    args = [
+        "--methods",
+        "expert",
+        "test-raises",
+        "--tables",
+        "1",
+        "--stages",
+        "1",
+        "--oppositions",
+        "f1",
+        "--trials",
+        "1",
+        "--sequences",
+        "2",
+        "--workers",
+        "1",
+        "--no-progress",
+        "--out",
+        str(out),
+    ]
     assert tables.main(args) == 0
     md = (out / "full_sequence.md").read_text()
     assert "| >= 3 held |" in md and "Raises: failed" not in md
-    assert md.count("could not run (counted as 0 held): RuntimeError: this policy always fails") == 2
+    assert (
+        md.count("could not run (counted as 0 held): RuntimeError: this policy always fails") == 2
+    )
     rows = (out / "full_sequence.csv").read_text().splitlines()
     assert len(rows) == 1 + 3 * 2
     expert = [r for r in rows if r.startswith("expert,ok,1,")]
@@ -247,9 +395,31 @@ def test_full_sequence_table(tmp_path, capsys):
 
 def test_robust_and_unseen_profiles_report_the_drop(tmp_path):
     out = tmp_path / "rob"
-    assert tables.main(["--methods", "expert", "--tables", "1", "--robust", "--unseen", "--stages", "1", "2",
-                        "--oppositions", "f1", "--trials", "2", "--workers", "1", "--no-progress",
-                        "--out", str(out)]) == 0
+    assert (
+        tables.main(
+            [
+                "--methods",
+                "expert",
+                "--tables",
+                "1",
+                "--robust",
+                "--unseen",
+                "--stages",
+                "1",
+                "2",
+                "--oppositions",
+                "f1",
+                "--trials",
+                "2",
+                "--workers",
+                "1",
+                "--no-progress",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     md = (out / "robustness_feasible.md").read_text()
     assert "SeqGrasp-Robust-v0" in md and "nominal" in md and "drop" in md
     rows = (out / "robustness_feasible.csv").read_text().splitlines()
@@ -259,23 +429,36 @@ def test_robust_and_unseen_profiles_report_the_drop(tmp_path):
     # the variant trials are their own cache entries (env id / env options in the key): nominal,
     # robust, training objects on the mesh model, unseen objects
     assert len(list((out / "cache").glob("expert-*.jsonl"))) == 4
-    episodes = [json.loads(x) for f in (out / "cache").glob("expert-*.jsonl")
-                for x in f.read_text().splitlines()]
+    episodes = [
+        json.loads(x)
+        for f in (out / "cache").glob("expert-*.jsonl")
+        for x in f.read_text().splitlines()
+    ]
     assert all(e["valid"] for e in episodes)  # stage-2 starts from the bank with unseen targets
 
 
 def test_bold_goes_to_the_best_method_on_the_policy_observation():
     """Neither the expert (simulator) nor SeqDiffuser (full object clouds) can be the bold one."""
+
     def result(method, rate):
         rows = [{"seed": 0, "stage": 1, "success": i < rate} for i in range(10)]
         return tables.MethodResult(method, method, None, rows=rows)
 
-    t = tables.table1([result("expert", 10), result("seqdiffuser", 9), result("modex-bc", 7),
-                       result("bc-rnn", 3)], stages=(1,), seeds=(0,))
+    t = tables.table1(
+        [
+            result("expert", 10),
+            result("seqdiffuser", 9),
+            result("modex-bc", 7),
+            result("bc-rnn", 3),
+        ],
+        stages=(1,),
+        seeds=(0,),
+    )
     assert t["best"][1] == {"modex-bc"} and t["stats"][1]["seqdiffuser"]["mean"] == 90.0
     # A tie bolds every tied column; a row where the best is 0 % bolds nothing.
-    tie = tables.table1([result("modex-bc", 7), result("bc-rnn", 7), result("ppo", 2)],
-                        stages=(1,), seeds=(0,))
+    tie = tables.table1(
+        [result("modex-bc", 7), result("bc-rnn", 7), result("ppo", 2)], stages=(1,), seeds=(0,)
+    )
     assert tie["best"][1] == {"modex-bc", "bc-rnn"}
     zero = tables.table1([result("modex-bc", 0), result("bc-rnn", 0)], stages=(1,), seeds=(0,))
     assert zero["best"][1] == set()
@@ -353,10 +536,13 @@ def test_no_row_code_imports_a_training_only_file():
             if rel in tables.TRAINING_ONLY:
                 continue
             for node in ast.walk(ast.parse(f.read_text())):
-                names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
-                         [node.module, *(f"{node.module}.{a.name}" for a in node.names)]
-                         if isinstance(node, ast.ImportFrom) and node.module and not node.level
-                         else [])
+                names = (
+                    [a.name for a in node.names]
+                    if isinstance(node, ast.Import)
+                    else [node.module, *(f"{node.module}.{a.name}" for a in node.names)]
+                    if isinstance(node, ast.ImportFrom) and node.module and not node.level
+                    else []
+                )
                 offenders += [(rel, n) for n in names if n in excluded]
     for name, method in methods().items():
         module = method.policy_class.partition(":")[0]
@@ -375,9 +561,11 @@ def test_table_markdown_gives_each_chunked_columns_executed_action_steps(tmp_pat
     assert ta is not None and ta[0] <= ta[1]
     other = tmp_path / "ta4.safetensors"
     convert_policy(shipped, other, None, n_action_steps=4)
-    same = [tables.MethodResult("modex-bc", "A", shipped),
-            tables.MethodResult("modex-bc", "B", shipped, name="b"),
-            tables.MethodResult("expert", "Expert", None, name="e")]
+    same = [
+        tables.MethodResult("modex-bc", "A", shipped),
+        tables.MethodResult("modex-bc", "B", shipped, name="b"),
+        tables.MethodResult("expert", "Expert", None, name="e"),
+    ]
     text = "\n".join(tables.action_steps_lines(same))
     assert f"A {ta[0]} / {ta[1]}; B {ta[0]} / {ta[1]}." in text and "different" not in text
     assert "Expert" not in text
@@ -399,26 +587,36 @@ def test_table2_refuses_a_checkpoint_that_is_not_its_columns_ablation(tmp_path):
     from modex_policies.core.checkpoint import checkpoint_metadata
 
     shipped = "checkpoints/modex_bc_cpu.safetensors"
-    with pytest.raises(ValueError, match=r"not a 'w/o grasp history' checkpoint: use_history = True"):
+    with pytest.raises(
+        ValueError, match=r"not a 'w/o grasp history' checkpoint: use_history = True"
+    ):
         tables.table2_checkpoints([f"modex-bc-no-history={shipped}"])
     dppo = "checkpoints/modex_no_grasp_cpu.safetensors"
     meta, weights = checkpoint_metadata(dppo), load_file(dppo)
     assert meta["reward_without"] == "grasp"  # the shipped file records its ablation
     assert dict(tables.table2_checkpoints([f"modex-no-grasp={dppo}"]))
     unrecorded = tmp_path / "unrecorded.safetensors"  # a file from before the key: not checked
-    save_file(weights, unrecorded, metadata={k: v for k, v in meta.items() if k != "reward_without"})
+    save_file(
+        weights, unrecorded, metadata={k: v for k, v in meta.items() if k != "reward_without"}
+    )
     assert dict(tables.table2_checkpoints([f"modex-no-grasp={unrecorded}"]))
     other = tmp_path / "maintain.safetensors"
     save_file(weights, other, metadata={**meta, "reward_without": "maintain"})
-    with pytest.raises(ValueError, match=r"reward_without = 'maintain' \(the column needs 'grasp'\)"):
+    with pytest.raises(
+        ValueError, match=r"reward_without = 'maintain' \(the column needs 'grasp'\)"
+    ):
         tables.table2_checkpoints([f"modex-no-grasp={other}"])
     no_os = tmp_path / "no_os.safetensors"
     config = {**json.loads(meta["config"]), "use_os_conditioning": False}
     save_file(weights, no_os, metadata={**meta, "config": json.dumps(config)})
     with pytest.raises(ValueError, match="use_os_conditioning = False"):
         tables.table2_checkpoints([f"modex={no_os}"])
-    assert tables.main(["--tables", "2", "--checkpoint", f"modex-bc={no_os}",
-                        "--out", str(tmp_path / "out")]) == 2  # a clear CLI error, no run
+    assert (
+        tables.main(
+            ["--tables", "2", "--checkpoint", f"modex-bc={no_os}", "--out", str(tmp_path / "out")]
+        )
+        == 2
+    )  # a clear CLI error, no run
 
 
 def test_all_protocol_writes_the_feasible_infeasible_command_split(tmp_path):
@@ -427,9 +625,31 @@ def test_all_protocol_writes_the_feasible_infeasible_command_split(tmp_path):
     import re
 
     out = tmp_path / "t"
-    assert tables.main(["--methods", "expert", "--tables", "1", "--protocols", "all",
-                        "--stages", "2", "--oppositions", "f3", "f4", "--trials", "3",
-                        "--workers", "1", "--no-progress", "--out", str(out)]) == 0
+    assert (
+        tables.main(
+            [
+                "--methods",
+                "expert",
+                "--tables",
+                "1",
+                "--protocols",
+                "all",
+                "--stages",
+                "2",
+                "--oppositions",
+                "f3",
+                "f4",
+                "--trials",
+                "3",
+                "--workers",
+                "1",
+                "--no-progress",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     text = (out / "commands_all.md").read_text()
     row = next(line for line in text.splitlines() if line.startswith("| Expert"))
     counts = [int(n) for n in re.findall(r"\((\d+)\)", row)]

@@ -12,12 +12,24 @@ from benchmarks import training_seeds
 def _eval_folder(path, rates, protocol="feasible"):
     """A minimal modex_policies.evaluate output: rates[stage - 1][eval seed]."""
     path.mkdir(parents=True)
-    metrics = {f"eval/stage{s}/seed{e}/success_rate": rates[s - 1][e]
-               for s in (1, 2, 3) for e in range(len(rates[0]))}
+    metrics = {
+        f"eval/stage{s}/seed{e}/success_rate": rates[s - 1][e]
+        for s in (1, 2, 3)
+        for e in range(len(rates[0]))
+    }
     (path / "metrics.json").write_text(json.dumps(metrics))
-    (path / "provenance.json").write_text(json.dumps(
-        {"protocol": protocol, "bank_sha256": "ab", "manifest": "m1", "seeds": [0, 1],
-         "start_seed": 100000, "trials_per_os": 20}))
+    (path / "provenance.json").write_text(
+        json.dumps(
+            {
+                "protocol": protocol,
+                "bank_sha256": "ab",
+                "manifest": "m1",
+                "seeds": [0, 1],
+                "start_seed": 100000,
+                "trials_per_os": 20,
+            }
+        )
+    )
     return path
 
 

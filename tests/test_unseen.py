@@ -112,4 +112,6 @@ def test_an_asymmetric_mesh_is_put_in_its_principal_axes():
     off = inertia - np.diag(np.diag(inertia))
     assert np.abs(off).max() < 1e-9 * np.abs(inertia).max() + 1e-15
     cone = get_object("unseen/cone_m")
-    assert np.asarray(cone.mesh_vertices).reshape(-1, 3)[:, 2].max() == pytest.approx(0.0525)  # still upright
+    assert np.asarray(cone.mesh_vertices).reshape(-1, 3)[:, 2].max() == pytest.approx(
+        0.0525
+    )  # still upright

@@ -15,8 +15,14 @@ def _singles_like(n, **kwargs):
 @pytest.mark.parametrize("point_cloud", [False, True])
 def test_native_vector_env_equals_n_single_envs(point_cloud):
     n, horizon = 3, 6
-    vec = gym.make_vec("SeqGrasp-v0", num_envs=n, vectorization_mode="vector_entry_point",
-                       max_episode_steps=horizon, point_cloud=point_cloud, stage=2)
+    vec = gym.make_vec(
+        "SeqGrasp-v0",
+        num_envs=n,
+        vectorization_mode="vector_entry_point",
+        max_episode_steps=horizon,
+        point_cloud=point_cloud,
+        stage=2,
+    )
     assert isinstance(vec.unwrapped, SeqGraspVectorEnv)
     singles = _singles_like(n, max_episode_steps=horizon, point_cloud=point_cloud, stage=2)
     obs_v, info_v = vec.reset(seed=11)
@@ -28,8 +34,9 @@ def test_native_vector_env_equals_n_single_envs(point_cloud):
     done = [False] * n
     ends = 0
     for _ in range(2 * horizon + 2):
-        actions = rng.uniform(vec.single_action_space.low, vec.single_action_space.high,
-                              (n, 22)).astype(np.float32)
+        actions = rng.uniform(
+            vec.single_action_space.low, vec.single_action_space.high, (n, 22)
+        ).astype(np.float32)
         obs_v, rew_v, term_v, trunc_v, info_v = vec.step(actions)
         for i, env in enumerate(singles):
             if done[i]:  # next-step autoreset: this step is the reset
@@ -67,7 +74,8 @@ def test_masked_reset_and_bad_input():
     assert [e.physics.data.time for e in vec.envs] == time0  # no env stepped
     with pytest.raises(ValueError, match="never reset"):
         SeqGraspVectorEnv(num_envs=2, point_cloud=False).reset(
-            options={"reset_mask": np.array([True, False])})
+            options={"reset_mask": np.array([True, False])}
+        )
     with pytest.raises(ValueError, match="2 entries"):
         vec.reset(seed=[1, 2, 3])
     with pytest.raises(ValueError, match="num_envs"):
@@ -100,9 +108,11 @@ def test_merged_infos_have_gymnasiums_vector_layout():
 
 def test_per_env_reset_options_start_each_env_where_asked():
     vec = SeqGraspVectorEnv(num_envs=3, point_cloud=False)
-    opts = [{"stage": 1, "opposition": "f4"},
-            {"stage": 2, "opposition": "f1", "history": ["f2"]},
-            None]  # the shared options only
+    opts = [
+        {"stage": 1, "opposition": "f4"},
+        {"stage": 2, "opposition": "f1", "history": ["f2"]},
+        None,
+    ]  # the shared options only
     obs, info = vec.reset(seed=[5, 6, 7], options={"stage": 3, "env_options": opts})
     assert info["stage"].tolist() == [1, 2, 3]
     assert info["opposition"][0] == "f4" and info["opposition"][1] == "f1"

@@ -32,10 +32,8 @@ import dataclasses
 from dataclasses import dataclass, field
 
 from modex_policies.core.config_io import ConfigIO
-
 from modex_policies.core.train_config import TrainConfig
 from seqgrasp_env.spaces import ACTION_DIM, HISTORY_DIM, OS_DIM, QPOS_DIM
-
 
 #: Action heads of robomimic's BC-RNN (``algo.gmm.enabled`` True / False).
 HEADS = ("gmm", "deterministic")
@@ -77,7 +75,14 @@ class BCRNNConfig(ConfigIO):
 
     def __post_init__(self) -> None:
         self.pointnet_hidden = tuple(int(v) for v in self.pointnet_hidden)
-        for name in ("seq_len", "rnn_hidden", "rnn_layers", "gmm_modes", "pointnet_out", "n_points"):
+        for name in (
+            "seq_len",
+            "rnn_hidden",
+            "rnn_layers",
+            "gmm_modes",
+            "pointnet_out",
+            "n_points",
+        ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"BCRNNConfig.{name} must be >= 1, got {getattr(self, name)}")
         if self.head not in HEADS:
@@ -90,7 +95,6 @@ class BCRNNConfig(ConfigIO):
         return self.pointnet_out + self.qpos_dim + self.os_dim + self.history_dim
 
 
-
 @dataclass(frozen=True)
 class Profile:
     policy: BCRNNConfig
@@ -98,9 +102,17 @@ class Profile:
 
 
 #: robomimic's training loop: Adam-style lr 1e-4 held constant, batch 100, no EMA, no warm-up.
-ROBOMIMIC_TRAIN = TrainConfig(steps=10000, batch_size=100, lr=1e-4, warmup_steps=0,
-                              lr_schedule="constant", use_ema=False, weight_decay=0.0,
-                              betas=(0.9, 0.999), checkpoint_every=500)
+ROBOMIMIC_TRAIN = TrainConfig(
+    steps=10000,
+    batch_size=100,
+    lr=1e-4,
+    warmup_steps=0,
+    lr_schedule="constant",
+    use_ema=False,
+    weight_decay=0.0,
+    betas=(0.9, 0.999),
+    checkpoint_every=500,
+)
 
 PROFILES: dict[str, Profile] = {
     # robomimic's machine-generated-data setting (see the module docstring): deterministic head.
@@ -108,10 +120,26 @@ PROFILES: dict[str, Profile] = {
     "cpu": Profile(BCRNNConfig(head="deterministic"), ROBOMIMIC_TRAIN),
     # robomimic's human-data setting, the one measured at 0 % here (kept for comparison).
     "cpu-gmm": Profile(BCRNNConfig(head="gmm"), ROBOMIMIC_TRAIN),
-    "test": Profile(BCRNNConfig(seq_len=4, rnn_hidden=32, rnn_layers=2, gmm_modes=2,
-                                pointnet_hidden=(16,), pointnet_out=16, n_points=16),
-                    dataclasses.replace(ROBOMIMIC_TRAIN, steps=40, batch_size=8, lr=1e-3,
-                                        checkpoint_every=20, log_every=5, num_threads=1)),
+    "test": Profile(
+        BCRNNConfig(
+            seq_len=4,
+            rnn_hidden=32,
+            rnn_layers=2,
+            gmm_modes=2,
+            pointnet_hidden=(16,),
+            pointnet_out=16,
+            n_points=16,
+        ),
+        dataclasses.replace(
+            ROBOMIMIC_TRAIN,
+            steps=40,
+            batch_size=8,
+            lr=1e-3,
+            checkpoint_every=20,
+            log_every=5,
+            num_threads=1,
+        ),
+    ),
 }
 
 

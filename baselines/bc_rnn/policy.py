@@ -52,8 +52,9 @@ class BCRNNPolicy(nn.Module, ActionQposNormalized, Policy):
         nn.Module.__init__(self)
         self.config = config
         self.point_encoder = PointNetEncoder(config.pointnet_hidden, config.pointnet_out)
-        self.rnn = nn.LSTM(config.obs_feature_dim, config.rnn_hidden, config.rnn_layers,
-                           batch_first=True)
+        self.rnn = nn.LSTM(
+            config.obs_feature_dim, config.rnn_hidden, config.rnn_layers, batch_first=True
+        )
         k, da = config.gmm_modes, config.action_dim
         if config.head == "gmm":
             self.head_mean = nn.Linear(config.rnn_hidden, k * da)
@@ -97,25 +98,32 @@ class BCRNNPolicy(nn.Module, ActionQposNormalized, Policy):
         if low_noise:
             scales = torch.full_like(means, 1e-4)
         else:
-            scales = F.softplus(self.head_scale(rnn_out)).view(b, length, k, da) + self.config.gmm_min_std
+            scales = (
+                F.softplus(self.head_scale(rnn_out)).view(b, length, k, da)
+                + self.config.gmm_min_std
+            )
         components = D.Independent(D.Normal(means, scales), 1)
         return D.MixtureSameFamily(D.Categorical(logits=self.head_logits(rnn_out)), components)
 
     @staticmethod
     def _tensors(obs: Mapping[str, Any], batch_dims: int) -> dict[str, torch.Tensor]:
-        return {k: torch.from_numpy(np.ascontiguousarray(v))
-                for k, v in validate_obs_batch(obs, batch_dims=batch_dims).items()}
+        return {
+            k: torch.from_numpy(np.ascontiguousarray(v))
+            for k, v in validate_obs_batch(obs, batch_dims=batch_dims).items()
+        }
 
-    def compute_loss(self, batch: Mapping[str, Any],
-                     generator: torch.Generator | None = None) -> tuple[torch.Tensor, dict[str, float]]:
+    def compute_loss(
+        self, batch: Mapping[str, Any], generator: torch.Generator | None = None
+    ) -> tuple[torch.Tensor, dict[str, float]]:
         """The head's loss over (B, L) (robomimic): the demonstrated actions' negative
         log-likelihood (GMM) or mean squared error (deterministic)."""
         self._check_fitted()
         obs = self._tensors(batch[BATCH_OBS], batch_dims=2)
         action = torch.as_tensor(np.asarray(batch[BATCH_ACTION], dtype=np.float32))
         if action.ndim != 3 or action.shape[2] != self.config.action_dim:
-            raise ValueError(f"batch action must be (B, L, {self.config.action_dim}), got "
-                             f"{tuple(action.shape)}")
+            raise ValueError(
+                f"batch action must be (B, L, {self.config.action_dim}), got {tuple(action.shape)}"
+            )
         target = self.action_normalizer.normalize(action).clamp(-1.0, 1.0)
         out, _ = self.rnn(self.encode(obs))
         if self.config.head == "deterministic":
@@ -132,7 +140,9 @@ class BCRNNPolicy(nn.Module, ActionQposNormalized, Policy):
             return
         ids = torch.as_tensor(np.asarray(env_ids, dtype=np.int64).reshape(-1))
         if ids.numel() and (int(ids.min()) < 0 or int(ids.max()) >= self._hidden[0].shape[1]):
-            raise ValueError(f"env_ids {ids.tolist()} out of range for {self._hidden[0].shape[1]} envs")
+            raise ValueError(
+                f"env_ids {ids.tolist()} out of range for {self._hidden[0].shape[1]} envs"
+            )
         for h in self._hidden:
             h[:, ids] = 0.0
         self._steps[ids.numpy()] = 0
@@ -147,8 +157,10 @@ class BCRNNPolicy(nn.Module, ActionQposNormalized, Policy):
             zeros = torch.zeros(cfg.rnn_layers, n, cfg.rnn_hidden)
             self._hidden, self._steps = (zeros, zeros.clone()), np.zeros(n, dtype=np.int64)
         elif self._hidden[0].shape[1] != n:
-            raise ValueError(f"act_batch got {n} envs but the policy tracks {self._hidden[0].shape[1]}; "
-                             "call reset() before changing the number of envs")
+            raise ValueError(
+                f"act_batch got {n} envs but the policy tracks {self._hidden[0].shape[1]}; "
+                "call reset() before changing the number of envs"
+            )
         # robomimic's rnn_horizon: the hidden state starts afresh every seq_len steps, the
         # length of the sequences it was trained on.
         stale = torch.as_tensor(self._steps % cfg.seq_len == 0)
@@ -159,7 +171,9 @@ class BCRNNPolicy(nn.Module, ActionQposNormalized, Policy):
             if cfg.head == "deterministic":
                 normalised = self.deterministic_action(out)[:, 0]
             else:
-                dist = self.action_distribution(out, low_noise=cfg.low_noise_eval and not self.training)
+                dist = self.action_distribution(
+                    out, low_noise=cfg.low_noise_eval and not self.training
+                )
                 normalised = dist.sample()[:, 0]
             action = self.action_normalizer.unnormalize(normalised)
         self._hidden = (hidden[0].clone(), hidden[1].clone())

@@ -22,7 +22,9 @@ from modex_policies.modex.train import load_training_episodes, run_bc_training
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m baselines.bc_rnn.train", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(
+        prog="python -m baselines.bc_rnn.train", description=__doc__.split("\n")[0]
+    )
     p.add_argument("--profile", choices=sorted(PROFILES), default="cpu")
     p.add_argument("--steps", type=int, help="optimiser steps (profile default if omitted)")
     p.add_argument("--seed", type=int, default=0)
@@ -47,6 +49,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     return run_bc_training("bc-rnn", prof.policy, train_cfg, episodes, args)
+
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -76,13 +76,20 @@ class PPOConfig(ConfigIO):
         for name in ("net_arch", "pointnet_hidden", "stages"):
             setattr(self, name, tuple(int(v) for v in getattr(self, name)))
         self.reward_without = tuple(self.reward_without)
-        for name in ("total_timesteps", "n_envs", "n_steps", "batch_size", "n_epochs",
-                     "pointnet_out", "checkpoint_every", "num_threads"):
+        for name in (
+            "total_timesteps",
+            "n_envs",
+            "n_steps",
+            "batch_size",
+            "n_epochs",
+            "pointnet_out",
+            "checkpoint_every",
+            "num_threads",
+        ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"PPOConfig.{name} must be >= 1, got {getattr(self, name)}")
         if self.starts not in ("feasible", "all"):
             raise ValueError(f"PPOConfig.starts must be 'feasible' or 'all', got {self.starts!r}")
-
 
 
 PROFILES: dict[str, PPOConfig] = {
@@ -94,10 +101,20 @@ PROFILES: dict[str, PPOConfig] = {
     # (benchmarks measured in docs/baselines.md); SB3's 10 epochs and every RL setting unchanged.
     # log_std_init -1.5: the exploration sweep's choice (python -m baselines.ppo.sweep, seed 100,
     # 40 k steps per point, highest late training return; docs/ppo_sweep.md).
-    "cpu": PPOConfig(pointnet_hidden=(32, 64), num_threads=2, checkpoint_every=10_240,
-                     log_std_init=-1.5),
-    "test": PPOConfig(total_timesteps=64, n_envs=2, n_steps=16, batch_size=16, n_epochs=1,
-                      net_arch=(16,), pointnet_hidden=(8,), pointnet_out=8, checkpoint_every=32),
+    "cpu": PPOConfig(
+        pointnet_hidden=(32, 64), num_threads=2, checkpoint_every=10_240, log_std_init=-1.5
+    ),
+    "test": PPOConfig(
+        total_timesteps=64,
+        n_envs=2,
+        n_steps=16,
+        batch_size=16,
+        n_epochs=1,
+        net_arch=(16,),
+        pointnet_hidden=(8,),
+        pointnet_out=8,
+        checkpoint_every=32,
+    ),
 }
 
 

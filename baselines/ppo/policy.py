@@ -30,17 +30,22 @@ def build_sb3_policy(cfg: PPOConfig, n_points: int = 512):
 
     act = gym.spaces.Box(-1.0, 1.0, (action_space().shape[0],), np.float32)
     return MultiInputActorCriticPolicy(
-        observation_space(n_points), act, lr_schedule=lambda _: 0.0, **policy_kwargs(cfg))
+        observation_space(n_points), act, lr_schedule=lambda _: 0.0, **policy_kwargs(cfg)
+    )
 
 
 def policy_kwargs(cfg: PPOConfig) -> dict[str, Any]:
     from baselines.ppo.features import PointCloudFeatures
 
-    return {"features_extractor_class": PointCloudFeatures,
-            "features_extractor_kwargs": {"pointnet_hidden": cfg.pointnet_hidden,
-                                          "pointnet_out": cfg.pointnet_out},
-            "net_arch": {"pi": list(cfg.net_arch), "vf": list(cfg.net_arch)},
-            "log_std_init": cfg.log_std_init}
+    return {
+        "features_extractor_class": PointCloudFeatures,
+        "features_extractor_kwargs": {
+            "pointnet_hidden": cfg.pointnet_hidden,
+            "pointnet_out": cfg.pointnet_out,
+        },
+        "net_arch": {"pi": list(cfg.net_arch), "vf": list(cfg.net_arch)},
+        "log_std_init": cfg.log_std_init,
+    }
 
 
 class PPOPolicy(nn.Module, Policy):
@@ -73,12 +78,21 @@ class PPOPolicy(nn.Module, Policy):
         self.register_buffer("action_high", torch.as_tensor(space.high))
 
     #: SB3 state-dict prefixes -> ours.
-    SB3_PREFIXES = {"features_extractor.": "features.", "mlp_extractor.policy_net.": "policy_net.",
-                    "action_net.": "action_net."}
+    SB3_PREFIXES = {
+        "features_extractor.": "features.",
+        "mlp_extractor.policy_net.": "policy_net.",
+        "action_net.": "action_net.",
+    }
 
     #: Buffers that come from VecNormalize and the action space, not from SB3's policy.
-    NORMALIZATION_BUFFERS = ("qpos_mean", "qpos_var", "obs_epsilon", "clip_obs", "action_low",
-                             "action_high")
+    NORMALIZATION_BUFFERS = (
+        "qpos_mean",
+        "qpos_var",
+        "obs_epsilon",
+        "clip_obs",
+        "action_low",
+        "action_high",
+    )
 
     def load_sb3_state(self, sb3_state: Mapping[str, torch.Tensor]) -> None:
         """Copy the actor's tensors from an SB3 ``MultiInputActorCriticPolicy.state_dict()``."""
@@ -86,15 +100,17 @@ class PPOPolicy(nn.Module, Policy):
         for name, value in sb3_state.items():
             for src, dst in self.SB3_PREFIXES.items():
                 if name.startswith(src):
-                    ours[dst + name[len(src):]] = value
+                    ours[dst + name[len(src) :]] = value
         missing, unexpected = self.load_state_dict(ours, strict=False)
         missing = [m for m in missing if m not in self.NORMALIZATION_BUFFERS]
         if missing or unexpected:
-            raise ValueError(f"SB3 state does not fit the PPO actor: missing {missing}, "
-                             f"unexpected {unexpected}")
+            raise ValueError(
+                f"SB3 state does not fit the PPO actor: missing {missing}, unexpected {unexpected}"
+            )
 
-    def set_normalization(self, mean: np.ndarray, var: np.ndarray, clip_obs: float,
-                          epsilon: float = 1e-8) -> None:
+    def set_normalization(
+        self, mean: np.ndarray, var: np.ndarray, clip_obs: float, epsilon: float = 1e-8
+    ) -> None:
         """Copy ``VecNormalize.obs_rms["qpos"]`` (mean, var), its ``clip_obs`` and ``epsilon``."""
         self.qpos_mean.copy_(torch.as_tensor(mean, dtype=torch.float64))
         self.qpos_var.copy_(torch.as_tensor(var, dtype=torch.float64))
@@ -111,7 +127,9 @@ class PPOPolicy(nn.Module, Policy):
     def act_batch(self, obs_batch: Mapping[str, Any]) -> np.ndarray:
         obs = {k: torch.from_numpy(v) for k, v in validate_obs_batch(obs_batch, 1).items()}
         # VecNormalize: (x - mean) / sqrt(var + eps), clipped, in float64 then cast (as SB3)
-        qpos = (obs["qpos"].double() - self.qpos_mean) / torch.sqrt(self.qpos_var + self.obs_epsilon)
+        qpos = (obs["qpos"].double() - self.qpos_mean) / torch.sqrt(
+            self.qpos_var + self.obs_epsilon
+        )
         obs["qpos"] = qpos.clamp(-float(self.clip_obs), float(self.clip_obs)).float()
         with torch.inference_mode():
             scaled = self.scaled_action(obs).clamp(-1.0, 1.0)

@@ -47,9 +47,21 @@ def run_point(out: Path, log_std: float, ent: float, timesteps: int) -> float:
         if json.loads(done.read_text())["timesteps"] >= timesteps:
             return 0.0
         done.unlink()  # a bigger budget than the finished run's: continue it
-    cmd = [sys.executable, "-m", "baselines.ppo.train", "--out", str(folder), "--timesteps",
-           str(timesteps), "--seed", str(SWEEP_SEED), "--log-std-init", str(log_std),
-           "--ent-coef", str(ent)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "baselines.ppo.train",
+        "--out",
+        str(folder),
+        "--timesteps",
+        str(timesteps),
+        "--seed",
+        str(SWEEP_SEED),
+        "--log-std-init",
+        str(log_std),
+        "--ent-coef",
+        str(ent),
+    ]
     if state_paths(folder) is not None:
         cmd.append("--resume")
     t0 = time.perf_counter()
@@ -70,15 +82,21 @@ def summarize_point(folder: Path) -> dict[str, float] | None:
     rows = read_rows(folder / LOG_FILE)
     if not rows:
         return None
-    late = rows[len(rows) // 2:]
+    late = rows[len(rows) // 2 :]
     num = lambda key, rs: float(np.nanmean([float(r[key]) for r in rs]))  # noqa: E731
     wall = _wall(folder, float("nan"))
     steps = float(rows[-1]["env_steps"])
-    return {"env_steps": steps, "rollouts": len(rows), "return_late": num("return_mean", late),
-            "return_first": float(rows[0]["return_mean"]), "success_late": num("success", late),
-            **{f"success_stage{s}_late": num(f"success_stage{s}", late) for s in (1, 2, 3)},
-            "os_respected_late": num("os_respected", late), "wall_s": wall,
-            "steps_per_s": steps / wall if wall == wall and wall > 0 else float("nan")}
+    return {
+        "env_steps": steps,
+        "rollouts": len(rows),
+        "return_late": num("return_mean", late),
+        "return_first": float(rows[0]["return_mean"]),
+        "success_late": num("success", late),
+        **{f"success_stage{s}_late": num(f"success_stage{s}", late) for s in (1, 2, 3)},
+        "os_respected_late": num("os_respected", late),
+        "wall_s": wall,
+        "steps_per_s": steps / wall if wall == wall and wall > 0 else float("nan"),
+    }
 
 
 def report(out: Path) -> dict:
@@ -89,18 +107,23 @@ def report(out: Path) -> dict:
         if s is not None and s["return_late"] == s["return_late"]:  # finished, not NaN
             points[f"{log_std:g},{ent:g}"] = {"log_std_init": log_std, "ent_coef": ent, **s}
     best = max(points.values(), key=lambda p: p["return_late"]) if points else None
-    lines = ["# PPO exploration sweep (training rollouts, seed 100)", "",
-             "Selection: highest mean episode return over the second half of the rollouts.", "",
-             "| log_std_init | ent_coef | env steps | return (first rollout) | return (late) | "
-             "success % (late) | stage 1/2/3 % (late) | steps/s |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "# PPO exploration sweep (training rollouts, seed 100)",
+        "",
+        "Selection: highest mean episode return over the second half of the rollouts.",
+        "",
+        "| log_std_init | ent_coef | env steps | return (first rollout) | return (late) | "
+        "success % (late) | stage 1/2/3 % (late) | steps/s |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for p in points.values():
         mark = " **(chosen)**" if p is best else ""
         lines.append(
             f"| {p['log_std_init']:g}{mark} | {p['ent_coef']:g} | {p['env_steps']:.0f} | "
             f"{p['return_first']:.1f} | {p['return_late']:.1f} | {100 * p['success_late']:.1f} | "
             f"{100 * p['success_stage1_late']:.1f} / {100 * p['success_stage2_late']:.1f} / "
-            f"{100 * p['success_stage3_late']:.1f} | {p['steps_per_s']:.0f} |")
+            f"{100 * p['success_stage3_late']:.1f} | {p['steps_per_s']:.0f} |"
+        )
     (out / "sweep.md").write_text("\n".join(lines) + "\n")
     result = {"points": points, "chosen": best}
     (out / "sweep.json").write_text(json.dumps(result, indent=2) + "\n")
@@ -109,7 +132,9 @@ def report(out: Path) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m baselines.ppo.sweep", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="python -m baselines.ppo.sweep", description=__doc__.splitlines()[0]
+    )
     p.add_argument("--out", type=Path, default=Path("runs/ppo_sweep"))
     p.add_argument("--timesteps", type=int, default=40_000)
     p.add_argument("--report-only", action="store_true")

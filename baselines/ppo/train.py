@@ -39,9 +39,19 @@ STATE_FILE = "checkpoint.json"
 LEGACY_STATE, LEGACY_VECNORM = "ppo_state.zip", "vecnormalize.pkl"
 POLICY_FILE = "policy.safetensors"
 LOG_FILE = "log.csv"
-LOG_FIELDS = ("env_steps", "episodes", "success", "success_stage1", "success_stage2",
-              "success_stage3", "episodes_stage1", "episodes_stage2", "episodes_stage3",
-              "os_respected", "return_mean")
+LOG_FIELDS = (
+    "env_steps",
+    "episodes",
+    "success",
+    "success_stage1",
+    "success_stage2",
+    "success_stage3",
+    "episodes_stage1",
+    "episodes_stage2",
+    "episodes_stage3",
+    "os_respected",
+    "return_mean",
+)
 
 
 def export_policy(model, venv, cfg: PPOConfig, path: Path, cameras: tuple[str, ...]) -> None:
@@ -57,8 +67,12 @@ def export_policy(model, venv, cfg: PPOConfig, path: Path, cameras: tuple[str, .
     ours.load_sb3_state(model.policy.state_dict())
     rms = venv.obs_rms["qpos"]
     ours.set_normalization(rms.mean, rms.var, venv.clip_obs, venv.epsilon)
-    save_policy(ours, path, method="ppo", extra_metadata={"env_steps": str(model.num_timesteps),
-                                                          **cameras_metadata(cameras)})
+    save_policy(
+        ours,
+        path,
+        method="ppo",
+        extra_metadata={"env_steps": str(model.num_timesteps), **cameras_metadata(cameras)},
+    )
 
 
 def _make_callback(cfg: PPOConfig, out: Path, venv_ref: dict):
@@ -81,10 +95,14 @@ def _make_callback(cfg: PPOConfig, out: Path, venv_ref: dict):
         def _on_step(self) -> bool:
             for done, info in zip(self.locals["dones"], self.locals["infos"]):
                 if done and "episode" in info:
-                    self.ends.append({"stage": int(info.get("stage", 0)),
-                                      "success": bool(info.get("is_success", False)),
-                                      "os": bool(info.get("os_respected", False)),
-                                      "ret": float(info["episode"]["r"])})
+                    self.ends.append(
+                        {
+                            "stage": int(info.get("stage", 0)),
+                            "success": bool(info.get("is_success", False)),
+                            "os": bool(info.get("os_respected", False)),
+                            "ret": float(info["episode"]["r"]),
+                        }
+                    )
             return True
 
         def _on_rollout_start(self) -> None:
@@ -94,10 +112,13 @@ def _make_callback(cfg: PPOConfig, out: Path, venv_ref: dict):
 
         def _on_rollout_end(self) -> None:
             ends = self.ends
-            row = {"env_steps": self.model.num_timesteps, "episodes": len(ends),
-                   "success": np.mean([e["success"] for e in ends]) if ends else float("nan"),
-                   "os_respected": np.mean([e["os"] for e in ends]) if ends else float("nan"),
-                   "return_mean": np.mean([e["ret"] for e in ends]) if ends else float("nan")}
+            row = {
+                "env_steps": self.model.num_timesteps,
+                "episodes": len(ends),
+                "success": np.mean([e["success"] for e in ends]) if ends else float("nan"),
+                "os_respected": np.mean([e["os"] for e in ends]) if ends else float("nan"),
+                "return_mean": np.mean([e["ret"] for e in ends]) if ends else float("nan"),
+            }
             for stage in (1, 2, 3):
                 sel = [e["success"] for e in ends if e["stage"] == stage]
                 row[f"episodes_stage{stage}"] = len(sel)
@@ -139,8 +160,10 @@ def state_paths(out: Path) -> tuple[Path, Path] | None:
     try:
         paths = out / meta["state"], out / meta["vecnormalize"]
     except (KeyError, TypeError) as e:
-        raise ValueError(f"{out / STATE_FILE} is corrupt (missing or bad entry {e}); restore it "
-                         "or start another --out") from e
+        raise ValueError(
+            f"{out / STATE_FILE} is corrupt (missing or bad entry {e}); restore it "
+            "or start another --out"
+        ) from e
     for path in paths:
         if not path.exists():
             raise FileNotFoundError(f"{path} named by {out / STATE_FILE} is missing")
@@ -160,8 +183,12 @@ def save_state(model, venv, cfg: PPOConfig, out: Path) -> None:
     for path in (zip_path, vn_path):
         _fsync(path)
     cameras = tuple(venv.get_attr("point_cloud_cameras", indices=[0])[0])  # the training sensor
-    meta = {"num_timesteps": steps, "state": zip_path.name, "vecnormalize": vn_path.name,
-            "point_cloud_cameras": list(cameras)}
+    meta = {
+        "num_timesteps": steps,
+        "state": zip_path.name,
+        "vecnormalize": vn_path.name,
+        "point_cloud_cameras": list(cameras),
+    }
     atomic_write_bytes(out / STATE_FILE, (json.dumps(meta) + "\n").encode())
     for path in previous or ():
         if path not in (zip_path, vn_path):
@@ -191,11 +218,16 @@ def check_resume_config(cfg: PPOConfig, out: Path) -> None:
     if not path.exists():
         return
     saved = PPOConfig.from_dict(json.loads(path.read_text()))
-    diff = {k: (getattr(saved, k), getattr(cfg, k)) for k in saved.__dataclass_fields__
-            if getattr(saved, k) != getattr(cfg, k) and k not in RESUME_MAY_CHANGE}
+    diff = {
+        k: (getattr(saved, k), getattr(cfg, k))
+        for k in saved.__dataclass_fields__
+        if getattr(saved, k) != getattr(cfg, k) and k not in RESUME_MAY_CHANGE
+    }
     if diff:
-        raise ValueError(f"--resume with a config that differs from {path}: "
-                         + ", ".join(f"{k}: run {a!r}, now {b!r}" for k, (a, b) in diff.items()))
+        raise ValueError(
+            f"--resume with a config that differs from {path}: "
+            + ", ".join(f"{k}: run {a!r}, now {b!r}" for k, (a, b) in diff.items())
+        )
 
 
 def state_cameras(out: Path) -> tuple[str, ...]:
@@ -240,8 +272,12 @@ def plot_curves(out: Path) -> Path | None:
     steps = np.array([float(r["env_steps"]) for r in rows]) / 1e3
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
     for stage in (1, 2, 3):
-        axes[0].plot(steps, [100 * float(r[f"success_stage{stage}"]) for r in rows], label=f"stage {stage}")
-    axes[0].set(xlabel="env steps (x1000)", ylabel="success % (rollout)", title="PPO from scratch: success")
+        axes[0].plot(
+            steps, [100 * float(r[f"success_stage{stage}"]) for r in rows], label=f"stage {stage}"
+        )
+    axes[0].set(
+        xlabel="env steps (x1000)", ylabel="success % (rollout)", title="PPO from scratch: success"
+    )
     axes[0].legend()
     axes[1].plot(steps, [float(r["return_mean"]) for r in rows])
     axes[1].set(xlabel="env steps (x1000)", ylabel="episode return (r_base)", title="return")
@@ -252,8 +288,13 @@ def plot_curves(out: Path) -> Path | None:
     return png
 
 
-def train(cfg: PPOConfig, out: Path, resume: bool = False, env_kwargs: dict[str, Any] | None = None,
-          subprocess: bool = True) -> Any:
+def train(
+    cfg: PPOConfig,
+    out: Path,
+    resume: bool = False,
+    env_kwargs: dict[str, Any] | None = None,
+    subprocess: bool = True,
+) -> Any:
     """Train (or resume) PPO to ``cfg.total_timesteps`` env steps; returns the SB3 model."""
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
@@ -275,31 +316,51 @@ def train(cfg: PPOConfig, out: Path, resume: bool = False, env_kwargs: dict[str,
         rewind(out / LOG_FILE, LOG_FIELDS, "env_steps", model.num_timesteps)
     else:
         if paths is not None:
-            raise FileExistsError(f"{out} holds a PPO run: pass --resume to continue it, or "
-                                  "another --out")
+            raise FileExistsError(
+                f"{out} holds a PPO run: pass --resume to continue it, or another --out"
+            )
         (out / LOG_FILE).unlink(missing_ok=True)  # a log without a state belongs to no run
-        venv = VecNormalize(venv, norm_obs=True, norm_reward=True, norm_obs_keys=["qpos"],
-                            gamma=cfg.gamma)
-        model = PPO("MultiInputPolicy", venv, learning_rate=cfg.lr, n_steps=cfg.n_steps,
-                    batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma,
-                    gae_lambda=cfg.gae_lambda, clip_range=cfg.clip_range, ent_coef=cfg.ent_coef,
-                    vf_coef=cfg.vf_coef, max_grad_norm=cfg.max_grad_norm,
-                    policy_kwargs=policy_kwargs(cfg), tensorboard_log=str(out / "tb"),
-                    seed=cfg.seed * 1000, device="cpu", verbose=0)
+        venv = VecNormalize(
+            venv, norm_obs=True, norm_reward=True, norm_obs_keys=["qpos"], gamma=cfg.gamma
+        )
+        model = PPO(
+            "MultiInputPolicy",
+            venv,
+            learning_rate=cfg.lr,
+            n_steps=cfg.n_steps,
+            batch_size=cfg.batch_size,
+            n_epochs=cfg.n_epochs,
+            gamma=cfg.gamma,
+            gae_lambda=cfg.gae_lambda,
+            clip_range=cfg.clip_range,
+            ent_coef=cfg.ent_coef,
+            vf_coef=cfg.vf_coef,
+            max_grad_norm=cfg.max_grad_norm,
+            policy_kwargs=policy_kwargs(cfg),
+            tensorboard_log=str(out / "tb"),
+            seed=cfg.seed * 1000,
+            device="cpu",
+            verbose=0,
+        )
         if cfg.init_mean_at_home:
             space = action_space()
             home = 2 * (home_action(env_kwargs) - space.low) / (space.high - space.low) - 1
             with torch.no_grad():
                 model.policy.action_net.bias.copy_(torch.as_tensor(home, dtype=torch.float32))
         (out / "config.json").write_text(cfg.to_json() + "\n")
-        write_provenance(out, None, cfg.seed, method="ppo",
-                         extra={"reward_without": list(cfg.reward_without)})
+        write_provenance(
+            out, None, cfg.seed, method="ppo", extra={"reward_without": list(cfg.reward_without)}
+        )
     venv_ref = {"venv": venv}
     remaining = cfg.total_timesteps - model.num_timesteps
     try:
         if remaining > 0:
-            model.learn(total_timesteps=remaining, reset_num_timesteps=False, tb_log_name="ppo",
-                        callback=_make_callback(cfg, out, venv_ref))
+            model.learn(
+                total_timesteps=remaining,
+                reset_num_timesteps=False,
+                tb_log_name="ppo",
+                callback=_make_callback(cfg, out, venv_ref),
+            )
         save_state(model, venv, cfg, out)
         plot_curves(out)
     finally:
@@ -308,23 +369,33 @@ def train(cfg: PPOConfig, out: Path, resume: bool = False, env_kwargs: dict[str,
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m baselines.ppo.train", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(
+        prog="python -m baselines.ppo.train", description=__doc__.split("\n")[0]
+    )
     p.add_argument("--profile", choices=sorted(PROFILES), default="cpu")
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--timesteps", type=int, help="env-step budget (profile default: 1 M)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--ent-coef", type=float)
     p.add_argument("--log-std-init", type=float)
-    p.add_argument("--resume", action="store_true", help="continue from the state OUT/checkpoint.json names")
-    p.add_argument("--export", action="store_true",
-                   help="only rewrite OUT/policy.safetensors (and curves.png) from the run's state")
+    p.add_argument(
+        "--resume", action="store_true", help="continue from the state OUT/checkpoint.json names"
+    )
+    p.add_argument(
+        "--export",
+        action="store_true",
+        help="only rewrite OUT/policy.safetensors (and curves.png) from the run's state",
+    )
     args = p.parse_args(argv)
     if args.export:
         print(f"exported {export_from_state(args.out)}; curves in {plot_curves(args.out)}")
         return 0
     cfg = get_profile(args.profile).replace(seed=args.seed)
-    for flag, name in (("timesteps", "total_timesteps"), ("ent_coef", "ent_coef"),
-                       ("log_std_init", "log_std_init")):
+    for flag, name in (
+        ("timesteps", "total_timesteps"),
+        ("ent_coef", "ent_coef"),
+        ("log_std_init", "log_std_init"),
+    ):
         if getattr(args, flag) is not None:
             cfg = cfg.replace(**{name: getattr(args, flag)})
     model = train(cfg, args.out, resume=args.resume)

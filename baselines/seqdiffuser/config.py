@@ -76,15 +76,30 @@ class SeqDiffuserConfig(ConfigIO):
     def __post_init__(self) -> None:
         self.pointnet_hidden = tuple(int(v) for v in self.pointnet_hidden)
         if self.n_points > self.cloud_points:
-            raise ValueError(f"SeqDiffuserConfig.n_points ({self.n_points}) must be <= "
-                             f"cloud_points ({self.cloud_points})")
-        for name in ("pointnet_out", "n_points", "width", "n_blocks", "step_embed_dim",
-                     "num_inference_steps", "n_candidates", "max_plan_attempts", "transit_steps"):
+            raise ValueError(
+                f"SeqDiffuserConfig.n_points ({self.n_points}) must be <= "
+                f"cloud_points ({self.cloud_points})"
+            )
+        for name in (
+            "pointnet_out",
+            "n_points",
+            "width",
+            "n_blocks",
+            "step_embed_dim",
+            "num_inference_steps",
+            "n_candidates",
+            "max_plan_attempts",
+            "transit_steps",
+        ):
             if int(getattr(self, name)) < 1:
-                raise ValueError(f"SeqDiffuserConfig.{name} must be >= 1, got {getattr(self, name)}")
+                raise ValueError(
+                    f"SeqDiffuserConfig.{name} must be >= 1, got {getattr(self, name)}"
+                )
         if self.prediction_type not in ("epsilon", "sample"):
-            raise ValueError(f"SeqDiffuserConfig.prediction_type must be 'epsilon' or 'sample', "
-                             f"got {self.prediction_type!r}")
+            raise ValueError(
+                f"SeqDiffuserConfig.prediction_type must be 'epsilon' or 'sample', "
+                f"got {self.prediction_type!r}"
+            )
         if self.num_train_timesteps % self.num_inference_steps:
             raise ValueError("num_train_timesteps must be a multiple of num_inference_steps")
 
@@ -103,17 +118,35 @@ class Profile:
 DP3_TRAIN = TrainConfig(steps=4000, batch_size=128, checkpoint_every=500, log_every=50)
 
 PROFILES: dict[str, Profile] = {
-    "paper": Profile(SeqDiffuserConfig(prediction_type="sample"),
-                     dataclasses.replace(DP3_TRAIN, steps=30000)),
+    "paper": Profile(
+        SeqDiffuserConfig(prediction_type="sample"), dataclasses.replace(DP3_TRAIN, steps=30000)
+    ),
     "cpu": Profile(SeqDiffuserConfig(prediction_type="sample"), DP3_TRAIN),
-    "test": Profile(SeqDiffuserConfig(prediction_type="sample", pointnet_hidden=(16,),
-                                      pointnet_out=16, n_points=32, cloud_points=64,
-                                      width=32, n_blocks=1, step_embed_dim=8,
-                                      num_train_timesteps=10, num_inference_steps=2,
-                                      n_candidates=4),
-                    dataclasses.replace(DP3_TRAIN, steps=20, batch_size=8, lr=1e-3,
-                                        warmup_steps=2, checkpoint_every=10, log_every=5,
-                                        num_threads=1)),
+    "test": Profile(
+        SeqDiffuserConfig(
+            prediction_type="sample",
+            pointnet_hidden=(16,),
+            pointnet_out=16,
+            n_points=32,
+            cloud_points=64,
+            width=32,
+            n_blocks=1,
+            step_embed_dim=8,
+            num_train_timesteps=10,
+            num_inference_steps=2,
+            n_candidates=4,
+        ),
+        dataclasses.replace(
+            DP3_TRAIN,
+            steps=20,
+            batch_size=8,
+            lr=1e-3,
+            warmup_steps=2,
+            checkpoint_every=10,
+            log_every=5,
+            num_threads=1,
+        ),
+    ),
 }
 
 

@@ -74,8 +74,9 @@ def _quat_to_mat(quat: np.ndarray) -> np.ndarray:
     return mat.reshape(3, 3)
 
 
-def grasp_from_actions(pre: np.ndarray, at: np.ndarray, closed: np.ndarray,
-                       centroid: np.ndarray) -> np.ndarray:
+def grasp_from_actions(
+    pre: np.ndarray, at: np.ndarray, closed: np.ndarray, centroid: np.ndarray
+) -> np.ndarray:
     """(G,) grasp vector from three env actions (pre-grasp, grasp, closed) of the expert."""
     g = np.zeros(GRASP_DIM)
     g[POS] = at[:3] - centroid
@@ -107,10 +108,16 @@ class Grasp:
         offset = self.hand_pos - self.pre_pos
         dist = float(np.linalg.norm(offset))
         approach = offset / dist if dist > 1e-9 else np.array([0.0, 0.0, -1.0])
-        return GraspPlan(opposition=opposition, hand_pos=self.hand_pos.copy(),
-                         hand_quat=self.hand_quat.copy(), approach=approach,
-                         approach_distance=dist, open_q=self.open_q.copy(),
-                         close_q=self.close_q.copy(), close_pos=self.close_pos.copy())
+        return GraspPlan(
+            opposition=opposition,
+            hand_pos=self.hand_pos.copy(),
+            hand_quat=self.hand_quat.copy(),
+            approach=approach,
+            approach_distance=dist,
+            open_q=self.open_q.copy(),
+            close_q=self.close_q.copy(),
+            close_pos=self.close_pos.copy(),
+        )
 
 
 def decode_grasp(g: np.ndarray, centroid: np.ndarray) -> Grasp:
@@ -120,8 +127,14 @@ def decode_grasp(g: np.ndarray, centroid: np.ndarray) -> Grasp:
         raise ValueError(f"a grasp is a finite ({GRASP_DIM},) vector, got shape {g.shape}")
     pos = g[POS] + centroid
     quat = mat_to_quat(rot6d_to_mat(g[ROT]))
-    return Grasp(hand_pos=pos, hand_quat=quat / np.linalg.norm(quat), pre_pos=pos + g[APPROACH],
-                 close_pos=pos + g[CLOSE_SHIFT], open_q=g[OPEN_Q].copy(), close_q=g[CLOSE_Q].copy())
+    return Grasp(
+        hand_pos=pos,
+        hand_quat=quat / np.linalg.norm(quat),
+        pre_pos=pos + g[APPROACH],
+        close_pos=pos + g[CLOSE_SHIFT],
+        open_q=g[OPEN_Q].copy(),
+        close_q=g[CLOSE_Q].copy(),
+    )
 
 
 def held_cloud(held: np.ndarray, n: int) -> np.ndarray:
@@ -141,15 +154,17 @@ def held_cloud(held: np.ndarray, n: int) -> np.ndarray:
     return np.concatenate([held] * reps)[:MAX_HELD].reshape(MAX_HELD * n, 3)
 
 
-def subsample_condition(cond: dict, n_points: int, cloud_points: int,
-                        rng: np.random.Generator) -> dict:
+def subsample_condition(
+    cond: dict, n_points: int, cloud_points: int, rng: np.random.Generator
+) -> dict:
     """``n_points`` of the target cloud and of each held block of a :func:`grasp_condition`
     built on ``cloud_points`` per object (what :class:`GraspSet` does per training draw)."""
     out = dict(cond)
     out["target_cloud"] = cond["target_cloud"][rng.choice(cloud_points, n_points, replace=False)]
     blocks = cond["held_cloud"].reshape(MAX_HELD, cloud_points, 3)
-    out["held_cloud"] = np.concatenate([b[rng.choice(cloud_points, n_points, replace=False)]
-                                        for b in blocks])
+    out["held_cloud"] = np.concatenate(
+        [b[rng.choice(cloud_points, n_points, replace=False)] for b in blocks]
+    )
     return out
 
 
@@ -159,11 +174,15 @@ def grasp_condition(clouds: dict[str, np.ndarray], opposition, history_vec: np.n
     target = np.asarray(clouds["target"], dtype=np.float64)
     c = target.mean(axis=0)
     n = len(target)
-    return {"centroid": c, "target_cloud": (target - c).astype(np.float32),
-            "held_cloud": (held_cloud(clouds["held"], n) - c * (len(clouds["held"]) > 0)
-                           ).astype(np.float32),
-            "opposition": np.asarray(opposition, dtype=np.float32),
-            "history": np.asarray(history_vec, dtype=np.float32)}
+    return {
+        "centroid": c,
+        "target_cloud": (target - c).astype(np.float32),
+        "held_cloud": (held_cloud(clouds["held"], n) - c * (len(clouds["held"]) > 0)).astype(
+            np.float32
+        ),
+        "opposition": np.asarray(opposition, dtype=np.float32),
+        "history": np.asarray(history_vec, dtype=np.float32),
+    }
 
 
 # ------------------------------------------------------------------------------ extraction
@@ -174,21 +193,33 @@ def _episode_clouds(physics, data: dict, n_points: int, seed: int) -> dict[str, 
     held = [str(o) for o in data["init_objects"]] if "init_objects" in data else []
     objects = held + [str(data["object"])]
     physics.configure_slots(objects + [None] * (MAX_STAGES - len(objects)))
-    mujoco.mj_setState(physics.model, physics.data, data["mj_state"][0],
-                       mujoco.mjtState.mjSTATE_INTEGRATION)
+    mujoco.mj_setState(
+        physics.model, physics.data, data["mj_state"][0], mujoco.mjtState.mjSTATE_INTEGRATION
+    )
     mujoco.mj_kinematics(physics.model, physics.data)
     clouds = []
     for slot, name in enumerate(objects):
         b = int(physics.slot_body[slot])  # body frame, as SeqGraspEnv.full_object_clouds
-        clouds.append(to_world(surface_samples(physics.object_spec(name), n_points, seed),
-                               physics.data.xpos[b],
-                               physics.data.xmat[b]))
-    return {"target": clouds[-1], "held": np.stack(clouds[:-1]) if held
-            else np.zeros((0, n_points, 3))}
+        clouds.append(
+            to_world(
+                surface_samples(physics.object_spec(name), n_points, seed),
+                physics.data.xpos[b],
+                physics.data.xmat[b],
+            )
+        )
+    return {
+        "target": clouds[-1],
+        "held": np.stack(clouds[:-1]) if held else np.zeros((0, n_points, 3)),
+    }
 
 
-def extract_grasps(root: str | Path, n_points: int = 1024, stages=(1, 2, 3),
-                   cfg: ExecutorConfig = ExecutorConfig(), progress: bool = False) -> dict:
+def extract_grasps(
+    root: str | Path,
+    n_points: int = 1024,
+    stages=(1, 2, 3),
+    cfg: ExecutorConfig = ExecutorConfig(),
+    progress: bool = False,
+) -> dict:
     """Training grasps of every *successful* expert episode under the collection ``root``.
 
     Returns arrays: ``target_cloud`` (N, n, 3) and ``held_cloud`` (N, 2n, 3) float32 centred on
@@ -207,61 +238,87 @@ def extract_grasps(root: str | Path, n_points: int = 1024, stages=(1, 2, 3),
     root = Path(root)
     files = [f for s in stages for f in ef.stage_files(root, s)]
     if not files:
-        raise ValueError(f"no episode files under {root} (stages {list(stages)}); collect them "
-                         "with `sh scripts/collect_all.sh`")
+        raise ValueError(
+            f"no episode files under {root} (stages {list(stages)}); collect them "
+            "with `sh scripts/collect_all.sh`"
+        )
     env = gym.make("SeqGrasp-v0", point_cloud=False)
     physics = env.unwrapped.physics  # the env's own model: the states were recorded on it
     pre_i, at_i, closed_i = phase_indices(cfg)
-    rows: dict[str, list] = {k: [] for k in ("target_cloud", "held_cloud", "opposition",
-                                              "history", "grasp", "stage", "object", "sequence")}
+    rows: dict[str, list] = {
+        k: []
+        for k in (
+            "target_cloud",
+            "held_cloud",
+            "opposition",
+            "history",
+            "grasp",
+            "stage",
+            "object",
+            "sequence",
+        )
+    }
     for f in tqdm(files, disable=not progress, desc="grasps"):
         # The grasp needs the first state, the actions and the header: skip the clouds.
-        data = ef.read_episode(f, keep=lambda k: not k.startswith(("obs_point", "reward_",
-                                                                      "final_")))
+        data = ef.read_episode(
+            f, keep=lambda k: not k.startswith(("obs_point", "reward_", "final_"))
+        )
         if not bool(data["success"]):
             continue
         acts = data["actions"]
         # An expert trajectory of this ExecutorConfig dwells after each phase: the action at
         # each phase index is held for settle_steps (a foreign or retimed file is refused).
         dwell_ok = len(acts) > closed_i + cfg.settle_steps and all(
-            np.allclose(acts[i], acts[i + 1: i + 1 + cfg.settle_steps])
-            for i in (pre_i, at_i, closed_i))
+            np.allclose(acts[i], acts[i + 1 : i + 1 + cfg.settle_steps])
+            for i in (pre_i, at_i, closed_i)
+        )
         if len(acts) != cfg.total_steps or not dwell_ok:
-            raise ValueError(f"{f}: {len(acts)} actions without the executor's dwell after each "
-                             f"phase: not an expert trajectory of ExecutorConfig "
-                             f"({cfg.total_steps} steps)")
+            raise ValueError(
+                f"{f}: {len(acts)} actions without the executor's dwell after each "
+                f"phase: not an expert trajectory of ExecutorConfig "
+                f"({cfg.total_steps} steps)"
+            )
         clouds = _episode_clouds(physics, data, n_points, seed=0)
         cond = grasp_condition(clouds, data["obs_opposition"][0], data["obs_history"][0])
         rows["target_cloud"].append(cond["target_cloud"])
         rows["held_cloud"].append(cond["held_cloud"])
         rows["opposition"].append(cond["opposition"])
         rows["history"].append(cond["history"])
-        rows["grasp"].append(grasp_from_actions(acts[pre_i], acts[at_i], acts[closed_i],
-                                                cond["centroid"]).astype(np.float32))
+        rows["grasp"].append(
+            grasp_from_actions(acts[pre_i], acts[at_i], acts[closed_i], cond["centroid"]).astype(
+                np.float32
+            )
+        )
         rows["stage"].append(int(data["stage"]))
         rows["object"].append(str(data["object"]))
         rows["sequence"].append(ef.format_sequence(ef.episode_sequence(data)))
     env.close()
     if not rows["grasp"]:
         raise ValueError(f"no successful expert episode under {root}")
-    return {k: np.stack(v) if k not in ("object", "sequence") else np.array(v)
-            for k, v in rows.items()}
+    return {
+        k: np.stack(v) if k not in ("object", "sequence") else np.array(v) for k, v in rows.items()
+    }
 
 
 def save_grasps(path: str | Path, grasps: dict) -> None:
     from seqgrasp_env.npzio import atomic_savez
 
-    atomic_savez(path, format=np.int64(GRASPS_FORMAT), kind=np.array("SeqDiffuser grasps"),
-                 **grasps)
+    atomic_savez(
+        path, format=np.int64(GRASPS_FORMAT), kind=np.array("SeqDiffuser grasps"), **grasps
+    )
 
 
 def load_grasps(path: str | Path) -> dict:
     """A grasp file written by :func:`save_grasps`; a foreign or corrupt file raises ValueError."""
     from seqgrasp_env.npzio import load_checked
 
-    data = load_checked(path, "SeqDiffuser grasps", ("grasp", "target_cloud", "held_cloud",
-                                                      "opposition", "history"),
-                        "format", (GRASPS_FORMAT,))
+    data = load_checked(
+        path,
+        "SeqDiffuser grasps",
+        ("grasp", "target_cloud", "held_cloud", "opposition", "history"),
+        "format",
+        (GRASPS_FORMAT,),
+    )
     return {k: v for k, v in data.items() if k not in ("format", "kind")}
 
 
@@ -293,12 +350,24 @@ class GraspSet:
         tc = np.stack([self._subsample(self.g["target_cloud"][i], rng) for i in indices])
         # Held clouds: subsample each of the MAX_HELD object blocks alike.
         stored = self.g["target_cloud"].shape[1]
-        hc = np.stack([np.concatenate([self._subsample(blk, rng) for blk in
-                                       self.g["held_cloud"][i].reshape(MAX_HELD, stored, 3)])
-                       for i in indices])
-        return {"target_cloud": tc, "held_cloud": hc,
-                "opposition": self.g["opposition"][indices], "history": self.g["history"][indices],
-                "grasp": self.g["grasp"][indices]}
+        hc = np.stack(
+            [
+                np.concatenate(
+                    [
+                        self._subsample(blk, rng)
+                        for blk in self.g["held_cloud"][i].reshape(MAX_HELD, stored, 3)
+                    ]
+                )
+                for i in indices
+            ]
+        )
+        return {
+            "target_cloud": tc,
+            "held_cloud": hc,
+            "opposition": self.g["opposition"][indices],
+            "history": self.g["history"][indices],
+            "grasp": self.g["grasp"][indices],
+        }
 
 
 def describe(grasps: dict) -> str:
@@ -309,5 +378,7 @@ def describe(grasps: dict) -> str:
         per_os = dict.fromkeys(os_names(), 0)
         for v in grasps["opposition"][m]:
             per_os[os_name(v)] += 1
-        lines.append(f"stage {s}: {int(m.sum())} grasps " + " ".join(f"{k}={v}" for k, v in per_os.items()))
+        lines.append(
+            f"stage {s}: {int(m.sum())} grasps " + " ".join(f"{k}={v}" for k, v in per_os.items())
+        )
     return "\n".join(lines)

@@ -28,8 +28,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from seqgrasp_env.models import panda
 from seqgrasp_env.kinematics import mat_to_quat
+from seqgrasp_env.models import panda
 from seqgrasp_env.physics import ARM_HOME
 
 _OMPL_QUIET = False
@@ -41,10 +41,14 @@ def _ompl():
     """Import OMPL (the ``ompl`` wheel, 2.x) and silence its info logging, once."""
     global _OMPL_QUIET
     try:
-        from ompl import base as ob, geometric as og, util as ou
+        from ompl import base as ob
+        from ompl import geometric as og
+        from ompl import util as ou
     except ImportError as e:  # pragma: no cover - depends on the install
-        raise ImportError("SeqDiffuser's planner needs OMPL: pip install 'ompl>=2.0.1,<3' "
-                          "(in the project's [policies] extra)") from e
+        raise ImportError(
+            "SeqDiffuser's planner needs OMPL: pip install 'ompl>=2.0.1,<3' "
+            "(in the project's [policies] extra)"
+        ) from e
     if not _OMPL_QUIET:
         ou.setLogLevel(ou.LogLevel.LOG_ERROR)
         _OMPL_QUIET = True
@@ -157,8 +161,10 @@ class PlanningScene:
 
     # ---- configurations ----------------------------------------------------------------------
     def _hand_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        return (self.data.site_xpos[self.hand_site].copy(),
-                self.data.site_xmat[self.hand_site].reshape(3, 3).copy())
+        return (
+            self.data.site_xpos[self.hand_site].copy(),
+            self.data.site_xmat[self.hand_site].reshape(3, 3).copy(),
+        )
 
     def set_configuration(self, arm_q: np.ndarray, hand_q: np.ndarray | None = None) -> None:
         """Put the robot at (arm_q, hand_q) and the held objects with the hand; kinematics."""
@@ -180,8 +186,9 @@ class PlanningScene:
         pos, rot = self._hand_pose()
         return pos, mat_to_quat(rot)
 
-    def penetrations(self, arm_q: np.ndarray, hand_q: np.ndarray | None = None
-                     ) -> list[tuple[int, int, float]]:
+    def penetrations(
+        self, arm_q: np.ndarray, hand_q: np.ndarray | None = None
+    ) -> list[tuple[int, int, float]]:
         """(moving geom, obstacle geom, depth) of every penetration at this configuration."""
         self.set_configuration(arm_q, hand_q)
         d = self.data
@@ -195,9 +202,14 @@ class PlanningScene:
                 out.append((g2, g1, -float(c.dist)))
         return [x for x in out if x[2] > 0.0]
 
-    def in_collision(self, arm_q: np.ndarray, hand_q: np.ndarray | None = None,
-                     target_depth: float | None = None, table_depth: float | None = None,
-                     held_target_depth: float | None = None) -> bool:
+    def in_collision(
+        self,
+        arm_q: np.ndarray,
+        hand_q: np.ndarray | None = None,
+        target_depth: float | None = None,
+        table_depth: float | None = None,
+        held_target_depth: float | None = None,
+    ) -> bool:
         """Penetration deeper than ``table_depth`` (default ``config.table_depth``) into the
         table, or into the target deeper than ``target_depth`` (robot geoms) /
         ``held_target_depth`` (held objects; both default to the table's tolerance)."""
@@ -216,8 +228,9 @@ class PlanningScene:
         return bool(np.all(arm_q >= self.lower) and np.all(arm_q <= self.upper))
 
     # ---- IK -----------------------------------------------------------------------------------
-    def ik(self, pos: np.ndarray, quat: np.ndarray, seed_q: np.ndarray | None = None
-           ) -> np.ndarray | None:
+    def ik(
+        self, pos: np.ndarray, quat: np.ndarray, seed_q: np.ndarray | None = None
+    ) -> np.ndarray | None:
         """Arm joints (7,) that put the hand base at (pos, quat), or None if unreachable.
 
         dm_control's IK from ``seed_q`` (default the snapshot's arm), then, if that fails, from
@@ -244,24 +257,32 @@ class PlanningScene:
         phys = self._ik_physics
         phys.data.qpos[:] = self.data.qpos
         phys.data.qpos[self.arm_qpos] = seed
-        res = qpos_from_site_pose(phys, "hand_base", target_pos=np.asarray(pos, float),
-                                  target_quat=np.asarray(quat, float),
-                                  joint_names=list(panda.JOINT_NAMES),
-                                  max_steps=self.config.ik_max_steps, inplace=True)
+        res = qpos_from_site_pose(
+            phys,
+            "hand_base",
+            target_pos=np.asarray(pos, float),
+            target_quat=np.asarray(quat, float),
+            joint_names=list(panda.JOINT_NAMES),
+            max_steps=self.config.ik_max_steps,
+            inplace=True,
+        )
         q = np.asarray(res.qpos)[self.arm_qpos].copy()
         if not self.within_limits(q):
             return None
         got_pos, got_quat = self.hand_pose(q)
         err = np.zeros(3)
         mujoco.mju_subQuat(err, np.asarray(quat, float), got_quat)
-        if (np.linalg.norm(got_pos - pos) > self.config.ik_pos_tol
-                or np.linalg.norm(err) > self.config.ik_rot_tol):
+        if (
+            np.linalg.norm(got_pos - pos) > self.config.ik_pos_tol
+            or np.linalg.norm(err) > self.config.ik_rot_tol
+        ):
             return None
         return q
 
     # ---- planning -----------------------------------------------------------------------------
-    def segment_free(self, q0: np.ndarray, q1: np.ndarray, hand_q: np.ndarray | None = None
-                     ) -> bool:
+    def segment_free(
+        self, q0: np.ndarray, q1: np.ndarray, hand_q: np.ndarray | None = None
+    ) -> bool:
         """The straight joint-space segment q0 -> q1 is collision-free at ``config.resolution``."""
         extent = float(np.linalg.norm(self.upper - self.lower))
         n = max(int(np.ceil(np.linalg.norm(q1 - q0) / (self.config.resolution * extent))), 1)
@@ -277,8 +298,13 @@ class PlanningScene:
         t = np.linspace(0.0, s[-1], self.config.waypoints)
         return np.stack([np.interp(t, s, path[:, j]) for j in range(path.shape[1])], axis=1)
 
-    def plan(self, start_q: np.ndarray, goal_q: np.ndarray, hand_q: np.ndarray | None = None,
-             time_limit: float | None = None) -> tuple[np.ndarray | None, str]:
+    def plan(
+        self,
+        start_q: np.ndarray,
+        goal_q: np.ndarray,
+        hand_q: np.ndarray | None = None,
+        time_limit: float | None = None,
+    ) -> tuple[np.ndarray | None, str]:
         """A collision-free path from ``start_q`` to ``goal_q`` with the hand at ``hand_q``:
         the straight segment if it is free, else RRTConnect + simplification.
 
@@ -328,7 +354,11 @@ class PlanningScene:
         path = ss.getSolutionPath()
         # Dense enough that resampling stays on the collision-checked segments' polyline.
         path.interpolate(max(4 * self.config.waypoints, path.getStateCount()))
-        states = np.array([[path.getState(k)[i] for i in range(len(start_q))]
-                           for k in range(path.getStateCount())])
+        states = np.array(
+            [
+                [path.getState(k)[i] for i in range(len(start_q))]
+                for k in range(path.getStateCount())
+            ]
+        )
         del path  # nanobind: do not keep OMPL's path object alive to interpreter exit
         return self.resample(states), ""

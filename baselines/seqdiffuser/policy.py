@@ -39,8 +39,13 @@ import torch
 from torch import nn
 
 from baselines.seqdiffuser.config import SeqDiffuserConfig
-from baselines.seqdiffuser.grasps import (Grasp, GraspSet, decode_grasp, grasp_condition,
-                                          subsample_condition)
+from baselines.seqdiffuser.grasps import (
+    Grasp,
+    GraspSet,
+    decode_grasp,
+    grasp_condition,
+    subsample_condition,
+)
 from baselines.seqdiffuser.planner import PlannerConfig, PlanningScene
 from modex_policies.core.interface import EnvPlannedPolicy
 from modex_policies.core.normalizer import MinMaxNormalizer
@@ -72,14 +77,17 @@ class GraspDenoiser(nn.Module):
     def __init__(self, config: SeqDiffuserConfig):
         super().__init__()
         e = config.step_embed_dim
-        self.step_embed = nn.Sequential(SinusoidalStepEmbedding(e), nn.Linear(e, 4 * e), nn.Mish(),
-                                        nn.Linear(4 * e, e))
+        self.step_embed = nn.Sequential(
+            SinusoidalStepEmbedding(e), nn.Linear(e, 4 * e), nn.Mish(), nn.Linear(4 * e, e)
+        )
         cond_dim = config.cond_dim + e
         self.inp = nn.Linear(config.grasp_dim, config.width)
-        self.blocks = nn.ModuleList(FiLMResBlock(config.width, cond_dim)
-                                    for _ in range(config.n_blocks))
-        self.out = nn.Sequential(nn.LayerNorm(config.width), nn.Mish(),
-                                 nn.Linear(config.width, config.grasp_dim))
+        self.blocks = nn.ModuleList(
+            FiLMResBlock(config.width, cond_dim) for _ in range(config.n_blocks)
+        )
+        self.out = nn.Sequential(
+            nn.LayerNorm(config.width), nn.Mish(), nn.Linear(config.width, config.grasp_dim)
+        )
 
     def forward(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         c = torch.cat([cond, self.step_embed(t)], dim=-1)
@@ -118,11 +126,18 @@ class SeqDiffuserPolicy(nn.Module, EnvPlannedPolicy):
     def fit_normalizer(self, grasps: dict) -> None:
         self.grasp_normalizer.fit(grasps["grasp"])
 
-    def condition(self, target_cloud: torch.Tensor, held_cloud: torch.Tensor,
-                  opposition: torch.Tensor, history: torch.Tensor) -> torch.Tensor:
+    def condition(
+        self,
+        target_cloud: torch.Tensor,
+        held_cloud: torch.Tensor,
+        opposition: torch.Tensor,
+        history: torch.Tensor,
+    ) -> torch.Tensor:
         """(B, n, 3), (B, 2n, 3), (B, 4), (B, 8) -> (B, C)."""
-        return torch.cat([self.target_encoder(target_cloud), self.held_encoder(held_cloud),
-                          opposition, history], dim=-1)
+        return torch.cat(
+            [self.target_encoder(target_cloud), self.held_encoder(held_cloud), opposition, history],
+            dim=-1,
+        )
 
     def compute_loss(self, batch: dict, generator: torch.Generator | None = None):
         """DDPM MSE on the normalised grasp: against the clean grasp (``sample``) or the
@@ -133,29 +148,36 @@ class SeqDiffuserPolicy(nn.Module, EnvPlannedPolicy):
         x0 = self.grasp_normalizer.normalize(t["grasp"])
         cond = self.condition(t["target_cloud"], t["held_cloud"], t["opposition"], t["history"])
         noise = torch.randn(x0.shape, generator=generator)
-        steps = torch.randint(0, self.config.num_train_timesteps, (x0.shape[0],),
-                              generator=generator)
+        steps = torch.randint(
+            0, self.config.num_train_timesteps, (x0.shape[0],), generator=generator
+        )
         pred = self.denoiser(self.schedule.add_noise(x0, noise, steps), steps, cond)
         target = x0 if self.config.prediction_type == "sample" else noise
         loss = torch.nn.functional.mse_loss(pred, target)
         return loss, {"loss": float(loss.detach())}
 
     @torch.no_grad()
-    def sample_grasps(self, cond_inputs: dict, n: int, generator: torch.Generator | None = None
-                      ) -> np.ndarray:
+    def sample_grasps(
+        self, cond_inputs: dict, n: int, generator: torch.Generator | None = None
+    ) -> np.ndarray:
         """(n, G) grasps (relative to the target centroid) for one scene's condition inputs
         (:func:`~baselines.seqdiffuser.grasps.grasp_condition`), DDIM with eta 0."""
         if not bool(self.grasp_normalizer.fitted):
-            raise RuntimeError("SeqDiffuser's grasp normaliser is not fitted: train or load a "
-                               "checkpoint first")
+            raise RuntimeError(
+                "SeqDiffuser's grasp normaliser is not fitted: train or load a checkpoint first"
+            )
         f = lambda k: torch.as_tensor(cond_inputs[k], dtype=torch.float32)[None].expand(  # noqa: E731
-            n, *np.shape(cond_inputs[k]))
+            n, *np.shape(cond_inputs[k])
+        )
         cond = self.condition(f("target_cloud"), f("held_cloud"), f("opposition"), f("history"))
         x = torch.randn((n, self.config.grasp_dim), generator=generator)
         for t in self.schedule.timesteps.tolist():
             eps = self.denoiser(x, torch.full((n,), t, dtype=torch.int64), cond)  # or x0
-            x = sample_from_step(self.schedule.ddim_step_gaussian(
-                x, eps, t, eta=0.0, prediction_type=self.config.prediction_type))
+            x = sample_from_step(
+                self.schedule.ddim_step_gaussian(
+                    x, eps, t, eta=0.0, prediction_type=self.config.prediction_type
+                )
+            )
         return self.grasp_normalizer.unnormalize(x).numpy().astype(np.float64)
 
     # ---- acting (EnvPlannedPolicy: bind, one-env checks, plan once, play) -----------------------
@@ -180,15 +202,19 @@ class SeqDiffuserPolicy(nn.Module, EnvPlannedPolicy):
         gen = self._trial_generator()
         rng = np.random.default_rng(int(gen.initial_seed()))
         cond = subsample_condition(cond, cfg.n_points, cfg.cloud_points, rng)
-        grasps = [self.keep_held_fingers(decode_grasp(g, cond["centroid"]), hold[0][6:],
-                                         base.task.ep.history)
-                  for g in self.sample_grasps(cond, cfg.n_candidates, gen)]
+        grasps = [
+            self.keep_held_fingers(
+                decode_grasp(g, cond["centroid"]), hold[0][6:], base.task.ep.history
+            )
+            for g in self.sample_grasps(cond, cfg.n_candidates, gen)
+        ]
         scene = PlanningScene(self._env, self.planner_config)
         os_ = os_name(opposition)
         ranked, counts = self.rank_candidates(scene, grasps, os_)
         if not ranked:
-            self.trial_note = ("no_feasible_grasp: " + ", ".join(f"{k} {v}" for k, v in
-                                                                  counts.items() if v))
+            self.trial_note = "no_feasible_grasp: " + ", ".join(
+                f"{k} {v}" for k, v in counts.items() if v
+            )
             return hold
         reasons = []
         for _, i, q_pre in ranked[: cfg.max_plan_attempts]:
@@ -225,22 +251,36 @@ class SeqDiffuserPolicy(nn.Module, EnvPlannedPolicy):
             if scene.in_collision(q_pre, g.open_q):
                 counts["pre-grasp in collision"] += 1
                 continue
-            if scene.in_collision(q_at, g.open_q, target_depth=self.config.target_depth,
-                                  table_depth=scene.config.grasp_table_depth,
-                                  held_target_depth=self.config.held_target_depth):
+            if scene.in_collision(
+                q_at,
+                g.open_q,
+                target_depth=self.config.target_depth,
+                table_depth=scene.config.grasp_table_depth,
+                held_target_depth=self.config.held_target_depth,
+            ):
                 counts["grasp in collision"] += 1
                 continue
-            touching = {int(part[geom]) for geom, obst, _ in scene.penetrations(q_at, g.close_q)
-                        if obst == scene.target_geom}
-            table = max([d for _, obst, d in scene.penetrations(q_at, g.open_q)
-                         if obst != scene.target_geom] + [0.0])
+            touching = {
+                int(part[geom])
+                for geom, obst, _ in scene.penetrations(q_at, g.close_q)
+                if obst == scene.target_geom
+            }
+            table = max(
+                [
+                    d
+                    for _, obst, d in scene.penetrations(q_at, g.open_q)
+                    if obst != scene.target_geom
+                ]
+                + [0.0]
+            )
             ranked.append((len(touching & os_parts), table, i, q_pre))
         # More OS fingers on the target first, then less table contact, then sample order.
         ranked.sort(key=lambda r: (-r[0], r[1], r[2]))
         return [(score, i, q) for score, _, i, q in ranked], counts
 
-    def _actions_for(self, scene: PlanningScene, g, opposition: str, path: np.ndarray
-                     ) -> list[np.ndarray]:
+    def _actions_for(
+        self, scene: PlanningScene, g, opposition: str, path: np.ndarray
+    ) -> list[np.ndarray]:
         """Transit along the path's FK hand poses (hand opening on the way), then the
         executor's approach, closure, lift and hold from the pre-grasp."""
         # The hand starts from its current joint *targets* (what holds the earlier objects),

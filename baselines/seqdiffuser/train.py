@@ -26,8 +26,9 @@ GRASPS_FILE = "grasps.npz"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m baselines.seqdiffuser.train",
-                                description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(
+        prog="python -m baselines.seqdiffuser.train", description=__doc__.split("\n")[0]
+    )
     p.add_argument("--profile", choices=sorted(PROFILES), default="cpu")
     p.add_argument("--steps", type=int, help="optimiser steps (profile default if omitted)")
     p.add_argument("--seed", type=int, default=0)
@@ -47,8 +48,10 @@ def training_grasps(dataset: str, out: Path, stages, progress: bool, cloud_point
     if path.exists():
         grasps = load_grasps(path)
         if grasps["target_cloud"].shape[1] != cloud_points:
-            raise ValueError(f"{path} stores {grasps['target_cloud'].shape[1]} points per "
-                             f"object, the config asks for cloud_points={cloud_points}")
+            raise ValueError(
+                f"{path} stores {grasps['target_cloud'].shape[1]} points per "
+                f"object, the config asks for cloud_points={cloud_points}"
+            )
         return grasps
     grasps = extract_grasps(dataset, n_points=cloud_points, stages=tuple(stages), progress=progress)
     save_grasps(path, grasps)
@@ -61,8 +64,9 @@ def main(argv: list[str] | None = None) -> int:
     train_cfg = train_config_from_args(prof.train, args)
     try:
         args.out.mkdir(parents=True, exist_ok=True)
-        grasps = training_grasps(args.dataset, args.out, args.stages, not args.no_progress,
-                                 prof.policy.cloud_points)
+        grasps = training_grasps(
+            args.dataset, args.out, args.stages, not args.no_progress, prof.policy.cloud_points
+        )
     except (ValueError, RuntimeError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -71,9 +71,13 @@ TRAINED_ON_KEY = "trained_on_manifest"
 NOT_RECORDED = "not recorded"
 
 
-def save_policy(policy: torch.nn.Module, path: str | os.PathLike, method: str | None = None,
-                extra_metadata: dict[str, str] | None = None,
-                parameter_dtype: str | None = None) -> None:
+def save_policy(
+    policy: torch.nn.Module,
+    path: str | os.PathLike,
+    method: str | None = None,
+    extra_metadata: dict[str, str] | None = None,
+    parameter_dtype: str | None = None,
+) -> None:
     """Save a checkpointable policy (config + weights + normaliser) of a registered method.
 
     Args:
@@ -86,13 +90,18 @@ def save_policy(policy: torch.nn.Module, path: str | os.PathLike, method: str | 
     """
     spec = _method_for(type(policy).__name__, method, where=f"saving {type(policy).__name__}")
     tensors = {k: v.detach().cpu().contiguous() for k, v in policy.state_dict().items()}
-    metadata = {"format": POLICY_FORMAT, "format_version": POLICY_FORMAT_VERSION,
-                "method": spec.name, "policy_class": type(policy).__name__,
-                "config": policy.config.to_json()}
+    metadata = {
+        "format": POLICY_FORMAT,
+        "format_version": POLICY_FORMAT_VERSION,
+        "method": spec.name,
+        "policy_class": type(policy).__name__,
+        "config": policy.config.to_json(),
+    }
     if parameter_dtype is not None:
         if parameter_dtype not in PARAMETER_DTYPES:
-            raise ValueError(f"unknown parameter_dtype {parameter_dtype!r}; "
-                             f"one of {sorted(PARAMETER_DTYPES)}")
+            raise ValueError(
+                f"unknown parameter_dtype {parameter_dtype!r}; one of {sorted(PARAMETER_DTYPES)}"
+            )
         for name, param in policy.named_parameters():
             if param.is_floating_point():
                 tensors[name] = tensors[name].to(PARAMETER_DTYPES[parameter_dtype])
@@ -124,8 +133,12 @@ def checkpoint_lineage(path: str | os.PathLike) -> list[str]:
 AS_NETWORK = "as-network"
 
 
-def convert_policy(src: str | os.PathLike, dst: str | os.PathLike,
-                   parameter_dtype: str | None = None, n_action_steps: int | None = None) -> None:
+def convert_policy(
+    src: str | os.PathLike,
+    dst: str | os.PathLike,
+    parameter_dtype: str | None = None,
+    n_action_steps: int | None = None,
+) -> None:
     """Re-save the policy checkpoint ``src`` as ``dst`` with its parameters stored in
     ``parameter_dtype`` (method and extra metadata kept: iteration, init hash, ...).
 
@@ -147,20 +160,24 @@ def convert_policy(src: str | os.PathLike, dst: str | os.PathLike,
     extra = {k: v for k, v in meta.items() if k not in own}
     extra.setdefault(TRAINED_ON_KEY, NOT_RECORDED)  # a file older than the key: not today's
     extra[CONVERTED_FROM_KEY] = ",".join(
-        [h for h in extra.get(CONVERTED_FROM_KEY, "").split(",") if h] + [sha256_file(src)])
+        [h for h in extra.get(CONVERTED_FROM_KEY, "").split(",") if h] + [sha256_file(src)]
+    )
     if n_action_steps is not None:
         old = getattr(policy.config, "n_action_steps", None)
         if old is None or not hasattr(policy, "set_action_steps"):
-            raise CheckpointError(f"{src}: method {policy.method!r} does not execute action "
-                                  "chunks; it has no n_action_steps to set")
+            raise CheckpointError(
+                f"{src}: method {policy.method!r} does not execute action "
+                "chunks; it has no n_action_steps to set"
+            )
         # replace() re-validates (T_a <= T_p); the policy's own queue length follows
         policy.config = dataclasses.replace(policy.config, n_action_steps=int(n_action_steps))
         policy.set_action_steps(int(n_action_steps))
         history = extra.get(ACTION_STEPS_CHANGED_KEY)
         first = history.split(" -> ")[0] if history else str(old)
         extra[ACTION_STEPS_CHANGED_KEY] = f"{first} -> {int(n_action_steps)}"
-    save_policy(policy, dst, method=policy.method, extra_metadata=extra,
-                parameter_dtype=parameter_dtype)
+    save_policy(
+        policy, dst, method=policy.method, extra_metadata=extra, parameter_dtype=parameter_dtype
+    )
 
 
 def trained_on_manifest(path: str | os.PathLike) -> str:
@@ -174,14 +191,17 @@ def _method_for(class_name: str, method: str | None, where: str) -> Method:
     if method is not None:
         spec = get_method(method)
         if spec.class_name != class_name:
-            raise CheckpointError(f"{where}: method {method!r} is implemented by "
-                                  f"{spec.class_name}, not {class_name}")
+            raise CheckpointError(
+                f"{where}: method {method!r} is implemented by {spec.class_name}, not {class_name}"
+            )
         return spec
     candidates = methods_for_class(class_name)
     if not candidates:
-        raise CheckpointError(f"{where}: no registered method is implemented by a class named "
-                              f"{class_name!r}; register it with "
-                              "modex_policies.core.registry.register_method")
+        raise CheckpointError(
+            f"{where}: no registered method is implemented by a class named "
+            f"{class_name!r}; register it with "
+            "modex_policies.core.registry.register_method"
+        )
     return candidates[0]
 
 
@@ -190,27 +210,40 @@ def read_safetensors_metadata(data: bytes, path: Path) -> dict[str, str]:
     if data[:2] == b"PK" and zipfile.is_zipfile(path):
         raise CheckpointError(
             f"{path} is a torch.save (zip) file, not a policy checkpoint (.safetensors); a "
-            "training state is read with modex_policies.core.checkpoint.load_train_state")
+            "training state is read with modex_policies.core.checkpoint.load_train_state"
+        )
     if len(data) < 8:
-        raise CheckpointError(f"{path} is {len(data)} bytes long: too short for a safetensors "
-                              "header (truncated or not a checkpoint)")
+        raise CheckpointError(
+            f"{path} is {len(data)} bytes long: too short for a safetensors "
+            "header (truncated or not a checkpoint)"
+        )
     (header_len,) = struct.unpack("<Q", data[:8])
     if header_len > len(data) - 8:
         raise CheckpointError(
             f"{path} is not a complete safetensors file: its header claims {header_len} bytes but "
-            f"the file has {len(data) - 8} after the length field (truncated or not a checkpoint)")
+            f"the file has {len(data) - 8} after the length field (truncated or not a checkpoint)"
+        )
     try:
         header = json.loads(data[8 : 8 + header_len])
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise CheckpointError(f"{path} is not a safetensors file (unreadable header: {e})") from None
+        raise CheckpointError(
+            f"{path} is not a safetensors file (unreadable header: {e})"
+        ) from None
     if not isinstance(header, dict):
         raise CheckpointError(f"{path} is not a safetensors file (header is not a JSON object)")
-    end = max((v["data_offsets"][1] for k, v in header.items()
-               if k != "__metadata__" and isinstance(v, dict) and "data_offsets" in v), default=0)
+    end = max(
+        (
+            v["data_offsets"][1]
+            for k, v in header.items()
+            if k != "__metadata__" and isinstance(v, dict) and "data_offsets" in v
+        ),
+        default=0,
+    )
     if 8 + header_len + end > len(data):
         raise CheckpointError(
             f"{path} is truncated: its tensors need {8 + header_len + end} bytes, the file has "
-            f"{len(data)}")
+            f"{len(data)}"
+        )
     return header.get("__metadata__") or {}
 
 
@@ -231,18 +264,24 @@ def checkpoint_facts(path: str | os.PathLike) -> dict[str, Any]:
     the policy's."""
     meta = checkpoint_metadata(path)
     dppo = json.loads(meta.get("dppo_config") or "{}")
-    return {**meta, **json.loads(meta.get("config") or "{}"),
-            **{f"dppo.{k}": v for k, v in dppo.items()}}
+    return {
+        **meta,
+        **json.loads(meta.get("config") or "{}"),
+        **{f"dppo.{k}": v for k, v in dppo.items()},
+    }
 
 
 def _check_format(meta: dict[str, str], path: Path) -> None:
     if meta.get("format") != POLICY_FORMAT:
         raise CheckpointError(
             f"{path} is a safetensors file but not a SeqGrasp policy checkpoint "
-            f"(metadata format = {meta.get('format')!r}, expected {POLICY_FORMAT!r})")
+            f"(metadata format = {meta.get('format')!r}, expected {POLICY_FORMAT!r})"
+        )
     if meta.get("format_version") != POLICY_FORMAT_VERSION:
-        raise CheckpointError(f"{path} has policy checkpoint version {meta.get('format_version')!r}; "
-                              f"this code reads version {POLICY_FORMAT_VERSION!r}")
+        raise CheckpointError(
+            f"{path} has policy checkpoint version {meta.get('format_version')!r}; "
+            f"this code reads version {POLICY_FORMAT_VERSION!r}"
+        )
 
 
 def checkpoint_method(path: str | os.PathLike) -> Method:
@@ -278,8 +317,10 @@ def load_policy(path: str | os.PathLike, map_location: str = "cpu", method: str 
     except ValueError as e:
         raise CheckpointError(f"{path}: {e}") from None
     if method is not None and get_method(method).name != spec.name:
-        raise CheckpointError(f"{path} holds a {spec.title} policy ({spec.class_name}), "
-                              f"not a {get_method(method).title} one")
+        raise CheckpointError(
+            f"{path} holds a {spec.title} policy ({spec.class_name}), "
+            f"not a {get_method(method).title} one"
+        )
     cls = spec.load_class()
     try:
         config = cls.config_class.from_dict(json.loads(meta["config"]))
@@ -292,8 +333,10 @@ def load_policy(path: str | os.PathLike, map_location: str = "cpu", method: str 
     policy = cls(config)
     stored = meta.get("parameter_dtype")
     if stored is not None and stored not in PARAMETER_DTYPES:
-        raise CheckpointError(f"{path} stores its parameters as {stored!r}, which this code does "
-                              f"not read (one of {sorted(PARAMETER_DTYPES)})")
+        raise CheckpointError(
+            f"{path} stores its parameters as {stored!r}, which this code does "
+            f"not read (one of {sorted(PARAMETER_DTYPES)})"
+        )
     try:
         # load_state_dict copies into the network's parameters, so narrowed ones widen here.
         policy.load_state_dict(tensors, strict=True)
@@ -346,13 +389,16 @@ def load_train_state(path: str | os.PathLike) -> dict[str, Any]:
     except Exception as e:  # truncated zip, foreign pickle, disallowed globals
         raise CheckpointError(
             f"{path} is not a readable training state (truncated, corrupt or another kind of "
-            f"file): {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}") from None
+            f"file): {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
+        ) from None
     if not isinstance(state, dict) or state.get("format") != TRAIN_STATE_FORMAT:
         fmt = state.get("format") if isinstance(state, dict) else type(state).__name__
         raise CheckpointError(f"{path} is not a MoDex training state (format = {fmt!r})")
     if state.get("version") != TRAIN_STATE_VERSION:
-        raise CheckpointError(f"{path} has training-state version {state.get('version')!r}; "
-                              f"this code reads {TRAIN_STATE_VERSION}")
+        raise CheckpointError(
+            f"{path} has training-state version {state.get('version')!r}; "
+            f"this code reads {TRAIN_STATE_VERSION}"
+        )
     return state
 
 
@@ -361,19 +407,29 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=convert_policy.__doc__)
     p.add_argument("src", type=Path)
     p.add_argument("dst", type=Path)
-    p.add_argument("--parameter-dtype", choices=sorted(PARAMETER_DTYPES) + [AS_NETWORK],
-                   default=None,
-                   help="store the floating parameters in this dtype, or as the network computes "
-                        f"them ({AS_NETWORK}); default: as SRC stores them")
-    p.add_argument("--n-action-steps", type=int, default=None, metavar="TA",
-                   help="a chunked policy's execution T_a, set after training (recorded in the "
-                        f"metadata as {ACTION_STEPS_CHANGED_KEY})")
+    p.add_argument(
+        "--parameter-dtype",
+        choices=sorted(PARAMETER_DTYPES) + [AS_NETWORK],
+        default=None,
+        help="store the floating parameters in this dtype, or as the network computes "
+        f"them ({AS_NETWORK}); default: as SRC stores them",
+    )
+    p.add_argument(
+        "--n-action-steps",
+        type=int,
+        default=None,
+        metavar="TA",
+        help="a chunked policy's execution T_a, set after training (recorded in the "
+        f"metadata as {ACTION_STEPS_CHANGED_KEY})",
+    )
     args = p.parse_args(argv)
     if args.src.resolve() == args.dst.resolve():
         p.error("SRC and DST are the same file; write DST elsewhere, check it, then move it")
     convert_policy(args.src, args.dst, args.parameter_dtype, args.n_action_steps)
-    print(f"{args.dst}: {args.dst.stat().st_size / 1e6:.2f} MB "
-          f"(from {args.src.stat().st_size / 1e6:.2f} MB)")
+    print(
+        f"{args.dst}: {args.dst.stat().st_size / 1e6:.2f} MB "
+        f"(from {args.src.stat().st_size / 1e6:.2f} MB)"
+    )
 
 
 if __name__ == "__main__":

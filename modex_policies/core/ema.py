@@ -13,8 +13,9 @@ import torch
 from torch import nn
 
 
-def ema_decay(step: int, power: float = 0.75, inv_gamma: float = 1.0,
-              max_decay: float = 0.9999) -> float:
+def ema_decay(
+    step: int, power: float = 0.75, inv_gamma: float = 1.0, max_decay: float = 0.9999
+) -> float:
     """Decay used at EMA update number ``step`` (0-based, as Diffusion Policy counts)."""
     step = max(0, step - 1)
     if step <= 0:
@@ -31,8 +32,13 @@ class EMA:
         power, inv_gamma, max_decay: see :func:`ema_decay`.
     """
 
-    def __init__(self, model: nn.Module, power: float = 0.75, inv_gamma: float = 1.0,
-                 max_decay: float = 0.9999):
+    def __init__(
+        self,
+        model: nn.Module,
+        power: float = 0.75,
+        inv_gamma: float = 1.0,
+        max_decay: float = 0.9999,
+    ):
         self.model = copy.deepcopy(model).eval().requires_grad_(False)
         self.power, self.inv_gamma, self.max_decay = power, inv_gamma, max_decay
         self.step = 0

@@ -123,17 +123,26 @@ class EvalConfig:
         self.stages, self.seeds = tuple(self.stages), tuple(self.seeds)
         self.oppositions = tuple(self.oppositions)
         if not self.stages or any(s not in (1, 2, 3) for s in self.stages):
-            raise ValueError(f"EvalConfig.stages must be a non-empty subset of (1, 2, 3), got {self.stages}")
+            raise ValueError(
+                f"EvalConfig.stages must be a non-empty subset of (1, 2, 3), got {self.stages}"
+            )
         bad = [o for o in self.oppositions if o not in os_names()]
         if not self.oppositions or bad:
-            raise ValueError(f"EvalConfig.oppositions must be a non-empty subset of {os_names()}, "
-                             f"bad {bad}")
+            raise ValueError(
+                f"EvalConfig.oppositions must be a non-empty subset of {os_names()}, bad {bad}"
+            )
         if not 1 <= self.trials_per_os <= 100:
-            raise ValueError(f"EvalConfig.trials_per_os must be in 1..100, got {self.trials_per_os}")
+            raise ValueError(
+                f"EvalConfig.trials_per_os must be in 1..100, got {self.trials_per_os}"
+            )
         if not self.seeds or any(s < 0 for s in self.seeds):
-            raise ValueError(f"EvalConfig.seeds must be non-negative and non-empty, got {self.seeds}")
+            raise ValueError(
+                f"EvalConfig.seeds must be non-negative and non-empty, got {self.seeds}"
+            )
         if self.protocol not in PROTOCOLS:
-            raise ValueError(f"EvalConfig.protocol must be one of {PROTOCOLS}, got {self.protocol!r}")
+            raise ValueError(
+                f"EvalConfig.protocol must be one of {PROTOCOLS}, got {self.protocol!r}"
+            )
         if self.backend not in BACKENDS:
             raise ValueError(f"EvalConfig.backend must be one of {BACKENDS}, got {self.backend!r}")
         if self.num_envs < 1:
@@ -143,11 +152,14 @@ class EvalConfig:
         if self.start_seed < 0:
             raise ValueError(f"EvalConfig.start_seed must be >= 0, got {self.start_seed}")
         if self.n_action_steps is not None and self.n_action_steps < 1:
-            raise ValueError(f"EvalConfig.n_action_steps must be >= 1 or None, got "
-                             f"{self.n_action_steps}")
+            raise ValueError(
+                f"EvalConfig.n_action_steps must be >= 1 or None, got {self.n_action_steps}"
+            )
         if self.bank not in ("evaluation", "training") and not Path(self.bank).is_file():
-            raise ValueError(f"EvalConfig.bank must be 'evaluation', 'training' or an existing "
-                             f"bank file, got {self.bank!r}")
+            raise ValueError(
+                f"EvalConfig.bank must be 'evaluation', 'training' or an existing "
+                f"bank file, got {self.bank!r}"
+            )
 
     def make_kwargs(self) -> dict[str, Any]:
         """``gymnasium.make`` keyword arguments of every evaluation env (the bank resolved)."""
@@ -195,10 +207,19 @@ def trial_specs(cfg: EvalConfig) -> list[TrialSpec]:
         for stage in cfg.stages:
             for os_ in cfg.oppositions:
                 for trial in range(cfg.trials_per_os):
-                    env_seed = episode_seed(cfg.start_seed, seed, stage, os_names().index(os_),
-                                            trial)
-                    specs.append(TrialSpec(seed, stage, os_, trial, env_seed,
-                                           trial_history(cfg.protocol, stage, os_, env_seed)))
+                    env_seed = episode_seed(
+                        cfg.start_seed, seed, stage, os_names().index(os_), trial
+                    )
+                    specs.append(
+                        TrialSpec(
+                            seed,
+                            stage,
+                            os_,
+                            trial,
+                            env_seed,
+                            trial_history(cfg.protocol, stage, os_, env_seed),
+                        )
+                    )
     return specs
 
 
@@ -213,7 +234,7 @@ def sensor_kwargs(cameras: tuple[str, ...] | None) -> dict[str, Any]:
     return {"point_cloud_config": PointCloudConfig(cameras=tuple(cameras))}
 
 
-def with_policy_sensor(config: "EvalConfig", cameras: tuple[str, ...] | None) -> "EvalConfig":
+def with_policy_sensor(config: EvalConfig, cameras: tuple[str, ...] | None) -> EvalConfig:
     """``config`` with the evaluation envs' cloud sensor set to a policy's own ``cameras``
     (an explicit ``point_cloud_config`` in ``config.env_kwargs`` takes precedence)."""
     return replace(config, env_kwargs={**sensor_kwargs(cameras), **config.env_kwargs})
@@ -222,8 +243,11 @@ def with_policy_sensor(config: "EvalConfig", cameras: tuple[str, ...] | None) ->
 def checkpoint_sensor(checkpoint: str | Path | None) -> tuple[str, ...] | None:
     """The cloud cameras of a checkpoint file's policy, read from its header (``None`` without a
     checkpoint, or for a file that cannot be read: loading it reports that error)."""
-    from modex_policies.core.checkpoint import (CheckpointError, checkpoint_cameras,
-                                                checkpoint_metadata)
+    from modex_policies.core.checkpoint import (
+        CheckpointError,
+        checkpoint_cameras,
+        checkpoint_metadata,
+    )
 
     if checkpoint is None:
         return None
@@ -233,8 +257,9 @@ def checkpoint_sensor(checkpoint: str | Path | None) -> tuple[str, ...] | None:
         return None
 
 
-def make_seqgrasp_env(stage: int, env_id: str = "SeqGrasp-v0", horizon: int | None = None,
-                      **env_kwargs: Any):
+def make_seqgrasp_env(
+    stage: int, env_id: str = "SeqGrasp-v0", horizon: int | None = None, **env_kwargs: Any
+):
     """The default env factory: ``gymnasium.make(env_id, stage=..., max_episode_steps=horizon)``
     (``None`` keeps the registered horizon)."""
     import gymnasium
@@ -275,11 +300,16 @@ def run_trial(policy, env, spec: TrialSpec) -> dict[str, Any]:
             done = terminated or truncated
     except Exception as e:  # noqa: BLE001 - the protocol: a trial that raises is a listed failure
         # (the policy's or the env's error); the caller rebuilds the env (``crashed``).
-        return {**invalid_row(spec, f"{type(e).__name__} at step {steps}: {e}"), "crashed": True,
-                "steps": steps, "start_history": start_history}
+        return {
+            **invalid_row(spec, f"{type(e).__name__} at step {steps}: {e}"),
+            "crashed": True,
+            "steps": steps,
+            "start_history": start_history,
+        }
     # A policy may say how its trial went beyond success (SeqDiffuser: grasp vs planner failure).
-    return outcome_row(spec, info, steps, note=str(getattr(policy, "trial_note", "")),
-                       hand_table_steps=table_steps)
+    return outcome_row(
+        spec, info, steps, note=str(getattr(policy, "trial_note", "")), hand_table_steps=table_steps
+    )
 
 
 def trial_options(spec: TrialSpec) -> dict[str, Any]:
@@ -290,42 +320,71 @@ def trial_options(spec: TrialSpec) -> dict[str, Any]:
     return options
 
 
-def outcome_row(spec: TrialSpec, final_info: dict[str, Any], steps: int,
-                note: str = "", hand_table_steps: int | None = None) -> dict[str, Any]:
+def outcome_row(
+    spec: TrialSpec,
+    final_info: dict[str, Any],
+    steps: int,
+    note: str = "",
+    hand_table_steps: int | None = None,
+) -> dict[str, Any]:
     """One ``episodes.csv`` row: success is ``info["is_success"]`` at the trial's final step;
     ``note`` is the policy's ``trial_note`` (e.g. SeqDiffuser's planner failure), if any;
     ``hand_table_steps`` counts the steps with a hand-table contact (``info["hand_table"]``);
     ``start_history`` is the history the start state really had (``info["history"]``; under
     ``all`` the trial's ``history`` is "" and the env drew it)."""
     held = np.asarray(final_info.get("held", []), dtype=bool)
-    return {**asdict(spec), "start_history": format_sequence(final_info.get("history", [])),
-            "valid": True, "success": bool(final_info.get("is_success", False)),
-            "os_respected": bool(final_info.get("os_respected", False)), "steps": steps,
-            "error": "", "note": note,
-            # What the failure breakdown of the benchmark tables reads (final step).
-            # None (not NaN, which equals nothing) when an env does not report it.
-            "target_dz": (None if final_info.get("target_dz") is None
-                          else float(final_info["target_dz"])),
-            "target_held": bool(final_info.get("target_held", False)),
-            "held_all": bool(held.all()) if held.size else True,
-            "hand_table_steps": hand_table_steps}
+    return {
+        **asdict(spec),
+        "start_history": format_sequence(final_info.get("history", [])),
+        "valid": True,
+        "success": bool(final_info.get("is_success", False)),
+        "os_respected": bool(final_info.get("os_respected", False)),
+        "steps": steps,
+        "error": "",
+        "note": note,
+        # What the failure breakdown of the benchmark tables reads (final step).
+        # None (not NaN, which equals nothing) when an env does not report it.
+        "target_dz": (
+            None if final_info.get("target_dz") is None else float(final_info["target_dz"])
+        ),
+        "target_held": bool(final_info.get("target_held", False)),
+        "held_all": bool(held.all()) if held.size else True,
+        "hand_table_steps": hand_table_steps,
+    }
 
 
 def invalid_row(spec: TrialSpec, error: Exception | str) -> dict[str, Any]:
     """A trial that could not run: the env refused its reset options (e.g. no compatible start
     state), or the policy or the env raised mid-episode (``run_trial``). It counts as a failure
     in every rate and is listed; a strict protocol refuses to report it."""
-    return {**asdict(spec), "start_history": "", "valid": False, "success": False,
-            "os_respected": False, "steps": 0,
-            "error": str(error), "note": "", "target_dz": None, "target_held": False,
-            "held_all": False, "hand_table_steps": None}
+    return {
+        **asdict(spec),
+        "start_history": "",
+        "valid": False,
+        "success": False,
+        "os_respected": False,
+        "steps": 0,
+        "error": str(error),
+        "note": "",
+        "target_dz": None,
+        "target_held": False,
+        "held_all": False,
+        "hand_table_steps": None,
+    }
 
 
 # ---- workers ------------------------------------------------------------------------------
 
-def map_on_workers(initializer: Callable[..., None], initargs: tuple, task: Callable[[Any], Any],
-                   items: Sequence[Any], workers: int, on_result: Callable[[Any], None],
-                   teardown: Callable[[], None]) -> None:
+
+def map_on_workers(
+    initializer: Callable[..., None],
+    initargs: tuple,
+    task: Callable[[Any], Any],
+    items: Sequence[Any],
+    workers: int,
+    on_result: Callable[[Any], None],
+    teardown: Callable[[], None],
+) -> None:
     """``task(item)`` for every item, ``on_result`` per result as it finishes: in this process
     for ``workers <= 1`` (``initializer(*initargs)`` first, ``teardown()`` after, even on error),
     else on ``workers`` spawned processes each initialised once (spawn: a fork would inherit
@@ -338,8 +397,9 @@ def map_on_workers(initializer: Callable[..., None], initargs: tuple, task: Call
         finally:
             teardown()
         return
-    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
-                             initializer=initializer, initargs=initargs) as pool:
+    with ProcessPoolExecutor(
+        workers, mp_context=mp.get_context("spawn"), initializer=initializer, initargs=initargs
+    ) as pool:
         for fut in as_completed([pool.submit(task, item) for item in items]):
             on_result(fut.result())
 
@@ -347,7 +407,9 @@ def map_on_workers(initializer: Callable[..., None], initargs: tuple, task: Call
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(policy_factory: PolicyFactory, env_factory: EnvFactory, torch_threads: int) -> None:
+def _init_worker(
+    policy_factory: PolicyFactory, env_factory: EnvFactory, torch_threads: int
+) -> None:
     import torch
 
     torch.set_num_threads(torch_threads)
@@ -409,10 +471,17 @@ def paired_difference(both: int, only_a: int, only_b: int, neither: int) -> dict
     eps = math.sqrt(max((ub - pb) ** 2 - 2 * phi * (ub - pb) * (pa - la) + (pa - la) ** 2, 0))
     se = math.sqrt(max(only_a + only_b - (only_b - only_a) ** 2 / n, 0.0)) / n
     k, m = min(only_a, only_b), only_a + only_b
-    p = min(1.0, 2 * sum(math.comb(m, i) for i in range(k + 1)) / 2 ** m) if m else 1.0
-    return {"n": n, "diff": diff, "newcombe": (diff - delta, diff + eps),
-            "wald": (diff - 1.959964 * se, diff + 1.959964 * se), "p_mcnemar": p,
-            "discordant": m, "only_a": only_a, "only_b": only_b}
+    p = min(1.0, 2 * sum(math.comb(m, i) for i in range(k + 1)) / 2**m) if m else 1.0
+    return {
+        "n": n,
+        "diff": diff,
+        "newcombe": (diff - delta, diff + eps),
+        "wald": (diff - 1.959964 * se, diff + 1.959964 * se),
+        "p_mcnemar": p,
+        "discordant": m,
+        "only_a": only_a,
+        "only_b": only_b,
+    }
 
 
 def summarize(results: Sequence[dict[str, Any]], cfg: EvalConfig) -> dict[str, float]:
@@ -437,10 +506,12 @@ def summarize(results: Sequence[dict[str, Any]], cfg: EvalConfig) -> dict[str, f
         for os_ in cfg.oppositions:
             trials = [r for r in rows if r["opposition"] == os_]
             metrics[f"eval/stage{stage}/{os_}/success_rate"] = (
-                float(np.mean([r["success"] for r in trials])) if trials else float("nan"))
+                float(np.mean([r["success"] for r in trials])) if trials else float("nan")
+            )
         # Final-step grasp uses exactly the commanded OS fingers (env info "os_respected").
         metrics[f"eval/stage{stage}/os_respected_rate"] = (
-            float(np.mean([r.get("os_respected", False) for r in rows])) if rows else float("nan"))
+            float(np.mean([r.get("os_respected", False) for r in rows])) if rows else float("nan")
+        )
         metrics[f"eval/stage{stage}/n_episodes"] = float(len(rows))
         metrics[f"eval/stage{stage}/n_invalid"] = float(sum(not r["valid"] for r in rows))
     averages = [float(np.mean(v)) for v in per_seed_avg.values()]
@@ -453,29 +524,50 @@ def summarize(results: Sequence[dict[str, Any]], cfg: EvalConfig) -> dict[str, f
 
 
 def summary_rows(metrics: dict[str, float], cfg: EvalConfig) -> list[dict[str, Any]]:
-    rows = [{"stage": f"stage {s}", "success_mean_pct": 100 * metrics[f"eval/stage{s}/success_rate"],
-             "success_std_pct": 100 * metrics[f"eval/stage{s}/success_rate_std"],
-             "wilson95_pct": (100 * metrics[f"eval/stage{s}/wilson95_low"],
-                              100 * metrics[f"eval/stage{s}/wilson95_high"]),
-             "os_respected_pct": 100 * metrics[f"eval/stage{s}/os_respected_rate"],
-             "n_episodes": int(metrics[f"eval/stage{s}/n_episodes"]),
-             "n_invalid": int(metrics[f"eval/stage{s}/n_invalid"])} for s in cfg.stages]
-    rows.append({"stage": "average", "success_mean_pct": 100 * metrics["eval/average/success_rate"],
-                 "success_std_pct": 100 * metrics["eval/average/success_rate_std"],
-                 "wilson95_pct": (100 * metrics["eval/average/wilson95_low"],
-                                  100 * metrics["eval/average/wilson95_high"]),
-                 "os_respected_pct": float(np.mean([r["os_respected_pct"] for r in rows])),
-                 "n_episodes": sum(r["n_episodes"] for r in rows),
-                 "n_invalid": sum(r["n_invalid"] for r in rows)})
+    rows = [
+        {
+            "stage": f"stage {s}",
+            "success_mean_pct": 100 * metrics[f"eval/stage{s}/success_rate"],
+            "success_std_pct": 100 * metrics[f"eval/stage{s}/success_rate_std"],
+            "wilson95_pct": (
+                100 * metrics[f"eval/stage{s}/wilson95_low"],
+                100 * metrics[f"eval/stage{s}/wilson95_high"],
+            ),
+            "os_respected_pct": 100 * metrics[f"eval/stage{s}/os_respected_rate"],
+            "n_episodes": int(metrics[f"eval/stage{s}/n_episodes"]),
+            "n_invalid": int(metrics[f"eval/stage{s}/n_invalid"]),
+        }
+        for s in cfg.stages
+    ]
+    rows.append(
+        {
+            "stage": "average",
+            "success_mean_pct": 100 * metrics["eval/average/success_rate"],
+            "success_std_pct": 100 * metrics["eval/average/success_rate_std"],
+            "wilson95_pct": (
+                100 * metrics["eval/average/wilson95_low"],
+                100 * metrics["eval/average/wilson95_high"],
+            ),
+            "os_respected_pct": float(np.mean([r["os_respected_pct"] for r in rows])),
+            "n_episodes": sum(r["n_episodes"] for r in rows),
+            "n_invalid": sum(r["n_invalid"] for r in rows),
+        }
+    )
     return rows
 
 
 def markdown_table(rows: list[dict[str, Any]], method: str, n_seeds: int) -> str:
-    lines = [f"| {method} | success % (mean +- std over {n_seeds} seeds) | Wilson 95 % (pooled) "
-             "| OS respected % | episodes | invalid |", "|---|---|---|---|---|---|"]
-    lines += [f"| {r['stage']} | {r['success_mean_pct']:.2f} +- {r['success_std_pct']:.2f} | "
-              f"{r['wilson95_pct'][0]:.1f}-{r['wilson95_pct'][1]:.1f} | "
-              f"{r['os_respected_pct']:.1f} | {r['n_episodes']} | {r['n_invalid']} |" for r in rows]
+    lines = [
+        f"| {method} | success % (mean +- std over {n_seeds} seeds) | Wilson 95 % (pooled) "
+        "| OS respected % | episodes | invalid |",
+        "|---|---|---|---|---|---|",
+    ]
+    lines += [
+        f"| {r['stage']} | {r['success_mean_pct']:.2f} +- {r['success_std_pct']:.2f} | "
+        f"{r['wilson95_pct'][0]:.1f}-{r['wilson95_pct'][1]:.1f} | "
+        f"{r['os_respected_pct']:.1f} | {r['n_episodes']} | {r['n_invalid']} |"
+        for r in rows
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -487,20 +579,31 @@ def note_breakdown(results: Sequence[dict[str, Any]]) -> str:
     if kinds == [""] or not kinds:
         return ""
     label = {"": "no note (executed)"}
-    lines = ["| stage | " + " | ".join(label.get(k, k) for k in kinds) + " |",
-             "|---|" + "---|" * len(kinds)]
+    lines = [
+        "| stage | " + " | ".join(label.get(k, k) for k in kinds) + " |",
+        "|---|" + "---|" * len(kinds),
+    ]
     for stage in sorted({r["stage"] for r in results}):
         cells = []
         for k in kinds:
-            rows = [r for r in results if r["stage"] == stage
-                    and str(r.get("note", "")).split(":")[0] == k]
+            rows = [
+                r
+                for r in results
+                if r["stage"] == stage and str(r.get("note", "")).split(":")[0] == k
+            ]
             cells.append(f"{len(rows)} ({sum(bool(r['success']) for r in rows)} succeeded)")
         lines.append(f"| {stage} | " + " | ".join(cells) + " |")
     return "\nTrial notes (the policy's own account of each trial):\n\n" + "\n".join(lines) + "\n"
 
 
-def write_report(out_dir: str | Path, results: Sequence[dict[str, Any]], metrics: dict[str, float],
-                 cfg: EvalConfig, method: str = "policy", trained_on: str | None = None) -> None:
+def write_report(
+    out_dir: str | Path,
+    results: Sequence[dict[str, Any]],
+    metrics: dict[str, float],
+    cfg: EvalConfig,
+    method: str = "policy",
+    trained_on: str | None = None,
+) -> None:
     """episodes.csv, summary.csv/.md, metrics.json, provenance.json; ``trained_on``: the
     manifest id the evaluated checkpoint was trained under (``None``: no checkpoint)."""
     out = Path(out_dir)
@@ -532,7 +635,9 @@ def write_report(out_dir: str | Path, results: Sequence[dict[str, Any]], metrics
         f"Protocol `{cfg.protocol}`, start states from the {prov['bank']} bank "
         f"(sha256 {prov['bank_sha256'][:12]}), manifest `{prov['manifest']}`, clouds from "
         f"{' + '.join(prov['point_cloud_cameras'])}.{notes}\n\n"
-        + markdown_table(rows, method, len(cfg.seeds)) + note_breakdown(results))
+        + markdown_table(rows, method, len(cfg.seeds))
+        + note_breakdown(results)
+    )
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
     (out / "provenance.json").write_text(json.dumps(prov, indent=2, sort_keys=True) + "\n")
 
@@ -544,17 +649,24 @@ def provenance(cfg: EvalConfig) -> dict[str, Any]:
 
     # Named from the bank the envs really get (env_kwargs may override cfg.bank).
     bank = Path(cfg.make_kwargs().get("init_state_bank") or default_bank_path())
-    names = {default_eval_bank_path().resolve(): "evaluation",
-             default_bank_path().resolve(): "training"}
-    return {"manifest": manifest_id(), "protocol": cfg.protocol,
-            "bank": names.get(bank.resolve(), "custom"),
-            "bank_path": str(bank),
-            "bank_sha256": sha256_file(bank) if bank.exists() else "missing",
-            "seeds": list(cfg.seeds), "trials_per_os": cfg.trials_per_os,
-            "start_seed": cfg.start_seed, "point_cloud_cameras": list(eval_cameras(cfg)),
-            "n_action_steps_override": cfg.n_action_steps,
-            # single trials can differ across MuJoCo / NumPy versions and CPUs
-            "software": software_stack()}
+    names = {
+        default_eval_bank_path().resolve(): "evaluation",
+        default_bank_path().resolve(): "training",
+    }
+    return {
+        "manifest": manifest_id(),
+        "protocol": cfg.protocol,
+        "bank": names.get(bank.resolve(), "custom"),
+        "bank_path": str(bank),
+        "bank_sha256": sha256_file(bank) if bank.exists() else "missing",
+        "seeds": list(cfg.seeds),
+        "trials_per_os": cfg.trials_per_os,
+        "start_seed": cfg.start_seed,
+        "point_cloud_cameras": list(eval_cameras(cfg)),
+        "n_action_steps_override": cfg.n_action_steps,
+        # single trials can differ across MuJoCo / NumPy versions and CPUs
+        "software": software_stack(),
+    }
 
 
 def eval_cameras(cfg: EvalConfig) -> tuple[str, ...]:
@@ -581,8 +693,8 @@ class EvalRunner:
     def __init__(self, config: EvalConfig, env_factory: EnvFactory | None = None):
         self.config = config
         self.env_factory = env_factory or functools.partial(
-            make_seqgrasp_env, env_id=config.env_id, horizon=config.horizon,
-            **config.make_kwargs())
+            make_seqgrasp_env, env_id=config.env_id, horizon=config.horizon, **config.make_kwargs()
+        )
         self.results: list[dict[str, Any]] = []
 
     def run(self, policy_factory: PolicyFactory) -> dict[str, float]:
@@ -590,26 +702,37 @@ class EvalRunner:
 
         The per-trial rows are kept in ``self.results``.
         """
-        self.results = sorted(self.run_specs(policy_factory, trial_specs(self.config)),
-                              key=lambda r: r["env_seed"])
+        self.results = sorted(
+            self.run_specs(policy_factory, trial_specs(self.config)), key=lambda r: r["env_seed"]
+        )
         refused = [r for r in self.results if not r["valid"]]
         if refused and self.config.strict:
-            listed = "; ".join(f"seed {r['env_seed']} stage {r['stage']} {r['opposition']} "
-                               f"history {r['history'] or '-'}: {r['error']}" for r in refused[:5])
-            raise RuntimeError(f"{len(refused)} of {len(self.results)} trials could not run and "
-                               f"the protocol is strict (e.g. {listed})")
+            listed = "; ".join(
+                f"seed {r['env_seed']} stage {r['stage']} {r['opposition']} "
+                f"history {r['history'] or '-'}: {r['error']}"
+                for r in refused[:5]
+            )
+            raise RuntimeError(
+                f"{len(refused)} of {len(self.results)} trials could not run and "
+                f"the protocol is strict (e.g. {listed})"
+            )
         return summarize(self.results, self.config)
 
-    def run_specs(self, policy_factory: PolicyFactory, specs: Sequence[TrialSpec],
-                  on_trial: Callable[[dict], None] | None = None,
-                  desc: str = "eval") -> list[dict[str, Any]]:
+    def run_specs(
+        self,
+        policy_factory: PolicyFactory,
+        specs: Sequence[TrialSpec],
+        on_trial: Callable[[dict], None] | None = None,
+        desc: str = "eval",
+    ) -> list[dict[str, Any]]:
         """Run exactly ``specs`` (any subset of the protocol's, e.g. those a cache lacks) on
         the configured backend; ``on_trial(row)`` runs in this process as each trial ends (in
         completion order), so a caller can persist rows one by one."""
         bar = tqdm(total=len(specs), desc=desc, unit="ep", disable=not self.config.show_progress)
         if self.config.n_action_steps is not None:
-            policy_factory = functools.partial(_build_with_action_steps, policy_factory,
-                                               self.config.n_action_steps)
+            policy_factory = functools.partial(
+                _build_with_action_steps, policy_factory, self.config.n_action_steps
+            )
 
         def done(row: dict[str, Any]) -> None:
             bar.update(1)
@@ -618,29 +741,43 @@ class EvalRunner:
 
         try:
             if self.config.backend == "vector":
-                return run_vector_trials(policy_factory, self.env_factory, list(specs),
-                                         self.config.num_envs, self.config.torch_threads,
-                                         on_trial=done)
+                return run_vector_trials(
+                    policy_factory,
+                    self.env_factory,
+                    list(specs),
+                    self.config.num_envs,
+                    self.config.torch_threads,
+                    on_trial=done,
+                )
             if self.config.backend == "ray":
                 return self._run_ray(policy_factory, list(specs), done)
             return self._run_pool(policy_factory, list(specs), done)
         finally:
             bar.close()
 
-    def _run_pool(self, policy_factory: PolicyFactory, specs: list[TrialSpec],
-                  done: Callable[[dict], None]) -> list[dict]:
+    def _run_pool(
+        self, policy_factory: PolicyFactory, specs: list[TrialSpec], done: Callable[[dict], None]
+    ) -> list[dict]:
         results: list[dict] = []
 
         def collect(row: dict) -> None:
             results.append(row)
             done(row)
 
-        map_on_workers(_init_worker, (policy_factory, self.env_factory, self.config.torch_threads),
-                       _worker_trial, specs, self.config.workers, collect, _close_worker_envs)
+        map_on_workers(
+            _init_worker,
+            (policy_factory, self.env_factory, self.config.torch_threads),
+            _worker_trial,
+            specs,
+            self.config.workers,
+            collect,
+            _close_worker_envs,
+        )
         return results
 
-    def _run_ray(self, policy_factory: PolicyFactory, specs: list[TrialSpec],
-                 done: Callable[[dict], None]) -> list[dict]:
+    def _run_ray(
+        self, policy_factory: PolicyFactory, specs: list[TrialSpec], done: Callable[[dict], None]
+    ) -> list[dict]:
         """The pool backend's tasks on Ray actors: each actor holds one policy and its envs
         (``_init_worker``) and runs ``_worker_trial`` per spec; ``ActorPool`` hands out specs."""
         try:
@@ -652,14 +789,19 @@ class EvalRunner:
         started = not ray.is_initialized()
         if started:
             if cfg.ray_address is None:
-                ray.init(num_cpus=max(cfg.workers, 1), include_dashboard=False,
-                         log_to_driver=False, configure_logging=False)
+                ray.init(
+                    num_cpus=max(cfg.workers, 1),
+                    include_dashboard=False,
+                    log_to_driver=False,
+                    configure_logging=False,
+                )
             else:
                 ray.init(address=cfg.ray_address, log_to_driver=False)
         n = max(1, min(cfg.workers, len(specs)))
         actor = ray.remote(num_cpus=1)(_RayTrialWorker)
-        actors = [actor.remote(policy_factory, self.env_factory, cfg.torch_threads)
-                  for _ in range(n)]
+        actors = [
+            actor.remote(policy_factory, self.env_factory, cfg.torch_threads) for _ in range(n)
+        ]
         results = []
         try:
             for row in ActorPool(actors).map_unordered(lambda a, spec: a.run.remote(spec), specs):
@@ -743,9 +885,14 @@ def _info_at(infos: dict[str, Any], key: str, i: int, default: Any = None) -> An
     return default
 
 
-def run_vector_trials(policy_factory: PolicyFactory, env_factory: EnvFactory,
-                      specs: Sequence[TrialSpec], num_envs: int, torch_threads: int = 1,
-                      on_trial: Callable[[dict], None] | None = None) -> list[dict[str, Any]]:
+def run_vector_trials(
+    policy_factory: PolicyFactory,
+    env_factory: EnvFactory,
+    specs: Sequence[TrialSpec],
+    num_envs: int,
+    torch_threads: int = 1,
+    on_trial: Callable[[dict], None] | None = None,
+) -> list[dict[str, Any]]:
     """Run ``specs`` on ``gymnasium.vector`` envs, ``num_envs`` trials at a time per stage.
 
     Every slot runs one trial after another; all slots step together through one
@@ -757,8 +904,10 @@ def run_vector_trials(policy_factory: PolicyFactory, env_factory: EnvFactory,
     torch.set_num_threads(torch_threads)
     policy = policy_factory()
     if getattr(policy, "requires_env", False):
-        raise ValueError(f"{type(policy).__name__} reads its env's simulator and runs on the "
-                         "pool backend only (the vector backend's envs live in other processes)")
+        raise ValueError(
+            f"{type(policy).__name__} reads its env's simulator and runs on the "
+            "pool backend only (the vector backend's envs live in other processes)"
+        )
     rows: list[dict[str, Any]] = []
 
     def record(row: dict[str, Any]) -> None:
@@ -797,8 +946,10 @@ def _run_stage_group(envs, policy, group: list[TrialSpec], record) -> None:
                 current[i] = pending.pop()
             mask = np.zeros(n, dtype=bool)
             mask[todo] = True
-            envs.set_attr("trial_options", [trial_options(current[i]) if current[i] else None
-                                            for i in range(n)])
+            envs.set_attr(
+                "trial_options",
+                [trial_options(current[i]) if current[i] else None for i in range(n)],
+            )
             seeds = [current[i].env_seed if mask[i] else None for i in range(n)]
             obs, infos = envs.reset(seed=seeds, options={"reset_mask": mask})
             refused = []
@@ -827,10 +978,21 @@ def _run_stage_group(envs, policy, group: list[TrialSpec], record) -> None:
             table_steps[i] += bool(_info_at(infos, "hand_table", i, False))
             if terminated[i] or truncated[i]:
                 # The final step's fields that run_trial's rows carry (the failure breakdown).
-                final = {k: v for k in ("is_success", "os_respected", "target_dz", "target_held",
-                                        "held", "history")
-                         if (v := _info_at(infos, k, i)) is not None}
-                record(outcome_row(spec, final, int(steps[i]), hand_table_steps=int(table_steps[i])))
+                final = {
+                    k: v
+                    for k in (
+                        "is_success",
+                        "os_respected",
+                        "target_dz",
+                        "target_held",
+                        "held",
+                        "history",
+                    )
+                    if (v := _info_at(infos, k, i)) is not None
+                }
+                record(
+                    outcome_row(spec, final, int(steps[i]), hand_table_steps=int(table_steps[i]))
+                )
                 current[i] = None
                 ended.append(i)
         if ended and pending:
@@ -844,41 +1006,75 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m modex_policies.evaluate",
         description="Per-stage success of a policy checkpoint of any registered method on "
-                    "SeqGrasp-v0 (the paper's protocol)")
-    p.add_argument("--checkpoint", type=Path, help="policy .safetensors (its method is read from it)")
-    p.add_argument("--method", default=None,
-                   help="a registered method that needs no checkpoint, e.g. expert (the ceiling)")
+        "SeqGrasp-v0 (the paper's protocol)",
+    )
+    p.add_argument(
+        "--checkpoint", type=Path, help="policy .safetensors (its method is read from it)"
+    )
+    p.add_argument(
+        "--method",
+        default=None,
+        help="a registered method that needs no checkpoint, e.g. expert (the ceiling)",
+    )
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--stages", type=int, nargs="+", default=[1, 2, 3])
     p.add_argument("--oppositions", nargs="+", default=os_names())
     p.add_argument("--trials", type=int, default=20, help="trials per OS per stage per seed")
     p.add_argument("--horizon", type=int, default=None)
-    p.add_argument("--protocol", choices=PROTOCOLS, default="feasible",
-                   help="stage-2/3 start states: feasible (fixed history list, the headline) or "
-                        "all (any banked state whose history lacks the OS)")
-    p.add_argument("--bank", default="evaluation",
-                   help="stage 2/3 start states: 'evaluation' (the packaged evaluation bank), "
-                        "'training' (the env's default bank) or a bank .npz path")
-    p.add_argument("--strict", action="store_true",
-                   help="refuse to report if any trial could not run (the paper profile)")
-    p.add_argument("--backend", choices=BACKENDS, default="pool",
-                   help="pool: trials spread over --workers processes (bit-reproducible for any "
-                        "worker count); vector: --num-envs envs in a gymnasium AsyncVectorEnv; "
-                        "ray: pool's trials as Ray tasks (--ray-address for a cluster)")
-    p.add_argument("--ray-address", default=None,
-                   help="Ray cluster address for --backend ray (default: a local ray.init)")
+    p.add_argument(
+        "--protocol",
+        choices=PROTOCOLS,
+        default="feasible",
+        help="stage-2/3 start states: feasible (fixed history list, the headline) or "
+        "all (any banked state whose history lacks the OS)",
+    )
+    p.add_argument(
+        "--bank",
+        default="evaluation",
+        help="stage 2/3 start states: 'evaluation' (the packaged evaluation bank), "
+        "'training' (the env's default bank) or a bank .npz path",
+    )
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="refuse to report if any trial could not run (the paper profile)",
+    )
+    p.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default="pool",
+        help="pool: trials spread over --workers processes (bit-reproducible for any "
+        "worker count); vector: --num-envs envs in a gymnasium AsyncVectorEnv; "
+        "ray: pool's trials as Ray tasks (--ray-address for a cluster)",
+    )
+    p.add_argument(
+        "--ray-address",
+        default=None,
+        help="Ray cluster address for --backend ray (default: a local ray.init)",
+    )
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--num-envs", type=int, default=2)
-    p.add_argument("--title", default=None,
-                   help="name in the Markdown table (default: the method's display name)")
+    p.add_argument(
+        "--title",
+        default=None,
+        help="name in the Markdown table (default: the method's display name)",
+    )
     p.add_argument("--no-progress", action="store_true")
-    p.add_argument("--start-seed", type=int, default=EvalConfig.start_seed,
-                   help="first env seed (default 100000: the evaluation seeds; development "
-                        "trials, e.g. choosing --n-action-steps, use another range with "
-                        "--bank training)")
-    p.add_argument("--n-action-steps", type=int, default=None,
-                   help="test-time Ta of a chunked policy (default: the checkpoint's)")
+    p.add_argument(
+        "--start-seed",
+        type=int,
+        default=EvalConfig.start_seed,
+        help="first env seed (default 100000: the evaluation seeds; development "
+        "trials, e.g. choosing --n-action-steps, use another range with "
+        "--bank training)",
+    )
+    p.add_argument(
+        "--n-action-steps",
+        type=int,
+        default=None,
+        help="test-time Ta of a chunked policy (default: the checkpoint's)",
+    )
     return p
 
 
@@ -909,12 +1105,23 @@ def main(argv: list[str] | None = None) -> int:
 
     args = build_parser().parse_args(argv)
     try:
-        cfg = EvalConfig(horizon=args.horizon, stages=args.stages, oppositions=args.oppositions,
-                         trials_per_os=args.trials, seeds=args.seeds, workers=args.workers,
-                         backend=args.backend, num_envs=args.num_envs,
-                         ray_address=args.ray_address, protocol=args.protocol, bank=args.bank,
-                         strict=args.strict, show_progress=not args.no_progress,
-                         start_seed=args.start_seed, n_action_steps=args.n_action_steps)
+        cfg = EvalConfig(
+            horizon=args.horizon,
+            stages=args.stages,
+            oppositions=args.oppositions,
+            trials_per_os=args.trials,
+            seeds=args.seeds,
+            workers=args.workers,
+            backend=args.backend,
+            num_envs=args.num_envs,
+            ray_address=args.ray_address,
+            protocol=args.protocol,
+            bank=args.bank,
+            strict=args.strict,
+            show_progress=not args.no_progress,
+            start_seed=args.start_seed,
+            n_action_steps=args.n_action_steps,
+        )
         if (args.checkpoint is None) == (args.method is None):
             raise ValueError("give exactly one of --checkpoint PATH or --method NAME")
         if args.checkpoint is not None:
@@ -928,8 +1135,9 @@ def main(argv: list[str] | None = None) -> int:
             if args.n_action_steps is not None:
                 raise ValueError("--n-action-steps applies to a --checkpoint policy")
             if spec.needs_checkpoint:
-                raise ValueError(f"method {spec.name!r} is loaded from a checkpoint: "
-                                 "pass --checkpoint PATH")
+                raise ValueError(
+                    f"method {spec.name!r} is loaded from a checkpoint: pass --checkpoint PATH"
+                )
             factory = spec.load_class()
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
@@ -942,8 +1150,14 @@ def main(argv: list[str] | None = None) -> int:
         return 3
     title = args.title or spec.title
     trained_on = None if args.checkpoint is None else trained_on_manifest(args.checkpoint)
-    write_report(args.out, runner.results, metrics, cfg, method=f"{title} ({cfg.protocol})",
-                 trained_on=trained_on)
+    write_report(
+        args.out,
+        runner.results,
+        metrics,
+        cfg,
+        method=f"{title} ({cfg.protocol})",
+        trained_on=trained_on,
+    )
     print((args.out / "summary.md").read_text(), end="")
     return 0
 

@@ -92,8 +92,9 @@ class EnvPlannedPolicy(Policy):
         n = len(obs_batch["qpos"])
         name = type(self).__name__
         if n != 1:
-            raise ValueError(f"{name} acts in one env (it reads that env's simulator), "
-                             f"got a batch of {n}")
+            raise ValueError(
+                f"{name} acts in one env (it reads that env's simulator), got a batch of {n}"
+            )
         if self._env is None:
             raise RuntimeError(f"{name} needs the env: call bind(env) before the trial")
         if self._actions is None:
@@ -147,8 +148,9 @@ def validate_obs_batch(obs_batch: ObsDict, batch_dims: int) -> dict[str, np.ndar
         if lead is None:
             lead = arr.shape[:batch_dims]
         elif arr.shape[:batch_dims] != lead:
-            raise ValueError(f"observation {k!r} has leading shape {arr.shape[:batch_dims]}, "
-                             f"other keys {lead}")
+            raise ValueError(
+                f"observation {k!r} has leading shape {arr.shape[:batch_dims]}, other keys {lead}"
+            )
         if not np.isfinite(arr).all():
             raise ValueError(f"observation {k!r} contains NaN or inf")
         out[k] = arr
@@ -172,8 +174,9 @@ class ChunkedPolicy(Policy):
 
     def __init__(self, n_obs_steps: int, n_action_steps: int):
         if n_obs_steps < 1 or n_action_steps < 1:
-            raise ValueError(f"n_obs_steps and n_action_steps must be >= 1, got {n_obs_steps}, "
-                             f"{n_action_steps}")
+            raise ValueError(
+                f"n_obs_steps and n_action_steps must be >= 1, got {n_obs_steps}, {n_action_steps}"
+            )
         self.n_obs_steps = n_obs_steps
         self.n_action_steps = n_action_steps
         self._obs_history: dict[str, np.ndarray] | None = None  # key -> (N, To, ...)
@@ -197,10 +200,16 @@ class ChunkedPolicy(Policy):
             ValueError: not an int in 1 .. ``chunk_length``.
         """
         limit = self.chunk_length
-        if (isinstance(n_action_steps, bool) or not isinstance(n_action_steps, (int, np.integer))
-                or n_action_steps < 1 or (limit is not None and n_action_steps > limit)):
-            raise ValueError(f"n_action_steps must be an int in 1..{limit or 'Tp'} (the predicted "
-                             f"chunk's length), got {n_action_steps!r}")
+        if (
+            isinstance(n_action_steps, bool)
+            or not isinstance(n_action_steps, (int, np.integer))
+            or n_action_steps < 1
+            or (limit is not None and n_action_steps > limit)
+        ):
+            raise ValueError(
+                f"n_action_steps must be an int in 1..{limit or 'Tp'} (the predicted "
+                f"chunk's length), got {n_action_steps!r}"
+            )
         self.n_action_steps = int(n_action_steps)
         self.reset()
 
@@ -216,7 +225,9 @@ class ChunkedPolicy(Policy):
 
     def _init_state(self, obs: dict[str, np.ndarray]) -> None:
         n = obs["qpos"].shape[0]
-        self._obs_history = {k: np.repeat(v[:, None], self.n_obs_steps, axis=1) for k, v in obs.items()}
+        self._obs_history = {
+            k: np.repeat(v[:, None], self.n_obs_steps, axis=1) for k, v in obs.items()
+        }
         self._queue = np.zeros((n, self.n_action_steps, ACTION_DIM), dtype=np.float32)
         self._queue_pos = np.full(n, self.n_action_steps, dtype=np.int64)
         self._fresh = np.ones(n, dtype=bool)
@@ -226,8 +237,10 @@ class ChunkedPolicy(Policy):
         for k, v in obs.items():
             hist = self._obs_history[k]
             if hist.shape[2:] != v.shape[1:]:
-                raise ValueError(f"observation {k!r} changed shape from {hist.shape[2:]} to "
-                                 f"{v.shape[1:]} within an episode; call reset()")
+                raise ValueError(
+                    f"observation {k!r} changed shape from {hist.shape[2:]} to "
+                    f"{v.shape[1:]} within an episode; call reset()"
+                )
             hist[~fresh] = np.roll(hist[~fresh], -1, axis=1)
             hist[~fresh, -1] = v[~fresh]
             hist[fresh] = v[fresh][:, None]
@@ -252,8 +265,10 @@ class ChunkedPolicy(Policy):
         if self._queue is None:
             self._init_state(obs)
         elif n != self.num_envs:
-            raise ValueError(f"act_batch got {n} envs but the policy tracks {self.num_envs}; "
-                             "call reset() before changing the number of envs")
+            raise ValueError(
+                f"act_batch got {n} envs but the policy tracks {self.num_envs}; "
+                "call reset() before changing the number of envs"
+            )
         self._push_obs(obs)
         need = np.flatnonzero(self._queue_pos >= self.n_action_steps)
         rec = None

@@ -75,5 +75,7 @@ class ActionQposNormalized:
 
     def _check_fitted(self) -> None:
         if not (bool(self.action_normalizer.fitted) and bool(self.qpos_normalizer.fitted)):
-            raise RuntimeError("the policy's normaliser is not fitted: call fit_normalizer(episodes) "
-                               "or load a trained checkpoint")
+            raise RuntimeError(
+                "the policy's normaliser is not fitted: call fit_normalizer(episodes) "
+                "or load a trained checkpoint"
+            )

@@ -52,8 +52,10 @@ class Method:
             raise ValueError(f"method name must be a non-empty lower-case id, got {self.name!r}")
         module, sep, attr = self.policy_class.partition(":")
         if not (module and sep and attr):
-            raise ValueError(f"Method {self.name!r}: policy_class must be 'module:Class', "
-                             f"got {self.policy_class!r}")
+            raise ValueError(
+                f"Method {self.name!r}: policy_class must be 'module:Class', "
+                f"got {self.policy_class!r}"
+            )
 
     @property
     def class_name(self) -> str:
@@ -68,7 +70,9 @@ class Method:
         try:
             return getattr(importlib.import_module(module), attr)
         except (ImportError, AttributeError) as e:
-            raise ValueError(f"method {self.name!r}: cannot import {self.policy_class} ({e})") from None
+            raise ValueError(
+                f"method {self.name!r}: cannot import {self.policy_class} ({e})"
+            ) from None
 
 
 _METHODS: dict[str, Method] = {}
@@ -79,8 +83,10 @@ def register_method(method: Method, *, replace: bool = False) -> Method:
     """Add ``method`` to the registry; a second method of the same name needs ``replace``."""
     old = _METHODS.get(method.name)
     if old is not None and old != method and not replace:
-        raise ValueError(f"a method named {method.name!r} is already registered ({old.policy_class}); "
-                         "pass replace=True to override it")
+        raise ValueError(
+            f"a method named {method.name!r} is already registered ({old.policy_class}); "
+            "pass replace=True to override it"
+        )
     _METHODS[method.name] = method
     return method
 

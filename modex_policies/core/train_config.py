@@ -62,13 +62,17 @@ class TrainConfig:
         if self.warmup_steps < 0:
             raise ValueError(f"TrainConfig.warmup_steps must be >= 0, got {self.warmup_steps}")
         if self.lr_schedule not in ("cosine", "constant"):
-            raise ValueError(f"TrainConfig.lr_schedule must be 'cosine' or 'constant', got {self.lr_schedule!r}")
+            raise ValueError(
+                f"TrainConfig.lr_schedule must be 'cosine' or 'constant', got {self.lr_schedule!r}"
+            )
         if self.lr <= 0:
             raise ValueError(f"TrainConfig.lr must be > 0, got {self.lr}")
         if len(self.betas) != 2 or not all(0.0 <= b < 1.0 for b in self.betas):
             raise ValueError(f"TrainConfig.betas must be two values in [0, 1), got {self.betas}")
         if not 0.0 < self.ema_max_decay < 1.0:
-            raise ValueError(f"TrainConfig.ema_max_decay must be in (0, 1), got {self.ema_max_decay}")
+            raise ValueError(
+                f"TrainConfig.ema_max_decay must be in (0, 1), got {self.ema_max_decay}"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -77,6 +81,10 @@ class TrainConfig:
 def train_config_from_args(base: TrainConfig, args) -> TrainConfig:
     """``base`` with the BC CLIs' common overrides (``--steps``, ``--seed``,
     ``--checkpoint-every``, ``--num-threads``) applied where given."""
-    overrides = {"steps": args.steps, "seed": args.seed, "checkpoint_every": args.checkpoint_every,
-                 "num_threads": args.num_threads}
+    overrides = {
+        "steps": args.steps,
+        "seed": args.seed,
+        "checkpoint_every": args.checkpoint_every,
+        "num_threads": args.num_threads,
+    }
     return dataclasses.replace(base, **{k: v for k, v in overrides.items() if v is not None})

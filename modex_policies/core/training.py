@@ -36,8 +36,12 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from modex_policies.core.checkpoint import (cameras_metadata, load_train_state, save_policy,
-                                            save_train_state)
+from modex_policies.core.checkpoint import (
+    cameras_metadata,
+    load_train_state,
+    save_policy,
+    save_train_state,
+)
 from modex_policies.core.csvlog import append_row, rewind
 from modex_policies.core.ema import EMA
 from modex_policies.core.registry import get_method
@@ -90,10 +94,17 @@ def warmup_cosine(step: int, warmup: int, total: int, schedule: str = "cosine") 
 def capture_rng_state() -> dict[str, Any]:
     """torch / numpy / python global RNG states, in types ``torch.load(weights_only=True)`` reads."""
     kind, keys, pos, has_gauss, gauss = np.random.get_state()
-    return {"torch": torch.get_rng_state(),
-            "numpy": [kind, torch.from_numpy(keys.astype(np.int64)), int(pos), int(has_gauss),
-                      float(gauss)],
-            "python": random.getstate()}
+    return {
+        "torch": torch.get_rng_state(),
+        "numpy": [
+            kind,
+            torch.from_numpy(keys.astype(np.int64)),
+            int(pos),
+            int(has_gauss),
+            float(gauss),
+        ],
+        "python": random.getstate(),
+    }
 
 
 def restore_rng_state(state: dict[str, Any]) -> None:
@@ -121,9 +132,16 @@ class BCTrainer:
         show_progress: tqdm bar.
     """
 
-    def __init__(self, policy_config: Any, train_config: TrainConfig,
-                 episodes: list[Episode], out_dir: str | Path, method: str = "modex-bc",
-                 resume: bool = False, show_progress: bool = True):
+    def __init__(
+        self,
+        policy_config: Any,
+        train_config: TrainConfig,
+        episodes: list[Episode],
+        out_dir: str | Path,
+        method: str = "modex-bc",
+        resume: bool = False,
+        show_progress: bool = True,
+    ):
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         state = None
@@ -152,16 +170,30 @@ class BCTrainer:
         # The sensor of the training clouds travels with the checkpoint (evaluated on the same).
         # Methods that train on other records (SeqDiffuser's grasp set) see no env cloud.
         self.sensor_metadata = cameras_metadata(
-            dataset_cameras(episodes) if isinstance(episodes, list) else None)
-        self.ema = EMA(self.policy, train_config.ema_power, train_config.ema_inv_gamma,
-                       train_config.ema_max_decay) if train_config.use_ema else None
-        self.optimizer = torch.optim.AdamW(self.policy.parameters(), lr=train_config.lr,
-                                           betas=train_config.betas,
-                                           weight_decay=train_config.weight_decay)
+            dataset_cameras(episodes) if isinstance(episodes, list) else None
+        )
+        self.ema = (
+            EMA(
+                self.policy,
+                train_config.ema_power,
+                train_config.ema_inv_gamma,
+                train_config.ema_max_decay,
+            )
+            if train_config.use_ema
+            else None
+        )
+        self.optimizer = torch.optim.AdamW(
+            self.policy.parameters(),
+            lr=train_config.lr,
+            betas=train_config.betas,
+            weight_decay=train_config.weight_decay,
+        )
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
             self.optimizer,
-            lambda s: warmup_cosine(s, train_config.warmup_steps, train_config.steps,
-                                    train_config.lr_schedule))
+            lambda s: warmup_cosine(
+                s, train_config.warmup_steps, train_config.steps, train_config.lr_schedule
+            ),
+        )
         self.step = 0
         self._elapsed_before = 0.0  # wall seconds of earlier segments of a resumed run
         if state is not None:
@@ -203,12 +235,17 @@ class BCTrainer:
 
     def save_checkpoint(self) -> None:
         save_train_state(self.state_dict(), self.out_dir / STATE_FILE)
-        save_policy(self.export_policy, self.out_dir / POLICY_FILE, method=self.method,
-                    extra_metadata={"train_step": str(self.step), **self.sensor_metadata})
+        save_policy(
+            self.export_policy,
+            self.out_dir / POLICY_FILE,
+            method=self.method,
+            extra_metadata={"train_step": str(self.step), **self.sensor_metadata},
+        )
 
     def _write_config(self) -> None:
-        text = json.dumps({"policy": self.policy_config.to_dict(), "train": self.cfg.to_dict()},
-                          indent=2)
+        text = json.dumps(
+            {"policy": self.policy_config.to_dict(), "train": self.cfg.to_dict()}, indent=2
+        )
         (self.out_dir / "config.json").write_text(text + "\n")
 
     # ---- log -------------------------------------------------------------------------------
@@ -228,7 +265,9 @@ class BCTrainer:
         idx = batch_indices(self.cfg.seed, self.step, self.cfg.batch_size, len(self.windows))
         batch = self.windows.batch(idx)
         self.policy.train()
-        loss, metrics = self.policy.compute_loss(batch, generator=step_generator(self.cfg.seed, self.step))
+        loss, metrics = self.policy.compute_loss(
+            batch, generator=step_generator(self.cfg.seed, self.step)
+        )
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if self.cfg.grad_clip > 0:
@@ -251,8 +290,14 @@ class BCTrainer:
         end = self.cfg.steps if stop_at is None else min(stop_at, self.cfg.steps)
         losses: list[float] = []
         t0, window_t, window_n = time.perf_counter(), time.perf_counter(), 0
-        bar = tqdm(total=self.cfg.steps, initial=self.step, desc="bc", unit="step",
-                   disable=not self.show_progress, dynamic_ncols=True)
+        bar = tqdm(
+            total=self.cfg.steps,
+            initial=self.step,
+            desc="bc",
+            unit="step",
+            disable=not self.show_progress,
+            dynamic_ncols=True,
+        )
         while self.step < end:
             metrics = self.train_step()
             losses.append(metrics["loss"])
@@ -260,10 +305,14 @@ class BCTrainer:
             bar.update(1)
             if self.step % self.cfg.log_every == 0 or self.step == self.cfg.steps:
                 now = time.perf_counter()
-                row = {"step": self.step, "loss": np.mean(losses[-window_n:]), "lr": metrics["lr"],
-                       "ema_decay": metrics["ema_decay"],
-                       "samples_per_s": window_n * self.cfg.batch_size / max(now - window_t, 1e-9),
-                       "elapsed_s": self._elapsed_before + now - t0}
+                row = {
+                    "step": self.step,
+                    "loss": np.mean(losses[-window_n:]),
+                    "lr": metrics["lr"],
+                    "ema_decay": metrics["ema_decay"],
+                    "samples_per_s": window_n * self.cfg.batch_size / max(now - window_t, 1e-9),
+                    "elapsed_s": self._elapsed_before + now - t0,
+                }
                 self._log(row)
                 bar.set_postfix(loss=f"{row['loss']:.4f}", lr=f"{row['lr']:.1e}")
                 window_t, window_n = now, 0
@@ -271,5 +320,3 @@ class BCTrainer:
                 self.save_checkpoint()
         bar.close()
         return {"loss": float(np.mean(losses)) if losses else float("nan"), "step": self.step}
-
-

@@ -23,7 +23,6 @@ import copy
 from dataclasses import dataclass, field
 
 from modex_policies.core.config_io import ConfigIO
-
 from modex_policies.core.train_config import TrainConfig
 from seqgrasp_env.spaces import ACTION_DIM, HISTORY_DIM, OS_DIM, QPOS_DIM
 
@@ -105,10 +104,23 @@ class ModexConfig(ConfigIO):
         self._validate()
 
     def _validate(self) -> None:
-        positive = ("n_obs_steps", "horizon", "n_action_steps", "n_points", "action_dim",
-                    "qpos_dim", "os_dim", "history_dim", "pointnet_out", "context_out",
-                    "kernel_size", "n_groups", "step_embed_dim", "num_train_timesteps",
-                    "num_inference_steps")
+        positive = (
+            "n_obs_steps",
+            "horizon",
+            "n_action_steps",
+            "n_points",
+            "action_dim",
+            "qpos_dim",
+            "os_dim",
+            "history_dim",
+            "pointnet_out",
+            "context_out",
+            "kernel_size",
+            "n_groups",
+            "step_embed_dim",
+            "num_train_timesteps",
+            "num_inference_steps",
+        )
         for name in positive:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"ModexConfig.{name} must be >= 1, got {getattr(self, name)}")
@@ -133,7 +145,9 @@ class ModexConfig(ConfigIO):
                 f"n_groups = {self.n_groups} (GroupNorm); offending {bad_groups}"
             )
         if self.kernel_size % 2 == 0:
-            raise ValueError(f"ModexConfig.kernel_size must be odd (same padding), got {self.kernel_size}")
+            raise ValueError(
+                f"ModexConfig.kernel_size must be odd (same padding), got {self.kernel_size}"
+            )
         if self.step_embed_dim % 2 or self.step_embed_dim < 4:
             raise ValueError(
                 f"ModexConfig.step_embed_dim must be even and >= 4 (sin/cos halves), "
@@ -155,16 +169,21 @@ class ModexConfig(ConfigIO):
                 "only 'squaredcos_cap_v2' (DP3 / Diffusion Policy)"
             )
         if self.prediction_type not in ("epsilon", "sample"):
-            raise ValueError(f"ModexConfig.prediction_type must be 'epsilon' or 'sample', "
-                             f"got {self.prediction_type!r}")
+            raise ValueError(
+                f"ModexConfig.prediction_type must be 'epsilon' or 'sample', "
+                f"got {self.prediction_type!r}"
+            )
         if not 0.0 <= self.ddim_eta <= 1.0:
             raise ValueError(f"ModexConfig.ddim_eta must be in [0, 1], got {self.ddim_eta}")
         if not 0 <= self.finetuned_steps < self.num_inference_steps:
             raise ValueError(
                 f"ModexConfig.finetuned_steps must be in [0, num_inference_steps = "
-                f"{self.num_inference_steps}) (0: one U-Net for all steps), got {self.finetuned_steps}")
+                f"{self.num_inference_steps}) (0: one U-Net for all steps), got {self.finetuned_steps}"
+            )
         if self.clip_sample_range <= 0:
-            raise ValueError(f"ModexConfig.clip_sample_range must be > 0, got {self.clip_sample_range}")
+            raise ValueError(
+                f"ModexConfig.clip_sample_range must be > 0, got {self.clip_sample_range}"
+            )
 
     @property
     def unet_input_dim(self) -> int:
@@ -180,7 +199,6 @@ class ModexConfig(ConfigIO):
     def global_cond_dim(self) -> int:
         """Global condition of the U-Net without the step embedding: T_o * feature."""
         return self.n_obs_steps * self.obs_feature_dim
-
 
 
 @dataclass(frozen=True)
@@ -207,15 +225,24 @@ PROFILES: dict[str, Profile] = {
         # trials only (training-bank starts, seeds from 300000; T_a 4 / 8 / 12 / 16 gave
         # 32.5 / 52.5 / 62.8 / 63.4 % at stages 2-3, docs/modex_bc_results.md "Test-time Ta").
         # Behaviour cloning does not use T_a; it sets how the policy acts and what DPPO tunes.
-        ModexConfig(down_dims=(64, 128), step_embed_dim=64, pointnet_hidden=(64, 128),
-                    n_action_steps=16),
+        ModexConfig(
+            down_dims=(64, 128), step_embed_dim=64, pointnet_hidden=(64, 128), n_action_steps=16
+        ),
         TrainConfig(batch_size=64, steps=3000, warmup_steps=200, checkpoint_every=250),
     ),
     "test": Profile(
-        ModexConfig(n_points=64, pointnet_hidden=(16, 32), pointnet_out=16, context_hidden=(16,),
-                    context_out=16, down_dims=(32, 64), step_embed_dim=32),
-        TrainConfig(batch_size=16, steps=50, warmup_steps=5, checkpoint_every=25, log_every=5,
-                    num_threads=1),
+        ModexConfig(
+            n_points=64,
+            pointnet_hidden=(16, 32),
+            pointnet_out=16,
+            context_hidden=(16,),
+            context_out=16,
+            down_dims=(32, 64),
+            step_embed_dim=32,
+        ),
+        TrainConfig(
+            batch_size=16, steps=50, warmup_steps=5, checkpoint_every=25, log_every=5, num_threads=1
+        ),
     ),
 }
 

@@ -28,8 +28,10 @@ def read_log(path: str | Path) -> dict[str, np.ndarray]:
         rows = list(csv.DictReader(f))
     if not rows:
         raise ValueError(f"fine-tuning log {path} has no rows")
-    return {k: np.array([float(r[k]) if r[k] not in ("", "nan") else np.nan for r in rows])
-            for k in rows[0]}
+    return {
+        k: np.array([float(r[k]) if r[k] not in ("", "nan") else np.nan for r in rows])
+        for k in rows[0]
+    }
 
 
 def pooled_success(log: dict[str, np.ndarray], stage: int, window: int) -> np.ndarray:
@@ -51,8 +53,9 @@ def trailing_mean(x: np.ndarray, window: int) -> np.ndarray:
     return (c[idx] - c[lo]) / (idx - lo)
 
 
-def plot_learning_curve(log_path: str | Path, out: str | Path, window: int = 25,
-                        title: str | None = None) -> Path:
+def plot_learning_curve(
+    log_path: str | Path, out: str | Path, window: int = 25, title: str | None = None
+) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -63,12 +66,18 @@ def plot_learning_curve(log_path: str | Path, out: str | Path, window: int = 25,
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
     for stage in (1, 2, 3):
         axes[0].plot(steps, 100 * pooled_success(log, stage, window), label=f"stage {stage}")
-    axes[0].set(xlabel="env steps (x1000)", ylabel=f"success % (pooled, {window} iterations)",
-                title="rollout success by stage")
+    axes[0].set(
+        xlabel="env steps (x1000)",
+        ylabel=f"success % (pooled, {window} iterations)",
+        title="rollout success by stage",
+    )
     axes[0].legend()
     axes[1].plot(steps, trailing_mean(log["return_mean"], window))
-    axes[1].set(xlabel="env steps (x1000)", ylabel="episode return (r_base)",
-                title=f"return ({window}-iteration mean)")
+    axes[1].set(
+        xlabel="env steps (x1000)",
+        ylabel="episode return (r_base)",
+        title=f"return ({window}-iteration mean)",
+    )
     axes[2].plot(steps, log["approx_kl"], label="approx KL")
     axes[2].plot(steps, log["clip_fraction"], label="clip fraction")
     axes[2].set(xlabel="env steps (x1000)", yscale="log", title="update diagnostics")
@@ -84,10 +93,14 @@ def plot_learning_curve(log_path: str | Path, out: str | Path, window: int = 25,
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m modex_policies.modex.curves", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(
+        prog="python -m modex_policies.modex.curves", description=__doc__.split("\n\n")[0]
+    )
     p.add_argument("log", type=Path, help="log.csv of a fine-tuning run")
     p.add_argument("--out", type=Path, required=True, help="PNG to write")
-    p.add_argument("--window", type=int, default=25, help="iterations pooled per point (default 25)")
+    p.add_argument(
+        "--window", type=int, default=25, help="iterations pooled per point (default 25)"
+    )
     p.add_argument("--title", help="figure title")
     args = p.parse_args(argv)
     try:

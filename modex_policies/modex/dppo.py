@@ -30,12 +30,11 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from modex_policies.core.config_io import ConfigIO
-
 import numpy as np
 import torch
 from torch import nn
 
+from modex_policies.core.config_io import ConfigIO
 from seqgrasp_env.rewards import TERMS
 
 #: Env seeds of fine-tuning start here: above the collection (2**20 .. 2**31 - 1), the
@@ -163,29 +162,47 @@ class DPPOConfig(ConfigIO):
         self.unet_parts = tuple(self.unet_parts)
         unknown_parts = [p for p in self.unet_parts if p not in UNET_PARTS]
         if unknown_parts:
-            raise ValueError(f"DPPOConfig.unet_parts names unknown U-Net parts {unknown_parts}; "
-                             f"parts: {list(UNET_PARTS)}")
+            raise ValueError(
+                f"DPPOConfig.unet_parts names unknown U-Net parts {unknown_parts}; "
+                f"parts: {list(UNET_PARTS)}"
+            )
         if self.snapshot_every < 0:
             raise ValueError(f"DPPOConfig.snapshot_every must be >= 0, got {self.snapshot_every}")
-        for name in ("iterations", "n_envs", "max_episode_steps", "ft_denoising_steps",
-                     "update_epochs", "batch_size", "checkpoint_every", "num_threads"):
+        for name in (
+            "iterations",
+            "n_envs",
+            "max_episode_steps",
+            "ft_denoising_steps",
+            "update_epochs",
+            "batch_size",
+            "checkpoint_every",
+            "num_threads",
+        ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"DPPOConfig.{name} must be >= 1, got {getattr(self, name)}")
         if not self.stages or any(s not in (1, 2, 3) for s in self.stages):
-            raise ValueError(f"DPPOConfig.stages must be a non-empty subset of (1, 2, 3), got {self.stages}")
+            raise ValueError(
+                f"DPPOConfig.stages must be a non-empty subset of (1, 2, 3), got {self.stages}"
+            )
         if self.starts not in ("feasible", "all"):
             raise ValueError(f"DPPOConfig.starts must be 'feasible' or 'all', got {self.starts!r}")
         unknown = [t for t in self.reward_without if t not in TERMS]
         if unknown:
-            raise ValueError(f"DPPOConfig.reward_without names unknown reward terms {unknown}; "
-                             f"terms: {list(TERMS)}")
+            raise ValueError(
+                f"DPPOConfig.reward_without names unknown reward terms {unknown}; "
+                f"terms: {list(TERMS)}"
+            )
         if self.critic_input not in ("encoding", "own"):
-            raise ValueError(f"DPPOConfig.critic_input must be 'encoding' or 'own', got {self.critic_input!r}")
+            raise ValueError(
+                f"DPPOConfig.critic_input must be 'encoding' or 'own', got {self.critic_input!r}"
+            )
         if not 0.0 <= self.ddim_eta <= 1.0:
             raise ValueError(f"DPPOConfig.ddim_eta must be in [0, 1], got {self.ddim_eta}")
         if self.min_logprob_std <= 0:
-            raise ValueError("DPPOConfig.min_logprob_std must be > 0: the last DDIM step has std 0, "
-                             "its log-density needs a floor")
+            raise ValueError(
+                "DPPOConfig.min_logprob_std must be > 0: the last DDIM step has std 0, "
+                "its log-density needs a floor"
+            )
         for name in ("gamma", "gae_lambda", "gamma_denoising"):
             if not 0.0 < getattr(self, name) <= 1.0:
                 raise ValueError(f"DPPOConfig.{name} must be in (0, 1], got {getattr(self, name)}")
@@ -208,10 +225,20 @@ class DPPOConfig(ConfigIO):
 # so it bounds the same normalised deviations: a log-prob floor 5x the sampling noise makes
 # the ratio clip 25x looser in KL than the sampler, and a first run (floors 0.02 / 0.1,
 # actor LR 3e-5) lost all its successes within 6 actor iterations (docs/modex_dppo.md).
-_CPU = DPPOConfig(iterations=280, n_envs=16, finetune_encoder=False, batch_size=1024,
-                  update_epochs=5, checkpoint_every=5, actor_lr=1e-5, min_sampling_std=0.02,
-                  bc_loss_coeff=1.0, n_critic_warmup_itr=5, min_logprob_std=0.02,
-                  logprob_clamp=(-5.0 + math.log(5.0), 2.0 + math.log(5.0)))
+_CPU = DPPOConfig(
+    iterations=280,
+    n_envs=16,
+    finetune_encoder=False,
+    batch_size=1024,
+    update_epochs=5,
+    checkpoint_every=5,
+    actor_lr=1e-5,
+    min_sampling_std=0.02,
+    bc_loss_coeff=1.0,
+    n_critic_warmup_itr=5,
+    min_logprob_std=0.02,
+    logprob_clamp=(-5.0 + math.log(5.0), 2.0 + math.log(5.0)),
+)
 
 #: ``paper``: DPPO's sizes; ``cpu``: a run of <= 2 h on this 2-core machine (measured in
 #: docs/modex_dppo.md); ``cpu64``: the shipped MoDex's; ``test``: unit tests only.
@@ -227,10 +254,19 @@ DPPO_PROFILES: dict[str, DPPOConfig] = {
     # steps, and the fine-tune barely moved (paired -0.97 +- 0.34 vs 2048; docs/modex_dppo.md,
     # "Fifteen Adam steps per iteration at T_a 16"). ~73 min for 60 iterations here.
     "cpu64": _CPU.replace(iterations=60, n_envs=64, batch_size=2048, bc_loss_coeff=0.3),
-    "test": DPPOConfig(iterations=2, n_envs=2, max_episode_steps=12, finetune_encoder=False,
-                       ft_denoising_steps=2, batch_size=16, update_epochs=2,
-                       n_critic_warmup_itr=1, lr_warmup_iterations=1, critic_hidden=(32, 32),
-                       num_threads=1),
+    "test": DPPOConfig(
+        iterations=2,
+        n_envs=2,
+        max_episode_steps=12,
+        finetune_encoder=False,
+        ft_denoising_steps=2,
+        batch_size=16,
+        update_epochs=2,
+        n_critic_warmup_itr=1,
+        lr_warmup_iterations=1,
+        critic_hidden=(32, 32),
+        num_threads=1,
+    ),
 }
 
 
@@ -252,8 +288,9 @@ def denoising_discount(k: torch.Tensor, n_ft: int, gamma_denoising: float) -> to
     return gamma_denoising ** (n_ft - 1 - k.to(torch.float32))
 
 
-def clip_coefficient(k: torch.Tensor, n_ft: int, base: float, final: float,
-                     rate: float) -> torch.Tensor:
+def clip_coefficient(
+    k: torch.Tensor, n_ft: int, base: float, final: float, rate: float
+) -> torch.Tensor:
     """PPO ratio clip of step k, rising exponentially from ``base`` (k = 0) to ``final``
     (k = K' - 1), as DPPO interpolates ``clip_ploss_coef_base`` -> ``clip_ploss_coef``."""
     if n_ft == 1:
@@ -262,8 +299,14 @@ def clip_coefficient(k: torch.Tensor, n_ft: int, base: float, final: float,
     return base + (final - base) * (torch.exp(rate * t) - 1) / (math.exp(rate) - 1)
 
 
-def gae_advantages(rewards: np.ndarray, values: np.ndarray, dones: np.ndarray,
-                   next_values: np.ndarray, gamma: float, lam: float) -> tuple[np.ndarray, np.ndarray]:
+def gae_advantages(
+    rewards: np.ndarray,
+    values: np.ndarray,
+    dones: np.ndarray,
+    next_values: np.ndarray,
+    gamma: float,
+    lam: float,
+) -> tuple[np.ndarray, np.ndarray]:
     """Generalised advantage estimation over decisions (Schulman et al. 2016).
 
     Args:
@@ -316,16 +359,30 @@ class RunningRewardScaler:
         return out
 
     def state_dict(self) -> dict[str, Any]:
-        return {"mean": self.mean, "var": self.var, "count": self.count,
-                "ret": torch.from_numpy(self.ret.copy())}
+        return {
+            "mean": self.mean,
+            "var": self.var,
+            "count": self.count,
+            "ret": torch.from_numpy(self.ret.copy()),
+        }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.mean, self.var, self.count = float(state["mean"]), float(state["var"]), float(state["count"])
+        self.mean, self.var, self.count = (
+            float(state["mean"]),
+            float(state["var"]),
+            float(state["count"]),
+        )
         self.ret = state["ret"].numpy().astype(np.float64)
 
 
-def step_log_prob(x_next: torch.Tensor, mean: torch.Tensor, std: torch.Tensor, min_std: float,
-                  n_exec: int, clamp: tuple[float, float]) -> torch.Tensor:
+def step_log_prob(
+    x_next: torch.Tensor,
+    mean: torch.Tensor,
+    std: torch.Tensor,
+    min_std: float,
+    n_exec: int,
+    clamp: tuple[float, float],
+) -> torch.Tensor:
     """Log-probability of one denoising step, as DPPO scores it: the per-element Gaussian
     log-density (std floored at ``min_std``), clamped, averaged over the first ``n_exec``
     actions of the chunk (the executed ones) and the action dims.
@@ -350,8 +407,12 @@ class PolicyLoss:
     ratio_mean: float
 
 
-def ppo_policy_loss(new_logprob: torch.Tensor, old_logprob: torch.Tensor,
-                    advantages: torch.Tensor, clip: torch.Tensor) -> PolicyLoss:
+def ppo_policy_loss(
+    new_logprob: torch.Tensor,
+    old_logprob: torch.Tensor,
+    advantages: torch.Tensor,
+    clip: torch.Tensor,
+) -> PolicyLoss:
     """PPO's clipped objective (negated, to minimise) with a per-sample clip range.
 
     Args:
@@ -359,7 +420,9 @@ def ppo_policy_loss(new_logprob: torch.Tensor, old_logprob: torch.Tensor,
     """
     logratio = new_logprob - old_logprob
     ratio = logratio.exp()
-    loss = torch.max(-advantages * ratio, -advantages * torch.clamp(ratio, 1 - clip, 1 + clip)).mean()
+    loss = torch.max(
+        -advantages * ratio, -advantages * torch.clamp(ratio, 1 - clip, 1 + clip)
+    ).mean()
     with torch.no_grad():
         # k3 estimator of KL(old || new) (Schulman's note, as DPPO logs it).
         approx_kl = float(((ratio - 1) - logratio).mean())
@@ -367,8 +430,9 @@ def ppo_policy_loss(new_logprob: torch.Tensor, old_logprob: torch.Tensor,
     return PolicyLoss(loss, approx_kl, clip_fraction, float(ratio.mean().detach()))
 
 
-def value_loss(new_values: torch.Tensor, returns: torch.Tensor, old_values: torch.Tensor,
-               clip: float | None) -> torch.Tensor:
+def value_loss(
+    new_values: torch.Tensor, returns: torch.Tensor, old_values: torch.Tensor, clip: float | None
+) -> torch.Tensor:
     """0.5 * squared error to the GAE returns, optionally clipped around the rollout's values."""
     unclipped = (new_values - returns) ** 2
     if clip is None:
@@ -404,8 +468,13 @@ class Critic(nn.Module):
         own_encoder: ``(point_encoder, context_encoder)`` modules of its own, or None.
     """
 
-    def __init__(self, cond_dim: int, hidden: tuple[int, ...] = (256, 256, 256),
-                 own_encoder: tuple[nn.Module, nn.Module] | None = None, privileged_dim: int = 0):
+    def __init__(
+        self,
+        cond_dim: int,
+        hidden: tuple[int, ...] = (256, 256, 256),
+        own_encoder: tuple[nn.Module, nn.Module] | None = None,
+        privileged_dim: int = 0,
+    ):
         super().__init__()
         self.point_encoder, self.context_encoder = own_encoder or (None, None)
         self.privileged_dim = privileged_dim
@@ -417,8 +486,13 @@ class Critic(nn.Module):
         layers.append(nn.Linear(width, 1))
         self.mlp = nn.Sequential(*layers)
 
-    def forward(self, cond: torch.Tensor, opposition: torch.Tensor, time_fraction: torch.Tensor,
-                privileged: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self,
+        cond: torch.Tensor,
+        opposition: torch.Tensor,
+        time_fraction: torch.Tensor,
+        privileged: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """cond (B, G), opposition (B, 4), time_fraction (B,), privileged (B, P) -> values (B,)."""
         parts = [cond, opposition, time_fraction[:, None]]
         if self.privileged_dim:

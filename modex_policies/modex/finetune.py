@@ -46,15 +46,34 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from modex_policies.core.checkpoint import (CheckpointError, cameras_metadata, load_policy,
-                                            load_train_state, save_policy, save_train_state)
+from modex_policies.core.checkpoint import (
+    CheckpointError,
+    cameras_metadata,
+    load_policy,
+    load_train_state,
+    save_policy,
+    save_train_state,
+)
 from modex_policies.core.csvlog import append_row, rewind
 from modex_policies.core.training import capture_rng_state, restore_rng_state
-from modex_policies.modex.dppo import (DPPO_PROFILES, PRIVILEGED_DIM, UNET_PARTS, Critic,
-                                       DPPOConfig, RunningRewardScaler, privileged_features,
-                                       clip_coefficient, denoising_discount, episode_specs,
-                                       explained_variance, gae_advantages, get_dppo_profile,
-                                       ppo_policy_loss, step_log_prob, value_loss)
+from modex_policies.modex.dppo import (
+    DPPO_PROFILES,
+    PRIVILEGED_DIM,
+    UNET_PARTS,
+    Critic,
+    DPPOConfig,
+    RunningRewardScaler,
+    clip_coefficient,
+    denoising_discount,
+    episode_specs,
+    explained_variance,
+    gae_advantages,
+    get_dppo_profile,
+    ppo_policy_loss,
+    privileged_features,
+    step_log_prob,
+    value_loss,
+)
 from modex_policies.modex.networks import ContextEncoder, PointNetEncoder
 from modex_policies.modex.policy import Condition, ModexPolicy
 from modex_policies.modex.scheduler import ddim_step_gaussian_batched
@@ -67,17 +86,45 @@ LOG_FILE = "log.csv"
 REWARD_WITHOUT_KEY = "reward_without"
 #: Metadata key of a saved policy's DPPO config (JSON).
 DPPO_CONFIG_KEY = "dppo_config"
-LOG_FIELDS = ("iteration", "env_steps", "episodes", "return_mean", "success", "success_stage1",
-              "success_stage2", "success_stage3", "episodes_stage1", "episodes_stage2",
-              "episodes_stage3", "os_respected", "unstable", "policy_loss", "value_loss",
-              "approx_kl", "clip_fraction", "ratio_mean", "explained_variance", "epochs_run",
-              "actor_updated", "actor_lr", "critic_lr", "env_steps_per_s", "rollout_s", "update_s",
-              "elapsed_s", "bc_loss", "minibatches", "actor_steps")
+LOG_FIELDS = (
+    "iteration",
+    "env_steps",
+    "episodes",
+    "return_mean",
+    "success",
+    "success_stage1",
+    "success_stage2",
+    "success_stage3",
+    "episodes_stage1",
+    "episodes_stage2",
+    "episodes_stage3",
+    "os_respected",
+    "unstable",
+    "policy_loss",
+    "value_loss",
+    "approx_kl",
+    "clip_fraction",
+    "ratio_mean",
+    "explained_variance",
+    "epochs_run",
+    "actor_updated",
+    "actor_lr",
+    "critic_lr",
+    "env_steps_per_s",
+    "rollout_s",
+    "update_s",
+    "elapsed_s",
+    "bc_loss",
+    "minibatches",
+    "actor_steps",
+)
 
 
 def iteration_generator(seed: int, iteration: int, stream: int) -> torch.Generator:
     """Generator of one iteration's chain noise (stream 0) or minibatch order (stream 1)."""
-    state = np.random.SeedSequence([seed, iteration, stream, 0xD990]).generate_state(2, dtype=np.uint32)
+    state = np.random.SeedSequence([seed, iteration, stream, 0xD990]).generate_state(
+        2, dtype=np.uint32
+    )
     return torch.Generator().manual_seed(int(state[0]) << 32 | int(state[1]))
 
 
@@ -141,8 +188,10 @@ def finetune_actor(base: torch.nn.Module, init: Path, ft_denoising_steps: int) -
     a separate fine-tuned U-Net for the last ``ft_denoising_steps`` DDIM steps (none when all
     steps are fine-tuned), initialised from the pre-trained one."""
     if not isinstance(base, ModexPolicy):
-        raise CheckpointError(f"--init {init} holds a {type(base).__name__}; DPPO "
-                              "fine-tunes MoDex-BC / MoDex checkpoints (ModexPolicy)")
+        raise CheckpointError(
+            f"--init {init} holds a {type(base).__name__}; DPPO "
+            "fine-tunes MoDex-BC / MoDex checkpoints (ModexPolicy)"
+        )
     s, k_ft = base.config.num_inference_steps, ft_denoising_steps
     if k_ft > s:
         raise ValueError(f"ft_denoising_steps = {k_ft} > the policy's {s} DDIM steps ({init})")
@@ -151,8 +200,10 @@ def finetune_actor(base: torch.nn.Module, init: Path, ft_denoising_steps: int) -
     if have == want:
         return base.eval()
     if have:
-        raise ValueError(f"{init} was fine-tuned on its last {have} DDIM steps; "
-                         f"ft_denoising_steps = {k_ft} would mix two fine-tunes")
+        raise ValueError(
+            f"{init} was fine-tuned on its last {have} DDIM steps; "
+            f"ft_denoising_steps = {k_ft} would mix two fine-tunes"
+        )
     actor = ModexPolicy(base.config.replace(finetuned_steps=want))
     missing, unexpected = actor.load_state_dict(base.state_dict(), strict=False)
     if unexpected or any(not m.startswith("unet_ft.") for m in missing):
@@ -172,23 +223,30 @@ def load_trainable(actor: ModexPolicy, trainable: dict[str, torch.Tensor]) -> No
             params[name].copy_(value)
 
 
-def dppo_policy_metadata(cfg: DPPOConfig, iteration: int, init_sha256: str,
-                         cameras) -> dict[str, str]:
+def dppo_policy_metadata(
+    cfg: DPPOConfig, iteration: int, init_sha256: str, cameras
+) -> dict[str, str]:
     """What a saved MoDex policy records about its fine-tune, so a file tells which run it is
     (Table 2's reward ablations differ only here): the iteration, the init by hash, the reward
     terms switched off (comma-separated, empty for the paper's full r_base), the cloud sensor,
     and the whole fine-tuning config (two cpu64 runs differed only in their minibatch, which
     nothing else in the file showed)."""
-    return {"dppo_iteration": str(iteration), "init_sha256": init_sha256,
-            REWARD_WITHOUT_KEY: ",".join(cfg.reward_without),
-            DPPO_CONFIG_KEY: cfg.to_json(), **cameras_metadata(cameras)}
+    return {
+        "dppo_iteration": str(iteration),
+        "init_sha256": init_sha256,
+        REWARD_WITHOUT_KEY: ",".join(cfg.reward_without),
+        DPPO_CONFIG_KEY: cfg.to_json(),
+        **cameras_metadata(cameras),
+    }
 
 
 def check_state_init(state: dict[str, Any], init: Path, init_sha256: str) -> None:
     """A fine-tuning state continues (or is exported) only from the init it started from."""
     if state["init_sha256"] != init_sha256:
-        raise CheckpointError(f"--init {init} is not the checkpoint this run started from (sha256 "
-                              f"{state['init_sha256'][:12]}...); use the run's own --init")
+        raise CheckpointError(
+            f"--init {init} is not the checkpoint this run started from (sha256 "
+            f"{state['init_sha256'][:12]}...); use the run's own --init"
+        )
 
 
 def saved_config(state: dict[str, Any], iterations: int | None = None) -> DPPOConfig:
@@ -235,9 +293,16 @@ class DPPOTrainer:
             reads it once to check its overrides); implies ``resume``.
     """
 
-    def __init__(self, cfg: DPPOConfig, init: str | Path, out_dir: str | Path, resume: bool = False,
-                 show_progress: bool = True, env_kwargs: dict[str, Any] | None = None,
-                 state: dict[str, Any] | None = None):
+    def __init__(
+        self,
+        cfg: DPPOConfig,
+        init: str | Path,
+        out_dir: str | Path,
+        resume: bool = False,
+        show_progress: bool = True,
+        env_kwargs: dict[str, Any] | None = None,
+        state: dict[str, Any] | None = None,
+    ):
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.init = Path(init)
@@ -266,16 +331,28 @@ class DPPOTrainer:
         pc = self.actor.config
         own = None
         if cfg.critic_input == "own":
-            own = (PointNetEncoder(pc.pointnet_hidden, pc.pointnet_out),
-                   ContextEncoder(pc.qpos_dim, pc.history_dim, pc.context_hidden, pc.context_out))
-        self.critic = Critic(pc.global_cond_dim, cfg.critic_hidden, own,
-                             PRIVILEGED_DIM if cfg.critic_privileged else 0)
-        self.actor_opt = torch.optim.AdamW(self.trainable, lr=cfg.actor_lr,
-                                           weight_decay=cfg.actor_weight_decay)
-        self.critic_opt = torch.optim.AdamW(self.critic.parameters(), lr=cfg.critic_lr,
-                                            weight_decay=cfg.critic_weight_decay)
-        sched = lambda i: warmup_cosine_floor(i, cfg.lr_warmup_iterations, cfg.iterations,  # noqa: E731
-                                              cfg.min_lr_fraction)
+            own = (
+                PointNetEncoder(pc.pointnet_hidden, pc.pointnet_out),
+                ContextEncoder(pc.qpos_dim, pc.history_dim, pc.context_hidden, pc.context_out),
+            )
+        self.critic = Critic(
+            pc.global_cond_dim,
+            cfg.critic_hidden,
+            own,
+            PRIVILEGED_DIM if cfg.critic_privileged else 0,
+        )
+        self.actor_opt = torch.optim.AdamW(
+            self.trainable, lr=cfg.actor_lr, weight_decay=cfg.actor_weight_decay
+        )
+        self.critic_opt = torch.optim.AdamW(
+            self.critic.parameters(), lr=cfg.critic_lr, weight_decay=cfg.critic_weight_decay
+        )
+        sched = lambda i: warmup_cosine_floor(
+            i,
+            cfg.lr_warmup_iterations,
+            cfg.iterations,  # noqa: E731
+            cfg.min_lr_fraction,
+        )
         self.actor_sched = torch.optim.lr_scheduler.LambdaLR(self.actor_opt, sched)
         self.critic_sched = torch.optim.lr_scheduler.LambdaLR(self.critic_opt, sched)
         self.scaler = RunningRewardScaler(cfg.n_envs, cfg.gamma)
@@ -311,40 +388,68 @@ class DPPOTrainer:
 
         bank = env_kwargs.get("init_state_bank")
         if bank is not None and Path(bank).resolve() == Path(default_eval_bank_path()).resolve():
-            raise ValueError("fine-tuning must never start from the evaluation bank "
-                             f"({default_eval_bank_path()}); it uses the training bank")
+            raise ValueError(
+                "fine-tuning must never start from the evaluation bank "
+                f"({default_eval_bank_path()}); it uses the training bank"
+            )
         from modex_policies.core.evaluate import sensor_kwargs
 
         kwargs = {**sensor_kwargs(self.cameras), **env_kwargs}
         if self.cfg.reward_without:
             kwargs["reward_config"] = RewardConfig.without(*self.cfg.reward_without)
-        return SeqGraspVectorEnv(num_envs=self.cfg.n_envs,
-                                 max_episode_steps=self.cfg.max_episode_steps,
-                                 num_threads=self.cfg.num_threads, **kwargs)
+        return SeqGraspVectorEnv(
+            num_envs=self.cfg.n_envs,
+            max_episode_steps=self.cfg.max_episode_steps,
+            num_threads=self.cfg.num_threads,
+            **kwargs,
+        )
 
     def _write_config(self) -> None:
-        text = json.dumps({"dppo": self.cfg.to_dict(), "policy": self.actor.config.to_dict(),
-                           "init": str(self.init)}, indent=2)
+        text = json.dumps(
+            {
+                "dppo": self.cfg.to_dict(),
+                "policy": self.actor.config.to_dict(),
+                "init": str(self.init),
+            },
+            indent=2,
+        )
         (self.out_dir / "config.json").write_text(text + "\n")
         from modex_policies.modex.train import write_provenance
 
-        write_provenance(self.out_dir, None, self.cfg.seed, method="modex",
-                         extra={"init": str(self.init), "init_sha256": self.init_sha256,
-                                "reward_without": list(self.cfg.reward_without)})
+        write_provenance(
+            self.out_dir,
+            None,
+            self.cfg.seed,
+            method="modex",
+            extra={
+                "init": str(self.init),
+                "init_sha256": self.init_sha256,
+                "reward_without": list(self.cfg.reward_without),
+            },
+        )
 
     # ---- state ----------------------------------------------------------------------------
 
     def state_dict(self) -> dict[str, Any]:
         # Only the tensors that change are stored (the frozen part is the --init file, checked
         # by hash on resume): the state of a cpu-profile run stays well under 25 MB.
-        trainable = {n: p.detach().clone() for n, p in self.actor.named_parameters() if p.requires_grad}
-        return {"kind": "dppo", "iteration": self.iteration, "dppo_config": self.cfg.to_json(),
-                "init_sha256": self.init_sha256, "actor_trainable": trainable,
-                "critic": self.critic.state_dict(), "actor_opt": self.actor_opt.state_dict(),
-                "critic_opt": self.critic_opt.state_dict(),
-                "actor_sched": self.actor_sched.state_dict(),
-                "critic_sched": self.critic_sched.state_dict(),
-                "scaler": self.scaler.state_dict(), "rng": capture_rng_state()}
+        trainable = {
+            n: p.detach().clone() for n, p in self.actor.named_parameters() if p.requires_grad
+        }
+        return {
+            "kind": "dppo",
+            "iteration": self.iteration,
+            "dppo_config": self.cfg.to_json(),
+            "init_sha256": self.init_sha256,
+            "actor_trainable": trainable,
+            "critic": self.critic.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "actor_sched": self.actor_sched.state_dict(),
+            "critic_sched": self.critic_sched.state_dict(),
+            "scaler": self.scaler.state_dict(),
+            "rng": capture_rng_state(),
+        }
 
     def _restore(self, state: dict[str, Any]) -> None:
         load_trainable(self.actor, state["actor_trainable"])
@@ -360,8 +465,12 @@ class DPPOTrainer:
 
     def save_checkpoint(self) -> None:
         save_train_state(self.state_dict(), self.out_dir / STATE_FILE)
-        save_policy(self.actor, self.out_dir / POLICY_FILE, method="modex",
-                    extra_metadata=self.policy_metadata())
+        save_policy(
+            self.actor,
+            self.out_dir / POLICY_FILE,
+            method="modex",
+            extra_metadata=self.policy_metadata(),
+        )
 
     def policy_metadata(self) -> dict[str, str]:
         return dppo_policy_metadata(self.cfg, self.iteration, self.init_sha256, self.cameras)
@@ -379,10 +488,12 @@ class DPPOTrainer:
         s0 = a.config.num_inference_steps - cfg.ft_denoising_steps
         specs = episode_specs(cfg, self.iteration)
         t0 = time.perf_counter()
-        obs, reset_info = self.env.reset(seed=[s.env_seed for s in specs],
-                                         options={"env_options": [s.options for s in specs]})
-        privileged = torch.from_numpy(privileged_features(
-            np.array([s.stage for s in specs]), list(reset_info["object"])))
+        obs, reset_info = self.env.reset(
+            seed=[s.env_seed for s in specs], options={"env_options": [s.options for s in specs]}
+        )
+        privileged = torch.from_numpy(
+            privileged_features(np.array([s.stage for s in specs]), list(reset_info["object"]))
+        )
         hist = {k: np.repeat(v[:, None], to, axis=1) for k, v in obs.items()}
         gen = iteration_generator(cfg.seed, self.iteration, 0)
         alive = np.ones(n, bool)
@@ -399,8 +510,14 @@ class DPPOTrainer:
         for d in range(n_dec):
             with torch.no_grad():
                 cond = self._condition(hist)
-                chain = a.sample_chain(cond, gen, eta=cfg.ddim_eta, min_std=cfg.min_sampling_std,
-                                       noise_clip=cfg.noise_clip, record=True)
+                chain = a.sample_chain(
+                    cond,
+                    gen,
+                    eta=cfg.ddim_eta,
+                    min_std=cfg.min_sampling_std,
+                    noise_clip=cfg.noise_clip,
+                    record=True,
+                )
             for k, v in hist.items():
                 obs_rec[k].append(v.copy())
             conds.append(cond.global_cond)
@@ -429,16 +546,27 @@ class DPPOTrainer:
             if not alive.any():
                 break
         if alive.any():  # cannot happen with the registered horizon; guard the bookkeeping
-            raise RuntimeError(f"envs {np.flatnonzero(alive).tolist()} did not end within "
-                               f"{n_dec} decisions")
+            raise RuntimeError(
+                f"envs {np.flatnonzero(alive).tolist()} did not end within {n_dec} decisions"
+            )
         t_used = len(conds)
         return Rollout(
-            obs={k: np.stack(v) for k, v in obs_rec.items()}, cond=torch.stack(conds),
-            opposition=torch.stack(opps), chains=torch.stack(chains),
-            rewards=rewards[:t_used], valid=valid[:t_used], dones=dones[:t_used],
-            success=success, os_respected=os_ok, unstable=unstable,
-            stages=np.array([s.stage for s in specs]), returns=ep_return, privileged=privileged,
-            env_steps=steps * n, seconds=time.perf_counter() - t0)
+            obs={k: np.stack(v) for k, v in obs_rec.items()},
+            cond=torch.stack(conds),
+            opposition=torch.stack(opps),
+            chains=torch.stack(chains),
+            rewards=rewards[:t_used],
+            valid=valid[:t_used],
+            dones=dones[:t_used],
+            success=success,
+            os_respected=os_ok,
+            unstable=unstable,
+            stages=np.array([s.stage for s in specs]),
+            returns=ep_return,
+            privileged=privileged,
+            env_steps=steps * n,
+            seconds=time.perf_counter() - t0,
+        )
 
     # ---- update -------------------------------------------------------------------------------
 
@@ -446,14 +574,21 @@ class DPPOTrainer:
         """The critic's observation encoding of flat decisions ``idx`` (T*N order)."""
         if self.cfg.critic_input == "encoding":
             return ro.cond.flatten(0, 1)[idx].detach()
-        obs = {k: torch.from_numpy(v.reshape(-1, *v.shape[2:])[idx.numpy()]) for k, v in ro.obs.items()}
-        return self.actor.observation_encoding(obs, self.critic.point_encoder,
-                                               self.critic.context_encoder, use_history=True)
+        obs = {
+            k: torch.from_numpy(v.reshape(-1, *v.shape[2:])[idx.numpy()]) for k, v in ro.obs.items()
+        }
+        return self.actor.observation_encoding(
+            obs, self.critic.point_encoder, self.critic.context_encoder, use_history=True
+        )
 
     def _values(self, ro: Rollout, idx: torch.Tensor, time_frac: torch.Tensor) -> torch.Tensor:
         n = ro.privileged.shape[0]
-        return self.critic(self._critic_cond(ro, idx), ro.opposition.flatten(0, 1)[idx],
-                           time_frac[idx], ro.privileged[idx % n])
+        return self.critic(
+            self._critic_cond(ro, idx),
+            ro.opposition.flatten(0, 1)[idx],
+            time_frac[idx],
+            ro.privileged[idx % n],
+        )
 
     def _actor_cond(self, ro: Rollout, idx: torch.Tensor) -> torch.Tensor:
         if not self.cfg.finetune_encoder:
@@ -469,13 +604,19 @@ class DPPOTrainer:
         opp = ro.opposition.flatten(0, 1) if b.config.use_os_conditioning else None
         gen = iteration_generator(cfg.seed, self.iteration, 2)
         with torch.no_grad():
-            chain = b.sample_chain(Condition(flat, opp), gen, eta=cfg.ddim_eta,
-                                   min_std=cfg.min_sampling_std, noise_clip=cfg.noise_clip)
+            chain = b.sample_chain(
+                Condition(flat, opp),
+                gen,
+                eta=cfg.ddim_eta,
+                min_std=cfg.min_sampling_std,
+                noise_clip=cfg.noise_clip,
+            )
         s0 = b.config.num_inference_steps - cfg.ft_denoising_steps
         return chain.chunks[:, s0:]
 
-    def _new_logprob(self, ro: Rollout, dec: torch.Tensor, k: torch.Tensor,
-                     chains: torch.Tensor | None = None) -> torch.Tensor:
+    def _new_logprob(
+        self, ro: Rollout, dec: torch.Tensor, k: torch.Tensor, chains: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """log pi_theta of fine-tuned step k of decision ``dec`` (flat), differentiable; of the
         rollout's chains, or of ``chains`` (T*N, K' + 1, Tp, Da) given."""
         a, cfg = self.actor, self.cfg
@@ -486,10 +627,12 @@ class DPPOTrainer:
         opposition = ro.opposition.flatten(0, 1)[dec] if a.config.use_os_conditioning else None
         net = a.denoiser(s0)  # every fine-tuned step runs the same (fine-tuned) U-Net
         out = net(a.augment_chunk(x_prev, opposition), t, self._actor_cond(ro, dec))
-        mean, std = ddim_step_gaussian_batched(a.schedule, x_prev, out, t, cfg.ddim_eta,
-                                               a.config.prediction_type)
-        return step_log_prob(x_next, mean, std, cfg.min_logprob_std, a.config.n_action_steps,
-                             cfg.logprob_clamp)
+        mean, std = ddim_step_gaussian_batched(
+            a.schedule, x_prev, out, t, cfg.ddim_eta, a.config.prediction_type
+        )
+        return step_log_prob(
+            x_next, mean, std, cfg.min_logprob_std, a.config.n_action_steps, cfg.logprob_clamp
+        )
 
     def update(self, ro: Rollout) -> dict[str, float]:
         cfg = self.cfg
@@ -497,13 +640,18 @@ class DPPOTrainer:
         n_ft = cfg.ft_denoising_steps
         flat_valid = torch.from_numpy(ro.valid.reshape(-1))
         dec_ids = torch.nonzero(flat_valid).squeeze(1)  # valid flat decisions
-        time_frac = (torch.arange(t_len, dtype=torch.float32)[:, None].expand(t_len, n).reshape(-1)
-                     * self.actor.config.n_action_steps / cfg.max_episode_steps)
+        time_frac = (
+            torch.arange(t_len, dtype=torch.float32)[:, None].expand(t_len, n).reshape(-1)
+            * self.actor.config.n_action_steps
+            / cfg.max_episode_steps
+        )
         all_ids = torch.arange(t_len * n)
         with torch.no_grad():
             values = self._values(ro, all_ids, time_frac).numpy().reshape(t_len, n)
-            old_lp = torch.stack([self._new_logprob(ro, all_ids, torch.full_like(all_ids, k))
-                                  for k in range(n_ft)], dim=1)  # (T*N, K')
+            old_lp = torch.stack(
+                [self._new_logprob(ro, all_ids, torch.full_like(all_ids, k)) for k in range(n_ft)],
+                dim=1,
+            )  # (T*N, K')
         rewards = ro.rewards
         if cfg.reward_scale_running:
             firsts = np.zeros((n, t_len), bool)
@@ -523,25 +671,40 @@ class DPPOTrainer:
         n_batches = max(1, total // cfg.batch_size)
         gen = iteration_generator(cfg.seed, self.iteration, 1)
         update_actor = self.iteration >= cfg.n_critic_warmup_itr
-        base_chains = self._base_chains(ro) if (self.base_actor is not None and update_actor) else None
-        stats: dict[str, list[float]] = {k: [] for k in ("policy_loss", "value_loss", "approx_kl",
-                                                         "clip_fraction", "ratio_mean", "bc_loss")}
+        base_chains = (
+            self._base_chains(ro) if (self.base_actor is not None and update_actor) else None
+        )
+        stats: dict[str, list[float]] = {
+            k: []
+            for k in (
+                "policy_loss",
+                "value_loss",
+                "approx_kl",
+                "clip_fraction",
+                "ratio_mean",
+                "bc_loss",
+            )
+        }
         epochs_run = actor_steps = 0
         stop = False
         for _ in range(cfg.update_epochs):
             epochs_run += 1
             perm = torch.randperm(total, generator=gen)
             for b in range(n_batches):
-                sel = perm[b * cfg.batch_size:(b + 1) * cfg.batch_size]
+                sel = perm[b * cfg.batch_size : (b + 1) * cfg.batch_size]
                 dec, k = pairs_dec[sel], pairs_k[sel]
                 adv_b = adv_t[dec]
-                adv_b = (adv_b - adv_b.mean()) / (adv_b.std() + 1e-8) if adv_b.numel() > 1 else adv_b
+                adv_b = (
+                    (adv_b - adv_b.mean()) / (adv_b.std() + 1e-8) if adv_b.numel() > 1 else adv_b
+                )
                 adv_b = adv_b * denoising_discount(k, n_ft, cfg.gamma_denoising)
-                clip = clip_coefficient(k, n_ft, cfg.clip_ploss_coef_base, cfg.clip_ploss_coef,
-                                        cfg.clip_ploss_coef_rate)
+                clip = clip_coefficient(
+                    k, n_ft, cfg.clip_ploss_coef_base, cfg.clip_ploss_coef, cfg.clip_ploss_coef_rate
+                )
                 pl = ppo_policy_loss(self._new_logprob(ro, dec, k), old_lp[dec, k], adv_b, clip)
-                vl = value_loss(self._values(ro, dec, time_frac), ret_t[dec], val_t[dec],
-                                cfg.clip_vloss_coef)
+                vl = value_loss(
+                    self._values(ro, dec, time_frac), ret_t[dec], val_t[dec], cfg.clip_vloss_coef
+                )
                 loss = pl.loss + cfg.vf_coef * vl
                 if base_chains is not None:
                     bc = -self._new_logprob(ro, dec, k, base_chains).mean()
@@ -551,7 +714,8 @@ class DPPOTrainer:
                     raise FloatingPointError(
                         f"non-finite DPPO loss at iteration {self.iteration} (policy "
                         f"{float(pl.loss)}, value {float(vl)}); the last checkpoint in "
-                        f"{self.out_dir} is intact")
+                        f"{self.out_dir} is intact"
+                    )
                 self.actor_opt.zero_grad(set_to_none=True)
                 self.critic_opt.zero_grad(set_to_none=True)
                 loss.backward()
@@ -561,9 +725,13 @@ class DPPOTrainer:
                     self.actor_opt.step()
                     actor_steps += 1
                 self.critic_opt.step()
-                for key, v in (("policy_loss", float(pl.loss.detach())), ("value_loss", float(vl.detach())),
-                               ("approx_kl", pl.approx_kl), ("clip_fraction", pl.clip_fraction),
-                               ("ratio_mean", pl.ratio_mean)):
+                for key, v in (
+                    ("policy_loss", float(pl.loss.detach())),
+                    ("value_loss", float(vl.detach())),
+                    ("approx_kl", pl.approx_kl),
+                    ("clip_fraction", pl.clip_fraction),
+                    ("ratio_mean", pl.ratio_mean),
+                ):
                     stats[key].append(v)
                 if cfg.target_kl is not None and pl.approx_kl > cfg.target_kl:
                     stop = True
@@ -575,7 +743,9 @@ class DPPOTrainer:
         self.critic_sched.step()
         valid = ro.valid.reshape(-1)
         out = {k: float(np.mean(v)) if v else float("nan") for k, v in stats.items()}
-        out["explained_variance"] = explained_variance(values.reshape(-1)[valid], ret.reshape(-1)[valid])
+        out["explained_variance"] = explained_variance(
+            values.reshape(-1)[valid], ret.reshape(-1)[valid]
+        )
         out["epochs_run"] = epochs_run
         # Logged because the count hides in `pairs // batch_size`: at T_a 16 the cpu64 profile's
         # 4096 of 6400 pairs gave one minibatch, 5 actor steps per iteration (docs/modex_dppo.md).
@@ -597,23 +767,38 @@ class DPPOTrainer:
                     writer.add_scalar(f"dppo/{k}", v, row["iteration"])
             writer.flush()
 
-    def _row(self, ro: Rollout, upd: dict[str, float], env_steps_total: int, t_update: float,
-             t_start: float) -> dict[str, Any]:
-        row: dict[str, Any] = {"iteration": self.iteration, "env_steps": env_steps_total,
-                               "episodes": len(ro.success), "return_mean": float(ro.returns.mean()),
-                               "success": float(ro.success.mean()),
-                               "os_respected": float(ro.os_respected.mean()),
-                               "unstable": int(ro.unstable.sum())}
+    def _row(
+        self,
+        ro: Rollout,
+        upd: dict[str, float],
+        env_steps_total: int,
+        t_update: float,
+        t_start: float,
+    ) -> dict[str, Any]:
+        row: dict[str, Any] = {
+            "iteration": self.iteration,
+            "env_steps": env_steps_total,
+            "episodes": len(ro.success),
+            "return_mean": float(ro.returns.mean()),
+            "success": float(ro.success.mean()),
+            "os_respected": float(ro.os_respected.mean()),
+            "unstable": int(ro.unstable.sum()),
+        }
         for stage in (1, 2, 3):
             m = ro.stages == stage
             row[f"episodes_stage{stage}"] = int(m.sum())
             row[f"success_stage{stage}"] = float(ro.success[m].mean()) if m.any() else float("nan")
         row.update(upd)
-        row.update({"actor_lr": self.actor_opt.param_groups[0]["lr"],
-                    "critic_lr": self.critic_opt.param_groups[0]["lr"],
-                    "env_steps_per_s": ro.env_steps / max(ro.seconds, 1e-9),
-                    "rollout_s": ro.seconds, "update_s": t_update,
-                    "elapsed_s": time.perf_counter() - t_start})
+        row.update(
+            {
+                "actor_lr": self.actor_opt.param_groups[0]["lr"],
+                "critic_lr": self.critic_opt.param_groups[0]["lr"],
+                "env_steps_per_s": ro.env_steps / max(ro.seconds, 1e-9),
+                "rollout_s": ro.seconds,
+                "update_s": t_update,
+                "elapsed_s": time.perf_counter() - t_start,
+            }
+        )
         return row
 
     # ---- loop -------------------------------------------------------------------------------------
@@ -626,8 +811,14 @@ class DPPOTrainer:
         writer = SummaryWriter(str(self.out_dir / "tb"), purge_step=self.iteration)
         env_steps = self._logged_env_steps()
         t_start = time.perf_counter()
-        bar = tqdm(total=self.cfg.iterations, initial=self.iteration, desc="dppo", unit="itr",
-                   disable=not self.show_progress, dynamic_ncols=True)
+        bar = tqdm(
+            total=self.cfg.iterations,
+            initial=self.iteration,
+            desc="dppo",
+            unit="itr",
+            disable=not self.show_progress,
+            dynamic_ncols=True,
+        )
         last: dict[str, Any] = {}
         try:
             while self.iteration < end:
@@ -642,11 +833,18 @@ class DPPOTrainer:
                 self._log(last, writer)
                 bar.update(1)
                 bar.set_postfix(success=f"{last['success']:.2f}", kl=f"{last['approx_kl']:.1e}")
-                if self.iteration % self.cfg.checkpoint_every == 0 or self.iteration == self.cfg.iterations:
+                if (
+                    self.iteration % self.cfg.checkpoint_every == 0
+                    or self.iteration == self.cfg.iterations
+                ):
                     self.save_checkpoint()
                 if self.cfg.snapshot_every and self.iteration % self.cfg.snapshot_every == 0:
-                    save_policy(self.actor, self.out_dir / f"policy_itr{self.iteration}.safetensors",
-                                method="modex", extra_metadata=self.policy_metadata())
+                    save_policy(
+                        self.actor,
+                        self.out_dir / f"policy_itr{self.iteration}.safetensors",
+                        method="modex",
+                        extra_metadata=self.policy_metadata(),
+                    )
         finally:
             bar.close()
             writer.close()
@@ -668,39 +866,77 @@ class DPPOTrainer:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m modex_policies.finetune", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--init", required=True, type=Path,
-                   help="MoDex-BC (or MoDex) policy checkpoint to fine-tune (.safetensors)")
-    p.add_argument("--profile", default="cpu64", choices=sorted(DPPO_PROFILES),
-                   help="DPPO config profile (default cpu64: the shipped MoDex)")
+    p = argparse.ArgumentParser(
+        prog="python -m modex_policies.finetune",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--init",
+        required=True,
+        type=Path,
+        help="MoDex-BC (or MoDex) policy checkpoint to fine-tune (.safetensors)",
+    )
+    p.add_argument(
+        "--profile",
+        default="cpu64",
+        choices=sorted(DPPO_PROFILES),
+        help="DPPO config profile (default cpu64: the shipped MoDex)",
+    )
     p.add_argument("--out", required=True, type=Path, help="output folder")
     p.add_argument("--iterations", type=int, help="override the profile's iterations")
     p.add_argument("--n-envs", type=int, help="override the profile's n_envs")
     p.add_argument("--seed", type=int, default=0, help="fine-tuning seed (default 0)")
-    p.add_argument("--reward-without", nargs="*", default=[], metavar="TERM",
-                   help="r_base terms to switch off (Table 2: grasp, maintain)")
-    p.add_argument("--bc-loss-coeff", type=float,
-                   help="weight of DPPO's BC regulariser (profile default if omitted; 0: off)")
+    p.add_argument(
+        "--reward-without",
+        nargs="*",
+        default=[],
+        metavar="TERM",
+        help="r_base terms to switch off (Table 2: grasp, maintain)",
+    )
+    p.add_argument(
+        "--bc-loss-coeff",
+        type=float,
+        help="weight of DPPO's BC regulariser (profile default if omitted; 0: off)",
+    )
     p.add_argument("--num-threads", type=int, help="torch and physics threads")
-    p.add_argument("--batch-size", type=int,
-                   help="override the profile's (decision, denoising step) pairs per minibatch")
+    p.add_argument(
+        "--batch-size",
+        type=int,
+        help="override the profile's (decision, denoising step) pairs per minibatch",
+    )
     p.add_argument("--update-epochs", type=int, help="override the profile's update epochs")
     p.add_argument("--actor-lr", type=float, help="override the profile's actor learning rate")
-    p.add_argument("--unet-parts", nargs="+", choices=UNET_PARTS, metavar="PART",
-                   help=f"fine-tune only these U-Net parts ({', '.join(UNET_PARTS)}; default all)")
+    p.add_argument(
+        "--unet-parts",
+        nargs="+",
+        choices=UNET_PARTS,
+        metavar="PART",
+        help=f"fine-tune only these U-Net parts ({', '.join(UNET_PARTS)}; default all)",
+    )
     p.add_argument("--resume", action="store_true", help="continue from OUT/finetune_state.pt")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--export", type=Path, metavar="DST",
-                   help="train nothing: write OUT's fine-tuned policy (from its finetune_state.pt) "
-                        "to DST with this code's metadata")
+    p.add_argument(
+        "--export",
+        type=Path,
+        metavar="DST",
+        help="train nothing: write OUT's fine-tuned policy (from its finetune_state.pt) "
+        "to DST with this code's metadata",
+    )
     return p
 
 
 #: Command-line overrides of the profile (flag attribute -> DPPOConfig field).
-OVERRIDES = {"iterations": "iterations", "n_envs": "n_envs", "num_threads": "num_threads",
-             "bc_loss_coeff": "bc_loss_coeff", "batch_size": "batch_size",
-             "update_epochs": "update_epochs", "actor_lr": "actor_lr", "unet_parts": "unet_parts"}
+OVERRIDES = {
+    "iterations": "iterations",
+    "n_envs": "n_envs",
+    "num_threads": "num_threads",
+    "bc_loss_coeff": "bc_loss_coeff",
+    "batch_size": "batch_size",
+    "update_epochs": "update_epochs",
+    "actor_lr": "actor_lr",
+    "unet_parts": "unet_parts",
+}
 
 
 def config_from_args(args: argparse.Namespace) -> DPPOConfig:
@@ -715,19 +951,27 @@ def config_from_args(args: argparse.Namespace) -> DPPOConfig:
 def check_resume_overrides(args: argparse.Namespace, saved: dict[str, Any]) -> None:
     """A resume continues the saved config (only ``iterations`` may grow): an override given on
     the command line that differs from it is refused rather than silently ignored."""
-    diff = {name: (saved.get(name), getattr(args, flag)) for flag, name in OVERRIDES.items()
-            if name != "iterations" and getattr(args, flag) is not None
-            and getattr(args, flag) != saved.get(name)}
+    diff = {
+        name: (saved.get(name), getattr(args, flag))
+        for flag, name in OVERRIDES.items()
+        if name != "iterations"
+        and getattr(args, flag) is not None
+        and getattr(args, flag) != saved.get(name)
+    }
     if diff:
-        raise ValueError("--resume continues the run's saved config; these overrides differ from "
-                         "it: " + ", ".join(f"{k}: run {a!r}, now {b!r}" for k, (a, b) in diff.items()))
+        raise ValueError(
+            "--resume continues the run's saved config; these overrides differ from "
+            "it: " + ", ".join(f"{k}: run {a!r}, now {b!r}" for k, (a, b) in diff.items())
+        )
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.export is not None:
         try:
-            print(f"policy of {args.out} written to {export_policy(args.out, args.init, args.export)}")
+            print(
+                f"policy of {args.out} written to {export_policy(args.out, args.init, args.export)}"
+            )
         except (ValueError, FileNotFoundError, CheckpointError) as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
@@ -742,20 +986,25 @@ def main(argv: list[str] | None = None) -> int:
             check_resume_overrides(args, saved)
             if args.iterations is None:
                 cfg = cfg.replace(iterations=int(saved["iterations"]))
-        trainer = DPPOTrainer(cfg, args.init, args.out, show_progress=not args.no_progress,
-                              state=state)
+        trainer = DPPOTrainer(
+            cfg, args.init, args.out, show_progress=not args.no_progress, state=state
+        )
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     try:
         if trainer.iteration >= trainer.cfg.iterations:
-            print(f"already fine-tuned to iteration {trainer.iteration} (>= {trainer.cfg.iterations})")
+            print(
+                f"already fine-tuned to iteration {trainer.iteration} (>= {trainer.cfg.iterations})"
+            )
             return 0
         last = trainer.run()
     finally:
         trainer.close()
-    print(f"fine-tuned to iteration {trainer.iteration}: rollout success {last.get('success', float('nan')):.3f}; "
-          f"policy in {args.out / POLICY_FILE}")
+    print(
+        f"fine-tuned to iteration {trainer.iteration}: rollout success {last.get('success', float('nan')):.3f}; "
+        f"policy in {args.out / POLICY_FILE}"
+    )
     return 0
 
 

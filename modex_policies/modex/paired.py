@@ -34,10 +34,10 @@ from typing import Any
 
 import torch
 
-from seqgrasp_env.npzio import atomic_write_bytes
 from modex_policies.core.csvlog import read_rows
 from modex_policies.modex.dppo import DPPO_PROFILES, UNET_PARTS, get_dppo_profile
 from modex_policies.modex.finetune import DPPOTrainer
+from seqgrasp_env.npzio import atomic_write_bytes
 
 STAGES = (1, 2, 3)
 
@@ -50,10 +50,17 @@ def perturb_(params: list[torch.nn.Parameter], eps: float, seed: int = 0) -> Non
             p.add_(eps * torch.sign(torch.randn(p.shape, generator=gen, dtype=p.dtype)))
 
 
-def paired_rollouts(init: Path, iterations: range, profile: str = "cpu", seed: int = 0,
-                    n_envs: int | None = None, perturb: float = 0.0, perturb_seed: int = 0,
-                    env_kwargs: dict[str, Any] | None = None,
-                    unet_parts: tuple[str, ...] = ()) -> list[dict[str, Any]]:
+def paired_rollouts(
+    init: Path,
+    iterations: range,
+    profile: str = "cpu",
+    seed: int = 0,
+    n_envs: int | None = None,
+    perturb: float = 0.0,
+    perturb_seed: int = 0,
+    env_kwargs: dict[str, Any] | None = None,
+    unet_parts: tuple[str, ...] = (),
+) -> list[dict[str, Any]]:
     """Per iteration: ``{"iteration", "success": [bool] * n_envs, "stages": [int] * n_envs,
     "returns": [float] * n_envs}``, the rows of ``docs/dppo_logs/base_policy_on_iterations_*.json``
     (whose older files lack ``returns``). ``unet_parts`` restricts ``perturb`` to those U-Net
@@ -70,9 +77,14 @@ def paired_rollouts(init: Path, iterations: range, profile: str = "cpu", seed: i
             for it in iterations:
                 trainer.iteration = it
                 ro = trainer.rollout()
-                out.append({"iteration": it, "success": [bool(s) for s in ro.success],
-                            "stages": [int(s) for s in ro.stages],
-                            "returns": [float(r) for r in ro.returns]})
+                out.append(
+                    {
+                        "iteration": it,
+                        "success": [bool(s) for s in ro.success],
+                        "stages": [int(s) for s in ro.stages],
+                        "returns": [float(r) for r in ro.returns],
+                    }
+                )
         finally:
             trainer.close()
     return out
@@ -88,8 +100,12 @@ def _rates(pairs: list[tuple[bool, int]]) -> dict[str, float]:
 
 
 def rates_of_rollouts(rows: list[dict[str, Any]], iterations: set[int] | None = None) -> dict:
-    pairs = [(s, g) for r in rows if iterations is None or r["iteration"] in iterations
-             for s, g in zip(r["success"], r["stages"])]
+    pairs = [
+        (s, g)
+        for r in rows
+        if iterations is None or r["iteration"] in iterations
+        for s, g in zip(r["success"], r["stages"])
+    ]
     return {**_rates(pairs), "episodes": len(pairs)}
 
 
@@ -101,12 +117,17 @@ def rates_of_log(log: Path, iterations: set[int]) -> dict:
     if not rows:
         raise ValueError(f"{log} has no rows for iterations {sorted(iterations)[:3]}...")
     n = sum(int(r["episodes"]) for r in rows)
-    rates = {"all": 100 * sum(float(r["success"]) * int(r["episodes"]) for r in rows) / n,
-             "episodes": n}
+    rates = {
+        "all": 100 * sum(float(r["success"]) * int(r["episodes"]) for r in rows) / n,
+        "episodes": n,
+    }
     for st in STAGES:
         k = sum(int(r[f"episodes_stage{st}"]) for r in rows)
-        won = sum(float(r[f"success_stage{st}"]) * int(r[f"episodes_stage{st}"])
-                  for r in rows if int(r[f"episodes_stage{st}"]))
+        won = sum(
+            float(r[f"success_stage{st}"]) * int(r[f"episodes_stage{st}"])
+            for r in rows
+            if int(r[f"episodes_stage{st}"])
+        )
         rates[f"stage{st}"] = 100 * won / k if k else float("nan")
     return rates
 
@@ -116,11 +137,16 @@ def _load_rollouts(path: Path) -> list[dict[str, Any]]:
         rows = json.loads(Path(path).read_text())
     except (ValueError, OSError) as e:
         raise ValueError(f"{path} is not a paired-rollout file ({e})") from e
-    if not (isinstance(rows, list) and all(isinstance(r, dict) and {"iteration", "success",
-                                                                     "stages"} <= r.keys()
-                                           for r in rows)):
-        raise ValueError(f"{path} is not a paired-rollout file (a list of rows with iteration, "
-                         "success and stages)")
+    if not (
+        isinstance(rows, list)
+        and all(
+            isinstance(r, dict) and {"iteration", "success", "stages"} <= r.keys() for r in rows
+        )
+    ):
+        raise ValueError(
+            f"{path} is not a paired-rollout file (a list of rows with iteration, "
+            "success and stages)"
+        )
     return rows
 
 
@@ -132,17 +158,22 @@ def compare(log: Path, base: Path, lo: int | None = None, hi: int | None = None)
         its = {i for i in its if lo <= i <= (hi if hi is not None else i)}
     run, ref = rates_of_log(log, its), rates_of_rollouts(rows, its)
     if run["episodes"] != ref["episodes"]:
-        raise ValueError(f"{log} and {base} cover different episodes on iterations "
-                         f"{min(its)}-{max(its)} ({run['episodes']} vs {ref['episodes']})")
+        raise ValueError(
+            f"{log} and {base} cover different episodes on iterations "
+            f"{min(its)}-{max(its)} ({run['episodes']} vs {ref['episodes']})"
+        )
     fmt = lambda r: " | ".join(f"{r[k]:.1f}" for k in ("all", "stage1", "stage2", "stage3"))  # noqa: E731
-    return (f"iterations {min(its)}-{max(its)} ({run['episodes']} paired episodes)\n"
-            f"| policy | all | stage 1 | stage 2 | stage 3 |\n|---|---|---|---|---|\n"
-            f"| {log} | {fmt(run)} |\n| {base} | {fmt(ref)} |\n")
+    return (
+        f"iterations {min(its)}-{max(its)} ({run['episodes']} paired episodes)\n"
+        f"| policy | all | stage 1 | stage 2 | stage 3 |\n|---|---|---|---|---|\n"
+        f"| {log} | {fmt(run)} |\n| {base} | {fmt(ref)} |\n"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m modex_policies.modex.paired",
-                                description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(
+        prog="python -m modex_policies.modex.paired", description=__doc__.split("\n")[0]
+    )
     p.add_argument("--init", type=Path, help="policy checkpoint to roll out")
     p.add_argument("--iterations", type=int, nargs=2, metavar=("FIRST", "LAST"))
     p.add_argument("--profile", default="cpu", choices=sorted(DPPO_PROFILES))
@@ -150,12 +181,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--n-envs", type=int, help="the fine-tuning run's n_envs (profile default)")
     p.add_argument("--perturb", type=float, default=0.0, help="random sign step of this size")
     p.add_argument("--perturb-seed", type=int, default=0)
-    p.add_argument("--unet-parts", nargs="+", choices=UNET_PARTS, default=[], metavar="PART",
-                   help="with --perturb: only these U-Net parts (default all)")
+    p.add_argument(
+        "--unet-parts",
+        nargs="+",
+        choices=UNET_PARTS,
+        default=[],
+        metavar="PART",
+        help="with --perturb: only these U-Net parts (default all)",
+    )
     p.add_argument("--out", type=Path, help="rollouts JSON")
     p.add_argument("--compare", type=Path, nargs=2, metavar=("LOG_CSV", "ROLLOUTS_JSON"))
-    p.add_argument("--range", type=int, nargs=2, metavar=("FIRST", "LAST"),
-                   help="with --compare: only these iterations")
+    p.add_argument(
+        "--range",
+        type=int,
+        nargs=2,
+        metavar=("FIRST", "LAST"),
+        help="with --compare: only these iterations",
+    )
     args = p.parse_args(argv)
     try:
         if args.compare:
@@ -165,17 +207,26 @@ def main(argv: list[str] | None = None) -> int:
         if not (args.init and args.iterations and args.out):
             raise ValueError("pass --init, --iterations FIRST LAST and --out (or --compare)")
         first, last = args.iterations
-        rows = paired_rollouts(args.init, range(first, last + 1), args.profile, args.seed,
-                               args.n_envs, args.perturb, args.perturb_seed,
-                               unet_parts=tuple(args.unet_parts))
+        rows = paired_rollouts(
+            args.init,
+            range(first, last + 1),
+            args.profile,
+            args.seed,
+            args.n_envs,
+            args.perturb,
+            args.perturb_seed,
+            unet_parts=tuple(args.unet_parts),
+        )
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     args.out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(args.out, (json.dumps(rows) + "\n").encode())
     r = rates_of_rollouts(rows)
-    print(f"{r['episodes']} episodes: success {r['all']:.1f} % (stage 1 {r['stage1']:.1f}, "
-          f"stage 2 {r['stage2']:.1f}, stage 3 {r['stage3']:.1f}) -> {args.out}")
+    print(
+        f"{r['episodes']} episodes: success {r['all']:.1f} % (stage 1 {r['stage1']:.1f}, "
+        f"stage 2 {r['stage2']:.1f}, stage 3 {r['stage3']:.1f}) -> {args.out}"
+    )
     return 0
 
 

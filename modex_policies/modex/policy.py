@@ -95,18 +95,30 @@ class ModexPolicy(nn.Module, ActionQposNormalized, ChunkedPolicy):
         self.chunk_length = config.horizon
         self.point_encoder = PointNetEncoder(config.pointnet_hidden, config.pointnet_out)
         self.context_encoder = ContextEncoder(
-            config.qpos_dim, config.history_dim if config.use_history else 0,
-            config.context_hidden, config.context_out)
+            config.qpos_dim,
+            config.history_dim if config.use_history else 0,
+            config.context_hidden,
+            config.context_out,
+        )
         self.unet = ConditionalUnet1D(
-            input_dim=config.unet_input_dim, output_dim=config.action_dim,
-            global_cond_dim=config.global_cond_dim, step_embed_dim=config.step_embed_dim,
-            down_dims=config.down_dims, kernel_size=config.kernel_size, n_groups=config.n_groups)
+            input_dim=config.unet_input_dim,
+            output_dim=config.action_dim,
+            global_cond_dim=config.global_cond_dim,
+            step_embed_dim=config.step_embed_dim,
+            down_dims=config.down_dims,
+            kernel_size=config.kernel_size,
+            n_groups=config.n_groups,
+        )
         # DPPO with K' < S: the last K' steps run their own, fine-tuned copy of the U-Net.
         self.unet_ft = copy.deepcopy(self.unet) if config.finetuned_steps else None
         self.action_normalizer = MinMaxNormalizer(config.action_dim)
         self.qpos_normalizer = MinMaxNormalizer(config.qpos_dim)
-        self.schedule = DiffusionSchedule(config.num_train_timesteps, config.num_inference_steps,
-                                          config.clip_sample, config.clip_sample_range)
+        self.schedule = DiffusionSchedule(
+            config.num_train_timesteps,
+            config.num_inference_steps,
+            config.clip_sample,
+            config.clip_sample_range,
+        )
 
     # ---- data ------------------------------------------------------------------------------
 
@@ -125,23 +137,33 @@ class ModexPolicy(nn.Module, ActionQposNormalized, ChunkedPolicy):
         obs = validate_obs_batch(obs_batch, batch_dims=2)
         to = obs["qpos"].shape[1]
         if to < self.n_obs_steps:
-            raise ValueError(f"observation history has {to} steps, the policy needs "
-                             f"n_obs_steps = {self.n_obs_steps}")
-        return {k: torch.from_numpy(np.ascontiguousarray(v[:, to - self.n_obs_steps:]))
-                for k, v in obs.items()}
+            raise ValueError(
+                f"observation history has {to} steps, the policy needs "
+                f"n_obs_steps = {self.n_obs_steps}"
+            )
+        return {
+            k: torch.from_numpy(np.ascontiguousarray(v[:, to - self.n_obs_steps :]))
+            for k, v in obs.items()
+        }
 
     # ---- conditioning -------------------------------------------------------------------------
 
     def encode_condition(self, obs: dict[str, torch.Tensor]) -> Condition:
         """Observation tensors (B, To, ...) -> U-Net condition."""
-        global_cond = self.observation_encoding(obs, self.point_encoder, self.context_encoder,
-                                                self.config.use_history)
+        global_cond = self.observation_encoding(
+            obs, self.point_encoder, self.context_encoder, self.config.use_history
+        )
         # f_i is constant within a stage; take the newest step.
         opposition = obs["opposition"][:, -1] if self.config.use_os_conditioning else None
         return Condition(global_cond, opposition)
 
-    def observation_encoding(self, obs: dict[str, torch.Tensor], point_encoder: nn.Module,
-                             context_encoder: nn.Module, use_history: bool) -> torch.Tensor:
+    def observation_encoding(
+        self,
+        obs: dict[str, torch.Tensor],
+        point_encoder: nn.Module,
+        context_encoder: nn.Module,
+        use_history: bool,
+    ) -> torch.Tensor:
         """(B, To, ...) -> (B, To * Do): per step the point feature and the (qpos, history)
         context feature, with the policy's qpos normaliser (DPPO's own-encoder critic passes
         its own encoders)."""
@@ -151,7 +173,9 @@ class ModexPolicy(nn.Module, ActionQposNormalized, ChunkedPolicy):
         qpos = self.qpos_normalizer.normalize(obs["qpos"]).flatten(0, 1)
         history = obs["history"].flatten(0, 1) if use_history else None
         context = context_encoder(qpos, history)
-        return torch.cat([point_feat, context], dim=-1).reshape(b, to * (point_feat.shape[-1] + context.shape[-1]))
+        return torch.cat([point_feat, context], dim=-1).reshape(
+            b, to * (point_feat.shape[-1] + context.shape[-1])
+        )
 
     def augment_chunk(self, chunk: torch.Tensor, opposition: torch.Tensor | None) -> torch.Tensor:
         """OS-augmented chunk: (B, Tp, Da) -> (B, Tp, Da + 4), f_i appended to every action."""
@@ -161,8 +185,9 @@ class ModexPolicy(nn.Module, ActionQposNormalized, ChunkedPolicy):
 
     # ---- training --------------------------------------------------------------------------------
 
-    def compute_loss(self, batch: Mapping[str, Any],
-                     generator: torch.Generator | None = None) -> tuple[torch.Tensor, dict[str, float]]:
+    def compute_loss(
+        self, batch: Mapping[str, Any], generator: torch.Generator | None = None
+    ) -> tuple[torch.Tensor, dict[str, float]]:
         """DDPM loss, paper Eq. (behavior_cloning_objective): MSE to the injected noise
         (``prediction_type="epsilon"``, the default) or to the clean chunk (``"sample"``, DP3).
 
@@ -175,8 +200,10 @@ class ModexPolicy(nn.Module, ActionQposNormalized, ChunkedPolicy):
         obs = self._obs_tensors(batch[BATCH_OBS])
         action = torch.as_tensor(np.asarray(batch[BATCH_ACTION], dtype=np.float32))
         if action.ndim != 3 or action.shape[1:] != (self.config.horizon, self.config.action_dim):
-            raise ValueError(f"batch action must be (B, {self.config.horizon}, "
-                             f"{self.config.action_dim}), got {tuple(action.shape)}")
+            raise ValueError(
+                f"batch action must be (B, {self.config.horizon}, "
+                f"{self.config.action_dim}), got {tuple(action.shape)}"
+            )
         x0 = self.action_normalizer.normalize(action)
         cond = self.encode_condition(obs)
         b = x0.shape[0]
@@ -190,7 +217,7 @@ class ModexPolicy(nn.Module, ActionQposNormalized, ChunkedPolicy):
 
     # ---- sampling ---------------------------------------------------------------------------------
 
-    def denoiser(self, step_index: int) -> "ConditionalUnet1D":
+    def denoiser(self, step_index: int) -> ConditionalUnet1D:
         """The U-Net of DDIM step ``step_index`` (0 = the noisiest): ``unet_ft`` for the last
         ``config.finetuned_steps`` steps of a partial DPPO fine-tune, else ``unet``."""
         k_ft = self.config.finetuned_steps
@@ -202,12 +229,21 @@ class ModexPolicy(nn.Module, ActionQposNormalized, ChunkedPolicy):
         """Position of diffusion timestep ``t`` in the DDIM chain (0 = the noisiest)."""
         hits = (self.schedule.timesteps == int(t)).nonzero()
         if not hits.numel():
-            raise ValueError(f"timestep {t} is not a DDIM step of this policy "
-                             f"({self.schedule.timesteps.tolist()})")
+            raise ValueError(
+                f"timestep {t} is not a DDIM step of this policy "
+                f"({self.schedule.timesteps.tolist()})"
+            )
         return int(hits[0, 0])
 
-    def step_gaussian(self, cond: Condition, x_t: torch.Tensor, t: int, eta: float | None = None,
-                      films=None, step_index: int | None = None) -> StepGaussian:
+    def step_gaussian(
+        self,
+        cond: Condition,
+        x_t: torch.Tensor,
+        t: int,
+        eta: float | None = None,
+        films=None,
+        step_index: int | None = None,
+    ) -> StepGaussian:
         """The Gaussian of one DDIM step from timestep ``t`` (differentiable; DPPO re-evaluates it).
 
         Args:
@@ -228,9 +264,15 @@ class ModexPolicy(nn.Module, ActionQposNormalized, ChunkedPolicy):
             out = net.denoise(x_in, films)
         return self.schedule.ddim_step_gaussian(x_t, out, t, eta, self.config.prediction_type)
 
-    def sample_chain(self, cond: Condition, generator: torch.Generator | None = None,
-                     eta: float | None = None, min_std: float = 0.0,
-                     noise_clip: float | None = None, record: bool = True) -> DenoisingChain | torch.Tensor:
+    def sample_chain(
+        self,
+        cond: Condition,
+        generator: torch.Generator | None = None,
+        eta: float | None = None,
+        min_std: float = 0.0,
+        noise_clip: float | None = None,
+        record: bool = True,
+    ) -> DenoisingChain | torch.Tensor:
         """Run the DDIM chain from Gaussian noise.
 
         Args:
@@ -259,8 +301,9 @@ class ModexPolicy(nn.Module, ActionQposNormalized, ChunkedPolicy):
                 stds.append(torch.clamp(step.std, min=min_std))
         if not record:
             return x
-        return DenoisingChain(torch.stack(chunks, 1), torch.stack(means, 1), torch.stack(stds),
-                              timesteps.clone())
+        return DenoisingChain(
+            torch.stack(chunks, 1), torch.stack(means, 1), torch.stack(stds), timesteps.clone()
+        )
 
     def _chain_films(self, timesteps: torch.Tensor, global_cond: torch.Tensor) -> list:
         """Every step's FiLM parameters, each from the U-Net that runs that step."""
@@ -270,8 +313,13 @@ class ModexPolicy(nn.Module, ActionQposNormalized, ChunkedPolicy):
             films += self.unet_ft.film_parameters(timesteps[s0:], global_cond)
         return films
 
-    def predict_chunk(self, obs_batch: Mapping[str, Any], generator: torch.Generator | None = None,
-                      *, record: bool = False):
+    def predict_chunk(
+        self,
+        obs_batch: Mapping[str, Any],
+        generator: torch.Generator | None = None,
+        *,
+        record: bool = False,
+    ):
         """(B, To, ...) raw observations -> (B, Tp, Da) float32 actions in physical units.
 
         ``record=True`` also returns the :class:`DenoisingChain` that produced them (normalised

@@ -30,8 +30,10 @@ def squaredcos_cap_v2_betas(num_steps: int, max_beta: float = 0.999) -> torch.Te
     def alpha_bar(t: float) -> float:
         return math.cos((t + 0.008) / 1.008 * math.pi / 2) ** 2
 
-    betas = [min(1 - alpha_bar((i + 1) / num_steps) / alpha_bar(i / num_steps), max_beta)
-             for i in range(num_steps)]
+    betas = [
+        min(1 - alpha_bar((i + 1) / num_steps) / alpha_bar(i / num_steps), max_beta)
+        for i in range(num_steps)
+    ]
     return torch.tensor(betas, dtype=torch.float32)
 
 
@@ -60,8 +62,13 @@ class DiffusionSchedule:
         clip_sample_range: see above.
     """
 
-    def __init__(self, num_train_timesteps: int = 100, num_inference_steps: int = 10,
-                 clip_sample: bool = True, clip_sample_range: float = 1.0):
+    def __init__(
+        self,
+        num_train_timesteps: int = 100,
+        num_inference_steps: int = 10,
+        clip_sample: bool = True,
+        clip_sample_range: float = 1.0,
+    ):
         if num_train_timesteps % num_inference_steps:
             raise ValueError(
                 f"num_train_timesteps ({num_train_timesteps}) must be a multiple of "
@@ -75,7 +82,9 @@ class DiffusionSchedule:
         self.alphas_cumprod = torch.cumprod(1.0 - self.betas, dim=0)
         step_ratio = num_train_timesteps // num_inference_steps
         #: (S,) int64, descending: the DDIM timesteps ("leading" spacing, as DP3 uses).
-        self.timesteps = torch.arange(num_inference_steps - 1, -1, -1, dtype=torch.int64) * step_ratio
+        self.timesteps = (
+            torch.arange(num_inference_steps - 1, -1, -1, dtype=torch.int64) * step_ratio
+        )
         self.step_ratio = step_ratio
 
     # ---- training -------------------------------------------------------------------------
@@ -99,8 +108,14 @@ class DiffusionSchedule:
         variance = (1 - a_prev) / (1 - a_t) * (1 - a_t / a_prev)
         return eta * math.sqrt(max(variance, 0.0))
 
-    def ddim_step_gaussian(self, x_t: torch.Tensor, model_output: torch.Tensor, t: int,
-                           eta: float = 0.0, prediction_type: str = "epsilon") -> StepGaussian:
+    def ddim_step_gaussian(
+        self,
+        x_t: torch.Tensor,
+        model_output: torch.Tensor,
+        t: int,
+        eta: float = 0.0,
+        prediction_type: str = "epsilon",
+    ) -> StepGaussian:
         """The Gaussian of one DDIM step from timestep ``t`` given the network's output.
 
         Args:
@@ -131,8 +146,12 @@ class DiffusionSchedule:
         return StepGaussian(mean=mean, std=torch.tensor(std, dtype=x_t.dtype), pred_x0=pred_x0)
 
 
-def sample_from_step(step: StepGaussian, generator: torch.Generator | None = None,
-                     min_std: float = 0.0, noise_clip: float | None = None) -> torch.Tensor:
+def sample_from_step(
+    step: StepGaussian,
+    generator: torch.Generator | None = None,
+    min_std: float = 0.0,
+    noise_clip: float | None = None,
+) -> torch.Tensor:
     """Draw ``x_{k-1} = mean + max(std, min_std) * z``, z ~ N(0, I) optionally clipped.
 
     ``min_std`` and ``noise_clip`` are DPPO's ``min_sampling_denoising_std`` and its +-3 noise
@@ -141,15 +160,17 @@ def sample_from_step(step: StepGaussian, generator: torch.Generator | None = Non
     std = torch.clamp(step.std, min=min_std)
     if float(std) == 0.0:
         return step.mean
-    z = torch.randn(step.mean.shape, generator=generator, dtype=step.mean.dtype,
-                    device=step.mean.device)
+    z = torch.randn(
+        step.mean.shape, generator=generator, dtype=step.mean.dtype, device=step.mean.device
+    )
     if noise_clip is not None:
         z = z.clamp(-noise_clip, noise_clip)
     return step.mean + std * z
 
 
-def gaussian_log_prob(x: torch.Tensor, mean: torch.Tensor, std: torch.Tensor | float,
-                      min_std: float = 0.1) -> torch.Tensor:
+def gaussian_log_prob(
+    x: torch.Tensor, mean: torch.Tensor, std: torch.Tensor | float, min_std: float = 0.1
+) -> torch.Tensor:
     """Log-density of ``x`` under ``N(mean, max(std, min_std)^2 I)``, summed over (Tp, Da): (B,).
 
     The last DDIM step (and every step at eta = 0) has std 0, where the density is undefined;
@@ -161,9 +182,14 @@ def gaussian_log_prob(x: torch.Tensor, mean: torch.Tensor, std: torch.Tensor | f
     return lp.flatten(1).sum(dim=1)
 
 
-def ddim_step_gaussian_batched(schedule: DiffusionSchedule, x_t: torch.Tensor,
-                               model_output: torch.Tensor, t: torch.Tensor, eta: float,
-                               prediction_type: str = "epsilon") -> tuple[torch.Tensor, torch.Tensor]:
+def ddim_step_gaussian_batched(
+    schedule: DiffusionSchedule,
+    x_t: torch.Tensor,
+    model_output: torch.Tensor,
+    t: torch.Tensor,
+    eta: float,
+    prediction_type: str = "epsilon",
+) -> tuple[torch.Tensor, torch.Tensor]:
     """:meth:`DiffusionSchedule.ddim_step_gaussian` with one timestep per sample.
 
     DPPO's minibatches mix (env step, denoising step) pairs, so every row has its own t. The

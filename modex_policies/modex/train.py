@@ -49,53 +49,85 @@ def load_training_episodes(dataset: str | None, synthetic: bool, seed: int = 0) 
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m modex_policies.train", description=__doc__.split("\n")[0])
-    p.add_argument("--profile", choices=sorted(PROFILES), default="cpu",
-                   help="config profile: paper (DP3 sizes), cpu (trains here), test (unit tests)")
+    p = argparse.ArgumentParser(
+        prog="python -m modex_policies.train", description=__doc__.split("\n")[0]
+    )
+    p.add_argument(
+        "--profile",
+        choices=sorted(PROFILES),
+        default="cpu",
+        help="config profile: paper (DP3 sizes), cpu (trains here), test (unit tests)",
+    )
     p.add_argument("--steps", type=int, help="optimiser steps (profile default if omitted)")
     p.add_argument("--batch-size", type=int)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, required=True, help="output folder")
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--dataset", help="collection folder (data/demos), exported Minari dataset id "
-                     "(seqgrasp/expert-stage1-v0, seqgrasp/expert-v0 = all stages) or Minari root")
+    src.add_argument(
+        "--dataset",
+        help="collection folder (data/demos), exported Minari dataset id "
+        "(seqgrasp/expert-stage1-v0, seqgrasp/expert-v0 = all stages) or Minari root",
+    )
     src.add_argument("--synthetic", action="store_true", help="train on synthetic_episodes()")
     p.add_argument("--resume", action="store_true", help="continue from OUT/train_state.pt")
     p.add_argument("--checkpoint-every", type=int)
     p.add_argument("--log-every", type=int)
     p.add_argument("--num-threads", type=int)
-    p.add_argument("--no-os-conditioning", action="store_true", help="ablation: no f_i in the chunk")
+    p.add_argument(
+        "--no-os-conditioning", action="store_true", help="ablation: no f_i in the chunk"
+    )
     p.add_argument("--no-history", action="store_true", help="ablation: no grasp-history context")
-    p.add_argument("--prediction-type", choices=["epsilon", "sample"],
-                   help="what the network predicts (profile default if omitted)")
+    p.add_argument(
+        "--prediction-type",
+        choices=["epsilon", "sample"],
+        help="what the network predicts (profile default if omitted)",
+    )
     p.add_argument("--no-progress", action="store_true")
     return p
 
 
 def configs_from_args(args: argparse.Namespace) -> tuple[ModexConfig, TrainConfig]:
     profile = get_profile(args.profile)
-    policy = dataclasses.replace(profile.policy, use_os_conditioning=not args.no_os_conditioning,
-                                 use_history=not args.no_history)
+    policy = dataclasses.replace(
+        profile.policy,
+        use_os_conditioning=not args.no_os_conditioning,
+        use_history=not args.no_history,
+    )
     if getattr(args, "prediction_type", None):
         policy = dataclasses.replace(policy, prediction_type=args.prediction_type)
-    overrides = {"steps": args.steps, "batch_size": args.batch_size, "seed": args.seed,
-                 "checkpoint_every": args.checkpoint_every, "log_every": args.log_every,
-                 "num_threads": args.num_threads}
-    train = dataclasses.replace(profile.train, **{k: v for k, v in overrides.items() if v is not None})
+    overrides = {
+        "steps": args.steps,
+        "batch_size": args.batch_size,
+        "seed": args.seed,
+        "checkpoint_every": args.checkpoint_every,
+        "log_every": args.log_every,
+        "num_threads": args.num_threads,
+    }
+    train = dataclasses.replace(
+        profile.train, **{k: v for k, v in overrides.items() if v is not None}
+    )
     return policy, train
 
 
-def write_provenance(out: Path, dataset, seed: int, method: str = "modex-bc",
-                     extra: dict | None = None) -> None:
+def write_provenance(
+    out: Path, dataset, seed: int, method: str = "modex-bc", extra: dict | None = None
+) -> None:
     """What this run trains on: the manifest id (seqgrasp_env.data.manifest), dataset, seed
     (and, for a fine-tune, ``extra``: its init checkpoint and reward)."""
     from seqgrasp_env.data.manifest import manifest_id, software_stack
     from seqgrasp_env.npzio import atomic_write_bytes
 
-    prov = {"manifest": manifest_id(), "dataset": str(dataset), "seed": seed, "method": method,
-            "software": software_stack(), **(extra or {})}
-    atomic_write_bytes(Path(out) / "provenance.json",
-                       (json.dumps(prov, indent=2, sort_keys=True) + "\n").encode())
+    prov = {
+        "manifest": manifest_id(),
+        "dataset": str(dataset),
+        "seed": seed,
+        "method": method,
+        "software": software_stack(),
+        **(extra or {}),
+    }
+    atomic_write_bytes(
+        Path(out) / "provenance.json", (json.dumps(prov, indent=2, sort_keys=True) + "\n").encode()
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -109,8 +141,13 @@ def main(argv: list[str] | None = None) -> int:
     return run_bc_training("modex-bc", policy_cfg, train_cfg, episodes, args)
 
 
-def run_bc_training(method: str, policy_cfg, train_cfg: TrainConfig, episodes: list[Episode],
-                    args: argparse.Namespace) -> int:
+def run_bc_training(
+    method: str,
+    policy_cfg,
+    train_cfg: TrainConfig,
+    episodes: list[Episode],
+    args: argparse.Namespace,
+) -> int:
     """The BC CLIs' shared tail (MoDex-BC, BC-RNN): resume to the run's own step count unless
     ``--steps`` is given, train, write the provenance, report."""
     state_path = args.out / STATE_FILE
@@ -118,15 +155,24 @@ def run_bc_training(method: str, policy_cfg, train_cfg: TrainConfig, episodes: l
         # Resuming without --steps continues to the step count the run was started with.
         saved = json.loads(load_train_state(state_path)["train_config"])
         train_cfg = dataclasses.replace(train_cfg, steps=int(saved["steps"]))
-    trainer = BCTrainer(policy_cfg, train_cfg, episodes, args.out, method=method,
-                        resume=args.resume, show_progress=not args.no_progress)
+    trainer = BCTrainer(
+        policy_cfg,
+        train_cfg,
+        episodes,
+        args.out,
+        method=method,
+        resume=args.resume,
+        show_progress=not args.no_progress,
+    )
     write_provenance(args.out, args.dataset, args.seed, method=method)
     if trainer.step >= trainer.cfg.steps:
         print(f"already trained to step {trainer.step} (>= --steps {trainer.cfg.steps})")
         return 0
     result = trainer.run()
-    print(f"trained to step {result['step']}: mean loss {result['loss']:.4f}; "
-          f"policy in {args.out / POLICY_FILE}")
+    print(
+        f"trained to step {result['step']}: mean loss {result['loss']:.4f}; "
+        f"policy in {args.out / POLICY_FILE}"
+    )
     return 0
 
 

@@ -29,11 +29,17 @@ def collection_records(root: str | Path) -> Iterator[tuple[list[str], str, str, 
         for f in stage_files(root, stage):
             h = read_header(f)
             found = True
-            yield (parse_sequence(h["history"]) if "history" in h else [], str(h["opposition"]),
-                   str(h["object"]), bool(h["success"]))
+            yield (
+                parse_sequence(h["history"]) if "history" in h else [],
+                str(h["opposition"]),
+                str(h["object"]),
+                bool(h["success"]),
+            )
     if not found:
-        raise FileNotFoundError(f"no episode files under {root}/stage1..{MAX_STAGES}; collect them "
-                                "with python -m seqgrasp_env.data.collect")
+        raise FileNotFoundError(
+            f"no episode files under {root}/stage1..{MAX_STAGES}; collect them "
+            "with python -m seqgrasp_env.data.collect"
+        )
 
 
 def fit_rates(root: str | Path) -> SuccessRates:
@@ -41,8 +47,9 @@ def fit_rates(root: str | Path) -> SuccessRates:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m modex_policies.selection.fit",
-                                description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="python -m modex_policies.selection.fit", description=__doc__.splitlines()[0]
+    )
     p.add_argument("--dataset", type=Path, default=Path("data/demos"))
     p.add_argument("--out", type=Path, default=DEFAULT_RATES_PATH)
     args = p.parse_args(argv)
@@ -50,8 +57,10 @@ def main(argv: list[str] | None = None) -> int:
     rates.save(args.out)
     n = sum(v[1] for k, v in rates.counts.items() if "|" not in k)
     best = rates.best_fixed_sequence()
-    print(f"{n} jobs -> {args.out}; best fixed sequence {'->'.join(best)} "
-          f"(estimated {100 * rates.sequence_rate(best):.1f} % for all three)")
+    print(
+        f"{n} jobs -> {args.out}; best fixed sequence {'->'.join(best)} "
+        f"(estimated {100 * rates.sequence_rate(best):.1f} % for all three)"
+    )
     return 0
 
 

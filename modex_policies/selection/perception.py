@@ -42,8 +42,15 @@ import numpy as np
 #: evaluation (100000 ..), full-sequence (300000 ..) and selection (400000 ..) ranges, below
 #: the expert collections (2**20 ..)).
 SURVEY_FIT_SEED = 600_000
-FEATURE_NAMES = ("height", "extent_major", "extent_minor", "top_fraction", "circle_residual_mm",
-                 "sphere_residual_mm", "sphere_radius")
+FEATURE_NAMES = (
+    "height",
+    "extent_major",
+    "extent_minor",
+    "top_fraction",
+    "circle_residual_mm",
+    "sphere_residual_mm",
+    "sphere_radius",
+)
 #: Points within this distance of the highest point count as the object's top (m).
 TOP_BAND = 0.004
 MIN_POINTS = 8
@@ -52,14 +59,14 @@ MIN_POINTS = 8
 def _fit_circle(xy: np.ndarray) -> tuple[np.ndarray, float]:
     """Algebraic (Kasa) least-squares circle: (centre (2,), radius)."""
     a = np.c_[2 * xy, np.ones(len(xy))]
-    c, *_ = np.linalg.lstsq(a, (xy ** 2).sum(1), rcond=None)
+    c, *_ = np.linalg.lstsq(a, (xy**2).sum(1), rcond=None)
     return c[:2], float(np.sqrt(max(c[2] + c[0] ** 2 + c[1] ** 2, 0.0)))
 
 
 def _fit_sphere(p: np.ndarray) -> tuple[np.ndarray, float]:
     """Algebraic least-squares sphere: (centre (3,), radius)."""
     a = np.c_[2 * p, np.ones(len(p))]
-    c, *_ = np.linalg.lstsq(a, (p ** 2).sum(1), rcond=None)
+    c, *_ = np.linalg.lstsq(a, (p**2).sum(1), rcond=None)
     return c[:3], float(np.sqrt(max(c[3] + (c[:3] ** 2).sum(), 0.0)))
 
 
@@ -79,8 +86,10 @@ def cloud_features(points: np.ndarray) -> np.ndarray:
         raise ValueError("the point cloud holds NaN or inf")
     p = np.unique(p, axis=0)
     if len(p) < MIN_POINTS:
-        raise ValueError(f"the point cloud has {len(p)} distinct points; at least {MIN_POINTS} "
-                         "are needed to tell an object's kind and size")
+        raise ValueError(
+            f"the point cloud has {len(p)} distinct points; at least {MIN_POINTS} "
+            "are needed to tell an object's kind and size"
+        )
     height = float(p[:, 2].max())
     xy = p[:, :2] - p[:, :2].mean(0)
     minor, major = np.sqrt(np.maximum(np.linalg.eigvalsh(np.cov(xy.T)), 0.0))
@@ -121,9 +130,15 @@ class ObjectEstimator:
 
     def __init__(self, features: np.ndarray, labels: Sequence[str], k: int = 3):
         features = np.asarray(features, dtype=np.float64)
-        if features.ndim != 2 or features.shape[1] != len(FEATURE_NAMES) or len(features) != len(labels):
-            raise ValueError(f"features must be (N, {len(FEATURE_NAMES)}) with N labels, got "
-                             f"{features.shape} and {len(labels)} labels")
+        if (
+            features.ndim != 2
+            or features.shape[1] != len(FEATURE_NAMES)
+            or len(features) != len(labels)
+        ):
+            raise ValueError(
+                f"features must be (N, {len(FEATURE_NAMES)}) with N labels, got "
+                f"{features.shape} and {len(labels)} labels"
+            )
         if not 1 <= k <= len(labels):
             raise ValueError(f"k must be in 1..{len(labels)}, got {k}")
         self.mean = features.mean(0)
@@ -133,8 +148,13 @@ class ObjectEstimator:
         self.k = int(k)
 
     @classmethod
-    def fit_from_env(cls, objects: Sequence[str] | None = None, clouds_per_object: int = 10,
-                     seed: int = SURVEY_FIT_SEED, k: int = 3) -> "ObjectEstimator":
+    def fit_from_env(
+        cls,
+        objects: Sequence[str] | None = None,
+        clouds_per_object: int = 10,
+        seed: int = SURVEY_FIT_SEED,
+        k: int = 3,
+    ) -> ObjectEstimator:
         """Fit on ``clouds_per_object`` survey clouds of each object (seeds ``seed ..``)."""
         from seqgrasp_env.objects import OBJECT_NAMES
 
@@ -175,7 +195,9 @@ class Surveyor:
         self.env = SeqGraspEnv(**env_kwargs)
 
     def cloud(self, obj: str, seed: int) -> np.ndarray:
-        obs, _ = self.env.reset(seed=int(seed), options={"stage": 1, "opposition": "f1", "object": obj})
+        obs, _ = self.env.reset(
+            seed=int(seed), options={"stage": 1, "opposition": "f1", "object": obj}
+        )
         return obs["point_cloud"].copy()
 
     def close(self) -> None:

@@ -57,8 +57,11 @@ def feasible_next(history: Sequence[str]) -> list[str]:
     history = tuple(history)
     if len(history) >= MAX_STAGES:
         return []
-    return [o for o in OPPOSITION_SPACES
-            if any(seq[: len(history) + 1] == (*history, o) for seq in FEASIBLE_STAGE3)]
+    return [
+        o
+        for o in OPPOSITION_SPACES
+        if any(seq[: len(history) + 1] == (*history, o) for seq in FEASIBLE_STAGE3)
+    ]
 
 
 def is_feasible(history: Sequence[str], opposition: str) -> bool:
@@ -68,7 +71,7 @@ def is_feasible(history: Sequence[str], opposition: str) -> bool:
 def feasible_completions(history: Sequence[str]) -> list[tuple[str, ...]]:
     """The OS sequences that complete ``history`` to one of the feasible three-grasp sequences."""
     history = tuple(history)
-    return [seq[len(history):] for seq in FEASIBLE_STAGE3 if seq[: len(history)] == history]
+    return [seq[len(history) :] for seq in FEASIBLE_STAGE3 if seq[: len(history)] == history]
 
 
 @dataclass(frozen=True)
@@ -88,19 +91,23 @@ class SuccessRates:
     ``counts[key] = [successes, trials]`` with keys ``"<seq>|<object>"``, ``"<seq>|kind:<k>"``
     and ``"<seq>"`` (``<seq>`` = history and OS, ``"f2->f1"``; the stage is its length)."""
 
-    def __init__(self, counts: dict[str, list[int]], kinds: dict[str, str], source: str = "<memory>"):
-        bad = {k: v for k, v in counts.items()
-               if len(v) != 2 or not 0 <= int(v[0]) <= int(v[1])}
+    def __init__(
+        self, counts: dict[str, list[int]], kinds: dict[str, str], source: str = "<memory>"
+    ):
+        bad = {k: v for k, v in counts.items() if len(v) != 2 or not 0 <= int(v[0]) <= int(v[1])}
         if bad:
-            raise ValueError(f"success counts must be [successes, trials] with 0 <= successes <= "
-                             f"trials; {source} has {dict(list(bad.items())[:3])}")
+            raise ValueError(
+                f"success counts must be [successes, trials] with 0 <= successes <= "
+                f"trials; {source} has {dict(list(bad.items())[:3])}"
+            )
         self.counts = {k: [int(v[0]), int(v[1])] for k, v in counts.items()}
         self.kinds = dict(kinds)
         self.source = source
 
     @classmethod
-    def from_records(cls, records: Iterable[tuple[Sequence[str], str, str, bool]],
-                     source: str = "<memory>") -> "SuccessRates":
+    def from_records(
+        cls, records: Iterable[tuple[Sequence[str], str, str, bool]], source: str = "<memory>"
+    ) -> SuccessRates:
         """From ``(history, opposition, object, success)`` records."""
         from seqgrasp_env.objects import get_object
 
@@ -135,8 +142,12 @@ class SuccessRates:
         p = self._shrunk(f"{seq}|kind:{kind}", p)
         return self._shrunk(f"{seq}|{obj}", p)
 
-    def sequence_rate(self, sequence: Sequence[str], objects: Sequence[str | None] | None = None,
-                      history: Sequence[str] = ()) -> float:
+    def sequence_rate(
+        self,
+        sequence: Sequence[str],
+        objects: Sequence[str | None] | None = None,
+        history: Sequence[str] = (),
+    ) -> float:
         """Product of the stage rates of ``sequence`` after ``history``."""
         objects = list(objects) if objects is not None else [None] * len(sequence)
         hist, p = list(history), 1.0
@@ -150,9 +161,19 @@ class SuccessRates:
         return max(FEASIBLE_STAGE3, key=lambda s: (self.sequence_rate(s), s))
 
     def to_json(self) -> str:
-        return json.dumps({"format": RATES_FORMAT, "kind": "SeqGrasp success rates",
-                           "source": self.source, "kinds": self.kinds,
-                           "counts": dict(sorted(self.counts.items()))}, indent=1) + "\n"
+        return (
+            json.dumps(
+                {
+                    "format": RATES_FORMAT,
+                    "kind": "SeqGrasp success rates",
+                    "source": self.source,
+                    "kinds": self.kinds,
+                    "counts": dict(sorted(self.counts.items())),
+                },
+                indent=1,
+            )
+            + "\n"
+        )
 
     def save(self, path: str | Path) -> None:
         from seqgrasp_env.npzio import atomic_write_bytes
@@ -160,11 +181,13 @@ class SuccessRates:
         atomic_write_bytes(path, self.to_json().encode())
 
     @classmethod
-    def load(cls, path: str | Path | None = None) -> "SuccessRates":
+    def load(cls, path: str | Path | None = None) -> SuccessRates:
         path = Path(path) if path is not None else DEFAULT_RATES_PATH
         if not path.exists():
-            raise FileNotFoundError(f"success-rate file {path} not found; build one with "
-                                    "python -m modex_policies.selection.fit --dataset data/demos")
+            raise FileNotFoundError(
+                f"success-rate file {path} not found; build one with "
+                "python -m modex_policies.selection.fit --dataset data/demos"
+            )
         try:
             d = json.loads(path.read_text())
         except json.JSONDecodeError as e:
@@ -172,7 +195,9 @@ class SuccessRates:
         if not isinstance(d, dict) or d.get("kind") != "SeqGrasp success rates":
             raise ValueError(f"{path} is not a SeqGrasp success-rate file")
         if d.get("format") != RATES_FORMAT:
-            raise ValueError(f"{path} has format {d.get('format')!r}; this version reads {RATES_FORMAT}")
+            raise ValueError(
+                f"{path} has format {d.get('format')!r}; this version reads {RATES_FORMAT}"
+            )
         missing = {"counts", "kinds"} - set(d)
         if missing:
             raise ValueError(f"{path} lacks {sorted(missing)}: not a complete success-rate file")
@@ -191,12 +216,16 @@ def _check_candidates(candidates: Sequence[Any], history: Sequence[str]) -> None
     if len(history) >= MAX_STAGES:
         raise ValueError(f"the history {history} already holds {MAX_STAGES} grasps")
     if not feasible_completions(history):
-        raise ValueError(f"the history {history} is not a prefix of a feasible sequence; "
-                         f"feasible: {['->'.join(s) for s in FEASIBLE_STAGE3]}")
+        raise ValueError(
+            f"the history {history} is not a prefix of a feasible sequence; "
+            f"feasible: {['->'.join(s) for s in FEASIBLE_STAGE3]}"
+        )
     need = MAX_STAGES - len(history)
     if len(candidates) < need:
-        raise ValueError(f"{need} grasps remain after {history} but only {len(candidates)} "
-                         "candidate objects were given")
+        raise ValueError(
+            f"{need} grasps remain after {history} but only {len(candidates)} "
+            "candidate objects were given"
+        )
 
 
 def _name(candidate: Any) -> str | None:
@@ -254,16 +283,19 @@ class FixedSequenceSelector:
     def __init__(self, sequence: Sequence[str]):
         sequence = tuple(sequence)
         if sequence not in FEASIBLE_STAGE3:
-            raise ValueError(f"{'->'.join(sequence)} is not a feasible sequence; feasible: "
-                             f"{['->'.join(s) for s in FEASIBLE_STAGE3]}")
+            raise ValueError(
+                f"{'->'.join(sequence)} is not a feasible sequence; feasible: "
+                f"{['->'.join(s) for s in FEASIBLE_STAGE3]}"
+            )
         self.sequence = sequence
 
     def plan(self, candidates: Sequence[Any], history: Sequence[str] = ()) -> Plan:
         _check_candidates(candidates, history)
         history = tuple(history)
         if self.sequence[: len(history)] != history:
-            raise ValueError(f"the history {list(history)} does not start the fixed sequence "
-                             f"{'->'.join(self.sequence)}")
+            raise ValueError(
+                f"the history {list(history)} does not start the fixed sequence "
+                f"{'->'.join(self.sequence)}"
+            )
         need = MAX_STAGES - len(history)
-        return Plan(tuple(range(need)), self.sequence[len(history):])
-
+        return Plan(tuple(range(need)), self.sequence[len(history) :])

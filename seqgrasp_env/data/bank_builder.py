@@ -52,8 +52,14 @@ def from_dataset(root: str | os.PathLike, per_history: int, seed: int) -> InitSt
     return InitStateBank(chosen, source=str(root))
 
 
-def from_expert(work: str | os.PathLike, trials: int, per_history: int, seed: int,
-                workers: int = 2, progress: bool = True) -> InitStateBank:
+def from_expert(
+    work: str | os.PathLike,
+    trials: int,
+    per_history: int,
+    seed: int,
+    workers: int = 2,
+    progress: bool = True,
+) -> InitStateBank:
     """Collect stages 1 and 2 with the collector (``trials`` per object and OS, resuming what
     ``work`` already holds), then :func:`from_dataset` on that folder."""
     from seqgrasp_env.data.collect import collect_stage
@@ -85,8 +91,11 @@ def _eval_job(args: tuple) -> tuple[tuple, dict | None]:
     key, stage, os_, seed, init = args
     env = _worker_env()
     rng = np.random.default_rng(seed)
-    options = {"stage": stage, "opposition": os_,
-               "object": OBJECT_NAMES[int(rng.integers(len(OBJECT_NAMES)))]}
+    options = {
+        "stage": stage,
+        "opposition": os_,
+        "object": OBJECT_NAMES[int(rng.integers(len(OBJECT_NAMES)))],
+    }
     if init is not None:
         options["init_state"] = StageState.from_dict(init)
     try:
@@ -96,8 +105,14 @@ def _eval_job(args: tuple) -> tuple[tuple, dict | None]:
     return key, env.unwrapped.stage_state().to_dict() if result["success"] else None
 
 
-def from_sequences(per_history: int, trials: int, seed: int = 0, workers: int = 2,
-                   progress: bool = True, min_per_history: int = MIN_PER_HISTORY) -> InitStateBank:
+def from_sequences(
+    per_history: int,
+    trials: int,
+    seed: int = 0,
+    workers: int = 2,
+    progress: bool = True,
+    min_per_history: int = MIN_PER_HISTORY,
+) -> InitStateBank:
     """The evaluation bank: for every history the feasible protocol draws
     (:mod:`seqgrasp_env.protocol`), ``trials`` expert chains with seeds of their own range
     (:data:`EVAL_BANK_SEED_BASE`), keeping at most ``per_history`` successful final states.
@@ -146,52 +161,86 @@ def from_sequences(per_history: int, trials: int, seed: int = 0, workers: int = 
             s = eval_bank_seed(seed, 2, index)
             jobs.append(((h1, h2), 2, h2, s, starts[s % len(starts)].to_dict()))
     stage3 = keep(run(jobs))
-    short = {k: len(stage3.get(k, [])) for k in sorted({q[:2] for q in FEASIBLE_STAGE3})
-             if len(stage3.get(k, [])) < min_per_history}
-    short.update({(o,): len(stage2.get((o,), [])) for o in OPPOSITION_SPACES
-                  if len(stage2.get((o,), [])) < min_per_history})
+    short = {
+        k: len(stage3.get(k, []))
+        for k in sorted({q[:2] for q in FEASIBLE_STAGE3})
+        if len(stage3.get(k, [])) < min_per_history
+    }
+    short.update(
+        {
+            (o,): len(stage2.get((o,), []))
+            for o in OPPOSITION_SPACES
+            if len(stage2.get((o,), [])) < min_per_history
+        }
+    )
     if short:
-        raise RuntimeError(f"histories with fewer than {min_per_history} evaluation start "
-                           f"states: {short}; raise --trials")
+        raise RuntimeError(
+            f"histories with fewer than {min_per_history} evaluation start "
+            f"states: {short}; raise --trials"
+        )
     states = [st for group in (stage2, stage3) for key in sorted(group) for st in group[key]]
     return InitStateBank(states, source=f"from_sequences(seed={seed}, trials={trials})")
 
 
 def is_packaged(path: str | os.PathLike) -> bool:
     """Whether ``path`` is one of the banks shipped with the package (training or evaluation)."""
-    return Path(path).resolve() in (default_bank_path().resolve(),
-                                    default_eval_bank_path().resolve())
+    return Path(path).resolve() in (
+        default_bank_path().resolve(),
+        default_eval_bank_path().resolve(),
+    )
 
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description="Build the stage-2/3 init-state bank.")
     src = parser.add_mutually_exclusive_group(required=True)
-    src.add_argument("--from-dataset", metavar="DIR",
-                     help="collection folder (data/demos): take the final states from it")
-    src.add_argument("--from-expert", action="store_true",
-                     help="collect stages 1 and 2 into --work first, then take them from there")
-    src.add_argument("--for-evaluation", action="store_true",
-                     help="the evaluation bank: expert chains for every history of the feasible "
-                          "protocol, seeds from 2**31 on (never a training seed)")
+    src.add_argument(
+        "--from-dataset",
+        metavar="DIR",
+        help="collection folder (data/demos): take the final states from it",
+    )
+    src.add_argument(
+        "--from-expert",
+        action="store_true",
+        help="collect stages 1 and 2 into --work first, then take them from there",
+    )
+    src.add_argument(
+        "--for-evaluation",
+        action="store_true",
+        help="the evaluation bank: expert chains for every history of the feasible "
+        "protocol, seeds from 2**31 on (never a training seed)",
+    )
     parser.add_argument("--per-history", type=int, default=25, help="states kept per OS history")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--trials", type=int, default=1,
-                        help="with --from-expert: trials per (object, OS) and stage; with "
-                             "--for-evaluation: chains per history")
-    parser.add_argument("--workers", type=int, default=2,
-                        help="with --from-expert or --for-evaluation")
-    parser.add_argument("--work", default=None,
-                        help="with --from-expert: collection folder (kept, resumable); "
-                             "default: a temporary folder, deleted afterwards")
+    parser.add_argument(
+        "--trials",
+        type=int,
+        default=1,
+        help="with --from-expert: trials per (object, OS) and stage; with "
+        "--for-evaluation: chains per history",
+    )
+    parser.add_argument(
+        "--workers", type=int, default=2, help="with --from-expert or --for-evaluation"
+    )
+    parser.add_argument(
+        "--work",
+        default=None,
+        help="with --from-expert: collection folder (kept, resumable); "
+        "default: a temporary folder, deleted afterwards",
+    )
     parser.add_argument("--out", required=True, help="bank file to write")
-    parser.add_argument("--overwrite-packaged", action="store_true",
-                        help=f"allow --out to be a packaged bank ({default_bank_path()} or "
-                             f"{default_eval_bank_path()})")
+    parser.add_argument(
+        "--overwrite-packaged",
+        action="store_true",
+        help=f"allow --out to be a packaged bank ({default_bank_path()} or "
+        f"{default_eval_bank_path()})",
+    )
     args = parser.parse_args(argv)
     if is_packaged(args.out) and not args.overwrite_packaged:
-        parser.error(f"--out {args.out} is a packaged init-state bank (the training bank, which "
-                     "every gym.make('SeqGrasp-v0', stage>1) uses, or the evaluation bank of "
-                     "modex_policies.evaluate); write elsewhere or pass --overwrite-packaged")
+        parser.error(
+            f"--out {args.out} is a packaged init-state bank (the training bank, which "
+            "every gym.make('SeqGrasp-v0', stage>1) uses, or the evaluation bank of "
+            "modex_policies.evaluate); write elsewhere or pass --overwrite-packaged"
+        )
     if args.from_dataset:
         bank = from_dataset(args.from_dataset, args.per_history, args.seed)
     elif args.for_evaluation:

@@ -56,8 +56,9 @@ def run_job(args: tuple) -> tuple[str, bool]:
     # The end of a successful stage i < 3 starts stage i + 1; stage 3 has no successor.
     final = env.unwrapped.stage_state() if success and stage < MAX_STAGES else None
     name = job_id(stage, obj, os_, trial)
-    ef.write_episode(out_dir, stage, name,
-                     ef.episode_arrays(stage, obj, os_, seed, traj, final=final, init=init))
+    ef.write_episode(
+        out_dir, stage, name, ef.episode_arrays(stage, obj, os_, seed, traj, final=final, init=init)
+    )
     return name, success
 
 
@@ -78,13 +79,19 @@ def record_expert_episode(env, seed: int, options: dict) -> dict:
         return buf.copy()
 
     obs, info = env.reset(seed=seed, options=options)
-    traj = {"observations": [obs], "actions": [], "rewards": [], "infos": [info],
-            "states": [state()], "planner_error": "",
-            # what the arm's ctrl in mj_state means (pose target with the in-model OSC, torques
-            # with the Python one): a replay must use the same actuation
-            "arm_actuation": base.physics.arm_actuation,
-            # which sensor rendered the clouds: a policy must be evaluated with the same one
-            "point_cloud_cameras": base.sensor.config.cameras}
+    traj = {
+        "observations": [obs],
+        "actions": [],
+        "rewards": [],
+        "infos": [info],
+        "states": [state()],
+        "planner_error": "",
+        # what the arm's ctrl in mj_state means (pose target with the in-model OSC, torques
+        # with the Python one): a replay must use the same actuation
+        "arm_actuation": base.physics.arm_actuation,
+        # which sensor rendered the clouds: a policy must be evaluated with the same one
+        "point_cloud_cameras": base.sensor.config.cameras,
+    }
     try:
         plan, start = plan_for_env(env)
     except ValueError as exc:  # no grasp exists, e.g. both clamp fingers already busy
@@ -120,7 +127,9 @@ def plan_jobs(stage: int, trials: int, seed: int, out: Path) -> list[tuple]:
     if stage > 1:
         starts = ef.final_states(ef.stage_dir(out, stage - 1))
         if not starts:
-            raise SystemExit(f"no successful stage-{stage - 1} episodes in {out}; collect them first")
+            raise SystemExit(
+                f"no successful stage-{stage - 1} episodes in {out}; collect them first"
+            )
     done = ef.done_names(out, stage)
     jobs, index = [], 0
     for obj in OBJECT_NAMES:
@@ -145,9 +154,14 @@ def trial_records(stage_dir: Path) -> list[dict]:
     records = []
     for f in ef.list_files(stage_dir):
         d = ef.read_header(f)
-        records.append({"os": str(d["opposition"]), "kind": get_object(str(d["object"])).kind,
-                        "sequence": ef.format_sequence(ef.episode_sequence(d)),
-                        "success": bool(d["success"])})
+        records.append(
+            {
+                "os": str(d["opposition"]),
+                "kind": get_object(str(d["object"])).kind,
+                "sequence": ef.format_sequence(ef.episode_sequence(d)),
+                "success": bool(d["success"]),
+            }
+        )
     return records
 
 
@@ -158,8 +172,10 @@ def _rates(records: list[dict], *keys: str) -> list[dict]:
         c = counts[tuple(r[k] for k in keys)]
         c[0] += int(r["success"])
         c[1] += 1
-    return [{**dict(zip(keys, group)), "success": s, "trials": n, "rate": s / n}
-            for group, (s, n) in sorted(counts.items())]
+    return [
+        {**dict(zip(keys, group)), "success": s, "trials": n, "rate": s / n}
+        for group, (s, n) in sorted(counts.items())
+    ]
 
 
 def summarize(records: list[dict]) -> list[dict]:
@@ -184,8 +200,12 @@ def write_report(out: Path) -> tuple[str, dict[int, list[dict]]]:
         all_records[stage] = records
         rows = summarize(records)
         kinds = sorted({r["kind"] for r in rows})
-        lines += [f"## Stage {stage}", "", "| OS | " + " | ".join(kinds) + " | all |",
-                  "|---|" + "---|" * (len(kinds) + 1)]
+        lines += [
+            f"## Stage {stage}",
+            "",
+            "| OS | " + " | ".join(kinds) + " | all |",
+            "|---|" + "---|" * (len(kinds) + 1),
+        ]
         for os_ in OPPOSITION_SPACES:
             cells, tot = [], [0, 0]
             for k in kinds:
@@ -201,16 +221,19 @@ def write_report(out: Path) -> tuple[str, dict[int, list[dict]]]:
         if stage > 1:
             lines += ["| sequence | success | trials | rate |", "|---|---|---|---|"]
             for r in sequence_table(records):
-                lines.append(f"| {r['sequence']} | {r['success']} | {r['trials']} | "
-                             f"{100 * r['rate']:.0f} % |")
+                lines.append(
+                    f"| {r['sequence']} | {r['success']} | {r['trials']} | "
+                    f"{100 * r['rate']:.0f} % |"
+                )
             lines.append("")
     text = "\n".join(lines)
     (out / "summary.md").write_text(text)
     return text, all_records
 
 
-def collect_stage(out: str | Path, stage: int, trials: int, seed: int, workers: int = 2,
-                  progress: bool = True) -> list[dict]:
+def collect_stage(
+    out: str | Path, stage: int, trials: int, seed: int, workers: int = 2, progress: bool = True
+) -> list[dict]:
     """Run (or resume) Algorithm 1's stage ``stage`` into the collection folder ``out``, then
     write ``<out>/summary.md`` and ``<out>/stage<i>/summary.csv``. Returns the stage's
     :func:`summarize` rows. ``progress``: print the job count and a progress bar."""
@@ -224,8 +247,9 @@ def collect_stage(out: str | Path, stage: int, trials: int, seed: int, workers: 
     if jobs:
         if workers > 1:
             with get_context("spawn").Pool(workers) as pool:
-                for _ in tqdm(pool.imap_unordered(run_job, jobs), total=len(jobs),
-                              disable=not progress):
+                for _ in tqdm(
+                    pool.imap_unordered(run_job, jobs), total=len(jobs), disable=not progress
+                ):
                     pass
         else:
             for job in tqdm(jobs, disable=not progress):
@@ -242,8 +266,11 @@ def collect_stage(out: str | Path, stage: int, trials: int, seed: int, workers: 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description="Collect expert demonstrations (Algorithm 1).")
     parser.add_argument("--stage", type=int, choices=[1, 2, 3])
-    parser.add_argument("--report", action="store_true",
-                        help="only print and save the success tables of <out> (summary.md)")
+    parser.add_argument(
+        "--report",
+        action="store_true",
+        help="only print and save the success tables of <out> (summary.md)",
+    )
     parser.add_argument("--trials", type=int, default=10, help="N trials per (object, OS)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)

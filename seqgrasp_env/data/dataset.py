@@ -22,23 +22,40 @@ def load_episode_file(path: str | Path) -> Episode:
     path = Path(path)
     data = ef.read_episode(path)
     obs = {k: data[f"obs_{k}"] for k in ("opposition", "history", "qpos", "point_cloud")}
-    meta = {"object": str(data["object"]), "stage": int(data["stage"]),
-            "os_sequence": ef.episode_sequence(data),
-            "point_cloud_cameras": ef.episode_cameras(data),
-            "seed": int(data["seed"]), "success": bool(data["success"]), "file": str(path)}
+    meta = {
+        "object": str(data["object"]),
+        "stage": int(data["stage"]),
+        "os_sequence": ef.episode_sequence(data),
+        "point_cloud_cameras": ef.episode_cameras(data),
+        "seed": int(data["seed"]),
+        "success": bool(data["success"]),
+        "file": str(path),
+    }
     infos = {k: v for k, v in data.items() if k.startswith("reward_")}
-    return Episode(observations=obs, actions=data["actions"], rewards=data["rewards"],
-                   metadata=meta, infos=infos)
+    return Episode(
+        observations=obs,
+        actions=data["actions"],
+        rewards=data["rewards"],
+        metadata=meta,
+        infos=infos,
+    )
 
 
-def load_episodes(root: str | Path, stages=(1, 2, 3), successful_only: bool = True) -> list[Episode]:
+def load_episodes(
+    root: str | Path, stages=(1, 2, 3), successful_only: bool = True
+) -> list[Episode]:
     """All episodes under ``root`` (a collection folder, or one stage folder)."""
     root = Path(root)
     if not root.exists():
-        raise ValueError(f"dataset folder {root} does not exist; collect it with "
-                         f"`python -m seqgrasp_env.data.collect --stage 1 --out {root}`")
-    files = ef.list_files(root) if root.name.startswith("stage") else sorted(
-        f for s in stages for f in ef.stage_files(root, s))
+        raise ValueError(
+            f"dataset folder {root} does not exist; collect it with "
+            f"`python -m seqgrasp_env.data.collect --stage 1 --out {root}`"
+        )
+    files = (
+        ef.list_files(root)
+        if root.name.startswith("stage")
+        else sorted(f for s in stages for f in ef.stage_files(root, s))
+    )
     episodes = [load_episode_file(f) for f in files]
     if successful_only:
         episodes = [e for e in episodes if e.metadata["success"]]
@@ -54,11 +71,16 @@ def dataset_cameras(episodes: list[Episode]) -> tuple[str, ...] | None:
     Raises:
         ValueError: episodes rendered with different cameras (a mixed dataset).
     """
-    found = {tuple(e.metadata["point_cloud_cameras"]) for e in episodes
-             if e.metadata.get("point_cloud_cameras") is not None}
+    found = {
+        tuple(e.metadata["point_cloud_cameras"])
+        for e in episodes
+        if e.metadata.get("point_cloud_cameras") is not None
+    }
     if len(found) > 1:
-        raise ValueError(f"the dataset mixes point clouds of different cameras {sorted(found)}: "
-                         "re-collect (or re-render) it with one sensor")
+        raise ValueError(
+            f"the dataset mixes point clouds of different cameras {sorted(found)}: "
+            "re-collect (or re-render) it with one sensor"
+        )
     return found.pop() if found else None
 
 
@@ -84,29 +106,43 @@ def _episode_buffer(path: Path, index: int):
 
     data = ef.read_episode(path)
     t = data["actions"].shape[0]
-    infos = {k: np.concatenate([[0.0], data[k]]).astype(np.float32)
-             for k in data if k.startswith("reward_")}  # reset has no reward: 0
+    infos = {
+        k: np.concatenate([[0.0], data[k]]).astype(np.float32)
+        for k in data
+        if k.startswith("reward_")
+    }  # reset has no reward: 0
     infos.update(mj_state=data["mj_state"], is_success=data["is_success"], held=data["held"])
-    options = {"stage": int(data["stage"]), "opposition": str(data["opposition"]),
-               "object": str(data["object"]), "history": str(data["history"]),
-               "success": bool(data["success"]), "source_file": path.name,
-               # version-1 files predate the in-model OSC: their arm ctrl holds motor torques
-               "arm_actuation": str(data.get("arm_actuation", "motor")),
-               "point_cloud_cameras": ef.format_cameras(ef.episode_cameras(data))}
+    options = {
+        "stage": int(data["stage"]),
+        "opposition": str(data["opposition"]),
+        "object": str(data["object"]),
+        "history": str(data["history"]),
+        "success": bool(data["success"]),
+        "source_file": path.name,
+        # version-1 files predate the in-model OSC: their arm ctrl holds motor torques
+        "arm_actuation": str(data.get("arm_actuation", "motor")),
+        "point_cloud_cameras": ef.format_cameras(ef.episode_cameras(data)),
+    }
     # h5py stores no numpy unicode arrays: string fields go in as Python lists of str.
     init = ef.state_dict(data, "init_")
     if init:
         options["init_state"] = init
     return EpisodeBuffer(
-        id=index, seed=int(data["seed"]), options=options,
+        id=index,
+        seed=int(data["seed"]),
+        options=options,
         observations={k[4:]: data[k] for k in data if k.startswith("obs_")},
-        actions=data["actions"], rewards=list(data["rewards"].astype(float)),
-        terminations=[False] * t, truncations=[False] * (t - 1) + [True], infos=infos,
+        actions=data["actions"],
+        rewards=list(data["rewards"].astype(float)),
+        terminations=[False] * t,
+        truncations=[False] * (t - 1) + [True],
+        infos=infos,
     )
 
 
-def export_minari(root: str | Path, stage: int, minari_root: str | Path,
-                  successful_only: bool = True) -> Path:
+def export_minari(
+    root: str | Path, stage: int, minari_root: str | Path, successful_only: bool = True
+) -> Path:
     """Write the stage's episodes as the Minari dataset ``seqgrasp/expert-stage<i>-v0``.
 
     The dataset is built in a temporary folder and moved into ``minari_root`` with one rename,
@@ -136,15 +172,26 @@ def export_minari(root: str | Path, stage: int, minari_root: str | Path,
         import seqgrasp_env  # noqa: F401  (registers the env for the dataset's env spec)
 
         minari.create_dataset_from_buffers(
-            dataset_id, buffers, env="SeqGrasp-v0", algorithm_name="SeqGrasp expert (Algorithm 1)",
-            data_format="hdf5", description=f"SeqGrasp-v0 stage {stage} expert demonstrations, "
+            dataset_id,
+            buffers,
+            env="SeqGrasp-v0",
+            algorithm_name="SeqGrasp expert (Algorithm 1)",
+            data_format="hdf5",
+            description=f"SeqGrasp-v0 stage {stage} expert demonstrations, "
             f"format {MINARI_FORMAT}; infos hold the reward parts (reward_<part> sum to the reward), "
             "the raw terms (reward_raw_<term>) and mj_state (mjSTATE_INTEGRATION).",
         )
         built = tmp_root / dataset_id
-        (built / SIDECAR).write_text(json.dumps(
-            {"format": "seqgrasp-expert", "version": MINARI_FORMAT, "stage": stage,
-             "episodes": len(buffers)}))
+        (built / SIDECAR).write_text(
+            json.dumps(
+                {
+                    "format": "seqgrasp-expert",
+                    "version": MINARI_FORMAT,
+                    "stage": stage,
+                    "episodes": len(buffers),
+                }
+            )
+        )
         if final.exists():
             shutil.rmtree(final)
         final.parent.mkdir(parents=True, exist_ok=True)
@@ -170,22 +217,28 @@ def open_minari(stage: int, minari_root: str | Path):
 
     folder = Path(minari_root).resolve() / minari_dataset_id(stage)
     if not folder.exists():
-        raise ValueError(f"Minari dataset {folder} does not exist; export it with "
-                         f"`python -m seqgrasp_env.data.dataset export --stage {stage}`")
+        raise ValueError(
+            f"Minari dataset {folder} does not exist; export it with "
+            f"`python -m seqgrasp_env.data.dataset export --stage {stage}`"
+        )
     sidecar = folder / SIDECAR
     if not sidecar.exists():
         raise ValueError(f"{folder} is not a SeqGrasp dataset (no {SIDECAR})")
     meta = json.loads(sidecar.read_text())
     if meta.get("format") != "seqgrasp-expert" or meta.get("version") not in MINARI_READ_FORMATS:
-        raise ValueError(f"{folder}: dataset format {meta}, this package reads "
-                         f"seqgrasp-expert version {' or '.join(map(str, MINARI_READ_FORMATS))}")
+        raise ValueError(
+            f"{folder}: dataset format {meta}, this package reads "
+            f"seqgrasp-expert version {' or '.join(map(str, MINARI_READ_FORMATS))}"
+        )
     old = os.environ.get("MINARI_DATASETS_PATH")
     os.environ["MINARI_DATASETS_PATH"] = str(Path(minari_root).resolve())
     try:
         ds = minari.load_dataset(minari_dataset_id(stage))
         if ds.total_episodes != meta["episodes"]:
-            raise ValueError(f"{folder} holds {ds.total_episodes} episodes, "
-                             f"its sidecar says {meta['episodes']}: truncated")
+            raise ValueError(
+                f"{folder} holds {ds.total_episodes} episodes, "
+                f"its sidecar says {meta['episodes']}: truncated"
+            )
     except ValueError:
         raise
     except Exception as exc:  # h5py / minari errors on damaged files
@@ -210,16 +263,24 @@ def load_minari_episodes(stage: int, minari_root: str | Path) -> list[Episode]:
     for ep, md in zip(ds.iterate_episodes(), meta):
         opts = md.get("options", {})
         hist = ef.parse_sequence(opts.get("history", ""))
-        episodes.append(Episode(
-            observations={k: np.asarray(v) for k, v in ep.observations.items()},
-            actions=np.asarray(ep.actions, np.float32), rewards=np.asarray(ep.rewards, np.float32),
-            metadata={"object": opts.get("object"), "stage": int(opts.get("stage", stage)),
-                      "os_sequence": hist + [opts.get("opposition")], "seed": md.get("seed"),
-                      "point_cloud_cameras": ef.parse_cameras(opts.get("point_cloud_cameras")),
-                      "success": bool(opts.get("success", True))},
-            infos=ef.upgrade_reward_keys({k: np.asarray(v) for k, v in ep.infos.items()},
-                                         version),
-        ))
+        episodes.append(
+            Episode(
+                observations={k: np.asarray(v) for k, v in ep.observations.items()},
+                actions=np.asarray(ep.actions, np.float32),
+                rewards=np.asarray(ep.rewards, np.float32),
+                metadata={
+                    "object": opts.get("object"),
+                    "stage": int(opts.get("stage", stage)),
+                    "os_sequence": hist + [opts.get("opposition")],
+                    "seed": md.get("seed"),
+                    "point_cloud_cameras": ef.parse_cameras(opts.get("point_cloud_cameras")),
+                    "success": bool(opts.get("success", True)),
+                },
+                infos=ef.upgrade_reward_keys(
+                    {k: np.asarray(v) for k, v in ep.infos.items()}, version
+                ),
+            )
+        )
     return episodes
 
 
@@ -244,8 +305,9 @@ def _minari_stages(root: Path) -> list[int]:
     return [s for s in (1, 2, 3) if (root / minari_dataset_id(s)).is_dir()]
 
 
-def load_dataset(source: str | Path, stages=(1, 2, 3),
-                 successful_only: bool = True) -> list[Episode]:
+def load_dataset(
+    source: str | Path, stages=(1, 2, 3), successful_only: bool = True
+) -> list[Episode]:
     """Episodes of ``stages`` from any form of the expert dataset:
 
     - a collection folder of :mod:`seqgrasp_env.data.collect` (or one of its stage folders);
@@ -275,8 +337,10 @@ def load_dataset(source: str | Path, stages=(1, 2, 3),
         elif path.is_dir() and _minari_stages(path):
             found = [s for s in _minari_stages(path) if s in stages]
             if not found:
-                raise ValueError(f"Minari root {path} holds stages {_minari_stages(path)}, "
-                                 f"none of the requested {list(stages)}")
+                raise ValueError(
+                    f"Minari root {path} holds stages {_minari_stages(path)}, "
+                    f"none of the requested {list(stages)}"
+                )
             episodes = [e for s in found for e in load_minari_episodes(s, path)]
         else:
             raise ValueError(
@@ -284,7 +348,8 @@ def load_dataset(source: str | Path, stages=(1, 2, 3),
                 f"({path}/stage<i>/*.npz, {'exists' if path.exists() else 'does not exist'}), "
                 f"not a Minari root ({path}/seqgrasp/expert-stage<i>-v0) or dataset folder, "
                 f"and not a dataset id (known: {ALL_STAGES_ID}, {', '.join(stage_ids)}; looked "
-                f"up under {default_minari_root()}, set by $MINARI_DATASETS_PATH)")
+                f"up under {default_minari_root()}, set by $MINARI_DATASETS_PATH)"
+            )
     if successful_only:
         episodes = [e for e in episodes if e.metadata["success"]]
     if not episodes:

@@ -63,8 +63,19 @@ LEGACY_CAMERAS = ("depth_front",)
 _V1_REWARD_KEYS = frozenset(f"reward_{t}" for t in TERMS)
 KIND = "SeqGrasp episode file"
 #: Keys every episode file holds (a file lacking one is refused as foreign).
-REQUIRED_KEYS = ("format", "stage", "object", "opposition", "success", "obs_opposition",
-                 "obs_history", "obs_qpos", "obs_point_cloud", "actions", "rewards")
+REQUIRED_KEYS = (
+    "format",
+    "stage",
+    "object",
+    "opposition",
+    "success",
+    "obs_opposition",
+    "obs_history",
+    "obs_qpos",
+    "obs_point_cloud",
+    "actions",
+    "rewards",
+)
 #: Per-step arrays: everything else is the episode's header (read by :func:`read_header`).
 _STEP_KEYS = ("mj_state", "is_success", "held", "actions", "rewards")
 _STEP_PREFIXES = ("obs_", "reward_")
@@ -85,15 +96,20 @@ def parse_sequence(text) -> list[str]:
 # ------------------------------------------------------------------------- start states
 def state_arrays(prefix: str, state: dict) -> dict[str, np.ndarray]:
     """A :meth:`StageState.to_dict` as prefixed ``.npz`` arrays (strings as unicode arrays)."""
-    return {f"{prefix}{k}": np.array(list(v) if k in ("history", "objects") else v)
-            for k, v in state.items()}
+    return {
+        f"{prefix}{k}": np.array(list(v) if k in ("history", "objects") else v)
+        for k, v in state.items()
+    }
 
 
 def state_dict(data: dict, prefix: str) -> dict:
     """The prefixed arrays of a loaded file as a plain state dict (unicode arrays as lists of
     ``str``, which h5py and :meth:`StageState.from_dict` both take); ``{}`` if there are none."""
-    return {k[len(prefix):]: ([str(x) for x in v] if v.dtype.kind == "U" else v)
-            for k, v in data.items() if k.startswith(prefix)}
+    return {
+        k[len(prefix) :]: ([str(x) for x in v] if v.dtype.kind == "U" else v)
+        for k, v in data.items()
+        if k.startswith(prefix)
+    }
 
 
 def read_state(data: dict, prefix: str) -> StageState:
@@ -143,8 +159,15 @@ def _stack(obs_list: list[dict], key: str) -> np.ndarray:
     return np.stack([o[key] for o in obs_list]).astype(np.float32)
 
 
-def episode_arrays(stage: int, obj: str, opposition: str, seed: int, traj: dict,
-                   final: StageState | None = None, init: dict | None = None) -> dict:
+def episode_arrays(
+    stage: int,
+    obj: str,
+    opposition: str,
+    seed: int,
+    traj: dict,
+    final: StageState | None = None,
+    init: dict | None = None,
+) -> dict:
     """The file's arrays for one recorded expert episode (``traj`` as returned by
     ``seqgrasp_env.data.collect.record_expert_episode``)."""
     infos = traj["infos"]
@@ -155,19 +178,26 @@ def episode_arrays(stage: int, obj: str, opposition: str, seed: int, traj: dict,
     for k, i in enumerate(infos):
         held[k, : len(i["held"])] = i["held"]
     arrays = dict(
-        format=np.array(EPISODE_FORMAT), stage=np.array(stage), object=np.array(obj),
-        opposition=np.array(opposition), history=np.array(format_sequence(infos[-1]["history"])),
-        seed=np.array(seed), success=np.array(success),
-        planner_error=np.array(traj["planner_error"]), mj_state=np.array(traj["states"]),
+        format=np.array(EPISODE_FORMAT),
+        stage=np.array(stage),
+        object=np.array(obj),
+        opposition=np.array(opposition),
+        history=np.array(format_sequence(infos[-1]["history"])),
+        seed=np.array(seed),
+        success=np.array(success),
+        planner_error=np.array(traj["planner_error"]),
+        mj_state=np.array(traj["states"]),
         arm_actuation=np.array(traj["arm_actuation"]),
         point_cloud_cameras=np.array(format_cameras(traj["point_cloud_cameras"])),
-        is_success=np.array([i["is_success"] for i in infos]), held=held,
+        is_success=np.array([i["is_success"] for i in infos]),
+        held=held,
         obs_opposition=_stack(traj["observations"], "opposition"),
         obs_history=_stack(traj["observations"], "history"),
         obs_qpos=_stack(traj["observations"], "qpos"),
         obs_point_cloud=_stack(traj["observations"], "point_cloud"),
         actions=np.array(traj["actions"], np.float32).reshape(-1, ACTION_DIM),
-        rewards=np.array(traj["rewards"], np.float32), **terms,
+        rewards=np.array(traj["rewards"], np.float32),
+        **terms,
     )
     if final is not None:
         arrays.update(state_arrays("final_", final.to_dict()))
@@ -217,16 +247,24 @@ def upgrade_reward_keys(data: dict, version: int) -> dict:
     ``reward_<term>``: rename them ``reward_raw_<term>``; version 2 passes unchanged."""
     if version != 1:
         return data
-    return {(f"reward_raw_{k[len('reward_'):]}" if k in _V1_REWARD_KEYS else k): v
-            for k, v in data.items()}
+    return {
+        (f"reward_raw_{k[len('reward_') :]}" if k in _V1_REWARD_KEYS else k): v
+        for k, v in data.items()
+    }
 
 
 def read_header(path: str | Path) -> dict[str, np.ndarray]:
     """The per-episode fields of a file (object, OS, history, seed, success, ``init_*``,
     ``final_*``, ...), without decompressing the per-step arrays; same checks and messages as
     :func:`read_episode` (a damaged per-step array is only found by a full read)."""
-    return load_checked(path, KIND, REQUIRED_KEYS, "format", READ_FORMATS,
-                        keep=lambda k: k not in _STEP_KEYS and not k.startswith(_STEP_PREFIXES))
+    return load_checked(
+        path,
+        KIND,
+        REQUIRED_KEYS,
+        "format",
+        READ_FORMATS,
+        keep=lambda k: k not in _STEP_KEYS and not k.startswith(_STEP_PREFIXES),
+    )
 
 
 def final_states(folder: str | Path) -> list[StageState]:

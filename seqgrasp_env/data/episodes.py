@@ -84,8 +84,9 @@ class _Windows:
 
     @staticmethod
     def _index(episodes: list[Episode]) -> np.ndarray:
-        return np.array([(e, t) for e, ep in enumerate(episodes) for t in range(ep.length)],
-                        dtype=np.int64)
+        return np.array(
+            [(e, t) for e, ep in enumerate(episodes) for t in range(ep.length)], dtype=np.int64
+        )
 
 
 class StepWindows(_Windows):
@@ -123,7 +124,6 @@ class StepWindows(_Windows):
         }
 
 
-
 class SequenceWindows(_Windows):
     """Index of (episode, start) windows of ``seq_len`` consecutive steps, for recurrent
     policies (robomimic's ``SequenceDataset`` with ``seq_length`` and end padding).
@@ -150,7 +150,6 @@ class SequenceWindows(_Windows):
         return {"obs": {k: ep.observations[k][idx] for k in OBS_KEYS}, "action": ep.actions[idx]}
 
 
-
 def synthetic_episodes(
     n_episodes: int = 4, length: int = 40, n_points: int = 64, seed: int = 0
 ) -> list[Episode]:
@@ -169,8 +168,9 @@ def synthetic_episodes(
         s = np.linspace(0.0, 1.0, length + 1)[:, None]
         hand = (1 - s) * np.array([0.45, 0.0, 0.30]) + s * (centre + [-0.08, 0.0, 0.05])
         fingers = np.outer(s[:, 0], os_vector(os_).repeat(4))
-        qpos = np.concatenate([np.tile(np.linspace(-0.5, 0.5, 7), (length + 1, 1)) + 0.1 * s,
-                               fingers], axis=1).astype(np.float32)
+        qpos = np.concatenate(
+            [np.tile(np.linspace(-0.5, 0.5, 7), (length + 1, 1)) + 0.1 * s, fingers], axis=1
+        ).astype(np.float32)
         cloud = centre + 0.02 * rng.standard_normal((length + 1, n_points, 3))
         actions = np.concatenate(
             [hand[1:], np.tile([0.0, np.pi / 2, 0.0], (length, 1)), fingers[1:]], axis=1
@@ -186,8 +186,13 @@ def synthetic_episodes(
                 observations={k: v.astype(np.float32) for k, v in obs.items()},
                 actions=actions.astype(np.float32),
                 rewards=np.zeros(length, np.float32),
-                metadata={"object": "synthetic", "os_sequence": [os_], "stage": 1, "seed": n,
-                          "success": True},
+                metadata={
+                    "object": "synthetic",
+                    "os_sequence": [os_],
+                    "stage": 1,
+                    "seed": n,
+                    "success": True,
+                },
             )
         )
     return episodes

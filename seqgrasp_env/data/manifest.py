@@ -44,13 +44,42 @@ from seqgrasp_env.npzio import atomic_write_bytes
 MANIFEST_VERSION = 1
 #: Model arrays whose values define the physics (rounded before hashing, so the digest does not
 #: depend on float printing or on MuJoCo fields unrelated to the dynamics).
-_MODEL_ARRAYS = ("body_mass", "body_inertia", "body_pos", "body_quat", "geom_type", "geom_size",
-                 "geom_friction", "geom_pos", "geom_quat", "geom_condim", "geom_contype",
-                 "geom_conaffinity", "jnt_type", "jnt_range", "dof_damping", "dof_armature",
-                 "dof_frictionloss", "actuator_gainprm", "actuator_biasprm", "actuator_ctrlrange")
-_OPT_FIELDS = ("timestep", "iterations", "ls_iterations", "solver", "cone", "impratio",
-               "integrator", "gravity", "tolerance", "noslip_iterations", "disableflags",
-               "enableflags")
+_MODEL_ARRAYS = (
+    "body_mass",
+    "body_inertia",
+    "body_pos",
+    "body_quat",
+    "geom_type",
+    "geom_size",
+    "geom_friction",
+    "geom_pos",
+    "geom_quat",
+    "geom_condim",
+    "geom_contype",
+    "geom_conaffinity",
+    "jnt_type",
+    "jnt_range",
+    "dof_damping",
+    "dof_armature",
+    "dof_frictionloss",
+    "actuator_gainprm",
+    "actuator_biasprm",
+    "actuator_ctrlrange",
+)
+_OPT_FIELDS = (
+    "timestep",
+    "iterations",
+    "ls_iterations",
+    "solver",
+    "cone",
+    "impratio",
+    "integrator",
+    "gravity",
+    "tolerance",
+    "noslip_iterations",
+    "disableflags",
+    "enableflags",
+)
 
 
 def assets_dir() -> Path:
@@ -116,8 +145,9 @@ def env_defaults() -> dict:
             "reward": _plain(dataclasses.asdict(base.reward_config)),
             "point_cloud_config": _plain(dataclasses.asdict(base.sensor.config)),
             "placement": _plain(dataclasses.asdict(base.task.placement)),
-            "mujoco_options": {f: _plain(np.asarray(getattr(m.opt, f)).tolist())
-                               for f in _OPT_FIELDS},
+            "mujoco_options": {
+                f: _plain(np.asarray(getattr(m.opt, f)).tolist()) for f in _OPT_FIELDS
+            },
             "model_sizes": {k: int(getattr(m, k)) for k in ("nq", "nv", "nu", "nbody", "ngeom")},
             "model_digest": model_digest(m),
         }
@@ -131,14 +161,20 @@ def episode_rows(root: str | Path) -> list[dict]:
     for stage in (1, 2, 3):
         for f in ef.stage_files(root, stage):
             head = ef.read_header(f)
-            rows.append({
-                "stage": stage, "job": f.stem, "object": str(head["object"]),
-                "opposition": str(head["opposition"]),
-                "history": ef.format_sequence(str(h) for h in np.atleast_1d(head["history"])
-                                              if str(h)),
-                "seed": int(head["seed"]), "success": int(bool(head["success"])),
-                "sha256": sha256_file(f),
-            })
+            rows.append(
+                {
+                    "stage": stage,
+                    "job": f.stem,
+                    "object": str(head["object"]),
+                    "opposition": str(head["opposition"]),
+                    "history": ef.format_sequence(
+                        str(h) for h in np.atleast_1d(head["history"]) if str(h)
+                    ),
+                    "seed": int(head["seed"]),
+                    "success": int(bool(head["success"])),
+                    "sha256": sha256_file(f),
+                }
+            )
     return rows
 
 
@@ -147,17 +183,21 @@ def dataset_summary(rows: list[dict]) -> dict:
     for stage in (1, 2, 3):
         sel = [r for r in rows if r["stage"] == stage]
         h = hashlib.sha256("".join(f"{r['job']} {r['sha256']}\n" for r in sel).encode())
-        out[f"stage{stage}"] = {"episodes": len(sel), "successes": sum(r["success"] for r in sel),
-                                "digest": h.hexdigest()[:16]}
+        out[f"stage{stage}"] = {
+            "episodes": len(sel),
+            "successes": sum(r["success"] for r in sel),
+            "digest": h.hexdigest()[:16],
+        }
     return out
 
 
 def bank_hashes() -> dict:
     from seqgrasp_env.bank import default_bank_path, default_eval_bank_path
 
-    return {name: {"file": p.name, "sha256": sha256_file(p) if p.exists() else None}
-            for name, p in (("training", default_bank_path()),
-                            ("evaluation", default_eval_bank_path()))}
+    return {
+        name: {"file": p.name, "sha256": sha256_file(p) if p.exists() else None}
+        for name, p in (("training", default_bank_path()), ("evaluation", default_eval_bank_path()))
+    }
 
 
 #: Packages whose version can change a trial's outcome: a measured example, six stage-2 expert
@@ -181,8 +221,7 @@ def software_stack() -> dict[str, str]:
     """What the numbers were computed with besides the code: Python, the packages that set the
     floating-point path (MuJoCo, NumPy, torch) and the CPU. Contact-rich episodes are chaotic, so
     two stacks can disagree on single trials with identical code, seeds and start states."""
-    stack = {"python": platform.python_version(), "machine": platform.machine(),
-             "cpu": cpu_model()}
+    stack = {"python": platform.python_version(), "machine": platform.machine(), "cpu": cpu_model()}
     for name in _STACK_PACKAGES:
         try:
             stack[name] = metadata.version(name)
@@ -198,15 +237,23 @@ def stack_notes(manifest: dict) -> list[str]:
     if not frozen:
         return []
     now = software_stack()
-    return [f"frozen (freeze.sh runs on the collecting machine) with {k} {frozen[k]}, running "
-            f"{now.get(k)}: single expert and policy outcomes may differ"
-            for k in sorted(frozen) if now.get(k) != frozen[k]]
+    return [
+        f"frozen (freeze.sh runs on the collecting machine) with {k} {frozen[k]}, running "
+        f"{now.get(k)}: single expert and policy outcomes may differ"
+        for k in sorted(frozen)
+        if now.get(k) != frozen[k]
+    ]
 
 
 def _git_commit() -> str:
     try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                              cwd=Path(__file__).parent, check=True).stdout.strip()
+        return subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            cwd=Path(__file__).parent,
+            check=True,
+        ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
 
@@ -214,15 +261,18 @@ def _git_commit() -> str:
 def load_manifest(path: str | Path | None = None) -> dict:
     path = Path(path) if path is not None else manifest_path()
     if not path.exists():
-        raise ValueError(f"manifest {path} does not exist; freeze one with "
-                         "`python -m seqgrasp_env.data.manifest --write --dataset data/demos`")
+        raise ValueError(
+            f"manifest {path} does not exist; freeze one with "
+            "`python -m seqgrasp_env.data.manifest --write --dataset data/demos`"
+        )
     try:
         data = json.loads(path.read_text())
     except json.JSONDecodeError as e:
         raise ValueError(f"manifest {path} is not valid JSON: {e}") from e
     if data.get("version") != MANIFEST_VERSION:
-        raise ValueError(f"manifest {path} has version {data.get('version')!r}, "
-                         f"expected {MANIFEST_VERSION}")
+        raise ValueError(
+            f"manifest {path} has version {data.get('version')!r}, expected {MANIFEST_VERSION}"
+        )
     return data
 
 
@@ -242,8 +292,12 @@ def write_manifest(dataset: str | Path, collected_at: str | None = None) -> dict
         "version": MANIFEST_VERSION,
         "env": env_defaults(),
         "banks": bank_hashes(),
-        "dataset": {"source": str(dataset), "collected_with_commit": collected_at or _git_commit(),
-                    "frozen_on": software_stack(), **dataset_summary(rows)},
+        "dataset": {
+            "source": str(dataset),
+            "collected_with_commit": collected_at or _git_commit(),
+            "frozen_on": software_stack(),
+            **dataset_summary(rows),
+        },
         "episodes": episodes_path().name,
     }
     buf = io.StringIO()
@@ -251,8 +305,9 @@ def write_manifest(dataset: str | Path, collected_at: str | None = None) -> dict
     writer.writeheader()
     writer.writerows(rows)
     atomic_write_bytes(episodes_path(), buf.getvalue().encode())
-    atomic_write_bytes(manifest_path(), (json.dumps(manifest, indent=2, sort_keys=True)
-                                         + "\n").encode())
+    atomic_write_bytes(
+        manifest_path(), (json.dumps(manifest, indent=2, sort_keys=True) + "\n").encode()
+    )
     return manifest
 
 
@@ -282,8 +337,11 @@ def main(argv=None) -> int:
     mode.add_argument("--check", action="store_true")
     mode.add_argument("--write", action="store_true")
     parser.add_argument("--dataset", default=None, help="collection folder (data/demos)")
-    parser.add_argument("--collected-at", default=None,
-                        help="with --write: the commit that collected the data (default HEAD)")
+    parser.add_argument(
+        "--collected-at",
+        default=None,
+        help="with --write: the commit that collected the data (default HEAD)",
+    )
     args = parser.parse_args(argv)
     try:
         if args.write:
@@ -301,8 +359,10 @@ def main(argv=None) -> int:
         print(p)
     for n in notes:
         print(f"note: {n}")
-    print(f"manifest {manifest_id()}: " + ("matches" if not problems else
-                                           f"{len(problems)} difference(s)"))
+    print(
+        f"manifest {manifest_id()}: "
+        + ("matches" if not problems else f"{len(problems)} difference(s)")
+    )
     return 1 if problems else 0
 
 

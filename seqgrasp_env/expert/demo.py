@@ -37,8 +37,12 @@ def write_video(frames: list[np.ndarray], out: Path, fps: int) -> Path:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--sequence", nargs="+", default=["f2", "f1", "f3"],
-                        help="OS of each stage (f2->f1->f3 is the expert's most reliable triple)")
+    parser.add_argument(
+        "--sequence",
+        nargs="+",
+        default=["f2", "f1", "f3"],
+        help="OS of each stage (f2->f1->f3 is the expert's most reliable triple)",
+    )
     parser.add_argument("--objects", nargs="+", default=["sphere_s", "cylinder_m", "box_l"])
     parser.add_argument("--out", default="sequence.mp4")
     parser.add_argument("--no-video", action="store_true")
@@ -46,8 +50,9 @@ def main(argv=None) -> int:
     if len(args.objects) != len(args.sequence):
         parser.error("--objects needs one object per stage of --sequence")
 
-    env = gym.make("SeqGrasp-v0", render_mode=None if args.no_video else "rgb_array",
-                   width=480, height=360)
+    env = gym.make(
+        "SeqGrasp-v0", render_mode=None if args.no_video else "rgb_array", width=480, height=360
+    )
     frames, state = [], None
 
     def film(k, *_):
@@ -60,10 +65,17 @@ def main(argv=None) -> int:
             options["init_state"] = state
         res = run_expert_episode(env, seed=args.seed + i - 1, options=options, on_step=film)
         info, ok = res["info"], res["success"]
-        held = ", ".join(f"{o}:{'held' if h else 'DROPPED'}"
-                         for o, h in zip(info["held_objects"], info["held"])) or "none"
-        print(f"stage {i}: OS {os_} object {obj:<12} success={ok}  lift={info['target_dz']:.3f} m"
-              f"  earlier objects: {held}")
+        held = (
+            ", ".join(
+                f"{o}:{'held' if h else 'DROPPED'}"
+                for o, h in zip(info["held_objects"], info["held"])
+            )
+            or "none"
+        )
+        print(
+            f"stage {i}: OS {os_} object {obj:<12} success={ok}  lift={info['target_dz']:.3f} m"
+            f"  earlier objects: {held}"
+        )
         if not ok:  # the outcome line reports it; the job itself ran
             break
         if i < len(args.sequence):

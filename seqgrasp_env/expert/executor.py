@@ -36,8 +36,14 @@ class ExecutorConfig:
 
     @property
     def total_steps(self) -> int:
-        return (self.pregrasp_steps + self.approach_steps + self.close_steps + self.lift_steps
-                + 3 * self.settle_steps + self.hold_steps)
+        return (
+            self.pregrasp_steps
+            + self.approach_steps
+            + self.close_steps
+            + self.lift_steps
+            + 3 * self.settle_steps
+            + self.hold_steps
+        )
 
 
 def _slerp(q0: np.ndarray, q1: np.ndarray, t: float) -> np.ndarray:
@@ -68,8 +74,9 @@ def _action(pos, quat, hand_q) -> np.ndarray:
     return np.concatenate([pos, quat_to_axis_angle(quat), hand_q])
 
 
-def scripted_actions(plan: GraspPlan, start_action: np.ndarray,
-                     cfg: ExecutorConfig = ExecutorConfig()) -> list[np.ndarray]:
+def scripted_actions(
+    plan: GraspPlan, start_action: np.ndarray, cfg: ExecutorConfig = ExecutorConfig()
+) -> list[np.ndarray]:
     """The whole open-loop action sequence of one grasp, starting from ``start_action``."""
     start = np.asarray(start_action, dtype=np.float64).copy()
     pre_pos = plan.hand_pos - plan.approach * plan.approach_distance

@@ -18,8 +18,9 @@ _LINKS = ("proximal", "medial", "distal", "tip")
 def _hand_model() -> tuple[mujoco.MjModel, mujoco.MjData, np.ndarray]:
     model = build_hand_only().compile()
     data = mujoco.MjData(model)
-    sites = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, f"{f}_tip_centre")
-                      for f in _TIP_ORDER])
+    sites = np.array(
+        [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, f"{f}_tip_centre") for f in _TIP_ORDER]
+    )
     return model, data, sites
 
 
@@ -27,8 +28,12 @@ def _hand_model() -> tuple[mujoco.MjModel, mujoco.MjData, np.ndarray]:
 def _link_geoms(finger: str) -> np.ndarray:
     model, _, _ = _hand_model()
     pre = _TIP_ORDER[FINGERS.index(finger)]
-    return np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"{pre}_{part}_collision")
-                     for part in _LINKS])
+    return np.array(
+        [
+            mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"{pre}_{part}_collision")
+            for part in _LINKS
+        ]
+    )
 
 
 def _posed(hand_q: np.ndarray) -> mujoco.MjData:

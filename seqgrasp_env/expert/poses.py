@@ -17,10 +17,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from seqgrasp_env.expert.hand_fk import fingertips_in_palm, link_centres_in_palm
+from seqgrasp_env.kinematics import mat_to_quat
 from seqgrasp_env.models.allegro import JOINT_RANGES
 from seqgrasp_env.objects import ObjectSpec
 from seqgrasp_env.opposition import FINGER_JOINTS, busy_fingers
-from seqgrasp_env.kinematics import mat_to_quat
 from seqgrasp_env.spaces import HAND_DOF
 
 TIP_RADIUS = 0.012  #: Allegro fingertip radius (Menagerie right_hand.xml tip capsules)
@@ -128,6 +128,8 @@ def _straight_down(hand_q: np.ndarray, finger: str) -> bool:
     """Whether ``finger`` stands straight down (an f2/f3 clamp finger), not curled (f1's index),
     from its measured j1."""
     return bool(hand_q[FINGER_JOINTS[finger][1]] > F1_STRAIGHT_INDEX_J1)
+
+
 F1_INDEX_AXIS_Z = 0.0149  #: palm-z of a straight-down index (hand FK)
 F1_INDEX_HALF = 0.012  #: half-thickness of the index tip capsule
 F1_FIXED_MAX_DEPTH = 0.105  #: deepest object centre (palm-x) the thumb/index pinch reaches
@@ -142,9 +144,14 @@ def _thumb_tip(s: float, base_q: np.ndarray) -> np.ndarray:
     return fingertips_in_palm(_f1_q(s, base_q))[0]
 
 
-def _plan_f1_fixed_index(obj: ObjectSpec, pos: np.ndarray, rot: np.ndarray,
-                         base_q: np.ndarray, hand_q: np.ndarray,
-                         held_points: np.ndarray | None) -> GraspPlan:
+def _plan_f1_fixed_index(
+    obj: ObjectSpec,
+    pos: np.ndarray,
+    rot: np.ndarray,
+    base_q: np.ndarray,
+    hand_q: np.ndarray,
+    held_points: np.ndarray | None,
+) -> GraspPlan:
     """Thumb pinches the object against a straight-down index that holds an f2 object.
 
     The index's inner (-y) side is taken by the f2 object, so the object sits at the index's
@@ -176,13 +183,27 @@ def _plan_f1_fixed_index(obj: ObjectSpec, pos: np.ndarray, rot: np.ndarray,
     # Held objects that would still reach the table: roll the index side down first.
     rot = _roll_to_clear(rot, pos, p_obj, held_points)
     hand_pos = pos - rot @ p_obj
-    return GraspPlan("f1", hand_pos, mat_to_quat(rot), np.array([0.0, 0.0, -1.0]), 0.10,
-                     _f1_q(0.0, base_q), _f1_q(s_g, base_q))
+    return GraspPlan(
+        "f1",
+        hand_pos,
+        mat_to_quat(rot),
+        np.array([0.0, 0.0, -1.0]),
+        0.10,
+        _f1_q(0.0, base_q),
+        _f1_q(s_g, base_q),
+    )
 
 
-def plan_f1(obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np.ndarray,
-            busy: set[str] = frozenset(), hand_q: np.ndarray | None = None,
-            held_points: np.ndarray | None = None, ring_hook: bool = False) -> GraspPlan:
+def plan_f1(
+    obj: ObjectSpec,
+    pos: np.ndarray,
+    yaw: float,
+    base_q: np.ndarray,
+    busy: set[str] = frozenset(),
+    hand_q: np.ndarray | None = None,
+    held_points: np.ndarray | None = None,
+    ring_hook: bool = False,
+) -> GraspPlan:
     """Thumb-index pinch, top-down; ``ring_hook``: the ring holds an f4 object."""
     rot = _top_rot(obj, yaw, ring_hook)
     hand_q = base_q if hand_q is None else hand_q
@@ -195,8 +216,15 @@ def plan_f1(obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np.ndarray,
     s_g, _ = _solve_closure(_f1_q, base_q, max(width - F1_SQUEEZE, 0.0), 0, 1)
     rot = _roll_to_clear(rot, pos, mid, held_points)
     hand_pos = pos - rot @ mid
-    return GraspPlan("f1", hand_pos, mat_to_quat(rot), np.array([0.0, 0.0, -1.0]), 0.10,
-                     _f1_q(0.0, base_q), _f1_q(s_g, base_q))
+    return GraspPlan(
+        "f1",
+        hand_pos,
+        mat_to_quat(rot),
+        np.array([0.0, 0.0, -1.0]),
+        0.10,
+        _f1_q(0.0, base_q),
+        _f1_q(s_g, base_q),
+    )
 
 
 #: Rolls (rad, about the finger axis; negative = index side down) tried, in order, for a pinch
@@ -205,8 +233,9 @@ def plan_f1(obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np.ndarray,
 F1_CLEAR_ROLLS = (0.0, -0.15, -0.3, -0.45, -0.6, -0.75)
 
 
-def _roll_to_clear(rot: np.ndarray, pos: np.ndarray, grip: np.ndarray,
-                   held_points: np.ndarray | None) -> np.ndarray:
+def _roll_to_clear(
+    rot: np.ndarray, pos: np.ndarray, grip: np.ndarray, held_points: np.ndarray | None
+) -> np.ndarray:
     """The first roll of :data:`F1_CLEAR_ROLLS` at which the held objects clear the table with
     the palm-frame point ``grip`` at the object centre ``pos``; else the roll with most room."""
     best, best_room = rot, -np.inf
@@ -237,8 +266,9 @@ CLAMP_MAX_DEPTH = 0.120  #: deepest contact used for the contact angle (m)
 CLAMP_FINGERS = {"f2": ("index", "middle"), "f3": ("middle", "ring")}
 
 
-def _clamp_q(base_q: np.ndarray, fingers: tuple[str, ...], j0: tuple[float, ...],
-             j1: float = CLAMP_J1) -> np.ndarray:
+def _clamp_q(
+    base_q: np.ndarray, fingers: tuple[str, ...], j0: tuple[float, ...], j1: float = CLAMP_J1
+) -> np.ndarray:
     q = base_q.copy()
     for f, a in zip(fingers, j0):
         _set_finger(q, f, [a, j1, 0.0, 0.0])
@@ -290,8 +320,14 @@ def rot_y(angle: float) -> np.ndarray:
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
-def _plan_f2_beside_pinch(obj: ObjectSpec, pos: np.ndarray, rot: np.ndarray, base_q: np.ndarray,
-                          hand_q: np.ndarray, held_points: np.ndarray) -> GraspPlan | None:
+def _plan_f2_beside_pinch(
+    obj: ObjectSpec,
+    pos: np.ndarray,
+    rot: np.ndarray,
+    base_q: np.ndarray,
+    hand_q: np.ndarray,
+    held_points: np.ndarray,
+) -> GraspPlan | None:
     """f2 with a curled (f1) index: the middle presses the target onto the index's inner face
     above the pinched object, the hand pitched; ``None`` if no pitch of :data:`F2P_PITCHES`
     keeps the held objects above the table."""
@@ -314,8 +350,9 @@ def _plan_f2_beside_pinch(obj: ObjectSpec, pos: np.ndarray, rot: np.ndarray, bas
         hand_z = float(-(r @ p_obj)[2]) + obj.half_height
         if held_drop(r, held_points) + HELD_CLEARANCE <= hand_z:
             hand_pos = pos - r @ p_obj
-            return GraspPlan("f2", hand_pos, mat_to_quat(r), np.array([0.0, 0.0, -1.0]), 0.10,
-                             q_open, q_close)
+            return GraspPlan(
+                "f2", hand_pos, mat_to_quat(r), np.array([0.0, 0.0, -1.0]), 0.10, q_open, q_close
+            )
     return None
 
 
@@ -323,9 +360,17 @@ def _finger_y0(finger: str) -> float:
     return {"index": CLAMP_SPACING, "middle": 0.0, "ring": -CLAMP_SPACING}[finger]
 
 
-def plan_clamp(opposition: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np.ndarray,
-               busy: set[str] = frozenset(), hand_q: np.ndarray | None = None,
-               held_points: np.ndarray | None = None, ring_hook: bool = False) -> GraspPlan:
+def plan_clamp(
+    opposition: str,
+    obj: ObjectSpec,
+    pos: np.ndarray,
+    yaw: float,
+    base_q: np.ndarray,
+    busy: set[str] = frozenset(),
+    hand_q: np.ndarray | None = None,
+    held_points: np.ndarray | None = None,
+    ring_hook: bool = False,
+) -> GraspPlan:
     """Two-finger clamp; a clamp finger that holds an earlier object stays where it is.
 
     ``hand_q`` are the measured hand joint angles (the busy finger rests at its contact angle,
@@ -338,8 +383,9 @@ def plan_clamp(opposition: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, ba
     # The fingers clamp along palm y = the box's y extent after alignment.
     w = obj.size[1] if obj.kind == "box" else obj.half_width
     centre = _clamp_centre(fingers)
-    hand_z = max(CLAMP_HAND_Z, 2 * obj.half_height + 0.03,
-                 held_drop(rot, held_points) + HELD_CLEARANCE)
+    hand_z = max(
+        CLAMP_HAND_Z, 2 * obj.half_height + 0.03, held_drop(rot, held_points) + HELD_CLEARANCE
+    )
     depth = hand_z - obj.half_height  # palm-x depth of the object centre
     d_c = min(depth, CLAMP_MAX_DEPTH)
     gap = CLAMP_GAP_TIP if d_c > CLAMP_TIP_DEPTH else CLAMP_GAP_BOX
@@ -381,14 +427,20 @@ def plan_clamp(opposition: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, ba
         close_q = _clamp_q(base_q, fingers, (close_a, -close_a))
     p_obj = np.array([depth, y_obj, centre[2]])
     hand_pos = pos - rot @ p_obj
-    return GraspPlan(opposition, hand_pos, mat_to_quat(rot), np.array([0.0, 0.0, -1.0]), 0.10,
-                     open_q, close_q)
+    return GraspPlan(
+        opposition, hand_pos, mat_to_quat(rot), np.array([0.0, 0.0, -1.0]), 0.10, open_q, close_q
+    )
 
 
 def plan_f2(obj, pos, yaw, base_q, busy=frozenset(), **kw) -> GraspPlan:
     hand_q, held = kw.get("hand_q"), kw.get("held_points")
-    if ("index" in busy and hand_q is not None and not _straight_down(hand_q, "index")
-            and held is not None and len(held)):
+    if (
+        "index" in busy
+        and hand_q is not None
+        and not _straight_down(hand_q, "index")
+        and held is not None
+        and len(held)
+    ):
         # the index is curled around an f1 object: clamp beside it, higher up the index
         rot = _top_rot(obj, yaw, kw.get("ring_hook", False))
         plan = _plan_f2_beside_pinch(obj, pos, rot, base_q, hand_q, held)
@@ -432,8 +484,14 @@ F4_APPROACH = 0.08
 F4_HELD_FRONT = 0.06
 
 
-def plan_f4(obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np.ndarray,
-            busy: set[str] = frozenset(), held_points: np.ndarray | None = None) -> GraspPlan:
+def plan_f4(
+    obj: ObjectSpec,
+    pos: np.ndarray,
+    yaw: float,
+    base_q: np.ndarray,
+    busy: set[str] = frozenset(),
+    held_points: np.ndarray | None = None,
+) -> GraspPlan:
     w = obj.size[1] if obj.kind == "box" else obj.half_width
     z_close = float(np.clip(obj.half_height + F4_RING_PLANE, *F4_CLOSE_Z))
     z_app = max(z_close, F4_HAND_Z)
@@ -454,13 +512,21 @@ def plan_f4(obj: ObjectSpec, pos: np.ndarray, yaw: float, base_q: np.ndarray,
     close_q = open_q.copy()
     _set_finger(open_q, "ring", F4_RING_OPEN)
     _set_finger(close_q, "ring", F4_RING_CLOSED)
-    return GraspPlan("f4", hand_pos, mat_to_quat(rot), approach, F4_APPROACH,
-                     open_q, close_q, close_pos)
+    return GraspPlan(
+        "f4", hand_pos, mat_to_quat(rot), approach, F4_APPROACH, open_q, close_q, close_pos
+    )
 
 
-def plan_grasp(opposition: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, start_q: np.ndarray,
-               history: list[str], hand_q: np.ndarray | None = None,
-               held_points: np.ndarray | None = None) -> GraspPlan:
+def plan_grasp(
+    opposition: str,
+    obj: ObjectSpec,
+    pos: np.ndarray,
+    yaw: float,
+    start_q: np.ndarray,
+    history: list[str],
+    hand_q: np.ndarray | None = None,
+    held_points: np.ndarray | None = None,
+) -> GraspPlan:
     """Pose(b, f_k): the grasp plan of OS ``opposition`` for ``obj`` resting at ``pos``/``yaw``.
 
     Fingers that hold earlier objects (``history``) keep their joint targets from ``start_q``.
@@ -469,15 +535,18 @@ def plan_grasp(opposition: str, obj: ObjectSpec, pos: np.ndarray, yaw: float, st
     """
     planners = {"f1": plan_f1, "f2": plan_f2, "f3": plan_f3, "f4": plan_f4}
     if opposition not in planners:
-        raise ValueError(f"no grasp heuristic for OS {opposition!r} yet; "
-                         f"available: {sorted(planners)}")
+        raise ValueError(
+            f"no grasp heuristic for OS {opposition!r} yet; available: {sorted(planners)}"
+        )
     busy = busy_fingers(history)
     kw = {"held_points": held_points}
     if opposition in ("f1", "f2", "f3"):  # the top-down planners
-        kw.update(hand_q=None if hand_q is None else np.asarray(hand_q, float),
-                  ring_hook="f4" in history)
-    plan = planners[opposition](obj, np.asarray(pos, float), yaw,
-                                np.asarray(start_q, float).copy(), busy, **kw)
+        kw.update(
+            hand_q=None if hand_q is None else np.asarray(hand_q, float), ring_hook="f4" in history
+        )
+    plan = planners[opposition](
+        obj, np.asarray(pos, float), yaw, np.asarray(start_q, float).copy(), busy, **kw
+    )
     for f in busy:
         for q in (plan.open_q, plan.close_q):
             _set_finger(q, f, start_q[list(FINGER_JOINTS[f])])

@@ -58,8 +58,16 @@ def plan_for_env(env) -> tuple[GraspPlan, np.ndarray]:
     pos, quat = p.slot_pos(ep.target_slot), p.slot_quat(ep.target_slot)
     start = ep.start_action.copy()
     hand_q = p.data.qpos[p.hand_qpos].copy()
-    plan = plan_grasp(ep.opposition, obj, pos, _yaw(quat), start[6:], ep.history, hand_q=hand_q,
-                      held_points=held_points_in_palm(p, ep.held_slots))
+    plan = plan_grasp(
+        ep.opposition,
+        obj,
+        pos,
+        _yaw(quat),
+        start[6:],
+        ep.history,
+        hand_q=hand_q,
+        held_points=held_points_in_palm(p, ep.held_slots),
+    )
     return plan, start
 
 
@@ -77,9 +85,14 @@ def execute(env, actions: list[np.ndarray], on_step=None) -> tuple[dict, bool]:
     return info, truncated
 
 
-def run_expert_episode(env, seed: int | None = None, options: dict | None = None,
-                       cfg: ExecutorConfig = ExecutorConfig(), record: bool = False,
-                       on_step=None) -> dict:
+def run_expert_episode(
+    env,
+    seed: int | None = None,
+    options: dict | None = None,
+    cfg: ExecutorConfig = ExecutorConfig(),
+    record: bool = False,
+    on_step=None,
+) -> dict:
     """Reset, plan, execute. Returns success, final info and (optionally) the trajectory.
 
     ``on_step`` is passed to :func:`execute` (called after every step)."""
@@ -98,9 +111,14 @@ def run_expert_episode(env, seed: int | None = None, options: dict | None = None
             on_step(k, a, obs, r, info)
 
     info, truncated = execute(env, actions, step_hook)
-    return {"success": bool(info["is_success"]), "info": info, "plan": plan,
-            "trajectory": traj if record else None, "steps": len(actions),
-            "truncated": truncated}
+    return {
+        "success": bool(info["is_success"]),
+        "info": info,
+        "plan": plan,
+        "trajectory": traj if record else None,
+        "steps": len(actions),
+        "truncated": truncated,
+    }
 
 
 def hold(infos: list[dict]) -> bool:

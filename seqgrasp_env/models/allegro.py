@@ -18,9 +18,7 @@ import mujoco
 import numpy as np
 
 #: Joint names in qpos / actuator order (official: index, middle, ring, thumb).
-JOINT_NAMES: tuple[str, ...] = tuple(
-    f"{f}j{k}" for f in ("ff", "mf", "rf", "th") for k in range(4)
-)
+JOINT_NAMES: tuple[str, ...] = tuple(f"{f}j{k}" for f in ("ff", "mf", "rf", "th") for k in range(4))
 
 #: Joint ranges (MuJoCo Menagerie wonik_allegro/right_hand.xml), same order as JOINT_NAMES.
 _FINGER_RANGES = ((-0.47, 0.47), (-0.196, 1.61), (-0.174, 1.709), (-0.227, 1.618))
@@ -64,7 +62,11 @@ _FINGER_BASES = {
 _THUMB_BASE = ((-0.0182, 0.019333, -0.045987), _quat(0.477714, -0.521334, -0.521334, -0.477714))
 
 # Link chain offsets after the base: (child suffix, pos of child in parent).
-_FINGER_CHAIN = (("proximal", (0, 0, 0.0164)), ("medial", (0, 0, 0.054)), ("distal", (0, 0, 0.0384)))
+_FINGER_CHAIN = (
+    ("proximal", (0, 0, 0.0164)),
+    ("medial", (0, 0, 0.054)),
+    ("distal", (0, 0, 0.0384)),
+)
 _THUMB_CHAIN = (
     ("proximal", (-0.027, 0.005, 0.0399)),
     ("medial", (0, 0, 0.0177)),
@@ -120,15 +122,26 @@ def _set_inertial(body: mujoco.MjsBody, mass: float, com, diag) -> None:
 
 def _add_box(body, name, half, pos, cfg: AllegroConfig, rgba=None) -> None:
     body.add_geom(
-        name=name, type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half), pos=list(pos),
-        friction=list(cfg.friction), condim=cfg.condim, contype=cfg.contype,
-        conaffinity=cfg.conaffinity, rgba=list(rgba or cfg.rgba), mass=0.0, group=1,
+        name=name,
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=list(half),
+        pos=list(pos),
+        friction=list(cfg.friction),
+        condim=cfg.condim,
+        contype=cfg.contype,
+        conaffinity=cfg.conaffinity,
+        rgba=list(rgba or cfg.rgba),
+        mass=0.0,
+        group=1,
     )
 
 
 def add_allegro(
-    parent: mujoco.MjsBody, spec: mujoco.MjSpec, cfg: AllegroConfig = AllegroConfig(),
-    pos=(0.0, 0.0, 0.0), quat=(1.0, 0.0, 0.0, 0.0),
+    parent: mujoco.MjsBody,
+    spec: mujoco.MjSpec,
+    cfg: AllegroConfig = AllegroConfig(),
+    pos=(0.0, 0.0, 0.0),
+    quat=(1.0, 0.0, 0.0, 0.0),
 ) -> mujoco.MjsBody:
     """Add the hand under ``parent`` (palm frame at ``pos``/``quat`` in the parent frame).
 
@@ -160,18 +173,29 @@ def add_allegro(
             _add_box(body, f"{f}_{link}_collision", *boxes[link], cfg)
             lo, hi = JOINT_RANGES[4 * list(FINGER_PREFIX).index(f) + k]
             body.add_joint(
-                name=f"{f}j{k}", type=mujoco.mjtJoint.mjJNT_HINGE, axis=list(axes[k]),
-                range=[lo, hi], damping=cfg.damping, armature=cfg.armature,
+                name=f"{f}j{k}",
+                type=mujoco.mjtJoint.mjJNT_HINGE,
+                axis=list(axes[k]),
+                range=[lo, hi],
+                damping=cfg.damping,
+                armature=cfg.armature,
             )
         distal = links[-1][1]
         tip = distal.add_body(name=f"{f}_tip")
         _set_inertial(tip, *inertia["tip"])
         radius, half_len, zc = _TIP_CAPSULE["thumb" if thumb else "finger"]
         tip.add_geom(
-            name=f"{f}_tip_collision", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-            size=[radius, half_len, 0], pos=[0, 0, zc], friction=list(cfg.friction),
-            condim=cfg.condim, contype=cfg.contype, conaffinity=cfg.conaffinity,
-            rgba=list(cfg.tip_rgba), mass=0.0, group=1,
+            name=f"{f}_tip_collision",
+            type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+            size=[radius, half_len, 0],
+            pos=[0, 0, zc],
+            friction=list(cfg.friction),
+            condim=cfg.condim,
+            contype=cfg.contype,
+            conaffinity=cfg.conaffinity,
+            rgba=list(cfg.tip_rgba),
+            mass=0.0,
+            group=1,
         )
         tip.add_site(name=f"{f}_tip_centre", pos=[0, 0, TIP_OFFSET[f]], size=[0.004], group=4)
 
@@ -180,8 +204,9 @@ def add_allegro(
         spec.add_exclude(bodyname1="palm", bodyname2=other)
 
     for name, (lo, hi) in zip(JOINT_NAMES, JOINT_RANGES):
-        act = spec.add_actuator(name=f"{name[:2]}a{name[-1]}", target=name,
-                                trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        act = spec.add_actuator(
+            name=f"{name[:2]}a{name[-1]}", target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT
+        )
         act.set_to_position(kp=cfg.kp)
         act.ctrllimited = True
         act.ctrlrange = [lo, hi]

@@ -23,8 +23,15 @@ from seqgrasp_env.controller import OSCConfig
 
 JOINT_NAMES: tuple[str, ...] = tuple(f"joint{k}" for k in range(1, 8))
 JOINT_RANGES = np.array(
-    [(-2.8973, 2.8973), (-1.7628, 1.7628), (-2.8973, 2.8973), (-3.0718, -0.0698),
-     (-2.8973, 2.8973), (-0.0175, 3.7525), (-2.8973, 2.8973)]
+    [
+        (-2.8973, 2.8973),
+        (-1.7628, 1.7628),
+        (-2.8973, 2.8973),
+        (-3.0718, -0.0698),
+        (-2.8973, 2.8973),
+        (-0.0175, 3.7525),
+        (-2.8973, 2.8973),
+    ]
 )
 TORQUE_LIMITS = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
 #: Home posture (``seqgrasp_env.physics.ARM_HOME``, documented there); also the OSC's
@@ -48,22 +55,46 @@ _CHAIN = (
 # body -> (mass, COM, (Ixx, Iyy, Izz, Ixy, Ixz, Iyz)) (Franka's inertial data, as in Menagerie
 # panda_nohand.xml).
 _INERTIA = {
-    "link0": (0.629769, (-0.041018, -0.00014, 0.049974),
-              (0.00315, 0.00388, 0.004285, 8.2904e-7, 0.00015, 8.2299e-6)),
-    "link1": (4.970684, (0.003875, 0.002081, -0.04762),
-              (0.70337, 0.70661, 0.009117, -0.000139, 0.006772, 0.019169)),
-    "link2": (0.646926, (-0.003141, -0.02872, 0.003495),
-              (0.007962, 0.02811, 0.025995, -0.003925, 0.010254, 0.000704)),
-    "link3": (3.228604, (0.027518, 0.039252, -0.066502),
-              (0.037242, 0.036155, 0.01083, -0.004761, -0.011396, -0.012805)),
-    "link4": (3.587895, (-0.05317, 0.104419, 0.027454),
-              (0.025853, 0.019552, 0.028323, 0.007796, -0.001332, 0.008641)),
-    "link5": (1.225946, (-0.011953, 0.041065, -0.038437),
-              (0.035549, 0.029474, 0.008627, -0.002117, -0.004037, 0.000229)),
-    "link6": (1.666555, (0.060149, -0.014117, -0.010517),
-              (0.001964, 0.004354, 0.005433, 0.000109, -0.001158, 0.000341)),
-    "link7": (0.735522, (0.010517, -0.004252, 0.061597),
-              (0.012516, 0.010027, 0.004815, -0.000428, -0.001196, -0.000741)),
+    "link0": (
+        0.629769,
+        (-0.041018, -0.00014, 0.049974),
+        (0.00315, 0.00388, 0.004285, 8.2904e-7, 0.00015, 8.2299e-6),
+    ),
+    "link1": (
+        4.970684,
+        (0.003875, 0.002081, -0.04762),
+        (0.70337, 0.70661, 0.009117, -0.000139, 0.006772, 0.019169),
+    ),
+    "link2": (
+        0.646926,
+        (-0.003141, -0.02872, 0.003495),
+        (0.007962, 0.02811, 0.025995, -0.003925, 0.010254, 0.000704),
+    ),
+    "link3": (
+        3.228604,
+        (0.027518, 0.039252, -0.066502),
+        (0.037242, 0.036155, 0.01083, -0.004761, -0.011396, -0.012805),
+    ),
+    "link4": (
+        3.587895,
+        (-0.05317, 0.104419, 0.027454),
+        (0.025853, 0.019552, 0.028323, 0.007796, -0.001332, 0.008641),
+    ),
+    "link5": (
+        1.225946,
+        (-0.011953, 0.041065, -0.038437),
+        (0.035549, 0.029474, 0.008627, -0.002117, -0.004037, 0.000229),
+    ),
+    "link6": (
+        1.666555,
+        (0.060149, -0.014117, -0.010517),
+        (0.001964, 0.004354, 0.005433, 0.000109, -0.001158, 0.000341),
+    ),
+    "link7": (
+        0.735522,
+        (0.010517, -0.004252, 0.061597),
+        (0.012516, 0.010027, 0.004815, -0.000428, -0.001196, -0.000741),
+    ),
 }
 # Collision capsules (fromto, radius) per link, covering Menagerie's collision-mesh extents.
 _CAPSULES = {
@@ -79,9 +110,16 @@ _CAPSULES = {
 
 
 def add_panda(
-    parent: mujoco.MjsBody, spec: mujoco.MjSpec, *, contype: int = 8, conaffinity: int = 1 | 2,
-    rgba=(0.95, 0.95, 0.95, 1.0), actuation: str = "motor", osc_site: str | None = None,
-    osc_rest=None, osc_config: OSCConfig | None = None,
+    parent: mujoco.MjsBody,
+    spec: mujoco.MjSpec,
+    *,
+    contype: int = 8,
+    conaffinity: int = 1 | 2,
+    rgba=(0.95, 0.95, 0.95, 1.0),
+    actuation: str = "motor",
+    osc_site: str | None = None,
+    osc_rest=None,
+    osc_config: OSCConfig | None = None,
 ) -> mujoco.MjsBody:
     """Add the arm under ``parent`` (base frame = parent frame). Returns link7.
 
@@ -106,16 +144,26 @@ def add_panda(
         body.fullinertia = list(full)
         (a, b), radius = _CAPSULES[name]
         body.add_geom(
-            name=f"{name}_collision", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-            fromto=[*a, *b], size=[radius, 0, 0], contype=contype, conaffinity=conaffinity,
-            rgba=list(rgba), mass=0.0, group=1,
+            name=f"{name}_collision",
+            type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+            fromto=[*a, *b],
+            size=[radius, 0, 0],
+            contype=contype,
+            conaffinity=conaffinity,
+            rgba=list(rgba),
+            mass=0.0,
+            group=1,
         )
         if k == 0:
             continue
         lo, hi = JOINT_RANGES[k - 1]
         body.add_joint(
-            name=f"joint{k}", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, 1], range=[lo, hi],
-            armature=0.1, damping=1.0,
+            name=f"joint{k}",
+            type=mujoco.mjtJoint.mjJNT_HINGE,
+            axis=[0, 0, 1],
+            range=[lo, hi],
+            armature=0.1,
+            damping=1.0,
         )
     # Menagerie excludes link0-link1 contacts (2025-07-02); our arm has no self-collision anyway.
     link7 = bodies[-1][1]
@@ -126,8 +174,9 @@ def add_panda(
         add_osc_plugin_actuators(spec, osc_site, osc_rest, osc_config or OSCConfig())
         return link7
     for k, limit in enumerate(TORQUE_LIMITS, start=1):
-        act = spec.add_actuator(name=f"motor{k}", target=f"joint{k}",
-                                trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        act = spec.add_actuator(
+            name=f"motor{k}", target=f"joint{k}", trntype=mujoco.mjtTrn.mjTRN_JOINT
+        )
         act.set_to_motor()
         act.ctrllimited = True
         act.ctrlrange = [-limit, limit]
@@ -140,12 +189,15 @@ def osc_plugin_config(site: str, rest, config: OSCConfig = OSCConfig()) -> dict[
     if rest.shape != (len(JOINT_NAMES),):
         raise ValueError(f"rest posture needs {len(JOINT_NAMES)} values, got {rest.shape}")
     if config.update_every != 1:
-        raise ValueError("the osc_plugin actuation evaluates the OSC at every physics step; "
-                         f"OSCConfig.update_every must be 1, got {config.update_every}")
+        raise ValueError(
+            "the osc_plugin actuation evaluates the OSC at every physics step; "
+            f"OSCConfig.update_every must be 1, got {config.update_every}"
+        )
     num = repr  # shortest string that round-trips the float64 exactly
     return {
         "site": site,
-        "kp_pos": num(float(config.kp_pos)), "kp_ori": num(float(config.kp_ori)),
+        "kp_pos": num(float(config.kp_pos)),
+        "kp_ori": num(float(config.kp_ori)),
         "damping_ratio": num(float(config.damping_ratio)),
         "kp_null": num(float(config.kp_null)),
         "max_pos_error": num(float(config.max_pos_error)),
@@ -155,8 +207,9 @@ def osc_plugin_config(site: str, rest, config: OSCConfig = OSCConfig()) -> dict[
     }
 
 
-def add_osc_plugin_actuators(spec: mujoco.MjSpec, site: str, rest,
-                             config: OSCConfig = OSCConfig()) -> mujoco.MjsPlugin:
+def add_osc_plugin_actuators(
+    spec: mujoco.MjSpec, site: str, rest, config: OSCConfig = OSCConfig()
+) -> mujoco.MjsPlugin:
     """Drive ``joint1..7`` with one ``seqgrasp.osc`` plugin instance (``osc_arm``).
 
     Loads (building it on first use) the plugin library, adds the instance with the
@@ -172,8 +225,9 @@ def add_osc_plugin_actuators(spec: mujoco.MjSpec, site: str, rest,
     plugin = spec.add_plugin(name="osc_arm", plugin_name=OSC_PLUGIN_NAME, active=True)
     plugin.config = osc_plugin_config(site, rest, config)
     for k, limit in enumerate(TORQUE_LIMITS, start=1):
-        act = spec.add_actuator(name=f"motor{k}", target=f"joint{k}",
-                                trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        act = spec.add_actuator(
+            name=f"motor{k}", target=f"joint{k}", trntype=mujoco.mjtTrn.mjTRN_JOINT
+        )
         act.plugin = plugin
         act.ctrllimited = False
         act.forcelimited = True

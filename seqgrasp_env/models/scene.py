@@ -92,8 +92,10 @@ class SceneConfig:
 
     def __post_init__(self) -> None:
         if self.arm_actuation not in ARM_ACTUATIONS:
-            raise ValueError(f"SceneConfig.arm_actuation must be one of {ARM_ACTUATIONS}, "
-                             f"got {self.arm_actuation!r}")
+            raise ValueError(
+                f"SceneConfig.arm_actuation must be one of {ARM_ACTUATIONS}, "
+                f"got {self.arm_actuation!r}"
+            )
 
 
 def look_at_quat(pos, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
@@ -118,8 +120,11 @@ def _add_slots(spec: mujoco.MjSpec, objects=CATALOGUE) -> None:
     switches one geom per slot on. Mesh objects share one mesh asset across the slots."""
     for obj in objects:
         if obj.kind == "mesh":
-            spec.add_mesh(name=f"mesh_{obj.name}", uservert=list(obj.mesh_vertices),
-                          userface=list(obj.mesh_faces))
+            spec.add_mesh(
+                name=f"mesh_{obj.name}",
+                uservert=list(obj.mesh_vertices),
+                userface=list(obj.mesh_faces),
+            )
     for slot in range(MAX_STAGES):
         body = spec.worldbody.add_body(name=f"slot{slot}", pos=list(PARK_POS + [0.3 * slot, 0, 0]))
         body.add_freejoint(name=f"slot{slot}_free")
@@ -131,15 +136,25 @@ def _add_slots(spec: mujoco.MjSpec, objects=CATALOGUE) -> None:
         body.mass = first.mass
         body.inertia = list(first.inertia())
         for obj in objects:
-            gtype = {"sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
-                     "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER,
-                     "box": mujoco.mjtGeom.mjGEOM_BOX,
-                     "mesh": mujoco.mjtGeom.mjGEOM_MESH}[obj.kind]
+            gtype = {
+                "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
+                "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER,
+                "box": mujoco.mjtGeom.mjGEOM_BOX,
+                "mesh": mujoco.mjtGeom.mjGEOM_MESH,
+            }[obj.kind]
             size = list(obj.size) + [0.0] * (3 - len(obj.size))
             geom = body.add_geom(
-                name=slot_geom_name(slot, obj.name), type=gtype, size=size,
-                friction=list(obj.friction), condim=4, priority=1, contype=0, conaffinity=0,
-                group=HIDDEN_GROUP, rgba=list(obj.rgba), mass=0.0,
+                name=slot_geom_name(slot, obj.name),
+                type=gtype,
+                size=size,
+                friction=list(obj.friction),
+                condim=4,
+                priority=1,
+                contype=0,
+                conaffinity=0,
+                group=HIDDEN_GROUP,
+                rgba=list(obj.rgba),
+                mass=0.0,
             )
             if obj.kind == "mesh":
                 geom.meshname = f"mesh_{obj.name}"
@@ -173,41 +188,83 @@ def build_scene_spec(cfg: SceneConfig = SceneConfig(), extra_objects=()) -> mujo
     spec.visual.quality.shadowsize = 0  # shadows off: they cost ~8x on a CPU renderer
 
     world = spec.worldbody
-    world.add_light(name="key", pos=[0.5, -0.5, 1.5], dir=[0, 0.3, -1], castshadow=False,
-                    diffuse=[0.7, 0.7, 0.7])
-    world.add_light(name="fill", pos=[1.2, 0.6, 1.0], dir=[-1, -0.5, -0.6], castshadow=False,
-                    diffuse=[0.4, 0.4, 0.4])
+    world.add_light(
+        name="key",
+        pos=[0.5, -0.5, 1.5],
+        dir=[0, 0.3, -1],
+        castshadow=False,
+        diffuse=[0.7, 0.7, 0.7],
+    )
+    world.add_light(
+        name="fill",
+        pos=[1.2, 0.6, 1.0],
+        dir=[-1, -0.5, -0.6],
+        castshadow=False,
+        diffuse=[0.4, 0.4, 0.4],
+    )
     hx, hy, hz = cfg.table_half_extents
     world.add_geom(
-        name="table", type=mujoco.mjtGeom.mjGEOM_BOX, size=[hx, hy, hz],
-        pos=[0.45, 0.0, TABLE_TOP_Z - hz], friction=list(cfg.table_friction), condim=4,
-        contype=TABLE_BIT, conaffinity=0, group=ROBOT_GROUP, rgba=[0.62, 0.55, 0.45, 1],
+        name="table",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[hx, hy, hz],
+        pos=[0.45, 0.0, TABLE_TOP_Z - hz],
+        friction=list(cfg.table_friction),
+        condim=4,
+        contype=TABLE_BIT,
+        conaffinity=0,
+        group=ROBOT_GROUP,
+        rgba=[0.62, 0.55, 0.45, 1],
     )
-    world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[3, 3, 0.1],
-                   pos=[0, 0, -0.75], contype=0, conaffinity=0, group=0,
-                   rgba=[0.3, 0.3, 0.33, 1])
+    world.add_geom(
+        name="floor",
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        size=[3, 3, 0.1],
+        pos=[0, 0, -0.75],
+        contype=0,
+        conaffinity=0,
+        group=0,
+        rgba=[0.3, 0.3, 0.33, 1],
+    )
 
-    link7 = add_panda(world, spec, contype=ARM_BIT, conaffinity=TABLE_BIT | OBJECT_BIT,
-                      actuation=cfg.arm_actuation, osc_site="hand_base", osc_rest=HOME_QPOS,
-                      osc_config=cfg.osc)
+    link7 = add_panda(
+        world,
+        spec,
+        contype=ARM_BIT,
+        conaffinity=TABLE_BIT | OBJECT_BIT,
+        actuation=cfg.arm_actuation,
+        osc_site="hand_base",
+        osc_rest=HOME_QPOS,
+        osc_config=cfg.osc,
+    )
     adapter = link7.add_body(name="adapter", pos=[0, 0, 0.107])
     adapter.add_geom(
-        name="adapter_collision", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-        size=[0.035, ADAPTER_LENGTH / 2, 0], pos=[0, 0, ADAPTER_LENGTH / 2],
-        contype=ARM_BIT, conaffinity=TABLE_BIT | OBJECT_BIT, group=ROBOT_GROUP,
-        rgba=[0.3, 0.3, 0.3, 1], mass=0.0,
+        name="adapter_collision",
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        size=[0.035, ADAPTER_LENGTH / 2, 0],
+        pos=[0, 0, ADAPTER_LENGTH / 2],
+        contype=ARM_BIT,
+        conaffinity=TABLE_BIT | OBJECT_BIT,
+        group=ROBOT_GROUP,
+        rgba=[0.3, 0.3, 0.3, 1],
+        mass=0.0,
     )
     adapter.explicitinertial = True
     adapter.ipos = [0.0, 0.0, ADAPTER_LENGTH / 2]
     adapter.mass = 0.1
     adapter.inertia = [4e-5, 4e-5, 6e-5]
-    add_allegro(adapter, spec, cfg.hand, pos=tuple(PALM_IN_FLANGE_POS),
-                quat=tuple(PALM_IN_FLANGE_QUAT))
+    add_allegro(
+        adapter, spec, cfg.hand, pos=tuple(PALM_IN_FLANGE_POS), quat=tuple(PALM_IN_FLANGE_QUAT)
+    )
 
     for name, pos, target in cfg.cameras:
-        world.add_camera(name=name, pos=list(pos), quat=list(look_at_quat(pos, target)),
-                         fovy=cfg.camera_fovy)
-    world.add_camera(name="overview", pos=[1.35, -0.85, 0.75],
-                     quat=list(look_at_quat((1.35, -0.85, 0.75), (0.5, 0.0, 0.15))), fovy=45)
+        world.add_camera(
+            name=name, pos=list(pos), quat=list(look_at_quat(pos, target)), fovy=cfg.camera_fovy
+        )
+    world.add_camera(
+        name="overview",
+        pos=[1.35, -0.85, 0.75],
+        quat=list(look_at_quat((1.35, -0.85, 0.75), (0.5, 0.0, 0.15))),
+        fovy=45,
+    )
     _add_slots(spec, tuple(CATALOGUE) + tuple(extra_objects))
     return spec

@@ -34,8 +34,17 @@ import numpy as np
 #: Name under which ``osc_plugin.c`` registers itself.
 OSC_PLUGIN_NAME = "seqgrasp.osc"
 #: Config attributes of ``seqgrasp.osc`` (the order of ``kAttributes`` in the C file).
-OSC_PLUGIN_ATTRIBUTES = ("site", "kp_pos", "kp_ori", "damping_ratio", "kp_null",
-                         "max_pos_error", "max_ori_error", "rest", "torque_limit")
+OSC_PLUGIN_ATTRIBUTES = (
+    "site",
+    "kp_pos",
+    "kp_ori",
+    "damping_ratio",
+    "kp_null",
+    "max_pos_error",
+    "max_ori_error",
+    "rest",
+    "torque_limit",
+)
 OSC_SOURCE = Path(__file__).with_name("osc_plugin.c")
 #: No -march=native: the cache may be shared by machines with different CPUs. No -ffast-math:
 #: the law should round like the Python controller's (checked by tests/test_osc_plugin.py).
@@ -81,9 +90,15 @@ def compiler_command() -> list[str]:
 
 def _build_key(source: bytes, compiler: list[str], lib: Path) -> str:
     h = hashlib.sha256()
-    for part in (source, " ".join(compiler).encode(), " ".join(CFLAGS).encode(),
-                 mujoco.__version__.encode(), str(lib).encode(), platform.machine().encode(),
-                 sys.platform.encode()):
+    for part in (
+        source,
+        " ".join(compiler).encode(),
+        " ".join(CFLAGS).encode(),
+        mujoco.__version__.encode(),
+        str(lib).encode(),
+        platform.machine().encode(),
+        sys.platform.encode(),
+    ):
         h.update(part)
         h.update(b"\0")
     return h.hexdigest()[:20]
@@ -109,8 +124,17 @@ def build(source: Path = OSC_SOURCE, cache: Path | None = None) -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=out.name + ".", suffix=".tmp", dir=out.parent)
     os.close(fd)
-    cmd = [*compiler_command(), *CFLAGS, f"-I{include}", str(source), "-o", tmp, str(lib),
-           f"-Wl,-rpath,{lib.parent}", "-lm"]
+    cmd = [
+        *compiler_command(),
+        *CFLAGS,
+        f"-I{include}",
+        str(source),
+        "-o",
+        tmp,
+        str(lib),
+        f"-Wl,-rpath,{lib.parent}",
+        "-lm",
+    ]
     try:
         try:
             res = subprocess.run(cmd, capture_output=True, text=True)
@@ -118,11 +142,13 @@ def build(source: Path = OSC_SOURCE, cache: Path | None = None) -> Path:
             raise RuntimeError(
                 f"cannot build the native plugin {source.name}: the C compiler could not be "
                 f"run ({e}).\ncommand: {shlex.join(cmd)}\nInstall a C compiler (cc/gcc) or "
-                "point $CC at one.") from e
+                "point $CC at one."
+            ) from e
         if res.returncode != 0:
             raise RuntimeError(
                 f"building the native plugin {source.name} failed (exit {res.returncode}).\n"
-                f"command: {shlex.join(cmd)}\nstderr:\n{res.stderr.strip()}")
+                f"command: {shlex.join(cmd)}\nstderr:\n{res.stderr.strip()}"
+            )
         os.replace(tmp, out)  # atomic: a racing process sees the whole file or none
     finally:
         if os.path.exists(tmp):
@@ -141,11 +167,12 @@ def load_osc_plugin() -> Path:
         return path
 
 
-def plugin_config(model: mujoco.MjModel, instance: int,
-                  attributes: tuple[str, ...] = OSC_PLUGIN_ATTRIBUTES) -> dict[str, str]:
+def plugin_config(
+    model: mujoco.MjModel, instance: int, attributes: tuple[str, ...] = OSC_PLUGIN_ATTRIBUTES
+) -> dict[str, str]:
     """The config attributes of a compiled plugin instance (``mjModel.plugin_attr``), as the
     plugin declared them (``attributes``, in declaration order)."""
     start = int(model.plugin_attradr[instance])
     raw = bytes(model.plugin_attr.astype(np.uint8)[start:])
-    values = raw.split(b"\0")[:len(attributes)]
+    values = raw.split(b"\0")[: len(attributes)]
     return {k: v.decode() for k, v in zip(attributes, values)}

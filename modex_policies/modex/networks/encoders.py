@@ -55,8 +55,9 @@ class ContextEncoder(nn.Module):
         out_dim: feature size (DP3: 64).
     """
 
-    def __init__(self, qpos_dim: int, history_dim: int, hidden: Sequence[int] = (64,),
-                 out_dim: int = 64):
+    def __init__(
+        self, qpos_dim: int, history_dim: int, hidden: Sequence[int] = (64,), out_dim: int = 64
+    ):
         super().__init__()
         self.history_dim = history_dim
         layers: list[nn.Module] = []

@@ -49,8 +49,11 @@ class Conv1dBlock(nn.Sequential):
     """Conv1d -> GroupNorm -> Mish."""
 
     def __init__(self, c_in: int, c_out: int, kernel_size: int, n_groups: int):
-        super().__init__(nn.Conv1d(c_in, c_out, kernel_size, padding=kernel_size // 2),
-                         nn.GroupNorm(n_groups, c_out), nn.Mish())
+        super().__init__(
+            nn.Conv1d(c_in, c_out, kernel_size, padding=kernel_size // 2),
+            nn.GroupNorm(n_groups, c_out),
+            nn.Mish(),
+        )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         # Same maths as the Sequential, without three nested module calls: at batch 1 on a
@@ -95,13 +98,21 @@ class ConditionalUnet1D(nn.Module):
         n_groups: GroupNorm groups (8).
     """
 
-    def __init__(self, input_dim: int, output_dim: int, global_cond_dim: int,
-                 step_embed_dim: int = 128, down_dims: Sequence[int] = (512, 1024, 2048),
-                 kernel_size: int = 5, n_groups: int = 8):
+    def __init__(
+        self,
+        input_dim: int,
+        output_dim: int,
+        global_cond_dim: int,
+        step_embed_dim: int = 128,
+        down_dims: Sequence[int] = (512, 1024, 2048),
+        kernel_size: int = 5,
+        n_groups: int = 8,
+    ):
         super().__init__()
         e = step_embed_dim
-        self.step_encoder = nn.Sequential(SinusoidalStepEmbedding(e), nn.Linear(e, 4 * e), nn.Mish(),
-                                          nn.Linear(4 * e, e))
+        self.step_encoder = nn.Sequential(
+            SinusoidalStepEmbedding(e), nn.Linear(e, 4 * e), nn.Mish(), nn.Linear(4 * e, e)
+        )
         cond_dim = e + global_cond_dim
         dims = [input_dim, *down_dims]
         in_out = list(zip(dims[:-1], dims[1:]))
@@ -112,24 +123,39 @@ class ConditionalUnet1D(nn.Module):
         self.down = nn.ModuleList()
         for i, (c_in, c_out) in enumerate(in_out):
             last = i == len(in_out) - 1
-            self.down.append(nn.ModuleList([
-                block(c_in, c_out), block(c_out, c_out),
-                nn.Conv1d(c_out, c_out, 3, 2, 1) if not last else nn.Identity(),
-            ]))
+            self.down.append(
+                nn.ModuleList(
+                    [
+                        block(c_in, c_out),
+                        block(c_out, c_out),
+                        nn.Conv1d(c_out, c_out, 3, 2, 1) if not last else nn.Identity(),
+                    ]
+                )
+            )
         mid = down_dims[-1]
         self.mid = nn.ModuleList([block(mid, mid), block(mid, mid)])
         self.up = nn.ModuleList()
         # As in Diffusion Policy every up level up-samples (L-1 down, L-1 up), and the skip of
         # the first level is never consumed.
         for c_in, c_out in reversed(in_out[1:]):
-            self.up.append(nn.ModuleList([
-                block(2 * c_out, c_in), block(c_in, c_in), nn.ConvTranspose1d(c_in, c_in, 4, 2, 1),
-            ]))
-        self.final = nn.Sequential(Conv1dBlock(down_dims[0], down_dims[0], kernel_size, n_groups),
-                                   nn.Conv1d(down_dims[0], output_dim, 1))
+            self.up.append(
+                nn.ModuleList(
+                    [
+                        block(2 * c_out, c_in),
+                        block(c_in, c_in),
+                        nn.ConvTranspose1d(c_in, c_in, 4, 2, 1),
+                    ]
+                )
+            )
+        self.final = nn.Sequential(
+            Conv1dBlock(down_dims[0], down_dims[0], kernel_size, n_groups),
+            nn.Conv1d(down_dims[0], output_dim, 1),
+        )
         self._blocks = [m for m in self.modules() if isinstance(m, ConditionalResidualBlock1D)]
 
-    def film_parameters(self, timesteps: torch.Tensor, global_cond: torch.Tensor) -> list[list[Film]]:
+    def film_parameters(
+        self, timesteps: torch.Tensor, global_cond: torch.Tensor
+    ) -> list[list[Film]]:
         """FiLM parameters of every block for S timesteps at once.
 
         Args:
@@ -140,11 +166,17 @@ class ConditionalUnet1D(nn.Module):
         """
         s, b = timesteps.shape[0], global_cond.shape[0]
         step = self.step_encoder(timesteps)  # (S, E)
-        cond = torch.cat([step[:, None].expand(s, b, -1),
-                          global_cond[None].expand(s, b, -1)], dim=-1).reshape(s * b, -1)
+        cond = torch.cat(
+            [step[:, None].expand(s, b, -1), global_cond[None].expand(s, b, -1)], dim=-1
+        ).reshape(s * b, -1)
         per_block = [blk.film(cond) for blk in self._blocks]
-        return [[(sc.view(s, b, *sc.shape[1:])[i], bi.view(s, b, *bi.shape[1:])[i])
-                 for sc, bi in per_block] for i in range(s)]
+        return [
+            [
+                (sc.view(s, b, *sc.shape[1:])[i], bi.view(s, b, *bi.shape[1:])[i])
+                for sc, bi in per_block
+            ]
+            for i in range(s)
+        ]
 
     def denoise(self, sample: torch.Tensor, films: list[Film]) -> torch.Tensor:
         """(B, Tp, Din) with one timestep's FiLM parameters -> (B, Tp, Dout)."""
@@ -162,8 +194,9 @@ class ConditionalUnet1D(nn.Module):
             x = upsample(res2(res1(x, next(it)), next(it)))
         return self.final(x).transpose(1, 2)
 
-    def forward(self, sample: torch.Tensor, timesteps: torch.Tensor,
-                global_cond: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, sample: torch.Tensor, timesteps: torch.Tensor, global_cond: torch.Tensor
+    ) -> torch.Tensor:
         """Training form: one timestep per sample. sample (B, Tp, Din), timesteps (B,), cond (B, G)."""
         step = self.step_encoder(timesteps)
         cond = torch.cat([step, global_cond], dim=-1)
