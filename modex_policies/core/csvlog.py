@@ -42,3 +42,23 @@ def rewind(path: Path, fields: Sequence[str], key: str, upto: float) -> list[dic
     writer.writerows(rows)
     atomic_write_bytes(path, text.getvalue().encode())  # a kill keeps one whole log
     return rows
+
+
+def read_log(path: str | Path, what: str = "training log", required: Sequence[str] = ()):
+    """The rows of a training log that must exist, with the columns a reader needs.
+
+    The one reader of every trainer's ``log.csv`` (curves, comparisons, resume): a missing file,
+    an empty log or a missing column is a ``FileNotFoundError`` / ``ValueError`` naming the file.
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / "log.csv"
+    if not path.exists():
+        raise FileNotFoundError(f"{what} {path} does not exist")
+    rows = read_rows(path)
+    if not rows:
+        raise ValueError(f"{what} {path} has no rows")
+    missing = [c for c in required if c not in rows[0]]
+    if missing:
+        raise ValueError(f"{what} {path} lacks the column(s) {', '.join(missing)}")
+    return rows
