@@ -10,7 +10,8 @@ inertia (it includes the hand carried by the arm), the task-space inertia
 ``Lambda = (J M^-1 J^T)^-1``, the dynamically consistent null-space projector
 ``N = I - J^+ J`` with ``J^+ = M^-1 J^T Lambda``, and the bias forces ``c`` (gravity and
 Coriolis) from ``mjData.qfrc_bias``: the gravity compensation. Defaults (kp 150, damping
-ratio 1) are robosuite's ``controllers/config/default/parts/osc_pose.json``; torques are clipped to Franka's limits.
+ratio 1) are robosuite's ``controllers/config/default/parts/osc_pose.json``; torques are
+clipped to Franka's limits.
 
 The controller runs between ``mj_step1`` and ``mj_step2`` so that every quantity belongs to
 the current state (no one-step lag).
@@ -25,12 +26,12 @@ compares the two.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import mujoco
 import numpy as np
 
 from seqgrasp_env.kinematics import orientation_error
+from seqgrasp_env.models.arm_config import ARM_HOME, OSCConfig
+from seqgrasp_env.native import plugin_config
 
 
 def site_pose_error(
@@ -51,33 +52,6 @@ def site_pose_error(
     mujoco.mju_mat2Quat(quat_buf, xmat)
     e[3:] = orientation_error(target_quat, quat_buf, xmat, out=err_buf)
     return e
-
-
-@dataclass(frozen=True)
-class OSCConfig:
-    """OSC gains. Defaults: robosuite OSC_POSE (kp 150, damping ratio 1)."""
-
-    kp_pos: float = 150.0
-    kp_ori: float = 150.0
-    damping_ratio: float = 1.0
-    kp_null: float = 10.0  #: null-space posture stiffness (robosuite's nullspace default)
-    #: Largest pose error the controller acts on per evaluation (m, rad). Larger target jumps
-    #: are approached at this error, which keeps torques bounded for far-away targets.
-    max_pos_error: float = 0.15
-    max_ori_error: float = 0.8
-    #: Physics steps per OSC evaluation, torque held in between (the Python ``motor`` actuation
-    #: only; the in-model plugin always runs at the simulation rate and refuses other values).
-    #: 1 = at the simulation rate, as robosuite.
-    update_every: int = 1
-
-    def __post_init__(self) -> None:
-        for name in ("kp_pos", "kp_ori", "damping_ratio", "max_pos_error", "max_ori_error"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"OSCConfig.{name} must be > 0, got {getattr(self, name)}")
-        if self.update_every < 1:
-            raise ValueError(f"OSCConfig.update_every must be >= 1, got {self.update_every}")
-        if self.kp_null < 0:
-            raise ValueError(f"OSCConfig.kp_null must be >= 0, got {self.kp_null}")
 
 
 class OperationalSpaceController:
@@ -102,7 +76,7 @@ class OperationalSpaceController:
         arm_qpos,
         torque_limit,
         rest_posture,
-        config: OSCConfig = OSCConfig(),
+        config: OSCConfig = OSCConfig(),  # noqa: B008  (frozen: immutable)
         arm_act=None,
     ):
         self.model, self.data, self.site = model, data, site
@@ -209,8 +183,6 @@ class PluginOSC:
     """
 
     def __init__(self, model, data, arm_act, site: int | None = None):
-        from seqgrasp_env.native import plugin_config
-
         arm_act = np.sort(np.asarray(arm_act))
         inst = model.actuator_plugin[arm_act]
         if len(arm_act) != 7 or np.any(inst < 0) or np.any(inst != inst[0]):
@@ -276,8 +248,6 @@ def make_arm_controller(physics, osc: OSCConfig) -> OperationalSpaceController |
     ``arm_actuation``: the in-model :class:`PluginOSC`, or the Python
     :class:`OperationalSpaceController` driving torque motors with the gains ``osc``. Both give
     ``set_target(pos, quat)`` and ``step(nstep)`` (a control step)."""
-    from seqgrasp_env.physics import ARM_HOME  # physics -> models -> controller: import late
-
     p = physics
     if p.arm_actuation == "osc_plugin":
         return PluginOSC(p.model, p.data, p.arm_act, p.hand_site)

@@ -12,6 +12,7 @@ import mujoco
 import numpy as np
 
 from seqgrasp_env.models import allegro, panda
+from seqgrasp_env.models.arm_config import ARM_HOME
 from seqgrasp_env.models.scene import (
     HIDDEN_GROUP,
     OBJECT_BIT,
@@ -26,9 +27,6 @@ from seqgrasp_env.objects import CATALOGUE, ObjectSpec, get_object
 from seqgrasp_env.opposition import FINGERS
 from seqgrasp_env.spaces import ARM_DOF, HAND_DOF, MAX_STAGES
 
-#: Home posture: hand base (palm origin) at (0.50, 0, 0.30), palm facing the table, fingers
-#: along +x. Found with damped-least-squares IK (tests/test_models.py re-checks the pose).
-ARM_HOME = np.array(panda.HOME_QPOS)  # (0, -0.171062, 0, -2.492887, 0, 2.321825, 0)
 #: Open hand: fingers straight, thumb at the low end of its rotation range.
 HAND_HOME = np.zeros(HAND_DOF)
 HAND_HOME[12] = 0.3

@@ -2,9 +2,10 @@
 
 Every number comes from MuJoCo Menagerie's ``wonik_allegro/right_hand.xml`` (equal to Wonik's
 ``allegro_hand_ros_v4`` xacro for kinematics): body poses, joint axes and ranges, collision
-primitives, masses (the diagonal of each inertia; the off-diagonal terms are below 3 % of it). Servo gains are *not* Menagerie's kp 1 / damping 0.1,
-which drop 0.2 kg objects in f2/f3 grasps; we use kp 5, damping 0.3, armature 0.002, which held
-every single-OS grasp in the feasibility study (docs/design.md "Feasibility study").
+primitives, masses (the diagonal of each inertia; the off-diagonal terms are below 3 % of it).
+Servo gains are *not* Menagerie's kp 1 / damping 0.1, which drop 0.2 kg objects in f2/f3
+grasps; we use kp 5, damping 0.3, armature 0.002, which held every single-OS grasp in the
+feasibility study (docs/design.md "Feasibility study").
 
 Palm frame: +z from the palm toward the fingers, +y toward the index finger, +x the palmar side
 (flexion curls the fingers toward +x).
@@ -36,7 +37,9 @@ TIP_OFFSET = {"ff": 0.0267, "mf": 0.0267, "rf": 0.0267, "th": 0.0423}
 
 @dataclass(frozen=True)
 class AllegroConfig:
-    """Actuation and contact parameters of the hand (defaults: docs/design.md "Feasibility study")."""
+    """Actuation and contact parameters of the hand.
+
+    Defaults: docs/design.md "Feasibility study"."""
 
     kp: float = 5.0  #: position-servo stiffness, N m / rad
     damping: float = 0.3  #: joint damping, N m s / rad
@@ -139,7 +142,7 @@ def _add_box(body, name, half, pos, cfg: AllegroConfig, rgba=None) -> None:
 def add_allegro(
     parent: mujoco.MjsBody,
     spec: mujoco.MjSpec,
-    cfg: AllegroConfig = AllegroConfig(),
+    cfg: AllegroConfig = AllegroConfig(),  # noqa: B008  (frozen: immutable)
     pos=(0.0, 0.0, 0.0),
     quat=(1.0, 0.0, 0.0, 0.0),
 ) -> mujoco.MjsBody:
@@ -155,65 +158,78 @@ def add_allegro(
     # Centre of the palmar face: the contact patch of the ring-palm OS (f4).
     palm.add_site(name="palm_centre", pos=[0.0111, -0.02, -0.045], size=[0.004], group=4)
     palm.add_site(name="hand_base", pos=[0, 0, 0], size=[0.004], group=4)
-
     for f in ("ff", "mf", "rf", "th"):
-        thumb = f == "th"
-        base_pos, base_quat = _THUMB_BASE if thumb else _FINGER_BASES[f]
-        chain = _THUMB_CHAIN if thumb else _FINGER_CHAIN
-        axes = _THUMB_AXES if thumb else _FINGER_AXES
-        boxes = _THUMB_BOXES if thumb else _FINGER_BOXES
-        inertia = _THUMB_INERTIA if thumb else _FINGER_INERTIA
-        body = palm.add_body(name=f"{f}_base", pos=list(base_pos), quat=list(base_quat))
-        links = [("base", body)]
-        for link, link_pos in chain:
-            body = body.add_body(name=f"{f}_{link}", pos=list(link_pos))
-            links.append((link, body))
-        for k, (link, body) in enumerate(links):
-            _set_inertial(body, *inertia[link])
-            _add_box(body, f"{f}_{link}_collision", *boxes[link], cfg)
-            lo, hi = JOINT_RANGES[4 * list(FINGER_PREFIX).index(f) + k]
-            body.add_joint(
-                name=f"{f}j{k}",
-                type=mujoco.mjtJoint.mjJNT_HINGE,
-                axis=list(axes[k]),
-                range=[lo, hi],
-                damping=cfg.damping,
-                armature=cfg.armature,
-            )
-        distal = links[-1][1]
-        tip = distal.add_body(name=f"{f}_tip")
-        _set_inertial(tip, *inertia["tip"])
-        radius, half_len, zc = _TIP_CAPSULE["thumb" if thumb else "finger"]
-        tip.add_geom(
-            name=f"{f}_tip_collision",
-            type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-            size=[radius, half_len, 0],
-            pos=[0, 0, zc],
-            friction=list(cfg.friction),
-            condim=cfg.condim,
-            contype=cfg.contype,
-            conaffinity=cfg.conaffinity,
-            rgba=list(cfg.tip_rgba),
-            mass=0.0,
-            group=1,
-        )
-        tip.add_site(name=f"{f}_tip_centre", pos=[0, 0, TIP_OFFSET[f]], size=[0.004], group=4)
-
+        _add_finger(palm, f, cfg)
     # Explicit excludes of Menagerie's right_hand.xml; parent-child pairs are filtered anyway.
     for other in ("ff_base", "mf_base", "rf_base", "th_base", "th_proximal"):
         spec.add_exclude(bodyname1="palm", bodyname2=other)
+    _add_servos(spec, cfg)
+    return palm
 
-    for name, (lo, hi) in zip(JOINT_NAMES, JOINT_RANGES):
+
+def _add_finger(palm: mujoco.MjsBody, f: str, cfg: AllegroConfig) -> None:
+    """Finger ``f`` (prefix ff/mf/rf/th): base, three links, joints ``<f>j0..3``, the tip."""
+    thumb = f == "th"
+    base_pos, base_quat = _THUMB_BASE if thumb else _FINGER_BASES[f]
+    chain = _THUMB_CHAIN if thumb else _FINGER_CHAIN
+    axes = _THUMB_AXES if thumb else _FINGER_AXES
+    boxes = _THUMB_BOXES if thumb else _FINGER_BOXES
+    inertia = _THUMB_INERTIA if thumb else _FINGER_INERTIA
+    body = palm.add_body(name=f"{f}_base", pos=list(base_pos), quat=list(base_quat))
+    links = [("base", body)]
+    for link, link_pos in chain:
+        body = body.add_body(name=f"{f}_{link}", pos=list(link_pos))
+        links.append((link, body))
+    for k, (link, body) in enumerate(links):
+        _set_inertial(body, *inertia[link])
+        _add_box(body, f"{f}_{link}_collision", *boxes[link], cfg)
+        lo, hi = JOINT_RANGES[4 * list(FINGER_PREFIX).index(f) + k]
+        body.add_joint(
+            name=f"{f}j{k}",
+            type=mujoco.mjtJoint.mjJNT_HINGE,
+            axis=list(axes[k]),
+            range=[lo, hi],
+            damping=cfg.damping,
+            armature=cfg.armature,
+        )
+    _add_tip(links[-1][1], f, inertia["tip"], cfg)
+
+
+def _add_tip(distal: mujoco.MjsBody, f: str, inertial, cfg: AllegroConfig) -> None:
+    """Body ``<f>_tip`` under the distal link: the fingertip capsule and ``<f>_tip_centre``."""
+    tip = distal.add_body(name=f"{f}_tip")
+    _set_inertial(tip, *inertial)
+    radius, half_len, zc = _TIP_CAPSULE["thumb" if f == "th" else "finger"]
+    tip.add_geom(
+        name=f"{f}_tip_collision",
+        type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+        size=[radius, half_len, 0],
+        pos=[0, 0, zc],
+        friction=list(cfg.friction),
+        condim=cfg.condim,
+        contype=cfg.contype,
+        conaffinity=cfg.conaffinity,
+        rgba=list(cfg.tip_rgba),
+        mass=0.0,
+        group=1,
+    )
+    tip.add_site(name=f"{f}_tip_centre", pos=[0, 0, TIP_OFFSET[f]], size=[0.004], group=4)
+
+
+def _add_servos(spec: mujoco.MjSpec, cfg: AllegroConfig) -> None:
+    """Position servos ``<f>a0..3`` on the 16 joints, ctrlrange = joint range."""
+    for name, (lo, hi) in zip(JOINT_NAMES, JOINT_RANGES, strict=True):
         act = spec.add_actuator(
             name=f"{name[:2]}a{name[-1]}", target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT
         )
         act.set_to_position(kp=cfg.kp)
         act.ctrllimited = True
         act.ctrlrange = [lo, hi]
-    return palm
 
 
-def build_hand_only(cfg: AllegroConfig = AllegroConfig()) -> mujoco.MjSpec:
+def build_hand_only(
+    cfg: AllegroConfig = AllegroConfig(),  # noqa: B008  (frozen: immutable)
+) -> mujoco.MjSpec:
     """A spec with the hand fixed at the world origin (palm frame = world frame), for FK tests."""
     spec = mujoco.MjSpec()
     spec.compiler.degree = False

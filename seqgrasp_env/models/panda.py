@@ -19,7 +19,9 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from seqgrasp_env.controller import OSCConfig
+# HOME_QPOS is re-exported: the arm's home posture belongs with its model.
+from seqgrasp_env.models.arm_config import HOME_QPOS, OSCConfig  # noqa: F401
+from seqgrasp_env.native import OSC_PLUGIN_NAME, load_osc_plugin
 
 JOINT_NAMES: tuple[str, ...] = tuple(f"joint{k}" for k in range(1, 8))
 JOINT_RANGES = np.array(
@@ -34,9 +36,6 @@ JOINT_RANGES = np.array(
     ]
 )
 TORQUE_LIMITS = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
-#: Home posture (``seqgrasp_env.physics.ARM_HOME``, documented there); also the OSC's
-#: null-space rest posture.
-HOME_QPOS = (0.0, -0.171062, 0.0, -2.492887, 0.0, 2.321825, 0.0)
 #: Arm actuation modes of :func:`add_panda`.
 ARM_ACTUATIONS = ("motor", "osc_plugin")
 FLANGE_OFFSET = 0.107  #: link7 origin -> flange along link7 z (Menagerie; Franka's DH flange d)
@@ -137,34 +136,9 @@ def add_panda(
         body = body.add_body(name=name, pos=list(pos), quat=list(quat))
         bodies.append((name, body))
     for k, (name, body) in enumerate(bodies):
-        mass, com, full = _INERTIA[name]
-        body.explicitinertial = True
-        body.mass = mass
-        body.ipos = list(com)
-        body.fullinertia = list(full)
-        (a, b), radius = _CAPSULES[name]
-        body.add_geom(
-            name=f"{name}_collision",
-            type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-            fromto=[*a, *b],
-            size=[radius, 0, 0],
-            contype=contype,
-            conaffinity=conaffinity,
-            rgba=list(rgba),
-            mass=0.0,
-            group=1,
-        )
-        if k == 0:
-            continue
-        lo, hi = JOINT_RANGES[k - 1]
-        body.add_joint(
-            name=f"joint{k}",
-            type=mujoco.mjtJoint.mjJNT_HINGE,
-            axis=[0, 0, 1],
-            range=[lo, hi],
-            armature=0.1,
-            damping=1.0,
-        )
+        _dress_link(body, name, contype, conaffinity, rgba)
+        if k > 0:
+            _add_arm_joint(body, k)
     # Menagerie excludes link0-link1 contacts (2025-07-02); our arm has no self-collision anyway.
     link7 = bodies[-1][1]
     link7.add_site(name="flange", pos=[0, 0, FLANGE_OFFSET], size=[0.005], group=4)
@@ -172,7 +146,47 @@ def add_panda(
         if osc_site is None or osc_rest is None:
             raise ValueError("actuation='osc_plugin' needs osc_site and osc_rest")
         add_osc_plugin_actuators(spec, osc_site, osc_rest, osc_config or OSCConfig())
-        return link7
+    else:
+        _add_torque_motors(spec)
+    return link7
+
+
+def _dress_link(body: mujoco.MjsBody, name: str, contype: int, conaffinity: int, rgba) -> None:
+    """Franka's inertial of link ``name`` and its collision capsule."""
+    mass, com, full = _INERTIA[name]
+    body.explicitinertial = True
+    body.mass = mass
+    body.ipos = list(com)
+    body.fullinertia = list(full)
+    (a, b), radius = _CAPSULES[name]
+    body.add_geom(
+        name=f"{name}_collision",
+        type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+        fromto=[*a, *b],
+        size=[radius, 0, 0],
+        contype=contype,
+        conaffinity=conaffinity,
+        rgba=list(rgba),
+        mass=0.0,
+        group=1,
+    )
+
+
+def _add_arm_joint(body: mujoco.MjsBody, k: int) -> None:
+    """Hinge ``joint<k>`` (k = 1..7) about the link's z, Menagerie's range and dynamics."""
+    lo, hi = JOINT_RANGES[k - 1]
+    body.add_joint(
+        name=f"joint{k}",
+        type=mujoco.mjtJoint.mjJNT_HINGE,
+        axis=[0, 0, 1],
+        range=[lo, hi],
+        armature=0.1,
+        damping=1.0,
+    )
+
+
+def _add_torque_motors(spec: mujoco.MjSpec) -> None:
+    """Torque motors ``motor1..7`` on ``joint1..7``, ctrl-limited to Franka's torque limits."""
     for k, limit in enumerate(TORQUE_LIMITS, start=1):
         act = spec.add_actuator(
             name=f"motor{k}", target=f"joint{k}", trntype=mujoco.mjtTrn.mjTRN_JOINT
@@ -180,10 +194,13 @@ def add_panda(
         act.set_to_motor()
         act.ctrllimited = True
         act.ctrlrange = [-limit, limit]
-    return link7
 
 
-def osc_plugin_config(site: str, rest, config: OSCConfig = OSCConfig()) -> dict[str, str]:
+def osc_plugin_config(
+    site: str,
+    rest,
+    config: OSCConfig = OSCConfig(),  # noqa: B008  (frozen: immutable)
+) -> dict[str, str]:
     """The ``seqgrasp.osc`` instance attributes for a controlled site, posture and gains."""
     rest = np.asarray(rest, dtype=np.float64).reshape(-1)
     if rest.shape != (len(JOINT_NAMES),):
@@ -208,7 +225,10 @@ def osc_plugin_config(site: str, rest, config: OSCConfig = OSCConfig()) -> dict[
 
 
 def add_osc_plugin_actuators(
-    spec: mujoco.MjSpec, site: str, rest, config: OSCConfig = OSCConfig()
+    spec: mujoco.MjSpec,
+    site: str,
+    rest,
+    config: OSCConfig = OSCConfig(),  # noqa: B008  (frozen: immutable)
 ) -> mujoco.MjsPlugin:
     """Drive ``joint1..7`` with one ``seqgrasp.osc`` plugin instance (``osc_arm``).
 
@@ -218,8 +238,6 @@ def add_osc_plugin_actuators(
     ``site`` (position 3, quaternion 4), not torques, so they are not ctrl-limited; their
     forcerange is Franka's torque limits (the plugin clips to them too).
     """
-    from seqgrasp_env.native import OSC_PLUGIN_NAME, load_osc_plugin
-
     load_osc_plugin()
     spec.activate_plugin(OSC_PLUGIN_NAME)
     plugin = spec.add_plugin(name="osc_arm", plugin_name=OSC_PLUGIN_NAME, active=True)

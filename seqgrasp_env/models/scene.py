@@ -27,9 +27,9 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from seqgrasp_env.controller import OSCConfig
 from seqgrasp_env.models.allegro import AllegroConfig, add_allegro
-from seqgrasp_env.models.panda import ARM_ACTUATIONS, HOME_QPOS, add_panda
+from seqgrasp_env.models.arm_config import HOME_QPOS, OSCConfig
+from seqgrasp_env.models.panda import ARM_ACTUATIONS, add_panda
 from seqgrasp_env.objects import CATALOGUE
 from seqgrasp_env.spaces import MAX_STAGES
 
@@ -160,13 +160,27 @@ def _add_slots(spec: mujoco.MjSpec, objects=CATALOGUE) -> None:
                 geom.meshname = f"mesh_{obj.name}"
 
 
-def build_scene_spec(cfg: SceneConfig = SceneConfig(), extra_objects=()) -> mujoco.MjSpec:
+def build_scene_spec(
+    cfg: SceneConfig = SceneConfig(),  # noqa: B008  (frozen: immutable)
+    extra_objects=(),
+) -> mujoco.MjSpec:
     """Build the full scene as an ``MjSpec`` (compile with ``.compile()``); ``extra_objects``
     (:class:`ObjectSpec` list, e.g. the held-out set) get slot geoms after the catalogue's, so
     without them the model is exactly the training one."""
     spec = mujoco.MjSpec()
     spec.modelname = "seqgrasp"
     spec.compiler.degree = False  # MjSpec reads angles in degrees unless told otherwise
+    _set_options(spec, cfg, any(o.kind == "mesh" for o in extra_objects))
+    _add_lights(spec.worldbody)
+    _add_table_and_floor(spec.worldbody, cfg)
+    _add_robot(spec, cfg)
+    _add_cameras(spec.worldbody, cfg)
+    _add_slots(spec, tuple(CATALOGUE) + tuple(extra_objects))
+    return spec
+
+
+def _set_options(spec: mujoco.MjSpec, cfg: SceneConfig, has_mesh_objects: bool) -> None:
+    """Solver, integrator and contact options, and the offscreen buffer size."""
     opt = spec.option
     opt.timestep = cfg.timestep
     opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
@@ -175,7 +189,7 @@ def build_scene_spec(cfg: SceneConfig = SceneConfig(), extra_objects=()) -> mujo
     opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
     opt.iterations = cfg.iterations
     opt.ls_iterations = cfg.ls_iterations
-    if any(o.kind == "mesh" for o in extra_objects):
+    if has_mesh_objects:
         # MuJoCo 4.0.1's native CCD gives a flat mesh face on the table one contact, and the
         # object sinks (5 mm for the cone); libccd's multi-point path gives the face its
         # support polygon (5 contacts, 0.09 mm). The flag is model-wide: the convex pairs of
@@ -187,7 +201,8 @@ def build_scene_spec(cfg: SceneConfig = SceneConfig(), extra_objects=()) -> mujo
     spec.visual.global_.offheight = max(cfg.render_height, 480)
     spec.visual.quality.shadowsize = 0  # shadows off: they cost ~8x on a CPU renderer
 
-    world = spec.worldbody
+
+def _add_lights(world: mujoco.MjsBody) -> None:
     world.add_light(
         name="key",
         pos=[0.5, -0.5, 1.5],
@@ -202,6 +217,10 @@ def build_scene_spec(cfg: SceneConfig = SceneConfig(), extra_objects=()) -> mujo
         castshadow=False,
         diffuse=[0.4, 0.4, 0.4],
     )
+
+
+def _add_table_and_floor(world: mujoco.MjsBody, cfg: SceneConfig) -> None:
+    """The table (its top at ``TABLE_TOP_Z``) and a floor plane below it (visual only)."""
     hx, hy, hz = cfg.table_half_extents
     world.add_geom(
         name="table",
@@ -226,8 +245,11 @@ def build_scene_spec(cfg: SceneConfig = SceneConfig(), extra_objects=()) -> mujo
         rgba=[0.3, 0.3, 0.33, 1],
     )
 
+
+def _add_robot(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
+    """The Panda at the origin, the adapter plate on its flange, the Allegro hand on that."""
     link7 = add_panda(
-        world,
+        spec.worldbody,
         spec,
         contype=ARM_BIT,
         conaffinity=TABLE_BIT | OBJECT_BIT,
@@ -256,6 +278,9 @@ def build_scene_spec(cfg: SceneConfig = SceneConfig(), extra_objects=()) -> mujo
         adapter, spec, cfg.hand, pos=tuple(PALM_IN_FLANGE_POS), quat=tuple(PALM_IN_FLANGE_QUAT)
     )
 
+
+def _add_cameras(world: mujoco.MjsBody, cfg: SceneConfig) -> None:
+    """The fixed depth cameras of ``cfg.cameras`` and the ``overview`` camera for videos."""
     for name, pos, target in cfg.cameras:
         world.add_camera(
             name=name, pos=list(pos), quat=list(look_at_quat(pos, target)), fovy=cfg.camera_fovy
@@ -266,5 +291,3 @@ def build_scene_spec(cfg: SceneConfig = SceneConfig(), extra_objects=()) -> mujo
         quat=list(look_at_quat((1.35, -0.85, 0.75), (0.5, 0.0, 0.15))),
         fovy=45,
     )
-    _add_slots(spec, tuple(CATALOGUE) + tuple(extra_objects))
-    return spec
