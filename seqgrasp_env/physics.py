@@ -59,6 +59,10 @@ class ContactSummary:
     hand_table: bool
 
 
+def _id(model, obj: mujoco.mjtObj, name: str) -> int:
+    return mujoco.mj_name2id(model, obj, name)
+
+
 class Physics:
     """The compiled SeqGrasp model plus named accessors.
 
@@ -67,7 +71,11 @@ class Physics:
     ``slot_qpos[s]`` (7 entries: pos + quat), ``slot_dof[s]`` (6).
     """
 
-    def __init__(self, scene_config: SceneConfig = SceneConfig(), extra_objects=()):
+    def __init__(
+        self,
+        scene_config: SceneConfig = SceneConfig(),  # noqa: B008  (frozen: immutable)
+        extra_objects=(),
+    ):
         self.scene_config = scene_config
         #: Objects this model has slot geoms for: the catalogue, then any extra (held-out,
         #: user-mesh) objects.
@@ -80,35 +88,44 @@ class Physics:
             )
         self.model = build_scene_spec(scene_config, extra_objects).compile()
         self.data = mujoco.MjData(self.model)
+        self._index_robot()
+        self._index_hand()
+        self._index_slots()
+        self._index_contact_codes()
+
+    def _index_robot(self) -> None:
+        """qpos / dof / actuator indices of the arm and the hand, the arm's torque limits."""
         m = self.model
-        jid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)  # noqa: E731
-        aid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n)  # noqa: E731
-        arm_j = [jid(n) for n in panda.JOINT_NAMES]
-        hand_j = [jid(n) for n in allegro.JOINT_NAMES]
+        arm_j = [_id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in panda.JOINT_NAMES]
+        hand_j = [_id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in allegro.JOINT_NAMES]
         self.arm_qpos = m.jnt_qposadr[arm_j].copy()
         self.arm_dof = m.jnt_dofadr[arm_j].copy()
         self.hand_qpos = m.jnt_qposadr[hand_j].copy()
         self.hand_dof = m.jnt_dofadr[hand_j].copy()
-        self.arm_act = np.array([aid(f"motor{k}") for k in range(1, ARM_DOF + 1)])
-        self.hand_act = np.array([aid(f"{n[:2]}a{n[-1]}") for n in allegro.JOINT_NAMES])
+        act = mujoco.mjtObj.mjOBJ_ACTUATOR
+        self.arm_act = np.array([_id(m, act, f"motor{k}") for k in range(1, ARM_DOF + 1)])
+        self.hand_act = np.array([_id(m, act, f"{n[:2]}a{n[-1]}") for n in allegro.JOINT_NAMES])
         self._robot_qpos_ids = np.concatenate([self.arm_qpos, self.hand_qpos])
         self.arm_torque_limit = m.actuator_ctrlrange[self.arm_act, 1].copy()
         #: "motor" (ctrl = torques from the Python controller) or "osc_plugin" (ctrl = the
         #: hand-base target of the seqgrasp.osc actuator plugin), SceneConfig.arm_actuation.
-        self.arm_actuation = scene_config.arm_actuation
+        self.arm_actuation = self.scene_config.arm_actuation
         if self.arm_actuation == "osc_plugin":  # ctrl is a pose target: limits in forcerange
             self.arm_torque_limit = m.actuator_forcerange[self.arm_act, 1].copy()
 
-        self.hand_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "hand_base")
-        self.palm_centre_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "palm_centre")
+    def _index_hand(self) -> None:
+        """Hand and fingertip sites, the table geom, and which hand part each geom belongs to."""
+        m = self.model
+        site = mujoco.mjtObj.mjOBJ_SITE
+        self.hand_site = _id(m, site, "hand_base")
+        self.palm_centre_site = _id(m, site, "palm_centre")
         self.tip_sites = np.array(
             [
-                mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"{p}_tip_centre")
+                _id(m, site, f"{p}_tip_centre")
                 for p in ("th", "ff", "mf", "rf")  # FINGERS order: thumb, index, middle, ring
             ]
         )
-        self.table_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "table")
-
+        self.table_geom = _id(m, mujoco.mjtObj.mjOBJ_GEOM, "table")
         # Geom -> hand part index (0..3 fingers in FINGERS order, 4 palm), -1 otherwise.
         self.geom_hand_part = np.full(m.ngeom, -1, dtype=np.int64)
         for g in range(m.ngeom):
@@ -119,17 +136,19 @@ class Physics:
                 self.geom_hand_part[g] = FINGERS.index(_PREFIX_TO_PART[name[:2]])
         self.hand_geoms = np.flatnonzero(self.geom_hand_part >= 0)
 
-        # Slots: bodies, free-joint addresses, per-object geom ids.
+    def _index_slots(self) -> None:
+        """Slots: bodies, free-joint addresses, per-object geom ids, geom -> slot."""
+        m = self.model
         self.slot_body = np.array(
-            [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"slot{s}") for s in range(MAX_STAGES)]
+            [_id(m, mujoco.mjtObj.mjOBJ_BODY, f"slot{s}") for s in range(MAX_STAGES)]
         )
-        slot_j = [jid(f"slot{s}_free") for s in range(MAX_STAGES)]
+        slot_j = [_id(m, mujoco.mjtObj.mjOBJ_JOINT, f"slot{s}_free") for s in range(MAX_STAGES)]
         self.slot_qpos = np.array(
             [np.arange(m.jnt_qposadr[j], m.jnt_qposadr[j] + 7) for j in slot_j]
         )
         self.slot_dof = np.array([np.arange(m.jnt_dofadr[j], m.jnt_dofadr[j] + 6) for j in slot_j])
         self.slot_geoms = {
-            (s, o.name): mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, slot_geom_name(s, o.name))
+            (s, o.name): _id(m, mujoco.mjtObj.mjOBJ_GEOM, slot_geom_name(s, o.name))
             for s in range(MAX_STAGES)
             for o in self.objects
         }
@@ -139,11 +158,13 @@ class Physics:
             self.geom_slot[g] = s
         self.slot_objects: list[str | None] = [None] * MAX_STAGES
         self.active_slot_geom = np.full(MAX_STAGES, -1, dtype=np.int64)
-        # One code per geom for the contact pass: slot s -> s, hand part p -> S + p, the table
-        # -> S + P, anything else -> S + P + 1 (a sink row/column nobody reads).
+
+    def _index_contact_codes(self) -> None:
+        """One code per geom for the contact pass: slot s -> s, hand part p -> S + p, the table
+        -> S + P, anything else -> S + P + 1 (a sink row/column nobody reads)."""
         n_parts = len(HAND_PARTS)
         self._code_table = MAX_STAGES + n_parts
-        self.geom_code = np.full(m.ngeom, self._code_table + 1, dtype=np.int64)
+        self.geom_code = np.full(self.model.ngeom, self._code_table + 1, dtype=np.int64)
         self.geom_code[self.geom_slot >= 0] = self.geom_slot[self.geom_slot >= 0]
         self.geom_code[self.hand_geoms] = MAX_STAGES + self.geom_hand_part[self.hand_geoms]
         self.geom_code[self.table_geom] = self._code_table
