@@ -22,15 +22,24 @@ starts stages 2 and 3 from), from expert chains of its own seed range, never fro
 
 from __future__ import annotations
 
-import argparse
 import os
 import tempfile
+from dataclasses import dataclass
+from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
+import tyro
+from tqdm import tqdm
 
 from seqgrasp_env.bank import InitStateBank, default_bank_path, default_eval_bank_path
+from seqgrasp_env.cli import fail
 from seqgrasp_env.data import episode_files as ef
+from seqgrasp_env.data.collect import _worker_env, collect_stage
+from seqgrasp_env.expert import run_expert_episode
+from seqgrasp_env.objects import OBJECT_NAMES
+from seqgrasp_env.opposition import OPPOSITION_SPACES
+from seqgrasp_env.protocol import FEASIBLE_STAGE2, FEASIBLE_STAGE3
 from seqgrasp_env.state import StageState
 
 
@@ -62,8 +71,6 @@ def from_expert(
 ) -> InitStateBank:
     """Collect stages 1 and 2 with the collector (``trials`` per object and OS, resuming what
     ``work`` already holds), then :func:`from_dataset` on that folder."""
-    from seqgrasp_env.data.collect import collect_stage
-
     for stage in (1, 2):
         collect_stage(work, stage, trials, seed, workers, progress)
     return from_dataset(work, per_history, seed)
@@ -71,9 +78,9 @@ def from_expert(
 
 #: Seeds of the evaluation bank's own collection: from 2**31 on, above every training-collection
 #: seed (``collect.job_seed``: 2**20 .. 2**31 - 1) and the policy evaluation seeds (100000 on),
-#: so no evaluation start state is ever a training start state (issue #9).
+#: so no evaluation start state is ever a training start state.
 EVAL_BANK_SEED_BASE = 1 << 31
-#: Fewest start states per (history) the evaluation bank accepts (issue #9).
+#: Fewest start states per (history) the evaluation bank accepts.
 MIN_PER_HISTORY = 10
 
 
@@ -83,11 +90,7 @@ def eval_bank_seed(seed: int, stage: int, index: int) -> int:
 
 
 def _eval_job(args: tuple) -> tuple[tuple, dict | None]:
-    """Worker: one expert episode from ``init`` (None = stage 1); the final state if it succeeded."""
-    from seqgrasp_env.data.collect import _worker_env
-    from seqgrasp_env.expert import run_expert_episode
-    from seqgrasp_env.objects import OBJECT_NAMES
-
+    """Worker: one expert episode from ``init`` (None: stage 1); the final state if it succeeded."""
     key, stage, os_, seed, init = args
     env = _worker_env()
     rng = np.random.default_rng(seed)
@@ -122,35 +125,57 @@ def from_sequences(
     which never succeeds; a superset of the feasible stage-3 histories, so the ``all`` protocol
     draws from every history a stage-2 grasp can end with), an h2 grasp from a kept (h1,) state
     (drawn by the seed). Raises if a history ends with fewer than ``min_per_history`` states
-    (default 10, issue #9's floor). ``workers <= 1`` runs in this process."""
-    from multiprocessing import get_context
+    (default 10). ``workers <= 1`` runs in this process."""
+    jobs, index = _stage1_jobs(trials, seed)
+    stage2 = _keep(_run_jobs(jobs, workers, progress), per_history)
+    jobs, index = _stage2_jobs(stage2, trials, seed, index)
+    stage3 = _keep(_run_jobs(jobs, workers, progress), per_history)
+    short = _short_histories(stage2, stage3, min_per_history)
+    if short:
+        raise RuntimeError(
+            f"histories with fewer than {min_per_history} evaluation start "
+            f"states: {short}; raise --trials"
+        )
+    states = [st for group in (stage2, stage3) for key in sorted(group) for st in group[key]]
+    return InitStateBank(states, source=f"from_sequences(seed={seed}, trials={trials})")
 
-    from tqdm import tqdm
 
-    from seqgrasp_env.opposition import OPPOSITION_SPACES
-    from seqgrasp_env.protocol import FEASIBLE_STAGE2, FEASIBLE_STAGE3
+def _run_jobs(jobs: list[tuple], workers: int, progress: bool) -> list[tuple]:
+    """:func:`_eval_job` over ``jobs``, results in job order (so the bank does not depend on
+    worker timing); ``workers <= 1`` runs in this process."""
+    if workers <= 1:
+        return [_eval_job(j) for j in tqdm(jobs, disable=not progress, desc="eval bank")]
+    with get_context("spawn").Pool(workers) as pool:
+        it = pool.imap(_eval_job, jobs, chunksize=1)
+        return list(tqdm(it, total=len(jobs), disable=not progress, desc="eval bank"))
 
-    def run(jobs):  # results in job order, so the bank does not depend on worker timing
-        if workers <= 1:
-            return [_eval_job(j) for j in tqdm(jobs, disable=not progress, desc="eval bank")]
-        with get_context("spawn").Pool(workers) as pool:
-            it = pool.imap(_eval_job, jobs, chunksize=1)
-            return list(tqdm(it, total=len(jobs), disable=not progress, desc="eval bank"))
 
-    def keep(results) -> dict[tuple, list[StageState]]:
-        out: dict[tuple, list[StageState]] = {}
-        for key, final in results:
-            if final is not None and len(out.setdefault(key, [])) < per_history:
-                out[key].append(StageState.from_dict(final))
-        return out
+def _keep(results: list[tuple], per_history: int) -> dict[tuple, list[StageState]]:
+    """The first ``per_history`` successful final states per history key."""
+    out: dict[tuple, list[StageState]] = {}
+    for key, final in results:
+        if final is not None and len(out.setdefault(key, [])) < per_history:
+            out[key].append(StageState.from_dict(final))
+    return out
 
+
+def _stage1_jobs(trials: int, seed: int) -> tuple[list[tuple], int]:
+    """Stage-1 chains: ``trials`` grasps with each OS from the home pose. Returns the jobs and
+    the last job index (the stage-2 jobs number on from it)."""
     index = 0
     jobs = []
     for os_ in OPPOSITION_SPACES:
         for _ in range(trials):
             index += 1
             jobs.append(((os_,), 1, os_, eval_bank_seed(seed, 1, index), None))
-    stage2 = keep(run(jobs))
+    return jobs, index
+
+
+def _stage2_jobs(
+    stage2: dict[tuple, list[StageState]], trials: int, seed: int, index: int
+) -> tuple[list[tuple], int]:
+    """Stage-2 chains: for each feasible (h1, h2), ``trials`` h2 grasps from kept (h1,) states
+    (drawn by the job seed), job indices on from ``index``."""
     jobs = []
     for h1, h2 in FEASIBLE_STAGE2:
         starts = stage2.get((h1,), [])
@@ -160,7 +185,15 @@ def from_sequences(
             index += 1
             s = eval_bank_seed(seed, 2, index)
             jobs.append(((h1, h2), 2, h2, s, starts[s % len(starts)].to_dict()))
-    stage3 = keep(run(jobs))
+    return jobs, index
+
+
+def _short_histories(
+    stage2: dict[tuple, list[StageState]],
+    stage3: dict[tuple, list[StageState]],
+    min_per_history: int,
+) -> dict[tuple, int]:
+    """History -> state count, for the histories with fewer than ``min_per_history`` states."""
     short = {
         k: len(stage3.get(k, []))
         for k in sorted({q[:2] for q in FEASIBLE_STAGE3})
@@ -173,13 +206,7 @@ def from_sequences(
             if len(stage2.get((o,), [])) < min_per_history
         }
     )
-    if short:
-        raise RuntimeError(
-            f"histories with fewer than {min_per_history} evaluation start "
-            f"states: {short}; raise --trials"
-        )
-    states = [st for group in (stage2, stage3) for key in sorted(group) for st in group[key]]
-    return InitStateBank(states, source=f"from_sequences(seed={seed}, trials={trials})")
+    return short
 
 
 def is_packaged(path: str | os.PathLike) -> bool:
@@ -190,66 +217,61 @@ def is_packaged(path: str | os.PathLike) -> bool:
     )
 
 
+@dataclass(frozen=True)
+class BankBuilderConfig:
+    """Build the stage-2/3 init-state bank from one of --from-dataset, --from-expert or
+    --for-evaluation."""
+
+    out: str
+    """bank file to write"""
+    from_dataset: str | None = None
+    """collection folder (data/demos): take the final states from it"""
+    from_expert: bool = False
+    """collect stages 1 and 2 into --work first, then take them from there"""
+    for_evaluation: bool = False
+    """the evaluation bank: expert chains for every feasible history, seeds from 2**31 on"""
+    per_history: int = 25
+    """states kept per OS history"""
+    seed: int = 0
+    """seed of the draw and of the expert episodes"""
+    trials: int = 1
+    """trials per (object, OS) and stage (--from-expert), chains per history (--for-evaluation)"""
+    workers: int = 2
+    """worker processes, with --from-expert or --for-evaluation"""
+    work: str | None = None
+    """collection folder of --from-expert (kept, resumable); default: a deleted temporary one"""
+    overwrite_packaged: bool = False
+    """allow --out to be a packaged bank (seqgrasp_env/assets/{init,eval}_states.npz)"""
+
+    def __post_init__(self) -> None:
+        sources = [self.from_dataset is not None, self.from_expert, self.for_evaluation]
+        if sum(sources) != 1:
+            raise ValueError(
+                "give exactly one of --from-dataset DIR, --from-expert, --for-evaluation"
+            )
+
+
+def build_bank(args: BankBuilderConfig) -> InitStateBank:
+    """The bank the config asks for (not yet saved)."""
+    if args.from_dataset is not None:
+        return from_dataset(args.from_dataset, args.per_history, args.seed)
+    if args.for_evaluation:
+        return from_sequences(args.per_history, args.trials, args.seed, args.workers)
+    if args.work is not None:
+        return from_expert(args.work, args.trials, args.per_history, args.seed, args.workers)
+    with tempfile.TemporaryDirectory(prefix="seqgrasp-bank-") as work:
+        return from_expert(work, args.trials, args.per_history, args.seed, args.workers)
+
+
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description="Build the stage-2/3 init-state bank.")
-    src = parser.add_mutually_exclusive_group(required=True)
-    src.add_argument(
-        "--from-dataset",
-        metavar="DIR",
-        help="collection folder (data/demos): take the final states from it",
-    )
-    src.add_argument(
-        "--from-expert",
-        action="store_true",
-        help="collect stages 1 and 2 into --work first, then take them from there",
-    )
-    src.add_argument(
-        "--for-evaluation",
-        action="store_true",
-        help="the evaluation bank: expert chains for every history of the feasible "
-        "protocol, seeds from 2**31 on (never a training seed)",
-    )
-    parser.add_argument("--per-history", type=int, default=25, help="states kept per OS history")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument(
-        "--trials",
-        type=int,
-        default=1,
-        help="with --from-expert: trials per (object, OS) and stage; with "
-        "--for-evaluation: chains per history",
-    )
-    parser.add_argument(
-        "--workers", type=int, default=2, help="with --from-expert or --for-evaluation"
-    )
-    parser.add_argument(
-        "--work",
-        default=None,
-        help="with --from-expert: collection folder (kept, resumable); "
-        "default: a temporary folder, deleted afterwards",
-    )
-    parser.add_argument("--out", required=True, help="bank file to write")
-    parser.add_argument(
-        "--overwrite-packaged",
-        action="store_true",
-        help=f"allow --out to be a packaged bank ({default_bank_path()} or "
-        f"{default_eval_bank_path()})",
-    )
-    args = parser.parse_args(argv)
+    args = tyro.cli(BankBuilderConfig, args=argv, prog="python -m seqgrasp_env.data.bank_builder")
     if is_packaged(args.out) and not args.overwrite_packaged:
-        parser.error(
+        fail(
             f"--out {args.out} is a packaged init-state bank (the training bank, which "
             "every gym.make('SeqGrasp-v0', stage>1) uses, or the evaluation bank of "
             "modex_policies.evaluate); write elsewhere or pass --overwrite-packaged"
         )
-    if args.from_dataset:
-        bank = from_dataset(args.from_dataset, args.per_history, args.seed)
-    elif args.for_evaluation:
-        bank = from_sequences(args.per_history, args.trials, args.seed, args.workers)
-    elif args.work is not None:
-        bank = from_expert(args.work, args.trials, args.per_history, args.seed, args.workers)
-    else:
-        with tempfile.TemporaryDirectory(prefix="seqgrasp-bank-") as work:
-            bank = from_expert(work, args.trials, args.per_history, args.seed, args.workers)
+    bank = build_bank(args)
     bank.save(args.out)
     for stage in (2, 3):
         hist: dict[str, int] = {}

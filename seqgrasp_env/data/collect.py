@@ -16,15 +16,22 @@ skipped. A summary table (stage x OS x object kind success rate) is printed and 
 
 from __future__ import annotations
 
-import argparse
 import csv
 from collections import defaultdict
+from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
+from typing import Literal
 
+import gymnasium as gym
+import mujoco
 import numpy as np
+import tyro
+from tqdm import tqdm
 
+from seqgrasp_env.cli import fail
 from seqgrasp_env.data import episode_files as ef
+from seqgrasp_env.expert import execute, plan_for_env, scripted_actions
 from seqgrasp_env.objects import OBJECT_NAMES, get_object
 from seqgrasp_env.opposition import MAX_STAGES, OPPOSITION_SPACES
 from seqgrasp_env.state import StageState, starts_for_os
@@ -65,10 +72,6 @@ def run_job(args: tuple) -> tuple[str, bool]:
 def record_expert_episode(env, seed: int, options: dict) -> dict:
     """Run the expert and keep observations, actions, rewards, infos and, per step, the full
     MuJoCo integration state (``mj_getState(mjSTATE_INTEGRATION)``) that restores the step."""
-    import mujoco
-
-    from seqgrasp_env.expert import execute, plan_for_env, scripted_actions
-
     base = env.unwrapped
     m = base.physics.model
     spec = mujoco.mjtState.mjSTATE_INTEGRATION
@@ -115,8 +118,6 @@ _ENV = None
 def _worker_env():
     global _ENV
     if _ENV is None:
-        import gymnasium as gym
-
         _ENV = gym.make("SeqGrasp-v0")
     return _ENV
 
@@ -173,7 +174,7 @@ def _rates(records: list[dict], *keys: str) -> list[dict]:
         c[0] += int(r["success"])
         c[1] += 1
     return [
-        {**dict(zip(keys, group)), "success": s, "trials": n, "rate": s / n}
+        {**dict(zip(keys, group, strict=True)), "success": s, "trials": n, "rate": s / n}
         for group, (s, n) in sorted(counts.items())
     ]
 
@@ -237,8 +238,6 @@ def collect_stage(
     """Run (or resume) Algorithm 1's stage ``stage`` into the collection folder ``out``, then
     write ``<out>/summary.md`` and ``<out>/stage<i>/summary.csv``. Returns the stage's
     :func:`summarize` rows. ``progress``: print the job count and a progress bar."""
-    from tqdm import tqdm
-
     out = Path(out)
     ef.stage_dir(out, stage).mkdir(parents=True, exist_ok=True)
     jobs = plan_jobs(stage, trials, seed, out)
@@ -263,25 +262,32 @@ def collect_stage(
     return rows
 
 
+@dataclass(frozen=True)
+class CollectConfig:
+    """Collect expert demonstrations (Algorithm 1)."""
+
+    stage: Literal[1, 2, 3] | None = None
+    """stage to collect (stage i > 1 starts from the successful stage i-1 episodes in --out)"""
+    report: bool = False
+    """only print and save the success tables of --out (summary.md)"""
+    trials: int = 10
+    """N trials per (object, OS)"""
+    workers: int = 2
+    """worker processes (1: run in this process)"""
+    seed: int = 0
+    """seed of the job seeds"""
+    out: str = "data/demos"
+    """collection folder"""
+
+
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description="Collect expert demonstrations (Algorithm 1).")
-    parser.add_argument("--stage", type=int, choices=[1, 2, 3])
-    parser.add_argument(
-        "--report",
-        action="store_true",
-        help="only print and save the success tables of <out> (summary.md)",
-    )
-    parser.add_argument("--trials", type=int, default=10, help="N trials per (object, OS)")
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", default="data/demos")
-    args = parser.parse_args(argv)
+    args = tyro.cli(CollectConfig, args=argv, prog="python -m seqgrasp_env.data.collect")
     out = Path(args.out)
     if args.report:
         print(write_report(out)[0])
         return
     if args.stage is None:
-        parser.error("--stage is required (or --report)")
+        fail("--stage is required (or --report)")
     rows = collect_stage(out, args.stage, args.trials, args.seed, args.workers)
     print(f"{'OS':<5}{'kind':<10}{'success':>8}{'trials':>8}{'rate':>8}")
     for r in rows:
