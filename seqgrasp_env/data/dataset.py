@@ -8,10 +8,15 @@ a stage folder into the Minari dataset ``seqgrasp/expert-stage<i>-v0`` (HDF5);
 
 from __future__ import annotations
 
+import json
 import os
+import shutil
+import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import tyro
 
 from seqgrasp_env.data import episode_files as ef
 from seqgrasp_env.data.episodes import Episode
@@ -102,6 +107,7 @@ def minari_dataset_id(stage: int) -> str:
 
 def _episode_buffer(path: Path, index: int):
     """One episode file -> a Minari ``EpisodeBuffer`` (observations, actions, infos, options)."""
+    # minari (and h5py) only when a Minari dataset is written or read: the .npz path stays light
     from minari.data_collector import EpisodeBuffer
 
     data = ef.read_episode(path)
@@ -148,12 +154,6 @@ def export_minari(
     The dataset is built in a temporary folder and moved into ``minari_root`` with one rename,
     so an interrupted export never leaves a half-written dataset behind.
     """
-    import json
-    import shutil
-    import tempfile
-
-    import minari
-
     buffers = []
     for f in ef.stage_files(root, stage):
         if successful_only and not bool(ef.read_header(f)["success"]):
@@ -169,29 +169,7 @@ def export_minari(
     old = os.environ.get("MINARI_DATASETS_PATH")
     os.environ["MINARI_DATASETS_PATH"] = str(tmp_root)
     try:
-        import seqgrasp_env  # noqa: F401  (registers the env for the dataset's env spec)
-
-        minari.create_dataset_from_buffers(
-            dataset_id,
-            buffers,
-            env="SeqGrasp-v0",
-            algorithm_name="SeqGrasp expert (Algorithm 1)",
-            data_format="hdf5",
-            description=f"SeqGrasp-v0 stage {stage} expert demonstrations, "
-            f"format {MINARI_FORMAT}; infos hold the reward parts (reward_<part> sum to the reward), "
-            "the raw terms (reward_raw_<term>) and mj_state (mjSTATE_INTEGRATION).",
-        )
-        built = tmp_root / dataset_id
-        (built / SIDECAR).write_text(
-            json.dumps(
-                {
-                    "format": "seqgrasp-expert",
-                    "version": MINARI_FORMAT,
-                    "stage": stage,
-                    "episodes": len(buffers),
-                }
-            )
-        )
+        built = _build_minari(tmp_root, dataset_id, stage, buffers)
         if final.exists():
             shutil.rmtree(final)
         final.parent.mkdir(parents=True, exist_ok=True)
@@ -202,17 +180,45 @@ def export_minari(
         os.replace(built, final)
     finally:
         shutil.rmtree(tmp_root, ignore_errors=True)
-        if old is None:
-            os.environ.pop("MINARI_DATASETS_PATH", None)
-        else:
-            os.environ["MINARI_DATASETS_PATH"] = old
+        _restore_env("MINARI_DATASETS_PATH", old)
     return final
+
+
+def _build_minari(tmp_root: Path, dataset_id: str, stage: int, buffers: list) -> Path:
+    """Create the dataset from ``buffers`` under ``tmp_root`` (``$MINARI_DATASETS_PATH`` must
+    point there) with its :data:`SIDECAR`; returns its folder."""
+    # minari (and h5py) only when a Minari dataset is written or read: the .npz path stays light
+    import minari
+
+    # The env spec stored in the dataset needs SeqGrasp-v0 registered: importing this module
+    # ran seqgrasp_env/__init__, which registers it.
+    minari.create_dataset_from_buffers(
+        dataset_id,
+        buffers,
+        env="SeqGrasp-v0",
+        algorithm_name="SeqGrasp expert (Algorithm 1)",
+        data_format="hdf5",
+        description=f"SeqGrasp-v0 stage {stage} expert demonstrations, "
+        f"format {MINARI_FORMAT}; infos hold the reward parts (reward_<part> sum to the reward), "
+        "the raw terms (reward_raw_<term>) and mj_state (mjSTATE_INTEGRATION).",
+    )
+    built = tmp_root / dataset_id
+    sidecar = {"format": "seqgrasp-expert", "version": MINARI_FORMAT, "stage": stage}
+    (built / SIDECAR).write_text(json.dumps({**sidecar, "episodes": len(buffers)}))
+    return built
+
+
+def _restore_env(name: str, old: str | None) -> None:
+    """Put environment variable ``name`` back to ``old`` (``None``: unset)."""
+    if old is None:
+        os.environ.pop(name, None)
+    else:
+        os.environ[name] = old
 
 
 def open_minari(stage: int, minari_root: str | Path):
     """Open an exported dataset; foreign, outdated or truncated datasets raise ValueError."""
-    import json
-
+    # minari (and h5py) only when a Minari dataset is written or read: the .npz path stays light
     import minari
 
     folder = Path(minari_root).resolve() / minari_dataset_id(stage)
@@ -244,23 +250,18 @@ def open_minari(stage: int, minari_root: str | Path):
     except Exception as exc:  # h5py / minari errors on damaged files
         raise ValueError(f"Minari dataset {folder} cannot be read: {exc}") from None
     finally:  # the dataset keeps its own path: leave the caller's environment as it was
-        if old is None:
-            os.environ.pop("MINARI_DATASETS_PATH", None)
-        else:
-            os.environ["MINARI_DATASETS_PATH"] = old
+        _restore_env("MINARI_DATASETS_PATH", old)
     return ds
 
 
 def load_minari_episodes(stage: int, minari_root: str | Path) -> list[Episode]:
     """The exported stage dataset as :class:`Episode` objects."""
-    import json
-
     ds = open_minari(stage, minari_root)
     sidecar = Path(minari_root).resolve() / minari_dataset_id(stage) / SIDECAR
     version = int(json.loads(sidecar.read_text())["version"])
     meta = list(ds.storage.get_episode_metadata(range(ds.total_episodes)))
     episodes = []
-    for ep, md in zip(ds.iterate_episodes(), meta):
+    for ep, md in zip(ds.iterate_episodes(), meta, strict=True):
         opts = md.get("options", {})
         hist = ef.parse_sequence(opts.get("history", ""))
         episodes.append(
@@ -330,8 +331,6 @@ def load_dataset(
         if path.is_dir() and _is_collection(path):
             return load_episodes(path, stages=stages, successful_only=successful_only)
         if path.is_dir() and (path / SIDECAR).is_file():  # one dataset folder
-            import json
-
             stage = int(json.loads((path / SIDECAR).read_text())["stage"])
             episodes = load_minari_episodes(stage, path.parent.parent)
         elif path.is_dir() and _minari_stages(path):
@@ -357,16 +356,30 @@ def load_dataset(
     return episodes
 
 
-def main(argv=None) -> None:
-    import argparse
+@dataclass(frozen=True)
+class ExportConfig:
+    """Write collected episodes as Minari datasets (seqgrasp/expert-stage<i>-v0)."""
 
-    parser = argparse.ArgumentParser(description="SeqGrasp dataset tools.")
-    sub = parser.add_subparsers(dest="cmd", required=True)
-    ex = sub.add_parser("export", help="write collected episodes as Minari datasets")
-    ex.add_argument("--root", default="data/demos")
-    ex.add_argument("--stage", type=int, nargs="+", default=[1, 2, 3])
-    ex.add_argument("--minari-root", default="data/minari")
-    args = parser.parse_args(argv)
+    root: str = "data/demos"
+    """collection folder of python -m seqgrasp_env.data.collect"""
+    stage: tuple[int, ...] = (1, 2, 3)
+    """stages to export"""
+    minari_root: str = "data/minari"
+    """Minari root folder the datasets go under"""
+
+    def __post_init__(self) -> None:
+        if not self.stage or any(s not in (1, 2, 3) for s in self.stage):
+            raise ValueError(f"--stage takes stages of 1, 2, 3, got {list(self.stage)}")
+
+
+def main(argv=None) -> None:
+    """``python -m seqgrasp_env.data.dataset export [--root ...] [--stage ...]``."""
+    args = tyro.extras.subcommand_cli_from_dict(
+        {"export": ExportConfig},
+        args=argv,
+        prog="python -m seqgrasp_env.data.dataset",
+        description="SeqGrasp dataset tools.",
+    )
     for stage in args.stage:
         path = export_minari(args.root, stage, args.minari_root)
         print(f"stage {stage}: wrote {path}")

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from seqgrasp_env.opposition import history_vector, os_names, os_vector
 from seqgrasp_env.spaces import ACTION_DIM, OBS_KEYS
 
 
@@ -158,8 +159,6 @@ def synthetic_episodes(
     Actions follow a smooth, observation-dependent path (so a policy can learn them): the hand
     moves from the home position toward an object centre while the OS fingers close.
     """
-    from seqgrasp_env.opposition import history_vector, os_names, os_vector
-
     rng = np.random.default_rng(seed)
     episodes = []
     for n in range(n_episodes):

@@ -1,5 +1,5 @@
-"""The frozen manifest: env defaults, dataset, banks (issue #9: "freeze ... in a manifest in the
-repository that every later result names").
+"""The frozen manifest: env defaults, dataset, banks, in a file of the repository that every
+later result names.
 
 ``seqgrasp_env/assets/manifest.json`` records
 
@@ -24,7 +24,6 @@ packaged bank cannot land without re-freezing (``--write``), which changes the i
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import hashlib
@@ -33,11 +32,15 @@ import json
 import platform
 import subprocess
 import sys
+from dataclasses import dataclass
 from importlib import metadata, resources
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
+import tyro
 
+from seqgrasp_env.bank import default_bank_path, default_eval_bank_path
 from seqgrasp_env.data import episode_files as ef
 from seqgrasp_env.npzio import atomic_write_bytes
 
@@ -125,11 +128,8 @@ def model_digest(model) -> str:
 
 
 def env_defaults() -> dict:
-    """What ``gym.make("SeqGrasp-v0")`` builds, as plain JSON-able values."""
-    import gymnasium as gym
-
-    import seqgrasp_env  # noqa: F401  (registers the id)
-
+    """What ``gym.make("SeqGrasp-v0")`` builds, as plain JSON-able values (the id is
+    registered by seqgrasp_env/__init__, which importing this module ran)."""
     env = gym.make("SeqGrasp-v0")
     try:
         base = env.unwrapped
@@ -192,8 +192,6 @@ def dataset_summary(rows: list[dict]) -> dict:
 
 
 def bank_hashes() -> dict:
-    from seqgrasp_env.bank import default_bank_path, default_eval_bank_path
-
     return {
         name: {"file": p.name, "sha256": sha256_file(p) if p.exists() else None}
         for name, p in (("training", default_bank_path()), ("evaluation", default_eval_bank_path()))
@@ -331,22 +329,30 @@ def check_manifest(dataset: str | Path | None = None, path: str | Path | None = 
     return problems
 
 
+@dataclass(frozen=True)
+class ManifestConfig:
+    """Check or write the frozen manifest (one of --check, --write)."""
+
+    check: bool = False
+    """compare the env, packaged banks and --dataset (if given) with it; exit 1 if they differ"""
+    write: bool = False
+    """re-freeze the manifest from the current env, banks and --dataset"""
+    dataset: str | None = None
+    """collection folder (data/demos)"""
+    collected_at: str | None = None
+    """with --write: the commit that collected the data (default HEAD)"""
+
+    def __post_init__(self) -> None:
+        if self.check == self.write:
+            raise ValueError("give one of --check or --write")
+        if self.write and self.dataset is None:
+            raise ValueError("--write needs --dataset")
+
+
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description="Check or write the frozen manifest.")
-    mode = parser.add_mutually_exclusive_group(required=True)
-    mode.add_argument("--check", action="store_true")
-    mode.add_argument("--write", action="store_true")
-    parser.add_argument("--dataset", default=None, help="collection folder (data/demos)")
-    parser.add_argument(
-        "--collected-at",
-        default=None,
-        help="with --write: the commit that collected the data (default HEAD)",
-    )
-    args = parser.parse_args(argv)
+    args = tyro.cli(ManifestConfig, args=argv, prog="python -m seqgrasp_env.data.manifest")
     try:
         if args.write:
-            if args.dataset is None:
-                parser.error("--write needs --dataset")
             write_manifest(args.dataset, args.collected_at)
             print(f"wrote {manifest_path()} (id {manifest_id()}) and {episodes_path()}")
             return 0

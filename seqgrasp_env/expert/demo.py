@@ -1,6 +1,7 @@
 """The main job on the default configuration: the expert through a 3-object sequence.
 
-    python -m seqgrasp_env.expert.demo [--seed 0] [--sequence f2 f1 f3] [--objects ...] [--out sequence.mp4]
+    python -m seqgrasp_env.expert.demo [--seed 0] [--sequence f2 f1 f3] [--objects ...] \
+        [--out sequence.mp4] [--no-video]
 
 Stage 1 from the home pose, then stages 2 and 3 from the end state of the stage before, each
 grasp with its own opposition space. Prints one outcome line per stage and writes a video of
@@ -9,17 +10,20 @@ the whole sequence (``sequence.mp4``; PNG frames in ``sequence_frames/`` if no e
 
 from __future__ import annotations
 
-import argparse
+from dataclasses import dataclass
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+import tyro
 
-import seqgrasp_env  # noqa: F401  (registers SeqGrasp-v0; picks EGL/OSMesa without a display)
+# seqgrasp_env/__init__ (run by importing any of its modules) registers SeqGrasp-v0 and picks
+# EGL/OSMesa without a display.
 from seqgrasp_env.expert import run_expert_episode
 
 
 def write_video(frames: list[np.ndarray], out: Path, fps: int) -> Path:
+    # imageio (and its ffmpeg plugin) only when a video is written
     import imageio.v2 as imageio
 
     try:
@@ -34,32 +38,38 @@ def write_video(frames: list[np.ndarray], out: Path, fps: int) -> Path:
         return folder
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument(
-        "--sequence",
-        nargs="+",
-        default=["f2", "f1", "f3"],
-        help="OS of each stage (f2->f1->f3 is the expert's most reliable triple)",
-    )
-    parser.add_argument("--objects", nargs="+", default=["sphere_s", "cylinder_m", "box_l"])
-    parser.add_argument("--out", default="sequence.mp4")
-    parser.add_argument("--no-video", action="store_true")
-    args = parser.parse_args(argv)
-    if len(args.objects) != len(args.sequence):
-        parser.error("--objects needs one object per stage of --sequence")
+@dataclass(frozen=True)
+class DemoConfig:
+    """The expert through a 3-object sequence, with a video."""
 
+    seed: int = 0
+    """seed of stage 1 (stage i uses seed + i - 1)"""
+    sequence: tuple[str, ...] = ("f2", "f1", "f3")
+    """OS of each stage (f2->f1->f3 is the expert's most reliable triple)"""
+    objects: tuple[str, ...] = ("sphere_s", "cylinder_m", "box_l")
+    """object of each stage"""
+    out: str = "sequence.mp4"
+    """video file (PNG frames in sequence_frames/ beside it if no encoder)"""
+    video: bool = True
+    """render and write the video (--no-video: only the outcome lines)"""
+
+    def __post_init__(self) -> None:
+        if len(self.objects) != len(self.sequence):
+            raise ValueError("--objects needs one object per stage of --sequence")
+
+
+def main(argv=None) -> int:
+    args = tyro.cli(DemoConfig, args=argv, prog="python -m seqgrasp_env.expert.demo")
     env = gym.make(
-        "SeqGrasp-v0", render_mode=None if args.no_video else "rgb_array", width=480, height=360
+        "SeqGrasp-v0", render_mode="rgb_array" if args.video else None, width=480, height=360
     )
     frames, state = [], None
 
     def film(k, *_):
-        if not args.no_video and k % 2 == 0:
+        if args.video and k % 2 == 0:
             frames.append(env.render())
 
-    for i, (os_, obj) in enumerate(zip(args.sequence, args.objects), start=1):
+    for i, (os_, obj) in enumerate(zip(args.sequence, args.objects, strict=True), start=1):
         options = {"stage": i, "opposition": os_, "object": obj}
         if state is not None:
             options["init_state"] = state
@@ -68,7 +78,7 @@ def main(argv=None) -> int:
         held = (
             ", ".join(
                 f"{o}:{'held' if h else 'DROPPED'}"
-                for o, h in zip(info["held_objects"], info["held"])
+                for o, h in zip(info["held_objects"], info["held"], strict=True)
             )
             or "none"
         )
