@@ -7,9 +7,8 @@ alters an output on purpose regenerates the fixture (``python tests/behaviour_fi
 
 import difflib
 
-import pytest
-
 import behaviour_fixture as fx
+import pytest
 
 
 def test_fixture_runs_reproduce_their_recorded_outputs(tmp_path):
