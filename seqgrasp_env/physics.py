@@ -22,6 +22,7 @@ from seqgrasp_env.models.scene import (
     build_scene_spec,
     slot_geom_name,
 )
+from seqgrasp_env.native import osc_plugin_slot
 from seqgrasp_env.objects import CATALOGUE, ObjectSpec, get_object
 from seqgrasp_env.opposition import FINGERS
 from seqgrasp_env.spaces import ARM_DOF, HAND_DOF, MAX_STAGES
@@ -69,7 +70,8 @@ class Physics:
     ``slot_qpos[s]`` (7 entries: pos + quat), ``slot_dof[s]`` (6).
     """
 
-    def __init__(self, scene_config: SceneConfig = SceneConfig(), extra_objects=()):
+    def __init__(self, scene_config: SceneConfig | None = None, extra_objects=()):
+        scene_config = SceneConfig() if scene_config is None else scene_config
         self.scene_config = scene_config
         #: Objects this model has slot geoms for: the catalogue, then any extra (held-out,
         #: user-mesh) objects.
@@ -150,6 +152,14 @@ class Physics:
         self.geom_code[self.hand_geoms] = MAX_STAGES + self.geom_hand_part[self.hand_geoms]
         self.geom_code[self.table_geom] = self._code_table
         self._touch = np.zeros((self._code_table + 2,) * 2, dtype=bool)
+
+    def __reduce__(self):
+        """Pickle (and copy) support. The model names its ``seqgrasp.osc`` instance by plugin
+        slot, and MuJoCo refuses to load a model whose plugin is not registered, so the
+        unpickler first loads the plugin (and checks that it got the same slot) through
+        :func:`_unpickle_physics`, then restores the attributes (model, data and all)."""
+        slots = tuple(int(k) for k in self.model.plugin)
+        return (_unpickle_physics, (slots,), self.__dict__)
 
     def reset_scene(self, objects: list[str]) -> None:
         """Fresh data with ``objects`` in the first slots (their poses still to be set) and the
@@ -291,3 +301,21 @@ class Physics:
         if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
             return True
         return bool(d.warning.number[_BAD_STATE_WARNINGS].any())
+
+
+def _unpickle_physics(slots: tuple[int, ...]) -> Physics:
+    """A blank :class:`Physics` for the unpickler, made after ``seqgrasp.osc`` is registered
+    at the plugin slot the pickled model names (``slots``: ``model.plugin`` when pickled; the
+    scene's only plugin is the OSC). Raises RuntimeError where the slot differs, e.g. where
+    another plugin library was loaded first in this process, rather than run the wrong plugin.
+    """
+    if slots:
+        here = osc_plugin_slot()
+        if any(k != here for k in slots):
+            raise RuntimeError(
+                f"cannot unpickle this SeqGrasp physics: its model names plugin slot(s) "
+                f"{list(slots)} but seqgrasp.osc registered at slot {here} in this process "
+                "(plugin libraries were loaded in another order); call "
+                "seqgrasp_env.native.load_osc_plugin() before loading other plugin libraries"
+            )
+    return Physics.__new__(Physics)

@@ -17,6 +17,7 @@ failed build raises :class:`RuntimeError` with the command and the compiler's ou
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import os
 import platform
@@ -48,7 +49,16 @@ OSC_PLUGIN_ATTRIBUTES = (
 OSC_SOURCE = Path(__file__).with_name("osc_plugin.c")
 #: No -march=native: the cache may be shared by machines with different CPUs. No -ffast-math:
 #: the law should round like the Python controller's (checked by tests/test_osc_plugin.py).
-CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c11", "-Wall", "-Wextra", "-Wno-unused-parameter")
+CFLAGS = (
+    "-O2",
+    "-fPIC",
+    "-shared",
+    "-std=c11",
+    "-pthread",
+    "-Wall",
+    "-Wextra",
+    "-Wno-unused-parameter",
+)
 
 _lock = threading.Lock()
 _loaded: dict[str, Path] = {}  # plugin name -> library loaded into this process
@@ -167,6 +177,19 @@ def load_osc_plugin() -> Path:
         return path
 
 
+def osc_plugin_slot() -> int:
+    """The slot at which ``seqgrasp.osc`` is registered in this process (loading it if needed).
+
+    A compiled (and a pickled) ``mjModel`` names its plugins by slot, the order in which plugin
+    libraries registered, so a model pickled in one process runs this plugin in another only
+    where it registered at the same slot.
+    """
+    path = load_osc_plugin()
+    # The same path dlopen()ed again returns the handle MuJoCo already holds: no second
+    # registration.
+    return int(ctypes.CDLL(str(path)).seqgrasp_osc_slot())
+
+
 def plugin_config(
     model: mujoco.MjModel, instance: int, attributes: tuple[str, ...] = OSC_PLUGIN_ATTRIBUTES
 ) -> dict[str, str]:
@@ -175,4 +198,4 @@ def plugin_config(
     start = int(model.plugin_attradr[instance])
     raw = bytes(model.plugin_attr.astype(np.uint8)[start:])
     values = raw.split(b"\0")[: len(attributes)]
-    return {k: v.decode() for k, v in zip(attributes, values)}
+    return {k: v.decode() for k, v in zip(attributes, values, strict=False)}

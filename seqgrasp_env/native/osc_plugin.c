@@ -27,8 +27,18 @@
 //   actuators' forcerange applies, which MuJoCo enforces after the plugin anyway).
 // The plugin writes d->actuator_force of its actuators (joint torque / gear). It holds no
 // state (nstate 0): its per-mjData data is the parsed configuration only.
+//
+// Where that configuration lives: not behind d->plugin_data. Every copy of an mjData carries
+// plugin_data over byte for byte (the Python bindings' pickle writes the whole mjData buffer
+// and reads it back over a fresh mj_makeData; a byte copy does the same), so a pointer kept
+// there ends up in two mjData (both free it: double free) or in another process (a dangling
+// address). The configuration is owned instead by a process-wide table keyed by the mjData
+// address and the instance: init adds the entry, destroy removes and frees that entry only,
+// compute looks it up (and builds it from the model if an mjData reaches compute without one),
+// plugin_data stays 0. A copy of any kind therefore never shares or frees another's.
 
 #include <math.h>
+#include <pthread.h>
 #include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -340,6 +350,130 @@ static void compute(const mjModel* m, mjData* d, const OSC* c) {
 }
 
 
+// ------------------------------------------------------------------------ ownership
+
+// Open addressing, linear probing, backward-shift deletion; an empty slot has d == NULL.
+typedef struct {
+  const mjData* d;
+  int instance;
+  OSC* osc;
+} Entry;
+
+static pthread_mutex_t g_lock = PTHREAD_MUTEX_INITIALIZER;
+static Entry* g_table = NULL;
+static size_t g_cap = 0;    // a power of two, or 0
+static size_t g_count = 0;
+
+static size_t home(const mjData* d, int instance, size_t cap) {
+  uint64_t h = (uint64_t)(uintptr_t)d * 0x9E3779B97F4A7C15ull;
+  h ^= (uint64_t)(unsigned)instance * 0xC2B2AE3D27D4EB4Full;
+  return (size_t)(h ^ (h >> 31)) & (cap - 1);
+}
+
+// Index of the entry (d, instance), or of the empty slot where it would go. Needs g_cap > 0.
+static size_t probe(const mjData* d, int instance) {
+  size_t i = home(d, instance, g_cap);
+  while (g_table[i].d && (g_table[i].d != d || g_table[i].instance != instance)) {
+    i = (i + 1) & (g_cap - 1);
+  }
+  return i;
+}
+
+static OSC* table_find(const mjData* d, int instance) {
+  if (!g_cap) return NULL;
+  return g_table[probe(d, instance)].osc;
+}
+
+static int table_grow(void) {
+  size_t cap = g_cap ? 2 * g_cap : 16;
+  Entry* old = g_table;
+  size_t oldcap = g_cap;
+  Entry* table = (Entry*)calloc(cap, sizeof(Entry));
+  if (!table) return -1;
+  g_table = table;
+  g_cap = cap;
+  for (size_t k = 0; k < oldcap; k++) {
+    if (old[k].d) g_table[probe(old[k].d, old[k].instance)] = old[k];
+  }
+  free(old);
+  return 0;
+}
+
+// Adds (d, instance) -> c; returns the entry it replaced (to be freed), NULL if none.
+static OSC* table_put(const mjData* d, int instance, OSC* c, int* failed) {
+  *failed = 0;
+  if (2 * (g_count + 1) > g_cap && table_grow()) {
+    *failed = 1;
+    return NULL;
+  }
+  size_t i = probe(d, instance);
+  OSC* replaced = g_table[i].osc;
+  if (!g_table[i].d) g_count++;
+  g_table[i].d = d;
+  g_table[i].instance = instance;
+  g_table[i].osc = c;
+  return replaced;
+}
+
+// Removes (d, instance); returns its configuration (to be freed), NULL if there was none.
+static OSC* table_take(const mjData* d, int instance) {
+  if (!g_cap) return NULL;
+  size_t i = probe(d, instance);
+  OSC* c = g_table[i].osc;
+  if (!g_table[i].d) return NULL;
+  // backward shift: move up every later entry of the run that may not sit past the hole
+  size_t j = i;
+  for (;;) {
+    j = (j + 1) & (g_cap - 1);
+    if (!g_table[j].d) break;
+    size_t k = home(g_table[j].d, g_table[j].instance, g_cap);
+    int stays = i <= j ? (i < k && k <= j) : (i < k || k <= j);
+    if (!stays) {
+      g_table[i] = g_table[j];
+      i = j;
+    }
+  }
+  g_table[i].d = NULL;
+  g_table[i].osc = NULL;
+  g_count--;
+  return c;
+}
+
+// A fresh configuration of the instance, owned by (d, instance); NULL (with a warning) if the
+// model breaks the contract or memory runs out.
+static OSC* own(const mjModel* m, const mjData* d, int instance) {
+  OSC* c = (OSC*)calloc(1, sizeof(OSC));
+  if (!c) {
+    mju_warning("seqgrasp.osc: out of memory");
+    return NULL;
+  }
+  char err[512];
+  if (configure(m, instance, c, err, sizeof(err))) {
+    mju_warning("seqgrasp.osc (instance %d): %s", instance, err);
+    free(c);
+    return NULL;
+  }
+  int failed;
+  pthread_mutex_lock(&g_lock);
+  OSC* replaced = table_put(d, instance, c, &failed);
+  pthread_mutex_unlock(&g_lock);
+  free(replaced);  // an entry left by an mjData at this address that was never destroyed
+  if (failed) {
+    mju_warning("seqgrasp.osc: out of memory");
+    free(c);
+    return NULL;
+  }
+  return c;
+}
+
+static OSC* lookup(const mjData* d, int instance) {
+  pthread_mutex_lock(&g_lock);
+  OSC* c = table_find(d, instance);
+  pthread_mutex_unlock(&g_lock);
+  return c;
+}
+
+
 // ------------------------------------------------------------------------ callbacks
 
 static int osc_nstate(const mjModel* m, int instance) {
@@ -347,34 +481,40 @@ static int osc_nstate(const mjModel* m, int instance) {
 }
 
 static int osc_init(const mjModel* m, mjData* d, int instance) {
-  OSC* c = (OSC*)calloc(1, sizeof(OSC));
-  if (!c) {
-    mju_warning("seqgrasp.osc: out of memory");
-    return -1;
-  }
-  char err[512];
-  if (configure(m, instance, c, err, sizeof(err))) {
-    mju_warning("seqgrasp.osc (instance %d): %s", instance, err);
-    free(c);
-    return -1;
-  }
-  d->plugin_data[instance] = (uintptr_t)c;
-  return 0;
+  d->plugin_data[instance] = 0;
+  return own(m, d, instance) ? 0 : -1;
 }
 
 static void osc_destroy(mjData* d, int instance) {
-  free((void*)d->plugin_data[instance]);
+  pthread_mutex_lock(&g_lock);
+  OSC* c = table_take(d, instance);
+  pthread_mutex_unlock(&g_lock);
+  free(c);
   d->plugin_data[instance] = 0;
+}
+
+// mj_copyData keeps dest's own (zero) plugin_data; dest already owns a configuration (from
+// its init), or gets one here.
+static void osc_copy(mjData* dest, const mjModel* m, const mjData* src, int instance) {
+  dest->plugin_data[instance] = 0;
+  if (!lookup(dest, instance)) own(m, dest, instance);
 }
 
 static void osc_reset(const mjModel* m, mjtNum* plugin_state, void* plugin_data, int instance) {
 }
 
 static void osc_compute(const mjModel* m, mjData* d, int instance, int capability_bit) {
-  const OSC* c = (const OSC*)d->plugin_data[instance];
-  if (c && (capability_bit & mjPLUGIN_ACTUATOR)) {
-    compute(m, d, c);
-  }
+  if (!(capability_bit & mjPLUGIN_ACTUATOR)) return;
+  const OSC* c = lookup(d, instance);
+  if (!c) c = own(m, d, instance);  // an mjData that no init saw (e.g. built from raw bytes)
+  if (c) compute(m, d, c);
+}
+
+// Slot at which the plugin registered, for a pickled model's check (it names plugins by slot).
+static int g_slot = -1;
+
+int seqgrasp_osc_slot(void) {
+  return g_slot;
 }
 
 mjPLUGIN_LIB_INIT(seqgrasp_osc) {
@@ -387,7 +527,8 @@ mjPLUGIN_LIB_INIT(seqgrasp_osc) {
   plugin.nstate = osc_nstate;
   plugin.init = osc_init;
   plugin.destroy = osc_destroy;
+  plugin.copy = osc_copy;
   plugin.reset = osc_reset;
   plugin.compute = osc_compute;
-  mjp_registerPlugin(&plugin);
+  g_slot = mjp_registerPlugin(&plugin);
 }
