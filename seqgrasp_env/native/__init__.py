@@ -13,11 +13,17 @@ version, so a changed source or mujoco upgrade builds a new file and a cached on
 as is. The build writes a temporary file and renames it into place (atomic), so processes that
 race on a cold cache never load half a library. There is no fallback: a missing compiler or a
 failed build raises :class:`RuntimeError` with the command and the compiler's output.
+
+Every copy of an ``mjData`` (``mj_copyData``, ``copy``/``deepcopy``/pickle of a ``mujoco.MjData``)
+gets its own configuration of the plugin and steps as the original: the plugin keeps it in a
+table keyed by the ``mjData``, not behind ``plugin_data`` (``osc_plugin.c`` says why). A pickled
+model names the plugin by slot: :func:`osc_plugin_slot`.
 """
 
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import os
 import platform
@@ -177,6 +183,7 @@ def load_osc_plugin() -> Path:
         return path
 
 
+@functools.cache
 def osc_plugin_slot() -> int:
     """The slot at which ``seqgrasp.osc`` is registered in this process (loading it if needed).
 
