@@ -35,7 +35,10 @@
 // address). The configuration is owned instead by a process-wide table keyed by the mjData
 // address and the instance: init adds the entry, destroy removes and frees that entry only,
 // compute looks it up (and builds it from the model if an mjData reaches compute without one),
-// plugin_data stays 0. A copy of any kind therefore never shares or frees another's.
+// plugin_data stays 0. A copy of any kind therefore never shares or frees another's. The
+// lookup is a lock and a probe per compute (tens of ns beside a ~20 us mj_step). Not in
+// plugin_state either: that is part of the mjSTATE_INTEGRATION state the datasets record, whose
+// layout must stay that of the motor model.
 
 #include <math.h>
 #include <pthread.h>
