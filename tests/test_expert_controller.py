@@ -1,20 +1,54 @@
-"""The expert succeeds alike under the Python OSC and the in-model OSC plugin (issue #8).
+"""The expert succeeds alike under the Python OSC and the in-model OSC plugin.
 
-A few of the seeded trials of ``benchmarks/expert_success.py`` (same seeds, same code path):
-stage 1 with every OS on two objects and one stage-2 start from the bundled bank, each run on
-``arm_actuation="motor"`` and on ``arm_actuation="osc_plugin"``. Same success under both, and
-the final hand-base positions within 1 mm. (The full table is in docs/expert_success.md.)
+Nine seeded trials of the study that chose the plugin (the Python-vs-plugin success table of
+docs/expert_success.md; script: ``git show 16a51ba:benchmarks/expert_success.py``, whose
+``make_trials(seeds=1, per_pair=3)`` drew these seeds): stage 1 with every OS on two objects
+and one stage-2 start from the bundled bank, each run on ``arm_actuation="motor"`` and on
+``arm_actuation="osc_plugin"``. Same success under both, and the final hand-base positions
+within 1 mm.
 """
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
-from benchmarks import expert_success as bench
+import seqgrasp_env  # noqa: F401  (registers SeqGrasp-v0)
 from seqgrasp_env.bank import InitStateBank
-from seqgrasp_env.opposition import OPPOSITION_SPACES
+from seqgrasp_env.expert import run_expert_episode
+from seqgrasp_env.models.scene import SceneConfig
 
-STAGE1 = [f"s1/{os_}/{obj}/0" for obj in ("box_m", "cylinder_m") for os_ in OPPOSITION_SPACES]
-STAGE2 = ["s2/f1->f3/b17"]  # f1 pinch held, f3 clamp of the target drawn by the seed
+MODES = ("motor", "osc_plugin")
+#: (id, stage, OS, object (stage 1), bank index (stage 2), seed).
+TRIALS = [
+    ("s1/f1/box_m/0", 1, "f1", "box_m", -1, 1895822296),
+    ("s1/f2/box_m/0", 1, "f2", "box_m", -1, 1834068638),
+    ("s1/f3/box_m/0", 1, "f3", "box_m", -1, 3776316141),
+    ("s1/f4/box_m/0", 1, "f4", "box_m", -1, 2444586428),
+    ("s1/f1/cylinder_m/0", 1, "f1", "cylinder_m", -1, 3100454717),
+    ("s1/f2/cylinder_m/0", 1, "f2", "cylinder_m", -1, 1899533169),
+    ("s1/f3/cylinder_m/0", 1, "f3", "cylinder_m", -1, 3779212015),
+    ("s1/f4/cylinder_m/0", 1, "f4", "cylinder_m", -1, 2820015706),
+    ("s2/f1->f3/b17", 2, "f3", None, 17, 200101876),  # f1 pinch held, f3 clamp of the target
+]
+
+
+def run_trial(envs: dict, trial: tuple, bank: InitStateBank) -> dict:
+    """Run the expert for ``trial`` on each env of ``envs`` (mode -> env); one result row."""
+    tid, stage, os_, obj, bank_index, seed = trial
+    options = {"opposition": os_}
+    if stage == 1:
+        options["object"] = obj
+    else:
+        options["init_state"] = bank.states[bank_index]
+    row, hand = {"id": tid}, {}
+    for mode, env in envs.items():
+        r = run_expert_episode(env, seed=seed, options=options)
+        row[f"{mode}_success"] = int(r["success"])
+        row[f"{mode}_dz"] = float(r["info"]["target_dz"])
+        hand[mode] = env.unwrapped.physics.hand_pose()[0]
+        row["object"] = obj or env.unwrapped.task.ep.objects[-1]
+    row["hand_diff_mm"] = float(np.linalg.norm(hand[MODES[0]] - hand[MODES[1]]) * 1e3)
+    return row
 
 
 @pytest.fixture(scope="module")
@@ -23,62 +57,40 @@ def bank():
 
 
 @pytest.fixture(scope="module")
-def trials(bank):
-    by_id = {t["id"]: t for t in bench.make_trials(seeds=1, per_pair=3, bank=bank)}
-    return [by_id[i] for i in STAGE1 + STAGE2]
-
-
-@pytest.fixture(scope="module")
 def envs():
-    e = {m: bench.make_env(m) for m in bench.MODES}
+    e = {
+        m: gym.make("SeqGrasp-v0", point_cloud=False, scene_config=SceneConfig(arm_actuation=m))
+        for m in MODES
+    }
     yield e
     for env in e.values():
         env.close()
 
 
 @pytest.fixture(scope="module")
-def rows(envs, trials, bank):
-    return [bench.run_trial(envs, t, bank) for t in trials]
+def rows(envs, bank):
+    return [run_trial(envs, t, bank) for t in TRIALS]
 
 
-def test_trial_seeds_fixed_and_outside_evaluation_range(trials):
-    lo, hi = bench.EVAL_RANGE
-    assert all(not lo <= t["seed"] <= hi for t in trials)
-    again = {t["id"]: t["seed"] for t in bench.make_trials(seeds=2, per_pair=3)}
-    assert all(again[t["id"]] == t["seed"] for t in trials)  # a trial's seed is its identity's
+def test_stage2_trial_starts_from_the_history_it_names(bank):
+    s = bank.states[TRIALS[-1][4]]
+    assert s.stage == 2 and list(s.history) == ["f1"]
 
 
 def test_same_success_under_both_controllers(rows):
     for r in rows:
-        assert not r["refused"], r
         assert r["motor_success"] == r["osc_plugin_success"], r
     assert all(r["motor_success"] for r in rows)  # these starts are easy: the test has teeth
 
 
 def test_final_hand_positions_agree(rows):
     d = np.array([r["hand_diff_mm"] for r in rows])
-    assert np.all(d < 1.0), dict(zip([r["id"] for r in rows], d))
+    assert np.all(d < 1.0), dict(zip([r["id"] for r in rows], d, strict=True))
 
 
-def test_outcome_independent_of_what_ran_before(envs, trials, bank, rows):
+def test_outcome_independent_of_what_ran_before(envs, bank, rows):
     """Workers run trials in any order: a trial repeated after others gives the same result."""
-    again = bench.run_trial(envs, trials[0], bank)
-    for key in (
-        "motor_success",
-        "osc_plugin_success",
-        "motor_dz",
-        "osc_plugin_dz",
-        "hand_diff_mm",
-        "object",
-    ):
+    again = run_trial(envs, TRIALS[0], bank)
+    for key in ("motor_success", "osc_plugin_success", "motor_dz", "osc_plugin_dz", "hand_diff_mm"):
         assert again[key] == rows[0][key], key
-
-
-def test_paired_interval():
-    st = bench.paired_difference(200, 0, 0, 38)
-    assert st["discordant"] == 0 and st["diff"] == 0.0 and st["p_mcnemar"] == 1.0
-    lo, hi = st["newcombe"]
-    assert -0.02 < lo < 0 < hi < 0.02  # not degenerate without discordant pairs
-    st = bench.paired_difference(150, 1, 9, 60)
-    assert st["diff"] == pytest.approx(8 / 220)
-    assert st["newcombe"][0] > 0 and st["p_mcnemar"] < 0.05
+    assert again["object"] == rows[0]["object"]

@@ -13,25 +13,45 @@ and env / cloud floor (cloud on), per controller (``motor``: the Python OSC at e
 step, the old default; ``osc_plugin``: the OSC inside MuJoCo's step), stage (1-3) and policy
 (``expert``: Algorithm 1's scripted grasps, contact-rich; ``random``: uniform actions). The
 env is stepped unwrapped (``gym.make(...).unwrapped``), as a vector env's workers step it;
-Gymnasium's wrappers add a few microseconds. Issue #8's goals: both ratios <= 1.3.
+Gymnasium's wrappers add a few microseconds. Goals: both ratios <= 1.3.
 
-    python benchmarks/env_speed.py                     # both controllers, stages 1-3, ~2 min
-    python benchmarks/env_speed.py --controllers osc_plugin --episodes 3
+    python -m benchmarks.speed.env_speed                     # both controllers, stages 1-3, ~2 min
+    python -m benchmarks.speed.env_speed --controllers osc_plugin --episodes 3
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import time
+from typing import Literal
 
 import gymnasium as gym
 import mujoco
 import numpy as np
+import tyro
 
 import seqgrasp_env  # noqa: F401
 from seqgrasp_env.expert import plan_for_env, scripted_actions
 from seqgrasp_env.models.scene import SceneConfig
+
+Controller = Literal["motor", "osc_plugin"]
+Policy = Literal["expert", "random"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Env step cost against its physics and cloud floors."""
+
+    controllers: tuple[Controller, ...] = ("motor", "osc_plugin")
+    """Arm actuations to measure."""
+    stages: tuple[int, ...] = (1, 2, 3)
+    """Task stages to measure."""
+    policies: tuple[Policy, ...] = ("expert", "random")
+    """Action sources: the scripted expert or uniform random actions."""
+    episodes: int = 2
+    """Episodes per row."""
+    seed: int = 0
+    """Seed of the first episode's reset (and of the random actions)."""
 
 
 @dataclasses.dataclass
@@ -125,36 +145,30 @@ def measure(
     return t.row()
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--controllers", nargs="+", default=["motor", "osc_plugin"], choices=["motor", "osc_plugin"]
+def format_row(controller: str, stage: int, policy: str, cloud: bool, r: dict) -> str:
+    """One table line: the timings of :func:`measure` and the ratio to the floor that applies."""
+    floor = r["cloud_floor_ms"] if cloud else r["physics_ms"]
+    return (
+        f"{controller:<11}{stage:>6}{policy:>8}{'on' if cloud else 'off':>6}"
+        f"{r['steps']:>7}{r['steps_per_s']:>9.0f}{r['env_ms']:>8.3f}"
+        f"{r['physics_ms']:>9.3f}{r['cloud_floor_ms'] if cloud else float('nan'):>12.3f}"
+        f"{r['rays_per_step']:>7.0f}{r['env_ms'] / floor:>7.2f}  <= 1.3"
     )
-    parser.add_argument("--stages", type=int, nargs="+", default=[1, 2, 3])
-    parser.add_argument(
-        "--policies", nargs="+", default=["expert", "random"], choices=["expert", "random"]
-    )
-    parser.add_argument("--episodes", type=int, default=2, help="episodes per row")
-    parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args()
+
+
+def main(argv: list[str] | None = None) -> None:
+    cfg = tyro.cli(Config, args=argv)
     head = (
         f"{'controller':<11}{'stage':>6}{'policy':>8}{'cloud':>6}{'steps':>7}{'steps/s':>9}"
         f"{'env ms':>8}{'phys ms':>9}{'cloud fl ms':>12}{'rays':>7}{'ratio':>7}  goal"
     )
     print(head)
-    for controller in args.controllers:
-        for stage in args.stages:
-            for policy in args.policies:
+    for controller in cfg.controllers:
+        for stage in cfg.stages:
+            for policy in cfg.policies:
                 for cloud in (False, True):
-                    r = measure(controller, stage, policy, cloud, args.episodes, args.seed)
-                    floor = r["cloud_floor_ms"] if cloud else r["physics_ms"]
-                    print(
-                        f"{controller:<11}{stage:>6}{policy:>8}{'on' if cloud else 'off':>6}"
-                        f"{r['steps']:>7}{r['steps_per_s']:>9.0f}{r['env_ms']:>8.3f}"
-                        f"{r['physics_ms']:>9.3f}{r['cloud_floor_ms'] if cloud else float('nan'):>12.3f}"
-                        f"{r['rays_per_step']:>7.0f}{r['env_ms'] / floor:>7.2f}  <= 1.3",
-                        flush=True,
-                    )
+                    r = measure(controller, stage, policy, cloud, cfg.episodes, cfg.seed)
+                    print(format_row(controller, stage, policy, cloud, r), flush=True)
 
 
 if __name__ == "__main__":

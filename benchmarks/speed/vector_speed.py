@@ -3,23 +3,40 @@ or off: ``gymnasium.vector.AsyncVectorEnv`` (N spawn processes) and the native v
 (``gym.make_vec(..., vectorization_mode="vector_entry_point")``: N envs in this process, physics
 on C threads, :mod:`seqgrasp_env.vector`).
 
-    python benchmarks/vector_speed.py                              # async N = 2, 8; native N = 2, 8, 32
-    python benchmarks/vector_speed.py --async-envs 2 8 --native-envs 8 --steps 800
+    python -m benchmarks.speed.vector_speed                  # async N = 2, 8; native N = 2, 8, 32
+    python -m benchmarks.speed.vector_speed --async-envs 2 8 --native-envs 8 --steps 800
 
 The single-env row steps ``gym.make("SeqGrasp-v0")`` in this process; vector rows count env
-steps (N per vector step), autoreset on (next-step mode). Issue #8's goals: async with 2
-workers >= 1.8x one env; native >= 1.5x async at N = 8.
+steps (N per vector step), autoreset on (next-step mode). Goals: async with 2 workers >= 1.8x
+one env; native >= 1.5x async at N = 8.
 """
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import functools
 import time
 
 import gymnasium as gym
+import tyro
 
 import seqgrasp_env  # noqa: F401
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Vector-env throughput against one env."""
+
+    async_envs: tuple[int, ...] = (2, 8)
+    """Worker counts of ``AsyncVectorEnv`` to measure."""
+    native_envs: tuple[int, ...] = (2, 8, 32)
+    """Env counts of the native vector env to measure."""
+    stages: tuple[int, ...] = (1, 3)
+    """Task stages to measure."""
+    steps: int = 600
+    """Env steps per measurement."""
+    seed: int = 0
+    """Seed of the resets and of the random actions."""
 
 
 def _make(point_cloud: bool, stage: int):
@@ -72,31 +89,25 @@ def native_env_rate(point_cloud: bool, stage: int, num_envs: int, steps: int, se
     return _rate(envs, steps, seed)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--async-envs", type=int, nargs="+", default=[2, 8])
-    parser.add_argument("--native-envs", type=int, nargs="+", default=[2, 8, 32])
-    parser.add_argument("--stages", type=int, nargs="+", default=[1, 3])
-    parser.add_argument("--steps", type=int, default=600, help="env steps per measurement")
-    parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args()
+def main(argv: list[str] | None = None) -> None:
+    cfg = tyro.cli(Config, args=argv)
     print(
         f"{'cloud':<6}{'stage':>6}{'kind':>8}{'envs':>6}{'env steps/s':>13}{'x one env':>11}"
         f"{'x async N':>11}"
     )
     for cloud in (False, True):
-        for stage in args.stages:
+        for stage in cfg.stages:
             tag = f"{'on' if cloud else 'off':<6}{stage:>6}"
-            one = single_env_rate(cloud, stage, args.steps, args.seed)
+            one = single_env_rate(cloud, stage, cfg.steps, cfg.seed)
             print(f"{tag}{'single':>8}{1:>6}{one:>13.0f}{1.0:>11.2f}", flush=True)
             asyncs = {}
-            for n in args.async_envs:
-                asyncs[n] = vector_env_rate(cloud, stage, n, args.steps, args.seed)
+            for n in cfg.async_envs:
+                asyncs[n] = vector_env_rate(cloud, stage, n, cfg.steps, cfg.seed)
                 print(
                     f"{tag}{'async':>8}{n:>6}{asyncs[n]:>13.0f}{asyncs[n] / one:>11.2f}", flush=True
                 )
-            for n in args.native_envs:
-                rate = native_env_rate(cloud, stage, n, max(args.steps, 4 * n), args.seed)
+            for n in cfg.native_envs:
+                rate = native_env_rate(cloud, stage, n, max(cfg.steps, 4 * n), cfg.seed)
                 vs = f"{rate / asyncs[n]:>11.2f}" if n in asyncs else f"{'':>11}"
                 print(f"{tag}{'native':>8}{n:>6}{rate:>13.0f}{rate / one:>11.2f}{vs}", flush=True)
 

@@ -5,20 +5,36 @@ number split over ``--workers`` processes (the pool rate on this machine), and p
 wall time of a paper-size collection (564 + 592 + 525 successful trajectories, paper Sec.
 "Dataset Curation") from the pool rate and the measured success rates per stage.
 
-    python benchmarks/collect_speed.py [--episodes 24] [--workers 2]
+    python -m benchmarks.speed.collect_speed [--episodes 24] [--workers 2]
 """
 
 from __future__ import annotations
 
-import argparse
+import csv
+import dataclasses
 import tempfile
 import time
 from multiprocessing import get_context
 from pathlib import Path
 
+import tyro
+
 from seqgrasp_env.data import collect
 
 PAPER_SUCCESSES = {1: 564, 2: 592, 3: 525}
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Expert collection throughput and the projected paper-size wall time."""
+
+    episodes: int = 24
+    """Stage-1 expert episodes timed (once in one process, once over the pool)."""
+    workers: int = 2
+    """Worker processes of the pool (spawn)."""
+    success_rates: tuple[float, float, float] | None = None
+    """Expert success per stage for the projection (default: stage 1 measured here, stages 2/3
+    from data/demos/stage*/summary.csv)."""
 
 
 def _run(jobs, workers: int) -> float:
@@ -32,19 +48,8 @@ def _run(jobs, workers: int) -> float:
     return time.perf_counter() - t0
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--episodes", type=int, default=24)
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument(
-        "--success-rates",
-        type=float,
-        nargs=3,
-        default=None,
-        help="expert success per stage for the projection (default: stage 1 "
-        "measured here, stages 2/3 from data/demos/stage*/summary.csv)",
-    )
-    args = parser.parse_args()
+def main(argv: list[str] | None = None) -> None:
+    args = tyro.cli(Config, args=argv)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
         (out / "stage1").mkdir()
@@ -73,8 +78,6 @@ def main() -> None:
 
 
 def _measured_rates() -> list[float]:
-    import csv
-
     rates = []
     for stage in (2, 3):
         path = Path("data/demos") / f"stage{stage}" / "summary.csv"
