@@ -32,7 +32,7 @@ test: setup
 	$(PY) -m pytest -q -n 2 tests
 
 bench: setup
-	$(PY) benchmarks/env_speed.py
+	$(PY) -m benchmarks.speed.env_speed
 
 clean:
 	rm -rf $(VENV) *.egg-info

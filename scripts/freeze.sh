@@ -1,7 +1,7 @@
 #!/bin/sh
 # After scripts/collect_all.sh: the packaged training bank (from the dataset), the packaged
 # evaluation bank (expert chains of its own seed range), the Minari export, then the manifest
-# that freezes env defaults, banks and dataset (issue #9). Rerun after a kill: every step
+# that freezes env defaults, banks and dataset. Rerun after a kill: every step
 # rewrites its output atomically.
 set -eu
 . "$(dirname "$0")/_env.sh"

@@ -1,7 +1,7 @@
 #!/bin/sh
 # Every learned method of the tables, retrained on the frozen data (the manifest in
 # seqgrasp_env/assets/manifest.json), one job at a time (two jobs on 2 cores only slow each other),
-# in the order the issues need them. Resumable at two levels: a finished step leaves
+# in the order the tables need them. Resumable at two levels: a finished step leaves
 # runs/<step>/.complete (naming the manifest and the step's recipe) and is skipped on that manifest,
 # as is a step whose shipped checkpoint (4th column) records that it was trained on this manifest
 # (`trained_on_manifest` in its metadata) and holds the step's recipe (5th column), so a new

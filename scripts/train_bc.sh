@@ -3,8 +3,8 @@
 #   SEED=0 THREADS=2 sh scripts/train_bc.sh                        -> runs/modex_bc_cpu_seed0
 #   ABLATION=no-history SEED=0 sh scripts/train_bc.sh              -> runs/modex_bc_no_history_cpu_seed0
 #   ABLATION=no-os-conditioning SEED=0 sh scripts/train_bc.sh      -> runs/modex_bc_no_os_conditioning_cpu_seed0
-# (issue #9 trains two seeds, 0 and 1; the shipped checkpoint is seed 0, fixed before evaluation.
-# The Table 2 ablations, issue #11, use the same profile and budget with one component removed.)
+# (Two seeds are trained, 0 and 1; the shipped checkpoint is seed 0, fixed before evaluation.
+# The Table 2 ablations use the same profile and budget with one component removed.)
 set -eu
 . "$(dirname "$0")/_env.sh"
 SEED="${SEED:-0}"

@@ -1,5 +1,5 @@
 #!/bin/sh
-# SeqDiffuser baseline (issue #12), CPU profile (4000 steps, ~17 min here); rerun after a kill: it resumes.
+# SeqDiffuser baseline, CPU profile (4000 steps, ~17 min here); rerun after a kill: it resumes.
 #   SEED=0 THREADS=2 sh scripts/train_seqdiffuser.sh     -> runs/seqdiffuser_cpu_seed0
 set -eu
 . "$(dirname "$0")/_env.sh"

@@ -57,7 +57,8 @@ def _raw_hits_of_expert_episode(cameras, seed=3):
 
 def test_side_camera_sees_the_object_the_front_camera_loses_in_a_side_grasp():
     """The f4 expert's grasp and lift: the front camera alone keeps (almost) nothing of the
-    target, the fused sensor a real cloud (benchmarks/cloud_visibility.py: medians 1 vs ~200).
+    target, the fused sensor a real cloud (medians 1 vs ~200 over the collection's f4 episodes;
+    script: ``git show 16a51ba:benchmarks/cloud_visibility.py``).
     The physics is the same in both envs; only the sensor differs."""
     front = _raw_hits_of_expert_episode(("depth_front",))
     both = _raw_hits_of_expert_episode(TWO)

@@ -8,12 +8,16 @@ import os
 import sys
 from pathlib import Path
 
-import tyro
+# Headless by default, set before mujoco is first imported (through seqgrasp_env below); the
+# workers inherit it.
+os.environ.setdefault("MUJOCO_GL", "egl")
 
-from benchmarks.studies.soak.plan import KINDS, valid_pairs
-from benchmarks.studies.soak.report import markdown
-from benchmarks.studies.soak.runner import Soak
-from benchmarks.studies.soak.state import STATE_VERSION, SUMMARY, new_state
+import tyro  # noqa: E402
+
+from benchmarks.studies.soak.plan import KINDS, valid_pairs  # noqa: E402
+from benchmarks.studies.soak.report import markdown  # noqa: E402
+from benchmarks.studies.soak.runner import Soak  # noqa: E402
+from benchmarks.studies.soak.state import STATE_VERSION, SUMMARY, new_state  # noqa: E402
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,7 +119,6 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")  # one thread per worker: the workers fill the cores
-    os.environ.setdefault("MUJOCO_GL", "egl")
     try:
         state, args = (resumed_state if args.resume else fresh_state)(args, summary)
     except Refused as e:

@@ -10,8 +10,10 @@ import sys
 import time
 import traceback
 
+import gymnasium as gym
 import numpy as np
 
+import seqgrasp_env  # noqa: F401  (registers SeqGrasp-v0)
 from benchmarks.studies.soak.plan import FAR_SCALE, WALK_SIGMA_FRAC, episode_plan
 from benchmarks.studies.soak.state import now
 
@@ -163,12 +165,6 @@ def run_episode(env, i: int, cfg: dict) -> dict:
 def _make_env(label: str, result_q):
     """The worker's env and its description, or ``None`` after reporting the failure."""
     try:
-        # Imported here, inside the try, so that a failing import reaches the parent as this
-        # worker's "fatal" message (with its traceback) rather than as a silent death.
-        import gymnasium as gym
-
-        import seqgrasp_env  # noqa: F401  (registers SeqGrasp-v0)
-
         env = gym.make("SeqGrasp-v0")
         info = {
             "max_episode_steps": env.spec.max_episode_steps,
@@ -208,7 +204,6 @@ def _next_chunk(task_q, parent_pid: int) -> tuple[bool, list[int] | None]:
 def worker_main(label: str, task_q, result_q, cfg: dict, parent_pid: int) -> None:
     """Worker process: one env; asks for chunks of episode indices until it gets None."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops the run cleanly
-    os.environ.setdefault("MUJOCO_GL", "egl")
     made = _make_env(label, result_q)
     if made is None:
         return
