@@ -20,8 +20,8 @@ the current state (no one-step lag).
 ``seqgrasp.osc`` (``seqgrasp_env/native/osc_plugin.c``, ``SceneConfig(arm_actuation=
 "osc_plugin")``): MuJoCo evaluates it inside ``mj_fwdActuation`` on the same state, so a
 control step is one ``mujoco.mj_step(m, d, nstep)`` with no Python per physics step; the class
-only writes the target into the arm actuators' ``ctrl``. ``benchmarks/osc_equivalence.py``
-compares the two.
+only writes the target into the arm actuators' ``ctrl``. The study that compared the two
+(``git show 16a51ba:benchmarks/osc_equivalence.py``) is summarised in docs/design.md.
 """
 
 from __future__ import annotations

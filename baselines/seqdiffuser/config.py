@@ -43,7 +43,7 @@ class SeqDiffuserConfig(ConfigIO):
             and ``held_target_depth`` for the objects it holds: 3 cm and 4.5 cm, just above
             the deepest of the expert's own grasps over 88 training-side calibration starts
             (hand 2.7 cm, p95 1.5 cm; held objects 4.3 cm, they press on the target;
-            ``benchmarks/seqdiffuser_planner_check.py --calibrate``), so no grasp the expert
+            ``git show 16a51ba:benchmarks/seqdiffuser_planner_check.py``, ``--calibrate``), so no grasp the expert
             would make is refused.
         cloud_points: points sampled per object surface (``seqgrasp_env.full_cloud``, seed 0):
             the grasp labels are relative to the centroid of these, training stores them, and
