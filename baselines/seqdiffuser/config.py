@@ -42,9 +42,9 @@ class SeqDiffuserConfig(ConfigIO):
         target_depth: penetration into the target (m) allowed for the open hand at the grasp,
             and ``held_target_depth`` for the objects it holds: 3 cm and 4.5 cm, just above
             the deepest of the expert's own grasps over 88 training-side calibration starts
-            (hand 2.7 cm, p95 1.5 cm; held objects 4.3 cm, they press on the target;
-            ``git show 16a51ba:benchmarks/seqdiffuser_planner_check.py``, ``--calibrate``), so no grasp the expert
-            would make is refused.
+            (hand 2.7 cm, p95 1.5 cm; held objects 4.3 cm, they press on the target; the study
+            ``git show 16a51ba:benchmarks/seqdiffuser_planner_check.py``, ``--calibrate``), so
+            no grasp the expert would make is refused.
         cloud_points: points sampled per object surface (``seqgrasp_env.full_cloud``, seed 0):
             the grasp labels are relative to the centroid of these, training stores them, and
             the encoders see a random ``n_points`` subset (at test time drawn by the trial's
