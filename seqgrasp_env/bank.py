@@ -46,7 +46,7 @@ def default_bank_path() -> Path:
 
 def default_eval_bank_path() -> Path:
     """The evaluation bank: start states from the expert's own evaluation collection (seeds
-    from 2**31 on), never from the training data (issue #9); the evaluation protocol uses it."""
+    from 2**31 on), never from the training data; the evaluation protocol uses it."""
     return Path(str(resources.files("seqgrasp_env") / "assets" / "eval_states.npz"))
 
 
@@ -124,22 +124,43 @@ class InitStateBank:
                 "options={'init_state': ...}"
             )
         data = load_checked(path, "init-state bank", _KEYS, "version", BANK_VERSION)
+        _check_stage_column(data["stage"], path)
         states = []
         for i in range(len(data["stage"])):
-            k = int(data["stage"][i]) - 1
-            states.append(
-                StageState(
-                    history=[str(h) for h in data["history"][i, :k]],
-                    objects=[str(o) for o in data["objects"][i, :k]],
-                    robot_qpos=data["robot_qpos"][i],
-                    robot_qvel=data["robot_qvel"][i],
-                    object_qpos=data["object_qpos"][i, :k],
-                    object_qvel=data["object_qvel"][i, :k],
-                    action=data["action"][i],
-                    version=STATE_VERSION,
-                )
-            )
+            try:
+                states.append(_row_state(data, i))
+            except (ValueError, TypeError) as e:
+                raise ValueError(f"init-state bank {path}, row {i}: {e}") from e
         return cls(states, source=str(path))
+
+
+def _check_stage_column(stage: np.ndarray, path: Path) -> None:
+    """A bank starts stages 2..MAX_STAGES (a stage-1 start is the home pose)."""
+    if stage.dtype.kind not in "iu" or stage.ndim != 1:
+        raise ValueError(
+            f"init-state bank {path}: 'stage' must be a 1-d integer array, got dtype "
+            f"{stage.dtype} shape {stage.shape}"
+        )
+    bad = np.flatnonzero((stage < 2) | (stage > MAX_STAGES))
+    if bad.size:
+        raise ValueError(
+            f"init-state bank {path}: rows {bad[:10].tolist()} start stage "
+            f"{stage[bad[:10]].tolist()}; a bank holds starts of stages 2..{MAX_STAGES}"
+        )
+
+
+def _row_state(data: dict, i: int) -> StageState:
+    k = int(data["stage"][i]) - 1
+    return StageState(
+        history=[str(h) for h in data["history"][i, :k]],
+        objects=[str(o) for o in data["objects"][i, :k]],
+        robot_qpos=data["robot_qpos"][i],
+        robot_qvel=data["robot_qvel"][i],
+        object_qpos=data["object_qpos"][i, :k],
+        object_qvel=data["object_qvel"][i, :k],
+        action=data["action"][i],
+        version=STATE_VERSION,
+    )
 
 
 if __name__ == "__main__":

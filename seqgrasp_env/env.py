@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import os
 from typing import Any
 
 import gymnasium as gym
@@ -16,18 +15,29 @@ import mujoco
 import numpy as np
 from gymnasium.utils import seeding
 
-from seqgrasp_env import display_available
 from seqgrasp_env.controller import OSCConfig, make_arm_controller
 from seqgrasp_env.models.scene import SceneConfig
-from seqgrasp_env.objects import OBJECT_NAMES, get_object
-from seqgrasp_env.opposition import OPPOSITION_SPACES, os_name, validate_new_os
+from seqgrasp_env.objects import OBJECT_NAMES, extra_object_specs
+from seqgrasp_env.opposition import OPPOSITION_SPACES, validate_new_os
 from seqgrasp_env.physics import Physics
 from seqgrasp_env.pointcloud import PointCloudConfig, PointCloudSensor
-from seqgrasp_env.registration import DEFAULT_HORIZON
+from seqgrasp_env.rendering import (
+    RENDER_MODES,
+    SceneRenderer,
+    check_render_mode,
+    check_render_size,
+)
+from seqgrasp_env.rendering import offscreen_renderer as _offscreen_renderer  # noqa: F401
+from seqgrasp_env.reset_options import (
+    ResetChoice,
+    check_opposition,
+    check_stage,
+    parse_reset_options,
+)
 from seqgrasp_env.rewards import PARTS, TERMS, RewardConfig
 from seqgrasp_env.spaces import (  # noqa: F401  (POSITION_LOW/HIGH: re-exported)
     ACTION_DIM,
-    MAX_STAGES,
+    DEFAULT_HORIZON,
     POSITION_HIGH,
     POSITION_LOW,
     QPOS_LIMIT,
@@ -36,6 +46,7 @@ from seqgrasp_env.spaces import (  # noqa: F401  (POSITION_LOW/HIGH: re-exported
 )
 from seqgrasp_env.state import StageState
 from seqgrasp_env.task import PlacementConfig, SeqGraspTask, action_to_targets
+from seqgrasp_env.validation import check_int, check_numeric_array
 
 
 class SeqGraspEnv(gym.Env):
@@ -68,7 +79,8 @@ class SeqGraspEnv(gym.Env):
     | 6-21  | Allegro joint targets: index 0-3, middle 4-7, ring 8-11, thumb 12-15 |
 
     Out-of-range actions are clipped (``info["action_clipped"]`` counts clipped entries);
-    NaN/inf or a wrong shape raise ``ValueError``. Control runs at 20 Hz (``frame_skip`` = 25
+    NaN/inf or a wrong shape raise ``ValueError``, strings, bools or complex numbers
+    ``TypeError``. Control runs at 20 Hz (``frame_skip`` = 25
     physics steps of 0.002 s); the OSC runs at every physics step, inside MuJoCo's step (the
     ``seqgrasp.osc`` actuator plugin; ``SceneConfig(arm_actuation="motor")`` runs the same law
     in Python instead).
@@ -81,7 +93,8 @@ class SeqGraspEnv(gym.Env):
     Episode end: never terminated by the task (the paper re-evaluates success at every step).
     The stage horizon is ``gym.make``'s ``max_episode_steps`` (registered: 150 steps = 7.5 s),
     applied by Gymnasium's ``TimeLimit`` as in Gymnasium's MuJoCo envs; the env itself only
-    truncates, at once and with ``info["sim_unstable"] = True``, when the physics blows up. ``info["is_success"]``: target >= 10 cm above its resting height and in
+    truncates, at once and with ``info["sim_unstable"] = True``, when the physics blows up.
+    ``info["is_success"]``: target >= 10 cm above its resting height and in
     contact with the hand, and every earlier object still held (``info["held"]``), the paper's
     definition. ``info["os_respected"]``: every part of the commanded OS touches the target and
     no other finger does (not part of success; it tells whether the grasp used f_i).
@@ -113,7 +126,7 @@ class SeqGraspEnv(gym.Env):
         width, height, camera: rendering settings.
     """
 
-    metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 20}
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 20}
     #: Steps of one stage episode, registered as ``max_episode_steps`` of ``SeqGrasp-v0``.
     DEFAULT_HORIZON = DEFAULT_HORIZON
 
@@ -142,71 +155,66 @@ class SeqGraspEnv(gym.Env):
         camera: str = "overview",
     ):
         super().__init__()
-        self._check_stage(stage)
-        if horizon is not None:
-            raise ValueError(
-                f"horizon={horizon}: the stage horizon of SeqGrasp-v0 is gym.make's "
-                f"max_episode_steps (default {self.DEFAULT_HORIZON}), e.g. "
-                f"gym.make('SeqGrasp-v0', max_episode_steps={horizon}); a SeqGraspEnv built "
-                "directly has no time limit (wrap it in gymnasium.wrappers.TimeLimit)"
-            )
-        if frame_skip < 1:
-            raise ValueError(f"frame_skip must be >= 1, got {frame_skip}")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode {render_mode!r} not in {self.metadata['render_modes']}")
-        if render_mode == "human" and not display_available():
-            raise RuntimeError(
-                "render_mode='human' opens MuJoCo's viewer, which needs a display, and none is "
-                "available (DISPLAY/WAYLAND_DISPLAY unset); use render_mode='rgb_array' to get "
-                "frames offscreen"
-            )
-        self.default_stage = stage
+        _check_horizon(horizon)
+        self.frame_skip = check_int(frame_skip, "frame_skip", 1)
+        check_render_mode(render_mode)
+        self.width, self.height = check_render_size(width, height)
+        self.default_stage = check_stage(stage)
         self.privileged_info = privileged_info
-        self.default_os = None if opposition is None else os_name(opposition)
-        self.frame_skip = frame_skip
+        self.default_os = None if opposition is None else check_opposition(opposition)
         self.use_point_cloud = point_cloud
-        self.render_mode = render_mode
-        self.width, self.height, self.camera = width, height, camera
+        self.render_mode, self.camera = render_mode, camera
         self.init_state_bank_path = init_state_bank
         self._bank = None
-
         scene_config = scene_config or SceneConfig()
         if osc_config is not None:  # the in-model OSC takes its gains from the scene
             scene_config = dataclasses.replace(scene_config, osc=osc_config)
-        self.physics = Physics(scene_config, _extra_object_specs(extra_objects))
-        self.object_set = tuple(
-            OBJECT_NAMES
-            if object_set is None
-            else (self.physics.object_spec(str(o)).name for o in object_set)
-        )
-        if not self.object_set:
-            raise ValueError("object_set is empty: name at least one object to draw targets from")
-        self.default_object = (
-            None if object_name is None else self.physics.object_spec(str(object_name)).name
-        )
-        pc_cfg = point_cloud_config or PointCloudConfig(n_points=n_points)
-        self.sensor = PointCloudSensor(self.physics.model, pc_cfg)
         self.reward_config = reward_config or RewardConfig()
-        self.task = SeqGraspTask(
-            self.physics, self.reward_config, self.sensor, placement_config or PlacementConfig()
+        self._build(
+            scene_config,
+            extra_objects,
+            point_cloud_config or PointCloudConfig(n_points=n_points),
+            placement_config or PlacementConfig(),
         )
-        p = self.physics
-        self.controller = make_arm_controller(p, scene_config.osc)
-        if frame_skip % self.controller.config.update_every:
-            raise ValueError(
-                f"frame_skip {frame_skip} is not a multiple of "
-                f"OSCConfig.update_every {self.controller.config.update_every}"
-            )
-        self.dt = p.model.opt.timestep * frame_skip
-
+        self._choose_objects(object_set, object_name)
+        if render_mode in ("rgb_array", "depth_array"):
+            check_render_size(width, height, self.physics.model)
         self.target_mask = bool(target_mask)
-        self.observation_space = observation_space(pc_cfg.n_points, self.target_mask)
+        self.observation_space = observation_space(self.sensor.config.n_points, self.target_mask)
         self.action_space = action_space()
         self._action = np.zeros(ACTION_DIM)
         self._clipped_total = 0
-        self._renderer = None
-        self._viewer = None
+        self._scene_renderer = SceneRenderer(render_mode, self.width, self.height, camera)
         self._last_eval: dict | None = None
+
+    def _build(
+        self,
+        scene_config: SceneConfig,
+        extra_objects,
+        pc_cfg: PointCloudConfig,
+        placement: PlacementConfig,
+    ) -> None:
+        """The compiled scene, its point-cloud sensor, the task and the arm controller."""
+        self.physics = Physics(scene_config, extra_object_specs(extra_objects))
+        self.sensor = PointCloudSensor(self.physics.model, pc_cfg)
+        self.task = SeqGraspTask(self.physics, self.reward_config, self.sensor, placement)
+        self.controller = make_arm_controller(self.physics, scene_config.osc)
+        if self.frame_skip % self.controller.config.update_every:
+            raise ValueError(
+                f"frame_skip {self.frame_skip} is not a multiple of "
+                f"OSCConfig.update_every {self.controller.config.update_every}"
+            )
+        self.dt = self.physics.model.opt.timestep * self.frame_skip
+
+    def _choose_objects(self, object_set, object_name) -> None:
+        """The names a reset draws targets from, and the default target."""
+        name = self.physics.object_spec
+        self.object_set = tuple(
+            OBJECT_NAMES if object_set is None else (name(str(o)).name for o in object_set)
+        )
+        if not self.object_set:
+            raise ValueError("object_set is empty: name at least one object to draw targets from")
+        self.default_object = None if object_name is None else name(str(object_name)).name
 
     @property
     def model(self) -> mujoco.MjModel:
@@ -224,13 +232,6 @@ class SeqGraspEnv(gym.Env):
         return self.physics.data
 
     # ------------------------------------------------------------------ helpers
-    @staticmethod
-    def _check_stage(stage: int) -> None:
-        if stage not in range(1, MAX_STAGES + 1):
-            raise ValueError(
-                f"stage must be one of {list(range(1, MAX_STAGES + 1))}, got {stage!r}"
-            )
-
     def _init_state_bank(self):
         if self._bank is None:
             from seqgrasp_env.bank import InitStateBank
@@ -238,125 +239,40 @@ class SeqGraspEnv(gym.Env):
             self._bank = InitStateBank.load(self.init_state_bank_path)
         return self._bank
 
-    def _parse_reset_options(self, options: dict[str, Any]) -> dict[str, Any]:
+    def _parse_reset_options(self, options: Any) -> ResetChoice:
         """Check the reset options without touching any state (a bad option leaves the env as
-        it was: the previous episode can go on, the next good reset works).
-
-        Returns the fixed choices: ``stage``, ``opposition`` (name or None), ``object`` (name
-        or None), ``init_state`` (StageState or None), ``history`` (tuple of OS names or None).
-        """
-        known = {"stage", "opposition", "object", "init_state", "history", "waiting", "table_state"}
-        unknown = set(options) - known
-        if unknown:
-            raise ValueError(f"unknown reset options {sorted(unknown)}; valid: {sorted(known)}")
-        init_state = options.get("init_state")
-        if init_state is not None and not isinstance(init_state, StageState):
-            init_state = StageState.from_dict(init_state)
-        stage = options.get(
-            "stage", init_state.stage if init_state is not None else self.default_stage
+        it was: the previous episode can go on, the next good reset works)."""
+        defaults = ResetChoice(
+            self.default_stage, self.default_os, self.default_object, None, None, [], None
         )
-        self._check_stage(stage)
-        if init_state is not None and init_state.stage != stage:
-            raise ValueError(f"init_state starts stage {init_state.stage}, but stage={stage}")
-        opposition = options.get("opposition", self.default_os)
-        opposition = None if opposition is None else os_name(opposition)
-        if opposition is not None and init_state is not None:
-            validate_new_os(opposition, init_state.history)
-        obj = options.get("object", self.default_object)
-        obj = self.physics.object_spec(str(obj)).name if obj is not None else None
-        history = options.get("history")
-        if history is not None:
-            history = tuple(os_name(h) for h in history)
-            if init_state is not None:
-                raise ValueError(
-                    "reset options 'history' and 'init_state' exclude each other: "
-                    "the init_state brings its own history"
-                )
-            if len(history) != stage - 1:
-                raise ValueError(
-                    f"history {list(history)} has {len(history)} grasps; stage "
-                    f"{stage} starts after {stage - 1}"
-                )
-            for k, h in enumerate(history):
-                validate_new_os(h, history[:k])
-            if opposition is not None:
-                validate_new_os(opposition, history)
-        waiting = [self.physics.object_spec(str(o)).name for o in options.get("waiting", ())]
-        if stage + len(waiting) > MAX_STAGES:
-            raise ValueError(
-                f"stage {stage} leaves room for {MAX_STAGES - stage} waiting objects, got {waiting}"
-            )
-        table_state = options.get("table_state")
-        if table_state is not None:
-            table_state = self._check_table_state(table_state, obj, waiting)
-        return {
-            "stage": stage,
-            "opposition": opposition,
-            "object": obj,
-            "init_state": init_state,
-            "history": history,
-            "waiting": waiting,
-            "table_state": table_state,
-        }
-
-    @staticmethod
-    def _check_table_state(table_state: dict, obj: str | None, waiting: list[str]) -> dict:
-        """The ``table_state`` option, checked before anything changes: poses and velocities
-        of the target and the waiting objects (and, if it names them, the same objects)."""
-        if obj is None:
-            raise ValueError(
-                "reset option 'table_state' continues a clutter scene: name the "
-                "target with 'object' (the first of its objects)"
-            )
-        missing = {"object_qpos", "object_qvel"} - set(table_state)
-        if missing:
-            raise ValueError(f"table_state lacks {sorted(missing)}")
-        k = 1 + len(waiting)
-        qpos = np.asarray(table_state["object_qpos"], dtype=np.float64)
-        qvel = np.asarray(table_state["object_qvel"], dtype=np.float64)
-        if qpos.shape != (k, 7) or qvel.shape != (k, 6):
-            raise ValueError(
-                f"table_state needs object_qpos ({k}, 7) and object_qvel ({k}, 6) "
-                f"for the target and the waiting objects, got {qpos.shape} and "
-                f"{qvel.shape}"
-            )
-        if not (np.isfinite(qpos).all() and np.isfinite(qvel).all()):
-            raise ValueError("table_state holds NaN or inf")
-        named = table_state.get("objects")
-        if named is not None and list(named) != [obj, *waiting]:
-            raise ValueError(
-                f"table_state is of the objects {list(named)}, but the reset names "
-                f"target {obj!r} and waiting {waiting}"
-            )
-        return {"object_qpos": qpos, "object_qvel": qvel}
+        return parse_reset_options(
+            options, defaults, lambda name: self.physics.object_spec(name).name
+        )
 
     def _draw_episode(
-        self, choice: dict[str, Any], rng: np.random.Generator
+        self, choice: ResetChoice, rng: np.random.Generator
     ) -> tuple[int, str, str, StageState | None]:
-        """Fill in what the options left open, drawing from ``rng``."""
-        stage, opposition, init_state = choice["stage"], choice["opposition"], choice["init_state"]
+        """Fill in what the options left open, drawing from ``rng``; the start state (given or
+        drawn from the bank) is checked against the model."""
+        stage, opposition, init_state = choice.stage, choice.opposition, choice.init_state
         if stage > 1 and init_state is None:
             init_state = self._init_state_bank().sample(
-                stage, rng, exclude_os=opposition, history=choice["history"]
+                stage, rng, exclude_os=opposition, history=choice.history
             )
+        if init_state is not None:
+            self.task.check_start_state(init_state)
         history = init_state.history if init_state is not None else []
         if opposition is None:
             free = [k for k in OPPOSITION_SPACES if k not in history]
             opposition = free[int(rng.integers(len(free)))]
         validate_new_os(opposition, history)
-        obj = choice["object"]
+        obj = choice.object
         if obj is None:
             obj = self.object_set[int(rng.integers(len(self.object_set)))]
         return stage, opposition, obj, init_state
 
     def _validate_action(self, action) -> np.ndarray:
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != self.action_space.shape:
-            raise ValueError(f"action must have shape {self.action_space.shape}, got {a.shape}")
-        if not np.all(np.isfinite(a)):
-            bad = np.flatnonzero(~np.isfinite(a)).tolist()
-            raise ValueError(f"action holds NaN or inf at indices {bad}")
-        return a
+        return check_numeric_array(action, "action", self.action_space.shape)
 
     def _apply_targets(self, action: np.ndarray) -> None:
         pos, quat, hand = action_to_targets(action)
@@ -429,7 +345,7 @@ class SeqGraspEnv(gym.Env):
 
     # ------------------------------------------------------------------ API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        choice = self._parse_reset_options(dict(options or {}))
+        choice = self._parse_reset_options(options)
         # Draw on a candidate generator (what ``super().reset(seed)`` would install, or a copy
         # of the current one): a draw the bank refuses leaves the env's RNG untouched too.
         if seed is not None:
@@ -447,8 +363,8 @@ class SeqGraspEnv(gym.Env):
             opposition,
             obj,
             init_state,
-            choice["waiting"],
-            choice["table_state"],
+            choice.waiting,
+            choice.table_state,
         )
         self._apply_targets(self._action)
         self._clipped_total = 0
@@ -513,7 +429,7 @@ class SeqGraspEnv(gym.Env):
             )
         if not self._last_eval["is_success"]:
             ev, ep = self._last_eval, self.task.ep
-            held = dict(zip(ep.objects[:-1], ev["held"].tolist()))
+            held = dict(zip(ep.objects[:-1], ev["held"].tolist(), strict=True))
             raise ValueError(
                 f"stage {ep.stage} is not solved at this step (target {ep.objects[-1]} lifted "
                 f"{ev['target_dz']:.3f} m of {self.reward_config.lift_height} m, in hand: "
@@ -535,66 +451,17 @@ class SeqGraspEnv(gym.Env):
         if self.render_mode is None:
             gym.logger.warn("render() called without render_mode; pass render_mode='rgb_array'")
             return None
-        if self.render_mode == "human":
-            return self._render_human()
-        if self._renderer is None:
-            self._renderer = _offscreen_renderer(self.physics.model, self.height, self.width)
-        r = self._renderer
-        if self.render_mode == "depth_array":
-            r.enable_depth_rendering()
-        else:
-            r.disable_depth_rendering()
-        r.update_scene(self.physics.data, camera=self.camera)
-        return r.render().copy()
-
-    def _render_human(self) -> None:
-        if self._viewer is None:
-            import mujoco.viewer
-
-            self._viewer = mujoco.viewer.launch_passive(self.physics.model, self.physics.data)
-        self._viewer.sync()
-        return None
+        return self._scene_renderer.render(self.physics.model, self.physics.data)
 
     def close(self):
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
-        if self._viewer is not None:
-            self._viewer.close()
-            self._viewer = None
+        self._scene_renderer.close()
 
 
-def _extra_object_specs(extra_objects) -> tuple:
-    """``extra_objects`` (held-out names, STL/OBJ paths or ``ObjectSpec``s) -> specs."""
-    from seqgrasp_env.objects import OBJECTS, ObjectSpec
-
-    if isinstance(extra_objects, (str, ObjectSpec)):
+def _check_horizon(horizon) -> None:
+    if horizon is not None:
         raise ValueError(
-            f"extra_objects must be a list of objects, got the single {extra_objects!r}"
+            f"horizon={horizon}: the stage horizon of SeqGrasp-v0 is gym.make's "
+            f"max_episode_steps (default {DEFAULT_HORIZON}), e.g. "
+            f"gym.make('SeqGrasp-v0', max_episode_steps={horizon}); a SeqGraspEnv built "
+            "directly has no time limit (wrap it in gymnasium.wrappers.TimeLimit)"
         )
-    specs = tuple(o if isinstance(o, ObjectSpec) else get_object(str(o)) for o in extra_objects)
-    clash = [o.name for o in specs if o.name in OBJECTS]
-    if clash:
-        raise ValueError(
-            f"extra_objects {clash} are training-catalogue objects, always in the model"
-        )
-    return specs
-
-
-def _offscreen_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Renderer:
-    """A ``mujoco.Renderer`` with shadows and reflections off (they cost ~8x on a CPU renderer),
-    or a clear error when no OpenGL context can be made (no display, MUJOCO_GL not set before
-    mujoco was imported)."""
-    try:
-        renderer = mujoco.Renderer(model, height, width)
-    except Exception as e:  # GLFW/EGL/OSMesa raise their own error types
-        raise RuntimeError(
-            f"offscreen rendering failed ({type(e).__name__}: {e}); MUJOCO_GL is "
-            f"{os.environ.get('MUJOCO_GL')!r}. Without a display set MUJOCO_GL=egl (or osmesa) "
-            "before mujoco is first imported; `import seqgrasp_env` does this itself when it "
-            "is imported first"
-        ) from e
-    flags = renderer.scene.flags
-    flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
-    flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
-    return renderer

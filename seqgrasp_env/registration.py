@@ -26,13 +26,13 @@ from typing import Any
 import gymnasium
 from gymnasium.envs.registration import EnvSpec, register, registry
 
+from seqgrasp_env.spaces import DEFAULT_HORIZON  # the registered max_episode_steps
+
 ENV_ID = "SeqGrasp-v0"
 #: The whole three-object task in one episode (:mod:`seqgrasp_env.sequence`).
 SEQUENCE_ENV_ID = "SeqGrasp-Sequence-v0"
 #: SeqGrasp-v0 under a real cell's perturbations (:mod:`seqgrasp_env.robustness`).
 ROBUST_ENV_ID = "SeqGrasp-Robust-v0"
-#: Steps of one stage episode (7.5 s at 20 Hz): the registered ``max_episode_steps``.
-DEFAULT_HORIZON = 150
 
 
 class ResetSafeEnvChecker(gymnasium.wrappers.PassiveEnvChecker):
@@ -58,15 +58,18 @@ class ResetSafeEnvChecker(gymnasium.wrappers.PassiveEnvChecker):
 
 
 def make_env(**kwargs: Any) -> gymnasium.Env:
-    """Entry point of ``SeqGrasp-v0``: a :class:`SeqGraspEnv` inside :class:`ResetSafeEnvChecker`."""
+    """Entry point of ``SeqGrasp-v0``: a :class:`SeqGraspEnv` inside
+    :class:`ResetSafeEnvChecker`."""
+    # Imported here: the registration runs at ``import seqgrasp_env`` and stays free of MuJoCo.
     from seqgrasp_env.env import SeqGraspEnv
 
     return ResetSafeEnvChecker(SeqGraspEnv(**kwargs))
 
 
 def register_envs() -> None:
-    """Register ``SeqGrasp-v0``, ``SeqGrasp-Sequence-v0`` and ``SeqGrasp-Robust-v0`` (idempotent). A string entry point keeps the registration free
-    of MuJoCo imports and lets Minari's ``recover_environment()`` find the env again."""
+    """Register ``SeqGrasp-v0``, ``SeqGrasp-Sequence-v0`` and ``SeqGrasp-Robust-v0``
+    (idempotent). A string entry point keeps the registration free of MuJoCo imports and lets
+    Minari's ``recover_environment()`` find the env again."""
     if ENV_ID not in registry:
         register(
             id=ENV_ID,

@@ -1,4 +1,4 @@
-"""SeqGrasp-Robust-v0: SeqGrasp-v0 with what a real cell perturbs (issue #14's robustness profile).
+"""SeqGrasp-Robust-v0: SeqGrasp-v0 with what a real cell perturbs (the robustness profile).
 
 The paper's case for RL fine-tuning is robustness and sim-to-real; this env measures it. Per
 episode (drawn from the reset seed, so every method meets the same perturbations):
@@ -23,7 +23,7 @@ and per step:
 An all-zero cloud (the sensor saw nothing) is left as it is. The wrapper changes nothing in
 the nominal env: ``gym.make("SeqGrasp-v0")`` is untouched, and ``RobustnessConfig`` with every
 range 0 is the identity (tested). Defaults: 2 mm depth noise, 10 % dropout, 2 cm / 2 deg
-extrinsics, +-30 % mass and friction, one control step (50 ms) of latency, issue #14's list.
+extrinsics, +-30 % mass and friction, one control step (50 ms) of latency.
 """
 
 from __future__ import annotations
@@ -35,7 +35,9 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
+from seqgrasp_env.env import SeqGraspEnv
 from seqgrasp_env.registration import ROBUST_ENV_ID, ResetSafeEnvChecker  # noqa: F401
+from seqgrasp_env.validation import check_int, check_real
 
 
 @dataclass(frozen=True)
@@ -52,15 +54,10 @@ class RobustnessConfig:
 
     def __post_init__(self) -> None:
         for name in ("depth_noise_std", "extrinsic_trans", "extrinsic_rot_deg"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"RobustnessConfig.{name} must be >= 0, got {getattr(self, name)}")
+            check_real(getattr(self, name), f"RobustnessConfig.{name}", low=0.0)
         for name in ("dropout", "mass_range", "friction_range"):
-            if not 0 <= getattr(self, name) < 1:
-                raise ValueError(
-                    f"RobustnessConfig.{name} must be in [0, 1), got {getattr(self, name)}"
-                )
-        if self.latency < 0:
-            raise ValueError(f"RobustnessConfig.latency must be >= 0 steps, got {self.latency}")
+            check_real(getattr(self, name), f"RobustnessConfig.{name}", 0.0, 1.0, high_open=True)
+        check_int(self.latency, "RobustnessConfig.latency (control steps)", 0)
 
 
 def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -87,24 +84,32 @@ class RobustnessWrapper(gym.Wrapper):
         self._cam_shift = [np.zeros(3)]
 
     # ------------------------------------------------------------------ physics
+    def _model_arrays(self) -> dict[str, np.ndarray]:
+        """Copies of the model arrays the perturbation changes."""
+        m = self.env.unwrapped.model
+        return {
+            "mass": m.body_mass.copy(),
+            "inertia": m.body_inertia.copy(),
+            "friction": m.geom_friction.copy(),
+        }
+
+    def _set_model_arrays(self, arrays: dict[str, np.ndarray]) -> None:
+        m = self.env.unwrapped.model
+        m.body_mass[:] = arrays["mass"]
+        m.body_inertia[:] = arrays["inertia"]
+        m.geom_friction[:] = arrays["friction"]
+
     def _restore_physics(self) -> None:
         """Undo the last episode's mass / friction changes (before the next reset)."""
         if self._saved is None:
             return
-        m = self.env.unwrapped.model
-        m.body_mass[:] = self._saved["mass"]
-        m.body_inertia[:] = self._saved["inertia"]
-        m.geom_friction[:] = self._saved["friction"]
+        self._set_model_arrays(self._saved)
         self._saved = None
 
     def _perturb_physics(self) -> None:
         cfg, base = self.config, self.env.unwrapped
         m, d, p = base.model, base.data, base.physics
-        self._saved = {
-            "mass": m.body_mass.copy(),
-            "inertia": m.body_inertia.copy(),
-            "friction": m.geom_friction.copy(),
-        }
+        self._saved = self._model_arrays()
         changed = False
         for s, g in enumerate(p.active_slot_geom):
             if g < 0:
@@ -165,7 +170,7 @@ class RobustnessWrapper(gym.Wrapper):
                 lost = np.flatnonzero(~keep)
                 source = self._step_rng.choice(kept, size=len(lost))
                 pts[lost], which[lost] = pts[source], which[source]
-        for k, (rot, shift) in enumerate(zip(self._cam_rot, self._cam_shift)):
+        for k, (rot, shift) in enumerate(zip(self._cam_rot, self._cam_shift, strict=True)):
             sel = which == k
             pts[sel] = (pts[sel] - positions[k]) @ rot.T + positions[k] + shift
         return pts.astype(np.float32)
@@ -175,8 +180,18 @@ class RobustnessWrapper(gym.Wrapper):
 
     # ------------------------------------------------------------------ API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        # A reset the env refuses leaves its episode running: put the episode's perturbation
+        # back (the refusal comes before the env rebuilds anything, so the model's derived
+        # constants still belong to the perturbed masses).
+        saved, perturbed = self._saved, self._model_arrays()
         self._restore_physics()
-        obs, info = self.env.reset(seed=seed, options=options)
+        try:
+            obs, info = self.env.reset(seed=seed, options=options)
+        except Exception:
+            if saved is not None:
+                self._set_model_arrays(perturbed)
+                self._saved = saved
+            raise
         if seed is not None:
             # The perturbations are a function of the episode seed: every method meets the same.
             episode, step = np.random.SeedSequence([int(seed), 0x0B0B]).spawn(2)
@@ -202,9 +217,8 @@ class RobustnessWrapper(gym.Wrapper):
 
 
 def make_robust_env(robustness: RobustnessConfig | dict | None = None, **kwargs: Any) -> gym.Env:
-    """Entry point of ``SeqGrasp-Robust-v0``: SeqGraspEnv + RobustnessWrapper (reset-safe checker)."""
-    from seqgrasp_env.env import SeqGraspEnv
-
+    """Entry point of ``SeqGrasp-Robust-v0``: SeqGraspEnv + RobustnessWrapper (reset-safe
+    checker)."""
     if isinstance(robustness, dict):
         robustness = RobustnessConfig(**robustness)
     return ResetSafeEnvChecker(RobustnessWrapper(SeqGraspEnv(**kwargs), robustness))

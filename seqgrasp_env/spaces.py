@@ -1,4 +1,4 @@
-"""Dimensions, observation keys and the Gymnasium spaces of SeqGrasp-v0, in one place.
+"""Dimensions, observation keys, the stage horizon and the Gymnasium spaces of SeqGrasp-v0.
 
 Every other module (env, task, stage state, expert, dataset, policies) takes its sizes from
 here. Only numpy and gymnasium are imported at module level, so the constants are cheap to
@@ -19,6 +19,9 @@ OS_DIM = 4
 HISTORY_DIM = (MAX_STAGES - 1) * OS_DIM
 #: Value of the empty history slots.
 SENTINEL = -1.0
+
+#: Steps of one stage episode (7.5 s at 20 Hz): the registered ``max_episode_steps``.
+DEFAULT_HORIZON = 150
 
 #: Panda arm joints and Allegro hand joints.
 ARM_DOF = 7

@@ -24,8 +24,13 @@ from seqgrasp_env.opposition import (
 )
 from seqgrasp_env.physics import ARM_HOME, HAND_HOME, HAND_PARTS, Physics
 from seqgrasp_env.pointcloud import PointCloudSensor
-from seqgrasp_env.spaces import ACTION_DIM, MAX_STAGES
+from seqgrasp_env.spaces import ACTION_DIM, MAX_STAGES, POSITION_HIGH, POSITION_LOW
 from seqgrasp_env.state import StageState
+from seqgrasp_env.validation import (
+    JOINT_RANGE_TOLERANCE,
+    check_unit_quaternions,
+    check_within,
+)
 
 #: Orientation of the hand base for top-down grasps: palm normal (palm +x) to world -z,
 #: fingers (palm +z) along world +x (docs/design.md "Feasibility study"). Axis-angle (0, pi/2, 0).
@@ -34,7 +39,8 @@ TOP_DOWN_QUAT = np.array([np.sqrt(0.5), 0.0, np.sqrt(0.5), 0.0])
 
 @dataclass(frozen=True)
 class PlacementConfig:
-    """Target placement: uniform +-xy_range around NOMINAL_SPOT, yaw +-yaw_range (docs/design.md "Stages")."""
+    """Target placement: uniform +-xy_range around NOMINAL_SPOT, yaw +-yaw_range
+    (docs/design.md "Stages")."""
 
     xy_range: float = 0.10
     yaw_range: float = np.deg2rad(45.0)
@@ -42,6 +48,10 @@ class PlacementConfig:
     clearance: float = 0.02
     max_tries: int = 100
 
+
+#: How far (m) an object of a start state may be outside the hand-base workspace
+#: (POSITION_LOW..POSITION_HIGH): a held object sits within a hand's length of the palm.
+OBJECT_WORKSPACE_MARGIN = 0.15
 
 #: Hand-base position at ARM_HOME (checked by tests/test_models.py).
 HOME_HAND_POS = np.array([0.50, 0.0, 0.30])
@@ -93,6 +103,21 @@ class SeqGraspTask:
         self.sensor = sensor
         self.placement = placement
         self.ep = StageProgress()
+        m = physics.model
+        joints = [int(np.flatnonzero(m.jnt_qposadr == q)[0]) for q in physics.robot_qpos_ids]
+        #: (23, 2) ranges of the robot joints (arm, then hand), from the model.
+        self.robot_joint_range = m.jnt_range[joints].copy()
+
+    # ------------------------------------------------------------------ checks
+    def check_start_state(self, state: StageState) -> None:
+        """Refuse a start state the model cannot hold: robot joints outside their ranges (up
+        to :data:`JOINT_RANGE_TOLERANCE`), held objects outside the workspace or with a
+        quaternion that is not a unit one (the physics would blow up at the first step)."""
+        low, high = self.robot_joint_range.T
+        check_within(
+            state.robot_qpos, low, high, "init_state robot_qpos", tolerance=JOINT_RANGE_TOLERANCE
+        )
+        check_object_poses(state.object_qpos, "init_state object_qpos")
 
     # ------------------------------------------------------------------ reset
     def reset(
@@ -122,29 +147,8 @@ class SeqGraspTask:
                 f"exceed the scene's {MAX_STAGES} object slots"
             )
         p.reset_scene(objects + waiting)
-        if init_state is None:
-            p.set_robot(ARM_HOME, HAND_HOME)
-            action = home_action()
-        else:
-            p.data.qpos[p.robot_qpos_ids] = init_state.robot_qpos
-            p.data.qvel[np.concatenate([p.arm_dof, p.hand_dof])] = init_state.robot_qvel
-            for s in range(len(held)):
-                p.data.qpos[p.slot_qpos[s]] = init_state.object_qpos[s]
-                p.data.qvel[p.slot_dof[s]] = init_state.object_qvel[s]
-            action = init_state.action.copy()
-        first = len(objects) - 1  # the target's slot, then the waiting objects'
-        if table_state is not None:
-            # Shapes are checked by SeqGraspEnv._check_table_state before the reset starts.
-            qpos = np.asarray(table_state["object_qpos"], dtype=np.float64)
-            qvel = np.asarray(table_state["object_qvel"], dtype=np.float64)
-            for k in range(1 + len(waiting)):
-                p.data.qpos[p.slot_qpos[first + k]] = qpos[k]
-                p.data.qvel[p.slot_dof[first + k]] = qvel[k]
-            rest_z = float(qpos[0, 2])
-        else:
-            rest_z = self._place_target(rng, first, self.physics.object_spec(target))
-            for k, name in enumerate(waiting):
-                self._place_target(rng, first + 1 + k, self.physics.object_spec(name))
+        action = self._set_start_state(init_state)
+        rest_z = self._set_table(rng, len(objects) - 1, target, waiting, table_state)
         mujoco.mj_forward(p.model, p.data)
 
         ep = StageProgress(
@@ -163,6 +167,45 @@ class SeqGraspTask:
         self.ep = ep
         self._cache_stage_indices()
         return action
+
+    def _set_start_state(self, init_state: StageState | None) -> np.ndarray:
+        """Robot and held objects: the home posture, or the state a stage i-1 handed over;
+        returns the start action."""
+        p = self.physics
+        if init_state is None:
+            p.set_robot(ARM_HOME, HAND_HOME)
+            return home_action()
+        p.data.qpos[p.robot_qpos_ids] = init_state.robot_qpos
+        p.data.qvel[np.concatenate([p.arm_dof, p.hand_dof])] = init_state.robot_qvel
+        for s in range(len(init_state.objects)):
+            p.data.qpos[p.slot_qpos[s]] = init_state.object_qpos[s]
+            p.data.qvel[p.slot_dof[s]] = init_state.object_qvel[s]
+        return init_state.action.copy()
+
+    def _set_table(
+        self,
+        rng: np.random.Generator,
+        first: int,
+        target: str,
+        waiting: list[str],
+        table_state: dict | None,
+    ) -> float:
+        """The target (slot ``first``) and the waiting objects (the slots after it) on the
+        table, placed afresh or continued from a ``table_state``; returns the target's resting
+        height."""
+        p = self.physics
+        if table_state is None:
+            rest_z = self._place_target(rng, first, p.object_spec(target))
+            for k, name in enumerate(waiting):
+                self._place_target(rng, first + 1 + k, p.object_spec(name))
+            return rest_z
+        # Shapes are checked by seqgrasp_env.reset_options before the reset starts.
+        qpos = np.asarray(table_state["object_qpos"], dtype=np.float64)
+        qvel = np.asarray(table_state["object_qvel"], dtype=np.float64)
+        for k in range(1 + len(waiting)):
+            p.data.qpos[p.slot_qpos[first + k]] = qpos[k]
+            p.data.qvel[p.slot_dof[first + k]] = qvel[k]
+        return float(qpos[0, 2])
 
     def _cache_stage_indices(self) -> None:
         """Index arrays and constants that stay fixed within a stage, so that :meth:`evaluate`
@@ -281,30 +324,56 @@ class SeqGraspTask:
         d = p.data
         c = p.contacts()
         t = ep.target_slot
-        held_slots = self._held_slot_arr
-        held = c.hand_part[held_slots].any(axis=1) & ~c.table[held_slots]
+        held = c.hand_part[self._held_slot_arr].any(axis=1) & ~c.table[self._held_slot_arr]
         target_in_hand = bool(c.hand_part[t].any() and not c.table[t])
         centre = d.xpos[self._target_body]
         dz = float(centre[2] - ep.target_rest_z)
         lift = R.lift_score(dz, cfg.lift_height)
         success = bool(dz >= cfg.lift_height and target_in_hand and held.all())
+        part_contact = c.hand_part[t, self._active_parts_arr]
+        off_os_contact = bool(c.hand_part[t, self._off_os_arr].any())
+        raw = self._raw_terms(c, centre, held, part_contact, off_os_contact, lift)
+        terms = {k: (v if self._enabled[k] else 0.0) for k, v in raw.items()}
+        return {
+            "reward": R.combine(terms, success, cfg),
+            "terms": terms,
+            "contributions": R.contributions(terms, success, cfg),
+            "is_success": success,
+            "held": held,
+            "target_held": target_in_hand,
+            "target_dz": dz,
+            "lift_score": lift,
+            "hand_table": bool(c.hand_table),
+            # The grasp uses the commanded OS: every OS part touches the target, no other finger.
+            "os_respected": bool(part_contact.all() and not off_os_contact),
+        }
 
+    def _raw_terms(
+        self,
+        c,
+        centre: np.ndarray,
+        held: np.ndarray,
+        part_contact: np.ndarray,
+        off_os_contact: bool,
+        lift: float,
+    ) -> dict[str, float]:
+        """Each reward term's own value (unweighted by the enable switches) for the contact
+        summary ``c`` and the target centre; records the first OS contact of the stage."""
+        p, ep, cfg = self.physics, self.ep, self.reward_config
+        d = p.data
         part_dist = (
             np.linalg.norm(d.site_xpos[self._active_sites] - centre, axis=1)
             - self._target_half_width
         )
-        part_contact = c.hand_part[t, self._active_parts_arr]
         touching = bool(part_contact.any())
         if touching:
             ep.os_contact_made = True
-        off_os_contact = bool(c.hand_part[t, self._off_os_arr].any())
-        if held_slots.size:
-            rel = self._held_relative_positions(held_slots)
+        if self._held_slot_arr.size:
+            rel = self._held_relative_positions(self._held_slot_arr)
             drift = np.linalg.norm(rel - ep.held_rel0, axis=1)
         else:
             drift = np.zeros(0)
-
-        raw = {
+        return {
             "succ": R.reward_succ(cfg.r_succ),
             "ina": R.reward_ina(d.qpos[self._idle_qpos], ep.idle_q0),
             "grasp": R.reward_grasp(
@@ -329,20 +398,6 @@ class SeqGraspTask:
                 cfg.near_distance,
                 cfg.w_off_os,
             ),
-        }
-        terms = {k: (v if self._enabled[k] else 0.0) for k, v in raw.items()}
-        return {
-            "reward": R.combine(terms, success, cfg),
-            "terms": terms,
-            "contributions": R.contributions(terms, success, cfg),
-            "is_success": success,
-            "held": held,
-            "target_held": target_in_hand,
-            "target_dz": dz,
-            "lift_score": lift,
-            "hand_table": bool(c.hand_table),
-            # The grasp uses the commanded OS: every OS part touches the target, no other finger.
-            "os_respected": bool(part_contact.all() and not off_os_contact),
         }
 
     # ------------------------------------------------------------------ export
@@ -374,6 +429,21 @@ class SeqGraspTask:
             "object_qpos": np.array([p.data.qpos[p.slot_qpos[s]] for s in slots]),
             "object_qvel": np.array([p.data.qvel[p.slot_dof[s]] for s in slots]),
         }
+
+
+def check_object_poses(object_qpos: np.ndarray, name: str) -> None:
+    """Free-joint poses (K, 7) of objects to start a stage with: positions inside the
+    workspace (plus :data:`OBJECT_WORKSPACE_MARGIN`), unit quaternions."""
+    qpos = np.reshape(object_qpos, (-1, 7))
+    for k, pos in enumerate(qpos[:, :3]):
+        check_within(
+            pos,
+            POSITION_LOW,
+            POSITION_HIGH,
+            f"{name} row {k} position (m)",
+            tolerance=OBJECT_WORKSPACE_MARGIN,
+        )
+    check_unit_quaternions(qpos[:, 3:], name)
 
 
 def action_to_targets(action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -1,4 +1,4 @@
-"""Held-out objects the training catalogue does not have, and user meshes (issue #14).
+"""Held-out objects the training catalogue does not have, and user meshes.
 
 Built with trimesh as convex meshes (MuJoCo convexifies every collision mesh anyway, so a
 convex shape collides exactly as drawn):
@@ -6,7 +6,7 @@ convex shape collides exactly as drawn):
 | name                  | shape                                         | graspable half-width |
 |-----------------------|-----------------------------------------------|----------------------|
 | unseen/capsule_m      | capsule, r 2.2 cm, 5 cm between the caps, lying along x | 2.2 cm |
-| unseen/ellipsoid_m    | ellipsoid, semi-axes 3.0 / 2.4 / 2.0 cm (resting on the shortest) | 2.4 cm |
+| unseen/ellipsoid_m    | ellipsoid, semi-axes 3.0 / 2.4 / 2.0 cm, on the shortest | 2.4 cm |
 | unseen/cone_m         | cone, base r 2.8 cm, 7 cm tall, base down     | 2.8 cm (base) |
 | unseen/hexprism_m     | hexagonal prism, circumradius 2.6 cm, 6 cm tall | 2.25 cm |
 | unseen/triprism_m     | triangular prism, circumradius 3.0 cm, 5 cm tall | 2.25 cm |
@@ -35,7 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
-from seqgrasp_env.objects import ObjectSpec
+from seqgrasp_env.object_spec import ObjectSpec
+from seqgrasp_env.validation import check_real
 
 PREFIX = "unseen/"
 _ORANGE = (0.9, 0.6, 0.15, 1.0)
@@ -71,7 +72,8 @@ def _trimesh_shapes():
 
 def spec_from_mesh(name: str, mesh, mass: float, rgba=_ORANGE) -> ObjectSpec:
     """An :class:`ObjectSpec` of kind ``"mesh"``: the convex hull centred on its COM, with its
-    horizontal half-widths and the COM height as ``size`` and trimesh's inertia (solid, uniform density)."""
+    horizontal half-widths and the COM height as ``size`` and trimesh's inertia (solid, uniform
+    density)."""
     hull = mesh.convex_hull
     hull.apply_translation(-hull.center_mass)
     # The slot bodies keep a diagonal inertia in their own axes (MuJoCo compiles them as simple
@@ -149,12 +151,19 @@ def mesh_object(
     """A user STL/OBJ (metres after ``scale``) as an object named ``name`` (default: the path).
 
     Raises:
-        ValueError: the file is missing or not a mesh, the mesh is empty, or it does not fit
-            the hand (:func:`check_fits_hand`).
+        ValueError: the file is missing or not a mesh, the mesh is empty, flat or a point,
+            ``scale`` or ``mass`` is not a finite number > 0, or the object does not fit the
+            hand (:func:`check_fits_hand`); each names the file.
     """
     import trimesh
 
+    # Trimesh is imported here: only user meshes need it, not ``import seqgrasp_env``.
     path = Path(path)
+    try:
+        scale = check_real(scale, f"mesh {path}: scale", low=0.0, low_open=True)
+        mass = check_real(mass, f"mesh {path}: mass (kg)", low=0.0, low_open=True)
+    except TypeError as e:
+        raise ValueError(str(e)) from e
     if not path.is_file():
         raise ValueError(f"mesh file {path} does not exist")
     try:
@@ -163,12 +172,25 @@ def mesh_object(
         raise ValueError(f"{path} is not a mesh trimesh can read ({type(e).__name__}: {e})") from e
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) < 4:
         raise ValueError(f"{path} holds no closed surface (need a mesh with faces)")
-    if scale <= 0 or mass <= 0:
-        raise ValueError(f"scale and mass must be > 0, got {scale}, {mass}")
+    _check_solid(np.asarray(mesh.vertices, dtype=np.float64), path)
     mesh.apply_scale(scale)
     spec = spec_from_mesh(name or str(path), mesh, mass)
     check_fits_hand(spec)
     return spec
+
+
+def _check_solid(vertices: np.ndarray, path: Path) -> None:
+    """Refuse a mesh whose vertices span no volume (one point, a line, a flat sheet): it has
+    no convex hull, no mass distribution and nothing to grasp."""
+    centred = vertices - vertices.mean(axis=0)
+    extent = np.linalg.svd(centred, compute_uv=False) if len(vertices) else np.zeros(0)
+    size = float(extent[0]) if extent.size else 0.0
+    dims = int(np.count_nonzero(extent > 1e-9 * max(size, 1e-300)))
+    if not np.isfinite(vertices).all() or dims < 3:
+        raise ValueError(
+            f"{path}: the mesh spans {dims} dimension(s) ({len(vertices)} vertices: a point, a "
+            "line or a flat sheet, or non-finite coordinates); an object needs a volume"
+        )
 
 
 def get_extra_object(name: str) -> ObjectSpec | None:

@@ -35,7 +35,8 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space, concatenate, create_empty_array
 
 from seqgrasp_env.env import SeqGraspEnv
-from seqgrasp_env.registration import DEFAULT_HORIZON
+from seqgrasp_env.spaces import DEFAULT_HORIZON
+from seqgrasp_env.validation import check_mapping, check_real_dtype
 
 
 class SeqGraspVectorEnv(VectorEnv):
@@ -85,7 +86,8 @@ class SeqGraspVectorEnv(VectorEnv):
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
     ):
-        options = dict(options or {})
+        self._check_open()
+        options = check_mapping(options, "reset options")
         mask = options.pop("reset_mask", None)
         per_env = self._per_env_options(options.pop("env_options", None), options)
         mask = np.ones(self.num_envs, bool) if mask is None else np.asarray(mask, dtype=bool)
@@ -103,7 +105,7 @@ class SeqGraspVectorEnv(VectorEnv):
             lambda i: self.envs[i].reset(seed=seeds[i], options=per_env[i] or None), ids
         )
         env_infos: list[dict | None] = [None] * self.num_envs
-        for i, (obs, info) in zip(ids, results):
+        for i, (obs, info) in zip(ids, results, strict=True):
             self._obs[i] = obs
             self._elapsed[i] = 0
             self._autoreset[i] = False
@@ -111,7 +113,8 @@ class SeqGraspVectorEnv(VectorEnv):
         return self._batched_obs(), merge_infos(env_infos)
 
     def step(self, actions):
-        actions = np.asarray(actions)
+        self._check_open()
+        actions = check_real_dtype(np.asarray(actions), "actions")
         if actions.shape != self.action_space.shape:
             raise ValueError(
                 f"actions must have shape {self.action_space.shape}, got {actions.shape}"
@@ -141,6 +144,12 @@ class SeqGraspVectorEnv(VectorEnv):
             env.close()
 
     # ---- helpers ------------------------------------------------------------------------------
+
+    def _check_open(self) -> None:
+        if self.closed:
+            raise RuntimeError(
+                "the env is closed (close() shut its envs and thread pool down): make a new one"
+            )
 
     def _step_one(self, i: int, action: np.ndarray):
         """One env's step, or its reset when its episode ended at the previous step."""
@@ -175,7 +184,10 @@ class SeqGraspVectorEnv(VectorEnv):
                 f"options['env_options'] must be a list of {self.num_envs} dicts "
                 "(or None entries), one per env"
             )
-        return [{**shared, **(opts or {})} for opts in env_options]
+        return [
+            {**shared, **check_mapping(opts, f"options['env_options'][{i}]")}
+            for i, opts in enumerate(env_options)
+        ]
 
     def _seeds(self, seed) -> list[int | None]:
         if seed is None:
@@ -204,7 +216,7 @@ def merge_infos(infos: list[dict | None]) -> dict[str, np.ndarray]:
     out: dict[str, np.ndarray] = {}
     for k in keys:
         mask = np.array([info is not None and k in info for info in infos])
-        values = [info[k] for info, m in zip(infos, mask) if m]
+        values = [info[k] for info, m in zip(infos, mask, strict=True) if m]
         kinds = {type(v) for v in values}
         if kinds == {np.ndarray} and len({(v.shape, v.dtype) for v in values}) == 1:
             arr = np.zeros((n, *values[0].shape), dtype=values[0].dtype)  # as _add_info
@@ -219,7 +231,7 @@ def merge_infos(infos: list[dict | None]) -> dict[str, np.ndarray]:
             arr = np.zeros(n, dtype=np.float64)
         else:
             arr = np.full(n, None, dtype=object)
-            for i, v in zip(np.flatnonzero(mask), values):
+            for i, v in zip(np.flatnonzero(mask), values, strict=True):
                 arr[i] = v
             out[k], out[f"_{k}"] = arr, mask
             continue
