@@ -18,6 +18,7 @@ import numpy as np
 from seqgrasp_env.opposition import os_name, validate_new_os
 from seqgrasp_env.spaces import MAX_STAGES
 from seqgrasp_env.state import StageState
+from seqgrasp_env.task import check_object_poses
 from seqgrasp_env.validation import (
     check_int,
     check_mapping,
@@ -129,8 +130,9 @@ def _history(
 
 
 def check_table_state(table_state: Any, obj: str | None, waiting: list[str]) -> dict:
-    """The ``table_state`` option: finite poses (K, 7) and velocities (K, 6) of the target and
-    the waiting objects (and, if it names them, the same objects)."""
+    """The ``table_state`` option: finite poses (K, 7) inside the workspace with unit
+    quaternions and finite velocities (K, 6) of the target and the waiting objects (and, if
+    it names them, the same objects)."""
     table_state = check_mapping(table_state, "table_state")
     if obj is None:
         raise ValueError(
@@ -150,6 +152,7 @@ def check_table_state(table_state: Any, obj: str | None, waiting: list[str]) -> 
             f"{qvel.shape}"
         )
     qpos = check_numeric_array(qpos, "table_state object_qpos", (k, 7))
+    check_object_poses(qpos, "table_state object_qpos")
     qvel = check_numeric_array(qvel, "table_state object_qvel", (k, 6))
     named = table_state.get("objects")
     if named is not None and list(named) != [obj, *waiting]:
