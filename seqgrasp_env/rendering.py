@@ -7,7 +7,7 @@ import os
 
 import mujoco
 
-from seqgrasp_env import display_available
+from seqgrasp_env.display import display_available
 from seqgrasp_env.validation import check_int
 
 RENDER_MODES = ("human", "rgb_array", "depth_array")
