@@ -23,21 +23,18 @@ import numpy as np
 
 from seqgrasp_env.npzio import atomic_savez, load_checked
 from seqgrasp_env.spaces import ACTION_DIM, MAX_STAGES, QPOS_DIM
-from seqgrasp_env.state import STATE_VERSION, StageState, starts_for_os, states_with_history
+from seqgrasp_env.state import (
+    STATE_KEYS,
+    STATE_VERSION,
+    StageState,
+    starts_for_os,
+    states_with_history,
+)
 
 BANK_VERSION = 1
 _K = MAX_STAGES - 1
-_KEYS = (
-    "version",
-    "stage",
-    "history",
-    "objects",
-    "robot_qpos",
-    "robot_qvel",
-    "object_qpos",
-    "object_qvel",
-    "action",
-)
+#: The arrays of a bank file: a stage column, then each stage-state key (padded, module doc).
+_KEYS = ("stage", *STATE_KEYS)
 
 
 def default_bank_path() -> Path:

@@ -152,7 +152,6 @@ def check_table_state(table_state: Any, obj: str | None, waiting: list[str]) -> 
             f"{qvel.shape}"
         )
     qpos = check_numeric_array(qpos, "table_state object_qpos", (k, 7))
-    check_object_poses(qpos, "table_state object_qpos")
     qvel = check_numeric_array(qvel, "table_state object_qvel", (k, 6))
     named = table_state.get("objects")
     if named is not None and list(named) != [obj, *waiting]:
@@ -160,4 +159,5 @@ def check_table_state(table_state: Any, obj: str | None, waiting: list[str]) -> 
             f"table_state is of the objects {list(named)}, but the reset names "
             f"target {obj!r} and waiting {waiting}"
         )
+    check_object_poses(qpos, "table_state object_qpos")
     return {"object_qpos": qpos, "object_qvel": qvel}

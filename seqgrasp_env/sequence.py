@@ -23,7 +23,8 @@ physics blows up. ``info`` adds:
 | stages_completed  | grasps completed and handed over so far (0..3)                      |
 | stage_steps       | steps spent in the current stage                                    |
 | stage_advanced    | this step completed a stage and the observation is the next stage's |
-| end_reason        | ``"success"``, ``"timeout"``, ``"sim_unstable"`` or ``"handover_failed"`` (the next target found no free place) at the last step, else None |
+| end_reason        | at the last step ``"success"``, ``"timeout"``, ``"sim_unstable"`` or  |
+|                   | ``"handover_failed"`` (the next target found no free place), else None |
 
 Reset options: ``sequence`` (three distinct OS names; default: drawn uniformly among the
 feasible sequences of the evaluation protocol, :data:`seqgrasp_env.protocol.FEASIBLE_STAGE3`)
@@ -51,8 +52,9 @@ import gymnasium as gym
 from seqgrasp_env.env import SeqGraspEnv
 from seqgrasp_env.opposition import os_name, validate_new_os
 from seqgrasp_env.protocol import FEASIBLE_STAGE3
-from seqgrasp_env.registration import DEFAULT_HORIZON, SEQUENCE_ENV_ID  # noqa: F401
-from seqgrasp_env.spaces import MAX_STAGES
+from seqgrasp_env.registration import SEQUENCE_ENV_ID  # noqa: F401
+from seqgrasp_env.spaces import DEFAULT_HORIZON, MAX_STAGES
+from seqgrasp_env.validation import check_mapping
 
 #: Consecutive successful steps before a stage is handed over (0.5 s at 20 Hz): the grasp must
 #: hold while the arm keeps lifting, not only touch 10 cm once.
@@ -143,11 +145,11 @@ class SeqGraspSequenceEnv(gym.Env):
         return seq
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        options = dict(options or {})
+        options = check_mapping(options, "reset options")
         unknown = set(options) - {"sequence", "objects"}
         if unknown:
             raise ValueError(
-                f"unknown reset options {sorted(unknown)}; valid: ['objects', 'sequence']"
+                f"unknown reset options {sorted(unknown, key=repr)}; valid: ['objects', 'sequence']"
             )
         super().reset(seed=seed)
         # The stage env's seed is drawn first, then the clutter scene's objects, then the

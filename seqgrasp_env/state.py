@@ -31,6 +31,17 @@ from seqgrasp_env.opposition import os_vector
 from seqgrasp_env.spaces import ACTION_DIM, MAX_STAGES, QPOS_DIM
 
 STATE_VERSION = 1
+#: The keys of :meth:`StageState.to_dict` (the format table above).
+STATE_KEYS = (
+    "version",
+    "history",
+    "objects",
+    "robot_qpos",
+    "robot_qvel",
+    "object_qpos",
+    "object_qvel",
+    "action",
+)
 
 
 @dataclass
@@ -95,16 +106,7 @@ class StageState:
     def from_dict(cls, d: dict) -> StageState:
         if not isinstance(d, dict):
             raise ValueError(f"a stage state is a dict or StageState, got {type(d).__name__}")
-        missing = {
-            "version",
-            "history",
-            "objects",
-            "robot_qpos",
-            "robot_qvel",
-            "object_qpos",
-            "object_qvel",
-            "action",
-        } - set(d)
+        missing = set(STATE_KEYS) - set(d)
         if missing:
             raise ValueError(f"stage state lacks keys {sorted(missing)}")
         return cls(

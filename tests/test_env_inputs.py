@@ -395,6 +395,7 @@ def _check_refused_or_in_space(pair, call) -> None:
 @settings(
     max_examples=150,
     derandomize=True,
+    database=None,
     deadline=None,
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
 )
@@ -426,6 +427,7 @@ _ACTIONS = st.one_of(
 @settings(
     max_examples=150,
     derandomize=True,
+    database=None,
     deadline=None,
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
 )
