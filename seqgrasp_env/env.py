@@ -15,7 +15,9 @@ import mujoco
 import numpy as np
 from gymnasium.utils import seeding
 
+from seqgrasp_env.bank import InitStateBank
 from seqgrasp_env.controller import OSCConfig, make_arm_controller
+from seqgrasp_env.full_cloud import surface_samples, to_world
 from seqgrasp_env.models.scene import SceneConfig
 from seqgrasp_env.objects import OBJECT_NAMES, extra_object_specs
 from seqgrasp_env.opposition import OPPOSITION_SPACES, validate_new_os
@@ -234,8 +236,6 @@ class SeqGraspEnv(gym.Env):
     # ------------------------------------------------------------------ helpers
     def _init_state_bank(self):
         if self._bank is None:
-            from seqgrasp_env.bank import InitStateBank
-
             self._bank = InitStateBank.load(self.init_state_bank_path)
         return self._bank
 
@@ -319,8 +319,6 @@ class SeqGraspEnv(gym.Env):
         """Privileged full point clouds of the target and the held objects, world frame:
         ``{"target": (n, 3), "held": (K, n, 3)}``, sampled from each object's true surface
         (:mod:`seqgrasp_env.full_cloud`; SeqDiffuser's input). Never part of the observation."""
-        from seqgrasp_env.full_cloud import surface_samples, to_world
-
         if self._last_eval is None:
             raise RuntimeError("call reset() before full_object_clouds()")
         ep, p = self.task.ep, self.physics

@@ -72,6 +72,7 @@ class SceneRenderer:
     def render(self, model: mujoco.MjModel, data: mujoco.MjData):
         if self.render_mode == "human":
             if self._viewer is None:
+                # Imported here: the viewer pulls in GLFW, which only "human" rendering needs.
                 import mujoco.viewer
 
                 self._viewer = mujoco.viewer.launch_passive(model, data)

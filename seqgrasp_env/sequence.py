@@ -52,7 +52,7 @@ import gymnasium as gym
 from seqgrasp_env.env import SeqGraspEnv
 from seqgrasp_env.opposition import os_name, validate_new_os
 from seqgrasp_env.protocol import FEASIBLE_STAGE3
-from seqgrasp_env.registration import SEQUENCE_ENV_ID  # noqa: F401
+from seqgrasp_env.registration import SEQUENCE_ENV_ID, ResetSafeEnvChecker
 from seqgrasp_env.spaces import DEFAULT_HORIZON, MAX_STAGES
 from seqgrasp_env.validation import check_mapping
 
@@ -297,8 +297,6 @@ def run_sequence(
 
 def make_sequence_env(**kwargs: Any) -> gym.Env:
     """Entry point of ``SeqGrasp-Sequence-v0`` (Gymnasium's passive checker, reset-safe)."""
-    from seqgrasp_env.registration import ResetSafeEnvChecker
-
     return ResetSafeEnvChecker(SeqGraspSequenceEnv(**kwargs))
 
 

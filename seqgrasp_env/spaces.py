@@ -60,6 +60,7 @@ def observation_space(n_points: int, target_mask: bool = False) -> spaces.Dict:
 
 def action_space() -> spaces.Box:
     """The ``Box(ACTION_DIM,)`` action space (float32): absolute targets in physical units."""
+    # Imported here: the hand model is needed only once the space is built (module doc).
     from seqgrasp_env.models.allegro import JOINT_RANGES
 
     low = np.concatenate([POSITION_LOW, -np.pi * np.ones(3), JOINT_RANGES[:, 0]])

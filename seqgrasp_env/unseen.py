@@ -30,6 +30,7 @@ among them. The default env (no ``extra_objects``) has exactly the training mode
 
 from __future__ import annotations
 
+import itertools
 from functools import lru_cache
 from pathlib import Path
 
@@ -50,6 +51,7 @@ _ICO_SUBDIV, _SECTIONS = 3, 32
 
 
 def _trimesh_shapes():
+    # Imported here: trimesh is needed only for held-out and user meshes, not at import.
     import trimesh
 
     # Round-bottomed shapes lie on a side that is a stable rest: the capsule along x, the
@@ -98,8 +100,6 @@ def spec_from_mesh(name: str, mesh, mass: float, rgba=_ORANGE) -> ObjectSpec:
 def _principal_rotation(inertia: np.ndarray) -> np.ndarray:
     """4x4 transform taking a mesh to its principal inertia axes, the proper rotation among the
     axis permutations and signs that is closest to the identity."""
-    import itertools
-
     _, axes = np.linalg.eigh(inertia)
     best, best_trace = np.eye(3), -np.inf
     for perm in itertools.permutations(range(3)):
@@ -155,9 +155,9 @@ def mesh_object(
             ``scale`` or ``mass`` is not a finite number > 0, or the object does not fit the
             hand (:func:`check_fits_hand`); each names the file.
     """
+    # Imported here: trimesh is needed only for held-out and user meshes, not at import.
     import trimesh
 
-    # Trimesh is imported here: only user meshes need it, not ``import seqgrasp_env``.
     path = Path(path)
     try:
         scale = check_real(scale, f"mesh {path}: scale", low=0.0, low_open=True)
