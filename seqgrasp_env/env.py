@@ -454,15 +454,6 @@ class SeqGraspEnv(gym.Env):
     def close(self):
         self._scene_renderer.close()
 
-    def __getstate__(self) -> dict:
-        """Pickle and ``copy.deepcopy`` state: everything but the renderer and the viewer (an
-        OpenGL context and a window do not copy), which the copy opens again on its first
-        ``render``. The simulation copies exactly (``Physics.__reduce__``)."""
-        state = self.__dict__.copy()
-        state["_renderer"] = None
-        state["_viewer"] = None
-        return state
-
     def __copy__(self) -> SeqGraspEnv:
         """``copy.copy`` is a full copy, as ``copy.copy`` of a ``mujoco.MjData`` is: a shallow
         copy would share one simulation between two envs, each with its own episode record."""

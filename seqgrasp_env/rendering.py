@@ -88,6 +88,12 @@ class SceneRenderer:
         r.update_scene(data, camera=self.camera)
         return r.render().copy()
 
+    def __getstate__(self) -> dict:
+        """Pickle / ``copy.deepcopy`` state (an env's copy): everything but the renderer and the
+        viewer (an OpenGL context and a window do not copy); the copy opens them again on its
+        first ``render``."""
+        return {**self.__dict__, "_renderer": None, "_viewer": None}
+
     def close(self) -> None:
         if self._renderer is not None:
             self._renderer.close()

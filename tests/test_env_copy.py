@@ -261,11 +261,13 @@ e = make()
 class Unpicklable:  # stands in for an open renderer (an OpenGL context does not copy)
     def __reduce__(self):
         raise TypeError("cannot pickle a renderer")
-e.unwrapped._renderer = e.unwrapped._viewer = Unpicklable()
+r = e.unwrapped._scene_renderer
+r._renderer = r._viewer = Unpicklable()
 for c in (pickle.loads(pickle.dumps(e)), copy.deepcopy(e), copy.copy(e.unwrapped)):
-    assert c.unwrapped._renderer is None and c.unwrapped._viewer is None
-assert isinstance(e.unwrapped._renderer, Unpicklable)  # the original keeps its own
-e.unwrapped._renderer = e.unwrapped._viewer = None
+    rc = c.unwrapped._scene_renderer
+    assert rc._renderer is None and rc._viewer is None
+assert isinstance(r._renderer, Unpicklable)  # the original keeps its own
+r._renderer = r._viewer = None
 print("OK")
 """
 
