@@ -25,8 +25,8 @@ evaluation seed); it returns the nearest catalogue object, so kind and size come
 On clean clouds of seeds outside the fit it named the exact object for 624 of 630 objects
 (99.0 %, ``python -m benchmarks.selection``; the six misses took a box for ``cylinder_m``; the
 test asserts >= 90 % exact and every kind right on one cloud per object); an object outside the
-catalogue maps to the most similar one. Measured on clean clouds only: depth noise of a few mm (the robustness profile) would
-blur features 4-5.
+catalogue maps to the most similar one. Measured on clean clouds only: depth noise of a few mm
+(the robustness profile) would blur features 4-5.
 
 Shape glossary: M points, F = 7 features, N fitted clouds.
 """
@@ -37,6 +37,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+
+from seqgrasp_env.objects import OBJECT_NAMES, get_object
 
 #: First env seed of the survey clouds the estimator is fit on (training side: above the
 #: evaluation (100000 ..), full-sequence (300000 ..) and selection (400000 ..) ranges, below
@@ -156,7 +158,6 @@ class ObjectEstimator:
         k: int = 3,
     ) -> ObjectEstimator:
         """Fit on ``clouds_per_object`` survey clouds of each object (seeds ``seed ..``)."""
-        from seqgrasp_env.objects import OBJECT_NAMES
 
         names = list(objects or OBJECT_NAMES)
         surveyor = Surveyor()
@@ -171,7 +172,6 @@ class ObjectEstimator:
         return cls(np.array(feats), labels, k)
 
     def estimate(self, points: np.ndarray) -> ObjectEstimate:
-        from seqgrasp_env.objects import get_object
 
         z = (cloud_features(points) - self.mean) / self.scale
         d = np.linalg.norm(self.z - z, axis=1)

@@ -35,7 +35,9 @@ from typing import Any
 
 import numpy as np
 
-from seqgrasp_env.opposition import OPPOSITION_SPACES
+from seqgrasp_env.npzio import atomic_write_bytes
+from seqgrasp_env.objects import get_object
+from seqgrasp_env.opposition import OPPOSITION_SPACES, validate_new_os
 from seqgrasp_env.protocol import FEASIBLE_STAGE3
 from seqgrasp_env.spaces import MAX_STAGES
 
@@ -109,7 +111,6 @@ class SuccessRates:
         cls, records: Iterable[tuple[Sequence[str], str, str, bool]], source: str = "<memory>"
     ) -> SuccessRates:
         """From ``(history, opposition, object, success)`` records."""
-        from seqgrasp_env.objects import get_object
 
         counts: dict[str, list[int]] = {}
         kinds: dict[str, str] = {}
@@ -136,8 +137,6 @@ class SuccessRates:
             return p
         kind = self.kinds.get(obj)
         if kind is None:
-            from seqgrasp_env.objects import get_object
-
             kind = get_object(obj).kind
         p = self._shrunk(f"{seq}|kind:{kind}", p)
         return self._shrunk(f"{seq}|{obj}", p)
@@ -176,7 +175,6 @@ class SuccessRates:
         )
 
     def save(self, path: str | Path) -> None:
-        from seqgrasp_env.npzio import atomic_write_bytes
 
         atomic_write_bytes(path, self.to_json().encode())
 
@@ -208,7 +206,6 @@ class SuccessRates:
 
 
 def _check_candidates(candidates: Sequence[Any], history: Sequence[str]) -> None:
-    from seqgrasp_env.opposition import validate_new_os
 
     history = list(history)
     for k, o in enumerate(history):
