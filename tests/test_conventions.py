@@ -25,7 +25,7 @@ def test_model_and_data_are_exposed_as_in_mujoco_env(env):
     assert base.model is base.physics.model and base.data is base.physics.data
 
 
-# ---- one horizon ---------------------------------------------------------------------------
+# ---- one horizon --------------------------------------------------------------------------------
 
 
 def _steps_until_truncated(env, limit=400):
@@ -95,7 +95,7 @@ def _state_with_history(history):
     return next(s for s in bank.states if s.history == history)
 
 
-# ---- reward parts ---------------------------------------------------------------------------------
+# ---- reward parts -------------------------------------------------------------------------------
 
 
 def _check_parts(info, reward):
@@ -157,7 +157,7 @@ def test_contributions_is_a_pure_function_that_sums_to_combine():
     assert R.contributions(terms, False, cfg)["clip"] == pytest.approx(1.0 - 1.15)
 
 
-# ---- the stage hand-over ----------------------------------------------------------------------------
+# ---- the stage hand-over ------------------------------------------------------------------------
 
 
 def test_stage_state_refuses_an_unsolved_stage(env):
@@ -170,7 +170,7 @@ def test_stage_state_refuses_an_unsolved_stage(env):
     assert res["success"] and env.unwrapped.stage_state().history == ["f1"]
 
 
-# ---- rendering without a display ----------------------------------------------------------------------
+# ---- rendering without a display ----------------------------------------------------------------
 
 
 def _run_headless(code: str) -> subprocess.CompletedProcess:
@@ -209,7 +209,7 @@ def test_human_rendering_says_clearly_when_there_is_no_display():
     assert "RuntimeError" in proc.stderr and "needs a display" in proc.stderr
 
 
-# ---- the registered defaults are pinned -------------------------------------------------------------
+# ---- the registered defaults are pinned ---------------------------------------------------------
 
 
 def test_registered_defaults_are_pinned():

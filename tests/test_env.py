@@ -127,7 +127,7 @@ def test_reward_equals_combination_of_terms(env):
     cfg = R.RewardConfig()
     env.reset(seed=3, options={"opposition": "f1", "object": "sphere_m"})
     start = env.unwrapped.task.ep.start_action.astype(np.float32)
-    for k in range(10):
+    for _ in range(10):
         obs, r, _, _, info = env.step(start)
         terms = {t: info[f"reward_raw_{t}"] for t in R.TERMS}
         assert r == pytest.approx(R.combine(terms, info["is_success"], cfg))

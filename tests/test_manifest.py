@@ -1,4 +1,4 @@
-"""The frozen manifest (issue #9): env defaults and packaged banks match it, differences are named."""
+"""The frozen manifest: env defaults and packaged banks match it, differences are named."""
 
 import csv
 import json

@@ -16,13 +16,13 @@ from seqgrasp_env.physics import ARM_HOME, HAND_HOME, Physics
 MOTOR = SceneConfig(arm_actuation="motor")  # the Python-OSC reference model
 
 
-def _plugin(osc: OSCConfig = OSCConfig()):
+def _plugin(osc: OSCConfig = OSCConfig()):  # noqa: B008  (frozen: immutable)
     p = Physics(SceneConfig(arm_actuation="osc_plugin", osc=osc))
     p.go_home()
     return p, PluginOSC(p.model, p.data, p.arm_act)
 
 
-def _python_osc(p: Physics, osc: OSCConfig = OSCConfig()) -> OperationalSpaceController:
+def _python_osc(p: Physics, osc: OSCConfig = OSCConfig()) -> OperationalSpaceController:  # noqa: B008
     return OperationalSpaceController(
         p.model, p.data, p.hand_site, p.arm_dof, p.arm_qpos, p.arm_torque_limit, ARM_HOME, osc
     )

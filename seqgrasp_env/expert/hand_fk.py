@@ -37,7 +37,7 @@ def _link_geoms(finger: str) -> np.ndarray:
 
 
 def _posed(hand_q: np.ndarray) -> mujoco.MjData:
-    """The hand-only model's data with its kinematics at ``hand_q`` (clipped to the joint ranges)."""
+    """The hand-only model's data with its kinematics at ``hand_q`` (clipped to its ranges)."""
     model, data, _ = _hand_model()
     data.qpos[:] = np.clip(hand_q, JOINT_RANGES[:, 0], JOINT_RANGES[:, 1])
     mujoco.mj_kinematics(model, data)

@@ -89,7 +89,7 @@ def run_expert_episode(
     env,
     seed: int | None = None,
     options: dict | None = None,
-    cfg: ExecutorConfig = ExecutorConfig(),
+    cfg: ExecutorConfig = ExecutorConfig(),  # noqa: B008  (frozen: immutable)
     record: bool = False,
     on_step=None,
 ) -> dict:
