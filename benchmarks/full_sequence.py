@@ -21,6 +21,15 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
 
+import gymnasium as gym
+
+import seqgrasp_env  # noqa: F401  (registers SeqGrasp-Sequence-v0)
+from modex_policies.evaluation.runners import map_on_workers
+from modex_policies.evaluation.stats import stage_stats
+from modex_policies.evaluation.trial import seed_everything
+from seqgrasp_env.protocol import FEASIBLE_STAGE3
+from seqgrasp_env.sequence import run_sequence
+
 #: First env seed of the full-sequence trials (module docstring).
 FULL_SEQUENCE_START_SEED = 300_000
 
@@ -40,8 +49,6 @@ class SequenceSpec:
 def sequence_specs(
     seeds, trials_per_seed: int, start_seed: int = FULL_SEQUENCE_START_SEED
 ) -> list[SequenceSpec]:
-    from seqgrasp_env.protocol import FEASIBLE_STAGE3
-
     if not 1 <= trials_per_seed <= 1000:
         raise ValueError(
             f"trials per seed must be in 1..1000 (the seed block), got {trials_per_seed}"
@@ -67,9 +74,7 @@ _WORKER: dict[str, Any] = {}
 def _init_worker(
     policy_factory: Callable[[], Any], torch_threads: int, env_kwargs: dict[str, Any] | None = None
 ) -> None:
-    import torch
-
-    import seqgrasp_env  # noqa: F401
+    import torch  # here, not at the top: the harness's parent process needs no torch
 
     torch.set_num_threads(torch_threads)
     _WORKER.clear()
@@ -78,8 +83,6 @@ def _init_worker(
 
 
 def _new_env():
-    import gymnasium as gym
-
     return gym.make("SeqGrasp-Sequence-v0", **_WORKER["env_kwargs"])
 
 
@@ -91,9 +94,6 @@ def _close_worker() -> None:
 
 def run_sequence_trial(spec: SequenceSpec) -> dict[str, Any]:
     """One full-sequence trial in this worker (policy RNG seeded by the env seed)."""
-    from modex_policies.core.evaluate import seed_everything
-    from seqgrasp_env.sequence import run_sequence
-
     seed_everything(spec.env_seed)
     try:
         options: dict[str, Any] = {"sequence": spec.sequence.split(">")}
@@ -136,8 +136,6 @@ def run_sequence_trials(
 ) -> None:
     """Every spec on ``workers`` processes (in this process for <= 1), ``on_row`` per result;
     ``env_kwargs`` go to ``gym.make("SeqGrasp-Sequence-v0")`` (e.g. ``scene="clutter"``)."""
-    from modex_policies.core.evaluate import map_on_workers
-
     map_on_workers(
         _init_worker,
         (policy_factory, torch_threads, env_kwargs),
@@ -151,9 +149,6 @@ def run_sequence_trials(
 
 def held_stats(rows: list[dict[str, Any]], seeds, k: int) -> dict[str, float]:
     """% of trials that ended with at least ``k`` objects grasped and handed over: mean and std
-    over seeds, and the pooled Wilson 95 % interval (the tables' :func:`stage_stats` on that
-    hit)."""
-    from benchmarks.tables import stage_stats
-
+    over seeds, and the pooled Wilson 95 % interval (:func:`stage_stats` on that hit)."""
     hits = [{"seed": r["seed"], "stage": 0, "success": r["stages_completed"] >= k} for r in rows]
     return stage_stats(hits, 0, seeds)

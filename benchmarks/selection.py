@@ -1,5 +1,5 @@
 """``python -m benchmarks.selection``: automatic OS and grasp-order selection, measured in
-full-sequence mode against a uniformly random valid choice and the best fixed sequence (#14).
+full-sequence mode against a uniformly random valid choice and the best fixed sequence.
 
     python -m benchmarks.selection --out runs/selection            # expert, 3 x 70 per arm
     python -m benchmarks.selection --out runs/selection --method modex-bc \\
@@ -27,16 +27,30 @@ the tables' (``OUT/cache``), so a killed run resumes.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tyro
 
-from modex_policies.selection.perception import SURVEY_FIT_SEED
+from benchmarks.full_sequence import SequenceSpec, held_stats, run_sequence_trials, sequence_spec_id
+from modex_policies.core.registry import get_method
+from modex_policies.evaluation.cache import cached_evaluation, package_context
+from modex_policies.evaluation.stats import paired_bootstrap
+from modex_policies.selection.perception import SURVEY_FIT_SEED, ObjectEstimator, Surveyor
+from modex_policies.selection.selector import (
+    FixedSequenceSelector,
+    RandomSelector,
+    RateSelector,
+    SuccessRates,
+)
+from seqgrasp_env.npzio import atomic_write_bytes
+from seqgrasp_env.objects import OBJECT_NAMES, get_object
+from seqgrasp_env.sequence import DEFAULT_HOLD_STEPS
 
 #: Env seeds of the selection trials (outside every other range: stage-wise evaluation 100000..,
 #: full sequence 300000.., survey fit 600000.., expert collections 2**20..).
@@ -51,22 +65,12 @@ BOOTSTRAP = 10_000
 
 def draw_objects(env_seed: int, k: int = 3) -> list[str]:
     """``k`` distinct catalogue objects of a trial, drawn from its env seed."""
-    from seqgrasp_env.objects import OBJECT_NAMES
-
     rng = np.random.default_rng([env_seed, 0x0B5])
     return [OBJECT_NAMES[i] for i in rng.choice(len(OBJECT_NAMES), size=k, replace=False)]
 
 
 def plan_trials(seeds, per_seed: int, estimator, rates) -> tuple[dict[str, list], list[dict]]:
     """The specs of every arm and one record per trial (objects, estimates, plans)."""
-    from benchmarks.full_sequence import SequenceSpec
-    from modex_policies.selection.perception import Surveyor
-    from modex_policies.selection.selector import (
-        FixedSequenceSelector,
-        RandomSelector,
-        RateSelector,
-    )
-
     selector, fixed = RateSelector(rates), FixedSequenceSelector(rates.best_fixed_sequence())
     specs: dict[str, list] = {a: [] for a in ARMS}
     records = []
@@ -116,21 +120,7 @@ def plan_trials(seeds, per_seed: int, estimator, rates) -> tuple[dict[str, list]
     return specs, records
 
 
-def paired_difference(a: list[bool], b: list[bool], seed: int = 0) -> dict[str, float]:
-    """Mean of a - b (percentage points) over paired trials and its bootstrap 95 % interval."""
-    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
-    rng = np.random.default_rng(seed)
-    boot = d[rng.integers(len(d), size=(BOOTSTRAP, len(d)))].mean(1)
-    return {
-        "diff": 100 * float(d.mean()),
-        "lo": 100 * float(np.percentile(boot, 2.5)),
-        "hi": 100 * float(np.percentile(boot, 97.5)),
-    }
-
-
 def summarize(results: dict[str, Any], records: list[dict], seeds) -> dict[str, Any]:
-    from benchmarks.full_sequence import held_stats
-
     ok = {a: r for a, r in results.items() if r.status == "ok"}
     summary: dict[str, Any] = {"arms": {}, "paired": {}}
     for arm, r in ok.items():
@@ -140,10 +130,10 @@ def summarize(results: dict[str, Any], records: list[dict], seeds) -> dict[str, 
         for arm in ("random", "fixed"):
             if arm in ok:
                 other = [row["stages_completed"] >= 3 for row in ok[arm].rows]
-                summary["paired"][arm] = paired_difference(sel, other)
-    objs = [(o, e) for rec in records for o, e in zip(rec["objects"], rec["estimated"])]
-    from seqgrasp_env.objects import get_object
-
+                summary["paired"][arm] = paired_bootstrap(sel, other, BOOTSTRAP)
+    objs = [
+        (o, e) for rec in records for o, e in zip(rec["objects"], rec["estimated"], strict=True)
+    ]
     summary["estimator"] = {
         "objects": len(objs),
         "exact": float(np.mean([o == e for o, e in objs])),
@@ -152,17 +142,8 @@ def summarize(results: dict[str, Any], records: list[dict], seeds) -> dict[str, 
     return summary
 
 
-def write_report(
-    out: Path,
-    method_title: str,
-    results,
-    summary,
-    records,
-    seeds,
-    per_seed,
-    fixed_sequence,
-    wall_s: float,
-) -> None:
+def report_lines(method_title, results, summary, seeds, per_seed, fixed_sequence, wall_s):
+    """``selection.md``: per arm the % with >= k held, the paired differences, the estimator."""
     lines = [
         f"# OS and grasp-order selection: {method_title} in SeqGrasp-Sequence-v0",
         "",
@@ -185,14 +166,11 @@ def write_report(
             lines.append(f"| {labels[arm]} | {getattr(r, 'status', 'not run')} | | | |")
             continue
         cells = [summary["arms"][arm][f"held_{k}"] for k in (1, 2, 3)]
-        lines.append(
-            f"| {labels[arm]} | "
-            + " | ".join(
-                f"{c['mean']:.1f} ± {c['std']:.1f} [{c['wilson_lo']:.0f}-{c['wilson_hi']:.0f}]"
-                for c in cells
-            )
-            + f" | {len(r.rows)} |"
+        text = " | ".join(
+            f"{c['mean']:.1f} ± {c['std']:.1f} [{c['wilson_lo']:.0f}-{c['wilson_hi']:.0f}]"
+            for c in cells
         )
+        lines.append(f"| {labels[arm]} | {text} | {len(r.rows)} |")
     lines += [
         "",
         "Paired difference of 3-object success, selector minus arm (percentage points, "
@@ -202,7 +180,7 @@ def write_report(
     for arm, d in summary["paired"].items():
         lines.append(f"- vs {labels[arm]}: {d['diff']:+.1f} [{d['lo']:+.1f}, {d['hi']:+.1f}]")
     est = summary["estimator"]
-    lines += [
+    return lines + [
         "",
         f"Object estimates from the survey clouds: {100 * est['exact']:.1f} % exact "
         f"catalogue object, {100 * est['kind']:.1f} % right kind ({est['objects']} objects).",
@@ -210,62 +188,44 @@ def write_report(
         f"Wall time of the runs here: {wall_s:.0f} s.",
         "",
     ]
-    (out / "selection.md").write_text("\n".join(lines))
-    (out / "selection.json").write_text(
-        json.dumps(
-            {
-                "summary": summary,
-                "fixed_sequence": fixed_sequence,
-                "seeds": list(seeds),
-                "per_seed": per_seed,
-                "records": records,
-            },
-            indent=1,
-            default=float,
-        )
-        + "\n"
-    )
-    print("\n".join(lines))
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m benchmarks.selection", description=__doc__.splitlines()[0]
-    )
-    p.add_argument("--out", type=Path, default=Path("runs/selection"))
-    p.add_argument("--method", default="expert")
-    p.add_argument("--checkpoint", type=Path)
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    p.add_argument(
-        "--per-seed", type=int, default=70, help="sequences per seed and arm (3 x 70 >= 200)"
-    )
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--rates", type=Path, help="success-rate file (default: the shipped one)")
-    args = p.parse_args(argv)
-    if not 1 <= args.per_seed < 1000:
-        raise SystemExit(f"--per-seed must be in 1..999 (the seed block), got {args.per_seed}")
-    if not all(0 <= s < MAX_SEEDS for s in args.seeds):
-        raise SystemExit(
-            f"--seeds must be in 0..{MAX_SEEDS - 1}: larger ones would reach the "
-            f"estimator's fit range (survey seeds {SELECTION_SURVEY_SEED} + "
-            f"10 (1000 s + t) + i stay below {SURVEY_FIT_SEED})"
-        )
-    from benchmarks.full_sequence import run_sequence_trials, sequence_spec_id
-    from benchmarks.tables import cached_evaluation, package_context
-    from modex_policies.core.registry import get_method
-    from modex_policies.selection.perception import ObjectEstimator
-    from modex_policies.selection.selector import SuccessRates
-    from seqgrasp_env.sequence import DEFAULT_HOLD_STEPS
+@dataclass
+class SelectionCommand:
+    """Automatic OS and grasp-order selection against a random valid plan and the best fixed
+    sequence, in full-sequence mode."""
 
-    args.out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    rates = SuccessRates.load(args.rates)
-    estimator = ObjectEstimator.fit_from_env()
-    specs, records = plan_trials(args.seeds, args.per_seed, estimator, rates)
-    fixed = "->".join(rates.best_fixed_sequence())
+    out: Path = Path("runs/selection")
+    """Output folder (selection.md, selection.json, cache/)."""
+    method: str = "expert"
+    """The registered method that plays the plans."""
+    checkpoint: Path | None = None
+    """Its checkpoint (methods loaded from one)."""
+    seeds: tuple[int, ...] = (0, 1, 2)
+    """Evaluation seeds (0..9)."""
+    per_seed: int = 70
+    """Sequences per seed and arm (3 x 70 >= 200)."""
+    workers: int = 2
+    """Worker processes of the full-sequence runner."""
+    rates: Path | None = None
+    """Success-rate file (default: the shipped one)."""
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.per_seed < 1000:
+            raise SystemExit(f"--per-seed must be in 1..999 (the seed block), got {self.per_seed}")
+        if not all(0 <= s < MAX_SEEDS for s in self.seeds):
+            raise SystemExit(
+                f"--seeds must be in 0..{MAX_SEEDS - 1}: larger ones would reach the "
+                f"estimator's fit range (survey seeds {SELECTION_SURVEY_SEED} + "
+                f"10 (1000 s + t) + i stay below {SURVEY_FIT_SEED})"
+            )
+
+
+def run_arms(cmd: SelectionCommand, specs: dict[str, list]) -> dict[str, Any]:
+    """Every arm's rows, through the row cache."""
 
     def run(factory, todo, on_row):
-        run_sequence_trials(factory, todo, args.workers, on_row)
+        run_sequence_trials(factory, todo, cmd.workers, on_row)
 
     results = {}
     for arm in ARMS:
@@ -276,27 +236,36 @@ def main(argv: list[str] | None = None) -> int:
             "hold_steps": DEFAULT_HOLD_STEPS,
         }
         results[arm] = cached_evaluation(
-            args.method,
-            args.checkpoint,
-            f"selection: {arm}",
-            context,
-            specs[arm],
-            sequence_spec_id,
-            run,
-            args.out / "cache",
-        )
-    summary = summarize(results, records, args.seeds)
-    write_report(
-        args.out,
-        get_method(args.method).title,
-        results,
-        summary,
-        records,
-        args.seeds,
-        args.per_seed,
-        fixed,
-        time.perf_counter() - t0,
+            cmd.method, cmd.checkpoint, f"selection: {arm}", context, specs[arm],
+            sequence_spec_id, run, cmd.out / "cache",
+        )  # fmt: skip
+    return results
+
+
+def main(argv: list[str] | None = None) -> int:
+    cmd = tyro.cli(SelectionCommand, args=argv, prog="python -m benchmarks.selection")
+    cmd.out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    rates = SuccessRates.load(cmd.rates)
+    specs, records = plan_trials(cmd.seeds, cmd.per_seed, ObjectEstimator.fit_from_env(), rates)
+    fixed = "->".join(rates.best_fixed_sequence())
+    results = run_arms(cmd, specs)
+    summary = summarize(results, records, cmd.seeds)
+    title = get_method(cmd.method).title
+    lines = report_lines(
+        title, results, summary, cmd.seeds, cmd.per_seed, fixed, time.perf_counter() - t0
     )
+    atomic_write_bytes(cmd.out / "selection.md", "\n".join(lines).encode())
+    record = {
+        "summary": summary,
+        "fixed_sequence": fixed,
+        "seeds": list(cmd.seeds),
+        "per_seed": cmd.per_seed,
+        "records": records,
+    }
+    text = json.dumps(record, indent=1, default=float) + "\n"
+    atomic_write_bytes(cmd.out / "selection.json", text.encode())
+    print("\n".join(lines))
     return 0 if all(r.status == "ok" for r in results.values()) else 1
 
 

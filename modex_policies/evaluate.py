@@ -1,9 +1,9 @@
 """``python -m modex_policies.evaluate``: the paper's evaluation protocol for any method of the zoo.
 
-The runner lives in :mod:`modex_policies.core.evaluate`; this module is the short CLI name.
+The command lives in :mod:`modex_policies.evaluation.cli`; this module is the short CLI name.
 """
 
-from modex_policies.core.evaluate import main
+from modex_policies.evaluation.cli import main
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -15,13 +15,9 @@ from modex_policies.core.checkpoint import (
     load_policy,
     save_policy,
 )
-from modex_policies.core.evaluate import (
-    EvalConfig,
-    EvalRunner,
-    eval_cameras,
-    provenance,
-    with_policy_sensor,
-)
+from modex_policies.evaluation.protocol import EvalConfig, with_policy_sensor
+from modex_policies.evaluation.results import eval_cameras, provenance
+from modex_policies.evaluation.runners import EvalRunner
 from seqgrasp_env.data import collect
 from seqgrasp_env.data import episode_files as ef
 from seqgrasp_env.data.dataset import dataset_cameras, load_episodes
@@ -176,7 +172,8 @@ def test_dppo_rolls_out_with_and_keeps_the_init_policys_sensor(tmp_path):
 
 
 def test_tables_name_each_policys_cameras(tmp_path):
-    from benchmarks.tables import MethodResult, result_cameras
+    from benchmarks.tables.table_writers import result_cameras
+    from modex_policies.evaluation.cache import MethodResult
 
     legacy = _trained_checkpoint(tmp_path / "legacy", None)
     two = _trained_checkpoint(tmp_path / "two", TWO)

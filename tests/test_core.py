@@ -16,7 +16,8 @@ from modex_policies.core.checkpoint import (
     load_policy,
     save_policy,
 )
-from modex_policies.core.evaluate import EvalConfig, EvalRunner
+from modex_policies.evaluation.protocol import EvalConfig
+from modex_policies.evaluation.runners import EvalRunner
 from modex_policies.core.interface import ChunkedPolicy, Policy
 from modex_policies.core.registry import Method, get_method, methods, register_method
 from modex_policies.modex.config import get_profile
@@ -248,7 +249,7 @@ def test_a_users_agent_runs_through_the_evaluation_on_the_real_env():
 
 
 def test_the_privileged_expert_is_a_method_of_the_evaluation(tmp_path, capsys):
-    from modex_policies.core.evaluate import main
+    from modex_policies.evaluation.cli import main
 
     spec = get_method("expert")
     assert not spec.needs_checkpoint and spec.title == "Expert (privileged)"

@@ -9,16 +9,13 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
-from modex_policies.core.evaluate import (
-    EvalConfig,
-    EvalRunner,
-    episode_seed,
-    markdown_table,
-    summary_rows,
-    trial_specs,
-    wilson_interval,
-    write_report,
-)
+from modex_policies.evaluation.protocol import EvalConfig, episode_seed, trial_specs
+
+from modex_policies.evaluation.report import markdown_table, summary_rows, write_report
+
+from modex_policies.evaluation.runners import EvalRunner
+
+from modex_policies.evaluation.stats import wilson_interval
 from modex_policies.core.interface import ChunkedPolicy
 from seqgrasp_env.opposition import history_vector, os_vector
 
@@ -219,7 +216,7 @@ def test_smoke_evaluation_on_the_real_env(tmp_path):
     import torch
 
     from modex_policies.core.checkpoint import save_policy
-    from modex_policies.core.evaluate import main
+    from modex_policies.evaluation.cli import main
     from modex_policies.modex.config import get_profile
     from modex_policies.modex.policy import ModexPolicy
     from seqgrasp_env.data.episodes import synthetic_episodes

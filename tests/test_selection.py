@@ -182,7 +182,8 @@ def test_estimator_names_objects_from_their_clouds():
 
 
 def test_selection_benchmark_plans_share_objects_and_are_feasible():
-    from benchmarks.selection import draw_objects, paired_difference, plan_trials
+    from benchmarks.selection import draw_objects, plan_trials
+    from modex_policies.evaluation.stats import paired_bootstrap as paired_difference
 
     est = ObjectEstimator.fit_from_env(clouds_per_object=2)
     specs, records = plan_trials([0], 3, est, SuccessRates.load())

@@ -27,7 +27,8 @@ from baselines.seqdiffuser.planner import PlanningScene
 from baselines.seqdiffuser.policy import SeqDiffuserPolicy
 from baselines.seqdiffuser.train import main as train_main
 from modex_policies.core.checkpoint import CheckpointError, load_policy, save_policy
-from modex_policies.core.evaluate import TrialSpec, run_trial
+from modex_policies.evaluation.protocol import TrialSpec
+from modex_policies.evaluation.trial import run_trial
 from seqgrasp_env.data import collect
 from seqgrasp_env.expert import ExecutorConfig, plan_for_env
 from seqgrasp_env.kinematics import axis_angle_to_quat
@@ -301,7 +302,7 @@ def test_train_checkpoint_and_act_through_the_evaluation(expert_files, tmp_path)
 
 
 def test_note_breakdown_counts_planner_and_grasp_failures():
-    from modex_policies.core.evaluate import note_breakdown
+    from modex_policies.evaluation.report import note_breakdown
 
     rows = [
         {"stage": 1, "success": True, "note": ""},

@@ -136,7 +136,7 @@ def shipped_modex_bc_files() -> list[Path]:
 #: paper's r_base), read from Table 2's columns (benchmarks/tables.py), the one place that says
 #: which file is which ablation: MoDex and the two reward ablations, each the same cpu64 recipe
 #: from the same MoDex-BC.
-from benchmarks.tables import TABLE2  # noqa: E402
+from benchmarks.tables.methods import TABLE2  # noqa: E402
 
 DPPO_REWARD_WITHOUT = {
     Path(v.checkpoint).name: dict(v.requires)["reward_without"]

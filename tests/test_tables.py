@@ -1,4 +1,4 @@
-"""The benchmark harness (benchmarks/tables.py): a tiny sweep writes every file, the cache
+"""The benchmark harness (benchmarks/tables/): a tiny sweep writes every file, the cache
 resumes after a kill (torn last line included) without re-running finished trials, a change of
 the key re-evaluates, and a method that raises is reported as failed while the others complete."""
 
@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 
 from benchmarks import tables
+from benchmarks.tables import failures, harness, methods, table_writers
+from modex_policies.evaluation import cache, protocol
 from modex_policies.core.interface import Policy
 from modex_policies.core.registry import Method, register_method
 
@@ -117,14 +119,14 @@ def test_tiny_sweep_files_cache_and_failures(tmp_path, capsys):
     md = (out / "table1_feasible.md").read_text()
     assert "Raises: refused: 2 of 2 trials could not run" in md
     assert "| refused |" in md and "100.00" in md  # the expert's stage 1 is still there
-    assert tables.PROFILES["paper"].strict and not tables.PROFILES["quick"].strict
+    assert methods.PROFILES["paper"].strict and not methods.PROFILES["quick"].strict
 
 
 def test_column_report_is_the_standalone_evaluation_report(tmp_path):
     """Each harness column is also written as the report ``modex_policies.evaluate`` writes, and
     it is that report: same summary and metrics for the same trials, so a checkpoint's
     ``*.eval.md`` can come from a harness run."""
-    from modex_policies.core import evaluate
+    from modex_policies.evaluation import cli as evaluate
 
     out = tmp_path / "t"
     assert (
@@ -180,7 +182,7 @@ def test_table2_columns_are_the_papers_ablations(tmp_path):
     out = tmp_path / "t2"
     missing = [
         f"--checkpoint={v.name}={tmp_path / 'none.safetensors'}"
-        for v in tables.TABLE2
+        for v in methods.TABLE2
         if v.name != "modex-bc"
     ]
     assert (
@@ -206,20 +208,20 @@ def test_table2_columns_are_the_papers_ablations(tmp_path):
     )
     md = (out / "table2_feasible.md").read_text()
     assert "Table 2 (ablations)" in md and "(57.08 ± 2.57)" in md  # the paper's MoDex-BC
-    for v in tables.TABLE2[1:]:
+    for v in methods.TABLE2[1:]:
         assert f"- {v.title}: not available" in md
     assert not (out / "table1_feasible.md").exists()
     rows = (out / "table2_feasible.csv").read_text().splitlines()
-    assert len(rows) == 1 + 2 * len(tables.TABLE2)
+    assert len(rows) == 1 + 2 * len(methods.TABLE2)
     manifest = json.loads((out / "manifest.json").read_text())
-    assert [e["name"] for e in manifest["table2"]["feasible"]] == [v.name for v in tables.TABLE2]
+    assert [e["name"] for e in manifest["table2"]["feasible"]] == [v.name for v in methods.TABLE2]
     # each column names the manifest its checkpoint was trained under (the shipped MoDex-BC:
     # today's); a missing checkpoint has none
     from seqgrasp_env.data.manifest import manifest_id
 
     trained = {e["name"]: e["trained_on_manifest"] for e in manifest["table2"]["feasible"]}
     assert trained["modex-bc"] == manifest_id()
-    assert all(trained[v.name] is None for v in tables.TABLE2 if v.name != "modex-bc")
+    assert all(trained[v.name] is None for v in methods.TABLE2 if v.name != "modex-bc")
     # ... and the Markdown says it too, beside the manifest the trials ran on
     assert f"Trials ran on manifest `{manifest_id()}`" in md
     assert f"MoDex-BC: `{manifest_id()}`." in md
@@ -241,27 +243,27 @@ def test_table_markdown_flags_a_checkpoint_trained_on_other_data(tmp_path):
         weights, legacy, metadata={k: v for k, v in meta.items() if k != "trained_on_manifest"}
     )
     cols = [
-        tables.MethodResult("modex-bc", "Today", shipped),
-        tables.MethodResult("modex-bc", "Other", str(other), name="o"),
-        tables.MethodResult("modex-bc", "Legacy", str(legacy), name="l"),
-        tables.MethodResult(
+        cache.MethodResult("modex-bc", "Today", shipped),
+        cache.MethodResult("modex-bc", "Other", str(other), name="o"),
+        cache.MethodResult("modex-bc", "Legacy", str(legacy), name="l"),
+        cache.MethodResult(
             "modex-bc", "Gone", str(tmp_path / "none"), name="g", status="not available"
         ),
-        tables.MethodResult("expert", "Expert", None, name="e"),
+        cache.MethodResult("expert", "Expert", None, name="e"),
     ]
-    text = "\n".join(tables.training_manifest_lines(cols))
+    text = "\n".join(table_writers.training_manifest_lines(cols))
     assert f"Trials ran on manifest `{manifest_id()}`" in text
     assert f"Today: `{manifest_id()}`;" in text
     assert "Other: `a858a4d7166e` (**not** this table's manifest)" in text
     assert "Legacy: not recorded" in text
     assert "Gone" not in text and "Expert" not in text  # no rate, or no checkpoint
-    assert tables.training_manifest_lines([cols[-1]]) == []
+    assert table_writers.training_manifest_lines([cols[-1]]) == []
 
 
 def test_ray_backend_gives_the_local_rows(tmp_path):
     """The same specs as Ray tasks (a local ray.init) give the rows of local workers."""
     pytest.importorskip("ray", reason="the bench extra (ray) is not installed")
-    from modex_policies.core.evaluate import EvalConfig
+    from modex_policies.evaluation.protocol import EvalConfig
 
     cfg = EvalConfig(
         stages=(1,),
@@ -271,17 +273,17 @@ def test_ray_backend_gives_the_local_rows(tmp_path):
         workers=1,
         show_progress=False,
     )
-    local = tables.evaluate_method("expert", None, cfg, tmp_path / "local")
-    remote = tables.evaluate_method(
+    local = harness.evaluate_method("expert", None, cfg, tmp_path / "local")
+    remote = harness.evaluate_method(
         "expert", None, replace(cfg, backend="ray", workers=2), tmp_path / "ray"
     )
     assert local.status == remote.status == "ok", (local.error, remote.error)
-    key = tables.spec_id
+    key = protocol.spec_id
     assert sorted(local.rows, key=key) == sorted(remote.rows, key=key)
 
 
 def test_resume_after_a_kill_runs_only_the_missing_trials(tmp_path, capsys):
-    from modex_policies.core.evaluate import EvalConfig
+    from modex_policies.evaluation.protocol import EvalConfig
 
     cfg = EvalConfig(
         stages=(1,),
@@ -291,28 +293,28 @@ def test_resume_after_a_kill_runs_only_the_missing_trials(tmp_path, capsys):
         workers=1,
         show_progress=False,
     )
-    full = tables.evaluate_method("expert", None, cfg, tmp_path / "a")
+    full = harness.evaluate_method("expert", None, cfg, tmp_path / "a")
     assert full.status == "ok" and len(full.rows) == 3
     (path,) = (tmp_path / "a").glob("expert-*.jsonl")
     lines = path.read_text().splitlines()
     # A kill after the first trial, in the middle of writing the second.
     path.write_text(lines[0] + "\n" + lines[1][: len(lines[1]) // 2])
     capsys.readouterr()
-    resumed = tables.evaluate_method("expert", None, cfg, tmp_path / "a")
+    resumed = harness.evaluate_method("expert", None, cfg, tmp_path / "a")
     assert "1 of 3 trials cached, 2 to run" in capsys.readouterr().out
-    key = lambda r: tables.spec_id(r)  # noqa: E731
+    key = lambda r: protocol.spec_id(r)  # noqa: E731
     assert sorted(map(key, resumed.rows)) == sorted(map(key, full.rows))
     for a, b in zip(sorted(resumed.rows, key=key), sorted(full.rows, key=key)):
         assert a["success"] == b["success"] and np.isclose(a["target_dz"], b["target_dz"])
     assert (
-        tables.failure_kind(
+        failures.failure_kind(
             {"success": False, "valid": True, "note": "", "held_all": True, "target_dz": None}
         )
         == "target not lifted"
     )
-    assert len(tables.read_cache(path)) == 3
+    assert len(cache.read_cache(path)) == 3
     # Another protocol is another key: a new cache file, not mixed rows.
-    other = tables.evaluate_method(
+    other = harness.evaluate_method(
         "expert", None, cfg.__class__(**{**cfg.__dict__, "protocol": "all"}), tmp_path / "a"
     )
     assert other.status == "ok" and len(list((tmp_path / "a").glob("expert-*.jsonl"))) == 2
@@ -320,24 +322,25 @@ def test_resume_after_a_kill_runs_only_the_missing_trials(tmp_path, capsys):
 
 def test_failure_kinds_and_bad_arguments(tmp_path):
     base = {"success": False, "valid": True, "note": "", "held_all": True, "target_dz": 0.0}
-    assert tables.failure_kind({**base, "success": True}) is None
-    assert tables.failure_kind({**base, "valid": False}) == "could not run"
-    assert tables.failure_kind({**base, "note": "planner_failure: x"}) == "planner failure"
-    assert tables.failure_kind({**base, "held_all": False}) == "held object dropped"
-    assert tables.failure_kind(base) == "target not lifted"
-    assert tables.failure_kind({**base, "hand_table_steps": 3}) == "hand-table collision"
+    assert failures.failure_kind({**base, "success": True}) is None
+    assert failures.failure_kind({**base, "valid": False}) == "could not run"
+    assert failures.failure_kind({**base, "note": "planner_failure: x"}) == "planner failure"
+    assert failures.failure_kind({**base, "held_all": False}) == "held object dropped"
+    assert failures.failure_kind(base) == "target not lifted"
+    assert failures.failure_kind({**base, "hand_table_steps": 3}) == "hand-table collision"
     assert (
-        tables.failure_kind({**base, "target_held": True, "os_respected": False}) == "wrong fingers"
+        failures.failure_kind({**base, "target_held": True, "os_respected": False})
+        == "wrong fingers"
     )
     assert (
-        tables.failure_kind({**base, "target_held": True, "os_respected": True})
+        failures.failure_kind({**base, "target_held": True, "os_respected": True})
         == "target not lifted"
     )
     lifted = {**base, "target_dz": 0.05, "hand_table_steps": 3, "target_held": True}
-    assert tables.failure_kind(lifted).startswith("timeout")
+    assert failures.failure_kind(lifted).startswith("timeout")
     assert tables.main(["--checkpoint", "modex-bc", "--out", str(tmp_path)]) == 2
     with pytest.raises(ValueError, match="unknown method"):
-        tables.checkpoints_for(["no-such-method"], [])
+        methods.checkpoints_for(["no-such-method"], [])
 
 
 def test_full_sequence_table(tmp_path, capsys):
@@ -442,9 +445,9 @@ def test_bold_goes_to_the_best_method_on_the_policy_observation():
 
     def result(method, rate):
         rows = [{"seed": 0, "stage": 1, "success": i < rate} for i in range(10)]
-        return tables.MethodResult(method, method, None, rows=rows)
+        return cache.MethodResult(method, method, None, rows=rows)
 
-    t = tables.table1(
+    t = table_writers.table1(
         [
             result("expert", 10),
             result("seqdiffuser", 9),
@@ -456,24 +459,26 @@ def test_bold_goes_to_the_best_method_on_the_policy_observation():
     )
     assert t["best"][1] == {"modex-bc"} and t["stats"][1]["seqdiffuser"]["mean"] == 90.0
     # A tie bolds every tied column; a row where the best is 0 % bolds nothing.
-    tie = tables.table1(
+    tie = table_writers.table1(
         [result("modex-bc", 7), result("bc-rnn", 7), result("ppo", 2)], stages=(1,), seeds=(0,)
     )
     assert tie["best"][1] == {"modex-bc", "bc-rnn"}
-    zero = tables.table1([result("modex-bc", 0), result("bc-rnn", 0)], stages=(1,), seeds=(0,))
+    zero = table_writers.table1(
+        [result("modex-bc", 0), result("bc-rnn", 0)], stages=(1,), seeds=(0,)
+    )
     assert zero["best"][1] == set()
 
 
 def test_paper_cells_are_the_papers_own_numbers():
     """The Average row quotes the paper's printed mean and std (Table 1 only, all three
     stages); Table 2 and a stage subset get no invented paper average."""
-    assert tables._paper("modex-bc", None) == "49.72 ± 0.71"
-    assert tables._paper("modex-bc", None, paper=tables.PAPER_TABLE1) == "49.72 ± 0.71"
-    assert tables._paper("seqdiffuser", None) == "0.56"
-    assert tables._paper("modex-bc", None, stages=(1,)) == ""
-    assert tables._paper("modex-bc", None, paper=tables.PAPER_TABLE2) == ""
-    assert tables._paper("modex-no-grasp", 2, paper=tables.PAPER_TABLE2) == "47.50 ± 2.04"
-    assert tables._paper("expert", 1) == ""
+    assert table_writers._paper("modex-bc", None) == "49.72 ± 0.71"
+    assert table_writers._paper("modex-bc", None, paper=methods.PAPER_TABLE1) == "49.72 ± 0.71"
+    assert table_writers._paper("seqdiffuser", None) == "0.56"
+    assert table_writers._paper("modex-bc", None, stages=(1,)) == ""
+    assert table_writers._paper("modex-bc", None, paper=methods.PAPER_TABLE2) == ""
+    assert table_writers._paper("modex-no-grasp", 2, paper=methods.PAPER_TABLE2) == "47.50 ± 2.04"
+    assert table_writers._paper("expert", 1) == ""
 
 
 def test_clutter_without_sequences_is_refused(tmp_path, capsys):
@@ -481,74 +486,94 @@ def test_clutter_without_sequences_is_refused(tmp_path, capsys):
     assert "--clutter plays full sequences" in capsys.readouterr().err
 
 
-def test_row_code_digest_follows_code_not_docs(tmp_path):
-    """The cache key's code digest changes with any byte of the code that produces rows (even
-    uncommitted), and not with docs, tests or the table formatting."""
-    (tmp_path / "pkg" / "sub").mkdir(parents=True)
-    (tmp_path / "pkg" / "sub" / "law.py").write_text("GAIN = 150\n")
-    (tmp_path / "runner.py").write_text("def run(): pass\n")
+def test_row_code_digest_follows_the_import_graph_not_docs(tmp_path):
+    """The cache key's code digest covers exactly the files the root modules import (at the top
+    or inside a function, absolute or relative, and their packages' data), so it changes with
+    any byte of them (even uncommitted) and not with docs, byte-code or a file nothing imports."""
+    pkg = tmp_path / "seqgrasp_env"
+    (pkg / "sub").mkdir(parents=True)
+    (pkg / "assets").mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "sub" / "__init__.py").write_text("")
+    (pkg / "sub" / "law.py").write_text("GAIN = 150\n")
+    (pkg / "assets" / "bank.npz").write_bytes(b"bank")
+    (pkg / "runner.py").write_text(
+        "from .sub import law\n\ndef run():\n    from seqgrasp_env import lazy  # noqa\n"
+    )
+    (pkg / "lazy.py").write_text("import numpy\n")
+    (pkg / "train.py").write_text("from seqgrasp_env import runner\nEPOCHS = 1\n")
     (tmp_path / "docs").mkdir()
     (tmp_path / "docs" / "table.md").write_text("| a |\n")
-    parts = ("pkg", "runner.py")
-    first = tables.row_code_digest(tmp_path, parts)
+    roots = ("seqgrasp_env.runner",)
+    files = {str(f.relative_to(tmp_path)) for f in cache.row_code_files(tmp_path, roots)}
+    assert files == {
+        "seqgrasp_env/__init__.py",
+        "seqgrasp_env/assets/bank.npz",
+        "seqgrasp_env/runner.py",
+        "seqgrasp_env/lazy.py",
+        "seqgrasp_env/sub/__init__.py",
+        "seqgrasp_env/sub/law.py",
+    }
+    first = cache.row_code_digest(tmp_path, roots)
     (tmp_path / "docs" / "table.md").write_text("| b |\n")
-    (tmp_path / "pkg" / "sub" / "__pycache__").mkdir()
-    (tmp_path / "pkg" / "sub" / "__pycache__" / "law.cpython-311.pyc").write_bytes(b"\0")
-    assert tables.row_code_digest(tmp_path, parts) == first
-    (tmp_path / "pkg" / "sub" / "law.py").write_text("GAIN = 151\n")
-    changed = tables.row_code_digest(tmp_path, parts)
+    (pkg / "train.py").write_text("from seqgrasp_env import runner\nEPOCHS = 2\n")
+    (pkg / "sub" / "__pycache__").mkdir()
+    (pkg / "sub" / "__pycache__" / "law.cpython-311.pyc").write_bytes(b"\0")
+    assert cache.row_code_digest(tmp_path, roots) == first
+    (pkg / "sub" / "law.py").write_text("GAIN = 151\n")
+    changed = cache.row_code_digest(tmp_path, roots)
     assert changed != first
-    (tmp_path / "pkg" / "sub" / "law.py").rename(tmp_path / "pkg" / "law.py")  # a move counts
-    assert tables.row_code_digest(tmp_path, parts) not in (first, changed)
+    (pkg / "lazy.py").write_text("import numpy as np\n")  # a lazily imported module counts
+    assert cache.row_code_digest(tmp_path, roots) not in (first, changed)
     with pytest.raises(FileNotFoundError, match="row code"):
-        tables.row_code_digest(tmp_path, ("pkg", "missing.py"))
-    # The repository's own digest covers the env and the policies.
-    assert set(tables.ROW_CODE) >= {"seqgrasp_env", "modex_policies", "baselines"}
-    assert "row_code" in tables.package_context() and "commit" not in tables.package_context()
-    # A training-only file is not part of the digest.
-    (tmp_path / "pkg" / "train.py").write_text("EPOCHS = 1\n")
-    moved = tables.row_code_digest(tmp_path, parts, exclude=("pkg/train.py",))
-    (tmp_path / "pkg" / "train.py").write_text("EPOCHS = 2\n")
-    assert tables.row_code_digest(tmp_path, parts, exclude=("pkg/train.py",)) == moved
-    assert tables.row_code_digest(tmp_path, parts, exclude=()) != moved
+        cache.row_code_digest(tmp_path, ("seqgrasp_env.missing",))
+    assert "row_code" in cache.package_context() and "commit" not in cache.package_context()
 
 
-def _module_of(path: str) -> str:
-    return path.removesuffix(".py").removesuffix("/__init__").replace("/", ".")
-
-
-def test_no_row_code_imports_a_training_only_file():
-    """The digest leaves TRAINING_ONLY out, which is sound only if no file of the row code
-    imports one of them, at the top or inside a function, and no registered method names one
-    as its policy class (read statically, so a lazy import is seen too)."""
-    import ast
-
+def test_the_repository_row_code_is_the_env_and_policies_not_the_trainers():
+    """The repository's computed row code holds the env, the trial runners, every registered
+    method's policy module and its data, and none of the trainers, tables or comparison tools
+    (an edit to those keeps every cached row)."""
     from modex_policies.core.registry import methods
 
-    excluded = {_module_of(p) for p in tables.TRAINING_ONLY}
-    for p in tables.TRAINING_ONLY:
-        assert (tables.REPO / p).is_file(), f"TRAINING_ONLY names {p}, which does not exist"
-    offenders = []
-    for part in tables.ROW_CODE:
-        base = tables.REPO / part
-        for f in [base] if base.is_file() else sorted(base.rglob("*.py")):
-            rel = str(f.relative_to(tables.REPO))
-            if rel in tables.TRAINING_ONLY:
-                continue
-            for node in ast.walk(ast.parse(f.read_text())):
-                names = (
-                    [a.name for a in node.names]
-                    if isinstance(node, ast.Import)
-                    else [node.module, *(f"{node.module}.{a.name}" for a in node.names)]
-                    if isinstance(node, ast.ImportFrom) and node.module and not node.level
-                    else []
-                )
-                offenders += [(rel, n) for n in names if n in excluded]
-    for name, method in methods().items():
-        module = method.policy_class.partition(":")[0]
-        if module in excluded:
-            offenders.append((f"method {name}", module))
-    assert not offenders, offenders
+    files = {str(f.relative_to(cache.REPO)) for f in cache.row_code_files()}
+    for needed in (
+        "seqgrasp_env/env.py",
+        "seqgrasp_env/physics.py",
+        "seqgrasp_env/rewards.py",
+        "seqgrasp_env/assets/eval_states.npz",
+        "seqgrasp_env/native/osc_plugin.c",
+        "modex_policies/evaluation/runners.py",
+        "modex_policies/evaluation/trial.py",
+        "modex_policies/evaluation/vector.py",
+        "modex_policies/core/checkpoint.py",
+        "modex_policies/modex/policy.py",
+        "modex_policies/privileged_expert.py",
+        "baselines/bc_rnn/policy.py",
+        "baselines/ppo/policy.py",
+        "baselines/seqdiffuser/policy.py",
+        "benchmarks/full_sequence.py",
+    ):
+        assert needed in files, needed
+    for method in methods().values():
+        path = cache.module_file(method.policy_class.partition(":")[0])
+        if path is not None:  # a test's own methods live outside the project
+            assert str(path.relative_to(cache.REPO)) in files, method
+    for trainer in (
+        "modex_policies/core/training.py",
+        "modex_policies/modex/finetune.py",
+        "modex_policies/modex/dppo.py",
+        "modex_policies/modex/train.py",
+        "baselines/bc_rnn/train.py",
+        "baselines/ppo/train.py",
+        "baselines/seqdiffuser/train.py",
+        "modex_policies/evaluation/cli.py",
+        "benchmarks/tables/cli.py",
+        "benchmarks/tables/table_writers.py",
+    ):
+        assert (cache.REPO / trainer).is_file(), trainer
+        assert trainer not in files, trainer
+    assert not any(f.startswith(("tests/", "docs/")) for f in files)
 
 
 def test_table_markdown_gives_each_chunked_columns_executed_action_steps(tmp_path):
@@ -557,23 +582,23 @@ def test_table_markdown_gives_each_chunked_columns_executed_action_steps(tmp_pat
     from modex_policies.core.checkpoint import convert_policy
 
     shipped = "checkpoints/modex_bc_cpu.safetensors"
-    ta = tables.checkpoint_action_steps(shipped)
+    ta = table_writers.checkpoint_action_steps(shipped)
     assert ta is not None and ta[0] <= ta[1]
     other = tmp_path / "ta4.safetensors"
     convert_policy(shipped, other, None, n_action_steps=4)
     same = [
-        tables.MethodResult("modex-bc", "A", shipped),
-        tables.MethodResult("modex-bc", "B", shipped, name="b"),
-        tables.MethodResult("expert", "Expert", None, name="e"),
+        cache.MethodResult("modex-bc", "A", shipped),
+        cache.MethodResult("modex-bc", "B", shipped, name="b"),
+        cache.MethodResult("expert", "Expert", None, name="e"),
     ]
-    text = "\n".join(tables.action_steps_lines(same))
+    text = "\n".join(table_writers.action_steps_lines(same))
     assert f"A {ta[0]} / {ta[1]}; B {ta[0]} / {ta[1]}." in text and "different" not in text
     assert "Expert" not in text
-    mixed = same[:1] + [tables.MethodResult("modex-bc", "Short", str(other), name="s")]
-    text = "\n".join(tables.action_steps_lines(mixed))
+    mixed = same[:1] + [cache.MethodResult("modex-bc", "Short", str(other), name="s")]
+    text = "\n".join(table_writers.action_steps_lines(mixed))
     assert f"Short 4 / {ta[1]}" in text and "execute different T_a" in text
-    assert tables.action_steps_lines(same[-1:]) == []
-    assert tables.checkpoint_action_steps(tmp_path / "missing.safetensors") is None
+    assert table_writers.action_steps_lines(same[-1:]) == []
+    assert table_writers.checkpoint_action_steps(tmp_path / "missing.safetensors") is None
 
 
 def test_table2_refuses_a_checkpoint_that_is_not_its_columns_ablation(tmp_path):
@@ -590,27 +615,27 @@ def test_table2_refuses_a_checkpoint_that_is_not_its_columns_ablation(tmp_path):
     with pytest.raises(
         ValueError, match=r"not a 'w/o grasp history' checkpoint: use_history = True"
     ):
-        tables.table2_checkpoints([f"modex-bc-no-history={shipped}"])
+        methods.table2_checkpoints([f"modex-bc-no-history={shipped}"])
     dppo = "checkpoints/modex_no_grasp_cpu.safetensors"
     meta, weights = checkpoint_metadata(dppo), load_file(dppo)
     assert meta["reward_without"] == "grasp"  # the shipped file records its ablation
-    assert dict(tables.table2_checkpoints([f"modex-no-grasp={dppo}"]))
+    assert dict(methods.table2_checkpoints([f"modex-no-grasp={dppo}"]))
     unrecorded = tmp_path / "unrecorded.safetensors"  # a file from before the key: not checked
     save_file(
         weights, unrecorded, metadata={k: v for k, v in meta.items() if k != "reward_without"}
     )
-    assert dict(tables.table2_checkpoints([f"modex-no-grasp={unrecorded}"]))
+    assert dict(methods.table2_checkpoints([f"modex-no-grasp={unrecorded}"]))
     other = tmp_path / "maintain.safetensors"
     save_file(weights, other, metadata={**meta, "reward_without": "maintain"})
     with pytest.raises(
         ValueError, match=r"reward_without = 'maintain' \(the column needs 'grasp'\)"
     ):
-        tables.table2_checkpoints([f"modex-no-grasp={other}"])
+        methods.table2_checkpoints([f"modex-no-grasp={other}"])
     no_os = tmp_path / "no_os.safetensors"
     config = {**json.loads(meta["config"]), "use_os_conditioning": False}
     save_file(weights, no_os, metadata={**meta, "config": json.dumps(config)})
     with pytest.raises(ValueError, match="use_os_conditioning = False"):
-        tables.table2_checkpoints([f"modex={no_os}"])
+        methods.table2_checkpoints([f"modex={no_os}"])
     assert (
         tables.main(
             ["--tables", "2", "--checkpoint", f"modex-bc={no_os}", "--out", str(tmp_path / "out")]

@@ -1,0 +1,192 @@
+"""``python -m benchmarks.tables`` / ``seqgrasp-bench``: the command line (tyro, from
+:class:`TablesCommand`) and the sweep it runs."""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Annotated, Literal
+
+import tyro
+
+from benchmarks.tables.extra_tables import UNSEEN_CAPTION, write_full_sequence, write_robustness
+from benchmarks.tables.harness import evaluate_method, evaluate_sequences, refuse_if_invalid
+from benchmarks.tables.methods import (
+    DEFAULT_METHODS,
+    PROFILES,
+    checkpoints_for,
+    table2_checkpoints,
+)
+from benchmarks.tables.outputs import write_outputs
+from modex_policies.evaluation.cache import MethodResult
+from modex_policies.evaluation.cli import RunOptions
+from modex_policies.evaluation.protocol import EvalConfig
+from seqgrasp_env.opposition import os_names
+from seqgrasp_env.registration import ROBUST_ENV_ID
+from seqgrasp_env.unseen import UNSEEN_NAMES
+
+Protocol = Literal["feasible", "all"]
+
+
+@dataclass(kw_only=True)
+class TablesCommand(RunOptions):
+    """The paper's Table 1 (per-stage success of every method) in one command, on the method
+    registry and the paper's evaluation protocol."""
+
+    profile: Literal["quick", "paper"] = "quick"
+    """quick: 2 trials per OS and stage, one seed, feasible; paper: the paper's protocol
+    (20 trials x 3 seeds, feasible + all, strict)."""
+    methods: tuple[str, ...] = DEFAULT_METHODS
+    """Registered method names (default: the paper's columns and the ceiling)."""
+    checkpoint: Annotated[tuple[str, ...], tyro.conf.UseAppendAction] = ()
+    """NAME=PATH: use PATH for method or Table 2 variant NAME instead of the shipped
+    checkpoint (repeatable)."""
+    protocol: Annotated[tuple[Protocol, ...] | None, tyro.conf.arg(aliases=("--protocols",))] = None
+    """Protocols to run (default: the profile's)."""
+    stages: tuple[int, ...] = (1, 2, 3)
+    """Grasp stages to evaluate."""
+    oppositions: tuple[str, ...] = tuple(os_names())
+    """OSes to evaluate."""
+    seeds: tuple[int, ...] | None = None
+    """Evaluation seeds (default: the profile's)."""
+    trials: int | None = None
+    """Trials per OS per stage per seed (default: the profile's)."""
+    tables: tuple[Literal[1, 2], ...] = (1, 2)
+    """Which tables (2: the ablation variants; unshipped ones are listed as not available)."""
+    sequences: int | None = None
+    """Full-sequence trials (SeqGrasp-Sequence-v0) per seed for the Table 1 methods; 0: none
+    (profile default: quick 0, paper 20)."""
+    clutter: bool = False
+    """Also run the full sequences in the clutter scene (all three objects on the table at
+    reset) for the methods that do not read the partial cloud (full_sequence_clutter.md)."""
+    robust: bool = False
+    """Also evaluate the Table 1 methods on SeqGrasp-Robust-v0 (same trials) and write the drop
+    from nominal (robustness_<protocol>.md)."""
+    unseen: bool = False
+    """Also evaluate the Table 1 methods with targets from the held-out object set (same
+    trials) and write the drop (unseen_<protocol>.md)."""
+    backend: Literal["pool", "ray"] = "pool"
+    """pool: local worker processes; ray: the same trials as Ray tasks (identical rows)."""
+    out: Path = Path("runs/tables")
+    """Output folder (tables, failure breakdowns, plots, episodes.csv, manifest.json, cache/)."""
+
+
+class Sweep:
+    """One harness run: the command, its protocols' configs and the cached evaluations."""
+
+    def __init__(self, cmd: TablesCommand, base: EvalConfig, ckpts: dict, variants: list):
+        prof = PROFILES[cmd.profile]
+        self.cmd, self.base, self.ckpts, self.variants = cmd, base, ckpts, variants
+        self.cfgs = {p: replace(base, protocol=p) for p in (cmd.protocol or prof.protocols)}
+        self.cache = cmd.out / "cache"
+        self.strict = prof.strict or cmd.strict
+        self.n_seq = prof.sequences if cmd.sequences is None else cmd.sequences
+
+    def evaluate(self, *a, **kw) -> MethodResult:
+        return refuse_if_invalid(evaluate_method(*a, self.cache, **kw), self.strict)
+
+    def sequences(self, m, c, **kw) -> MethodResult:
+        seeds, workers = self.base.seeds, self.cmd.workers
+        result = evaluate_sequences(m, c, seeds, self.n_seq, workers, self.cache, **kw)
+        return refuse_if_invalid(result, self.strict)
+
+    def tables(self) -> None:
+        """Table 1 and Table 2 under every protocol, and the files beside them."""
+        by_protocol = {
+            p: [self.evaluate(m, c, cfg) for m, c in self.ckpts.items()]
+            for p, cfg in self.cfgs.items()
+        }
+        table2 = None
+        if self.variants:
+            table2 = {
+                p: [
+                    self.evaluate(v.method, c, cfg, name=v.name, title=v.title)
+                    for v, c in self.variants
+                ]
+                for p, cfg in self.cfgs.items()
+            }
+        write_outputs(self.cmd.out, by_protocol, self.cfgs, self.cmd.profile, table2)
+        self.by_protocol = by_protocol
+
+    def robustness(self) -> None:
+        out = self.cmd.out
+        for p, cfg in self.cfgs.items():
+            rcfg = replace(cfg, env_id=ROBUST_ENV_ID)
+            robust = [self.evaluate(m, c, rcfg) for m, c in self.ckpts.items()]
+            write_robustness(out, p, self.by_protocol[p], robust, cfg.stages, cfg.seeds)
+            print((out / f"robustness_{p}.md").read_text())
+
+    def unseen(self) -> None:
+        out = self.cmd.out
+        for p, cfg in self.cfgs.items():
+            # Both sides on the model with the mesh objects (it collides with libccd, see
+            # seqgrasp_env/models/scene.py), so the drop is the objects', not the collider's.
+            with_meshes = {**cfg.env_kwargs, "extra_objects": UNSEEN_NAMES}
+            train = replace(cfg, env_kwargs=with_meshes)
+            held_out = replace(cfg, env_kwargs={**with_meshes, "object_set": UNSEEN_NAMES})
+            nominal = [self.evaluate(m, c, train) for m, c in self.ckpts.items()]
+            unseen = [self.evaluate(m, c, held_out) for m, c in self.ckpts.items()]
+            write_robustness(
+                out, p, nominal, unseen, cfg.stages, cfg.seeds, kind="unseen",
+                caption=UNSEEN_CAPTION,
+            )  # fmt: skip
+            print((out / f"unseen_{p}.md").read_text())
+
+    def full_sequences(self) -> None:
+        out, seeds = self.cmd.out, self.base.seeds
+        write_full_sequence(out, [self.sequences(m, c) for m, c in self.ckpts.items()], seeds)
+        print((out / "full_sequence.md").read_text())
+        if self.cmd.clutter:
+            clutter = [self.sequences(m, c, scene="clutter") for m, c in self.ckpts.items()]
+            write_full_sequence(out, clutter, seeds, scene="clutter")
+            print((out / "full_sequence_clutter.md").read_text())
+
+
+def prepare(cmd: TablesCommand) -> Sweep:
+    """The sweep of a command; ValueError for bad input (unknown method, wrong checkpoint)."""
+    prof = PROFILES[cmd.profile]
+    if cmd.clutter and (prof.sequences if cmd.sequences is None else cmd.sequences) < 1:
+        raise ValueError(
+            "--clutter plays full sequences: give --sequences N (N >= 1; the "
+            f"{cmd.profile} profile plays none)"
+        )
+    ckpts = checkpoints_for(cmd.methods, list(cmd.checkpoint)) if 1 in cmd.tables else {}
+    variants = table2_checkpoints(list(cmd.checkpoint)) if 2 in cmd.tables else []
+    base = EvalConfig(
+        stages=tuple(cmd.stages),
+        oppositions=tuple(cmd.oppositions),
+        trials_per_os=cmd.trials or prof.trials_per_os,
+        seeds=tuple(cmd.seeds or prof.seeds),
+        workers=cmd.workers,
+        backend=cmd.backend,
+        ray_address=cmd.ray_address,
+        show_progress=cmd.show_progress,
+    )
+    return Sweep(cmd, base, ckpts, variants)
+
+
+def run(cmd: TablesCommand) -> int:
+    """Run the sweep and print its tables; the exit status (2: bad input)."""
+    try:
+        sweep = prepare(cmd)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    sweep.tables()
+    if cmd.robust and sweep.ckpts:
+        sweep.robustness()
+    if cmd.unseen and sweep.ckpts:
+        sweep.unseen()
+    if sweep.n_seq > 0 and sweep.ckpts:
+        sweep.full_sequences()
+    for p in sweep.cfgs:
+        for t in ("table1", "table2"):
+            if (cmd.out / f"{t}_{p}.md").exists():
+                print((cmd.out / f"{t}_{p}.md").read_text())
+    print(f"tables, failure breakdowns, plots, episodes.csv and manifest.json in {cmd.out}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run(tyro.cli(TablesCommand, args=argv, prog="python -m benchmarks.tables"))
