@@ -17,7 +17,7 @@ import torch
 from conftest import save_tiny_modex_bc
 
 from modex_policies.core.checkpoint import load_policy, load_train_state, save_policy
-from modex_policies.core.evaluate import EvalConfig, trial_specs
+from modex_policies.evaluation.protocol import EvalConfig, trial_specs
 from modex_policies.modex.dppo import (
     FINETUNE_SEED_BASE,
     DPPOConfig,
@@ -506,7 +506,7 @@ def test_bad_input_is_refused_clearly(init_ckpt, tmp_path, capsys):
 
 
 def test_learning_curve_pools_episodes_and_writes_a_png(tmp_path):
-    from modex_policies.modex.curves import plot_learning_curve, pooled_success, read_log
+    from modex_policies.modex.curves import plot_learning_curve, pooled_success, read_curves
     from modex_policies.modex.finetune import LOG_FIELDS
 
     path = tmp_path / "log.csv"
@@ -526,7 +526,7 @@ def test_learning_curve_pools_episodes_and_writes_a_png(tmp_path):
         w = csv.DictWriter(f, LOG_FIELDS)
         w.writeheader()
         w.writerows(rows)
-    log = read_log(path)
+    log = read_curves(path)
     # window 3 at the last iteration: (1 + 0 + 1) successes over (2 + 0 + 1) episodes
     assert pooled_success(log, 1, 3)[-1] == pytest.approx(2 / 3)
     assert np.isnan(pooled_success(log, 2, 3)).all()  # no stage-2 episodes at all
@@ -671,10 +671,11 @@ def test_critic_with_its_own_encoder_trains(init_ckpt, tmp_path):
 def test_paired_rollouts_replay_a_runs_starts_and_perturb_moves_every_parameter(
     init_ckpt, tmp_path
 ):
-    """modex_policies.modex.paired: the base policy rolled out at iteration 0 reproduces the
+    """benchmarks.compare.rollouts: the base policy rolled out at iteration 0 reproduces the
     run's own (critic-only) iteration 0 exactly; a sign perturbation moves every fine-tuned
     parameter by exactly eps and changes the rollout."""
-    from modex_policies.modex.paired import compare, paired_rollouts, perturb_
+    from benchmarks.compare.rollouts import compare_log_with_rollouts as compare
+    from benchmarks.compare.rollouts import paired_rollouts, perturb_
 
     kwargs = {"point_cloud": False}
     # the test profile's first iteration trains only the critic

@@ -2,7 +2,8 @@
 
 Usage::
 
-    python -m modex_policies.modex.curves runs/modex_cpu_seed0/log.csv --out docs/modex_learning_curve.png
+    python -m modex_policies.modex.curves runs/modex_cpu_seed0/log.csv \
+        --out docs/modex_learning_curve.png
 
 Each iteration rolls out only a few episodes per stage, so success is pooled over a sliding
 window of iterations (successes / episodes in the window, not a mean of per-iteration rates).
@@ -12,22 +13,29 @@ protocol.
 
 from __future__ import annotations
 
-import argparse
-import csv
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import tyro
+
+from modex_policies.core.csvlog import read_log
+
+#: The columns the figure plots.
+CURVE_COLUMNS = (
+    "env_steps",
+    *(f"{c}_stage{st}" for c in ("episodes", "success") for st in (1, 2, 3)),
+    "return_mean",
+    "approx_kl",
+    "clip_fraction",
+)
 
 
-def read_log(path: str | Path) -> dict[str, np.ndarray]:
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"fine-tuning log {path} does not exist")
-    with path.open() as f:
-        rows = list(csv.DictReader(f))
-    if not rows:
-        raise ValueError(f"fine-tuning log {path} has no rows")
+def read_curves(path: str | Path) -> dict[str, np.ndarray]:
+    """Every column of a fine-tuning log as a float array (empty and ``nan`` cells: NaN), read
+    through the trainers' one log reader (:func:`modex_policies.core.csvlog.read_log`)."""
+    rows = read_log(path, "fine-tuning log", CURVE_COLUMNS)
     return {
         k: np.array([float(r[k]) if r[k] not in ("", "nan") else np.nan for r in rows])
         for k in rows[0]
@@ -56,12 +64,12 @@ def trailing_mean(x: np.ndarray, window: int) -> np.ndarray:
 def plot_learning_curve(
     log_path: str | Path, out: str | Path, window: int = 25, title: str | None = None
 ) -> Path:
-    import matplotlib
+    import matplotlib  # here, not at the top: only the figure needs it
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    log = read_log(log_path)
+    log = read_curves(log_path)
     steps = log["env_steps"] / 1e3
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
     for stage in (1, 2, 3):
@@ -92,19 +100,24 @@ def plot_learning_curve(
     return out
 
 
+@dataclass
+class CurvesCommand:
+    """Learning curves of a DPPO fine-tuning run."""
+
+    log: tyro.conf.Positional[Path]
+    """log.csv of a fine-tuning run (or its folder)."""
+    out: Path
+    """PNG to write."""
+    window: int = 25
+    """Iterations pooled per point."""
+    title: str | None = None
+    """Figure title."""
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m modex_policies.modex.curves", description=__doc__.split("\n\n")[0]
-    )
-    p.add_argument("log", type=Path, help="log.csv of a fine-tuning run")
-    p.add_argument("--out", type=Path, required=True, help="PNG to write")
-    p.add_argument(
-        "--window", type=int, default=25, help="iterations pooled per point (default 25)"
-    )
-    p.add_argument("--title", help="figure title")
-    args = p.parse_args(argv)
+    cmd = tyro.cli(CurvesCommand, args=argv, prog="python -m modex_policies.modex.curves")
     try:
-        print(plot_learning_curve(args.log, args.out, args.window, args.title))
+        print(plot_learning_curve(cmd.log, cmd.out, cmd.window, cmd.title))
     except (FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

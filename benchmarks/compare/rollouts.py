@@ -1,13 +1,5 @@
 """Paired rollouts for DPPO diagnostics: a policy on the very episode starts of given fine-tuning
-iterations.
-
-Usage::
-
-    python -m modex_policies.modex.paired --init checkpoints/modex_bc_cpu.safetensors \\
-        --iterations 10 29 --out runs/paired/base.json
-    python -m modex_policies.modex.paired --init checkpoints/modex_bc_cpu.safetensors \\
-        --iterations 10 29 --perturb 1e-3 --out runs/paired/sign_1e-3.json
-    python -m modex_policies.modex.paired --compare runs/dppo/log.csv runs/paired/base.json
+iterations, and a run's log against them.
 
 A fine-tuning run's episode starts (stage, OS, history, object, pose) and its chain noise are
 pure functions of (seed, iteration, n_envs) (``modex_policies.modex.finetune``), so rolling out
@@ -16,28 +8,25 @@ noise, only the policy differs (binomial noise of a 320-episode rate ~2.7 points
 remove the start-difficulty part of a difference). This is how ``docs/modex_dppo.md`` compares
 a DPPO run with the policy it started from (``docs/dppo_logs/base_policy_on_iterations_*.json``).
 
-``--perturb EPS`` adds ``EPS * sign(N(0, 1))`` to every fine-tuned parameter (a fixed seed): one
+``perturb`` adds ``EPS * sign(N(0, 1))`` to every fine-tuned parameter (a fixed seed): one
 Adam-like step of size EPS in a random direction, to measure how far the policy's success moves
-under updates that carry no signal; ``--unet-parts`` restricts it to parts of the U-Net, as the
+under updates that carry no signal; ``unet_parts`` restricts it to parts of the U-Net, as the
 fine-tuning flag of that name restricts training. Nothing is trained and no env seed of the
 evaluation range is used (the fine-tuning seeds start at 2**33).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
 import tempfile
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from modex_policies.core.csvlog import read_rows
-from modex_policies.modex.dppo import DPPO_PROFILES, UNET_PARTS, get_dppo_profile
+from modex_policies.evaluation.results import read_log
+from modex_policies.modex.dppo import get_dppo_profile
 from modex_policies.modex.finetune import DPPOTrainer
-from seqgrasp_env.npzio import atomic_write_bytes
 
 STAGES = (1, 2, 3)
 
@@ -104,16 +93,16 @@ def rates_of_rollouts(rows: list[dict[str, Any]], iterations: set[int] | None = 
         (s, g)
         for r in rows
         if iterations is None or r["iteration"] in iterations
-        for s, g in zip(r["success"], r["stages"])
+        for s, g in zip(r["success"], r["stages"], strict=True)
     ]
     return {**_rates(pairs), "episodes": len(pairs)}
 
 
 def rates_of_log(log: Path, iterations: set[int]) -> dict:
     """The same rates from a fine-tuning run's ``log.csv`` (per-iteration rates x counts)."""
-    if not Path(log).exists():
-        raise FileNotFoundError(f"{log}: no such fine-tuning log")
-    rows = [r for r in read_rows(Path(log)) if int(r["iteration"]) in iterations]
+    columns = [f"{c}_stage{st}" for c in ("episodes", "success") for st in STAGES]
+    logged = read_log(log, "fine-tuning log", ("iteration", "episodes", "success", *columns))
+    rows = [r for r in logged if int(r["iteration"]) in iterations]
     if not rows:
         raise ValueError(f"{log} has no rows for iterations {sorted(iterations)[:3]}...")
     n = sum(int(r["episodes"]) for r in rows)
@@ -150,7 +139,9 @@ def _load_rollouts(path: Path) -> list[dict[str, Any]]:
     return rows
 
 
-def compare(log: Path, base: Path, lo: int | None = None, hi: int | None = None) -> str:
+def compare_log_with_rollouts(
+    log: Path, base: Path, lo: int | None = None, hi: int | None = None
+) -> str:
     """A run's log against paired base rollouts, on the iterations both cover (or lo..hi)."""
     rows = _load_rollouts(base)
     its = {r["iteration"] for r in rows}
@@ -168,67 +159,3 @@ def compare(log: Path, base: Path, lo: int | None = None, hi: int | None = None)
         f"| policy | all | stage 1 | stage 2 | stage 3 |\n|---|---|---|---|---|\n"
         f"| {log} | {fmt(run)} |\n| {base} | {fmt(ref)} |\n"
     )
-
-
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m modex_policies.modex.paired", description=__doc__.split("\n")[0]
-    )
-    p.add_argument("--init", type=Path, help="policy checkpoint to roll out")
-    p.add_argument("--iterations", type=int, nargs=2, metavar=("FIRST", "LAST"))
-    p.add_argument("--profile", default="cpu", choices=sorted(DPPO_PROFILES))
-    p.add_argument("--seed", type=int, default=0, help="the fine-tuning run's seed")
-    p.add_argument("--n-envs", type=int, help="the fine-tuning run's n_envs (profile default)")
-    p.add_argument("--perturb", type=float, default=0.0, help="random sign step of this size")
-    p.add_argument("--perturb-seed", type=int, default=0)
-    p.add_argument(
-        "--unet-parts",
-        nargs="+",
-        choices=UNET_PARTS,
-        default=[],
-        metavar="PART",
-        help="with --perturb: only these U-Net parts (default all)",
-    )
-    p.add_argument("--out", type=Path, help="rollouts JSON")
-    p.add_argument("--compare", type=Path, nargs=2, metavar=("LOG_CSV", "ROLLOUTS_JSON"))
-    p.add_argument(
-        "--range",
-        type=int,
-        nargs=2,
-        metavar=("FIRST", "LAST"),
-        help="with --compare: only these iterations",
-    )
-    args = p.parse_args(argv)
-    try:
-        if args.compare:
-            lo, hi = args.range or (None, None)
-            print(compare(*args.compare, lo, hi), end="")
-            return 0
-        if not (args.init and args.iterations and args.out):
-            raise ValueError("pass --init, --iterations FIRST LAST and --out (or --compare)")
-        first, last = args.iterations
-        rows = paired_rollouts(
-            args.init,
-            range(first, last + 1),
-            args.profile,
-            args.seed,
-            args.n_envs,
-            args.perturb,
-            args.perturb_seed,
-            unet_parts=tuple(args.unet_parts),
-        )
-    except (ValueError, FileNotFoundError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(args.out, (json.dumps(rows) + "\n").encode())
-    r = rates_of_rollouts(rows)
-    print(
-        f"{r['episodes']} episodes: success {r['all']:.1f} % (stage 1 {r['stage1']:.1f}, "
-        f"stage 2 {r['stage2']:.1f}, stage 3 {r['stage3']:.1f}) -> {args.out}"
-    )
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -3,26 +3,19 @@
 Two ``modex_policies.finetune`` runs with the same fine-tuning seed and envs per iteration draw the
 same episode starts (stage, OS, history, object, pose, chain-noise seed) at every iteration, so
 the difference of their rollout success is best read iteration by iteration: the start
-difficulty, most of an iteration's swing, cancels. This prints, per rate (all stages, each stage,
-OS respected), B's mean over the chosen iterations and the mean per-iteration difference B - A
-with its standard error.
-
-    python -m benchmarks.paired_runs docs/dppo_logs/cpu64_56d12f1a4982_ta16_seed0.csv \\
-        docs/dppo_logs/cpu64_56d12f1a4982_ta16_b2048_seed0.csv --first 5 [--last 59]
-
-Each argument is a run folder (its ``log.csv``) or the log itself. An iteration whose per-stage
-episode counts differ between the two logs did not share its starts; that is an error naming it,
-since a difference there would mix the policies with the starts.
+difficulty, most of an iteration's swing, cancels. Per rate (all stages, each stage, OS
+respected): B's mean over the chosen iterations and the mean per-iteration difference B - A
+with its standard error. An iteration whose per-stage episode counts differ between the two
+logs did not share its starts; that is an error naming it, since a difference there would mix
+the policies with the starts.
 """
 
 from __future__ import annotations
 
-import argparse
-import math
-import sys
 from pathlib import Path
 
-from benchmarks.paired_trials import read_result_csv
+from modex_policies.evaluation.results import read_log
+from modex_policies.evaluation.stats import mean_and_standard_error
 
 #: The rates compared (log column -> label).
 RATES = {
@@ -36,14 +29,9 @@ RATES = {
 START_KEYS = ("episodes", "episodes_stage1", "episodes_stage2", "episodes_stage3")
 
 
-def read_log(path: str | Path) -> dict[int, dict[str, str]]:
-    """``{iteration: row}`` of a fine-tuning run's ``log.csv``."""
-    _, rows = read_result_csv(
-        path,
-        "log.csv",
-        "a DPPO log (a fine-tuning run's log.csv)",
-        ("iteration", *RATES, *START_KEYS),
-    )
+def read_dppo_log(path: str | Path) -> dict[int, dict[str, str]]:
+    """``{iteration: row}`` of a fine-tuning run's ``log.csv`` (the file or the run folder)."""
+    rows = read_log(path, "DPPO log", ("iteration", *RATES, *START_KEYS))
     return {int(r["iteration"]): r for r in rows}
 
 
@@ -65,14 +53,6 @@ def paired_iterations(
                 f"{a[i][diff[0]]} vs {b[i][diff[0]]}); same seed and n_envs?"
             )
     return its
-
-
-def mean_and_standard_error(xs: list[float]) -> tuple[float, float]:
-    m = sum(xs) / len(xs)
-    if len(xs) < 2:
-        return m, float("nan")
-    var = sum((x - m) ** 2 for x in xs) / (len(xs) - 1)
-    return m, math.sqrt(var / len(xs))
 
 
 def compare_runs(
@@ -113,31 +93,3 @@ def to_markdown(res: dict[str, dict[str, float]], names: tuple[str, str]) -> str
         + " |",
     ]
     return head + "\n".join(lines) + "\n"
-
-
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m benchmarks.paired_runs", description=__doc__.split("\n\n")[0]
-    )
-    p.add_argument("a", help="run folder or log.csv of the reference run (A)")
-    p.add_argument("b", help="run folder or log.csv of the compared run (B)")
-    p.add_argument(
-        "--first",
-        type=int,
-        default=0,
-        help="first iteration compared (e.g. the first actor iteration)",
-    )
-    p.add_argument("--last", type=int, help="last iteration compared (default: the last shared)")
-    p.add_argument("--names", nargs=2, default=("A", "B"), metavar=("A", "B"))
-    args = p.parse_args(argv)
-    try:
-        res = compare_runs(read_log(args.a), read_log(args.b), args.first, args.last)
-    except (ValueError, FileNotFoundError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    print(to_markdown(res, tuple(args.names)), end="")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
