@@ -19,15 +19,20 @@ draws the same state (checked against the report's bank hash).
 
 from __future__ import annotations
 
-import argparse
-import csv
-import json
 import sys
 from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import gymnasium
+import tyro
+
+import seqgrasp_env  # noqa: F401  (registers SeqGrasp-v0)
+from modex_policies.evaluation.results import read_episodes, read_provenance
 from seqgrasp_env.data.episode_files import parse_sequence
+from seqgrasp_env.data.manifest import sha256_file
+from seqgrasp_env.npzio import atomic_write_bytes
 from seqgrasp_env.protocol import FEASIBLE_STAGE2, FEASIBLE_STAGE3
 
 #: Every (history..., OS) sequence a trial can complete (the protocol's fixed lists).
@@ -41,19 +46,15 @@ def is_feasible_command(history: Sequence[str], opposition: str) -> bool:
 
 def read_all_report(folder: str | Path) -> tuple[list[dict[str, str]], dict]:
     """The rows and provenance of one report folder; it must be an ``all`` protocol run."""
-    folder = Path(folder)
-    episodes, provenance = folder / "episodes.csv", folder / "provenance.json"
-    for f in (episodes, provenance):
-        if not f.is_file():
-            raise FileNotFoundError(f"{f} missing: not an evaluation report folder")
-    prov = json.loads(provenance.read_text())
+    prov = read_provenance(folder)
     if prov.get("protocol") != "all":
         raise ValueError(
             f"{folder} is a {prov.get('protocol')!r} protocol run; the split is "
             "for 'all' runs (the feasible protocol commands feasible OSes only)"
         )
-    with episodes.open(newline="") as f:
-        return list(csv.DictReader(f)), prov
+    return read_episodes(
+        folder, ("stage", "env_seed", "opposition", "success", "os_respected")
+    ), prov
 
 
 def start_histories(
@@ -63,10 +64,6 @@ def start_histories(
     """``(env_seed, stage, OS) -> history`` of each stage-2/3 trial, by resetting an evaluation
     env of that bank with the trial's seed and options (what the run's own reset drew); None
     where the env refuses the options (no banked start: the trial could not run)."""
-    import gymnasium
-
-    import seqgrasp_env  # noqa: F401  (registers SeqGrasp-v0)
-
     envs: dict[int, gymnasium.Env] = {}
     out = {}
     try:
@@ -135,7 +132,7 @@ def split_table(names: Sequence[str], rates: Sequence[dict], first: str = "repor
                 "success / OS respected % (trials)"
             )
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for name, r in zip(names, rates):
+    for name, r in zip(names, rates, strict=True):
         cells = [name]
         for stage in (2, 3):
             for feasible in (True, False):
@@ -145,58 +142,72 @@ def split_table(names: Sequence[str], rates: Sequence[dict], first: str = "repor
     return "\n".join(lines) + "\n"
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("reports", nargs="+", help="report folders of 'all' protocol runs")
-    p.add_argument("--out", help="also write the table to this markdown file")
-    args = p.parse_args(argv)
-    try:
-        reports = [read_all_report(f) for f in args.reports]
-    except (FileNotFoundError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    # Reports from before the start_history column: their histories are recomputed, on the
-    # very bank they ran on.
-    old = [(rows, prov) for rows, prov in reports if rows and "start_history" not in rows[0]]
-    histories = {}
-    if old:
-        banks = {(prov["bank_path"], prov["bank_sha256"]) for _, prov in old}
-        if len(banks) != 1:
-            print(f"error: the reports ran on different banks {sorted(banks)}", file=sys.stderr)
-            return 2
-        ((bank_path, bank_sha256),) = banks
-        from seqgrasp_env.data.manifest import sha256_file
+@dataclass
+class SplitCommand:
+    """Success on the ``all`` protocol split by whether the commanded OS can still be done."""
 
-        if not Path(bank_path).is_file() or sha256_file(bank_path) != bank_sha256:
-            print(
-                f"error: bank {bank_path} is missing or not the one the runs used "
-                f"(sha256 {bank_sha256[:12]}...)",
-                file=sys.stderr,
-            )
-            return 2
-        histories = start_histories(
-            {
-                (int(r["env_seed"]), int(r["stage"]), r["opposition"])
-                for rows, _ in old
-                for r in rows
-                if int(r["stage"]) > 1
-            },
-            bank_path,
+    reports: tyro.conf.Positional[tuple[Path, ...]]
+    """Report folders of 'all' protocol runs."""
+    out: Path | None = None
+    """Also write the table to this markdown file."""
+
+
+def recomputed_histories(reports: list[tuple[list[dict[str, str]], dict]]) -> dict:
+    """The start histories of the reports written before the ``start_history`` column,
+    recomputed on the very bank they ran on ({} when every report records its own).
+
+    Raises:
+        ValueError: the old reports ran on different banks, or their bank is gone or changed.
+    """
+    old = [(rows, prov) for rows, prov in reports if rows and "start_history" not in rows[0]]
+    if not old:
+        return {}
+    banks = {(prov["bank_path"], prov["bank_sha256"]) for _, prov in old}
+    if len(banks) != 1:
+        raise ValueError(f"the reports ran on different banks {sorted(banks)}")
+    ((bank_path, bank_sha256),) = banks
+    if not Path(bank_path).is_file() or sha256_file(bank_path) != bank_sha256:
+        raise ValueError(
+            f"bank {bank_path} is missing or not the one the runs used "
+            f"(sha256 {bank_sha256[:12]}...)"
         )
-    names = [Path(f).name for f in args.reports]
+    trials = {
+        (int(r["env_seed"]), int(r["stage"]), r["opposition"])
+        for rows, _ in old
+        for r in rows
+        if int(r["stage"]) > 1
+    }
+    return start_histories(trials, bank_path)
+
+
+def render(names: list[str], reports: list[tuple[list[dict[str, str]], dict]]) -> str:
+    """The split table of the reports, and the count of trials that could not run."""
+    histories = recomputed_histories(reports)
     rates = [split_rates(rows, histories) for rows, _ in reports]
     table = split_table(names, rates)
-    not_run = {n: sum(r.get((st, None), (0,))[0] for st in (2, 3)) for n, r in zip(names, rates)}
+    not_run = {
+        n: sum(r.get((st, None), (0,))[0] for st in (2, 3))
+        for n, r in zip(names, rates, strict=True)
+    }
     if any(not_run.values()):
         table += (
             "\nTrials that could not run (no start state; failures in every rate, in "
             "neither half): " + ", ".join(f"{n} {k}" for n, k in not_run.items()) + "\n"
         )
+    return table
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    cmd = tyro.cli(SplitCommand, args=argv, prog="python -m benchmarks.all_protocol_split")
+    try:
+        reports = [read_all_report(f) for f in cmd.reports]
+        table = render([Path(f).name for f in cmd.reports], reports)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     print(table, end="")
-    if args.out:
-        tmp = Path(args.out).with_suffix(".tmp")
-        tmp.write_text(table)
-        tmp.replace(args.out)
+    if cmd.out:
+        atomic_write_bytes(cmd.out, table.encode())
     return 0
 
 

@@ -1,7 +1,7 @@
 """``python -m benchmarks.sequence_video``: a learned policy through a full 3-object sequence in
 SeqGrasp-Sequence-v0, as a video, with that sequence's success rate over 20 seeds beside it.
 
-    python -m benchmarks.sequence_video                                   # shipped MoDex, else MoDex-BC
+    python -m benchmarks.sequence_video            # shipped MoDex, else MoDex-BC
     python -m benchmarks.sequence_video --checkpoint runs/x/policy.safetensors --out runs/video
 
 **The fixed rule (no cherry-picking).** The sequence is the first feasible stage-3 sequence of
@@ -16,19 +16,37 @@ The policy is the shipped MoDex checkpoint when one exists, otherwise the shippe
 (the README says which one the video shows). Frames come from a free camera that follows the
 palm at 55 cm, so the fingers are visible; each frame is labelled with the OS sequence, the
 stage and the number of objects held. Writes ``OUT/sequence_<method>.mp4`` and
-``OUT/sequence_<method>.md`` (the rule, the per-seed outcomes, the rate with a Wilson 95 % interval).
+``OUT/sequence_<method>.md`` (the rule, the per-seed outcomes, the rate with a Wilson 95 %
+interval).
 """
 
 from __future__ import annotations
 
-import argparse
 import functools
 import json
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
+import gymnasium as gym
+import mujoco
 import numpy as np
+import torch
+import tyro
+from PIL import Image, ImageDraw, ImageFont
+
+import seqgrasp_env  # noqa: F401  (registers SeqGrasp-Sequence-v0)
+from benchmarks.full_sequence import SequenceSpec, run_sequence_trials
+from modex_policies.core.checkpoint import load_policy
+from modex_policies.core.sensor import sensor_kwargs
+from modex_policies.evaluation.stats import wilson_interval
+from modex_policies.evaluation.trial import seed_everything
+from seqgrasp_env.env import _offscreen_renderer
+from seqgrasp_env.expert.demo import write_video
+from seqgrasp_env.npzio import atomic_write_bytes
+from seqgrasp_env.protocol import FEASIBLE_STAGE3
+from seqgrasp_env.sequence import run_sequence
 
 REPO = Path(__file__).resolve().parents[1]
 #: The fixed rule (module docstring).
@@ -53,24 +71,12 @@ def play(
 ) -> tuple[dict, list[np.ndarray]]:
     """One seeded sequence episode, seeded like the harness's full-sequence trials; with
     ``film``, the labelled frames."""
-    import gymnasium as gym
-    import torch
-
-    import seqgrasp_env  # noqa: F401
-    from modex_policies.core.checkpoint import load_policy
-    from modex_policies.core.evaluate import seed_everything, sensor_kwargs
-    from seqgrasp_env.sequence import run_sequence
-
     torch.set_num_threads(1)
     policy = load_policy(checkpoint)
     env = gym.make("SeqGrasp-Sequence-v0", **sensor_kwargs(policy.point_cloud_cameras))
     frames: list[np.ndarray] = []
     cam = renderer = None
     if film:
-        import mujoco
-
-        from seqgrasp_env.env import _offscreen_renderer
-
         base = env.unwrapped
         renderer = _offscreen_renderer(base.model, size[1], size[0])
         cam = mujoco.MjvCamera()
@@ -96,8 +102,6 @@ def play(
 
 
 def label(frame: np.ndarray, info: dict) -> np.ndarray:
-    from PIL import Image, ImageDraw, ImageFont
-
     img = Image.fromarray(frame)
     draw = ImageDraw.Draw(img)
     font = ImageFont.load_default(size=15)
@@ -113,50 +117,35 @@ def label(frame: np.ndarray, info: dict) -> np.ndarray:
     return np.asarray(img)
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m benchmarks.sequence_video", description=__doc__.splitlines()[0]
-    )
-    p.add_argument("--checkpoint", type=Path, help="default: shipped MoDex, else MoDex-BC")
-    p.add_argument("--out", type=Path, default=Path("runs/tables"))
-    p.add_argument("--workers", type=int, default=2)
-    args = p.parse_args(argv)
-    from benchmarks.full_sequence import SequenceSpec, run_sequence_trials
-    from modex_policies.core.checkpoint import load_policy
-    from modex_policies.core.evaluate import sensor_kwargs, wilson_interval
-    from seqgrasp_env.expert.demo import write_video
-    from seqgrasp_env.protocol import FEASIBLE_STAGE3
+@dataclass
+class VideoCommand:
+    """A learned policy through a full 3-object sequence in SeqGrasp-Sequence-v0, as a video,
+    with that sequence's success rate over 20 seeds beside it."""
 
-    try:
-        ckpt = args.checkpoint or default_checkpoint()
-        loaded = load_policy(ckpt)
-        method = loaded.method
-    except (FileNotFoundError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    sequence = FEASIBLE_STAGE3[RULE_SEQUENCE_INDEX]
-    t0 = time.perf_counter()
-    # The 20 seeds on the harness's full-sequence workers (benchmarks/full_sequence.py).
+    checkpoint: Path | None = None
+    """Policy checkpoint (default: the shipped MoDex, else MoDex-BC)."""
+    out: Path = Path("runs/tables")
+    """Folder of the video and its report."""
+    workers: int = 2
+    """Worker processes of the full-sequence runner."""
+
+
+def run_rule_seeds(ckpt: Path, cameras, sequence, workers: int) -> list[dict]:
+    """The rule's 20 seeds on the harness's full-sequence workers, in seed order."""
     specs = [SequenceSpec(0, t, s, ">".join(sequence)) for t, s in enumerate(RULE_SEEDS)]
     by_seed: dict[int, dict] = {}
     run_sequence_trials(
         functools.partial(load_policy, str(ckpt)),
         specs,
-        args.workers,
+        workers,
         lambda row: by_seed.update({row["env_seed"]: row}),
-        env_kwargs=sensor_kwargs(loaded.point_cloud_cameras),
+        env_kwargs=sensor_kwargs(cameras),
     )
-    outcomes = [by_seed[s] for s in RULE_SEEDS]
-    filmed, frames = play(str(ckpt), RULE_SEEDS[0], sequence, film=True)
-    replay = {k: filmed[k] for k in ("stages_completed", "end_reason", "steps")}
-    if replay != {k: outcomes[0][k] for k in replay}:
-        raise RuntimeError(
-            f"the filmed replay of seed {RULE_SEEDS[0]} differs from its run: "
-            f"{replay} vs {outcomes[0]}"
-        )
-    args.out.mkdir(parents=True, exist_ok=True)
-    video = write_video(frames, args.out / f"sequence_{method}.mp4", fps=20)
-    wall = time.perf_counter() - t0
+    return [by_seed[s] for s in RULE_SEEDS]
+
+
+def report_lines(method: str, ckpt: Path, sequence, outcomes: list[dict], wall: float):
+    """``sequence_<method>.md``: the rule, the rate with Wilson intervals, each seed."""
     n = len(outcomes)
     counts = [sum(o["stages_completed"] >= k for o in outcomes) for k in (1, 2, 3)]
     lines = [
@@ -170,29 +159,50 @@ def main(argv: list[str] | None = None) -> int:
         "| objects held at the end | seeds | % | Wilson 95 % |",
         "|---|---|---|---|",
     ]
-    for k, c in zip((1, 2, 3), counts):
+    for k, c in zip((1, 2, 3), counts, strict=True):
         lo, hi = wilson_interval(c, n)
         lines.append(f"| >= {k} | {c}/{n} | {100 * c / n:.0f} | {100 * lo:.0f}-{100 * hi:.0f} |")
     lines += ["", "| seed | objects | stages completed | end |", "|---|---|---|---|"]
     lines += [
         f"| {s} | {o['objects'].replace('>', ', ')} | {o['stages_completed']} | {o['end_reason']} |"
-        for s, o in zip(RULE_SEEDS, outcomes)
+        for s, o in zip(RULE_SEEDS, outcomes, strict=True)
     ]
-    report = args.out / f"sequence_{method}.md"
-    report.write_text("\n".join(lines) + "\n")
-    (args.out / f"sequence_{method}.json").write_text(
-        json.dumps(
-            {
-                "checkpoint": str(ckpt),
-                "sequence": sequence,
-                "seeds": RULE_SEEDS,
-                "outcomes": outcomes,
-                "wall_s": wall,
-            },
-            indent=2,
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    cmd = tyro.cli(VideoCommand, args=argv, prog="python -m benchmarks.sequence_video")
+    try:
+        ckpt = cmd.checkpoint or default_checkpoint()
+        loaded = load_policy(ckpt)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    method, sequence = loaded.method, FEASIBLE_STAGE3[RULE_SEQUENCE_INDEX]
+    t0 = time.perf_counter()
+    outcomes = run_rule_seeds(ckpt, loaded.point_cloud_cameras, sequence, cmd.workers)
+    filmed, frames = play(str(ckpt), RULE_SEEDS[0], sequence, film=True)
+    replay = {k: filmed[k] for k in ("stages_completed", "end_reason", "steps")}
+    if replay != {k: outcomes[0][k] for k in replay}:
+        raise RuntimeError(
+            f"the filmed replay of seed {RULE_SEEDS[0]} differs from its run: "
+            f"{replay} vs {outcomes[0]}"
         )
-        + "\n"
-    )
+    cmd.out.mkdir(parents=True, exist_ok=True)
+    video = write_video(frames, cmd.out / f"sequence_{method}.mp4", fps=20)
+    wall = time.perf_counter() - t0
+    lines = report_lines(method, ckpt, sequence, outcomes, wall)
+    report = cmd.out / f"sequence_{method}.md"
+    atomic_write_bytes(report, ("\n".join(lines) + "\n").encode())
+    record = {
+        "checkpoint": str(ckpt),
+        "sequence": sequence,
+        "seeds": RULE_SEEDS,
+        "outcomes": outcomes,
+        "wall_s": wall,
+    }
+    text = json.dumps(record, indent=2) + "\n"
+    atomic_write_bytes(cmd.out / f"sequence_{method}.json", text.encode())
     print("\n".join(lines[:9]))
     print(f"wrote {video} and {report}")
     return 0

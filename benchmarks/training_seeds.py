@@ -16,29 +16,24 @@ sources of spread).
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import tyro
+
+from modex_policies.evaluation.results import read_metrics, read_provenance
+from seqgrasp_env.npzio import atomic_write_bytes
 
 STAGES = (1, 2, 3)
 
 
 def load_run(folder: Path) -> dict:
     """``metrics.json`` and the protocol facts of one evaluation folder (clear errors)."""
-    metrics_path, prov_path = folder / "metrics.json", folder / "provenance.json"
-    for path in (metrics_path, prov_path):
-        if not path.exists():
-            raise FileNotFoundError(
-                f"{path} missing: not an evaluation folder of python -m modex_policies.evaluate"
-            )
-    try:
-        metrics = json.loads(metrics_path.read_text())
-        prov = json.loads(prov_path.read_text())
-    except ValueError as e:
-        raise ValueError(f"{folder}: corrupt metrics.json or provenance.json ({e})") from e
+    metrics_path = Path(folder) / "metrics.json"
+    metrics, prov = read_metrics(folder), read_provenance(folder)
     seeds = sorted(
         int(k.split("/")[2][4:])
         for k in metrics
@@ -117,23 +112,29 @@ def render(runs: list[dict], agg: dict, title: str) -> str:
     return "\n".join(rows) + "\n"
 
 
+@dataclass
+class TrainingSeedsCommand:
+    """Success over training seeds: one evaluation folder per training seed -> mean +- std."""
+
+    folders: tyro.conf.Positional[tuple[Path, ...]]
+    """One evaluation folder per training seed."""
+    title: str = "MoDex-BC"
+    """Name in the table's caption."""
+    out: Path | None = None
+    """Also write the Markdown table here."""
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m benchmarks.training_seeds", description=__doc__.split("\n")[0]
-    )
-    p.add_argument("folders", nargs="+", type=Path, help="one evaluation folder per training seed")
-    p.add_argument("--title", default="MoDex-BC")
-    p.add_argument("--out", type=Path, help="also write the Markdown table here")
-    args = p.parse_args(argv)
+    cmd = tyro.cli(TrainingSeedsCommand, args=argv, prog="python -m benchmarks.training_seeds")
     try:
-        runs = [load_run(f) for f in args.folders]
-        text = render(runs, aggregate(runs), args.title)
+        runs = [load_run(f) for f in cmd.folders]
+        text = render(runs, aggregate(runs), cmd.title)
     except (FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(text, end="")
-    if args.out:
-        args.out.write_text(text)
+    if cmd.out:
+        atomic_write_bytes(cmd.out, text.encode())
     return 0
 
 
