@@ -37,9 +37,14 @@ from typing import Any
 import numpy as np
 import tyro
 
-from benchmarks.full_sequence import SequenceSpec, held_stats, run_sequence_trials, sequence_spec_id
 from modex_policies.core.registry import get_method
 from modex_policies.evaluation.cache import cached_evaluation, package_context
+from modex_policies.evaluation.sequences import (
+    SequenceSpec,
+    held_stats,
+    run_sequence_trials,
+    sequence_spec_id,
+)
 from modex_policies.evaluation.stats import paired_bootstrap
 from modex_policies.selection.perception import SURVEY_FIT_SEED, ObjectEstimator, Surveyor
 from modex_policies.selection.selector import (

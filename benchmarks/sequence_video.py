@@ -9,8 +9,8 @@ the evaluation protocol, ``FEASIBLE_STAGE3[0]`` = f2 -> f1 -> f3 (also the exper
 reliable triple, docs/expert_success.md); the seeds are the first 20 evaluation seeds,
 100000 .. 100019 (objects and poses drawn by the seed); the video is seed 100000, whatever its
 outcome. Every seed is played once without rendering, on the harness's full-sequence workers
-(:func:`benchmarks.full_sequence.run_sequence_trials`); the filmed replay of seed 100000 must
-reproduce its outcome (it is the same seeded episode), else the script fails.
+(:func:`modex_policies.evaluation.sequences.run_sequence_trials`); the filmed replay of seed
+100000 must reproduce its outcome (it is the same seeded episode), else the script fails.
 
 The policy is the shipped MoDex checkpoint when one exists, otherwise the shipped MoDex-BC
 (the README says which one the video shows). Frames come from a free camera that follows the
@@ -37,9 +37,9 @@ import tyro
 from PIL import Image, ImageDraw, ImageFont
 
 import seqgrasp_env  # noqa: F401  (registers SeqGrasp-Sequence-v0)
-from benchmarks.full_sequence import SequenceSpec, run_sequence_trials
 from modex_policies.core.checkpoint import load_policy
 from modex_policies.core.sensor import sensor_kwargs
+from modex_policies.evaluation.sequences import SequenceSpec, run_sequence_trials
 from modex_policies.evaluation.stats import wilson_interval
 from modex_policies.evaluation.trial import seed_everything
 from seqgrasp_env.env import _offscreen_renderer

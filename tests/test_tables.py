@@ -10,9 +10,9 @@ import pytest
 
 from benchmarks import tables
 from benchmarks.tables import failures, harness, methods, table_writers
-from modex_policies.evaluation import cache, protocol
 from modex_policies.core.interface import Policy
 from modex_policies.core.registry import Method, register_method
+from modex_policies.evaluation import cache, protocol
 
 
 class RaisingPolicy(Policy):
@@ -304,7 +304,7 @@ def test_resume_after_a_kill_runs_only_the_missing_trials(tmp_path, capsys):
     assert "1 of 3 trials cached, 2 to run" in capsys.readouterr().out
     key = lambda r: protocol.spec_id(r)  # noqa: E731
     assert sorted(map(key, resumed.rows)) == sorted(map(key, full.rows))
-    for a, b in zip(sorted(resumed.rows, key=key), sorted(full.rows, key=key)):
+    for a, b in zip(sorted(resumed.rows, key=key), sorted(full.rows, key=key), strict=True):
         assert a["success"] == b["success"] and np.isclose(a["target_dz"], b["target_dz"])
     assert (
         failures.failure_kind(
@@ -345,7 +345,7 @@ def test_failure_kinds_and_bad_arguments(tmp_path):
 
 def test_full_sequence_table(tmp_path, capsys):
     """--sequences: every Table 1 method through whole 3-object episodes, cached, tabulated."""
-    from benchmarks.full_sequence import sequence_specs
+    from modex_policies.evaluation.sequences import sequence_specs
 
     specs = sequence_specs((0, 1), 12)
     assert specs[10].sequence == specs[0].sequence == "f2>f1>f3"  # the ten sequences in turn
@@ -552,7 +552,7 @@ def test_the_repository_row_code_is_the_env_and_policies_not_the_trainers():
         "baselines/bc_rnn/policy.py",
         "baselines/ppo/policy.py",
         "baselines/seqdiffuser/policy.py",
-        "benchmarks/full_sequence.py",
+        "modex_policies/evaluation/sequences.py",
     ):
         assert needed in files, needed
     for method in methods().values():

@@ -44,10 +44,11 @@ listed as *not available*.
 cluster). Trials are seeded per trial, so both give identical rows for the same specs.
 
 **Full sequence** (``--sequences N`` per seed; paper profile 20): every Table 1 method through
-whole 3-object episodes of SeqGrasp-Sequence-v0 (:mod:`benchmarks.full_sequence`), written as
-``full_sequence.{md,csv}`` (% ending with >= 1, 2, 3 objects grasped), cached the same way;
-``--clutter`` adds the same trials in the clutter scene (all three objects on the table from the
-start) for the methods that do not read the partial cloud (``full_sequence_clutter.{md,csv}``).
+whole 3-object episodes of SeqGrasp-Sequence-v0 (:mod:`modex_policies.evaluation.sequences`),
+written as ``full_sequence.{md,csv}`` (% ending with >= 1, 2, 3 objects grasped), cached the
+same way; ``--clutter`` adds the same trials in the clutter scene (all three objects on the
+table from the start) for the methods that do not read the partial cloud
+(``full_sequence_clutter.{md,csv}``).
 
 **Robustness** (``--robust``): the Table 1 methods again on SeqGrasp-Robust-v0
 (:mod:`seqgrasp_env.robustness`: depth noise, dropout, camera error, mass and friction, action

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from benchmarks.full_sequence import held_stats, sequence_spec_id
 from benchmarks.tables.harness import (
     invalid_rows,
 )
@@ -13,6 +12,7 @@ from modex_policies.evaluation.cache import (
     MethodResult,
 )
 from modex_policies.evaluation.results import write_rows
+from modex_policies.evaluation.sequences import held_stats, sequence_spec_id
 from modex_policies.evaluation.stats import stage_stats
 from seqgrasp_env.npzio import atomic_write_bytes
 

@@ -6,7 +6,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from benchmarks.full_sequence import run_sequence_trials, sequence_spec_id, sequence_specs
 from benchmarks.tables.methods import (
     CLUTTER_METHODS,
 )
@@ -25,6 +24,11 @@ from modex_policies.evaluation.protocol import (
     with_policy_sensor,
 )
 from modex_policies.evaluation.runners import EvalRunner
+from modex_policies.evaluation.sequences import (
+    run_sequence_trials,
+    sequence_spec_id,
+    sequence_specs,
+)
 from seqgrasp_env.sequence import DEFAULT_HOLD_STEPS
 
 

@@ -135,9 +135,9 @@ class Profile:
     trials_per_os: int
     seeds: tuple[int, ...]
     protocols: tuple[str, ...]
-    sequences: int  # full-sequence trials per seed (benchmarks/full_sequence.py)
+    sequences: int  # full-sequence trials per seed (modex_policies/evaluation/sequences.py)
     # Strict: a method with any trial that could not run (no start state, an exception) gets
-    # no rate in the tables, only the listing of those trials (issue #9's protocol rule).
+    # no rate in the tables, only the listing of those trials (the protocol's strict rule).
     strict: bool = False
 
 

@@ -262,7 +262,7 @@ def checkpoint_action_steps(path: str | Path | None) -> tuple[int, int] | None:
 def action_steps_lines(cols: list[MethodResult]) -> list[str]:
     """A sentence giving each chunked column's executed / predicted actions per decision: the
     DP3-family rows are compared at the T_a their checkpoints execute, which is not always the
-    same (MoDex-BC executes 16 since issue #9's test-time selection; a MoDex fine-tuned at 8
+    same (MoDex-BC executes 16 since its test-time selection; a MoDex fine-tuned at 8
     keeps 8), so a table that mixes them says so."""
     steps = {r.title: checkpoint_action_steps(r.checkpoint) for r in cols if r.status == "ok"}
     parts = [f"{title} {ta} / {tp}" for title, v in steps.items() if v for ta, tp in [v]]

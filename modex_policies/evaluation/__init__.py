@@ -6,7 +6,8 @@ of Diffusion Policy's ``env_runner/``: a runner built with its config and envs, 
   episode seeds, the trial specs and their start-state histories;
 - :mod:`~modex_policies.evaluation.trial`: one trial and its ``episodes.csv`` row;
 - :mod:`~modex_policies.evaluation.runners`: :class:`EvalRunner` and the pool and Ray backends,
-  :mod:`~modex_policies.evaluation.vector` the vector backend;
+  :mod:`~modex_policies.evaluation.vector` the vector backend,
+  :mod:`~modex_policies.evaluation.sequences` the full-sequence runner;
 - :mod:`~modex_policies.evaluation.stats`: the Wilson interval, paired differences, summaries;
 - :mod:`~modex_policies.evaluation.results`: the one reader and writer of ``episodes.csv``,
   ``metrics.json``, ``provenance.json`` (and of training logs, through ``csvlog.read_log``);

@@ -38,14 +38,14 @@ REPO = Path(__file__).resolve().parents[2]
 CACHE_FORMAT = 1
 #: The project's own top-level packages: the import graph is followed inside these only.
 PROJECT_PACKAGES = ("seqgrasp_env", "modex_policies", "baselines", "benchmarks")
-#: Where the code that produces rows starts: the stage-trial runners, the checkpoint loader
-#: and the full-sequence runner (the selection benchmark plays its plans there: a plan is in
-#: its trials' specs, which key the rows, so the planner is not row code). The registered
-#: methods and envs are added by :func:`registered_roots` (imported by name, not by an import).
+#: Where the code that produces rows starts: the stage-trial runners, the full-sequence runner
+#: (the selection benchmark plays its plans there: a plan is in its trials' specs, which key
+#: the rows, so the planner is not row code) and the checkpoint loader. The registered methods
+#: and envs are added by :func:`registered_roots` (imported by name, not by an import).
 ROW_ROOTS = (
     "modex_policies.evaluation.runners",
+    "modex_policies.evaluation.sequences",
     "modex_policies.core.checkpoint",
-    "benchmarks.full_sequence",
 )
 
 

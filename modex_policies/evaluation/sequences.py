@@ -1,5 +1,5 @@
-"""The "full sequence" benchmark: every method through whole 3-object episodes of
-SeqGrasp-Sequence-v0 (stage 1 -> 2 -> 3, sequential spawn), beside Table 1.
+"""The full-sequence runner: a policy through whole 3-object episodes of SeqGrasp-Sequence-v0
+(stage 1 -> 2 -> 3, sequential spawn), the benchmark beside Table 1.
 
 Trial ``t`` of evaluation seed ``s`` plays the feasible sequence ``FEASIBLE_STAGE3[t % 10]``
 (so 20 trials per seed cover each of the ten sequences twice) with env seed
@@ -12,7 +12,8 @@ reset; the row then counts as a failure). The trials run on local worker process
 (the harness's ``--backend ray`` applies to the stage trials only).
 
 Used by ``python -m benchmarks.tables`` (``--sequences N`` per seed; the table
-``full_sequence.{md,csv}``); the runner here is the harness's worker pool for these episodes.
+``full_sequence.{md,csv}``), the selection benchmark and the README video; the trials run on
+the stage runners' worker pool (:func:`~modex_policies.evaluation.runners.map_on_workers`).
 """
 
 from __future__ import annotations
