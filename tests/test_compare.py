@@ -63,7 +63,7 @@ def test_different_trials_and_bad_files_are_named(tmp_path, capsys):
     with pytest.raises(ValueError, match="different trials"):
         pt.compare(pt.read_outcomes(a), pt.read_outcomes(b))
     assert main(["trials", str(a), str(tmp_path / "nope")]) == 2
-    assert "nope does not exist" in capsys.readouterr().err
+    assert "nope/episodes.csv does not exist" in capsys.readouterr().err
     (tmp_path / "c.csv").write_text("seed,stage\n0,1\n")
     with pytest.raises(ValueError, match="missing columns opposition"):
         pt.read_outcomes(tmp_path / "c.csv")

@@ -74,8 +74,10 @@ def write_json(path: Path, data: dict[str, Any]) -> None:
 
 
 def _file(path: str | Path, name: str) -> Path:
+    """``path`` itself when it names a file (``.../episodes.csv``), else the folder's ``name``
+    (also for a folder that does not exist, so the error names the file it lacks)."""
     path = Path(path)
-    return path / name if path.is_dir() else path
+    return path / name if path.is_dir() or not path.suffix else path
 
 
 def read_episodes(
