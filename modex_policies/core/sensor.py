@@ -9,6 +9,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from seqgrasp_env.pointcloud import PointCloudConfig
+
 
 def sensor_kwargs(cameras: tuple[str, ...] | None) -> dict[str, Any]:
     """Env keyword arguments that render a policy's point clouds with the cameras it was trained
@@ -16,8 +18,6 @@ def sensor_kwargs(cameras: tuple[str, ...] | None) -> dict[str, Any]:
     the expert) keeps the env's default sensor."""
     if cameras is None:
         return {}
-    from seqgrasp_env.pointcloud import PointCloudConfig
-
     return {"point_cloud_config": PointCloudConfig(cameras=tuple(cameras))}
 
 
