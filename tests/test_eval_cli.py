@@ -50,3 +50,32 @@ def test_evaluate_refuses_bad_input_with_status_2(tmp_path, capsys):
     assert "trials_per_os" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["--out", str(tmp_path), "--protocol", "nope"])
+
+
+def test_the_evaluation_package_imports_nothing_above_it():
+    """Layers: benchmarks -> evaluation -> policies -> core -> env. No evaluation module imports
+    benchmarks (the full-sequence runner moved down so the harness and it no longer import each
+    other), and no policy or core module imports the evaluation package."""
+    from modex_policies.evaluation.cache import REPO, imported_names
+
+    def names(folder: str) -> dict[str, set[str]]:
+        out = {}
+        for f in sorted((REPO / folder).rglob("*.py")):
+            module = ".".join(f.relative_to(REPO).with_suffix("").parts)
+            out[module] = imported_names(f, module)
+        return out
+
+    upward = [
+        (m, n)
+        for m, ns in names("modex_policies/evaluation").items()
+        for n in ns
+        if n.startswith("benchmarks")
+    ]
+    for below in ("modex_policies/core", "modex_policies/modex", "baselines", "seqgrasp_env"):
+        upward += [
+            (m, n)
+            for m, ns in names(below).items()
+            for n in ns
+            if n.startswith(("modex_policies.evaluation", "benchmarks"))
+        ]
+    assert not upward, upward
