@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import fcntl
 import importlib.util
+import multiprocessing
 import os
 import threading
 import time
@@ -98,9 +99,12 @@ class OutputLock:
 def exit_with_parent(poll_s: float = 1.0) -> None:
     """End this process (``os._exit``) once its parent has died; call it in a worker's
     initialiser. A daemon thread polls the parent pid: a dead parent re-parents its children, so
-    ``getppid()`` changes. Polling rather than ``PR_SET_PDEATHSIG``, which fires when the
-    *thread* that spawned the worker ends, not the process."""
-    parent = os.getppid()
+    ``getppid()`` changes. The parent is the process that started this one
+    (``multiprocessing.parent_process()``), so a parent that died before the initialiser ran is
+    caught too. Polling rather than ``PR_SET_PDEATHSIG``, which fires when the *thread* that
+    spawned the worker ends, not the process."""
+    started_by = multiprocessing.parent_process()
+    parent = started_by.pid if started_by is not None else os.getppid()
 
     def watch() -> None:
         while os.getppid() == parent:

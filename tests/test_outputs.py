@@ -68,13 +68,18 @@ PARENT = """
 import multiprocessing as mp, sys, time
 from seqgrasp_env.outputs import exit_with_parent
 
-def child():
+def child(ready):
     exit_with_parent(poll_s=0.2)
+    ready.set()
     time.sleep(120)
 
 if __name__ == "__main__":
-    p = mp.get_context("spawn").Process(target=child)
+    ctx = mp.get_context("spawn")
+    ready = ctx.Event()
+    p = ctx.Process(target=child, args=(ready,))
     p.start()
+    if sys.argv[1] == "wait":
+        ready.wait(60)
     print(p.pid, flush=True)
     time.sleep(120)
 """
@@ -89,17 +94,18 @@ def _alive(pid: int) -> bool:
     return not (stat.exists() and stat.read_text().split(")")[-1].split()[0] == "Z")
 
 
-def test_a_worker_exits_soon_after_its_parent_is_killed(tmp_path):
+@pytest.mark.parametrize("when", ["wait", "at_once"])
+def test_a_worker_exits_soon_after_its_parent_is_killed(tmp_path, when):
+    """``at_once``: the parent dies before the worker's initialiser has even run."""
     script = tmp_path / "parent.py"
     script.write_text(textwrap.dedent(PARENT))
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, env=env)
+    parent = subprocess.Popen([sys.executable, str(script), when], stdout=subprocess.PIPE, env=env)
     child = int(parent.stdout.readline())
-    time.sleep(0.5)
     assert _alive(child)
     os.kill(parent.pid, signal.SIGKILL)
     parent.wait()
-    deadline = time.time() + 10
+    deadline = time.time() + 20 if when == "at_once" else time.time() + 10
     while _alive(child) and time.time() < deadline:
         time.sleep(0.1)
     assert not _alive(child), "the worker outlived its killed parent by 10 s"
