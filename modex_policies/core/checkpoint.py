@@ -6,14 +6,17 @@ and normaliser buffers) and, in the safetensors metadata, ``format = "modex_poli
 ``format_version``, ``method`` (the registry name, :mod:`modex_policies.core.registry`),
 ``policy_class``, ``config`` (the policy's config as JSON), ``trained_on_manifest`` (the manifest
 id in force when it was saved by training; ``not recorded`` in files older than the key), and,
-where the parameters were stored narrower than they compute (:func:`convert_policy`, ``--parameter-dtype float16``, to fit
-the shipped checkpoints in git), ``parameter_dtype``: the file's parameters are then that dtype
-and load into the network's own (float32) parameters exactly as rounded; buffers (normalisers)
-always keep their dtype. :func:`load_policy` picks the
+where the parameters were stored narrower than they compute (:func:`convert_policy`,
+``--parameter-dtype float16``, to fit the shipped checkpoints in git), ``parameter_dtype``: the
+file's parameters are then that dtype and load into the network's own (float32) parameters
+exactly as rounded; buffers (normalisers) always keep their dtype. :func:`load_policy` picks the
 class from the registry entry the metadata names, so it loads any registered method; files
 written before ``method`` existed name only ``policy_class`` and load as the first method
 registered for that class (``ModexPolicy`` -> MoDex-BC). Loading never executes code from the
-file and imports only classes that a registered method declares.
+file and imports only classes that a registered method declares; it reads the header with its
+own checked reader (:mod:`modex_policies.core.safetensors_header`) and refuses a file whose
+config's network does not have exactly its tensors before reading them, and weights no policy
+can act with after (:mod:`modex_policies.core.checkpoint_checks`).
 
 Training state (``train_state.pt``): a ``torch.save`` dict of tensors and plain Python values
 (model, EMA, optimiser, LR scheduler, RNG states, step), read back with ``weights_only=True``.
@@ -28,8 +31,6 @@ import argparse
 import dataclasses
 import json
 import os
-import struct
-import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +38,15 @@ import torch
 from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
+from modex_policies.core.checkpoint_checks import (
+    CheckpointError,
+    build_within_file,
+    check_tensors_match,
+    check_values,
+    checkpoint_cameras,
+)
 from modex_policies.core.registry import Method, get_method, methods_for_class
+from modex_policies.core.safetensors_header import Header, HeaderError, read_header
 from seqgrasp_env.data.manifest import manifest_id, sha256_file
 from seqgrasp_env.npzio import atomic_write_bytes
 
@@ -45,10 +54,6 @@ POLICY_FORMAT = "modex_policy"
 POLICY_FORMAT_VERSION = "1"
 TRAIN_STATE_FORMAT = "modex_train_state"
 TRAIN_STATE_VERSION = 1
-
-
-class CheckpointError(ValueError):
-    """A checkpoint file exists but cannot be used (wrong kind, corrupt, truncated)."""
 
 
 def _read_existing(path: Path, what: str) -> bytes:
@@ -205,54 +210,32 @@ def _method_for(class_name: str, method: str | None, where: str) -> Method:
     return candidates[0]
 
 
-def read_safetensors_metadata(data: bytes, path: Path) -> dict[str, str]:
-    """Parse the safetensors header ourselves, to name precisely what is wrong with a file."""
-    if data[:2] == b"PK" and zipfile.is_zipfile(path):
-        raise CheckpointError(
-            f"{path} is a torch.save (zip) file, not a policy checkpoint (.safetensors); a "
-            "training state is read with modex_policies.core.checkpoint.load_train_state"
-        )
-    if len(data) < 8:
-        raise CheckpointError(
-            f"{path} is {len(data)} bytes long: too short for a safetensors "
-            "header (truncated or not a checkpoint)"
-        )
-    (header_len,) = struct.unpack("<Q", data[:8])
-    if header_len > len(data) - 8:
-        raise CheckpointError(
-            f"{path} is not a complete safetensors file: its header claims {header_len} bytes but "
-            f"the file has {len(data) - 8} after the length field (truncated or not a checkpoint)"
-        )
+def _policy_header(path: Path) -> Header:
+    """The checked safetensors header of a policy checkpoint (format checked; tensors unread)."""
+    if not path.exists():
+        raise FileNotFoundError(f"policy checkpoint {path} does not exist")
+    if not path.is_file():
+        raise CheckpointError(f"policy checkpoint {path} is not a file")
     try:
-        header = json.loads(data[8 : 8 + header_len])
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise CheckpointError(
-            f"{path} is not a safetensors file (unreadable header: {e})"
-        ) from None
-    if not isinstance(header, dict):
-        raise CheckpointError(f"{path} is not a safetensors file (header is not a JSON object)")
-    end = max(
-        (
-            v["data_offsets"][1]
-            for k, v in header.items()
-            if k != "__metadata__" and isinstance(v, dict) and "data_offsets" in v
-        ),
-        default=0,
-    )
-    if 8 + header_len + end > len(data):
-        raise CheckpointError(
-            f"{path} is truncated: its tensors need {8 + header_len + end} bytes, the file has "
-            f"{len(data)}"
+        header = read_header(path)
+    except HeaderError as e:
+        if e.looks_like is None:
+            raise CheckpointError(str(e)) from None
+        hint = (
+            "; a training state is read with modex_policies.core.checkpoint.load_train_state"
+            if "torch.save" in e.looks_like
+            else ""
         )
-    return header.get("__metadata__") or {}
+        raise CheckpointError(
+            f"{path} is {e.looks_like}, not a policy checkpoint (.safetensors){hint}"
+        ) from None
+    _check_format(header.metadata, path)
+    return header
 
 
 def checkpoint_metadata(path: str | os.PathLike) -> dict[str, str]:
     """The metadata of a policy checkpoint (format checked), without building the policy."""
-    path = Path(path)
-    meta = read_safetensors_metadata(_read_existing(path, "policy checkpoint"), path)
-    _check_format(meta, path)
-    return meta
+    return _policy_header(Path(path)).metadata
 
 
 def checkpoint_facts(path: str | os.PathLike) -> dict[str, Any]:
@@ -297,6 +280,12 @@ def checkpoint_method(path: str | os.PathLike) -> Method:
 def load_policy(path: str | os.PathLike, map_location: str = "cpu", method: str | None = None):
     """Load a policy saved by :func:`save_policy`, of whichever registered method it holds.
 
+    Everything that can be checked before reading the tensors is: the header (names, dtypes,
+    shapes, offsets), the method, the config and its cameras, and that the config's network
+    has exactly the file's tensors (its construction is stopped as soon as it allocates far
+    more than the file holds); then the values: every floating tensor finite, every normaliser
+    scale positive (and a class's own ``validate_state(tensors)``, if it has one).
+
     Args:
         path: the ``.safetensors`` file.
         map_location: torch device.
@@ -305,13 +294,46 @@ def load_policy(path: str | os.PathLike, map_location: str = "cpu", method: str 
 
     Raises:
         FileNotFoundError: no such file.
-        CheckpointError: not a policy checkpoint, another method than ``method``, truncated or
-            corrupt (the message names the file and the problem).
+        CheckpointError: not a policy checkpoint (the message says what the file looks like),
+            another method than ``method``, truncated or corrupt, a config that does not fit
+            the tensors, unknown cameras, NaN/inf weights or a zero normaliser scale (the
+            message names the file and the problem).
     """
     path = Path(path)
-    data = _read_existing(path, "policy checkpoint")
-    meta = read_safetensors_metadata(data, path)
-    _check_format(meta, path)
+    header = _policy_header(path)
+    meta = header.metadata
+    spec = _checkpoint_spec(meta, path, method)
+    cls = spec.load_class()
+    try:
+        config = cls.config_class.from_dict(json.loads(meta["config"]))
+    except (KeyError, json.JSONDecodeError, TypeError, ValueError) as e:
+        raise CheckpointError(f"{path} has an invalid policy config in its metadata: {e}") from None
+    cameras = checkpoint_cameras(meta, path)
+    stored = meta.get("parameter_dtype")
+    if stored is not None and stored not in PARAMETER_DTYPES:
+        raise CheckpointError(
+            f"{path} stores its parameters as {stored!r}, which this code does "
+            f"not read (one of {sorted(PARAMETER_DTYPES)})"
+        )
+    policy = build_within_file(cls, config, header, path)
+    check_tensors_match(policy, header, PARAMETER_DTYPES.get(stored), path)
+    try:
+        tensors = st_load(path.read_bytes())
+    except Exception as e:  # safetensors raises its own error type for corrupt payloads
+        raise CheckpointError(f"{path} has corrupt tensor data: {e}") from None
+    check_values(policy, tensors, path)
+    try:
+        # load_state_dict copies into the network's parameters, so narrowed ones widen here.
+        policy.load_state_dict(tensors, strict=True)
+    except RuntimeError as e:
+        raise CheckpointError(f"{path} does not match its config's network: {e}") from None
+    policy.method = spec.name
+    policy.point_cloud_cameras = cameras
+    return policy.to(map_location).eval()
+
+
+def _checkpoint_spec(meta: dict[str, str], path: Path, method: str | None) -> Method:
+    """The registered method of a checkpoint's metadata, which must be ``method`` if given."""
     try:
         spec = _method_for(meta.get("policy_class", ""), meta.get("method"), where=str(path))
     except ValueError as e:
@@ -321,41 +343,7 @@ def load_policy(path: str | os.PathLike, map_location: str = "cpu", method: str 
             f"{path} holds a {spec.title} policy ({spec.class_name}), "
             f"not a {get_method(method).title} one"
         )
-    cls = spec.load_class()
-    try:
-        config = cls.config_class.from_dict(json.loads(meta["config"]))
-    except (KeyError, json.JSONDecodeError, TypeError, ValueError) as e:
-        raise CheckpointError(f"{path} has an invalid policy config in its metadata: {e}") from None
-    try:
-        tensors = st_load(data)
-    except Exception as e:  # safetensors raises its own error type for corrupt payloads
-        raise CheckpointError(f"{path} has corrupt tensor data: {e}") from None
-    policy = cls(config)
-    stored = meta.get("parameter_dtype")
-    if stored is not None and stored not in PARAMETER_DTYPES:
-        raise CheckpointError(
-            f"{path} stores its parameters as {stored!r}, which this code does "
-            f"not read (one of {sorted(PARAMETER_DTYPES)})"
-        )
-    try:
-        # load_state_dict copies into the network's parameters, so narrowed ones widen here.
-        policy.load_state_dict(tensors, strict=True)
-    except RuntimeError as e:
-        raise CheckpointError(f"{path} does not match its config's network: {e}") from None
-    policy.method = spec.name
-    policy.point_cloud_cameras = checkpoint_cameras(meta)
-    return policy.to(map_location).eval()
-
-
-def checkpoint_cameras(meta: dict[str, str]) -> tuple[str, ...]:
-    """The cameras of the point clouds the checkpoint's policy was trained on (its metadata
-    ``point_cloud_cameras``, comma-joined); a checkpoint without the key predates it and was
-    trained on the one-camera sensor of manifest ``a858a4d7166e``. Evaluating a policy on
-    another sensor than its own is a distribution shift, so every evaluation env is built with
-    these (:func:`modex_policies.core.evaluate.sensor_kwargs`)."""
-    from seqgrasp_env.data.episode_files import parse_cameras
-
-    return parse_cameras(meta.get("point_cloud_cameras"))
+    return spec
 
 
 def cameras_metadata(cameras: tuple[str, ...] | None) -> dict[str, str]:
