@@ -117,6 +117,25 @@ class PPOPolicy(nn.Module, Policy):
         self.clip_obs.fill_(float(clip_obs))
         self.obs_epsilon.fill_(float(epsilon))
 
+    @staticmethod
+    def validate_state(state: Mapping[str, torch.Tensor]) -> None:
+        """Refuse normalisation buffers no rollout can use (``load_policy`` calls it with a
+        checkpoint's tensors): the scale ``sqrt(qpos_var + obs_epsilon)`` must be a positive
+        number for every qpos entry, and the clip bound positive.
+
+        Raises:
+            ValueError: naming the buffer and the entries.
+        """
+        var, eps = state["qpos_var"], state["obs_epsilon"]
+        bad = torch.nonzero((var < 0) | (var + eps <= 0)).flatten().tolist()
+        if bad:
+            raise ValueError(
+                f"normaliser scale sqrt(qpos_var + obs_epsilon) is zero or undefined at qpos "
+                f"index {bad[:8]} (qpos_var {var[bad[:8]].tolist()}, obs_epsilon {float(eps)})"
+            )
+        if not float(state["clip_obs"]) > 0:
+            raise ValueError(f"clip_obs must be > 0, got {float(state['clip_obs'])}")
+
     def reset(self, env_ids: Sequence[int] | np.ndarray | None = None) -> None:
         pass  # memoryless
 

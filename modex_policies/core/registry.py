@@ -34,7 +34,9 @@ class Method:
         name: registry id (lower case, e.g. ``"modex-bc"``); checkpoints store it.
         policy_class: import path ``"module:Class"`` of its :class:`Policy` implementation.
             A checkpointable class is an ``nn.Module`` with a ``config`` attribute (``to_json()``)
-            and a class attribute ``config_class`` (``from_dict``), built as ``cls(config)``.
+            and a class attribute ``config_class`` (``from_dict``), built as ``cls(config)``;
+            it may define ``validate_state(tensors)`` (a static method raising ``ValueError``
+            naming a tensor whose values it cannot act with), which ``load_policy`` calls.
         display_name: the name in result tables (e.g. ``"MoDex-BC"``).
         description: one line for ``--help`` listings.
         needs_checkpoint: whether the method is loaded from a checkpoint (``load_policy``);
