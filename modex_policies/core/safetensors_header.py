@@ -40,7 +40,7 @@ DTYPE_BYTES = {
     "F64": 8,
 }
 METADATA_KEY = "__metadata__"
-ENTRY_KEYS = ("data_offsets", "dtype", "shape")
+ENTRY_KEYS = frozenset({"data_offsets", "dtype", "shape"})
 
 
 class HeaderError(ValueError):
@@ -182,36 +182,37 @@ def _metadata(value: object, path: Path) -> dict[str, str]:
     return value
 
 
-def _is_int(x: object) -> bool:
-    return isinstance(x, int) and not isinstance(x, bool)
+def _count_list(x: object, length: int | None = None) -> bool:
+    """A list (of ``length`` items) of non-negative ints (JSON's true/false are not ints)."""
+    return (
+        type(x) is list
+        and (length is None or len(x) == length)
+        and all(type(i) is int and i >= 0 for i in x)
+    )
 
 
 def _entry(name: str, value: object, path: Path) -> TensorEntry:
-    where = f"{path} has a malformed safetensors header: tensor {name!r}"
-    if not isinstance(value, dict) or sorted(value) != list(ENTRY_KEYS):
+    def bad(problem: str) -> HeaderError:
+        return HeaderError(f"{path} has a malformed safetensors header: tensor {name!r} {problem}")
+
+    if type(value) is not dict or value.keys() != ENTRY_KEYS:
         got = sorted(value) if isinstance(value, dict) else type(value).__name__
-        raise HeaderError(f"{where} is not an object with keys {list(ENTRY_KEYS)} (got {got})")
+        raise bad(f"is not an object with keys {sorted(ENTRY_KEYS)} (got {got})")
     dtype, shape, offsets = value["dtype"], value["shape"], value["data_offsets"]
-    if not isinstance(dtype, str) or dtype not in DTYPE_BYTES:
-        raise HeaderError(f"{where} has dtype {dtype!r}, not one of {sorted(DTYPE_BYTES)}")
-    if not isinstance(shape, list) or not all(_is_int(d) and d >= 0 for d in shape):
-        raise HeaderError(f"{where} has shape {shape!r}, not a list of non-negative ints")
-    if (
-        not isinstance(offsets, list)
-        or len(offsets) != 2
-        or not all(_is_int(o) and o >= 0 for o in offsets)
-    ):
-        raise HeaderError(
-            f"{where} has data_offsets {offsets!r}, not a [begin, end] pair of non-negative ints"
-        )
+    if type(dtype) is not str or dtype not in DTYPE_BYTES:
+        raise bad(f"has dtype {dtype!r}, not one of {sorted(DTYPE_BYTES)}")
+    if not _count_list(shape):
+        raise bad(f"has shape {shape!r}, not a list of non-negative ints")
+    if not _count_list(offsets, 2):
+        raise bad(f"has data_offsets {offsets!r}, not a [begin, end] pair of non-negative ints")
     begin, end = offsets
     if begin > end:
-        raise HeaderError(f"{where} has data_offsets {offsets!r}: begin after end")
+        raise bad(f"has data_offsets {offsets!r}: begin after end")
     need = math.prod(shape) * DTYPE_BYTES[dtype]
     if end - begin != need:
-        raise HeaderError(
-            f"{where} has data_offsets {offsets!r} ({end - begin} bytes), but {dtype} of "
-            f"shape {shape} takes {need} bytes"
+        raise bad(
+            f"has data_offsets {offsets!r} ({end - begin} bytes), but {dtype} of shape "
+            f"{shape} takes {need} bytes"
         )
     return TensorEntry(dtype, tuple(shape), begin, end)
 
