@@ -46,7 +46,9 @@ def build_within_file(cls: type, config: Any, header: Header, path: Path) -> tor
         if tensor is not None and threading.get_ident() == owner:
             used += tensor.numel() * tensor.element_size()
             if used > budget:
-                raise _OverBudget(f"{type(module).__name__}.{name} {tuple(tensor.shape)}")
+                raise _OverBudget(
+                    f"a {type(module).__name__}.{name} of shape {tuple(tensor.shape)}"
+                )
 
     hooks = [
         module_hooks.register_module_parameter_registration_hook(count),
@@ -57,8 +59,8 @@ def build_within_file(cls: type, config: Any, header: Header, path: Path) -> tor
     except _OverBudget as e:
         raise CheckpointError(
             f"{path} does not match its config's network: building it would allocate more "
-            f"than {budget / 1e6:.0f} MB (it reached {e}), the file holds "
-            f"{header.file_size / 1e6:.1f} MB of tensors"
+            f"than {budget / 1e6:.0f} MB (stopped at {e}) for a file of "
+            f"{header.file_size / 1e6:.1f} MB"
         ) from None
     except (RuntimeError, MemoryError, ValueError, TypeError) as e:
         first = str(e).splitlines()[0] if str(e) else ""
