@@ -1,4 +1,4 @@
-"""Dimensions, observation keys and the Gymnasium spaces of SeqGrasp-v0, in one place.
+"""Dimensions, observation keys, the stage horizon and the Gymnasium spaces of SeqGrasp-v0.
 
 Every other module (env, task, stage state, expert, dataset, policies) takes its sizes from
 here. Only numpy and gymnasium are imported at module level, so the constants are cheap to
@@ -19,6 +19,9 @@ OS_DIM = 4
 HISTORY_DIM = (MAX_STAGES - 1) * OS_DIM
 #: Value of the empty history slots.
 SENTINEL = -1.0
+
+#: Steps of one stage episode (7.5 s at 20 Hz): the registered ``max_episode_steps``.
+DEFAULT_HORIZON = 150
 
 #: Panda arm joints and Allegro hand joints.
 ARM_DOF = 7
@@ -57,6 +60,7 @@ def observation_space(n_points: int, target_mask: bool = False) -> spaces.Dict:
 
 def action_space() -> spaces.Box:
     """The ``Box(ACTION_DIM,)`` action space (float32): absolute targets in physical units."""
+    # Imported here: the hand model is needed only once the space is built (module doc).
     from seqgrasp_env.models.allegro import JOINT_RANGES
 
     low = np.concatenate([POSITION_LOW, -np.pi * np.ones(3), JOINT_RANGES[:, 0]])
