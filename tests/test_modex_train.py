@@ -1,4 +1,5 @@
-"""BC trainer: loss goes down, one trajectory is reproduced, resume is exact (also after SIGKILL)."""
+"""BC trainer: loss goes down, one trajectory is reproduced, resume is exact (also after
+SIGKILL)."""
 
 import csv
 import dataclasses
@@ -13,9 +14,10 @@ import numpy as np
 import pytest
 import torch
 
-from modex_policies.core.checkpoint import load_policy, load_train_state
+from modex_policies.core.checkpoint import load_policy
+from modex_policies.core.state_io import load_state
+from modex_policies.core.training import STATE_FILE, batch_indices, warmup_cosine
 from modex_policies.core.training import BCTrainer as Trainer
-from modex_policies.core.training import batch_indices, warmup_cosine
 from modex_policies.modex.config import get_profile
 from modex_policies.modex.train import load_training_episodes, main
 from seqgrasp_env.data.episodes import StepWindows, synthetic_episodes
@@ -98,15 +100,15 @@ def test_sampling_order_is_a_pure_function_of_seed_and_step():
 
 
 def assert_same_training_state(dir_a, dir_b):
-    a, b = load_train_state(dir_a / "train_state.pt"), load_train_state(dir_b / "train_state.pt")
-    assert a["step"] == b["step"]
-    for part in ("model",):
-        for k in a[part]:
-            assert torch.equal(a[part][k], b[part][k]), k
+    a, b = load_state(dir_a / STATE_FILE), load_state(dir_b / STATE_FILE)
+    assert a["extra"]["step"] == b["extra"]["step"]
+    a, b = a["attributes"], b["attributes"]
+    for k in a["policy"]:
+        assert torch.equal(a["policy"][k], b["policy"][k]), k
     for k in a["ema"]["model"]:
         assert torch.equal(a["ema"]["model"][k], b["ema"]["model"][k]), k
     pa, pb = load_policy(dir_a / "policy.safetensors"), load_policy(dir_b / "policy.safetensors")
-    for (k, x), (_, y) in zip(pa.state_dict().items(), pb.state_dict().items()):
+    for (k, x), (_, y) in zip(pa.state_dict().items(), pb.state_dict().items(), strict=True):
         assert torch.equal(x, y), k
 
 
@@ -134,7 +136,10 @@ def test_resume_equals_an_uninterrupted_run(tmp_path):
     assert [r["loss"] for r in rows_a] == [r["loss"] for r in rows_b]
     # elapsed_s counts the whole run: the resumed segment continues from step 10's row.
     elapsed = [float(r["elapsed_s"]) for r in rows_b]
-    assert all(b >= a for a, b in zip(elapsed, elapsed[1:])) and elapsed[10] >= elapsed[9]
+    assert (
+        all(b >= a for a, b in zip(elapsed, elapsed[1:], strict=False))
+        and elapsed[10] >= elapsed[9]
+    )
 
 
 def test_resume_after_sigkill_equals_an_uninterrupted_run(tmp_path):
@@ -162,14 +167,12 @@ def test_resume_after_sigkill_equals_an_uninterrupted_run(tmp_path):
         stderr=subprocess.PIPE,
     )
     deadline = time.time() + 60
-    while (
-        not (killed / "train_state.pt").exists() and time.time() < deadline and proc.poll() is None
-    ):
+    while not (killed / STATE_FILE).exists() and time.time() < deadline and proc.poll() is None:
         time.sleep(0.02)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()
-    killed_at = load_train_state(killed / "train_state.pt")["step"]
+    killed_at = load_state(killed / STATE_FILE)["extra"]["step"]
     assert 0 < killed_at < 80  # really interrupted mid-run
     assert main([*args, "--out", str(killed), "--resume"]) == 0
     assert main([*args, "--out", str(tmp_path / "straight")]) == 0

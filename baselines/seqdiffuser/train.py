@@ -3,11 +3,13 @@
 Usage::
 
     python -m baselines.seqdiffuser.train --dataset data/demos --out runs/seqdiffuser_cpu_seed0
-    python -m baselines.seqdiffuser.train --dataset data/demos --out runs/seqdiffuser_cpu_seed0 --resume
+    python -m baselines.seqdiffuser.train --dataset data/demos --out runs/seqdiffuser_cpu_seed0 \\
+        --resume
     python -m modex_policies.evaluate --checkpoint runs/seqdiffuser_cpu_seed0/policy.safetensors
 
-The training grasps (one per successful expert episode, :func:`baselines.seqdiffuser.grasps.extract_grasps`)
-are extracted once into ``OUT/grasps.npz`` and reused on resume. The loop is the method-neutral
+The training grasps (one per successful expert episode,
+:func:`baselines.seqdiffuser.grasps.extract_grasps`) are extracted once into ``OUT/grasps.npz``
+and reused on resume. The loop is the method-neutral
 :class:`modex_policies.core.training.BCTrainer` (exact resume after a kill).
 """
 
@@ -35,7 +37,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--dataset", required=True, help="expert collection folder (data/demos)")
     p.add_argument("--stages", type=int, nargs="+", default=[1, 2, 3])
-    p.add_argument("--resume", action="store_true", help="continue from OUT/train_state.pt")
+    p.add_argument("--resume", action="store_true", help="continue the run in OUT from its state")
+    p.add_argument("--overwrite", action="store_true", help="delete the run already in OUT first")
     p.add_argument("--checkpoint-every", type=int)
     p.add_argument("--num-threads", type=int)
     p.add_argument("--no-progress", action="store_true")

@@ -14,20 +14,22 @@ is an ``nn.Module`` built as ``cls(config)`` with
 The loop is DP3's / Diffusion Policy's: AdamW, linear warm-up then cosine decay, EMA of the
 weights. Exact resumption: the batch drawn at step s is a pure function of (seed, s)
 (:func:`batch_indices`), the method's noise at step s comes from a generator seeded by (seed, s)
-(:func:`step_generator`), and the state file holds model, EMA, optimiser, LR scheduler and the
-torch / numpy / python RNG states; a run killed and resumed from its last checkpoint ends with
-the same weights as an uninterrupted run with the same seed and threads.
+(:func:`step_generator`), and the state (the trainer base,
+:class:`~modex_policies.core.workspace.Workspace`) holds model, EMA, optimiser, LR scheduler
+and the torch / numpy / python RNG states; a run killed and resumed from its last checkpoint
+ends with the same weights as an uninterrupted run with the same seed and threads.
 
-Output folder: ``train_state.pt`` (resumable), ``policy.safetensors`` (EMA weights unless
-``use_ema`` is off; what evaluation loads), ``log.csv`` (one row per ``log_every`` steps),
-``config.json`` (both configs, for reading).
+Output folder: ``train_state.safetensors`` (resumable; safetensors + JSON, never unpickled; a
+``train_state.pt`` of the earlier torch format still resumes and is replaced at the next
+checkpoint), ``policy.safetensors`` (EMA weights unless ``use_ema`` is off; what evaluation
+loads), ``log.csv`` and ``tb/`` (one row per ``log_every`` steps), ``config.json`` (both
+configs, for reading).
 """
 
 from __future__ import annotations
 
 import json
 import math
-import random
 import time
 from pathlib import Path
 from typing import Any
@@ -36,22 +38,18 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from modex_policies.core.checkpoint import (
-    cameras_metadata,
-    load_train_state,
-    save_policy,
-    save_train_state,
-)
-from modex_policies.core.csvlog import append_row, rewind
+from modex_policies.core.checkpoint import cameras_metadata, save_policy
 from modex_policies.core.ema import EMA
 from modex_policies.core.registry import get_method
 from modex_policies.core.train_config import TrainConfig
+from modex_policies.core.workspace import Workspace
 from seqgrasp_env.data.dataset import dataset_cameras
 from seqgrasp_env.data.episodes import Episode
 
-STATE_FILE = "train_state.pt"
+STATE_FILE = "train_state.safetensors"
+#: The torch-format state this trainer wrote before (still resumed: read with weights_only).
+LEGACY_STATE_FILE = "train_state.pt"
 POLICY_FILE = "policy.safetensors"
-LOG_FILE = "log.csv"
 LOG_FIELDS = ("step", "loss", "lr", "ema_decay", "samples_per_s", "elapsed_s")
 
 
@@ -88,49 +86,38 @@ def warmup_cosine(step: int, warmup: int, total: int, schedule: str = "cosine") 
     return max(0.0, 0.5 * (1.0 + math.cos(math.pi * min(progress, 1.0))))
 
 
-# ---- RNG state -------------------------------------------------------------------------------
-
-
-def capture_rng_state() -> dict[str, Any]:
-    """torch / numpy / python global RNG states, in types ``torch.load(weights_only=True)`` reads."""
-    kind, keys, pos, has_gauss, gauss = np.random.get_state()
-    return {
-        "torch": torch.get_rng_state(),
-        "numpy": [
-            kind,
-            torch.from_numpy(keys.astype(np.int64)),
-            int(pos),
-            int(has_gauss),
-            float(gauss),
-        ],
-        "python": random.getstate(),
-    }
-
-
-def restore_rng_state(state: dict[str, Any]) -> None:
-    torch.set_rng_state(state["torch"])
-    kind, keys, pos, has_gauss, gauss = state["numpy"]
-    np.random.set_state((kind, keys.numpy().astype(np.uint32), pos, has_gauss, gauss))
-    version, internal, gauss_next = state["python"]
-    random.setstate((version, tuple(internal), gauss_next))
+def saved_configs(policy_cls: type, state: dict[str, Any], steps: int) -> tuple[Any, TrainConfig]:
+    """The policy and loop configs a BC state was saved with, ``steps`` the new target."""
+    extra = state["extra"]
+    policy_config = policy_cls.config_class.from_dict(json.loads(extra["policy_config"]))
+    saved = json.loads(extra["train_config"])
+    saved["steps"] = steps
+    return policy_config, TrainConfig(**saved)
 
 
 # ---- trainer ---------------------------------------------------------------------------------
 
 
-class BCTrainer:
+class BCTrainer(Workspace):
     """BC training loop with periodic, exactly resumable checkpoints, for any registered method.
 
     Args:
         policy_config: the method's config; ignored on resume (the checkpoint's config is used).
         train_config: the loop; on resume the checkpoint's config is used, except ``steps``.
         episodes: demonstrations.
-        out_dir: output folder.
+        out_dir: output folder (a fresh run into a folder holding a run is refused).
         method: registry name of the method trained (its policy class and checkpoint label);
             on resume the checkpoint's method is used.
-        resume: continue from ``out_dir/train_state.pt`` if it exists.
+        resume: continue from the state in ``out_dir`` if it has one.
         show_progress: tqdm bar.
+        overwrite: delete the run already in ``out_dir`` (its state, log, policy) first.
     """
+
+    STATE_FILE = STATE_FILE
+    LEGACY_STATE_FILE = LEGACY_STATE_FILE
+    LOG_FIELDS = LOG_FIELDS
+    LOG_KEY = "step"
+    TB_PREFIX = "bc"
 
     def __init__(
         self,
@@ -141,20 +128,16 @@ class BCTrainer:
         method: str = "modex-bc",
         resume: bool = False,
         show_progress: bool = True,
+        overwrite: bool = False,
     ):
         self.out_dir = Path(out_dir)
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        state = None
-        if resume and (self.out_dir / STATE_FILE).exists():
-            state = load_train_state(self.out_dir / STATE_FILE)
-            method = str(state.get("method", method))
+        state = self.read_state(self.out_dir) if self.claim(out_dir, resume, overwrite) else None
+        if state is not None:
+            method = str(state["extra"]["method"])
         self.method = get_method(method).name
         policy_cls = get_method(method).load_class()
         if state is not None:
-            policy_config = policy_cls.config_class.from_dict(json.loads(state["policy_config"]))
-            saved = json.loads(state["train_config"])
-            saved["steps"] = train_config.steps
-            train_config = TrainConfig(**saved)
+            policy_config, train_config = saved_configs(policy_cls, state, train_config.steps)
         self.cfg = train_config
         torch.set_num_threads(train_config.num_threads)
         adapt = getattr(policy_cls, "config_for_episodes", None)
@@ -162,9 +145,18 @@ class BCTrainer:
             policy_config = adapt(policy_config, episodes)
         self.policy_config = policy_config
         self.show_progress = show_progress
+        self._build(policy_cls, episodes)
+        self.step = 0
+        self._elapsed_before = 0.0  # wall seconds of earlier segments of a resumed run
+        if state is not None:
+            self.load_state_dict(state)
+        self.write_config({"policy": self.policy_config.to_dict(), "train": self.cfg.to_dict()})
 
-        torch.manual_seed(train_config.seed)  # model initialisation
-        self.policy = policy_cls(policy_config)
+    def _build(self, policy_cls: type, episodes: list[Episode]) -> None:
+        """Policy (seeded), samples, normaliser, EMA, optimiser and LR schedule."""
+        cfg = self.cfg
+        torch.manual_seed(cfg.seed)  # model initialisation
+        self.policy = policy_cls(self.policy_config)
         self.windows = self.policy.training_windows(episodes)
         self.policy.fit_normalizer(episodes)
         # The sensor of the training clouds travels with the checkpoint (evaluated on the same).
@@ -173,59 +165,49 @@ class BCTrainer:
             dataset_cameras(episodes) if isinstance(episodes, list) else None
         )
         self.ema = (
-            EMA(
-                self.policy,
-                train_config.ema_power,
-                train_config.ema_inv_gamma,
-                train_config.ema_max_decay,
-            )
-            if train_config.use_ema
+            EMA(self.policy, cfg.ema_power, cfg.ema_inv_gamma, cfg.ema_max_decay)
+            if cfg.use_ema
             else None
         )
         self.optimizer = torch.optim.AdamW(
-            self.policy.parameters(),
-            lr=train_config.lr,
-            betas=train_config.betas,
-            weight_decay=train_config.weight_decay,
+            self.policy.parameters(), lr=cfg.lr, betas=cfg.betas, weight_decay=cfg.weight_decay
         )
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
             self.optimizer,
-            lambda s: warmup_cosine(
-                s, train_config.warmup_steps, train_config.steps, train_config.lr_schedule
-            ),
+            lambda s: warmup_cosine(s, cfg.warmup_steps, cfg.steps, cfg.lr_schedule),
         )
-        self.step = 0
-        self._elapsed_before = 0.0  # wall seconds of earlier segments of a resumed run
-        if state is not None:
-            self._restore(state)
-        self._write_config()
 
     # ---- state ---------------------------------------------------------------------------
 
-    def _restore(self, state: dict[str, Any]) -> None:
-        self.policy.load_state_dict(state["model"])
-        if self.ema is not None:
-            self.ema.load_state_dict(state["ema"])
-        self.optimizer.load_state_dict(state["optimizer"])
-        self.scheduler.load_state_dict(state["scheduler"])
-        restore_rng_state(state["rng"])
-        self.step = int(state["step"])
-        rows = self._truncate_log(self.step)
-        # elapsed_s counts the whole run: a resumed segment continues from the checkpoint's row
-        # (the time spent after that checkpoint, before the kill, is not counted).
-        self._elapsed_before = float(rows[-1]["elapsed_s"]) if rows else 0.0
-
-    def state_dict(self) -> dict[str, Any]:
+    def extra_state(self) -> dict[str, Any]:
         return {
             "step": self.step,
             "method": self.method,
             "policy_config": self.policy_config.to_json(),
             "train_config": json.dumps(self.cfg.to_dict()),
-            "model": self.policy.state_dict(),
-            "ema": self.ema.state_dict() if self.ema is not None else None,
-            "optimizer": self.optimizer.state_dict(),
-            "scheduler": self.scheduler.state_dict(),
-            "rng": capture_rng_state(),
+        }
+
+    def load_extra_state(self, extra: dict[str, Any]) -> None:
+        self.step = int(extra["step"])
+        rows = self.rewind_log(self.step)
+        # elapsed_s counts the whole run: a resumed segment continues from the checkpoint's row
+        # (the time spent after that checkpoint, before the kill, is not counted).
+        self._elapsed_before = float(rows[-1]["elapsed_s"]) if rows else 0.0
+
+    @classmethod
+    def convert_legacy(cls, old: dict[str, Any]) -> dict[str, Any]:
+        """A ``train_state.pt`` of the torch format (model / ema / optimizer / scheduler keys)
+        in this format's layout; its tensors and values unchanged."""
+        attributes = {"policy": old["model"], "optimizer": old["optimizer"]}
+        if old.get("ema") is not None:
+            attributes["ema"] = old["ema"]
+        attributes["scheduler"] = old["scheduler"]
+        extra = {k: old[k] for k in ("step", "method", "policy_config", "train_config")}
+        return {
+            "trainer": cls.__name__,
+            "attributes": attributes,
+            "extra": extra,
+            "rng": old["rng"],
         }
 
     @property
@@ -234,29 +216,13 @@ class BCTrainer:
         return self.ema.model if self.ema is not None else self.policy
 
     def save_checkpoint(self) -> None:
-        save_train_state(self.state_dict(), self.out_dir / STATE_FILE)
+        self.save_state()
         save_policy(
             self.export_policy,
             self.out_dir / POLICY_FILE,
             method=self.method,
             extra_metadata={"train_step": str(self.step), **self.sensor_metadata},
         )
-
-    def _write_config(self) -> None:
-        text = json.dumps(
-            {"policy": self.policy_config.to_dict(), "train": self.cfg.to_dict()}, indent=2
-        )
-        (self.out_dir / "config.json").write_text(text + "\n")
-
-    # ---- log -------------------------------------------------------------------------------
-
-    def _truncate_log(self, step: int) -> list[dict[str, str]]:
-        """Drop rows logged after the checkpoint we resume from (they will be logged again);
-        returns the rows kept."""
-        return rewind(self.out_dir / LOG_FILE, LOG_FIELDS, "step", step)
-
-    def _log(self, row: dict[str, Any]) -> None:
-        append_row(self.out_dir / LOG_FILE, LOG_FIELDS, row)
 
     # ---- loop ------------------------------------------------------------------------------
 
@@ -289,7 +255,6 @@ class BCTrainer:
         """
         end = self.cfg.steps if stop_at is None else min(stop_at, self.cfg.steps)
         losses: list[float] = []
-        t0, window_t, window_n = time.perf_counter(), time.perf_counter(), 0
         bar = tqdm(
             total=self.cfg.steps,
             initial=self.step,
@@ -298,6 +263,16 @@ class BCTrainer:
             disable=not self.show_progress,
             dynamic_ncols=True,
         )
+        self.open_log(self.step)
+        try:
+            self._loop(end, losses, bar)
+        finally:
+            bar.close()
+            self.close_log()
+        return {"loss": float(np.mean(losses)) if losses else float("nan"), "step": self.step}
+
+    def _loop(self, end: int, losses: list[float], bar: tqdm) -> None:
+        t0, window_t, window_n = time.perf_counter(), time.perf_counter(), 0
         while self.step < end:
             metrics = self.train_step()
             losses.append(metrics["loss"])
@@ -313,10 +288,8 @@ class BCTrainer:
                     "samples_per_s": window_n * self.cfg.batch_size / max(now - window_t, 1e-9),
                     "elapsed_s": self._elapsed_before + now - t0,
                 }
-                self._log(row)
+                self.log(row)
                 bar.set_postfix(loss=f"{row['loss']:.4f}", lr=f"{row['lr']:.1e}")
                 window_t, window_n = now, 0
             if self.step % self.cfg.checkpoint_every == 0 or self.step == self.cfg.steps:
                 self.save_checkpoint()
-        bar.close()
-        return {"loss": float(np.mean(losses)) if losses else float("nan"), "step": self.step}

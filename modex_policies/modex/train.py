@@ -5,7 +5,7 @@ Usage::
     python -m modex_policies.train --profile cpu --synthetic --steps 2000 --out runs/bc_cpu
     python -m modex_policies.train --profile cpu --dataset data/demos --out runs/modex_bc_cpu
     python -m modex_policies.train --profile cpu --dataset seqgrasp/expert-v0 --out runs/bc_minari
-    python -m modex_policies.train --out runs/modex_bc_cpu --dataset data/demos --resume  # after a kill
+    python -m modex_policies.train --out runs/modex_bc_cpu --dataset data/demos --resume  # killed
 
 The loop (AdamW, warm-up + cosine, EMA, exact resumption after SIGKILL) is the method-neutral
 :class:`modex_policies.core.training.BCTrainer`; this module maps the flags onto MoDex's config
@@ -20,9 +20,8 @@ import json
 import sys
 from pathlib import Path
 
-from modex_policies.core.checkpoint import load_train_state
 from modex_policies.core.train_config import TrainConfig
-from modex_policies.core.training import POLICY_FILE, STATE_FILE, BCTrainer
+from modex_policies.core.training import POLICY_FILE, BCTrainer
 from modex_policies.modex.config import PROFILES, ModexConfig, get_profile
 from seqgrasp_env.data.episodes import Episode, synthetic_episodes
 
@@ -69,7 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
         "(seqgrasp/expert-stage1-v0, seqgrasp/expert-v0 = all stages) or Minari root",
     )
     src.add_argument("--synthetic", action="store_true", help="train on synthetic_episodes()")
-    p.add_argument("--resume", action="store_true", help="continue from OUT/train_state.pt")
+    p.add_argument("--resume", action="store_true", help="continue the run in OUT from its state")
+    p.add_argument("--overwrite", action="store_true", help="delete the run already in OUT first")
     p.add_argument("--checkpoint-every", type=int)
     p.add_argument("--log-every", type=int)
     p.add_argument("--num-threads", type=int)
@@ -150,20 +150,25 @@ def run_bc_training(
 ) -> int:
     """The BC CLIs' shared tail (MoDex-BC, BC-RNN): resume to the run's own step count unless
     ``--steps`` is given, train, write the provenance, report."""
-    state_path = args.out / STATE_FILE
-    if args.resume and args.steps is None and state_path.exists():
+    state = BCTrainer.read_state(args.out) if args.resume else None
+    if state is not None and args.steps is None:
         # Resuming without --steps continues to the step count the run was started with.
-        saved = json.loads(load_train_state(state_path)["train_config"])
+        saved = json.loads(state["extra"]["train_config"])
         train_cfg = dataclasses.replace(train_cfg, steps=int(saved["steps"]))
-    trainer = BCTrainer(
-        policy_cfg,
-        train_cfg,
-        episodes,
-        args.out,
-        method=method,
-        resume=args.resume,
-        show_progress=not args.no_progress,
-    )
+    try:
+        trainer = BCTrainer(
+            policy_cfg,
+            train_cfg,
+            episodes,
+            args.out,
+            method=method,
+            resume=args.resume,
+            show_progress=not args.no_progress,
+            overwrite=args.overwrite,
+        )
+    except (ValueError, FileExistsError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     write_provenance(args.out, args.dataset, args.seed, method=method)
     if trainer.step >= trainer.cfg.steps:
         print(f"already trained to step {trainer.step} (>= --steps {trainer.cfg.steps})")
