@@ -16,7 +16,8 @@ import pytest
 import torch
 from conftest import save_tiny_modex_bc
 
-from modex_policies.core.checkpoint import load_policy, load_train_state, save_policy
+from modex_policies.core.checkpoint import load_policy, save_policy
+from modex_policies.core.state_io import load_state
 from modex_policies.core.evaluate import EvalConfig, trial_specs
 from modex_policies.modex.dppo import (
     FINETUNE_SEED_BASE,
@@ -357,10 +358,11 @@ def test_export_writes_the_runs_weights_with_this_codes_metadata(init_ckpt, tmp_
 
 
 def _same_state(a, b):
-    sa, sb = load_train_state(a / STATE_FILE), load_train_state(b / STATE_FILE)
-    assert sa["iteration"] == sb["iteration"]
-    for name, v in sa["actor_trainable"].items():
-        torch.testing.assert_close(v, sb["actor_trainable"][name], rtol=0, atol=0)
+    sa, sb = load_state(a / STATE_FILE), load_state(b / STATE_FILE)
+    assert sa["extra"]["iteration"] == sb["extra"]["iteration"]
+    for name, v in sa["extra"]["actor_trainable"].items():
+        torch.testing.assert_close(v, sb["extra"]["actor_trainable"][name], rtol=0, atol=0)
+    sa, sb = sa["attributes"], sb["attributes"]
     for name, v in sa["critic"].items():
         torch.testing.assert_close(v, sb["critic"][name], rtol=0, atol=0)
     assert sa["scaler"]["var"] == sb["scaler"]["var"]
@@ -381,11 +383,11 @@ def test_resume_after_sigkill_equals_an_uninterrupted_run(init_ckpt, tmp_path):
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()
-    killed_at = load_train_state(killed / STATE_FILE)["iteration"]
+    killed_at = load_state(killed / STATE_FILE)["extra"]["iteration"]
     assert 0 < killed_at < 4  # really interrupted mid-run
     # An override that differs from the run's saved config is refused, not silently ignored.
     assert main([*args, "--out", str(killed), "--resume", "--batch-size", "7"]) == 2
-    assert load_train_state(killed / STATE_FILE)["iteration"] == killed_at  # nothing touched
+    assert load_state(killed / STATE_FILE)["extra"]["iteration"] == killed_at  # nothing touched
     assert main([*args, "--out", str(killed), "--resume"]) == 0
     assert main([*args, "--out", str(tmp_path / "straight")]) == 0
     _same_state(tmp_path / "straight", killed)
@@ -439,7 +441,7 @@ def test_unet_parts_trains_only_those_parts(init_ckpt, tmp_path):
         assert any(not torch.equal(tuned[n], v) for n, v in base.items() if n.startswith(part)), (
             part
         )
-    saved = load_train_state(tmp_path / "run" / STATE_FILE)["actor_trainable"]
+    saved = load_state(tmp_path / "run" / STATE_FILE)["extra"]["actor_trainable"]
     assert saved and all(trained(n) for n in saved)
     with pytest.raises(ValueError, match="unknown U-Net parts"):
         DPPOConfig(unet_parts=("decoder",))
