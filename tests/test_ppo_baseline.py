@@ -11,16 +11,17 @@ import torch
 from baselines.ppo.config import PPO_SEED_BASE, get_profile
 from baselines.ppo.env import make_training_env
 from baselines.ppo.policy import PPOPolicy
+from baselines.ppo.state import OldPPOStateError, PPOWorkspace
 from baselines.ppo.train import (
     POLICY_FILE,
     STATE_FILE,
     export_from_state,
+    main,
     resume_seed,
-    state_cameras,
-    state_paths,
     train,
 )
 from modex_policies.core.checkpoint import load_policy
+from modex_policies.core.state_io import StateFormatError, load_state
 
 torch.set_num_threads(1)
 
@@ -46,16 +47,21 @@ def test_short_run_resumes_and_the_zoo_policy_equals_sb3(tmp_path):
     kwargs = {"max_episode_steps": 8}
     model = train(cfg, tmp_path, env_kwargs=kwargs, subprocess=False)
     assert model.num_timesteps == 32 and (tmp_path / STATE_FILE).exists()
-    first = state_paths(tmp_path)
     model = train(
         cfg.replace(total_timesteps=64), tmp_path, resume=True, env_kwargs=kwargs, subprocess=False
     )
     assert model.num_timesteps == 64  # continued, not restarted
-    # The pointer names the new pair; the old pair is gone, nothing else is left behind.
-    zip_path, vn_path = state_paths(tmp_path)
-    assert json.loads((tmp_path / STATE_FILE).read_text())["num_timesteps"] == 64
-    assert zip_path.name == "ppo_state.64.zip" and not any(p.exists() for p in first)
-    assert sorted(p.name for p in tmp_path.glob("*.zip")) == ["ppo_state.64.zip"]
+    # One state file of our format, nothing pickled beside it.
+    state = load_state(tmp_path / STATE_FILE)
+    assert state["extra"]["num_timesteps"] == 64
+    assert not list(tmp_path.glob("*.zip")) and not list(tmp_path.glob("*.pkl"))
+    # The saved normaliser statistics are the training VecNormalize's.
+    norm = model.get_env()
+    saved = state["attributes"]["normalizer"]
+    np.testing.assert_array_equal(saved["obs_rms"]["qpos"]["mean"], norm.obs_rms["qpos"].mean)
+    np.testing.assert_array_equal(saved["obs_rms"]["qpos"]["var"], norm.obs_rms["qpos"].var)
+    assert saved["obs_rms"]["qpos"]["count"] == norm.obs_rms["qpos"].count
+    assert saved["ret_rms"]["count"] == norm.ret_rms.count and saved["clip_obs"] == norm.clip_obs
     rows = (tmp_path / "log.csv").read_text().strip().splitlines()[1:]
     assert [int(r.split(",")[0]) for r in rows] == [32, 64]
     assert sum(int(r.split(",")[1]) for r in rows) == 64 // 8  # every 8-step episode logged
@@ -66,9 +72,6 @@ def test_short_run_resumes_and_the_zoo_policy_equals_sb3(tmp_path):
     env = make_training_env(cfg, {"point_cloud": True})
     obs, _ = env.reset(seed=1)
     ours = policy.act(obs)
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    norm = VecNormalize.load(str(vn_path), model.get_env())
     batched = {k: v[None] for k, v in obs.items()}
     scaled, _ = model.predict(norm.normalize_obs(batched), deterministic=True)
     from gymnasium.wrappers import RescaleAction
@@ -130,16 +133,15 @@ def test_checkpoints_follow_the_update_and_a_resume_draws_fresh_starts(tmp_path,
     """A checkpoint holds the weights after the update of every rollout it counts; a resumed
     run continues on seeds of its own (SB3's load would replay step 0's starts); a resume
     with another algorithm config, or a fresh run over a run, is refused."""
-    from baselines.ppo import train as ppo_train
 
     saves = []
-    real_save = ppo_train.save_state
+    real_save = PPOWorkspace.save_checkpoint
 
-    def recording_save(model, venv, cfg, out):
-        saves.append((model.num_timesteps, model._n_updates))
-        real_save(model, venv, cfg, out)
+    def recording_save(ws):
+        saves.append((ws.model.num_timesteps, ws.model._n_updates))
+        real_save(ws)
 
-    monkeypatch.setattr(ppo_train, "save_state", recording_save)
+    monkeypatch.setattr(PPOWorkspace, "save_checkpoint", recording_save)
     cfg = get_profile("test").replace(total_timesteps=64, checkpoint_every=32)
     rollout = cfg.n_steps * cfg.n_envs
     kwargs = {"max_episode_steps": 8}
@@ -173,22 +175,11 @@ def test_checkpoints_follow_the_update_and_a_resume_draws_fresh_starts(tmp_path,
     assert shipped.keys() == again.keys()
     for k in shipped:
         assert torch.equal(shipped[k], again[k]), k
-    # A run folder of the layout before the pointer (ppo_state.zip + vecnormalize.pkl) exports too.
-    import shutil
-
-    legacy = tmp_path / "legacy"
-    legacy.mkdir()
-    zip_path, vn_path = state_paths(tmp_path)
-    shutil.copy(zip_path, legacy / "ppo_state.zip")
-    shutil.copy(vn_path, legacy / "vecnormalize.pkl")
-    shutil.copy(tmp_path / "config.json", legacy / "config.json")
-    old_policy = load_policy(export_from_state(legacy), method="ppo")
-    assert old_policy.point_cloud_cameras == ("depth_front",)  # such runs had one camera
-    old = old_policy.state_dict()
-    for k in shipped:
-        assert torch.equal(shipped[k], old[k]), k
-    with pytest.raises(FileNotFoundError, match="checkpoint.json missing"):
+    with pytest.raises(FileNotFoundError, match="ppo_state.safetensors missing"):
         export_from_state(tmp_path / "empty")
+    # A resumed run's optimiser continues from the saved moments, not from zero.
+    opt = load_state(tmp_path / STATE_FILE)["attributes"]["optimizer"]
+    assert opt["state"] and all(torch.any(v["exp_avg"] != 0) for v in opt["state"].values())
 
 
 def test_an_sb3_state_without_the_action_head_is_refused():
@@ -204,30 +195,61 @@ def test_an_sb3_state_without_the_action_head_is_refused():
         PPOPolicy(cfg).load_sb3_state(state)
 
 
-def test_state_pointer_errors_and_legacy_layout(tmp_path):
-    """No state -> None (fresh run); a corrupt pointer or one naming a missing file is a clear
-    error, never a silent fresh start over a run; a run of the old layout is still found."""
-    assert state_paths(tmp_path) is None
-    (tmp_path / STATE_FILE).write_text("{not json")
-    with pytest.raises(ValueError, match="corrupt"):
-        state_paths(tmp_path)
-    with pytest.raises(ValueError, match="corrupt"):  # the export reads the same pointer
-        state_cameras(tmp_path)
-    (tmp_path / STATE_FILE).write_text("[1, 2]")
-    with pytest.raises(ValueError, match="corrupt"):
-        state_paths(tmp_path)
-    (tmp_path / STATE_FILE).write_text(json.dumps({"state": "ppo_state.8.zip"}))
-    with pytest.raises(ValueError, match="corrupt.*vecnormalize"):
-        state_paths(tmp_path)
-    (tmp_path / STATE_FILE).write_text(
-        json.dumps(
-            {"num_timesteps": 8, "state": "ppo_state.8.zip", "vecnormalize": "vecnormalize.8.pkl"}
-        )
-    )
-    with pytest.raises(FileNotFoundError, match="ppo_state.8.zip"):
-        state_paths(tmp_path)
-    legacy = tmp_path / "legacy"
-    legacy.mkdir()
-    (legacy / "ppo_state.zip").write_bytes(b"x")
-    (legacy / "vecnormalize.pkl").write_bytes(b"x")
-    assert state_paths(legacy) == (legacy / "ppo_state.zip", legacy / "vecnormalize.pkl")
+class _Planted:
+    """Unpickling this touches ``marker``: what a planted file would run."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def _plant_old_layout(folder, marker):
+    """A run folder of the earlier layout whose pickles run code when loaded."""
+    import pickle
+    import zipfile
+
+    folder.mkdir(parents=True, exist_ok=True)
+    payload = pickle.dumps(_Planted(marker))
+    for name in ("vecnormalize.pkl", "vecnormalize.64.pkl"):
+        (folder / name).write_bytes(payload)
+    for name in ("ppo_state.zip", "ppo_state.64.zip"):
+        with zipfile.ZipFile(folder / name, "w") as z:
+            z.writestr("data", payload)
+            z.writestr("policy.pth", payload)
+    pointer = {
+        "num_timesteps": 64,
+        "state": "ppo_state.64.zip",
+        "vecnormalize": "vecnormalize.64.pkl",
+    }
+    (folder / "checkpoint.json").write_text(json.dumps(pointer))
+    (folder / "config.json").write_text(get_profile("test").to_json())
+
+
+def test_a_planted_pickle_in_an_old_run_folder_never_runs(tmp_path, capsys):
+    """``--resume`` and ``--export`` of a folder of the pickling layout refuse it with the
+    old-format error (retrain), and nothing in it is unpickled: the marker never appears."""
+    run, marker = tmp_path / "run", tmp_path / "pwned"
+    _plant_old_layout(run, marker)
+    for flags in (["--resume"], ["--export"], []):
+        assert main(["--profile", "test", "--out", str(run), *flags]) == 2, flags
+        err = capsys.readouterr().err
+        assert "old format" in err and "Retrain" in err and "--overwrite" in err, err
+        assert not marker.exists(), flags
+    with pytest.raises(OldPPOStateError, match="unpickling a file can run code"):
+        train(get_profile("test"), run, resume=True, subprocess=False)
+    with pytest.raises(OldPPOStateError):
+        export_from_state(run)
+    assert not marker.exists()
+    assert (run / "vecnormalize.64.pkl").exists()  # refused, not deleted
+
+
+def test_an_unreadable_state_is_a_clear_error_never_a_fresh_start(tmp_path):
+    (tmp_path / STATE_FILE).write_bytes(b"\x10\x00\x00\x00\x00\x00\x00\x00{not json")
+    with pytest.raises(StateFormatError, match="not a training state"):
+        export_from_state(tmp_path)
+    with pytest.raises(StateFormatError):
+        train(get_profile("test"), tmp_path, resume=True, subprocess=False)
+    with pytest.raises(FileExistsError, match="--resume"):  # nor is it overwritten silently
+        train(get_profile("test"), tmp_path, subprocess=False)

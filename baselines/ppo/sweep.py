@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines.ppo.train import LOG_FILE, state_paths
+from baselines.ppo.train import LOG_FILE, has_state
 from modex_policies.core.csvlog import read_rows
 
 #: (log_std_init, ent_coef): SB3's defaults are (0, 0); the grid is centred on (-1, 0). The cpu
@@ -62,7 +62,7 @@ def run_point(out: Path, log_std: float, ent: float, timesteps: int) -> float:
         "--ent-coef",
         str(ent),
     ]
-    if state_paths(folder) is not None:
+    if has_state(folder):
         cmd.append("--resume")
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True)
