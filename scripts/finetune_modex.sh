@@ -24,6 +24,6 @@ BATCH_SIZE="${BATCH_SIZE:-}"
 INIT="${INIT:-checkpoints/modex_bc_cpu.safetensors}"
 OUT="runs/modex_${PROFILE}${BATCH_SIZE:+_b$BATCH_SIZE}${WITHOUT:+_wo_$WITHOUT}_seed$SEED"
 RESUME=""
-[ -f "$OUT/finetune_state.pt" ] && RESUME="--resume"
+{ [ -f "$OUT/finetune_state.safetensors" ] || [ -f "$OUT/finetune_state.pt" ]; } && RESUME="--resume"
 exec "$PYTHON" -m modex_policies.finetune --init "$INIT" --profile "$PROFILE" --seed "$SEED" \
   --num-threads "$THREADS" --out "$OUT" --no-progress ${WITHOUT:+--reward-without $WITHOUT} ${BATCH_SIZE:+--batch-size $BATCH_SIZE} $RESUME

@@ -3,8 +3,8 @@
 #   SEED=0 THREADS=2 sh scripts/train_bc.sh                        -> runs/modex_bc_cpu_seed0
 #   ABLATION=no-history SEED=0 sh scripts/train_bc.sh              -> runs/modex_bc_no_history_cpu_seed0
 #   ABLATION=no-os-conditioning SEED=0 sh scripts/train_bc.sh      -> runs/modex_bc_no_os_conditioning_cpu_seed0
-# (issue #9 trains two seeds, 0 and 1; the shipped checkpoint is seed 0, fixed before evaluation.
-# The Table 2 ablations, issue #11, use the same profile and budget with one component removed.)
+# (two seeds are trained, 0 and 1; the shipped checkpoint is seed 0, fixed before evaluation.
+# The Table 2 ablations use the same profile and budget with one component removed.)
 set -eu
 . "$(dirname "$0")/_env.sh"
 SEED="${SEED:-0}"
@@ -17,7 +17,7 @@ case "$ABLATION" in
   *) echo "error: ABLATION must be empty, no-history or no-os-conditioning, got '$ABLATION'" >&2; exit 2 ;;
 esac
 RESUME=""
-[ -f "$OUT/train_state.pt" ] && RESUME="--resume"
+{ [ -f "$OUT/train_state.safetensors" ] || [ -f "$OUT/train_state.pt" ]; } && RESUME="--resume"
 exec "$PYTHON" -m modex_policies.train --profile cpu --dataset data/demos --steps 16000 \
   --prediction-type sample --seed "$SEED" --num-threads "$THREADS" --checkpoint-every 1000 \
   --out "$OUT" --no-progress $FLAG $RESUME

@@ -1,5 +1,5 @@
 #!/bin/sh
-# BC-RNN baseline (issue #12), CPU profile, on the full expert dataset; rerun after a kill: it resumes.
+# BC-RNN baseline, CPU profile, on the full expert dataset; rerun after a kill: it resumes.
 #   SEED=0 THREADS=2 sh scripts/train_bc_rnn.sh     -> runs/bc_rnn_cpu_seed0 (deterministic head, robomimic "mg")
 #   PROFILE=cpu-gmm sh scripts/train_bc_rnn.sh      -> runs/bc_rnn_cpu-gmm_seed0 (the GMM head, measured at 0 %)
 # Budget: the same wall time as MoDex-BC's cpu run (4465 s on this 2-core machine, runs/modex_bc_cpu_seed0/log.csv),
@@ -15,7 +15,7 @@ STEPS="${STEPS:-2800}"
 PROFILE="${PROFILE:-cpu}"
 OUT="runs/bc_rnn_${PROFILE}_seed$SEED"
 RESUME=""
-[ -f "$OUT/train_state.pt" ] && RESUME="--resume"
+{ [ -f "$OUT/train_state.safetensors" ] || [ -f "$OUT/train_state.pt" ]; } && RESUME="--resume"
 exec "$PYTHON" -m baselines.bc_rnn.train --profile "$PROFILE" --dataset data/demos --steps "$STEPS" \
   --seed "$SEED" --num-threads "$THREADS" --checkpoint-every 250 \
   --out "$OUT" --no-progress $RESUME

@@ -7,5 +7,5 @@ set -eu
 SEED="${SEED:-0}"
 OUT="runs/ppo_cpu_seed$SEED"
 RESUME=""
-[ -f "$OUT/checkpoint.json" ] && RESUME="--resume"
+[ -f "$OUT/ppo_state.safetensors" ] && RESUME="--resume"
 exec "$PYTHON" -m baselines.ppo.train --profile cpu --out "$OUT" --seed "$SEED" $RESUME

@@ -17,8 +17,8 @@ import torch
 from conftest import save_tiny_modex_bc
 
 from modex_policies.core.checkpoint import load_policy, save_policy
-from modex_policies.core.state_io import load_state
 from modex_policies.core.evaluate import EvalConfig, trial_specs
+from modex_policies.core.state_io import load_state
 from modex_policies.modex.dppo import (
     FINETUNE_SEED_BASE,
     DPPOConfig,
@@ -177,9 +177,9 @@ def test_config_refuses_bad_values():
         DPPOConfig(starts="some")
     with pytest.raises(ValueError, match="min_logprob_std"):
         DPPOConfig(min_logprob_std=0.0)
-    from modex_policies.modex.finetune import build_parser, config_from_args
+    from modex_policies.modex.finetune import config_from_args, parse_args
 
-    args = build_parser().parse_args(
+    args = parse_args(
         [
             "--init",
             "x",
@@ -196,9 +196,7 @@ def test_config_refuses_bad_values():
     cfg = config_from_args(args)
     assert (cfg.batch_size, cfg.actor_lr, cfg.update_epochs) == (3040, 3e-6, 2)
     with pytest.raises(ValueError, match="batch_size"):
-        config_from_args(
-            build_parser().parse_args(["--init", "x", "--out", "y", "--batch-size", "0"])
-        )
+        config_from_args(parse_args(["--init", "x", "--out", "y", "--batch-size", "0"]))
 
 
 # ---- the trainer -------------------------------------------------------------------------------
@@ -403,11 +401,15 @@ def test_partial_finetune_tunes_only_the_last_steps(init_ckpt, tmp_path):
     base = load_policy(init_ckpt)
     tuned = load_policy(tmp_path / "run" / "policy.safetensors", method="modex")
     assert tuned.config.finetuned_steps == 2 and tuned.unet_ft is not None
-    for (n, p), q in zip(base.unet.state_dict().items(), tuned.unet.state_dict().values()):
+    for (_n, p), q in zip(
+        base.unet.state_dict().items(), tuned.unet.state_dict().values(), strict=False
+    ):
         torch.testing.assert_close(p, q, rtol=0, atol=0)  # the first S - K' steps: frozen
     moved = any(
         not torch.equal(p, q)
-        for p, q in zip(base.unet.state_dict().values(), tuned.unet_ft.state_dict().values())
+        for p, q in zip(
+            base.unet.state_dict().values(), tuned.unet_ft.state_dict().values(), strict=False
+        )
     )
     assert moved
     assert [tuned.denoiser(s) is tuned.unet_ft for s in range(5)] == [
@@ -664,7 +666,8 @@ def test_critic_with_its_own_encoder_trains(init_ckpt, tmp_path):
         upd = tr.update(tr.rollout())
         assert np.isfinite(upd["value_loss"])
         assert any(
-            not torch.equal(a, b) for a, b in zip(before, tr.critic.point_encoder.parameters())
+            not torch.equal(a, b)
+            for a, b in zip(before, tr.critic.point_encoder.parameters(), strict=False)
         )
     finally:
         tr.close()

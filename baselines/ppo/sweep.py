@@ -1,5 +1,5 @@
-"""``python -m baselines.ppo.sweep``: the short exploration sweep of the PPO baseline (issue #12:
-"sensible log-std initialisation and entropy coefficient (a short sweep, documented)").
+"""``python -m baselines.ppo.sweep``: the short exploration sweep of the PPO baseline (a
+sensible log-std initialisation and entropy coefficient, from a short documented sweep).
 
     python -m baselines.ppo.sweep --out runs/ppo_sweep                 # run (resumes) + report
     python -m baselines.ppo.sweep --out runs/ppo_sweep --report-only
@@ -17,16 +17,17 @@ reported beside it (from scratch they are ~0 this early, so return is the usable
 
 from __future__ import annotations
 
-import argparse
 import json
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from baselines.ppo.train import LOG_FILE, has_state
+from modex_policies.core.cli import parse
 from modex_policies.core.csvlog import read_rows
 
 #: (log_std_init, ent_coef): SB3's defaults are (0, 0); the grid is centred on (-1, 0). The cpu
@@ -131,14 +132,20 @@ def report(out: Path) -> dict:
     return result
 
 
+@dataclass
+class SweepArgs:
+    """``python -m baselines.ppo.sweep``: the PPO exploration sweep."""
+
+    out: Path = Path("runs/ppo_sweep")
+    """Sweep folder (one sub-folder per grid point)."""
+    timesteps: int = 40_000
+    """Env steps per grid point."""
+    report_only: bool = False
+    """Write the report from the finished points; train nothing."""
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m baselines.ppo.sweep", description=__doc__.splitlines()[0]
-    )
-    p.add_argument("--out", type=Path, default=Path("runs/ppo_sweep"))
-    p.add_argument("--timesteps", type=int, default=40_000)
-    p.add_argument("--report-only", action="store_true")
-    args = p.parse_args(argv)
+    args = parse(SweepArgs, argv, "python -m baselines.ppo.sweep", __doc__)
     args.out.mkdir(parents=True, exist_ok=True)
     if not args.report_only:
         for log_std, ent in GRID:

@@ -19,13 +19,14 @@ episodes, success by stage, mean return), ``curves.png``, ``tb/`` (SB3's TensorB
 
 from __future__ import annotations
 
-import argparse
 import sys
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import torch
+import tyro
 
 from baselines.ppo.config import PROFILES, PPOConfig, get_profile
 from baselines.ppo.state import (
@@ -37,6 +38,7 @@ from baselines.ppo.state import (
     PPOWorkspace,
     export_state_policy,
 )
+from modex_policies.core.cli import apply, parse
 from modex_policies.core.csvlog import read_rows
 from modex_policies.core.workspace import LOG_FILE
 
@@ -277,36 +279,37 @@ def train(
     return model
 
 
+@dataclass
+class PPOArgs:
+    """``python -m baselines.ppo.train``: PPO from scratch."""
+
+    out: Path = tyro.MISSING
+    """Output folder."""
+    profile: Literal[tuple(sorted(PROFILES))] = "cpu"  # type: ignore[valid-type]
+    """Config profile."""
+    total_timesteps: Annotated[int | None, tyro.conf.arg(name="timesteps")] = None
+    """Env-step budget (the profile's if omitted: 1 M)."""
+    seed: int = 0
+    """SB3's torch / numpy seed (env seeds derive from it)."""
+    ent_coef: float | None = None
+    """Entropy bonus (the profile's if omitted)."""
+    log_std_init: float | None = None
+    """Initial log std of the action Gaussian (the profile's if omitted)."""
+    resume: bool = False
+    """Continue the run in OUT from its state (a fresh start where it has none)."""
+    overwrite: bool = False
+    """Delete the run already in OUT (state, log, policy) and start afresh."""
+    export: bool = False
+    """Only rewrite OUT/policy.safetensors (and curves.png) from the run's state."""
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m baselines.ppo.train", description=__doc__.split("\n")[0]
-    )
-    p.add_argument("--profile", choices=sorted(PROFILES), default="cpu")
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--timesteps", type=int, help="env-step budget (profile default: 1 M)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--ent-coef", type=float)
-    p.add_argument("--log-std-init", type=float)
-    p.add_argument("--resume", action="store_true", help="continue the run in OUT from its state")
-    p.add_argument("--overwrite", action="store_true", help="delete the run already in OUT first")
-    p.add_argument(
-        "--export",
-        action="store_true",
-        help="only rewrite OUT/policy.safetensors (and curves.png) from the run's state",
-    )
-    args = p.parse_args(argv)
+    args = parse(PPOArgs, argv, "python -m baselines.ppo.train", __doc__)
     try:
         if args.export:
             print(f"exported {export_from_state(args.out)}; curves in {plot_curves(args.out)}")
             return 0
-        cfg = get_profile(args.profile).replace(seed=args.seed)
-        for flag, name in (
-            ("timesteps", "total_timesteps"),
-            ("ent_coef", "ent_coef"),
-            ("log_std_init", "log_std_init"),
-        ):
-            if getattr(args, flag) is not None:
-                cfg = cfg.replace(**{name: getattr(args, flag)})
+        cfg = apply(get_profile(args.profile), args)
         model = train(cfg, args.out, resume=args.resume, overwrite=args.overwrite)
     except (ValueError, FileExistsError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)

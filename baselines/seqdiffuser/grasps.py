@@ -44,7 +44,11 @@ MAX_HELD = MAX_STAGES - 1
 GRASPS_FORMAT = 1
 
 
-def phase_indices(cfg: ExecutorConfig = ExecutorConfig()) -> tuple[int, int, int]:
+#: The collector's executor settings (what the shipped expert collections were played with).
+DEFAULT_EXECUTOR = ExecutorConfig()
+
+
+def phase_indices(cfg: ExecutorConfig = DEFAULT_EXECUTOR) -> tuple[int, int, int]:
     """Action indices of the pre-grasp, grasp (end of approach) and closed targets in an
     expert trajectory played by :func:`seqgrasp_env.expert.scripted_actions` with ``cfg``."""
     pre = cfg.pregrasp_steps - 1
@@ -213,18 +217,65 @@ def _episode_clouds(physics, data: dict, n_points: int, seed: int) -> dict[str, 
     }
 
 
+#: The arrays of a grasp set, one row per successful expert episode.
+GRASP_KEYS = (
+    "target_cloud",
+    "held_cloud",
+    "opposition",
+    "history",
+    "grasp",
+    "stage",
+    "object",
+    "sequence",
+)
+
+
+def _check_expert_actions(f: Path, acts: np.ndarray, cfg: ExecutorConfig, phases) -> None:
+    """An expert trajectory of this ExecutorConfig dwells after each phase: the action at each
+    phase index is held for settle_steps (a foreign or retimed file is refused)."""
+    pre_i, at_i, closed_i = phases
+    dwell_ok = len(acts) > closed_i + cfg.settle_steps and all(
+        np.allclose(acts[i], acts[i + 1 : i + 1 + cfg.settle_steps])
+        for i in (pre_i, at_i, closed_i)
+    )
+    if len(acts) != cfg.total_steps or not dwell_ok:
+        raise ValueError(
+            f"{f}: {len(acts)} actions without the executor's dwell after each "
+            f"phase: not an expert trajectory of ExecutorConfig "
+            f"({cfg.total_steps} steps)"
+        )
+
+
+def _grasp_row(physics, data: dict, n_points: int, phases) -> dict:
+    """One training grasp: the episode's condition and the grasp of its expert actions."""
+    from seqgrasp_env.data import episode_files as ef
+
+    pre_i, at_i, closed_i = phases
+    acts = data["actions"]
+    clouds = _episode_clouds(physics, data, n_points, seed=0)
+    cond = grasp_condition(clouds, data["obs_opposition"][0], data["obs_history"][0])
+    grasp = grasp_from_actions(acts[pre_i], acts[at_i], acts[closed_i], cond["centroid"])
+    return {
+        **{k: cond[k] for k in ("target_cloud", "held_cloud", "opposition", "history")},
+        "grasp": grasp.astype(np.float32),
+        "stage": int(data["stage"]),
+        "object": str(data["object"]),
+        "sequence": ef.format_sequence(ef.episode_sequence(data)),
+    }
+
+
 def extract_grasps(
     root: str | Path,
     n_points: int = 1024,
     stages=(1, 2, 3),
-    cfg: ExecutorConfig = ExecutorConfig(),
+    cfg: ExecutorConfig = DEFAULT_EXECUTOR,
     progress: bool = False,
 ) -> dict:
     """Training grasps of every *successful* expert episode under the collection ``root``.
 
     Returns arrays: ``target_cloud`` (N, n, 3) and ``held_cloud`` (N, 2n, 3) float32 centred on
-    the target's centroid, ``opposition`` (N, 4) (the env's finger indicator f_i), ``history`` (N, 8), ``grasp`` (N, G) float32,
-    ``stage`` (N,), ``object`` / ``sequence`` (N,) str.
+    the target's centroid, ``opposition`` (N, 4) (the env's finger indicator f_i), ``history``
+    (N, 8), ``grasp`` (N, G) float32, ``stage`` (N,), ``object`` / ``sequence`` (N,) str.
 
     Raises:
         ValueError: no collection at ``root``, no successful episode, or an unreadable file.
@@ -244,20 +295,8 @@ def extract_grasps(
         )
     env = gym.make("SeqGrasp-v0", point_cloud=False)
     physics = env.unwrapped.physics  # the env's own model: the states were recorded on it
-    pre_i, at_i, closed_i = phase_indices(cfg)
-    rows: dict[str, list] = {
-        k: []
-        for k in (
-            "target_cloud",
-            "held_cloud",
-            "opposition",
-            "history",
-            "grasp",
-            "stage",
-            "object",
-            "sequence",
-        )
-    }
+    phases = phase_indices(cfg)
+    rows: dict[str, list] = {k: [] for k in GRASP_KEYS}
     for f in tqdm(files, disable=not progress, desc="grasps"):
         # The grasp needs the first state, the actions and the header: skip the clouds.
         data = ef.read_episode(
@@ -265,33 +304,9 @@ def extract_grasps(
         )
         if not bool(data["success"]):
             continue
-        acts = data["actions"]
-        # An expert trajectory of this ExecutorConfig dwells after each phase: the action at
-        # each phase index is held for settle_steps (a foreign or retimed file is refused).
-        dwell_ok = len(acts) > closed_i + cfg.settle_steps and all(
-            np.allclose(acts[i], acts[i + 1 : i + 1 + cfg.settle_steps])
-            for i in (pre_i, at_i, closed_i)
-        )
-        if len(acts) != cfg.total_steps or not dwell_ok:
-            raise ValueError(
-                f"{f}: {len(acts)} actions without the executor's dwell after each "
-                f"phase: not an expert trajectory of ExecutorConfig "
-                f"({cfg.total_steps} steps)"
-            )
-        clouds = _episode_clouds(physics, data, n_points, seed=0)
-        cond = grasp_condition(clouds, data["obs_opposition"][0], data["obs_history"][0])
-        rows["target_cloud"].append(cond["target_cloud"])
-        rows["held_cloud"].append(cond["held_cloud"])
-        rows["opposition"].append(cond["opposition"])
-        rows["history"].append(cond["history"])
-        rows["grasp"].append(
-            grasp_from_actions(acts[pre_i], acts[at_i], acts[closed_i], cond["centroid"]).astype(
-                np.float32
-            )
-        )
-        rows["stage"].append(int(data["stage"]))
-        rows["object"].append(str(data["object"]))
-        rows["sequence"].append(ef.format_sequence(ef.episode_sequence(data)))
+        _check_expert_actions(f, data["actions"], cfg, phases)
+        for k, v in _grasp_row(physics, data, n_points, phases).items():
+            rows[k].append(v)
     env.close()
     if not rows["grasp"]:
         raise ValueError(f"no successful expert episode under {root}")

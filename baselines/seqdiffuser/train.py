@@ -15,34 +15,32 @@ and reused on resume. The loop is the method-neutral
 
 from __future__ import annotations
 
-import argparse
 import sys
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
+
+import tyro
 
 from baselines.seqdiffuser.config import PROFILES, get_profile
 from baselines.seqdiffuser.grasps import describe, extract_grasps, load_grasps, save_grasps
-from modex_policies.core.train_config import train_config_from_args
+from modex_policies.core.cli import BCRunArgs, apply, parse
+from modex_policies.core.training import BCTrainer
 from modex_policies.modex.train import run_bc_training
 
 GRASPS_FILE = "grasps.npz"
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="python -m baselines.seqdiffuser.train", description=__doc__.split("\n")[0]
-    )
-    p.add_argument("--profile", choices=sorted(PROFILES), default="cpu")
-    p.add_argument("--steps", type=int, help="optimiser steps (profile default if omitted)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, required=True, help="output folder")
-    p.add_argument("--dataset", required=True, help="expert collection folder (data/demos)")
-    p.add_argument("--stages", type=int, nargs="+", default=[1, 2, 3])
-    p.add_argument("--resume", action="store_true", help="continue the run in OUT from its state")
-    p.add_argument("--overwrite", action="store_true", help="delete the run already in OUT first")
-    p.add_argument("--checkpoint-every", type=int)
-    p.add_argument("--num-threads", type=int)
-    p.add_argument("--no-progress", action="store_true")
-    return p
+@dataclass
+class SeqDiffuserArgs(BCRunArgs):
+    """``python -m baselines.seqdiffuser.train``: SeqDiffuser's grasp diffusion model."""
+
+    profile: Literal[tuple(sorted(PROFILES))] = "cpu"  # type: ignore[valid-type]
+    """Config profile."""
+    dataset: str = tyro.MISSING
+    """Expert collection folder (data/demos)."""
+    stages: tuple[int, ...] = (1, 2, 3)
+    """Stages whose successful episodes give training grasps."""
 
 
 def training_grasps(dataset: str, out: Path, stages, progress: bool, cloud_points: int) -> dict:
@@ -62,15 +60,19 @@ def training_grasps(dataset: str, out: Path, stages, progress: bool, cloud_point
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = parse(SeqDiffuserArgs, argv, "python -m baselines.seqdiffuser.train", __doc__)
     prof = get_profile(args.profile)
-    train_cfg = train_config_from_args(prof.train, args)
+    train_cfg = apply(prof.train, args)
     try:
-        args.out.mkdir(parents=True, exist_ok=True)
+        # The folder is claimed before the grasps are extracted into it: a fresh run over a run
+        # is refused, and --overwrite deletes the old run's grasps with the rest.
+        BCTrainer.claim(args.out, args.resume, args.overwrite)
+        if args.overwrite:
+            (args.out / GRASPS_FILE).unlink(missing_ok=True)
         grasps = training_grasps(
             args.dataset, args.out, args.stages, not args.no_progress, prof.policy.cloud_points
         )
-    except (ValueError, RuntimeError) as e:
+    except (ValueError, RuntimeError, FileExistsError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(describe(grasps))

@@ -76,15 +76,3 @@ class TrainConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
-
-
-def train_config_from_args(base: TrainConfig, args) -> TrainConfig:
-    """``base`` with the BC CLIs' common overrides (``--steps``, ``--seed``,
-    ``--checkpoint-every``, ``--num-threads``) applied where given."""
-    overrides = {
-        "steps": args.steps,
-        "seed": args.seed,
-        "checkpoint_every": args.checkpoint_every,
-        "num_threads": args.num_threads,
-    }
-    return dataclasses.replace(base, **{k: v for k, v in overrides.items() if v is not None})

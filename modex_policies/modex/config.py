@@ -1,15 +1,16 @@
 """Configuration of the MoDex diffusion policy and its behaviour-cloning trainer.
 
-One dataclass per component (as LeRobot's ``configuration_diffusion.py``): :class:`ModexConfig` (network, diffusion schedule,
-chunking, ablations); :class:`TrainConfig` (optimiser, EMA, schedule, logging) is the
-method-neutral one of :mod:`modex_policies.core.train_config`, re-exported here. Defaults are
-the paper-size values; :data:`PROFILES` holds named instances (``paper``, ``cpu``, ``test``).
+One dataclass per component (as LeRobot's ``configuration_diffusion.py``): :class:`ModexConfig`
+(network, diffusion schedule, chunking, ablations); :class:`TrainConfig` (optimiser, EMA,
+schedule, logging) is the method-neutral one of :mod:`modex_policies.core.train_config`,
+re-exported here. Defaults are the paper-size values; :data:`PROFILES` holds named instances
+(``paper``, ``cpu``, ``test``).
 
 Where each default comes from (table in docs/design.md "Policies"):
 
-* DP3 (YanjieZe/3D-Diffusion-Policy, ``config/dp3.yaml``, ``pointnet_extractor.py``): T_o = 2, T_p = 16,
-  T_a = 8, 512 points, point MLP 3-64-128-256 + LayerNorm, projection 64, state MLP (64, 64),
-  U-Net down_dims (512, 1024, 2048), kernel 5, 8 groups, step embedding 128, 100 training
+* DP3 (YanjieZe/3D-Diffusion-Policy, ``config/dp3.yaml``, ``pointnet_extractor.py``): T_o = 2,
+  T_p = 16, T_a = 8, 512 points, point MLP 3-64-128-256 + LayerNorm, projection 64, state MLP
+  (64, 64), U-Net down_dims (512, 1024, 2048), kernel 5, 8 groups, step embedding 128, 100 training
   steps, 10 DDIM steps, squaredcos_cap_v2, clip_sample, AdamW 1e-4 / (0.95, 0.999) / 1e-6,
   cosine schedule with 500 warm-up steps, batch 128, EMA power 0.75.
 * Paper Eq. (behavior_cloning_objective): the network predicts the noise (epsilon), not the
@@ -104,6 +105,11 @@ class ModexConfig(ConfigIO):
         self._validate()
 
     def _validate(self) -> None:
+        self._validate_network()
+        self._validate_diffusion()
+
+    def _validate_network(self) -> None:
+        """Sizes of the encoders and the U-Net (the chunk must fit its down-sampling)."""
         positive = (
             "n_obs_steps",
             "horizon",
@@ -136,7 +142,8 @@ class ModexConfig(ConfigIO):
             raise ValueError(
                 f"ModexConfig.horizon = {self.horizon} cannot be down-sampled by the U-Net: "
                 f"{len(self.down_dims)} levels halve it {len(self.down_dims) - 1} times, so it "
-                f"must be a multiple of {factor} (e.g. {factor * max(1, round(self.horizon / factor))})"
+                f"must be a multiple of {factor} "
+                f"(e.g. {factor * max(1, round(self.horizon / factor))})"
             )
         bad_groups = [d for d in self.down_dims if d % self.n_groups]
         if bad_groups:
@@ -153,6 +160,9 @@ class ModexConfig(ConfigIO):
                 f"ModexConfig.step_embed_dim must be even and >= 4 (sin/cos halves), "
                 f"got {self.step_embed_dim}"
             )
+
+    def _validate_diffusion(self) -> None:
+        """The noise schedule, the DDIM sampler and the fine-tuned steps."""
         if self.num_inference_steps > self.num_train_timesteps:
             raise ValueError(
                 f"ModexConfig.num_inference_steps ({self.num_inference_steps}) must be <= "
@@ -178,7 +188,8 @@ class ModexConfig(ConfigIO):
         if not 0 <= self.finetuned_steps < self.num_inference_steps:
             raise ValueError(
                 f"ModexConfig.finetuned_steps must be in [0, num_inference_steps = "
-                f"{self.num_inference_steps}) (0: one U-Net for all steps), got {self.finetuned_steps}"
+                f"{self.num_inference_steps}) (0: one U-Net for all steps), "
+                f"got {self.finetuned_steps}"
             )
         if self.clip_sample_range <= 0:
             raise ValueError(

@@ -15,13 +15,16 @@ the objective's pieces in :mod:`~modex_policies.modex.dppo`); its names stay imp
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
+
+import tyro
 
 from modex_policies.core.checkpoint import CheckpointError
+from modex_policies.core.cli import given, parse
 from modex_policies.modex.dppo_config import DPPO_PROFILES, UNET_PARTS, DPPOConfig, get_dppo_profile
 from modex_policies.modex.dppo_rollout import Rollout as Rollout
 from modex_policies.modex.dppo_rollout import iteration_generator as iteration_generator
@@ -39,138 +42,112 @@ from modex_policies.modex.dppo_trainer import STATE_FILE as STATE_FILE
 # ---- command line -------------------------------------------------------------------------------
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="python -m modex_policies.finetune",
-        description=__doc__.split("\n\n")[0],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument(
-        "--init",
-        required=True,
-        type=Path,
-        help="MoDex-BC (or MoDex) policy checkpoint to fine-tune (.safetensors)",
-    )
-    p.add_argument(
-        "--profile",
-        default="cpu64",
-        choices=sorted(DPPO_PROFILES),
-        help="DPPO config profile (default cpu64: the shipped MoDex)",
-    )
-    p.add_argument("--out", required=True, type=Path, help="output folder")
-    p.add_argument("--iterations", type=int, help="override the profile's iterations")
-    p.add_argument("--n-envs", type=int, help="override the profile's n_envs")
-    p.add_argument("--seed", type=int, default=0, help="fine-tuning seed (default 0)")
-    p.add_argument(
-        "--reward-without",
-        nargs="*",
-        default=[],
-        metavar="TERM",
-        help="r_base terms to switch off (Table 2: grasp, maintain)",
-    )
-    p.add_argument(
-        "--bc-loss-coeff",
-        type=float,
-        help="weight of DPPO's BC regulariser (profile default if omitted; 0: off)",
-    )
-    p.add_argument("--num-threads", type=int, help="torch and physics threads")
-    p.add_argument(
-        "--batch-size",
-        type=int,
-        help="override the profile's (decision, denoising step) pairs per minibatch",
-    )
-    p.add_argument("--update-epochs", type=int, help="override the profile's update epochs")
-    p.add_argument("--actor-lr", type=float, help="override the profile's actor learning rate")
-    p.add_argument(
-        "--unet-parts",
-        nargs="+",
-        choices=UNET_PARTS,
-        metavar="PART",
-        help=f"fine-tune only these U-Net parts ({', '.join(UNET_PARTS)}; default all)",
-    )
-    p.add_argument("--resume", action="store_true", help="continue the run in OUT from its state")
-    p.add_argument("--overwrite", action="store_true", help="delete the run already in OUT first")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument(
-        "--export",
-        type=Path,
-        metavar="DST",
-        help="train nothing: write OUT's fine-tuned policy (from its finetune_state.pt) "
-        "to DST with this code's metadata",
-    )
-    return p
+@dataclass
+class FinetuneArgs:
+    """``python -m modex_policies.finetune``: DPPO fine-tuning of MoDex-BC into MoDex."""
+
+    init: Path = tyro.MISSING
+    """MoDex-BC (or MoDex) policy checkpoint to fine-tune (.safetensors)."""
+    out: Path = tyro.MISSING
+    """Output folder."""
+    profile: Literal[tuple(sorted(DPPO_PROFILES))] = "cpu64"  # type: ignore[valid-type]
+    """DPPO config profile (cpu64: the shipped MoDex)."""
+    iterations: int | None = None
+    """Iterations (the profile's if omitted; on --resume the run's own)."""
+    n_envs: int | None = None
+    """Envs per iteration (the profile's if omitted)."""
+    seed: int = 0
+    """Fine-tuning seed."""
+    reward_without: tuple[str, ...] = ()
+    """r_base terms to switch off (Table 2: grasp, maintain)."""
+    bc_loss_coeff: float | None = None
+    """Weight of DPPO's BC regulariser (the profile's if omitted; 0: off)."""
+    num_threads: int | None = None
+    """Torch and physics threads (the profile's if omitted)."""
+    batch_size: int | None = None
+    """(Decision, denoising step) pairs per minibatch (the profile's if omitted)."""
+    update_epochs: int | None = None
+    """Update epochs per iteration (the profile's if omitted)."""
+    actor_lr: float | None = None
+    """Actor learning rate (the profile's if omitted)."""
+    unet_parts: tuple[Literal[UNET_PARTS], ...] | None = None  # type: ignore[valid-type]
+    """Fine-tune only these U-Net parts (all if omitted)."""
+    resume: bool = False
+    """Continue the run in OUT from its state (a fresh start where it has none)."""
+    overwrite: bool = False
+    """Delete the run already in OUT (state, log, policy, snapshots) and start afresh."""
+    no_progress: bool = False
+    """No progress bar."""
+    export: Path | None = None
+    """Train nothing: write OUT's fine-tuned policy (from its state) to EXPORT with this code's
+    metadata."""
 
 
-#: Command-line overrides of the profile (flag attribute -> DPPOConfig field).
-OVERRIDES = {
-    "iterations": "iterations",
-    "n_envs": "n_envs",
-    "num_threads": "num_threads",
-    "bc_loss_coeff": "bc_loss_coeff",
-    "batch_size": "batch_size",
-    "update_epochs": "update_epochs",
-    "actor_lr": "actor_lr",
-    "unet_parts": "unet_parts",
-}
+def parse_args(argv: list[str] | None = None) -> FinetuneArgs:
+    return parse(FinetuneArgs, argv, "python -m modex_policies.finetune", __doc__)
 
 
-def config_from_args(args: argparse.Namespace) -> DPPOConfig:
-    cfg = get_dppo_profile(args.profile)
-    changes: dict[str, Any] = {"seed": args.seed, "reward_without": tuple(args.reward_without)}
-    for flag, name in OVERRIDES.items():
-        if getattr(args, flag) is not None:
-            changes[name] = getattr(args, flag)
-    return cfg.replace(**changes)
+def config_from_args(args: FinetuneArgs) -> DPPOConfig:
+    """The profile with the options given on the command line, by field name."""
+    return get_dppo_profile(args.profile).replace(**given(args, DPPOConfig))
 
 
-def check_resume_overrides(args: argparse.Namespace, saved: dict[str, Any]) -> None:
-    """A resume continues the saved config (only ``iterations`` may grow): an override given on
-    the command line that differs from it is refused rather than silently ignored."""
+def check_resume_overrides(args: FinetuneArgs, saved: dict[str, Any]) -> None:
+    """A resume continues the saved config (only ``iterations`` may grow): an option given on
+    the command line (not its default) that differs from it is refused, not silently ignored."""
+    defaults = FinetuneArgs()
     diff = {
-        name: (saved.get(name), getattr(args, flag))
-        for flag, name in OVERRIDES.items()
+        name: (saved.get(name), value)
+        for name, value in given(args, DPPOConfig).items()
         if name != "iterations"
-        and getattr(args, flag) is not None
-        and getattr(args, flag) != saved.get(name)
+        and value != getattr(defaults, name)
+        and (list(value) if isinstance(value, tuple) else value) != saved.get(name)
     }
     if diff:
         raise ValueError(
-            "--resume continues the run's saved config; these overrides differ from "
+            "--resume continues the run's saved config; these options differ from "
             "it: " + ", ".join(f"{k}: run {a!r}, now {b!r}" for k, (a, b) in diff.items())
         )
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    if args.export is not None:
-        try:
-            print(
-                f"policy of {args.out} written to {export_policy(args.out, args.init, args.export)}"
-            )
-        except (ValueError, FileNotFoundError, CheckpointError) as e:
-            print(f"error: {e}", file=sys.stderr)
-            return 2
-        return 0
+def _export(args: FinetuneArgs) -> int:
     try:
-        cfg = config_from_args(args)
-        # Read once (~20 MB for the cpu profile): the overrides are checked against it and the
-        # trainer restores from the same dict.
-        state = load_resume_state(args.out) if args.resume else None
-        if state is not None:
-            saved = json.loads(state["extra"]["dppo_config"])
-            check_resume_overrides(args, saved)
-            if args.iterations is None:
-                cfg = cfg.replace(iterations=int(saved["iterations"]))
-        trainer = DPPOTrainer(
-            cfg,
-            args.init,
-            args.out,
-            resume=args.resume,
-            show_progress=not args.no_progress,
-            state=state,
-            overwrite=args.overwrite,
-        )
-    except (ValueError, FileNotFoundError) as e:
+        dst = export_policy(args.out, args.init, args.export)
+    except (ValueError, FileNotFoundError, CheckpointError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"policy of {args.out} written to {dst}")
+    return 0
+
+
+def _trainer(args: FinetuneArgs) -> DPPOTrainer:
+    cfg = config_from_args(args)
+    # Read once (~20 MB for the cpu profile): the options are checked against it and the
+    # trainer restores from the same dict.
+    state = load_resume_state(args.out) if args.resume else None
+    if state is not None:
+        saved = json.loads(state["extra"]["dppo_config"])
+        check_resume_overrides(args, saved)
+        if args.iterations is None:
+            cfg = cfg.replace(iterations=int(saved["iterations"]))
+    return DPPOTrainer(
+        cfg,
+        args.init,
+        args.out,
+        resume=args.resume,
+        show_progress=not args.no_progress,
+        state=state,
+        overwrite=args.overwrite,
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    if args.export is not None:
+        return _export(args)
+    try:
+        trainer = _trainer(args)
+    except (ValueError, FileNotFoundError, FileExistsError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     try:

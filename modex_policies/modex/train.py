@@ -14,12 +14,16 @@ profiles (:mod:`modex_policies.modex.config`) and the loss is MoDex's DDPM loss.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import sys
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated, Literal
 
+import tyro
+
+from modex_policies.core.cli import BCRunArgs, apply, parse
 from modex_policies.core.train_config import TrainConfig
 from modex_policies.core.training import POLICY_FILE, BCTrainer
 from modex_policies.modex.config import PROFILES, ModexConfig, get_profile
@@ -47,66 +51,33 @@ def load_training_episodes(dataset: str | None, synthetic: bool, seed: int = 0) 
 # ---- CLI -----------------------------------------------------------------------------------
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="python -m modex_policies.train", description=__doc__.split("\n")[0]
-    )
-    p.add_argument(
-        "--profile",
-        choices=sorted(PROFILES),
-        default="cpu",
-        help="config profile: paper (DP3 sizes), cpu (trains here), test (unit tests)",
-    )
-    p.add_argument("--steps", type=int, help="optimiser steps (profile default if omitted)")
-    p.add_argument("--batch-size", type=int)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, required=True, help="output folder")
-    src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument(
-        "--dataset",
-        help="collection folder (data/demos), exported Minari dataset id "
-        "(seqgrasp/expert-stage1-v0, seqgrasp/expert-v0 = all stages) or Minari root",
-    )
-    src.add_argument("--synthetic", action="store_true", help="train on synthetic_episodes()")
-    p.add_argument("--resume", action="store_true", help="continue the run in OUT from its state")
-    p.add_argument("--overwrite", action="store_true", help="delete the run already in OUT first")
-    p.add_argument("--checkpoint-every", type=int)
-    p.add_argument("--log-every", type=int)
-    p.add_argument("--num-threads", type=int)
-    p.add_argument(
-        "--no-os-conditioning", action="store_true", help="ablation: no f_i in the chunk"
-    )
-    p.add_argument("--no-history", action="store_true", help="ablation: no grasp-history context")
-    p.add_argument(
-        "--prediction-type",
-        choices=["epsilon", "sample"],
-        help="what the network predicts (profile default if omitted)",
-    )
-    p.add_argument("--no-progress", action="store_true")
-    return p
+@dataclass
+class TrainArgs(BCRunArgs):
+    """``python -m modex_policies.train``: MoDex-BC pre-training."""
+
+    profile: Literal[tuple(sorted(PROFILES))] = "cpu"  # type: ignore[valid-type]
+    """Config profile: paper (DP3 sizes), cpu (trains here), test (unit tests)."""
+    dataset: str | None = None
+    """Collection folder (data/demos), exported Minari dataset id (seqgrasp/expert-stage1-v0,
+    seqgrasp/expert-v0 = all stages) or Minari root; or --synthetic."""
+    synthetic: bool = False
+    """Train on synthetic_episodes() instead of a --dataset."""
+    batch_size: int | None = None
+    """Samples per step (the profile's if omitted)."""
+    log_every: int | None = None
+    """Steps between log rows (the profile's if omitted)."""
+    use_os_conditioning: Annotated[bool, tyro.conf.arg(name="os-conditioning")] = True
+    """Condition the action chunk on the OS f_i (off: the ablation without it)."""
+    use_history: Annotated[bool, tyro.conf.arg(name="history")] = True
+    """Give the policy the grasp-history context (off: the ablation without it)."""
+    prediction_type: Literal["epsilon", "sample"] | None = None
+    """What the network predicts (the profile's if omitted)."""
 
 
-def configs_from_args(args: argparse.Namespace) -> tuple[ModexConfig, TrainConfig]:
+def configs_from_args(args: TrainArgs) -> tuple[ModexConfig, TrainConfig]:
+    """The profile's configs with the options given on the command line, by field name."""
     profile = get_profile(args.profile)
-    policy = dataclasses.replace(
-        profile.policy,
-        use_os_conditioning=not args.no_os_conditioning,
-        use_history=not args.no_history,
-    )
-    if getattr(args, "prediction_type", None):
-        policy = dataclasses.replace(policy, prediction_type=args.prediction_type)
-    overrides = {
-        "steps": args.steps,
-        "batch_size": args.batch_size,
-        "seed": args.seed,
-        "checkpoint_every": args.checkpoint_every,
-        "log_every": args.log_every,
-        "num_threads": args.num_threads,
-    }
-    train = dataclasses.replace(
-        profile.train, **{k: v for k, v in overrides.items() if v is not None}
-    )
-    return policy, train
+    return apply(profile.policy, args), apply(profile.train, args)
 
 
 def write_provenance(
@@ -131,7 +102,7 @@ def write_provenance(
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = parse(TrainArgs, argv, "python -m modex_policies.train", __doc__)
     try:
         policy_cfg, train_cfg = configs_from_args(args)
         episodes = load_training_episodes(args.dataset, args.synthetic, seed=args.seed)
@@ -146,7 +117,7 @@ def run_bc_training(
     policy_cfg,
     train_cfg: TrainConfig,
     episodes: list[Episode],
-    args: argparse.Namespace,
+    args: BCRunArgs,
 ) -> int:
     """The BC CLIs' shared tail (MoDex-BC, BC-RNN): resume to the run's own step count unless
     ``--steps`` is given, train, write the provenance, report."""

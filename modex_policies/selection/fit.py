@@ -11,11 +11,12 @@ grasp is a failure: the grasp was not achieved). Writes
 
 from __future__ import annotations
 
-import argparse
 import sys
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
+from modex_policies.core.cli import parse
 from modex_policies.selection.selector import DEFAULT_RATES_PATH, SuccessRates
 
 
@@ -46,13 +47,18 @@ def fit_rates(root: str | Path) -> SuccessRates:
     return SuccessRates.from_records(collection_records(root), source=f"expert collections {root}")
 
 
+@dataclass
+class FitArgs:
+    """``python -m modex_policies.selection.fit``: the selector's success rates."""
+
+    dataset: Path = Path("data/demos")
+    """Expert collection folder (``stage<i>/`` job files)."""
+    out: Path = DEFAULT_RATES_PATH
+    """Rates file to write (the shipped one by default)."""
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m modex_policies.selection.fit", description=__doc__.splitlines()[0]
-    )
-    p.add_argument("--dataset", type=Path, default=Path("data/demos"))
-    p.add_argument("--out", type=Path, default=DEFAULT_RATES_PATH)
-    args = p.parse_args(argv)
+    args = parse(FitArgs, argv, "python -m modex_policies.selection.fit", __doc__)
     rates = fit_rates(args.dataset)
     rates.save(args.out)
     n = sum(v[1] for k, v in rates.counts.items() if "|" not in k)
