@@ -24,7 +24,7 @@ import torch
 
 from baselines.ppo.config import PPOConfig
 from modex_policies.core.state_io import StateFormatError
-from modex_policies.core.workspace import LOG_FILE, Workspace, prepare_out_dir
+from modex_policies.core.workspace import LOG_FILE, ROLLOUT_FIELDS, Workspace, prepare_out_dir
 
 STATE_FILE = "ppo_state.safetensors"
 POLICY_FILE = "policy.safetensors"
@@ -33,14 +33,7 @@ OLD_STATE_FILES = ("checkpoint.json", "ppo_state*.zip", "vecnormalize*.pkl")
 LOG_FIELDS = (
     "env_steps",
     "episodes",
-    "success",
-    "success_stage1",
-    "success_stage2",
-    "success_stage3",
-    "episodes_stage1",
-    "episodes_stage2",
-    "episodes_stage3",
-    "os_respected",
+    *ROLLOUT_FIELDS,
     "return_mean",
 )
 

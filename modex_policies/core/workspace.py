@@ -33,6 +33,14 @@ from seqgrasp_env.npzio import atomic_write_bytes
 LOG_FILE = "log.csv"
 CONFIG_FILE = "config.json"
 TB_DIR = "tb"
+#: The log columns of every RL trainer's rollouts (DPPO, PPO): success overall and by stage,
+#: episodes by stage, OS respected.
+ROLLOUT_FIELDS = (
+    "success",
+    *(f"success_stage{s}" for s in (1, 2, 3)),
+    *(f"episodes_stage{s}" for s in (1, 2, 3)),
+    "os_respected",
+)
 
 # ---- RNG state -------------------------------------------------------------------------------
 

@@ -36,7 +36,7 @@ from modex_policies.core.checkpoint import (
     save_policy,
 )
 from modex_policies.core.csvlog import read_rows
-from modex_policies.core.workspace import LOG_FILE, Workspace
+from modex_policies.core.workspace import LOG_FILE, ROLLOUT_FIELDS, Workspace
 from modex_policies.modex.dppo import PRIVILEGED_DIM, UNET_PARTS, Critic, RunningRewardScaler
 from modex_policies.modex.dppo_config import DPPOConfig
 from modex_policies.modex.dppo_rollout import Rollout, RolloutMixin
@@ -59,14 +59,7 @@ LOG_FIELDS = (
     "env_steps",
     "episodes",
     "return_mean",
-    "success",
-    "success_stage1",
-    "success_stage2",
-    "success_stage3",
-    "episodes_stage1",
-    "episodes_stage2",
-    "episodes_stage3",
-    "os_respected",
+    *ROLLOUT_FIELDS,
     "unstable",
     "policy_loss",
     "value_loss",
