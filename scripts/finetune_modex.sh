@@ -23,7 +23,8 @@ fi
 BATCH_SIZE="${BATCH_SIZE:-}"
 INIT="${INIT:-checkpoints/modex_bc_cpu.safetensors}"
 OUT="runs/modex_${PROFILE}${BATCH_SIZE:+_b$BATCH_SIZE}${WITHOUT:+_wo_$WITHOUT}_seed$SEED"
-RESUME=""
-{ [ -f "$OUT/finetune_state.safetensors" ] || [ -f "$OUT/finetune_state.pt" ]; } && RESUME="--resume"
+# --resume continues the run in OUT, or starts it where OUT has no state yet (a log left
+# by a kill before the first checkpoint is dropped); a finished run stays as it is.
+RESUME="--resume"
 exec "$PYTHON" -m modex_policies.finetune --init "$INIT" --profile "$PROFILE" --seed "$SEED" \
   --num-threads "$THREADS" --out "$OUT" --no-progress ${WITHOUT:+--reward-without $WITHOUT} ${BATCH_SIZE:+--batch-size $BATCH_SIZE} $RESUME

@@ -16,8 +16,9 @@ case "$ABLATION" in
     FLAG="--$ABLATION"; OUT="runs/modex_bc_$(echo "$ABLATION" | tr - _)_cpu_seed$SEED" ;;
   *) echo "error: ABLATION must be empty, no-history or no-os-conditioning, got '$ABLATION'" >&2; exit 2 ;;
 esac
-RESUME=""
-{ [ -f "$OUT/train_state.safetensors" ] || [ -f "$OUT/train_state.pt" ]; } && RESUME="--resume"
+# --resume continues the run in OUT, or starts it where OUT has no state yet (a log left
+# by a kill before the first checkpoint is dropped); a finished run stays as it is.
+RESUME="--resume"
 exec "$PYTHON" -m modex_policies.train --profile cpu --dataset data/demos --steps 16000 \
   --prediction-type sample --seed "$SEED" --num-threads "$THREADS" --checkpoint-every 1000 \
   --out "$OUT" --no-progress $FLAG $RESUME

@@ -14,8 +14,9 @@ THREADS="${THREADS:-2}"
 STEPS="${STEPS:-2800}"
 PROFILE="${PROFILE:-cpu}"
 OUT="runs/bc_rnn_${PROFILE}_seed$SEED"
-RESUME=""
-{ [ -f "$OUT/train_state.safetensors" ] || [ -f "$OUT/train_state.pt" ]; } && RESUME="--resume"
+# --resume continues the run in OUT, or starts it where OUT has no state yet (a log left
+# by a kill before the first checkpoint is dropped); a finished run stays as it is.
+RESUME="--resume"
 exec "$PYTHON" -m baselines.bc_rnn.train --profile "$PROFILE" --dataset data/demos --steps "$STEPS" \
   --seed "$SEED" --num-threads "$THREADS" --checkpoint-every 250 \
   --out "$OUT" --no-progress $RESUME

@@ -6,6 +6,7 @@ set -eu
 . "$(dirname "$0")/_env.sh"
 SEED="${SEED:-0}"
 OUT="runs/ppo_cpu_seed$SEED"
-RESUME=""
-[ -f "$OUT/ppo_state.safetensors" ] && RESUME="--resume"
+# --resume continues the run in OUT, or starts it where OUT has no state yet (a log left
+# by a kill before the first checkpoint is dropped); a finished run stays as it is.
+RESUME="--resume"
 exec "$PYTHON" -m baselines.ppo.train --profile cpu --out "$OUT" --seed "$SEED" $RESUME

@@ -6,7 +6,8 @@ set -eu
 SEED="${SEED:-0}"
 THREADS="${THREADS:-2}"
 OUT="runs/seqdiffuser_cpu_seed$SEED"
-RESUME=""
-{ [ -f "$OUT/train_state.safetensors" ] || [ -f "$OUT/train_state.pt" ]; } && RESUME="--resume"
+# --resume continues the run in OUT, or starts it where OUT has no state yet (a log left
+# by a kill before the first checkpoint is dropped); a finished run stays as it is.
+RESUME="--resume"
 exec "$PYTHON" -m baselines.seqdiffuser.train --profile cpu --dataset data/demos \
   --seed "$SEED" --num-threads "$THREADS" --out "$OUT" --no-progress $RESUME

@@ -128,3 +128,42 @@ def test_a_bc_state_of_the_torch_format_resumes_bit_identically(tmp_path):
             assert torch.equal(a[part][k], b[part][k]), k
     for k in a["ema"]["model"]:
         assert torch.equal(a["ema"]["model"][k], b["ema"]["model"][k]), k
+
+
+def test_a_dppo_state_of_the_torch_format_resumes_bit_identically(tmp_path):
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from conftest import save_tiny_modex_bc
+
+    from modex_policies.modex.dppo import get_dppo_profile
+    from modex_policies.modex.dppo_trainer import LEGACY_STATE_FILE as OLD
+    from modex_policies.modex.dppo_trainer import STATE_FILE as NEW
+    from modex_policies.modex.dppo_trainer import DPPOTrainer
+
+    init = save_tiny_modex_bc(tmp_path / "bc.safetensors")
+    cfg = get_dppo_profile("test").replace(iterations=2)
+
+    def run(out, stop_at=None, resume=False):
+        tr = DPPOTrainer(
+            cfg, init, out, resume=resume, show_progress=False, env_kwargs={"point_cloud": False}
+        )
+        try:
+            tr.run(stop_at=stop_at)
+        finally:
+            tr.close()
+        return tr
+
+    run(tmp_path / "straight")
+    run(tmp_path / "old", stop_at=1)
+    state = load_state(tmp_path / "old" / NEW)
+    legacy = {"kind": "dppo", **state["extra"], **state["attributes"], "rng": state["rng"]}
+    save_train_state(legacy, tmp_path / "old" / OLD)
+    (tmp_path / "old" / NEW).unlink()
+    assert run(tmp_path / "old", resume=True).iteration == 2
+    a, b = load_state(tmp_path / "straight" / NEW), load_state(tmp_path / "old" / NEW)
+    for name, v in a["extra"]["actor_trainable"].items():
+        assert torch.equal(v, b["extra"]["actor_trainable"][name]), name
+    for name, v in a["attributes"]["critic"].items():
+        assert torch.equal(v, b["attributes"]["critic"][name]), name

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines.ppo.train import LOG_FILE, has_state
+from baselines.ppo.train import LOG_FILE
 from modex_policies.core.cli import parse
 from modex_policies.core.csvlog import read_rows
 
@@ -63,8 +63,7 @@ def run_point(out: Path, log_std: float, ent: float, timesteps: int) -> float:
         "--ent-coef",
         str(ent),
     ]
-    if has_state(folder):
-        cmd.append("--resume")
+    cmd.append("--resume")  # continues a started point, starts a new one afresh
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True)
     wall = time.perf_counter() - t0

@@ -132,11 +132,6 @@ def check_resume_config(cfg: PPOConfig, saved: PPOConfig, out: Path) -> None:
         )
 
 
-def has_state(out: Path) -> bool:
-    """Whether ``out`` holds a resumable PPO state of this format."""
-    return (Path(out) / STATE_FILE).exists()
-
-
 def export_from_state(out: Path) -> Path:
     """Write OUT/policy.safetensors again from the run's state alone (no envs, no SB3 model,
     nothing unpickled): after a change of the export format, or to ship a run."""
