@@ -15,13 +15,9 @@ from modex_policies.core.checkpoint import (
     load_policy,
     save_policy,
 )
-from modex_policies.core.evaluate import (
-    EvalConfig,
-    EvalRunner,
-    eval_cameras,
-    provenance,
-    with_policy_sensor,
-)
+from modex_policies.evaluation.protocol import EvalConfig, with_policy_sensor
+from modex_policies.evaluation.results import eval_cameras, provenance
+from modex_policies.evaluation.runners import EvalRunner
 from seqgrasp_env.data import collect
 from seqgrasp_env.data import episode_files as ef
 from seqgrasp_env.data.dataset import dataset_cameras, load_episodes
@@ -57,7 +53,8 @@ def _raw_hits_of_expert_episode(cameras, seed=3):
 
 def test_side_camera_sees_the_object_the_front_camera_loses_in_a_side_grasp():
     """The f4 expert's grasp and lift: the front camera alone keeps (almost) nothing of the
-    target, the fused sensor a real cloud (benchmarks/cloud_visibility.py: medians 1 vs ~200).
+    target, the fused sensor a real cloud (medians 1 vs ~200 over the collection's f4 episodes;
+    script: ``git show 16a51ba:benchmarks/cloud_visibility.py``).
     The physics is the same in both envs; only the sensor differs."""
     front = _raw_hits_of_expert_episode(("depth_front",))
     both = _raw_hits_of_expert_episode(TWO)
@@ -176,7 +173,8 @@ def test_dppo_rolls_out_with_and_keeps_the_init_policys_sensor(tmp_path):
 
 
 def test_tables_name_each_policys_cameras(tmp_path):
-    from benchmarks.tables import MethodResult, result_cameras
+    from benchmarks.tables.table_writers import result_cameras
+    from modex_policies.evaluation.cache import MethodResult
 
     legacy = _trained_checkpoint(tmp_path / "legacy", None)
     two = _trained_checkpoint(tmp_path / "two", TWO)

@@ -36,6 +36,7 @@ from modex_policies.core.checkpoint import (
     save_policy,
 )
 from modex_policies.core.csvlog import read_rows
+from modex_policies.core.sensor import sensor_kwargs
 from modex_policies.core.workspace import LOG_FILE, ROLLOUT_FIELDS, Workspace
 from modex_policies.modex.dppo import PRIVILEGED_DIM, UNET_PARTS, Critic, RunningRewardScaler
 from modex_policies.modex.dppo_config import DPPOConfig
@@ -319,8 +320,6 @@ class DPPOTrainer(Workspace, RolloutMixin, UpdateMixin):
                 "fine-tuning must never start from the evaluation bank "
                 f"({default_eval_bank_path()}); it uses the training bank"
             )
-        from modex_policies.core.evaluate import sensor_kwargs
-
         kwargs = {**sensor_kwargs(self.cameras), **env_kwargs}
         if self.cfg.reward_without:
             kwargs["reward_config"] = RewardConfig.without(*self.cfg.reward_without)
