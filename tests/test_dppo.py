@@ -16,7 +16,8 @@ import pytest
 import torch
 from conftest import save_tiny_modex_bc
 
-from modex_policies.core.checkpoint import load_policy, load_train_state, save_policy
+from modex_policies.core.checkpoint import load_policy, save_policy
+from modex_policies.core.state_io import load_state
 from modex_policies.evaluation.protocol import EvalConfig, trial_specs
 from modex_policies.modex.dppo import (
     FINETUNE_SEED_BASE,
@@ -176,9 +177,9 @@ def test_config_refuses_bad_values():
         DPPOConfig(starts="some")
     with pytest.raises(ValueError, match="min_logprob_std"):
         DPPOConfig(min_logprob_std=0.0)
-    from modex_policies.modex.finetune import build_parser, config_from_args
+    from modex_policies.modex.finetune import config_from_args, parse_args
 
-    args = build_parser().parse_args(
+    args = parse_args(
         [
             "--init",
             "x",
@@ -195,9 +196,7 @@ def test_config_refuses_bad_values():
     cfg = config_from_args(args)
     assert (cfg.batch_size, cfg.actor_lr, cfg.update_epochs) == (3040, 3e-6, 2)
     with pytest.raises(ValueError, match="batch_size"):
-        config_from_args(
-            build_parser().parse_args(["--init", "x", "--out", "y", "--batch-size", "0"])
-        )
+        config_from_args(parse_args(["--init", "x", "--out", "y", "--batch-size", "0"]))
 
 
 # ---- the trainer -------------------------------------------------------------------------------
@@ -357,10 +356,11 @@ def test_export_writes_the_runs_weights_with_this_codes_metadata(init_ckpt, tmp_
 
 
 def _same_state(a, b):
-    sa, sb = load_train_state(a / STATE_FILE), load_train_state(b / STATE_FILE)
-    assert sa["iteration"] == sb["iteration"]
-    for name, v in sa["actor_trainable"].items():
-        torch.testing.assert_close(v, sb["actor_trainable"][name], rtol=0, atol=0)
+    sa, sb = load_state(a / STATE_FILE), load_state(b / STATE_FILE)
+    assert sa["extra"]["iteration"] == sb["extra"]["iteration"]
+    for name, v in sa["extra"]["actor_trainable"].items():
+        torch.testing.assert_close(v, sb["extra"]["actor_trainable"][name], rtol=0, atol=0)
+    sa, sb = sa["attributes"], sb["attributes"]
     for name, v in sa["critic"].items():
         torch.testing.assert_close(v, sb["critic"][name], rtol=0, atol=0)
     assert sa["scaler"]["var"] == sb["scaler"]["var"]
@@ -381,11 +381,11 @@ def test_resume_after_sigkill_equals_an_uninterrupted_run(init_ckpt, tmp_path):
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()
-    killed_at = load_train_state(killed / STATE_FILE)["iteration"]
+    killed_at = load_state(killed / STATE_FILE)["extra"]["iteration"]
     assert 0 < killed_at < 4  # really interrupted mid-run
     # An override that differs from the run's saved config is refused, not silently ignored.
     assert main([*args, "--out", str(killed), "--resume", "--batch-size", "7"]) == 2
-    assert load_train_state(killed / STATE_FILE)["iteration"] == killed_at  # nothing touched
+    assert load_state(killed / STATE_FILE)["extra"]["iteration"] == killed_at  # nothing touched
     assert main([*args, "--out", str(killed), "--resume"]) == 0
     assert main([*args, "--out", str(tmp_path / "straight")]) == 0
     _same_state(tmp_path / "straight", killed)
@@ -401,11 +401,15 @@ def test_partial_finetune_tunes_only_the_last_steps(init_ckpt, tmp_path):
     base = load_policy(init_ckpt)
     tuned = load_policy(tmp_path / "run" / "policy.safetensors", method="modex")
     assert tuned.config.finetuned_steps == 2 and tuned.unet_ft is not None
-    for (n, p), q in zip(base.unet.state_dict().items(), tuned.unet.state_dict().values()):
+    for (_n, p), q in zip(
+        base.unet.state_dict().items(), tuned.unet.state_dict().values(), strict=False
+    ):
         torch.testing.assert_close(p, q, rtol=0, atol=0)  # the first S - K' steps: frozen
     moved = any(
         not torch.equal(p, q)
-        for p, q in zip(base.unet.state_dict().values(), tuned.unet_ft.state_dict().values())
+        for p, q in zip(
+            base.unet.state_dict().values(), tuned.unet_ft.state_dict().values(), strict=False
+        )
     )
     assert moved
     assert [tuned.denoiser(s) is tuned.unet_ft for s in range(5)] == [
@@ -439,7 +443,7 @@ def test_unet_parts_trains_only_those_parts(init_ckpt, tmp_path):
         assert any(not torch.equal(tuned[n], v) for n, v in base.items() if n.startswith(part)), (
             part
         )
-    saved = load_train_state(tmp_path / "run" / STATE_FILE)["actor_trainable"]
+    saved = load_state(tmp_path / "run" / STATE_FILE)["extra"]["actor_trainable"]
     assert saved and all(trained(n) for n in saved)
     with pytest.raises(ValueError, match="unknown U-Net parts"):
         DPPOConfig(unet_parts=("decoder",))
@@ -662,7 +666,8 @@ def test_critic_with_its_own_encoder_trains(init_ckpt, tmp_path):
         upd = tr.update(tr.rollout())
         assert np.isfinite(upd["value_loss"])
         assert any(
-            not torch.equal(a, b) for a, b in zip(before, tr.critic.point_encoder.parameters())
+            not torch.equal(a, b)
+            for a, b in zip(before, tr.critic.point_encoder.parameters(), strict=False)
         )
     finally:
         tr.close()
