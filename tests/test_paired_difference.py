@@ -2,7 +2,7 @@
 
 import pytest
 
-from modex_policies.core.evaluate import paired_difference
+from modex_policies.evaluation.stats import paired_difference
 
 
 def test_paired_interval():

@@ -168,7 +168,7 @@ def checkpoint_cameras(meta: dict[str, str], path: str | os.PathLike | None = No
     ``point_cloud_cameras``, comma-joined); a checkpoint without the key predates it and was
     trained on the one-camera sensor of manifest ``a858a4d7166e``. Evaluating a policy on
     another sensor than its own is a distribution shift, so every evaluation env is built with
-    these (:func:`modex_policies.core.evaluate.sensor_kwargs`).
+    these (:func:`modex_policies.core.sensor.sensor_kwargs`).
 
     Raises:
         CheckpointError: a camera the scene does not have (named, with the scene's cameras).

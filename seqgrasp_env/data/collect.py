@@ -41,7 +41,7 @@ def job_id(stage: int, obj: str, os_: str, trial: int) -> str:
     return f"s{stage}_{obj}_{os_}_{trial:04d}"
 
 
-#: Collection seeds start here, above the evaluation seeds of ``modex_policies.core.evaluate``
+#: Collection seeds start here, above the evaluation seeds of ``modex_policies.evaluation.protocol``
 #: (100000 + ...), so no evaluation start is ever a training start.
 SEED_OFFSET = 1 << 20
 
