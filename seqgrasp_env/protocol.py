@@ -3,7 +3,7 @@
 The MoDex paper initialises stage i "with 1 or 2 grasped objects from a randomly sampled
 successful trajectory in the dataset" and does not say which (history, OS) pairs it drew. With
 this hand many pairs cannot be completed at all (f3 and f4 both need the ring; f2 after f1 and
-f3 finds index and middle busy), so the protocol has two named variants (issue #9):
+f3 finds index and middle busy), so the protocol has two named variants:
 
 * ``feasible`` (the headline): for the evaluated OS, a history drawn uniformly from the fixed
   lists below, then a start state with exactly that history;

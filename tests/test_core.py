@@ -16,10 +16,10 @@ from modex_policies.core.checkpoint import (
     load_policy,
     save_policy,
 )
-from modex_policies.evaluation.protocol import EvalConfig
-from modex_policies.evaluation.runners import EvalRunner
 from modex_policies.core.interface import ChunkedPolicy, Policy
 from modex_policies.core.registry import Method, get_method, methods, register_method
+from modex_policies.evaluation.protocol import EvalConfig
+from modex_policies.evaluation.runners import EvalRunner
 from modex_policies.modex.config import get_profile
 from modex_policies.modex.policy import ModexPolicy
 from seqgrasp_env.data.episodes import StepWindows, synthetic_episodes

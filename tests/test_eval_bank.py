@@ -1,4 +1,4 @@
-"""The evaluation bank (issue #9): its own seed range, every feasible history, refusal when short."""
+"""The evaluation bank: its own seed range, every feasible history, refusal when short."""
 
 import numpy as np
 import pytest
@@ -34,7 +34,10 @@ def test_packaged_eval_bank_covers_every_feasible_history():
 def test_packaged_eval_bank_shares_no_state_with_the_training_bank():
     train = InitStateBank.load(default_bank_path())
     evalb = InitStateBank.load(default_eval_bank_path())
-    key = lambda s: np.round(np.concatenate([s.robot_qpos, np.ravel(s.object_qpos)]), 9).tobytes()
+
+    def key(s):
+        return np.round(np.concatenate([s.robot_qpos, np.ravel(s.object_qpos)]), 9).tobytes()
+
     assert not {key(s) for s in train.states} & {key(s) for s in evalb.states}
 
 

@@ -9,14 +9,11 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
-from modex_policies.evaluation.protocol import EvalConfig, episode_seed, trial_specs
-
-from modex_policies.evaluation.report import markdown_table, summary_rows, write_report
-
-from modex_policies.evaluation.runners import EvalRunner
-
-from modex_policies.evaluation.stats import wilson_interval
 from modex_policies.core.interface import ChunkedPolicy
+from modex_policies.evaluation.protocol import EvalConfig, episode_seed, trial_specs
+from modex_policies.evaluation.report import markdown_table, summary_rows, write_report
+from modex_policies.evaluation.runners import EvalRunner
+from modex_policies.evaluation.stats import wilson_interval
 from seqgrasp_env.opposition import history_vector, os_vector
 
 

@@ -22,7 +22,7 @@ native package). This module follows its defaults instead.
 
 The point cloud goes through the same DP3-style PointNet MoDex uses (cpu-profile widths),
 trained jointly, and is concatenated with qpos (min-max normalised), f_i and h_{i-1}: the
-observations MoDex gets (issue #12).
+observations MoDex gets.
 """
 
 from __future__ import annotations

@@ -5,10 +5,11 @@ loss; robomimic's setting for machine-generated data, the ``cpu`` / ``paper`` pr
 
 Per step t the encoder maps (point cloud, qpos, f_i, h_{i-1}) to a feature; the LSTM runs over a
 sequence of them. The deterministic head gives, per step, tanh(linear(h_t)), the normalised
-action, trained by mean squared error (robomimic's BC loss, l2 weight 1). The GMM head gives a mixture of ``gmm_modes`` diagonal Gaussians over
-the normalised action (means tanh-squashed, std softplus + min_std, mixture logits), built with
-``torch.distributions.MixtureSameFamily``. Training maximises the log-likelihood of the
-demonstrated actions over sequences of ``seq_len`` steps. At rollout the hidden state is
+action, trained by mean squared error (robomimic's BC loss, l2 weight 1). The GMM head gives a
+mixture of ``gmm_modes`` diagonal Gaussians over the normalised action (means tanh-squashed,
+std softplus + min_std, mixture logits), built with ``torch.distributions.MixtureSameFamily``.
+Training maximises the log-likelihood of the demonstrated actions over sequences of ``seq_len``
+steps. At rollout the hidden state is
 carried from step to step and reset every ``seq_len`` steps (robomimic's ``rnn_horizon``), and
 the action is a sample of the mixture with every std set to 1e-4 (``low_noise_eval``).
 
@@ -87,7 +88,7 @@ class BCRNNPolicy(nn.Module, ActionQposNormalized, Policy):
         return torch.cat([points, qpos, obs["opposition"], obs["history"]], dim=-1)
 
     def deterministic_action(self, rnn_out: torch.Tensor) -> torch.Tensor:
-        """LSTM outputs (B, L, H) -> normalised actions (B, L, Da) (robomimic ``RNNActorNetwork``)."""
+        """LSTM outputs (B, L, H) -> normalised actions (B, L, Da) (robomimic's RNNActorNetwork)"""
         return torch.tanh(self.head_mean(rnn_out))
 
     def action_distribution(self, rnn_out: torch.Tensor, low_noise: bool) -> D.Distribution:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 from modex_policies.core.config_io import ConfigIO
 
-#: Env seeds of PPO training start here (issue #12: every training seed outside the evaluation
+#: Env seeds of PPO training start here (every training seed outside the evaluation
 #: ranges; MoDex's fine-tuning uses 2**33 ..).
 PPO_SEED_BASE = 2**34
 
@@ -25,7 +25,7 @@ class PPOConfig(ConfigIO):
     """PPO baseline (SB3) and its network.
 
     Attributes:
-        total_timesteps: env steps of the run (issue #12: a fixed budget of 1 M).
+        total_timesteps: env steps of the run (a fixed budget of 1 M).
         n_envs: ``SubprocVecEnv`` workers (one per core).
         n_steps: rollout steps per env per update (SB3 2048; 1024 x 2 envs = 2048 per update,
             13.6 stage episodes).

@@ -10,6 +10,8 @@ import gymnasium as gym
 import numpy as np
 
 from baselines.ppo.config import PPO_SEED_BASE, PPOConfig
+from seqgrasp_env.protocol import draw_training_start
+from seqgrasp_env.rewards import RewardConfig
 
 
 class TrainingStarts(gym.Wrapper):
@@ -24,7 +26,6 @@ class TrainingStarts(gym.Wrapper):
         self._rng = np.random.default_rng(PPO_SEED_BASE)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        from seqgrasp_env.protocol import draw_training_start
 
         if seed is not None:
             seed = PPO_SEED_BASE + int(seed)
@@ -38,9 +39,6 @@ def make_training_env(cfg: PPOConfig, env_kwargs: dict[str, Any] | None = None) 
     """One training env: ``SeqGrasp-v0`` -> TrainingStarts -> RescaleAction([-1, 1]) -> Monitor."""
     from gymnasium.wrappers import RescaleAction
     from stable_baselines3.common.monitor import Monitor
-
-    import seqgrasp_env  # noqa: F401  (registers SeqGrasp-v0)
-    from seqgrasp_env.rewards import RewardConfig
 
     kwargs = dict(env_kwargs or {})
     if cfg.reward_without:
@@ -64,7 +62,6 @@ def make_vec_env(cfg: PPOConfig, env_kwargs: dict[str, Any] | None = None, subpr
 
 def home_action(env_kwargs: dict[str, Any] | None = None) -> np.ndarray:
     """The stage-1 home action (hand at its start pose, fingers open) in physical units."""
-    import seqgrasp_env  # noqa: F401
 
     env = gym.make("SeqGrasp-v0", point_cloud=False, **(env_kwargs or {}))
     try:

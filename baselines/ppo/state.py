@@ -23,7 +23,9 @@ import numpy as np
 import torch
 
 from baselines.ppo.config import PPOConfig
-from modex_policies.core.state_io import StateFormatError
+from baselines.ppo.policy import PPOPolicy
+from modex_policies.core.checkpoint import cameras_metadata, save_policy
+from modex_policies.core.state_io import StateFormatError, save_state
 from modex_policies.core.workspace import LOG_FILE, ROLLOUT_FIELDS, Workspace, prepare_out_dir
 
 STATE_FILE = "ppo_state.safetensors"
@@ -160,7 +162,6 @@ class PPOWorkspace(Workspace):
     def save_checkpoint(self) -> None:
         """The state (atomically), then the zoo policy exported from it."""
         state = self.state_dict()
-        from modex_policies.core.state_io import save_state
 
         save_state(state, self.out_dir / STATE_FILE)
         export_state_policy(state, self.out_dir / POLICY_FILE)
@@ -169,8 +170,6 @@ class PPOWorkspace(Workspace):
 def export_state_policy(state: dict[str, Any], path: Path) -> None:
     """The deterministic actor of a PPO state as a zoo checkpoint (safetensors + config, method
     ``ppo``), with its training envs' cloud cameras (its evaluation must use the same)."""
-    from baselines.ppo.policy import PPOPolicy
-    from modex_policies.core.checkpoint import cameras_metadata, save_policy
 
     extra, attrs = state["extra"], state["attributes"]
     cfg = PPOConfig.from_dict(extra["config"])

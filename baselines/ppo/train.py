@@ -29,6 +29,8 @@ import torch
 import tyro
 
 from baselines.ppo.config import PROFILES, PPOConfig, get_profile
+from baselines.ppo.env import home_action, make_vec_env
+from baselines.ppo.policy import policy_kwargs
 from baselines.ppo.state import (
     LOG_FIELDS as LOG_FIELDS,
 )
@@ -41,6 +43,8 @@ from baselines.ppo.state import (
 from modex_policies.core.cli import apply, parse
 from modex_policies.core.csvlog import read_rows
 from modex_policies.core.workspace import LOG_FILE
+from modex_policies.modex.train import write_provenance
+from seqgrasp_env.spaces import action_space
 
 
 def _make_callback(cfg: PPOConfig, ws: PPOWorkspace):
@@ -177,10 +181,6 @@ def build_model(cfg: PPOConfig, venv, out: Path, env_kwargs: dict[str, Any] | No
     action mean starts at the home action (``init_mean_at_home``), a resumed one's is loaded."""
     from stable_baselines3 import PPO
 
-    from baselines.ppo.env import home_action
-    from baselines.ppo.policy import policy_kwargs
-    from seqgrasp_env.spaces import action_space
-
     model = PPO(
         "MultiInputPolicy",
         venv,
@@ -211,8 +211,6 @@ def build_model(cfg: PPOConfig, venv, out: Path, env_kwargs: dict[str, Any] | No
 def _workspace(cfg: PPOConfig, out: Path, state, env_kwargs, subprocess: bool) -> PPOWorkspace:
     """Envs, normaliser, model and their workspace; a resumed run's state loaded into them."""
     from stable_baselines3.common.vec_env import VecNormalize
-
-    from baselines.ppo.env import make_vec_env
 
     venv = VecNormalize(
         make_vec_env(cfg, env_kwargs, subprocess),
@@ -245,7 +243,6 @@ def train(
         OldPPOStateError: the folder holds a state of the earlier, pickling layout.
         ValueError: a resume whose algorithm config differs from the run's.
     """
-    from modex_policies.modex.train import write_provenance
 
     out = Path(out)
     state = PPOWorkspace.read_state(out) if PPOWorkspace.claim(out, resume, overwrite) else None

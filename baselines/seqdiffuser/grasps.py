@@ -30,9 +30,12 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from seqgrasp_env.data import episode_files as ef
 from seqgrasp_env.expert import ExecutorConfig
 from seqgrasp_env.expert.poses import GraspPlan
+from seqgrasp_env.full_cloud import surface_samples, to_world
 from seqgrasp_env.kinematics import axis_angle_to_quat, mat_to_quat, quat_to_axis_angle
+from seqgrasp_env.npzio import atomic_savez, load_checked
 from seqgrasp_env.opposition import os_name, os_names
 from seqgrasp_env.spaces import HAND_DOF, MAX_STAGES
 
@@ -192,7 +195,6 @@ def grasp_condition(clouds: dict[str, np.ndarray], opposition, history_vec: np.n
 # ------------------------------------------------------------------------------ extraction
 def _episode_clouds(physics, data: dict, n_points: int, seed: int) -> dict[str, np.ndarray]:
     """Full clouds of the episode's objects at its first step (held ones first, target last)."""
-    from seqgrasp_env.full_cloud import surface_samples, to_world
 
     held = [str(o) for o in data["init_objects"]] if "init_objects" in data else []
     objects = held + [str(data["object"])]
@@ -248,7 +250,6 @@ def _check_expert_actions(f: Path, acts: np.ndarray, cfg: ExecutorConfig, phases
 
 def _grasp_row(physics, data: dict, n_points: int, phases) -> dict:
     """One training grasp: the episode's condition and the grasp of its expert actions."""
-    from seqgrasp_env.data import episode_files as ef
 
     pre_i, at_i, closed_i = phases
     acts = data["actions"]
@@ -283,9 +284,6 @@ def extract_grasps(
     import gymnasium as gym
     from tqdm import tqdm
 
-    import seqgrasp_env  # noqa: F401  (registers SeqGrasp-v0)
-    from seqgrasp_env.data import episode_files as ef
-
     root = Path(root)
     files = [f for s in stages for f in ef.stage_files(root, s)]
     if not files:
@@ -316,7 +314,6 @@ def extract_grasps(
 
 
 def save_grasps(path: str | Path, grasps: dict) -> None:
-    from seqgrasp_env.npzio import atomic_savez
 
     atomic_savez(
         path, format=np.int64(GRASPS_FORMAT), kind=np.array("SeqDiffuser grasps"), **grasps
@@ -325,7 +322,6 @@ def save_grasps(path: str | Path, grasps: dict) -> None:
 
 def load_grasps(path: str | Path) -> dict:
     """A grasp file written by :func:`save_grasps`; a foreign or corrupt file raises ValueError."""
-    from seqgrasp_env.npzio import load_checked
 
     data = load_checked(
         path,

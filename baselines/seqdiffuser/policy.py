@@ -1,5 +1,5 @@
 """SeqDiffuser: grasp diffusion on privileged full clouds, MuJoCo ranking, RRTConnect, scripted
-closure (issue #12; SeqGrasp, Lu et al. 2025, as the MoDex paper's SeqDiffuser baseline).
+closure (SeqGrasp, Lu et al. 2025, as the MoDex paper's SeqDiffuser baseline).
 
 Per trial, at its first step:
 
@@ -72,7 +72,7 @@ class FiLMResBlock(nn.Module):
 
 
 class GraspDenoiser(nn.Module):
-    """The denoiser (predicts x0 or epsilon, ``prediction_type``): (B, G), (B,), (B, C) -> (B, G)."""
+    """The denoiser (x0 or epsilon, ``prediction_type``): (B, G), (B,), (B, C) -> (B, G)."""
 
     def __init__(self, config: SeqDiffuserConfig):
         super().__init__()

@@ -47,6 +47,7 @@ from modex_policies.core.checkpoint_checks import (
 )
 from modex_policies.core.registry import Method, get_method, methods_for_class
 from modex_policies.core.safetensors_header import Header, HeaderError, read_header
+from seqgrasp_env.data.episode_files import format_cameras
 from seqgrasp_env.data.manifest import manifest_id, sha256_file
 from seqgrasp_env.npzio import atomic_write_bytes
 
@@ -348,7 +349,6 @@ def _checkpoint_spec(meta: dict[str, str], path: Path, method: str | None) -> Me
 
 def cameras_metadata(cameras: tuple[str, ...] | None) -> dict[str, str]:
     """``save_policy`` metadata naming the policy's cloud cameras (none when unknown)."""
-    from seqgrasp_env.data.episode_files import format_cameras
 
     return {} if cameras is None else {"point_cloud_cameras": format_cameras(cameras)}
 

@@ -17,6 +17,7 @@ import torch.nn.modules.module as module_hooks
 
 from modex_policies.core.normalizer import MinMaxNormalizer
 from modex_policies.core.safetensors_header import Header
+from seqgrasp_env.data.episode_files import parse_cameras
 from seqgrasp_env.data.manifest import load_manifest
 
 
@@ -173,7 +174,6 @@ def checkpoint_cameras(meta: dict[str, str], path: str | os.PathLike | None = No
     Raises:
         CheckpointError: a camera the scene does not have (named, with the scene's cameras).
     """
-    from seqgrasp_env.data.episode_files import parse_cameras
 
     cameras = parse_cameras(meta.get("point_cloud_cameras"))
     known = scene_cameras()

@@ -11,7 +11,7 @@ C = TypeVar("C", bound="ConfigIO")
 
 
 class ConfigIO:
-    """Mixin for config dataclasses (checkpoints store ``to_json()``; loaders call ``from_dict``)."""
+    """Mixin for config dataclasses (checkpoints store ``to_json()``, loaders ``from_dict``)."""
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)  # type: ignore[call-overload]

@@ -1,13 +1,13 @@
 """The one policy interface of the zoo (MoDex, MoDex-BC and the baselines).
 
 Modelled on Diffusion Policy's ``BaseLowdimPolicy`` and LeRobot's ``PreTrainedPolicy``
-(docs/design.md "Policies"): a rollout hands the policy the environment's raw observation dict and gets one
-action per environment step; chunking, observation history and normalisation are the policy's
-business.
+(docs/design.md "Policies"): a rollout hands the policy the environment's raw observation dict and
+gets one action per environment step; chunking, observation history and normalisation are the
+policy's business.
 
-Observation dict (docs/design.md "Observation", float32): ``opposition`` (4,), ``history`` (8,), ``qpos`` (23,),
-``point_cloud`` (M, 3). Action: (22,) float32, physical units (hand position 3, axis-angle 3,
-16 hand joint targets).
+Observation dict (docs/design.md "Observation", float32): ``opposition`` (4,), ``history`` (8,),
+``qpos`` (23,), ``point_cloud`` (M, 3). Action: (22,) float32, physical units (hand position 3,
+axis-angle 3, 16 hand joint targets).
 
 Shape glossary:
     B   batch of training samples or of chunk predictions
@@ -31,7 +31,8 @@ import torch
 
 from seqgrasp_env.spaces import ACTION_DIM, OBS_KEYS
 
-#: Observation keys, in the order of docs/design.md "Observation" (re-exported so baselines need one import).
+#: Observation keys, in the order of docs/design.md "Observation" (re-exported: baselines need
+#: one import).
 OBS = OBS_KEYS
 #: Keys of a training batch (``seqgrasp_env.data.episodes.StepWindows.batch``).
 BATCH_OBS, BATCH_ACTION = "obs", "action"

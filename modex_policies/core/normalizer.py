@@ -1,8 +1,8 @@
 """Min/max normaliser to [-1, 1] for actions and qpos, stored as torch buffers in the policy.
 
 Keeping the statistics as buffers means they travel with ``state_dict`` (and so with every
-checkpoint and the EMA copy), and rollouts hand the policy raw observations (the normaliser lives inside the policy, as in
-LeRobot's ``PreTrainedPolicy``).
+checkpoint and the EMA copy), and rollouts hand the policy raw observations (the normaliser
+lives inside the policy, as in LeRobot's ``PreTrainedPolicy``).
 Point clouds are not normalised: they stay in metres in the world frame, as DP3 feeds its
 cropped clouds; the table-top workspace is ~0.5 m across, already O(1), and keeping absolute
 coordinates preserves where the object is relative to the hand. OS and history vectors are

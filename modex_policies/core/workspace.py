@@ -26,6 +26,7 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
+from modex_policies.core.checkpoint import load_train_state
 from modex_policies.core.csvlog import append_row, rewind
 from modex_policies.core.state_io import StateFormatError, load_state, save_state
 from seqgrasp_env.npzio import atomic_write_bytes
@@ -186,8 +187,6 @@ class Workspace:
         if path.exists():
             return cls.check_state(load_state(path), path)
         if cls.LEGACY_STATE_FILE and (Path(out_dir) / cls.LEGACY_STATE_FILE).exists():
-            from modex_policies.core.checkpoint import load_train_state  # weights_only=True
-
             legacy = Path(out_dir) / cls.LEGACY_STATE_FILE
             return cls.check_state(cls.convert_legacy(load_train_state(legacy)), legacy)
         return None

@@ -40,6 +40,8 @@ from modex_policies.modex.dppo_config import FINETUNE_SEED_BASE as FINETUNE_SEED
 from modex_policies.modex.dppo_config import UNET_PARTS as UNET_PARTS
 from modex_policies.modex.dppo_config import DPPOConfig as DPPOConfig
 from modex_policies.modex.dppo_config import get_dppo_profile as get_dppo_profile
+from seqgrasp_env.objects import OBJECT_NAMES
+from seqgrasp_env.protocol import draw_training_start
 
 # ---- the objective, piece by piece ---------------------------------------------------------
 
@@ -268,7 +270,6 @@ class Critic(nn.Module):
 
 def privileged_features(stages: np.ndarray, objects: list[str]) -> np.ndarray:
     """(N,) stages and target-object names -> (N, 3 + 15) one-hots for the critic."""
-    from seqgrasp_env.objects import OBJECT_NAMES
 
     out = np.zeros((len(stages), 3 + len(OBJECT_NAMES)), np.float32)
     out[np.arange(len(stages)), np.asarray(stages) - 1] = 1.0
@@ -295,7 +296,6 @@ def episode_specs(cfg: DPPOConfig, iteration: int) -> list[EpisodeSpec]:
     stage uniform in ``cfg.stages``, OS uniform, a feasible history for stages 2/3 under
     ``starts="feasible"``). The env seeds lie above :data:`FINETUNE_SEED_BASE`, outside every
     evaluation range."""
-    from seqgrasp_env.protocol import draw_training_start
 
     specs = []
     for env in range(cfg.n_envs):

@@ -44,7 +44,11 @@ from modex_policies.modex.dppo_rollout import Rollout, RolloutMixin
 from modex_policies.modex.dppo_update import UpdateMixin
 from modex_policies.modex.networks import ContextEncoder, PointNetEncoder
 from modex_policies.modex.policy import ModexPolicy
+from modex_policies.modex.train import write_provenance
+from seqgrasp_env.bank import default_eval_bank_path
 from seqgrasp_env.data.manifest import sha256_file
+from seqgrasp_env.rewards import RewardConfig
+from seqgrasp_env.vector import SeqGraspVectorEnv
 
 STATE_FILE = "finetune_state.safetensors"
 #: The torch-format state this trainer wrote before (still resumed: read with weights_only).
@@ -310,9 +314,6 @@ class DPPOTrainer(Workspace, RolloutMixin, UpdateMixin):
         self.scaler = RunningRewardScaler(cfg.n_envs, cfg.gamma)
 
     def _make_env(self, env_kwargs: dict[str, Any]):
-        from seqgrasp_env.bank import default_eval_bank_path
-        from seqgrasp_env.rewards import RewardConfig
-        from seqgrasp_env.vector import SeqGraspVectorEnv
 
         bank = env_kwargs.get("init_state_bank")
         if bank is not None and Path(bank).resolve() == Path(default_eval_bank_path()).resolve():
@@ -338,7 +339,6 @@ class DPPOTrainer(Workspace, RolloutMixin, UpdateMixin):
                 "init": str(self.init),
             }
         )
-        from modex_policies.modex.train import write_provenance
 
         write_provenance(
             self.out_dir,

@@ -215,7 +215,7 @@ class ModexPolicy(nn.Module, ActionQposNormalized, ChunkedPolicy):
         loss = F.mse_loss(pred, target)
         return loss, {"loss": float(loss.detach())}
 
-    # ---- sampling ---------------------------------------------------------------------------------
+    # ---- sampling --------------------------------------------------------------------------------
 
     def denoiser(self, step_index: int) -> ConditionalUnet1D:
         """The U-Net of DDIM step ``step_index`` (0 = the noisiest): ``unet_ft`` for the last

@@ -90,7 +90,7 @@ class DiffusionSchedule:
     # ---- training -------------------------------------------------------------------------
 
     def add_noise(self, x0: torch.Tensor, noise: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-        """q(x_t | x_0): ``sqrt(abar_t) x0 + sqrt(1 - abar_t) noise``; x0, noise (B, ...), t (B,)."""
+        """q(x_t | x_0) = sqrt(abar_t) x0 + sqrt(1 - abar_t) noise; x0, noise (B, ...), t (B,)"""
         abar = self.alphas_cumprod.to(x0.device)[t].view(-1, *([1] * (x0.ndim - 1)))
         return abar.sqrt() * x0 + (1.0 - abar).sqrt() * noise
 

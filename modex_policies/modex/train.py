@@ -27,7 +27,10 @@ from modex_policies.core.cli import BCRunArgs, apply, parse
 from modex_policies.core.train_config import TrainConfig
 from modex_policies.core.training import POLICY_FILE, BCTrainer
 from modex_policies.modex.config import PROFILES, ModexConfig, get_profile
+from seqgrasp_env.data.dataset import load_dataset
 from seqgrasp_env.data.episodes import Episode, synthetic_episodes
+from seqgrasp_env.data.manifest import manifest_id, software_stack
+from seqgrasp_env.npzio import atomic_write_bytes
 
 
 def load_training_episodes(dataset: str | None, synthetic: bool, seed: int = 0) -> list[Episode]:
@@ -43,7 +46,6 @@ def load_training_episodes(dataset: str | None, synthetic: bool, seed: int = 0) 
         raise ValueError("give exactly one of --synthetic or --dataset PATH_OR_ID")
     if synthetic:
         return synthetic_episodes(n_episodes=8, length=40, n_points=64, seed=seed)
-    from seqgrasp_env.data.dataset import load_dataset  # minari/h5py only when needed
 
     return load_dataset(dataset)  # raises ValueError on an empty or unreadable dataset
 
@@ -85,8 +87,6 @@ def write_provenance(
 ) -> None:
     """What this run trains on: the manifest id (seqgrasp_env.data.manifest), dataset, seed
     (and, for a fine-tune, ``extra``: its init checkpoint and reward)."""
-    from seqgrasp_env.data.manifest import manifest_id, software_stack
-    from seqgrasp_env.npzio import atomic_write_bytes
 
     prov = {
         "manifest": manifest_id(),

@@ -1,4 +1,4 @@
-"""Automatic OS and grasp-order selection (issue #14): object kind and size from point clouds
+"""Automatic OS and grasp-order selection: object kind and size from point clouds
 (:mod:`.perception`), plans from measured success rates (:mod:`.selector`), the rates fit on
 the expert collections (:mod:`.fit`). Measured by ``python -m benchmarks.selection``."""
 

@@ -18,12 +18,12 @@ from pathlib import Path
 
 from modex_policies.core.cli import parse
 from modex_policies.selection.selector import DEFAULT_RATES_PATH, SuccessRates
+from seqgrasp_env.data.episode_files import parse_sequence, read_header, stage_files
+from seqgrasp_env.spaces import MAX_STAGES
 
 
 def collection_records(root: str | Path) -> Iterator[tuple[list[str], str, str, bool]]:
     """``(history, opposition, object, success)`` of every job file under ``root/stage<i>/``."""
-    from seqgrasp_env.data.episode_files import parse_sequence, read_header, stage_files
-    from seqgrasp_env.spaces import MAX_STAGES
 
     found = False
     for stage in range(1, MAX_STAGES + 1):

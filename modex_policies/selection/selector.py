@@ -1,4 +1,4 @@
-"""Automatic OS and grasp-order selection for the whole three-object task (issue #14).
+"""Automatic OS and grasp-order selection for the whole three-object task.
 
 Given the objects on the table (their kinds and sizes estimated from point clouds,
 :mod:`modex_policies.selection.perception`) and the grasp history, a selector returns a *plan*:

@@ -197,7 +197,7 @@ class ConditionalUnet1D(nn.Module):
     def forward(
         self, sample: torch.Tensor, timesteps: torch.Tensor, global_cond: torch.Tensor
     ) -> torch.Tensor:
-        """Training form: one timestep per sample. sample (B, Tp, Din), timesteps (B,), cond (B, G)."""
+        """One timestep per sample: sample (B, Tp, Din), timesteps (B,), cond (B, G)"""
         step = self.step_encoder(timesteps)
         cond = torch.cat([step, global_cond], dim=-1)
         films = [blk.film(cond) for blk in self._blocks]
