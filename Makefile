@@ -28,7 +28,11 @@ demo: setup
 expert-demo: setup
 	$(PY) -m seqgrasp_env.expert.demo
 
+# Lint and format (ruff), the layer contract (import-linter), then the test suite.
 test: setup
+	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/lint-imports
 	$(PY) -m pytest -q -n 2 tests
 
 bench: setup
