@@ -29,6 +29,7 @@ import gymnasium
 import tyro
 
 import seqgrasp_env  # noqa: F401  (registers SeqGrasp-v0)
+from modex_policies.evaluation.guards import check_writable
 from modex_policies.evaluation.results import read_episodes, read_provenance
 from seqgrasp_env.data.episode_files import parse_sequence
 from seqgrasp_env.data.manifest import sha256_file
@@ -200,6 +201,8 @@ def render(names: list[str], reports: list[tuple[list[dict[str, str]], dict]]) -
 def main(argv: Sequence[str] | None = None) -> int:
     cmd = tyro.cli(SplitCommand, args=argv, prog="python -m benchmarks.all_protocol_split")
     try:
+        if cmd.out:
+            check_writable(cmd.out, "file", "--out")
         reports = [read_all_report(f) for f in cmd.reports]
         table = render([Path(f).name for f in cmd.reports], reports)
     except (FileNotFoundError, ValueError) as e:

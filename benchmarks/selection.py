@@ -39,6 +39,7 @@ import tyro
 
 from modex_policies.core.registry import get_method
 from modex_policies.evaluation.cache import cached_evaluation, package_context
+from modex_policies.evaluation.guards import check_writable
 from modex_policies.evaluation.sequences import (
     SequenceSpec,
     held_stats,
@@ -55,6 +56,7 @@ from modex_policies.selection.selector import (
 )
 from seqgrasp_env.npzio import atomic_write_bytes
 from seqgrasp_env.objects import OBJECT_NAMES, get_object
+from seqgrasp_env.outputs import OutputBusyError, OutputLock
 from seqgrasp_env.sequence import DEFAULT_HOLD_STEPS
 
 #: Env seeds of the selection trials (outside every other range: stage-wise evaluation 100000..,
@@ -249,7 +251,21 @@ def run_arms(cmd: SelectionCommand, specs: dict[str, list]) -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     cmd = tyro.cli(SelectionCommand, args=argv, prog="python -m benchmarks.selection")
-    cmd.out.mkdir(parents=True, exist_ok=True)
+    try:
+        check_writable(cmd.out, "folder", "--out")  # before the plans and trials, not after
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    try:
+        with OutputLock(cmd.out):  # a second run into this folder is refused, not mixed in
+            return run(cmd)
+    except OutputBusyError as e:
+        print(f"error: --out {e}", file=sys.stderr)
+        return 2
+
+
+def run(cmd: SelectionCommand) -> int:
+    """Plan, play every arm and write the report; the exit status (1: an arm failed)."""
     t0 = time.perf_counter()
     rates = SuccessRates.load(cmd.rates)
     specs, records = plan_trials(cmd.seeds, cmd.per_seed, ObjectEstimator.fit_from_env(), rates)

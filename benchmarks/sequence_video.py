@@ -39,6 +39,7 @@ from PIL import Image, ImageDraw, ImageFont
 import seqgrasp_env  # noqa: F401  (registers SeqGrasp-Sequence-v0)
 from modex_policies.core.checkpoint import load_policy
 from modex_policies.core.sensor import sensor_kwargs
+from modex_policies.evaluation.guards import check_writable
 from modex_policies.evaluation.sequences import SequenceSpec, run_sequence_trials
 from modex_policies.evaluation.stats import wilson_interval
 from modex_policies.evaluation.trial import seed_everything
@@ -173,6 +174,7 @@ def report_lines(method: str, ckpt: Path, sequence, outcomes: list[dict], wall: 
 def main(argv: list[str] | None = None) -> int:
     cmd = tyro.cli(VideoCommand, args=argv, prog="python -m benchmarks.sequence_video")
     try:
+        check_writable(cmd.out, "folder", "--out")  # before the 20 seeds, not after
         ckpt = cmd.checkpoint or default_checkpoint()
         loaded = load_policy(ckpt)
     except (FileNotFoundError, ValueError) as e:

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import tyro
 
+from modex_policies.evaluation.guards import check_writable
 from modex_policies.evaluation.results import read_metrics, read_provenance
 from seqgrasp_env.npzio import atomic_write_bytes
 
@@ -127,6 +128,8 @@ class TrainingSeedsCommand:
 def main(argv: list[str] | None = None) -> int:
     cmd = tyro.cli(TrainingSeedsCommand, args=argv, prog="python -m benchmarks.training_seeds")
     try:
+        if cmd.out:
+            check_writable(cmd.out, "file", "--out")
         runs = [load_run(f) for f in cmd.folders]
         text = render(runs, aggregate(runs), cmd.title)
     except (FileNotFoundError, ValueError) as e:

@@ -120,6 +120,7 @@ class InitStateBank:
                 "`python -m seqgrasp_env.data.bank_builder --out <path>` or pass "
                 "options={'init_state': ...}"
             )
+        check_bank_file(path)
         data = load_checked(path, "init-state bank", _KEYS, "version", BANK_VERSION)
         _check_stage_column(data["stage"], path)
         states = []
@@ -129,6 +130,23 @@ class InitStateBank:
             except (ValueError, TypeError) as e:
                 raise ValueError(f"init-state bank {path}, row {i}: {e}") from e
         return cls(states, source=str(path))
+
+
+def check_bank_file(path: str | os.PathLike) -> None:
+    """Refuse (ValueError naming the file) a file that is not an init-state bank, from its
+    header only: not an ``.npz`` archive (e.g. a checkpoint), another kind of archive, or a
+    version this package does not read."""
+    path = Path(path)
+    with open(path, "rb") as f:
+        head = f.read(4)
+    if head not in (b"PK\x03\x04", b"PK\x05\x06"):  # the zip archive an .npz is
+        raise ValueError(
+            f"{path} is not an init-state bank: not an .npz archive (starts with {head!r})"
+        )
+    data = load_checked(
+        path, "init-state bank", _KEYS, "version", BANK_VERSION, keep=lambda k: k == "stage"
+    )
+    _check_stage_column(data["stage"], path)
 
 
 def _check_stage_column(stage: np.ndarray, path: Path) -> None:

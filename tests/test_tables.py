@@ -44,8 +44,11 @@ register_method(
 SWEEP = ["--stages", "1", "--oppositions", "f1", "--trials", "2", "--workers", "1", "--no-progress"]
 
 
-def test_tiny_sweep_files_cache_and_failures(tmp_path, capsys):
+def test_tiny_sweep_files_cache_and_failures(tmp_path, capsys, monkeypatch):
     out = tmp_path / "t"
+    # A shipped checkpoint that is missing makes its column "not available" (an explicit
+    # --checkpoint that is missing is refused instead: test_eval_inputs).
+    monkeypatch.setitem(methods.SHIPPED, "modex", "checkpoints/no_such_file.safetensors")
     assert (
         tables.main(
             [
@@ -54,7 +57,6 @@ def test_tiny_sweep_files_cache_and_failures(tmp_path, capsys):
                 "test-raises",
                 "test-missing-class",
                 "modex",
-                f"--checkpoint=modex={tmp_path / 'none.safetensors'}",
                 "--tables",
                 "1",
                 "--out",
@@ -62,8 +64,9 @@ def test_tiny_sweep_files_cache_and_failures(tmp_path, capsys):
                 *SWEEP,
             ]
         )
-        == 0
+        == 1  # every column done, then non-zero: a column has trials that could not run
     )
+    assert "trials could not run in Raises (feasible): 2 of 2" in capsys.readouterr().err
     for name in (
         "table1_feasible.md",
         "table1_feasible.csv",
@@ -109,6 +112,7 @@ def test_tiny_sweep_files_cache_and_failures(tmp_path, capsys):
                 "--tables",
                 "1",
                 "--strict",
+                "--allow-invalid",
                 "--out",
                 str(out),
                 *SWEEP,
@@ -122,12 +126,13 @@ def test_tiny_sweep_files_cache_and_failures(tmp_path, capsys):
     assert methods.PROFILES["paper"].strict and not methods.PROFILES["quick"].strict
 
 
-def test_column_report_is_the_standalone_evaluation_report(tmp_path):
+def test_column_report_is_the_standalone_evaluation_report(tmp_path, monkeypatch):
     """Each harness column is also written as the report ``modex_policies.evaluate`` writes, and
     it is that report: same summary and metrics for the same trials, so a checkpoint's
     ``*.eval.md`` can come from a harness run."""
     from modex_policies.evaluation import cli as evaluate
 
+    monkeypatch.setitem(methods.SHIPPED, "modex", "checkpoints/no_such_file.safetensors")
     out = tmp_path / "t"
     assert (
         tables.main(
@@ -139,7 +144,6 @@ def test_column_report_is_the_standalone_evaluation_report(tmp_path):
                 "1",
                 "--out",
                 str(out),
-                f"--checkpoint=modex={tmp_path / 'none.safetensors'}",
                 *SWEEP,
             ]
         )
@@ -176,15 +180,16 @@ def test_column_report_is_the_standalone_evaluation_report(tmp_path):
     assert not (out / "reports" / "modex_feasible").exists()  # not available: no rows, no report
 
 
-def test_table2_columns_are_the_papers_ablations(tmp_path):
+def test_table2_columns_are_the_papers_ablations(tmp_path, monkeypatch):
     """Table 2: MoDex-BC from its checkpoint, every variant without a checkpoint listed as not
     available, the paper's ablation numbers beside ours."""
     out = tmp_path / "t2"
-    missing = [
-        f"--checkpoint={v.name}={tmp_path / 'none.safetensors'}"
+    unshipped = tuple(
+        v if v.name == "modex-bc" else replace(v, checkpoint="checkpoints/no_such.safetensors")
         for v in methods.TABLE2
-        if v.name != "modex-bc"
-    ]
+    )  # as if only MoDex-BC were shipped (an explicit missing --checkpoint is refused)
+    monkeypatch.setattr(methods, "TABLE2", unshipped)
+    missing = []
     assert (
         tables.main(
             [
@@ -368,6 +373,7 @@ def test_full_sequence_table(tmp_path, capsys):
         "--workers",
         "1",
         "--no-progress",
+        "--allow-invalid",  # Raises' trials could not run, on purpose
         "--out",
         str(out),
     ]

@@ -27,6 +27,7 @@ import tyro
 
 from benchmarks.compare.runs import compare_runs, read_dppo_log, to_markdown
 from benchmarks.compare.trials import compare, markdown, read_outcomes
+from modex_policies.evaluation.guards import check_writable
 from seqgrasp_env.npzio import atomic_write_bytes
 
 Pos = tyro.conf.Positional
@@ -47,6 +48,8 @@ class Trials:
     """Also write the table here (markdown)."""
 
     def run(self) -> str:
+        if self.out:
+            check_writable(self.out, "file", "--out")
         table = markdown(compare(read_outcomes(self.a), read_outcomes(self.b)), *self.names)
         if self.out:
             atomic_write_bytes(self.out, table.encode())
@@ -103,6 +106,7 @@ class Rollouts:
         # comparisons read CSV files only.
         from benchmarks.compare.rollouts import paired_rollouts, rates_of_rollouts
 
+        check_writable(self.out, "file", "--out")  # before the rollouts, not after
         first, last = self.iterations
         rows = paired_rollouts(
             self.init, range(first, last + 1), self.profile, self.seed, self.n_envs,

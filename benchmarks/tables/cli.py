@@ -11,18 +11,26 @@ from typing import Annotated, Literal
 import tyro
 
 from benchmarks.tables.extra_tables import UNSEEN_CAPTION, write_full_sequence, write_robustness
-from benchmarks.tables.harness import evaluate_method, evaluate_sequences, refuse_if_invalid
+from benchmarks.tables.harness import (
+    evaluate_method,
+    evaluate_sequences,
+    invalid_rows,
+    refuse_if_invalid,
+)
 from benchmarks.tables.methods import (
     DEFAULT_METHODS,
     PROFILES,
+    check_overrides,
     checkpoints_for,
     table2_checkpoints,
 )
 from benchmarks.tables.outputs import write_outputs
 from modex_policies.evaluation.cache import MethodResult
 from modex_policies.evaluation.cli import RunOptions
+from modex_policies.evaluation.guards import EXIT_INVALID, check_writable
 from modex_policies.evaluation.protocol import EvalConfig
 from seqgrasp_env.opposition import os_names
+from seqgrasp_env.outputs import OutputBusyError, OutputLock
 from seqgrasp_env.registration import ROBUST_ENV_ID
 from seqgrasp_env.unseen import UNSEEN_NAMES
 
@@ -71,6 +79,12 @@ class TablesCommand(RunOptions):
     out: Path = Path("runs/tables")
     """Output folder (tables, failure breakdowns, plots, episodes.csv, manifest.json, cache/)."""
 
+    def __post_init__(self) -> None:
+        if self.trials is not None and self.trials < 1:
+            raise ValueError(f"--trials must be >= 1 (trials per OS per stage), got {self.trials}")
+        if self.sequences is not None and self.sequences < 0:
+            raise ValueError(f"--sequences must be >= 0 (0: none), got {self.sequences}")
+
 
 class Sweep:
     """One harness run: the command, its protocols' configs and the cached evaluations."""
@@ -82,14 +96,23 @@ class Sweep:
         self.cache = cmd.out / "cache"
         self.strict = prof.strict or cmd.strict
         self.n_seq = prof.sequences if cmd.sequences is None else cmd.sequences
+        self.invalid: list[str] = []  # "column (what): k of n" of every column with such trials
 
-    def evaluate(self, *a, **kw) -> MethodResult:
-        return refuse_if_invalid(evaluate_method(*a, self.cache, **kw), self.strict)
+    def _checked(self, result: MethodResult, what: str) -> MethodResult:
+        result = refuse_if_invalid(result, self.strict)
+        bad = invalid_rows(result)
+        if bad:
+            self.invalid.append(f"{result.title} ({what}): {len(bad)} of {len(result.rows)}")
+        return result
+
+    def evaluate(self, m, c, cfg: EvalConfig, what: str = "", **kw) -> MethodResult:
+        result = evaluate_method(m, c, cfg, self.cache, **kw)
+        return self._checked(result, cfg.protocol + what)
 
     def sequences(self, m, c, **kw) -> MethodResult:
         seeds, workers = self.base.seeds, self.cmd.workers
         result = evaluate_sequences(m, c, seeds, self.n_seq, workers, self.cache, **kw)
-        return refuse_if_invalid(result, self.strict)
+        return self._checked(result, f"full sequence, {kw.get('scene', 'sequential')}")
 
     def tables(self) -> None:
         """Table 1 and Table 2 under every protocol, and the files beside them."""
@@ -113,7 +136,7 @@ class Sweep:
         out = self.cmd.out
         for p, cfg in self.cfgs.items():
             rcfg = replace(cfg, env_id=ROBUST_ENV_ID)
-            robust = [self.evaluate(m, c, rcfg) for m, c in self.ckpts.items()]
+            robust = [self.evaluate(m, c, rcfg, ", robust") for m, c in self.ckpts.items()]
             write_robustness(out, p, self.by_protocol[p], robust, cfg.stages, cfg.seeds)
             print((out / f"robustness_{p}.md").read_text())
 
@@ -126,12 +149,28 @@ class Sweep:
             train = replace(cfg, env_kwargs=with_meshes)
             held_out = replace(cfg, env_kwargs={**with_meshes, "object_set": UNSEEN_NAMES})
             nominal = [self.evaluate(m, c, train) for m, c in self.ckpts.items()]
-            unseen = [self.evaluate(m, c, held_out) for m, c in self.ckpts.items()]
+            unseen = [self.evaluate(m, c, held_out, ", unseen") for m, c in self.ckpts.items()]
             write_robustness(
                 out, p, nominal, unseen, cfg.stages, cfg.seeds, kind="unseen",
                 caption=UNSEEN_CAPTION,
             )  # fmt: skip
             print((out / f"unseen_{p}.md").read_text())
+
+    def run(self) -> None:
+        """Every table the command asks for, then the tables printed."""
+        cmd = self.cmd
+        self.tables()
+        if cmd.robust and self.ckpts:
+            self.robustness()
+        if cmd.unseen and self.ckpts:
+            self.unseen()
+        if self.n_seq > 0 and self.ckpts:
+            self.full_sequences()
+        for p in self.cfgs:
+            for t in ("table1", "table2"):
+                if (cmd.out / f"{t}_{p}.md").exists():
+                    print((cmd.out / f"{t}_{p}.md").read_text())
+        print(f"tables, failure breakdowns, plots, episodes.csv and manifest.json in {cmd.out}")
 
     def full_sequences(self) -> None:
         out, seeds = self.cmd.out, self.base.seeds
@@ -151,13 +190,14 @@ def prepare(cmd: TablesCommand) -> Sweep:
             "--clutter plays full sequences: give --sequences N (N >= 1; the "
             f"{cmd.profile} profile plays none)"
         )
+    check_overrides(list(cmd.checkpoint), cmd.methods if 1 in cmd.tables else (), cmd.tables)
     ckpts = checkpoints_for(cmd.methods, list(cmd.checkpoint)) if 1 in cmd.tables else {}
     variants = table2_checkpoints(list(cmd.checkpoint)) if 2 in cmd.tables else []
     base = EvalConfig(
         stages=tuple(cmd.stages),
         oppositions=tuple(cmd.oppositions),
-        trials_per_os=cmd.trials or prof.trials_per_os,
-        seeds=tuple(cmd.seeds or prof.seeds),
+        trials_per_os=prof.trials_per_os if cmd.trials is None else cmd.trials,
+        seeds=prof.seeds if cmd.seeds is None else tuple(cmd.seeds),
         workers=cmd.workers,
         backend=cmd.backend,
         ray_address=cmd.ray_address,
@@ -167,24 +207,28 @@ def prepare(cmd: TablesCommand) -> Sweep:
 
 
 def run(cmd: TablesCommand) -> int:
-    """Run the sweep and print its tables; the exit status (2: bad input)."""
+    """Run the sweep and print its tables; the exit status (1: columns with trials that could
+    not run, after every column is done, unless --allow-invalid; 2: bad input, an output that
+    cannot be written or is busy included, all found before the first trial)."""
     try:
+        check_writable(cmd.out, "folder", "--out")
         sweep = prepare(cmd)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    sweep.tables()
-    if cmd.robust and sweep.ckpts:
-        sweep.robustness()
-    if cmd.unseen and sweep.ckpts:
-        sweep.unseen()
-    if sweep.n_seq > 0 and sweep.ckpts:
-        sweep.full_sequences()
-    for p in sweep.cfgs:
-        for t in ("table1", "table2"):
-            if (cmd.out / f"{t}_{p}.md").exists():
-                print((cmd.out / f"{t}_{p}.md").read_text())
-    print(f"tables, failure breakdowns, plots, episodes.csv and manifest.json in {cmd.out}")
+    try:
+        with OutputLock(cmd.out):  # a second run into this folder is refused, not mixed in
+            sweep.run()
+    except OutputBusyError as e:
+        print(f"error: --out {e}", file=sys.stderr)
+        return 2
+    if sweep.invalid and not cmd.allow_invalid:
+        print(
+            "error: trials could not run in " + "; ".join(sweep.invalid) + " (failures in every "
+            "rate, listed in the failures files); --allow-invalid accepts such a run",
+            file=sys.stderr,
+        )
+        return EXIT_INVALID
     return 0
 
 

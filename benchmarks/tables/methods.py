@@ -165,6 +165,23 @@ def parse_overrides(overrides: list[str]) -> dict[str, Path]:
     return given
 
 
+def check_overrides(overrides: list[str], methods, tables) -> None:
+    """Refuse (ValueError naming NAME and PATH) a ``--checkpoint NAME=PATH`` whose file does
+    not exist, or whose NAME is no column of this run (not among ``methods``, nor a Table 2
+    column when Table 2 is asked for): an explicit checkpoint is never silently left out."""
+    given = parse_overrides(overrides)
+    columns = {get_method(m).name for m in methods}
+    columns |= {v.name for v in TABLE2} if 2 in tables else set()
+    for name, path in given.items():
+        if name not in columns:
+            raise ValueError(
+                f"--checkpoint {name}={path}: {name} is no column of this run (methods: "
+                f"{', '.join(sorted(columns)) or 'none'})"
+            )
+        if not path.is_file():
+            raise ValueError(f"--checkpoint {name}={path}: {path} does not exist")
+
+
 def check_variant_checkpoint(variant: Variant, path: Path) -> None:
     """Refuse (ValueError naming the key) a checkpoint that is not the ablation its Table 2
     column names; a missing file is left to the column's *not available*."""

@@ -6,6 +6,8 @@ from __future__ import annotations
 import hashlib
 import importlib.metadata
 import json
+import os
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +42,7 @@ from modex_policies.evaluation.report import write_report
 from modex_policies.evaluation.results import EPISODES, write_episodes, write_json
 from modex_policies.evaluation.stats import summarize
 from seqgrasp_env.data.manifest import manifest_path, sha256_file
+from seqgrasp_env.npzio import atomic_write_bytes
 
 LIBRARIES = ("mujoco", "gymnasium", "torch", "numpy", "stable-baselines3", "ompl", "dm-control")
 
@@ -127,19 +130,38 @@ def write_column_report(out: Path, protocol: str, r: MethodResult, cfg: EvalConf
     ``python -m modex_policies.evaluate`` run writes (summary.md/.csv, metrics.json,
     episodes.csv, provenance.json), so a checkpoint's ``*.eval.md`` can be made from a harness
     run without evaluating it twice (the harness rows are the standalone rows). Nothing for a
-    column without rows."""
+    column without rows, except that an earlier run's report of a column that now has none is
+    replaced by its status (a stale 100 % never stands beside this run's "failed")."""
+    folder = out / "reports" / f"{r.name}_{protocol}"
     if r.status != "ok" or not r.rows:
+        if folder.exists():
+            replace_with_status(folder, f"{r.title} ({protocol})", r.status, r.error)
         return
     ckpt = Path(r.checkpoint) if r.checkpoint else None
     cfg = with_policy_sensor(cfg, checkpoint_sensor(ckpt))
     write_report(
-        out / "reports" / f"{r.name}_{protocol}",
+        folder,
         r.rows,
         summarize(r.rows, cfg),
         cfg,
         method=f"{r.title} ({protocol})",
         trained_on=checkpoint_trained_on(ckpt),
     )
+
+
+def replace_with_status(folder: Path, column: str, status: str, error: str) -> None:
+    """``folder`` (an earlier report) replaced by one ``summary.md`` giving the column's status:
+    the old folder is first renamed away (atomic), so no reader sees its rates as current."""
+    stale = folder.with_name(f".{folder.name}.stale-{os.getpid()}")
+    folder.rename(stale)
+    shutil.rmtree(stale)
+    folder.mkdir()
+    reason = f": {error}" if error else ""
+    text = (
+        f"**{column}: {status}**{reason}\n\nNo rates: this run has no rows for the column "
+        "(an earlier run's report of it was removed).\n"
+    )
+    atomic_write_bytes(folder / "summary.md", text.encode())
 
 
 def _frozen_manifest() -> dict[str, Any]:

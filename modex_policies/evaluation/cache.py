@@ -325,10 +325,14 @@ def cached_evaluation(
         tag = f"{context['kind']}-" if "kind" in context else ""
         path = cache_dir / f"{method}-{tag}{cache_key(method, ckpt_sha, context)}.jsonl"
         cached = read_cache(path, key)
-        todo = [sp for sp in specs if key(sp) not in cached]
+        # A trial that could not run may have failed for a passing cause (a worker killed, a
+        # file briefly missing): it runs again, its new row read back in place of the old.
+        retried = [sp for sp in specs if not cached.get(key(sp), {}).get("valid", True)]
+        todo = [sp for sp in specs if key(sp) not in cached or sp in retried]
         log(
             f"{title} ({what}): {len(specs) - len(todo)} of {len(specs)} trials cached, "
             f"{len(todo)} to run"
+            + (f" ({len(retried)} that could not run last time)" if retried else "")
         )
         if todo:
             writer = CacheWriter(path)

@@ -11,6 +11,10 @@ Usage::
 
 Outputs in ``--out``: ``episodes.csv`` (one row per trial), ``summary.csv`` and ``summary.md``
 (per-stage success %, mean and std over seeds), ``metrics.json``, ``provenance.json``.
+
+Exit status: 0; 1 when trials could not run (the report is written, its first line says so;
+``--allow-invalid`` exits 0); 2 bad input or an output that cannot be written (checked before
+the first trial) or that another run is writing; 3 a ``--strict`` refusal.
 """
 
 from __future__ import annotations
@@ -25,11 +29,13 @@ from typing import Annotated, Any, Literal
 import tyro
 
 from modex_policies.core.registry import get_method
+from modex_policies.evaluation.guards import EXIT_INVALID, check_writable
 from modex_policies.evaluation.protocol import EvalConfig, with_policy_sensor
 from modex_policies.evaluation.report import write_report
 from modex_policies.evaluation.runners import EvalRunner
 from modex_policies.evaluation.trial import apply_action_steps
 from seqgrasp_env.opposition import os_names
+from seqgrasp_env.outputs import OutputBusyError, OutputLock
 
 
 @dataclass(kw_only=True)
@@ -45,6 +51,9 @@ class RunOptions:
     """Ray cluster address for --backend ray (default: a local ray.init(num_cpus=workers))."""
     show_progress: Annotated[bool, tyro.conf.arg(name="progress")] = True
     """Show a progress bar."""
+    allow_invalid: bool = False
+    """Exit 0 although trials could not run (they count as failures and are listed); without
+    it such a run still writes everything, then exits 1."""
 
 
 @dataclass(kw_only=True)
@@ -127,14 +136,27 @@ def policy_of(cmd: EvaluateCommand, cfg: EvalConfig) -> tuple[Any, Any, EvalConf
 
 
 def run(cmd: EvaluateCommand) -> int:
-    """Evaluate and write the report; the exit status (2: bad input, 3: a strict refusal)."""
-    from modex_policies.core.checkpoint import trained_on_manifest  # imports torch
-
+    """Evaluate and write the report; the exit status (1: trials that could not run, unless
+    --allow-invalid; 2: bad input, an output that cannot be written or is busy included; 3: a
+    strict refusal). Every input and the output are checked before the first trial."""
     try:
+        check_writable(cmd.out, "folder", "--out")
         spec, factory, cfg = policy_of(cmd, cmd.eval_config())
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    try:
+        with OutputLock(cmd.out):  # a second run into this folder is refused, not mixed in
+            return evaluate(cmd, spec, factory, cfg)
+    except OutputBusyError as e:
+        print(f"error: --out {e}", file=sys.stderr)
+        return 2
+
+
+def evaluate(cmd: EvaluateCommand, spec: Any, factory: Any, cfg: EvalConfig) -> int:
+    """The run itself, its report and its exit status (see :func:`run`)."""
+    from modex_policies.core.checkpoint import trained_on_manifest  # imports torch
+
     runner = EvalRunner(cfg)
     try:
         metrics = runner.run(factory)
@@ -152,6 +174,14 @@ def run(cmd: EvaluateCommand) -> int:
         trained_on=trained_on,
     )
     print((cmd.out / "summary.md").read_text(), end="")
+    bad = sum(not r["valid"] for r in runner.results)
+    if bad and not cmd.allow_invalid:
+        print(
+            f"error: {bad} of {len(runner.results)} trials could not run (failures in every "
+            f"rate, listed in {cmd.out / 'episodes.csv'}); --allow-invalid accepts such a run",
+            file=sys.stderr,
+        )
+        return EXIT_INVALID
     return 0
 
 

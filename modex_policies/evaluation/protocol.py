@@ -32,7 +32,7 @@ import numpy as np
 
 import seqgrasp_env  # noqa: F401  (registers SeqGrasp-v0)
 from modex_policies.core.sensor import sensor_kwargs
-from seqgrasp_env.bank import default_eval_bank_path
+from seqgrasp_env.bank import check_bank_file, default_eval_bank_path
 from seqgrasp_env.data.episode_files import format_sequence, parse_sequence
 from seqgrasp_env.opposition import os_names
 from seqgrasp_env.protocol import PROTOCOLS, feasible_histories
@@ -123,6 +123,13 @@ class EvalConfig:
             raise ValueError(
                 f"EvalConfig.seeds must be non-negative and non-empty, got {self.seeds}"
             )
+        # A repeated entry would run the same trials twice and narrow the interval.
+        for name in ("seeds", "stages", "oppositions"):
+            _refuse_duplicates(name, getattr(self, name))
+        _check_start_seed(self)
+        self._check_run_options()
+
+    def _check_run_options(self) -> None:
         if self.protocol not in PROTOCOLS:
             raise ValueError(
                 f"EvalConfig.protocol must be one of {PROTOCOLS}, got {self.protocol!r}"
@@ -133,17 +140,18 @@ class EvalConfig:
             raise ValueError(f"EvalConfig.num_envs must be >= 1, got {self.num_envs}")
         if self.horizon is not None and self.horizon < 1:
             raise ValueError(f"EvalConfig.horizon must be >= 1, got {self.horizon}")
-        if self.start_seed < 0:
-            raise ValueError(f"EvalConfig.start_seed must be >= 0, got {self.start_seed}")
         if self.n_action_steps is not None and self.n_action_steps < 1:
             raise ValueError(
                 f"EvalConfig.n_action_steps must be >= 1 or None, got {self.n_action_steps}"
             )
-        if self.bank not in ("evaluation", "training") and not Path(self.bank).is_file():
-            raise ValueError(
-                f"EvalConfig.bank must be 'evaluation', 'training' or an existing "
-                f"bank file, got {self.bank!r}"
-            )
+        if self.bank not in ("evaluation", "training"):
+            if not Path(self.bank).is_file():
+                raise ValueError(
+                    f"EvalConfig.bank must be 'evaluation', 'training' or an existing "
+                    f"bank file, got {self.bank!r}"
+                )
+            # A file of the wrong kind is refused here, before any trial, not trial by trial.
+            check_bank_file(self.bank)
 
     def make_kwargs(self) -> dict[str, Any]:
         """``gymnasium.make`` keyword arguments of every evaluation env (the bank resolved)."""
@@ -153,6 +161,38 @@ class EvalConfig:
             path = default_eval_bank_path() if self.bank == "evaluation" else Path(self.bank)
             kwargs.setdefault("init_state_bank", str(path))
         return kwargs
+
+
+#: The largest env seed a trial may have: numpy, torch and the CSV readers take int64 seeds.
+MAX_EPISODE_SEED = 2**63 - 1
+
+
+def _refuse_duplicates(name: str, values: tuple) -> None:
+    repeated = sorted({v for v in values if values.count(v) > 1}, key=str)
+    if repeated:
+        raise ValueError(
+            f"EvalConfig.{name} (--{name}) lists {', '.join(map(str, repeated))} more than once"
+        )
+
+
+def _check_start_seed(cfg: EvalConfig) -> None:
+    """Every env seed the protocol derives from ``start_seed`` must fit :data:`MAX_EPISODE_SEED`
+    (a larger one fails deep in torch, after the run started)."""
+    top = episode_seed(
+        0,
+        max(cfg.seeds),
+        max(cfg.stages),
+        max(os_names().index(o) for o in cfg.oppositions),
+        cfg.trials_per_os - 1,
+    )
+    if top > MAX_EPISODE_SEED:
+        raise ValueError(f"EvalConfig.seeds (--seeds) {cfg.seeds} derive env seeds above 2**63-1")
+    if not 0 <= cfg.start_seed <= MAX_EPISODE_SEED - top:
+        raise ValueError(
+            f"EvalConfig.start_seed (--start-seed) must be in 0..{MAX_EPISODE_SEED - top} "
+            f"(its largest episode seed, start seed + {top}, must fit 0..2**63-1), "
+            f"got {cfg.start_seed}"
+        )
 
 
 def episode_seed(start_seed: int, seed: int, stage: int, os_index: int, trial: int) -> int:

@@ -115,7 +115,8 @@ def write_report(
     if trained_on is not None:
         prov["policy_trained_on_manifest"] = trained_on
     summary = (
-        f"Protocol `{cfg.protocol}`, start states from the {prov['bank']} bank "
+        invalid_note(results)
+        + f"Protocol `{cfg.protocol}`, start states from the {prov['bank']} bank "
         f"(sha256 {prov['bank_sha256'][:12]}), manifest `{prov['manifest']}`, clouds from "
         f"{' + '.join(prov['point_cloud_cameras'])}.{_notes(prov, cfg, trained_on)}\n\n"
         + markdown_table(rows, method, len(cfg.seeds))
@@ -124,6 +125,20 @@ def write_report(
     atomic_write_bytes(out / "summary.md", summary.encode())
     write_json(out / METRICS, metrics)
     write_json(out / PROVENANCE, prov)
+
+
+def invalid_note(results: Sequence[dict[str, Any]]) -> str:
+    """The summary's first line when trials could not run (else ""): how many, and the first
+    error, so a rate that counts them as failures is never read as the policy's."""
+    bad = [r for r in results if not r["valid"]]
+    if not bad:
+        return ""
+    error = str(bad[0].get("error", ""))
+    error = error if len(error) <= 160 else error[:157] + "..."
+    return (
+        f"**{len(bad)} of {len(results)} trials could not run** (failures in every rate below; "
+        f"listed in episodes.csv; e.g. {error})\n\n"
+    )
 
 
 def _notes(prov: dict[str, Any], cfg: EvalConfig, trained_on: str | None) -> str:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import functools
 import multiprocessing as mp
+import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -23,6 +24,7 @@ from typing import Any
 
 from tqdm import tqdm
 
+from modex_policies.evaluation.guards import exit_with
 from modex_policies.evaluation.protocol import (
     EnvFactory,
     EvalConfig,
@@ -58,10 +60,20 @@ def map_on_workers(
             teardown()
         return
     with ProcessPoolExecutor(
-        workers, mp_context=mp.get_context("spawn"), initializer=initializer, initargs=initargs
+        workers,
+        mp_context=mp.get_context("spawn"),
+        initializer=start_worker,
+        initargs=(os.getpid(), initializer, initargs),
     ) as pool:
         for fut in as_completed([pool.submit(task, item) for item in items]):
             on_result(fut.result())
+
+
+def start_worker(parent_pid: int, initializer: Callable[..., None], initargs: tuple) -> None:
+    """A worker process's initialiser: end it once ``parent_pid`` dies (a killed run leaves no
+    worker holding a policy and an env), then ``initializer(*initargs)``."""
+    exit_with(parent_pid)
+    initializer(*initargs)
 
 
 _WORKER: dict[str, Any] = {}

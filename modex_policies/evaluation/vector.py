@@ -8,6 +8,7 @@ but not equal to the pool backend's (which seeds per trial).
 from __future__ import annotations
 
 import functools
+import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -16,6 +17,7 @@ import gymnasium
 import numpy as np
 from gymnasium.vector.utils import create_empty_array
 
+from modex_policies.evaluation.guards import exit_with
 from modex_policies.evaluation.protocol import EnvFactory, PolicyFactory, TrialSpec, trial_options
 from modex_policies.evaluation.trial import invalid_row, outcome_row, seed_everything
 
@@ -60,17 +62,23 @@ class TrialSlot(gymnasium.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
-def _slot_env(env_factory: EnvFactory, stage: int) -> TrialSlot:
+def _slot_env(env_factory: EnvFactory, stage: int, parent_pid: int | None = None) -> TrialSlot:
+    """A slot env; in a worker process of an async vector env (``parent_pid`` given) the
+    worker also ends once that parent dies (the vector env also builds one slot in the parent
+    itself, to read the spaces: that one watches nothing)."""
+    if parent_pid is not None and os.getpid() != parent_pid:
+        exit_with(parent_pid)
     return TrialSlot(env_factory(stage))
 
 
 def make_trial_vector_env(env_factory: EnvFactory, stage: int, num_envs: int):
     """``num_envs`` :class:`TrialSlot` envs of ``stage`` in one ``gymnasium.vector`` env
     (async, one process per env, with autoreset off: the runner resets slots itself)."""
-    fns = [functools.partial(_slot_env, env_factory, stage)] * num_envs
     mode = gymnasium.vector.AutoresetMode.DISABLED
     if num_envs == 1:
+        fns = [functools.partial(_slot_env, env_factory, stage)]
         return gymnasium.vector.SyncVectorEnv(fns, autoreset_mode=mode)
+    fns = [functools.partial(_slot_env, env_factory, stage, os.getpid())] * num_envs
     return gymnasium.vector.AsyncVectorEnv(fns, context="spawn", autoreset_mode=mode)
 
 
