@@ -110,7 +110,11 @@ def _cases(tmp: Path) -> dict:
     absent = str(tmp / "absent")
     return {
         "evaluate": (evaluate.main, ["--out", str(a_file), *EVAL], "is an existing file"),
-        "tables": (tables.main, ["--methods", "expert", "--out", str(a_file), *SWEEP], "file"),
+        "tables": (
+            tables.main,
+            ["--methods", "expert", "--out", str(a_file), *SWEEP],
+            "is an existing file",
+        ),
         "compare trials": (
             compare_cli.main,
             ["trials", absent, absent, "--out", str(a_dir)],
@@ -282,12 +286,15 @@ def test_a_failed_rerun_replaces_the_columns_earlier_report(tmp_path, capsys):
 def test_outputs_inside_the_package_and_a_busy_folder_are_refused(tmp_path, capsys, no_trials):
     manifest = ROOT / "seqgrasp_env" / "assets" / "manifest.json"
     before = manifest.read_bytes()
-    assets = str(ROOT / "seqgrasp_env" / "assets")
+    # A folder inside the package's assets (were the check missing, a run would write there,
+    # never over the manifest itself).
+    inside = ROOT / "seqgrasp_env" / "assets" / "test_eval_inputs_out"
+    assets = str(inside)
     assert tables.main(["--methods", "expert", "--out", assets, *SWEEP]) == 2
     assert "inside the installed package" in capsys.readouterr().err
     assert evaluate.main(["--out", assets, *EVAL]) == 2
     assert "inside the installed package" in capsys.readouterr().err
-    assert manifest.read_bytes() == before
+    assert manifest.read_bytes() == before and not inside.exists()
     out = tmp_path / "busy"
     with OutputLock(out):  # another run is writing there
         assert evaluate.main(["--out", str(out), *EVAL]) == 2
