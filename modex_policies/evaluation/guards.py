@@ -32,8 +32,10 @@ def check_writable(path: str | Path, kind: str = "folder", what: str = "--out") 
 
 def exit_with(parent_pid: int) -> None:
     """In a worker process: end it once ``parent_pid`` (the run that started it) dies, also
-    when that happened while the worker was still starting (then ``getppid`` is already
-    another process and :func:`exit_with_parent` alone would wait for the wrong one)."""
+    when that happened while the worker was still starting. :func:`exit_with_parent` watches
+    the process ``multiprocessing`` names as this one's parent; ``parent_pid`` is the run's own
+    pid, passed explicitly so a worker started through another layer (gymnasium's async vector
+    env) is checked against the run itself."""
     exit_with_parent()
     if os.getppid() != parent_pid:
         os._exit(1)
