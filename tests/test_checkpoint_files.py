@@ -341,3 +341,14 @@ def test_every_shipped_checkpoint_passes_the_checks(path):
     assert all(
         torch.isfinite(t).all() for t in policy.state_dict().values() if t.is_floating_point()
     )
+
+
+@pytest.mark.parametrize("method_config", ["modex", "seqdiffuser"])
+def test_a_config_asking_for_a_huge_noise_schedule_is_refused(method_config):
+    """The schedule is built step by step before any tensor is compared: K is bounded."""
+    if method_config == "modex":
+        from modex_policies.modex.config import ModexConfig as Config
+    else:
+        from baselines.seqdiffuser.config import SeqDiffuserConfig as Config
+    with pytest.raises(ValueError, match="num_train_timesteps must be <= 10000"):
+        Config(num_train_timesteps=10**8, num_inference_steps=10)

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from baselines.seqdiffuser.grasps import GRASP_DIM
 from modex_policies.core.config_io import ConfigIO
 from modex_policies.core.train_config import TrainConfig
+from modex_policies.modex.config import MAX_TRAIN_TIMESTEPS
 from seqgrasp_env.spaces import HISTORY_DIM, OS_DIM
 
 
@@ -99,6 +100,11 @@ class SeqDiffuserConfig(ConfigIO):
             raise ValueError(
                 f"SeqDiffuserConfig.prediction_type must be 'epsilon' or 'sample', "
                 f"got {self.prediction_type!r}"
+            )
+        if self.num_train_timesteps > MAX_TRAIN_TIMESTEPS:
+            raise ValueError(
+                f"SeqDiffuserConfig.num_train_timesteps must be <= {MAX_TRAIN_TIMESTEPS}, "
+                f"got {self.num_train_timesteps}"
             )
         if self.num_train_timesteps % self.num_inference_steps:
             raise ValueError("num_train_timesteps must be a multiple of num_inference_steps")

@@ -27,6 +27,10 @@ from modex_policies.core.config_io import ConfigIO
 from modex_policies.core.train_config import TrainConfig
 from seqgrasp_env.spaces import ACTION_DIM, HISTORY_DIM, OS_DIM, QPOS_DIM
 
+#: Upper bound on K: the schedule is built step by step, so a hostile file asking for 1e8 steps
+#: would cost minutes and gigabytes before any check of its tensors (DP3: 100, DDPM: 1000).
+MAX_TRAIN_TIMESTEPS = 10_000
+
 
 @dataclass
 class ModexConfig(ConfigIO):
@@ -163,6 +167,11 @@ class ModexConfig(ConfigIO):
 
     def _validate_diffusion(self) -> None:
         """The noise schedule, the DDIM sampler and the fine-tuned steps."""
+        if self.num_train_timesteps > MAX_TRAIN_TIMESTEPS:
+            raise ValueError(
+                f"ModexConfig.num_train_timesteps must be <= {MAX_TRAIN_TIMESTEPS} (DP3 uses 100, "
+                f"DDPM 1000), got {self.num_train_timesteps}"
+            )
         if self.num_inference_steps > self.num_train_timesteps:
             raise ValueError(
                 f"ModexConfig.num_inference_steps ({self.num_inference_steps}) must be <= "
