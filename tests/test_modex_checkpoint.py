@@ -192,3 +192,16 @@ def test_checkpoints_name_the_manifest_they_were_trained_under(trained, tmp_path
     assert trained_on_manifest(tmp_path / "legacy.safetensors") == NOT_RECORDED
     convert_policy(tmp_path / "legacy.safetensors", tmp_path / "legacy16.safetensors", "float16")
     assert trained_on_manifest(tmp_path / "legacy16.safetensors") == NOT_RECORDED
+
+
+def test_convert_command_line_offers_exactly_the_known_dtypes(capsys):
+    import typing
+
+    from modex_policies.core.checkpoint import AS_NETWORK, PARAMETER_DTYPES, ConvertCommand, main
+
+    hint = typing.get_type_hints(ConvertCommand, include_extras=True)["parameter_dtype"]
+    literal = next(a for a in typing.get_args(hint) if a is not type(None))
+    assert set(typing.get_args(literal)) == {*PARAMETER_DTYPES, AS_NETWORK}
+    with pytest.raises(SystemExit) as e:
+        main(["x.safetensors", "x.safetensors"])
+    assert e.value.code == 2 and "same file" in capsys.readouterr().err

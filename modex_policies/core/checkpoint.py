@@ -27,14 +27,16 @@ process killed mid-write leaves the previous file intact.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
+import sys
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import torch
+import tyro
 from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
@@ -390,29 +392,29 @@ def load_train_state(path: str | os.PathLike) -> dict[str, Any]:
     return state
 
 
+@dataclass
+class ConvertCommand:
+    """Rewrite a policy file with its floating parameters stored in another dtype, or with a
+    chunked policy's execution T_a set after training."""
+
+    src: Annotated[tyro.conf.Positional[Path], tyro.conf.arg(metavar="SRC")]
+    """The policy .safetensors to read."""
+    dst: Annotated[tyro.conf.Positional[Path], tyro.conf.arg(metavar="DST")]
+    """Where to write the converted file (not SRC: write it elsewhere, check it, then move it)."""
+    parameter_dtype: Literal["float16", "as-network"] | None = None  # PARAMETER_DTYPES, AS_NETWORK
+    """Store the floating parameters in this dtype, or as the network computes them; default:
+    as SRC stores them."""
+    n_action_steps: int | None = None
+    """A chunked policy's execution T_a, set after training (recorded in the metadata)."""
+
+
 def main(argv: list[str] | None = None) -> None:
     """``python -m modex_policies.core.checkpoint SRC DST --parameter-dtype float16``."""
-    p = argparse.ArgumentParser(description=convert_policy.__doc__)
-    p.add_argument("src", type=Path)
-    p.add_argument("dst", type=Path)
-    p.add_argument(
-        "--parameter-dtype",
-        choices=sorted(PARAMETER_DTYPES) + [AS_NETWORK],
-        default=None,
-        help="store the floating parameters in this dtype, or as the network computes "
-        f"them ({AS_NETWORK}); default: as SRC stores them",
-    )
-    p.add_argument(
-        "--n-action-steps",
-        type=int,
-        default=None,
-        metavar="TA",
-        help="a chunked policy's execution T_a, set after training (recorded in the "
-        f"metadata as {ACTION_STEPS_CHANGED_KEY})",
-    )
-    args = p.parse_args(argv)
+    args = tyro.cli(ConvertCommand, args=argv, prog="python -m modex_policies.core.checkpoint")
     if args.src.resolve() == args.dst.resolve():
-        p.error("SRC and DST are the same file; write DST elsewhere, check it, then move it")
+        print("error: SRC and DST are the same file; write DST elsewhere, check it, then move it",
+              file=sys.stderr)  # fmt: skip
+        raise SystemExit(2)
     convert_policy(args.src, args.dst, args.parameter_dtype, args.n_action_steps)
     print(
         f"{args.dst}: {args.dst.stat().st_size / 1e6:.2f} MB "
