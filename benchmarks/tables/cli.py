@@ -202,6 +202,7 @@ def prepare(cmd: TablesCommand) -> Sweep:
         backend=cmd.backend,
         ray_address=cmd.ray_address,
         show_progress=cmd.show_progress,
+        split=cmd.split,
     )
     return Sweep(cmd, base, ckpts, variants)
 

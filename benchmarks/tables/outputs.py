@@ -35,6 +35,7 @@ from modex_policies.evaluation.cache import (
 from modex_policies.evaluation.protocol import (
     EvalConfig,
     spec_id,
+    split_of,
     trial_specs,
     with_policy_sensor,
 )
@@ -112,6 +113,7 @@ def run_manifest(
         "oppositions": list(any_cfg.oppositions),
         "trials_per_os": any_cfg.trials_per_os,
         "start_seed": any_cfg.start_seed,
+        "split": split_of(any_cfg),
         "episode_specs_sha256": {
             p: hashlib.sha256(json.dumps(ids).encode()).hexdigest() for p, ids in specs.items()
         },

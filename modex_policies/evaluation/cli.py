@@ -51,6 +51,10 @@ class RunOptions:
     """Ray cluster address for --backend ray (default: a local ray.init(num_cpus=workers))."""
     show_progress: Annotated[bool, tyro.conf.arg(name="progress")] = True
     """Show a progress bar."""
+    split: Literal["evaluation", "development"] = "evaluation"
+    """Which trials: evaluation (the evaluation bank and seeds 100000 on: the published tables,
+    once per published file) or development (the training bank and seeds 200000 on: every
+    choice of budget, iteration, T_a or file to ship is made on these)."""
     allow_invalid: bool = False
     """Exit 0 although trials could not run (they count as failures and are listed); without
     it such a run still writes everything, then exits 1."""
@@ -92,8 +96,8 @@ class EvaluateCommand(RunOptions):
     title: str | None = None
     """Name in the Markdown table (default: the method's display name)."""
     start_seed: int = EvalConfig.start_seed
-    """First env seed (default 100000: the evaluation seeds; development trials, e.g. choosing
-    --n-action-steps, use another range with --bank training)."""
+    """First env seed (default 100000: the evaluation seeds; for development trials use
+    --split development)."""
     n_action_steps: int | None = None
     """Test-time Ta of a chunked policy (default: the checkpoint's)."""
 

@@ -41,6 +41,12 @@ PolicyFactory = Callable[[], Any]  # () -> modex_policies.core.interface.Policy
 EnvFactory = Callable[[int], Any]  # stage -> gymnasium.Env
 #: Where trials run: worker processes, or batched on gymnasium.vector envs.
 BACKENDS = ("pool", "vector", "ray")
+#: Named trial splits: the start-state bank and the first env seed a run draws its trials from.
+#: ``evaluation`` is for the published tables (once per published file); ``development`` is for
+#: every choice made before them (budgets, iteration counts, T_a, early stopping, which file to
+#: ship): the training bank and env seeds from 200000, disjoint from the evaluation seeds
+#: (100000-199999), the full sequences (300000 on) and the expert's collection (2**20 on).
+TRIAL_SPLITS = {"evaluation": ("evaluation", 100_000), "development": ("training", 200_000)}
 
 
 @dataclass
@@ -75,6 +81,10 @@ class EvalConfig:
             evaluation bank, collected with seeds of its own range, never training data),
             ``"training"`` (the env's default bank, built from the training dataset) or the
             path of a bank ``.npz``. An ``init_state_bank`` in ``env_kwargs`` takes precedence.
+        split: a named trial split (:data:`TRIAL_SPLITS`) that sets ``bank`` and
+            ``start_seed``: ``"evaluation"`` (the default, the tables) or ``"development"``
+            (every choice before them). Giving ``"development"`` together with a ``bank`` or
+            ``start_seed`` of its own is refused.
         strict: raise instead of reporting when a trial could not run (the paper profile).
         show_progress: tqdm bar.
         n_action_steps: a test-time Ta for chunked policies (actions executed per predicted
@@ -99,11 +109,13 @@ class EvalConfig:
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     protocol: str = "feasible"
     bank: str = "evaluation"
+    split: str = "evaluation"
     strict: bool = False
     show_progress: bool = True
     n_action_steps: int | None = None
 
     def __post_init__(self) -> None:
+        self._apply_split()
         self.stages, self.seeds = tuple(self.stages), tuple(self.seeds)
         self.oppositions = tuple(self.oppositions)
         if not self.stages or any(s not in (1, 2, 3) for s in self.stages):
@@ -128,6 +140,22 @@ class EvalConfig:
             _refuse_duplicates(name, getattr(self, name))
         _check_start_seed(self)
         self._check_run_options()
+
+    def _apply_split(self) -> None:
+        """``bank`` and ``start_seed`` from a named split other than the default."""
+        if self.split not in TRIAL_SPLITS:
+            raise ValueError(
+                f"EvalConfig.split must be one of {tuple(TRIAL_SPLITS)}, got {self.split!r}"
+            )
+        if self.split == "evaluation":
+            return
+        if (self.bank, self.start_seed) != TRIAL_SPLITS["evaluation"]:
+            raise ValueError(
+                f"EvalConfig.split={self.split!r} sets the bank and the start seed: give either "
+                f"the split or --bank / --start-seed, not both (got bank {self.bank!r}, start "
+                f"seed {self.start_seed})"
+            )
+        self.bank, self.start_seed = TRIAL_SPLITS[self.split]
 
     def _check_run_options(self) -> None:
         if self.protocol not in PROTOCOLS:
@@ -193,6 +221,16 @@ def _check_start_seed(cfg: EvalConfig) -> None:
             f"(its largest episode seed, start seed + {top}, must fit 0..2**63-1), "
             f"got {cfg.start_seed}"
         )
+
+
+def split_of(cfg: EvalConfig) -> str:
+    """The named split a config's trials come from, ``"custom"`` for any other bank / seeds."""
+    for name, (bank, start_seed) in TRIAL_SPLITS.items():
+        if (cfg.bank, cfg.start_seed) == (bank, start_seed) and "init_state_bank" not in (
+            cfg.env_kwargs
+        ):
+            return name
+    return "custom"
 
 
 def episode_seed(start_seed: int, seed: int, stage: int, os_index: int, trial: int) -> int:

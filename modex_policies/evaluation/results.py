@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from modex_policies.core.csvlog import read_log
-from modex_policies.evaluation.protocol import EvalConfig
+from modex_policies.evaluation.protocol import EvalConfig, split_of
 from seqgrasp_env.bank import default_bank_path, default_eval_bank_path
 from seqgrasp_env.data.manifest import manifest_id, sha256_file, software_stack
 from seqgrasp_env.npzio import atomic_write_bytes
@@ -136,6 +136,7 @@ def provenance(cfg: EvalConfig) -> dict[str, Any]:
     return {
         "manifest": manifest_id(),
         "protocol": cfg.protocol,
+        "split": split_of(cfg),
         "bank": names.get(bank.resolve(), "custom"),
         "bank_path": str(bank),
         "bank_sha256": sha256_file(bank) if bank.exists() else "missing",
