@@ -26,6 +26,7 @@ from benchmarks.tables.table_writers import (
     write_table1,
 )
 from modex_policies.core.sensor import checkpoint_sensor
+from modex_policies.evaluation.benchmark import benchmark_version
 from modex_policies.evaluation.cache import (
     MethodResult,
     checkpoint_trained_on,
@@ -105,6 +106,7 @@ def run_manifest(
     any_cfg = next(iter(cfgs.values()))
     specs = {p: [spec_id(s) for s in trial_specs(c)] for p, c in cfgs.items()}
     return {
+        "benchmark": benchmark_version(),
         "profile": profile,
         "commit": package_commit(),
         "context": {p: run_context(c) for p, c in cfgs.items()},

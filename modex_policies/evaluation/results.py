@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from modex_policies.core.csvlog import read_log
+from modex_policies.evaluation.benchmark import benchmark_version
 from modex_policies.evaluation.protocol import EvalConfig, split_of
 from seqgrasp_env.bank import default_bank_path, default_eval_bank_path
 from seqgrasp_env.data.manifest import manifest_id, sha256_file, software_stack
@@ -134,6 +135,7 @@ def provenance(cfg: EvalConfig) -> dict[str, Any]:
         default_bank_path().resolve(): "training",
     }
     return {
+        "benchmark": benchmark_version(),
         "manifest": manifest_id(),
         "protocol": cfg.protocol,
         "split": split_of(cfg),
