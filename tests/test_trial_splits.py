@@ -20,6 +20,14 @@ def test_development_split_uses_the_training_bank_and_seeds_of_its_own():
     assert max(dev_seeds) < 300_000  # below the full-sequence seeds
 
 
+def test_a_resolved_split_survives_replace():
+    import dataclasses
+
+    dev = EvalConfig(split="development")
+    again = dataclasses.replace(dev, trials_per_os=3)
+    assert (again.bank, again.start_seed, split_of(again)) == ("training", 200_000, "development")
+
+
 def test_a_split_with_its_own_bank_or_start_seed_is_refused():
     with pytest.raises(ValueError, match="either the split or --bank / --start-seed"):
         EvalConfig(split="development", start_seed=123)

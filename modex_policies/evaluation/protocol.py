@@ -149,7 +149,11 @@ class EvalConfig:
             )
         if self.split == "evaluation":
             return
-        if (self.bank, self.start_seed) != TRIAL_SPLITS["evaluation"]:
+        # Its own values pass too: dataclasses.replace of a resolved config runs this again.
+        if (self.bank, self.start_seed) not in (
+            TRIAL_SPLITS["evaluation"],
+            TRIAL_SPLITS[self.split],
+        ):
             raise ValueError(
                 f"EvalConfig.split={self.split!r} sets the bank and the start seed: give either "
                 f"the split or --bank / --start-seed, not both (got bank {self.bank!r}, start "

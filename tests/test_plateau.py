@@ -1,0 +1,63 @@
+"""Training to a plateau on development trials: the stop rule, and a tiny run that evaluates,
+stops, names its file and resumes after a kill."""
+
+import json
+
+import pytest
+
+from benchmarks import plateau as pl
+
+
+def rows(*rates, n=240):
+    return [
+        {"step": 2000 * (i + 1), "success": r, "stderr": pl.standard_error(r, n)}
+        for i, r in enumerate(rates)
+    ]
+
+
+def test_a_gain_within_the_best_standard_error_is_a_miss():
+    se = pl.standard_error(0.30, 240)
+    assert 0.029 < se < 0.030  # "about 3 points at 240 trials"
+    state = pl.plateau(rows(0.30, 0.30 + 0.9 * se, 0.31, 0.32), patience=3)
+    assert (state["best_step"], state["misses"], state["stop"]) == (2000, 3, True)
+
+
+def test_a_gain_beyond_it_is_a_new_best_and_resets_the_count():
+    state = pl.plateau(rows(0.30, 0.31, 0.40, 0.41), patience=3)
+    assert (state["best_step"], state["misses"], state["stop"]) == (6000, 1, False)
+
+
+def test_an_empty_curve_does_not_stop():
+    assert pl.plateau([], patience=3)["stop"] is False
+
+
+def test_bad_settings_are_refused():
+    with pytest.raises(ValueError, match="--every"):
+        pl.PlateauCommand(out="x", every=0)
+    with pytest.raises(ValueError, match="--cap-hours"):
+        pl.PlateauCommand(out="x", cap_hours=0)
+
+
+ARGS = ["--method", "bc-rnn", "--profile", "test", "--synthetic", "--every", "10", "--patience",
+        "1", "--max-steps", "30", "--trials", "1", "--stages", "1", "--workers", "1",
+        "--horizon", "5", "--no-progress"]  # fmt: skip
+
+
+def test_a_tiny_run_evaluates_stops_and_names_its_file(tmp_path):
+    out = tmp_path / "run"
+    assert pl.main([*ARGS, "--out", str(out)]) == 0
+    result = json.loads((out / pl.RESULT_FILE).read_text())
+    curve = [r["step"] for r in pl.read_rows(out / pl.CURVE_FILE)]
+    # A 5-step episode never succeeds: the first evaluation is the best, the next one a miss.
+    assert curve == ["10", "20"]
+    assert (result["stopped_by"], result["best_step"], result["steps_trained"]) == (
+        "plateau", 10, 20
+    )  # fmt: skip
+    assert (out / pl.BEST_FILE).exists()
+    assert (out / "dev" / "step_10" / "provenance.json").exists()
+    prov = json.loads((out / "dev" / "step_10" / "provenance.json").read_text())
+    assert prov["split"] == "development"
+    # Run again with --resume: nothing left to do, the same decision.
+    assert pl.main([*ARGS, "--out", str(out), "--resume"]) == 0
+    assert json.loads((out / pl.RESULT_FILE).read_text()) == result
+    assert pl.main([*ARGS, "--out", str(out)]) == 2  # a fresh run over it is refused
