@@ -18,8 +18,10 @@ torch.set_num_threads(1)
 def test_paper_profile_is_robomimics_bc_rnn():
     prof = PROFILES["paper"]
     p, t = prof.policy, prof.train
-    # robomimic's machine-generated-data setting: no GMM (the expert is scripted)
-    assert (p.rnn_layers, p.rnn_hidden, p.seq_len, p.head) == (2, 400, 10, "deterministic")
+    # robomimic's machine-generated-data setting (no GMM: the expert is scripted) for
+    # non-low-dim observations (1000 units: the observation is a point cloud)
+    assert (p.rnn_layers, p.rnn_hidden, p.seq_len, p.head) == (2, 1000, 10, "deterministic")
+    assert PROFILES["cpu"].policy == p
     g = PROFILES["cpu-gmm"].policy
     assert (g.head, g.gmm_modes, g.gmm_min_std) == ("gmm", 5, 1e-4)
     assert (t.lr, t.batch_size, t.use_ema, t.lr_schedule, t.weight_decay) == (

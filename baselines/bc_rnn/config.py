@@ -6,15 +6,18 @@ Defaults are robomimic's published BC-RNN values (ARISE-Initiative/robomimic
 ``train.seq_length``), GMM head with 5 modes, min std 1e-4, softplus std activation,
 low-noise evaluation, Adam lr 1e-4 without decay, batch 100, no EMA.
 
-The action head follows robomimic's setting for the kind of data: a GMM for human
-demonstrations (``ph``/``mh``), a deterministic tanh head with an L2 loss for machine-generated
-data (``mg``: ``modify_bc_rnn_config_for_dataset`` sets ``gmm.enabled = False``; the LSTM stays at
-400 units and lr 1e-4 for low-dim). SeqGrasp's demonstrations come from a scripted expert, so the
-``cpu`` and ``paper`` profiles use the deterministic head. The GMM head is kept (``head="gmm"``,
-the dataclass default, so checkpoints trained with it load as such): trained at this project's
-wall budget it fit the 16 near-constant finger dimensions with tiny stds, whose 1/sigma^2
-gradients drown the arm dimensions in the shared LSTM; the arm-pose error stayed at 6-9 cm even
-on 4 training episodes, and the policy reached 0 % (docs/baselines.md).
+The action head follows robomimic's setting for the kind of data: a GMM for human demonstrations
+(``ph``/``mh``), a deterministic tanh head with an L2 loss for machine-generated data (``mg``:
+``modify_bc_rnn_config_for_dataset`` sets ``gmm.enabled = False``). The LSTM size follows the
+observation: 400 units for low-dim observations, 1000 for any other (``if hdf5_type not in
+["low_dim", ...]: config.algo.rnn.hidden_dim = 1000``, for machine-generated data too). SeqGrasp's
+demonstrations come from a scripted expert and its observation is a point cloud, not low-dim, so
+the ``cpu`` and ``paper`` profiles use the deterministic head and 1000 units (the dataclass default
+stays 400, what files trained before this choice hold). The GMM head is kept (``head="gmm"``, the
+dataclass default, so checkpoints trained with it load as such): trained at this project's wall
+budget it fit the 16 near-constant finger dimensions with tiny stds, whose 1/sigma^2 gradients
+drown the arm dimensions in the shared LSTM; the arm-pose error stayed at 6-9 cm even on 4 training
+episodes, and the policy reached 0 % (docs/baselines.md).
 
 robomimic's own model code is not used: robomimic 0.3.0 requires ``torchvision`` (whose PyPI
 wheels pin a CUDA torch build, which this project cannot install) and ``egl_probe`` (a CMake-built
@@ -116,8 +119,8 @@ ROBOMIMIC_TRAIN = TrainConfig(
 
 PROFILES: dict[str, Profile] = {
     # robomimic's machine-generated-data setting (see the module docstring): deterministic head.
-    "paper": Profile(BCRNNConfig(head="deterministic"), ROBOMIMIC_TRAIN),
-    "cpu": Profile(BCRNNConfig(head="deterministic"), ROBOMIMIC_TRAIN),
+    "paper": Profile(BCRNNConfig(head="deterministic", rnn_hidden=1000), ROBOMIMIC_TRAIN),
+    "cpu": Profile(BCRNNConfig(head="deterministic", rnn_hidden=1000), ROBOMIMIC_TRAIN),
     # robomimic's human-data setting, the one measured at 0 % here (kept for comparison).
     "cpu-gmm": Profile(BCRNNConfig(head="gmm"), ROBOMIMIC_TRAIN),
     "test": Profile(
