@@ -22,6 +22,12 @@ interval).
 
 from __future__ import annotations
 
+# isort: off
+# First, before mujoco: importing seqgrasp_env picks the offscreen GL (EGL or OSMesa without a
+# display), which MuJoCo reads once, when it is imported; it also registers the envs.
+import seqgrasp_env  # noqa: F401
+
+# isort: on
 import functools
 import json
 import sys
@@ -36,7 +42,6 @@ import torch
 import tyro
 from PIL import Image, ImageDraw, ImageFont
 
-import seqgrasp_env  # noqa: F401  (registers SeqGrasp-Sequence-v0)
 from modex_policies.core.checkpoint import load_policy
 from modex_policies.core.sensor import sensor_kwargs
 from modex_policies.evaluation.guards import check_writable

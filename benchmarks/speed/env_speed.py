@@ -21,6 +21,12 @@ Gymnasium's wrappers add a few microseconds. Goals: both ratios <= 1.3.
 
 from __future__ import annotations
 
+# isort: off
+# First, before mujoco: importing seqgrasp_env picks the offscreen GL (EGL or OSMesa without a
+# display), which MuJoCo reads once, when it is imported; it also registers the envs.
+import seqgrasp_env  # noqa: F401
+
+# isort: on
 import dataclasses
 import time
 from typing import Literal
@@ -30,7 +36,6 @@ import mujoco
 import numpy as np
 import tyro
 
-import seqgrasp_env  # noqa: F401
 from seqgrasp_env.expert import plan_for_env, scripted_actions
 from seqgrasp_env.models.scene import SceneConfig
 
