@@ -92,3 +92,64 @@ def test_a_second_finetune_into_the_same_folder_is_refused(tmp_path, capsys):
     assert "--resume" in err and "--overwrite" in err
     assert snapshot(run) == before
     assert load_state(run / DPPO_STATE)["extra"]["iteration"] == 1
+
+
+@pytest.mark.parametrize(
+    "other", ["finetune_state.safetensors", "ppo_state.safetensors", "policy.safetensors"]
+)
+def test_a_resume_into_a_folder_of_another_run_is_refused_and_touches_nothing(
+    tmp_path, capsys, other
+):
+    """The scripts always pass --resume: a wrong --out must not turn it into a fresh run that
+    drops another run's log and overwrites its policy."""
+    from modex_policies.modex.train import main
+
+    run = tmp_path / "run"
+    (run / "tb").mkdir(parents=True)
+    (run / other).write_bytes(b"another run")
+    (run / "log.csv").write_text("iteration,env_steps\n3,300\n")
+    (run / "config.json").write_text("{}")
+    before = snapshot(run)
+    assert main([*BC_FLAGS, "--steps", "3", "--out", str(run), "--resume"]) == 2
+    assert "holds another run" in capsys.readouterr().err
+    assert snapshot(run) == before and (run / "tb").is_dir()
+
+
+def test_a_run_folder_inside_the_installed_package_is_refused(capsys):
+    import seqgrasp_env
+    from modex_policies.modex.train import main
+
+    inside = Path(seqgrasp_env.__file__).parent / "assets" / "run"
+    assert main([*BC_FLAGS, "--steps", "3", "--out", str(inside)]) == 2
+    assert "inside the installed package" in capsys.readouterr().err
+    assert not inside.exists()
+
+
+class Killed(Exception):
+    pass
+
+
+def test_a_kill_while_checkpointing_never_leaves_a_policy_behind_its_state(tmp_path, monkeypatch):
+    """The policy is written before the state (the resume point): a kill between the two
+    resumes from the previous state and writes the final policy again."""
+    from modex_policies.core import training
+    from modex_policies.modex.train import main
+
+    run = tmp_path / "run"
+    real = training.save_policy
+
+    def die_at_the_last_step(policy, path, **kw):
+        if kw["extra_metadata"]["train_step"] == "6":
+            raise Killed
+        real(policy, path, **kw)
+
+    monkeypatch.setattr(training, "save_policy", die_at_the_last_step)
+    with pytest.raises(Killed):
+        main([*BC_FLAGS, "--steps", "6", "--out", str(run)])
+    monkeypatch.setattr(training, "save_policy", real)
+    assert main([*BC_FLAGS, "--steps", "6", "--out", str(run), "--resume"]) == 0
+    from safetensors import safe_open
+
+    with safe_open(str(run / "policy.safetensors"), "pt") as f:
+        assert f.metadata()["train_step"] == "6"
+    assert load_state(run / STATE_FILE)["extra"]["step"] == 6

@@ -30,6 +30,7 @@ from modex_policies.core.checkpoint import load_train_state
 from modex_policies.core.csvlog import append_row, rewind
 from modex_policies.core.state_io import StateFormatError, load_state, save_state
 from seqgrasp_env.npzio import atomic_write_bytes
+from seqgrasp_env.outputs import check_output_location
 
 LOG_FILE = "log.csv"
 CONFIG_FILE = "config.json"
@@ -71,6 +72,11 @@ def restore_rng_state(state: dict[str, Any]) -> None:
 
 
 # ---- the run folder --------------------------------------------------------------------------
+
+
+#: State files of every trainer of the zoo, today's and the formats before (glob patterns).
+ANY_RUN_STATE = ("*_state.safetensors", "*_state.pt", "checkpoint.json", "ppo_state*.zip",
+                 "vecnormalize*.pkl")  # fmt: skip
 
 
 class RunExistsError(FileExistsError):
@@ -115,11 +121,21 @@ def prepare_out_dir(
         raise ValueError(
             "--resume continues the run in the folder, --overwrite deletes it: not both"
         )
+    check_output_location(out_dir, "folder", "--out")  # never inside the installed package
     out_dir.mkdir(parents=True, exist_ok=True)
     states = _present(out_dir, state_files)
     if resume and states:
         return True
     if resume:
+        # No state of this trainer: a log alone belongs to no checkpoint and is dropped, but
+        # another run's files (its state, or a policy whose state is gone) are never touched.
+        other = [p for p in _present(out_dir, [*run_files, *ANY_RUN_STATE]) if p.name != LOG_FILE]
+        if other:
+            raise RunExistsError(
+                f"{out_dir} holds another run ({', '.join(p.name for p in other)}) and no "
+                f"{' / '.join(state_files)} to resume: choose another --out, or --overwrite "
+                "to delete that run and start afresh"
+            )
         _remove(_present(out_dir, (LOG_FILE, TB_DIR)))
         return False
     found = _present(out_dir, [*state_files, *run_files])
