@@ -216,13 +216,15 @@ class BCTrainer(Workspace):
         return self.ema.model if self.ema is not None else self.policy
 
     def save_checkpoint(self) -> None:
-        self.save_state()
+        # The policy first, the state last: the state is the resume point, so a kill between
+        # the two resumes from the previous state and writes this policy again.
         save_policy(
             self.export_policy,
             self.out_dir / POLICY_FILE,
             method=self.method,
             extra_metadata={"train_step": str(self.step), **self.sensor_metadata},
         )
+        self.save_state()
 
     # ---- loop ------------------------------------------------------------------------------
 

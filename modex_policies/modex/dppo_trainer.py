@@ -386,8 +386,9 @@ class DPPOTrainer(Workspace, RolloutMixin, UpdateMixin):
         }
 
     def save_checkpoint(self) -> None:
-        self.save_state()
+        # The policy first, the state (the resume point) last: see BCTrainer.save_checkpoint.
         self._save_policy(self.out_dir / POLICY_FILE)
+        self.save_state()
 
     def _save_policy(self, path: Path) -> None:
         save_policy(self.actor, path, method="modex", extra_metadata=self.policy_metadata())
