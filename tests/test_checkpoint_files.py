@@ -352,3 +352,14 @@ def test_a_config_asking_for_a_huge_noise_schedule_is_refused(method_config):
         from baselines.seqdiffuser.config import SeqDiffuserConfig as Config
     with pytest.raises(ValueError, match="num_train_timesteps must be <= 10000"):
         Config(num_train_timesteps=10**8, num_inference_steps=10)
+
+
+def test_a_deeply_nested_header_is_a_checkpoint_error(tmp_path):
+    path = write(tmp_path / "deep.safetensors", b"[" * 200_000 + b"]" * 200_000, b"")
+    with pytest.raises(CheckpointError):
+        load_policy(path)
+
+
+def test_a_huge_integer_in_the_config_is_a_checkpoint_error(tmp_path):
+    with pytest.raises(CheckpointError):
+        load_policy(with_config(tmp_path, step_embed_dim=10**30))

@@ -167,3 +167,21 @@ def test_a_dppo_state_of_the_torch_format_resumes_bit_identically(tmp_path):
         assert torch.equal(v, b["extra"]["actor_trainable"][name]), name
     for name, v in a["attributes"]["critic"].items():
         assert torch.equal(v, b["attributes"]["critic"][name]), name
+
+
+def test_zero_dimensional_arrays_and_tensors_keep_their_shape(tmp_path):
+    path = tmp_path / "s.safetensors"
+    save_state({"a": np.array(3.5), "t": torch.tensor(2.0), "v": np.zeros(0)}, path)
+    back = load_state(path)
+    assert back["a"].shape == () and float(back["a"]) == 3.5
+    assert back["t"].shape == () and back["v"].shape == (0,)
+
+
+def test_a_deeply_nested_state_header_is_refused(tmp_path):
+    import struct
+
+    raw = b"[" * 200_000 + b"]" * 200_000  # json.loads raises RecursionError on it
+    path = tmp_path / "deep.safetensors"
+    path.write_bytes(struct.pack("<Q", len(raw)) + raw)
+    with pytest.raises(StateFormatError, match="no JSON header"):
+        load_state(path)

@@ -309,7 +309,7 @@ def load_policy(path: str | os.PathLike, map_location: str = "cpu", method: str 
     cls = spec.load_class()
     try:
         config = cls.config_class.from_dict(json.loads(meta["config"]))
-    except (KeyError, json.JSONDecodeError, TypeError, ValueError) as e:
+    except (KeyError, TypeError, ValueError, RecursionError, ArithmeticError) as e:
         raise CheckpointError(f"{path} has an invalid policy config in its metadata: {e}") from None
     cameras = checkpoint_cameras(meta, path)
     stored = meta.get("parameter_dtype")

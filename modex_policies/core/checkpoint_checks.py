@@ -63,7 +63,7 @@ def build_within_file(cls: type, config: Any, header: Header, path: Path) -> tor
             f"than {budget / 1e6:.0f} MB (stopped at {e}) for a file of "
             f"{header.file_size / 1e6:.1f} MB"
         ) from None
-    except (RuntimeError, MemoryError, ValueError, TypeError) as e:
+    except (RuntimeError, MemoryError, ValueError, TypeError, ArithmeticError) as e:
         first = str(e).splitlines()[0] if str(e) else ""
         raise CheckpointError(
             f"{path}: its config's network cannot be built: {type(e).__name__}: {first}"

@@ -155,7 +155,7 @@ def read_header(path: str | os.PathLike) -> Header:
         raw = f.read(n)
     try:
         header = json.loads(raw, object_pairs_hook=_no_duplicates)
-    except (UnicodeDecodeError, ValueError) as e:
+    except (UnicodeDecodeError, ValueError, RecursionError) as e:  # deep nesting too
         raise _refuse(path, f"is not a safetensors file (unreadable header: {e})", head) from None
     if not isinstance(header, dict):
         raise _refuse(path, "is not a safetensors file (header is not a JSON object)", head)

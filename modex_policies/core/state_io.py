@@ -49,7 +49,7 @@ def _encode(obj: Any, tensors: dict[str, torch.Tensor], where: str) -> Any:
         return {_TENSOR: key}
     if isinstance(obj, np.ndarray):
         key = f"t{len(tensors)}"
-        tensors[key] = torch.from_numpy(np.ascontiguousarray(obj).copy())
+        tensors[key] = torch.from_numpy(np.array(obj, order="C", copy=True))  # 0-d stays 0-d
         return {_ARRAY: key}
     if isinstance(obj, np.generic):
         return {_SCALAR: obj.dtype.str, "value": obj.item()}
@@ -112,7 +112,7 @@ def _header(data: bytes, path: Path) -> dict[str, Any]:
         raise StateFormatError(f"{path} is not a training state (truncated or foreign header)")
     try:
         header = json.loads(data[8 : 8 + n])
-    except (ValueError, UnicodeDecodeError):
+    except (ValueError, UnicodeDecodeError, RecursionError):  # deeply nested JSON too
         raise StateFormatError(f"{path} is not a training state (no JSON header)") from None
     meta = header.get("__metadata__") if isinstance(header, dict) else None
     if not isinstance(meta, dict) or meta.get("format") != STATE_FORMAT:
