@@ -41,6 +41,10 @@ def test_a_split_with_its_own_bank_or_start_seed_is_refused():
 def test_other_bank_or_seeds_are_named_custom():
     assert split_of(EvalConfig(start_seed=7)) == "custom"
     assert split_of(EvalConfig(bank="training")) == "custom"
+    # evaluation seed 10 runs from env seed 200000: development seed 0's trials
+    assert split_of(EvalConfig(seeds=(10,))) == "custom"
+    with pytest.raises(ValueError, match="takes seeds 0..9"):
+        EvalConfig(split="development", seeds=(10,))
 
 
 def test_a_development_run_records_its_split(tmp_path):

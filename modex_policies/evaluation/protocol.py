@@ -47,6 +47,9 @@ BACKENDS = ("pool", "vector", "ray")
 #: ship): the training bank and env seeds from 200000, disjoint from the evaluation seeds
 #: (100000-199999), the full sequences (300000 on) and the expert's collection (2**20 on).
 TRIAL_SPLITS = {"evaluation": ("evaluation", 100_000), "development": ("training", 200_000)}
+#: Seeds 0..9 keep a split inside its own 100000 env seeds (:func:`episode_seed` steps 10000 a
+#: seed); from seed 10 on the evaluation split would run development trials.
+MAX_SPLIT_SEED = 9
 
 
 @dataclass
@@ -147,6 +150,11 @@ class EvalConfig:
             raise ValueError(
                 f"EvalConfig.split must be one of {tuple(TRIAL_SPLITS)}, got {self.split!r}"
             )
+        if self.split != "evaluation" and max(self.seeds, default=0) > MAX_SPLIT_SEED:
+            raise ValueError(
+                f"EvalConfig.split={self.split!r} takes seeds 0..{MAX_SPLIT_SEED} (its own env "
+                f"seed range), got {tuple(self.seeds)}"
+            )
         if self.split == "evaluation":
             return
         # Its own values pass too: dataclasses.replace of a resolved config runs this again.
@@ -229,6 +237,8 @@ def _check_start_seed(cfg: EvalConfig) -> None:
 
 def split_of(cfg: EvalConfig) -> str:
     """The named split a config's trials come from, ``"custom"`` for any other bank / seeds."""
+    if max(cfg.seeds) > MAX_SPLIT_SEED:  # its env seeds reach the next split's range
+        return "custom"
     for name, (bank, start_seed) in TRIAL_SPLITS.items():
         if (cfg.bank, cfg.start_seed) == (bank, start_seed) and "init_state_bank" not in (
             cfg.env_kwargs
