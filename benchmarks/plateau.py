@@ -11,16 +11,19 @@ Every ``--every`` optimiser steps (2000) the run's policy is evaluated on develo
 seeds; 20 trials per OS and stage, one seed: 240 trials). Training ends at the first of:
 
 * a plateau: ``--patience`` (3) evaluations in a row fail to beat the best success by more than
-  the best's standard error, sqrt(p (1 - p) / n) (about 3 points at 240 trials);
+  the best's standard error, sqrt(p (1 - p) / n) (about 3 points at 240 trials); while no
+  evaluation has succeeded at all there is no plateau (a run that has not started to succeed is
+  not converged), so only the cap or the step count ends such a run;
 * the cap: ``--cap-hours`` (6) of training wall time (evaluations not counted);
 * the step count ``--max-steps`` (robomimic's 200000 for BC-RNN, whose learning rate is
   constant; a method with a decaying schedule, MoDex-BC's cosine, decays over ``--max-steps``).
 
 ``plateau.json`` says which ended it and names the file to ship by the rule fixed before any
-evaluation-seed run: the policy of the best development evaluation (``best.safetensors``), at
-``best_step``; a second training seed is trained for the same number of steps with the plain
-training command. ``dev_curve.csv`` holds every evaluation (step, success per stage, standard
-error, training wall time), ``dev/step_<k>/`` each evaluation's report.
+evaluation-seed run: the policy of the development evaluation with the highest success
+(``best.safetensors``, at ``ship_step``; the earliest of equals); a second training seed is trained
+for the same number of steps with the plain training command. ``dev_curve.csv`` holds every
+evaluation (step, success per stage, standard error, training wall time), ``dev/step_<k>/`` each
+evaluation's report.
 """
 
 from __future__ import annotations
@@ -104,11 +107,14 @@ def standard_error(rate: float, n: int) -> float:
 
 
 def plateau(curve: list[dict[str, float]], patience: int) -> dict[str, float | int | bool]:
-    """The best evaluation of a development curve and whether it has plateaued.
+    """The reference evaluation of a development curve, whether it has plateaued, and the
+    evaluation to ship.
 
-    An evaluation is a new best only if it beats the best so far by more than the best's
-    standard error; ``misses`` counts the evaluations since the last best, and the curve has
-    plateaued when they reach ``patience``.
+    An evaluation becomes the reference only if it beats the reference by more than the
+    reference's standard error; ``misses`` counts the evaluations since, and the curve has
+    plateaued when they reach ``patience``, unless nothing has succeeded yet (a standard error
+    of 0 would count every 0 % as a miss). The file to ship is the highest success measured
+    (``ship_step``, the earliest of equals).
     """
     best: dict[str, float] | None = None
     misses = 0
@@ -118,17 +124,27 @@ def plateau(curve: list[dict[str, float]], patience: int) -> dict[str, float | i
         else:
             misses += 1
     if best is None:
-        return {"best_step": 0, "best_success": float("nan"), "misses": 0, "stop": False}
+        return {"best_step": 0, "best_success": float("nan"), "misses": 0, "stop": False,
+                "ship_step": 0, "ship_success": float("nan")}  # fmt: skip
+    ship = max(curve, key=lambda r: (r["success"], -r["step"]))
     return {
         "best_step": int(best["step"]),
         "best_success": best["success"],
         "misses": misses,
-        "stop": misses >= patience,
+        "stop": misses >= patience and best["success"] > 0,
+        "ship_step": int(ship["step"]),
+        "ship_success": ship["success"],
     }
 
 
 def build_trainer(cmd: PlateauCommand) -> BCTrainer:
     prof = PROFILES[cmd.method](cmd.profile)
+    if cmd.overwrite:  # the run's own files go with the trainer's (which BCTrainer deletes)
+        for name in (CURVE_FILE, RESULT_FILE, BEST_FILE, "dev"):
+            path = cmd.out / name
+            if path.exists():
+                print(f"--overwrite: deleting {path}")
+                shutil.rmtree(path) if path.is_dir() else path.unlink()
     train = prof.train
     # Checkpoints fall on every evaluation step, so a kill never loses an evaluated policy.
     train = dataclasses.replace(
@@ -181,10 +197,11 @@ def finish(cmd: PlateauCommand, curve, state, stopped_by: str) -> dict:
         "steps_trained": int(curve[-1]["step"]) if curve else 0,
         "train_hours": curve[-1]["train_s"] / 3600 if curve else 0.0,
         **state,
-        "ship": f"{BEST_FILE}: the policy of the best development evaluation",
-        "rule": "best development success, a new best only above the previous best + its "
-        f"standard error; stop after {cmd.patience} misses, {cmd.cap_hours} h or "
-        f"{cmd.max_steps} steps",
+        "ship": f"{BEST_FILE}: the policy of the highest development success (ship_step)",
+        "rule": f"stop after {cmd.patience} evaluations in a row within the reference's "
+        "standard error (a new reference only above it; none while nothing succeeds), "
+        f"{cmd.cap_hours} h of training or {cmd.max_steps} steps; ship the highest development "
+        "success",
         "method": cmd.method,
         "profile": cmd.profile,
         "seed": cmd.seed,
@@ -212,10 +229,12 @@ def run(cmd: PlateauCommand) -> dict:
     while True:
         if due(cmd, trainer, curve):
             row = evaluate_on_development(cmd, trainer.step, train_s(trainer))
+            # The file to ship first, the curve row after it: a kill between the two evaluates
+            # this step again (its row is missing) instead of naming a file never copied.
+            if plateau([*curve, row], cmd.patience)["ship_step"] == trainer.step:
+                copy_atomically(cmd.out / POLICY_FILE, cmd.out / BEST_FILE)
             append_row(cmd.out / CURVE_FILE, CURVE_FIELDS, row)
             curve.append(row)
-            if plateau(curve, cmd.patience)["best_step"] == trainer.step:
-                copy_atomically(cmd.out / POLICY_FILE, cmd.out / BEST_FILE)
         state = plateau(curve, cmd.patience)
         if state["stop"]:
             return finish(cmd, curve, state, "plateau")

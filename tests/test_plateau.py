@@ -31,6 +31,17 @@ def test_an_empty_curve_does_not_stop():
     assert pl.plateau([], patience=3)["stop"] is False
 
 
+def test_a_run_that_has_not_started_to_succeed_has_not_plateaued():
+    assert pl.plateau(rows(0.0, 0.0, 0.0, 0.0), patience=3)["stop"] is False
+
+
+def test_the_file_to_ship_is_the_highest_success_measured():
+    # 0.50 -> 0.52 -> 0.53 -> 0.53 stays within the reference's standard error (it stops), but
+    # the highest success is at step 6000, the earliest of the two equals.
+    state = pl.plateau(rows(0.50, 0.52, 0.53, 0.53), patience=3)
+    assert (state["stop"], state["best_step"], state["ship_step"]) == (True, 2000, 6000)
+
+
 def test_bad_settings_are_refused():
     with pytest.raises(ValueError, match="--every"):
         pl.PlateauCommand(out="x", every=0)
@@ -43,16 +54,24 @@ ARGS = ["--method", "bc-rnn", "--profile", "test", "--synthetic", "--every", "10
         "--horizon", "5", "--no-progress"]  # fmt: skip
 
 
+def train_step_of(path):
+    from safetensors import safe_open
+
+    with safe_open(str(path), "pt") as f:
+        return int(f.metadata()["train_step"])
+
+
 def test_a_tiny_run_evaluates_stops_and_names_its_file(tmp_path):
     out = tmp_path / "run"
     assert pl.main([*ARGS, "--out", str(out)]) == 0
     result = json.loads((out / pl.RESULT_FILE).read_text())
     curve = [r["step"] for r in pl.read_rows(out / pl.CURVE_FILE)]
-    # A 5-step episode never succeeds: the first evaluation is the best, the next one a miss.
-    assert curve == ["10", "20"]
-    assert (result["stopped_by"], result["best_step"], result["steps_trained"]) == (
-        "plateau", 10, 20
+    # A 5-step episode never succeeds: no plateau, the step count ends the run.
+    assert curve == ["10", "20", "30"]
+    assert (result["stopped_by"], result["ship_step"], result["steps_trained"]) == (
+        "max_steps", 10, 30
     )  # fmt: skip
+    assert train_step_of(out / pl.BEST_FILE) == 10
     assert (out / pl.BEST_FILE).exists()
     assert (out / "dev" / "step_10" / "provenance.json").exists()
     prov = json.loads((out / "dev" / "step_10" / "provenance.json").read_text())
@@ -61,3 +80,35 @@ def test_a_tiny_run_evaluates_stops_and_names_its_file(tmp_path):
     assert pl.main([*ARGS, "--out", str(out), "--resume"]) == 0
     assert json.loads((out / pl.RESULT_FILE).read_text()) == result
     assert pl.main([*ARGS, "--out", str(out)]) == 2  # a fresh run over it is refused
+
+
+class Killed(Exception):
+    pass
+
+
+def test_a_kill_between_copying_the_file_and_logging_the_row_ships_the_right_file(
+    tmp_path, monkeypatch
+):
+    rates = {10: 0.2, 20: 0.6, 30: 0.6}
+    monkeypatch.setattr(
+        pl, "evaluate_on_development",
+        lambda cmd, step, train_s: {"step": step, "success": rates[step], "n": 240,
+                                    "stderr": pl.standard_error(rates[step], 240),
+                                    "stage1": "", "stage2": "", "stage3": "", "train_s": train_s},
+    )  # fmt: skip
+    real_append, calls = pl.append_row, []
+
+    def append_then_die_at_20(path, fields, row):
+        calls.append(row["step"])
+        if row["step"] == 20 and calls.count(20) == 1:
+            raise Killed  # the best file is already copied, the row not yet logged
+        real_append(path, fields, row)
+
+    monkeypatch.setattr(pl, "append_row", append_then_die_at_20)
+    out = tmp_path / "run"
+    with pytest.raises(Killed):
+        pl.main([*ARGS, "--out", str(out)])
+    assert pl.main([*ARGS, "--out", str(out), "--resume"]) == 0
+    result = json.loads((out / pl.RESULT_FILE).read_text())
+    assert result["ship_step"] == 20 and train_step_of(out / pl.BEST_FILE) == 20
+    assert [r["step"] for r in pl.read_rows(out / pl.CURVE_FILE)] == ["10", "20", "30"]
