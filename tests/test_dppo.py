@@ -698,3 +698,20 @@ def test_paired_rollouts_replay_a_runs_starts_and_perturb_moves_every_parameter(
     assert torch.allclose((params[1] - 1).abs(), torch.full((4,), 0.01))
     (tmp_path / "base.json").write_text(__import__("json").dumps(base))
     assert "(2 paired episodes)" in compare(tmp_path / "run" / "log.csv", tmp_path / "base.json")
+
+
+def test_a_state_missing_a_trainable_tensor_is_refused_on_resume(init_ckpt, tmp_path):
+    """A state that lacks one of the run's trainable tensors would keep that tensor's --init
+    weights without a word: refused."""
+    from modex_policies.core.checkpoint import CheckpointError
+    from modex_policies.core.state_io import save_state
+
+    run = tmp_path / "run"
+    finetune_tiny(tiny_cfg(iterations=1), init_ckpt, run)
+    state = load_state(run / STATE_FILE)
+    dropped = sorted(state["extra"]["actor_trainable"])[0]
+    del state["extra"]["actor_trainable"][dropped]
+    save_state(state, run / STATE_FILE)
+    with pytest.raises(CheckpointError, match="missing"):
+        DPPOTrainer(tiny_cfg(iterations=2), init_ckpt, run, resume=True, show_progress=False,
+                    env_kwargs={"point_cloud": False})  # fmt: skip

@@ -366,6 +366,15 @@ class DPPOTrainer(Workspace, RolloutMixin, UpdateMixin):
         }
 
     def load_extra_state(self, extra: dict[str, Any]) -> None:
+        # Every trainable tensor of this run must come from the state: one left out would keep
+        # its --init weights without a word.
+        expected = {n for n, p in self.actor.named_parameters() if p.requires_grad}
+        got = set(extra["actor_trainable"])
+        if got != expected:
+            raise CheckpointError(
+                f"the fine-tuning state in {self.out_dir} does not hold this run's trainable "
+                f"tensors: missing {sorted(expected - got)[:3]}, extra {sorted(got - expected)[:3]}"
+            )
         load_trainable(self.actor, extra["actor_trainable"])
         self.iteration = int(extra["iteration"])
         self.rewind_log(self.iteration)
