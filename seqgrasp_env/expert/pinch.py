@@ -100,17 +100,7 @@ def _plan_f1_fixed_index(
     c_yz = axis + u * (w + F1_INDEX_HALF + F1_FIXED_CLEAR)
     p_obj = np.array([depth, c_yz[0], c_yz[1]])
     # Held objects that would still reach the table: roll the index side down first.
-    rot = _roll_to_clear(rot, pos, p_obj, held_points)
-    hand_pos = pos - rot @ p_obj
-    return GraspPlan(
-        "f1",
-        hand_pos,
-        mat_to_quat(rot),
-        np.array([0.0, 0.0, -1.0]),
-        0.10,
-        _f1_q(0.0, base_q),
-        _f1_q(s_g, base_q),
-    )
+    return _top_down_f1(rot, pos, p_obj, held_points, base_q, s_g)
 
 
 def plan_f1(
@@ -133,11 +123,16 @@ def plan_f1(
     s_c, mid = _solve_closure(_f1_q, base_q, width, 0, 1)
     # Squeeze: close further until the gap shrinks by F1_SQUEEZE.
     s_g, _ = _solve_closure(_f1_q, base_q, max(width - F1_SQUEEZE, 0.0), 0, 1)
-    rot = _roll_to_clear(rot, pos, mid, held_points)
-    hand_pos = pos - rot @ mid
+    return _top_down_f1(rot, pos, mid, held_points, base_q, s_g)
+
+
+def _top_down_f1(rot, pos, contact, held_points, base_q, s_g: float) -> GraspPlan:
+    """The f1 plan that puts the hand-frame point ``contact`` on the object at ``pos``, rolled
+    first so held objects clear the table; approach straight down, 10 cm."""
+    rot = _roll_to_clear(rot, pos, contact, held_points)
     return GraspPlan(
         "f1",
-        hand_pos,
+        pos - rot @ contact,
         mat_to_quat(rot),
         np.array([0.0, 0.0, -1.0]),
         0.10,
