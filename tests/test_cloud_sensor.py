@@ -29,7 +29,7 @@ TWO = ("depth_front", "depth_side")
 
 
 def test_default_sensor_fuses_front_and_side_cameras():
-    # issue #9: during the f4 side grasp the hand hides the object from depth_front alone
+    # during the f4 side grasp the hand hides the object from depth_front alone
     assert PointCloudConfig().cameras == TWO
     assert ef.LEGACY_CAMERAS == ("depth_front",)
 

@@ -1,4 +1,4 @@
-"""The planners work around the objects already in hand (issue #9)."""
+"""The planners work around the objects already in hand."""
 
 import gymnasium as gym
 import numpy as np

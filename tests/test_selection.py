@@ -1,4 +1,4 @@
-"""Automatic OS and grasp-order selection (issue #14): feasibility, rates, the cloud estimator,
+"""Automatic OS and grasp-order selection: feasibility, rates, the cloud estimator,
 the benchmark's planning."""
 
 from __future__ import annotations
