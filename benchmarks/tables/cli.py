@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -25,6 +26,8 @@ from benchmarks.tables.methods import (
     table2_checkpoints,
 )
 from benchmarks.tables.outputs import write_outputs
+from benchmarks.tables.rebuild import rebuild
+from benchmarks.tables.store import ROWS_FILE, RUN_FILE, Cell, write_run
 from modex_policies.evaluation.cache import MethodResult
 from modex_policies.evaluation.cli import RunOptions
 from modex_policies.evaluation.guards import EXIT_INVALID, check_writable
@@ -77,7 +80,11 @@ class TablesCommand(RunOptions):
     backend: Literal["pool", "ray"] = "pool"
     """pool: local worker processes; ray: the same trials as Ray tasks (identical rows)."""
     out: Path = Path("runs/tables")
-    """Output folder (tables, failure breakdowns, plots, episodes.csv, manifest.json, cache/)."""
+    """Output folder (tables, failure breakdowns, plots, episodes.csv, manifest.json, cache/);
+    with --from-results, where the rebuilt tables go (default FROM_RESULTS/tables)."""
+    from_results: Path | None = None
+    """A results folder (results/v1): rebuild every table from its committed per-trial rows,
+    running nothing (the evaluation options are not used)."""
 
     def __post_init__(self) -> None:
         if self.trials is not None and self.trials < 1:
@@ -97,6 +104,7 @@ class Sweep:
         self.strict = prof.strict or cmd.strict
         self.n_seq = prof.sequences if cmd.sequences is None else cmd.sequences
         self.invalid: list[str] = []  # "column (what): k of n" of every column with such trials
+        self.cells: list[Cell] = []  # every (kind, protocol, result) for run.json / rows.jsonl.gz
 
     def _checked(self, result: MethodResult, what: str) -> MethodResult:
         result = refuse_if_invalid(result, self.strict)
@@ -105,14 +113,19 @@ class Sweep:
             self.invalid.append(f"{result.title} ({what}): {len(bad)} of {len(result.rows)}")
         return result
 
-    def evaluate(self, m, c, cfg: EvalConfig, what: str = "", **kw) -> MethodResult:
-        result = evaluate_method(m, c, cfg, self.cache, **kw)
-        return self._checked(result, cfg.protocol + what)
+    def evaluate(self, m, c, cfg: EvalConfig, what: str = "", kind="stage", **kw) -> MethodResult:
+        result = self._checked(evaluate_method(m, c, cfg, self.cache, **kw), cfg.protocol + what)
+        self.cells.append((kind, cfg.protocol, result))
+        return result
 
     def sequences(self, m, c, **kw) -> MethodResult:
         seeds, workers = self.base.seeds, self.cmd.workers
         result = evaluate_sequences(m, c, seeds, self.n_seq, workers, self.cache, **kw)
-        return self._checked(result, f"full sequence, {kw.get('scene', 'sequential')}")
+        scene = kw.get("scene", "sequential")
+        self.cells.append(
+            ("sequence" if scene == "sequential" else f"sequence-{scene}", "", result)
+        )
+        return self._checked(result, f"full sequence, {scene}")
 
     def tables(self) -> None:
         """Table 1 and Table 2 under every protocol, and the files beside them."""
@@ -136,7 +149,9 @@ class Sweep:
         out = self.cmd.out
         for p, cfg in self.cfgs.items():
             rcfg = replace(cfg, env_id=ROBUST_ENV_ID)
-            robust = [self.evaluate(m, c, rcfg, ", robust") for m, c in self.ckpts.items()]
+            robust = [
+                self.evaluate(m, c, rcfg, ", robust", kind="robust") for m, c in self.ckpts.items()
+            ]
             write_robustness(out, p, self.by_protocol[p], robust, cfg.stages, cfg.seeds)
             print((out / f"robustness_{p}.md").read_text())
 
@@ -148,8 +163,13 @@ class Sweep:
             with_meshes = {**cfg.env_kwargs, "extra_objects": UNSEEN_NAMES}
             train = replace(cfg, env_kwargs=with_meshes)
             held_out = replace(cfg, env_kwargs={**with_meshes, "object_set": UNSEEN_NAMES})
-            nominal = [self.evaluate(m, c, train) for m, c in self.ckpts.items()]
-            unseen = [self.evaluate(m, c, held_out, ", unseen") for m, c in self.ckpts.items()]
+            nominal = [
+                self.evaluate(m, c, train, kind="unseen-nominal") for m, c in self.ckpts.items()
+            ]
+            unseen = [
+                self.evaluate(m, c, held_out, ", unseen", kind="unseen")
+                for m, c in self.ckpts.items()
+            ]
             write_robustness(
                 out, p, nominal, unseen, cfg.stages, cfg.seeds, kind="unseen",
                 caption=UNSEEN_CAPTION,
@@ -170,7 +190,13 @@ class Sweep:
             for t in ("table1", "table2"):
                 if (cmd.out / f"{t}_{p}.md").exists():
                     print((cmd.out / f"{t}_{p}.md").read_text())
-        print(f"tables, failure breakdowns, plots, episodes.csv and manifest.json in {cmd.out}")
+        tables = {"table1": list(self.ckpts), "table2": [v.name for v, _ in self.variants]}
+        manifest = json.loads((cmd.out / "manifest.json").read_text())
+        write_run(cmd.out, self.cells, manifest, tables)
+        print(
+            f"tables, failure breakdowns, plots, episodes.csv, manifest.json and the run's rows "
+            f"({RUN_FILE}, {ROWS_FILE}: python -m benchmarks.tables.publish) in {cmd.out}"
+        )
 
     def full_sequences(self) -> None:
         out, seeds = self.cmd.out, self.base.seeds
@@ -211,6 +237,8 @@ def run(cmd: TablesCommand) -> int:
     """Run the sweep and print its tables; the exit status (1: columns with trials that could
     not run, after every column is done, unless --allow-invalid; 2: bad input, an output that
     cannot be written or is busy included, all found before the first trial)."""
+    if cmd.from_results is not None:
+        return run_rebuild(cmd)
     try:
         check_writable(cmd.out, "folder", "--out")
         sweep = prepare(cmd)
@@ -230,6 +258,19 @@ def run(cmd: TablesCommand) -> int:
             file=sys.stderr,
         )
         return EXIT_INVALID
+    return 0
+
+
+def run_rebuild(cmd: TablesCommand) -> int:
+    """``--from-results``: the tables of a results folder from its rows (2: unreadable)."""
+    out = cmd.out if cmd.out != Path("runs/tables") else cmd.from_results / "tables"
+    try:
+        check_writable(out, "folder", "--out")
+        written = rebuild(cmd.from_results, out)
+    except (ValueError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"{len(written)} files rebuilt from {cmd.from_results} into {out}")
     return 0
 
 

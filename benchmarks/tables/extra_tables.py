@@ -8,12 +8,12 @@ from pathlib import Path
 from benchmarks.tables.harness import (
     invalid_rows,
 )
+from benchmarks.tables.seed_stats import column_held_stats, column_stats
 from modex_policies.evaluation.cache import (
     MethodResult,
 )
 from modex_policies.evaluation.results import write_rows
-from modex_policies.evaluation.sequences import held_stats, sequence_spec_id
-from modex_policies.evaluation.stats import stage_stats
+from modex_policies.evaluation.sequences import sequence_spec_id
 from seqgrasp_env.npzio import atomic_write_bytes
 
 ROBUST_CAPTION = (
@@ -59,7 +59,7 @@ def write_robustness(
             if r.status != "ok" or n is None or n.status != "ok":
                 cells.append(r.status if r.status != "ok" else "no nominal row")
                 continue
-            rs, ns = stage_stats(r.rows, k, seeds), stage_stats(n.rows, k, seeds)
+            rs, ns = column_stats(r.rows, k, seeds), column_stats(n.rows, k, seeds)
             drop = ns["mean"] - rs["mean"]
             cells.append(f"{rs['mean']:.1f} (nominal {ns['mean']:.1f}, drop {drop:+.1f})")
             rows_csv.append(
@@ -103,7 +103,7 @@ def write_full_sequence(
             if r.status != "ok":
                 cells.append(r.status)
                 continue
-            st = held_stats(r.rows, seeds, k)
+            st = column_held_stats(r.rows, seeds, k)
             cells.append(
                 f"{st['mean']:.1f} ± {st['std']:.1f} [{st['wilson_lo']:.0f}-{st['wilson_hi']:.0f}]"
             )
@@ -135,7 +135,7 @@ def _held_rows(results: list[MethodResult], seeds) -> list[list]:
     rows = []
     for r in results:
         for k in (1, 2, 3):
-            st = held_stats(r.rows, seeds, k) if r.status == "ok" else None
+            st = column_held_stats(r.rows, seeds, k) if r.status == "ok" else None
             stats = ["", "", "", "", ""]
             if st:
                 stats = [

@@ -6,10 +6,10 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.tables.seed_stats import column_stats
 from modex_policies.evaluation.cache import (
     MethodResult,
 )
-from modex_policies.evaluation.stats import stage_stats
 from seqgrasp_env.opposition import os_names
 
 
@@ -54,7 +54,7 @@ def write_plots(out: Path, protocol: str, results: list[MethodResult], stages, s
     fig, ax = plt.subplots(figsize=(1.2 * len(ok) * len(stages) / 2 + 3, 3))
     width = 0.8 / len(ok)
     for i, r in enumerate(ok):
-        st = [stage_stats(r.rows, s, seeds) for s in stages]
+        st = [column_stats(r.rows, s, seeds) for s in stages]
         ax.bar(
             np.arange(len(stages)) + i * width,
             [x["mean"] for x in st],

@@ -12,19 +12,20 @@ from benchmarks.tables.methods import (
     PRIVILEGED,
     PRIVILEGED_INPUTS,
 )
+from benchmarks.tables.seed_stats import cell_text, column_stats
 from modex_policies.core.sensor import checkpoint_sensor
 from modex_policies.evaluation.cache import (
     MethodResult,
     checkpoint_trained_on,
 )
 from modex_policies.evaluation.results import write_rows
-from modex_policies.evaluation.stats import os_respected_pct, stage_stats
+from modex_policies.evaluation.stats import os_respected_pct
 from seqgrasp_env.data.manifest import manifest_id
 from seqgrasp_env.npzio import atomic_write_bytes
 
 
 def _cell(st: dict[str, float]) -> str:
-    return f"{st['mean']:.2f} ± {st['std']:.2f}"
+    return cell_text(st)
 
 
 def _paper(name: str, stage: int | None, stages=(1, 2, 3), paper=None) -> str:
@@ -48,7 +49,7 @@ def table1(results: list[MethodResult], stages, seeds) -> dict[str, Any]:
     observation (every column tied at the best mean; none when the best is 0 %)."""
     keys = list(stages) + [None]
     stats = {
-        k: {r.name: stage_stats(r.rows, k, seeds) for r in results if r.status == "ok"}
+        k: {r.name: column_stats(r.rows, k, seeds) for r in results if r.status == "ok"}
         for k in keys
     }
     privileged = {r.name for r in results if r.method in PRIVILEGED | PRIVILEGED_INPUTS}
@@ -65,6 +66,8 @@ def result_cameras(r: MethodResult) -> tuple[str, ...]:
     simulator or full object clouds instead (the expert, SeqDiffuser)."""
     if r.method in PRIVILEGED | PRIVILEGED_INPUTS:
         return ()
+    if "cameras" in r.facts:
+        return tuple(r.facts["cameras"])
     return checkpoint_sensor(r.checkpoint) or ()
 
 
@@ -93,6 +96,7 @@ def write_table1(
         [_label(k), r.name, r.method, r.status]
         + _csv_stats(t["stats"][k].get(r.name), r, k)
         + [_paper(r.name, k, stages, paper), r.name in t["best"][k]]
+        + _train_spread(t["stats"][k].get(r.name))
         for k in t["keys"]
         for r in results
     ]
@@ -103,8 +107,15 @@ def write_table1(
 
 TABLE_CSV_HEADER = (
     "row", "name", "method", "status", "mean_pct", "std_pct", "wilson_lo_pct", "wilson_hi_pct",
-    "n", "os_respected_pct", "paper", "best_learned",
+    "n", "os_respected_pct", "paper", "best_learned", "std_train_pct", "n_training_seeds",
 )  # fmt: skip
+
+
+def _train_spread(st: dict[str, float] | None) -> list:
+    if not st:
+        return ["", ""]
+    std_train = st.get("std_train")
+    return ["" if std_train is None else f"{std_train:.4f}", st.get("n_train", 1)]
 
 
 def _csv_stats(st: dict[str, float] | None, r: MethodResult, k: int | None) -> list:
@@ -125,7 +136,9 @@ def _markdown_lines(t, cols, what, protocol, stages, seeds, paper) -> list[str]:
     Wilson intervals, OS respected, sensors, manifests, action steps and the notes."""
     lines = [
         f"{what}, protocol `{protocol}`: success % (mean ± population std over "
-        f"{len(seeds)} evaluation seed(s), as the paper); "
+        f"{len(seeds)} evaluation seed(s), as the paper; a column with several training "
+        "seeds gives the mean over them, the std over evaluation seeds averaged over them, "
+        "and in brackets the std over training seeds); "
         "paper's number in brackets; best method on the policy observation in bold (the "
         "expert reads the simulator, SeqDiffuser the full object clouds).",
         "",
@@ -212,12 +225,18 @@ def training_manifest_lines(cols: list[MethodResult]) -> list[str]:
     the table itself and not only in manifest.json."""
     from modex_policies.core.checkpoint import NOT_RECORDED  # imports torch: only when used
 
-    try:
-        ran_on = manifest_id()
-    except (FileNotFoundError, ValueError):
-        ran_on = None
+    ran_on = next((r.facts["ran_on_manifest"] for r in cols if "ran_on_manifest" in r.facts), None)
+    if ran_on is None:
+        try:
+            ran_on = manifest_id()
+        except (FileNotFoundError, ValueError):
+            ran_on = None
     trained = {
-        r.title: checkpoint_trained_on(Path(r.checkpoint))
+        r.title: (
+            r.facts["trained_on_manifest"]
+            if "trained_on_manifest" in r.facts
+            else checkpoint_trained_on(Path(r.checkpoint))
+        )
         for r in cols
         if r.status == "ok" and r.checkpoint
     }
@@ -264,7 +283,15 @@ def action_steps_lines(cols: list[MethodResult]) -> list[str]:
     DP3-family rows are compared at the T_a their checkpoints execute, which is not always the
     same (MoDex-BC executes 16 since its test-time selection; a MoDex fine-tuned at 8
     keeps 8), so a table that mixes them says so."""
-    steps = {r.title: checkpoint_action_steps(r.checkpoint) for r in cols if r.status == "ok"}
+    steps = {
+        r.title: (
+            r.facts["action_steps"]
+            if "action_steps" in r.facts
+            else checkpoint_action_steps(r.checkpoint)
+        )
+        for r in cols
+        if r.status == "ok"
+    }
     parts = [f"{title} {ta} / {tp}" for title, v in steps.items() if v for ta, tp in [v]]
     if not parts:
         return []

@@ -61,6 +61,10 @@ class MethodResult:
     wall_s: float = 0.0  # seconds this run spent evaluating it (0 when every trial was cached)
     error: str = ""
     rows: list[dict[str, Any]] = field(default_factory=list)
+    #: What the tables say about the column's checkpoint(s) (trained_on_manifest, cameras,
+    #: action_steps, checkpoints), when read from a results folder rather than from the files
+    #: (a published second training seed's file need not be on disk); empty: read the file.
+    facts: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.name = self.name or self.method

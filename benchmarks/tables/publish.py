@@ -1,0 +1,108 @@
+"""``python -m benchmarks.tables.publish``: add a harness run's rows to a results folder.
+
+Usage::
+
+    python -m benchmarks.tables --profile paper --out runs/v1_paper          # evaluate
+    python -m benchmarks.tables.publish runs/v1_paper --into results/v1 \\
+        --name shipped --training-seed 0                                      # publish
+    python -m benchmarks.tables --from-results results/v1                    # rebuild tables
+
+A run is published once per training seed of its checkpoints (the shipped files are training
+seed 0; a second seed's files are evaluated by the same command with ``--checkpoint
+NAME=PATH`` and published with ``--training-seed 1``). Refused: a run of another benchmark
+version than the folder's name, a development-split run, a cell already published for that
+training seed, a run whose rows do not match its record. Files are written atomically.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import tyro
+
+from benchmarks.tables.store import (
+    CELL_KEY,
+    ROWS_FILE,
+    RUN_FILE,
+    ResultsError,
+    read_run,
+    run_folders,
+)
+from seqgrasp_env.npzio import atomic_write_bytes
+
+
+@dataclass
+class PublishCommand:
+    """Copy a harness run's cells (run.json, rows.jsonl.gz) into a results folder."""
+
+    run: tyro.conf.Positional[Path]
+    """The harness run's --out folder."""
+    into: Path = Path("results/v1")
+    """The results folder (its name is the benchmark version)."""
+    name: str = ""
+    """The published run's folder name (letters, digits, - and _)."""
+    training_seed: int = 0
+    """The training seed of the run's checkpoints (the shipped files: 0)."""
+
+
+def published_keys(into: Path, training_seed: int) -> dict[tuple, str]:
+    """Cells already published for ``training_seed``: key -> run folder name."""
+    if not (into / "runs").is_dir():
+        return {}
+    keys = {}
+    for folder in run_folders(into):
+        record, _ = read_run(folder)
+        if record.get("training_seed") == training_seed:
+            keys.update({tuple(c[k] for k in CELL_KEY): folder.name for c in record["cells"]})
+    return keys
+
+
+def check_publishable(cmd: PublishCommand, record: dict) -> None:
+    if not cmd.name or not all(ch.isalnum() or ch in "-_" for ch in cmd.name):
+        raise ResultsError(f"--name {cmd.name!r}: give letters, digits, - and _ only")
+    if record.get("benchmark") != cmd.into.name:
+        raise ResultsError(
+            f"{cmd.run} is a benchmark {record.get('benchmark')!r} run; {cmd.into} holds "
+            f"{cmd.into.name!r} results"
+        )
+    if record.get("split") != "evaluation":
+        raise ResultsError(f"{cmd.run} ran on the {record.get('split')!r} split, not evaluation")
+    if (cmd.into / "runs" / cmd.name).exists():
+        raise ResultsError(f"{cmd.into / 'runs' / cmd.name} exists: choose another --name")
+    taken = published_keys(cmd.into, cmd.training_seed)
+    clash = [f"{'/'.join(map(str, k))} (in {taken[k]})" for k in
+             (tuple(c[x] for x in CELL_KEY) for c in record["cells"]) if k in taken]  # fmt: skip
+    if clash:
+        raise ResultsError(
+            f"already published for training seed {cmd.training_seed}: " + ", ".join(clash)
+        )
+
+
+def publish(cmd: PublishCommand) -> Path:
+    record, _ = read_run(cmd.run)  # checks the rows against the record
+    check_publishable(cmd, record)
+    dest = cmd.into / "runs" / cmd.name
+    dest.mkdir(parents=True)
+    atomic_write_bytes(dest / ROWS_FILE, (cmd.run / ROWS_FILE).read_bytes())
+    record = {**record, "training_seed": cmd.training_seed}
+    atomic_write_bytes(dest / RUN_FILE, (json.dumps(record, indent=1) + "\n").encode())
+    read_run(dest)
+    return dest
+
+
+def main(argv: list[str] | None = None) -> int:
+    cmd = tyro.cli(PublishCommand, args=argv, prog="python -m benchmarks.tables.publish")
+    try:
+        dest = publish(cmd)
+    except (ResultsError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"published {cmd.run} as {dest} (training seed {cmd.training_seed})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,187 @@
+"""Every results table rebuilt from a results folder's committed rows, nothing run:
+``python -m benchmarks.tables --from-results results/v1`` (into ``results/v1/tables``).
+
+The same writers as a live harness run, so a published table and a live one read alike; each
+Markdown file ends with where its numbers come from (the runs, their commits and training
+seeds, the manifest, the checkpoints' sha256), and ``sources.md`` lists every run and cell.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from benchmarks.tables.extra_tables import (
+    UNSEEN_CAPTION,
+    write_full_sequence,
+    write_robustness,
+)
+from benchmarks.tables.failures import write_commands, write_failures
+from benchmarks.tables.methods import DEFAULT_METHODS, PAPER_TABLE2, TABLE2
+from benchmarks.tables.outputs import evaluated_columns
+from benchmarks.tables.plots import write_plots
+from benchmarks.tables.store import load_results
+from benchmarks.tables.table_writers import write_table1
+from modex_policies.evaluation.cache import MethodResult
+from seqgrasp_env.npzio import atomic_write_bytes
+
+PROTOCOL_ORDER = ("feasible", "all")
+VARIANT_TITLES = {v.name: v.title for v in TABLE2}
+COMMAND = "python -m benchmarks.tables --from-results"
+
+
+def _names(columns: dict[tuple, MethodResult], kind: str, protocol: str) -> list[str]:
+    return [n for k, p, n in columns if k == kind and p == protocol]
+
+
+def canonical(names: list[str], order) -> list[str]:
+    """``names`` in ``order`` (the paper's columns), then the others (a user's method) as seen."""
+    first = [n for n in order if n in names]
+    return first + [n for n in dict.fromkeys(names) if n not in first]
+
+
+def table_names(records: dict[str, dict], table: str) -> list[str]:
+    """A table's columns over the published runs (each run lists its own)."""
+    names = [n for rec in records.values() for n in (rec.get("tables") or {}).get(table, [])]
+    return canonical(names, DEFAULT_METHODS if table == "table1" else [v.name for v in TABLE2])
+
+
+def _pick(columns, kind: str, protocol: str, names: list[str]) -> list[MethodResult]:
+    return [columns[(kind, protocol, n)] for n in names if (kind, protocol, n) in columns]
+
+
+class Rebuild:
+    """One rebuild: the loaded columns and the files written, each with its sources."""
+
+    def __init__(self, results_dir: Path, out: Path):
+        self.results_dir, self.out = Path(results_dir), Path(out)
+        self.shared, self.columns, self.records = load_results(self.results_dir)
+        self.seeds, self.stages = self.shared["seeds"], self.shared["stages"]
+        self.written: list[tuple[str, list[MethodResult]]] = []
+
+    def _wrote(self, stem: str, cols: list[MethodResult]) -> None:
+        if (self.out / f"{stem}.md").exists():
+            self.written.append((stem, cols))
+
+    def stage_tables(self, protocol: str) -> list[MethodResult]:
+        t1 = _pick(self.columns, "stage", protocol, table_names(self.records, "table1"))
+        t2 = [  # a variant's title is Table 2's ("MoDex (full)"), its cell may be Table 1's
+            replace(r, title=VARIANT_TITLES.get(r.name, r.title))
+            for r in _pick(self.columns, "stage", protocol, table_names(self.records, "table2"))
+        ]
+        if t1:
+            write_table1(self.out, protocol, t1, self.stages, self.seeds)
+            write_failures(self.out, protocol, t1, self.stages)
+            write_plots(self.out, protocol, t1, self.stages, self.seeds)
+            self._wrote(f"table1_{protocol}", t1)
+            self._wrote(f"failures_{protocol}", t1)
+        if t2:
+            write_table1(
+                self.out, protocol, t2, self.stages, self.seeds, table="table2", paper=PAPER_TABLE2
+            )
+            self._wrote(f"table2_{protocol}", t2)
+        if protocol == "all" and t1 + t2:
+            write_commands(self.out, evaluated_columns(t1 + t2))
+            self._wrote("commands_all", evaluated_columns(t1 + t2))
+        return t1
+
+    def variant_tables(self, protocol: str, nominal: list[MethodResult]) -> None:
+        """Robustness (against Table 1's nominal cells) and unseen objects (against the
+        nominal cells on the model with the meshes)."""
+        robust = [self.columns[k] for k in self.columns if k[:2] == ("robust", protocol)]
+        if robust:
+            write_robustness(self.out, protocol, nominal, robust, self.stages, self.seeds)
+            self._wrote(f"robustness_{protocol}", robust)
+        unseen = [self.columns[k] for k in self.columns if k[:2] == ("unseen", protocol)]
+        if unseen:
+            with_meshes = [
+                self.columns[k] for k in self.columns if k[:2] == ("unseen-nominal", protocol)
+            ]
+            write_robustness(
+                self.out, protocol, with_meshes, unseen, self.stages, self.seeds,
+                kind="unseen", caption=UNSEEN_CAPTION,
+            )  # fmt: skip
+            self._wrote(f"unseen_{protocol}", unseen)
+
+    def sequence_tables(self) -> None:
+        for kind, scene, stem in (
+            ("sequence", "sequential", "full_sequence"),
+            ("sequence-clutter", "clutter", "full_sequence_clutter"),
+        ):
+            names = canonical(_names(self.columns, kind, ""), DEFAULT_METHODS)
+            cols = _pick(self.columns, kind, "", names)
+            if cols:
+                write_full_sequence(self.out, cols, self.seeds, scene=scene)
+                self._wrote(stem, cols)
+
+    def run(self) -> list[Path]:
+        self.out.mkdir(parents=True, exist_ok=True)
+        protocols = [p for p in PROTOCOL_ORDER if _names(self.columns, "stage", p)]
+        for p in protocols:
+            self.variant_tables(p, self.stage_tables(p))
+        self.sequence_tables()
+        for stem, cols in self.written:
+            path = self.out / f"{stem}.md"
+            text = path.read_text().rstrip("\n") + "\n\n" + self.footer(cols) + "\n"
+            atomic_write_bytes(path, text.encode())
+        atomic_write_bytes(self.out / "sources.md", self.sources().encode())
+        return sorted(self.out.iterdir())
+
+    def footer(self, cols: list[MethodResult]) -> str:
+        """Where a table's numbers come from: runs (commit, training seed), manifest, files."""
+        runs = sorted({c["run"] for r in cols for c in r.facts.get("checkpoints", [])})
+        run_text = "; ".join(
+            f"`{run}` (commit `{_short(self.records[run].get('commit'))}`, training seed "
+            f"{self.records[run].get('training_seed')})"
+            for run in runs
+        )
+        files = "; ".join(
+            f"{r.title}: " + (", ".join(
+                f"`{_short(c['sha256'])}` (seed {c['training_seed']})"
+                for c in r.facts.get("checkpoints", []) if c.get("sha256")
+            ) or "none (reads the simulator)")
+            for r in cols
+        )  # fmt: skip
+        return (
+            f"Rows: `{self.results_dir.as_posix()}` runs {run_text}; benchmark "
+            f"{self.shared['benchmark']}, trials on manifest `{self.shared['frozen_manifest']}`. "
+            f"Checkpoint sha256: {files}. Regenerate: `{COMMAND} {self.results_dir.as_posix()}`."
+        )
+
+    def sources(self) -> str:
+        lines = [
+            f"# Sources of `{self.results_dir.as_posix()}`",
+            "",
+            f"Benchmark {self.shared['benchmark']}, manifest `{self.shared['frozen_manifest']}`, "
+            f"evaluation seeds {self.seeds}, stages {self.stages}, "
+            f"{self.shared['trials_per_os']} trials per OS, stage and seed.",
+            "",
+            "| run | commit | row code | training seed | profile | cells |",
+            "|---|---|---|---|---|---|",
+        ]
+        for name, rec in self.records.items():
+            lines.append(
+                f"| `{name}` | `{rec.get('commit')}` | `{rec.get('row_code')}` | "
+                f"{rec.get('training_seed')} | {rec.get('profile')} | {len(rec['cells'])} |"
+            )
+        lines += ["", "| kind | protocol | column | status | rows | checkpoint sha256 (seed) |"]
+        lines.append("|---|---|---|---|---|---|")
+        for (kind, protocol, _), r in self.columns.items():
+            ckpts = ", ".join(
+                f"`{_short(c['sha256'])}` ({c['training_seed']})"
+                for c in r.facts.get("checkpoints", [])
+            )
+            lines.append(
+                f"| {kind} | {protocol or '-'} | {r.title} | {r.status} | {len(r.rows)} | {ckpts} |"
+            )
+        return "\n".join(lines) + "\n"
+
+
+def _short(value: Any) -> str:
+    return str(value)[:12] if value else "none"
+
+
+def rebuild(results_dir: Path, out: Path | None = None) -> list[Path]:
+    """Every table of ``results_dir`` into ``out`` (default ``results_dir/tables``)."""
+    return Rebuild(results_dir, out or Path(results_dir) / "tables").run()

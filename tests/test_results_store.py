@@ -1,0 +1,203 @@
+"""The results folder: publishing a harness run's rows, rebuilding every table from them, the
+training-seed statistics, the refusals, and the committed results/v1 against its rebuild."""
+
+from __future__ import annotations
+
+import gzip
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from benchmarks.tables.publish import PublishCommand, publish
+from benchmarks.tables.rebuild import rebuild
+from benchmarks.tables.seed_stats import column_stats
+from benchmarks.tables.store import ROWS_FILE, RUN_FILE, ResultsError, load_results, write_run
+from modex_policies.evaluation.cache import MethodResult
+
+REPO = Path(__file__).resolve().parents[1]
+OSES = ("f1", "f2", "f3", "f4")
+
+
+def fake_rows(rate: dict[int, float], seeds=(0, 1), trials=5, rng_seed=0) -> list[dict]:
+    """Stage rows whose success per (stage, seed) is drawn with probability ``rate[stage]``."""
+    rng = np.random.default_rng(rng_seed)
+    rows = []
+    for seed in seeds:
+        for stage, p in rate.items():
+            for o in OSES:
+                for t in range(trials):
+                    ok = bool(rng.random() < p)
+                    rows.append({
+                        "seed": seed, "stage": stage, "opposition": o, "trial": t,
+                        "env_seed": 1000 * seed + t, "history": "", "start_history": "",
+                        "valid": True, "success": ok, "os_respected": ok, "steps": 150,
+                        "error": "", "note": "", "target_dz": 0.15 if ok else 0.0,
+                        "target_held": ok, "held_all": True, "hand_table_steps": 0,
+                    })  # fmt: skip
+    return rows
+
+
+def fake_manifest(**over) -> dict:
+    m = {
+        "benchmark": "v1",
+        "commit": "0" * 40,
+        "profile": "paper",
+        "split": "evaluation",
+        "seeds": [0, 1],
+        "stages": [1, 2],
+        "oppositions": list(OSES),
+        "trials_per_os": 5,
+        "episode_specs_sha256": {"feasible": "a" * 64},
+        "context": {"feasible": {"manifest": "56d12f1a4982", "row_code": "r" * 16}},
+    }
+    return {**m, **over}
+
+
+def fake_run(folder: Path, rates: dict[str, dict[int, float]], rng_seed=0, **over) -> Path:
+    cells = []
+    for i, (name, rate) in enumerate(rates.items()):
+        r = MethodResult(name, name.upper(), None, rows=fake_rows(rate, rng_seed=rng_seed + i))
+        r.facts = {"checkpoint_sha256": f"{name}{rng_seed}".ljust(64, "0"),
+                   "trained_on_manifest": "56d12f1a4982", "cameras": [], "action_steps": None,
+                   "ran_on_manifest": "56d12f1a4982"}  # fmt: skip
+        cells.append(("stage", "feasible", r))
+    folder.mkdir(parents=True, exist_ok=True)
+    write_run(folder, cells, fake_manifest(**over), {"table1": list(rates), "table2": []})
+    return folder
+
+
+def test_two_training_seeds_give_the_mean_and_both_stds(tmp_path):
+    into = tmp_path / "v1"
+    rates = {"modex-bc": {1: 0.6, 2: 0.4}, "expert": {1: 1.0, 2: 0.9}}
+    for seed in (0, 1):
+        run = fake_run(tmp_path / f"run{seed}", rates, rng_seed=10 * seed)
+        publish(PublishCommand(run, into, f"seed{seed}", training_seed=seed))
+    _, columns, _ = load_results(into)
+    col = columns[("stage", "feasible", "modex-bc")]
+    assert {r["training_seed"] for r in col.rows} == {0, 1}
+    st = column_stats(col.rows, 1, (0, 1))
+    per_train = []
+    for t in (0, 1):
+        rows = [r for r in col.rows if r["training_seed"] == t and r["stage"] == 1]
+        per_eval = [100 * np.mean([r["success"] for r in rows if r["seed"] == e]) for e in (0, 1)]
+        per_train.append((np.mean(per_eval), np.std(per_eval)))
+    assert st["mean"] == pytest.approx(np.mean([m for m, _ in per_train]))
+    assert st["std"] == pytest.approx(np.mean([s for _, s in per_train]))
+    assert st["std_train"] == pytest.approx(np.std([m for m, _ in per_train]))
+    rebuild(into, tmp_path / "tables")
+    table = (tmp_path / "tables" / "table1_feasible.md").read_text()
+    assert "2 training seeds]" in table and "commit `000000000000`" in table
+    csv = (tmp_path / "tables" / "table1_feasible.csv").read_text().splitlines()
+    stage1 = [line for line in csv if line.startswith("Stage 1,modex-bc,")][0].split(",")
+    assert float(stage1[12]) == pytest.approx(st["std_train"], abs=1e-4) and stage1[13] == "2"
+
+
+def test_one_training_seed_keeps_the_single_file_numbers(tmp_path):
+    run = fake_run(tmp_path / "run", {"modex-bc": {1: 0.5, 2: 0.3}})
+    publish(PublishCommand(run, tmp_path / "v1", "only", training_seed=0))
+    rebuild(tmp_path / "v1", tmp_path / "t")
+    text = (tmp_path / "t" / "table1_feasible.md").read_text()
+    assert "training seeds]" not in text and "| Stage 1 |" in text
+
+
+def test_publish_refuses_what_would_mix_or_repeat(tmp_path):
+    run = fake_run(tmp_path / "run", {"modex-bc": {1: 0.5}})
+    publish(PublishCommand(run, tmp_path / "v1", "a", training_seed=0))
+    with pytest.raises(ResultsError, match="already published for training seed 0"):
+        publish(PublishCommand(run, tmp_path / "v1", "b", training_seed=0))
+    with pytest.raises(ResultsError, match="exists"):
+        publish(PublishCommand(run, tmp_path / "v1", "a", training_seed=1))
+    with pytest.raises(ResultsError, match="holds 'v2' results"):
+        publish(PublishCommand(run, tmp_path / "v2", "a"))
+    with pytest.raises(ResultsError, match="letters, digits"):
+        publish(PublishCommand(run, tmp_path / "v1", "../x", training_seed=1))
+    dev = fake_run(tmp_path / "dev", {"modex-bc": {1: 0.5}}, split="development")
+    with pytest.raises(ResultsError, match="development"):
+        publish(PublishCommand(dev, tmp_path / "v1", "dev", training_seed=1))
+
+
+def test_runs_on_other_trials_are_not_combined(tmp_path):
+    into = tmp_path / "v1"
+    publish(PublishCommand(fake_run(tmp_path / "r0", {"x": {1: 0.5}}), into, "s0"))
+    other = fake_run(tmp_path / "r1", {"x": {1: 0.5}}, seeds=[0, 1, 2])
+    publish(PublishCommand(other, into, "s1", training_seed=1))
+    with pytest.raises(ResultsError, match="differ in seeds"):
+        load_results(into)
+
+
+def test_corrupt_or_inconsistent_runs_are_named(tmp_path):
+    run = fake_run(tmp_path / "run", {"x": {1: 0.5}})
+    (run / ROWS_FILE).write_bytes(b"not gzip")
+    with pytest.raises(ResultsError, match="corrupt rows file"):
+        publish(PublishCommand(run, tmp_path / "v1", "a"))
+    run = fake_run(tmp_path / "run2", {"x": {1: 0.5}})
+    lines = gzip.decompress((run / ROWS_FILE).read_bytes()).decode().splitlines()
+    (run / ROWS_FILE).write_bytes(gzip.compress(("\n".join(lines[:-1]) + "\n").encode()))
+    with pytest.raises(ResultsError, match="lists 40 rows"):
+        publish(PublishCommand(run, tmp_path / "v1", "a"))
+    (run / RUN_FILE).write_text("{")
+    with pytest.raises(ResultsError, match="corrupt JSON"):
+        publish(PublishCommand(run, tmp_path / "v1", "a"))
+    with pytest.raises(ResultsError, match="holds no published run"):
+        load_results(tmp_path / "empty")
+
+
+def test_rows_file_is_deterministic(tmp_path):
+    a = fake_run(tmp_path / "a", {"x": {1: 0.5}})
+    b = fake_run(tmp_path / "b", {"x": {1: 0.5}})
+    assert (a / ROWS_FILE).read_bytes() == (b / ROWS_FILE).read_bytes()
+
+
+def _tables_cli(*args: str, cwd=REPO) -> subprocess.CompletedProcess:
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    return subprocess.run(
+        [sys.executable, "-m", "benchmarks.tables", *args],
+        cwd=cwd, env=env, capture_output=True, text=True, timeout=900,
+    )  # fmt: skip
+
+
+def test_live_tables_equal_the_tables_rebuilt_from_their_rows(tmp_path):
+    """A small live harness run (the expert, stage 1, one trial per OS), published and rebuilt:
+    every table file is the same, the rebuilt Markdown only adds its sources line."""
+    live = tmp_path / "live"
+    args = ["--methods", "expert", "--stages", "1", "--trials", "1", "--tables", "1"]
+    res = _tables_cli(*args, "--out", str(live), "--no-progress")
+    assert res.returncode == 0, res.stderr[-2000:]
+    publish(PublishCommand(live, tmp_path / "v1", "live", training_seed=0))
+    res = _tables_cli("--from-results", str(tmp_path / "v1"), "--out", str(tmp_path / "t"))
+    assert res.returncode == 0, res.stderr[-2000:]
+    for name in ("table1_feasible.md", "failures_feasible.md"):
+        rebuilt = (tmp_path / "t" / name).read_text().rstrip("\n").split("\n\n")
+        assert rebuilt[-1].startswith("Rows: ")
+        assert "\n\n".join(rebuilt[:-1]) + "\n" == (live / name).read_text()
+    for name in ("table1_feasible.csv", "table1_feasible.tex"):
+        assert (tmp_path / "t" / name).read_bytes() == (live / name).read_bytes()
+
+
+def test_committed_results_equal_their_rebuild(tmp_path):
+    """results/v1/tables is exactly what its committed rows rebuild to (text files; the
+    figures must exist on both sides)."""
+    committed = REPO / "results" / "v1"
+    assert (committed / "runs").is_dir(), "results/v1/runs is missing"
+    rebuild(committed, tmp_path)
+    want = {p.name for p in (committed / "tables").iterdir()}
+    assert {p.name for p in tmp_path.iterdir()} == want
+    for name in sorted(want):
+        if name.endswith((".md", ".csv", ".tex")):
+            assert (tmp_path / name).read_text() == (committed / "tables" / name).read_text(), (
+                f"results/v1/tables/{name} differs from its rebuild: run "
+                "python -m benchmarks.tables --from-results results/v1"
+            )
+
+
+def test_committed_results_name_their_provenance():
+    for folder in sorted((REPO / "results" / "v1" / "runs").iterdir()):
+        record = json.loads((folder / RUN_FILE).read_text())
+        assert record["benchmark"] == "v1" and record["frozen_manifest"] == "56d12f1a4982"
+        assert len(record["commit"]) >= 40 and record["split"] == "evaluation"
+        assert isinstance(record["training_seed"], int)
