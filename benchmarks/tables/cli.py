@@ -28,7 +28,7 @@ from benchmarks.tables.methods import (
 from benchmarks.tables.outputs import write_outputs
 from benchmarks.tables.rebuild import rebuild
 from benchmarks.tables.store import ROWS_FILE, RUN_FILE, Cell, write_run
-from modex_policies.evaluation.cache import MethodResult
+from modex_policies.evaluation.cache import MethodResult, package_commit
 from modex_policies.evaluation.cli import RunOptions
 from modex_policies.evaluation.guards import EXIT_INVALID, check_writable
 from modex_policies.evaluation.protocol import EvalConfig
@@ -105,6 +105,7 @@ class Sweep:
         self.n_seq = prof.sequences if cmd.sequences is None else cmd.sequences
         self.invalid: list[str] = []  # "column (what): k of n" of every column with such trials
         self.cells: list[Cell] = []  # every (kind, protocol, result) for run.json / rows.jsonl.gz
+        self.commit = package_commit()  # the code the trials ran with, read before any ran
 
     def _checked(self, result: MethodResult, what: str) -> MethodResult:
         result = refuse_if_invalid(result, self.strict)
@@ -192,7 +193,7 @@ class Sweep:
                     print((cmd.out / f"{t}_{p}.md").read_text())
         tables = {"table1": list(self.ckpts), "table2": [v.name for v, _ in self.variants]}
         manifest = json.loads((cmd.out / "manifest.json").read_text())
-        write_run(cmd.out, self.cells, manifest, tables)
+        write_run(cmd.out, self.cells, {**manifest, "commit": self.commit}, tables)
         print(
             f"tables, failure breakdowns, plots, episodes.csv, manifest.json and the run's rows "
             f"({RUN_FILE}, {ROWS_FILE}: python -m benchmarks.tables.publish) in {cmd.out}"
