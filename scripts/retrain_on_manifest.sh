@@ -33,7 +33,9 @@ bc-no-os-conditioning|runs/modex_bc_no_os_conditioning_cpu_seed0|ABLATION=no-os-
 modex-wo-grasp|runs/modex_cpu64_b2048_wo_grasp_seed0|SEED=0 WITHOUT=grasp sh scripts/finetune_modex.sh|checkpoints/modex_no_grasp_cpu.safetensors|n_action_steps=16,dppo_iteration=60,dppo.batch_size=2048
 modex-wo-maintain|runs/modex_cpu64_b2048_wo_maintain_seed0|SEED=0 WITHOUT=maintain sh scripts/finetune_modex.sh|checkpoints/modex_no_maintain_cpu.safetensors|n_action_steps=16,dppo_iteration=60,dppo.batch_size=2048
 seqdiffuser|runs/seqdiffuser_cpu_seed0|SEED=0 sh scripts/train_seqdiffuser.sh|checkpoints/seqdiffuser_cpu.safetensors
-bc-rnn|runs/bc_rnn_cpu_seed0|SEED=0 sh scripts/train_bc_rnn.sh|checkpoints/bc_rnn_cpu.safetensors
+bc-rnn|runs/bc_rnn_plateau_seed0|SEED=0 sh scripts/train_bc_rnn_plateau.sh|checkpoints/bc_rnn_cpu.safetensors|rnn_hidden=1000
+bc-rnn-seed1|runs/bc_rnn_cpu_seed1|SEED=1 sh scripts/train_bc_rnn_seed.sh|
+seqdiffuser-seed1|runs/seqdiffuser_cpu_seed1|SEED=1 sh scripts/train_seqdiffuser.sh|
 ppo|runs/ppo_cpu_seed0|SEED=0 sh scripts/train_ppo.sh|checkpoints/ppo_cpu.safetensors
 modex-seed1|runs/modex_cpu64_b2048_seed1|SEED=1 sh scripts/finetune_modex.sh||n_action_steps=16,dppo_iteration=60,dppo.batch_size=2048
 '

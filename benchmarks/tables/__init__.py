@@ -33,7 +33,16 @@ planner failure, held object dropped, target not lifted, lifted in hand but not 
 held), ``heatmap_<protocol>.png`` (per-OS success), ``bars_<protocol>.png`` (per stage),
 ``commands_all.md`` (protocol ``all``: stages 2-3 split into commands that can and cannot be
 done after the start's history, :mod:`benchmarks.all_protocol_split`), ``episodes.csv`` (every
-trial of every method) and ``manifest.json`` (what it ran on).
+trial of every method), ``manifest.json`` (what it ran on), and the run's cells in the results
+format, ``run.json`` and ``rows.jsonl.gz`` (every stage, robustness, unseen and full-sequence
+trial; :mod:`benchmarks.tables.store`).
+
+**Results folder.** ``python -m benchmarks.tables.publish OUT --into results/v1 --name RUN
+--training-seed K`` adds a run's rows to the committed results; ``python -m benchmarks.tables
+--from-results results/v1`` rebuilds every table from those rows alone, running nothing
+(:mod:`benchmarks.tables.rebuild`; schema in ``results/README.md``). A column published for
+several training seeds shows their mean, the std over evaluation seeds and, in brackets, the
+std over training seeds.
 
 **Table 2** (``--tables 1 2``, the default): the paper's ablation columns (:data:`TABLE2`),
 written as ``table2_<protocol>.{md,csv,tex}``; a variant whose checkpoint is not shipped is
