@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from benchmarks.tables.table_writers import checkpoint_action_steps, result_cameras
 from modex_policies.evaluation.cache import MethodResult, checkpoint_trained_on, shown_path
 from seqgrasp_env.data.manifest import sha256_file
 from seqgrasp_env.npzio import atomic_write_bytes
@@ -62,8 +63,6 @@ class ResultsError(ValueError):
 # ---------------------------------------------------------------------------- writing
 def live_facts(r: MethodResult, ran_on: str | None) -> dict[str, Any]:
     """The facts the tables print about a live column's checkpoint, read from the file."""
-    from benchmarks.tables.table_writers import checkpoint_action_steps, result_cameras
-
     path = Path(r.checkpoint) if r.checkpoint else None
     have = path is not None and path.exists()
     steps = checkpoint_action_steps(path) if have else None
