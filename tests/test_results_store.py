@@ -108,8 +108,11 @@ def test_one_training_seed_keeps_the_single_file_numbers(tmp_path):
 def test_publish_refuses_what_would_mix_or_repeat(tmp_path):
     run = fake_run(tmp_path / "run", {"modex-bc": {1: 0.5}})
     publish(PublishCommand(run, tmp_path / "v1", "a", training_seed=0))
-    with pytest.raises(ResultsError, match="already published for training seed 0"):
+    with pytest.raises(ResultsError, match="every cell is published already"):
         publish(PublishCommand(run, tmp_path / "v1", "b", training_seed=0))
+    other = fake_run(tmp_path / "other", {"modex-bc": {1: 0.5}, "new": {1: 0.2}}, rng_seed=5)
+    with pytest.raises(ResultsError, match="already published for this training seed"):
+        publish(PublishCommand(other, tmp_path / "v1", "b", training_seed=0))
     with pytest.raises(ResultsError, match="exists"):
         publish(PublishCommand(run, tmp_path / "v1", "a", training_seed=1))
     with pytest.raises(ResultsError, match="holds 'v2' results"):
@@ -119,6 +122,30 @@ def test_publish_refuses_what_would_mix_or_repeat(tmp_path):
     dev = fake_run(tmp_path / "dev", {"modex-bc": {1: 0.5}}, split="development")
     with pytest.raises(ResultsError, match="development"):
         publish(PublishCommand(dev, tmp_path / "v1", "dev", training_seed=1))
+
+
+def test_a_reference_cell_published_before_is_left_out(tmp_path):
+    """Table 2's MoDex-BC column is Table 1's cell: a second run holding it publishes only its
+    new cells."""
+    first = fake_run(tmp_path / "t1", {"modex-bc": {1: 0.5}})
+    publish(PublishCommand(first, tmp_path / "v1", "t1"))
+    both = tmp_path / "t2"
+    both.mkdir()
+    (both / RUN_FILE).write_bytes((first / RUN_FILE).read_bytes())
+    (both / ROWS_FILE).write_bytes((first / ROWS_FILE).read_bytes())
+    fake_run(tmp_path / "extra", {"modex-bc-no-history": {1: 0.3}})
+    extra_rec = json.loads((tmp_path / "extra" / RUN_FILE).read_text())
+    rec = json.loads((first / RUN_FILE).read_text())
+    rec["cells"] += extra_rec["cells"]
+    (both / RUN_FILE).write_text(json.dumps(rec))
+    rows = gzip.decompress((first / ROWS_FILE).read_bytes())
+    rows += gzip.decompress((tmp_path / "extra" / ROWS_FILE).read_bytes())
+    (both / ROWS_FILE).write_bytes(gzip.compress(rows))
+    dest = publish(PublishCommand(both, tmp_path / "v1", "t2"), log=lambda _: None)
+    published = json.loads((dest / RUN_FILE).read_text())["cells"]
+    assert [c["name"] for c in published] == ["modex-bc-no-history"]
+    _, columns, _ = load_results(tmp_path / "v1")
+    assert len(columns[("stage", "feasible", "modex-bc")].rows) == 40
 
 
 def test_runs_on_other_trials_are_not_combined(tmp_path):

@@ -28,6 +28,7 @@ from benchmarks.tables.store import (
     ROWS_FILE,
     RUN_FILE,
     ResultsError,
+    gzip_bytes,
     read_run,
     run_folders,
 )
@@ -48,16 +49,39 @@ class PublishCommand:
     """The training seed of the run's checkpoints (the shipped files: 0)."""
 
 
-def published_keys(into: Path, training_seed: int) -> dict[tuple, str]:
-    """Cells already published for ``training_seed``: key -> run folder name."""
+def published_cells(into: Path, training_seed: int) -> dict[tuple, tuple[str, dict, list]]:
+    """Cells already published for ``training_seed``: key -> (run folder, cell, rows)."""
     if not (into / "runs").is_dir():
         return {}
-    keys = {}
+    cells = {}
     for folder in run_folders(into):
-        record, _ = read_run(folder)
+        record, rows = read_run(folder)
         if record.get("training_seed") == training_seed:
-            keys.update({tuple(c[k] for k in CELL_KEY): folder.name for c in record["cells"]})
-    return keys
+            for c in record["cells"]:
+                key = tuple(c[k] for k in CELL_KEY)
+                cells[key] = (folder.name, c, rows.get(key, []))
+    return cells
+
+
+def drop_republished(record: dict, rows: dict, taken: dict) -> tuple[dict, list[str]]:
+    """The run without the cells published before with the same checkpoint and the very same
+    rows (a harness run re-reads the reference columns of Table 2 from its cache); a clash
+    with other rows is an error."""
+    keep, dropped, clash = [], [], []
+    for c in record["cells"]:
+        key = tuple(c[k] for k in CELL_KEY)
+        if key not in taken:
+            keep.append(c)
+            continue
+        run, old, old_rows = taken[key]
+        same_file = old["facts"].get("checkpoint_sha256") == c["facts"].get("checkpoint_sha256")
+        if same_file and old_rows == rows.get(key, []):
+            dropped.append(f"{'/'.join(map(str, key))} (as in {run})")
+        else:
+            clash.append(f"{'/'.join(map(str, key))} (in {run})")
+    if clash:
+        raise ResultsError("already published for this training seed: " + ", ".join(clash))
+    return {**record, "cells": keep}, dropped
 
 
 def check_publishable(cmd: PublishCommand, record: dict) -> None:
@@ -72,21 +96,25 @@ def check_publishable(cmd: PublishCommand, record: dict) -> None:
         raise ResultsError(f"{cmd.run} ran on the {record.get('split')!r} split, not evaluation")
     if (cmd.into / "runs" / cmd.name).exists():
         raise ResultsError(f"{cmd.into / 'runs' / cmd.name} exists: choose another --name")
-    taken = published_keys(cmd.into, cmd.training_seed)
-    clash = [f"{'/'.join(map(str, k))} (in {taken[k]})" for k in
-             (tuple(c[x] for x in CELL_KEY) for c in record["cells"]) if k in taken]  # fmt: skip
-    if clash:
-        raise ResultsError(
-            f"already published for training seed {cmd.training_seed}: " + ", ".join(clash)
-        )
 
 
-def publish(cmd: PublishCommand) -> Path:
-    record, _ = read_run(cmd.run)  # checks the rows against the record
+def publish(cmd: PublishCommand, log=print) -> Path:
+    record, rows = read_run(cmd.run)  # checks the rows against the record
     check_publishable(cmd, record)
+    record, dropped = drop_republished(record, rows, published_cells(cmd.into, cmd.training_seed))
+    if dropped:
+        log("left out, published before with the same file and rows: " + ", ".join(dropped))
+    if not record["cells"]:
+        raise ResultsError(f"{cmd.run}: every cell is published already")
+    cells = [(c["kind"], c["protocol"], c["name"]) for c in record["cells"]]
     dest = cmd.into / "runs" / cmd.name
     dest.mkdir(parents=True)
-    atomic_write_bytes(dest / ROWS_FILE, (cmd.run / ROWS_FILE).read_bytes())
+    text = "".join(
+        json.dumps({"kind": k, "protocol": p, "name": n, **row}) + "\n"
+        for k, p, n in cells
+        for row in rows[(k, p, n)]
+    )
+    atomic_write_bytes(dest / ROWS_FILE, gzip_bytes(text))
     record = {**record, "training_seed": cmd.training_seed}
     atomic_write_bytes(dest / RUN_FILE, (json.dumps(record, indent=1) + "\n").encode())
     read_run(dest)
