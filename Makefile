@@ -6,7 +6,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 
-.PHONY: setup demo expert-demo test bench clean
+.PHONY: setup demo expert-demo test docs bench clean
 
 setup: $(STAMP)
 
@@ -35,8 +35,14 @@ test: setup
 	$(VENV)/bin/lint-imports
 	$(PY) -m pytest -q -n 2 tests
 
+# The documentation site (mkdocs.yml, docs/): mkdocs build --strict into site/ (ignored), so a
+# broken link, a docstring warning or a missing generated results file (results/v1/tables/)
+# fails the build. NO_MKDOCS_2_WARNING: silence mkdocs-material's banner about its successor.
+docs: setup
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --site-dir site
+
 bench: setup
 	$(PY) -m benchmarks.speed.env_speed
 
 clean:
-	rm -rf $(VENV) *.egg-info
+	rm -rf $(VENV) *.egg-info site
