@@ -14,7 +14,7 @@ trial's env seed and options, so a reset of an evaluation env with the same seed
 draws the same state (checked against the report's bank hash).
 
     python -m benchmarks.all_protocol_split runs/tables_56d/reports/modex-bc_all \\
-        runs/tables_56d/reports/modex-bc-no-os_all --out docs/all_protocol_split.md
+        runs/tables_56d/reports/modex-bc-no-os_all --out runs/all_protocol_split.md
 """
 
 from __future__ import annotations

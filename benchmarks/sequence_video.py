@@ -6,7 +6,7 @@ SeqGrasp-Sequence-v0, as a video, with that sequence's success rate over 20 seed
 
 **The fixed rule (no cherry-picking).** The sequence is the first feasible stage-3 sequence of
 the evaluation protocol, ``FEASIBLE_STAGE3[0]`` = f2 -> f1 -> f3 (also the expert's most
-reliable triple, docs/expert_success.md); the seeds are the first 20 evaluation seeds,
+reliable triple, docs/methods/expert.md); the seeds are the first 20 evaluation seeds,
 100000 .. 100019 (objects and poses drawn by the seed); the video is seed 100000, whatever its
 outcome. Every seed is played once without rendering, on the harness's full-sequence workers
 (:func:`modex_policies.evaluation.sequences.run_sequence_trials`); the filmed replay of seed

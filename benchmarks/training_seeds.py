@@ -3,7 +3,7 @@
 Usage::
 
     python -m benchmarks.training_seeds runs/modex_bc_cpu_seed0/eval_feasible \\
-        runs/modex_bc_cpu_seed1/eval_feasible [--out docs/x.md]
+        runs/modex_bc_cpu_seed1/eval_feasible [--out runs/x.md]
 
 Each folder is the output of ``python -m modex_policies.evaluate`` (its ``metrics.json`` and
 ``provenance.json``) for one training seed, all on the same protocol and evaluation seeds

@@ -5,7 +5,7 @@
 #   SEED=0 WITHOUT=grasp sh scripts/finetune_modex.sh      -> runs/modex_cpu64_b2048_wo_grasp_seed0 (Table 2)
 #   PROFILE=cpu sh scripts/finetune_modex.sh               -> the 16-env profile of runs 1-6
 #   BATCH_SIZE=4096 sh scripts/finetune_modex.sh           -> runs/modex_cpu64_b4096_seed0: the previous
-#     shipped MoDex's minibatch (one minibatch, 5 Adam steps per iteration at T_a 16; docs/modex_dppo.md;
+#     shipped MoDex's minibatch (one minibatch, 5 Adam steps per iteration at T_a 16; docs/methods/modex.md;
 #     that run's own folder was runs/modex_cpu64_seed0)
 # BATCH_SIZE (for cpu64 default: the profile's, 2048) is written into the folder name, so a run of
 # another minibatch never resumes in this one's folder.

@@ -24,7 +24,7 @@ export MUJOCO_GL="${MUJOCO_GL:-egl}"
 # recipe that changed within one manifest (the DPPO rows moved from T_a 8 to T_a 16 on
 # 56d12f1a4982; a T_a-8 fine-tune of this manifest is not done). A step's .complete records its
 # recipe too. Every DPPO row of the tables fine-tunes at the MoDex-BC checkpoint's T_a 16
-# (docs/modex_bc_results.md, "Test-time Ta"), 60 iterations.
+# (docs/methods/modex_bc.md, "T_a"), 60 iterations.
 STEP_TABLE='
 bc-seed1|runs/modex_bc_cpu_seed1|SEED=1 sh scripts/train_bc.sh|
 modex-seed0|runs/modex_cpu64_b2048_seed0|SEED=0 sh scripts/finetune_modex.sh|checkpoints/modex_cpu.safetensors|n_action_steps=16,dppo_iteration=60,dppo.batch_size=2048
@@ -39,7 +39,7 @@ modex-seed1|runs/modex_cpu64_b2048_seed1|SEED=1 sh scripts/finetune_modex.sh||n_
 '
 # ~minutes each here: 75 / 73 / 75 / 75 / 73 / 66 / 17 / 65 / 170 / 63 (each DPPO row: 60
 # iterations at T_a 16 and minibatch 2048, the cpu64 profile's since 2026-12-21; a file of the
-# previous minibatch 4096 fails the dppo.batch_size check, docs/modex_dppo.md)
+# previous minibatch 4096 fails the dppo.batch_size check, docs/methods/modex.md)
 
 steps_in_table() { echo "$STEP_TABLE" | sed '/^$/d' | cut -d'|' -f1; }
 field() { echo "$STEP_TABLE" | grep "^$1|" | cut -d'|' -f"$2"; }

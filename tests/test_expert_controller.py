@@ -1,7 +1,7 @@
 """The expert succeeds alike under the Python OSC and the in-model OSC plugin.
 
 Nine seeded trials of the study that chose the plugin (the Python-vs-plugin success table of
-docs/expert_success.md; script: ``git show 16a51ba:benchmarks/expert_success.py``, whose
+docs/methods/expert.md; script: ``git show 16a51ba:benchmarks/expert_success.py``, whose
 ``make_trials(seeds=1, per_pair=3)`` drew these seeds): stage 1 with every OS on two objects
 and one stage-2 start from the bundled bank, each run on ``arm_actuation="motor"`` and on
 ``arm_actuation="osc_plugin"``. Same success under both, and the final hand-base positions

@@ -59,7 +59,7 @@ def test_a_few_seconds_of_training_lower_the_loss(tmp_path):
 
 def test_policy_trained_on_one_trajectory_reproduces_it(tmp_path):
     # Sample prediction (DP3's default) fits one trajectory in ~2 s; epsilon prediction needs
-    # far more steps to do so (docs/modex_policies.md).
+    # far more steps to do so (docs/methods/modex_bc.md).
     episodes = synthetic_episodes(n_episodes=1, length=16, n_points=16)
     prof = get_profile("test")
     policy_cfg = prof.policy.replace(

@@ -31,7 +31,7 @@ from modex_policies.core.cli import parse
 from modex_policies.core.csvlog import read_rows
 
 #: (log_std_init, ent_coef): SB3's defaults are (0, 0); the grid is centred on (-1, 0). The cpu
-#: profile takes the chosen point (-1.5, 0; docs/ppo_sweep.md).
+#: profile takes the chosen point (-1.5, 0; docs/methods/ppo.md).
 GRID: tuple[tuple[float, float], ...] = ((-1.0, 0.0), (-0.5, 0.0), (-1.5, 0.0), (-1.0, 0.005))
 SWEEP_SEED = 100
 

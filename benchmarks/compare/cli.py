@@ -2,9 +2,9 @@
 (tyro subcommands, each from a config dataclass)::
 
     python -m benchmarks.compare trials runs/eval_modex_bc_feasible runs/eval_modex_feasible \\
-        [--names MoDex-BC MoDex] [--out docs/some_table.md]
-    python -m benchmarks.compare runs docs/dppo_logs/cpu64_56d12f1a4982_ta16_seed0.csv \\
-        docs/dppo_logs/cpu64_56d12f1a4982_ta16_b2048_seed0.csv --first 5 [--last 59]
+        [--names MoDex-BC MoDex] [--out runs/some_table.md]
+    python -m benchmarks.compare runs checkpoints/legacy/modex_cpu_56d12f1a4982_b4096.log.csv \\
+        checkpoints/modex_cpu.log.csv --first 5 [--last 59]
     python -m benchmarks.compare rollouts --init checkpoints/modex_bc_cpu.safetensors \\
         --iterations 10 29 [--perturb 1e-3] --out runs/paired/base.json
     python -m benchmarks.compare log-vs-rollouts runs/dppo/log.csv runs/paired/base.json

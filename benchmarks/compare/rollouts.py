@@ -5,8 +5,8 @@ A fine-tuning run's episode starts (stage, OS, history, object, pose) and its ch
 pure functions of (seed, iteration, n_envs) (``modex_policies.modex.finetune``), so rolling out
 another policy at the same iterations gives a paired comparison: the same starts and the same
 noise, only the policy differs (binomial noise of a 320-episode rate ~2.7 points, shared starts
-remove the start-difficulty part of a difference). This is how ``docs/modex_dppo.md`` compares
-a DPPO run with the policy it started from (``docs/dppo_logs/base_policy_on_iterations_*.json``).
+remove the start-difficulty part of a difference). This is how the MoDex fine-tuning runs were
+compared with the policy they started from (docs/methods/modex.md).
 
 ``perturb`` adds ``EPS * sign(N(0, 1))`` to every fine-tuned parameter (a fixed seed): one
 Adam-like step of size EPS in a random direction, to measure how far the policy's success moves
@@ -51,8 +51,8 @@ def paired_rollouts(
     unet_parts: tuple[str, ...] = (),
 ) -> list[dict[str, Any]]:
     """Per iteration: ``{"iteration", "success": [bool] * n_envs, "stages": [int] * n_envs,
-    "returns": [float] * n_envs}``, the rows of ``docs/dppo_logs/base_policy_on_iterations_*.json``
-    (whose older files lack ``returns``). ``unet_parts`` restricts ``perturb`` to those U-Net
+    "returns": [float] * n_envs}``, the rows of ``python -m benchmarks.compare rollouts --out
+    FILE.json`` (older files lack ``returns``). ``unet_parts`` restricts ``perturb`` to those U-Net
     parts (:data:`~modex_policies.modex.dppo.UNET_PARTS`; empty: all of it)."""
     cfg = get_dppo_profile(profile).replace(seed=seed, bc_loss_coeff=0.0, unet_parts=unet_parts)
     if n_envs is not None:

@@ -3,7 +3,7 @@
 Usage::
 
     python -m modex_policies.modex.curves runs/modex_cpu_seed0/log.csv \
-        --out docs/modex_learning_curve.png
+        --out runs/modex_cpu_seed0/curve.png
 
 Each iteration rolls out only a few episodes per stage, so success is pooled over a sliding
 window of iterations (successes / episodes in the window, not a mean of per-iteration rates).

@@ -51,7 +51,7 @@ class DPPOConfig(ConfigIO):
         unet_parts: the parts of the fine-tuned U-Net that are trained (names of
             :data:`UNET_PARTS`); empty: all of it (DPPO). Ours, for probing where the
             pre-trained policy is fragile: a random 1e-3 step on ``final`` alone costs 17
-            stage-1 points (docs/modex_dppo.md).
+            stage-1 points (the runs: ``git show d35be8c:docs/modex_dppo.md``).
         gamma: env-MDP discount per decision (DPPO: 0.999).
         gae_lambda: GAE lambda (DPPO: 0.95).
         gamma_denoising: denoising discount (DPPO: 0.99 state, 0.9 image).
@@ -186,13 +186,15 @@ class DPPOConfig(ConfigIO):
 
 # cpu: 16 envs on the native vector env's threads, encoder frozen (the condition is computed
 # once per decision and reused by the critic), all 10 DDIM steps fine-tuned, 280 iterations
-# in ~75-80 min on 2 idle cores (speed: docs/modex_dppo.md). 8 envs per iteration (a first
-# cpu profile) lost its successes within ~10 actor iterations: the advantages of 8
-# episodes are mostly the start state's difficulty, hence also the critic's privileged input.
+# in ~75-80 min on 2 idle cores (speed: git show d35be8c:docs/modex_dppo.md). 8 envs per
+# iteration (a first cpu profile) lost its successes within ~10 actor iterations: the
+# advantages of 8 episodes are mostly the start state's difficulty, hence also the critic's
+# privileged input.
 # DPPO's BC regulariser on (coefficient 1): with 16 episodes per iteration the gradient is
 # mostly noise (shuffled advantages degrade the policy about as fast as real ones), and
 # without the regulariser the rollout success fell from 48 % to 28 % (paired starts,
-# iterations 10-29) at DPPO's LR 1e-5 and to 40 % at 2e-6; with it, 47 % (docs/modex_dppo.md).
+# iterations 10-29) at DPPO's LR 1e-5 and to 40 % at 2e-6; with it, 47 % (the runs:
+# git show d35be8c:docs/modex_dppo.md).
 # Sampling floor 0.02, below DPPO's 0.04-0.1: the floor adds independent noise to every
 # action element of every step, and on this task it costs grasps. Stage-1 rollout success
 # of the shipped MoDex-BC (32 episodes each, fine-tuning seeds): deterministic DDIM 72 %,
@@ -200,7 +202,7 @@ class DPPOConfig(ConfigIO):
 # The log-prob floor follows it (0.02), with DPPO's [-5, 2] clamp shifted by log(0.1/0.02)
 # so it bounds the same normalised deviations: a log-prob floor 5x the sampling noise makes
 # the ratio clip 25x looser in KL than the sampler, and a first run (floors 0.02 / 0.1,
-# actor LR 3e-5) lost all its successes within 6 actor iterations (docs/modex_dppo.md).
+# actor LR 3e-5) lost all its successes within 6 actor iterations (docs/methods/modex.md).
 _CPU = DPPOConfig(
     iterations=280,
     n_envs=16,
@@ -217,18 +219,19 @@ _CPU = DPPOConfig(
 )
 
 #: ``paper``: DPPO's sizes; ``cpu``: a run of <= 2 h on this 2-core machine (measured in
-#: docs/modex_dppo.md); ``cpu64``: the shipped MoDex's; ``test``: unit tests only.
+#: git show d35be8c:docs/modex_dppo.md); ``cpu64``: the shipped MoDex's; ``test``: unit tests only.
 DPPO_PROFILES: dict[str, DPPOConfig] = {
     "paper": DPPOConfig(),
     "cpu": _CPU,
     # cpu64: the shipped MoDex (checkpoints/modex_cpu.safetensors). 4x the episodes per
     # update (DPPO run 7), BC regulariser 0.3: the first configuration that did not lose
     # MoDex-BC's successes (paired +1.1 +- 0.6 points; coefficient 0.1 +0.3, and 0.3 at 16 envs
-    # -2.2; docs/modex_dppo.md). Minibatch 2048 of the 6400 (decision, step) pairs an iteration
+    # -2.2; docs/methods/modex.md). Minibatch 2048 of the 6400 (decision, step) pairs an iteration
     # has at T_a 16: 3 minibatches, 15 actor Adam steps per iteration, as run 7 had at T_a 8.
     # It was 4096 until the T_a-16 MoDex (sized for T_a 8's 12 800 pairs): one minibatch, 5
-    # steps, and the fine-tune barely moved (paired -0.97 +- 0.34 vs 2048; docs/modex_dppo.md,
-    # "Fifteen Adam steps per iteration at T_a 16"). ~73 min for 60 iterations here.
+    # steps, and the fine-tune barely moved (paired -0.97 +- 0.34 vs 2048; docs/methods/modex.md;
+    # the runs: git show d35be8c:docs/modex_dppo.md, "Fifteen Adam steps per iteration at T_a
+    # 16"). ~73 min for 60 iterations here.
     "cpu64": _CPU.replace(iterations=60, n_envs=64, batch_size=2048, bc_loss_coeff=0.3),
     "test": DPPOConfig(
         iterations=2,

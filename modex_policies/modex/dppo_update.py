@@ -235,7 +235,8 @@ class UpdateMixin:
         )
         out["epochs_run"] = epochs_run
         # Logged because the count hides in `pairs // batch_size`: at T_a 16 the cpu64 profile's
-        # 4096 of 6400 pairs gave one minibatch, 5 actor steps per iteration (docs/modex_dppo.md).
+        # 4096 of 6400 pairs gave one minibatch, 5 actor steps per iteration
+        # (docs/methods/modex.md).
         out["minibatches"] = n_batches
         out["actor_steps"] = actor_steps
         out["actor_updated"] = int(update_actor)
