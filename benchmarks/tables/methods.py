@@ -15,7 +15,7 @@ from modex_policies.evaluation.cache import (
 
 #: Paper Table 1 (modex_paper.tex, tab:sim_sr_pen): success % (mean, std over 3 seeds; SeqDiffuser
 #: has no std in the paper). The paper's evaluation draws stage-2/3 starts like our ``all``
-#: protocol or ``feasible`` (it does not say, docs/modex_bc_results.md), so both tables show it.
+#: protocol or ``feasible`` (it does not say, docs/reproduction.md), so both tables show it.
 PAPER_TABLE1: dict[str, dict[int, tuple[float, float | None]]] = {
     "bc-rnn": {1: (52.50, 1.02), 2: (11.67, 2.12), 3: (27.50, 2.70)},
     "ppo": {1: (0.0, 0.0), 2: (0.0, 0.0), 3: (0.0, 0.0)},
