@@ -108,9 +108,15 @@ class SeqGraspEnv(gym.Env):
         horizon: not an argument of the env: the horizon is ``max_episode_steps`` of
             ``gym.make`` (passing ``horizon`` raises ``ValueError`` saying so).
         point_cloud: compute the cloud (``False`` fills zeros; for speed studies).
-        n_points: M.
-        reward_config, osc_config, scene_config, point_cloud_config, placement_config:
-            component configs (defaults: the paper's values, docs/design.md).
+        n_points: M, points per cloud (512).
+        frame_skip: physics steps per control step (25: 20 Hz control at 0.002 s physics).
+        reward_config: the reward's weights and clip (:class:`~seqgrasp_env.rewards.RewardConfig`).
+        osc_config: the arm controller's gains (``OSCConfig``; robosuite's OSC_POSE defaults).
+        scene_config: the model (``SceneConfig``: physics options, table, cameras, hand, arm
+            actuation).
+        point_cloud_config: the cloud sensor (``PointCloudConfig``; ``n_points`` when omitted).
+        placement_config: where a new target is placed on the table (``PlacementConfig``).
+            Every config's defaults are the paper's or its sources' values (docs/design.md).
         init_state_bank: path of an init-state bank ``.npz``; ``None`` uses the bundled one.
         privileged_info: add the full object clouds (:meth:`full_object_clouds`) to ``info`` as
             ``full_cloud_target`` / ``full_cloud_held`` (SeqDiffuser; off by default).
@@ -125,7 +131,9 @@ class SeqGraspEnv(gym.Env):
         render_mode: ``"rgb_array"``, ``"depth_array"`` (offscreen; without a display
             ``import seqgrasp_env`` selects EGL or OSMesa when ``MUJOCO_GL`` is unset) or
             ``"human"`` (MuJoCo's passive viewer; needs a display).
-        width, height, camera: rendering settings.
+        width: rendered image width in pixels.
+        height: rendered image height in pixels.
+        camera: the model camera to render (``"overview"``).
     """
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 20}

@@ -17,7 +17,7 @@ stays 400, what files trained before this choice hold). The GMM head is kept (``
 dataclass default, so checkpoints trained with it load as such): trained at this project's wall
 budget it fit the 16 near-constant finger dimensions with tiny stds, whose 1/sigma^2 gradients
 drown the arm dimensions in the shared LSTM; the arm-pose error stayed at 6-9 cm even on 4 training
-episodes, and the policy reached 0 % (docs/baselines.md).
+episodes, and the policy reached 0 % (docs/methods/bc_rnn.md).
 
 robomimic's own model code is not used: robomimic 0.3.0 requires ``torchvision`` (whose PyPI
 wheels pin a CUDA torch build, which this project cannot install) and ``egl_probe`` (a CMake-built

@@ -98,9 +98,9 @@ PROFILES: dict[str, PPOConfig] = {
     # rollout+update of 2048 steps, 1 thread; the per-point LayerNorm'd MLP over 256 x 512 points
     # is 0.57 s per minibatch). Half the per-point widths (still DP3's LayerNorm'd PointNet) and
     # the learner on both cores while the workers wait cut a minibatch to 0.16 s
-    # (benchmarks measured in docs/baselines.md); SB3's 10 epochs and every RL setting unchanged.
+    # (benchmarks measured in docs/methods/ppo.md); SB3's 10 epochs and every RL setting unchanged.
     # log_std_init -1.5: the exploration sweep's choice (python -m baselines.ppo.sweep, seed 100,
-    # 40 k steps per point, highest late training return; docs/ppo_sweep.md).
+    # 40 k steps per point, highest late training return; docs/methods/ppo.md).
     "cpu": PPOConfig(
         pointnet_hidden=(32, 64), num_threads=2, checkpoint_every=10_240, log_std_init=-1.5
     ),

@@ -34,7 +34,7 @@ class SeqDiffuserConfig(ConfigIO):
         prediction_type: ``sample`` (DP3's default: the network predicts the clean grasp) or
             ``epsilon``. Measured on the cpu profile (4000 steps): with ``epsilon`` the sampled
             grasps of *training* examples were still 1.4-1.8 cm off their label per axis (label
-            std 2-3 cm), i.e. barely conditioned; docs/modex_policies.md records the same gap
+            std 2-3 cm), i.e. barely conditioned; docs/methods/modex_bc.md records the same gap
             for MoDex on short budgets.
         n_candidates: grasps sampled per trial and ranked by the MuJoCo checks.
         max_plan_attempts: best-ranked candidates tried with RRTConnect before giving up.

@@ -90,7 +90,7 @@ class PlannerConfig:
         grasp_table_depth: the same at the grasp pose itself, where fingertips meet the table
             top and are pushed up by the contact: only gross collisions (palm or links into the
             table) are refused, 2 cm; the expert's own grasps reach 3.8 mm at p95 and 8 mm at
-            most (training-side calibration in docs/baselines.md). Shallower contact only
+            most (training-side calibration in docs/methods/seqdiffuser.md). Shallower contact only
             lowers a candidate's rank.
         plan_time: RRTConnect time budget per query (s).
         resolution: state-validity checking resolution along a segment, as a fraction of the

@@ -231,19 +231,19 @@ class Profile:
 
 #: Named profiles. ``paper`` keeps DP3's values; ``cpu`` trains thousands of steps in well under
 #: an hour on 2 cores and samples a chunk in <= 15 ms at batch 1 (numbers in
-#: docs/modex_policies.md); ``test`` is for unit tests only.
+#: docs/methods/modex_bc.md); ``test`` is for unit tests only.
 PROFILES: dict[str, Profile] = {
     "paper": Profile(ModexConfig(), TrainConfig()),
     "cpu": Profile(
         # Two U-Net levels of (64, 128): learns like (64, 128, 256) on this data but samples a
         # chunk in ~13 ms at batch 1 on 2 cores (three levels: ~28 ms). Measured numbers in
-        # docs/modex_policies.md.
+        # docs/methods/modex_bc.md.
         # The per-point MLP drops DP3's 256 layer (64-128 then projection to 64): with 512
         # points x T_o = 2 x batch 64 the 128-256 layer alone made a training step ~3x slower.
         # T_a = T_p = 16 (the whole chunk executed before re-planning; DP3's default is 8, DPPO's
         # configs execute the whole chunk, act_steps = horizon_steps): selected on development
         # trials only (training-bank starts, seeds from 300000; T_a 4 / 8 / 12 / 16 gave
-        # 32.5 / 52.5 / 62.8 / 63.4 % at stages 2-3, docs/modex_bc_results.md "Test-time Ta").
+        # 32.5 / 52.5 / 62.8 / 63.4 % at stages 2-3, docs/methods/modex_bc.md "T_a").
         # Behaviour cloning does not use T_a; it sets how the policy acts and what DPPO tunes.
         ModexConfig(
             down_dims=(64, 128), step_embed_dim=64, pointnet_hidden=(64, 128), n_action_steps=16

@@ -65,7 +65,7 @@ CLAMP_FIXED_CLEAR = 0.003
 # ------------------------------------------------- f2 beside an f1 pinch: pitched clamp
 #: With the index curled around an f1 object, the object sits under the index tip, 10 cm below
 #: the palm, exactly in the index-middle clamp gap, and the symmetric clamp plan overlaps it
-#: (docs/expert_success.md). The target goes instead beside the curled index's distal link,
+#: (docs/methods/expert.md). The target goes instead beside the curled index's distal link,
 #: higher up the finger and nearer its tip, where the pinched object is not; the bent middle
 #: presses it onto the index's inner face, and the hand pitches its fingers down until the
 #: pinched object (now beside the target, not below it) clears the table.
