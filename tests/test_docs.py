@@ -1,4 +1,4 @@
-"""Every ```python block of README.md and docs/*.md runs as written.
+"""Every ```python block of README.md and the documentation pages (docs/**/*.md) runs as written.
 
 Each block is executed on its own, in a fresh namespace, with the repository root as the working
 directory and ``MUJOCO_GL=egl``, so documentation snippets stay self-contained and runnable.
@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-DOC_FILES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+DOC_FILES = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
 
 _FENCE = re.compile(r"^(\s*)(`{3,}|~{3,})\s*([\w+-]*)")
 
@@ -123,3 +123,77 @@ def test_documented_command_answers_help(command):
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "usage:" in proc.stdout
+
+
+# ---- generated content and the paths the code names ----------------------------------------
+
+
+def test_readme_table1_block_equals_the_generated_tables():
+    """The README's block between ``<!-- table1:begin -->`` and ``<!-- table1:end -->`` is the
+    content of results/v1/tables/table1_{feasible,all}.md; ``python -m benchmarks.readme_table``
+    rewrites it."""
+    from benchmarks import readme_table
+
+    text, changed = readme_table.render(ROOT / "README.md", ROOT / "results" / "v1" / "tables")
+    assert not changed, "README's Table 1 block is stale: run python -m benchmarks.readme_table"
+
+
+def test_readme_table_rewrites_only_its_block(tmp_path):
+    from benchmarks import readme_table
+
+    tables = tmp_path / "tables"
+    tables.mkdir()
+    for name in readme_table.TABLE1_FILES:
+        (tables / name).write_text(f"| {name} |\n")
+    readme = tmp_path / "README.md"
+    readme.write_text(f"intro\n{readme_table.BEGIN}\nstale\n{readme_table.END}\noutro\n")
+    assert readme_table.main(["--readme", str(readme), "--tables", str(tables), "--check"]) == 1
+    assert readme_table.main(["--readme", str(readme), "--tables", str(tables)]) == 0
+    text = readme.read_text()
+    assert text.startswith("intro\n") and text.endswith(f"{readme_table.END}\noutro\n")
+    assert "| table1_feasible.md |" in text and "stale" not in text
+    assert readme_table.main(["--readme", str(readme), "--tables", str(tables), "--check"]) == 0
+    (tables / "table1_all.md").unlink()
+    assert readme_table.main(["--readme", str(readme), "--tables", str(tables)]) == 2
+    readme.write_text("no markers\n")
+    with pytest.raises(ValueError, match="exactly one"):
+        readme_table.render(readme, tables)
+
+
+def test_site_hook_finds_the_results_the_pages_include(tmp_path):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("hooks", ROOT / "scripts" / "mkdocs_hooks.py")
+    hooks = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(hooks)
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "a.md").write_text(
+        'x\n    --8<-- "results/v1/tables/t1.md"\n![p](results/v1/tables/bars.png)\n'
+    )
+    (tmp_path / "sub" / "b.md").write_text("![q](../results/v1/tables/heat.png) --8<-- no\n")
+    tables, plots = hooks.referenced_results(tmp_path)
+    assert tables == {"results/v1/tables/t1.md"}
+    assert plots == {"results/v1/tables/bars.png", "results/v1/tables/heat.png"}
+    real_tables, real_plots = hooks.referenced_results(ROOT / "docs")
+    assert "results/v1/tables/table1_feasible.md" in real_tables and real_plots
+
+
+#: ``docs/...`` paths in code, tests, scripts and the checkpoints' README; ``git show C:docs/x``
+#: names a file of the history and a URL's ``/docs/`` is not ours.
+_DOCS_PATH = re.compile(r"(?<![\w:/.-])docs/[\w./-]*\w\.(?:md|png|mp4|css|csv|json)")
+
+
+def test_docs_paths_named_in_the_repository_exist():
+    sources = [ROOT / "Makefile", ROOT / "README.md", ROOT / "checkpoints" / "README.md"]
+    for folder in ("seqgrasp_env", "modex_policies", "baselines", "benchmarks", "tests"):
+        sources += sorted((ROOT / folder).rglob("*.py"))
+    sources += sorted((ROOT / "scripts").glob("*"))
+    sources += sorted((ROOT / "docs").rglob("*.md"))
+    missing = {
+        f"{src.relative_to(ROOT)}: {m}"
+        for src in sources
+        if src.is_file()
+        for m in _DOCS_PATH.findall(src.read_text(encoding="utf-8", errors="replace"))
+        if not (ROOT / m).is_file()
+    }
+    assert not missing, sorted(missing)
