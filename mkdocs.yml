@@ -62,6 +62,9 @@ plugins:
         python:
           paths: ["."]
           options:
+            # scripts/griffe_sphinx_roles.py: the docstrings' Sphinx roles as code spans
+            extensions:
+              - scripts/griffe_sphinx_roles.py:SphinxRoles
             docstring_style: google
             show_source: false
             show_root_heading: true

@@ -197,3 +197,14 @@ def test_docs_paths_named_in_the_repository_exist():
         if not (ROOT / m).is_file()
     }
     assert not missing, sorted(missing)
+
+
+def test_site_shows_sphinx_roles_as_code():
+    import importlib.util
+
+    path = ROOT / "scripts" / "griffe_sphinx_roles.py"
+    spec = importlib.util.spec_from_file_location("roles", path)
+    roles = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(roles)
+    text = "a :class:`~seqgrasp_env.state.StageState`, :func:`run_sequence`, :py:data:`x.Y` end"
+    assert roles.strip_roles(text) == "a `StageState`, `run_sequence`, `x.Y` end"
