@@ -44,10 +44,13 @@ from PIL import Image, ImageDraw, ImageFont
 
 from modex_policies.core.checkpoint import load_policy
 from modex_policies.core.sensor import sensor_kwargs
+from modex_policies.evaluation.benchmark import benchmark_version
+from modex_policies.evaluation.cache import checkpoint_trained_on, package_commit
 from modex_policies.evaluation.guards import check_writable
 from modex_policies.evaluation.sequences import SequenceSpec, run_sequence_trials
 from modex_policies.evaluation.stats import wilson_interval
 from modex_policies.evaluation.trial import seed_everything
+from seqgrasp_env.data.manifest import manifest_id, sha256_file
 from seqgrasp_env.env import _offscreen_renderer
 from seqgrasp_env.expert.demo import write_video
 from seqgrasp_env.npzio import atomic_write_bytes
@@ -161,6 +164,10 @@ def report_lines(method: str, ckpt: Path, sequence, outcomes: list[dict], wall: 
         f"seeds {RULE_SEEDS[0]}..{RULE_SEEDS[-1]}, video = seed {RULE_SEEDS[0]} "
         f"(stages completed: {outcomes[0]['stages_completed']}, {outcomes[0]['end_reason']}). "
         f"Wall time {wall:.0f} s.",
+        "",
+        f"Checkpoint sha256 `{sha256_file(ckpt)}`, trained on manifest "
+        f"`{checkpoint_trained_on(Path(ckpt))}`; episodes on manifest `{manifest_id()}`, "
+        f"benchmark {benchmark_version()}, commit `{package_commit()}`.",
         "",
         "| objects held at the end | seeds | % | Wilson 95 % |",
         "|---|---|---|---|",
