@@ -38,6 +38,7 @@ import numpy as np
 import tyro
 
 from modex_policies.core.registry import get_method
+from modex_policies.core.shipped import checkpoint_path
 from modex_policies.evaluation.cache import cached_evaluation, package_context
 from modex_policies.evaluation.guards import check_writable
 from modex_policies.evaluation.sequences import (
@@ -207,7 +208,7 @@ class SelectionCommand:
     method: str = "expert"
     """The registered method that plays the plans."""
     checkpoint: Path | None = None
-    """Its checkpoint (methods loaded from one)."""
+    """Its checkpoint (methods loaded from one): a file or a shipped checkpoint's name."""
     seeds: tuple[int, ...] = (0, 1, 2)
     """Evaluation seeds (0..9)."""
     per_seed: int = 70
@@ -253,7 +254,9 @@ def main(argv: list[str] | None = None) -> int:
     cmd = tyro.cli(SelectionCommand, args=argv, prog="python -m benchmarks.selection")
     try:
         check_writable(cmd.out, "folder", "--out")  # before the plans and trials, not after
-    except ValueError as e:
+        if cmd.checkpoint is not None:  # a shipped name -> its file
+            cmd.checkpoint = checkpoint_path(cmd.checkpoint)
+    except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     try:

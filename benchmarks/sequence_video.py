@@ -44,6 +44,7 @@ from PIL import Image, ImageDraw, ImageFont
 
 from modex_policies.core.checkpoint import load_policy
 from modex_policies.core.sensor import sensor_kwargs
+from modex_policies.core.shipped import checkpoint_path
 from modex_policies.evaluation.guards import check_writable
 from modex_policies.evaluation.sequences import SequenceSpec, run_sequence_trials
 from modex_policies.evaluation.stats import wilson_interval
@@ -54,18 +55,20 @@ from seqgrasp_env.npzio import atomic_write_bytes
 from seqgrasp_env.protocol import FEASIBLE_STAGE3
 from seqgrasp_env.sequence import run_sequence
 
-REPO = Path(__file__).resolve().parents[1]
 #: The fixed rule (module docstring).
 RULE_SEQUENCE_INDEX = 0
 RULE_SEEDS = tuple(range(100_000, 100_020))
-CANDIDATES = ("checkpoints/modex_cpu.safetensors", "checkpoints/modex_bc_cpu.safetensors")
+#: The shipped checkpoints filmed by default, the first one found (``modex_policies.core.shipped``).
+CANDIDATES = ("modex", "modex-bc")
 
 
 def default_checkpoint() -> Path:
     for c in CANDIDATES:
-        if (REPO / c).exists():
-            return REPO / c
-    raise FileNotFoundError(f"none of the shipped checkpoints {CANDIDATES} exists")
+        try:
+            return checkpoint_path(c)
+        except FileNotFoundError as e:
+            missing = e
+    raise FileNotFoundError(f"none of the shipped checkpoints {CANDIDATES} is found: {missing}")
 
 
 def play(
@@ -129,7 +132,8 @@ class VideoCommand:
     with that sequence's success rate over 20 seeds beside it."""
 
     checkpoint: Path | None = None
-    """Policy checkpoint (default: the shipped MoDex, else MoDex-BC)."""
+    """Policy checkpoint, or a shipped checkpoint's name (default: the shipped MoDex, else
+    MoDex-BC)."""
     out: Path = Path("runs/tables")
     """Folder of the video and its report."""
     workers: int = 2
@@ -180,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
     cmd = tyro.cli(VideoCommand, args=argv, prog="python -m benchmarks.sequence_video")
     try:
         check_writable(cmd.out, "folder", "--out")  # before the 20 seeds, not after
-        ckpt = cmd.checkpoint or default_checkpoint()
+        ckpt = checkpoint_path(cmd.checkpoint) if cmd.checkpoint else default_checkpoint()
         loaded = load_policy(ckpt)
     except (FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)

@@ -137,9 +137,10 @@ def shipped_modex_bc_files() -> list[Path]:
 #: which file is which ablation: MoDex and the two reward ablations, each the same cpu64 recipe
 #: from the same MoDex-BC.
 from benchmarks.tables.methods import TABLE2  # noqa: E402
+from modex_policies.core.shipped import SHIPPED_FILES  # noqa: E402
 
 DPPO_REWARD_WITHOUT = {
-    Path(v.checkpoint).name: dict(v.requires)["reward_without"]
+    SHIPPED_FILES[v.checkpoint]: dict(v.requires)["reward_without"]
     for v in TABLE2
     if v.method == "modex"
 }

@@ -83,7 +83,7 @@ class Rollouts:
     starts and chain noise as the run), written as a rollouts JSON."""
 
     init: Path
-    """Policy checkpoint to roll out."""
+    """Policy checkpoint to roll out (a file or a shipped checkpoint's name)."""
     iterations: tuple[int, int]
     """FIRST LAST: the fine-tuning iterations whose starts are replayed."""
     out: Path

@@ -8,10 +8,8 @@ from pathlib import Path
 from typing import Any
 
 from modex_policies.core.registry import get_method
-from modex_policies.evaluation.cache import (
-    REPO,
-    shown_path,
-)
+from modex_policies.core.shipped import CheckpointNotFound, checkpoint_path, default_checkpoint
+from modex_policies.evaluation.cache import shown_path
 
 #: Paper Table 1 (modex_paper.tex, tab:sim_sr_pen): success % (mean, std over 3 seeds; SeqDiffuser
 #: has no std in the paper). The paper's evaluation draws stage-2/3 starts like our ``all``
@@ -33,19 +31,23 @@ PAPER_TABLE1_AVERAGE: dict[str, tuple[float, float | None]] = {
 }
 #: The paper's column order, then the ceiling.
 DEFAULT_METHODS = ("bc-rnn", "ppo", "seqdiffuser", "modex-bc", "modex", "expert")
-#: Checkpoints shipped in ``checkpoints/`` (a missing file makes its row "not available").
+#: The shipped checkpoint of each Table 1 method, by its name in
+#: :data:`modex_policies.core.shipped.SHIPPED_FILES` (found in the source tree's
+#: ``checkpoints/`` or the installed ``seqgrasp-checkpoints``; a file found nowhere makes its
+#: column "not available").
 SHIPPED = {
-    "modex-bc": "checkpoints/modex_bc_cpu.safetensors",
-    "modex": "checkpoints/modex_cpu.safetensors",
-    "bc-rnn": "checkpoints/bc_rnn_cpu.safetensors",
-    "ppo": "checkpoints/ppo_cpu.safetensors",
-    "seqdiffuser": "checkpoints/seqdiffuser_cpu.safetensors",
+    "modex-bc": "modex-bc",
+    "modex": "modex",
+    "bc-rnn": "bc-rnn",
+    "ppo": "ppo",
+    "seqdiffuser": "seqdiffuser",
 }
 
 
 @dataclass(frozen=True)
 class Variant:
-    """A Table 2 column: a registered method with a given checkpoint.
+    """A Table 2 column: a registered method with a given checkpoint (a shipped checkpoint's
+    name, or a path).
 
     ``requires``: what that checkpoint must hold for the column to be the ablation it names,
     as (key, value) over its config and metadata (``check_variant_checkpoint``), so a
@@ -80,14 +82,14 @@ TABLE2: tuple[Variant, ...] = (
         "modex-bc-no-history",
         "w/o grasp history",
         "modex-bc",
-        "checkpoints/modex_bc_no_history_cpu.safetensors",
+        "modex-bc-no-history",
         (("method", "modex-bc"), ("use_history", False), ("use_os_conditioning", True)),
     ),
     Variant(
         "modex-bc-no-os",
         "w/o OS conditioning (ours)",
         "modex-bc",
-        "checkpoints/modex_bc_no_os_conditioning_cpu.safetensors",
+        "modex-bc-no-os-conditioning",
         (("method", "modex-bc"), ("use_history", True), ("use_os_conditioning", False)),
     ),
     Variant(
@@ -101,14 +103,14 @@ TABLE2: tuple[Variant, ...] = (
         "modex-no-grasp",
         "DPPO w/o r_grasp",
         "modex",
-        "checkpoints/modex_no_grasp_cpu.safetensors",
+        "modex-no-grasp",
         (("method", "modex"), *_BOTH_INPUTS, ("reward_without", "grasp")),
     ),
     Variant(
         "modex-no-maintain",
         "DPPO w/o r_maintain",
         "modex",
-        "checkpoints/modex_no_maintain_cpu.safetensors",
+        "modex-no-maintain",
         (("method", "modex"), *_BOTH_INPUTS, ("reward_without", "maintain")),
     ),
 )
@@ -153,7 +155,8 @@ PROFILES = {
 
 
 def parse_overrides(overrides: list[str]) -> dict[str, Path]:
-    """``NAME=PATH`` items; NAME is a registered method or a Table 2 variant."""
+    """``NAME=PATH`` items; NAME is a registered method or a Table 2 variant, PATH a file or a
+    shipped checkpoint's name."""
 
     variants = {v.name for v in TABLE2}
     given = {}
@@ -161,8 +164,20 @@ def parse_overrides(overrides: list[str]) -> dict[str, Path]:
         name, sep, path = item.partition("=")
         if not sep or not path:
             raise ValueError(f"--checkpoint takes NAME=PATH, got {item!r}")
-        given[name if name in variants else get_method(name).name] = Path(path)
+        try:
+            file = checkpoint_path(path)
+        except CheckpointNotFound as e:
+            raise ValueError(f"--checkpoint {item}: {e}") from None
+        given[name if name in variants else get_method(name).name] = file
     return given
+
+
+def _default(spec: str) -> Path:
+    """A column's shipped checkpoint (a path that does not exist where it is found nowhere)."""
+    try:
+        return default_checkpoint(spec)
+    except CheckpointNotFound as e:  # an override folder that is no folder
+        raise ValueError(str(e)) from None
 
 
 def check_overrides(overrides: list[str], methods, tables) -> None:
@@ -205,7 +220,7 @@ def table2_checkpoints(overrides: list[str]) -> list[tuple[Variant, Path]]:
     """Table 2's columns with their checkpoints (an override replaces the shipped path), each
     checked to be the ablation its column names."""
     given = parse_overrides(overrides)
-    out = [(v, given.get(v.name, REPO / v.checkpoint)) for v in TABLE2]
+    out = [(v, given.get(v.name) or _default(v.checkpoint)) for v in TABLE2]
     for v, path in out:
         check_variant_checkpoint(v, path)
     return out
@@ -222,7 +237,7 @@ def checkpoints_for(methods, overrides: list[str]) -> dict[str, Path | None]:
         elif spec.needs_checkpoint:
             shipped = SHIPPED.get(spec.name)
             out[spec.name] = (
-                (REPO / shipped) if shipped else Path(f"<no shipped checkpoint for {m}>")
+                _default(shipped) if shipped else Path(f"<no shipped checkpoint for {m}>")
             )
         else:
             out[spec.name] = None

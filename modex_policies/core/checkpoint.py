@@ -49,6 +49,7 @@ from modex_policies.core.checkpoint_checks import (
 )
 from modex_policies.core.registry import Method, get_method, methods_for_class
 from modex_policies.core.safetensors_header import Header, HeaderError, read_header
+from modex_policies.core.shipped import checkpoint_path
 from seqgrasp_env.data.episode_files import format_cameras
 from seqgrasp_env.data.manifest import manifest_id, sha256_file
 from seqgrasp_env.npzio import atomic_write_bytes
@@ -131,6 +132,7 @@ CONVERTED_FROM_KEY = "converted_from_sha256"
 
 def checkpoint_lineage(path: str | os.PathLike) -> list[str]:
     """The sha256 of ``path`` and of every file it was converted from (newest first)."""
+    path = checkpoint_path(path)
     own = sha256_file(path)
     earlier = checkpoint_metadata(path).get(CONVERTED_FROM_KEY, "")
     return [own] + [h for h in reversed(earlier.split(",")) if h]
@@ -158,6 +160,7 @@ def convert_policy(
     ``n_action_steps``; weights unchanged), for a T_a selected after training; the change is
     recorded under :data:`ACTION_STEPS_CHANGED_KEY`.
     """
+    src = checkpoint_path(src)
     meta = checkpoint_metadata(src)
     if parameter_dtype is None:
         parameter_dtype = meta.get("parameter_dtype")  # None: src stored them as computed
@@ -238,7 +241,7 @@ def _policy_header(path: Path) -> Header:
 
 def checkpoint_metadata(path: str | os.PathLike) -> dict[str, str]:
     """The metadata of a policy checkpoint (format checked), without building the policy."""
-    return _policy_header(Path(path)).metadata
+    return _policy_header(checkpoint_path(path)).metadata
 
 
 def checkpoint_facts(path: str | os.PathLike) -> dict[str, Any]:
@@ -272,7 +275,7 @@ def _check_format(meta: dict[str, str], path: Path) -> None:
 
 def checkpoint_method(path: str | os.PathLike) -> Method:
     """The registered method a policy checkpoint belongs to."""
-    path = Path(path)
+    path = checkpoint_path(path)
     meta = checkpoint_metadata(path)
     try:
         return _method_for(meta.get("policy_class", ""), meta.get("method"), where=str(path))
@@ -290,19 +293,21 @@ def load_policy(path: str | os.PathLike, map_location: str = "cpu", method: str 
     scale positive (and a class's own ``validate_state(tensors)``, if it has one).
 
     Args:
-        path: the ``.safetensors`` file.
+        path: the ``.safetensors`` file, or the name of a shipped checkpoint (``"modex"``,
+            ``"modex-bc"``, ...: :mod:`modex_policies.core.shipped` says where it is looked up).
         map_location: torch device.
         method: if given, the registry name the checkpoint must belong to (a MoDex loader asked
             for a BC-RNN file fails clearly instead of building the wrong network).
 
     Raises:
-        FileNotFoundError: no such file.
+        FileNotFoundError: no such file, or a shipped name found nowhere (the message lists the
+            places searched and how to install the checkpoints).
         CheckpointError: not a policy checkpoint (the message says what the file looks like),
             another method than ``method``, truncated or corrupt, a config that does not fit
             the tensors, unknown cameras, NaN/inf weights or a zero normaliser scale (the
             message names the file and the problem).
     """
-    path = Path(path)
+    path = checkpoint_path(path)
     header = _policy_header(path)
     meta = header.metadata
     spec = _checkpoint_spec(meta, path, method)

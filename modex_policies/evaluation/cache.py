@@ -30,6 +30,7 @@ import numpy as np
 
 import seqgrasp_env  # registers the envs (registered_roots reads their entry points)
 from modex_policies.core.registry import BUILTIN_PACKAGES, get_method, methods
+from modex_policies.core.shipped import missing_hint
 from modex_policies.evaluation.protocol import EvalConfig, spec_id
 from modex_policies.evaluation.results import provenance
 from seqgrasp_env.data.manifest import manifest_id, sha256_file, software_stack
@@ -316,7 +317,7 @@ def cached_evaluation(
     if checkpoint is not None and not checkpoint.exists():
         result.status, result.error = (
             "not available",
-            f"checkpoint {shown_path(checkpoint)} missing",
+            f"checkpoint {shown_path(checkpoint)} missing{missing_hint(checkpoint)}",
         )
         return result
     try:

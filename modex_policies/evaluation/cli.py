@@ -6,6 +6,7 @@ Usage::
 
     python -m modex_policies.evaluate --checkpoint checkpoints/modex_bc_cpu.safetensors \
         --out runs/eval
+    python -m modex_policies.evaluate --checkpoint modex --out runs/eval  # a shipped name
     python -m modex_policies.evaluate --checkpoint ... --out ... --backend vector --num-envs 2
     python -m modex_policies.evaluate --method expert --out runs/eval_expert
 
@@ -29,6 +30,7 @@ from typing import Annotated, Any, Literal
 import tyro
 
 from modex_policies.core.registry import get_method
+from modex_policies.core.shipped import checkpoint_path
 from modex_policies.evaluation.guards import EXIT_INVALID, check_writable
 from modex_policies.evaluation.protocol import EvalConfig, with_policy_sensor
 from modex_policies.evaluation.report import write_report
@@ -68,7 +70,8 @@ class EvaluateCommand(RunOptions):
     out: Path
     """Folder of the report (episodes.csv, summary.md/.csv, metrics.json, provenance.json)."""
     checkpoint: Path | None = None
-    """Policy .safetensors (its method is read from it)."""
+    """Policy .safetensors (its method is read from it), or a shipped checkpoint's name (modex,
+    modex-bc, bc-rnn, ppo, seqdiffuser, ...; checkpoints/README.md)."""
     method: str | None = None
     """A registered method that needs no checkpoint, e.g. expert (the ceiling)."""
     seeds: tuple[int, ...] = (0, 1, 2)
@@ -145,6 +148,8 @@ def run(cmd: EvaluateCommand) -> int:
     strict refusal). Every input and the output are checked before the first trial."""
     try:
         check_writable(cmd.out, "folder", "--out")
+        if cmd.checkpoint is not None:  # a shipped name -> its file, once for every worker
+            cmd = dataclasses.replace(cmd, checkpoint=checkpoint_path(cmd.checkpoint))
         spec, factory, cfg = policy_of(cmd, cmd.eval_config())
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)

@@ -37,6 +37,7 @@ from modex_policies.core.checkpoint import (
 )
 from modex_policies.core.csvlog import read_rows
 from modex_policies.core.sensor import sensor_kwargs
+from modex_policies.core.shipped import checkpoint_path
 from modex_policies.core.workspace import LOG_FILE, ROLLOUT_FIELDS, Workspace
 from modex_policies.modex.dppo import PRIVILEGED_DIM, UNET_PARTS, Critic, RunningRewardScaler
 from modex_policies.modex.dppo_config import DPPOConfig
@@ -185,7 +186,7 @@ def export_policy(run_dir: str | Path, init: str | Path, dst: str | Path) -> Pat
     state = load_resume_state(run_dir)
     if state is None:
         raise FileNotFoundError(f"{Path(run_dir) / STATE_FILE} missing: nothing to export")
-    init = Path(init)
+    init = checkpoint_path(init)  # a file, or a shipped name ("modex-bc")
     init_sha256 = sha256_file(init)
     check_state_init(state, init, init_sha256)
     cfg = saved_config(state)
@@ -236,7 +237,7 @@ class DPPOTrainer(Workspace, RolloutMixin, UpdateMixin):
         overwrite: bool = False,
     ):
         self.out_dir = Path(out_dir)
-        self.init = Path(init)
+        self.init = checkpoint_path(init)  # a file, or a shipped name ("modex-bc")
         if self.claim(self.out_dir, resume or state is not None, overwrite) and state is None:
             state = self.read_state(self.out_dir)
         if state is not None:

@@ -47,7 +47,8 @@ class FinetuneArgs:
     """``python -m modex_policies.finetune``: DPPO fine-tuning of MoDex-BC into MoDex."""
 
     init: Path = tyro.MISSING
-    """MoDex-BC (or MoDex) policy checkpoint to fine-tune (.safetensors)."""
+    """MoDex-BC (or MoDex) policy checkpoint to fine-tune (.safetensors), or a shipped
+    checkpoint's name (modex-bc)."""
     out: Path = tyro.MISSING
     """Output folder."""
     profile: Literal[tuple(sorted(DPPO_PROFILES))] = "cpu64"  # type: ignore[valid-type]
