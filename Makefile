@@ -6,7 +6,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 
-.PHONY: setup demo expert-demo test bench clean
+.PHONY: setup demo expert-demo test wheel-test bench clean
 
 setup: $(STAMP)
 
@@ -35,8 +35,13 @@ test: setup
 	$(VENV)/bin/lint-imports
 	$(PY) -m pytest -q -n 2 tests
 
+# The release as a pip user installs it: both wheels built, installed into a fresh venv (torch
+# 2.13.0 first) and run from outside the repository (scripts/wheel_test.sh; ~10 min on 2 cores).
+wheel-test: setup
+	PYTHON=$(abspath $(PY)) bash scripts/wheel_test.sh
+
 bench: setup
 	$(PY) -m benchmarks.speed.env_speed
 
 clean:
-	rm -rf $(VENV) *.egg-info
+	rm -rf $(VENV) *.egg-info dist packages/seqgrasp-checkpoints/dist

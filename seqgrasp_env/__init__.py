@@ -13,6 +13,6 @@ from seqgrasp_env.objects import CATALOGUE, OBJECT_NAMES  # noqa: E402,F401
 from seqgrasp_env.opposition import OPPOSITION_SPACES, history_vector, os_vector  # noqa: E402,F401
 from seqgrasp_env.registration import register_envs  # noqa: E402
 
-__version__ = "0.1.0"
+__version__ = "1.0.0"
 
 register_envs()
