@@ -82,7 +82,7 @@ shipped = sorted(p for pattern in ("*.safetensors", "*.log.csv", "*.eval.md") fo
 for f in shipped:
     assert sha(folder / f.name) == sha(f), f"{f.name}: the installed file differs"
 for name, file in SHIPPED_FILES.items():
-    assert checkpoint_path(name) == folder / file, (name, checkpoint_path(name))
+    assert checkpoint_path(name).resolve() == folder / file, (name, checkpoint_path(name))
 policy = load_policy("modex")
 assert policy.method == "modex", policy.method
 print(f"{len(shipped)} files with the repository's sha256 in {folder}; load_policy('modex') -> {type(policy).__name__}")
@@ -102,7 +102,7 @@ entries = [e for part in ("methods", "table2") for rs in manifest[part].values()
 learned = [e for e in entries if e["checkpoint"] is not None]
 assert learned, "no learned column was run"
 for e in learned:
-    where = Path(e["checkpoint"]).parent
+    where = Path(e["checkpoint"]).resolve().parent
     print(f"  {e['name']:<28} {e['status']:<14} {e['checkpoint_sha256'] and e['checkpoint_sha256'][:12]}")
     assert e["status"] == "ok", f"{e['name']}: {e['status']}: {e['error']}"
     assert where == seqgrasp_checkpoints.FOLDER, f"{e['name']} ran {e['checkpoint']}"

@@ -63,11 +63,11 @@ class Place:
     """One place a shipped checkpoint is looked up in.
 
     Attributes:
-        label: how messages name it (``$SEQGRASP_CHECKPOINTS = /x``, ...).
+        label: how messages name it (``$SEQGRASP_CHECKPOINTS``, ...).
         folder: the folder, or ``None`` where the place is absent.
         absent: why it is absent (``unset``, ``not installed``, ...), for messages.
-        required: an absent or missing folder is an error, not a place to skip (an override
-            that names no folder is a mistake to report, not to ignore).
+        required: a folder given here that is not a folder is an error, not a place to skip (an
+            override naming no folder is a mistake to report, not to ignore).
     """
 
     label: str
