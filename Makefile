@@ -6,7 +6,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 
-.PHONY: setup demo expert-demo test docs bench clean
+.PHONY: setup demo expert-demo test docs wheel-test bench clean
 
 setup: $(STAMP)
 
@@ -41,8 +41,13 @@ test: setup
 docs: setup
 	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --site-dir site
 
+# The release as a pip user installs it: both wheels built, installed into a fresh venv (torch
+# 2.13.0 first) and run from outside the repository (scripts/wheel_test.sh; ~10 min on 2 cores).
+wheel-test: setup
+	PYTHON=$(abspath $(PY)) bash scripts/wheel_test.sh
+
 bench: setup
 	$(PY) -m benchmarks.speed.env_speed
 
 clean:
-	rm -rf $(VENV) *.egg-info site
+	rm -rf $(VENV) *.egg-info site dist packages/seqgrasp-checkpoints/dist
