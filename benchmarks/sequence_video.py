@@ -44,9 +44,9 @@ from PIL import Image, ImageDraw, ImageFont
 
 from modex_policies.core.checkpoint import load_policy
 from modex_policies.core.sensor import sensor_kwargs
+from modex_policies.core.shipped import checkpoint_path
 from modex_policies.evaluation.benchmark import benchmark_version
 from modex_policies.evaluation.cache import checkpoint_trained_on, package_commit
-from modex_policies.core.shipped import checkpoint_path
 from modex_policies.evaluation.guards import check_writable
 from modex_policies.evaluation.sequences import SequenceSpec, run_sequence_trials
 from modex_policies.evaluation.stats import wilson_interval
