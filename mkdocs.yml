@@ -87,7 +87,9 @@ nav:
       - PPO: methods/ppo.md
       - SeqDiffuser: methods/seqdiffuser.md
   - Your own policy: policies.md
-  - Results: results.md
+  - Results:
+      - Tables: results.md
+      - The MoDex sequence video: assets/sequence_modex.md
   - Beyond the paper: beyond_paper.md
   - Speed and soak: performance.md
   - Reproduction notes: reproduction.md
