@@ -151,9 +151,9 @@ def test_readme_table_rewrites_only_its_block(tmp_path):
     assert readme_table.main(["--readme", str(readme), "--tables", str(tables)]) == 0
     text = readme.read_text()
     assert text.startswith("intro\n") and text.endswith(f"{readme_table.END}\noutro\n")
-    assert "| table1_feasible.md |" in text and "stale" not in text
+    assert "| table1_headline.md |" in text and "stale" not in text
     assert readme_table.main(["--readme", str(readme), "--tables", str(tables), "--check"]) == 0
-    (tables / "table1_all.md").unlink()
+    (tables / "table1_headline.md").unlink()
     assert readme_table.main(["--readme", str(readme), "--tables", str(tables)]) == 2
     readme.write_text("no markers\n")
     with pytest.raises(ValueError, match="exactly one"):

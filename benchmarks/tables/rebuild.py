@@ -18,12 +18,13 @@ from benchmarks.tables.extra_tables import (
     write_robustness,
 )
 from benchmarks.tables.failures import write_commands, write_failures
+from benchmarks.tables.headline import write_headline
 from benchmarks.tables.methods import DEFAULT_METHODS, PAPER_TABLE2, TABLE2
 from benchmarks.tables.outputs import evaluated_columns
 from benchmarks.tables.plots import write_plots
 from benchmarks.tables.store import load_results
 from benchmarks.tables.table_writers import write_table1
-from modex_policies.evaluation.cache import MethodResult
+from modex_policies.evaluation.cache import MethodResult, shown_path
 from seqgrasp_env.npzio import atomic_write_bytes
 
 PROTOCOL_ORDER = ("feasible", "all")
@@ -56,6 +57,7 @@ class Rebuild:
 
     def __init__(self, results_dir: Path, out: Path):
         self.results_dir, self.out = Path(results_dir), Path(out)
+        self.shown = Path(shown_path(self.results_dir)).as_posix()  # no machine's folders
         self.shared, self.columns, self.records = load_results(self.results_dir)
         self.seeds, self.stages = self.shared["seeds"], self.shared["stages"]
         self.written: list[tuple[str, list[MethodResult]]] = []
@@ -118,8 +120,12 @@ class Rebuild:
     def run(self) -> list[Path]:
         self.out.mkdir(parents=True, exist_ok=True)
         protocols = [p for p in PROTOCOL_ORDER if _names(self.columns, "stage", p)]
+        table1 = {p: self.stage_tables(p) for p in protocols}
         for p in protocols:
-            self.variant_tables(p, self.stage_tables(p))
+            self.variant_tables(p, table1[p])
+        write_headline(self.out, table1, self.stages, self.seeds)
+        if protocols:
+            self._wrote("table1_headline", table1[protocols[0]])
         self.sequence_tables()
         for stem, cols in self.written:
             path = self.out / f"{stem}.md"
@@ -144,14 +150,14 @@ class Rebuild:
             for r in cols
         )  # fmt: skip
         return (
-            f"Rows: `{self.results_dir.as_posix()}` runs {run_text}; benchmark "
+            f"Rows: `{self.shown}` runs {run_text}; benchmark "
             f"{self.shared['benchmark']}, trials on manifest `{self.shared['frozen_manifest']}`. "
-            f"Checkpoint sha256: {files}. Regenerate: `{COMMAND} {self.results_dir.as_posix()}`."
+            f"Checkpoint sha256: {files}. Regenerate: `{COMMAND} {self.shown}`."
         )
 
     def sources(self) -> str:
         lines = [
-            f"# Sources of `{self.results_dir.as_posix()}`",
+            f"# Sources of `{self.shown}`",
             "",
             f"Benchmark {self.shared['benchmark']}, manifest `{self.shared['frozen_manifest']}`, "
             f"evaluation seeds {self.seeds}, stages {self.stages}, "
