@@ -16,7 +16,6 @@ training seed, a run whose rows do not match its record. Files are written atomi
 
 from __future__ import annotations
 
-import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,15 +23,12 @@ from pathlib import Path
 import tyro
 
 from benchmarks.tables.store import (
-    CELL_KEY,
-    ROWS_FILE,
-    RUN_FILE,
     ResultsError,
-    gzip_bytes,
+    cell_key,
     read_run,
     run_folders,
+    write_run_files,
 )
-from seqgrasp_env.npzio import atomic_write_bytes
 
 
 @dataclass
@@ -58,7 +54,7 @@ def published_cells(into: Path, training_seed: int) -> dict[tuple, tuple[str, di
         record, rows = read_run(folder)
         if record.get("training_seed") == training_seed:
             for c in record["cells"]:
-                key = tuple(c[k] for k in CELL_KEY)
+                key = cell_key(c)
                 cells[key] = (folder.name, c, rows.get(key, []))
     return cells
 
@@ -69,7 +65,7 @@ def drop_republished(record: dict, rows: dict, taken: dict) -> tuple[dict, list[
     with other rows is an error."""
     keep, dropped, clash = [], [], []
     for c in record["cells"]:
-        key = tuple(c[k] for k in CELL_KEY)
+        key = cell_key(c)
         if key not in taken:
             keep.append(c)
             continue
@@ -106,17 +102,9 @@ def publish(cmd: PublishCommand, log=print) -> Path:
         log("left out, published before with the same file and rows: " + ", ".join(dropped))
     if not record["cells"]:
         raise ResultsError(f"{cmd.run}: every cell is published already")
-    cells = [(c["kind"], c["protocol"], c["name"]) for c in record["cells"]]
     dest = cmd.into / "runs" / cmd.name
     dest.mkdir(parents=True)
-    text = "".join(
-        json.dumps({"kind": k, "protocol": p, "name": n, **row}) + "\n"
-        for k, p, n in cells
-        for row in rows[(k, p, n)]
-    )
-    atomic_write_bytes(dest / ROWS_FILE, gzip_bytes(text))
-    record = {**record, "training_seed": cmd.training_seed}
-    atomic_write_bytes(dest / RUN_FILE, (json.dumps(record, indent=1) + "\n").encode())
+    write_run_files(dest, {**record, "training_seed": cmd.training_seed}, rows)
     read_run(dest)
     return dest
 

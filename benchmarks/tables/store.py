@@ -107,12 +107,21 @@ def gzip_bytes(text: str) -> bytes:
     return buf.getvalue()
 
 
-def rows_text(cells: list[Cell]) -> str:
-    lines = []
-    for kind, protocol, r in cells:
-        head = {"kind": kind, "protocol": protocol, "name": r.name}
-        lines += [json.dumps({**head, **row}, sort_keys=False) for row in r.rows]
-    return "".join(line + "\n" for line in lines)
+def cell_key(cell: dict[str, Any]) -> tuple:
+    """A cell's (kind, protocol, name)."""
+    return tuple(cell[k] for k in CELL_KEY)
+
+
+def write_run_files(folder: Path, record: dict[str, Any], rows: dict[tuple, list[dict]]) -> None:
+    """``folder/rows.jsonl.gz`` (each cell's rows, in the record's cell order, each row led by
+    its cell key) and ``folder/run.json``, both atomic."""
+    lines = [
+        json.dumps({**dict(zip(CELL_KEY, cell_key(c), strict=True)), **row})
+        for c in record["cells"]
+        for row in rows[cell_key(c)]
+    ]
+    atomic_write_bytes(folder / ROWS_FILE, gzip_bytes("".join(line + "\n" for line in lines)))
+    atomic_write_bytes(folder / RUN_FILE, (json.dumps(record, indent=1) + "\n").encode())
 
 
 def write_run(
@@ -133,8 +142,7 @@ def write_run(
         "tables": tables,
         "cells": [cell_record(k, p, r, ran_on) for k, p, r in cells],
     }
-    atomic_write_bytes(out / ROWS_FILE, gzip_bytes(rows_text(cells)))
-    atomic_write_bytes(out / RUN_FILE, (json.dumps(record, indent=1) + "\n").encode())
+    write_run_files(out, record, {(k, p, r.name): r.rows for k, p, r in cells})
 
 
 # ---------------------------------------------------------------------------- reading
@@ -168,7 +176,7 @@ def read_run(folder: Path) -> tuple[dict[str, Any], dict[tuple, list[dict[str, A
     for row in _read_rows(folder / ROWS_FILE):
         key = tuple(row.pop(k, None) for k in CELL_KEY)
         by_cell.setdefault(key, []).append(row)
-    cells = {tuple(c[k] for k in CELL_KEY): c for c in record["cells"]}
+    cells = {cell_key(c): c for c in record["cells"]}
     for key, cell in cells.items():
         if key[0] not in KINDS:
             raise ResultsError(f"{folder / RUN_FILE}: cell {key} has unknown kind {key[0]!r}")
@@ -262,7 +270,7 @@ def load_results(results_dir: Path) -> tuple[dict[str, Any], dict[tuple, MethodR
         record, by_cell = read_run(folder)
         records[folder.name] = record
         for cell in record["cells"]:
-            key = tuple(cell[k] for k in CELL_KEY)
+            key = cell_key(cell)
             part = Part(record.get("training_seed"), cell, folder.name, by_cell.get(key, []))
             parts.setdefault(key, []).append(part)
     shared = _check_alike(records)
