@@ -19,7 +19,6 @@ from typing import Any
 
 import numpy as np
 
-from modex_policies.evaluation.cache import MethodResult
 from modex_policies.evaluation.sequences import held_stats
 from modex_policies.evaluation.stats import stage_stats, wilson_interval
 
@@ -68,10 +67,6 @@ def column_held_stats(rows: list[dict[str, Any]], seeds, k: int) -> dict[str, An
         return {**held_stats(rows, seeds, k), "std_train": None, "n_train": 1}
     hits = [r["stages_completed"] >= k for r in rows]
     return _combine([held_stats(g, seeds, k) for g in groups], hits)
-
-
-def result_stats(r: MethodResult, stage: int | None, seeds) -> dict[str, Any]:
-    return column_stats(r.rows, stage, seeds)
 
 
 def cell_text(st: dict[str, Any], digits: int = 2) -> str:
