@@ -56,7 +56,10 @@ done
 
 # One Python start for the manifest id and, per shipped checkpoint, the manifest it records and
 # whether it holds its step's recipe (first line: the manifest; then "path|manifest|1 or 0" per
-# existing file). The script never ships a checkpoint, so these do not change while it runs.
+# existing file), then "published|COMMAND" for every training command whose checkpoints' rows are
+# in results/v1 on this manifest (a second seed's file stays out of git: once its rows are
+# published, a new machine need not train it again). The script never ships a checkpoint or
+# publishes a run, so these do not change while it runs.
 # shellcheck disable=SC2046
 FACTS=$("$PYTHON" -c "
 import os, sys
@@ -71,13 +74,21 @@ for item in sys.argv[1:]:
     pairs = [kv.partition('=') for kv in recipe.split(',') if kv]
     holds = all(str(known.get(k)) == v for k, _, v in pairs)
     print(p + '|' + trained_on_manifest(p) + '|' + ('1' if holds else '0'))
+from benchmarks.tables.store import published_training_commands
+for command in published_training_commands('results/v1', manifest_id()):
+    print('published|' + command)
 " $(echo "$STEP_TABLE" | sed '/^$/d' | cut -d'|' -f4,5 | grep -v '^|\{0,1\}$'))
 MANIFEST=$(echo "$FACTS" | head -n1)
 shipped_fact() {  # path field: 2 the manifest it records, 3 its recipe holds ("" if no file)
   [ -n "$1" ] || { echo ""; return; }
   echo "$FACTS" | sed 1d | grep -F "$1|" | head -n1 | cut -d'|' -f"$2"
 }
-is_complete() {  # step: its .complete names this manifest and recipe, or its shipped file does
+is_published() {  # step: results/v1 holds rows of the checkpoints its command trained
+  echo "$FACTS" | sed 1d | grep -qxF "published|$(field "$1" 3)"
+}
+is_complete() {  # step: its .complete names this manifest and recipe, or its shipped file does,
+  # or its rows are published
+  is_published "$1" && return 0
   out=$(field "$1" 2)
   ck=$(field "$1" 4)
   { [ -f "$out/.complete" ] && [ "$(sed -n 1p "$out/.complete")" = "$MANIFEST" ] &&
@@ -88,8 +99,8 @@ is_complete() {  # step: its .complete names this manifest and recipe, or its sh
 if [ "${1:-}" = "--list" ]; then
   for s in $WANT; do
     out=$(field "$s" 2)
-    if is_complete "$s"; then state="done"; elif [ -d "$out" ]; then state="started"; else state="to do"; fi
-    printf '%-24s %-8s %s\n' "$s" "$state" "$(field "$s" 3)"
+    if is_published "$s"; then state="published"; elif is_complete "$s"; then state="done"; elif [ -d "$out" ]; then state="started"; else state="to do"; fi
+    printf '%-24s %-9s %s\n' "$s" "$state" "$(field "$s" 3)"
   done
   exit 0
 fi
@@ -103,7 +114,7 @@ fi
 for s in $WANT; do
   out=$(field "$s" 2)
   if is_complete "$s"; then
-    echo "[$s] done on manifest $MANIFEST ($out/.complete or its shipped checkpoint)"
+    echo "[$s] done on manifest $MANIFEST ($out/.complete, its shipped checkpoint or its published rows)"
     continue
   fi
   cmd=$(field "$s" 3)

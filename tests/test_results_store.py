@@ -16,7 +16,14 @@ import pytest
 from benchmarks.tables.publish import PublishCommand, publish
 from benchmarks.tables.rebuild import rebuild
 from benchmarks.tables.seed_stats import column_stats
-from benchmarks.tables.store import ROWS_FILE, RUN_FILE, ResultsError, load_results, write_run
+from benchmarks.tables.store import (
+    ROWS_FILE,
+    RUN_FILE,
+    ResultsError,
+    load_results,
+    published_training_commands,
+    write_run,
+)
 from modex_policies.evaluation.cache import MethodResult
 
 REPO = Path(__file__).resolve().parents[1]
@@ -76,7 +83,15 @@ def test_two_training_seeds_give_the_mean_and_both_stds(tmp_path):
     rates = {"modex-bc": {1: 0.6, 2: 0.4}, "expert": {1: 1.0, 2: 0.9}}
     for seed in (0, 1):
         run = fake_run(tmp_path / f"run{seed}", rates, rng_seed=10 * seed)
-        publish(PublishCommand(run, into, f"seed{seed}", training_seed=seed))
+        publish(
+            PublishCommand(
+                run,
+                into,
+                f"seed{seed}",
+                training_seed=seed,
+                training_command=f"SEED={seed} sh train.sh",
+            )
+        )
     _, columns, _ = load_results(into)
     col = columns[("stage", "feasible", "modex-bc")]
     assert {r["training_seed"] for r in col.rows} == {0, 1}
@@ -113,15 +128,17 @@ def test_publish_refuses_what_would_mix_or_repeat(tmp_path):
     other = fake_run(tmp_path / "other", {"modex-bc": {1: 0.5}, "new": {1: 0.2}}, rng_seed=5)
     with pytest.raises(ResultsError, match="already published for this training seed"):
         publish(PublishCommand(other, tmp_path / "v1", "b", training_seed=0))
+    with pytest.raises(ResultsError, match="give --training-command"):
+        publish(PublishCommand(run, tmp_path / "v1", "c", training_seed=1))
     with pytest.raises(ResultsError, match="exists"):
-        publish(PublishCommand(run, tmp_path / "v1", "a", training_seed=1))
+        publish(PublishCommand(run, tmp_path / "v1", "a", training_seed=1, training_command="x"))
     with pytest.raises(ResultsError, match="holds 'v2' results"):
         publish(PublishCommand(run, tmp_path / "v2", "a"))
     with pytest.raises(ResultsError, match="letters, digits"):
-        publish(PublishCommand(run, tmp_path / "v1", "../x", training_seed=1))
+        publish(PublishCommand(run, tmp_path / "v1", "../x", training_seed=1, training_command="x"))
     dev = fake_run(tmp_path / "dev", {"modex-bc": {1: 0.5}}, split="development")
     with pytest.raises(ResultsError, match="development"):
-        publish(PublishCommand(dev, tmp_path / "v1", "dev", training_seed=1))
+        publish(PublishCommand(dev, tmp_path / "v1", "dev", training_seed=1, training_command="x"))
 
 
 def test_a_reference_cell_published_before_is_left_out(tmp_path):
@@ -152,7 +169,7 @@ def test_runs_on_other_trials_are_not_combined(tmp_path):
     into = tmp_path / "v1"
     publish(PublishCommand(fake_run(tmp_path / "r0", {"x": {1: 0.5}}), into, "s0"))
     other = fake_run(tmp_path / "r1", {"x": {1: 0.5}}, seeds=[0, 1, 2])
-    publish(PublishCommand(other, into, "s1", training_seed=1))
+    publish(PublishCommand(other, into, "s1", training_seed=1, training_command="x"))
     with pytest.raises(ResultsError, match="differ in seeds"):
         load_results(into)
 
@@ -228,3 +245,19 @@ def test_committed_results_name_their_provenance():
         assert record["benchmark"] == "v1" and record["frozen_manifest"] == "56d12f1a4982"
         assert len(record["commit"]) >= 40 and record["split"] == "evaluation"
         assert isinstance(record["training_seed"], int)
+        # a second seed's file stays out of git: its command is what reproduces it
+        assert record["training_seed"] == 0 or record["training_command"]
+
+
+def test_published_training_commands_are_what_a_retraining_skips(tmp_path):
+    into = tmp_path / "v1"
+    assert published_training_commands(into, "56d12f1a4982") == []
+    run = fake_run(tmp_path / "run", {"modex-bc": {1: 0.5}})
+    publish(PublishCommand(run, into, "s0"))
+    publish(PublishCommand(run, into, "s1", training_seed=1, training_command="SEED=1 sh t.sh"))
+    manifest = json.loads((into / "runs" / "s1" / RUN_FILE).read_text())["frozen_manifest"]
+    assert published_training_commands(into, manifest) == ["SEED=1 sh t.sh"]
+    assert published_training_commands(into, "another") == []
+    rebuild(into, tmp_path / "t")
+    sources = (tmp_path / "t" / "sources.md").read_text()
+    assert "`SEED=1 sh t.sh`" in sources and "checkpoints/README.md" in sources

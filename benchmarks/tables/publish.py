@@ -5,6 +5,8 @@ Usage::
     python -m benchmarks.tables --profile paper --out runs/v1_paper          # evaluate
     python -m benchmarks.tables.publish runs/v1_paper --into results/v1 \\
         --name shipped --training-seed 0                                      # publish
+    python -m benchmarks.tables.publish runs/v1_sd_seed1 --name seqdiffuser-seed1 \\
+        --training-seed 1 --training-command "SEED=1 sh scripts/train_seqdiffuser.sh"
     python -m benchmarks.tables --from-results results/v1                    # rebuild tables
 
 A run is published once per training seed of its checkpoints (the shipped files are training
@@ -43,6 +45,10 @@ class PublishCommand:
     """The published run's folder name (letters, digits, - and _)."""
     training_seed: int = 0
     """The training seed of the run's checkpoints (the shipped files: 0)."""
+    training_command: str = ""
+    """The command that trained the run's checkpoints, as scripts/retrain_on_manifest.sh names
+    it (required for a training seed other than 0: such a file stays out of git, so its command
+    is what reproduces it; the shipped files' commands are in checkpoints/README.md)."""
 
 
 def published_cells(into: Path, training_seed: int) -> dict[tuple, tuple[str, dict, list]]:
@@ -88,6 +94,11 @@ def check_publishable(cmd: PublishCommand, record: dict) -> None:
             f"{cmd.run} is a benchmark {record.get('benchmark')!r} run; {cmd.into} holds "
             f"{cmd.into.name!r} results"
         )
+    if cmd.training_seed != 0 and not cmd.training_command.strip():
+        raise ResultsError(
+            f"--training-seed {cmd.training_seed}: give --training-command (the file stays out "
+            "of git, so its command is what reproduces it)"
+        )
     if record.get("split") != "evaluation":
         raise ResultsError(f"{cmd.run} ran on the {record.get('split')!r} split, not evaluation")
     if (cmd.into / "runs" / cmd.name).exists():
@@ -104,7 +115,12 @@ def publish(cmd: PublishCommand, log=print) -> Path:
         raise ResultsError(f"{cmd.run}: every cell is published already")
     dest = cmd.into / "runs" / cmd.name
     dest.mkdir(parents=True)
-    write_run_files(dest, {**record, "training_seed": cmd.training_seed}, rows)
+    published = {
+        **record,
+        "training_seed": cmd.training_seed,
+        "training_command": cmd.training_command.strip() or None,
+    }
+    write_run_files(dest, published, rows)
     read_run(dest)
     return dest
 

@@ -163,13 +163,17 @@ class Rebuild:
             f"evaluation seeds {self.seeds}, stages {self.stages}, "
             f"{self.shared['trials_per_os']} trials per OS, stage and seed.",
             "",
-            "| run | commit | row code | training seed | profile | cells |",
-            "|---|---|---|---|---|---|",
+            "| run | commit | row code | training seed | training command | profile | cells |",
+            "|---|---|---|---|---|---|---|",
         ]
         for name, rec in self.records.items():
+            command = rec.get("training_command")
+            # the shipped files (seed 0) name their commands in checkpoints/README.md
+            command = f"`{command}`" if command else "checkpoints/README.md"
             lines.append(
                 f"| `{name}` | `{rec.get('commit')}` | `{rec.get('row_code')}` | "
-                f"{rec.get('training_seed')} | {rec.get('profile')} | {len(rec['cells'])} |"
+                f"{rec.get('training_seed')} | {command} | {rec.get('profile')} | "
+                f"{len(rec['cells'])} |"
             )
         lines += ["", "| kind | protocol | column | status | rows | checkpoint sha256 (seed) |"]
         lines.append("|---|---|---|---|---|---|")

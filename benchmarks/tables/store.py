@@ -9,7 +9,8 @@ The schema is documented in ``results/README.md``:
 * ``run.json``: ``format``, ``benchmark`` (v1), ``frozen_manifest`` (the manifest id the trials
   ran on), ``commit`` (of the code that ran them), ``profile``, ``split``, ``seeds``, ``stages``,
   ``oppositions``, ``trials_per_os``, ``episode_specs_sha256`` (per protocol), ``training_seed``
-  (set when published) and ``cells``: one entry per (kind, protocol, name) with the method,
+  and ``training_command`` (set when published: the seed and the command that trained the run's
+  checkpoints) and ``cells``: one entry per (kind, protocol, name) with the method,
   title, checkpoint path and sha256, status, error, number of rows and ``facts`` (trained-on
   manifest, cameras, T_a / T_p, row-code digest);
 * ``rows.jsonl.gz``: one JSON object per trial, its cell's ``kind``, ``protocol`` and ``name``
@@ -200,6 +201,20 @@ def run_folders(results_dir: Path) -> list[Path]:
     if not folders:
         raise ResultsError(f"{runs} holds no published run (python -m benchmarks.tables.publish)")
     return folders
+
+
+def published_training_commands(results_dir: Path | str, manifest: str) -> list[str]:
+    """The training commands of the runs published in ``results_dir`` whose trials ran on
+    ``manifest`` (none where the folder holds no run yet): what a retraining need not redo."""
+    runs = Path(results_dir) / "runs"
+    if not runs.is_dir():
+        return []
+    commands = []
+    for folder in sorted(p for p in runs.iterdir() if p.is_dir()):
+        record = _read_json(folder / RUN_FILE)
+        if record.get("frozen_manifest") == manifest and record.get("training_command"):
+            commands.append(record["training_command"])
+    return list(dict.fromkeys(commands))
 
 
 def _check_alike(records: dict[str, dict[str, Any]]) -> dict[str, Any]:
