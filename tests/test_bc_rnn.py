@@ -119,6 +119,39 @@ def test_deterministic_head_rollout_equals_the_training_forward():
         prof.policy.replace(head="flow")
 
 
+def test_window_rollout_equals_the_training_forward_over_the_last_steps():
+    """The ``window`` variant: step t's action is the training forward's last output over
+    steps max(0, t - L + 1) .. t from a zero state, per env, also after one env is reset."""
+    torch.manual_seed(0)
+    prof = get_profile("test")
+    length = prof.policy.seq_len
+    policy = BCRNNPolicy(prof.policy.replace(head="deterministic", rollout="window")).eval()
+    eps = synthetic_episodes(n_episodes=2, length=2 * length + 3, n_points=16)
+    policy.fit_normalizer(eps)
+
+    def forward(ep, lo, hi):
+        obs = {k: torch.from_numpy(v[None, lo : hi + 1]) for k, v in ep.observations.items()}
+        with torch.no_grad():
+            out, _ = policy.rnn(policy.encode(obs))
+            act = policy.deterministic_action(out)[0, -1]
+            return policy.action_normalizer.unnormalize(act).numpy()
+
+    restart = length + 2  # env 1 starts episode 0 again here
+    policy.reset()
+    for t in range(eps[0].length):
+        t1 = t if t < restart else t - restart
+        obs = {k: np.stack([eps[0].observations[k][t], eps[1 - (t >= restart)].observations[k][t1]])
+               for k in eps[0].observations}  # fmt: skip
+        if t == restart:
+            policy.reset(env_ids=[1])
+        a = policy.act_batch(obs)
+        np.testing.assert_allclose(a[0], forward(eps[0], max(0, t - length + 1), t), atol=1e-5)
+        ep1 = eps[1] if t < restart else eps[0]
+        np.testing.assert_allclose(a[1], forward(ep1, max(0, t1 - length + 1), t1), atol=1e-5)
+    with pytest.raises(ValueError, match="rollout"):
+        prof.policy.replace(rollout="sliding")
+
+
 def test_checkpoints_and_bad_input(tmp_path):
     torch.manual_seed(0)
     policy = BCRNNPolicy(get_profile("test").policy)

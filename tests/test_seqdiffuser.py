@@ -231,6 +231,10 @@ def test_planned_pipeline_lifts_with_the_experts_grasp():
     scene = PlanningScene(env, policy.planner_config)
     ranked, counts = policy.rank_candidates(scene, [g], os_)
     assert ranked and ranked[0][0] == 2, counts  # both f1 fingers touch at the closure posture
+    # the unranked variant sends the first sample on with the same pre-grasp IK solution
+    first, _ = policy.first_candidate(scene, [g, g])
+    assert len(first) == 1 and first[0][1] == 0
+    np.testing.assert_allclose(first[0][2], ranked[0][2])
     path, _ = scene.plan(scene.start_arm, ranked[0][2], g.open_q)
     acts = policy._actions_for(scene, g, os_, path)
     assert len(acts) <= 150

@@ -688,3 +688,34 @@ def test_all_protocol_writes_the_feasible_infeasible_command_split(tmp_path):
     episodes = (out / "episodes.csv").read_text().splitlines()
     assert "start_history" in episodes[0]
     assert not (out / "commands_feasible.md").exists()
+
+
+def test_labelled_variants_run_their_methods_file_beside_its_column(tmp_path, monkeypatch):
+    """--variants: the variant's column is its method's file with the test-time setting (its
+    own cache file, its setting in run.json), beside the method's column; the rebuilt table
+    equals the live one."""
+    from benchmarks.tables.publish import PublishCommand, publish
+    from benchmarks.tables.rebuild import rebuild
+    from benchmarks.tables.store import RUN_FILE
+
+    bc_rnn_only = tuple(v for v in methods.VARIANTS if v.method == "bc-rnn")
+    monkeypatch.setattr(methods, "VARIANTS", bc_rnn_only)
+    out = tmp_path / "v"
+    args = ["--tables", "1", "--methods", "bc-rnn", "--variants", "--out", str(out), *SWEEP]
+    assert tables.main(args) == 0
+    md = (out / "variants_feasible.md").read_text()
+    assert md.startswith("Labelled variants") and "BC-RNN, LSTM over the last 10 steps" in md
+    assert len(list((out / "cache").glob("bc-rnn-*.jsonl"))) == 2  # its own key
+    record = json.loads((out / RUN_FILE).read_text())
+    assert record["tables"]["variants"] == ["bc-rnn", "bc-rnn-window"]
+    facts = {c["name"]: c["facts"] for c in record["cells"]}
+    assert facts["bc-rnn-window"]["test_time"] == {"rollout": "window"}
+    assert "test_time" not in facts["bc-rnn"]
+    episodes = (out / "episodes.csv").read_text().splitlines()[1:]
+    assert sum(",bc-rnn-window," in line for line in episodes) == 2  # 2 trials, f1, stage 1
+    publish(PublishCommand(out, tmp_path / "v1", "run", training_seed=0))
+    rebuild(tmp_path / "v1", tmp_path / "t")
+    rebuilt = (tmp_path / "t" / "variants_feasible.md").read_text().rstrip("\n").split("\n\n")
+    assert "\n\n".join(rebuilt[:-1]) + "\n" == md
+    # the variant's own name takes an override; a missing file is refused before any trial
+    assert tables.main([*args, "--checkpoint", "bc-rnn-window=no_such.safetensors"]) == 2

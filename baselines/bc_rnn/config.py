@@ -40,6 +40,14 @@ from seqgrasp_env.spaces import ACTION_DIM, HISTORY_DIM, OS_DIM, QPOS_DIM
 
 #: Action heads of robomimic's BC-RNN (``algo.gmm.enabled`` True / False).
 HEADS = ("gmm", "deterministic")
+#: Rollouts: ``reset`` is robomimic's (the hidden state carried step to step and zeroed every
+#: ``seq_len`` steps, ``rnn_horizon``); ``window`` re-runs the LSTM from a zero state over the
+#: last ``seq_len`` steps at every step (the first step repeated before an episode's
+#: ``seq_len``-th, as the training windows pad), so every action comes from a context like a
+#: training window's last step. The zeroing of ``reset`` puts a 4-9 cm jump into the commanded
+#: pose every 10 steps (docs/methods/bc_rnn.md); ``window`` is a labelled variant, not the
+#: baseline.
+ROLLOUTS = ("reset", "window")
 
 
 @dataclass
@@ -56,6 +64,8 @@ class BCRNNConfig(ConfigIO):
         gmm_min_std: added to the softplus std (1e-4).
         low_noise_eval: at evaluation every component's std is 1e-4, so a sample is the mean
             of a mode drawn by the mixture weights (robomimic ``low_noise_eval``).
+        rollout: ``"reset"`` (robomimic) or ``"window"`` (:data:`ROLLOUTS`); a test-time
+            field, settable on a trained file (``EvalConfig.test_time``).
         pointnet_hidden, pointnet_out: the DP3 point encoder (MoDex cpu widths).
         n_points: M the policy was trained on (reference; the encoder max-pools).
         action_dim, qpos_dim, os_dim, history_dim: the env's dimensions.
@@ -68,6 +78,7 @@ class BCRNNConfig(ConfigIO):
     gmm_modes: int = 5
     gmm_min_std: float = 1e-4
     low_noise_eval: bool = True
+    rollout: str = "reset"
     pointnet_hidden: tuple[int, ...] = (64, 128)
     pointnet_out: int = 64
     n_points: int = 512
@@ -88,6 +99,8 @@ class BCRNNConfig(ConfigIO):
         ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"BCRNNConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.rollout not in ROLLOUTS:
+            raise ValueError(f"BCRNNConfig.rollout must be one of {ROLLOUTS}, got {self.rollout!r}")
         if self.head not in HEADS:
             raise ValueError(f"BCRNNConfig.head must be one of {HEADS}, got {self.head!r}")
         if self.gmm_min_std <= 0:

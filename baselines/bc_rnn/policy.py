@@ -11,7 +11,9 @@ std softplus + min_std, mixture logits), built with ``torch.distributions.Mixtur
 Training maximises the log-likelihood of the demonstrated actions over sequences of ``seq_len``
 steps. At rollout the hidden state is
 carried from step to step and reset every ``seq_len`` steps (robomimic's ``rnn_horizon``), and
-the action is a sample of the mixture with every std set to 1e-4 (``low_noise_eval``).
+the action is a sample of the mixture with every std set to 1e-4 (``low_noise_eval``). The
+``window`` rollout (a labelled variant, ``BCRNNConfig.rollout``) instead re-runs the LSTM from a
+zero state over the last ``seq_len`` steps' features at every step.
 
 Shape glossary:
     B   batch of sequences;  N  envs at rollout
@@ -32,6 +34,7 @@ import torch
 import torch.distributions as D
 import torch.nn.functional as F
 from torch import nn
+from torch.nn.utils.rnn import pack_padded_sequence, pad_packed_sequence
 
 from baselines.bc_rnn.config import BCRNNConfig
 from modex_policies.core.interface import BATCH_ACTION, BATCH_OBS, Policy, validate_obs_batch
@@ -48,6 +51,9 @@ class BCRNNPolicy(nn.Module, ActionQposNormalized, Policy):
     """
 
     config_class = BCRNNConfig
+    #: Config fields that change no tensor: a loaded file may be evaluated with other values
+    #: (``EvalConfig.test_time``), e.g. the ``window`` rollout.
+    TEST_TIME_FIELDS = ("rollout", "low_noise_eval")
 
     def __init__(self, config: BCRNNConfig):
         nn.Module.__init__(self)
@@ -67,6 +73,7 @@ class BCRNNPolicy(nn.Module, ActionQposNormalized, Policy):
         self.qpos_normalizer = MinMaxNormalizer(config.qpos_dim)
         self._hidden: tuple[torch.Tensor, torch.Tensor] | None = None  # (Y, N, H) each
         self._steps: np.ndarray | None = None  # (N,) steps since the last hidden-state reset
+        self._window: torch.Tensor | None = None  # (N, L, F) features of the last L steps
 
     # ---- data --------------------------------------------------------------------------------
 
@@ -136,47 +143,76 @@ class BCRNNPolicy(nn.Module, ActionQposNormalized, Policy):
     # ---- rollout (the zoo interface) -------------------------------------------------------------
 
     def reset(self, env_ids: Sequence[int] | np.ndarray | None = None) -> None:
-        if env_ids is None or self._hidden is None:
-            self._hidden, self._steps = None, None
+        if env_ids is None or self._steps is None:
+            self._hidden, self._steps, self._window = None, None, None
             return
-        ids = torch.as_tensor(np.asarray(env_ids, dtype=np.int64).reshape(-1))
-        if ids.numel() and (int(ids.min()) < 0 or int(ids.max()) >= self._hidden[0].shape[1]):
-            raise ValueError(
-                f"env_ids {ids.tolist()} out of range for {self._hidden[0].shape[1]} envs"
-            )
-        for h in self._hidden:
-            h[:, ids] = 0.0
-        self._steps[ids.numpy()] = 0
+        ids = np.asarray(env_ids, dtype=np.int64).reshape(-1)
+        if ids.size and (int(ids.min()) < 0 or int(ids.max()) >= len(self._steps)):
+            raise ValueError(f"env_ids {ids.tolist()} out of range for {len(self._steps)} envs")
+        if self._hidden is not None:
+            with torch.inference_mode():  # the state tensors were made in inference mode
+                for h in self._hidden:
+                    h[:, torch.as_tensor(ids)] = 0.0
+        self._steps[ids] = 0  # the window of these envs is refilled at their next step
 
     def act_batch(self, obs_batch: Mapping[str, Any]) -> np.ndarray:
         """One env step for N envs: obs (N, ...) -> actions (N, 22) in physical units."""
         self._check_fitted()
         obs = {k: v[:, None] for k, v in self._tensors(obs_batch, batch_dims=1).items()}
         n = obs["qpos"].shape[0]
-        cfg = self.config
-        if self._hidden is None:
-            zeros = torch.zeros(cfg.rnn_layers, n, cfg.rnn_hidden)
-            self._hidden, self._steps = (zeros, zeros.clone()), np.zeros(n, dtype=np.int64)
-        elif self._hidden[0].shape[1] != n:
+        if self._steps is None:
+            self._steps = np.zeros(n, dtype=np.int64)
+        elif len(self._steps) != n:
             raise ValueError(
-                f"act_batch got {n} envs but the policy tracks {self._hidden[0].shape[1]}; "
+                f"act_batch got {n} envs but the policy tracks {len(self._steps)}; "
                 "call reset() before changing the number of envs"
             )
+        with torch.inference_mode():
+            features = self.encode(obs)  # (N, 1, F)
+            if self.config.rollout == "window":
+                out = self._window_step(features)
+            else:
+                out = self._carried_step(features)
+            if self.config.head == "deterministic":
+                normalised = self.deterministic_action(out)[:, 0]
+            else:
+                dist = self.action_distribution(
+                    out, low_noise=self.config.low_noise_eval and not self.training
+                )
+                normalised = dist.sample()[:, 0]
+            action = self.action_normalizer.unnormalize(normalised)
+        self._steps += 1
+        return action.numpy().astype(np.float32, copy=False)
+
+    def _carried_step(self, features: torch.Tensor) -> torch.Tensor:
+        """robomimic's rollout: features (N, 1, F) through the carried hidden state -> (N, 1, H)."""
+        cfg, n = self.config, features.shape[0]
+        if self._hidden is None:
+            zeros = torch.zeros(cfg.rnn_layers, n, cfg.rnn_hidden)
+            self._hidden = (zeros, zeros.clone())
         # robomimic's rnn_horizon: the hidden state starts afresh every seq_len steps, the
         # length of the sequences it was trained on.
         stale = torch.as_tensor(self._steps % cfg.seq_len == 0)
         for h in self._hidden:
             h[:, stale] = 0.0
-        with torch.inference_mode():
-            out, hidden = self.rnn(self.encode(obs), self._hidden)
-            if cfg.head == "deterministic":
-                normalised = self.deterministic_action(out)[:, 0]
-            else:
-                dist = self.action_distribution(
-                    out, low_noise=cfg.low_noise_eval and not self.training
-                )
-                normalised = dist.sample()[:, 0]
-            action = self.action_normalizer.unnormalize(normalised)
+        out, hidden = self.rnn(features, self._hidden)
         self._hidden = (hidden[0].clone(), hidden[1].clone())
-        self._steps += 1
-        return action.numpy().astype(np.float32, copy=False)
+        return out
+
+    def _window_step(self, features: torch.Tensor) -> torch.Tensor:
+        """The ``window`` rollout: features (N, 1, F) appended to the env's last steps (at most
+        L, left-aligned in the buffer), the LSTM run over them from a zero state -> the newest
+        step's output (N, 1, H). A training window starts at any step from a zero state, so
+        step t's action comes from exactly the context of a training window's position
+        min(t, L - 1) (no padding: training pads only at an episode's end)."""
+        n, length = features.shape[0], self.config.seq_len
+        if self._window is None:
+            self._window = features.new_zeros(n, length, features.shape[-1])
+        full = torch.as_tensor(self._steps >= length)
+        self._window[full] = torch.roll(self._window[full], -1, dims=1)
+        pos = torch.as_tensor(np.minimum(self._steps, length - 1))
+        rows = torch.arange(n)
+        self._window[rows, pos] = features[:, 0]
+        packed = pack_padded_sequence(self._window, pos + 1, batch_first=True, enforce_sorted=False)
+        out, _ = pad_packed_sequence(self.rnn(packed)[0], batch_first=True)
+        return out[rows, pos][:, None]

@@ -37,6 +37,10 @@ class SeqDiffuserConfig(ConfigIO):
             std 2-3 cm), i.e. barely conditioned; docs/methods/modex_bc.md records the same gap
             for MoDex on short budgets.
         n_candidates: grasps sampled per trial and ranked by the MuJoCo checks.
+        rank_candidates: ``True``: the MuJoCo checks refuse and rank the candidates (ours);
+            ``False``: the first sampled grasp goes to the planner unchecked (IK only: the
+            planner needs a goal), a labelled variant one step toward the paper's generator
+            + planner, which names no such checks. A test-time field (``EvalConfig.test_time``).
         max_plan_attempts: best-ranked candidates tried with RRTConnect before giving up.
         transit_steps: control steps of the planned arm path to the pre-grasp (the expert's
             pre-grasp phase: 25).
@@ -65,6 +69,7 @@ class SeqDiffuserConfig(ConfigIO):
     # below set "sample".
     prediction_type: str = "epsilon"
     n_candidates: int = 32
+    rank_candidates: bool = True
     max_plan_attempts: int = 3
     transit_steps: int = 25
     target_depth: float = 0.03

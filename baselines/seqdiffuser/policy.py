@@ -11,7 +11,8 @@ Per trial, at its first step:
 3. rank them with MuJoCo: IK must reach the pre-grasp and the grasp pose, the open hand must not
    penetrate the table at the pre-grasp, nor grossly at the grasp, nor the target beyond
    ``target_depth``; among those, more OS fingers touching the target with the closure posture
-   ranks higher, then less table contact at the grasp, then sample order;
+   ranks higher, then less table contact at the grasp, then sample order (the labelled variant
+   ``rank_candidates=False`` skips this step: the first sample, IK only);
 4. plan RRTConnect from the current arm configuration to the pre-grasp one (held objects moving
    with the hand, :class:`~baselines.seqdiffuser.planner.PlanningScene`) for the best
    ``max_plan_attempts`` candidates;
@@ -105,6 +106,9 @@ class SeqDiffuserPolicy(nn.Module, EnvPlannedPolicy):
     """
 
     config_class = SeqDiffuserConfig
+    #: Config fields that change no tensor: a loaded file may be evaluated with other values
+    #: (``EvalConfig.test_time``), e.g. the first sampled grasp without the MuJoCo ranking.
+    TEST_TIME_FIELDS = ("rank_candidates", "n_candidates", "max_plan_attempts")
 
     def __init__(self, config: SeqDiffuserConfig):
         nn.Module.__init__(self)
@@ -210,7 +214,10 @@ class SeqDiffuserPolicy(nn.Module, EnvPlannedPolicy):
         ]
         scene = PlanningScene(self._env, self.planner_config)
         os_ = os_name(opposition)
-        ranked, counts = self.rank_candidates(scene, grasps, os_)
+        if cfg.rank_candidates:
+            ranked, counts = self.rank_candidates(scene, grasps, os_)
+        else:
+            ranked, counts = self.first_candidate(scene, grasps)
         if not ranked:
             self.trial_note = "no_feasible_grasp: " + ", ".join(
                 f"{k} {v}" for k, v in counts.items() if v
@@ -234,6 +241,16 @@ class SeqDiffuserPolicy(nn.Module, EnvPlannedPolicy):
         g.open_q[idx] = hand_targets[idx]
         g.close_q[idx] = hand_targets[idx]
         return g
+
+    @staticmethod
+    def first_candidate(scene: PlanningScene, grasps):
+        """The ``rank_candidates=False`` variant: the first sample alone, as (score, index,
+        pre-grasp arm q), with no collision check; only IK, which the planner's goal needs."""
+        g = grasps[0]
+        q_pre = scene.ik(g.pre_pos, g.hand_quat)
+        if q_pre is None:
+            return [], {"unreachable": 1}
+        return [(0, 0, q_pre)], {}
 
     def rank_candidates(self, scene: PlanningScene, grasps, opposition: str):
         """Feasible candidates as (score, index, pre-grasp arm q), best first, and a count of

@@ -24,6 +24,7 @@ from benchmarks.tables.methods import (
     check_overrides,
     checkpoints_for,
     table2_checkpoints,
+    variant_checkpoints,
 )
 from benchmarks.tables.outputs import write_outputs
 from benchmarks.tables.rebuild import rebuild
@@ -77,6 +78,10 @@ class TablesCommand(RunOptions):
     unseen: bool = False
     """Also evaluate the Table 1 methods with targets from the held-out object set (same
     trials) and write the drop (unseen_<protocol>.md)."""
+    variants: bool = False
+    """Also evaluate the labelled variants (beyond the paper: BC-RNN re-running its LSTM over
+    the last 10 steps, SeqDiffuser's first sample unranked), each beside its method's column
+    with the same file (variants_<protocol>.md)."""
     backend: Literal["pool", "ray"] = "pool"
     """pool: local worker processes; ray: the same trials as Ray tasks (identical rows)."""
     out: Path = Path("runs/tables")
@@ -96,9 +101,12 @@ class TablesCommand(RunOptions):
 class Sweep:
     """One harness run: the command, its protocols' configs and the cached evaluations."""
 
-    def __init__(self, cmd: TablesCommand, base: EvalConfig, ckpts: dict, variants: list):
+    def __init__(
+        self, cmd: TablesCommand, base: EvalConfig, ckpts: dict, variants: list, labelled=()
+    ):
         prof = PROFILES[cmd.profile]
         self.cmd, self.base, self.ckpts, self.variants = cmd, base, ckpts, variants
+        self.labelled = list(labelled)  # (Variant, file) of the labelled variants
         self.cfgs = {p: replace(base, protocol=p) for p in (cmd.protocol or prof.protocols)}
         self.cache = cmd.out / "cache"
         self.strict = prof.strict or cmd.strict
@@ -143,8 +151,20 @@ class Sweep:
                 ]
                 for p, cfg in self.cfgs.items()
             }
-        write_outputs(self.cmd.out, by_protocol, self.cfgs, self.cmd.profile, table2)
+        labelled = None
+        if self.labelled:
+            labelled = {p: self.beside(cfg) for p, cfg in self.cfgs.items()}
+        write_outputs(self.cmd.out, by_protocol, self.cfgs, self.cmd.profile, table2, labelled)
         self.by_protocol = by_protocol
+
+    def beside(self, cfg: EvalConfig) -> list[MethodResult]:
+        """Each labelled variant's method column (its file as shipped), then the variant."""
+        columns = []
+        for v, c in self.labelled:
+            columns.append(self.evaluate(v.method, c, cfg))
+            with_setting = replace(cfg, test_time=v.test_time)
+            columns.append(self.evaluate(v.method, c, with_setting, name=v.name, title=v.title))
+        return columns
 
     def robustness(self) -> None:
         out = self.cmd.out
@@ -188,10 +208,12 @@ class Sweep:
         if self.n_seq > 0 and self.ckpts:
             self.full_sequences()
         for p in self.cfgs:
-            for t in ("table1", "table2"):
+            for t in ("table1", "table2", "variants"):
                 if (cmd.out / f"{t}_{p}.md").exists():
                     print((cmd.out / f"{t}_{p}.md").read_text())
         tables = {"table1": list(self.ckpts), "table2": [v.name for v, _ in self.variants]}
+        if self.labelled:
+            tables["variants"] = [n for v, _ in self.labelled for n in (v.method, v.name)]
         manifest = json.loads((cmd.out / "manifest.json").read_text())
         write_run(cmd.out, self.cells, {**manifest, "commit": self.commit}, tables)
         print(
@@ -217,9 +239,12 @@ def prepare(cmd: TablesCommand) -> Sweep:
             "--clutter plays full sequences: give --sequences N (N >= 1; the "
             f"{cmd.profile} profile plays none)"
         )
-    check_overrides(list(cmd.checkpoint), cmd.methods if 1 in cmd.tables else (), cmd.tables)
+    check_overrides(
+        list(cmd.checkpoint), cmd.methods if 1 in cmd.tables else (), cmd.tables, cmd.variants
+    )
     ckpts = checkpoints_for(cmd.methods, list(cmd.checkpoint)) if 1 in cmd.tables else {}
     variants = table2_checkpoints(list(cmd.checkpoint)) if 2 in cmd.tables else []
+    labelled = variant_checkpoints(list(cmd.checkpoint)) if cmd.variants else []
     base = EvalConfig(
         stages=tuple(cmd.stages),
         oppositions=tuple(cmd.oppositions),
@@ -231,7 +256,7 @@ def prepare(cmd: TablesCommand) -> Sweep:
         show_progress=cmd.show_progress,
         split=cmd.split,
     )
-    return Sweep(cmd, base, ckpts, variants)
+    return Sweep(cmd, base, ckpts, variants, labelled)
 
 
 def run(cmd: TablesCommand) -> int:

@@ -49,7 +49,7 @@ def evaluate_method(
     def run(factory, todo, on_row):
         EvalRunner(cfg).run_specs(factory, todo, on_trial=on_row, desc=f"{method} {cfg.protocol}")
 
-    return cached_evaluation(
+    result = cached_evaluation(
         method,
         checkpoint,
         cfg.protocol,
@@ -62,6 +62,8 @@ def evaluate_method(
         name,
         title,
     )
+    result.test_time = dict(cfg.test_time)  # a labelled variant's settings, for its record
+    return result
 
 
 def evaluate_sequences(

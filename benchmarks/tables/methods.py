@@ -60,6 +60,8 @@ class Variant:
     method: str
     checkpoint: str
     requires: tuple[tuple[str, Any], ...] = ()
+    #: test-time settings of a labelled variant (``EvalConfig.test_time``); none for Table 2
+    test_time: tuple[tuple[str, Any], ...] = ()
 
 
 #: Paper Table 2 (modex_paper.tex, tab:ablation): each variant removes one component of MoDex.
@@ -114,6 +116,30 @@ TABLE2: tuple[Variant, ...] = (
         (("method", "modex"), *_BOTH_INPUTS, ("reward_without", "maintain")),
     ),
 )
+#: Labelled variants (beyond the paper): a Table 1 method's own file with one test-time setting
+#: changed, each shown beside its method's column, never in its place (issue 39). BC-RNN's
+#: robomimic rollout zeroes the LSTM state every 10 steps, which puts a 4-9 cm jump into the
+#: commanded pose; ``window`` re-runs the LSTM over the last 10 steps at every step.
+#: SeqDiffuser's MuJoCo ranking of 32 sampled grasps is ours, not the paper's; ``first`` sends
+#: the first sample to the planner (one step toward the paper's generator + planner).
+VARIANTS: tuple[Variant, ...] = (
+    Variant(
+        "bc-rnn-window",
+        "BC-RNN, LSTM over the last 10 steps",
+        "bc-rnn",
+        SHIPPED["bc-rnn"],
+        (("method", "bc-rnn"),),
+        (("rollout", "window"),),
+    ),
+    Variant(
+        "seqdiffuser-first",
+        "SeqDiffuser, first sample unranked",
+        "seqdiffuser",
+        SHIPPED["seqdiffuser"],
+        (("method", "seqdiffuser"),),
+        (("rank_candidates", False),),
+    ),
+)
 PAPER_TABLE2: dict[str, dict[int, tuple[float, float | None]]] = {
     "modex-bc": PAPER_TABLE1["modex-bc"],
     "modex-bc-no-history": {1: (62.50, 3.68), 2: (48.75, 5.30), 3: (33.75, 2.70)},
@@ -158,7 +184,7 @@ def parse_overrides(overrides: list[str]) -> dict[str, Path]:
     """``NAME=PATH`` items; NAME is a registered method or a Table 2 variant, PATH a file or a
     shipped checkpoint's name."""
 
-    variants = {v.name for v in TABLE2}
+    variants = {v.name for v in TABLE2 + VARIANTS}
     given = {}
     for item in overrides:
         name, sep, path = item.partition("=")
@@ -180,13 +206,15 @@ def _default(spec: str) -> Path:
         raise ValueError(str(e)) from None
 
 
-def check_overrides(overrides: list[str], methods, tables) -> None:
+def check_overrides(overrides: list[str], methods, tables, variants: bool = False) -> None:
     """Refuse (ValueError naming NAME and PATH) a ``--checkpoint NAME=PATH`` whose file does
     not exist, or whose NAME is no column of this run (not among ``methods``, nor a Table 2
     column when Table 2 is asked for): an explicit checkpoint is never silently left out."""
     given = parse_overrides(overrides)
     columns = {get_method(m).name for m in methods}
     columns |= {v.name for v in TABLE2} if 2 in tables else set()
+    if variants:  # a labelled variant runs its method's file: both names are columns
+        columns |= {n for v in VARIANTS for n in (v.name, v.method)}
     for name, path in given.items():
         if name not in columns:
             raise ValueError(
@@ -221,6 +249,18 @@ def table2_checkpoints(overrides: list[str]) -> list[tuple[Variant, Path]]:
     checked to be the ablation its column names."""
     given = parse_overrides(overrides)
     out = [(v, given.get(v.name) or _default(v.checkpoint)) for v in TABLE2]
+    for v, path in out:
+        check_variant_checkpoint(v, path)
+    return out
+
+
+def variant_checkpoints(overrides: list[str]) -> list[tuple[Variant, Path]]:
+    """The labelled variants with their files: the variant's own override, else its method's,
+    else the method's shipped file; each checked to be of its method."""
+    given = parse_overrides(overrides)
+    out = [
+        (v, given.get(v.name) or given.get(v.method) or _default(v.checkpoint)) for v in VARIANTS
+    ]
     for v, path in out:
         check_variant_checkpoint(v, path)
     return out

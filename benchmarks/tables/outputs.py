@@ -55,9 +55,11 @@ def write_outputs(
     cfgs: dict[str, EvalConfig],
     profile: str,
     table2: dict[str, list[MethodResult]] | None = None,
+    labelled: dict[str, list[MethodResult]] | None = None,
 ) -> None:
-    """Every file of a harness run: per protocol the tables, failures, plots, the ``all``
-    split and each column's report; the combined ``episodes.csv`` and ``manifest.json``."""
+    """Every file of a harness run: per protocol the tables (Table 1, Table 2, the labelled
+    variants), failures, plots, the ``all`` split and each column's report; the combined
+    ``episodes.csv`` and ``manifest.json``."""
     out.mkdir(parents=True, exist_ok=True)
     all_rows = []
     for protocol, results in by_protocol.items():
@@ -71,7 +73,10 @@ def write_outputs(
             write_table1(
                 out, protocol, variants, cfg.stages, cfg.seeds, table="table2", paper=PAPER_TABLE2
             )
-        columns = evaluated_columns(results + variants)
+        beside = (labelled or {}).get(protocol, [])
+        if beside:
+            write_table1(out, protocol, beside, cfg.stages, cfg.seeds, table="variants")
+        columns = evaluated_columns(results + variants + beside)
         if protocol == "all":
             write_commands(out, columns)
         for r in columns:
@@ -84,14 +89,20 @@ def write_outputs(
         write_episodes(
             out / EPISODES, all_rows, list(dict.fromkeys(k for r in all_rows for k in r))
         )
-    write_json(out / "manifest.json", run_manifest(by_protocol, cfgs, profile, table2))
+    write_json(out / "manifest.json", run_manifest(by_protocol, cfgs, profile, table2, labelled))
 
 
 def evaluated_columns(results: list[MethodResult]) -> list[MethodResult]:
-    """Each evaluated column once: a Table 2 column that is also a Table 1 column is Table 1's."""
+    """Each evaluated column once: a Table 2 column that is also a Table 1 column is Table 1's
+    (a labelled variant runs its method's file with other test-time settings: a column of
+    its own)."""
+
+    def key(r: MethodResult) -> tuple:
+        return r.method, r.checkpoint, tuple(sorted(r.test_time.items()))
+
     columns: list[MethodResult] = []
     for r in results:
-        if (r.method, r.checkpoint) not in {(c.method, c.checkpoint) for c in columns}:
+        if key(r) not in {key(c) for c in columns}:
             columns.append(r)
     return columns
 
@@ -101,6 +112,7 @@ def run_manifest(
     cfgs: dict[str, EvalConfig],
     profile: str,
     table2: dict[str, list[MethodResult]] | None,
+    labelled: dict[str, list[MethodResult]] | None = None,
 ) -> dict[str, Any]:
     """``manifest.json``: what a harness run ran on (code, context, trials, methods)."""
     any_cfg = next(iter(cfgs.values()))
@@ -125,6 +137,11 @@ def run_manifest(
         "frozen_manifest": _frozen_manifest(),
         "methods": {p: [_result_entry(r) for r in rs] for p, rs in by_protocol.items()},
         "table2": {p: [_result_entry(r) for r in rs] for p, rs in (table2 or {}).items()},
+        **(
+            {"variants": {p: [_result_entry(r) for r in rs] for p, rs in labelled.items()}}
+            if labelled
+            else {}
+        ),
         "libraries": {n: _version(n) for n in LIBRARIES},
     }
 

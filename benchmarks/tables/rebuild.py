@@ -19,7 +19,7 @@ from benchmarks.tables.extra_tables import (
 )
 from benchmarks.tables.failures import write_commands, write_failures
 from benchmarks.tables.headline import write_headline
-from benchmarks.tables.methods import DEFAULT_METHODS, PAPER_TABLE2, TABLE2
+from benchmarks.tables.methods import DEFAULT_METHODS, PAPER_TABLE2, TABLE2, VARIANTS
 from benchmarks.tables.outputs import evaluated_columns
 from benchmarks.tables.plots import write_plots
 from benchmarks.tables.store import load_results
@@ -29,6 +29,12 @@ from seqgrasp_env.npzio import atomic_write_bytes
 
 PROTOCOL_ORDER = ("feasible", "all")
 VARIANT_TITLES = {v.name: v.title for v in TABLE2}
+#: Each table's columns in their canonical order (a user's columns follow, as seen).
+TABLE_ORDER = {
+    "table1": DEFAULT_METHODS,
+    "table2": tuple(v.name for v in TABLE2),
+    "variants": tuple(n for v in VARIANTS for n in (v.method, v.name)),
+}
 COMMAND = "python -m benchmarks.tables --from-results"
 
 
@@ -45,7 +51,7 @@ def canonical(names: list[str], order) -> list[str]:
 def table_names(records: dict[str, dict], table: str) -> list[str]:
     """A table's columns over the published runs (each run lists its own)."""
     names = [n for rec in records.values() for n in (rec.get("tables") or {}).get(table, [])]
-    return canonical(names, DEFAULT_METHODS if table == "table1" else [v.name for v in TABLE2])
+    return canonical(names, TABLE_ORDER[table])
 
 
 def _pick(columns, kind: str, protocol: str, names: list[str]) -> list[MethodResult]:
@@ -83,9 +89,13 @@ class Rebuild:
                 self.out, protocol, t2, self.stages, self.seeds, table="table2", paper=PAPER_TABLE2
             )
             self._wrote(f"table2_{protocol}", t2)
-        if protocol == "all" and t1 + t2:
-            write_commands(self.out, evaluated_columns(t1 + t2))
-            self._wrote("commands_all", evaluated_columns(t1 + t2))
+        beside = _pick(self.columns, "stage", protocol, table_names(self.records, "variants"))
+        if beside:
+            write_table1(self.out, protocol, beside, self.stages, self.seeds, table="variants")
+            self._wrote(f"variants_{protocol}", beside)
+        if protocol == "all" and t1 + t2 + beside:
+            write_commands(self.out, evaluated_columns(t1 + t2 + beside))
+            self._wrote("commands_all", evaluated_columns(t1 + t2 + beside))
         return t1
 
     def variant_tables(self, protocol: str, nominal: list[MethodResult]) -> None:

@@ -12,7 +12,7 @@ The schema is documented in ``results/README.md``:
   and ``training_command`` (set when published: the seed and the command that trained the run's
   checkpoints) and ``cells``: one entry per (kind, protocol, name) with the method,
   title, checkpoint path and sha256, status, error, number of rows and ``facts`` (trained-on
-  manifest, cameras, T_a / T_p, row-code digest);
+  manifest, cameras, T_a / T_p, a labelled variant's ``test_time`` settings);
 * ``rows.jsonl.gz``: one JSON object per trial, its cell's ``kind``, ``protocol`` and ``name``
   and then the trial row exactly as the evaluation wrote it (seed, stage, opposition, trial,
   env_seed, history, start_history, valid, success, os_respected, steps, error, note, ...).
@@ -73,6 +73,7 @@ def live_facts(r: MethodResult, ran_on: str | None) -> dict[str, Any]:
         "cameras": list(result_cameras(r)) if have or path is None else [],
         "action_steps": list(steps) if steps else None,
         "ran_on_manifest": ran_on,
+        **({"test_time": r.test_time} if r.test_time else {}),  # a labelled variant's
     }
 
 
@@ -242,7 +243,7 @@ def _check_alike(records: dict[str, dict[str, Any]]) -> dict[str, Any]:
 def _merged_facts(parts: list[Part]) -> dict[str, Any]:
     """One column's facts over its training seeds (cameras and T_a must agree)."""
     facts = [p.cell["facts"] for p in parts]
-    for k in ("cameras", "action_steps"):
+    for k in ("cameras", "action_steps", "test_time"):
         if len({json.dumps(f.get(k)) for f in facts}) > 1:
             raise ResultsError(f"training seeds of one column differ in {k}: {facts}")
     trained = list(dict.fromkeys(f.get("trained_on_manifest") for f in facts))
@@ -273,6 +274,7 @@ def _column(parts: list[Part]) -> MethodResult:
         result.error = f"training seed {bad[0].seed}: {bad[0].cell['error']}"
     result.rows = [{**row, "training_seed": p.seed} for p in parts for row in p.rows]
     result.facts = _merged_facts(parts)
+    result.test_time = dict(result.facts.get("test_time") or {})
     return result
 
 

@@ -75,6 +75,15 @@ def _label(k: int | None) -> str:
     return "Average" if k is None else f"Stage {k}"
 
 
+#: The heading of each table the writer makes.
+TABLE_TITLES = {
+    "table1": "Table 1",
+    "table2": "Table 2 (ablations)",
+    "variants": "Labelled variants (beyond the paper: a method's own file with one test-time "
+    "setting changed, beside the method's column)",
+}
+
+
 def write_table1(
     out: Path,
     protocol: str,
@@ -88,7 +97,7 @@ def write_table1(
     Table 2: variants), one row per stage and the average."""
     paper = PAPER_TABLE1 if paper is None else paper
     t = table1(results, stages, seeds)
-    what = "Table 1" if table == "table1" else "Table 2 (ablations)"
+    what = TABLE_TITLES.get(table, table)
     stem = out / f"{table}_{protocol}"
     md = _markdown_lines(t, results, what, protocol, stages, seeds, paper)
     atomic_write_bytes(stem.with_suffix(".md"), ("\n".join(md) + "\n").encode())

@@ -66,6 +66,8 @@ class MethodResult:
     #: action_steps, checkpoints), when read from a results folder rather than from the files
     #: (a published second training seed's file need not be on disk); empty: read the file.
     facts: dict[str, Any] = field(default_factory=dict)
+    #: Test-time settings the column ran with (``EvalConfig.test_time``: a labelled variant).
+    test_time: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.name = self.name or self.method
@@ -226,6 +228,10 @@ def run_context(cfg: EvalConfig) -> dict[str, Any]:
         "env_id": cfg.env_id,
         "horizon": cfg.horizon,
         "env_kwargs": {k: str(v) for k, v in cfg.env_kwargs.items()},
+        # the policy's test-time settings, only when set (so the keys of every run without
+        # them, the published ones included, stay what they were)
+        **({"n_action_steps": cfg.n_action_steps} if cfg.n_action_steps is not None else {}),
+        **({"test_time": [list(p) for p in cfg.test_time]} if cfg.test_time else {}),
     }
 
 

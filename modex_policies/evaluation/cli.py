@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,7 +36,7 @@ from modex_policies.evaluation.guards import EXIT_INVALID, check_writable
 from modex_policies.evaluation.protocol import EvalConfig, with_policy_sensor
 from modex_policies.evaluation.report import write_report
 from modex_policies.evaluation.runners import EvalRunner
-from modex_policies.evaluation.trial import apply_action_steps
+from modex_policies.evaluation.trial import apply_action_steps, apply_test_time
 from seqgrasp_env.opposition import os_names
 from seqgrasp_env.outputs import OutputBusyError, OutputLock
 
@@ -103,11 +104,31 @@ class EvaluateCommand(RunOptions):
     --split development)."""
     n_action_steps: int | None = None
     """Test-time Ta of a chunked policy (default: the checkpoint's)."""
+    test_time: Annotated[tuple[str, ...], tyro.conf.UseAppendAction] = ()
+    """FIELD=VALUE: a test-time setting of the checkpoint's policy, one its class lists in
+    TEST_TIME_FIELDS (repeatable; e.g. rollout=window for BC-RNN, rank_candidates=false for
+    SeqDiffuser); the value is read as JSON, else as a string."""
 
     def eval_config(self) -> EvalConfig:
         """The protocol: every field this command shares with :class:`EvalConfig`."""
-        names = {f.name for f in dataclasses.fields(EvalConfig)}
-        return EvalConfig(**{k: v for k, v in vars(self).items() if k in names})
+        names = {f.name for f in dataclasses.fields(EvalConfig)} - {"test_time"}
+        shared = {k: v for k, v in vars(self).items() if k in names}
+        return EvalConfig(**shared, test_time=parse_test_time(self.test_time))
+
+
+def parse_test_time(items) -> tuple[tuple[str, Any], ...]:
+    """``FIELD=VALUE`` items as ``(field, value)`` pairs (VALUE as JSON, else the string)."""
+    pairs = []
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or not name or not text:
+            raise ValueError(f"--test-time takes FIELD=VALUE, got {item!r}")
+        try:
+            value = json.loads(text)
+        except ValueError:
+            value = text
+        pairs.append((name, value))
+    return tuple(pairs)
 
 
 def policy_of(cmd: EvaluateCommand, cfg: EvalConfig) -> tuple[Any, Any, EvalConfig]:
@@ -126,6 +147,7 @@ def policy_of(cmd: EvaluateCommand, cfg: EvalConfig) -> tuple[Any, Any, EvalConf
     if cmd.checkpoint is not None:
         # fail fast, with the checkpoint's own error message
         loaded = apply_action_steps(load_policy(cmd.checkpoint), cfg.n_action_steps)
+        apply_test_time(loaded, cfg.test_time)
         factory = functools.partial(load_policy, cmd.checkpoint)  # the runner sets Ta
         return (
             get_method(loaded.method),
@@ -133,8 +155,8 @@ def policy_of(cmd: EvaluateCommand, cfg: EvalConfig) -> tuple[Any, Any, EvalConf
             with_policy_sensor(cfg, loaded.point_cloud_cameras),
         )
     spec = get_method(cmd.method)
-    if cmd.n_action_steps is not None:
-        raise ValueError("--n-action-steps applies to a --checkpoint policy")
+    if cmd.n_action_steps is not None or cmd.test_time:
+        raise ValueError("--n-action-steps and --test-time apply to a --checkpoint policy")
     if spec.needs_checkpoint:
         raise ValueError(
             f"method {spec.name!r} is loaded from a checkpoint: pass --checkpoint PATH"

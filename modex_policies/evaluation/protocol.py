@@ -95,6 +95,10 @@ class EvalConfig:
             the factory or backend. Recorded in the provenance and the summary.
             Choose it on development trials (``bank="training"`` and a ``start_seed`` outside
             100000 .. 199999), never on the evaluation seeds.
+        test_time: ``(field, value)`` pairs set on the config of every policy the runner
+            builds: fields that change no tensor, which the policy class lists in its
+            ``TEST_TIME_FIELDS`` (BC-RNN's ``rollout``, SeqDiffuser's ``rank_candidates``); the
+            labelled variants of the tables. Part of the cache key and the provenance.
     """
 
     env_id: str = "SeqGrasp-v0"
@@ -116,9 +120,15 @@ class EvalConfig:
     strict: bool = False
     show_progress: bool = True
     n_action_steps: int | None = None
+    test_time: tuple[tuple[str, Any], ...] = ()
 
     def __post_init__(self) -> None:
         self._apply_split()
+        self.test_time = tuple(tuple(pair) for pair in self.test_time)
+        if any(len(pair) != 2 or not isinstance(pair[0], str) for pair in self.test_time):
+            raise ValueError(
+                f"EvalConfig.test_time must be (field, value) pairs, got {self.test_time!r}"
+            )
         self.stages, self.seeds = tuple(self.stages), tuple(self.seeds)
         self.oppositions = tuple(self.oppositions)
         if not self.stages or any(s not in (1, 2, 3) for s in self.stages):

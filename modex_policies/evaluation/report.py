@@ -154,6 +154,9 @@ def _notes(prov: dict[str, Any], cfg: EvalConfig, trained_on: str | None) -> str
             notes = f" The policy was trained under manifest `{trained_on}`."
     if cfg.n_action_steps is not None:
         notes += f" Test-time Ta = {cfg.n_action_steps} (not the checkpoint's)."
+    if cfg.test_time:
+        settings = ", ".join(f"{k} = {v!r}" for k, v in cfg.test_time)
+        notes += f" Test-time settings: {settings} (not the checkpoint's)."
     if cfg.start_seed != EvalConfig.start_seed:
         notes += f" Env seeds from {cfg.start_seed} (not the evaluation seeds)."
     return notes

@@ -147,6 +147,7 @@ def provenance(cfg: EvalConfig) -> dict[str, Any]:
         "start_seed": cfg.start_seed,
         "point_cloud_cameras": list(eval_cameras(cfg)),
         "n_action_steps_override": cfg.n_action_steps,
+        **({"test_time": dict(cfg.test_time)} if cfg.test_time else {}),
         # single trials can differ across MuJoCo / NumPy versions and CPUs
         "software": software_stack(),
     }

@@ -34,7 +34,11 @@ from modex_policies.evaluation.protocol import (
     trial_specs,
 )
 from modex_policies.evaluation.stats import summarize
-from modex_policies.evaluation.trial import build_with_action_steps, run_trial
+from modex_policies.evaluation.trial import (
+    build_with_action_steps,
+    build_with_test_time,
+    run_trial,
+)
 from modex_policies.evaluation.vector import VectorBackend
 
 
@@ -264,6 +268,10 @@ class EvalRunner:
         if self.config.n_action_steps is not None:
             policy_factory = functools.partial(
                 build_with_action_steps, policy_factory, self.config.n_action_steps
+            )
+        if self.config.test_time:
+            policy_factory = functools.partial(
+                build_with_test_time, policy_factory, self.config.test_time
             )
 
         def done(row: dict[str, Any]) -> None:

@@ -126,3 +126,29 @@ def apply_action_steps(policy, n_action_steps: int | None):
 def build_with_action_steps(policy_factory: PolicyFactory, n_action_steps: int):
     """``policy_factory()`` with a test-time Ta (module level: picklable for the workers)."""
     return apply_action_steps(policy_factory(), n_action_steps)
+
+
+def apply_test_time(policy, test_time) -> Any:
+    """``test_time`` ``(field, value)`` pairs set on a built policy's config; returns it.
+
+    Raises:
+        ValueError: a field the policy's class does not list in ``TEST_TIME_FIELDS`` (a field
+            that shapes the network, or none at all), or a value its config refuses.
+    """
+    if not test_time:
+        return policy
+    allowed = tuple(getattr(type(policy), "TEST_TIME_FIELDS", ()))
+    changes = dict(test_time)
+    unknown = sorted(set(changes) - set(allowed))
+    if unknown:
+        raise ValueError(
+            f"test-time fields {unknown}: {type(policy).__name__} sets only "
+            f"{list(allowed) or 'none'} on a trained policy"
+        )
+    policy.config = policy.config.replace(**changes)  # the config's own checks run here
+    return policy
+
+
+def build_with_test_time(policy_factory: PolicyFactory, test_time) -> Any:
+    """``policy_factory()`` with test-time fields (module level: picklable for the workers)."""
+    return apply_test_time(policy_factory(), test_time)
