@@ -690,7 +690,7 @@ def test_all_protocol_writes_the_feasible_infeasible_command_split(tmp_path):
     assert not (out / "commands_feasible.md").exists()
 
 
-def test_labelled_variants_run_their_methods_file_beside_its_column(tmp_path, monkeypatch):
+def test_labelled_variants_run_their_methods_file_beside_its_column(tmp_path, capsys):
     """--variants: the variant's column is its method's file with the test-time setting (its
     own cache file, its setting in run.json), beside the method's column; the rebuilt table
     equals the live one."""
@@ -698,10 +698,9 @@ def test_labelled_variants_run_their_methods_file_beside_its_column(tmp_path, mo
     from benchmarks.tables.rebuild import rebuild
     from benchmarks.tables.store import RUN_FILE
 
-    bc_rnn_only = tuple(v for v in methods.VARIANTS if v.method == "bc-rnn")
-    monkeypatch.setattr(methods, "VARIANTS", bc_rnn_only)
     out = tmp_path / "v"
-    args = ["--tables", "1", "--methods", "bc-rnn", "--variants", "--out", str(out), *SWEEP]
+    args = ["--tables", "1", "--methods", "bc-rnn", "--variants", "bc-rnn-window"]
+    args += ["--out", str(out), *SWEEP]
     assert tables.main(args) == 0
     md = (out / "variants_feasible.md").read_text()
     assert md.startswith("Labelled variants") and "BC-RNN, LSTM over the last 10 steps" in md
@@ -717,5 +716,8 @@ def test_labelled_variants_run_their_methods_file_beside_its_column(tmp_path, mo
     rebuild(tmp_path / "v1", tmp_path / "t")
     rebuilt = (tmp_path / "t" / "variants_feasible.md").read_text().rstrip("\n").split("\n\n")
     assert "\n\n".join(rebuilt[:-1]) + "\n" == md
-    # the variant's own name takes an override; a missing file is refused before any trial
+    # the variant's own name takes an override; a missing file is refused before any trial,
+    # as is an unknown variant
     assert tables.main([*args, "--checkpoint", "bc-rnn-window=no_such.safetensors"]) == 2
+    assert tables.main([*args[:5], "no-such-variant", *args[6:]]) == 2
+    assert "no such labelled variant" in capsys.readouterr().err

@@ -39,7 +39,9 @@ def test_test_time_keys_the_cache_only_when_set():
     base = EvalConfig(stages=(1,), trials_per_os=1, seeds=(0,))
     ctx = run_context(base)
     assert "test_time" not in ctx and "n_action_steps" not in ctx  # old keys unchanged
-    variant = EvalConfig(stages=(1,), trials_per_os=1, seeds=(0,), test_time=(("rollout", "window"),))
+    variant = EvalConfig(
+        stages=(1,), trials_per_os=1, seeds=(0,), test_time=(("rollout", "window"),)
+    )
     assert run_context(variant)["test_time"] == [["rollout", "window"]]
     assert cache_key("bc-rnn", "x", ctx) != cache_key("bc-rnn", "x", run_context(variant))
     ta = EvalConfig(stages=(1,), trials_per_os=1, seeds=(0,), n_action_steps=8)

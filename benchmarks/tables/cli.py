@@ -78,10 +78,11 @@ class TablesCommand(RunOptions):
     unseen: bool = False
     """Also evaluate the Table 1 methods with targets from the held-out object set (same
     trials) and write the drop (unseen_<protocol>.md)."""
-    variants: bool = False
-    """Also evaluate the labelled variants (beyond the paper: BC-RNN re-running its LSTM over
-    the last 10 steps, SeqDiffuser's first sample unranked), each beside its method's column
-    with the same file (variants_<protocol>.md)."""
+    variants: tuple[str, ...] = ()
+    """Also evaluate these labelled variants (beyond the paper; 'all' for every one:
+    bc-rnn-window, BC-RNN re-running its LSTM over the last 10 steps; seqdiffuser-first,
+    SeqDiffuser's first sample unranked), each beside its method's column with the same file
+    (variants_<protocol>.md)."""
     backend: Literal["pool", "ray"] = "pool"
     """pool: local worker processes; ray: the same trials as Ray tasks (identical rows)."""
     out: Path = Path("runs/tables")
@@ -240,11 +241,11 @@ def prepare(cmd: TablesCommand) -> Sweep:
             f"{cmd.profile} profile plays none)"
         )
     check_overrides(
-        list(cmd.checkpoint), cmd.methods if 1 in cmd.tables else (), cmd.tables, cmd.variants
+        list(cmd.checkpoint), cmd.methods if 1 in cmd.tables else (), cmd.tables, bool(cmd.variants)
     )
     ckpts = checkpoints_for(cmd.methods, list(cmd.checkpoint)) if 1 in cmd.tables else {}
     variants = table2_checkpoints(list(cmd.checkpoint)) if 2 in cmd.tables else []
-    labelled = variant_checkpoints(list(cmd.checkpoint)) if cmd.variants else []
+    labelled = variant_checkpoints(list(cmd.checkpoint), cmd.variants) if cmd.variants else []
     base = EvalConfig(
         stages=tuple(cmd.stages),
         oppositions=tuple(cmd.oppositions),

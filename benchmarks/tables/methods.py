@@ -254,13 +254,20 @@ def table2_checkpoints(overrides: list[str]) -> list[tuple[Variant, Path]]:
     return out
 
 
-def variant_checkpoints(overrides: list[str]) -> list[tuple[Variant, Path]]:
-    """The labelled variants with their files: the variant's own override, else its method's,
-    else the method's shipped file; each checked to be of its method."""
+def variant_checkpoints(overrides: list[str], names=("all",)) -> list[tuple[Variant, Path]]:
+    """The labelled variants ``names`` (``"all"``: every one) with their files: the variant's
+    own override, else its method's, else the method's shipped file; each checked to be of
+    its method. An unknown name is a ValueError listing the variants."""
+    known = {v.name: v for v in VARIANTS}
+    unknown = [n for n in names if n != "all" and n not in known]
+    if unknown:
+        raise ValueError(
+            f"--variants {' '.join(unknown)}: no such labelled variant (known: "
+            f"{', '.join(known)}, or all)"
+        )
+    chosen = [v for v in VARIANTS if "all" in names or v.name in names]
     given = parse_overrides(overrides)
-    out = [
-        (v, given.get(v.name) or given.get(v.method) or _default(v.checkpoint)) for v in VARIANTS
-    ]
+    out = [(v, given.get(v.name) or given.get(v.method) or _default(v.checkpoint)) for v in chosen]
     for v, path in out:
         check_variant_checkpoint(v, path)
     return out
