@@ -37,6 +37,7 @@ from modex_policies.modex.finetune import (
     REWARD_WITHOUT_KEY,
     STATE_FILE,
     DPPOTrainer,
+    export_policy,
     main,
 )
 from modex_policies.modex.scheduler import DiffusionSchedule, ddim_step_gaussian_batched
@@ -700,7 +701,7 @@ def test_paired_rollouts_replay_a_runs_starts_and_perturb_moves_every_parameter(
     assert "(2 paired episodes)" in compare(tmp_path / "run" / "log.csv", tmp_path / "base.json")
 
 
-def test_a_state_missing_a_trainable_tensor_is_refused_on_resume(init_ckpt, tmp_path):
+def test_a_state_missing_a_trainable_tensor_is_refused_on_resume_and_export(init_ckpt, tmp_path):
     """A state that lacks one of the run's trainable tensors would keep that tensor's --init
     weights without a word: refused."""
     from modex_policies.core.checkpoint import CheckpointError
@@ -715,3 +716,7 @@ def test_a_state_missing_a_trainable_tensor_is_refused_on_resume(init_ckpt, tmp_
     with pytest.raises(CheckpointError, match="missing"):
         DPPOTrainer(tiny_cfg(iterations=2), init_ckpt, run, resume=True, show_progress=False,
                     env_kwargs={"point_cloud": False})  # fmt: skip
+    # --export rebuilds the policy from the same state: refused alike, no file written
+    with pytest.raises(CheckpointError, match="missing"):
+        export_policy(run, init_ckpt, tmp_path / "exported.safetensors")
+    assert not (tmp_path / "exported.safetensors").exists()

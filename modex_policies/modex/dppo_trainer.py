@@ -131,9 +131,31 @@ def finetune_actor(base: torch.nn.Module, init: Path, ft_denoising_steps: int) -
     return actor.eval()
 
 
-def load_trainable(actor: ModexPolicy, trainable: dict[str, torch.Tensor]) -> None:
+def select_trainable(actor: ModexPolicy, cfg: DPPOConfig) -> list[torch.nn.Parameter]:
+    """Freeze all but the fine-tuned U-Net's ``unet_parts`` (all of it by default) and, with
+    ``finetune_encoder``, the encoders; the trainable parameters."""
+    net = actor.unet_ft if actor.config.finetuned_steps else actor.unet
+    modules = [getattr(net, name) for name in cfg.unet_parts or UNET_PARTS]
+    modules += [actor.point_encoder, actor.context_encoder] if cfg.finetune_encoder else []
+    for p in actor.parameters():
+        p.requires_grad_(False)
+    params = [p for m in modules for p in m.parameters()]
+    for p in params:
+        p.requires_grad_(True)
+    return params
+
+
+def load_trainable(actor: ModexPolicy, trainable: dict[str, torch.Tensor], where: str) -> None:
     """Copy a fine-tuning state's ``actor_trainable`` tensors into ``actor`` (the rest of the
-    actor is the --init file's)."""
+    actor is the --init file's). Every trainable tensor must come from the state: one left
+    out would keep its --init weights without a word (``where`` names the state's folder)."""
+    expected = {n for n, p in actor.named_parameters() if p.requires_grad}
+    got = set(trainable)
+    if got != expected:
+        raise CheckpointError(
+            f"the fine-tuning state in {where} does not hold this run's trainable tensors: "
+            f"missing {sorted(expected - got)[:3]}, extra {sorted(got - expected)[:3]}"
+        )
     params = dict(actor.named_parameters())
     with torch.no_grad():
         for name, value in trainable.items():
@@ -192,7 +214,8 @@ def export_policy(run_dir: str | Path, init: str | Path, dst: str | Path) -> Pat
     cfg = saved_config(state)
     base = load_policy(init)
     actor = finetune_actor(base, init, cfg.ft_denoising_steps)
-    load_trainable(actor, state["extra"]["actor_trainable"])
+    select_trainable(actor, cfg)  # the run's trainable set, which the state must hold
+    load_trainable(actor, state["extra"]["actor_trainable"], str(run_dir))
     iteration = int(state["extra"]["iteration"])
     meta = dppo_policy_metadata(cfg, iteration, init_sha256, base.point_cloud_cameras)
     save_policy(actor, dst, method="modex", extra_metadata=meta)
@@ -269,18 +292,7 @@ class DPPOTrainer(Workspace, RolloutMixin, UpdateMixin):
     # ---- construction ---------------------------------------------------------------------
 
     def _select_trainable(self) -> list[torch.nn.Parameter]:
-        """Freeze all but the fine-tuned U-Net's ``unet_parts`` (all of it by default) and,
-        with ``finetune_encoder``, the encoders."""
-        a = self.actor
-        net = a.unet_ft if a.config.finetuned_steps else a.unet
-        modules = [getattr(net, name) for name in self.cfg.unet_parts or UNET_PARTS]
-        modules += [a.point_encoder, a.context_encoder] if self.cfg.finetune_encoder else []
-        for p in a.parameters():
-            p.requires_grad_(False)
-        params = [p for m in modules for p in m.parameters()]
-        for p in params:
-            p.requires_grad_(True)
-        return params
+        return select_trainable(self.actor, self.cfg)
 
     def _build_learners(self) -> None:
         """Critic (seeded), the two AdamW optimisers, their LR schedules, the reward scaler."""
@@ -367,16 +379,7 @@ class DPPOTrainer(Workspace, RolloutMixin, UpdateMixin):
         }
 
     def load_extra_state(self, extra: dict[str, Any]) -> None:
-        # Every trainable tensor of this run must come from the state: one left out would keep
-        # its --init weights without a word.
-        expected = {n for n, p in self.actor.named_parameters() if p.requires_grad}
-        got = set(extra["actor_trainable"])
-        if got != expected:
-            raise CheckpointError(
-                f"the fine-tuning state in {self.out_dir} does not hold this run's trainable "
-                f"tensors: missing {sorted(expected - got)[:3]}, extra {sorted(got - expected)[:3]}"
-            )
-        load_trainable(self.actor, extra["actor_trainable"])
+        load_trainable(self.actor, extra["actor_trainable"], str(self.out_dir))
         self.iteration = int(extra["iteration"])
         self.rewind_log(self.iteration)
 
