@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from benchmarks.tables.seed_stats import cell_text, column_stats
-from benchmarks.tables.table_writers import _label, _paper
+from benchmarks.tables.table_writers import paper_cell, row_label
 from modex_policies.evaluation.cache import MethodResult
 from seqgrasp_env.npzio import atomic_write_bytes
 
@@ -24,7 +24,7 @@ def _cell(by_protocol: dict[str, MethodResult], k: int | None, stages, seeds) ->
         for r in by_protocol.values()
     ]
     name = next(iter(by_protocol.values())).name
-    ref = _paper(name, k, stages)
+    ref = paper_cell(name, k, stages)
     return " / ".join(parts) + (f" ({ref})" if ref else "")
 
 
@@ -48,5 +48,5 @@ def write_headline(out: Path, results: dict[str, list[MethodResult]], stages, se
     ]
     for k in [*stages, None]:
         cells = [_cell(c, k, stages, seeds) for c in cols.values()]
-        lines.append(f"| {_label(k)} | " + " | ".join(cells) + " |")
+        lines.append(f"| {row_label(k)} | " + " | ".join(cells) + " |")
     atomic_write_bytes(out / HEADLINE, ("\n".join(lines) + "\n").encode())

@@ -28,7 +28,7 @@ def _cell(st: dict[str, float]) -> str:
     return cell_text(st)
 
 
-def _paper(name: str, stage: int | None, stages=(1, 2, 3), paper=None) -> str:
+def paper_cell(name: str, stage: int | None, stages=(1, 2, 3), paper=None) -> str:
     """The paper's cell; for the Average row only where the paper prints one (Table 1 over
     all three stages: its own mean and std), never an average we would compute for it."""
     ref = (PAPER_TABLE1 if paper is None else paper).get(name)
@@ -71,7 +71,7 @@ def result_cameras(r: MethodResult) -> tuple[str, ...]:
     return checkpoint_sensor(r.checkpoint) or ()
 
 
-def _label(k: int | None) -> str:
+def row_label(k: int | None) -> str:
     return "Average" if k is None else f"Stage {k}"
 
 
@@ -102,9 +102,9 @@ def write_table1(
     md = _markdown_lines(t, results, what, protocol, stages, seeds, paper)
     atomic_write_bytes(stem.with_suffix(".md"), ("\n".join(md) + "\n").encode())
     rows = [
-        [_label(k), r.name, r.method, r.status]
+        [row_label(k), r.name, r.method, r.status]
         + _csv_stats(t["stats"][k].get(r.name), r, k)
-        + [_paper(r.name, k, stages, paper), r.name in t["best"][k]]
+        + [paper_cell(r.name, k, stages, paper), r.name in t["best"][k]]
         + _train_spread(t["stats"][k].get(r.name))
         for k in t["keys"]
         for r in results
@@ -163,9 +163,9 @@ def _markdown_lines(t, cols, what, protocol, stages, seeds, paper) -> list[str]:
             text = _cell(t["stats"][k][r.name])
             if r.name in t["best"][k]:
                 text = f"**{text}**"
-            ref = _paper(r.name, k, stages, paper)
+            ref = paper_cell(r.name, k, stages, paper)
             cells.append(text + (f" ({ref})" if ref else ""))
-        lines.append(f"| {_label(k)} | " + " | ".join(cells) + " |")
+        lines.append(f"| {row_label(k)} | " + " | ".join(cells) + " |")
     ok = [r for r in cols if r.status == "ok"]
     lines += _ok_table(
         "Wilson 95 % intervals (pooled trials):", t["keys"], ok,
@@ -187,7 +187,7 @@ def _ok_table(caption: str, keys, ok: list[MethodResult], cell) -> list[str]:
     """A caption and a table of ``cell(result, stage)`` over the columns with rows."""
     lines = ["", caption, "", "| | " + " | ".join(r.title for r in ok) + " |"]
     lines.append("|---|" + "---|" * len(ok))
-    lines += [f"| {_label(k)} | " + " | ".join(cell(r, k) for r in ok) + " |" for k in keys]
+    lines += [f"| {row_label(k)} | " + " | ".join(cell(r, k) for r in ok) + " |" for k in keys]
     return lines
 
 
@@ -224,7 +224,7 @@ def _tex_lines(t, cols: list[MethodResult]) -> list[str]:
             st = t["stats"][k][r.name]
             body = f"{st['mean']:.2f} {{\\scriptstyle \\pm {st['std']:.2f}}}"
             cells.append(f"$\\mathbf{{{body}}}$" if r.name in t["best"][k] else f"${body}$")
-        tex.append(f"{_label(k)} & " + " & ".join(cells) + " \\\\")
+        tex.append(f"{row_label(k)} & " + " & ".join(cells) + " \\\\")
     return tex + ["\\bottomrule", "\\end{tabular}"]
 
 
