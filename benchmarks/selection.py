@@ -193,8 +193,7 @@ def report_lines(method_title, results, summary, seeds, per_seed, fixed_sequence
         f"Object estimates from the survey clouds: {100 * est['exact']:.1f} % exact "
         f"catalogue object, {100 * est['kind']:.1f} % right kind ({est['objects']} objects).",
         "",
-        f"Wall time of the runs here: {wall_s:.0f} s.",
-        "",
+        *([f"Wall time of the runs here: {wall_s:.0f} s.", ""] if wall_s is not None else []),
     ]
 
 
@@ -229,11 +228,14 @@ class SelectionCommand:
             )
 
 
-def run_arms(cmd: SelectionCommand, specs: dict[str, list]) -> dict[str, Any]:
+def run_arms(
+    method: str, checkpoint: Path | None, specs: dict[str, list], workers: int, cache_dir: Path,
+    log=print,
+) -> dict[str, Any]:  # fmt: skip
     """Every arm's rows, through the row cache."""
 
     def run(factory, todo, on_row):
-        run_sequence_trials(factory, todo, cmd.workers, on_row)
+        run_sequence_trials(factory, todo, workers, on_row)
 
     results = {}
     for arm in ARMS:
@@ -244,10 +246,47 @@ def run_arms(cmd: SelectionCommand, specs: dict[str, list]) -> dict[str, Any]:
             "hold_steps": DEFAULT_HOLD_STEPS,
         }
         results[arm] = cached_evaluation(
-            cmd.method, cmd.checkpoint, f"selection: {arm}", context, specs[arm],
-            sequence_spec_id, run, cmd.out / "cache",
+            method, checkpoint, f"selection: {arm}", context, specs[arm],
+            sequence_spec_id, run, cache_dir, log,
         )  # fmt: skip
     return results
+
+
+def run_selection(
+    method: str, checkpoint: Path | None, seeds, per_seed: int, workers: int, cache_dir: Path,
+    rates: Path | None = None, log=print,
+) -> tuple[dict[str, Any], list[dict], str]:  # fmt: skip
+    """Plan every trial and play every arm: ``(results by arm, trial records, the fixed
+    sequence)``. Each row carries its trial's objects and the estimates from their clouds, so
+    the rows alone rebuild the report (:func:`records_from_rows`)."""
+    loaded = SuccessRates.load(rates)
+    specs, records = plan_trials(seeds, per_seed, ObjectEstimator.fit_from_env(), loaded)
+    results = run_arms(method, checkpoint, specs, workers, cache_dir, log)
+    by_trial = {(rec["seed"], rec["trial"]): rec for rec in records}
+    for r in results.values():
+        for row in r.rows:
+            rec = by_trial[(row["seed"], row["trial"])]
+            row.update(objects=rec["objects"], estimated=rec["estimated"])
+    return results, records, "->".join(loaded.best_fixed_sequence())
+
+
+def records_from_rows(results: dict[str, Any]) -> list[dict]:
+    """The trial records :func:`summarize` reads (objects and their estimates), from the rows
+    of any arm (every arm plays the same trials)."""
+    rows = next((r.rows for r in results.values() if r.rows), [])
+    return [{"objects": row["objects"], "estimated": row["estimated"]} for row in rows]
+
+
+def selection_report(method_title: str, results: dict[str, Any], seeds, wall_s=None) -> str:
+    """``selection.md`` from the arms' rows alone (a live run and a rebuilt one read alike)."""
+    rows = next((r.rows for r in results.values() if r.rows), [])
+    per_seed = len(rows) // max(len(seeds), 1)
+    fixed_rows = results.get("fixed")
+    fixed = (
+        fixed_rows.rows[0]["sequence"].replace(">", "->") if fixed_rows and fixed_rows.rows else "?"
+    )
+    summary = summarize(results, records_from_rows(results), seeds)
+    return "\n".join(report_lines(method_title, results, summary, seeds, per_seed, fixed, wall_s))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -270,16 +309,15 @@ def main(argv: list[str] | None = None) -> int:
 def run(cmd: SelectionCommand) -> int:
     """Plan, play every arm and write the report; the exit status (1: an arm failed)."""
     t0 = time.perf_counter()
-    rates = SuccessRates.load(cmd.rates)
-    specs, records = plan_trials(cmd.seeds, cmd.per_seed, ObjectEstimator.fit_from_env(), rates)
-    fixed = "->".join(rates.best_fixed_sequence())
-    results = run_arms(cmd, specs)
+    results, records, fixed = run_selection(
+        cmd.method, cmd.checkpoint, cmd.seeds, cmd.per_seed, cmd.workers, cmd.out / "cache",
+        cmd.rates,
+    )  # fmt: skip
     summary = summarize(results, records, cmd.seeds)
     title = get_method(cmd.method).title
-    lines = report_lines(
-        title, results, summary, cmd.seeds, cmd.per_seed, fixed, time.perf_counter() - t0
-    )
-    atomic_write_bytes(cmd.out / "selection.md", "\n".join(lines).encode())
+    text = selection_report(title, results, cmd.seeds, time.perf_counter() - t0)
+    atomic_write_bytes(cmd.out / "selection.md", text.encode())
+    lines = text.splitlines()
     record = {
         "summary": summary,
         "fixed_sequence": fixed,

@@ -205,3 +205,37 @@ def test_selection_seeds_stay_out_of_the_estimator_fit_range():
 
     with pytest.raises(SystemExit, match="must be in 0..9"):
         main(["--seeds", "10", "--out", "/tmp/never-written"])
+
+
+def test_the_harness_runs_the_selection_and_the_rows_rebuild_its_report(tmp_path, capsys):
+    """``--selection expert``: three arms as cells of kind ``selection`` whose rows carry the
+    objects and their estimates; published and rebuilt, the report reads as the live one."""
+    import json
+
+    from benchmarks import tables
+    from benchmarks.tables.publish import PublishCommand, publish
+    from benchmarks.tables.rebuild import rebuild
+    from benchmarks.tables.store import RUN_FILE, read_run
+
+    out = tmp_path / "run"
+    args = ["--tables", "1", "--methods", "expert", "--stages", "1", "--oppositions", "f1",
+            "--trials", "1", "--seeds", "0", "--workers", "1", "--no-progress",
+            "--selection", "expert", "--selection-per-seed", "2", "--out", str(out)]  # fmt: skip
+    assert tables.main(args) == 0
+    live = (out / "selection_expert.md").read_text()
+    assert "best fixed sequence" in live and "| 2 |" in live
+    record, rows = read_run(out)
+    arms = sorted(c["protocol"] for c in record["cells"] if c["kind"] == "selection")
+    assert arms == ["fixed", "random", "selector"]
+    sel = rows[("selection", "selector", "expert")]
+    assert len(sel) == 2 and all(len(r["objects"]) == 3 == len(r["estimated"]) for r in sel)
+    fixed = {r["sequence"] for r in rows[("selection", "fixed", "expert")]}
+    assert len(fixed) == 1  # one fixed sequence for every trial
+    publish(PublishCommand(out, tmp_path / "v1", "r"))
+    rebuild(tmp_path / "v1", tmp_path / "t")
+    rebuilt = (tmp_path / "t" / "selection_expert.md").read_text().rstrip("\n").split("\n\n")
+    assert rebuilt[-1].startswith("Rows: ") and rebuilt[-1].count("Expert (privileged)") == 1
+    assert "\n\n".join(rebuilt[:-1]) + "\n" == live.rstrip("\n") + "\n"
+    assert json.loads((out / RUN_FILE).read_text())["benchmark"] == "v1"
+    assert tables.main([*args[:-1], str(tmp_path / "bad"), "--seeds", "10"]) == 2
+    assert "0..9" in capsys.readouterr().err

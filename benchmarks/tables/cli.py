@@ -11,6 +11,8 @@ from typing import Annotated, Literal
 
 import tyro
 
+from benchmarks.selection import MAX_SEEDS as SELECTION_MAX_SEEDS
+from benchmarks.selection import run_selection, selection_report
 from benchmarks.tables.extra_tables import UNSEEN_CAPTION, write_full_sequence, write_robustness
 from benchmarks.tables.harness import (
     evaluate_method,
@@ -33,6 +35,7 @@ from modex_policies.evaluation.cache import MethodResult, package_commit
 from modex_policies.evaluation.cli import RunOptions
 from modex_policies.evaluation.guards import EXIT_INVALID, check_writable
 from modex_policies.evaluation.protocol import EvalConfig
+from seqgrasp_env.npzio import atomic_write_bytes
 from seqgrasp_env.opposition import os_names
 from seqgrasp_env.outputs import OutputBusyError, OutputLock
 from seqgrasp_env.registration import ROBUST_ENV_ID
@@ -83,6 +86,12 @@ class TablesCommand(RunOptions):
     bc-rnn-window, BC-RNN re-running its LSTM over the last 10 steps; seqdiffuser-first,
     SeqDiffuser's first sample unranked), each beside its method's column with the same file
     (variants_<protocol>.md)."""
+    selection: tuple[str, ...] = ()
+    """Methods whose plans are compared in full-sequence mode: the OS and grasp-order
+    selector against a random valid plan and the best fixed sequence (benchmarks.selection,
+    on the run's evaluation seeds; selection_<method>.md), e.g. expert modex."""
+    selection_per_seed: int = 70
+    """Selection sequences per seed and arm (3 x 70 >= 200)."""
     backend: Literal["pool", "ray"] = "pool"
     """pool: local worker processes; ray: the same trials as Ray tasks (identical rows)."""
     out: Path = Path("runs/tables")
@@ -97,6 +106,11 @@ class TablesCommand(RunOptions):
             raise ValueError(f"--trials must be >= 1 (trials per OS per stage), got {self.trials}")
         if self.sequences is not None and self.sequences < 0:
             raise ValueError(f"--sequences must be >= 0 (0: none), got {self.sequences}")
+        if not 1 <= self.selection_per_seed < 1000:
+            raise ValueError(
+                f"--selection-per-seed must be in 1..999 (the seed block), got "
+                f"{self.selection_per_seed}"
+            )
 
 
 class Sweep:
@@ -108,6 +122,8 @@ class Sweep:
         prof = PROFILES[cmd.profile]
         self.cmd, self.base, self.ckpts, self.variants = cmd, base, ckpts, variants
         self.labelled = list(labelled)  # (Variant, file) of the labelled variants
+        # the --selection methods' files
+        self.selection_ckpts = checkpoints_for(cmd.selection, list(cmd.checkpoint))
         self.cfgs = {p: replace(base, protocol=p) for p in (cmd.protocol or prof.protocols)}
         self.cache = cmd.out / "cache"
         self.strict = prof.strict or cmd.strict
@@ -198,6 +214,20 @@ class Sweep:
             )  # fmt: skip
             print((out / f"unseen_{p}.md").read_text())
 
+    def selections(self) -> None:
+        """Each --selection method's three arms (cells of kind ``selection``, the arm in the
+        protocol field) and its report."""
+        for m, c in self.selection_ckpts.items():
+            results, _, _ = run_selection(
+                m, c, self.base.seeds, self.cmd.selection_per_seed, self.cmd.workers, self.cache
+            )
+            for arm, r in results.items():
+                self.cells.append(("selection", arm, self._checked(r, f"selection, {arm}")))
+            title = next(iter(results.values())).title
+            text = selection_report(title, results, self.base.seeds)
+            atomic_write_bytes(self.cmd.out / f"selection_{m}.md", text.encode())
+            print(text)
+
     def run(self) -> None:
         """Every table the command asks for, then the tables printed."""
         cmd = self.cmd
@@ -208,6 +238,8 @@ class Sweep:
             self.unseen()
         if self.n_seq > 0 and self.ckpts:
             self.full_sequences()
+        if self.selection_ckpts:
+            self.selections()
         for p in self.cfgs:
             for t in ("table1", "table2", "variants"):
                 if (cmd.out / f"{t}_{p}.md").exists():
@@ -240,9 +272,14 @@ def prepare(cmd: TablesCommand) -> Sweep:
             "--clutter plays full sequences: give --sequences N (N >= 1; the "
             f"{cmd.profile} profile plays none)"
         )
-    check_overrides(
-        list(cmd.checkpoint), cmd.methods if 1 in cmd.tables else (), cmd.tables, bool(cmd.variants)
-    )
+    columns = (*(cmd.methods if 1 in cmd.tables else ()), *cmd.selection)
+    check_overrides(list(cmd.checkpoint), columns, cmd.tables, bool(cmd.variants))
+    seeds = prof.seeds if cmd.seeds is None else tuple(cmd.seeds)
+    if cmd.selection and not all(0 <= s < SELECTION_MAX_SEEDS for s in seeds):
+        raise ValueError(
+            f"--selection runs on evaluation seeds 0..{SELECTION_MAX_SEEDS - 1} (larger ones "
+            f"reach the object estimator's fit range), got {seeds}"
+        )
     ckpts = checkpoints_for(cmd.methods, list(cmd.checkpoint)) if 1 in cmd.tables else {}
     variants = table2_checkpoints(list(cmd.checkpoint)) if 2 in cmd.tables else []
     labelled = variant_checkpoints(list(cmd.checkpoint), cmd.variants) if cmd.variants else []

@@ -12,6 +12,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from benchmarks.selection import ARMS, selection_report
 from benchmarks.tables.extra_tables import (
     UNSEEN_CAPTION,
     write_full_sequence,
@@ -127,6 +128,17 @@ class Rebuild:
                 write_full_sequence(self.out, cols, self.seeds, scene=scene)
                 self._wrote(stem, cols)
 
+    def selection_tables(self) -> None:
+        """``selection_<method>.md`` of every method with published selection arms."""
+        names = canonical([n for k, _, n in self.columns if k == "selection"], DEFAULT_METHODS)
+        for name in names:
+            arms = {a: self.columns[("selection", a, name)] for a in ARMS
+                    if ("selection", a, name) in self.columns}  # fmt: skip
+            title = next(iter(arms.values())).title
+            text = selection_report(title, arms, self.seeds)
+            atomic_write_bytes(self.out / f"selection_{name}.md", text.encode())
+            self._wrote(f"selection_{name}", list(arms.values()))
+
     def run(self) -> list[Path]:
         self.out.mkdir(parents=True, exist_ok=True)
         protocols = [p for p in PROTOCOL_ORDER if _names(self.columns, "stage", p)]
@@ -137,6 +149,7 @@ class Rebuild:
         if protocols:
             self._wrote("table1_headline", table1[protocols[0]])
         self.sequence_tables()
+        self.selection_tables()
         for stem, cols in self.written:
             path = self.out / f"{stem}.md"
             text = path.read_text().rstrip("\n") + "\n\n" + self.footer(cols) + "\n"
@@ -152,13 +165,13 @@ class Rebuild:
             f"{self.records[run].get('training_seed')})"
             for run in runs
         )
-        files = "; ".join(
+        files = "; ".join(dict.fromkeys(  # a column once (the selection arms share a file)
             f"{r.title}: " + (", ".join(
                 f"`{_short(c['sha256'])}` (seed {c['training_seed']})"
                 for c in r.facts.get("checkpoints", []) if c.get("sha256")
             ) or "none (reads the simulator)")
             for r in cols
-        )  # fmt: skip
+        ))  # fmt: skip
         return (
             f"Rows: `{self.shown}` runs {run_text}; benchmark "
             f"{self.shared['benchmark']}, trials on manifest `{self.shared['frozen_manifest']}`. "

@@ -37,8 +37,11 @@ FORMAT = 1
 RUN_FILE, ROWS_FILE = "run.json", "rows.jsonl.gz"
 #: What a cell measures: stage trials on SeqGrasp-v0 (Tables 1 and 2), on SeqGrasp-Robust-v0, on
 #: the model with the held-out meshes (their nominal side and the unseen targets), and full
-#: sequences (sequential spawn and clutter).
-KINDS = ("stage", "robust", "unseen-nominal", "unseen", "sequence", "sequence-clutter")
+#: sequences (sequential spawn and clutter), and the selection benchmark's arms (the arm in the
+#: cell's ``protocol`` field: selector, random, fixed).
+KINDS = (
+    "stage", "robust", "unseen-nominal", "unseen", "sequence", "sequence-clutter", "selection"
+)  # fmt: skip
 CELL_KEY = ("kind", "protocol", "name")
 #: Run facts that must agree across the runs of one results folder (like-for-like cells).
 SHARED_FACTS = ("benchmark", "frozen_manifest", "seeds", "stages", "oppositions", "trials_per_os")
