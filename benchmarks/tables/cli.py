@@ -68,7 +68,8 @@ class TablesCommand(RunOptions):
     trials: int | None = None
     """Trials per OS per stage per seed (default: the profile's)."""
     tables: tuple[Literal[1, 2], ...] = (1, 2)
-    """Which tables (2: the ablation variants; unshipped ones are listed as not available)."""
+    """Which tables (2: the ablation variants; unshipped ones are listed as not available);
+    --tables with no number runs none (e.g. a --selection run of its own)."""
     sequences: int | None = None
     """Full-sequence trials (SeqGrasp-Sequence-v0) per seed for the Table 1 methods; 0: none
     (profile default: quick 0, paper 20)."""
