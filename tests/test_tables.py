@@ -478,13 +478,13 @@ def test_bold_goes_to_the_best_method_on_the_policy_observation():
 def test_paper_cells_are_the_papers_own_numbers():
     """The Average row quotes the paper's printed mean and std (Table 1 only, all three
     stages); Table 2 and a stage subset get no invented paper average."""
-    assert table_writers._paper("modex-bc", None) == "49.72 ± 0.71"
-    assert table_writers._paper("modex-bc", None, paper=methods.PAPER_TABLE1) == "49.72 ± 0.71"
-    assert table_writers._paper("seqdiffuser", None) == "0.56"
-    assert table_writers._paper("modex-bc", None, stages=(1,)) == ""
-    assert table_writers._paper("modex-bc", None, paper=methods.PAPER_TABLE2) == ""
-    assert table_writers._paper("modex-no-grasp", 2, paper=methods.PAPER_TABLE2) == "47.50 ± 2.04"
-    assert table_writers._paper("expert", 1) == ""
+    assert table_writers.paper_cell("modex-bc", None) == "49.72 ± 0.71"
+    assert table_writers.paper_cell("modex-bc", None, paper=methods.PAPER_TABLE1) == "49.72 ± 0.71"
+    assert table_writers.paper_cell("seqdiffuser", None) == "0.56"
+    assert table_writers.paper_cell("modex-bc", None, stages=(1,)) == ""
+    assert table_writers.paper_cell("modex-bc", None, paper=methods.PAPER_TABLE2) == ""
+    assert table_writers.paper_cell("modex-no-grasp", 2, paper=methods.PAPER_TABLE2) == "47.50 ± 2.04"
+    assert table_writers.paper_cell("expert", 1) == ""
 
 
 def test_clutter_without_sequences_is_refused(tmp_path, capsys):

@@ -25,6 +25,10 @@ from seqgrasp_env.protocol import PROTOCOLS
 #: EvalConfig fields that say where and how fast trials run, not which trials: not protocol.
 RUNTIME_FIELDS = ("workers", "backend", "num_envs", "ray_address", "torch_threads",
                   "show_progress", "strict", "env_kwargs")  # fmt: skip
+#: EvalConfig fields that set how the evaluated policy acts, not which trials: not protocol
+#: (a labelled variant's test-time settings; n_action_steps predates this list and stays in
+#: v1's digest with its default, None).
+POLICY_FIELDS = ("test_time",)
 
 
 def benchmark_path() -> Path:
@@ -48,7 +52,9 @@ def benchmark_version() -> str:
 def protocol_definition() -> dict[str, Any]:
     """Everything that decides which trials a result is made of, as plain data."""
     defaults = {
-        k: v for k, v in dataclasses.asdict(EvalConfig()).items() if k not in RUNTIME_FIELDS
+        k: v
+        for k, v in dataclasses.asdict(EvalConfig()).items()
+        if k not in RUNTIME_FIELDS + POLICY_FIELDS
     }
     specs = {
         f"{protocol}/{split}": [
