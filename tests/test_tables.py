@@ -483,7 +483,9 @@ def test_paper_cells_are_the_papers_own_numbers():
     assert table_writers.paper_cell("seqdiffuser", None) == "0.56"
     assert table_writers.paper_cell("modex-bc", None, stages=(1,)) == ""
     assert table_writers.paper_cell("modex-bc", None, paper=methods.PAPER_TABLE2) == ""
-    assert table_writers.paper_cell("modex-no-grasp", 2, paper=methods.PAPER_TABLE2) == "47.50 ± 2.04"
+    assert (
+        table_writers.paper_cell("modex-no-grasp", 2, paper=methods.PAPER_TABLE2) == "47.50 ± 2.04"
+    )
     assert table_writers.paper_cell("expert", 1) == ""
 
 
