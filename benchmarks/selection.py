@@ -144,8 +144,10 @@ def summarize(results: dict[str, Any], records: list[dict], seeds) -> dict[str, 
     ]
     summary["estimator"] = {
         "objects": len(objs),
-        "exact": float(np.mean([o == e for o, e in objs])),
-        "kind": float(np.mean([get_object(o).kind == get_object(e).kind for o, e in objs])),
+        "exact": float(np.mean([o == e for o, e in objs])) if objs else float("nan"),
+        "kind": float(np.mean([get_object(o).kind == get_object(e).kind for o, e in objs]))
+        if objs
+        else float("nan"),
     }
     return summary
 
@@ -188,6 +190,8 @@ def report_lines(method_title, results, summary, seeds, per_seed, fixed_sequence
     for arm, d in summary["paired"].items():
         lines.append(f"- vs {labels[arm]}: {d['diff']:+.1f} [{d['lo']:+.1f}, {d['hi']:+.1f}]")
     est = summary["estimator"]
+    if not est["objects"]:  # no arm has rows: nothing was estimated
+        return lines + ["", "No trial ran: no object estimates.", ""]
     return lines + [
         "",
         f"Object estimates from the survey clouds: {100 * est['exact']:.1f} % exact "
@@ -280,7 +284,7 @@ def records_from_rows(results: dict[str, Any]) -> list[dict]:
 def selection_report(method_title: str, results: dict[str, Any], seeds, wall_s=None) -> str:
     """``selection.md`` from the arms' rows alone (a live run and a rebuilt one read alike)."""
     rows = next((r.rows for r in results.values() if r.rows), [])
-    per_seed = len(rows) // max(len(seeds), 1)
+    per_seed = len({(row["seed"], row["trial"]) for row in rows}) // max(len(seeds), 1)
     fixed_rows = results.get("fixed")
     fixed = (
         fixed_rows.rows[0]["sequence"].replace(">", "->") if fixed_rows and fixed_rows.rows else "?"

@@ -708,10 +708,16 @@ def test_labelled_variants_run_their_methods_file_beside_its_column(tmp_path, ca
     assert md.startswith("Labelled variants") and "BC-RNN, LSTM over the last 10 steps" in md
     assert len(list((out / "cache").glob("bc-rnn-*.jsonl"))) == 2  # its own key
     record = json.loads((out / RUN_FILE).read_text())
-    assert record["tables"]["variants"] == ["bc-rnn", "bc-rnn-window"]
+    # the method's column beside the variant is a cell of its own (the same file, as trained)
+    assert record["tables"]["variants"] == ["bc-rnn-window-base", "bc-rnn-window"]
     facts = {c["name"]: c["facts"] for c in record["cells"]}
     assert facts["bc-rnn-window"]["test_time"] == {"rollout": "window"}
-    assert "test_time" not in facts["bc-rnn"]
+    assert "test_time" not in facts["bc-rnn-window-base"] and "test_time" not in facts["bc-rnn"]
+    assert facts["bc-rnn-window-base"] == facts["bc-rnn"]
+    provenance = json.loads(
+        (out / "reports" / "bc-rnn-window_feasible" / "provenance.json").read_text()
+    )
+    assert provenance["test_time"] == {"rollout": "window"}
     episodes = (out / "episodes.csv").read_text().splitlines()[1:]
     assert sum(",bc-rnn-window," in line for line in episodes) == 2  # 2 trials, f1, stage 1
     publish(PublishCommand(out, tmp_path / "v1", "run", training_seed=0))
@@ -722,4 +728,14 @@ def test_labelled_variants_run_their_methods_file_beside_its_column(tmp_path, ca
     # as is an unknown variant
     assert tables.main([*args, "--checkpoint", "bc-rnn-window=no_such.safetensors"]) == 2
     assert tables.main([*args[:5], "no-such-variant", *args[6:]]) == 2
-    assert "no such labelled variant" in capsys.readouterr().err
+    assert "name labelled variants" in capsys.readouterr().err
+    assert tables.main([*args[:5], *args[6:]]) == 2  # --variants naming none
+    assert "(none given)" in capsys.readouterr().err
+    # an override of a variant that is not run is no column of this run
+    other = ["--checkpoint", "seqdiffuser-first=checkpoints/seqdiffuser_cpu.safetensors"]
+    assert tables.main([*args, *other]) == 2
+    assert "no column of this run" in capsys.readouterr().err
+    assert tables.main(["--tables", "--selection", "--out", str(tmp_path / "s")]) == 2
+    assert tables.main(["--tables", "--selection", "expert", "--split", "development",
+                        "--out", str(tmp_path / "s")]) == 2  # fmt: skip
+    assert "no development split" in capsys.readouterr().err

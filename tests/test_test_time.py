@@ -29,6 +29,9 @@ def test_only_a_classes_test_time_fields_are_set_and_checked():
         apply_test_time(_bc_rnn(), (("rnn_hidden", 8),))  # shapes the network
     with pytest.raises(ValueError, match="rollout must be one of"):
         apply_test_time(_bc_rnn(), (("rollout", "sliding"),))
+    # a value of another type is refused: the string "False" would be truthy
+    with pytest.raises(ValueError, match="'False' is not a bool"):
+        apply_test_time(_bc_rnn(), (("low_noise_eval", "False"),))
     sd = SeqDiffuserPolicy(seqdiffuser_profile("test").policy)
     assert apply_test_time(sd, (("rank_candidates", False),)).config.rank_candidates is False
     built = build_with_test_time(_bc_rnn, (("rollout", "window"),))
@@ -48,14 +51,20 @@ def test_test_time_keys_the_cache_only_when_set():
     assert cache_key("modex", "x", ctx) != cache_key("modex", "x", run_context(ta))
     with pytest.raises(ValueError, match="pairs"):
         EvalConfig(test_time=(("rollout",),))
+    with pytest.raises(ValueError, match="lists rollout more than once"):
+        EvalConfig(test_time=(("rollout", "window"), ("rollout", "reset")))
+    two = (("rollout", "window"), ("low_noise_eval", False))
+    a, b = EvalConfig(test_time=two), EvalConfig(test_time=two[::-1])
+    assert run_context(a) == run_context(b)  # one key for one set of settings
 
 
 def test_the_cli_reads_field_value_pairs(tmp_path):
-    assert parse_test_time(["rank_candidates=false", "rollout=window", "n_candidates=4"]) == (
+    assert parse_test_time(["rank_candidates=False", "rollout=window", "n_candidates=4"]) == (
         ("rank_candidates", False),
         ("rollout", "window"),
         ("n_candidates", 4),
     )
+    assert parse_test_time(["low_noise_eval=true"]) == (("low_noise_eval", True),)
     with pytest.raises(ValueError, match="FIELD=VALUE"):
         parse_test_time(["rollout"])
     cmd = EvaluateCommand(out=tmp_path, checkpoint=None, test_time=("rollout=window",))

@@ -42,11 +42,10 @@ from seqgrasp_env.spaces import ACTION_DIM, HISTORY_DIM, OS_DIM, QPOS_DIM
 HEADS = ("gmm", "deterministic")
 #: Rollouts: ``reset`` is robomimic's (the hidden state carried step to step and zeroed every
 #: ``seq_len`` steps, ``rnn_horizon``); ``window`` re-runs the LSTM from a zero state over the
-#: last ``seq_len`` steps at every step (the first step repeated before an episode's
-#: ``seq_len``-th, as the training windows pad), so every action comes from a context like a
-#: training window's last step. The zeroing of ``reset`` puts a 4-9 cm jump into the commanded
-#: pose every 10 steps (docs/methods/bc_rnn.md); ``window`` is a labelled variant, not the
-#: baseline.
+#: env's last ``seq_len`` steps at every step (fewer at an episode's start: training windows
+#: start at any step and pad only at the end), so every action comes from a context like a
+#: training window's. The zeroing of ``reset`` puts a 4-9 cm jump into the commanded pose every
+#: 10 steps (docs/methods/bc_rnn.md); ``window`` is a labelled variant, not the baseline.
 ROLLOUTS = ("reset", "window")
 
 

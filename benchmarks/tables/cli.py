@@ -25,12 +25,15 @@ from benchmarks.tables.methods import (
     PROFILES,
     check_overrides,
     checkpoints_for,
+    chosen_variants,
     table2_checkpoints,
+    variant_base_name,
     variant_checkpoints,
 )
 from benchmarks.tables.outputs import write_outputs
 from benchmarks.tables.rebuild import rebuild
 from benchmarks.tables.store import ROWS_FILE, RUN_FILE, Cell, write_run
+from modex_policies.core.registry import get_method
 from modex_policies.evaluation.cache import MethodResult, package_commit
 from modex_policies.evaluation.cli import RunOptions
 from modex_policies.evaluation.guards import EXIT_INVALID, check_writable
@@ -82,12 +85,12 @@ class TablesCommand(RunOptions):
     unseen: bool = False
     """Also evaluate the Table 1 methods with targets from the held-out object set (same
     trials) and write the drop (unseen_<protocol>.md)."""
-    variants: tuple[str, ...] = ()
+    variants: tuple[str, ...] | None = None
     """Also evaluate these labelled variants (beyond the paper; 'all' for every one:
     bc-rnn-window, BC-RNN re-running its LSTM over the last 10 steps; seqdiffuser-first,
     SeqDiffuser's first sample unranked), each beside its method's column with the same file
     (variants_<protocol>.md)."""
-    selection: tuple[str, ...] = ()
+    selection: tuple[str, ...] | None = None
     """Methods whose plans are compared in full-sequence mode: the OS and grasp-order
     selector against a random valid plan and the best fixed sequence (benchmarks.selection,
     on the run's evaluation seeds; selection_<method>.md), e.g. expert modex."""
@@ -124,7 +127,7 @@ class Sweep:
         self.cmd, self.base, self.ckpts, self.variants = cmd, base, ckpts, variants
         self.labelled = list(labelled)  # (Variant, file) of the labelled variants
         # the --selection methods' files
-        self.selection_ckpts = checkpoints_for(cmd.selection, list(cmd.checkpoint))
+        self.selection_ckpts = checkpoints_for(cmd.selection or (), list(cmd.checkpoint))
         self.cfgs = {p: replace(base, protocol=p) for p in (cmd.protocol or prof.protocols)}
         self.cache = cmd.out / "cache"
         self.strict = prof.strict or cmd.strict
@@ -176,10 +179,16 @@ class Sweep:
         self.by_protocol = by_protocol
 
     def beside(self, cfg: EvalConfig) -> list[MethodResult]:
-        """Each labelled variant's method column (its file as shipped), then the variant."""
+        """Each labelled variant's method column (the same file, settings as trained), then the
+        variant. The method column is a cell of its own (``<variant>-base``), so the variants
+        table always compares one file with itself, whatever Table 1 publishes for the
+        method (its cached trials are Table 1's when the file is)."""
         columns = []
         for v, c in self.labelled:
-            columns.append(self.evaluate(v.method, c, cfg))
+            base = variant_base_name(v)
+            columns.append(
+                self.evaluate(v.method, c, cfg, name=base, title=get_method(v.method).title)
+            )
             with_setting = replace(cfg, test_time=v.test_time)
             columns.append(self.evaluate(v.method, c, with_setting, name=v.name, title=v.title))
         return columns
@@ -247,7 +256,9 @@ class Sweep:
                     print((cmd.out / f"{t}_{p}.md").read_text())
         tables = {"table1": list(self.ckpts), "table2": [v.name for v, _ in self.variants]}
         if self.labelled:
-            tables["variants"] = [n for v, _ in self.labelled for n in (v.method, v.name)]
+            tables["variants"] = [
+                n for v, _ in self.labelled for n in (variant_base_name(v), v.name)
+            ]
         manifest = json.loads((cmd.out / "manifest.json").read_text())
         write_run(cmd.out, self.cells, {**manifest, "commit": self.commit}, tables)
         print(
@@ -273,8 +284,17 @@ def prepare(cmd: TablesCommand) -> Sweep:
             "--clutter plays full sequences: give --sequences N (N >= 1; the "
             f"{cmd.profile} profile plays none)"
         )
-    columns = (*(cmd.methods if 1 in cmd.tables else ()), *cmd.selection)
-    check_overrides(list(cmd.checkpoint), columns, cmd.tables, bool(cmd.variants))
+    columns = (*(cmd.methods if 1 in cmd.tables else ()), *(cmd.selection or ()))
+    if cmd.variants is not None:
+        chosen_variants(cmd.variants)  # names checked first: --variants with none is an error
+    if cmd.selection is not None and not cmd.selection:
+        raise ValueError("--selection: name the methods whose plans are compared (e.g. expert)")
+    if cmd.selection and cmd.split != "evaluation":
+        raise ValueError(
+            "--selection plays the selection's own evaluation trials (env seeds from 400000); "
+            "it has no development split"
+        )
+    check_overrides(list(cmd.checkpoint), columns, cmd.tables, cmd.variants or ())
     seeds = prof.seeds if cmd.seeds is None else tuple(cmd.seeds)
     if cmd.selection and not all(0 <= s < SELECTION_MAX_SEEDS for s in seeds):
         raise ValueError(

@@ -206,15 +206,15 @@ def _default(spec: str) -> Path:
         raise ValueError(str(e)) from None
 
 
-def check_overrides(overrides: list[str], methods, tables, variants: bool = False) -> None:
+def check_overrides(overrides: list[str], methods, tables, variants=()) -> None:
     """Refuse (ValueError naming NAME and PATH) a ``--checkpoint NAME=PATH`` whose file does
     not exist, or whose NAME is no column of this run (not among ``methods``, nor a Table 2
     column when Table 2 is asked for): an explicit checkpoint is never silently left out."""
     given = parse_overrides(overrides)
     columns = {get_method(m).name for m in methods}
     columns |= {v.name for v in TABLE2} if 2 in tables else set()
-    if variants:  # a labelled variant runs its method's file: both names are columns
-        columns |= {n for v in VARIANTS for n in (v.name, v.method)}
+    if variants:  # a chosen labelled variant runs its method's file: both names are columns
+        columns |= {n for v in chosen_variants(variants) for n in (v.name, v.method)}
     for name, path in given.items():
         if name not in columns:
             raise ValueError(
@@ -254,18 +254,29 @@ def table2_checkpoints(overrides: list[str]) -> list[tuple[Variant, Path]]:
     return out
 
 
+def variant_base_name(v: Variant) -> str:
+    """The cell name of a labelled variant's method column (its file, settings as trained)."""
+    return f"{v.name}-base"
+
+
+def chosen_variants(names) -> list[Variant]:
+    """The labelled variants ``names`` (``"all"``: every one); an unknown or missing name is a
+    ValueError listing the variants."""
+    known = {v.name: v for v in VARIANTS}
+    unknown = [n for n in names if n != "all" and n not in known]
+    if not names or unknown:
+        raise ValueError(
+            f"--variants {' '.join(unknown) or '(none given)'}: name labelled variants "
+            f"({', '.join(known)}) or all"
+        )
+    return [v for v in VARIANTS if "all" in names or v.name in names]
+
+
 def variant_checkpoints(overrides: list[str], names=("all",)) -> list[tuple[Variant, Path]]:
     """The labelled variants ``names`` (``"all"``: every one) with their files: the variant's
     own override, else its method's, else the method's shipped file; each checked to be of
     its method. An unknown name is a ValueError listing the variants."""
-    known = {v.name: v for v in VARIANTS}
-    unknown = [n for n in names if n != "all" and n not in known]
-    if unknown:
-        raise ValueError(
-            f"--variants {' '.join(unknown)}: no such labelled variant (known: "
-            f"{', '.join(known)}, or all)"
-        )
-    chosen = [v for v in VARIANTS if "all" in names or v.name in names]
+    chosen = chosen_variants(names)
     given = parse_overrides(overrides)
     out = [(v, given.get(v.name) or given.get(v.method) or _default(v.checkpoint)) for v in chosen]
     for v, path in out:

@@ -3,6 +3,7 @@ combined ``episodes.csv`` and ``manifest.json`` (what the run ran on)."""
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import importlib.metadata
 import json
@@ -160,6 +161,8 @@ def write_column_report(out: Path, protocol: str, r: MethodResult, cfg: EvalConf
         return
     ckpt = Path(r.checkpoint) if r.checkpoint else None
     cfg = with_policy_sensor(cfg, checkpoint_sensor(ckpt))
+    if r.test_time:  # a labelled variant's report says which settings it ran with
+        cfg = dataclasses.replace(cfg, test_time=tuple(r.test_time.items()))
     write_report(
         folder,
         r.rows,
@@ -203,6 +206,7 @@ def _result_entry(r: MethodResult) -> dict[str, Any]:
         "status": r.status,
         "error": r.error,
         "wall_s": round(r.wall_s, 1),
+        **({"test_time": r.test_time} if r.test_time else {}),
     }
 
 

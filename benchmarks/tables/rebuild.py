@@ -20,7 +20,13 @@ from benchmarks.tables.extra_tables import (
 )
 from benchmarks.tables.failures import write_commands, write_failures
 from benchmarks.tables.headline import write_headline
-from benchmarks.tables.methods import DEFAULT_METHODS, PAPER_TABLE2, TABLE2, VARIANTS
+from benchmarks.tables.methods import (
+    DEFAULT_METHODS,
+    PAPER_TABLE2,
+    TABLE2,
+    VARIANTS,
+    variant_base_name,
+)
 from benchmarks.tables.outputs import evaluated_columns
 from benchmarks.tables.plots import write_plots
 from benchmarks.tables.store import load_results
@@ -34,7 +40,7 @@ VARIANT_TITLES = {v.name: v.title for v in TABLE2}
 TABLE_ORDER = {
     "table1": DEFAULT_METHODS,
     "table2": tuple(v.name for v in TABLE2),
-    "variants": tuple(n for v in VARIANTS for n in (v.method, v.name)),
+    "variants": tuple(n for v in VARIANTS for n in (variant_base_name(v), v.name)),
 }
 COMMAND = "python -m benchmarks.tables --from-results"
 

@@ -209,15 +209,20 @@ def run_folders(results_dir: Path) -> list[Path]:
 
 def published_training_commands(results_dir: Path | str, manifest: str) -> list[str]:
     """The training commands of the runs published in ``results_dir`` whose trials ran on
-    ``manifest`` (none where the folder holds no run yet): what a retraining need not redo."""
+    ``manifest`` and whose every file was trained on it (none where the folder holds no run
+    yet): what a retraining need not redo."""
     runs = Path(results_dir) / "runs"
     if not runs.is_dir():
         return []
     commands = []
     for folder in sorted(p for p in runs.iterdir() if p.is_dir()):
         record = _read_json(folder / RUN_FILE)
-        if record.get("frozen_manifest") == manifest and record.get("training_command"):
-            commands.append(record["training_command"])
+        trained = {c["facts"].get("trained_on_manifest") for c in record["cells"]}
+        # ran on the manifest, and every file of the run trained on it (an older file's rows,
+        # published with its command, are no result of this manifest's step)
+        if record.get("training_command") and record.get("frozen_manifest") == manifest:
+            if trained == {manifest}:
+                commands.append(record["training_command"])
     return list(dict.fromkeys(commands))
 
 

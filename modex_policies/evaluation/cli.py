@@ -123,10 +123,13 @@ def parse_test_time(items) -> tuple[tuple[str, Any], ...]:
         name, sep, text = item.partition("=")
         if not sep or not name or not text:
             raise ValueError(f"--test-time takes FIELD=VALUE, got {item!r}")
-        try:
-            value = json.loads(text)
-        except ValueError:
-            value = text
+        if text.lower() in ("true", "false"):  # Python's spelling too: False is no string here
+            value = text.lower() == "true"
+        else:
+            try:
+                value = json.loads(text)
+            except ValueError:
+                value = text
         pairs.append((name, value))
     return tuple(pairs)
 

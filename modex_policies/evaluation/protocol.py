@@ -124,11 +124,12 @@ class EvalConfig:
 
     def __post_init__(self) -> None:
         self._apply_split()
-        self.test_time = tuple(tuple(pair) for pair in self.test_time)
-        if any(len(pair) != 2 or not isinstance(pair[0], str) for pair in self.test_time):
-            raise ValueError(
-                f"EvalConfig.test_time must be (field, value) pairs, got {self.test_time!r}"
-            )
+        pairs = tuple(tuple(pair) for pair in self.test_time)
+        if any(len(pair) != 2 or not isinstance(pair[0], str) for pair in pairs):
+            raise ValueError(f"EvalConfig.test_time must be (field, value) pairs, got {pairs!r}")
+        _refuse_duplicates("test_time", [name for name, _ in pairs])
+        # one order for one set of settings: the cache key does not depend on how they were given
+        self.test_time = tuple(sorted(pairs, key=lambda pair: pair[0]))
         self.stages, self.seeds = tuple(self.stages), tuple(self.seeds)
         self.oppositions = tuple(self.oppositions)
         if not self.stages or any(s not in (1, 2, 3) for s in self.stages):

@@ -145,8 +145,28 @@ def apply_test_time(policy, test_time) -> Any:
             f"test-time fields {unknown}: {type(policy).__name__} sets only "
             f"{list(allowed) or 'none'} on a trained policy"
         )
+    for name, value in changes.items():
+        _check_setting_type(type(policy).__name__, name, getattr(policy.config, name), value)
     policy.config = policy.config.replace(**changes)  # the config's own checks run here
     return policy
+
+
+def _check_setting_type(cls: str, name: str, current: Any, value: Any) -> None:
+    """A test-time value of the field's own type (a bool for a bool: the string "False" would
+    be truthy and change nothing without a word)."""
+    if isinstance(current, bool):
+        ok = isinstance(value, bool)
+    elif isinstance(current, int):
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif isinstance(current, float):
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    else:
+        ok = isinstance(value, type(current))
+    if not ok:
+        raise ValueError(
+            f"test-time {cls}.{name}: {value!r} is not a {type(current).__name__} "
+            f"(the field holds {current!r})"
+        )
 
 
 def build_with_test_time(policy_factory: PolicyFactory, test_time) -> Any:
