@@ -65,7 +65,9 @@ def fake_manifest(**over) -> dict:
     return {**m, **over}
 
 
-def fake_run(folder: Path, rates: dict[str, dict[int, float]], rng_seed=0, **over) -> Path:
+def fake_run(
+    folder: Path, rates: dict[str, dict[int, float]], rng_seed=0, table2=(), **over
+) -> Path:
     cells = []
     for i, (name, rate) in enumerate(rates.items()):
         r = MethodResult(name, name.upper(), None, rows=fake_rows(rate, rng_seed=rng_seed + i))
@@ -74,7 +76,8 @@ def fake_run(folder: Path, rates: dict[str, dict[int, float]], rng_seed=0, **ove
                    "ran_on_manifest": "56d12f1a4982"}  # fmt: skip
         cells.append(("stage", "feasible", r))
     folder.mkdir(parents=True, exist_ok=True)
-    write_run(folder, cells, fake_manifest(**over), {"table1": list(rates), "table2": []})
+    tables = {"table1": [n for n in rates if n not in table2], "table2": list(table2)}
+    write_run(folder, cells, fake_manifest(**over), tables)
     return folder
 
 
@@ -110,6 +113,25 @@ def test_two_training_seeds_give_the_mean_and_both_stds(tmp_path):
     csv = (tmp_path / "tables" / "table1_feasible.csv").read_text().splitlines()
     stage1 = [line for line in csv if line.startswith("Stage 1,modex-bc,")][0].split(",")
     assert float(stage1[12]) == pytest.approx(st["std_train"], abs=1e-4) and stage1[13] == "2"
+
+
+def test_table2_pairs_its_ablations_with_the_reference_columns_seed_0(tmp_path):
+    """Table 1 shows MoDex-BC over two training seeds; Table 2 pairs its one-seed ablation with
+    MoDex-BC's seed-0 file alone (the same numbers as a seed-0-only folder)."""
+    rates = {"modex-bc": {1: 0.6, 2: 0.4}, "modex-bc-no-history": {1: 0.5, 2: 0.3}}
+    both, only0 = tmp_path / "both" / "v1", tmp_path / "only0" / "v1"  # the folder is the version
+    t2 = ("modex-bc", "modex-bc-no-history")
+    for into in (both, only0):
+        run = fake_run(tmp_path / f"r0{into.parent.name}", rates, table2=t2)
+        publish(PublishCommand(run, into, "s0"))
+    seed1 = fake_run(tmp_path / "r1", {"modex-bc": {1: 0.9, 2: 0.8}}, rng_seed=7)
+    publish(PublishCommand(seed1, both, "s1", training_seed=1, training_command="SEED=1 x"))
+    rebuild(both, tmp_path / "t_both")
+    rebuild(only0, tmp_path / "t_only0")
+    table1 = (tmp_path / "t_both" / "table1_feasible.md").read_text()
+    assert "2 training seeds]" in table1  # Table 1: the mean over both seeds
+    for name in ("table2_feasible.csv", "table2_feasible.tex"):
+        assert (tmp_path / "t_both" / name).read_text() == (tmp_path / "t_only0" / name).read_text()
 
 
 def test_one_training_seed_keeps_the_single_file_numbers(tmp_path):

@@ -61,6 +61,33 @@ def table_names(records: dict[str, dict], table: str) -> list[str]:
     return canonical(names, TABLE_ORDER[table])
 
 
+def column_seeds(r: MethodResult) -> list:
+    """The training seeds of a column's files (a column read from a results folder)."""
+    return [c["training_seed"] for c in r.facts.get("checkpoints", [])]
+
+
+def paired_seeds(cols: list[MethodResult]) -> list[MethodResult]:
+    """Table 2's columns on the training seeds they all have: an ablation of one seed (seed 0)
+    is paired against its reference column's seed-0 file, not against the reference's mean
+    over the seeds Table 1 shows (issue 39: "paired against MoDex-BC / MoDex seed 0")."""
+    ok = [r for r in cols if r.status == "ok" and column_seeds(r)]
+    if not ok:
+        return cols
+    common = set(column_seeds(ok[0])).intersection(*(column_seeds(r) for r in ok[1:]))
+    out = []
+    for r in cols:
+        if all(r is not x for x in ok) or set(column_seeds(r)) <= common:
+            out.append(r)
+            continue
+        facts = {
+            **r.facts,
+            "checkpoints": [c for c in r.facts["checkpoints"] if c["training_seed"] in common],
+        }
+        rows = [row for row in r.rows if row.get("training_seed") in common]
+        out.append(replace(r, rows=rows, facts=facts))  # fmt: skip
+    return out
+
+
 def _pick(columns, kind: str, protocol: str, names: list[str]) -> list[MethodResult]:
     return [columns[(kind, protocol, n)] for n in names if (kind, protocol, n) in columns]
 
@@ -81,10 +108,12 @@ class Rebuild:
 
     def stage_tables(self, protocol: str) -> list[MethodResult]:
         t1 = _pick(self.columns, "stage", protocol, table_names(self.records, "table1"))
-        t2 = [  # a variant's title is Table 2's ("MoDex (full)"), its cell may be Table 1's
-            replace(r, title=VARIANT_TITLES.get(r.name, r.title))
-            for r in _pick(self.columns, "stage", protocol, table_names(self.records, "table2"))
-        ]
+        t2 = paired_seeds(
+            [  # a variant's title is Table 2's ("MoDex (full)"), its cell may be Table 1's
+                replace(r, title=VARIANT_TITLES.get(r.name, r.title))
+                for r in _pick(self.columns, "stage", protocol, table_names(self.records, "table2"))
+            ]
+        )
         if t1:
             write_table1(self.out, protocol, t1, self.stages, self.seeds)
             write_failures(self.out, protocol, t1, self.stages)
