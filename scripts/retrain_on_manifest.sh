@@ -118,6 +118,10 @@ for s in $WANT; do
     continue
   fi
   cmd=$(field "$s" 3)
+  # a run carried over from another machine (scripts/resume_state.sh) resumes from its files
+  if [ ! -d "$out" ] && [ -d "resume_state/$(basename "$out")" ]; then
+    sh "$(dirname "$0")/resume_state.sh" restore "$out"
+  fi
   echo "[$s] $(date -u +%H:%M:%S) start: $cmd"
   # The step's recipe is its command alone: the knobs of the training scripts are cleared, so
   # this script's own STEPS (or a PROFILE / BATCH_SIZE left in the caller's shell) never reaches
