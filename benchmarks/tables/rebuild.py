@@ -129,9 +129,12 @@ class Rebuild:
         if beside:
             write_table1(self.out, protocol, beside, self.stages, self.seeds, table="variants")
             self._wrote(f"variants_{protocol}", beside)
-        if protocol == "all" and t1 + t2 + beside:
-            write_commands(self.out, evaluated_columns(t1 + t2 + beside))
-            self._wrote("commands_all", evaluated_columns(t1 + t2 + beside))
+        # the variants, not their method columns again (those are Table 1's trials)
+        bases = {variant_base_name(v) for v in VARIANTS}
+        split = evaluated_columns(t1 + t2 + [r for r in beside if r.name not in bases])
+        if protocol == "all" and split:
+            write_commands(self.out, split)
+            self._wrote("commands_all", split)
         return t1
 
     def variant_tables(self, protocol: str, nominal: list[MethodResult]) -> None:
