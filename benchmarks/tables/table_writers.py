@@ -95,7 +95,8 @@ def write_table1(
 ) -> None:
     """``OUT/<table>_<protocol>.{md,csv,tex}``: one column per result (Table 1: methods;
     Table 2: variants), one row per stage and the average."""
-    paper = PAPER_TABLE1 if paper is None else paper
+    if paper is None:  # the variants have no paper number: their caption says so
+        paper = {} if table == "variants" else PAPER_TABLE1
     t = table1(results, stages, seeds)
     what = TABLE_TITLES.get(table, table)
     stem = out / f"{table}_{protocol}"
@@ -148,7 +149,8 @@ def _markdown_lines(t, cols, what, protocol, stages, seeds, paper) -> list[str]:
         f"{len(seeds)} evaluation seed(s), as the paper; a column with several training "
         "seeds gives the mean over them, the std over evaluation seeds averaged over them, "
         "and in brackets the std over training seeds); "
-        "paper's number in brackets; best method on the policy observation in bold (the "
+        + ("paper's number in brackets; " if paper else "the paper has none; ")
+        + "best method on the policy observation in bold (the "
         "expert reads the simulator, SeqDiffuser the full object clouds).",
         "",
         "| | " + " | ".join(r.title for r in cols) + " |",
