@@ -10,6 +10,7 @@
 # whose data/ holds the frozen collection.
 #   sh scripts/retrain_on_manifest.sh            # all steps still to do, in order (~15 h on 2 cores)
 #   sh scripts/retrain_on_manifest.sh --list     # what is done, what is left, and each step's command
+#                                                # (published / done / started / carried / to do)
 #   STEPS="bc-seed1 modex-seed0" sh scripts/retrain_on_manifest.sh   # only these, in this order
 # Times are this machine's (AVX2-only AMD EPYC, 2 cores). Nothing here ships a checkpoint: copying
 # a run's policy into checkpoints/ (checkpoints/README.md has each command) is a decision made
@@ -99,7 +100,10 @@ is_complete() {  # step: its .complete names this manifest and recipe, or its sh
 if [ "${1:-}" = "--list" ]; then
   for s in $WANT; do
     out=$(field "$s" 2)
-    if is_published "$s"; then state="published"; elif is_complete "$s"; then state="done"; elif [ -d "$out" ]; then state="started"; else state="to do"; fi
+    if is_published "$s"; then state="published"; elif is_complete "$s"; then state="done"
+    elif [ -d "$out" ]; then state="started"
+    elif [ -d "resume_state/$(basename "$out")" ]; then state="carried"  # resume_state.sh save
+    else state="to do"; fi
     printf '%-24s %-9s %s\n' "$s" "$state" "$(field "$s" 3)"
   done
   exit 0
