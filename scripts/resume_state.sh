@@ -18,7 +18,11 @@ case "$1" in
   save)
     [ -d "$run" ] || { echo "error: $run missing: nothing to save" >&2; exit 2; }
     rm -rf "$keep.tmp" && mkdir -p "$keep.tmp"
-    find "$run" -maxdepth 1 -type f ! -name 'policy_itr*' -exec cp -p {} "$keep.tmp/" \;
+    # a finished run (its .complete written) needs no trainer state: its policy and log travel
+    skip_state='-false'
+    [ -f "$run/.complete" ] && skip_state='-name *_state.safetensors'
+    # shellcheck disable=SC2086
+    find "$run" -maxdepth 1 -type f ! -name 'policy_itr*' ! \( $skip_state \) -exec cp -p {} "$keep.tmp/" \;
     size=$(du -sk "$keep.tmp" | cut -f1)
     if [ "$size" -gt 51200 ]; then
       rm -rf "$keep.tmp"

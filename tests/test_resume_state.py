@@ -33,6 +33,16 @@ def test_save_restore_drop(tmp_path):
     assert res.returncode == 2 and "neither" in res.stderr
 
 
+def test_a_finished_run_carries_its_policy_not_its_trainer_state(tmp_path):
+    run = tmp_path / "runs" / "done"
+    run.mkdir(parents=True)
+    for name in (".complete", "finetune_state.safetensors", "policy.safetensors", "log.csv"):
+        (run / name).write_bytes(b"x")
+    assert _run(tmp_path, "save", "runs/done").returncode == 0
+    kept = sorted(p.name for p in (tmp_path / "resume_state" / "done").iterdir())
+    assert kept == [".complete", "log.csv", "policy.safetensors"]
+
+
 def test_a_state_too_large_to_commit_is_refused(tmp_path):
     run = tmp_path / "runs" / "big"
     run.mkdir(parents=True)
