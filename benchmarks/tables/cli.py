@@ -285,8 +285,8 @@ def prepare(cmd: TablesCommand) -> Sweep:
             f"{cmd.profile} profile plays none)"
         )
     columns = (*(cmd.methods if 1 in cmd.tables else ()), *(cmd.selection or ()))
-    if cmd.variants is not None:
-        chosen_variants(cmd.variants)  # names checked first: --variants with none is an error
+    # names checked first: --variants naming none is an error
+    chosen = chosen_variants(cmd.variants) if cmd.variants is not None else []
     if cmd.selection is not None and not cmd.selection:
         raise ValueError("--selection: name the methods whose plans are compared (e.g. expert)")
     if cmd.selection and cmd.split != "evaluation":
@@ -294,7 +294,7 @@ def prepare(cmd: TablesCommand) -> Sweep:
             "--selection plays the selection's own evaluation trials (env seeds from 400000); "
             "it has no development split"
         )
-    check_overrides(list(cmd.checkpoint), columns, cmd.tables, cmd.variants or ())
+    check_overrides(list(cmd.checkpoint), columns, cmd.tables, chosen)
     seeds = prof.seeds if cmd.seeds is None else tuple(cmd.seeds)
     if cmd.selection and not all(0 <= s < SELECTION_MAX_SEEDS for s in seeds):
         raise ValueError(
@@ -303,7 +303,7 @@ def prepare(cmd: TablesCommand) -> Sweep:
         )
     ckpts = checkpoints_for(cmd.methods, list(cmd.checkpoint)) if 1 in cmd.tables else {}
     variants = table2_checkpoints(list(cmd.checkpoint)) if 2 in cmd.tables else []
-    labelled = variant_checkpoints(list(cmd.checkpoint), cmd.variants) if cmd.variants else []
+    labelled = variant_checkpoints(list(cmd.checkpoint), chosen)
     base = EvalConfig(
         stages=tuple(cmd.stages),
         oppositions=tuple(cmd.oppositions),

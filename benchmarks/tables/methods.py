@@ -206,15 +206,15 @@ def _default(spec: str) -> Path:
         raise ValueError(str(e)) from None
 
 
-def check_overrides(overrides: list[str], methods, tables, variants=()) -> None:
+def check_overrides(overrides: list[str], methods, tables, variants: list[Variant] = ()) -> None:
     """Refuse (ValueError naming NAME and PATH) a ``--checkpoint NAME=PATH`` whose file does
     not exist, or whose NAME is no column of this run (not among ``methods``, nor a Table 2
     column when Table 2 is asked for): an explicit checkpoint is never silently left out."""
     given = parse_overrides(overrides)
     columns = {get_method(m).name for m in methods}
     columns |= {v.name for v in TABLE2} if 2 in tables else set()
-    if variants:  # a chosen labelled variant runs its method's file: both names are columns
-        columns |= {n for v in chosen_variants(variants) for n in (v.name, v.method)}
+    # a chosen labelled variant runs its method's file: both names are columns
+    columns |= {n for v in variants for n in (v.name, v.method)}
     for name, path in given.items():
         if name not in columns:
             raise ValueError(
@@ -272,11 +272,10 @@ def chosen_variants(names) -> list[Variant]:
     return [v for v in VARIANTS if "all" in names or v.name in names]
 
 
-def variant_checkpoints(overrides: list[str], names=("all",)) -> list[tuple[Variant, Path]]:
-    """The labelled variants ``names`` (``"all"``: every one) with their files: the variant's
-    own override, else its method's, else the method's shipped file; each checked to be of
-    its method. An unknown name is a ValueError listing the variants."""
-    chosen = chosen_variants(names)
+def variant_checkpoints(overrides: list[str], chosen: list[Variant]) -> list[tuple[Variant, Path]]:
+    """The ``chosen`` labelled variants (:func:`chosen_variants`) with their files: the
+    variant's own override, else its method's, else the method's shipped file; each checked to
+    be of its method."""
     given = parse_overrides(overrides)
     out = [(v, given.get(v.name) or given.get(v.method) or _default(v.checkpoint)) for v in chosen]
     for v, path in out:
